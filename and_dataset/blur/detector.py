@@ -1,0 +1,106 @@
+"""The detector interface every blur backend implements: boxes and scores for a batch.
+
+Images are (H, W, 3) uint8 **BGR** (as OpenCV decodes them) or (H, W) uint8 grey; boxes
+are ``x1, y1, x2, y2`` in pixels of the image passed in (pixel edges, not centres).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+FACE = "face"
+LICENSE_PLATE = "license_plate"
+
+
+@dataclass(frozen=True)
+class Detections:
+    """What a detector found in one image."""
+
+    boxes: np.ndarray  # (N, 4) float32 x1, y1, x2, y2, pixels
+    scores: np.ndarray  # (N,) float32
+    labels: tuple[str, ...] = field(default=())  # N class names (FACE, LICENSE_PLATE)
+
+    def __post_init__(self) -> None:
+        if not (len(self.boxes) == len(self.scores) == len(self.labels)):
+            raise ValueError(
+                f"{len(self.boxes)} boxes, {len(self.scores)} scores, {len(self.labels)} labels"
+            )
+
+    def __len__(self) -> int:
+        return len(self.boxes)
+
+    @staticmethod
+    def empty() -> Detections:
+        return Detections(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), ())
+
+    @staticmethod
+    def concat(parts: Sequence[Detections]) -> Detections:
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return Detections.empty()
+        return Detections(
+            np.concatenate([p.boxes for p in parts]).astype(np.float32),
+            np.concatenate([p.scores for p in parts]).astype(np.float32),
+            tuple(label for p in parts for label in p.labels),
+        )
+
+    def to_json(self) -> list[dict]:
+        """Boxes as JSON records (rounded to 0.01 px) for the blur log."""
+        return [
+            {"label": label, "score": round(float(s), 4), "xyxy": [round(float(v), 2) for v in b]}
+            for b, s, label in zip(self.boxes, self.scores, self.labels, strict=True)
+        ]
+
+
+class Detector(Protocol):
+    """A loaded face / licence-plate detector."""
+
+    name: str  # backend name written into every blur record, e.g. "centerface"
+
+    def describe(self) -> dict:
+        """Backend, model files with their sha256, thresholds, working size (for the log)."""
+        ...
+
+    def detect(self, images: Sequence[np.ndarray]) -> list[Detections]:
+        """One ``Detections`` per image, boxes in that image's pixels."""
+        ...
+
+
+def as_bgr(image: np.ndarray) -> np.ndarray:
+    """Three-channel BGR view of a BGR or grey image (detectors want three channels)."""
+    if image.ndim == 2:
+        return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    if image.ndim == 3 and image.shape[2] == 3:
+        return image
+    if image.ndim == 3 and image.shape[2] == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    raise ValueError(f"expected an (H, W) or (H, W, 3) image, got shape {image.shape}")
+
+
+def working_scale(height: int, width: int, working_size: int | None) -> float:
+    """Factor that brings the longest side to ``working_size`` (1 when ``None`` or 0)."""
+    if not working_size:
+        return 1.0
+    return working_size / max(height, width)
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, score_threshold: float, iou: float) -> np.ndarray:
+    """Indices kept by greedy non-maximum suppression of boxes scoring >= the threshold."""
+    if len(boxes) == 0:
+        return np.zeros(0, np.int64)
+    xywh = np.stack([boxes[:, 0], boxes[:, 1], boxes[:, 2] - boxes[:, 0],
+                     boxes[:, 3] - boxes[:, 1]], axis=1)
+    keep = cv2.dnn.NMSBoxes(xywh.tolist(), scores.astype(float).tolist(), score_threshold, iou)
+    return np.asarray(keep, np.int64).reshape(-1)
+
+
+def clip_boxes(boxes: np.ndarray, height: int, width: int) -> np.ndarray:
+    out = boxes.astype(np.float32, copy=True)
+    out[:, 0::2] = np.clip(out[:, 0::2], 0, width)
+    out[:, 1::2] = np.clip(out[:, 1::2], 0, height)
+    return out

@@ -1,0 +1,1 @@
+"""Geometry: SE(3) poses, camera models and undistortion maps (plain NumPy)."""

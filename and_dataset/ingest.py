@@ -1,0 +1,344 @@
+"""Ingest: a ``Recording`` to an ingested recording folder (upright pinhole frames, poses).
+
+Layout of ``<out>/<name>/`` (see docs/ingested.md)::
+
+    manifest.json    provenance, parameters, counts; ``"complete": true`` written last
+    camera.json      pinhole intrinsics of the stored frames, device_T_camera, source model
+    frames.parquet   one row per stored frame: t_ns, world_T_camera, pose_valid, gaze, ...
+    frames/NNNNNN.jpg  upright undistorted RGB, NNNNNN = frame index in the source stream
+    points.parquet   filtered point cloud (world frame)
+
+The folder is built under ``<out>/.<name>.partial`` and renamed when complete, so a
+folder named ``<name>`` with a complete manifest is always a finished ingest.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from and_dataset import __version__
+from and_dataset.errors import AndError, InputError, OutputError
+from and_dataset.geometry.camera import R_CAM_CW90, Fisheye624, Pinhole, UndistortMap
+from and_dataset.geometry.se3 import interpolate_poses
+from and_dataset.pointcloud import PointFilterConfig, filter_points
+from and_dataset.provenance import describe_file, tool_versions
+from and_dataset.sources.recording import EyeGaze, Recording, Trajectory
+
+FORMAT = "and-ingested"
+FORMAT_VERSION = "1.0"
+MANIFEST = "manifest.json"
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """Ingest parameters; the defaults are those of the AND build."""
+
+    width: int = 512  # stored (upright) frame width, px
+    height: int = 512
+    focal: float = 150.0  # pinhole focal length at that size, px (projectaria-tools tutorials)
+    every: int = 1  # keep every N-th RGB frame (6 = only the frames default clips use)
+    jpeg_quality: int = 90
+    calibration: str = "factory"  # or "online": MPS online calibration nearest the middle
+    rounding: str = "floor"  # "floor" matches distort_by_calibration; "nearest" rounds
+    max_pose_gap_ms: float = 50.0  # larger gaps between trajectory samples: pose_valid false
+    min_quality: float = 0.0  # trajectory quality_score below this: pose_valid false
+    max_gaze_gap_ms: float = 100.0
+    points: PointFilterConfig = field(default_factory=PointFilterConfig)
+
+    def check(self) -> None:
+        if self.width < 8 or self.height < 8 or self.focal <= 0:
+            raise AndError(f"bad output camera {self.width}x{self.height} f={self.focal}")
+        if self.every < 1:
+            raise AndError(f"--every must be at least 1, got {self.every}")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise AndError(f"--jpeg-quality must be 1..100, got {self.jpeg_quality}")
+        if self.calibration not in ("factory", "online"):
+            raise AndError(f"--calibration must be factory or online, got {self.calibration}")
+
+
+@dataclass(frozen=True)
+class FramePoses:
+    """Poses and flags of the stored frames."""
+
+    world_T_camera: np.ndarray  # (N, 4, 4)
+    pose_valid: np.ndarray  # (N,)
+    pose_dt_ns: np.ndarray  # (N,) time to the nearest trajectory sample
+    gravity_world: np.ndarray  # (N, 3)
+    quality: np.ndarray  # (N,)
+
+
+@dataclass(frozen=True)
+class IngestResult:
+    name: str
+    path: Path
+    status: str  # "ingested" or "skipped"
+    frames: int
+    pose_valid: int
+    seconds: float
+
+
+def is_complete(folder: Path) -> bool:
+    """True when ``folder`` holds a finished ingest (manifest with the complete marker)."""
+    try:
+        return json.loads((Path(folder) / MANIFEST).read_text()).get("complete") is True
+    except (OSError, ValueError):
+        return False
+
+
+def frame_poses(
+    traj: Trajectory, t_ns: np.ndarray, device_T_camera: np.ndarray, cfg: IngestConfig
+) -> FramePoses:
+    """``world_T_camera`` at frame times, interpolated on SE(3), with validity flags."""
+    world_T_device, lo, inside = interpolate_poses(traj.t_ns, traj.world_T_device, t_ns)
+    hi = np.minimum(lo + 1, len(traj.t_ns) - 1)
+    at_sample = traj.t_ns[lo] == t_ns
+    gap_ns = np.where(at_sample, 0, traj.t_ns[hi] - traj.t_ns[lo])
+    dt = np.minimum(np.abs(t_ns - traj.t_ns[lo]), np.abs(traj.t_ns[hi] - t_ns))
+    dt = np.where(inside, dt, np.minimum(np.abs(t_ns - traj.t_ns[0]), np.abs(t_ns - traj.t_ns[-1])))
+    quality = np.minimum(traj.quality[lo], np.where(at_sample, traj.quality[lo], traj.quality[hi]))
+    valid = inside & (gap_ns <= cfg.max_pose_gap_ms * 1e6) & (quality >= cfg.min_quality)
+    nearest = np.where(np.abs(t_ns - traj.t_ns[lo]) <= np.abs(traj.t_ns[hi] - t_ns), lo, hi)
+    return FramePoses(
+        world_T_camera=world_T_device @ device_T_camera,
+        pose_valid=valid,
+        pose_dt_ns=dt.astype(np.int64),
+        gravity_world=traj.gravity_world[nearest],
+        quality=quality,
+    )
+
+
+def frame_gaze(gaze: EyeGaze, t_ns: np.ndarray, max_gap_ms: float) -> dict[str, np.ndarray]:
+    """Eye gaze yaw/pitch interpolated to frame times, depth from the nearest sample."""
+    yaw = np.interp(t_ns, gaze.t_ns, gaze.yaw)
+    pitch = np.interp(t_ns, gaze.t_ns, gaze.pitch)
+    idx = np.clip(np.searchsorted(gaze.t_ns, t_ns), 1, len(gaze.t_ns) - 1)
+    nearest = np.where(t_ns - gaze.t_ns[idx - 1] <= gaze.t_ns[idx] - t_ns, idx - 1, idx)
+    inside = (t_ns >= gaze.t_ns[0]) & (t_ns <= gaze.t_ns[-1])
+    valid = inside & (np.abs(gaze.t_ns[nearest] - t_ns) <= max_gap_ms * 1e6)
+    return {
+        "gaze_yaw": np.where(valid, yaw, np.nan),
+        "gaze_pitch": np.where(valid, pitch, np.nan),
+        "gaze_depth_m": np.where(valid, gaze.depth_m[nearest], np.nan),
+        "gaze_valid": valid,
+    }
+
+
+def source_calibration(rec: Recording, cfg: IngestConfig):
+    """The fisheye calibration frames are undistorted with (one per recording)."""
+    if cfg.calibration == "factory" or not rec.online_calibrations:
+        return rec.frames.calibration, {"source": "factory"}
+    mid = int(np.median(rec.frames.t_ns))
+    t, calib = min(rec.online_calibrations, key=lambda tc: abs(tc[0] - mid))
+    return calib, {"source": "online", "t_ns": t}
+
+
+def _prepare_output(out_root: Path, name: str) -> tuple[Path, Path]:
+    out_root = Path(out_root)
+    try:
+        out_root.mkdir(parents=True, exist_ok=True)
+        probe = out_root / f".{name}.write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise OutputError(f"output folder is not writable ({exc.strerror})", out_root) from exc
+    return out_root / name, out_root / f".{name}.partial"
+
+
+def _write_frame(path: Path, pixels: np.ndarray, undistort: UndistortMap, quality: int) -> int:
+    upright = undistort.apply(pixels)
+    ok, jpeg = cv2.imencode(
+        ".jpg", cv2.cvtColor(upright, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]
+    )
+    if not ok:
+        raise OutputError("JPEG encoding failed", path)
+    path.write_bytes(jpeg.tobytes())
+    return len(jpeg)
+
+
+def ingest_recording(
+    rec: Recording,
+    out_root: Path,
+    cfg: IngestConfig | None = None,
+    progress: bool = True,
+    force: bool = False,
+) -> IngestResult:
+    """Ingest one recording into ``out_root/<rec.name>``; skip it when already complete."""
+    cfg = cfg or IngestConfig()
+    cfg.check()
+    start = time.perf_counter()
+    final, tmp = _prepare_output(out_root, rec.name)
+    if is_complete(final) and not force:
+        manifest = json.loads((final / MANIFEST).read_text())
+        if manifest.get("parameters") != _jsonable(asdict(cfg)):
+            raise AndError(
+                "already ingested with other parameters; use --force to rebuild it", final
+            )
+        c = manifest["counts"]
+        return IngestResult(rec.name, final, "skipped", c["frames_stored"], c["pose_valid"], 0.0)
+
+    frames_t = rec.frames.t_ns
+    keep = np.arange(0, len(frames_t), cfg.every)
+    t_ns = frames_t[keep]
+    traj = rec.trajectory
+    overlap = (t_ns >= traj.t_ns[0]) & (t_ns <= traj.t_ns[-1])
+    if not overlap.any():
+        raise InputError(
+            f"trajectory ({traj.t_ns[0] / 1e9:.3f}-{traj.t_ns[-1] / 1e9:.3f} s) does not overlap "
+            f"the RGB frames ({t_ns[0] / 1e9:.3f}-{t_ns[-1] / 1e9:.3f} s)",
+            traj.path,
+        )
+
+    calib, calib_info = source_calibration(rec, cfg)
+    fisheye = Fisheye624.from_calibration(calib)
+    target = Pinhole.centered(cfg.height, cfg.width, cfg.focal)  # before the CW90 turn
+    undistort = UndistortMap(fisheye, target, upright=True, rounding=cfg.rounding)
+    device_T_camera = calib.get_transform_device_camera().to_matrix() @ _rot4(R_CAM_CW90)
+    poses = frame_poses(traj, t_ns, device_T_camera, cfg)
+    gaze = frame_gaze(rec.eye_gaze, t_ns, cfg.max_gaze_gap_ms) if rec.eye_gaze else None
+    points = filter_points(rec.points, cfg.points)
+
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    (tmp / "frames").mkdir(parents=True)
+    try:
+        files = [f"frames/{i:06d}.jpg" for i in keep]
+        t_frames = time.perf_counter()
+        jpeg_bytes = _write_frames(rec, keep, files, tmp, undistort, cfg, progress)
+        t_frames = time.perf_counter() - t_frames
+        _write_frames_table(tmp, keep, t_ns, files, jpeg_bytes, poses, gaze)
+        pq.write_table(
+            pa.table({k: points.xyz_world[:, j] for j, k in enumerate(("x", "y", "z"))}),
+            tmp / "points.parquet",
+        )
+        camera = {
+            **undistort.pinhole.to_dict(),
+            "K": undistort.pinhole.K.tolist(),
+            "device_T_camera": device_T_camera.tolist(),
+            "orientation": "upright (sensor image rotated 90 degrees clockwise)",
+            "rounding": cfg.rounding,
+            "valid_fraction": float(undistort.valid.mean()),
+            "source": {
+                **calib_info,
+                "label": calib.get_label(),
+                "model": "FISHEYE624",
+                "params": fisheye.params.tolist(),
+                "width": fisheye.width,
+                "height": fisheye.height,
+                "valid_radius": fisheye.valid_radius,
+                "max_solid_angle": fisheye.max_solid_angle,
+                "device_T_camera": calib.get_transform_device_camera().to_matrix().tolist(),
+            },
+        }
+        (tmp / "camera.json").write_text(json.dumps(camera, indent=2))
+        manifest = _manifest(rec, cfg, keep, poses, gaze, points.counts, t_frames)
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
+        if final.exists():
+            shutil.rmtree(final)
+        os.rename(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return IngestResult(
+        rec.name, final, "ingested", len(keep), int(poses.pose_valid.sum()),
+        time.perf_counter() - start,
+    )
+
+
+def _rot4(R: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    return T
+
+
+def _write_frames(rec, keep, files, tmp, undistort, cfg, progress) -> list[int]:
+    """Decode in this thread (the decoder holds the GIL); undistort + encode in another."""
+    sizes: list[int] = [0] * len(keep)
+    pending: deque = deque()
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        bar = tqdm(total=len(keep), desc=f"ingest {rec.name}", unit="frame", disable=not progress)
+        for n, index in enumerate(keep):
+            pixels = rec.frames.decode(int(index))
+            pending.append((n, pool.submit(_write_frame, tmp / files[n], pixels, undistort,
+                                           cfg.jpeg_quality)))
+            while len(pending) > 2 or (pending and pending[0][1].done()):
+                m, fut = pending.popleft()
+                sizes[m] = fut.result()
+                bar.update(1)
+        while pending:
+            m, fut = pending.popleft()
+            sizes[m] = fut.result()
+            bar.update(1)
+        bar.close()
+    return sizes
+
+
+def _write_frames_table(tmp, keep, t_ns, files, jpeg_bytes, poses: FramePoses, gaze) -> None:
+    n = len(keep)
+    cols = {
+        "frame_index": pa.array(keep, pa.int64()),
+        "t_ns": pa.array(t_ns, pa.int64()),
+        "file": pa.array(files, pa.string()),
+        "jpeg_bytes": pa.array(jpeg_bytes, pa.int64()),
+        "pose_valid": pa.array(poses.pose_valid, pa.bool_()),
+        "pose_dt_ns": pa.array(poses.pose_dt_ns, pa.int64()),
+        "pose_quality": pa.array(poses.quality, pa.float64()),
+        "world_T_camera": pa.FixedSizeListArray.from_arrays(
+            pa.array(poses.world_T_camera.reshape(-1), pa.float64()), 16
+        ),
+        "gravity_world": pa.FixedSizeListArray.from_arrays(
+            pa.array(poses.gravity_world.reshape(-1), pa.float64()), 3
+        ),
+    }
+    if gaze is not None:
+        for key, values in gaze.items():
+            cols[key] = pa.array(values, pa.bool_() if key == "gaze_valid" else pa.float64())
+    else:
+        cols["gaze_valid"] = pa.array(np.zeros(n, bool), pa.bool_())
+    pq.write_table(pa.table(cols), tmp / "frames.parquet")
+
+
+def _jsonable(obj):
+    return json.loads(json.dumps(obj))
+
+
+def _manifest(rec, cfg, keep, poses, gaze, point_counts, t_frames) -> dict:
+    traj = rec.trajectory
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "name": rec.name,
+        "location": rec.location,
+        "split": rec.split,
+        "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "tool": {"and_toolkit": __version__, "versions": tool_versions()},
+        "parameters": _jsonable(asdict(cfg)),
+        "inputs": {role: describe_file(path) for role, path in rec.input_files.items()},
+        "counts": {
+            "frames_in_stream": int(len(rec.frames.t_ns)),
+            "frames_stored": int(len(keep)),
+            "pose_valid": int(poses.pose_valid.sum()),
+            "gaze_valid": int(gaze["gaze_valid"].sum()) if gaze is not None else 0,
+            "trajectory_rows": int(traj.rows_total),
+            "trajectory_rows_used": int(len(traj.t_ns)),
+            "trajectory_rows_other_graphs": int(traj.rows_other_graphs),
+            "points": point_counts,
+        },
+        "trajectory": {"graph_uid": traj.graph_uid, "t0_ns": int(traj.t_ns[0]),
+                       "t1_ns": int(traj.t_ns[-1])},
+        "seconds_frames": round(t_frames, 3),
+        "complete": True,
+    }

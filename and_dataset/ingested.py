@@ -1,0 +1,118 @@
+"""Reading API for ingested recordings: ``read_ingested(path)``."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+
+from and_dataset.errors import InputError
+from and_dataset.geometry.camera import Pinhole
+from and_dataset.ingest import FORMAT, MANIFEST, is_complete
+
+
+@dataclass
+class IngestedRecording:
+    """One ingested recording. Row ``i`` of every array is the ``i``-th stored frame."""
+
+    path: Path
+    manifest: dict
+    camera: dict
+
+    @cached_property
+    def _frames(self):
+        return pq.read_table(self.path / "frames.parquet")
+
+    @property
+    def name(self) -> str:
+        return self.manifest["name"]
+
+    def __len__(self) -> int:
+        return self._frames.num_rows
+
+    @property
+    def pinhole(self) -> Pinhole:
+        c = self.camera
+        return Pinhole(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"])
+
+    @property
+    def K(self) -> np.ndarray:
+        """(3, 3) intrinsics of every stored (upright) frame."""
+        return np.asarray(self.camera["K"], dtype=np.float64)
+
+    @property
+    def device_T_camera(self) -> np.ndarray:
+        return np.asarray(self.camera["device_T_camera"], dtype=np.float64)
+
+    @cached_property
+    def t_ns(self) -> np.ndarray:
+        return self._frames["t_ns"].to_numpy()
+
+    @cached_property
+    def frame_index(self) -> np.ndarray:
+        return self._frames["frame_index"].to_numpy()
+
+    @cached_property
+    def world_T_camera(self) -> np.ndarray:
+        flat = self._frames["world_T_camera"].combine_chunks().flatten().to_numpy()
+        return flat.reshape(-1, 4, 4)
+
+    @cached_property
+    def gravity_world(self) -> np.ndarray:
+        return self._frames["gravity_world"].combine_chunks().flatten().to_numpy().reshape(-1, 3)
+
+    @cached_property
+    def pose_valid(self) -> np.ndarray:
+        return self._frames["pose_valid"].to_numpy(zero_copy_only=False)
+
+    def column(self, name: str) -> np.ndarray:
+        """Any per-frame column of frames.parquet (``pose_dt_ns``, ``gaze_yaw``, ...)."""
+        return self._frames[name].to_numpy(zero_copy_only=False)
+
+    def image_path(self, i: int) -> Path:
+        return self.path / self._frames["file"][int(i)].as_py()
+
+    def image(self, i: int) -> np.ndarray:
+        """Stored frame ``i`` as (H, W, 3) uint8 RGB, upright."""
+        path = self.image_path(i)
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise InputError("frame image missing or unreadable", path)
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    @cached_property
+    def points(self) -> np.ndarray:
+        """Filtered point cloud (M, 3) float32 in the world frame."""
+        t = pq.read_table(self.path / "points.parquet")
+        return np.stack([t[k].to_numpy() for k in ("x", "y", "z")], axis=1)
+
+
+def read_ingested(path: Path | str) -> IngestedRecording:
+    """Open an ingested recording folder; refuses one whose ingest did not complete."""
+    path = Path(path)
+    if not path.is_dir():
+        raise InputError("ingested recording not found", path)
+    if not is_complete(path):
+        raise InputError("ingest is incomplete (no complete manifest.json); rerun ingest", path)
+    manifest = json.loads((path / MANIFEST).read_text())
+    if manifest.get("format") != FORMAT:
+        raise InputError(f"not an ingested recording (format {manifest.get('format')!r})", path)
+    camera = json.loads((path / "camera.json").read_text())
+    return IngestedRecording(path=path, manifest=manifest, camera=camera)
+
+
+def list_ingested(work: Path | str) -> tuple[list[Path], list[Path]]:
+    """``(complete, incomplete)`` recording folders directly under ``work``."""
+    work = Path(work)
+    if not work.is_dir():
+        raise InputError("work folder not found", work)
+    complete, incomplete = [], []
+    for child in sorted(work.iterdir()):
+        if child.is_dir() and not child.name.startswith("."):
+            (complete if is_complete(child) else incomplete).append(child)
+    return complete, incomplete

@@ -1,0 +1,49 @@
+"""Point-cloud filtering: MPS confidence thresholds, open3d outlier removal, voxel grid."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from and_dataset.sources.recording import PointCloud
+
+
+@dataclass(frozen=True)
+class PointFilterConfig:
+    """Defaults: projectaria-tools' ``filter_points_from_confidence`` and open3d's usual SOR."""
+
+    max_inv_dist_std: float = 0.001
+    max_dist_std: float = 0.05
+    sor_neighbors: int = 20  # 0 disables statistical outlier removal
+    sor_std_ratio: float = 2.0
+    voxel_m: float = 0.0  # 0 keeps every point
+
+
+@dataclass(frozen=True)
+class FilteredPoints:
+    xyz_world: np.ndarray  # (M, 3) float32
+    counts: dict[str, int]  # points before and after each filter
+
+
+def confidence_mask(points: PointCloud, cfg: PointFilterConfig) -> np.ndarray:
+    """Same rule as projectaria-tools' ``filter_points_from_confidence`` (both std below)."""
+    return (points.inv_dist_std <= cfg.max_inv_dist_std) & (points.dist_std <= cfg.max_dist_std)
+
+
+def filter_points(points: PointCloud, cfg: PointFilterConfig) -> FilteredPoints:
+    """Confidence filter, then statistical outlier removal, then optional voxel down-sampling."""
+    counts = {"input": len(points.xyz_world)}
+    xyz = points.xyz_world[confidence_mask(points, cfg)]
+    counts["after_confidence"] = len(xyz)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    if cfg.sor_neighbors > 0 and len(xyz) > cfg.sor_neighbors:
+        cloud, _ = cloud.remove_statistical_outlier(
+            nb_neighbors=cfg.sor_neighbors, std_ratio=cfg.sor_std_ratio
+        )
+    counts["after_outliers"] = len(cloud.points)
+    if cfg.voxel_m > 0:
+        cloud = cloud.voxel_down_sample(cfg.voxel_m)
+    counts["after_voxel"] = len(cloud.points)
+    return FilteredPoints(np.asarray(cloud.points, dtype=np.float32), counts)

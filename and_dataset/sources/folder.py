@@ -1,0 +1,105 @@
+"""A Recording from a folder of fisheye frames + MPS outputs (what ``and-build synth`` writes).
+
+Layout::
+
+    <root>/rgb/000000.jpg ...      raw fisheye RGB frames (sensor orientation), name = index
+    <root>/rgb/frames.csv          index,t_ns
+    <root>/rgb/calibration.json    camera-rgb Fisheye624: label, model, params, width, height,
+                                   valid_radius, max_solid_angle, device_T_camera (4x4)
+    <root>/mps/                    MPS outputs, as for a VRS recording
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+from projectaria_tools.core import calibration as pa_calibration
+from projectaria_tools.core.sophus import SE3
+
+from and_dataset.errors import InputError
+from and_dataset.sources import mps as mps_io
+from and_dataset.sources.recording import Recording
+
+
+def calibration_from_json(path: Path):
+    """A projectaria-tools ``CameraCalibration`` from ``calibration.json``."""
+    try:
+        spec = json.loads(Path(path).read_text())
+        if spec["model"] != "FISHEYE624":
+            raise InputError(f"camera model {spec['model']} is not FISHEYE624", path)
+        T = np.asarray(spec["device_T_camera"], dtype=np.float64)
+        return pa_calibration.CameraCalibration(
+            spec.get("label", "camera-rgb"),
+            pa_calibration.CameraModelType.FISHEYE624,
+            np.asarray(spec["params"], dtype=np.float64),
+            SE3.from_matrix(T),
+            int(spec["width"]),
+            int(spec["height"]),
+            spec.get("valid_radius"),
+            float(spec["max_solid_angle"]),
+            spec.get("serial", "synthetic"),
+        )
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"cannot read camera calibration ({exc})", path) from exc
+
+
+class FolderFrames:
+    """Frames stored as image files, listed in ``frames.csv``."""
+
+    def __init__(self, rgb_dir: Path):
+        self.path = Path(rgb_dir)
+        table = self.path / "frames.csv"
+        if not table.is_file():
+            raise InputError("frame list not found", table)
+        with table.open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        try:
+            self.indices = np.array([int(r["index"]) for r in rows], dtype=np.int64)
+            self.t_ns = np.array([int(r["t_ns"]) for r in rows], dtype=np.int64)
+        except (KeyError, ValueError) as exc:
+            raise InputError(f"frame list needs integer columns index,t_ns ({exc})", table) from exc
+        if len(rows) == 0:
+            raise InputError("frame list is empty", table)
+        if np.any(self.indices != np.arange(len(rows))):
+            raise InputError("frame indices must run 0, 1, 2, ... in order", table)
+        self.calibration = calibration_from_json(self.path / "calibration.json")
+        self.size = tuple(int(x) for x in self.calibration.get_image_size())
+        self._files = {}
+        for ext in (".jpg", ".png"):
+            for f in self.path.glob(f"*{ext}"):
+                if f.stem.isdigit():
+                    self._files[int(f.stem)] = f
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+    def decode(self, index: int) -> np.ndarray:
+        path = self._files.get(int(index))
+        if path is None:
+            raise InputError(f"frame {index} listed but its image file is missing", self.path)
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None or bgr.shape[:2] != (self.size[1], self.size[0]):
+            raise InputError("frame image cannot be decoded or has the wrong size", path)
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def open_folder_recording(
+    root: Path,
+    name: str | None = None,
+    location: str = "",
+    split: str | None = None,
+    online_calibration: bool = False,
+) -> Recording:
+    """Open ``root`` (``rgb/`` + ``mps/``) as a Recording."""
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError("recording folder not found", root)
+    frames = FolderFrames(root / "rgb")
+    return mps_io.assemble_recording(
+        name or root.name, frames, root / "mps", location, split, online_calibration,
+        extra_inputs={"frames": frames.path / "frames.csv"},
+    )

@@ -1,0 +1,91 @@
+"""Recordings manifests (TOML or CSV): which recordings to build, at which location, split.
+
+TOML::
+
+    [[recording]]
+    vrs = "walks/rec01.vrs"      # or: folder = "synthetic/rec01" (rgb/ + mps/)
+    mps = "walks/rec01_mps"
+    location = "campus_plaza"
+    split = "train"              # optional; otherwise derived from held-out locations
+    name = "rec01"               # optional; defaults to the VRS / folder name
+
+CSV: a header row with ``vrs,mps,location`` and optionally ``split,name,folder``.
+Relative paths are relative to the manifest file.
+"""
+
+from __future__ import annotations
+
+import csv
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from and_dataset.errors import InputError
+
+
+@dataclass(frozen=True)
+class RecordingEntry:
+    name: str
+    location: str
+    split: str | None
+    vrs: Path | None = None
+    mps: Path | None = None
+    folder: Path | None = None
+
+    def open(self, online_calibration: bool = False):
+        """The ``Recording`` this entry names (every input is checked here)."""
+        if self.folder is not None:
+            from and_dataset.sources.folder import open_folder_recording
+
+            return open_folder_recording(
+                self.folder, self.name, self.location, self.split, online_calibration
+            )
+        from and_dataset.sources.vrs_mps import open_vrs_recording
+
+        return open_vrs_recording(
+            self.vrs, self.mps, self.name, self.location, self.split, online_calibration
+        )
+
+
+def _entry(raw: dict, base: Path, where: str, path: Path) -> RecordingEntry:
+    def resolve(key):
+        value = (raw.get(key) or "").strip() if isinstance(raw.get(key), str) else raw.get(key)
+        return None if not value else (base / str(value)).resolve()
+
+    vrs, mps, folder = resolve("vrs"), resolve("mps"), resolve("folder")
+    if folder is None and (vrs is None or mps is None):
+        raise InputError(f"{where}: needs vrs and mps, or folder", path)
+    location = str(raw.get("location") or "").strip()
+    if not location:
+        raise InputError(f"{where}: location is missing", path)
+    name = str(raw.get("name") or "").strip() or (folder or vrs).stem
+    split = str(raw.get("split") or "").strip() or None
+    return RecordingEntry(name, location, split, vrs, mps, folder)
+
+
+def read_manifest(path: Path | str) -> list[RecordingEntry]:
+    """Entries of a ``.toml`` or ``.csv`` recordings manifest; names must be unique."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("recordings manifest not found", path)
+    base = path.parent
+    try:
+        if path.suffix.lower() == ".toml":
+            rows = tomllib.loads(path.read_text()).get("recording", [])
+            if not isinstance(rows, list):
+                raise InputError("[[recording]] tables expected", path)
+        elif path.suffix.lower() == ".csv":
+            with path.open(newline="") as fh:
+                rows = list(csv.DictReader(fh))
+        else:
+            raise InputError("recordings manifest must be .toml or .csv", path)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"invalid TOML ({exc})", path) from exc
+    entries = [_entry(r, base, f"entry {i + 1}", path) for i, r in enumerate(rows)]
+    if not entries:
+        raise InputError("no recordings listed", path)
+    names = [e.name for e in entries]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise InputError(f"recording names must be unique: {', '.join(dupes)}", path)
+    return entries

@@ -1,0 +1,187 @@
+"""Read an MPS output folder with projectaria-tools' MPS readers."""
+
+from __future__ import annotations
+
+from collections import Counter
+from datetime import timedelta
+from pathlib import Path
+
+import numpy as np
+from projectaria_tools.core import mps
+
+from and_dataset.errors import InputError
+from and_dataset.native_log import capture_native_stderr
+from and_dataset.sources.recording import EyeGaze, PointCloud, Trajectory
+
+TRAJECTORY = "closed_loop_trajectory.csv"
+POINTS = ("semidense_points.csv.gz", "global_points.csv.gz")
+ONLINE_CALIBRATION = "online_calibration.jsonl"
+EYE_GAZE = ("general_eye_gaze.csv", "generalized_eye_gaze.csv")
+_US = timedelta(microseconds=1)
+
+
+def _find(root: Path, names: tuple[str, ...], subdirs: tuple[str, ...]) -> Path | None:
+    for sub in subdirs:
+        for name in names:
+            path = root / sub / name if sub else root / name
+            if path.is_file():
+                return path
+    return None
+
+
+def find_mps_files(root: Path) -> dict[str, Path | None]:
+    """Locate the MPS files under ``root`` (``slam/``, ``trajectory/``, or ``root`` itself)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError("MPS folder not found", root)
+    slam = ("slam", "trajectory", "")
+    found = {
+        "trajectory": _find(root, (TRAJECTORY,), slam),
+        "points": _find(root, POINTS, slam),
+        "online_calibration": _find(root, (ONLINE_CALIBRATION,), slam),
+        "eye_gaze": _find(root, EYE_GAZE, ("eye_gaze", "")),
+    }
+    if found["trajectory"] is None:
+        raise InputError(f"no {TRAJECTORY} in slam/, trajectory/ or the folder itself", root)
+    if found["points"] is None:
+        raise InputError(f"no {' or '.join(POINTS)} in slam/, trajectory/ or the folder", root)
+    return found
+
+
+def _reader_error(path: Path, log) -> str:
+    lines = log.lines("Failed", "ERROR", "Error", "error")
+    return lines[-1] if lines else "the projectaria-tools reader returned no rows"
+
+
+def read_trajectory(path: Path) -> Trajectory:
+    """The closed-loop trajectory; keeps the graph with the most rows (worlds are disjoint)."""
+    path = Path(path)
+    with capture_native_stderr() as log:
+        poses = mps.read_closed_loop_trajectory(str(path))
+    if not poses:
+        raise InputError(f"cannot read closed-loop trajectory: {_reader_error(path, log)}", path)
+    graphs = Counter(p.graph_uid for p in poses)
+    graph_uid = graphs.most_common(1)[0][0]
+    kept = [p for p in poses if p.graph_uid == graph_uid]
+    t_ns = np.array([p.tracking_timestamp // _US * 1000 for p in kept], dtype=np.int64)
+    world_T_device = np.stack([p.transform_world_device.to_matrix() for p in kept])
+    gravity = np.array([p.gravity_world for p in kept], dtype=np.float64)
+    quality = np.array([p.quality_score for p in kept], dtype=np.float64)
+    bad = ~(np.isfinite(world_T_device).all(axis=(1, 2)) & np.isfinite(gravity).all(axis=1))
+    if bad.any():
+        raise InputError(f"{bad.sum()} trajectory rows hold NaN or inf values", path)
+    if np.any(np.diff(t_ns) <= 0):
+        raise InputError("trajectory timestamps are not strictly increasing", path)
+    return Trajectory(
+        t_ns=t_ns,
+        world_T_device=world_T_device,
+        gravity_world=gravity,
+        quality=quality,
+        graph_uid=str(graph_uid),
+        path=path,
+        rows_total=len(poses),
+        rows_other_graphs=len(poses) - len(kept),
+    )
+
+
+def read_points(path: Path, graph_uid: str | None = None) -> PointCloud:
+    """Semidense / global points; only those of ``graph_uid`` when given."""
+    path = Path(path)
+    with capture_native_stderr() as log:
+        points = mps.read_global_point_cloud(str(path))
+    if not points:
+        raise InputError(f"cannot read point cloud: {_reader_error(path, log)}", path)
+    if graph_uid is not None:
+        points = [p for p in points if p.graph_uid == graph_uid]
+        if not points:
+            raise InputError(f"no point belongs to the trajectory's graph {graph_uid}", path)
+    xyz = np.array([p.position_world for p in points], dtype=np.float64)
+    inv = np.array([p.inverse_distance_std for p in points], dtype=np.float64)
+    dist = np.array([p.distance_std for p in points], dtype=np.float64)
+    finite = np.isfinite(xyz).all(axis=1) & np.isfinite(inv) & np.isfinite(dist)
+    if not finite.all():
+        raise InputError(f"{(~finite).sum()} points hold NaN or inf values", path)
+    return PointCloud(xyz_world=xyz, inv_dist_std=inv, dist_std=dist, path=path)
+
+
+def read_eye_gaze(path: Path) -> EyeGaze:
+    """MPS eye gaze; depth 0 (unknown) becomes NaN."""
+    path = Path(path)
+    with capture_native_stderr() as log:
+        gazes = mps.read_eyegaze(str(path))
+    if not gazes:
+        raise InputError(f"cannot read eye gaze: {_reader_error(path, log)}", path)
+    depth = np.array([g.depth for g in gazes], dtype=np.float64)
+    depth[~(depth > 0)] = np.nan
+    return EyeGaze(
+        t_ns=np.array([g.tracking_timestamp // _US * 1000 for g in gazes], dtype=np.int64),
+        yaw=np.array([g.yaw for g in gazes], dtype=np.float64),
+        pitch=np.array([g.pitch for g in gazes], dtype=np.float64),
+        depth_m=depth,
+        path=path,
+    )
+
+
+def read_online_rgb_calibrations(path: Path, width: int = 1408) -> list[tuple[int, object]]:
+    """``(t_ns, camera-rgb CameraCalibration)`` per online-calibration row, at ``width`` px.
+
+    MPS stores camera-rgb at 2880 px; it is brought to 1408 with projectaria-tools'
+    ``rescale(1408, 0.5, offset 32)``, not a plain scale (ARIA_NOTES).
+    """
+    path = Path(path)
+    with capture_native_stderr() as log:
+        rows = mps.read_online_calibration(str(path))
+    if not rows:
+        raise InputError(f"cannot read online calibration: {_reader_error(path, log)}", path)
+    out = []
+    for row in rows:
+        calib = row.get_camera_calib("camera-rgb")
+        if calib is None:
+            continue
+        size = int(calib.get_image_size()[0])
+        if size == 2880 and width == 1408:
+            calib = calib.rescale(np.array([1408, 1408]), 0.5, np.array([32.0, 32.0]))
+        elif size != width:
+            raise InputError(f"online camera-rgb calibration is {size} px, frames {width}", path)
+        out.append((int(row.tracking_timestamp // _US * 1000), calib))
+    if not out:
+        raise InputError("online calibration has no camera-rgb entry", path)
+    return out
+
+
+def assemble_recording(
+    name: str,
+    frames,
+    mps_root: Path,
+    location: str = "",
+    split: str | None = None,
+    online_calibration: bool = False,
+    extra_inputs: dict[str, Path] | None = None,
+):
+    """A ``Recording`` from any frame source plus the MPS folder ``mps_root``."""
+    from and_dataset.sources.recording import Recording
+
+    files = find_mps_files(mps_root)
+    trajectory = read_trajectory(files["trajectory"])
+    points = read_points(files["points"], trajectory.graph_uid)
+    gaze = read_eye_gaze(files["eye_gaze"]) if files["eye_gaze"] is not None else None
+    online = None
+    if online_calibration:
+        if files["online_calibration"] is None:
+            raise InputError(f"--calibration online asked for, but no {ONLINE_CALIBRATION}", mps_root)
+        online = read_online_rgb_calibrations(files["online_calibration"], frames.size[0])
+    inputs = dict(extra_inputs or {})
+    inputs.update({k: v for k, v in files.items() if v is not None})
+    if not online_calibration:
+        inputs.pop("online_calibration", None)
+    return Recording(
+        name=name,
+        frames=frames,
+        trajectory=trajectory,
+        points=points,
+        eye_gaze=gaze,
+        online_calibrations=online,
+        location=location,
+        split=split,
+        input_files=inputs,
+    )

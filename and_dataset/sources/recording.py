@@ -1,0 +1,72 @@
+"""The ``Recording`` every source produces and ingest consumes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """MPS closed-loop device trajectory (one ``graph_uid``), device time."""
+
+    t_ns: np.ndarray  # (N,) int64, strictly increasing
+    world_T_device: np.ndarray  # (N, 4, 4)
+    gravity_world: np.ndarray  # (N, 3) m/s^2
+    quality: np.ndarray  # (N,) MPS quality_score
+    graph_uid: str
+    path: Path
+    rows_total: int  # rows in the file, all graphs
+    rows_other_graphs: int  # rows dropped because they belong to another graph_uid
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """MPS semidense points in the world frame, with their uncertainties."""
+
+    xyz_world: np.ndarray  # (M, 3) float64
+    inv_dist_std: np.ndarray  # (M,)
+    dist_std: np.ndarray  # (M,)
+    path: Path
+
+
+@dataclass(frozen=True)
+class EyeGaze:
+    """MPS eye gaze (CPF frame angles), device time."""
+
+    t_ns: np.ndarray  # (G,) int64
+    yaw: np.ndarray  # (G,) rad
+    pitch: np.ndarray  # (G,) rad
+    depth_m: np.ndarray  # (G,) NaN where unknown
+    path: Path
+
+
+class FrameSource(Protocol):
+    """RGB frames of one recording, in sensor orientation (not upright)."""
+
+    t_ns: np.ndarray  # (N,) int64 device time of every frame
+    calibration: object  # projectaria-tools CameraCalibration (Fisheye624) of camera-rgb
+    path: Path
+
+    def decode(self, index: int) -> np.ndarray:
+        """Frame ``index`` as (H, W, 3) uint8 RGB."""
+        ...
+
+
+@dataclass
+class Recording:
+    """One recording: frames, calibration and MPS outputs, before ingest."""
+
+    name: str
+    frames: FrameSource
+    trajectory: Trajectory
+    points: PointCloud
+    eye_gaze: EyeGaze | None = None
+    # (t_ns, CameraCalibration of camera-rgb at 1408 px) from MPS online calibration.
+    online_calibrations: list[tuple[int, object]] | None = None
+    location: str = ""
+    split: str | None = None
+    input_files: dict[str, Path] = field(default_factory=dict)

@@ -1,0 +1,1 @@
+"""Command-line front ends (installed as ``and_cli``): parse options, call the library, print."""

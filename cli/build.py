@@ -1,0 +1,24 @@
+"""``and-build``: the dataset side (ingest, blur, segment, demo, ...)."""
+
+from __future__ import annotations
+
+import click
+
+from and_dataset import __version__
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "show_default": True})
+@click.version_option(__version__, prog_name="and-build")
+def main() -> None:
+    """Turn Project Aria recordings (VRS + MPS) into the Aria Navigation Dataset."""
+
+
+def _register() -> None:
+    # One line per command module; keep the imports here so `--help` lists them all.
+    from and_cli.ingest_cmd import ingest
+
+    main.add_command(ingest)
+    # -- commands of other stages register below this line --
+
+
+_register()

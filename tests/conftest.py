@@ -1,0 +1,93 @@
+"""Shared fixtures: the real Aria fixtures from ../shared/fixtures (or $AND_FIXTURES)."""
+
+from __future__ import annotations
+
+import csv
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURES = Path(os.environ.get("AND_FIXTURES", ROOT.parent / "shared" / "fixtures"))
+ARIA = FIXTURES / "aria"
+VRS_FILES = {"aea": ARIA / "gen1" / "aea_recording.vrs", "timecode": ARIA / "gen1" / "timecode_calib.vrs"}
+MPS_SAMPLE = ARIA / "mps_sample"
+
+
+def _require(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"fixture {path} is absent (set AND_FIXTURES to the fixtures folder)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def fixtures_dir() -> Path:
+    return _require(FIXTURES)
+
+
+@pytest.fixture(scope="session")
+def mps_sample() -> Path:
+    return _require(MPS_SAMPLE)
+
+
+@pytest.fixture(scope="session", params=sorted(VRS_FILES))
+def vrs_path(request) -> Path:
+    return _require(VRS_FILES[request.param])
+
+
+@pytest.fixture(scope="session")
+def aea_vrs() -> Path:
+    return _require(VRS_FILES["aea"])
+
+
+def vrs_frame_times(vrs: Path) -> np.ndarray:
+    from and_dataset.sources.vrs_mps import VrsFrames
+
+    return VrsFrames(vrs).t_ns
+
+
+def write_retimed_mps(vrs: Path, out: Path, lead_s: float = 2.0) -> tuple[Path, int]:
+    """An MPS folder for ``vrs``: the real MPS sample, re-timed to the VRS frame times.
+
+    The fixture VRS files have no MPS output of their own and the MPS sample belongs to
+    another recording (fixtures README). We keep the sample's real motion, points and
+    gaze and shift every ``tracking_timestamp_us`` so the trajectory starts ``lead_s``
+    before the first RGB frame. Returns the folder and the shift in microseconds.
+    """
+    sample = _require(MPS_SAMPLE)
+    t0_frames_us = int(vrs_frame_times(vrs)[0] // 1000)
+    with (sample / "trajectory" / "closed_loop_trajectory.csv").open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], rows[1:]
+    col = header.index("tracking_timestamp_us")
+    shift = t0_frames_us - int(lead_s * 1e6) - int(body[0][col])
+    (out / "slam").mkdir(parents=True, exist_ok=True)
+    with (out / "slam" / "closed_loop_trajectory.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        for r in body:
+            r = list(r)
+            r[col] = str(int(r[col]) + shift)
+            w.writerow(r)
+    shutil.copy(sample / "trajectory" / "global_points.csv.gz", out / "slam")
+    with (sample / "eye_gaze" / "generalized_eye_gaze.csv").open(newline="") as fh:
+        gaze = list(csv.reader(fh))
+    gcol = gaze[0].index("tracking_timestamp_us")
+    (out / "eye_gaze").mkdir(exist_ok=True)
+    with (out / "eye_gaze" / "generalized_eye_gaze.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(gaze[0])
+        for r in gaze[1:]:
+            r = list(r)
+            r[gcol] = str(int(r[gcol]) + shift)
+            w.writerow(r)
+    return out, shift
+
+
+@pytest.fixture()
+def retimed_mps(tmp_path, vrs_path):
+    folder, _ = write_retimed_mps(vrs_path, tmp_path / "mps")
+    return folder
