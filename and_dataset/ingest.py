@@ -253,7 +253,11 @@ def ingest_recording(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return IngestResult(
-        rec.name, final, "ingested", len(keep), int(poses.pose_valid.sum()),
+        rec.name,
+        final,
+        "ingested",
+        len(keep),
+        int(poses.pose_valid.sum()),
         time.perf_counter() - start,
     )
 
@@ -272,8 +276,9 @@ def _write_frames(rec, keep, files, tmp, undistort, cfg, progress) -> list[int]:
         bar = tqdm(total=len(keep), desc=f"ingest {rec.name}", unit="frame", disable=not progress)
         for n, index in enumerate(keep):
             pixels = rec.frames.decode(int(index))
-            pending.append((n, pool.submit(_write_frame, tmp / files[n], pixels, undistort,
-                                           cfg.jpeg_quality)))
+            pending.append(
+                (n, pool.submit(_write_frame, tmp / files[n], pixels, undistort, cfg.jpeg_quality))
+            )
             while len(pending) > 2 or (pending and pending[0][1].done()):
                 m, fut = pending.popleft()
                 sizes[m] = fut.result()
@@ -337,8 +342,11 @@ def _manifest(rec, cfg, keep, poses, gaze, point_counts, t_frames) -> dict:
             "trajectory_rows_other_graphs": int(traj.rows_other_graphs),
             "points": point_counts,
         },
-        "trajectory": {"graph_uid": traj.graph_uid, "t0_ns": int(traj.t_ns[0]),
-                       "t1_ns": int(traj.t_ns[-1])},
+        "trajectory": {
+            "graph_uid": traj.graph_uid,
+            "t0_ns": int(traj.t_ns[0]),
+            "t1_ns": int(traj.t_ns[-1]),
+        },
         "seconds_frames": round(t_frames, 3),
         "complete": True,
     }

@@ -7,8 +7,15 @@ import platform
 from importlib import metadata
 from pathlib import Path
 
-PACKAGES = ("and-toolkit", "projectaria-tools", "open3d", "opencv-python-headless", "numpy",
-            "pyarrow", "scipy")
+PACKAGES = (
+    "and-toolkit",
+    "projectaria-tools",
+    "open3d",
+    "opencv-python-headless",
+    "numpy",
+    "pyarrow",
+    "scipy",
+)
 
 
 def sha256_file(path: Path, chunk: int = 1 << 22) -> str:

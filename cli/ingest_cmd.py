@@ -20,52 +20,113 @@ P = PointFilterConfig()
 @click.command()
 @click.argument("vrs", required=False, type=click.Path(path_type=Path))
 @click.argument("mps", required=False, type=click.Path(path_type=Path))
-@click.option("--manifest", type=click.Path(path_type=Path),
-              help="Recordings manifest (.toml or .csv) instead of VRS MPS.")
-@click.option("--folder", type=click.Path(path_type=Path),
-              help="A frame-folder recording (rgb/ + mps/, as `and-build synth` writes).")
-@click.option("--out", "-o", required=True, type=click.Path(path_type=Path),
-              help="Work folder; each recording goes to OUT/<name>/.")
+@click.option(
+    "--manifest",
+    type=click.Path(path_type=Path),
+    help="Recordings manifest (.toml or .csv) instead of VRS MPS.",
+)
+@click.option(
+    "--folder",
+    type=click.Path(path_type=Path),
+    help="A frame-folder recording (rgb/ + mps/, as `and-build synth` writes).",
+)
+@click.option(
+    "--out",
+    "-o",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Work folder; each recording goes to OUT/<name>/.",
+)
 @click.option("--name", help="Recording name (default: the VRS file or folder name).")
 @click.option("--location", default="", help="Location name (splits are by location).")
 @click.option("--split", default=None, help="Split to record for this recording.")
-@click.option("--every", default=D.every, help="Keep every N-th RGB frame (6 = only those clips use).")
+@click.option(
+    "--every", default=D.every, help="Keep every N-th RGB frame (6 = only those clips use)."
+)
 @click.option("--width", default=D.width, help="Stored (upright) frame width, px.")
 @click.option("--height", default=D.height, help="Stored (upright) frame height, px.")
 @click.option("--focal", default=D.focal, help="Pinhole focal length, px.")
 @click.option("--jpeg-quality", default=D.jpeg_quality, help="JPEG quality of stored frames.")
-@click.option("--calibration", type=click.Choice(["factory", "online"]), default=D.calibration,
-              help="Fisheye calibration: VRS factory, or MPS online (nearest the middle).")
-@click.option("--rounding", type=click.Choice(["floor", "nearest"]), default=D.rounding,
-              help="floor matches projectaria-tools distort_by_calibration; nearest is faster.")
-@click.option("--max-pose-gap-ms", default=D.max_pose_gap_ms,
-              help="Frames between trajectory samples further apart get pose_valid false.")
-@click.option("--min-quality", default=D.min_quality,
-              help="Frames where trajectory quality_score is below this get pose_valid false.")
+@click.option(
+    "--calibration",
+    type=click.Choice(["factory", "online"]),
+    default=D.calibration,
+    help="Fisheye calibration: VRS factory, or MPS online (nearest the middle).",
+)
+@click.option(
+    "--rounding",
+    type=click.Choice(["floor", "nearest"]),
+    default=D.rounding,
+    help="floor matches projectaria-tools distort_by_calibration; nearest is faster.",
+)
+@click.option(
+    "--max-pose-gap-ms",
+    default=D.max_pose_gap_ms,
+    help="Frames between trajectory samples further apart get pose_valid false.",
+)
+@click.option(
+    "--min-quality",
+    default=D.min_quality,
+    help="Frames where trajectory quality_score is below this get pose_valid false.",
+)
 @click.option("--max-inv-dist-std", default=P.max_inv_dist_std, help="Point filter threshold.")
 @click.option("--max-dist-std", default=P.max_dist_std, help="Point filter threshold, m.")
-@click.option("--sor-neighbors", default=P.sor_neighbors,
-              help="Statistical outlier removal neighbours (0: off).")
+@click.option(
+    "--sor-neighbors",
+    default=P.sor_neighbors,
+    help="Statistical outlier removal neighbours (0: off).",
+)
 @click.option("--sor-std-ratio", default=P.sor_std_ratio, help="Statistical outlier removal ratio.")
 @click.option("--voxel", default=P.voxel_m, help="Voxel down-sampling size, m (0: off).")
 @click.option("--workers", default=1, help="Recordings ingested in parallel (manifest runs).")
 @click.option("--force", is_flag=True, help="Rebuild recordings that are already complete.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
-def ingest(vrs, mps, manifest, folder, out, name, location, split, every, width, height, focal,
-           jpeg_quality, calibration, rounding, max_pose_gap_ms, min_quality, max_inv_dist_std,
-           max_dist_std, sor_neighbors, sor_std_ratio, voxel, workers, force, quiet):
+def ingest(
+    vrs,
+    mps,
+    manifest,
+    folder,
+    out,
+    name,
+    location,
+    split,
+    every,
+    width,
+    height,
+    focal,
+    jpeg_quality,
+    calibration,
+    rounding,
+    max_pose_gap_ms,
+    min_quality,
+    max_inv_dist_std,
+    max_dist_std,
+    sor_neighbors,
+    sor_std_ratio,
+    voxel,
+    workers,
+    force,
+    quiet,
+):
     """Decode, undistort (upright pinhole), pose and filter recordings into OUT.
 
     Give VRS and MPS (one recording), --folder (a frame-folder recording), or --manifest.
     A rerun skips complete recordings and redoes incomplete ones.
     """
     cfg = IngestConfig(
-        width=width, height=height, focal=focal, every=every, jpeg_quality=jpeg_quality,
-        calibration=calibration, rounding=rounding, max_pose_gap_ms=max_pose_gap_ms,
+        width=width,
+        height=height,
+        focal=focal,
+        every=every,
+        jpeg_quality=jpeg_quality,
+        calibration=calibration,
+        rounding=rounding,
+        max_pose_gap_ms=max_pose_gap_ms,
         min_quality=min_quality,
-        points=PointFilterConfig(max_inv_dist_std, max_dist_std, sor_neighbors, sor_std_ratio,
-                                 voxel),
+        points=PointFilterConfig(
+            max_inv_dist_std, max_dist_std, sor_neighbors, sor_std_ratio, voxel
+        ),
     )
     cfg.check()
     given = sum(x is not None for x in (manifest, folder, vrs))
@@ -106,12 +167,16 @@ def run_ingest(entries, out, cfg, workers=1, force=False, progress=True) -> list
         if err is not None:
             click.echo(f"error: {err}", err=True)
         else:
-            click.echo(f"{res.status:9s} {name}: {res.frames} frames, {res.pose_valid} posed, "
-                       f"{res.seconds:.1f} s -> {res.path}")
+            click.echo(
+                f"{res.status:9s} {name}: {res.frames} frames, {res.pose_valid} posed, "
+                f"{res.seconds:.1f} s -> {res.path}"
+            )
     if len(entries) > 1 or failures:
         ok = len(entries) - len(failures)
-        click.echo(f"summary: {ok} of {len(entries)} recordings ingested or complete, "
-                   f"{len(failures)} failed" + (":" if failures else ""))
+        click.echo(
+            f"summary: {ok} of {len(entries)} recordings ingested or complete, "
+            f"{len(failures)} failed" + (":" if failures else "")
+        )
         for name, err in failures:
             click.echo(f"  FAILED {name}: {err}")
     return failures

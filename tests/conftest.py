@@ -13,7 +13,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = Path(os.environ.get("AND_FIXTURES", ROOT.parent / "shared" / "fixtures"))
 ARIA = FIXTURES / "aria"
-VRS_FILES = {"aea": ARIA / "gen1" / "aea_recording.vrs", "timecode": ARIA / "gen1" / "timecode_calib.vrs"}
+VRS_FILES = {
+    "aea": ARIA / "gen1" / "aea_recording.vrs",
+    "timecode": ARIA / "gen1" / "timecode_calib.vrs",
+}
 MPS_SAMPLE = ARIA / "mps_sample"
 
 

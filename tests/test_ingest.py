@@ -9,15 +9,14 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from conftest import write_retimed_mps
 from projectaria_tools.core import calibration, mps
-from projectaria_tools.core.stream_id import StreamId
 
 from and_dataset import read_ingested
 from and_dataset.geometry.camera import Fisheye624, Pinhole, UndistortMap
 from and_dataset.geometry.se3 import inverse, transform_points
 from and_dataset.ingest import IngestConfig, ingest_recording
 from and_dataset.sources.vrs_mps import VrsFrames, open_vrs_recording
+from conftest import write_retimed_mps
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +43,8 @@ def _reference_upright(frames: VrsFrames, index: int, width=512, height=512, foc
 def test_undistortion_matches_projectaria_on_every_frame(vrs_path, rounding, mean_max):
     frames = VrsFrames(vrs_path)
     undistort = UndistortMap(
-        Fisheye624.from_calibration(frames.calibration), Pinhole.centered(512, 512, 150.0),
+        Fisheye624.from_calibration(frames.calibration),
+        Pinhole.centered(512, 512, 150.0),
         rounding=rounding,
     )
     for i in range(len(frames)):
@@ -60,8 +60,9 @@ def test_undistortion_matches_projectaria_on_every_frame(vrs_path, rounding, mea
 def test_stored_jpeg_close_to_reference(ingested, vrs_path):
     rec, ing, _ = ingested
     frames = VrsFrames(vrs_path)
-    valid = UndistortMap(Fisheye624.from_calibration(frames.calibration),
-                         Pinhole.centered(512, 512, 150.0)).valid
+    valid = UndistortMap(
+        Fisheye624.from_calibration(frames.calibration), Pinhole.centered(512, 512, 150.0)
+    ).valid
     for i in range(len(ing)):
         ref = _reference_upright(frames, int(ing.frame_index[i])).astype(int)
         stored = ing.image(i).astype(int)
@@ -89,8 +90,9 @@ def test_poses_match_projectaria_interpolation(ingested):
     provider = mps.MpsDataProvider(mps.MpsDataPathsProvider(str(mps_dir)).get_data_paths())
     src = rec.frames.calibration
     dst = calibration.rotate_camera_calib_cw90deg(
-        calibration.get_linear_camera_calibration(512, 512, 150.0, "camera-rgb",
-                                                  src.get_transform_device_camera())
+        calibration.get_linear_camera_calibration(
+            512, 512, 150.0, "camera-rgb", src.get_transform_device_camera()
+        )
     )
     device_T_cam = dst.get_transform_device_camera().to_matrix()
     for i, t in enumerate(ing.t_ns):
@@ -107,12 +109,18 @@ def _invert_map(undistort: UndistortMap, uv_fisheye: np.ndarray) -> np.ndarray:
     v, u = np.unravel_index(np.argmin(d), d.shape)
     q = np.array([u, v], dtype=np.float64)
     for _ in range(5):
-        m = np.array([
-            cv2.getRectSubPix(mx.astype(np.float32), (1, 1), tuple(q))[0, 0],
-            cv2.getRectSubPix(my.astype(np.float32), (1, 1), tuple(q))[0, 0],
-        ])
-        J = np.array([[mx[v, u + 1] - mx[v, u], mx[v + 1, u] - mx[v, u]],
-                      [my[v, u + 1] - my[v, u], my[v + 1, u] - my[v, u]]])
+        m = np.array(
+            [
+                cv2.getRectSubPix(mx.astype(np.float32), (1, 1), tuple(q))[0, 0],
+                cv2.getRectSubPix(my.astype(np.float32), (1, 1), tuple(q))[0, 0],
+            ]
+        )
+        J = np.array(
+            [
+                [mx[v, u + 1] - mx[v, u], mx[v + 1, u] - mx[v, u]],
+                [my[v, u + 1] - my[v, u], my[v + 1, u] - my[v, u]],
+            ]
+        )
         q = q + np.linalg.solve(J, uv_fisheye - m)
         u, v = int(q[0]), int(q[1])
     return q
@@ -133,7 +141,9 @@ def test_projection_consistency_with_fisheye(ingested):
             continue
         uv_pin = ing.K @ (xyz_cam / xyz_cam[2])
         u, v = int(uv_pin[0]), int(uv_pin[1])
-        if not (3 <= u < 508 and 3 <= v < 508 and undistort.valid[v - 3:v + 4, u - 3:u + 4].all()):
+        if not (
+            3 <= u < 508 and 3 <= v < 508 and undistort.valid[v - 3 : v + 4, u - 3 : u + 4].all()
+        ):
             continue  # the map's inversion needs valid neighbours
         cam_orig_T_world = inverse(world_T_device @ src.get_transform_device_camera().to_matrix())
         uv_fish = src.project(transform_points(cam_orig_T_world, xyz_world[None])[0])

@@ -231,13 +231,21 @@ class UndistortMap:
         """Resample one fisheye image (H, W[, C]) uint8 to the pinhole image."""
         if self.rounding == "nearest":
             return cv2.remap(
-                image, self._fixed[0], self._fixed[1], cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT, borderValue=0,
+                image,
+                self._fixed[0],
+                self._fixed[1],
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0,
             )
         # floor(bilinear) = high byte of the bilinear value of the image scaled by 256.
         image16 = cv2.LUT(image, self._lut16)
         out16 = cv2.remap(
-            image16, self.map_x, self.map_y, cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_CONSTANT, borderValue=0,
+            image16,
+            self.map_x,
+            self.map_y,
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
         )
         return np.ascontiguousarray(out16.view(np.uint8)[..., 1::2])

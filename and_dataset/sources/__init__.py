@@ -1,1 +1,1 @@
-"""Recording sources: each turns some input (VRS + MPS, a frame folder + MPS) into a ``Recording``."""
+"""Recording sources: each turns some input (VRS + MPS, frame folder + MPS) into a Recording."""

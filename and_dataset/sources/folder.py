@@ -100,6 +100,11 @@ def open_folder_recording(
         raise InputError("recording folder not found", root)
     frames = FolderFrames(root / "rgb")
     return mps_io.assemble_recording(
-        name or root.name, frames, root / "mps", location, split, online_calibration,
+        name or root.name,
+        frames,
+        root / "mps",
+        location,
+        split,
+        online_calibration,
         extra_inputs={"frames": frames.path / "frames.csv"},
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 from collections import Counter
 from datetime import timedelta
 from pathlib import Path
@@ -48,6 +49,27 @@ def find_mps_files(root: Path) -> dict[str, Path | None]:
     return found
 
 
+def count_data_rows(path: Path) -> int:
+    """Lines after the header of a CSV (``.gz`` too), without parsing them."""
+    opener = gzip.open if path.suffix == ".gz" else open
+    lines, last = 0, b"\n"
+    with opener(path, "rb") as fh:
+        while block := fh.read(1 << 22):
+            lines += block.count(b"\n")
+            last = block[-1:]
+    return lines + (last != b"\n") - 1
+
+
+def _check_complete_read(path: Path, rows: int, log) -> None:
+    """projectaria-tools' readers stop at the first bad row and return what came before."""
+    expected = count_data_rows(path)
+    if rows != expected:
+        raise InputError(
+            f"the MPS reader stopped after {rows} of {expected} rows: {_reader_error(path, log)}",
+            path,
+        )
+
+
 def _reader_error(path: Path, log) -> str:
     lines = log.lines("Failed", "ERROR", "Error", "error")
     return lines[-1] if lines else "the projectaria-tools reader returned no rows"
@@ -60,6 +82,7 @@ def read_trajectory(path: Path) -> Trajectory:
         poses = mps.read_closed_loop_trajectory(str(path))
     if not poses:
         raise InputError(f"cannot read closed-loop trajectory: {_reader_error(path, log)}", path)
+    _check_complete_read(path, len(poses), log)
     graphs = Counter(p.graph_uid for p in poses)
     graph_uid = graphs.most_common(1)[0][0]
     kept = [p for p in poses if p.graph_uid == graph_uid]
@@ -91,6 +114,7 @@ def read_points(path: Path, graph_uid: str | None = None) -> PointCloud:
         points = mps.read_global_point_cloud(str(path))
     if not points:
         raise InputError(f"cannot read point cloud: {_reader_error(path, log)}", path)
+    _check_complete_read(path, len(points), log)
     if graph_uid is not None:
         points = [p for p in points if p.graph_uid == graph_uid]
         if not points:
@@ -111,6 +135,7 @@ def read_eye_gaze(path: Path) -> EyeGaze:
         gazes = mps.read_eyegaze(str(path))
     if not gazes:
         raise InputError(f"cannot read eye gaze: {_reader_error(path, log)}", path)
+    _check_complete_read(path, len(gazes), log)
     depth = np.array([g.depth for g in gazes], dtype=np.float64)
     depth[~(depth > 0)] = np.nan
     return EyeGaze(
@@ -168,7 +193,9 @@ def assemble_recording(
     online = None
     if online_calibration:
         if files["online_calibration"] is None:
-            raise InputError(f"--calibration online asked for, but no {ONLINE_CALIBRATION}", mps_root)
+            raise InputError(
+                f"--calibration online asked for, but no {ONLINE_CALIBRATION}", mps_root
+            )
         online = read_online_rgb_calibrations(files["online_calibration"], frames.size[0])
     inputs = dict(extra_inputs or {})
     inputs.update({k: v for k, v in files.items() if v is not None})

@@ -78,6 +78,11 @@ def open_vrs_recording(
     vrs, mps_root = Path(vrs), Path(mps_root)
     frames = VrsFrames(vrs)
     return mps_io.assemble_recording(
-        name or vrs.stem, frames, mps_root, location, split, online_calibration,
+        name or vrs.stem,
+        frames,
+        mps_root,
+        location,
+        split,
+        online_calibration,
         extra_inputs={"vrs": vrs},
     )
