@@ -159,10 +159,8 @@ def _prepare_output(out_root: Path, name: str) -> tuple[Path, Path]:
 
 
 def _write_frame(path: Path, pixels: np.ndarray, undistort: UndistortMap, quality: int) -> int:
-    upright = undistort.apply(pixels)
-    ok, jpeg = cv2.imencode(
-        ".jpg", cv2.cvtColor(upright, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]
-    )
+    upright_bgr = undistort.apply(pixels, bgr=True)
+    ok, jpeg = cv2.imencode(".jpg", upright_bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
         raise OutputError("JPEG encoding failed", path)
     path.write_bytes(jpeg.tobytes())

@@ -7,6 +7,7 @@ Fisheye624 parameters are ``[f, cu, cv, k0..k5, p0, p1, s0..s3]`` (single focal 
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -226,11 +227,16 @@ class UndistortMap:
         self.rounding = rounding
         self._fixed = cv2.convertMaps(self.map_x, self.map_y, cv2.CV_16SC2)
         self._lut16 = np.arange(256, dtype=np.uint16) << 8
+        self._local = threading.local()
 
-    def apply(self, image: np.ndarray) -> np.ndarray:
-        """Resample one fisheye image (H, W[, C]) uint8 to the pinhole image."""
+    def apply(self, image: np.ndarray, bgr: bool = False) -> np.ndarray:
+        """Resample one fisheye image (H, W, 3) uint8 to the pinhole image.
+
+        ``bgr=True`` also reverses the channel order (RGB in, BGR out, ready for
+        ``cv2.imencode``) at no extra cost in the default rounding.
+        """
         if self.rounding == "nearest":
-            return cv2.remap(
+            out = cv2.remap(
                 image,
                 self._fixed[0],
                 self._fixed[1],
@@ -238,14 +244,28 @@ class UndistortMap:
                 borderMode=cv2.BORDER_CONSTANT,
                 borderValue=0,
             )
+            return cv2.cvtColor(out, cv2.COLOR_RGB2BGR) if bgr else out
         # floor(bilinear) = high byte of the bilinear value of the image scaled by 256.
-        image16 = cv2.LUT(image, self._lut16)
-        out16 = cv2.remap(
+        image16, out16 = self._buffers(image.shape)
+        cv2.LUT(image, self._lut16, dst=image16)
+        cv2.remap(
             image16,
             self.map_x,
             self.map_y,
             cv2.INTER_LINEAR,
+            dst=out16,
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=0,
         )
-        return np.ascontiguousarray(out16.view(np.uint8)[..., 1::2])
+        h, w = self.map_x.shape
+        high = out16.view(np.uint8).reshape(h, w, image.shape[2], 2)[..., 1]
+        return np.ascontiguousarray(high[..., ::-1] if bgr else high)
+
+    def _buffers(self, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Per-thread 16-bit work buffers, reused across frames (no 12 MB allocation each)."""
+        local = self._local
+        if getattr(local, "shape", None) != shape:
+            local.shape = shape
+            local.image16 = np.empty(shape, np.uint16)
+            local.out16 = np.empty(self.map_x.shape + shape[2:], np.uint16)
+        return local.image16, local.out16
