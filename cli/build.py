@@ -19,6 +19,10 @@ def _register() -> None:
 
     main.add_command(ingest)
     # -- commands of other stages register below this line --
+    from and_cli.blur_cmd import blur, blur_vrs
+
+    main.add_command(blur)
+    main.add_command(blur_vrs)
 
 
 _register()

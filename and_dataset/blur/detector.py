@@ -83,18 +83,19 @@ def as_bgr(image: np.ndarray) -> np.ndarray:
 
 
 def working_scale(height: int, width: int, working_size: int | None) -> float:
-    """Factor that brings the longest side to ``working_size`` (1 when ``None`` or 0)."""
+    """Factor that brings the longest side down to ``working_size`` (never up; 1 for None)."""
     if not working_size:
         return 1.0
-    return working_size / max(height, width)
+    return min(1.0, working_size / max(height, width))
 
 
 def nms(boxes: np.ndarray, scores: np.ndarray, score_threshold: float, iou: float) -> np.ndarray:
-    """Indices kept by greedy non-maximum suppression of boxes scoring >= the threshold."""
+    """Indices kept by greedy non-maximum suppression of the boxes scoring above the threshold."""
     if len(boxes) == 0:
         return np.zeros(0, np.int64)
-    xywh = np.stack([boxes[:, 0], boxes[:, 1], boxes[:, 2] - boxes[:, 0],
-                     boxes[:, 3] - boxes[:, 1]], axis=1)
+    xywh = np.stack(
+        [boxes[:, 0], boxes[:, 1], boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]], axis=1
+    )
     keep = cv2.dnn.NMSBoxes(xywh.tolist(), scores.astype(float).tolist(), score_threshold, iou)
     return np.asarray(keep, np.int64).reshape(-1)
 

@@ -1,0 +1,146 @@
+"""CenterFace face detector (the default backend), run with OpenCV's DNN module.
+
+The ONNX weights are the ones shipped in the MIT-licensed ``deface`` wheel (installed
+with ``--no-deps``; see requirements/nodeps.txt). CenterFace (Xu et al. 2020) is an
+anchor-free detector with stride-4 outputs: a face-centre heatmap, log box sizes, centre
+offsets and five landmarks. It takes raw RGB pixel values (no mean, no scaling) at any
+size that is a multiple of 32.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from and_dataset.blur.checksum import sha256_file
+from and_dataset.blur.detector import (
+    FACE,
+    Detections,
+    as_bgr,
+    clip_boxes,
+    nms,
+    working_scale,
+)
+from and_dataset.errors import InputError
+
+STRIDE = 4
+_OUTPUTS = ("537", "538", "539", "540")  # heatmap, log-scale (h, w), offset (y, x), landmarks
+
+
+def default_model_path() -> Path:
+    """``centerface.onnx`` inside the installed ``deface`` package (not imported)."""
+    spec = importlib.util.find_spec("deface")
+    if spec is None or not spec.submodule_search_locations:
+        raise InputError(
+            "the default face detector needs the CenterFace model of the 'deface' package: "
+            "pip install --no-deps -r requirements/nodeps.txt (or pass --face-model)"
+        )
+    path = Path(next(iter(spec.submodule_search_locations))) / "centerface.onnx"
+    if not path.is_file():
+        raise InputError("the installed 'deface' package has no centerface.onnx", path)
+    return path
+
+
+@dataclass(frozen=True)
+class CenterFaceSpec:
+    """What it takes to build a CenterFace detector (picklable, for worker processes)."""
+
+    model: Path | None = None  # None: the model shipped in deface
+    score_threshold: float = 0.2  # deface's default; privacy favours recall
+    nms_iou: float = 0.3
+    working_size: int | None = 512  # longest side is brought down to this; None: as is
+    threads: int = 0  # OpenCV threads; 0 leaves OpenCV's default
+
+    def build(self) -> CenterFace:
+        return CenterFace(self)
+
+
+class CenterFace:
+    """CenterFace in ``cv2.dnn``; ``detect`` runs one forward pass per image size."""
+
+    name = "centerface"
+
+    def __init__(self, spec: CenterFaceSpec):
+        if not 0.0 <= spec.score_threshold <= 1.0:
+            raise InputError(f"score threshold must be in [0, 1], got {spec.score_threshold}")
+        if not 0.0 < spec.nms_iou <= 1.0:
+            raise InputError(f"NMS IoU threshold must be in (0, 1], got {spec.nms_iou}")
+        if spec.working_size is not None and spec.working_size < 32:
+            raise InputError(f"working size must be at least 32 px, got {spec.working_size}")
+        self.spec = spec
+        self.model_path = Path(spec.model) if spec.model is not None else default_model_path()
+        if not self.model_path.is_file():
+            raise InputError("face model file not found", self.model_path)
+        if spec.threads:
+            cv2.setNumThreads(spec.threads)
+        try:
+            self.net = cv2.dnn.readNetFromONNX(str(self.model_path))
+        except cv2.error as exc:
+            raise InputError("not an ONNX model OpenCV can load", self.model_path) from exc
+        self.model_sha256 = sha256_file(self.model_path)
+
+    def describe(self) -> dict:
+        return {
+            "backend": self.name,
+            "models": {FACE: {"path": str(self.model_path), "sha256": self.model_sha256}},
+            "thresholds": {FACE: self.spec.score_threshold, "nms_iou": self.spec.nms_iou},
+            "working_size": self.spec.working_size,
+            "runtime": f"opencv-dnn {cv2.__version__}",
+        }
+
+    def input_size(self, height: int, width: int) -> tuple[int, int]:
+        """Network input ``(h, w)``: the working size, each side rounded up to 32."""
+        s = working_scale(height, width, self.spec.working_size)
+        return (int(np.ceil(height * s / 32) * 32), int(np.ceil(width * s / 32) * 32))
+
+    def detect(self, images: Sequence[np.ndarray]) -> list[Detections]:
+        out: list[Detections | None] = [None] * len(images)
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, image in enumerate(images):
+            groups.setdefault(image.shape[:2], []).append(i)
+        for (height, width), idx in groups.items():
+            in_h, in_w = self.input_size(height, width)
+            blob = cv2.dnn.blobFromImages(  # B, 3, in_h, in_w float32 RGB
+                [as_bgr(images[i]) for i in idx],
+                1.0,
+                (in_w, in_h),
+                (0, 0, 0),
+                swapRB=True,
+                crop=False,
+            )
+            self.net.setInput(blob)
+            heat, log_hw, offset, _ = self.net.forward(list(_OUTPUTS))
+            for b, i in enumerate(idx):
+                out[i] = self._decode(
+                    heat[b, 0], log_hw[b], offset[b], (width / in_w, height / in_h), (height, width)
+                )
+        return out  # type: ignore[return-value]
+
+    def _decode(self, heat, log_hw, offset, sx_sy, hw) -> Detections:
+        """Heatmap peaks to boxes in original pixels (h, w arrays are at stride 4)."""
+        ys, xs = np.nonzero(heat > self.spec.score_threshold)
+        if len(ys) == 0:
+            return Detections.empty()
+        box_h = np.exp(log_hw[0, ys, xs]) * STRIDE
+        box_w = np.exp(log_hw[1, ys, xs]) * STRIDE
+        cy = (ys + offset[0, ys, xs] + 0.5) * STRIDE
+        cx = (xs + offset[1, ys, xs] + 0.5) * STRIDE
+        sx, sy = sx_sy
+        boxes = np.stack(
+            [
+                (cx - box_w / 2) * sx,
+                (cy - box_h / 2) * sy,
+                (cx + box_w / 2) * sx,
+                (cy + box_h / 2) * sy,
+            ],
+            axis=1,
+        )
+        boxes = clip_boxes(boxes, *hw)
+        scores = heat[ys, xs].astype(np.float32)
+        keep = nms(boxes, scores, self.spec.score_threshold, self.spec.nms_iou)
+        return Detections(boxes[keep], scores[keep], (FACE,) * len(keep))

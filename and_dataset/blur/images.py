@@ -1,0 +1,63 @@
+"""``blur --image``: blur one image file or a folder of images, for quick checks."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from and_dataset.blur.engine import Engine, FrameJob
+from and_dataset.blur.recording import BlurConfig
+from and_dataset.errors import InputError, OutputError
+
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+
+
+@dataclass(frozen=True)
+class ImageBlurResult:
+    source: Path
+    output: Path
+    boxes: list  # Detections.to_json()
+
+
+def _pairs(source: Path, out: Path) -> list[tuple[Path, Path]]:
+    if source.is_file():
+        target = out / source.name if out.is_dir() else out
+        return [(source, target)]
+    if not source.is_dir():
+        raise InputError("image or folder not found", source)
+    images = sorted(
+        p for p in source.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS
+    )
+    if not images:
+        raise InputError(f"no images ({', '.join(IMAGE_EXTENSIONS)}) in this folder", source)
+    if out.exists() and not out.is_dir():
+        raise OutputError("output for a folder of images must be a folder", out)
+    return [(p, out / p.name) for p in images]
+
+
+def blur_images(
+    source: Path | str, out: Path | str, engine: Engine, cfg: BlurConfig
+) -> list[ImageBlurResult]:
+    """Blur ``source`` (a file or a folder's images) into ``out`` (a file or a folder)."""
+    cfg.check()
+    pairs = _pairs(Path(source), Path(out))
+    for _, target in pairs:
+        if not target.parent.is_dir():
+            try:
+                target.parent.mkdir(parents=True)
+            except OSError as exc:
+                raise OutputError(
+                    f"cannot create the folder ({exc.strerror})", target.parent
+                ) from exc
+        if target.suffix.lower() not in IMAGE_EXTENSIONS:
+            raise OutputError("output file needs an image extension (.jpg, .png, ...)", target)
+    jobs = [FrameJob(i, str(src), str(dst)) for i, (src, dst) in enumerate(pairs)]
+    batches = [jobs[i : i + cfg.batch_size] for i in range(0, len(jobs), cfg.batch_size)]
+    results: dict[int, ImageBlurResult] = {}
+    for outcomes, _ in engine.run(batches, cfg.style, cfg.jpeg_quality):
+        for o in outcomes:
+            if o.tmp is not None:
+                os.replace(o.tmp, o.out_path)
+            results[o.key] = ImageBlurResult(Path(o.path), Path(o.out_path), o.boxes)
+    return [results[i] for i in range(len(jobs))]

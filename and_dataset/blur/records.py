@@ -1,0 +1,142 @@
+"""The blur log of an ingested recording, and the privacy guard's questions about it.
+
+``<recording>/blur/log.jsonl`` holds one JSON record per blurred (or checked) frame,
+appended before the blurred file replaces the original, so the log never claims less
+than what is on disk. The latest record of a frame wins. A record holds the detector
+backend, its model checksums, thresholds, the boxes and the frame file's sha256 before
+and after; a frame with no detection still gets one (``boxes`` empty, file unchanged).
+
+A frame counts as blurred when its latest record's ``sha256_after`` equals the checksum
+of the file now on disk: a re-ingested (new, unblurred) file does not match.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import pyarrow.parquet as pq
+
+from and_dataset.blur.checksum import sha256_file
+from and_dataset.errors import InputError
+
+BLUR_DIR = "blur"
+LOG_NAME = "log.jsonl"
+SUMMARY_NAME = "summary.json"
+LOG_VERSION = 1
+
+
+@dataclass(frozen=True)
+class BlurRecord:
+    """The latest blur record of one frame."""
+
+    frame_index: int
+    file: str  # path of the frame file relative to the recording folder
+    backend: str  # "centerface" or "egoblur"
+    models: dict  # label -> sha256 of the model file that looked at this frame
+    thresholds: dict
+    boxes: list  # [{"label", "score", "xyxy"}], pixels of the stored frame
+    sha256_before: str
+    sha256_after: str
+    raw: dict  # the whole JSON record
+
+    @property
+    def model_sha256(self) -> str:
+        """One string naming every model checksum, e.g. ``face:ab12...``."""
+        return ",".join(f"{k}:{v}" for k, v in sorted(self.models.items()))
+
+    @property
+    def n_boxes(self) -> int:
+        return len(self.boxes)
+
+    def matches(self, recording: Path) -> bool:
+        """True when the frame file on disk is the one this record wrote (or checked)."""
+        path = Path(recording) / self.file
+        return path.is_file() and sha256_file(path) == self.sha256_after
+
+    @staticmethod
+    def from_json(obj: dict) -> BlurRecord:
+        return BlurRecord(
+            frame_index=int(obj["frame_index"]),
+            file=obj["file"],
+            backend=obj["backend"],
+            models=dict(obj["models"]),
+            thresholds=dict(obj["thresholds"]),
+            boxes=list(obj["boxes"]),
+            sha256_before=obj["sha256_before"],
+            sha256_after=obj["sha256_after"],
+            raw=obj,
+        )
+
+
+def log_path(recording: Path | str) -> Path:
+    return Path(recording) / BLUR_DIR / LOG_NAME
+
+
+def summary_path(recording: Path | str) -> Path:
+    return Path(recording) / BLUR_DIR / SUMMARY_NAME
+
+
+def read_blur_records(recording: Path | str) -> dict[int, BlurRecord]:
+    """Latest record per ``frame_index`` ({} when the recording was never blurred)."""
+    path = log_path(recording)
+    if not path.is_file():
+        return {}
+    records: dict[int, BlurRecord] = {}
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            record = BlurRecord.from_json(json.loads(line))
+        except (ValueError, KeyError, TypeError) as exc:
+            if n == len(lines):  # a last line cut short by a crash: its file was not replaced
+                break
+            raise InputError(f"blur log line {n} is not a valid blur record ({exc})", path) from exc
+        records[record.frame_index] = record
+    return records
+
+
+def append_records(recording: Path | str, records: Iterable[dict]) -> None:
+    """Append JSON records and flush them to disk (before the blurred files replace frames)."""
+    path = log_path(recording)
+    path.parent.mkdir(exist_ok=True)
+    text = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records)
+    with path.open("a", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def stored_frames(recording: Path | str) -> tuple[list[int], list[str]]:
+    """``frame_index`` and relative ``file`` of every stored frame (frames.parquet)."""
+    path = Path(recording) / "frames.parquet"
+    try:
+        table = pq.read_table(path, columns=["frame_index", "file"])
+    except (OSError, KeyError, ValueError) as exc:
+        raise InputError(f"cannot read frame_index and file columns ({exc})", path) from exc
+    return table["frame_index"].to_pylist(), table["file"].to_pylist()
+
+
+def frame_has_blur_record(recording: Path | str, frame_index: int, *, verify: bool = True) -> bool:
+    """Whether frame ``frame_index`` has a blur record (that matches the file, if ``verify``)."""
+    record = read_blur_records(recording).get(int(frame_index))
+    if record is None:
+        return False
+    return record.matches(Path(recording)) if verify else True
+
+
+def unblurred_frames(recording: Path | str, *, verify: bool = True) -> list[int]:
+    """``frame_index`` of the stored frames without a (matching, if ``verify``) blur record."""
+    recording = Path(recording)
+    records = read_blur_records(recording)
+    missing = []
+    for index, file in zip(*stored_frames(recording), strict=True):
+        record = records.get(int(index))
+        if record is None or record.file != file or (verify and not record.matches(recording)):
+            missing.append(int(index))
+    return missing

@@ -1,0 +1,236 @@
+"""``blur-vrs``: a blurred copy of a VRS recording, every other record unchanged.
+
+Built on pyvrs's ``AsyncImageFilter`` (the ``vrs`` package), which copies a VRS file
+record by record and hands over each image record's buffer: buffers of the selected
+camera streams are decoded, blurred where faces are found and re-encoded in their own
+format; all other buffers (and every non-image record: IMU, audio, calibration,
+configuration, timestamps) are written back as they were. Frames in which nothing is
+found are written back byte for byte.
+
+Detection runs on the upright image (Aria Gen1 RGB and SLAM images are stored turned
+90 degrees; turned clockwise they are upright), and boxes in the log are in those
+upright pixels. Streams whose images cannot be decoded (H.265 video of Aria Gen2, raw
+pixel buffers, JPEG XL) stop the run before anything is written, unless the user asks
+for them to be copied unblurred.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from and_dataset.blur.anonymize import anonymize
+from and_dataset.blur.recording import BlurConfig
+from and_dataset.errors import InputError, OutputError
+from and_dataset.native_log import capture_native_stderr
+
+RGB_TYPE = 214  # camera-rgb
+SLAM_TYPE = 1201  # camera-slam-left / -right (Gen2: four of them)
+DECODABLE = {"jpg": ".jpg", "png": ".png"}
+
+
+@dataclass
+class StreamReport:
+    stream_id: str
+    image_format: str = ""
+    frames: int = 0
+    frames_with_detections: int = 0
+    boxes: int = 0
+    action: str = "blurred"  # or "copied unblurred: <reason>"
+
+
+@dataclass
+class VrsBlurReport:
+    source: Path
+    output: Path
+    streams: dict[str, StreamReport] = field(default_factory=dict)
+    detector: dict = field(default_factory=dict)
+
+    def lines(self) -> list[str]:
+        out = []
+        for s in self.streams.values():
+            if s.action == "blurred":
+                out.append(
+                    f"{s.stream_id} ({s.image_format}): {s.frames} frames, "
+                    f"{s.frames_with_detections} with detections, {s.boxes} boxes blurred"
+                )
+            else:
+                out.append(f"{s.stream_id} ({s.image_format}): {s.frames} frames {s.action}")
+        return out
+
+
+class _Undecodable(Exception):
+    pass
+
+
+def _selected(type_id: int, slam: bool) -> bool:
+    return type_id == RGB_TYPE or (slam and type_id == SLAM_TYPE)
+
+
+def _selected_frames(source: Path, slam: bool) -> int:
+    """Data records of the selected streams (for the progress bar)."""
+    import pyvrs
+
+    with capture_native_stderr():
+        reader = pyvrs.SyncVRSReader(str(source))
+        ids = [s for s in reader.stream_ids if _selected(int(s.split("-")[0]), slam)]
+        total = sum(reader.get_records_count(s, pyvrs.RecordType.DATA) for s in ids)
+        reader.close()
+    return total
+
+
+def _decode(buf, fmt: str) -> np.ndarray:
+    if fmt not in DECODABLE:
+        raise _Undecodable(f"{fmt} images cannot be decoded here")
+    image = cv2.imdecode(np.frombuffer(bytes(buf.bytes), np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise _Undecodable(f"a {fmt} buffer did not decode")
+    return image
+
+
+def blur_vrs(
+    source: Path | str,
+    output: Path | str,
+    detector,
+    cfg: BlurConfig,
+    *,
+    slam: bool = False,
+    copy_undecodable: bool = False,
+    progress: bool = True,
+    log: Path | str | None = None,
+) -> VrsBlurReport:
+    """Write ``output``: ``source`` with faces in its RGB (and SLAM) images blurred."""
+    import vrsbindings  # the `vrs` package (pyvrs); imported here: only this mode needs it
+
+    cfg.check()
+    source, output = Path(source), Path(output)
+    if not source.is_file():
+        raise InputError("VRS file not found", source)
+    if output.resolve() == source.resolve():
+        raise OutputError("output must be a new file, not the input", output)
+    if not output.parent.is_dir():
+        raise OutputError("output folder does not exist", output.parent)
+    partial = output.with_name(f".{output.name}.partial")
+    report = VrsBlurReport(source, output, detector=detector.describe())
+    records: list[dict] = []
+    with capture_native_stderr() as opened:
+        try:
+            filt = vrsbindings.AsyncImageFilter(vrsbindings.FilteredFileReader(str(source)))
+            status = filt.create_output_file(str(partial))
+        except Exception as exc:  # the bindings raise plain RuntimeError/ValueError
+            raise InputError(f"not a VRS file pyvrs can read ({exc})", source) from exc
+    if status != 0:
+        hint = " ".join(opened.lines("rror"))[:200]
+        raise OutputError(f"cannot create the output VRS (code {status}) {hint}".strip(), partial)
+    ok = False
+    try:
+        _filter(
+            filt,
+            vrsbindings.ImageBuffer,
+            report,
+            records,
+            detector,
+            cfg,
+            slam,
+            copy_undecodable,
+            progress,
+        )
+        with capture_native_stderr():
+            status = filt.close_file()
+        if status != 0:
+            raise OutputError(f"writing the output VRS failed (code {status})", partial)
+        os.replace(partial, output)
+        ok = True
+    finally:
+        if not ok:
+            partial.unlink(missing_ok=True)
+    if log is not None:
+        Path(log).write_text("".join(json.dumps(r) + "\n" for r in records))
+    return report
+
+
+def _filter(
+    filt, image_buffer, report, records, detector, cfg, slam, copy_undecodable, progress
+) -> None:
+    """Feed every image buffer through; blur those of the selected streams in batches."""
+    held: list = []  # (buf, stream_id, timestamp, upright image) awaiting one detector call
+    bar = tqdm(
+        total=_selected_frames(report.source, slam),
+        desc=f"blur-vrs {report.source.name}",
+        unit="frame",
+        disable=not progress,
+    )
+
+    def flush() -> None:
+        if not held:
+            return
+        found = detector.detect([item[3] for item in held])
+        for (buf, sid, ts, upright), dets in zip(held, found, strict=True):
+            stream = report.streams[sid]
+            stream.frames += 1
+            if len(dets):
+                stream.frames_with_detections += 1
+                stream.boxes += len(dets)
+                blurred = cv2.rotate(
+                    anonymize(upright, dets.boxes, cfg.style), cv2.ROTATE_90_COUNTERCLOCKWISE
+                )
+                ext = DECODABLE[stream.image_format]
+                params = [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality] if ext == ".jpg" else []
+                ok, enc = cv2.imencode(ext, blurred, params)
+                if not ok:
+                    raise OutputError(f"cannot re-encode a {ext} frame of stream {sid}")
+                filt.write_processed_image(image_buffer(buf.spec, buf.record_index, enc.tobytes()))
+            else:
+                filt.write_processed_image(buf)
+            records.append(
+                {
+                    "stream_id": sid,
+                    "record_index": int(buf.record_index),
+                    "timestamp_s": ts,
+                    "orientation": "upright (cw90)",
+                    "boxes": dets.to_json(),
+                }
+            )
+            bar.update(1)
+        held.clear()
+
+    try:
+        for buf in filt:
+            info = filt.get_image_record_info(buf.record_index)
+            sid = info.streamId.get_numeric_name()  # "214-1"
+            if not _selected(int(sid.split("-")[0]), slam):
+                filt.write_processed_image(buf)
+                continue
+            fmt = str(buf.spec.image_format)
+            stream = report.streams.setdefault(sid, StreamReport(sid, fmt))
+            if stream.action != "blurred":
+                stream.frames += 1
+                filt.write_processed_image(buf)
+                continue
+            try:
+                image = _decode(buf, fmt)
+            except _Undecodable as exc:
+                if not copy_undecodable:
+                    raise InputError(
+                        f"stream {sid}: {exc}, so it cannot be blurred; nothing was written "
+                        "(--copy-undecodable copies such streams unblurred)",
+                        report.source,
+                    ) from None
+                stream.action = f"copied UNBLURRED ({exc})"
+                stream.frames += 1
+                filt.write_processed_image(buf)
+                continue
+            held.append(
+                (buf, sid, float(info.timestamp), cv2.rotate(image, cv2.ROTATE_90_CLOCKWISE))
+            )
+            if len(held) >= cfg.batch_size:
+                flush()
+        flush()
+    finally:
+        bar.close()

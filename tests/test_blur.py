@@ -1,0 +1,363 @@
+"""``blur`` and ``blur-vrs`` on real data: the EgoBlur demo face and the Aria Gen1 fixtures.
+
+Faces are pasted into real Aria frames (the fixture recordings show no one): the photo's
+face, found by the detector itself, is cut out and resized into the frame.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from importlib import metadata
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+from and_cli.blur_cmd import blur
+from and_dataset.blur.anonymize import BlurStyle, anonymize, scale_boxes
+from and_dataset.blur.centerface import CenterFaceSpec, default_model_path
+from and_dataset.blur.checksum import sha256_file
+from and_dataset.blur.engine import Engine
+from and_dataset.blur.recording import BlurConfig, blur_work
+from and_dataset.blur.records import (
+    frame_has_blur_record,
+    log_path,
+    read_blur_records,
+    summary_path,
+    unblurred_frames,
+)
+from and_dataset.errors import InputError
+
+# The blurred face's variance of Laplacian (high-frequency energy) must drop at least this
+# much. Measured on the fixture face with the default strength: 420x (gaussian) and 8.8x
+# (pixelate: what is left is the edges between the 5 x 5 blocks).
+MIN_ENERGY_DROP = {"gaussian": 100.0, "pixelate": 5.0}
+
+
+# -- helpers -------------------------------------------------------------------------------
+
+
+def iou(a, b) -> float:
+    x1, y1 = max(a[0], b[0]), max(a[1], b[1])
+    x2, y2 = min(a[2], b[2]), min(a[3], b[3])
+    inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def overlapping(dets, box) -> list:
+    return [b for b in dets.boxes if iou(b, box) > 0.0]
+
+
+def laplacian_energy(bgr: np.ndarray, box) -> float:
+    """Variance of the Laplacian inside the ellipse inscribed in ``box``, shrunk by 10 %."""
+    grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) if bgr.ndim == 3 else bgr
+    lap = cv2.Laplacian(grey, cv2.CV_64F)
+    mask = np.zeros(grey.shape, np.uint8)
+    centre = (int((box[0] + box[2]) / 2), int((box[1] + box[3]) / 2))
+    axes = (int((box[2] - box[0]) * 0.45), int((box[3] - box[1]) * 0.45))
+    cv2.ellipse(mask, centre, axes, 0, 0, 360, 255, -1)
+    return float(lap[mask > 0].var())
+
+
+def paste(frame: np.ndarray, patch: np.ndarray, width: int, x: int, y: int):
+    """``frame`` with ``patch`` resized to ``width`` at (x, y); returns it and the region."""
+    height = round(width * patch.shape[0] / patch.shape[1])
+    out = frame.copy()
+    out[y : y + height, x : x + width] = cv2.resize(
+        patch, (width, height), interpolation=cv2.INTER_AREA
+    )
+    return out, (x, y, x + width, y + height)
+
+
+@pytest.fixture(scope="session")
+def detector():
+    return CenterFaceSpec().build()
+
+
+@pytest.fixture(scope="session")
+def face_photo(fixtures_dir) -> np.ndarray:
+    path = fixtures_dir / "faces" / "one_face.jpg"
+    if not path.is_file():
+        pytest.skip(f"fixture {path} is absent")
+    return cv2.imread(str(path))
+
+
+@pytest.fixture(scope="session")
+def face_patch(face_photo, detector) -> np.ndarray:
+    """The photo's face (as the detector boxes it) with a 15 % margin, BGR."""
+    (box,) = detector.detect([face_photo])[0].boxes
+    x1, y1, x2, y2 = scale_boxes(box[None], 1.15, *face_photo.shape[:2])[0].round().astype(int)
+    return face_photo[y1:y2, x1:x2].copy()
+
+
+@pytest.fixture(scope="session")
+def aria_frames(aea_vrs):
+    """Real RGB frames of the aea fixture: raw fisheye and undistorted 512x512 pinhole,
+    both upright (turned 90 degrees clockwise), BGR."""
+    from projectaria_tools.core import calibration, data_provider
+    from projectaria_tools.core.stream_id import StreamId
+
+    provider = data_provider.create_vrs_data_provider(str(aea_vrs))
+    src = provider.get_device_calibration().get_camera_calib("camera-rgb")
+    pinhole = calibration.get_linear_camera_calibration(
+        512, 512, 150.0, "camera-rgb", src.get_transform_device_camera()
+    )
+    raw, undistorted = [], []
+    for i in (0, 3, 6):
+        rgb = provider.get_image_data_by_index(StreamId("214-1"), i)[0].to_numpy_array()
+        und = calibration.distort_by_calibration(rgb, pinhole, src)
+        raw.append(cv2.cvtColor(np.rot90(rgb, k=3), cv2.COLOR_RGB2BGR))
+        undistorted.append(cv2.cvtColor(np.rot90(und, k=3), cv2.COLOR_RGB2BGR))
+    return raw, undistorted
+
+
+def write_ingested(root: Path, name: str, frames: list[np.ndarray], complete: bool = True):
+    """A minimal ingested recording folder (the layout `and-build ingest` writes)."""
+    rec = root / name
+    (rec / "frames").mkdir(parents=True)
+    files = []
+    for i, frame in enumerate(frames):
+        files.append(f"frames/{i * 6:06d}.jpg")
+        cv2.imwrite(str(rec / files[-1]), frame, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    h, w = frames[0].shape[:2]
+    (rec / "camera.json").write_text(
+        json.dumps(
+            {
+                "width": w,
+                "height": h,
+                "fx": 150.0,
+                "fy": 150.0,
+                "cx": (w - 1) / 2,
+                "cy": (h - 1) / 2,
+            }
+        )
+    )
+    pq.write_table(
+        pa.table(
+            {
+                "frame_index": pa.array([i * 6 for i in range(len(frames))], pa.int64()),
+                "t_ns": pa.array([i * 300_000_000 for i in range(len(frames))], pa.int64()),
+                "file": pa.array(files, pa.string()),
+                "pose_valid": pa.array([True] * len(frames), pa.bool_()),
+            }
+        ),
+        rec / "frames.parquet",
+    )
+    pq.write_table(pa.table({"x": pa.array([], pa.float32())}), rec / "points.parquet")
+    if complete:
+        (rec / "manifest.json").write_text(json.dumps({"name": name, "complete": True}))
+    return rec
+
+
+def file_bytes(rec: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted((rec / "frames").iterdir())}
+
+
+# -- environment ---------------------------------------------------------------------------
+
+
+def test_one_opencv_build_and_the_centerface_model_installed():
+    """deface asks for opencv-python; it is installed --no-deps so only the headless build
+    is there (two cv2 builds in one environment overwrite each other's files)."""
+    names = {d.metadata["Name"].lower() for d in metadata.distributions()}
+    assert {n for n in names if n.startswith("opencv")} == {"opencv-python-headless"}
+    assert default_model_path().stat().st_size > 1_000_000
+
+
+# -- detector and blur ---------------------------------------------------------------------
+
+
+def test_real_face_found_then_gone_after_blur(face_photo, detector):
+    dets = detector.detect([face_photo])[0]
+    assert len(dets) == 1
+    box = dets.boxes[0]
+    w, h = box[2] - box[0], box[3] - box[1]
+    assert 0.1 < w / face_photo.shape[1] < 0.6 and 1.0 < h / w < 2.0  # a face, upright
+    before = laplacian_energy(face_photo, box)
+    for method in ("gaussian", "pixelate"):
+        blurred = anonymize(face_photo, dets.boxes, BlurStyle(method=method))
+        assert overlapping(detector.detect([blurred])[0], box) == [], method
+        drop = before / laplacian_energy(blurred, box)
+        assert drop >= MIN_ENERGY_DROP[method], (method, drop)
+    # outside the scaled ellipse's bounding box nothing changed
+    x1, y1, x2, y2 = scale_boxes(dets.boxes, BlurStyle().box_scale, *face_photo.shape[:2])[0]
+    outside = np.ones(face_photo.shape[:2], bool)
+    outside[int(y1) : int(np.ceil(y2)), int(x1) : int(np.ceil(x2))] = False
+    assert np.array_equal(blurred[outside], face_photo[outside])
+
+
+def test_pasted_face_found_in_raw_and_undistorted_aria_frames(aria_frames, face_patch, detector):
+    raw, undistorted = aria_frames
+    assert all(len(d) == 0 for d in detector.detect(raw + undistorted))  # nobody there
+    # raw 1408 px frame, detection at the 512 px working size: the face is 36 px there
+    frame, region = paste(raw[0], face_patch, 100, 700, 500)
+    dets = detector.detect([frame])[0]
+    assert detector.input_size(*frame.shape[:2]) == (512, 512)
+    assert len(dets) == 1 and iou(dets.boxes[0], region) > 0.4, dets
+    # undistorted 512 px frame, as ingest stores it: a face 40 px wide
+    frame, region = paste(undistorted[1], face_patch, 40, 300, 180)
+    dets = detector.detect([frame])[0]
+    assert len(dets) == 1 and iou(dets.boxes[0], region) > 0.4, dets
+
+
+def test_bad_models_and_parameters_fail_with_input_errors(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        CenterFaceSpec(model=tmp_path / "missing.onnx").build()
+    (tmp_path / "junk.onnx").write_bytes(b"not a model")
+    with pytest.raises(InputError, match="ONNX"):
+        CenterFaceSpec(model=tmp_path / "junk.onnx").build()
+    with pytest.raises(InputError, match="threshold"):
+        CenterFaceSpec(score_threshold=1.5).build()
+    with pytest.raises(InputError, match="strength"):
+        BlurConfig(style=BlurStyle(strength=0.0)).check()
+
+
+# -- ingested recordings -------------------------------------------------------------------
+
+
+@pytest.fixture()
+def work(tmp_path, aria_frames, face_patch):
+    _, undistorted = aria_frames
+    with_face, region = paste(undistorted[0], face_patch, 48, 250, 200)
+    rec = write_ingested(tmp_path / "work", "walk", [with_face, undistorted[1], undistorted[2]])
+    write_ingested(tmp_path / "work", "half_done", [undistorted[1]], complete=False)
+    return tmp_path / "work", rec, region
+
+
+def test_blur_recording_logs_every_frame_and_is_idempotent(work, detector):
+    root, rec, region = work
+    before = file_bytes(rec)
+    with Engine(CenterFaceSpec(), workers=1) as engine:
+        results, incomplete = blur_work(root, engine, BlurConfig(), progress=False)
+    assert incomplete == [root / "half_done"]
+    (result,) = results
+    assert (result.frames, result.checked, result.skipped) == (3, 3, 0)
+    assert (result.frames_with_detections, result.boxes) == (1, 1)
+    after = file_bytes(rec)
+    assert after["000000.jpg"] != before["000000.jpg"]
+    assert after["000006.jpg"] == before["000006.jpg"]  # no face: byte-identical
+    assert after["000012.jpg"] == before["000012.jpg"]
+    blurred = cv2.imread(str(rec / "frames" / "000000.jpg"))
+    assert overlapping(detector.detect([blurred])[0], region) == []
+
+    records = read_blur_records(rec)
+    assert sorted(records) == [0, 6, 12]
+    face = records[0]
+    assert face.backend == "centerface" and face.n_boxes == 1
+    assert face.models == {"face": sha256_file(default_model_path())}
+    assert face.thresholds == {"face": 0.2, "nms_iou": 0.3}
+    assert iou(face.boxes[0]["xyxy"], region) > 0.4
+    assert face.sha256_after == sha256_file(rec / "frames" / "000000.jpg")
+    assert records[6].boxes == [] and records[6].sha256_after == records[6].sha256_before
+    assert unblurred_frames(rec) == []
+    assert frame_has_blur_record(rec, 6) and not frame_has_blur_record(rec, 7)
+    summary = json.loads(summary_path(rec).read_text())
+    assert (summary["frames"], summary["frames_with_detections"], summary["boxes"]) == (3, 1, 1)
+    assert summary["complete"] is True
+    assert not (root / "half_done" / "blur").exists()
+
+    # rerun: nothing is blurred twice, nothing is rewritten
+    log_lines = log_path(rec).read_text().count("\n")
+    with Engine(CenterFaceSpec(), workers=1) as engine:
+        (again,), _ = blur_work(root, engine, BlurConfig(), progress=False)
+    assert (again.checked, again.skipped, again.boxes) == (0, 3, 1)
+    assert file_bytes(rec) == after
+    assert log_path(rec).read_text().count("\n") == log_lines
+
+    # a re-ingested (new, unblurred) frame no longer matches its record: blurred again
+    shutil.copy(rec / "frames" / "000012.jpg", rec / "frames" / "000006.jpg")
+    assert unblurred_frames(rec) == [6]
+    assert frame_has_blur_record(rec, 6, verify=False) and not frame_has_blur_record(rec, 6)
+    with Engine(CenterFaceSpec(), workers=1) as engine:
+        (third,), _ = blur_work(rec, engine, BlurConfig(), progress=False)
+    assert (third.checked, third.skipped) == (1, 2)
+    assert unblurred_frames(rec) == []
+
+
+def test_two_workers_give_the_same_result_as_one(work, tmp_path):
+    root, rec, _ = work
+    single = tmp_path / "single" / "walk"
+    shutil.copytree(rec, single)
+    with Engine(CenterFaceSpec(), workers=1) as engine:
+        blur_work(single, engine, BlurConfig(), progress=False)
+    with Engine(CenterFaceSpec(), workers=2) as engine:
+        (result,), _ = blur_work(root, engine, BlurConfig(batch_size=1), progress=False)
+    assert (result.checked, result.frames_with_detections) == (3, 1)
+
+    def outcome(folder):
+        return {i: (r.boxes, r.sha256_after) for i, r in read_blur_records(folder).items()}
+
+    assert outcome(rec) == outcome(single)
+    assert file_bytes(rec) == file_bytes(single)
+
+
+def test_blur_log_torn_last_line_ignored_corrupt_line_refused(work):
+    root, rec, _ = work
+    with Engine(CenterFaceSpec(), workers=1) as engine:
+        blur_work(rec, engine, BlurConfig(), progress=False)
+    log = log_path(rec)
+    text = log.read_text()
+    log.write_text(text + '{"frame_index": 18, "fi')  # a crash while appending
+    assert sorted(read_blur_records(rec)) == [0, 6, 12]
+    log.write_text("garbage\n" + text)
+    with pytest.raises(InputError, match="line 1"):
+        read_blur_records(rec)
+
+
+# -- command line --------------------------------------------------------------------------
+
+
+def run_cli(command, args):
+    result = CliRunner().invoke(command, [str(a) for a in args])
+    return result.exit_code, result.output
+
+
+def test_cli_blur_work_and_image_folder(work, tmp_path, face_photo, aria_frames, detector):
+    root, rec, _ = work
+    code, out = run_cli(blur, [root, "--no-progress"])
+    assert code == 0, out
+    assert "skipped" in out and "half_done" in out
+    assert "walk: 3 frames, 3 checked, 0 already blurred; 1 frames with detections" in out
+
+    images = tmp_path / "images"
+    images.mkdir()
+    cv2.imwrite(str(images / "face.png"), face_photo)
+    cv2.imwrite(str(images / "room.jpg"), aria_frames[1][0])
+    code, out = run_cli(
+        blur, ["--image", images, "--out", tmp_path / "blurred", "--method", "pixelate"]
+    )
+    assert code == 0, out
+    assert "face.png: 1 boxes" in out and "room.jpg: 0 boxes" in out
+    assert (tmp_path / "blurred" / "room.jpg").read_bytes() == (images / "room.jpg").read_bytes()
+    face = cv2.imread(str(tmp_path / "blurred" / "face.png"))
+    assert len(detector.detect([face])[0]) == 0
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--image", "{tmp}/missing.jpg", "--out", "{tmp}/o.jpg"], "image or folder not found"),
+        (["--image", "{tmp}/text.jpg", "--out", "{tmp}/o.jpg"], "not an 8-bit image"),
+        (["--image", "{tmp}/text.jpg"], "--image needs --out"),
+        (["{tmp}/nowhere"], "work folder not found"),
+        (["{tmp}"], "no complete ingested recording"),
+        ([], "give either WORK"),
+        (["{tmp}", "--face-model", "{tmp}/none.onnx"], "face model file not found"),
+        (["{tmp}", "--backend", "egoblur"], "needs --face-model and/or --lp-model"),
+        (["{tmp}", "--backend", "egoblur", "--face-model", "{tmp}/f.jit"], "file not found"),
+        (["{tmp}", "--lp-model", "{tmp}/text.jpg"], "--lp-model needs --backend egoblur"),
+        (["{tmp}", "--strength", "3"], "strength must be"),
+    ],
+)
+def test_cli_bad_input_is_one_line(tmp_path, args, message):
+    (tmp_path / "text.jpg").write_text("this is not a JPEG")
+    code, out = run_cli(blur, [a.format(tmp=tmp_path) for a in args])
+    assert code == 1
+    assert out.startswith("error: ") and out.count("\n") == 1 and message in out, out
+    assert "Traceback" not in out
