@@ -70,6 +70,10 @@ class IngestedRecording:
     def pose_valid(self) -> np.ndarray:
         return self._frames["pose_valid"].to_numpy(zero_copy_only=False)
 
+    @property
+    def column_names(self) -> list[str]:
+        return self._frames.column_names
+
     def column(self, name: str) -> np.ndarray:
         """Any per-frame column of frames.parquet (``pose_dt_ns``, ``gaze_yaw``, ...)."""
         return self._frames[name].to_numpy(zero_copy_only=False)

@@ -18,6 +18,10 @@ def _register() -> None:
     from and_cli.ingest_cmd import ingest
 
     main.add_command(ingest)
+    from and_cli.segment_cmd import export, info, segment, validate
+
+    for command in (segment, info, validate, export):
+        main.add_command(command)
     # -- commands of other stages register below this line --
     from and_cli.blur_cmd import blur, blur_vrs
 

@@ -1,0 +1,189 @@
+"""Segment: ingested (and blurred) recordings to clips of T1 past + T2 future frames.
+
+A clip of recording frames ``s, s + d, ..., s + (T1 + T2 - 1) d`` (d = dilation) starts
+every ``stride`` frames. Poses go to the head-centred canonical frame of the last past
+frame. A clip is kept only if every frame is ingested, posed (``pose_valid``), blurred
+(a blur record matching the file on disk, unless ``allow_unblurred``) and the frames are
+evenly spaced in time; the others are counted by reason.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from and_dataset.blur.records import read_blur_records
+from and_dataset.geometry.canonical import to_canonical
+from and_dataset.geometry.rotations import poses_to_9d
+from and_dataset.ingested import IngestedRecording
+
+DROP_REASONS = ("frame_not_ingested", "pose_invalid", "unblurred", "time_gap", "heading")
+
+
+@dataclass(frozen=True)
+class ClipConfig:
+    """Clip parameters; defaults are the paper's (4.5 s at 20 fps)."""
+
+    past: int = 8  # T1
+    future: int = 8  # T2
+    dilation: int = 6  # frames between clip frames
+    stride: int = 6  # frames between clip starts
+    max_gap_factor: float = 1.5  # drop clips with a frame gap above this x the nominal one
+
+    @property
+    def length(self) -> int:
+        return self.past + self.future
+
+    @property
+    def span(self) -> int:
+        """Recording frames from the first to the last clip frame, inclusive."""
+        return (self.length - 1) * self.dilation + 1
+
+    def starts(self, n_frames: int) -> np.ndarray:
+        """First frame index of every clip a recording of ``n_frames`` frames holds."""
+        if n_frames < self.span:
+            return np.zeros(0, dtype=np.int64)
+        return np.arange(0, n_frames - self.span + 1, self.stride, dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """Splits are by location; a recording's own split (from ingest) wins."""
+
+    val_locations: tuple[str, ...] = ()
+    test_locations: tuple[str, ...] = ()
+    heldout_fraction: float = 0.0  # of the other locations, by a seeded hash, to "test"
+    seed: int = 0
+
+    def split_of(self, location: str, own: str | None) -> str:
+        if own:
+            return own
+        if location in self.test_locations:
+            return "test"
+        if location in self.val_locations:
+            return "val"
+        if self.heldout_fraction > 0:
+            digest = hashlib.sha256(f"{self.seed}:{location}".encode()).digest()
+            if int.from_bytes(digest[:8], "big") / 2**64 < self.heldout_fraction:
+                return "test"
+        return "train"
+
+
+@dataclass
+class Clip:
+    clip_id: str
+    recording_id: str
+    rows: np.ndarray  # (T,) rows of the ingested recording
+    frame_indices: np.ndarray  # (T,) int64
+    t_ns: np.ndarray  # (T,) int64
+    canon_T_camera: np.ndarray  # (T, 4, 4)
+    poses_9d: np.ndarray  # (T, 9)
+    world_T_canon: np.ndarray  # (4, 4)
+    goal: np.ndarray  # (3,)
+    max_pose_dt_ns: int
+    max_frame_gap_ns: int
+
+
+@dataclass
+class BlurState:
+    """Per stored frame: blurred or not, and the record's identity for the shards."""
+
+    blurred: np.ndarray  # (N,) bool
+    backend: dict[int, str]  # row -> detector backend, for blurred rows
+    record: dict[int, str]  # row -> blur record id (sha256 of the blurred JPEG)
+    models: dict[int, str]  # row -> model checksums
+    boxes: dict[int, int]
+    jpeg: dict[int, bytes] = field(repr=False, default_factory=dict)
+
+
+def clip_rows(ing: IngestedRecording, cfg: ClipConfig) -> np.ndarray:
+    """Rows any clip can use: with stride a multiple of dilation, one phase of frames."""
+    if cfg.stride % cfg.dilation == 0:
+        return np.flatnonzero(ing.frame_index % cfg.dilation == 0)
+    return np.arange(len(ing))
+
+
+def blur_state(ing: IngestedRecording, rows: np.ndarray) -> BlurState:
+    """Read the JPEGs of ``rows`` once and match each against the recording's blur log."""
+    records = read_blur_records(ing.path)
+    files = ing.column("file")
+    state = BlurState(np.zeros(len(ing), bool), {}, {}, {}, {})
+    for i in rows.tolist():
+        rel = files[i]
+        data = (ing.path / rel).read_bytes()
+        state.jpeg[i] = data
+        rec = records.get(int(ing.frame_index[i]))
+        if (
+            rec is not None
+            and rec.file == rel
+            and hashlib.sha256(data).hexdigest() == rec.sha256_after
+        ):
+            state.blurred[i] = True
+            state.backend[i] = rec.backend
+            state.record[i] = rec.sha256_after
+            state.models[i] = rec.model_sha256
+            state.boxes[i] = rec.n_boxes
+    return state
+
+
+def cut_clips(
+    ing: IngestedRecording, cfg: ClipConfig, blurred: np.ndarray, allow_unblurred: bool = False
+) -> tuple[list[Clip], Counter]:
+    """Clips of one ingested recording, and the number of clips dropped per reason."""
+    n_stream = int(ing.manifest["counts"]["frames_in_stream"])
+    row_of = {int(f): i for i, f in enumerate(ing.frame_index)}
+    offsets = np.arange(cfg.length, dtype=np.int64) * cfg.dilation
+    period = _frame_period_ns(ing)
+    valid, t_ns, poses = ing.pose_valid, ing.t_ns, ing.world_T_camera
+    gravity, pose_dt = ing.gravity_world, ing.column("pose_dt_ns")
+    clips, drops = [], Counter()
+    for start in cfg.starts(n_stream):
+        indices = start + offsets
+        rows = [row_of.get(int(i)) for i in indices]
+        if any(r is None for r in rows):
+            drops["frame_not_ingested"] += 1
+            continue
+        rows = np.asarray(rows)
+        if not valid[rows].all():
+            drops["pose_invalid"] += 1
+            continue
+        if not allow_unblurred and not blurred[rows].all():
+            drops["unblurred"] += 1
+            continue
+        gaps = np.diff(t_ns[rows])
+        if gaps.max() > cfg.max_gap_factor * cfg.dilation * period:
+            drops["time_gap"] += 1
+            continue
+        anchor = cfg.past - 1
+        try:
+            canon_T_camera, w_T_c = to_canonical(poses[rows], anchor, gravity[rows[anchor]])
+        except ValueError:
+            drops["heading"] += 1
+            continue
+        clips.append(
+            Clip(
+                clip_id=f"{ing.name}/{int(start):06d}",
+                recording_id=ing.name,
+                rows=rows,
+                frame_indices=indices,
+                t_ns=t_ns[rows],
+                canon_T_camera=canon_T_camera,
+                poses_9d=poses_to_9d(canon_T_camera),
+                world_T_canon=w_T_c,
+                goal=canon_T_camera[-1, :3, 3].copy(),
+                max_pose_dt_ns=int(pose_dt[rows].max()),
+                max_frame_gap_ns=int(gaps.max()),
+            )
+        )
+    return clips, drops
+
+
+def _frame_period_ns(ing: IngestedRecording) -> float:
+    """Nominal time between consecutive stream frames (median over stored frames)."""
+    if len(ing) < 2:
+        return float("inf")
+    dt = np.diff(ing.t_ns) / np.maximum(np.diff(ing.frame_index), 1)
+    return float(np.median(dt))

@@ -1,0 +1,55 @@
+"""Export one-row-per-clip shards (frames embedded) for tools that want self-contained rows."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from and_dataset.errors import OutputError
+from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+
+
+def export_embedded(root: Path, out: Path, progress: bool = True) -> list[Path]:
+    """Write ``out/NNNNN.parquet``: every clip column plus ``jpegs`` (list of T JPEGs)."""
+    ds = AndDataset(root)
+    out = Path(out)
+    tmp = out.parent / f".{out.name}.partial"
+    try:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir(parents=True)
+    except OSError as exc:
+        raise OutputError(f"cannot create the export folder ({exc.strerror})", out) from exc
+    written = []
+    try:
+        for shard in tqdm(ds.shards, desc="export", unit="shard", disable=not progress):
+            frames = ds.read_table(shard.frames, "frames", ["jpeg"])["jpeg"]
+            clips = ds.read_table(shard.clips, "clips")
+            rows = fixed_to_numpy(clips["frame_rows"], (ds.T,))
+            jpegs = pa.array(
+                [[frames[int(r)].as_py() for r in clip] for clip in rows],
+                pa.list_(pa.binary(), ds.T),
+            )
+            table = clips.append_column("jpegs", jpegs)
+            table = table.replace_schema_metadata(
+                {**(clips.schema.metadata or {}), b"and.export": b"embed-frames"}
+            )
+            path = tmp / f"{shard.number:05d}.parquet"
+            pq.write_table(table, path, compression="zstd")
+            written.append(out / path.name)
+        (tmp / "info.json").write_text(
+            json.dumps({"source": str(Path(root).resolve()), **ds.info}, indent=2, sort_keys=True)
+        )
+        if out.exists():
+            shutil.rmtree(out)
+        os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return written

@@ -1,0 +1,121 @@
+"""Read an AND dataset: meta/, shards (schema-checked), clips with their frames."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from and_dataset.errors import InputError
+from and_dataset.shards import schema as shard_schema
+from and_dataset.shards.writer import DATASET_FORMAT
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except OSError as exc:
+        raise InputError(f"cannot read ({exc.strerror})", path) from exc
+    except ValueError as exc:
+        raise InputError(f"not valid JSON ({exc})", path) from exc
+
+
+@dataclass(frozen=True)
+class ShardFiles:
+    number: int
+    frames: Path
+    clips: Path
+
+
+class AndDataset:
+    """A built dataset folder. Shards are opened lazily and checked against the schema."""
+
+    def __init__(self, root: Path | str):
+        self.root = Path(root)
+        info_path = self.root / "meta" / "info.json"
+        if not info_path.is_file():
+            raise InputError("not a complete AND dataset (no meta/info.json)", self.root)
+        self.info = _read_json(info_path)
+        if self.info.get("format") != DATASET_FORMAT:
+            raise InputError(f"not an AND dataset (format {self.info.get('format')!r})", info_path)
+        found = self.info.get("schema_version", "0")
+        if shard_schema.major(found) != shard_schema.major(shard_schema.version()):
+            raise InputError(
+                f"dataset schema version {found} is not readable by this toolkit (reads "
+                f"{shard_schema.major(shard_schema.version())}.x)",
+                info_path,
+            )
+        self.files = _read_json(self.root / "meta" / "shards.json")
+        clip = self.info["clip"]
+        self.past, self.future = int(clip["past"]), int(clip["future"])
+        self.T = self.past + self.future
+
+    @cached_property
+    def shards(self) -> list[ShardFiles]:
+        numbers = sorted(
+            {
+                int(Path(f["file"]).name.split(".")[0])
+                for f in self.files
+                if f["table"] in ("frames", "clips")
+            }
+        )
+        return [
+            ShardFiles(
+                n,
+                self.root / f"shards/{n:05d}.frames.parquet",
+                self.root / f"shards/{n:05d}.clips.parquet",
+            )
+            for n in numbers
+        ]
+
+    @cached_property
+    def shards_by_number(self) -> dict[int, ShardFiles]:
+        return {s.number: s for s in self.shards}
+
+    def open_parquet(self, path: Path, table: str) -> pq.ParquetFile:
+        """Open one shard file, refusing corrupt files and other schema versions."""
+        try:
+            pf = pq.ParquetFile(path)
+        except FileNotFoundError as exc:
+            raise InputError("shard file is missing", path) from exc
+        except (pa.ArrowInvalid, OSError) as exc:
+            raise InputError(f"shard is truncated or corrupt ({exc})", path) from exc
+        shard_schema.check_shard_schema(pf.schema_arrow, table, self.T, path)
+        return pf
+
+    def read_table(self, path: Path, table: str, columns=None) -> pa.Table:
+        pf = self.open_parquet(path, table)
+        try:
+            return pf.read(columns=columns)
+        except (pa.ArrowInvalid, OSError) as exc:
+            raise InputError(f"shard is truncated or corrupt ({exc})", path) from exc
+
+    def clips(self, split: str | None = None, columns=None) -> pa.Table:
+        """All clips (optionally of one split), with a ``shard`` column."""
+        parts = []
+        for shard in self.shards:
+            t = self.read_table(shard.clips, "clips", columns)
+            t = t.append_column("shard", pa.array(np.full(t.num_rows, shard.number, np.int32)))
+            parts.append(t)
+        table = pa.concat_tables(parts)
+        if split is not None:
+            table = table.filter(pc.equal(table["split"], split))
+        return table
+
+    def points(self, recording_id: str) -> np.ndarray:
+        path = self.root / "points" / f"{recording_id}.parquet"
+        t = self.read_table(path, "points")
+        return np.stack([t[k].to_numpy() for k in "xyz"], axis=1)
+
+
+def fixed_to_numpy(column, shape: tuple[int, ...]) -> np.ndarray:
+    """A fixed-size-list column to an array of shape (rows, *shape)."""
+    arr = column.combine_chunks() if hasattr(column, "combine_chunks") else column
+    values = arr.flatten().to_numpy(zero_copy_only=False)
+    return np.array(values, copy=True).reshape((len(arr), *shape))

@@ -1,0 +1,301 @@
+"""Clips, shards, meta/ and validation on real fixture frames.
+
+The fixture VRS holds 8 frames, so these tests use short clips (the default 16-frame,
+dilation-6 clips are tested on synthetic recordings); poses come from the real MPS
+sample re-timed to the VRS frame times (conftest.write_retimed_mps).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+from and_cli.build import main
+from and_dataset import read_ingested
+from and_dataset.errors import InputError
+from and_dataset.geometry.rotations import rotation_6d_to_matrix
+from and_dataset.geometry.se3 import inverse
+from and_dataset.ingest import IngestConfig, ingest_recording
+from and_dataset.segment import ClipConfig
+from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+from and_dataset.shards.validate import validate_dataset
+from and_dataset.shards.writer import SegmentConfig, build_dataset
+from and_dataset.sources.vrs_mps import open_vrs_recording
+from conftest import write_retimed_mps
+
+SHORT = ClipConfig(past=2, future=2, dilation=1, stride=1)
+
+
+@pytest.fixture(scope="module")
+def work(aea_vrs, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("seg")
+    mps_dir, _ = write_retimed_mps(aea_vrs, tmp / "mps")
+    rec = open_vrs_recording(aea_vrs, mps_dir, location="bedroom")
+    ingest_recording(rec, tmp / "work", IngestConfig(), progress=False)
+    return tmp / "work"
+
+
+@pytest.fixture(scope="module")
+def dataset(work, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds") / "ds"
+    cfg = SegmentConfig(clip=SHORT, allow_unblurred=True, row_group_frames=4)
+    build_dataset([work / "aea_recording"], out, cfg, progress=False)
+    return out
+
+
+def expected_starts(n, cfg):
+    span = (cfg.past + cfg.future - 1) * cfg.dilation
+    return [s for s in range(0, n, cfg.stride) if s + span <= n - 1]
+
+
+@pytest.mark.parametrize(
+    "cfg", [SHORT, ClipConfig(2, 2, 2, 1), ClipConfig(3, 2, 1, 2), ClipConfig(1, 1, 3, 3)]
+)
+def test_clip_indices_follow_the_formula(work, tmp_path, cfg):
+    out = tmp_path / "ds"
+    summary = build_dataset(
+        [work / "aea_recording"], out, SegmentConfig(clip=cfg, allow_unblurred=True), progress=False
+    )
+    starts = expected_starts(8, cfg)
+    assert summary.clips == {"train": len(starts)}
+    clips = AndDataset(out).clips()
+    idx = fixed_to_numpy(clips["frame_indices"], (cfg.length,))
+    assert idx.tolist() == [[s + k * cfg.dilation for k in range(cfg.length)] for s in starts]
+    assert clips["clip_id"].to_pylist() == [f"aea_recording/{s:06d}" for s in starts]
+
+
+def test_unblurred_frames_are_refused_by_default(work, tmp_path):
+    code = CliRunner().invoke(
+        main,
+        [
+            "segment",
+            str(work),
+            "--out",
+            str(tmp_path / "d"),
+            "--past",
+            "2",
+            "--future",
+            "2",
+            "--dilation",
+            "1",
+            "--stride",
+            "1",
+            "--quiet",
+        ],
+    )
+    assert code.exit_code == 1
+    assert "unblurred" in code.stderr and "and-build blur" in code.stderr
+    assert not (tmp_path / "d").exists()
+
+
+def test_privacy_choice_is_recorded(dataset):
+    info = json.loads((dataset / "meta" / "info.json").read_text())
+    assert info["privacy"]["allow_unblurred"] is True
+    assert info["privacy"]["unblurred_frames"] == 8
+    frames = pq.read_table(dataset / "shards" / "00000.frames.parquet")
+    assert frames["blur_record"].null_count == frames.num_rows
+
+
+def test_invalid_poses_drop_clips(aea_vrs, tmp_path):
+    # Trajectory starts 0.12 s after the first frame: frames 0-2 have no pose.
+    mps_dir, _ = write_retimed_mps(aea_vrs, tmp_path / "mps", lead_s=-0.12)
+    rec = open_vrs_recording(aea_vrs, mps_dir, location="bedroom")
+    res = ingest_recording(rec, tmp_path / "work", IngestConfig(), progress=False)
+    valid = read_ingested(res.path).pose_valid
+    assert valid.tolist() == [False] * 3 + [True] * 5
+    s = build_dataset(
+        [res.path], tmp_path / "ds", SegmentConfig(clip=SHORT, allow_unblurred=True), progress=False
+    )
+    assert s.clips == {"train": 2} and s.drops["pose_invalid"] == 3
+    rec_meta = json.loads((tmp_path / "ds" / "meta" / "recordings.json").read_text())
+    assert rec_meta["aea_recording"]["dropped"]["pose_invalid"] == 3
+
+
+def test_canonical_poses_in_shards(dataset, work):
+    ds = AndDataset(dataset)
+    clips = ds.clips()
+    T = ds.T
+    P = fixed_to_numpy(clips["canon_T_camera"], (T, 4, 4))
+    h = fixed_to_numpy(clips["poses_9d"], (T, 9))
+    W = fixed_to_numpy(clips["world_T_canon"], (4, 4))
+    ing = read_ingested(work / "aea_recording")
+    for c, idx in enumerate(fixed_to_numpy(clips["frame_indices"], (T,))):
+        anchor = P[c, ds.past - 1]
+        assert np.allclose(anchor[:3, 3], 0, atol=1e-12)
+        assert abs(anchor[0, 2]) < 1e-9 and anchor[2, 2] > 0  # heading: view along +Z
+        up = -ing.gravity_world[idx[ds.past - 1]] / 9.81
+        assert np.allclose(W[c, :3, 1], up)  # Y against gravity
+        assert np.allclose(W[c] @ P[c], ing.world_T_camera[idx], atol=1e-9)
+        R = rotation_6d_to_matrix(h[c, :, 3:].astype(np.float64))
+        assert np.allclose(R, P[c, :, :3, :3], atol=1e-6)  # 6D round trip
+        assert np.allclose(h[c, :, :3], P[c, :, :3, 3], atol=1e-6)
+        assert np.allclose(fixed_to_numpy(clips["goal"], (3,))[c], P[c, -1, :3, 3])
+
+
+def test_frames_stored_once_and_points_once(dataset):
+    frames = pq.read_table(dataset / "shards" / "00000.frames.parquet")
+    assert frames.num_rows == 8  # 5 overlapping clips, 8 unique frames
+    assert len(frames["frame_index"].unique()) == 8
+    pf = pq.ParquetFile(dataset / "shards" / "00000.frames.parquet")
+    assert pf.metadata.num_row_groups == 2
+    clips = AndDataset(dataset).clips()
+    rows = fixed_to_numpy(clips["frame_rows"], (4,))
+    assert all(len({r // 4 for r in clip}) <= 2 for clip in rows)
+    assert sorted(p.name for p in (dataset / "points").iterdir()) == ["aea_recording.parquet"]
+
+
+def test_builds_are_byte_identical(work, tmp_path):
+    cfg = SegmentConfig(clip=SHORT, allow_unblurred=True)
+    a, b = tmp_path / "a", tmp_path / "b"
+    build_dataset([work / "aea_recording"], a, cfg, progress=False)
+    build_dataset([work / "aea_recording"], b, cfg, progress=False)
+    for sub in ("shards", "points"):
+        for f in sorted((a / sub).iterdir()):
+            assert f.read_bytes() == (b / sub / f.name).read_bytes(), f.name
+    assert (a / "meta/shards.json").read_bytes() == (b / "meta/shards.json").read_bytes()
+
+
+def test_info_and_validate_cli(dataset):
+    r = CliRunner().invoke(main, ["info", str(dataset), "--json"])
+    assert r.exit_code == 0
+    s = json.loads(r.stdout)
+    assert s["clips"] == {"train": 5} and s["frames_stored"] == 8 and s["shards"] == 1
+    r = CliRunner().invoke(main, ["info", str(dataset)])
+    assert "clips train" in r.stdout and "frames stored" in r.stdout
+    r = CliRunner().invoke(main, ["validate", str(dataset)])
+    assert r.exit_code == 0 and r.stdout.startswith("ok:")
+
+
+def _copy(dataset, tmp_path):
+    dst = tmp_path / "copy"
+    shutil.copytree(dataset, dst)
+    return dst
+
+
+def test_truncated_shard(dataset, tmp_path):
+    ds = _copy(dataset, tmp_path)
+    shard = ds / "shards" / "00000.frames.parquet"
+    shard.write_bytes(shard.read_bytes()[:5000])
+    with pytest.raises(InputError, match="truncated or corrupt"):
+        AndDataset(ds).read_table(shard, "frames")
+    r = CliRunner().invoke(main, ["validate", str(ds)])
+    assert r.exit_code == 1 and "files problem" in r.stderr and "bytes" in r.stderr
+
+
+def test_checksum_mismatch(dataset, tmp_path):
+    ds = _copy(dataset, tmp_path)
+    shard = ds / "shards" / "00000.clips.parquet"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    report = validate_dataset(ds)
+    assert report.failed_class == "files"
+    assert report.problems == ["shards/00000.clips.parquet: sha256 does not match meta/shards.json"]
+
+
+def test_schema_version_mismatch(dataset, tmp_path):
+    ds = _copy(dataset, tmp_path)
+    path = ds / "shards" / "00000.clips.parquet"
+    table = pq.read_table(path)
+    meta = dict(table.schema.metadata)
+    meta[b"and.schema_version"] = b"2.0.0"
+    pq.write_table(table.replace_schema_metadata(meta), path)
+    with pytest.raises(InputError, match="schema version 2.0.0 is not readable"):
+        AndDataset(ds).read_table(path, "clips")
+    info = json.loads((ds / "meta" / "info.json").read_text())
+    info["schema_version"] = "2.0.0"
+    (ds / "meta" / "info.json").write_text(json.dumps(info))
+    with pytest.raises(InputError, match="dataset schema version 2.0.0"):
+        AndDataset(ds)
+
+
+def test_bad_pose_is_caught(dataset, tmp_path):
+    ds = _copy(dataset, tmp_path)
+    path = ds / "shards" / "00000.frames.parquet"
+    table = pq.read_table(path)
+    T = fixed_to_numpy(table["world_T_camera"], (4, 4))
+    T[3, 0, 0] = np.nan
+    import pyarrow as pa
+
+    col = pa.FixedSizeListArray.from_arrays(pa.array(T.ravel()), 16)
+    table = table.set_column(
+        table.schema.get_field_index("world_T_camera"), table.schema.field("world_T_camera"), col
+    )
+    pq.write_table(table, path, compression="zstd", row_group_size=4)
+    files = json.loads((ds / "meta" / "shards.json").read_text())
+    from and_dataset.provenance import sha256_file
+
+    for f in files:
+        if f["file"] == "shards/00000.frames.parquet":
+            f["bytes"], f["sha256"] = path.stat().st_size, sha256_file(path)
+    (ds / "meta" / "shards.json").write_text(json.dumps(files))
+    report = validate_dataset(ds)
+    assert report.failed_class == "poses"
+    assert "frame row 3" in report.problems[0]
+
+
+def test_export_embeds_frames(dataset, tmp_path):
+    r = CliRunner().invoke(
+        main, ["export", str(dataset), "--out", str(tmp_path / "ex"), "--embed-frames", "--quiet"]
+    )
+    assert r.exit_code == 0, r.stderr
+    table = pq.read_table(tmp_path / "ex" / "00000.parquet")
+    frames = pq.read_table(dataset / "shards" / "00000.frames.parquet")
+    assert table.num_rows == 5
+    rows = fixed_to_numpy(table["frame_rows"], (4,))
+    for c in range(5):
+        assert table["jpegs"][c].as_py() == [frames["jpeg"][int(r)].as_py() for r in rows[c]]
+
+
+def test_stats_merge_exactly(dataset):
+    from and_dataset.shards.stats import FieldStats, merge_stats
+
+    recs = json.loads((dataset / "meta" / "recordings.json").read_text())
+    stats = json.loads((dataset / "meta" / "stats.json").read_text())
+    parts = [{k: FieldStats.from_json(v) for k, v in r["stats"].items()} for r in recs.values()]
+    merged = merge_stats(parts + parts)
+    speed = merged["speed_mps"].to_json()
+    assert speed["count"] == 2 * stats["speed_mps"]["count"] == 2 * 5 * 3
+    assert speed["histogram"]["counts"] == {
+        k: 2 * v for k, v in stats["speed_mps"]["histogram"]["counts"].items()
+    }
+    assert np.isclose(speed["mean"], stats["speed_mps"]["mean"])
+    assert (
+        stats["speed_mps"]["min"]
+        <= stats["speed_mps"]["quantiles"]["q50"]
+        <= stats["speed_mps"]["max"]
+    )
+
+
+def test_loaded_sample_projects_like_the_ingested_frame(dataset, work):
+    """A point projected with the sample's (resized) K and canonical pose lands on the pixel
+    the ingested frame's own calibration gives, rescaled with the half-pixel term."""
+    torch = pytest.importorskip("torch")
+    from and_dataset.loader import ClipDataset
+
+    ds = ClipDataset(dataset)
+    ing = read_ingested(work / "aea_recording")
+    index = ds.index
+    for c in range(len(ds)):
+        sample = ds[c]
+        assert sample["images"].shape == (2, 3, 224, 224) and sample["images"].dtype == torch.uint8
+        canon_T_world = inverse(index.world_T_canon[c])
+        for k in range(2):
+            row = int(np.flatnonzero(ing.frame_index == index.frame_indices[c, k])[0])
+            cam_T_world = inverse(ing.world_T_camera[row])
+            xyz_cam = ing.points @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
+            vis = xyz_cam[:, 2] > 0.5
+            xyz_world = ing.points[vis][:50].astype(np.float64)
+            uv512 = (ing.K @ (xyz_cam[vis][:50] / xyz_cam[vis][:50, 2:3]).T).T[:, :2]
+            expected = (uv512 + 0.5) * 224 / 512 - 0.5
+            P = sample["past_poses"][k].double().numpy()
+            xyz_canon = xyz_world @ canon_T_world[:3, :3].T + canon_T_world[:3, 3]
+            cam_T_canon = inverse(P)
+            xc = xyz_canon @ cam_T_canon[:3, :3].T + cam_T_canon[:3, 3]
+            uv = (sample["K"][k].double().numpy() @ (xc / xc[:, 2:3]).T).T[:, :2]
+            assert np.abs(uv - expected).max() < 1e-3
