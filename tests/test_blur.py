@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
 
-from and_cli.blur_cmd import blur
+from and_cli.blur_cmd import blur, blur_vrs
 from and_dataset.blur.anonymize import BlurStyle, anonymize, scale_boxes
 from and_dataset.blur.centerface import CenterFaceSpec, default_model_path
 from and_dataset.blur.checksum import sha256_file
@@ -361,3 +361,143 @@ def test_cli_bad_input_is_one_line(tmp_path, args, message):
     assert code == 1
     assert out.startswith("error: ") and out.count("\n") == 1 and message in out, out
     assert "Traceback" not in out
+
+
+# -- blur-vrs ------------------------------------------------------------------------------
+
+FACE_FRAME = 2  # the RGB frame of the aea fixture that gets a pasted face
+
+
+def vrs_records(path: Path) -> list[dict]:
+    """Every record of a VRS file: stream, type, timestamp and all its blocks."""
+    import pyvrs
+
+    reader = pyvrs.SyncVRSReader(str(path))
+    out = []
+    for rec in reader:
+        out.append(
+            {
+                "stream_id": rec.stream_id,
+                "record_type": rec.record_type,
+                "timestamp": rec.timestamp,
+                # as JSON text: metadata holds NaN (NaN != NaN)
+                "metadata": json.dumps([dict(m) for m in rec.metadata_blocks], default=str),
+                "blocks": [
+                    bytes(b) for b in (*rec.image_blocks, *rec.audio_blocks, *rec.custom_blocks)
+                ],
+            }
+        )
+    reader.close()
+    return out
+
+
+def rgb_frames(path: Path) -> list[np.ndarray]:
+    """RGB frames as projectaria-tools reads them, upright, BGR."""
+    from projectaria_tools.core import data_provider
+    from projectaria_tools.core.stream_id import StreamId
+
+    provider = data_provider.create_vrs_data_provider(str(path))
+    sid = StreamId("214-1")
+    return [
+        cv2.cvtColor(
+            np.rot90(provider.get_image_data_by_index(sid, i)[0].to_numpy_array(), k=3),
+            cv2.COLOR_RGB2BGR,
+        )
+        for i in range(provider.get_num_data(sid))
+    ]
+
+
+@pytest.fixture(scope="session")
+def vrs_with_face(aea_vrs, face_patch, tmp_path_factory):
+    """The aea fixture with a face pasted (upright once the frame is turned) into one RGB
+    frame, written with the same pyvrs filter; returns the file and the upright region."""
+    import vrsbindings
+
+    out = tmp_path_factory.mktemp("vrs") / "with_face.vrs"
+    filt = vrsbindings.AsyncImageFilter(vrsbindings.FilteredFileReader(str(aea_vrs)))
+    assert filt.create_output_file(str(out)) == 0
+    region, rgb_seen = None, 0
+    for buf in filt:
+        sid = filt.get_image_record_info(buf.record_index).streamId.get_numeric_name()
+        if sid == "214-1":
+            if rgb_seen == FACE_FRAME:
+                raw = cv2.imdecode(np.frombuffer(bytes(buf.bytes), np.uint8), cv2.IMREAD_COLOR)
+                upright, region = paste(
+                    cv2.rotate(raw, cv2.ROTATE_90_CLOCKWISE), face_patch, 120, 600, 520
+                )
+                raw = cv2.rotate(upright, cv2.ROTATE_90_COUNTERCLOCKWISE)
+                ok, enc = cv2.imencode(".jpg", raw, [cv2.IMWRITE_JPEG_QUALITY, 95])
+                buf = vrsbindings.ImageBuffer(buf.spec, buf.record_index, enc.tobytes())
+            rgb_seen += 1
+        filt.write_processed_image(buf)
+    assert filt.close_file() == 0
+    return out, region
+
+
+def test_blur_vrs_blurs_the_face_and_keeps_everything_else(vrs_with_face, tmp_path, detector):
+    source, region = vrs_with_face
+    before = rgb_frames(source)
+    assert len(detector.detect([before[FACE_FRAME]])[0]) == 1  # the pasted face is there
+    out = tmp_path / "blurred.vrs"
+    code, text = run_cli(blur_vrs, [source, out, "--no-progress", "--log", tmp_path / "l.jsonl"])
+    assert code == 0, text
+    assert "214-1 (jpg): 8 frames, 1 with detections, 1 boxes blurred" in text
+    assert "1201" not in text  # SLAM streams untouched without --slam
+
+    after = rgb_frames(out)  # projectaria-tools reads the result
+    assert overlapping(detector.detect([after[FACE_FRAME]])[0], region) == []
+    drop = laplacian_energy(before[FACE_FRAME], region) / laplacian_energy(
+        after[FACE_FRAME], region
+    )
+    assert drop >= MIN_ENERGY_DROP["gaussian"], drop
+    for i, (a, b) in enumerate(zip(before, after, strict=True)):
+        assert (i == FACE_FRAME) != np.array_equal(a, b), i
+
+    old, new = vrs_records(source), vrs_records(out)
+    assert len(old) == len(new)
+    rgb_data = [
+        i for i, r in enumerate(old) if r["stream_id"] == "214-1" and r["record_type"] == "data"
+    ]
+    changed = [i for i, (a, b) in enumerate(zip(old, new, strict=True)) if a != b]
+    assert changed == [rgb_data[FACE_FRAME]]
+    a, b = old[changed[0]], new[changed[0]]
+    assert (a["timestamp"], a["metadata"]) == (b["timestamp"], b["metadata"])
+
+    log = [json.loads(line) for line in (tmp_path / "l.jsonl").read_text().splitlines()]
+    assert len(log) == 8 and sum(len(r["boxes"]) for r in log) == 1
+    (hit,) = [r for r in log if r["boxes"]]
+    assert iou(hit["boxes"][0]["xyxy"], region) > 0.4
+
+
+def test_blur_vrs_slam_streams_and_undecodable_streams(vrs_with_face, tmp_path, monkeypatch):
+    import and_dataset.blur.vrs as vrs_mod
+
+    source, _ = vrs_with_face
+    code, text = run_cli(blur_vrs, [source, tmp_path / "slam.vrs", "--slam", "--no-progress"])
+    assert code == 0, text
+    assert "1201-1 (jpg): 4 frames" in text and "1201-2 (jpg): 4 frames" in text
+    eye = [r for r in vrs_records(source) if r["stream_id"] == "211-1"]
+    assert eye == [r for r in vrs_records(tmp_path / "slam.vrs") if r["stream_id"] == "211-1"]
+
+    monkeypatch.setattr(vrs_mod, "DECODABLE", {})  # as if RGB were H.265 video (Aria Gen2)
+    code, text = run_cli(blur_vrs, [source, tmp_path / "no.vrs", "--no-progress"])
+    assert code == 1 and "stream 214-1: jpg images cannot be decoded here" in text
+    assert "nothing was written" in text and text.count("\n") == 1
+    assert not (tmp_path / "no.vrs").exists() and not list(tmp_path.glob(".*partial"))
+    code, text = run_cli(
+        blur_vrs, [source, tmp_path / "copy.vrs", "--copy-undecodable", "--no-progress"]
+    )
+    assert code == 0 and "214-1 (jpg): 8 frames copied UNBLURRED" in text
+    assert vrs_records(tmp_path / "copy.vrs") == vrs_records(source)
+
+
+def test_blur_vrs_bad_input(tmp_path, aea_vrs):
+    (tmp_path / "x.vrs").write_text("not a vrs")
+    for args, message in [
+        ([tmp_path / "none.vrs", tmp_path / "o.vrs"], "VRS file not found"),
+        ([tmp_path / "x.vrs", tmp_path / "o.vrs"], "not a VRS file"),
+        ([aea_vrs, aea_vrs], "output must be a new file"),
+        ([aea_vrs, tmp_path / "no" / "o.vrs"], "output folder does not exist"),
+    ]:
+        code, text = run_cli(blur_vrs, [*args, "--no-progress"])
+        assert code == 1 and message in text and text.count("\n") == 1, text

@@ -59,6 +59,13 @@ class EgoBlurSpec:
         return EgoBlur(self)
 
 
+@dataclass(frozen=True)
+class _Gen2:
+    """A Gen2 scripted model wrapped so that it returns ``get_fields()`` tensors."""
+
+    fields: object
+
+
 def _import_torch():
     try:
         import torch
@@ -114,6 +121,17 @@ class EgoBlur:
         except (RuntimeError, ValueError) as exc:
             raise InputError("not a TorchScript model file", path) from exc
         model.eval()
+        if hasattr(model, "inference"):  # Gen2 scripted detectron2 export
+            from and_dataset.blur.egoblur_fields import wrap_gen2
+
+            try:
+                return _Gen2(wrap_gen2(model))
+            except RuntimeError as exc:
+                raise InputError(
+                    "model has an `inference` method but not EgoBlur Gen2's "
+                    "inference([{'image': t}], do_postprocess=False) -> get_fields()",
+                    path,
+                ) from exc
         return model
 
     def describe(self) -> dict:
@@ -161,11 +179,8 @@ class EgoBlur:
         """Raw (boxes, scores) of one model for one image, in the tensor's pixels."""
         path = self.model_paths[label]
         with self.torch.no_grad():
-            if hasattr(model, "inference"):
-                results = model.inference([{"image": tensor}], False)
-                if len(results) != 1:
-                    raise InputError(f"model returned {len(results)} results for 1 image", path)
-                fields = results[0].get_fields()
+            if isinstance(model, _Gen2):
+                fields = model.fields(tensor)
                 boxes, scores = fields["pred_boxes"], fields["scores"]
                 if "pred_classes" in fields:
                     keep = fields["pred_classes"] == CLASS_ID[label]

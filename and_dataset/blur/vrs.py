@@ -126,8 +126,11 @@ def blur_vrs(
         except Exception as exc:  # the bindings raise plain RuntimeError/ValueError
             raise InputError(f"not a VRS file pyvrs can read ({exc})", source) from exc
     if status != 0:
-        hint = " ".join(opened.lines("rror"))[:200]
-        raise OutputError(f"cannot create the output VRS (code {status}) {hint}".strip(), partial)
+        errors = [ln.split("]: ", 1)[-1] for ln in opened.lines("ERROR")]
+        hint = f" ({'; '.join(errors)[:200]})" if errors else ""
+        if any("input file" in e for e in errors):
+            raise InputError(f"not a VRS file pyvrs can read{hint}", source)
+        raise OutputError(f"cannot create the output VRS (code {status}){hint}", partial)
     ok = False
     try:
         _filter(
