@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
+from and_dataset.errors import AndError
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.geometry.se3 import inverse
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
@@ -49,10 +50,21 @@ class SampleConfig:
 
 
 class ClipIndex:
-    """Every clip's metadata (poses, frame rows) of a dataset, optionally one split."""
+    """Every clip's metadata (poses, frame rows) of a dataset, optionally one split.
 
-    def __init__(self, root: Path | str, split: str | None = None):
+    Privacy guard: a dataset holding frames without a blur record is refused unless
+    ``allow_unblurred=True`` (and the frames themselves are checked as they are read).
+    """
+
+    def __init__(self, root: Path | str, split: str | None = None, allow_unblurred: bool = False):
         self.ds = AndDataset(root)
+        self.allow_unblurred = allow_unblurred
+        unblurred = int(self.ds.info["privacy"]["unblurred_frames"])
+        if unblurred and not allow_unblurred:
+            raise AndError(
+                f"{self.ds.root}: {unblurred} frames have no blur record (built with "
+                "--allow-unblurred); pass allow_unblurred=True to load them"
+            )
         t = self.ds.clips(split)
         T = self.ds.T
         self.T, self.past = T, self.ds.past
@@ -76,8 +88,11 @@ class ClipIndex:
 class FrameCache:
     """Decoded, resized frames of recently read row groups of one shard's frames table."""
 
-    def __init__(self, ds: AndDataset, cfg: SampleConfig, max_groups: int = 8):
+    def __init__(
+        self, ds: AndDataset, cfg: SampleConfig, max_groups: int = 8, allow_unblurred: bool = False
+    ):
         self.ds, self.cfg, self.max_groups = ds, cfg, max_groups
+        self.allow_unblurred = allow_unblurred
         self._files: dict[int, object] = {}
         self._groups: OrderedDict = OrderedDict()
         self._points: dict[str, np.ndarray] = {}
@@ -110,8 +125,10 @@ class FrameCache:
 
     def _decode_group(self, pf, g: int):
         t = pf.read_row_group(
-            g, columns=["jpeg", "width", "height", "K", "gaze_yaw", "gaze_pitch", "gaze_depth_m"]
+            g, columns=["jpeg", "K", "blur_record", "gaze_yaw", "gaze_pitch", "gaze_depth_m"]
         )
+        if t["blur_record"].null_count and not self.allow_unblurred:
+            raise AndError(f"shard row group {g} holds frames without a blur record")
         S = self.cfg.image_size
         K = fixed_to_numpy(t["K"], (3, 3))
         images = np.empty((t.num_rows, S, S, 3), np.uint8)
@@ -200,9 +217,13 @@ class ClipDataset(Dataset):
     """Map-style dataset of clips (random access)."""
 
     def __init__(
-        self, root: Path | str, split: str | None = None, config: SampleConfig | None = None
+        self,
+        root: Path | str,
+        split: str | None = None,
+        config: SampleConfig | None = None,
+        allow_unblurred: bool = False,
     ):
-        self.index = ClipIndex(root, split)
+        self.index = ClipIndex(root, split, allow_unblurred)
         self.config = config or SampleConfig()
         self._cache = None
 
@@ -211,7 +232,9 @@ class ClipDataset(Dataset):
 
     def __getitem__(self, i: int) -> dict:
         if self._cache is None:  # one per worker process, created there
-            self._cache = FrameCache(self.index.ds, self.config)
+            self._cache = FrameCache(
+                self.index.ds, self.config, allow_unblurred=self.index.allow_unblurred
+            )
         return make_sample(self.index, int(i), self._cache, self.config)
 
 
@@ -229,8 +252,9 @@ class IterableClips(IterableDataset):
         rank: int | None = None,
         world_size: int | None = None,
         even_ranks: bool = True,
+        allow_unblurred: bool = False,
     ):
-        self.index = ClipIndex(root, split)
+        self.index = ClipIndex(root, split, allow_unblurred)
         self.config = config or SampleConfig()
         self.block_clips, self.seed, self.shuffle = block_clips, seed, shuffle
         self.rank, self.world_size, self.even_ranks = rank, world_size, even_ranks
@@ -316,7 +340,10 @@ class IterableClips(IterableDataset):
         info = get_worker_info()
         worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
         cache = FrameCache(
-            self.index.ds, self.config, max_groups=max(4, math.ceil(self.block_clips / 16) + 2)
+            self.index.ds,
+            self.config,
+            max_groups=max(4, math.ceil(self.block_clips / 16) + 2),
+            allow_unblurred=self.index.allow_unblurred,
         )
         for block, offset in self.assignment(rank, world, worker, workers):
             for k, i in enumerate(block):

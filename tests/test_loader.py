@@ -38,18 +38,18 @@ def test_several_shards(dataset):
 
 
 def test_epoch_covers_every_clip_once_and_is_deterministic(dataset):
-    it = IterableClips(dataset, block_clips=2, seed=7)
-    everything = sorted(ClipDataset(dataset).index.clip_id)
+    it = IterableClips(dataset, block_clips=2, seed=7, allow_unblurred=True)
+    everything = sorted(ClipDataset(dataset, allow_unblurred=True).index.clip_id)
     first = ids(it)
     assert sorted(first) == everything and len(first) == 7
-    assert ids(IterableClips(dataset, block_clips=2, seed=7)) == first
+    assert ids(IterableClips(dataset, block_clips=2, seed=7, allow_unblurred=True)) == first
     it.set_epoch(1)
     second = ids(it)
     assert sorted(second) == everything and second != first
 
 
 def test_workers_split_blocks(dataset):
-    it = IterableClips(dataset, block_clips=2, seed=3)
+    it = IterableClips(dataset, block_clips=2, seed=3, allow_unblurred=True)
     loader = torch.utils.data.DataLoader(it, batch_size=None, num_workers=2)
     got = [s["clip_id"] for s in loader]
     assert sorted(got) == sorted(ids(it))
@@ -57,28 +57,38 @@ def test_workers_split_blocks(dataset):
 
 def test_ranks_are_disjoint_and_even(dataset):
     parts = [
-        ids(IterableClips(dataset, block_clips=2, seed=1, rank=r, world_size=2)) for r in range(2)
+        ids(
+            IterableClips(
+                dataset, block_clips=2, seed=1, rank=r, world_size=2, allow_unblurred=True
+            )
+        )
+        for r in range(2)
     ]
     assert not set(parts[0]) & set(parts[1])
     assert len(parts[0]) == len(parts[1])
-    whole = IterableClips(dataset, block_clips=2, seed=1, rank=0, world_size=2, even_ranks=False)
+    whole = IterableClips(
+        dataset, block_clips=2, seed=1, rank=0, world_size=2, even_ranks=False, allow_unblurred=True
+    )
     assert len(whole) >= len(parts[0])
 
 
 def test_resume_mid_epoch(dataset):
-    it = IterableClips(dataset, block_clips=2, seed=5)
+    it = IterableClips(dataset, block_clips=2, seed=5, allow_unblurred=True)
     it.set_epoch(2)
     full = ids(it)
     state = it.state_dict(samples_done=3)
-    resumed = IterableClips(dataset, block_clips=2, seed=0)
+    resumed = IterableClips(dataset, block_clips=2, seed=0, allow_unblurred=True)
     resumed.load_state_dict(state)
     assert ids(resumed) == full[3:]
 
 
 def test_samples_match_map_style(dataset):
     cfg = SampleConfig(image_size=112, normalize=True)
-    by_id = {s["clip_id"]: s for s in IterableClips(dataset, config=cfg, block_clips=3)}
-    mapped = ClipDataset(dataset, config=cfg)
+    by_id = {
+        s["clip_id"]: s
+        for s in IterableClips(dataset, config=cfg, block_clips=3, allow_unblurred=True)
+    }
+    mapped = ClipDataset(dataset, config=cfg, allow_unblurred=True)
     for i in range(len(mapped)):
         s = mapped[i]
         other = by_id[s["clip_id"]]
@@ -86,3 +96,12 @@ def test_samples_match_map_style(dataset):
         assert torch.equal(s["images"], other["images"])
         assert torch.equal(s["future_poses"], other["future_poses"])
         assert torch.allclose(s["K"][0, 0, 0], torch.tensor(75.0 * 112 / 256))
+
+
+def test_unblurred_dataset_is_refused_without_opt_in(dataset):
+    from and_dataset.errors import AndError
+
+    with pytest.raises(AndError, match="8 frames have no blur record"):
+        ClipDataset(dataset)
+    with pytest.raises(AndError, match="allow_unblurred=True"):
+        IterableClips(dataset)

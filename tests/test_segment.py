@@ -278,7 +278,7 @@ def test_loaded_sample_projects_like_the_ingested_frame(dataset, work):
     torch = pytest.importorskip("torch")
     from and_dataset.loader import ClipDataset
 
-    ds = ClipDataset(dataset)
+    ds = ClipDataset(dataset, allow_unblurred=True)
     ing = read_ingested(work / "aea_recording")
     index = ds.index
     for c in range(len(ds)):
