@@ -299,3 +299,18 @@ def test_loaded_sample_projects_like_the_ingested_frame(dataset, work):
             xc = xyz_canon @ cam_T_canon[:3, :3].T + cam_T_canon[:3, 3]
             uv = (sample["K"][k].double().numpy() @ (xc / xc[:, 2:3]).T).T[:, :2]
             assert np.abs(uv - expected).max() < 1e-3
+
+
+def test_docs_pyarrow_snippet_reads_a_clip(dataset):
+    """docs/format.md's plain-pyarrow example runs and gives the clip's frames and poses."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "format.md").read_text()
+    code = text.split("## Reading a clip with plain pyarrow")[1].split("```python")[1]
+    code = code.split("```")[0].replace("DATASET", str(dataset))
+    assert len([ln for ln in code.splitlines() if ln.strip()]) < 15
+    scope: dict = {}
+    exec(code, scope)  # noqa: S102
+    assert len(scope["images"]) == 4 and scope["images"][0].shape == (512, 512, 3)
+    assert scope["poses"].shape == (4, 4, 4)
+    assert np.allclose(scope["poses"][1, :3, 3], 0)  # anchor of a 2+2 clip
