@@ -75,6 +75,13 @@ def _detector_options(fn):
             f"as they are [default: centerface {CF.working_size} "
             f"({VRS_WORKING_SIZE} for blur-vrs), egoblur by generation].",
         ),
+        click.option(
+            "--runtime",
+            type=click.Choice(["onnxruntime", "opencv"]),
+            default=CF.runtime,
+            help="centerface: run the ONNX model with onnxruntime or OpenCV DNN "
+            "(same detections; onnxruntime is about twice as fast per core).",
+        ),
         click.option("--device", default="cpu", help="torch device for egoblur (cpu, cuda:0)."),
         click.option(
             "--threads",
@@ -143,6 +150,7 @@ def _spec(o: dict, vrs: bool = False):
             nms_iou=CF.nms_iou if o["nms_iou"] is None else o["nms_iou"],
             working_size=default_size if working is None else (working or None),
             threads=o["threads"],
+            runtime=o["runtime"],
         )
     if o["face_model"] is None and o["lp_model"] is None:
         raise InputError(

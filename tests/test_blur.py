@@ -206,12 +206,25 @@ def test_pasted_face_found_in_raw_and_undistorted_aria_frames(aria_frames, face_
     assert len(dets) == 1 and iou(dets.boxes[0], region) > 0.4, dets
 
 
+def test_onnxruntime_and_opencv_runtimes_agree(face_photo, aria_frames, face_patch):
+    frame, _ = paste(aria_frames[1][2], face_patch, 40, 100, 300)
+    images = [face_photo, frame, aria_frames[1][0]]
+    ort = CenterFaceSpec(runtime="onnxruntime").build()
+    ocv = CenterFaceSpec(runtime="opencv").build()
+    assert ort.describe()["runtime"].startswith("onnxruntime")
+    for a, b in zip(ort.detect(images), ocv.detect(images), strict=True):
+        assert len(a) == len(b)
+        np.testing.assert_allclose(a.boxes, b.boxes, atol=0.05)
+        np.testing.assert_allclose(a.scores, b.scores, atol=1e-4)
+
+
 def test_bad_models_and_parameters_fail_with_input_errors(tmp_path):
     with pytest.raises(InputError, match="not found"):
         CenterFaceSpec(model=tmp_path / "missing.onnx").build()
     (tmp_path / "junk.onnx").write_bytes(b"not a model")
-    with pytest.raises(InputError, match="ONNX"):
-        CenterFaceSpec(model=tmp_path / "junk.onnx").build()
+    for runtime in ("onnxruntime", "opencv"):
+        with pytest.raises(InputError, match="ONNX"):
+            CenterFaceSpec(model=tmp_path / "junk.onnx", runtime=runtime).build()
     with pytest.raises(InputError, match="threshold"):
         CenterFaceSpec(score_threshold=1.5).build()
     with pytest.raises(InputError, match="strength"):

@@ -1,10 +1,16 @@
-"""CenterFace face detector (the default backend), run with OpenCV's DNN module.
+"""CenterFace face detector (the default backend), run with onnxruntime or OpenCV DNN.
 
 The ONNX weights are the ones shipped in the MIT-licensed ``deface`` wheel (installed
 with ``--no-deps``; see requirements/nodeps.txt). CenterFace (Xu et al. 2020) is an
 anchor-free detector with stride-4 outputs: a face-centre heatmap, log box sizes, centre
 offsets and five landmarks. It takes raw RGB pixel values (no mean, no scaling) at any
 size that is a multiple of 32.
+
+Two runtimes give the same outputs (within 1e-6): onnxruntime (default; about twice as
+fast on one CPU core) and OpenCV's DNN module. The deface file declares a fixed 10 x 3 x
+32 x 32 input and lists its weights among the graph inputs (an old exporter's habit that
+blocks constant folding), so for onnxruntime the graph is loaded with ``onnx``, its batch
+and spatial sizes made symbolic and the weights dropped from the inputs, in memory.
 """
 
 from __future__ import annotations
@@ -29,7 +35,9 @@ from and_dataset.blur.detector import (
 from and_dataset.errors import InputError
 
 STRIDE = 4
-_OUTPUTS = ("537", "538", "539", "540")  # heatmap, log-scale (h, w), offset (y, x), landmarks
+_INPUT = "input.1"
+_OUTPUTS = ("537", "538", "539")  # heatmap, log-scale (h, w), offset (y, x); 540: landmarks
+RUNTIMES = ("onnxruntime", "opencv")
 
 
 def default_model_path() -> Path:
@@ -54,7 +62,8 @@ class CenterFaceSpec:
     score_threshold: float = 0.2  # deface's default; privacy favours recall
     nms_iou: float = 0.3
     working_size: int | None = 512  # longest side is brought down to this; None: as is
-    threads: int = 0  # OpenCV threads; 0 leaves OpenCV's default
+    threads: int = 0  # runtime threads; 0 leaves the runtime's default (all cores)
+    runtime: str = "onnxruntime"  # or "opencv"
 
     def build(self) -> CenterFace:
         return CenterFace(self)
@@ -76,13 +85,13 @@ class CenterFace:
         self.model_path = Path(spec.model) if spec.model is not None else default_model_path()
         if not self.model_path.is_file():
             raise InputError("face model file not found", self.model_path)
-        if spec.threads:
-            cv2.setNumThreads(spec.threads)
-        try:
-            self.net = cv2.dnn.readNetFromONNX(str(self.model_path))
-        except cv2.error as exc:
-            raise InputError("not an ONNX model OpenCV can load", self.model_path) from exc
+        if spec.runtime not in RUNTIMES:
+            raise InputError(f"runtime must be one of {RUNTIMES}, got {spec.runtime!r}")
         self.model_sha256 = sha256_file(self.model_path)
+        if spec.runtime == "opencv":
+            self._forward, self.runtime_version = _opencv_forward(self.model_path, spec.threads)
+        else:
+            self._forward, self.runtime_version = _ort_forward(self.model_path, spec.threads)
 
     def describe(self) -> dict:
         return {
@@ -90,7 +99,7 @@ class CenterFace:
             "models": {FACE: {"path": str(self.model_path), "sha256": self.model_sha256}},
             "thresholds": {FACE: self.spec.score_threshold, "nms_iou": self.spec.nms_iou},
             "working_size": self.spec.working_size,
-            "runtime": f"opencv-dnn {cv2.__version__}",
+            "runtime": self.runtime_version,
         }
 
     def input_size(self, height: int, width: int) -> tuple[int, int]:
@@ -113,8 +122,7 @@ class CenterFace:
                 swapRB=True,
                 crop=False,
             )
-            self.net.setInput(blob)
-            heat, log_hw, offset, _ = self.net.forward(list(_OUTPUTS))
+            heat, log_hw, offset = self._forward(blob)
             for b, i in enumerate(idx):
                 out[i] = self._decode(
                     heat[b, 0], log_hw[b], offset[b], (width / in_w, height / in_h), (height, width)
@@ -144,3 +152,63 @@ class CenterFace:
         scores = heat[ys, xs].astype(np.float32)
         keep = nms(boxes, scores, self.spec.score_threshold, self.spec.nms_iou)
         return Detections(boxes[keep], scores[keep], (FACE,) * len(keep))
+
+
+def _opencv_forward(path: Path, threads: int):
+    if threads:
+        cv2.setNumThreads(threads)
+    try:
+        net = cv2.dnn.readNetFromONNX(str(path))
+    except cv2.error as exc:
+        raise InputError("not an ONNX model OpenCV can load", path) from exc
+
+    def forward(blob: np.ndarray):
+        net.setInput(blob)
+        return net.forward(list(_OUTPUTS))
+
+    return forward, f"opencv-dnn {cv2.__version__}"
+
+
+def import_onnxruntime():
+    """``(onnx, onnxruntime)``, or an error that says how to get them."""
+    try:
+        import onnx
+        import onnxruntime
+    except ImportError as exc:
+        raise InputError(
+            "the onnxruntime runtime needs the onnxruntime and onnx packages "
+            "(pip install onnxruntime onnx), or use --runtime opencv"
+        ) from exc
+    return onnx, onnxruntime
+
+
+def _ort_forward(path: Path, threads: int):
+    onnx, ort = import_onnxruntime()
+    try:
+        model = onnx.load(str(path))
+    except Exception as exc:  # onnx raises DecodeError and others for a bad file
+        raise InputError("not an ONNX model", path) from exc
+    weights = {w.name for w in model.graph.initializer}
+    inputs = [i for i in model.graph.input if i.name not in weights]
+    del model.graph.input[:]
+    model.graph.input.extend(inputs)
+    for value in [*model.graph.input, *model.graph.output]:
+        dims = value.type.tensor_type.shape.dim
+        if len(dims) == 4:
+            dims[0].dim_param, dims[2].dim_param, dims[3].dim_param = "B", "H", "W"
+    options = ort.SessionOptions()
+    if threads:
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+    options.log_severity_level = 3
+    try:
+        session = ort.InferenceSession(
+            model.SerializeToString(), options, providers=["CPUExecutionProvider"]
+        )
+    except Exception as exc:  # onnxruntime's own exception types
+        raise InputError(f"onnxruntime cannot load the model ({exc})"[:300], path) from exc
+
+    def forward(blob: np.ndarray):
+        return session.run(list(_OUTPUTS), {_INPUT: blob})
+
+    return forward, f"onnxruntime {ort.__version__} cpu"

@@ -193,10 +193,12 @@ class Engine:
 
             _import_torch()
         else:
-            from and_dataset.blur.centerface import default_model_path
+            from and_dataset.blur.centerface import default_model_path, import_onnxruntime
 
             if self.spec.model is None:
                 default_model_path()
+            if self.spec.runtime == "onnxruntime":
+                import_onnxruntime()
 
     def run(
         self, batches: Iterable[list[FrameJob]], style: BlurStyle, jpeg_quality: int
