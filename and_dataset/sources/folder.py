@@ -3,7 +3,7 @@
 Layout::
 
     <root>/rgb/000000.jpg ...      raw fisheye RGB frames (sensor orientation), name = index
-    <root>/rgb/frames.csv          index,t_ns
+    <root>/rgb/frames.csv          index,t_ns (stream index, increasing; may skip frames)
     <root>/rgb/calibration.json    camera-rgb Fisheye624: label, model, params, width, height,
                                    valid_radius, max_solid_angle, device_T_camera (4x4)
     <root>/mps/                    MPS outputs, as for a VRS recording
@@ -64,8 +64,13 @@ class FolderFrames:
             raise InputError(f"frame list needs integer columns index,t_ns ({exc})", table) from exc
         if len(rows) == 0:
             raise InputError("frame list is empty", table)
-        if np.any(self.indices != np.arange(len(rows))):
-            raise InputError("frame indices must run 0, 1, 2, ... in order", table)
+        if self.indices[0] < 0 or np.any(np.diff(self.indices) <= 0):
+            raise InputError("frame indices must be increasing and non-negative", table)
+        if np.any(np.diff(self.t_ns) <= 0):
+            raise InputError("frame times must be increasing", table)
+        # A folder may hold only some frames of the stream (e.g. every 6th, those clips use):
+        # indices are stream indices, and the stream runs to the last one listed.
+        self.stream_length = int(self.indices[-1]) + 1
         self.calibration = calibration_from_json(self.path / "calibration.json")
         self.size = tuple(int(x) for x in self.calibration.get_image_size())
         self._files = {}
