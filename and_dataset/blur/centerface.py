@@ -38,6 +38,7 @@ STRIDE = 4
 _INPUT = "input.1"
 _OUTPUTS = ("537", "538", "539")  # heatmap, log-scale (h, w), offset (y, x); 540: landmarks
 RUNTIMES = ("onnxruntime", "opencv")
+FORWARD_BATCH = {"onnxruntime": 1, "opencv": 4}
 
 
 def default_model_path() -> Path:
@@ -64,6 +65,9 @@ class CenterFaceSpec:
     working_size: int | None = 512  # longest side is brought down to this; None: as is
     threads: int = 0  # runtime threads; 0 leaves the runtime's default (all cores)
     runtime: str = "onnxruntime"  # or "opencv"
+    # Images per forward pass; None: the runtime's best on one core at 512 x 512 (measured
+    # here, ms/frame at 1/4/8 images: onnxruntime 40/59/80, opencv 85/64/70).
+    forward_batch: int | None = None
 
     def build(self) -> CenterFace:
         return CenterFace(self)
@@ -112,7 +116,13 @@ class CenterFace:
         groups: dict[tuple[int, int], list[int]] = {}
         for i, image in enumerate(images):
             groups.setdefault(image.shape[:2], []).append(i)
-        for (height, width), idx in groups.items():
+        step = self.spec.forward_batch or FORWARD_BATCH[self.spec.runtime]
+        chunks = [
+            ((h, w), idx[k : k + step])
+            for (h, w), idx in groups.items()
+            for k in range(0, len(idx), step)
+        ]
+        for (height, width), idx in chunks:
             in_h, in_w = self.input_size(height, width)
             blob = cv2.dnn.blobFromImages(  # B, 3, in_h, in_w float32 RGB
                 [as_bgr(images[i]) for i in idx],
@@ -201,6 +211,9 @@ def _ort_forward(path: Path, threads: int):
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
     options.log_severity_level = 3
+    # idle threads sleep instead of spinning: spinning threads fight the other workers (and
+    # anything else on the machine) for the cores; measured 3x slower with 2 threads here
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         session = ort.InferenceSession(
             model.SerializeToString(), options, providers=["CPUExecutionProvider"]
