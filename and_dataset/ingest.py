@@ -34,13 +34,10 @@ from and_dataset import __version__
 from and_dataset.errors import AndError, InputError, OutputError
 from and_dataset.geometry.camera import R_CAM_CW90, Fisheye624, Pinhole, UndistortMap
 from and_dataset.geometry.se3 import interpolate_poses
+from and_dataset.ingested import FORMAT, FORMAT_VERSION, MANIFEST, is_complete
 from and_dataset.pointcloud import PointFilterConfig, filter_points
 from and_dataset.provenance import describe_file, tool_versions
 from and_dataset.sources.recording import EyeGaze, Recording, Trajectory
-
-FORMAT = "and-ingested"
-FORMAT_VERSION = "1.0"
-MANIFEST = "manifest.json"
 
 
 @dataclass(frozen=True)
@@ -89,14 +86,6 @@ class IngestResult:
     frames: int
     pose_valid: int
     seconds: float
-
-
-def is_complete(folder: Path) -> bool:
-    """True when ``folder`` holds a finished ingest (manifest with the complete marker)."""
-    try:
-        return json.loads((Path(folder) / MANIFEST).read_text()).get("complete") is True
-    except (OSError, ValueError):
-        return False
 
 
 def frame_poses(

@@ -13,7 +13,18 @@ import pyarrow.parquet as pq
 
 from and_dataset.errors import InputError
 from and_dataset.geometry.camera import Pinhole
-from and_dataset.ingest import FORMAT, MANIFEST, is_complete
+
+FORMAT = "and-ingested"
+FORMAT_VERSION = "1.0"
+MANIFEST = "manifest.json"
+
+
+def is_complete(folder: Path) -> bool:
+    """True when ``folder`` holds a finished ingest (manifest with the complete marker)."""
+    try:
+        return json.loads((Path(folder) / MANIFEST).read_text()).get("complete") is True
+    except (OSError, ValueError):
+        return False
 
 
 @dataclass

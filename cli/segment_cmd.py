@@ -10,8 +10,7 @@ import click
 
 from and_cli.common import user_errors
 from and_dataset.errors import InputError
-from and_dataset.ingest import is_complete
-from and_dataset.ingested import list_ingested
+from and_dataset.ingested import is_complete, list_ingested
 from and_dataset.segment import ClipConfig, SplitConfig
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 

@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.build import main
-from and_dataset.ingest import is_complete
+from and_dataset.ingested import is_complete
 from conftest import write_retimed_mps
 
 

@@ -14,7 +14,6 @@ import pyarrow.parquet as pq
 
 from and_dataset.errors import InputError
 from and_dataset.shards import schema as shard_schema
-from and_dataset.shards.writer import DATASET_FORMAT
 
 
 def _read_json(path: Path):
@@ -42,7 +41,7 @@ class AndDataset:
         if not info_path.is_file():
             raise InputError("not a complete AND dataset (no meta/info.json)", self.root)
         self.info = _read_json(info_path)
-        if self.info.get("format") != DATASET_FORMAT:
+        if self.info.get("format") != shard_schema.DATASET_FORMAT:
             raise InputError(f"not an AND dataset (format {self.info.get('format')!r})", info_path)
         found = self.info.get("schema_version", "0")
         if shard_schema.major(found) != shard_schema.major(shard_schema.version()):

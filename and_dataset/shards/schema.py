@@ -11,6 +11,7 @@ import pyarrow as pa
 from and_dataset.errors import InputError
 
 SCHEMA_FILE = "and_shard.v1.json"
+DATASET_FORMAT = "and-dataset"
 META_SCHEMA = b"and.schema"
 META_VERSION = b"and.schema_version"
 META_TABLE = b"and.table"

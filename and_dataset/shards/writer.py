@@ -42,7 +42,7 @@ from and_dataset.segment import (
 from and_dataset.shards import schema as shard_schema
 from and_dataset.shards.stats import add_clip, empty_stats, merge_stats
 
-DATASET_FORMAT = "and-dataset"
+DATASET_FORMAT = shard_schema.DATASET_FORMAT
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,165 @@
+"""Shard size and loader throughput, side by side in one run.
+
+Builds a dataset from a synthetic recording (default 60 s, the paper's clip parameters),
+then prints: shard bytes per clip against the bytes of the unique frames the clips
+reference and against one-row-per-clip embedding; clips/s of the iterable loader with
+one and two DataLoader workers at 8 x 224 x 224 beside the JPEG-decode floor; and the
+peak RSS of a worker.
+
+    python bench/loader.py [--duration 60] [--epochs 2] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+
+
+def build(root: Path, duration: float) -> Path:
+    from and_dataset.ingest import IngestConfig, ingest_recording
+    from and_dataset.shards.writer import SegmentConfig, build_dataset
+    from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
+
+    rec_dir = synthesize(
+        root / "synth", SynthOptions(duration_s=duration), workers=2, progress=False
+    )
+    rec = open_synthetic_recording(rec_dir, location="bench")
+    res = ingest_recording(rec, root / "work", IngestConfig(every=6), progress=False)
+    build_dataset([res.path], root / "ds", SegmentConfig(allow_unblurred=True), progress=False)
+    return root / "ds"
+
+
+def sizes(ds: Path, export_dir: Path) -> dict:
+    from and_dataset.shards.export import export_embedded
+
+    files = json.loads((ds / "meta" / "shards.json").read_text())
+    shard_bytes = sum(f["bytes"] for f in files if f["table"] in ("frames", "clips"))
+    clips = sum(f["rows"] for f in files if f["table"] == "clips")
+    jpeg = 0
+    for f in files:
+        if f["table"] == "frames":
+            jpeg += sum(
+                len(b) for b in pq.read_table(ds / f["file"], columns=["jpeg"])["jpeg"].to_pylist()
+            )
+    export_embedded(ds, export_dir, progress=False)
+    embedded = sum(p.stat().st_size for p in export_dir.glob("*.parquet"))
+    return {
+        "clips": clips,
+        "shard_bytes": shard_bytes,
+        "unique_jpeg_bytes": jpeg,
+        "embedded_bytes": embedded,
+    }
+
+
+def decode_floor(ds: Path, size: int = 224) -> float:
+    """Seconds to decode and resize every stored frame once (each clip adds one frame)."""
+    t = 0.0
+    for path in sorted((ds / "shards").glob("*.frames.parquet")):
+        blobs = pq.read_table(path, columns=["jpeg"])["jpeg"].to_pylist()
+        start = time.perf_counter()
+        for b in blobs:
+            img = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR)
+            cv2.cvtColor(
+                cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2RGB
+            )
+        t += time.perf_counter() - start
+    return t
+
+
+def throughput(ds: str, workers: int, epochs: int) -> None:
+    """Child process: iterate the loader; prints clips/s and the peak RSS of a worker."""
+    import torch
+
+    from and_dataset.loader import IterableClips
+
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    it = IterableClips(ds, allow_unblurred=True, seed=0)
+    loader = torch.utils.data.DataLoader(
+        it, batch_size=None, num_workers=workers, persistent_workers=workers > 0
+    )
+    n, start = 0, None
+    for epoch in range(epochs + 1):  # epoch 0 warms up (worker start, page cache)
+        it.set_epoch(epoch)
+        if epoch == 1:
+            start = time.perf_counter()
+        for sample in loader:
+            assert sample["images"].shape == (8, 3, 224, 224)
+            n += epoch >= 1
+    elapsed = time.perf_counter() - start
+    self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    rss = child_kb if workers > 0 else self_kb
+    print(json.dumps({"clips_per_s": n / elapsed, "worker_peak_rss_mb": rss / 1024}))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--epochs", type=int, default=2)
+    ap.add_argument("--keep", type=Path, help="build in DIR and keep it (reused if present)")
+    ap.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        throughput(args.child[0], int(args.child[1]), int(args.child[2]))
+        return
+    tmp = tempfile.TemporaryDirectory()
+    root = args.keep or Path(tmp.name)
+    ds = (
+        root / "ds" if (root / "ds" / "meta" / "info.json").exists() else build(root, args.duration)
+    )
+    s = sizes(ds, root / "export")
+    floor = s["clips"] / decode_floor(ds)
+    runs = {}
+    for workers in (0, 1, 2):
+        out = subprocess.run(
+            [sys.executable, __file__, "--child", str(ds), str(workers), str(args.epochs)],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        runs[workers] = json.loads(out.stdout.strip().splitlines()[-1])
+    c = s["clips"]
+    print(
+        f"\ndataset: {c} clips of 8 + 8 frames (dilation 6, stride 6), "
+        f"{args.duration:.0f} s synthetic recording"
+    )
+    print("| measure | value | ratio |")
+    print("|---|---|---|")
+    print(
+        f"| shard bytes per clip | {s['shard_bytes'] / c / 1024:.1f} KiB | "
+        f"{s['shard_bytes'] / s['unique_jpeg_bytes']:.3f}x unique frame bytes |"
+    )
+    print(
+        f"| unique frame JPEG bytes per clip | {s['unique_jpeg_bytes'] / c / 1024:.1f} KiB | 1x |"
+    )
+    print(
+        f"| one-row-per-clip (embedded) bytes per clip | {s['embedded_bytes'] / c / 1024:.1f} KiB"
+        f" | {s['embedded_bytes'] / s['shard_bytes']:.2f}x shards |"
+    )
+    print(
+        f"| JPEG-decode floor (each stored frame decoded + resized once) | {floor:.0f} clips/s "
+        "| 1x |"
+    )
+    for workers, name in ((0, "in-process (main)"), (1, "1 worker"), (2, "2 workers")):
+        r = runs[workers]
+        print(
+            f"| IterableClips, {name}, 8x224x224 uint8 | {r['clips_per_s']:.0f} clips/s | "
+            f"{r['clips_per_s'] / floor:.2f}x floor; worker peak RSS "
+            f"{r['worker_peak_rss_mb']:.0f} MB |"
+        )
+    tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()
