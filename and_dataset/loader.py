@@ -125,21 +125,28 @@ class FrameCache:
 
     def _decode_group(self, pf, g: int):
         t = pf.read_row_group(
-            g, columns=["jpeg", "K", "blur_record", "gaze_yaw", "gaze_pitch", "gaze_depth_m"]
+            g,
+            columns=[
+                "jpeg",
+                "width",
+                "height",
+                "K",
+                "blur_record",
+                "gaze_yaw",
+                "gaze_pitch",
+                "gaze_depth_m",
+            ],
         )
         if t["blur_record"].null_count and not self.allow_unblurred:
             raise AndError(f"shard row group {g} holds frames without a blur record")
         S = self.cfg.image_size
         K = fixed_to_numpy(t["K"], (3, 3))
-        images = np.empty((t.num_rows, S, S, 3), np.uint8)
+        images = np.empty((t.num_rows, 3, S, S), np.uint8)  # stored CHW, ready to stack
         Ks = np.empty((t.num_rows, 3, 3), np.float32)
+        widths, heights = t["width"].to_numpy(), t["height"].to_numpy()
         for i, blob in enumerate(t["jpeg"].to_pylist()):
-            bgr = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_COLOR)
-            h, w = bgr.shape[:2]
-            images[i] = cv2.cvtColor(
-                cv2.resize(bgr, (S, S), interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2RGB
-            )
-            pin = Pinhole(w, h, K[i, 0, 0], K[i, 1, 1], K[i, 0, 2], K[i, 1, 2]).scaled(S, S)
+            rgb, pin = decode_resized(blob, widths[i], heights[i], K[i], S)
+            images[i] = rgb.transpose(2, 0, 1)
             Ks[i] = pin.K
         gaze = np.stack(
             [
@@ -148,7 +155,7 @@ class FrameCache:
             ],
             axis=1,
         )
-        return images, Ks, np.nan_to_num(gaze.astype(np.float32), nan=np.nan)
+        return images, Ks, gaze.astype(np.float32)
 
     def points(self, recording_id: str) -> np.ndarray:
         if recording_id not in self._points:
@@ -156,8 +163,43 @@ class FrameCache:
         return self._points[recording_id]
 
 
+_REDUCED = {
+    2: cv2.IMREAD_REDUCED_COLOR_2,
+    4: cv2.IMREAD_REDUCED_COLOR_4,
+    8: cv2.IMREAD_REDUCED_COLOR_8,
+}
+
+
+def decode_resized(
+    jpeg: bytes, width: int, height: int, K: np.ndarray, size: int
+) -> tuple[np.ndarray, Pinhole]:
+    """JPEG to (size, size, 3) RGB and the pinhole of that image.
+
+    The decoder's DCT scaling (1/2, 1/4, 1/8) is used when the image stays at least
+    ``size`` wide and divides evenly; intrinsics follow each resize with the half-pixel term.
+    """
+    buf = np.frombuffer(jpeg, np.uint8)
+    pin = Pinhole(int(width), int(height), K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+    bgr = None
+    for f in (8, 4, 2):
+        if pin.width % f == 0 and pin.height % f == 0 and min(pin.width, pin.height) // f >= size:
+            bgr = cv2.imdecode(buf, _REDUCED[f])
+            pin = pin.scaled(pin.width // f, pin.height // f)
+            break
+    if bgr is None:
+        bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    if bgr.shape[:2] != (pin.height, pin.width):
+        raise AndError(
+            f"decoded frame is {bgr.shape[1]}x{bgr.shape[0]}, expected {pin.width}x{pin.height}"
+        )
+    if (pin.width, pin.height) != (size, size):
+        bgr = cv2.resize(bgr, (size, size), interpolation=cv2.INTER_AREA)
+        pin = pin.scaled(size, size)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), pin
+
+
 def _to_chw(images: np.ndarray, normalize: bool) -> torch.Tensor:
-    x = torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2)))  # T, 3, S, S
+    x = torch.from_numpy(np.ascontiguousarray(images))  # T, 3, S, S
     if not normalize:
         return x
     x = x.float() / 255.0

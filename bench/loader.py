@@ -61,17 +61,14 @@ def sizes(ds: Path, export_dir: Path) -> dict:
     }
 
 
-def decode_floor(ds: Path, size: int = 224) -> float:
-    """Seconds to decode and resize every stored frame once (each clip adds one frame)."""
+def decode_floor(ds: Path) -> float:
+    """Seconds to JPEG-decode every stored frame once at full size (a clip adds one frame)."""
     t = 0.0
     for path in sorted((ds / "shards").glob("*.frames.parquet")):
         blobs = pq.read_table(path, columns=["jpeg"])["jpeg"].to_pylist()
         start = time.perf_counter()
         for b in blobs:
-            img = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR)
-            cv2.cvtColor(
-                cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2RGB
-            )
+            cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR)
         t += time.perf_counter() - start
     return t
 
@@ -97,6 +94,11 @@ def throughput(ds: str, workers: int, epochs: int) -> None:
             assert sample["images"].shape == (8, 3, 224, 224)
             n += epoch >= 1
     elapsed = time.perf_counter() - start
+    del loader  # workers exit, so their peak RSS shows in RUSAGE_CHILDREN
+    import gc
+
+    gc.collect()
+    time.sleep(0.5)
     self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     rss = child_kb if workers > 0 else self_kb
