@@ -1,7 +1,7 @@
 """Blur speed on 512x512 ingested frames: detection + blur + JPEG re-encode + log, per core.
 
     python bench/blur.py [--frames 96] [--runtimes onnxruntime,opencv] [--working-sizes 512]
-                         [--configs 1x1,2x1]
+                         [--configs 1x1,2x1,1x2]
 
 Frames are the fixture recordings' RGB frames undistorted to 512x512 pinhole (as ingest
 stores them), with the EgoBlur demo face pasted into every second one at 40-90 px. Each
