@@ -476,7 +476,8 @@ def test_blur_vrs_blurs_the_face_and_keeps_everything_else(vrs_with_face, tmp_pa
     a, b = old[changed[0]], new[changed[0]]
     assert (a["timestamp"], a["metadata"]) == (b["timestamp"], b["metadata"])
 
-    log = [json.loads(line) for line in (tmp_path / "l.jsonl").read_text().splitlines()]
+    header, *log = [json.loads(x) for x in (tmp_path / "l.jsonl").read_text().splitlines()]
+    assert header["detector"]["backend"] == "centerface" and header["slam"] is False
     assert len(log) == 8 and sum(len(r["boxes"]) for r in log) == 1
     (hit,) = [r for r in log if r["boxes"]]
     assert iou(hit["boxes"][0]["xyxy"], region) > 0.4

@@ -153,8 +153,16 @@ def blur_vrs(
     finally:
         if not ok:
             partial.unlink(missing_ok=True)
-    if log is not None:
-        Path(log).write_text("".join(json.dumps(r) + "\n" for r in records))
+    if log is not None:  # a header line (what ran), then one line per selected frame
+        header = {
+            "source": str(source),
+            "output": str(output),
+            "detector": report.detector,
+            "style": cfg.style.to_dict(),
+            "jpeg_quality": cfg.jpeg_quality,
+            "slam": slam,
+        }
+        Path(log).write_text("".join(json.dumps(r) + "\n" for r in [header, *records]))
     return report
 
 
