@@ -32,7 +32,7 @@ def build(root: Path, duration: float) -> Path:
 
     rec_dir = synthesize(
         root / "synth", SynthOptions(duration_s=duration), workers=2, progress=False
-    )
+    ).path
     rec = open_synthetic_recording(rec_dir, location="bench")
     res = ingest_recording(rec, root / "work", IngestConfig(every=6), progress=False)
     build_dataset([res.path], root / "ds", SegmentConfig(allow_unblurred=True), progress=False)

@@ -126,10 +126,15 @@ def dataset_summary(root: Path) -> dict:
 @user_errors
 def info(dataset, as_json):
     """Summarise a dataset: clips per split, frames, bytes, parameters."""
-    s = dataset_summary(dataset)
     if as_json:
-        click.echo(json.dumps(s, indent=2, sort_keys=True))
+        click.echo(json.dumps(dataset_summary(dataset), indent=2, sort_keys=True))
         return
+    print_info(dataset)
+
+
+def print_info(dataset: Path) -> None:
+    """The human-readable summary table of ``and-build info``."""
+    s = dataset_summary(dataset)
     rows = [
         ("dataset", s["path"]),
         ("schema", s["schema_version"]),
