@@ -515,3 +515,24 @@ def test_blur_vrs_bad_input(tmp_path, aea_vrs):
     ]:
         code, text = run_cli(blur_vrs, [*args, "--no-progress"])
         assert code == 1 and message in text and text.count("\n") == 1, text
+
+
+def test_blur_after_the_real_ingest(aea_vrs, tmp_path):
+    """The real `ingest` output (aea fixture with the MPS sample re-timed to it) is what
+    `blur` reads: every stored frame gets a record; nobody is in these frames."""
+    from and_dataset.ingest import IngestConfig, ingest_recording
+    from and_dataset.ingested import read_ingested
+    from and_dataset.sources.vrs_mps import open_vrs_recording
+    from conftest import write_retimed_mps
+
+    mps_dir, _ = write_retimed_mps(aea_vrs, tmp_path / "mps")
+    rec = open_vrs_recording(aea_vrs, mps_dir, location="fixture")
+    ingested = ingest_recording(rec, tmp_path / "work", IngestConfig(), progress=False)
+    before = file_bytes(ingested.path)
+    assert unblurred_frames(ingested.path) == list(read_ingested(ingested.path).frame_index)
+    code, out = run_cli(blur, [tmp_path / "work", "--no-progress"])
+    assert code == 0, out
+    assert unblurred_frames(ingested.path) == []
+    assert file_bytes(ingested.path) == before  # no face found: frames byte-identical
+    summary = json.loads(summary_path(ingested.path).read_text())
+    assert summary["frames"] == ingested.frames == 8 and summary["boxes"] == 0
