@@ -22,11 +22,17 @@ def _register() -> None:
 
     for command in (segment, info, validate, export):
         main.add_command(command)
+    from and_cli.demo_cmd import demo
+
+    main.add_command(demo)
     # -- commands of other stages register below this line --
     from and_cli.blur_cmd import blur, blur_vrs
 
     main.add_command(blur)
     main.add_command(blur_vrs)
+    from and_cli.synth_cmd import synth
+
+    main.add_command(synth)
 
 
 _register()

@@ -9,6 +9,7 @@ or (for heads) an ellipsoid, so rays can be cast against it in closed form.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -34,14 +35,16 @@ class SceneOptions:
     def __post_init__(self):
         if self.length_m < 20:
             raise ValueError(f"length_m must be at least 20 m, got {self.length_m}")
-        if not 5.0 <= self.walkway_width_m <= 30.0:
-            raise ValueError(f"walkway_width_m must be in [5, 30], got {self.walkway_width_m}")
+        if not 6.0 <= self.walkway_width_m <= 30.0:
+            raise ValueError(f"walkway_width_m must be in [6, 30], got {self.walkway_width_m}")
         if self.crowd_per_100m2 < 0 or self.planters_per_100m < 0:
             raise ValueError("crowd_per_100m2 and planters_per_100m must be >= 0")
         if self.zebra_width_m >= self.walkway_width_m - 1.0:
             raise ValueError("zebra_width_m must leave room for kerbs on the walkway")
-        if self.block_m < self.road_width_m + 10.0:
-            raise ValueError("block_m must exceed road_width_m by at least 10 m")
+        if self.block_m < self.road_width_m + 4.0:
+            raise ValueError("block_m must exceed road_width_m by at least 4 m")
+        if self.tile_m <= 0.05 or self.road_width_m < 3.0:
+            raise ValueError("tile_m must exceed 0.05 m and road_width_m 3 m")
 
 
 @dataclass(frozen=True)
@@ -175,13 +178,24 @@ class Scene:
         return self.options.walkway_width_m / 2.0
 
     def obstacle_footprints(self) -> np.ndarray:
-        """XY rectangles (N, 4: x0, y0, x1, y1) of every static thing a walker must avoid."""
+        """XY rectangles (N, 4: x0, y0, x1, y1) of every static thing a walker must avoid,
+        standing people included."""
         b = self.boxes
         low = (b.lo[:, 2] < 1.9) & (b.material != KERB)
         rects = [np.concatenate([b.lo[low, :2], b.hi[low, :2]], axis=1)]
         c = self.cylinders
         rects.append(np.concatenate([c.xy - c.radius[:, None], c.xy + c.radius[:, None]], axis=1))
+        for p in self.people:
+            if p.kind == "stander":
+                r = p.radius + 0.25  # personal space
+                rects.append(np.concatenate([p.path_xy[0] - r, p.path_xy[0] + r])[None])
         return np.concatenate(rects, axis=0)
+
+    def walkway_footprints(self) -> np.ndarray:
+        """The obstacle footprints that stand on the walkway (not the buildings along it)."""
+        rects = self.obstacle_footprints()
+        hw = self.half_width - 1e-6
+        return rects[(rects[:, 1] < hw) & (rects[:, 3] > -hw)]
 
     def to_json(self) -> dict:
         b, c = self.boxes, self.cylinders
@@ -287,11 +301,25 @@ def _facades(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: np.random.
                 depth = 12.0
                 y0, y1 = (hw, hw + depth) if side > 0 else (-hw - depth, -hw)
                 color = rng.uniform([0.45, 0.3, 0.25], [0.85, 0.75, 0.65])
-                b.box("building", (x, y0, 0.0), (x + w, y1, height), FACADE, color, rng.integers(1 << 30))
+                b.box(
+                    "building",
+                    (x, y0, 0.0),
+                    (x + w, y1, height),
+                    FACADE,
+                    color,
+                    rng.integers(1 << 30),
+                )
                 x += w
     for x0, x1 in ((-12.0, -6.0), (opts.length_m + 6.0, opts.length_m + 12.0)):
         color = rng.uniform([0.45, 0.3, 0.25], [0.85, 0.75, 0.65])
-        b.box("building", (x0, -hw - 12, 0.0), (x1, hw + 12, 16.0), FACADE, color, rng.integers(1 << 30))
+        b.box(
+            "building",
+            (x0, -hw - 12, 0.0),
+            (x1, hw + 12, 16.0),
+            FACADE,
+            color,
+            rng.integers(1 << 30),
+        )
 
 
 def _kerbs(b: _Builder, opts: SceneOptions, roads: np.ndarray):
@@ -315,7 +343,16 @@ def _street_furniture(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: n
             r = float(rng.uniform(0.12, 0.25))
             yp = side * (hw - 0.7)
             color = rng.uniform([0.2, 0.2, 0.2], [0.7, 0.7, 0.75])
-            b.cylinder("pillar", (xp, yp), r, 0.0, float(rng.uniform(3.0, 4.5)), PILLAR, color, rng.integers(1 << 30))
+            b.cylinder(
+                "pillar",
+                (xp, yp),
+                r,
+                0.0,
+                float(rng.uniform(3.0, 4.5)),
+                PILLAR,
+                color,
+                rng.integers(1 << 30),
+            )
             # A bench between this pillar and the next, half the time.
             if rng.random() < 0.5 and not _in_roads(xp + 1.0, xp + 4.0, roads, 1.5):
                 yb = side * (hw - 1.25)
@@ -323,10 +360,24 @@ def _street_furniture(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: n
                 y0, y1 = yb - depth / 2, yb + depth / 2
                 bx0 = xp + 1.2
                 wood = rng.uniform([0.45, 0.28, 0.15], [0.65, 0.42, 0.25])
-                b.box("bench", (bx0, y0, 0.0), (bx0 + 1.6, y1, 0.45), BENCH, wood, rng.integers(1 << 30))
+                b.box(
+                    "bench",
+                    (bx0, y0, 0.0),
+                    (bx0 + 1.6, y1, 0.45),
+                    BENCH,
+                    wood,
+                    rng.integers(1 << 30),
+                )
                 # Backrest on the side towards the building.
                 yr = (y1 - 0.08, y1) if side > 0 else (y0, y0 + 0.08)
-                b.box("bench", (bx0, yr[0], 0.45), (bx0 + 1.6, yr[1], 0.85), BENCH, wood, rng.integers(1 << 30))
+                b.box(
+                    "bench",
+                    (bx0, yr[0], 0.45),
+                    (bx0 + 1.6, yr[1], 0.85),
+                    BENCH,
+                    wood,
+                    rng.integers(1 << 30),
+                )
         x += float(rng.uniform(5.0, 7.0))
     # Planters in the walking lanes make walkers reroute.
     n = int(round(opts.planters_per_100m * opts.length_m / 100.0))
@@ -343,14 +394,26 @@ def _street_furniture(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: n
         placed.append((xp, yp))
         s = float(rng.uniform(0.45, 0.6))
         color = rng.uniform([0.25, 0.35, 0.2], [0.45, 0.6, 0.35])
-        b.box("planter", (xp - s, yp - s, 0.0), (xp + s, yp + s, float(rng.uniform(0.5, 0.9))), PLANTER, color, rng.integers(1 << 30))
+        b.box(
+            "planter",
+            (xp - s, yp - s, 0.0),
+            (xp + s, yp + s, float(rng.uniform(0.5, 0.9))),
+            PLANTER,
+            color,
+            rng.integers(1 << 30),
+        )
 
 
 # --- lanes and detours -----------------------------------------------------------------
 
 
 def detour_profile(
-    x: np.ndarray, y_lane: float, rects: np.ndarray, clearance: float, y_min: float, y_max: float,
+    x: np.ndarray,
+    y_lane: float,
+    rects: np.ndarray,
+    clearance: float,
+    y_min: float,
+    y_max: float,
     slope: float = 0.35,
 ) -> np.ndarray:
     """Lateral position y(x) of a lane that passes every rectangle with ``clearance``.
@@ -373,20 +436,27 @@ def detour_profile(
             lower[span] = np.maximum(lower[span], go_left)
         elif right_ok:
             upper[span] = np.minimum(upper[span], go_right)
-    dx = np.diff(x, prepend=x[0])
-    for arr, op, sign in ((upper, np.minimum, 1.0), (lower, np.maximum, -1.0)):
-        for order in (range(1, len(x)), range(len(x) - 2, -1, -1)):
-            for i in order:
-                j = i - 1 if order.step == 1 else i + 1
-                step = dx[i] if order.step == 1 else dx[i + 1]
-                arr[i] = op(arr[i], arr[j] + sign * slope * step)
+    # Slope-limited envelopes: upper(x) = min_i upper_i + slope |x - x_i| (lower alike).
+    upper = np.minimum(
+        slope * x + np.minimum.accumulate(upper - slope * x),
+        -slope * x + np.minimum.accumulate((upper + slope * x)[::-1])[::-1],
+    )
+    lower = np.maximum(
+        -slope * x + np.maximum.accumulate(lower + slope * x),
+        slope * x + np.maximum.accumulate((lower - slope * x)[::-1])[::-1],
+    )
     return np.clip(y_lane, lower, upper)
 
 
-def _people(opts: SceneOptions, roads: np.ndarray, rects: np.ndarray, rng: np.random.Generator,
-            crossing_times: list[tuple[float, float]]) -> tuple[Person, ...]:
+def _people(
+    opts: SceneOptions,
+    roads: np.ndarray,
+    rects: np.ndarray,
+    rng: np.random.Generator,
+    crossing_times: list[tuple[float, float, float]],
+) -> tuple[Person, ...]:
     """Strollers along the walkway, crossers across it, standers; ``crossing_times`` lists
-    (x, t) where the walker is expected, so that crossers cross in front of it."""
+    (x, y, t) where the walker is expected, so that crossers cross in front of it."""
     hw = opts.walkway_width_m / 2
     n = int(round(opts.crowd_per_100m2 * opts.length_m * opts.walkway_width_m / 100.0))
     kinds = rng.choice(["stroller", "crosser", "stander"], size=n, p=[0.5, 0.3, 0.2])
@@ -401,8 +471,9 @@ def _people(opts: SceneOptions, roads: np.ndarray, rects: np.ndarray, rng: np.ra
         facing = float(rng.uniform(-np.pi, np.pi))
         phase = float(rng.uniform(0.0, 100.0))
         if kind == "stroller":
-            lane = float(rng.uniform(-hw + 1.0, hw - 1.0))
-            ys = detour_profile(xs, lane, rects, radius + 0.35, -hw + 0.5, hw - 0.5)
+            # Inner lanes: the building-side strip belongs to pillars and benches.
+            lane = float(rng.uniform(-hw + 2.2, hw - 2.2))
+            ys = detour_profile(xs, lane, rects, radius + 0.35, -hw + 2.0, hw - 2.0)
             step = max(1, len(xs) // 200)
             path = np.stack([xs[::step], ys[::step]], axis=1)
             x0, x1 = sorted(rng.uniform(0.5, opts.length_m - 0.5, size=2))
@@ -412,29 +483,38 @@ def _people(opts: SceneOptions, roads: np.ndarray, rects: np.ndarray, rng: np.ra
             path = None
             for _ in range(50):
                 if crossing_times and rng.random() < 0.8:
-                    xc, tc = crossing_times.pop(int(rng.integers(len(crossing_times))))
-                    xc += float(rng.uniform(2.0, 4.0))
+                    xw, yw, tw = crossing_times.pop(int(rng.integers(len(crossing_times))))
+                    xc = xw + float(rng.uniform(2.5, 4.0))
                 else:
-                    xc, tc = float(rng.uniform(2.0, opts.length_m - 2.0)), None
+                    xc, yw, tw = float(rng.uniform(2.0, opts.length_m - 2.0)), 0.0, None
                 ok_x = not _in_roads(xc - 0.8, xc + 0.8, roads, 0.5)
                 clear = ~((rects[:, 0] < xc + radius + 0.3) & (rects[:, 2] > xc - radius - 0.3))
                 if ok_x and clear.all():
                     path = np.array([[xc, -hw + 0.5], [xc, hw - 0.5]])
-                    if tc is not None:
-                        # Be a third of the way across when the walker gets here.
-                        walk = (path[1, 1] - path[0, 1]) / speed
-                        phase = float(walk / 3.0 - tc + rng.uniform(-0.5, 0.5))
                     if rng.random() < 0.5:
                         path = path[::-1].copy()
+                    if tw is not None:
+                        # Reach the walker's lane just after the walker would reach xc - 1.5 m.
+                        t_lane = tw + (xc - xw - 1.5) / 1.3 + float(rng.uniform(-0.3, 0.7))
+                        phase = float(abs(yw - path[0, 1]) / speed - t_lane)
                     break
             if path is None:
                 kind = "stander"
         if kind == "stander":
+            # Stand clear of obstacles and other standers, so that walkers can pass around.
+            taken = np.array([q.path_xy[0] for q in people if q.kind == "stander"]).reshape(-1, 2)
             for _ in range(100):
-                p = np.array([rng.uniform(2.0, opts.length_m - 2.0), rng.uniform(-hw + 0.8, hw - 0.8)])
-                far = (p[0] < rects[:, 0] - 0.8) | (p[0] > rects[:, 2] + 0.8)
-                far |= (p[1] < rects[:, 1] - 0.8) | (p[1] > rects[:, 3] + 0.8)
-                if far.all() and not _in_roads(p[0], p[0], roads, 1.0):
+                p = np.array(
+                    [rng.uniform(2.0, opts.length_m - 2.0), rng.uniform(-hw + 0.8, hw - 0.8)]
+                )
+                # Keep 6 m (along X) from obstacles in the inner lanes, so that a walker
+                # passing one has room to pass the next.
+                inner = (rects[:, 1] < hw - 2.0) & (rects[:, 3] > -hw + 2.0)
+                margin = np.where(inner, 6.0, 1.6)
+                far = (p[0] < rects[:, 0] - margin) | (p[0] > rects[:, 2] + margin)
+                far |= (p[1] < rects[:, 1] - 1.6) | (p[1] > rects[:, 3] + 1.6)
+                alone = np.all(np.linalg.norm(taken - p, axis=1) > 3.0)
+                if far.all() and alone and not _in_roads(p[0], p[0], roads, 2.0):
                     break
             path = p[None, :]
             speed, pause = 0.0, 0.0
@@ -463,11 +543,8 @@ def _skin(rng: np.random.Generator) -> np.ndarray:
     return np.array([0.95, 0.76, 0.62]) * tone + np.array([0.35, 0.22, 0.15]) * (1 - tone)
 
 
-def build_scene(
-    opts: SceneOptions, rng: np.random.Generator, walker_schedule: list[tuple[float, float]] = ()
-) -> Scene:
-    """Generate the static scene and the people; ``walker_schedule`` is (x, t) of the walker's
-    expected passes, used to send some crossers across in front of it."""
+def build_static_scene(opts: SceneOptions, rng: np.random.Generator) -> Scene:
+    """The static scene (buildings, kerbs, pillars, benches, planters), without people."""
     roads = road_ranges(opts)
     b = _Builder()
     _facades(b, opts, roads, rng)
@@ -475,7 +552,7 @@ def build_scene(
     _street_furniture(b, opts, roads, rng)
     boxes, box_kinds = b.boxes()
     cylinders, cylinder_kinds = b.cylinders()
-    scene = Scene(
+    return Scene(
         options=opts,
         boxes=boxes,
         box_kinds=box_kinds,
@@ -485,9 +562,15 @@ def build_scene(
         people=(),
         sun_dir=_unit(np.array([0.4, -0.55, 0.75])),
     )
-    rects = scene.obstacle_footprints()
-    people = _people(opts, roads, rects, rng, list(walker_schedule))
-    return Scene(**{**scene.__dict__, "people": people})
+
+
+def with_people(
+    scene: Scene, rng: np.random.Generator, walker_schedule: list[tuple[float, float, float]] = ()
+) -> Scene:
+    """``scene`` populated; ``walker_schedule`` holds (x, y, t) of the walker's expected passes,
+    used to send most crossers across the walkway just in front of it."""
+    people = _people(scene.options, scene.roads, scene.walkway_footprints(), rng, walker_schedule)
+    return dataclasses.replace(scene, people=people)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

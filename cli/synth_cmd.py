@@ -1,0 +1,111 @@
+"""``and-build synth``: write a synthetic Aria recording (frames + MPS outputs + ground truth)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from and_cli.common import user_errors
+from and_dataset.sources.synthetic import PointOptions, SynthOptions, replace, synthesize
+from and_dataset.sources.synthetic_scene import SceneOptions
+from and_dataset.sources.synthetic_walk import WalkOptions
+
+D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
+
+
+@click.command()
+@click.option(
+    "--out",
+    "-o",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Folder to write into; the recording goes to OUT/<name>/.",
+)
+@click.option("--name", help="Recording name (default: synth_seed<SEED>).")
+@click.option("--seed", default=D.seed, help="Random seed: the same options give the same bytes.")
+@click.option("--duration", default=D.duration_s, help="Recording length, s (frames at 20 fps).")
+@click.option(
+    "--size",
+    default=D.image_size,
+    help="RGB frame size, px (square; the 1408 px factory calibration rescaled).",
+)
+@click.option(
+    "--frame-stride",
+    default=D.frame_stride,
+    help="Render every N-th 20 fps frame only (6 = the frames of dilation-6 clips).",
+)
+@click.option("--antialias", default=D.antialias, help="Sub-samples per pixel side (1-4).")
+@click.option(
+    "--format",
+    "image_format",
+    type=click.Choice(["jpg", "png"]),
+    default=D.image_format,
+    help="Frame files: JPEG quality 95, or PNG.",
+)
+@click.option("--length", default=S.length_m, help="Walkway length, m.")
+@click.option("--walkway-width", default=S.walkway_width_m, help="Walkway width, m.")
+@click.option("--block", default=S.block_m, help="Distance between cross streets, m.")
+@click.option("--crowd", default=S.crowd_per_100m2, help="People per 100 m^2 of walkway.")
+@click.option("--planters", default=S.planters_per_100m, help="Obstacles in the lanes per 100 m.")
+@click.option(
+    "--speed",
+    default=None,
+    type=float,
+    help="Walker's preferred speed, m/s (default: drawn in 1.15-1.45 with the seed).",
+)
+@click.option(
+    "--look/--no-look",
+    default=W.look_before_crossing,
+    help="Stop and look left and right before crossing a road.",
+)
+@click.option("--points-per-s", default=P.per_second, help="Semidense points per second.")
+@click.option("--outlier-share", default=P.outlier_share, help="Share of injected outliers.")
+@click.option("--workers", default=1, help="Processes rendering frames.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@user_errors
+def synth(
+    out,
+    name,
+    seed,
+    duration,
+    size,
+    frame_stride,
+    antialias,
+    image_format,
+    length,
+    walkway_width,
+    block,
+    crowd,
+    planters,
+    speed,
+    look,
+    points_per_s,
+    outlier_share,
+    workers,
+    quiet,
+):
+    """Synthesise an Aria-like recording: a street scene with people, a walker's 1 kHz head
+    trajectory, fisheye RGB frames rendered through the factory calibration, MPS trajectory
+    and semidense points, and exact per-frame ground truth. `and-build ingest --folder`
+    reads the result like any recording."""
+    opts = replace(
+        SynthOptions(),
+        seed=seed,
+        duration_s=duration,
+        image_size=size,
+        frame_stride=frame_stride,
+        antialias=antialias,
+        image_format=image_format,
+        scene__length_m=length,
+        scene__walkway_width_m=walkway_width,
+        scene__block_m=block,
+        scene__crowd_per_100m2=crowd,
+        scene__planters_per_100m=planters,
+        walker__speed_mps=speed,
+        walker__look_before_crossing=look,
+        points__per_second=points_per_s,
+        points__outlier_share=outlier_share,
+    )
+    result = synthesize(Path(out), opts, name=name, workers=workers, progress=not quiet)
+    click.echo(f"{result.status} {result.path} ({result.frames} frames, {result.seconds:.1f} s)")
