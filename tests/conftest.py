@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shutil
 from pathlib import Path
@@ -87,6 +88,12 @@ def write_retimed_mps(vrs: Path, out: Path, lead_s: float = 2.0) -> tuple[Path, 
             r = list(r)
             r[gcol] = str(int(r[gcol]) + shift)
             w.writerow(r)
+    calib_lines = (sample / "trajectory" / "online_calibration.jsonl").read_text().splitlines()
+    with (out / "slam" / "online_calibration.jsonl").open("w") as fh:
+        for line in calib_lines:
+            row = json.loads(line)
+            row["tracking_timestamp_us"] += shift
+            fh.write(json.dumps(row) + "\n")
     return out, shift
 
 

@@ -187,3 +187,36 @@ def test_real_mps_sample_counts(mps_sample):
     assert all(tuple(p) in ref_set for p in filtered.xyz_world)
     voxel = filter_points(points, PointFilterConfig(voxel_m=0.1))
     assert voxel.counts["after_voxel"] < voxel.counts["after_outliers"]
+
+
+def test_online_calibration(aea_vrs, tmp_path):
+    """--calibration online undistorts with the MPS online calibration nearest the middle
+    frame, brought from 2880 px to 1408 px (projectaria-tools rescale, offset 32)."""
+    mps_dir, _ = write_retimed_mps(aea_vrs, tmp_path / "mps")
+    rec = open_vrs_recording(aea_vrs, mps_dir, online_calibration=True)
+    res = ingest_recording(
+        rec, tmp_path / "work", IngestConfig(calibration="online"), progress=False
+    )
+    ing = read_ingested(res.path)
+    src = ing.camera["source"]
+    assert src["source"] == "online" and src["width"] == 1408
+    mid = int(np.median(rec.frames.t_ns))
+    t_online = [t for t, _ in rec.online_calibrations]
+    assert src["t_ns"] == min(t_online, key=lambda t: abs(t - mid))
+    factory = rec.frames.calibration.get_projection_params()
+    online = np.asarray(src["params"])
+    assert not np.allclose(online, factory)
+    assert abs(online[0] - factory[0]) / factory[0] < 0.02  # focal
+    assert np.abs(online[1:3] - factory[1:3]).max() < 15  # principal point, px
+    calib = next(c for t, c in rec.online_calibrations if t == src["t_ns"])
+    assert np.allclose(calib.get_projection_params(), online)
+    dst = calibration.get_linear_camera_calibration(
+        512, 512, 150.0, "camera-rgb", calib.get_transform_device_camera()
+    )
+    valid = UndistortMap(
+        Fisheye624.from_calibration(calib), Pinhole.centered(512, 512, 150.0)
+    ).valid
+    for i in range(len(ing)):
+        ref = np.rot90(calibration.distort_by_calibration(rec.frames.decode(i), dst, calib), k=3)
+        diff = np.abs(ing.image(i).astype(int) - ref.astype(int))[valid]
+        assert diff.mean() <= 3.5
