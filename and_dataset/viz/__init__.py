@@ -1,0 +1,1 @@
+"""Pictures a person can look at: contact sheets, bird's-eye views."""

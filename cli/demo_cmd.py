@@ -1,0 +1,45 @@
+"""``and-build demo``: synthesise a recording and run every stage on it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from and_cli.common import user_errors
+
+
+@click.command()
+@click.option(
+    "--out",
+    "-o",
+    default=Path("demo-output"),
+    type=click.Path(path_type=Path),
+    help="Folder for everything the demo writes.",
+)
+@click.option("--duration", default=60.0, help="Length of the synthetic walk, s.")
+@click.option("--seed", default=0, help="Seed of the synthetic scene and walk.")
+@click.option("--workers", default=2, help="Processes for rendering.")
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+@user_errors
+def demo(out, duration, seed, workers, quiet):
+    """Synthesise a walk (no device, no download), ingest, blur, segment; print a summary."""
+    from and_cli.segment_cmd import print_info
+    from and_dataset.demo import run_demo
+
+    r = run_demo(out, duration, seed, workers, progress=not quiet)
+    click.echo("")
+    click.echo(
+        f"demo: {r.frames} frames ingested, {sum(r.clips.values())} clips, "
+        f"{r.faces_blurred} face regions blurred"
+    )
+    click.echo(
+        "time per stage: "
+        + ", ".join(f"{k} {v:.1f} s" for k, v in r.seconds.items())
+        + f" (total {sum(r.seconds.values()):.1f} s)"
+    )
+    click.echo(f"output: {r.out}/ (recordings/, work/, dataset/)")
+    for p in r.pictures:
+        click.echo(f"picture: {p}")
+    click.echo("")
+    print_info(r.dataset)
