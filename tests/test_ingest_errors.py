@@ -123,8 +123,8 @@ def test_failure_mid_ingest_leaves_nothing(tmp_path, aea_vrs, mps_dir, monkeypat
     assert list((tmp_path / "work").iterdir()) == []
 
 
-def test_manifest_run_carries_on_and_summarises(tmp_path, vrs_path, aea_vrs):
-    timecode = next(p for p in vrs_path.parent.glob("timecode*.vrs"))
+def test_manifest_run_carries_on_and_summarises(tmp_path, aea_vrs):
+    timecode = next(p for p in aea_vrs.parent.glob("timecode*.vrs"))
     mps_a, _ = write_retimed_mps(aea_vrs, tmp_path / "mps_a")
     mps_t, _ = write_retimed_mps(timecode, tmp_path / "mps_t")
     manifest = tmp_path / "recordings.toml"
@@ -169,3 +169,19 @@ def test_rerun_with_other_parameters_is_refused(tmp_path, aea_vrs, mps_dir):
     assert_one_line_error(code, err, "other parameters", "--force")
     assert run(aea_vrs, mps_dir, "--out", tmp_path / "w", "--every", "2", "--force")[0] == 0
     shutil.rmtree(tmp_path / "w")
+
+
+def test_manifest_run_with_two_workers(tmp_path, aea_vrs):
+    timecode = next(p for p in aea_vrs.parent.glob("timecode*.vrs"))
+    mps_a, _ = write_retimed_mps(aea_vrs, tmp_path / "mps_a")
+    mps_t, _ = write_retimed_mps(timecode, tmp_path / "mps_t")
+    manifest = tmp_path / "recordings.csv"
+    manifest.write_text(
+        f"vrs,mps,location\n{aea_vrs},{mps_a},home\n{timecode},{mps_t},office\n"
+        f"{tmp_path / 'gone.vrs'},{mps_a},home\n"
+    )
+    code, out, err = run("--manifest", manifest, "--out", tmp_path / "work", "--workers", "2")
+    assert code == 1 and "gone.vrs: VRS file not found" in err
+    assert "summary: 2 of 3 recordings" in out
+    assert is_complete(tmp_path / "work" / "aea_recording")
+    assert is_complete(tmp_path / "work" / "timecode_calib")
