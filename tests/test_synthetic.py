@@ -120,15 +120,19 @@ def test_mps_files_read_back_exactly(small):
 
     points = mps.read_global_point_cloud(str(small / "mps/slam/semidense_points.csv.gz"))
     gt = pq.read_table(small / "ground_truth/points.parquet")
-    expected = S.sample_points(world, SMALL.points, np.random.default_rng([SMALL.seed, 1]))
-    assert [p.uid for p in points] == expected.uid.tolist() == gt["uid"].to_pylist()
+    assert len(points) == gt.num_rows > 1000
+    assert [p.uid for p in points] == gt["uid"].to_pylist()
     xyz = np.array([p.position_world for p in points])
-    np.testing.assert_allclose(xyz, expected.xyz_world, rtol=1e-14, atol=1e-14)
+    expected = np.stack([gt[k].to_numpy() for k in ("x", "y", "z")], 1)
+    np.testing.assert_allclose(xyz, expected, rtol=1e-14, atol=1e-14)
     # The reader keeps the std columns as float32.
-    np.testing.assert_allclose(
-        [p.inverse_distance_std for p in points], expected.inv_dist_std, rtol=1e-6
-    )
-    np.testing.assert_allclose([p.distance_std for p in points], expected.dist_std, rtol=1e-6)
+    inv, dist = gt["inv_dist_std"].to_numpy(), gt["dist_std"].to_numpy()
+    np.testing.assert_allclose([p.inverse_distance_std for p in points], inv, rtol=1e-6)
+    np.testing.assert_allclose([p.distance_std for p in points], dist, rtol=1e-6)
+    # Uncertainties like the fixture MPS sample's (median 0.003), dist_std = inv * d^2.
+    assert 0.0015 < np.median(inv) < 0.006
+    d = np.linalg.norm(xyz - world.frame_world_T_device[0, :3, 3], axis=1)
+    assert np.median(np.sqrt(dist / inv)) == pytest.approx(np.median(d), rel=0.5)
     assert {p.graph_uid for p in points} == {world.graph_uid}
     header = (small / "mps/slam/closed_loop_trajectory.csv").read_text().split("\n", 1)[0]
     real = (

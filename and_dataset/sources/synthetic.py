@@ -242,78 +242,46 @@ class Points:
     material: np.ndarray  # (M,) material of the surface seen (-1: ground)
 
 
-def sample_points(world: World, opts: PointOptions, rng: np.random.Generator) -> Points:
-    """Semidense points from views every 0.25 s: rays to textured static surfaces, kept with
-    a probability that grows with the local image contrast (as semidense tracking does)."""
+def make_points(
+    samples: list[render.SurfaceSamples], world: World, opts: PointOptions, rng: np.random.Generator
+) -> Points:
+    """MPS-like semidense points from the surface pixels picked in the rendered frames.
+
+    Each point gets an ``inv_dist_std`` from a log-normal fitted to the fixture MPS sample
+    and is displaced along its viewing ray by inverse-depth noise of that size (MPS
+    parametrises points by inverse distance); ``dist_std = inv_dist_std * d^2``.
+    ``outlier_share`` of them are made wrong, with the same kind of uncertainties: half
+    float in free space in front of their surface, half anywhere over the walkway.
+    """
     scene = world.scene
-    if opts.per_second == 0:
-        empty = np.zeros((0, 3))
+    samples = [smp for smp in samples if len(smp.depth)]
+    if not samples:
+        zeros3 = np.zeros((0, 3))
         return Points(
             np.zeros(0, np.int64),
-            empty,
+            zeros3,
             np.zeros(0),
             np.zeros(0),
             np.zeros(0, bool),
-            empty,
+            zeros3,
             np.zeros(0, np.int64),
         )
-    camera = render.fisheye_from_dict(world.calibration)
-    n_box = len(scene.boxes.lo)
-    view_dt_ns = 250_000_000
-    view_t = np.arange(world.frame_t_ns[0], world.frame_t_ns[-1] + 1, view_dt_ns)
-    per_view = opts.per_second * view_dt_ns * 1e-9
-    views, _, _ = interpolate_poses(world.traj_t_ns, world.world_T_device, view_t)
-    n = int(per_view * 12)
-    pool = _ray_pool(camera, 4 * n, rng)  # (3, P, 3): rays, rays 1.5 px right, 1.5 px down
-    out_surf, out_mat, out_depth, out_dir, out_origin = [], [], [], [], []
-    for view_ns, world_T_device in zip(view_t, views, strict=True):
-        world_T_camera = world_T_device @ world.device_T_camera
-        state = render.people_state(scene.people, float(world.walk_time(view_ns)))
-        prims = render.primitives_at(scene, state)
-        rays = pool[:, rng.choice(pool.shape[1], n, replace=False)].reshape(-1, 3)
-        d = rays @ world_T_camera[:3, :3].T
-        o = world_T_camera[:3, 3]
-        d3 = np.ascontiguousarray(d.T, dtype=np.float32)
-        t, pid = render.cast_culled(prims, o, d3)
-        lum = render.shade(scene, prims, o, d3, t, pid).mean(axis=1)
-        lum = lum.reshape(3, n)
-        contrast = np.abs(lum[1] - lum[0]) + np.abs(lum[2] - lum[0])
-        t0, pid0, d0 = t[:n], pid[:n], d[:n]
-        static = (pid0 == render.GROUND_ID) | ((pid0 >= 0) & ~_is_person(pid0, prims))
-        ok = static & np.isfinite(t0) & (t0 < opts.max_distance_m)
-        # Textured and near surfaces give most semidense points (the fixture's implied
-        # distances, sqrt(dist_std / inv_dist_std), have a median of about 3 m).
-        near = 1.0 / (1.0 + (t0 / 4.0) ** 2)
-        keep = ok & (rng.uniform(size=n) < np.clip(0.02 + 6.0 * contrast, 0, 1) * near)
-        idx = np.flatnonzero(keep)[: int(rng.poisson(per_view))]
-        depth = t0[idx].astype(np.float64)
-        out_depth.append(depth)
-        out_dir.append(d0[idx])
-        out_origin.append(np.repeat(o[None], len(idx), axis=0))
-        out_surf.append(o + d0[idx] * depth[:, None])
-        mat = np.full(len(idx), -1, dtype=np.int64)
-        b = pid0[idx] >= 0
-        box = b & (pid0[idx] < n_box)
-        mat[box] = scene.boxes.material[pid0[idx][box]]
-        cyl = b & ~box
-        mat[cyl] = scene.cylinders.material[pid0[idx][cyl] - n_box]
-        out_mat.append(mat)
-    depth = np.concatenate(out_depth)
-    dirs = np.concatenate(out_dir)
-    origins = np.concatenate(out_origin)
-    surface = np.concatenate(out_surf)
-    material = np.concatenate(out_mat)
+    depth = np.concatenate([smp.depth for smp in samples])
+    dirs = np.concatenate([smp.direction for smp in samples])
+    origins = np.concatenate([np.repeat(smp.origin[None], len(smp.depth), 0) for smp in samples])
+    material = np.concatenate([smp.material for smp in samples])
+    surface = origins + dirs * depth[:, None]
     m = len(depth)
     inv_std = opts.inv_dist_std_median * np.exp(opts.inv_dist_std_log_sigma * rng.normal(size=m))
-    # Inverse-depth noise, as MPS parametrises points; clamp so the depth stays positive.
+    # Inverse-depth noise; clamped so that the depth stays positive.
     inv_depth = np.maximum(1.0 / depth + inv_std * rng.normal(size=m), 1.0 / 60.0)
     measured = 1.0 / inv_depth
     outlier = rng.uniform(size=m) < opts.outlier_share
-    kind = rng.uniform(size=m) < 0.5
-    floaters = outlier & kind
+    floating = rng.uniform(size=m) < 0.5
+    floaters = outlier & floating
     measured[floaters] = depth[floaters] * rng.uniform(0.25, 0.75, floaters.sum())
     xyz = origins + dirs * measured[:, None]
-    anywhere = outlier & ~kind
+    anywhere = outlier & ~floating
     hw = scene.half_width
     xyz[anywhere] = np.stack(
         [
@@ -326,34 +294,11 @@ def sample_points(world: World, opts: PointOptions, rng: np.random.Generator) ->
     dist = np.linalg.norm(xyz - origins, axis=1)
     dist_std = inv_std * dist**2
     uid = 10 + np.cumsum(rng.integers(1, 4, m))  # increasing, with gaps, as MPS uids
-    xyz_w = np.round(xyz, 6)
+    # Kept exactly as written: 6 decimals for positions, 6 significant digits for the stds.
+    xyz_w = np.array([float(f"{v:.6f}") for v in xyz.ravel()]).reshape(-1, 3)
     inv_w = np.array([float(f"{v:.6g}") for v in inv_std])
     dist_w = np.array([float(f"{v:.6g}") for v in dist_std])
     return Points(uid, xyz_w, inv_w, dist_w, outlier, surface, material)
-
-
-def _ray_pool(camera, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Unit rays (3, n, 3) through random points of the valid image disk and through the
-    points 1.5 px (at 512 px) to their right and below, for the local contrast."""
-    W = camera.width
-    cx, cy = camera.params[1], camera.params[2]
-    radius = camera.valid_radius if camera.valid_radius is not None else W / 2
-    r = radius * np.sqrt(rng.uniform(0, 0.97, n))
-    a = rng.uniform(0, 2 * np.pi, n)
-    uv = np.stack([cx + r * np.cos(a), cy + r * np.sin(a)], 1)
-    step = 1.5 * W / 512
-    rays = camera.unproject(np.concatenate([uv, uv + [step, 0], uv + [0, step]]))
-    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    return rays.reshape(3, n, 3)
-
-
-def _is_person(pid: np.ndarray, prims: render.Primitives) -> np.ndarray:
-    """Whether each primitive id is part of a person (body cylinder or head)."""
-    n_box, n_cyl, _ = prims.counts
-    out = pid >= n_box + n_cyl  # heads
-    cyl = (pid >= n_box) & (pid < n_box + n_cyl)
-    out[cyl] = prims.cyl_person[pid[cyl] - n_box] >= 0
-    return out
 
 
 def write_points(path: Path, world: World, points: Points) -> None:
@@ -376,61 +321,73 @@ def write_points(path: Path, world: World, points: Points) -> None:
 _WORKER: dict = {}
 
 
-def _render_frames(indices: list[int]) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
-    """Render and write frames ``indices`` (runs in a worker, state in ``_WORKER``)."""
+def _render_frames(indices: list[int]) -> list[tuple]:
+    """Render and write frames ``indices`` (runs in a worker, state in ``_WORKER``); each
+    frame draws its point samples from its own generator, so workers do not change them."""
     w = _WORKER
-    world, renderer, rgb_dir, fmt = w["world"], w["renderer"], w["rgb_dir"], w["format"]
+    world, renderer, rgb_dir, opts = w["world"], w["renderer"], w["rgb_dir"], w["opts"]
+    fmt = opts.image_format
+    per_frame = opts.points.per_second * FRAME_DT_NS * opts.frame_stride * 1e-9
+    params = [cv2.IMWRITE_JPEG_QUALITY, 95] if fmt == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 3]
     out = []
     for i in indices:
+        rng = np.random.default_rng([opts.seed, 3, int(world.frame_index[i])])
         world_T_camera = world.frame_world_T_device[i] @ world.device_T_camera
         r = renderer.render(
-            world.scene, world_T_camera, float(world.walk_time(world.frame_t_ns[i]))
+            world.scene,
+            world_T_camera,
+            float(world.walk_time(world.frame_t_ns[i])),
+            n_samples=int(rng.poisson(per_frame)) if per_frame > 0 else 0,
+            rng=rng,
+            max_depth=opts.points.max_distance_m,
         )
-        bgr = cv2.cvtColor(r.image, cv2.COLOR_RGB2BGR)
-        params = (
-            [cv2.IMWRITE_JPEG_QUALITY, 95] if fmt == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 3]
-        )
-        ok, buf = cv2.imencode(f".{fmt}", bgr, params)
+        ok, buf = cv2.imencode(f".{fmt}", cv2.cvtColor(r.image, cv2.COLOR_RGB2BGR), params)
         if not ok:
             raise OutputError(f"cannot encode frame {i}")
         (rgb_dir / f"{world.frame_index[i]:06d}.{fmt}").write_bytes(buf.tobytes())
-        out.append((i, r.person_pixels, r.head_pixels, r.head_boxes))
+        out.append((i, (r.person_pixels, r.head_pixels, r.head_boxes), r.samples))
     return out
 
 
 def render_frames(
     world: World, opts: SynthOptions, rgb_dir: Path, workers: int = 1, progress: bool = True
-) -> dict[int, tuple]:
-    """Render every frame of ``world`` into ``rgb_dir``; per-frame person pixel counts."""
+) -> tuple[dict[int, tuple], list[render.SurfaceSamples]]:
+    """Render every frame of ``world`` into ``rgb_dir``. Returns per-frame person pixel
+    counts and head boxes, and the surface samples for the points, in frame order."""
+    if workers < 1:
+        raise SynthError(f"workers must be at least 1, got {workers}")
     camera = render.fisheye_from_dict(world.calibration)
     _WORKER.update(
         world=world,
         renderer=render.FisheyeRenderer(camera, opts.antialias),
         rgb_dir=rgb_dir,
-        format=opts.image_format,
+        opts=opts,
     )
     n = len(world.frame_t_ns)
     chunks = [list(range(s, min(n, s + 8))) for s in range(0, n, 8)]
-    results: dict[int, tuple] = {}
+    pixels: dict[int, tuple] = {}
+    samples: dict[int, render.SurfaceSamples] = {}
     bar = tqdm(total=n, desc="render", unit="frame", disable=not progress)
     try:
-        if workers <= 1:
-            for chunk in chunks:
-                for item in _render_frames(chunk):
-                    results[item[0]] = item[1:]
-                bar.update(len(chunk))
+        if workers == 1:
+            results = map(_render_frames, chunks)
         else:
             import multiprocessing as mp
 
-            with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
-                for items in pool.map(_render_frames, chunks):
-                    for item in items:
-                        results[item[0]] = item[1:]
-                    bar.update(len(items))
+            pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"))
+            results = pool.map(_render_frames, chunks)
+        for items in results:
+            for i, px, smp in items:
+                pixels[i] = px
+                if smp is not None:
+                    samples[i] = smp
+            bar.update(len(items))
     finally:
+        if workers > 1:
+            pool.shutdown(cancel_futures=True)
         bar.close()
         _WORKER.clear()
-    return results
+    return pixels, [samples[i] for i in sorted(samples)]
 
 
 # --- ground truth -----------------------------------------------------------------------------
@@ -580,6 +537,11 @@ def points_table(points: Points) -> pa.Table:
     return pa.table(
         {
             "uid": pa.array(points.uid, pa.int64()),
+            "x": points.xyz_world[:, 0],  # as written to semidense_points.csv.gz
+            "y": points.xyz_world[:, 1],
+            "z": points.xyz_world[:, 2],
+            "inv_dist_std": points.inv_dist_std,
+            "dist_std": points.dist_std,
             "outlier": pa.array(points.outlier, pa.bool_()),
             "surface_x": points.surface_xyz[:, 0],
             "surface_y": points.surface_xyz[:, 1],
@@ -705,15 +667,15 @@ def synthesize(
 def _write_recording(tmp: Path, opts: SynthOptions, workers: int, progress: bool) -> World:
     rgb_dir, slam_dir, gt_dir = tmp / "rgb", tmp / "mps" / "slam", tmp / "ground_truth"
     world = build_world(opts)
-    points = sample_points(world, opts.points, np.random.default_rng([opts.seed, 1]))
     write_trajectory(slam_dir / "closed_loop_trajectory.csv", world)
-    write_points(slam_dir / "semidense_points.csv.gz", world, points)
     (rgb_dir / "calibration.json").write_text(json.dumps(world.calibration, indent=1))
     with (rgb_dir / "frames.csv").open("w", newline="") as fh:
         writer = csv.writer(fh, lineterminator="\n")
         writer.writerow(["index", "t_ns"])
         writer.writerows(zip(world.frame_index.tolist(), world.frame_t_ns.tolist(), strict=True))
-    pixels = render_frames(world, opts, rgb_dir, workers, progress)
+    pixels, samples = render_frames(world, opts, rgb_dir, workers, progress)
+    points = make_points(samples, world, opts.points, np.random.default_rng([opts.seed, 1]))
+    write_points(slam_dir / "semidense_points.csv.gz", world, points)
     frames_gt, people_gt = ground_truth_tables(world, pixels)
     pq.write_table(frames_gt, gt_dir / "frames.parquet")
     pq.write_table(people_gt, gt_dir / "people.parquet")

@@ -552,11 +552,22 @@ def shade(
 
 
 @dataclass(frozen=True)
+class SurfaceSamples:
+    """Pixels picked for semidense points: where the camera sees static, textured surface."""
+
+    origin: np.ndarray  # (3,) camera centre, world
+    direction: np.ndarray  # (N, 3) unit rays, world
+    depth: np.ndarray  # (N,) distance along the ray to the surface, m
+    material: np.ndarray  # (N,) material id of the surface (-1: ground)
+
+
+@dataclass(frozen=True)
 class Rendered:
     image: np.ndarray  # (H, W, 3) uint8, sensor orientation
     person_pixels: np.ndarray  # (P,) pixels showing each person (body or head)
     head_pixels: np.ndarray  # (P,) pixels showing each person's head
     head_boxes: np.ndarray  # (P, 4) u0, v0, u1, v1 of the head's pixels (-1 where unseen)
+    samples: SurfaceSamples | None = None
 
 
 class FisheyeRenderer:
@@ -602,7 +613,17 @@ class FisheyeRenderer:
         self.tile_dir_cam = mean
         self.tile_spread = spread + 1e-3
 
-    def render(self, scene: Scene, world_T_camera: np.ndarray, t_s: float) -> Rendered:
+    def render(
+        self,
+        scene: Scene,
+        world_T_camera: np.ndarray,
+        t_s: float,
+        n_samples: int = 0,
+        rng: np.random.Generator | None = None,
+        max_depth: float = 15.0,
+    ) -> Rendered:
+        """One frame at ``world_T_camera`` and walk time ``t_s``; with ``n_samples``, also
+        pick that many pixels for semidense points (``rng`` draws them)."""
         state = people_state(scene.people, t_s)
         prims = primitives_at(scene, state)
         R, o = world_T_camera[:3, :3], world_T_camera[:3, 3]
@@ -653,4 +674,44 @@ class FisheyeRenderer:
             for j in np.unique(hid):
                 m = hid == j
                 head_boxes[j] = (hu[m].min(), hv[m].min(), hu[m].max(), hv[m].max())
-        return Rendered(image.reshape(H, W, 3), person_pixels, head_pixels, head_boxes)
+        samples = None
+        if n_samples > 0:
+            samples = self._surface_samples(prims, o, d, t, pid0, image, n_samples, rng, max_depth)
+        return Rendered(image.reshape(H, W, 3), person_pixels, head_pixels, head_boxes, samples)
+
+    def _surface_samples(self, prims, o, d, t, pid0, image, n, rng, max_depth) -> SurfaceSamples:
+        """Semidense tracking keeps points where the image has contrast, and more of them
+        near the camera (the fixture's implied distances, sqrt(dist_std / inv_dist_std),
+        have a median of about 3 m): pixels are drawn with weight
+        (0.02 + 6 * local contrast) / (1 + (depth / 4 m)^2), on static surfaces only."""
+        W, H = self.camera.width, self.camera.height
+        n_sub = self.antialias**2
+        lum = image.reshape(H, W, 3).astype(np.float32).mean(axis=2) / 255.0
+        grad = np.zeros_like(lum)
+        grad[:, :-1] += np.abs(np.diff(lum, axis=1))
+        grad[:-1, :] += np.abs(np.diff(lum, axis=0))
+        contrast = grad.ravel()[self.pixel]
+        depth = t.reshape(-1, n_sub)[:, 0]
+        n_box, n_cyl, _ = prims.counts
+        static = (pid0 == GROUND_ID) | ((pid0 >= 0) & (pid0 < n_box))
+        cyl = (pid0 >= n_box) & (pid0 < n_box + n_cyl)
+        static[cyl] = prims.cyl_person[pid0[cyl] - n_box] < 0
+        ok = static & self.cone_ok & (depth < max_depth)
+        weight = np.where(ok, (0.02 + 6.0 * contrast) / (1.0 + (depth / 4.0) ** 2), 0.0)
+        n = min(n, int(np.count_nonzero(weight)))
+        # Weighted sampling without replacement: the n smallest exponential(1) / weight.
+        with np.errstate(divide="ignore"):
+            keys = rng.exponential(size=len(weight)) / weight
+        pick = np.sort(np.argpartition(keys, n)[:n]) if n < len(keys) else np.flatnonzero(ok)
+        ray = pick * n_sub
+        direction = np.stack([d[0][ray], d[1][ray], d[2][ray]], 1).astype(np.float64)
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        material = np.full(len(pick), -1, dtype=np.int64)
+        box = pid0[pick] >= 0
+        ids = pid0[pick][box]
+        material[box] = np.where(
+            ids < n_box,
+            prims.box_material[np.minimum(ids, n_box - 1)],
+            prims.cyl_material[np.clip(ids - n_box, 0, max(n_cyl - 1, 0))],
+        )
+        return SurfaceSamples(o.copy(), direction, depth[pick].astype(np.float64), material)
