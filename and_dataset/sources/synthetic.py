@@ -312,7 +312,10 @@ def write_points(path: Path, world: World, points: Points) -> None:
             f"{points.inv_dist_std[i]:.6g},{points.dist_std[i]:.6g}"
         )
     # mtime=0 keeps the gzip bytes a function of the content only.
-    with open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as fh:
+    with (
+        open(path, "wb") as raw,
+        gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=6, mtime=0) as fh,
+    ):
         fh.write(("\n".join(lines) + "\n").encode())
 
 

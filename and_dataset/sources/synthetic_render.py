@@ -104,9 +104,9 @@ def _hash(*ints: np.ndarray) -> np.ndarray:
     """A deterministic hash of integer-valued arrays to float32 in [0, 1)."""
     h = np.uint32(0x9E3779B9)
     for k, a in enumerate(ints):
-        a = np.asarray(a).astype(np.int32).view(np.uint32)
-        h = h ^ (a * _HASH_MUL[k % 4])
-        h = (h ^ (h >> np.uint32(15))) * np.uint32(0x2C1B3C6D)
+        h = h + np.asarray(a).astype(np.int32).view(np.uint32) * _HASH_MUL[k % 4]
+    for mul in (np.uint32(0x2C1B3C6D), np.uint32(0x297A2D39)):
+        h = (h ^ (h >> np.uint32(15))) * mul
     h = h ^ (h >> np.uint32(13))
     return (h >> np.uint32(8)).astype(np.float32) * np.float32(1.0 / (1 << 24))
 
@@ -591,6 +591,9 @@ class FisheyeRenderer:
         order = np.lexsort((np.arange(H * W), ti.ravel()))
         order = order[inside.ravel()[order]]
         self.pixel = order  # flat pixel index of each ray group
+        # Semidense points are drawn from every other pixel in u and v (enough candidates).
+        pu, pv = order % W, order // W
+        self.sample_groups = np.flatnonzero((pu % 2 == 0) & (pv % 2 == 0))
         n_sub = antialias * antialias
         offs = (np.arange(antialias) + 0.5) / antialias - 0.5
         ou, ov = np.meshgrid(offs, offs)
@@ -649,7 +652,10 @@ class FisheyeRenderer:
         t, pid = cast(prims, o, d, candidates)
         rgb = shade(scene, prims, o, d, t, pid)
         n_sub = self.antialias**2
-        rgb = rgb.reshape(-1, n_sub, 3).mean(axis=1)
+        if n_sub > 1:
+            rgb = rgb.reshape(-1, n_sub, 3)
+            rgb = sum(rgb[:, k] for k in range(1, n_sub)) + rgb[:, 0]
+            rgb *= np.float32(1.0 / n_sub)
         rgb[~self.cone_ok] = 0.0
         W, H = self.camera.width, self.camera.height
         image = np.zeros((H * W, 3), dtype=np.uint8)
@@ -686,23 +692,28 @@ class FisheyeRenderer:
         (0.02 + 6 * local contrast) / (1 + (depth / 4 m)^2), on static surfaces only."""
         W, H = self.camera.width, self.camera.height
         n_sub = self.antialias**2
-        lum = image.reshape(H, W, 3).astype(np.float32).mean(axis=2) / 255.0
+        rgb = image.reshape(H, W, 3)
+        lum = (rgb[..., 0].astype(np.float32) + rgb[..., 1] + rgb[..., 2]) * np.float32(1 / 765)
         grad = np.zeros_like(lum)
         grad[:, :-1] += np.abs(np.diff(lum, axis=1))
         grad[:-1, :] += np.abs(np.diff(lum, axis=0))
-        contrast = grad.ravel()[self.pixel]
-        depth = t.reshape(-1, n_sub)[:, 0]
+        groups = self.sample_groups
+        contrast = grad.ravel()[self.pixel[groups]]
+        depth = t[groups * n_sub]
+        pid = pid0[groups]
         n_box, n_cyl, _ = prims.counts
-        static = (pid0 == GROUND_ID) | ((pid0 >= 0) & (pid0 < n_box))
-        cyl = (pid0 >= n_box) & (pid0 < n_box + n_cyl)
-        static[cyl] = prims.cyl_person[pid0[cyl] - n_box] < 0
-        ok = static & self.cone_ok & (depth < max_depth)
+        static = (pid == GROUND_ID) | ((pid >= 0) & (pid < n_box))
+        cyl = (pid >= n_box) & (pid < n_box + n_cyl)
+        static[cyl] = prims.cyl_person[pid[cyl] - n_box] < 0
+        ok = static & self.cone_ok[groups] & (depth < max_depth)
         weight = np.where(ok, (0.02 + 6.0 * contrast) / (1.0 + (depth / 4.0) ** 2), 0.0)
         n = min(n, int(np.count_nonzero(weight)))
         # Weighted sampling without replacement: the n smallest exponential(1) / weight.
         with np.errstate(divide="ignore"):
             keys = rng.exponential(size=len(weight)) / weight
-        pick = np.sort(np.argpartition(keys, n)[:n]) if n < len(keys) else np.flatnonzero(ok)
+        chosen = np.sort(np.argpartition(keys, n)[:n]) if n < len(keys) else np.flatnonzero(ok)
+        pick = groups[chosen]
+        depth = depth[chosen]
         ray = pick * n_sub
         direction = np.stack([d[0][ray], d[1][ray], d[2][ray]], 1).astype(np.float64)
         direction /= np.linalg.norm(direction, axis=1, keepdims=True)
@@ -714,4 +725,4 @@ class FisheyeRenderer:
             prims.box_material[np.minimum(ids, n_box - 1)],
             prims.cyl_material[np.clip(ids - n_box, 0, max(n_cyl - 1, 0))],
         )
-        return SurfaceSamples(o.copy(), direction, depth[pick].astype(np.float64), material)
+        return SurfaceSamples(o.copy(), direction, depth.astype(np.float64), material)

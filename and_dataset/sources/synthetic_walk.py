@@ -394,7 +394,9 @@ def simulate(
                 e_target = 0.0
         # Whatever the people ask for, keep the offset clear of static things just ahead.
         arcs = tuple(s + max(v, 0.5) * np.array([0.0, 0.5, 1.0, 1.5]))
-        free = _reachable(_free_offsets(route, arcs, rects, hw, zebra if crossing_now else None), e)
+        here = route.at(np.array(s))
+        near = rects[(rects[:, 2] > here[0] - 6.0) & (rects[:, 0] < here[0] + 6.0)]
+        free = _reachable(_free_offsets(route, arcs, near, hw, zebra if crossing_now else None), e)
         if len(free) and np.min(np.abs(free - e_target)) > 0.05:
             e_target = float(free[np.argmin(np.abs(free - e_target))])
         if opts.look_before_crossing and mode == "look":
