@@ -298,3 +298,48 @@ def test_point_filter_removes_outliers_and_keeps_the_surface(run, record_propert
     # ... and the cloud that comes out is cleaner than what went in.
     assert rates["outlier_share_out"] < rates["outlier_share_in"]
     assert np.percentile(error[kept & surface], 95) < 0.1
+
+
+def test_clips_of_a_synthetic_walk_carry_its_exact_motion(tmp_path):
+    """Long enough for the paper's clips (16 frames, dilation 6: 91 stream frames): only the
+    frames clips use are rendered, ingested and cut; each clip's canonical poses are the
+    ground-truth head motion (Y up against gravity, Z the heading, metric)."""
+    from and_dataset.segment import ClipConfig, cut_clips
+
+    opts = S.SynthOptions(seed=8, duration_s=6.0, image_size=128, frame_stride=6)
+    synth = S.synthesize(tmp_path / "synth", opts, progress=False)
+    rec = S.open_synthetic_recording(synth.path)
+    assert np.array_equal(rec.frames.indices, np.arange(0, 120, 6))  # 6 s at 20 fps
+    cfg = IngestConfig(width=128, height=128, focal=37.5, every=6)
+    ing = read_ingested(ingest_recording(rec, tmp_path / "work", cfg, progress=False).path)
+    clips, drops = cut_clips(ing, ClipConfig(), np.zeros(len(ing), bool), allow_unblurred=True)
+    assert len(clips) == 5 and sum(drops.values()) == 0  # starts 0, 6, ..., 24
+    gt = pq.read_table(synth.path / "ground_truth/frames.parquet")
+    gt_index = gt["index"].to_numpy()
+    gt_T = np.array(gt["world_T_camera"].to_pylist()).reshape(-1, 4, 4) @ _rot4(R_CAM_CW90)
+    speed = gt["speed_mps"].to_numpy()
+    walking = 0
+    for clip in clips:
+        assert len(clip.frame_indices) == 16 and np.all(np.diff(clip.frame_indices) == 6)
+        rows = np.searchsorted(gt_index, clip.frame_indices)
+        world_T_cam = gt_T[rows]
+        anchor = world_T_cam[7]
+        # Origin at the head of the last past frame, Z its heading: its view has no X part.
+        np.testing.assert_allclose(clip.canon_T_camera[7, :3, 3], 0.0, atol=1e-12)
+        assert abs(clip.canon_T_camera[7, 0, 2]) < 1e-12 and clip.canon_T_camera[7, 2, 2] > 0.9
+        # Y is up: canonical heights are world height differences.
+        dz = world_T_cam[:, 2, 3] - anchor[2, 3]
+        np.testing.assert_allclose(clip.canon_T_camera[:, 1, 3], dz, atol=1e-9)
+        # Distances are metric: canonical displacements equal the world ones.
+        np.testing.assert_allclose(
+            np.linalg.norm(clip.canon_T_camera[:, :3, 3], axis=1),
+            np.linalg.norm(world_T_cam[:, :3, 3] - anchor[:3, 3], axis=1),
+            atol=1e-9,
+        )
+        # The goal lies ahead of the walker, about as far as its speed carried it.
+        goal = clip.goal
+        expected = speed[rows[8:]].mean() * 8 * 6 / 20
+        if expected > 0.5:
+            assert goal[2] > 0 and abs(np.hypot(goal[0], goal[2]) - expected) < 0.35 * expected
+            walking += 1
+    assert walking >= 3
