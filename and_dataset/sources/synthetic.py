@@ -1,19 +1,40 @@
 """Synthetic Aria recordings with exact ground truth: ``synthesize`` writes one, and
-``open_synthetic_recording`` reads it back as the same ``Recording`` a VRS + MPS gives.
+``open_synthetic_recording`` reads it back as the same ``Recording`` a VRS + MPS gives
+(through ``and_dataset.sources.folder``, so ingest cannot tell them apart).
 
-A synthetic recording is a folder (read by ``and_dataset.sources.folder``)::
+A synthetic recording is a folder::
 
-    <root>/rgb/000000.jpg ...            fisheye RGB frames, sensor orientation (not upright)
-    <root>/rgb/frames.csv                index,t_ns (device time)
-    <root>/rgb/calibration.json          camera-rgb Fisheye624 + device_T_camera
+    <root>/rgb/000000.jpg ...            fisheye RGB frames, sensor orientation (not upright),
+                                         named by their index in the 20 fps stream
+    <root>/rgb/frames.csv                index,t_ns (stream index, device time in ns)
+    <root>/rgb/calibration.json          camera-rgb Fisheye624 + device_T_camera (factory)
     <root>/mps/slam/closed_loop_trajectory.csv   1 kHz world_T_device, MPS columns
     <root>/mps/slam/semidense_points.csv.gz      MPS semidense points, with outliers
-    <root>/ground_truth/frames.parquet   per frame: poses, walker behaviour, nearest person
-    <root>/ground_truth/people.parquet   per frame and person: head centre, visibility
-    <root>/ground_truth/points.parquet   per point uid: surface point or injected outlier
+    <root>/ground_truth/frames.parquet   one row per rendered frame
+    <root>/ground_truth/people.parquet   one row per rendered frame and person
+    <root>/ground_truth/points.parquet   one row per point (same order as the CSV)
     <root>/ground_truth/scene.json       primitives, people, seed, options (written last)
 
-Everything follows from the options and the seed: the same options give the same bytes.
+Ground truth columns:
+
+- frames: ``index``, ``t_ns``, ``walk_t_s``; ``mode`` (walker behaviour: walk, reroute,
+  avoid, yield, look, cross, turn, start); ``speed_mps``; ``head_yaw_offset_deg`` (head
+  yaw relative to the walking direction, + = left); ``nearest_person_m`` (from the head,
+  the CPF origin, to the nearest point of any person's body or head) and
+  ``nearest_person_id``; ``visible_person_ids`` / ``n_visible`` (people with at least one
+  pixel in the frame); ``reacting_to_person_id`` (whom the walker yields to or side-steps,
+  -1); ``world_T_device``, ``world_T_camera`` (sensor-oriented RGB camera), ``world_T_cpf``
+  (row-major 4x4).
+- people: ``index``, ``t_ns``, ``person_id``, ``kind`` (stroller, crosser, stander);
+  ``x, y, z`` (world, head centre); ``distance_m`` (from the walker's head); ``visible``,
+  ``pixels``, ``head_pixels`` and ``head_u0, head_v0, head_u1, head_v1`` (the head's box in
+  the raw fisheye frame, -1 where unseen).
+- points: ``uid``, ``x, y, z``, ``inv_dist_std``, ``dist_std`` (as written), ``outlier``,
+  ``surface_x, surface_y, surface_z`` (the true surface point on the point's viewing ray),
+  ``error_m``, ``material``.
+
+Everything follows from the options and the seed: the same options give the same bytes,
+whatever the number of render workers.
 """
 
 from __future__ import annotations
@@ -695,6 +716,19 @@ def _write_recording(tmp: Path, opts: SynthOptions, workers: int, progress: bool
     return world
 
 
+def synthetic_recording(
+    out_dir: Path,
+    opts: SynthOptions,
+    name: str | None = None,
+    workers: int = 1,
+    progress: bool = True,
+    location: str = "synthetic",
+):
+    """Write (or reuse) a synthetic recording and open it as a ``Recording``."""
+    result = synthesize(out_dir, opts, name=name, workers=workers, progress=progress)
+    return open_synthetic_recording(result.path, location=location)
+
+
 def open_synthetic_recording(root: Path, name: str | None = None, location: str = "synthetic"):
     """The ``Recording`` of a synthetic folder, through the same reader as any frame folder."""
     from and_dataset.sources.folder import open_folder_recording
@@ -734,4 +768,5 @@ __all__ = [
     "open_synthetic_recording",
     "replace",
     "synthesize",
+    "synthetic_recording",
 ]
