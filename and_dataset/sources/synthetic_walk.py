@@ -40,6 +40,8 @@ ARIA_DEVICE_T_CPF = np.array(
 FLU_R_CPF = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 SIM_DT = 0.05  # s, the behaviour simulation step (20 Hz)
+LATERAL_SPEED = 0.7  # m/s, side-steps
+LATERAL_ACCEL = 2.5  # m/s^2
 MODES = ("walk", "reroute", "avoid", "yield", "look", "cross", "turn", "start")
 
 
@@ -237,7 +239,7 @@ def simulate(
     zebra = scene.options.zebra_width_m / 2
     horizon = np.arange(1, 13) * 5  # look-ahead steps: 0.25 .. 3.0 s
     safe = 0.25 + 0.6  # walker radius + margin, plus the person's radius
-    s, e, e_target, v = 0.0, 0.0, 0.0, 0.0
+    s, e, e_target, v, ve = 0.0, 0.0, 0.0, 0.0, 0.0
     heading = float(np.arctan2(*route.tangent(np.array(0.0))[::-1]))
     crossing_i = 0
     look_start, look_keys = None, None
@@ -328,7 +330,19 @@ def simulate(
             k, j = conflict
             u = np.array([np.cos(phead[j]), np.sin(phead[j])])
             if pspeed[j] > 0.3 and abs(float(u @ tangent)) < 0.65:
-                yield_to, yield_since = j, t  # a person crossing the walker's path
+                # A person crossing the walker's path: stop short of their track, or, when
+                # already too close to stop before it, hurry across ahead of them.
+                pos_now = route.at(np.array(s)) + e * normal
+                ahead_m = float((pxy[j] - pos_now) @ tangent)
+                clear = safe + people.radius[j] + 0.1
+                if ahead_m - clear - v * v / (2 * 1.2) > -0.3:
+                    yield_to, yield_since = j, t
+                else:
+                    mode = "avoid"
+                    v_des = max(v_des, 1.2 * speed)
+                    log["conflict"][i] = j
+                    clear_for = 0.0
+                    conflict = None
         if yield_to >= 0:
             # Stop short of the crosser's track and wait until they are past.
             j = yield_to
@@ -370,7 +384,7 @@ def simulate(
                 mode = "avoid" if mode in ("walk", "reroute", "turn") else mode
                 # Slow down when the side-step cannot be made before the encounter.
                 t_meet = float(horizon[k - 1]) * SIM_DT if k > 0 else 0.0
-                if abs(e_target - e) > 0.6 * t_meet - 0.1:
+                if _side_step_time(abs(e_target - e)) > t_meet - 0.2:
                     v_des = min(v_des, 0.0 if k <= 2 else 0.4 * speed)
             else:
                 if len(cands):
@@ -412,7 +426,10 @@ def simulate(
         # Integrate: bounded acceleration and lateral rate.
         accel = 0.8 if v_des > v else 1.6
         v = v + float(np.clip(v_des - v, -accel * SIM_DT, accel * SIM_DT))
-        e = e + float(np.clip(e_target - e, -0.6 * SIM_DT, 0.6 * SIM_DT))
+        # Lateral motion with bounded speed and acceleration: side-steps are S-curves.
+        ve_des = float(np.clip(3.0 * (e_target - e), -LATERAL_SPEED, LATERAL_SPEED))
+        ve = ve + float(np.clip(ve_des - ve, -LATERAL_ACCEL * SIM_DT, LATERAL_ACCEL * SIM_DT))
+        e = e + ve * SIM_DT
         pos_before = route.at(np.array(s)) + e * normal
         s = s + v * SIM_DT
         tangent = route.tangent(np.array(s))
@@ -427,6 +444,14 @@ def simulate(
         log["mode"][i] = MODES.index(mode)
     log["t"] = np.arange(n_steps) * SIM_DT
     return log
+
+
+def _side_step_time(distance: float) -> float:
+    """Seconds to move ``distance`` sideways from rest (bounded speed and acceleration)."""
+    ramp = LATERAL_SPEED**2 / LATERAL_ACCEL
+    if distance < ramp:
+        return 2.0 * float(np.sqrt(distance / LATERAL_ACCEL))
+    return distance / LATERAL_SPEED + LATERAL_SPEED / LATERAL_ACCEL
 
 
 def _normal(route: Route, s: float) -> np.ndarray:
