@@ -6,6 +6,7 @@ The geometric checks through the real ingest path are in ``test_synthetic_ingest
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 from datetime import timedelta
 from pathlib import Path
@@ -134,13 +135,16 @@ def test_mps_files_read_back_exactly(small):
     d = np.linalg.norm(xyz - world.frame_world_T_device[0, :3, 3], axis=1)
     assert np.median(np.sqrt(dist / inv)) == pytest.approx(np.median(d), rel=0.5)
     assert {p.graph_uid for p in points} == {world.graph_uid}
-    header = (small / "mps/slam/closed_loop_trajectory.csv").read_text().split("\n", 1)[0]
-    real = (
-        Path(__file__).resolve().parents[2]
-        / "shared/fixtures/aria/mps_sample/trajectory/closed_loop_trajectory.csv"
-    )
-    if real.exists():
-        assert header == real.read_text().split("\n", 1)[0]
+
+
+def test_trajectory_columns_are_those_of_real_mps(small, mps_sample):
+    ours = (small / "mps/slam/closed_loop_trajectory.csv").read_text().split("\n", 2)
+    real = (mps_sample / "trajectory/closed_loop_trajectory.csv").read_text().split("\n", 2)
+    assert ours[0] == real[0]
+    assert len(ours[1].split(",")) == len(real[1].split(","))
+    ours_pts = gzip.open(small / "mps/slam/semidense_points.csv.gz", "rt").readline()
+    real_pts = gzip.open(mps_sample / "trajectory/global_points.csv.gz", "rt").readline()
+    assert ours_pts == real_pts
 
 
 def test_folder_layout_and_frame_times(small):
