@@ -18,20 +18,17 @@ import json
 import os
 import shutil
 import time
-from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-from tqdm import tqdm
 
 from and_dataset import __version__
 from and_dataset.errors import AndError, InputError, OutputError
+from and_dataset.frame_pipeline import write_frames
 from and_dataset.geometry.camera import R_CAM_CW90, Fisheye624, Pinhole, UndistortMap
 from and_dataset.geometry.se3 import interpolate_poses
 from and_dataset.ingested import FORMAT, FORMAT_VERSION, MANIFEST, is_complete
@@ -157,23 +154,18 @@ def _prepare_output(out_root: Path, name: str) -> tuple[Path, Path]:
     return out_root / name, out_root / f".{name}.partial"
 
 
-def _write_frame(path: Path, pixels: np.ndarray, undistort: UndistortMap, quality: int) -> int:
-    upright_bgr = undistort.apply(pixels, bgr=True)
-    ok, jpeg = cv2.imencode(".jpg", upright_bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:
-        raise OutputError("JPEG encoding failed", path)
-    path.write_bytes(jpeg.tobytes())
-    return len(jpeg)
-
-
 def ingest_recording(
     rec: Recording,
     out_root: Path,
     cfg: IngestConfig | None = None,
     progress: bool = True,
     force: bool = False,
+    frame_workers: int = 1,
 ) -> IngestResult:
-    """Ingest one recording into ``out_root/<rec.name>``; skip it when already complete."""
+    """Ingest one recording into ``out_root/<rec.name>``; skip it when already complete.
+
+    ``frame_workers >= 2`` decodes frames in that many processes (see frame_pipeline).
+    """
     cfg = cfg or IngestConfig()
     cfg.check()
     start = time.perf_counter()
@@ -216,7 +208,16 @@ def ingest_recording(
     try:
         files = [f"frames/{i:06d}.jpg" for i in keep]
         t_frames = time.perf_counter()
-        jpeg_bytes = _write_frames(rec, keep, files, tmp, undistort, cfg, progress)
+        jpeg_bytes = write_frames(
+            rec.frames,
+            keep,
+            [tmp / f for f in files],
+            undistort,
+            cfg.jpeg_quality,
+            workers=frame_workers,
+            progress=progress,
+            desc=f"ingest {rec.name}",
+        )
         t_frames = time.perf_counter() - t_frames
         _write_frames_table(tmp, keep, t_ns, files, jpeg_bytes, poses, gaze)
         pq.write_table(
@@ -265,29 +266,6 @@ def _rot4(R: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = R
     return T
-
-
-def _write_frames(rec, keep, files, tmp, undistort, cfg, progress) -> list[int]:
-    """Decode in this thread (the decoder holds the GIL); undistort + encode in another."""
-    sizes: list[int] = [0] * len(keep)
-    pending: deque = deque()
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        bar = tqdm(total=len(keep), desc=f"ingest {rec.name}", unit="frame", disable=not progress)
-        for n, index in enumerate(keep):
-            pixels = rec.frames.decode(int(index))
-            pending.append(
-                (n, pool.submit(_write_frame, tmp / files[n], pixels, undistort, cfg.jpeg_quality))
-            )
-            while len(pending) > 2 or (pending and pending[0][1].done()):
-                m, fut = pending.popleft()
-                sizes[m] = fut.result()
-                bar.update(1)
-        while pending:
-            m, fut = pending.popleft()
-            sizes[m] = fut.result()
-            bar.update(1)
-        bar.close()
-    return sizes
 
 
 def _write_frames_table(tmp, keep, t_ns, files, jpeg_bytes, poses: FramePoses, gaze) -> None:

@@ -1,10 +1,12 @@
 """Ingest speed on the fixture VRS files, side by side in one run.
 
 Prints frames/s for (a) decode only, (b) decode + projectaria-tools distort_by_calibration
-(+ rot90), (c) our ingest (decode, undistort, JPEG encode, write; frame loop and whole
-call), and the undistortion step alone against distort_by_calibration alone.
+(+ rot90), (c) our ingest (decode, undistort, JPEG encode, write) in one process and
+with two frame-worker processes (the frame loop, worker start-up included, and the whole
+call with MPS reading and point filtering), and the undistortion step alone against
+distort_by_calibration alone.
 
-    python bench/ingest.py [--repeat 12] [--size 512]
+    python bench/ingest.py [--repeat 40] [--size 512]
 
 The fixture VRS files hold 8 and 4 frames; each is decoded ``--repeat`` times so the
 timings are not dominated by start-up. (c) pairs each VRS with the real MPS sample
@@ -14,6 +16,7 @@ re-timed to its frame times (tests/conftest.py), as the tests do.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -44,6 +47,12 @@ class RepeatedFrames:
 
     def __len__(self):
         return len(self.t_ns)
+
+    def __getstate__(self):
+        return {"inner": self.inner, "n": len(self.t_ns)}
+
+    def __setstate__(self, state):
+        self.__init__(state["inner"], state["n"] // len(state["inner"]))
 
     def decode(self, index):
         return self.inner.decode(index % len(self.inner))
@@ -82,14 +91,16 @@ def bench_file(vrs: Path, repeat: int, size: int) -> list[tuple[str, float]]:
         rec = open_vrs_recording(vrs, mps_dir)
         rec.frames = RepeatedFrames(frames, repeat)
         cfg = IngestConfig(width=size, height=size, focal=150.0 * size / 512)
-        t = time.perf_counter()
-        res = ingest_recording(rec, Path(tmp) / "work", cfg, progress=False)
-        total = time.perf_counter() - t
-        import json
-
-        loop = json.loads((res.path / "manifest.json").read_text())["seconds_frames"]
-    rows.append(("(c) ingest, frame loop", rate(n, loop)))
-    rows.append(("(c) ingest, whole call incl. MPS + points", rate(n, total)))
+        for workers in (1, 2):
+            t = time.perf_counter()
+            res = ingest_recording(
+                rec, Path(tmp) / f"work{workers}", cfg, progress=False, frame_workers=workers
+            )
+            total = time.perf_counter() - t
+            loop = json.loads((res.path / "manifest.json").read_text())["seconds_frames"]
+            how = "1 process" if workers == 1 else f"{workers} processes"
+            rows.append((f"(c) ingest, {how}: frame loop", rate(n, loop)))
+            rows.append((f"(c) ingest, {how}: whole call", rate(n, total)))
 
     image = frames.decode(0)
     reps = max(20, n)
@@ -107,7 +118,7 @@ def bench_file(vrs: Path, repeat: int, size: int) -> list[tuple[str, float]]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=12)
+    ap.add_argument("--repeat", type=int, default=40)
     ap.add_argument("--size", type=int, default=512)
     args = ap.parse_args()
     for vrs in VRS_FILES.values():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import click
 
 from and_cli.common import user_errors
 from and_dataset.errors import AndError
+from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES
 from and_dataset.ingest import IngestConfig, ingest_recording
 from and_dataset.pointcloud import PointFilterConfig
 from and_dataset.sources.manifest import RecordingEntry, read_manifest
@@ -79,6 +81,12 @@ P = PointFilterConfig()
 @click.option("--sor-std-ratio", default=P.sor_std_ratio, help="Statistical outlier removal ratio.")
 @click.option("--voxel", default=P.voxel_m, help="Voxel down-sampling size, m (0: off).")
 @click.option("--workers", default=1, help="Recordings ingested in parallel (manifest runs).")
+@click.option(
+    "--frame-workers",
+    default=min(os.cpu_count() or 1, 4),
+    help="Processes decoding one recording's frames (1: one process; used from "
+    f"{MIN_FRAMES_FOR_PROCESSES} frames up, and only when --workers is 1).",
+)
 @click.option("--force", is_flag=True, help="Rebuild recordings that are already complete.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
@@ -106,6 +114,7 @@ def ingest(
     sor_std_ratio,
     voxel,
     workers,
+    frame_workers,
     force,
     quiet,
 ):
@@ -138,20 +147,32 @@ def ingest(
         entries = [RecordingEntry(name or folder.name, location, split, folder=folder)]
     else:
         entries = [RecordingEntry(name or vrs.stem, location, split, vrs=vrs, mps=mps)]
-    failures = run_ingest(entries, out, cfg, workers, force, progress=not quiet)
+    failures = run_ingest(entries, out, cfg, workers, force, not quiet, frame_workers)
     if failures:
         sys.exit(1)
 
 
-def _one(entry: RecordingEntry, out: Path, cfg: IngestConfig, force: bool, progress: bool):
+def _one(
+    entry: RecordingEntry,
+    out: Path,
+    cfg: IngestConfig,
+    force: bool,
+    progress: bool,
+    frame_workers: int = 1,
+):
     try:
         rec = entry.open(online_calibration=cfg.calibration == "online")
-        return entry.name, ingest_recording(rec, out, cfg, progress=progress, force=force), None
+        res = ingest_recording(
+            rec, out, cfg, progress=progress, force=force, frame_workers=frame_workers
+        )
+        return entry.name, res, None
     except AndError as exc:
         return entry.name, None, str(exc)
 
 
-def run_ingest(entries, out, cfg, workers=1, force=False, progress=True) -> list[tuple[str, str]]:
+def run_ingest(
+    entries, out, cfg, workers=1, force=False, progress=True, frame_workers=1
+) -> list[tuple[str, str]]:
     """Ingest every entry; a failing recording is reported and the others carry on."""
     results = []
     if workers > 1 and len(entries) > 1:
@@ -161,7 +182,7 @@ def run_ingest(entries, out, cfg, workers=1, force=False, progress=True) -> list
             futures = [pool.submit(_one, e, out, cfg, force, False) for e in entries]
             results = [f.result() for f in futures]
     else:
-        results = [_one(e, out, cfg, force, progress) for e in entries]
+        results = [_one(e, out, cfg, force, progress, frame_workers) for e in entries]
     failures = [(name, err) for name, _, err in results if err is not None]
     for name, res, err in results:
         if err is not None:

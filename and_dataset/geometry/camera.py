@@ -261,6 +261,15 @@ class UndistortMap:
         high = out16.view(np.uint8).reshape(h, w, image.shape[2], 2)[..., 1]
         return np.ascontiguousarray(high[..., ::-1] if bgr else high)
 
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_local")  # per-thread buffers are rebuilt where the map is used
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._local = threading.local()
+
     def _buffers(self, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
         """Per-thread 16-bit work buffers, reused across frames (no 12 MB allocation each)."""
         local = self._local

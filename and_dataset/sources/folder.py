@@ -82,6 +82,12 @@ class FolderFrames:
     def __len__(self) -> int:
         return len(self.t_ns)
 
+    def __getstate__(self) -> dict:  # the calibration object does not pickle: reopen
+        return {"path": str(self.path)}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(Path(state["path"]))
+
     def decode(self, index: int) -> np.ndarray:
         path = self._files.get(int(index))
         if path is None:

@@ -55,6 +55,13 @@ class VrsFrames:
     def __len__(self) -> int:
         return len(self.t_ns)
 
+    # Pickled by path: a worker process opens its own decoder.
+    def __getstate__(self) -> dict:
+        return {"path": str(self.path)}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(Path(state["path"]))
+
     def decode(self, index: int) -> np.ndarray:
         """Frame ``index`` as (H, W, 3) uint8 RGB, sensor orientation."""
         image, record = self._provider.get_image_data_by_index(self.stream, int(index))

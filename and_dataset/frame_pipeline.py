@@ -1,0 +1,104 @@
+"""The per-frame work of ingest: decode, undistort, JPEG-encode, write.
+
+projectaria-tools' decoder holds the GIL, so threads cannot overlap it with anything
+else. With ``workers >= 2`` frames are spread over processes, each with its own decoder
+(the frame source and the undistortion map are pickled once per process); with
+``workers <= 1`` the decode runs here and undistort + encode in one helper thread.
+Kept free of heavy imports so worker processes start fast.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections import deque
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from pathlib import Path
+
+import cv2
+from tqdm import tqdm
+
+from and_dataset.errors import OutputError
+
+_WORKER: dict = {}
+# Starting a worker process costs about a second (imports, opening the VRS); below this
+# many frames one process with a helper thread is faster.
+MIN_FRAMES_FOR_PROCESSES = 64
+
+
+def write_frame(path: Path, pixels, undistort, quality: int) -> int:
+    """Undistort one fisheye frame, encode it as JPEG at ``path``; returns its size."""
+    upright_bgr = undistort.apply(pixels, bgr=True)
+    ok, jpeg = cv2.imencode(".jpg", upright_bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise OutputError("JPEG encoding failed", path)
+    Path(path).write_bytes(jpeg.tobytes())
+    return len(jpeg)
+
+
+def _init_worker(frames, undistort, quality: int) -> None:
+    cv2.setNumThreads(1)  # one core per process
+    _WORKER.update(frames=frames, undistort=undistort, quality=quality)
+
+
+def _frame_task(index: int, path: str) -> int:
+    w = _WORKER
+    return write_frame(Path(path), w["frames"].decode(index), w["undistort"], w["quality"])
+
+
+def write_frames(
+    frames,
+    indices,
+    paths,
+    undistort,
+    quality: int,
+    workers: int = 1,
+    progress: bool = True,
+    desc: str = "ingest",
+) -> list[int]:
+    """Write every frame ``indices[n]`` of ``frames`` to ``paths[n]``; returns JPEG sizes."""
+    bar = tqdm(total=len(indices), desc=desc, unit="frame", disable=not progress)
+    try:
+        if workers >= 2 and len(indices) >= MIN_FRAMES_FOR_PROCESSES:
+            return _with_processes(frames, indices, paths, undistort, quality, workers, bar)
+        return _with_thread(frames, indices, paths, undistort, quality, bar)
+    finally:
+        bar.close()
+
+
+def _with_thread(frames, indices, paths, undistort, quality, bar) -> list[int]:
+    sizes = [0] * len(indices)
+    pending: deque = deque()
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        for n, index in enumerate(indices):
+            pixels = frames.decode(int(index))
+            pending.append((n, pool.submit(write_frame, paths[n], pixels, undistort, quality)))
+            while len(pending) > 2 or (pending and pending[0][1].done()):
+                m, fut = pending.popleft()
+                sizes[m] = fut.result()
+                bar.update(1)
+        while pending:
+            m, fut = pending.popleft()
+            sizes[m] = fut.result()
+            bar.update(1)
+    return sizes
+
+
+def _with_processes(frames, indices, paths, undistort, quality, workers, bar) -> list[int]:
+    sizes = [0] * len(indices)
+    ctx = mp.get_context("spawn")  # a forked child would share the parent's open decoder
+    with ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_init_worker, initargs=(frames, undistort, quality)
+    ) as pool:
+        window = 4 * workers
+        pending: deque = deque()
+        for n, index in enumerate(indices):
+            pending.append((n, pool.submit(_frame_task, int(index), str(paths[n]))))
+            if len(pending) >= window:
+                m, fut = pending.popleft()
+                sizes[m] = fut.result()
+                bar.update(1)
+        while pending:
+            m, fut = pending.popleft()
+            sizes[m] = fut.result()
+            bar.update(1)
+    return sizes
