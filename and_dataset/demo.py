@@ -52,7 +52,11 @@ def run_demo(
     t = time.perf_counter()
     rec = open_synthetic_recording(rec_dir, location="synthetic_plaza")
     ingested = ingest_recording(
-        rec, out / "work", IngestConfig(every=clip.dilation), progress=progress
+        rec,
+        out / "work",
+        IngestConfig(every=clip.dilation),
+        progress=progress,
+        frame_workers=workers,
     )
     seconds["ingest"] = time.perf_counter() - t
 
