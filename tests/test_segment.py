@@ -314,3 +314,35 @@ def test_docs_pyarrow_snippet_reads_a_clip(dataset):
     assert len(scope["images"]) == 4 and scope["images"][0].shape == (512, 512, 3)
     assert scope["poses"].shape == (4, 4, 4)
     assert np.allclose(scope["poses"][1, :3, 3], 0)  # anchor of a 2+2 clip
+
+
+def test_splits_by_location(work, tmp_path, aea_vrs):
+    from and_dataset.segment import SplitConfig
+
+    timecode = next(aea_vrs.parent.glob("timecode*.vrs"))
+    mps_t, _ = write_retimed_mps(timecode, tmp_path / "mps_t")
+    other = ingest_recording(
+        open_vrs_recording(timecode, mps_t, location="office"),
+        tmp_path / "work",
+        IngestConfig(),
+        progress=False,
+    ).path
+    both = [work / "aea_recording", other]
+    cfg = SegmentConfig(
+        clip=SHORT, allow_unblurred=True, split=SplitConfig(test_locations=("office",))
+    )
+    s = build_dataset(both, tmp_path / "a", cfg, progress=False)
+    assert s.clips == {"train": 5, "test": 1}
+    clips = AndDataset(tmp_path / "a").clips()
+    by_rec = dict(zip(clips["recording_id"].to_pylist(), clips["split"].to_pylist(), strict=False))
+    assert by_rec == {"aea_recording": "train", "timecode_calib": "test"}
+    assert AndDataset(tmp_path / "a").clips("test").num_rows == 1
+    # A seeded hash holds out whole locations, the same way on every build.
+    picks = {SplitConfig(heldout_fraction=0.5, seed=k).split_of("office", None) for k in range(20)}
+    assert picks == {"train", "test"}
+    again = [SplitConfig(heldout_fraction=0.5, seed=3).split_of(loc, None) for loc in "abcdef"]
+    assert again == [
+        SplitConfig(heldout_fraction=0.5, seed=3).split_of(loc, None) for loc in "abcdef"
+    ]
+    # A recording's own split (from its recordings manifest) wins.
+    assert SplitConfig(test_locations=("office",)).split_of("office", "val") == "val"
