@@ -141,21 +141,22 @@ def ground_color(scene: Scene, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 def facade_color(a, z, color, seed):
     """A building front: storeys of windows, a shop front at street level, panel variation."""
-    bay, storey = 2.2, 3.2
+    bay, storey = np.float32(2.2), np.float32(3.2)
     ib, iz = np.floor(a / bay), np.floor(z / storey)
-    ua, uz = _frac(a / bay) * bay, _frac(z / storey) * storey
-    panel = 0.9 + 0.15 * _hash(np.floor(a / 0.55), np.floor(z / 0.4), seed)
+    ua, uz = a - ib * bay, z - iz * storey
+    panel = 0.9 + 0.15 * _hash(np.floor(a * np.float32(1 / 0.55)), np.floor(z * 2.5), seed)
     rgb = color * panel[:, None]
     ground_floor = iz == 0
-    win = (ua > 0.45) & (ua < 1.75) & (uz > 0.9) & (uz < 2.5) & ~ground_floor
+    upper = ~ground_floor
+    win = upper & (ua > 0.45) & (ua < 1.75) & (uz > 0.9) & (uz < 2.5)
     shop = ground_floor & (ua > 0.15) & (ua < 2.05) & (uz > 0.35) & (uz < 2.7)
-    frame = (ua > 0.35) & (ua < 1.85) & (uz > 0.8) & (uz < 2.6) & ~ground_floor & ~win
-    glass_tone = 0.12 + 0.25 * _hash(ib, iz, seed + 1)
-    glass = glass_tone[:, None] * np.array([0.8, 0.9, 1.1], dtype=np.float32)
-    rgb = np.where(frame[:, None], np.float32(0.9), rgb)
-    rgb = np.where((win | shop)[:, None], glass, rgb)
-    mullion = shop & (np.abs(ua - 1.1) < 0.04)
-    return np.where(mullion[:, None], np.float32(0.15), rgb)
+    frame = upper & ~win & (ua > 0.35) & (ua < 1.85) & (uz > 0.8) & (uz < 2.6)
+    rgb[frame] = 0.9
+    glass = np.flatnonzero(win | shop)
+    tone = 0.12 + 0.25 * _hash(ib[glass], iz[glass], seed[glass] + 1)
+    rgb[glass] = tone[:, None] * np.array([0.8, 0.9, 1.1], dtype=np.float32)
+    rgb[shop & (np.abs(ua - 1.1) < 0.04)] = 0.15  # mullions
+    return rgb
 
 
 def face_color(q: np.ndarray, skin, hair) -> np.ndarray:
@@ -457,24 +458,21 @@ def shade(
     if len(b):
         k = pid[b]
         x, y, z = hit_points(b)
-        lo, hi = prims.box_lo[k].astype(np.float32), prims.box_hi[k].astype(np.float32)
-        dist = np.stack(
-            [
-                np.abs(x - lo[:, 0]),
-                np.abs(y - lo[:, 1]),
-                np.abs(z - lo[:, 2]),
-                np.abs(x - hi[:, 0]),
-                np.abs(y - hi[:, 1]),
-                np.abs(z - hi[:, 2]),
-            ]
-        )
-        face = np.argmin(dist, axis=0)
-        axis = face % 3
-        cos_sun = np.where(face < 3, -sun[axis], sun[axis])
+        # The face hit: the axis where the point is farthest out of the box's centre,
+        # relative to the box's half size.
+        centre = ((prims.box_lo + prims.box_hi) / 2).astype(np.float32)
+        inv_half = (2.0 / np.maximum(prims.box_hi - prims.box_lo, 1e-6)).astype(np.float32)
+        qx = (x - centre[:, 0][k]) * inv_half[:, 0][k]
+        qy = (y - centre[:, 1][k]) * inv_half[:, 1][k]
+        qz = (z - centre[:, 2][k]) * inv_half[:, 2][k]
+        ax, ay, az = np.abs(qx), np.abs(qy), np.abs(qz)
+        axis = np.where(ax >= ay, np.where(ax >= az, 0, 2), np.where(ay >= az, 1, 2))
+        q_axis = np.where(axis == 0, qx, np.where(axis == 1, qy, qz))
+        cos_sun = np.where(q_axis < 0, -sun[axis], sun[axis])
         # Texture coordinate along the face: x on +-Y faces, y on +-X faces.
         a = np.where(axis == 1, x, y)
         mat = prims.box_material[k]
-        color = prims.box_color[k].astype(np.float32)
+        color = prims.box_color.astype(np.float32)[k]
         seed = prims.box_seed[k]
         rgb = color * (0.92 + 0.12 * _hash(np.floor(a / 0.3), np.floor(z / 0.3), seed))[:, None]
         m = mat == FACADE
