@@ -65,40 +65,35 @@ def write_frames(
         bar.close()
 
 
-def _with_thread(frames, indices, paths, undistort, quality, bar) -> list[int]:
-    sizes = [0] * len(indices)
+def _collect(submissions, n: int, window: int, bar) -> list[int]:
+    """Keep at most ``window`` frames in flight; results in frame order."""
+    sizes = [0] * n
     pending: deque = deque()
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        for n, index in enumerate(indices):
-            pixels = frames.decode(int(index))
-            pending.append((n, pool.submit(write_frame, paths[n], pixels, undistort, quality)))
-            while len(pending) > 2 or (pending and pending[0][1].done()):
-                m, fut = pending.popleft()
-                sizes[m] = fut.result()
-                bar.update(1)
-        while pending:
-            m, fut = pending.popleft()
-            sizes[m] = fut.result()
+    for k, future in submissions:
+        pending.append((k, future))
+        while len(pending) > window or (pending and pending[0][1].done()):
+            m, done = pending.popleft()
+            sizes[m] = done.result()
             bar.update(1)
+    for m, done in pending:
+        sizes[m] = done.result()
+        bar.update(1)
     return sizes
 
 
+def _with_thread(frames, indices, paths, undistort, quality, bar) -> list[int]:
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        jobs = (
+            (n, pool.submit(write_frame, paths[n], frames.decode(int(i)), undistort, quality))
+            for n, i in enumerate(indices)
+        )
+        return _collect(jobs, len(indices), 2, bar)
+
+
 def _with_processes(frames, indices, paths, undistort, quality, workers, bar) -> list[int]:
-    sizes = [0] * len(indices)
     ctx = mp.get_context("spawn")  # a forked child would share the parent's open decoder
     with ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=_init_worker, initargs=(frames, undistort, quality)
     ) as pool:
-        window = 4 * workers
-        pending: deque = deque()
-        for n, index in enumerate(indices):
-            pending.append((n, pool.submit(_frame_task, int(index), str(paths[n]))))
-            if len(pending) >= window:
-                m, fut = pending.popleft()
-                sizes[m] = fut.result()
-                bar.update(1)
-        while pending:
-            m, fut = pending.popleft()
-            sizes[m] = fut.result()
-            bar.update(1)
-    return sizes
+        jobs = ((n, pool.submit(_frame_task, int(i), str(paths[n]))) for n, i in enumerate(indices))
+        return _collect(jobs, len(indices), 4 * workers, bar)

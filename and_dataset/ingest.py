@@ -15,8 +15,6 @@ folder named ``<name>`` with a complete manifest is always a finished ingest.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
@@ -27,6 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from and_dataset import __version__
+from and_dataset.atomic import building
 from and_dataset.errors import AndError, InputError, OutputError
 from and_dataset.frame_pipeline import write_frames
 from and_dataset.geometry.camera import R_CAM_CW90, Fisheye624, Pinhole, UndistortMap
@@ -142,7 +141,8 @@ def source_calibration(rec: Recording, cfg: IngestConfig):
     return calib, {"source": "online", "t_ns": t}
 
 
-def _prepare_output(out_root: Path, name: str) -> tuple[Path, Path]:
+def _prepare_output(out_root: Path, name: str) -> Path:
+    """``out_root/name``, after checking early that ``out_root`` can be written."""
     out_root = Path(out_root)
     try:
         out_root.mkdir(parents=True, exist_ok=True)
@@ -151,7 +151,7 @@ def _prepare_output(out_root: Path, name: str) -> tuple[Path, Path]:
         probe.unlink()
     except OSError as exc:
         raise OutputError(f"output folder is not writable ({exc.strerror})", out_root) from exc
-    return out_root / name, out_root / f".{name}.partial"
+    return out_root / name
 
 
 def ingest_recording(
@@ -169,7 +169,7 @@ def ingest_recording(
     cfg = cfg or IngestConfig()
     cfg.check()
     start = time.perf_counter()
-    final, tmp = _prepare_output(out_root, rec.name)
+    final = _prepare_output(out_root, rec.name)
     if is_complete(final) and not force:
         manifest = json.loads((final / MANIFEST).read_text())
         if manifest.get("parameters") != _jsonable(asdict(cfg)):
@@ -202,10 +202,8 @@ def ingest_recording(
     gaze = frame_gaze(rec.eye_gaze, t_ns, cfg.max_gaze_gap_ms) if rec.eye_gaze else None
     points = filter_points(rec.points, cfg.points)
 
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    (tmp / "frames").mkdir(parents=True)
-    try:
+    with building(final) as tmp:
+        (tmp / "frames").mkdir()
         files = [f"frames/{i:06d}.jpg" for i in keep]
         t_frames = time.perf_counter()
         jpeg_bytes = write_frames(
@@ -246,12 +244,6 @@ def ingest_recording(
         (tmp / "camera.json").write_text(json.dumps(camera, indent=2))
         manifest = _manifest(rec, cfg, keep, poses, gaze, points.counts, t_frames)
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
-        if final.exists():
-            shutil.rmtree(final)
-        os.rename(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return IngestResult(
         rec.name,
         final,

@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from and_dataset.errors import OutputError
+from and_dataset.atomic import building
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 
@@ -19,15 +17,8 @@ def export_embedded(root: Path, out: Path, progress: bool = True) -> list[Path]:
     """Write ``out/NNNNN.parquet``: every clip column plus ``jpegs`` (list of T JPEGs)."""
     ds = AndDataset(root)
     out = Path(out)
-    tmp = out.parent / f".{out.name}.partial"
-    try:
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir(parents=True)
-    except OSError as exc:
-        raise OutputError(f"cannot create the export folder ({exc.strerror})", out) from exc
     written = []
-    try:
+    with building(out) as tmp:
         for shard in tqdm(ds.shards, desc="export", unit="shard", disable=not progress):
             frames = ds.read_table(shard.frames, "frames", ["jpeg"])["jpeg"]
             clips = ds.read_table(shard.clips, "clips")
@@ -46,10 +37,4 @@ def export_embedded(root: Path, out: Path, progress: bool = True) -> list[Path]:
         (tmp / "info.json").write_text(
             json.dumps({"source": str(Path(root).resolve()), **ds.info}, indent=2, sort_keys=True)
         )
-        if out.exists():
-            shutil.rmtree(out)
-        os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return written

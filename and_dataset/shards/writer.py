@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -26,7 +25,8 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from and_dataset import __version__
-from and_dataset.errors import AndError, InputError, OutputError
+from and_dataset.atomic import building
+from and_dataset.errors import AndError, InputError
 from and_dataset.ingested import IngestedRecording, read_ingested
 from and_dataset.provenance import sha256_file, tool_versions
 from and_dataset.segment import (
@@ -267,16 +267,9 @@ def build_dataset(
             Path(work[0]).parent if work else None,
         )
     out = Path(out)
-    tmp = out.parent / f".{out.name}.partial"
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        if tmp.exists():
-            shutil.rmtree(tmp)
+    with building(out) as tmp:
         for sub in ("meta", "schemas", "shards", "points"):
-            (tmp / sub).mkdir(parents=True)
-    except OSError as exc:
-        raise OutputError(f"cannot create the dataset folder ({exc.strerror})", out) from exc
-    try:
+            (tmp / sub).mkdir()
         files = []
         plan = _plan_shards(recs, cfg.shard_bytes)
         for number, shard in enumerate(
@@ -294,12 +287,6 @@ def build_dataset(
             files.append(_file_entry(tmp, rel, table.num_rows, "points"))
         (tmp / "schemas" / shard_schema.SCHEMA_FILE).write_text(shard_schema.schema_text())
         summary = _write_meta(tmp, recs, files, cfg)
-        if out.exists():
-            shutil.rmtree(out)
-        os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     summary.path = out
     return summary
 

@@ -49,20 +49,20 @@ def find_mps_files(root: Path) -> dict[str, Path | None]:
     return found
 
 
-def count_data_rows(path: Path) -> int:
-    """Lines after the header of a CSV (``.gz`` too), without parsing them."""
+def count_data_rows(path: Path, header: bool = True) -> int:
+    """Lines (after the header of a CSV) of a text file, ``.gz`` too, without parsing them."""
     opener = gzip.open if path.suffix == ".gz" else open
     lines, last = 0, b"\n"
     with opener(path, "rb") as fh:
         while block := fh.read(1 << 22):
             lines += block.count(b"\n")
             last = block[-1:]
-    return lines + (last != b"\n") - 1
+    return lines + (last != b"\n") - int(header)
 
 
-def _check_complete_read(path: Path, rows: int, log) -> None:
+def _check_complete_read(path: Path, rows: int, log, header: bool = True) -> None:
     """projectaria-tools' readers stop at the first bad row and return what came before."""
-    expected = count_data_rows(path)
+    expected = count_data_rows(path, header)
     if rows != expected:
         raise InputError(
             f"the MPS reader stopped after {rows} of {expected} rows: {_reader_error(path, log)}",
@@ -75,14 +75,20 @@ def _reader_error(path: Path, log) -> str:
     return lines[-1] if lines else "the projectaria-tools reader returned no rows"
 
 
+def _read_rows(reader, path: Path, what: str, header: bool = True) -> list:
+    """Every row ``reader`` gives for ``path``; refuses an empty or partial read."""
+    with capture_native_stderr() as log:
+        rows = reader(str(path))
+    if not rows:
+        raise InputError(f"cannot read {what}: {_reader_error(path, log)}", path)
+    _check_complete_read(path, len(rows), log, header)
+    return rows
+
+
 def read_trajectory(path: Path) -> Trajectory:
     """The closed-loop trajectory; keeps the graph with the most rows (worlds are disjoint)."""
     path = Path(path)
-    with capture_native_stderr() as log:
-        poses = mps.read_closed_loop_trajectory(str(path))
-    if not poses:
-        raise InputError(f"cannot read closed-loop trajectory: {_reader_error(path, log)}", path)
-    _check_complete_read(path, len(poses), log)
+    poses = _read_rows(mps.read_closed_loop_trajectory, path, "closed-loop trajectory")
     graphs = Counter(p.graph_uid for p in poses)
     graph_uid = graphs.most_common(1)[0][0]
     kept = [p for p in poses if p.graph_uid == graph_uid]
@@ -110,11 +116,7 @@ def read_trajectory(path: Path) -> Trajectory:
 def read_points(path: Path, graph_uid: str | None = None) -> PointCloud:
     """Semidense / global points; only those of ``graph_uid`` when given."""
     path = Path(path)
-    with capture_native_stderr() as log:
-        points = mps.read_global_point_cloud(str(path))
-    if not points:
-        raise InputError(f"cannot read point cloud: {_reader_error(path, log)}", path)
-    _check_complete_read(path, len(points), log)
+    points = _read_rows(mps.read_global_point_cloud, path, "point cloud")
     if graph_uid is not None:
         points = [p for p in points if p.graph_uid == graph_uid]
         if not points:
@@ -131,11 +133,7 @@ def read_points(path: Path, graph_uid: str | None = None) -> PointCloud:
 def read_eye_gaze(path: Path) -> EyeGaze:
     """MPS eye gaze; depth 0 (unknown) becomes NaN."""
     path = Path(path)
-    with capture_native_stderr() as log:
-        gazes = mps.read_eyegaze(str(path))
-    if not gazes:
-        raise InputError(f"cannot read eye gaze: {_reader_error(path, log)}", path)
-    _check_complete_read(path, len(gazes), log)
+    gazes = _read_rows(mps.read_eyegaze, path, "eye gaze")
     depth = np.array([g.depth for g in gazes], dtype=np.float64)
     depth[~(depth > 0)] = np.nan
     return EyeGaze(
@@ -154,10 +152,7 @@ def read_online_rgb_calibrations(path: Path, width: int = 1408) -> list[tuple[in
     ``rescale(1408, 0.5, offset 32)``, not a plain scale (ARIA_NOTES).
     """
     path = Path(path)
-    with capture_native_stderr() as log:
-        rows = mps.read_online_calibration(str(path))
-    if not rows:
-        raise InputError(f"cannot read online calibration: {_reader_error(path, log)}", path)
+    rows = _read_rows(mps.read_online_calibration, path, "online calibration", header=False)
     out = []
     for row in rows:
         calib = row.get_camera_calib("camera-rgb")
