@@ -118,25 +118,29 @@ def _frac(x):
 def ground_color(scene: Scene, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Checkerboard paving on the walkway; asphalt with a zebra crossing on the roads."""
     opts = scene.options
-    tile = opts.tile_m
-    i, j = np.floor(x / tile), np.floor(y / tile)
-    light = ((i + j) % 2) == 0
-    tone = np.where(light, 0.74, 0.42) + 0.05 * (_hash(i, j, 7) - 0.5)
-    grain = 0.05 * (_hash(np.floor(x / 0.04), np.floor(y / 0.04), 3) - 0.5)
-    base = np.array([1.0, 0.96, 0.88], dtype=np.float32)
-    rgb = (tone + grain)[:, None] * base
+    rgb = np.empty((len(x), 3), dtype=np.float32)
     on_road = np.zeros(x.shape, dtype=bool)
-    zebra = np.zeros(x.shape, dtype=bool)
     for x0, x1 in scene.roads:
-        r = (x >= x0) & (x < x1)
-        on_road |= r
-        stripe = _frac((x - x0 - 0.5) / 1.0) < 0.5
-        zebra |= r & (np.abs(y) < opts.zebra_width_m / 2) & stripe & (x > x0 + 0.5) & (x < x1 - 0.5)
-    asphalt = 0.2 + 0.06 * _hash(np.floor(x / 0.05), np.floor(y / 0.05), 11)
-    road_rgb = np.where(zebra[:, None], np.float32(0.92), asphalt[:, None]) * np.array(
-        [0.95, 0.95, 1.0], dtype=np.float32
-    )
-    return np.where(on_road[:, None], road_rgb, rgb)
+        on_road |= (x >= x0) & (x < x1)
+    walk = np.flatnonzero(~on_road)
+    xw, yw = x[walk], y[walk]
+    inv_tile = np.float32(1.0 / opts.tile_m)
+    i, j = np.floor(xw * inv_tile), np.floor(yw * inv_tile)
+    light = ((i + j) % 2) == 0
+    tone = np.where(light, np.float32(0.74), np.float32(0.42)) + 0.05 * (_hash(i, j, 7) - 0.5)
+    tone += 0.05 * (_hash(np.floor(xw * 25), np.floor(yw * 25), 3) - 0.5)  # 4 cm grain
+    rgb[walk] = tone[:, None] * np.array([1.0, 0.96, 0.88], dtype=np.float32)
+    road = np.flatnonzero(on_road)
+    if len(road):
+        xr, yr = x[road], y[road]
+        value = 0.2 + 0.06 * _hash(np.floor(xr * 20), np.floor(yr * 20), 11)  # asphalt
+        half = opts.zebra_width_m / 2
+        for x0, x1 in scene.roads:
+            stripe = _frac(xr - x0 - 0.5) < 0.5  # 0.5 m stripes, 1 m apart
+            zebra = stripe & (np.abs(yr) < half) & (xr > x0 + 0.5) & (xr < x1 - 0.5)
+            value[zebra] = 0.92
+        rgb[road] = value[:, None] * np.array([0.95, 0.95, 1.0], dtype=np.float32)
+    return rgb
 
 
 def facade_color(a, z, color, seed):
