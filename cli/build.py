@@ -23,8 +23,10 @@ def _register() -> None:
     for command in (segment, info, validate, export):
         main.add_command(command)
     from and_cli.demo_cmd import demo
+    from and_cli.run_cmd import run
 
     main.add_command(demo)
+    main.add_command(run)
     # -- commands of other stages register below this line --
     from and_cli.blur_cmd import blur, blur_vrs
 

@@ -1,0 +1,93 @@
+"""``and-build run``: every stage for a recordings manifest, resumable."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from and_cli.common import user_errors
+from and_cli.ingest_cmd import run_ingest
+from and_cli.segment_cmd import _csv, print_info
+from and_dataset.errors import InputError
+from and_dataset.ingest import IngestConfig
+from and_dataset.ingested import is_complete
+from and_dataset.segment import ClipConfig, SplitConfig
+from and_dataset.shards.writer import SegmentConfig, build_dataset
+from and_dataset.sources.manifest import read_manifest
+
+C = ClipConfig()
+
+
+@click.command()
+@click.option(
+    "--manifest",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Recordings manifest (.toml or .csv).",
+)
+@click.option(
+    "--work",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Folder for the ingested (and blurred) recordings.",
+)
+@click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Dataset folder.")
+@click.option("--every", default=C.dilation, help="Ingest every N-th frame (the clips' dilation).")
+@click.option(
+    "--frame-workers",
+    default=min(os.cpu_count() or 1, 4),
+    help="Decoding processes per recording in ingest.",
+)
+@click.option("--blur-workers", default=1, help="Detector processes in blur.")
+@click.option("--val-locations", default="", help="Comma-separated locations for val.")
+@click.option("--test-locations", default="", help="Comma-separated held-out test locations.")
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+@user_errors
+def run(
+    manifest, work, out, every, frame_workers, blur_workers, val_locations, test_locations, quiet
+):
+    """Ingest, blur (CenterFace) and segment (default clips) every recording of MANIFEST.
+
+    Each stage skips what is already complete, so a rerun picks up where one stopped.
+    A recording that fails is listed and left out; the others go on to the dataset.
+    """
+    from and_dataset.blur.centerface import CenterFaceSpec
+    from and_dataset.blur.engine import Engine
+    from and_dataset.blur.recording import BlurConfig, blur_recording
+
+    entries = read_manifest(manifest)
+    progress = not quiet
+    seconds = {}
+    t = time.perf_counter()
+    failures = run_ingest(
+        entries, work, IngestConfig(every=every), 1, False, progress, frame_workers
+    )
+    seconds["ingest"] = time.perf_counter() - t
+    failed = {name for name, _ in failures}
+    ready = [work / e.name for e in entries if e.name not in failed and is_complete(work / e.name)]
+    if not ready:
+        raise InputError("no recording of the manifest was ingested", manifest)
+    t = time.perf_counter()
+    with Engine(CenterFaceSpec(), blur_workers) as engine:
+        for rec in ready:
+            r = blur_recording(rec, engine, BlurConfig(), progress=progress)
+            click.echo(
+                f"blurred   {r.name}: {r.checked} frames checked, {r.skipped} already "
+                f"blurred, {r.boxes} boxes"
+            )
+    seconds["blur"] = time.perf_counter() - t
+    t = time.perf_counter()
+    cfg = SegmentConfig(split=SplitConfig(_csv(val_locations), _csv(test_locations)))
+    summary = build_dataset(ready, out, cfg, progress=progress)
+    seconds["segment"] = time.perf_counter() - t
+    click.echo("time per stage: " + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()))
+    print_info(summary.path)
+    if failures:
+        click.echo(f"{len(failures)} recording(s) left out:", err=True)
+        for name, err in failures:
+            click.echo(f"  {name}: {err}", err=True)
+        sys.exit(1)

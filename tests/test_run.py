@@ -1,0 +1,48 @@
+"""`and-build run`: every stage for a recordings manifest; failures listed, others go on."""
+
+from __future__ import annotations
+
+from click.testing import CliRunner
+
+from and_cli.build import main
+from and_dataset.shards.reader import AndDataset
+from and_dataset.sources.synthetic import SynthOptions, synthesize
+
+
+def test_run_builds_a_dataset_and_reports_failures(tmp_path):
+    for seed in (1, 2):
+        synthesize(
+            tmp_path / "recs",
+            SynthOptions(seed=seed, duration_s=7.0, image_size=256, frame_stride=6),
+            name=f"walk{seed}",
+            progress=False,
+        )
+    manifest = tmp_path / "recordings.toml"
+    manifest.write_text(
+        '[[recording]]\nfolder = "recs/walk1"\nlocation = "plaza"\n\n'
+        '[[recording]]\nfolder = "recs/walk2"\nlocation = "station"\n\n'
+        '[[recording]]\nfolder = "recs/missing"\nlocation = "plaza"\n'
+    )
+    args = [
+        "run",
+        "--manifest",
+        str(manifest),
+        "--work",
+        str(tmp_path / "work"),
+        "--out",
+        str(tmp_path / "ds"),
+        "--test-locations",
+        "station",
+        "--frame-workers",
+        "1",
+        "--quiet",
+    ]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 1
+    assert "missing: " in r.stderr and "recording folder not found" in r.stderr
+    ds = AndDataset(tmp_path / "ds")
+    assert ds.info["counts"]["clips"] == {"train": 9, "test": 9}
+    assert ds.info["privacy"]["unblurred_frames"] == 0
+    # A rerun skips what is complete.
+    r = CliRunner().invoke(main, args)
+    assert "skipped   walk1" in r.stdout and "0 frames checked, 24 already blurred" in r.stdout
