@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -73,15 +74,24 @@ class Route:
     lane_y: np.ndarray  # (K,) the lane before rerouting (NaN on U-turns)
     crossings: np.ndarray  # (C, 2): arc length of the stop point and of the far side
 
+    def _lerp(self, table: np.ndarray, s) -> np.ndarray:
+        """``table`` (K, 2) at arc lengths ``s``: the samples are evenly spaced."""
+        u = np.clip(np.asarray(s, dtype=np.float64) / self.s[1], 0.0, len(self.s) - 1.000001)
+        i = u.astype(np.int64)
+        f = (u - i)[..., None]
+        return table[i] * (1.0 - f) + table[i + 1] * f
+
     def at(self, s: np.ndarray) -> np.ndarray:
-        s = np.clip(s, 0.0, self.s[-1])
-        return np.stack(
-            [np.interp(s, self.s, self.xy[:, 0]), np.interp(s, self.s, self.xy[:, 1])], -1
-        )
+        return self._lerp(self.xy, s)
 
     def tangent(self, s: np.ndarray) -> np.ndarray:
-        d = self.at(np.asarray(s) + 0.25) - self.at(np.asarray(s) - 0.25)
+        """Unit direction of travel, from the positions 0.25 m behind and ahead."""
+        d = self._lerp(self._chords, s)
         return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
+
+    @cached_property
+    def _chords(self) -> np.ndarray:
+        return self.at(self.s + 0.25) - self.at(self.s - 0.25)
 
 
 @dataclass(frozen=True)
@@ -406,13 +416,16 @@ def simulate(
             clear_for += SIM_DT
             if clear_for > 1.0:
                 e_target = 0.0
-        # Whatever the people ask for, keep the offset clear of static things just ahead.
-        arcs = tuple(s + max(v, 0.5) * np.array([0.0, 0.5, 1.0, 1.5]))
-        here = route.at(np.array(s))
-        near = rects[(rects[:, 2] > here[0] - 6.0) & (rects[:, 0] < here[0] + 6.0)]
-        free = _reachable(_free_offsets(route, arcs, near, hw, zebra if crossing_now else None), e)
-        if len(free) and np.min(np.abs(free - e_target)) > 0.05:
-            e_target = float(free[np.argmin(np.abs(free - e_target))])
+        # Whatever the people ask for, keep the offset clear of static things just ahead
+        # (the route itself is: nothing to check while on it).
+        if abs(e) > 0.02 or abs(e_target) > 0.02:
+            arcs = tuple(s + max(v, 0.5) * np.array([0.0, 0.5, 1.0, 1.5]))
+            here = route.at(np.array(s))
+            near = rects[(rects[:, 2] > here[0] - 6.0) & (rects[:, 0] < here[0] + 6.0)]
+            zone = zebra if crossing_now else None
+            free = _reachable(_free_offsets(route, arcs, near, hw, zone), e)
+            if len(free) and np.min(np.abs(free - e_target)) > 0.05:
+                e_target = float(free[np.argmin(np.abs(free - e_target))])
         if opts.look_before_crossing and mode == "look":
             pass
         elif t >= next_glance and mode in ("walk", "reroute"):
