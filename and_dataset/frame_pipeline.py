@@ -20,8 +20,8 @@ from tqdm import tqdm
 from and_dataset.errors import OutputError
 
 _WORKER: dict = {}
-# Starting a worker process costs about a second (imports, opening the VRS); below this
-# many frames one process with a helper thread is faster.
+# Starting a spawned worker costs about 0.5 s (imports, opening the VRS); below this many
+# frames one process with a helper thread is as fast.
 MIN_FRAMES_FOR_PROCESSES = 64
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from and_dataset.sources.recording import PointCloud
 
@@ -34,6 +33,8 @@ def confidence_mask(points: PointCloud, cfg: PointFilterConfig) -> np.ndarray:
 
 def filter_points(points: PointCloud, cfg: PointFilterConfig) -> FilteredPoints:
     """Confidence filter, then statistical outlier removal, then optional voxel down-sampling."""
+    import open3d as o3d  # here, not at module level: it takes 0.6 s to import
+
     counts = {"input": len(points.xyz_world)}
     xyz = points.xyz_world[confidence_mask(points, cfg)]
     counts["after_confidence"] = len(xyz)

@@ -16,6 +16,7 @@ re-timed to its frame times (tests/conftest.py), as the tests do.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
@@ -31,7 +32,6 @@ sys.path.insert(0, str(ROOT / "tests"))
 from and_dataset.geometry.camera import Fisheye624, Pinhole, UndistortMap  # noqa: E402
 from and_dataset.ingest import IngestConfig, ingest_recording  # noqa: E402
 from and_dataset.sources.vrs_mps import VrsFrames, open_vrs_recording  # noqa: E402
-from conftest import VRS_FILES, write_retimed_mps  # noqa: E402
 
 
 class RepeatedFrames:
@@ -86,19 +86,26 @@ def bench_file(vrs: Path, repeat: int, size: int) -> list[tuple[str, float]]:
         np.rot90(calibration.distort_by_calibration(frames.decode(i % len(frames)), dst, src), 3)
     rows.append(("(b) decode + distort_by_calibration", rate(n, time.perf_counter() - t)))
 
+    from conftest import write_retimed_mps  # here: a spawned frame worker need not import it
+
     with tempfile.TemporaryDirectory() as tmp:
         mps_dir, _ = write_retimed_mps(vrs, Path(tmp) / "mps")
         rec = open_vrs_recording(vrs, mps_dir)
         rec.frames = RepeatedFrames(frames, repeat)
         cfg = IngestConfig(width=size, height=size, focal=150.0 * size / 512)
-        for workers in (1, 2):
+        for workers, rounding in ((1, "floor"), (2, "floor"), (2, "nearest")):
+            run_cfg = dataclasses.replace(cfg, rounding=rounding)
             t = time.perf_counter()
             res = ingest_recording(
-                rec, Path(tmp) / f"work{workers}", cfg, progress=False, frame_workers=workers
+                rec,
+                Path(tmp) / f"work{workers}{rounding}",
+                run_cfg,
+                progress=False,
+                frame_workers=workers,
             )
             total = time.perf_counter() - t
             loop = json.loads((res.path / "manifest.json").read_text())["seconds_frames"]
-            how = "1 process" if workers == 1 else f"{workers} processes"
+            how = f"{workers} process{'es' if workers > 1 else ''}, {rounding}"
             rows.append((f"(c) ingest, {how}: frame loop", rate(n, loop)))
             rows.append((f"(c) ingest, {how}: whole call", rate(n, total)))
 
@@ -121,12 +128,14 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=40)
     ap.add_argument("--size", type=int, default=512)
     args = ap.parse_args()
+    from conftest import VRS_FILES
+
     for vrs in VRS_FILES.values():
         rows = bench_file(vrs, args.repeat, args.size)
         base = dict(rows)
         print(f"\n{vrs.name} ({args.size}x{args.size} output, {args.repeat} passes)")
-        print(f"| {'step':44s} | {'frames/s':>9s} | {'ratio':>22s} |")
-        print(f"|{'-' * 46}|{'-' * 11}|{'-' * 24}|")
+        print(f"| {'step':52s} | {'frames/s':>9s} | {'ratio':>22s} |")
+        print(f"|{'-' * 54}|{'-' * 11}|{'-' * 24}|")
         a = base["(a) decode only"]
         d = base["undistort: distort_by_calibration + rot90"]
         for name, fps in rows:
@@ -136,7 +145,7 @@ def main() -> None:
                 ratio = "1.0x distort_by_calib"
             else:
                 ratio = f"{fps / a:.2f}x (a)"
-            print(f"| {name:44s} | {fps:9.1f} | {ratio:>22s} |")
+            print(f"| {name:52s} | {fps:9.1f} | {ratio:>22s} |")
 
 
 if __name__ == "__main__":
