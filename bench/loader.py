@@ -73,6 +73,9 @@ def decode_floor(ds: Path) -> float:
     return t
 
 
+BATCH = 8  # samples per DataLoader batch: one transfer per batch from a worker
+
+
 def throughput(ds: str, workers: int, epochs: int) -> None:
     """Child process: iterate the loader; prints clips/s and the peak RSS of a worker."""
     import torch
@@ -83,16 +86,16 @@ def throughput(ds: str, workers: int, epochs: int) -> None:
     torch.set_num_threads(1)
     it = IterableClips(ds, allow_unblurred=True, seed=0)
     loader = torch.utils.data.DataLoader(
-        it, batch_size=None, num_workers=workers, persistent_workers=workers > 0
+        it, batch_size=BATCH, num_workers=workers, persistent_workers=workers > 0
     )
     n, start = 0, None
     for epoch in range(epochs + 1):  # epoch 0 warms up (worker start, page cache)
         it.set_epoch(epoch)
         if epoch == 1:
             start = time.perf_counter()
-        for sample in loader:
-            assert sample["images"].shape == (8, 3, 224, 224)
-            n += epoch >= 1
+        for batch in loader:
+            assert batch["images"].shape[1:] == (8, 3, 224, 224)
+            n += batch["images"].shape[0] * (epoch >= 1)
     elapsed = time.perf_counter() - start
     del loader  # workers exit, so their peak RSS shows in RUSAGE_CHILDREN
     import gc
@@ -150,13 +153,14 @@ def main() -> None:
         f" | {s['embedded_bytes'] / s['shard_bytes']:.2f}x shards |"
     )
     print(
-        f"| JPEG-decode floor (each stored frame decoded + resized once) | {floor:.0f} clips/s "
+        f"| JPEG-decode floor (each stored frame decoded once, full size) | {floor:.0f} clips/s "
         "| 1x |"
     )
     for workers, name in ((0, "in-process (main)"), (1, "1 worker"), (2, "2 workers")):
         r = runs[workers]
         print(
-            f"| IterableClips, {name}, 8x224x224 uint8 | {r['clips_per_s']:.0f} clips/s | "
+            f"| IterableClips, {name}, 8x224x224 uint8, batch {BATCH} | "
+            f"{r['clips_per_s']:.0f} clips/s | "
             f"{r['clips_per_s'] / floor:.2f}x floor; worker peak RSS "
             f"{r['worker_peak_rss_mb']:.0f} MB |"
         )
