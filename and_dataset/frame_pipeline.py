@@ -20,9 +20,9 @@ from tqdm import tqdm
 from and_dataset.errors import OutputError
 
 _WORKER: dict = {}
-# Starting a spawned worker costs about 0.5 s (imports, opening the VRS); below this many
-# frames one process with a helper thread is as fast.
-MIN_FRAMES_FOR_PROCESSES = 64
+# Starting spawned workers costs 0.5-1.5 s (imports, opening the VRS); below about this
+# many frames one process with a helper thread finishes first (measured: 85 vs 115 fps).
+MIN_FRAMES_FOR_PROCESSES = 500
 
 
 def write_frame(path: Path, pixels, undistort, quality: int) -> int:

@@ -29,6 +29,7 @@ from projectaria_tools.core import calibration
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
+from and_dataset import frame_pipeline  # noqa: E402
 from and_dataset.geometry.camera import Fisheye624, Pinhole, UndistortMap  # noqa: E402
 from and_dataset.ingest import IngestConfig, ingest_recording  # noqa: E402
 from and_dataset.sources.vrs_mps import VrsFrames, open_vrs_recording  # noqa: E402
@@ -93,6 +94,9 @@ def bench_file(vrs: Path, repeat: int, size: int) -> list[tuple[str, float]]:
         rec = open_vrs_recording(vrs, mps_dir)
         rec.frames = RepeatedFrames(frames, repeat)
         cfg = IngestConfig(width=size, height=size, focal=150.0 * size / 512)
+        # Worker processes even for these few hundred frames (ingest starts them from
+        # MIN_FRAMES_FOR_PROCESSES frames up): their start-up is in the rates.
+        frame_pipeline.MIN_FRAMES_FOR_PROCESSES = 0
         for workers, rounding in ((1, "floor"), (2, "floor"), (2, "nearest")):
             run_cfg = dataclasses.replace(cfg, rounding=rounding)
             t = time.perf_counter()

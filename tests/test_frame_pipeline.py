@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from and_dataset import read_ingested
-from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES
+from and_dataset import frame_pipeline, read_ingested
 from and_dataset.ingest import IngestConfig, ingest_recording
 from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
 
 
-def test_processes_and_thread_write_identical_frames(tmp_path):
+def test_processes_and_thread_write_identical_frames(tmp_path, monkeypatch):
+    monkeypatch.setattr(frame_pipeline, "MIN_FRAMES_FOR_PROCESSES", 64)
     rec_dir = synthesize(
         tmp_path / "rec", SynthOptions(seed=2, duration_s=4.0, image_size=256), progress=False
     ).path
@@ -21,7 +21,7 @@ def test_processes_and_thread_write_identical_frames(tmp_path):
         )
         paths[workers] = res.path
     one, two = read_ingested(paths[1]), read_ingested(paths[2])
-    assert len(one) == len(two) == 80 >= MIN_FRAMES_FOR_PROCESSES
+    assert len(one) == len(two) == 80 >= frame_pipeline.MIN_FRAMES_FOR_PROCESSES
     for i in range(len(one)):
         assert one.image_path(i).read_bytes() == two.image_path(i).read_bytes()
     assert (paths[1] / "frames.parquet").read_bytes() == (paths[2] / "frames.parquet").read_bytes()
