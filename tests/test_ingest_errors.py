@@ -123,10 +123,16 @@ def test_failure_mid_ingest_leaves_nothing(tmp_path, aea_vrs, mps_dir, monkeypat
     assert list((tmp_path / "work").iterdir()) == []
 
 
-def test_manifest_run_carries_on_and_summarises(tmp_path, aea_vrs):
+def both_fixtures(tmp_path, aea_vrs):
+    """The two fixture VRS files, each with its re-timed MPS folder."""
     timecode = next(p for p in aea_vrs.parent.glob("timecode*.vrs"))
     mps_a, _ = write_retimed_mps(aea_vrs, tmp_path / "mps_a")
     mps_t, _ = write_retimed_mps(timecode, tmp_path / "mps_t")
+    return timecode, mps_a, mps_t
+
+
+def test_manifest_run_carries_on_and_summarises(tmp_path, aea_vrs):
+    timecode, mps_a, _ = both_fixtures(tmp_path, aea_vrs)
     manifest = tmp_path / "recordings.toml"
     manifest.write_text(
         f'[[recording]]\nvrs = "{aea_vrs}"\nmps = "{mps_a}"\nlocation = "home"\n\n'
@@ -172,9 +178,7 @@ def test_rerun_with_other_parameters_is_refused(tmp_path, aea_vrs, mps_dir):
 
 
 def test_manifest_run_with_two_workers(tmp_path, aea_vrs):
-    timecode = next(p for p in aea_vrs.parent.glob("timecode*.vrs"))
-    mps_a, _ = write_retimed_mps(aea_vrs, tmp_path / "mps_a")
-    mps_t, _ = write_retimed_mps(timecode, tmp_path / "mps_t")
+    timecode, mps_a, mps_t = both_fixtures(tmp_path, aea_vrs)
     manifest = tmp_path / "recordings.csv"
     manifest.write_text(
         f"vrs,mps,location\n{aea_vrs},{mps_a},home\n{timecode},{mps_t},office\n"
