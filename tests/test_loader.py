@@ -105,3 +105,26 @@ def test_unblurred_dataset_is_refused_without_opt_in(dataset):
         ClipDataset(dataset)
     with pytest.raises(AndError, match="allow_unblurred=True"):
         IterableClips(dataset)
+
+
+def test_optional_fields(dataset):
+    """Point crop in the canonical frame (from the recording's cloud), gaze, future frames."""
+    import numpy as np
+
+    from and_dataset.geometry.se3 import transform_points
+    from and_dataset.shards.reader import AndDataset
+
+    cfg = SampleConfig(points=2048, points_radius_m=3.0, gaze=True, future_images=True)
+    ds = ClipDataset(dataset, config=cfg, allow_unblurred=True)
+    s = ds[2]
+    assert s["future_images"].shape == (1, 3, 224, 224)
+    assert s["gaze"].shape == (1, 3) and torch.isfinite(s["gaze"][:, :2]).all()
+    pts, mask = s["points"].numpy(), s["points_mask"].numpy()
+    assert pts.shape == (2048, 3) and 0 < mask.sum() <= 2048
+    kept = pts[mask].astype(np.float64)
+    assert np.hypot(kept[:, 0], kept[:, 2]).max() <= 3.0 + 1e-5
+    assert not pts[~mask].any()
+    cloud = AndDataset(dataset).points("aea_recording").astype(np.float64)
+    back = transform_points(ds.index.world_T_canon[2], kept)
+    nearest = np.min(np.linalg.norm(back[:50, None] - cloud[None], axis=2), axis=1)
+    assert nearest.max() < 1e-4  # every cropped point is a point of the recording
