@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from and_dataset.errors import AndError
 from and_dataset.sources.recording import PointCloud
 
 
@@ -26,6 +27,19 @@ class FilteredPoints:
     counts: dict[str, int]  # points before and after each filter
 
 
+def import_open3d():
+    """open3d, imported on first use (0.6 s); its one system dependency named if missing."""
+    try:
+        import open3d
+    except ImportError as exc:
+        if "libusb" in str(exc):
+            raise AndError(
+                "open3d needs the system library libusb-1.0: apt-get install libusb-1.0-0"
+            ) from exc
+        raise
+    return open3d
+
+
 def confidence_mask(points: PointCloud, cfg: PointFilterConfig) -> np.ndarray:
     """Same rule as projectaria-tools' ``filter_points_from_confidence`` (both std below)."""
     return (points.inv_dist_std <= cfg.max_inv_dist_std) & (points.dist_std <= cfg.max_dist_std)
@@ -33,7 +47,7 @@ def confidence_mask(points: PointCloud, cfg: PointFilterConfig) -> np.ndarray:
 
 def filter_points(points: PointCloud, cfg: PointFilterConfig) -> FilteredPoints:
     """Confidence filter, then statistical outlier removal, then optional voxel down-sampling."""
-    import open3d as o3d  # here, not at module level: it takes 0.6 s to import
+    o3d = import_open3d()
 
     counts = {"input": len(points.xyz_world)}
     xyz = points.xyz_world[confidence_mask(points, cfg)]
