@@ -106,16 +106,6 @@ def frame_poses(
     )
 
 
-def stream_indices(frames) -> np.ndarray:
-    """Stream indices of the frames a source holds (a frame folder may hold every n-th)."""
-    return np.asarray(getattr(frames, "indices", np.arange(len(frames.t_ns))), dtype=np.int64)
-
-
-def stream_length(frames) -> int:
-    """Frames in the recording's stream, present in the source or not."""
-    return int(getattr(frames, "stream_length", len(frames.t_ns)))
-
-
 def frame_gaze(gaze: EyeGaze, t_ns: np.ndarray, max_gap_ms: float) -> dict[str, np.ndarray]:
     """Eye gaze yaw/pitch interpolated to frame times, depth from the nearest sample."""
     yaw = np.interp(t_ns, gaze.t_ns, gaze.yaw)
@@ -179,7 +169,7 @@ def ingest_recording(
         c = manifest["counts"]
         return IngestResult(rec.name, final, "skipped", c["frames_stored"], c["pose_valid"], 0.0)
 
-    indices = stream_indices(rec.frames)
+    indices = rec.frames.indices
     chosen = indices % cfg.every == 0
     keep, t_ns = indices[chosen], rec.frames.t_ns[chosen]
     if len(keep) == 0:
@@ -302,7 +292,7 @@ def _manifest(rec, cfg, keep, poses, gaze, point_counts, t_frames) -> dict:
         "parameters": _jsonable(asdict(cfg)),
         "inputs": {role: describe_file(path) for role, path in rec.input_files.items()},
         "counts": {
-            "frames_in_stream": stream_length(rec.frames),
+            "frames_in_stream": int(rec.frames.stream_length),
             "frames_stored": int(len(keep)),
             "pose_valid": int(poses.pose_valid.sum()),
             "gaze_valid": int(gaze["gaze_valid"].sum()) if gaze is not None else 0,

@@ -121,13 +121,16 @@ def read_ingested(path: Path | str) -> IngestedRecording:
     return IngestedRecording(path=path, manifest=manifest, camera=camera)
 
 
-def list_ingested(work: Path | str) -> tuple[list[Path], list[Path]]:
-    """``(complete, incomplete)`` recording folders directly under ``work``."""
-    work = Path(work)
-    if not work.is_dir():
-        raise InputError("work folder not found", work)
+def find_recordings(path: Path | str) -> tuple[list[Path], list[Path]]:
+    """``(complete, incomplete)`` ingested recordings in a work folder, or ``path`` itself
+    when it is one recording folder."""
+    path = Path(path)
+    if not path.is_dir():
+        raise InputError("work folder not found", path)
+    if (path / MANIFEST).exists() or (path / "frames.parquet").exists():
+        return ([path], []) if is_complete(path) else ([], [path])
     complete, incomplete = [], []
-    for child in sorted(work.iterdir()):
+    for child in sorted(path.iterdir()):
         if child.is_dir() and not child.name.startswith("."):
             (complete if is_complete(child) else incomplete).append(child)
     return complete, incomplete

@@ -19,6 +19,7 @@ from and_dataset.blur.records import read_blur_records
 from and_dataset.geometry.canonical import to_canonical
 from and_dataset.geometry.rotations import poses_to_9d
 from and_dataset.ingested import IngestedRecording
+from and_dataset.provenance import sha256_bytes
 
 DROP_REASONS = ("frame_not_ingested", "pose_invalid", "unblurred", "time_gap", "heading")
 
@@ -116,11 +117,7 @@ def blur_state(ing: IngestedRecording, rows: np.ndarray) -> BlurState:
         data = (ing.path / rel).read_bytes()
         state.jpeg[i] = data
         rec = records.get(int(ing.frame_index[i]))
-        if (
-            rec is not None
-            and rec.file == rel
-            and hashlib.sha256(data).hexdigest() == rec.sha256_after
-        ):
+        if rec is not None and rec.file == rel and sha256_bytes(data) == rec.sha256_after:
             state.blurred[i] = True
             state.backend[i] = rec.backend
             state.record[i] = rec.sha256_after

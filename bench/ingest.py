@@ -45,6 +45,8 @@ class RepeatedFrames:
         self.path = frames.path
         n = len(frames) * repeat
         self.t_ns = frames.t_ns[0] + np.arange(n, dtype=np.int64) * 50_000_000
+        self.indices = np.arange(n, dtype=np.int64)
+        self.stream_length = n
 
     def __len__(self):
         return len(self.t_ns)

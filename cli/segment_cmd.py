@@ -10,7 +10,7 @@ import click
 
 from and_cli.common import user_errors
 from and_dataset.errors import InputError
-from and_dataset.ingested import is_complete, list_ingested
+from and_dataset.ingested import find_recordings
 from and_dataset.segment import ClipConfig, SplitConfig
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 
@@ -22,16 +22,10 @@ def resolve_recordings(paths: tuple[Path, ...]) -> list[Path]:
     """Recording folders from work folders and/or recording folders; incomplete ones skipped."""
     found = []
     for path in paths:
-        if (path / "manifest.json").exists() or (path / "frames.parquet").exists():
-            if not is_complete(path):
-                click.echo(f"skipping {path}: ingest is incomplete", err=True)
-                continue
-            found.append(path)
-        else:
-            complete, incomplete = list_ingested(path)
-            for p in incomplete:
-                click.echo(f"skipping {p}: ingest is incomplete", err=True)
-            found.extend(complete)
+        complete, incomplete = find_recordings(path)
+        for p in incomplete:
+            click.echo(f"skipping {p}: ingest is incomplete", err=True)
+        found.extend(complete)
     if not found:
         raise InputError("no complete ingested recording found", paths[0] if paths else None)
     return found

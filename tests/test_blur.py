@@ -21,7 +21,6 @@ from click.testing import CliRunner
 from and_cli.blur_cmd import blur, blur_vrs
 from and_dataset.blur.anonymize import BlurStyle, anonymize, scale_boxes
 from and_dataset.blur.centerface import CenterFaceSpec, default_model_path
-from and_dataset.blur.checksum import sha256_file
 from and_dataset.blur.engine import Engine
 from and_dataset.blur.recording import BlurConfig, blur_work
 from and_dataset.blur.records import (
@@ -32,6 +31,7 @@ from and_dataset.blur.records import (
     unblurred_frames,
 )
 from and_dataset.errors import InputError
+from and_dataset.provenance import sha256_file
 
 # The blurred face's variance of Laplacian (high-frequency energy) must drop at least this
 # much. Measured on the fixture face with the default strength: 420x (gaussian) and 8.8x

@@ -23,7 +23,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from and_dataset.blur.checksum import sha256_file
 from and_dataset.blur.detector import (
     FACE,
     Detections,
@@ -33,6 +32,7 @@ from and_dataset.blur.detector import (
     working_scale,
 )
 from and_dataset.errors import InputError
+from and_dataset.provenance import sha256_file
 
 STRIDE = 4
 _INPUT = "input.1"

@@ -19,9 +19,9 @@ import numpy as np
 
 from and_dataset.blur.anonymize import BlurStyle, anonymize
 from and_dataset.blur.centerface import CenterFaceSpec
-from and_dataset.blur.checksum import sha256_bytes
 from and_dataset.blur.egoblur import EgoBlurSpec
 from and_dataset.errors import InputError, OutputError
+from and_dataset.provenance import sha256_bytes
 
 DetectorSpec = CenterFaceSpec | EgoBlurSpec
 TMP_SUFFIX = ".blurtmp"

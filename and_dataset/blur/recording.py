@@ -19,7 +19,6 @@ from tqdm import tqdm
 
 from and_dataset import __version__
 from and_dataset.blur.anonymize import BlurStyle
-from and_dataset.blur.checksum import sha256_file
 from and_dataset.blur.engine import TMP_SUFFIX, Engine, FrameJob, FrameOutcome
 from and_dataset.blur.records import (
     LOG_VERSION,
@@ -29,8 +28,8 @@ from and_dataset.blur.records import (
     summary_path,
 )
 from and_dataset.errors import InputError, OutputError
-
-MANIFEST = "manifest.json"
+from and_dataset.ingested import find_recordings
+from and_dataset.provenance import sha256_file
 
 
 @dataclass(frozen=True)
@@ -62,27 +61,6 @@ class RecordingBlurResult:
     frames_with_detections: int  # over the whole recording
     boxes: int  # over the whole recording
     seconds: float
-
-
-def _is_complete(folder: Path) -> bool:
-    try:
-        return json.loads((folder / MANIFEST).read_text()).get("complete") is True
-    except (OSError, ValueError):
-        return False
-
-
-def find_recordings(work: Path | str) -> tuple[list[Path], list[Path]]:
-    """``(complete, incomplete)`` recordings in ``work`` (or ``work`` itself if it is one)."""
-    work = Path(work)
-    if not work.is_dir():
-        raise InputError("work folder not found", work)
-    if (work / MANIFEST).exists() or (work / "frames.parquet").exists():
-        return ([work], []) if _is_complete(work) else ([], [work])
-    complete, incomplete = [], []
-    for child in sorted(work.iterdir()):
-        if child.is_dir() and not child.name.startswith("."):
-            (complete if _is_complete(child) else incomplete).append(child)
-    return complete, incomplete
 
 
 def _record(outcome: FrameOutcome, file: str, detector: dict, cfg: BlurConfig) -> dict:

@@ -47,7 +47,9 @@ class EyeGaze:
 class FrameSource(Protocol):
     """RGB frames of one recording, in sensor orientation (not upright)."""
 
-    t_ns: np.ndarray  # (N,) int64 device time of every frame
+    indices: np.ndarray  # (N,) int64 stream index of every frame the source holds
+    t_ns: np.ndarray  # (N,) int64 device time of those frames
+    stream_length: int  # frames in the stream (a source may hold only every n-th)
     calibration: object  # projectaria-tools CameraCalibration (Fisheye624) of camera-rgb
     path: Path
 

@@ -45,6 +45,8 @@ class VrsFrames:
         )
         if len(self.t_ns) == 0:
             raise InputError(f"RGB stream {RGB_STREAM} holds no frames", self.path)
+        self.indices = np.arange(len(self.t_ns), dtype=np.int64)
+        self.stream_length = len(self.t_ns)
         calib = provider.get_device_calibration()
         self.calibration = None if calib is None else calib.get_camera_calib(RGB_LABEL)
         if self.calibration is None:
