@@ -1,0 +1,1 @@
+"""The reference LookOut model (paper §3), its losses, trainer and feature cache."""
