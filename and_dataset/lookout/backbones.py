@@ -1,0 +1,152 @@
+"""Image encoders: ``encode(images (N, 3, S, S)) -> feats (N, C, h, w)``, with a feature id.
+
+``dinov2``: patch tokens of DINOv2 ViT-S/14 with registers (16 x 16 x 384 at 224 px);
+``rgb``: the normalised frame itself, average-pooled to the feature grid (paper's w/o DINO);
+``cnn``: a small convolutional encoder trained from scratch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import torch
+from torch import Tensor, nn
+
+from and_dataset.lookout.config import ConfigError, ModelConfig
+
+
+class Backbone(nn.Module):
+    """Base: subclasses set ``out_channels``, ``feature_hw`` and implement ``encode``."""
+
+    out_channels: int
+    feature_hw: tuple[int, int]
+
+    def encode(self, images: Tensor) -> Tensor:
+        raise NotImplementedError
+
+    def forward(self, images: Tensor) -> Tensor:
+        return self.encode(images)
+
+    def describe(self) -> dict:
+        """What, besides the weights, determines the features (hashed by ``feature_id``)."""
+        return {"class": type(self).__name__, "hw": list(self.feature_hw)}
+
+    def feature_id(self) -> str:
+        """sha256 over the backbone's description and weights: the feature cache's key."""
+        h = hashlib.sha256(json.dumps(self.describe(), sort_keys=True).encode())
+        for name, tensor in sorted(self.state_dict().items()):
+            t = tensor.detach().to("cpu").contiguous()
+            h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
+            h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        return h.hexdigest()
+
+
+class RGBBackbone(Backbone):
+    """The frame itself, average-pooled to ``size`` x ``size`` cells (no parameters)."""
+
+    def __init__(self, image_size: int, size: int):
+        super().__init__()
+        self.image_size, self.out_channels, self.feature_hw = image_size, 3, (size, size)
+
+    def encode(self, images: Tensor) -> Tensor:
+        _check_images(images, self.image_size)
+        return nn.functional.avg_pool2d(images, self.image_size // self.feature_hw[0])
+
+    def describe(self) -> dict:
+        return {**super().describe(), "image_size": self.image_size}
+
+
+class CNNBackbone(Backbone):
+    """Stride-2 stem, a residual conv, then patchify to size x size (a cell per patch)."""
+
+    def __init__(self, image_size: int, size: int, dim: int):
+        super().__init__()
+        self.image_size, self.out_channels, self.feature_hw = image_size, dim, (size, size)
+        half = image_size // size // 2  # the patch on the stride-2 map
+        mid = max(dim // 2, 8)
+        self.stem = nn.Sequential(
+            nn.Conv2d(3, mid, 3, stride=2, padding=1), nn.GroupNorm(1, mid), nn.GELU()
+        )
+        self.block = nn.Sequential(
+            nn.Conv2d(mid, mid, 3, padding=1), nn.GroupNorm(1, mid), nn.GELU()
+        )
+        self.patchify = nn.Conv2d(mid, dim, half, stride=half)
+        self.norm = nn.GroupNorm(1, dim)
+
+    def encode(self, images: Tensor) -> Tensor:
+        _check_images(images, self.image_size)
+        x = self.stem(images)
+        x = x + self.block(x)
+        return self.norm(self.patchify(x))
+
+    def describe(self) -> dict:
+        return {**super().describe(), "image_size": self.image_size, "dim": self.out_channels}
+
+
+class DinoV2Backbone(Backbone):
+    """Patch tokens of a ``Dinov2WithRegistersModel`` (already layer-normed) as a C x h x w map."""
+
+    def __init__(self, model, image_size: int):
+        super().__init__()
+        cfg = model.config
+        patch = cfg.patch_size if isinstance(cfg.patch_size, int) else cfg.patch_size[0]
+        if image_size % patch:
+            raise ConfigError(f"model.image_size {image_size} is not a multiple of patch {patch}")
+        self.model, self.image_size = model, image_size
+        self.out_channels = cfg.hidden_size
+        self.feature_hw = (image_size // patch, image_size // patch)
+        self.num_prefix = 1 + cfg.num_register_tokens  # token order: CLS, registers, patches
+
+    def encode(self, images: Tensor) -> Tensor:
+        _check_images(images, self.image_size)
+        tokens = self.model(pixel_values=images).last_hidden_state  # N, 1 + R + h w, C
+        patches = tokens[:, self.num_prefix :]
+        h, w = self.feature_hw
+        return patches.transpose(1, 2).reshape(images.shape[0], self.out_channels, h, w)
+
+    def describe(self) -> dict:
+        return {
+            **super().describe(),
+            "image_size": self.image_size,
+            "config": {k: _jsonable(getattr(self.model.config, k)) for k in _VIT_KEYS},
+        }
+
+
+_VIT_KEYS = (
+    "hidden_size",
+    "num_hidden_layers",
+    "num_attention_heads",
+    "mlp_ratio",
+    "patch_size",
+    "image_size",
+    "num_register_tokens",
+    "layer_norm_eps",
+    "hidden_act",
+)
+
+
+def _jsonable(value):
+    return list(value) if isinstance(value, tuple) else value
+
+
+def build_backbone(cfg: ModelConfig) -> Backbone:
+    """The backbone a configuration names (dinov2 weights from ``cfg.backbone_path``)."""
+    if cfg.backbone == "rgb":
+        return RGBBackbone(cfg.image_size, cfg.feature_size)
+    if cfg.backbone == "cnn":
+        return CNNBackbone(cfg.image_size, cfg.feature_size, cfg.cnn_dim)
+    from and_dataset.lookout import dinov2
+
+    if cfg.backbone_path == "random":
+        model = dinov2.random_dinov2(
+            cfg.image_size, cfg.vit_dim, cfg.vit_layers, cfg.vit_heads, cfg.vit_patch
+        )
+    else:
+        model = dinov2.load_dinov2(cfg.backbone_path)
+    return DinoV2Backbone(model, cfg.image_size)
+
+
+def _check_images(images: Tensor, size: int) -> None:
+    if images.ndim != 4 or images.shape[1] != 3 or tuple(images.shape[2:]) != (size, size):
+        raise ValueError(f"expected images (N, 3, {size}, {size}), got {tuple(images.shape)}")

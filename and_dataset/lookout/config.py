@@ -1,0 +1,111 @@
+"""The LookOut model configuration: paper defaults (section 3) and knobs for small CPU models."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from and_dataset.errors import AndError
+
+BACKBONES = ("dinov2", "rgb", "cnn")
+VARIANTS = ("bev", "2d-only", "3d-conv")
+SAMPLE_MODES = ("bilinear", "nearest")
+
+
+class ConfigError(AndError):
+    """A model or training configuration value is invalid."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Every field is one ``--set model.<field>=value`` / TOML ``[model]`` key."""
+
+    # image encoder: dinov2 (ViT-S/14 + 4 registers) | rgb (paper's w/o DINO) | cnn (from scratch)
+    backbone: str = "dinov2"
+    # dinov2 weights: official .pth, Hugging Face folder, hub id, or "random" (tests, benchmarks)
+    backbone_path: str | None = None
+    # keep the backbone's weights fixed (run under no_grad, eval mode)
+    freeze_backbone: bool = True
+    # side S of the square input frames (pixels); the loader resizes to it
+    image_size: int = 224
+    # observed past frames per clip
+    T1: int = 8
+    # predicted future poses per clip
+    T2: int = 8
+    # voxel grid size (Z forward, Y up, X left) in the canonical frame
+    grid_zyx: tuple[int, int, int] = (96, 32, 96)
+    # voxel size (Z, Y, X) in metres; 10 x 6 x 10 cm = 600 cm^3 as in the paper
+    voxel_m: tuple[float, float, float] = (0.10, 0.06, 0.10)
+    # canonical coordinate (Z, Y, X) of the grid's minimum corner, metres (head at 0, Y up)
+    grid_min_m: tuple[float, float, float] = (-2.4, -1.7, -4.8)
+    # feature-map sampling: bilinear (paper) | nearest
+    sample_mode: str = "bilinear"
+    # grid_sample's align_corners; the normalisation always matches it
+    align_corners: bool = False
+    # samples with camera depth at or below this (metres) count as behind the camera
+    min_depth_m: float = 1e-3
+    # feature grid side for rgb / cnn backbones (dinov2: image_size / patch size)
+    feature_size: int = 16
+    # channels of the cnn backbone's feature map
+    cnn_dim: int = 64
+    # dinov2 "random" init only: transformer width, depth, heads, patch size
+    vit_dim: int = 384
+    vit_layers: int = 12
+    vit_heads: int = 6
+    vit_patch: int = 14
+    # BEV width after the squeeze MLP (paper 384); the BEV net doubles it twice (x4)
+    bev_dim: int = 384
+    # hidden width of each BEV module's MLP, as a multiple of its channels
+    bev_mlp_ratio: int = 2
+    # hidden width of the 3-layer output MLP
+    head_dim: int = 512
+    # concatenate the goal position (canonical, metres) to the output MLP's input (+goal)
+    goal: bool = False
+    # add an occupancy channel voxelised from the clip's point cloud (PCD modality)
+    occupancy: bool = False
+    # bev (paper) | 2d-only (time-pooled 2D features, no unprojection) | 3d-conv (no BEV squeeze)
+    variant: str = "bev"
+
+    def __post_init__(self) -> None:
+        _check_choice("backbone", self.backbone, BACKBONES)
+        _check_choice("variant", self.variant, VARIANTS)
+        _check_choice("sample_mode", self.sample_mode, SAMPLE_MODES)
+        if len(self.grid_zyx) != 3 or min(self.grid_zyx) < 1:
+            raise ConfigError(f"model.grid_zyx must be 3 positive sizes, got {self.grid_zyx}")
+        if len(self.voxel_m) != 3 or min(self.voxel_m) <= 0:
+            raise ConfigError(f"model.voxel_m must be 3 positive sizes, got {self.voxel_m}")
+        if len(self.grid_min_m) != 3:
+            raise ConfigError(f"model.grid_min_m must be 3 numbers, got {self.grid_min_m}")
+        for name in ("image_size", "T1", "T2", "feature_size", "cnn_dim", "bev_dim", "head_dim"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"model.{name} must be positive, got {getattr(self, name)}")
+        if self.backbone in ("rgb", "cnn") and self.image_size % self.feature_size:
+            raise ConfigError(
+                f"model.image_size {self.image_size} is not a multiple of "
+                f"model.feature_size {self.feature_size}"
+            )
+        if self.backbone == "cnn" and (self.image_size // self.feature_size) % 2:
+            raise ConfigError(
+                "model.backbone cnn needs an even image_size / feature_size "
+                f"({self.image_size} / {self.feature_size})"
+            )
+        if self.backbone == "dinov2" and self.backbone_path is None:
+            raise ConfigError(
+                "model.backbone dinov2 needs model.backbone_path: an official "
+                "dinov2_vits14_reg4_pretrain.pth, a Hugging Face folder or hub id, or 'random'"
+            )
+        if self.occupancy and self.variant == "2d-only":
+            raise ConfigError("model.occupancy needs a 3D variant (bev or 3d-conv), not 2d-only")
+
+    @property
+    def extent_m(self) -> tuple[float, float, float]:
+        """The grid's metric size (Z, Y, X) in metres."""
+        return tuple(n * v for n, v in zip(self.grid_zyx, self.voxel_m, strict=True))
+
+    @classmethod
+    def field_names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ConfigError(f"model.{name} must be one of {', '.join(choices)}; got {value!r}")

@@ -1,0 +1,148 @@
+"""LookOut: backbone, unprojection, BEV squeeze, BEV net, pose MLP (paper section 3).
+
+Shapes (paper sizes): images (B, T1, 3, 224, 224) -> feats (B, T1, 384, 16, 16) -> volume
+(B, 384, Y, Z, X) = (B, 384, 32, 96, 96) (up axis first, so the squeeze input (B, 384 Y, Z, X)
+is a free reshape) -> BEV (B, 384, 96, 96) -> BEV net (B, 1536, 3, 3) -> pool (B, 1536)
+-> MLP -> (B, T2, 9) rows ``[t | R[:, 0] | R[:, 1]]`` in the canonical frame (rotation
+columns orthonormalised by Gram-Schmidt).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from and_dataset.lookout.backbones import Backbone, build_backbone
+from and_dataset.lookout.bev import BEVNet, PoseHead, Squeeze
+from and_dataset.lookout.config import ModelConfig
+from and_dataset.lookout.losses import matrix_to_rotation_6d, rotation_6d_to_matrix
+from and_dataset.lookout.unproject import unproject_mean, voxel_centres, voxelize_points
+
+
+class LookOut(nn.Module):
+    """The reference model; ``forward(batch) -> (B, T2, 9)``."""
+
+    def __init__(self, cfg: ModelConfig, backbone: Backbone):
+        super().__init__()
+        self.cfg, self.backbone = cfg, backbone
+        if cfg.freeze_backbone:
+            backbone.requires_grad_(False)
+            backbone.eval()
+        C = backbone.out_channels
+        Z, Y, X = cfg.grid_zyx
+        centres = voxel_centres(cfg.grid_zyx, cfg.voxel_m, cfg.grid_min_m)  # Z, Y, X, 3
+        self.register_buffer("xyz_canon", centres.permute(1, 0, 2, 3).reshape(-1, 3), False)
+        c_vol = C + int(cfg.occupancy)
+        self.squeeze: nn.Module | None
+        if cfg.variant == "bev":
+            self.squeeze = Squeeze(c_vol * Y, cfg.bev_dim)
+            self.net = BEVNet(cfg.bev_dim, cfg.bev_dim, cfg.bev_mlp_ratio, dims=2)
+        elif cfg.variant == "2d-only":
+            self.squeeze = Squeeze(C, cfg.bev_dim)
+            self.net = BEVNet(cfg.bev_dim, cfg.bev_dim, cfg.bev_mlp_ratio, dims=2)
+        else:  # 3d-conv: 3D modules directly on the volume
+            self.squeeze = None
+            self.net = BEVNet(c_vol, cfg.bev_dim, cfg.bev_mlp_ratio, dims=3)
+        self.pose_head = PoseHead(self.net.out_channels + 3 * int(cfg.goal), cfg.head_dim, cfg.T2)
+
+    def train(self, mode: bool = True) -> LookOut:
+        super().train(mode)
+        if self.cfg.freeze_backbone:
+            self.backbone.eval()  # frozen: no dropout / drop-path changes in training
+        return self
+
+    def encode_frames(self, images: Tensor) -> Tensor:
+        """(B, T1, 3, S, S) ImageNet-normalised -> (B, T1, C, h, w)."""
+        B, T = images.shape[:2]
+        flat = images.flatten(0, 1)
+        if self.cfg.freeze_backbone:
+            with torch.no_grad():
+                feats = self.backbone.encode(flat)
+        else:
+            feats = self.backbone.encode(flat)
+        return feats.view(B, T, *feats.shape[1:])
+
+    def volume(
+        self,
+        feats: Tensor,
+        K: Tensor,
+        past_poses: Tensor,
+        points: Tensor | None = None,
+        points_mask: Tensor | None = None,
+    ) -> Tensor:
+        """The time-averaged feature volume (B, C [+1 occupancy], Y, Z, X)."""
+        cfg = self.cfg
+        Z, Y, X = cfg.grid_zyx
+        mean, _ = unproject_mean(
+            feats,
+            K,
+            past_poses,
+            self.xyz_canon,
+            cfg.image_size,
+            align_corners=cfg.align_corners,
+            mode=cfg.sample_mode,
+            min_depth=cfg.min_depth_m,
+        )
+        vol = mean.view(feats.shape[0], -1, Y, Z, X)
+        if cfg.occupancy:
+            if points is None:
+                raise ValueError("model.occupancy is set: the batch needs 'points' (B, P, 3)")
+            occ = voxelize_points(
+                points.float(), points_mask, cfg.grid_zyx, cfg.voxel_m, cfg.grid_min_m
+            )
+            vol = torch.cat([vol, occ.permute(0, 1, 3, 2, 4).to(vol.dtype)], dim=1)
+        return vol
+
+    def head(
+        self,
+        feats: Tensor,
+        K: Tensor,
+        past_poses: Tensor,
+        goal: Tensor | None = None,
+        points: Tensor | None = None,
+        points_mask: Tensor | None = None,
+    ) -> Tensor:
+        """Everything after the backbone: feats (B, T1, C, h, w) -> poses (B, T2, 9)."""
+        cfg = self.cfg
+        B, T, C = feats.shape[:3]
+        if C != self.backbone.out_channels or T != K.shape[1] or T != past_poses.shape[1]:
+            raise ValueError(
+                f"feats {tuple(feats.shape)}, K {tuple(K.shape)}, past_poses "
+                f"{tuple(past_poses.shape)} disagree (backbone has {self.backbone.out_channels})"
+            )
+        if cfg.variant == "2d-only":
+            x = self.net(self.squeeze(feats.float().mean(dim=1)))  # no geometry: time pooling
+        else:
+            vol = self.volume(feats, K, past_poses, points, points_mask)  # B, C', Y, Z, X
+            if cfg.variant == "bev":
+                Z, Y, X = cfg.grid_zyx
+                x = self.net(self.squeeze(vol.reshape(B, -1, Z, X)))
+            else:
+                x = self.net(vol)
+        pooled = x.flatten(2).mean(dim=-1)  # B, C_out
+        if cfg.goal:
+            if goal is None:
+                raise ValueError("model.goal is set: the batch needs 'goal' (B, 3)")
+            pooled = torch.cat([pooled, goal.to(pooled.dtype)], dim=-1)
+        out = self.pose_head(pooled)  # B, T2, 9
+        R = rotation_6d_to_matrix(out[..., 3:].float())
+        return torch.cat([out[..., :3].float(), matrix_to_rotation_6d(R)], dim=-1)
+
+    def forward(self, batch: dict) -> Tensor:
+        """Uses ``batch["feats"]`` when present, else runs the backbone on ``batch["images"]``."""
+        feats = batch.get("feats")
+        if feats is None:
+            feats = self.encode_frames(batch["images"])
+        return self.head(
+            feats,
+            batch["K"],
+            batch["past_poses"],
+            goal=batch.get("goal") if self.cfg.goal else None,
+            points=batch.get("points") if self.cfg.occupancy else None,
+            points_mask=batch.get("points_mask") if self.cfg.occupancy else None,
+        )
+
+
+def build_model(cfg: ModelConfig) -> LookOut:
+    """The model a configuration describes (dinov2 weights loaded from ``cfg.backbone_path``)."""
+    return LookOut(cfg, build_backbone(cfg))

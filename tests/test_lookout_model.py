@@ -1,0 +1,132 @@
+"""LookOut model: shapes of every backbone and variant, frozen backbones, bad inputs."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from and_dataset.lookout.config import ConfigError, ModelConfig
+from and_dataset.lookout.model import LookOut, build_model
+
+S, T1, T2, B = 56, 3, 4, 2
+SMALL = dict(
+    image_size=S,
+    feature_size=4,
+    T1=T1,
+    T2=T2,
+    grid_zyx=(16, 8, 16),
+    voxel_m=(0.5, 0.3, 0.5),
+    grid_min_m=(-2.0, -1.7, -4.0),
+    bev_dim=8,
+    head_dim=32,
+    cnn_dim=8,
+    vit_dim=24,
+    vit_layers=2,
+    vit_heads=2,
+)
+
+
+def small_cfg(**kw) -> ModelConfig:
+    return ModelConfig(**{**SMALL, **kw})
+
+
+def batch(n_points: int = 50) -> dict:
+    g = torch.Generator().manual_seed(0)
+    K = torch.tensor([[40.0, 0, 27.5], [0, 40.0, 27.5], [0, 0, 1]])
+    return {
+        "images": torch.randn(B, T1, 3, S, S, generator=g),
+        "K": K.expand(B, T1, 3, 3).clone(),
+        "past_poses": torch.eye(4).expand(B, T1, 4, 4).clone(),
+        "goal": torch.randn(B, 3, generator=g),
+        "points": torch.randn(B, n_points, 3, generator=g),
+        "points_mask": torch.ones(B, n_points, dtype=torch.bool),
+    }
+
+
+CASES = [
+    dict(backbone="rgb"),
+    dict(backbone="cnn", freeze_backbone=False),
+    dict(backbone="dinov2", backbone_path="random", vit_patch=14),
+    dict(backbone="rgb", variant="2d-only"),
+    dict(backbone="rgb", variant="3d-conv", occupancy=True),
+    dict(backbone="cnn", goal=True, occupancy=True),
+]
+
+
+@pytest.mark.parametrize("kw", CASES, ids=lambda kw: "-".join(str(v) for v in kw.values()))
+def test_output_shape_and_valid_rotations(kw):
+    model = build_model(small_cfg(**kw))
+    out = model(batch())
+    assert out.shape == (B, T2, 9)
+    c1, c2 = out[..., 3:6], out[..., 6:9]
+    torch.testing.assert_close(c1.norm(dim=-1), torch.ones(B, T2))
+    torch.testing.assert_close((c1 * c2).sum(-1), torch.zeros(B, T2), atol=1e-6, rtol=0)
+
+
+def test_feature_shapes_and_precomputed_feats_give_the_same_output():
+    model = build_model(small_cfg(backbone="dinov2", backbone_path="random")).eval()
+    b = batch()
+    feats = model.encode_frames(b["images"])
+    assert feats.shape == (B, T1, 24, 4, 4)
+    assert model.backbone.feature_hw == (4, 4) and model.backbone.out_channels == 24
+    with torch.no_grad():
+        direct = model(b)
+        cached = model({**{k: v for k, v in b.items() if k != "images"}, "feats": feats})
+    torch.testing.assert_close(direct, cached)
+
+
+def test_frozen_backbone_gets_no_gradient_and_stays_in_eval():
+    model = build_model(small_cfg(backbone="cnn", freeze_backbone=True)).train()
+    assert not model.backbone.training
+    model(batch()).sum().backward()
+    assert all(p.grad is None for p in model.backbone.parameters())
+    assert model.pose_head.mlp[0].weight.grad is not None
+
+
+def test_trainable_backbone_gets_gradient():
+    model = build_model(small_cfg(backbone="cnn", freeze_backbone=False)).train()
+    model(batch()).sum().backward()
+    assert all(p.grad is not None for p in model.backbone.parameters())
+
+
+def test_feature_id_changes_with_weights_and_config():
+    a = build_model(small_cfg(backbone="cnn")).backbone
+    torch.manual_seed(1)
+    b = build_model(small_cfg(backbone="cnn")).backbone
+    b.load_state_dict(a.state_dict())
+    assert a.feature_id() == b.feature_id()
+    with torch.no_grad():
+        b.patchify.bias[0] += 1e-3
+    assert a.feature_id() != b.feature_id()
+    rgb4 = build_model(small_cfg(backbone="rgb")).backbone.feature_id()
+    rgb7 = build_model(small_cfg(backbone="rgb", feature_size=7)).backbone.feature_id()
+    assert rgb4 != rgb7
+
+
+def test_goal_and_points_are_required_when_configured():
+    b = batch()
+    with pytest.raises(ValueError, match="goal"):
+        build_model(small_cfg(backbone="rgb", goal=True))(
+            {k: v for k, v in b.items() if k != "goal"}
+        )
+    with pytest.raises(ValueError, match="points"):
+        build_model(small_cfg(backbone="rgb", occupancy=True))(
+            {k: v for k, v in b.items() if k != "points"}
+        )
+
+
+def test_config_errors_are_one_line_and_name_the_field():
+    with pytest.raises(ConfigError, match="model.backbone_path"):
+        ModelConfig()
+    with pytest.raises(ConfigError, match="model.variant"):
+        ModelConfig(backbone="rgb", variant="bevv")
+    with pytest.raises(ConfigError, match="feature_size"):
+        ModelConfig(backbone="rgb", image_size=224, feature_size=15)
+
+
+def test_paper_defaults():
+    cfg = ModelConfig(backbone_path="random")
+    assert (cfg.image_size, cfg.T1, cfg.T2, cfg.grid_zyx) == (224, 8, 8, (96, 32, 96))
+    vol_cm3 = 1e6 * cfg.voxel_m[0] * cfg.voxel_m[1] * cfg.voxel_m[2]
+    assert vol_cm3 == pytest.approx(600)
+    assert isinstance(build_model(small_cfg(backbone="rgb")), LookOut)
