@@ -66,6 +66,9 @@ class ModelConfig:
     variant: str = "bev"
 
     def __post_init__(self) -> None:
+        for name in ("grid_zyx", "voxel_m", "grid_min_m"):  # TOML / CLI give lists
+            if isinstance(getattr(self, name), list):
+                object.__setattr__(self, name, tuple(getattr(self, name)))
         _check_choice("backbone", self.backbone, BACKBONES)
         _check_choice("variant", self.variant, VARIANTS)
         _check_choice("sample_mode", self.sample_mode, SAMPLE_MODES)
