@@ -62,3 +62,18 @@ def test_no_tensor_spans_time_and_saved_memory_is_linear_in_T1():
     assert abs((saved[4] - saved[2]) / 2 - per_frame) <= 0.05 * per_frame  # linear in T
     # per frame only the sampling grid and masks (a few numbers per voxel), not C per voxel
     assert per_frame < 0.25 * frame_volume, (per_frame, frame_volume)
+
+
+def test_backward_is_the_adjoint_of_the_linear_unprojection():
+    """mean(feats) is linear: <d/dfeats sum(G * mean), delta> = sum(G * mean(delta))."""
+    feats, K, poses, xyz = inputs(3)
+    g = torch.Generator().manual_seed(9)
+    G = torch.randn(B, C, N, generator=g)
+    delta = torch.randn(feats.shape, generator=g)
+    mean, count = unproject_mean(feats, K, poses, xyz, S)
+    assert 0 < int((count > 0).sum()) < N  # some voxels seen, some not
+    (mean * G).sum().backward()
+    with torch.no_grad():
+        lhs = (feats.grad * delta).sum()
+        rhs = (G * unproject_mean(delta, K, poses, xyz, S)[0]).sum()
+    torch.testing.assert_close(lhs, rhs, rtol=1e-4, atol=1e-3)

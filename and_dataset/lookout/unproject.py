@@ -123,8 +123,8 @@ def _unproject_mean_fp32(
             align_corners=align_corners,
         )[:, :, 0]  # B, C, N
         weight = valid[:, None].to(f32)  # B, 1, N
-        total = total + sampled * weight
-        count = count + weight
+        total.addcmul_(sampled, weight)  # in place: no new B x C x N tensor per frame
+        count.add_(weight)
     return total / count.clamp(min=1.0), count
 
 
