@@ -3,7 +3,8 @@
 Layout of ``<out>/<name>/`` (see docs/ingested.md)::
 
     manifest.json    provenance, parameters, counts; ``"complete": true`` written last
-    camera.json      pinhole intrinsics of the stored frames, device_T_camera, source model
+    camera.json      pinhole intrinsics of the stored frames, device_T_camera, the upright
+                     turn, device_T_cpf and camera_T_cpf, source model
     frames.parquet   one row per stored frame: t_ns, world_T_camera, pose_valid, gaze, ...
     frames/NNNNNN.jpg  upright undistorted RGB, NNNNNN = frame index in the source stream
     points.parquet   filtered point cloud (world frame)
@@ -28,8 +29,15 @@ from and_dataset import __version__
 from and_dataset.atomic import building
 from and_dataset.errors import AndError, InputError, OutputError
 from and_dataset.frame_pipeline import write_frames
-from and_dataset.geometry.camera import R_CAM_CW90, Fisheye624, Pinhole, UndistortMap
-from and_dataset.geometry.se3 import interpolate_poses
+from and_dataset.geometry.camera import (
+    TURN_NAMES,
+    Fisheye624,
+    Pinhole,
+    UndistortMap,
+    turn_R,
+    upright_turn,
+)
+from and_dataset.geometry.se3 import interpolate_poses, inverse
 from and_dataset.ingested import FORMAT, FORMAT_VERSION, MANIFEST, is_complete
 from and_dataset.pointcloud import PointFilterConfig, filter_points
 from and_dataset.provenance import describe_file, tool_versions
@@ -131,6 +139,32 @@ def source_calibration(rec: Recording, cfg: IngestConfig):
     return calib, {"source": "online", "t_ns": t}
 
 
+@dataclass(frozen=True)
+class UprightCamera:
+    """The stored camera: the sensor camera turned about its optical axis so that image
+    down is the wearer's down (-Y of the CPF frame)."""
+
+    turn_cw_deg: int  # 0, 90, 180 or 270: clockwise turn of the sensor image
+    sensor_target: Pinhole  # the undistortion target before the turn
+    device_T_camera: np.ndarray  # (4, 4) of the stored (turned) camera
+    camera_T_cpf: np.ndarray  # (4, 4) CPF in the stored camera frame
+
+
+def upright_camera(calib, device_T_cpf: np.ndarray, cfg: IngestConfig) -> UprightCamera:
+    """The turn chosen from the calibration (Gen1: 90 degrees clockwise, Gen2: none) and the
+    stored ``cfg.width`` x ``cfg.height`` pinhole it gives."""
+    device_T_sensor = calib.get_transform_device_camera().to_matrix()
+    turn = upright_turn(inverse(device_T_sensor) @ device_T_cpf)
+    w, h = (cfg.height, cfg.width) if turn in (90, 270) else (cfg.width, cfg.height)
+    device_T_camera = device_T_sensor @ _rot4(turn_R(turn))
+    return UprightCamera(
+        turn_cw_deg=turn,
+        sensor_target=Pinhole.centered(w, h, cfg.focal),
+        device_T_camera=device_T_camera,
+        camera_T_cpf=inverse(device_T_camera) @ device_T_cpf,
+    )
+
+
 def _prepare_output(out_root: Path, name: str) -> Path:
     """``out_root/name``, after checking early that ``out_root`` can be written."""
     out_root = Path(out_root)
@@ -185,9 +219,9 @@ def ingest_recording(
 
     calib, calib_info = source_calibration(rec, cfg)
     fisheye = Fisheye624.from_calibration(calib)
-    target = Pinhole.centered(cfg.height, cfg.width, cfg.focal)  # before the CW90 turn
-    undistort = UndistortMap(fisheye, target, upright=True, rounding=cfg.rounding)
-    device_T_camera = calib.get_transform_device_camera().to_matrix() @ _rot4(R_CAM_CW90)
+    upright = upright_camera(calib, rec.frames.device_T_cpf, cfg)
+    undistort = UndistortMap(fisheye, upright.sensor_target, upright.turn_cw_deg, cfg.rounding)
+    device_T_camera = upright.device_T_camera
     poses = frame_poses(traj, t_ns, device_T_camera, cfg)
     gaze = frame_gaze(rec.eye_gaze, t_ns, cfg.max_gaze_gap_ms) if rec.eye_gaze else None
     points = filter_points(rec.points, cfg.points)
@@ -216,7 +250,10 @@ def ingest_recording(
             **undistort.pinhole.to_dict(),
             "K": undistort.pinhole.K.tolist(),
             "device_T_camera": device_T_camera.tolist(),
-            "orientation": "upright (sensor image rotated 90 degrees clockwise)",
+            "device_T_cpf": rec.frames.device_T_cpf.tolist(),
+            "camera_T_cpf": upright.camera_T_cpf.tolist(),
+            "upright_turn_cw_deg": upright.turn_cw_deg,
+            "orientation": f"upright (sensor image turned {TURN_NAMES[upright.turn_cw_deg]})",
             "rounding": cfg.rounding,
             "valid_fraction": float(undistort.valid.mean()),
             "source": {

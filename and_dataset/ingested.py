@@ -58,7 +58,32 @@ class IngestedRecording:
 
     @property
     def device_T_camera(self) -> np.ndarray:
+        """(4, 4) the stored upright camera in the device frame."""
         return np.asarray(self.camera["device_T_camera"], dtype=np.float64)
+
+    @property
+    def device_T_cpf(self) -> np.ndarray:
+        """(4, 4) the central pupil frame (CPF: X left, Y up, Z forward) in the device frame."""
+        return self._matrix("device_T_cpf")
+
+    @property
+    def camera_T_cpf(self) -> np.ndarray:
+        """(4, 4) the CPF in the stored upright camera frame (eye gaze lives in the CPF)."""
+        return self._matrix("camera_T_cpf")
+
+    @property
+    def upright_turn_cw_deg(self) -> int:
+        """Clockwise turn (0, 90, 180, 270) from the sensor image to the stored frames."""
+        if "upright_turn_cw_deg" not in self.camera:
+            raise InputError("camera.json has no upright_turn_cw_deg; re-ingest", self.path)
+        return int(self.camera["upright_turn_cw_deg"])
+
+    def _matrix(self, key: str) -> np.ndarray:
+        if key not in self.camera:
+            raise InputError(
+                f"camera.json has no {key} (ingested by an older version); re-ingest", self.path
+            )
+        return np.asarray(self.camera[key], dtype=np.float64).reshape(4, 4)
 
     @cached_property
     def t_ns(self) -> np.ndarray:

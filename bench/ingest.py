@@ -74,7 +74,9 @@ def bench_file(vrs: Path, repeat: int, size: int) -> list[tuple[str, float]]:
     )
     fisheye = Fisheye624.from_calibration(src)
     maps = {
-        r: UndistortMap(fisheye, Pinhole.centered(size, size, 150.0 * size / 512), rounding=r)
+        r: UndistortMap(
+            fisheye, Pinhole.centered(size, size, 150.0 * size / 512), turn_cw_deg=90, rounding=r
+        )
         for r in UndistortMap.ROUNDINGS
     }
     rows = []

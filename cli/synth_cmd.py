@@ -24,16 +24,32 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
 )
 @click.option("--name", help="Recording name (default: synth_seed<SEED>).")
 @click.option("--seed", default=D.seed, help="Random seed: the same options give the same bytes.")
-@click.option("--duration", default=D.duration_s, help="Recording length, s (frames at 20 fps).")
+@click.option("--duration", default=D.duration_s, help="Recording length, s.")
+@click.option(
+    "--fps",
+    default=D.fps,
+    show_default=True,
+    help="RGB stream rate, frames per second (Aria profiles record 10, 20 or 30).",
+)
+@click.option(
+    "--camera",
+    type=click.Choice(["gen1", "gen2"]),
+    default=D.camera,
+    show_default=True,
+    help="Device whose factory RGB calibration frames are rendered through: gen1 "
+    "(1408x1408 stream, sensor mounted sideways) or gen2 (2016x1512, sensor upright).",
+)
 @click.option(
     "--size",
     default=D.image_size,
-    help="RGB frame size, px (square; the 1408 px factory calibration rescaled).",
+    help="RGB frame width, px: the camera's factory calibration rescaled (gen1 square, "
+    "gen2 4:3, a multiple of 4).",
 )
 @click.option(
     "--frame-stride",
     default=D.frame_stride,
-    help="Render every N-th 20 fps frame only (6 = the frames of dilation-6 clips).",
+    help="Render every N-th frame of the stream only (6 = the frames of dilation-6 clips "
+    "at 20 fps).",
 )
 @click.option("--antialias", default=D.antialias, help="Sub-samples per pixel side (1-4).")
 @click.option(
@@ -69,6 +85,8 @@ def synth(
     name,
     seed,
     duration,
+    fps,
+    camera,
     size,
     frame_stride,
     antialias,
@@ -86,13 +104,15 @@ def synth(
     quiet,
 ):
     """Synthesise an Aria-like recording: a street scene with people, a walker's 1 kHz head
-    trajectory, fisheye RGB frames rendered through the factory calibration, MPS trajectory
+    trajectory, fisheye RGB frames rendered through a factory calibration, MPS trajectory
     and semidense points, and exact per-frame ground truth. `and-build ingest --folder`
     reads the result like any recording."""
     opts = replace(
         SynthOptions(),
         seed=seed,
         duration_s=duration,
+        fps=fps,
+        camera=camera,
         image_size=size,
         frame_stride=frame_stride,
         antialias=antialias,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from projectaria_tools.core import calibration, mps
+from projectaria_tools.core import calibration, data_provider, mps
 
 from and_dataset import read_ingested
 from and_dataset.geometry.camera import Fisheye624, Pinhole, UndistortMap
@@ -45,6 +45,7 @@ def test_undistortion_matches_projectaria_on_every_frame(vrs_path, rounding, mea
     undistort = UndistortMap(
         Fisheye624.from_calibration(frames.calibration),
         Pinhole.centered(512, 512, 150.0),
+        turn_cw_deg=90,
         rounding=rounding,
     )
     for i in range(len(frames)):
@@ -61,7 +62,7 @@ def test_stored_jpeg_close_to_reference(ingested, vrs_path):
     rec, ing, _ = ingested
     frames = VrsFrames(vrs_path)
     valid = UndistortMap(
-        Fisheye624.from_calibration(frames.calibration), Pinhole.centered(512, 512, 150.0)
+        Fisheye624.from_calibration(frames.calibration), Pinhole.centered(512, 512, 150.0), 90
     ).valid
     for i in range(len(ing)):
         ref = _reference_upright(frames, int(ing.frame_index[i])).astype(int)
@@ -131,7 +132,9 @@ def test_projection_consistency_with_fisheye(ingested):
     Fisheye624 projection, mapped through the undistortion, lands (within 0.5 px)."""
     rec, ing, _ = ingested
     src = rec.frames.calibration
-    undistort = UndistortMap(Fisheye624.from_calibration(src), Pinhole.centered(512, 512, 150.0))
+    undistort = UndistortMap(
+        Fisheye624.from_calibration(src), Pinhole.centered(512, 512, 150.0), turn_cw_deg=90
+    )
     world_T_device = ing.world_T_camera[0] @ inverse(ing.device_T_camera)
     rng = np.random.default_rng(3)
     checked = 0
@@ -214,9 +217,32 @@ def test_online_calibration(aea_vrs, tmp_path):
         512, 512, 150.0, "camera-rgb", calib.get_transform_device_camera()
     )
     valid = UndistortMap(
-        Fisheye624.from_calibration(calib), Pinhole.centered(512, 512, 150.0)
+        Fisheye624.from_calibration(calib), Pinhole.centered(512, 512, 150.0), 90
     ).valid
     for i in range(len(ing)):
         ref = np.rot90(calibration.distort_by_calibration(rec.frames.decode(i), dst, calib), k=3)
         diff = np.abs(ing.image(i).astype(int) - ref.astype(int))[valid]
         assert diff.mean() <= 3.5
+
+
+def test_cpf_stored_with_the_camera(ingested, vrs_path):
+    """device_T_cpf is the VRS factory calibration's; camera_T_cpf is the CPF in the stored
+    camera, which projectaria-tools' own cw90-rotated camera gives independently."""
+    _, ing, _ = ingested
+    provider = data_provider.create_vrs_data_provider(str(vrs_path))
+    device = provider.get_device_calibration()
+    device_T_cpf = device.get_transform_device_cpf().to_matrix()
+    assert ing.device_T_cpf.shape == (4, 4) and ing.device_T_cpf.dtype == np.float64
+    np.testing.assert_array_equal(ing.device_T_cpf, device_T_cpf)
+    rotated = calibration.rotate_camera_calib_cw90deg(
+        calibration.get_linear_camera_calibration(
+            512,
+            512,
+            150.0,
+            "camera-rgb",
+            device.get_camera_calib("camera-rgb").get_transform_device_camera(),
+        )
+    )
+    expected = rotated.get_transform_device_camera().inverse().to_matrix() @ device_T_cpf
+    np.testing.assert_allclose(ing.camera_T_cpf, expected, rtol=0, atol=1e-12)
+    assert ing.upright_turn_cw_deg == 90

@@ -416,3 +416,31 @@ def test_rendering_with_workers_gives_the_same_frames(tmp_path):
     for f in sorted((a / "rgb").glob("*.jpg")):
         assert f.read_bytes() == (b / "rgb" / f.name).read_bytes()
     assert cv2.imread(str(a / "rgb/000000.jpg")).shape == (64, 64, 3)
+
+
+@pytest.mark.parametrize("fps", [10.0, 20.0, 30.0])
+def test_frame_times_follow_fps(fps):
+    """Frame i of the stream is at 1 s + i / fps (no drift), frame_stride keeps every n-th."""
+    world = S.build_world(S.SynthOptions(seed=3, duration_s=3.0, fps=fps, frame_stride=3))
+    n = int(round(3.0 * fps))
+    assert np.array_equal(world.frame_index, np.arange(0, n, 3))
+    expected = 1_000_000_000 + np.array([round(i * 1e9 / fps) for i in range(0, n, 3)])
+    assert np.array_equal(world.frame_t_ns, expected)
+    step = np.diff(world.frame_t_ns)
+    assert np.abs(step - 3e9 / fps).max() <= 1  # ns
+    assert world.traj_t_ns[0] < world.frame_t_ns[0] and world.traj_t_ns[-1] > world.frame_t_ns[-1]
+
+
+def test_cli_fps_option(tmp_path):
+    args = ["synth", "--out", str(tmp_path), "--duration", "1.0", "--size", "64", "--quiet"]
+    res = CliRunner().invoke(and_build, [*args, "--fps", "30"])
+    assert res.exit_code == 0, res.output
+    assert "(30 frames" in res.output
+    t_ns = [
+        int(r.split(",")[1])
+        for r in (tmp_path / "synth_seed0/rgb/frames.csv").read_text().split()[1:]
+    ]
+    assert t_ns[:4] == [1_000_000_000, 1_033_333_333, 1_066_666_667, 1_100_000_000]
+    res = CliRunner().invoke(and_build, [*args, "--fps", "0.5"])
+    assert res.exit_code == 1
+    assert res.output.strip().splitlines() == ["error: fps must be in [1, 120], got 0.5"]

@@ -96,6 +96,11 @@ def test_ingested_poses_and_frames_are_the_ground_truth(run):
     # Ingested frames are upright: their camera is the RGB camera turned 90 degrees.
     np.testing.assert_allclose(ing.world_T_camera, gt_T @ _rot4(R_CAM_CW90), rtol=0, atol=1e-12)
     np.testing.assert_allclose(ing.gravity_world, [[0.0, 0.0, -9.81]] * len(ing))
+    # The CPF (the walker's head, ground truth) seen from every stored camera.
+    gt_cpf = np.array(gt["world_T_cpf"].to_pylist()).reshape(-1, 4, 4)
+    camera_T_cpf = inverse(ing.world_T_camera) @ gt_cpf
+    np.testing.assert_allclose(camera_T_cpf, [ing.camera_T_cpf] * len(ing), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ing.device_T_cpf, world.device_T_cpf, rtol=0, atol=0)
 
 
 def _corner_errors(world, ing, pinhole: Pinhole):

@@ -16,6 +16,41 @@ import numpy as np
 # Rotating an image 90 degrees clockwise (np.rot90(k=3)) turns camera axes by this matrix:
 # camCW90 axes in the original camera frame, so device_T_camCW90 = device_T_cam @ R_CAM_CW90.
 R_CAM_CW90 = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+TURN_NAMES = {
+    0: "none",
+    90: "90 degrees clockwise",
+    180: "180 degrees",
+    270: "90 degrees counterclockwise",
+}
+
+
+def turn_R(turn_cw_deg: int) -> np.ndarray:
+    """(3, 3) axes of the camera of an image turned ``turn_cw_deg`` clockwise (0, 90, 180,
+    270), in the original camera frame: ``device_T_turned = device_T_cam @ turn_R(deg)``."""
+    return np.linalg.matrix_power(R_CAM_CW90, _quarters(turn_cw_deg))
+
+
+def turn_image(image: np.ndarray, turn_cw_deg: int) -> np.ndarray:
+    """``image`` (H, W, ...) turned ``turn_cw_deg`` clockwise (a view, as ``np.rot90``)."""
+    return np.rot90(image, k=-_quarters(turn_cw_deg))
+
+
+def upright_turn(sensor_T_cpf: np.ndarray) -> int:
+    """The clockwise turn (0, 90, 180, 270) of the sensor image whose image-down axis (+Y of
+    the turned camera) is closest to the wearer's down, -Y of the CPF frame.
+
+    ``sensor_T_cpf`` (4, 4 or 3, 3): the CPF frame seen from the sensor-oriented camera,
+    ``inverse(device_T_camera) @ device_T_cpf``.
+    """
+    down_sensor = np.asarray(sensor_T_cpf)[:3, :3] @ np.array([0.0, -1.0, 0.0])
+    scores = {deg: float((turn_R(deg) @ [0.0, 1.0, 0.0]) @ down_sensor) for deg in TURN_NAMES}
+    return max(scores, key=scores.get)
+
+
+def _quarters(turn_cw_deg: int) -> int:
+    if turn_cw_deg not in TURN_NAMES:
+        raise ValueError(f"a turn is 0, 90, 180 or 270 degrees, got {turn_cw_deg}")
+    return turn_cw_deg // 90
 
 
 @dataclass(frozen=True)
@@ -146,6 +181,13 @@ class Pinhole:
             self.height, self.width, self.fy, self.fx, self.height - 1 - self.cy, self.cx
         )
 
+    def turned(self, turn_cw_deg: int) -> Pinhole:
+        """The camera of the image turned ``turn_cw_deg`` clockwise (see ``turn_image``)."""
+        pin = self
+        for _ in range(_quarters(turn_cw_deg)):
+            pin = pin.rotated_cw90()
+        return pin
+
     def scaled(self, width: int, height: int) -> Pinhole:
         """The camera of the image resized to (width, height), half-pixel term included."""
         sx, sy = width / self.width, height / self.height
@@ -186,8 +228,9 @@ class Pinhole:
 class UndistortMap:
     """Fisheye624 to pinhole resampling, precomputed once, applied with ``cv2.remap``.
 
-    With ``upright=True`` the map produces the image turned 90 degrees clockwise directly
-    (the same as ``np.rot90(undistorted, k=3)``), and ``pinhole`` is the rotated camera.
+    ``target`` is the pinhole in the sensor's orientation; with ``turn_cw_deg`` the map
+    produces the undistorted image turned that much clockwise directly (the same as
+    ``turn_image(undistorted, turn_cw_deg)``), and ``pinhole`` is the turned camera.
     Output pixels whose source falls outside the fisheye's valid area are zero, as in
     projectaria-tools' ``distort_by_calibration``.
 
@@ -199,7 +242,11 @@ class UndistortMap:
     ROUNDINGS = ("floor", "nearest")
 
     def __init__(
-        self, source: Fisheye624, target: Pinhole, upright: bool = True, rounding: str = "floor"
+        self,
+        source: Fisheye624,
+        target: Pinhole,
+        turn_cw_deg: int = 0,
+        rounding: str = "floor",
     ):
         if rounding not in self.ROUNDINGS:
             raise ValueError(f"rounding must be one of {self.ROUNDINGS}, got {rounding!r}")
@@ -215,10 +262,10 @@ class UndistortMap:
         map_x = uv32[:, 0].reshape(target.height, target.width)
         map_y = uv32[:, 1].reshape(target.height, target.width)
         valid = valid.reshape(target.height, target.width)
-        if upright:
-            map_x, map_y = np.rot90(map_x, k=3), np.rot90(map_y, k=3)
-            valid = np.rot90(valid, k=3)
-            target = target.rotated_cw90()
+        map_x, map_y = turn_image(map_x, turn_cw_deg), turn_image(map_y, turn_cw_deg)
+        valid = turn_image(valid, turn_cw_deg)
+        target = target.turned(turn_cw_deg)
+        self.turn_cw_deg = turn_cw_deg
         self.map_x = np.ascontiguousarray(map_x)
         self.map_y = np.ascontiguousarray(map_y)
         self.valid = np.ascontiguousarray(valid)

@@ -5,7 +5,8 @@ Layout::
     <root>/rgb/000000.jpg ...      raw fisheye RGB frames (sensor orientation), name = index
     <root>/rgb/frames.csv          index,t_ns (stream index, increasing; may skip frames)
     <root>/rgb/calibration.json    camera-rgb Fisheye624: label, model, params, width, height,
-                                   valid_radius, max_solid_angle, device_T_camera (4x4)
+                                   valid_radius, max_solid_angle, device_T_camera (4x4), and
+                                   the device's device_T_cpf (4x4, the central pupil frame)
     <root>/mps/                    MPS outputs, as for a VRS recording
 """
 
@@ -47,6 +48,27 @@ def calibration_from_json(path: Path):
         raise InputError(f"cannot read camera calibration ({exc})", path) from exc
 
 
+def device_T_cpf_from_json(path: Path) -> np.ndarray:
+    """The (4, 4) ``device_T_cpf`` of ``calibration.json``: ingest turns frames upright by it."""
+    spec = json.loads(Path(path).read_text())
+    if "device_T_cpf" not in spec:
+        raise InputError(
+            "no device_T_cpf (the device's central pupil frame, needed to turn frames "
+            "upright); add it (projectaria-tools get_transform_device_cpf) or rerun synth",
+            path,
+        )
+    try:
+        T = np.asarray(spec["device_T_cpf"], dtype=np.float64)
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"device_T_cpf is not a 4x4 matrix ({exc})", path) from exc
+    if T.shape != (4, 4) or not np.allclose(T[3], [0, 0, 0, 1]):
+        raise InputError(f"device_T_cpf must be a rigid 4x4 matrix, got shape {T.shape}", path)
+    R = T[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise InputError("device_T_cpf is not a rotation plus translation", path)
+    return T
+
+
 class FolderFrames:
     """Frames stored as image files, listed in ``frames.csv``."""
 
@@ -72,6 +94,7 @@ class FolderFrames:
         # indices are stream indices, and the stream runs to the last one listed.
         self.stream_length = int(self.indices[-1]) + 1
         self.calibration = calibration_from_json(self.path / "calibration.json")
+        self.device_T_cpf = device_T_cpf_from_json(self.path / "calibration.json")
         self.size = tuple(int(x) for x in self.calibration.get_image_size())
         self._files = {}
         for ext in (".jpg", ".png"):

@@ -51,6 +51,7 @@ class FrameSource(Protocol):
     t_ns: np.ndarray  # (N,) int64 device time of those frames
     stream_length: int  # frames in the stream (a source may hold only every n-th)
     calibration: object  # projectaria-tools CameraCalibration (Fisheye624) of camera-rgb
+    device_T_cpf: np.ndarray  # (4, 4) central pupil frame (X left, Y up, Z forward) in device
     path: Path
 
     def decode(self, index: int) -> np.ndarray:

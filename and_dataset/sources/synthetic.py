@@ -5,9 +5,10 @@
 A synthetic recording is a folder::
 
     <root>/rgb/000000.jpg ...            fisheye RGB frames, sensor orientation (not upright),
-                                         named by their index in the 20 fps stream
+                                         named by their index in the stream (``fps``)
     <root>/rgb/frames.csv                index,t_ns (stream index, device time in ns)
-    <root>/rgb/calibration.json          camera-rgb Fisheye624 + device_T_camera (factory)
+    <root>/rgb/calibration.json          camera-rgb Fisheye624 + device_T_camera and the
+                                         device's device_T_cpf (factory)
     <root>/mps/slam/closed_loop_trajectory.csv   1 kHz world_T_device, MPS columns
     <root>/mps/slam/semidense_points.csv.gz      MPS semidense points, with outliers
     <root>/ground_truth/frames.parquet   one row per rendered frame
@@ -69,7 +70,6 @@ from and_dataset.sources.synthetic_walk import WalkOptions
 
 GENERATOR = "and_dataset.sources.synthetic"
 FORMAT_VERSION = 1
-FRAME_DT_NS = 50_000_000  # 20 fps, as Aria RGB in the paper's recording profile
 FIRST_FRAME_NS = 1_000_000_000  # device time of frame 0
 TRAJECTORY_MARGIN_NS = 500_000_000  # trajectory starts this long before frame 0 and ends after
 TRAJECTORY_DT_NS = 1_000_000  # 1 kHz, as MPS closed-loop trajectories
@@ -116,12 +116,15 @@ class PointOptions:
 
 @dataclass(frozen=True)
 class SynthOptions:
-    """What to synthesise. Frames at 20 fps; ``frame_stride`` renders every n-th only (the
-    recording then holds 20 / n fps, e.g. the frames of clips with dilation 6)."""
+    """What to synthesise. The RGB stream runs at ``fps`` (20 in the paper's recording
+    profile); ``frame_stride`` renders every n-th frame of it only (the recording then holds
+    fps / n frames per second, e.g. the frames of 20 fps clips with dilation 6)."""
 
     seed: int = 0
     duration_s: float = 60.0
-    image_size: int = 512  # square, a rescale of the 1408 px factory calibration
+    image_size: int = 512  # frame width, px: the factory calibration rescaled (Gen1 square)
+    camera: str = "gen1"  # "gen1" (1408x1408, sensor sideways) or "gen2" (2016x1512, upright)
+    fps: float = 20.0  # RGB stream rate; frame i is at FIRST_FRAME_NS + round(i * 1e9 / fps)
     frame_stride: int = 1
     antialias: int = 1  # sub-samples per pixel side
     image_format: str = "jpg"  # "jpg" (quality 95) or "png"
@@ -132,18 +135,24 @@ class SynthOptions:
     def __post_init__(self):
         if not 0 < self.duration_s <= 3600:
             raise ValueError(f"duration must be in (0, 3600] s, got {self.duration_s}")
+        if not 1.0 <= self.fps <= 120.0:
+            raise ValueError(f"fps must be in [1, 120], got {self.fps}")
         if self.frame_stride < 1:
             raise ValueError(f"frame_stride must be >= 1, got {self.frame_stride}")
         if self.image_format not in ("jpg", "png"):
             raise ValueError(f"image_format must be jpg or png, got {self.image_format!r}")
-        render.rgb_calibration(self.image_size)  # validates the size
+        render.rgb_calibration(self.image_size, self.camera)  # validates camera and size
         if self.antialias < 1 or self.antialias > 4:
             raise ValueError(f"antialias must be in [1, 4], got {self.antialias}")
-        if self.duration_s * 20 / self.frame_stride < 1:
+        if self.duration_s * self.fps / self.frame_stride < 1:
             raise ValueError("duration and frame_stride leave no frame to render")
 
     def to_json(self) -> dict:
         return asdict(self)
+
+    def frame_times_ns(self, index: np.ndarray) -> np.ndarray:
+        """Device times (int64 ns) of stream frames ``index``, without drift at any fps."""
+        return FIRST_FRAME_NS + np.round(np.asarray(index) * (1e9 / self.fps)).astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -156,11 +165,12 @@ class World:
     world_T_device: np.ndarray  # (N, 4, 4) exactly as written (rounded) and read back
     traj_xyz: np.ndarray  # (N, 3) translations as written
     traj_quat_xyzw: np.ndarray  # (N, 4) quaternions as written
-    frame_index: np.ndarray  # (F,) stream index (20 fps) of the rendered frames
+    frame_index: np.ndarray  # (F,) stream index (at opts.fps) of the rendered frames
     frame_t_ns: np.ndarray  # (F,) device time of the rendered frames
     frame_world_T_device: np.ndarray  # (F, 4, 4)
     device_T_camera: np.ndarray  # (4, 4)
-    calibration: dict
+    device_T_cpf: np.ndarray  # (4, 4) where the device sits on the walker's head (CPF)
+    calibration: dict  # camera-rgb at the frame size, with device_T_cpf (calibration.json)
     graph_uid: str
     t0_ns: int  # device time of walk clock 0
 
@@ -182,11 +192,13 @@ def build_world(opts: SynthOptions) -> World:
     n_traj = int(round(walk_s * 1e9 / TRAJECTORY_DT_NS)) + 1
     traj_t_ns = t0_ns + np.arange(n_traj, dtype=np.int64) * TRAJECTORY_DT_NS
     walk = walk_mod.walk(scene, route, opts.walker, speed, eye, (traj_t_ns - t0_ns) * 1e-9, rng)
-    traj_xyz, traj_quat = _trajectory_text(walk.world_T_device())
+    calibration = render.rgb_calibration(opts.image_size, opts.camera)
+    device_T_cpf = np.asarray(calibration["device_T_cpf"], dtype=np.float64)
+    traj_xyz, traj_quat = _trajectory_text(walk.world_T_device(device_T_cpf))
     world_T_device = make_T(Rotation.from_quat(traj_quat).as_matrix(), traj_xyz)
-    n_frames = int(np.floor(opts.duration_s * 1e9 / FRAME_DT_NS + 1e-9))
+    n_frames = int(np.floor(opts.duration_s * opts.fps + 1e-9))
     frame_index = np.arange(0, n_frames, opts.frame_stride, dtype=np.int64)
-    frame_t_ns = FIRST_FRAME_NS + frame_index * FRAME_DT_NS
+    frame_t_ns = opts.frame_times_ns(frame_index)
     frame_poses, _, inside = interpolate_poses(traj_t_ns, world_T_device, frame_t_ns)
     if not inside.all():
         raise SynthError("frame times fall outside the trajectory (internal timing error)")
@@ -200,8 +212,9 @@ def build_world(opts: SynthOptions) -> World:
         frame_index=frame_index,
         frame_t_ns=frame_t_ns,
         frame_world_T_device=frame_poses,
-        device_T_camera=np.asarray(render.ARIA_RGB_FACTORY["device_T_camera"], dtype=np.float64),
-        calibration=render.rgb_calibration(opts.image_size),
+        device_T_camera=np.asarray(calibration["device_T_camera"], dtype=np.float64),
+        device_T_cpf=np.asarray(calibration["device_T_cpf"], dtype=np.float64),
+        calibration=calibration,
         graph_uid=str(uuid.UUID(bytes=np.random.default_rng([opts.seed, 2]).bytes(16), version=4)),
         t0_ns=t0_ns,
     )
@@ -351,7 +364,7 @@ def _render_frames(indices: list[int]) -> list[tuple]:
     w = _WORKER
     world, renderer, rgb_dir, opts = w["world"], w["renderer"], w["rgb_dir"], w["opts"]
     fmt = opts.image_format
-    per_frame = opts.points.per_second * FRAME_DT_NS * opts.frame_stride * 1e-9
+    per_frame = opts.points.per_second * opts.frame_stride / opts.fps
     params = [cv2.IMWRITE_JPEG_QUALITY, 95] if fmt == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 3]
     out = []
     for i in indices:
@@ -434,7 +447,7 @@ def ground_truth_tables(world: World, pixels: dict[int, tuple]) -> tuple[pa.Tabl
     """Per-frame and per-(frame, person) ground truth."""
     scene, walk = world.scene, world.walk
     people = scene.people
-    device_T_cpf = walk_mod.ARIA_DEVICE_T_CPF
+    device_T_cpf = world.device_T_cpf
     frames = {
         k: []
         for k in (
@@ -590,14 +603,15 @@ def _manifest(opts: SynthOptions, world: World, counts: dict) -> dict:
         "seed": opts.seed,
         "options": opts.to_json(),
         "graph_uid": world.graph_uid,
-        "device_T_cpf": walk_mod.ARIA_DEVICE_T_CPF.tolist(),
+        "device_T_cpf": world.device_T_cpf.tolist(),
         "walker": {
             "preferred_speed_mps": world.walk.preferred_speed,
             "eye_height_m": world.walk.eye_height,
         },
         "time": {
             "first_frame_ns": int(world.frame_t_ns[0]),
-            "frame_dt_ns": FRAME_DT_NS * opts.frame_stride,
+            "fps": opts.fps,
+            "frame_stride": opts.frame_stride,
             "trajectory_start_ns": int(world.traj_t_ns[0]),
             "trajectory_end_ns": int(world.traj_t_ns[-1]),
             "walk_clock_zero_ns": world.t0_ns,

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from and_dataset.geometry.camera import Fisheye624
+from and_dataset.sources.synthetic_devices import ARIA_RGB_FACTORY, rgb_calibration  # noqa: F401
 from and_dataset.sources.synthetic_scene import (
     BENCH,
     BODY,
@@ -24,64 +25,8 @@ from and_dataset.sources.synthetic_scene import (
     Scene,
 )
 
-# Factory calibration of camera-rgb of the Gen1 device of fixtures/aria/gen1/aea_recording.vrs
-# (projectaria-tools: get_projection_params, get_image_size, get_valid_radius,
-# get_max_solid_angle, get_transform_device_camera).
-ARIA_RGB_FACTORY = {
-    "label": "camera-rgb",
-    "model": "FISHEYE624",
-    "params": [
-        607.0129968791215,
-        718.517934788257,
-        703.0479291982975,
-        0.4049855059199108,
-        -0.4960655170834019,
-        0.2366889743579386,
-        0.9948191490966187,
-        -1.573948083968366,
-        0.6086728193625544,
-        -0.0003672190538065101,
-        -0.0007413905358394097,
-        -0.0005839984838196491,
-        -0.0002193412417918993,
-        0.0001936268547567258,
-        -0.0002042473404798113,
-    ],
-    "width": 1408,
-    "height": 1408,
-    "valid_radius": 707.5,
-    "max_solid_angle": 1.0,
-    "device_T_camera": [
-        [0.9947781577228137, -0.03844145874797797, 0.09454454593963686, -0.004554731980229378],
-        [0.08878896399704056, 0.7827662456667728, -0.6159492872932623, -0.01169138077305146],
-        [-0.05032829015510891, 0.6211274095498226, 0.7820919410887637, -0.004918788973669208],
-        [0.0, 0.0, 0.0, 1.0],
-    ],
-}
-
 GROUND_ID = -2
 SKY_ID = -1
-
-
-def rgb_calibration(size: int) -> dict:
-    """The factory camera-rgb calibration at ``size`` x ``size`` px, as projectaria-tools'
-    ``calib.rescale([size, size], size / 1408)``: focal and valid radius scale by s, the
-    principal point as (c + 0.5) * s - 0.5, distortion unchanged."""
-    full = ARIA_RGB_FACTORY["width"]
-    if not 16 <= size <= full:
-        raise ValueError(f"image size must be in [16, {full}] px, got {size}")
-    s = size / full
-    params = list(ARIA_RGB_FACTORY["params"])
-    params[0] *= s
-    params[1] = (params[1] + 0.5) * s - 0.5
-    params[2] = (params[2] + 0.5) * s - 0.5
-    return {
-        **ARIA_RGB_FACTORY,
-        "params": params,
-        "width": size,
-        "height": size,
-        "valid_radius": ARIA_RGB_FACTORY["valid_radius"] * s,
-    }
 
 
 def fisheye_from_dict(calib: dict) -> Fisheye624:

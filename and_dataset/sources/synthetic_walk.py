@@ -26,17 +26,9 @@ from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d
 
 from and_dataset.geometry.se3 import inverse, make_T
+from and_dataset.sources.synthetic_devices import ARIA_DEVICE_T_CPF  # noqa: F401 (re-export)
 from and_dataset.sources.synthetic_scene import Scene
 
-# Factory device_T_cpf of the Gen1 device of fixtures/aria/gen1/aea_recording.vrs.
-ARIA_DEVICE_T_CPF = np.array(
-    [
-        [-0.03186013725398906, -0.9986295320622571, -0.04152095070292611, 0.0049529584653817404],
-        [0.7933534010715846, 1.7481547320841173e-09, -0.6087613497982192, -0.04914836817050788],
-        [0.6079270619591686, -0.05233600761538676, 0.7922661356164198, -0.04918546136427321],
-        [0.0, 0.0, 0.0, 1.0],
-    ]
-)
 # CPF axes in a forward-left-up head frame: CPF X = left, Y = up, Z = forward.
 FLU_R_CPF = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
@@ -110,8 +102,9 @@ class Walk:
     preferred_speed: float
     eye_height: float
 
-    def world_T_device(self) -> np.ndarray:
-        return self.world_T_cpf @ inverse(ARIA_DEVICE_T_CPF)
+    def world_T_device(self, device_T_cpf: np.ndarray) -> np.ndarray:
+        """(N, 4, 4) the device frame of a device worn with CPF ``device_T_cpf``."""
+        return self.world_T_cpf @ inverse(device_T_cpf)
 
 
 def walker_lane(scene: Scene) -> float:

@@ -51,6 +51,8 @@ class VrsFrames:
         self.calibration = None if calib is None else calib.get_camera_calib(RGB_LABEL)
         if self.calibration is None:
             raise InputError(f"no factory calibration for {RGB_LABEL}", self.path)
+        # (4, 4) the central pupil frame (CPF) in the device frame: the wearer's head axes.
+        self.device_T_cpf = calib.get_transform_device_cpf().to_matrix()
         w, h = (int(x) for x in self.calibration.get_image_size())
         self.size = (w, h)
 
