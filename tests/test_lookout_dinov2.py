@@ -184,3 +184,20 @@ def test_bad_sources_name_the_file(tmp_path):
     torch.save(truncated, bad)
     with pytest.raises(InputError, match="does not match"):
         dinov2.load_official(bad, num_heads=HEADS)
+
+
+def test_hub_ids_are_passed_to_from_pretrained(monkeypatch):
+    from transformers import Dinov2WithRegistersModel
+
+    seen = []
+
+    def fake(cls, source, *args, **kwargs):
+        seen.append(source)
+        raise OSError("no network")
+
+    monkeypatch.setattr(Dinov2WithRegistersModel, "from_pretrained", classmethod(fake))
+    with pytest.raises(InputError, match="facebook/dinov2-with-registers-small.*no network"):
+        dinov2.load_dinov2("facebook/dinov2-with-registers-small")
+    assert seen == ["facebook/dinov2-with-registers-small"]
+    with pytest.raises(InputError, match="not found"):
+        dinov2.load_dinov2("weights/dinov2_vits14_reg4_pretrain.pth")  # a missing file

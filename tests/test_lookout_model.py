@@ -130,3 +130,12 @@ def test_paper_defaults():
     vol_cm3 = 1e6 * cfg.voxel_m[0] * cfg.voxel_m[1] * cfg.voxel_m[2]
     assert vol_cm3 == pytest.approx(600)
     assert isinstance(build_model(small_cfg(backbone="rgb")), LookOut)
+
+
+def test_lists_from_toml_become_tuples_and_extent_is_reported():
+    cfg = ModelConfig(backbone="rgb", grid_zyx=[8, 4, 8], voxel_m=[0.5, 0.25, 0.5])
+    assert cfg.grid_zyx == (8, 4, 8) and cfg.voxel_m == (0.5, 0.25, 0.5)
+    assert cfg.extent_m == (4.0, 1.0, 4.0)
+    assert hash(cfg) == hash(
+        ModelConfig(backbone="rgb", grid_zyx=(8, 4, 8), voxel_m=(0.5, 0.25, 0.5))
+    )

@@ -47,10 +47,13 @@ class ModelConfig:
     feature_size: int = 16
     # channels of the cnn backbone's feature map
     cnn_dim: int = 64
-    # dinov2 "random" init only: transformer width, depth, heads, patch size
+    # dinov2 with backbone_path "random" only: transformer width
     vit_dim: int = 384
+    # dinov2 with backbone_path "random" only: transformer layers
     vit_layers: int = 12
+    # dinov2 with backbone_path "random" only: attention heads
     vit_heads: int = 6
+    # dinov2 with backbone_path "random" only: patch size (pixels)
     vit_patch: int = 14
     # BEV width after the squeeze MLP (paper 384); the BEV net doubles it twice (x4)
     bev_dim: int = 384

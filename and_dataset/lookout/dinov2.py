@@ -180,7 +180,9 @@ def load_dinov2(source: str, num_heads: int | None = None):
         return load_official(path, num_heads)
     if path.is_dir() and not (path / "config.json").is_file():
         raise InputError("not a Hugging Face model folder (no config.json)", path)
-    if not path.is_dir() and (path.is_absolute() or source.startswith(".")):
+    if not path.is_dir() and (
+        path.is_absolute() or source.startswith(".") or path.suffix in OFFICIAL_SUFFIXES
+    ):
         raise InputError("DINOv2 weights not found", path)
     try:
         return Dinov2WithRegistersModel.from_pretrained(source)
