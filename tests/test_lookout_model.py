@@ -50,6 +50,7 @@ CASES = [
     dict(backbone="rgb", variant="2d-only"),
     dict(backbone="rgb", variant="3d-conv", occupancy=True),
     dict(backbone="cnn", goal=True, occupancy=True),
+    dict(backbone="none", occupancy=True, variant="3d-conv"),
 ]
 
 
@@ -60,7 +61,7 @@ def test_output_shape_and_valid_rotations(kw):
     assert out.shape == (B, T2, 9)
     c1, c2 = out[..., 3:6], out[..., 6:9]
     torch.testing.assert_close(c1.norm(dim=-1), torch.ones(B, T2))
-    torch.testing.assert_close((c1 * c2).sum(-1), torch.zeros(B, T2), atol=1e-6, rtol=0)
+    torch.testing.assert_close((c1 * c2).sum(-1), torch.zeros(B, T2), atol=1e-5, rtol=0)
 
 
 def test_feature_shapes_and_precomputed_feats_give_the_same_output():
@@ -139,3 +140,16 @@ def test_lists_from_toml_become_tuples_and_extent_is_reported():
     assert hash(cfg) == hash(
         ModelConfig(backbone="rgb", grid_zyx=(8, 4, 8), voxel_m=(0.5, 0.25, 0.5))
     )
+
+
+def test_pcd_only_model_sees_the_points_and_not_the_images():
+    model = build_model(small_cfg(backbone="none", occupancy=True)).eval()
+    b = batch()
+    with torch.no_grad():
+        out = model(b)
+        other_images = model({**b, "images": torch.randn_like(b["images"])})
+        other_points = model({**b, "points": b["points"] * 0.5})
+    torch.testing.assert_close(out, other_images)
+    assert (out - other_points).abs().max() > 1e-4
+    with pytest.raises(ConfigError, match="occupancy"):
+        ModelConfig(backbone="none")

@@ -2,7 +2,8 @@
 
 ``dinov2``: patch tokens of DINOv2 ViT-S/14 with registers (16 x 16 x 384 at 224 px);
 ``rgb``: the normalised frame itself, average-pooled to the feature grid (paper's w/o DINO);
-``cnn``: a small convolutional encoder trained from scratch.
+``cnn``: a small convolutional encoder trained from scratch; ``none``: no image features (the
+ablation's PCD-only model, which sees the point-cloud occupancy alone).
 """
 
 from __future__ import annotations
@@ -55,6 +56,18 @@ class RGBBackbone(Backbone):
 
     def describe(self) -> dict:
         return {**super().describe(), "image_size": self.image_size}
+
+
+class NoBackbone(Backbone):
+    """No image features: (N, 0, 1, 1) maps, for the point-cloud-only model."""
+
+    def __init__(self, image_size: int):
+        super().__init__()
+        self.image_size, self.out_channels, self.feature_hw = image_size, 0, (1, 1)
+
+    def encode(self, images: Tensor) -> Tensor:
+        _check_images(images, self.image_size)
+        return images.new_zeros(images.shape[0], 0, 1, 1)
 
 
 class CNNBackbone(Backbone):
@@ -134,6 +147,8 @@ def build_backbone(cfg: ModelConfig) -> Backbone:
     """The backbone a configuration names (dinov2 weights from ``cfg.backbone_path``)."""
     if cfg.backbone == "rgb":
         return RGBBackbone(cfg.image_size, cfg.feature_size)
+    if cfg.backbone == "none":
+        return NoBackbone(cfg.image_size)
     if cfg.backbone == "cnn":
         return CNNBackbone(cfg.image_size, cfg.feature_size, cfg.cnn_dim)
     from and_dataset.lookout import dinov2

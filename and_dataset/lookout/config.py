@@ -6,7 +6,7 @@ from dataclasses import dataclass, fields
 
 from and_dataset.errors import AndError
 
-BACKBONES = ("dinov2", "rgb", "cnn")
+BACKBONES = ("dinov2", "rgb", "cnn", "none")
 VARIANTS = ("bev", "2d-only", "3d-conv")
 SAMPLE_MODES = ("bilinear", "nearest")
 
@@ -19,7 +19,7 @@ class ConfigError(AndError):
 class ModelConfig:
     """Every field is one ``--set model.<field>=value`` / TOML ``[model]`` key."""
 
-    # image encoder: dinov2 (ViT-S/14 + 4 registers) | rgb (paper's w/o DINO) | cnn (from scratch)
+    # image encoder: dinov2 (ViT-S/14 + 4 registers) | rgb (w/o DINO) | cnn | none (PCD only)
     backbone: str = "dinov2"
     # dinov2 weights: official .pth, Hugging Face folder, hub id, or "random" (tests, benchmarks)
     backbone_path: str | None = None
@@ -99,6 +99,8 @@ class ModelConfig:
                 "model.backbone dinov2 needs model.backbone_path: an official "
                 "dinov2_vits14_reg4_pretrain.pth, a Hugging Face folder or hub id, or 'random'"
             )
+        if self.backbone == "none" and not self.occupancy:
+            raise ConfigError("model.backbone none (PCD only) needs model.occupancy = true")
         if self.occupancy and self.variant == "2d-only":
             raise ConfigError("model.occupancy needs a 3D variant (bev or 3d-conv), not 2d-only")
 

@@ -73,17 +73,21 @@ class LookOut(nn.Module):
         """The time-averaged feature volume (B, C [+1 occupancy], Y, Z, X)."""
         cfg = self.cfg
         Z, Y, X = cfg.grid_zyx
-        mean, _ = unproject_mean(
-            feats,
-            K,
-            past_poses,
-            self.xyz_canon,
-            cfg.image_size,
-            align_corners=cfg.align_corners,
-            mode=cfg.sample_mode,
-            min_depth=cfg.min_depth_m,
-        )
-        vol = mean.view(feats.shape[0], -1, Y, Z, X)
+        B = feats.shape[0]
+        if feats.shape[2] == 0:  # backbone none: the occupancy alone
+            vol = feats.new_zeros(B, 0, Y, Z, X, dtype=torch.float32)
+        else:
+            mean, _ = unproject_mean(
+                feats,
+                K,
+                past_poses,
+                self.xyz_canon,
+                cfg.image_size,
+                align_corners=cfg.align_corners,
+                mode=cfg.sample_mode,
+                min_depth=cfg.min_depth_m,
+            )
+            vol = mean.view(B, -1, Y, Z, X)
         if cfg.occupancy:
             if points is None:
                 raise ValueError("model.occupancy is set: the batch needs 'points' (B, P, 3)")
