@@ -153,3 +153,12 @@ def test_pcd_only_model_sees_the_points_and_not_the_images():
     assert (out - other_points).abs().max() > 1e-4
     with pytest.raises(ConfigError, match="occupancy"):
         ModelConfig(backbone="none")
+
+
+def test_rgb_backbone_is_the_frame_averaged_over_each_cell():
+    backbone = build_model(small_cfg(backbone="rgb")).backbone  # 56 px, 4 x 4 cells of 14 px
+    images = torch.randn(2, 3, S, S, generator=torch.Generator().manual_seed(3))
+    want = images.numpy().reshape(2, 3, 4, 14, 4, 14).mean(axis=(3, 5))
+    torch.testing.assert_close(backbone.encode(images), torch.from_numpy(want))
+    with pytest.raises(ValueError, match="56, 56"):
+        backbone.encode(torch.zeros(1, 3, 64, 64))
