@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 from and_dataset.errors import AndError
 
@@ -36,7 +36,7 @@ class ModelConfig:
     # voxel size (Z, Y, X) in metres; 10 x 6 x 10 cm = 600 cm^3 as in the paper
     voxel_m: tuple[float, float, float] = (0.10, 0.06, 0.10)
     # canonical coordinate (Z, Y, X) of the grid's minimum corner, metres (head at 0, Y up)
-    grid_min_m: tuple[float, float, float] = (-2.4, -1.7, -4.8)
+    grid_min_m: tuple[float, float, float] = (-2.4, -1.85, -4.8)
     # feature-map sampling: bilinear (paper) | nearest
     sample_mode: str = "bilinear"
     # grid_sample's align_corners; the normalisation always matches it
@@ -108,10 +108,6 @@ class ModelConfig:
     def extent_m(self) -> tuple[float, float, float]:
         """The grid's metric size (Z, Y, X) in metres."""
         return tuple(n * v for n, v in zip(self.grid_zyx, self.voxel_m, strict=True))
-
-    @classmethod
-    def field_names(cls) -> list[str]:
-        return [f.name for f in fields(cls)]
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
