@@ -253,7 +253,7 @@ def ingest_recording(
             "device_T_cpf": rec.frames.device_T_cpf.tolist(),
             "camera_T_cpf": upright.camera_T_cpf.tolist(),
             "upright_turn_cw_deg": upright.turn_cw_deg,
-            "orientation": f"upright (sensor image turned {TURN_NAMES[upright.turn_cw_deg]})",
+            "orientation": _orientation(upright.turn_cw_deg),
             "rounding": cfg.rounding,
             "valid_fraction": float(undistort.valid.mean()),
             "source": {
@@ -279,6 +279,12 @@ def ingest_recording(
         int(poses.pose_valid.sum()),
         time.perf_counter() - start,
     )
+
+
+def _orientation(turn_cw_deg: int) -> str:
+    if turn_cw_deg == 0:
+        return "upright (sensor image as recorded)"
+    return f"upright (sensor image turned {TURN_NAMES[turn_cw_deg]})"
 
 
 def _rot4(R: np.ndarray) -> np.ndarray:

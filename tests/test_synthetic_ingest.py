@@ -106,7 +106,7 @@ def test_ingested_poses_and_frames_are_the_ground_truth(run):
 def _corner_errors(world, ing, pinhole: Pinhole):
     """Reprojection error of visible checkerboard-paving corners: the projection of each
     exact 3D corner against the corner found in the ingested image (cornerSubPix)."""
-    tile = OPTS.scene.tile_m
+    tile = world.scene.options.tile_m
     roads = world.scene.roads
     errors = []
     for i in range(len(ing)):
