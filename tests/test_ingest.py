@@ -37,23 +37,30 @@ def _reference_upright(frames: VrsFrames, index: int, width=512, height=512, foc
     return np.rot90(calibration.distort_by_calibration(frames.decode(index), dst, src), k=3)
 
 
-# floor: the default, truncates like the reference; nearest: rounds, so about half the
-# pixels differ by one level (mean ~0.5), never more than 2.
-@pytest.mark.parametrize("rounding, mean_max", [("floor", 0.05), ("nearest", 0.55)])
-def test_undistortion_matches_projectaria_on_every_frame(vrs_path, rounding, mean_max):
+# floor (the default) truncates like the reference: measured mean 0.003-0.004, max 1 on
+# both fixtures and both output shapes. nearest rounds, so about half the pixels differ by
+# one level: measured mean 0.49-0.50, max 2.
+@pytest.mark.parametrize("rounding, mean_max, max_max", [("floor", 0.005, 1), ("nearest", 0.52, 2)])
+@pytest.mark.parametrize("size", [(512, 512, 150.0), (640, 480, 200.0)], ids=["512", "640x480"])
+def test_undistortion_matches_projectaria_on_every_frame(
+    vrs_path, rounding, mean_max, max_max, size
+):
     frames = VrsFrames(vrs_path)
+    w, h, f = size
     undistort = UndistortMap(
         Fisheye624.from_calibration(frames.calibration),
-        Pinhole.centered(512, 512, 150.0),
+        Pinhole.centered(h, w, f),  # sensor orientation: turned, it is w x h
         turn_cw_deg=90,
         rounding=rounding,
     )
+    assert (undistort.pinhole.width, undistort.pinhole.height) == (w, h)
     for i in range(len(frames)):
-        ref = _reference_upright(frames, i).astype(int)
+        ref = _reference_upright(frames, i, w, h, f).astype(int)
         ours = undistort.apply(frames.decode(i)).astype(int)
+        assert ours.shape == ref.shape == (h, w, 3)
         diff = np.abs(ours - ref)[undistort.valid]
         assert diff.mean() <= mean_max
-        assert diff.max() <= 2
+        assert diff.max() <= max_max
         # Outside the valid area both are black.
         assert not ours[~undistort.valid].any() and not ref[~undistort.valid].any()
 
@@ -72,6 +79,25 @@ def test_stored_jpeg_close_to_reference(ingested, vrs_path):
         # JPEG quality 90; measured mean 1.8-2.0 (aea), 2.8-3.0 (timecode), p99 7-11.
         assert diff.mean() <= 3.5
         assert np.percentile(diff, 99) <= 16
+
+
+def test_non_square_output(aea_vrs, tmp_path):
+    """--width 640 --height 480: stored frames are 640 wide, 480 tall, upright, centred K,
+    and match projectaria-tools' undistortion of the same shape."""
+    mps_dir, _ = write_retimed_mps(aea_vrs, tmp_path / "mps")
+    rec = open_vrs_recording(aea_vrs, mps_dir)
+    cfg = IngestConfig(width=640, height=480, focal=200.0)
+    ing = read_ingested(ingest_recording(rec, tmp_path / "work", cfg, progress=False).path)
+    assert (ing.camera["width"], ing.camera["height"]) == (640, 480)
+    np.testing.assert_allclose(ing.K, [[200, 0, 319.5], [0, 200, 239.5], [0, 0, 1]])
+    valid = UndistortMap(
+        Fisheye624.from_calibration(rec.frames.calibration), Pinhole.centered(480, 640, 200.0), 90
+    ).valid
+    for i in (0, len(ing) - 1):
+        ref = _reference_upright(rec.frames, int(ing.frame_index[i]), 640, 480, 200.0)
+        stored = ing.image(i)
+        assert stored.shape == ref.shape == (480, 640, 3)
+        assert np.abs(stored.astype(int) - ref.astype(int))[valid].mean() <= 3.5
 
 
 def test_frames_times_and_counts(ingested, vrs_path):
@@ -129,7 +155,8 @@ def _invert_map(undistort: UndistortMap, uv_fisheye: np.ndarray) -> np.ndarray:
 
 def test_projection_consistency_with_fisheye(ingested):
     """A 3D point projected with stored K + world_T_camera lands where the original
-    Fisheye624 projection, mapped through the undistortion, lands (within 0.5 px)."""
+    Fisheye624 projection, mapped through the undistortion, lands: within 0.01 px
+    (measured at most 0.0021 px on both fixtures, float32 map precision)."""
     rec, ing, _ = ingested
     src = rec.frames.calibration
     undistort = UndistortMap(
@@ -153,7 +180,7 @@ def test_projection_consistency_with_fisheye(ingested):
         if uv_fish is None:
             continue
         q = _invert_map(undistort, np.asarray(uv_fish))
-        assert np.abs(q - uv_pin[:2]).max() < 0.5
+        assert np.abs(q - uv_pin[:2]).max() < 0.01
         checked += 1
     assert checked >= 50
 
