@@ -24,6 +24,7 @@ from and_dataset.errors import AndError, OutputError
 from and_dataset.geometry.camera import R_CAM_CW90
 from and_dataset.geometry.se3 import inverse, transform_points
 from and_dataset.sources import synthetic as S
+from and_dataset.sources import synthetic_devices as D
 from and_dataset.sources import synthetic_render as R
 from and_dataset.sources import synthetic_walk as W
 from and_dataset.sources.folder import calibration_from_json
@@ -444,3 +445,40 @@ def test_cli_fps_option(tmp_path):
     res = CliRunner().invoke(and_build, [*args, "--fps", "0.5"])
     assert res.exit_code == 1
     assert res.output.strip().splitlines() == ["error: fps must be in [1, 120], got 0.5"]
+
+
+def test_gen2_frames_are_upright_in_sensor_orientation(tmp_path):
+    """Gen2's RGB sensor is mounted upright: the raw 4:3 frames have the sky on top, with
+    no turn (Gen1's have it on the left, test above)."""
+    opts = S.SynthOptions(seed=11, duration_s=0.2, camera="gen2", image_size=160, fps=10.0)
+    root = S.synthesize(tmp_path, opts, progress=False).path
+    rec = S.open_synthetic_recording(root)
+    assert rec.frames.size == (160, 120)
+    np.testing.assert_array_equal(rec.frames.device_T_cpf, D.ARIA_GEN2_DEVICE_T_CPF)
+    img = rec.frames.decode(0).astype(np.float32)
+    assert img.shape == (120, 160, 3)
+    sky = (img[..., 2] > img[..., 0] + 25) & (img[..., 2] > 150)
+    v, u = np.nonzero(sky)
+    assert sky.sum() > 100
+    assert v.mean() < 0.35 * 120 and abs(u.mean() - 80) < 30
+    # The sensor camera's own image-down axis points down in the world.
+    world = S.build_world(opts)
+    world_T_cam = world.frame_world_T_device[0] @ world.device_T_camera
+    assert world_T_cam[2, 1] < -0.9
+
+
+def test_folder_without_device_T_cpf_is_refused(tmp_path):
+    """The upright turn needs the device's CPF: a calibration.json without it is a one-line
+    error naming the file, and nothing is ingested."""
+    opts = S.SynthOptions(seed=2, duration_s=0.2, image_size=64)
+    root = S.synthesize(tmp_path / "synth", opts, progress=False).path
+    calib = root / "rgb" / "calibration.json"
+    spec = json.loads(calib.read_text())
+    del spec["device_T_cpf"]
+    calib.write_text(json.dumps(spec))
+    args = ["ingest", "--quiet", "--folder", str(root), "--out", str(tmp_path / "work")]
+    res = CliRunner().invoke(and_build, args)
+    assert res.exit_code == 1
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"error: {calib}: no device_T_cpf"), lines
+    assert not (tmp_path / "work" / root.name).exists()

@@ -7,9 +7,11 @@ left again before crossing; the head bobs and sways with the gait, glances aroun
 pitches down near kerbs.
 
 The head pose is Aria's central pupil frame (CPF: X left, Y up, Z forward, between the
-eyes); the device (``camera-slam-left``) sits on it by the factory ``device_T_cpf``, so
-``world_T_device = world_T_cpf @ inverse(device_T_cpf)``. With the CPF level, the factory
-RGB extrinsics point the RGB camera about 8 degrees down; with the walker's nominal
+eyes); the device sits on it by the factory ``device_T_cpf`` of the device rendered
+(``synthetic_devices``: Gen1, device frame ``camera-slam-left``, or Gen2,
+``slam-front-left``), so ``world_T_device = world_T_cpf @ inverse(device_T_cpf)``, as the
+real devices define the CPF. With the CPF level, the Gen1 factory RGB extrinsics point the
+RGB camera about 8 degrees down (Gen2: about 6); with the walker's nominal
 head pitch of -3 degrees the camera looks about 11 degrees down, close to the median of the
 real MPS sample walk (about -9 degrees), and the device X axis points down (0.98 of gravity
 on that walk), as on a real head.
