@@ -28,6 +28,7 @@ from and_dataset.ingest import IngestConfig, ingest_recording, upright_camera
 from and_dataset.ingested import read_ingested
 from and_dataset.sources import synthetic as S
 from and_dataset.sources import synthetic_devices as D
+from and_dataset.sources import synthetic_render as R
 from and_dataset.sources.folder import calibration_from_json
 from and_dataset.sources.synthetic_scene import SceneOptions
 from conftest import ARIA, VRS_FILES, _require
@@ -225,3 +226,38 @@ def test_gen2_scene_corners_reproject_onto_the_stored_frames(gen2):
     p = ing.pinhole
     shifted = Pinhole(p.width, p.height, p.fx, p.fy, p.cx, p.cy + 2.0)
     assert np.median(_corner_errors(world, ing, shifted)) > 1.5
+
+
+def _pinhole_render(world, ing, i: int, pinhole: Pinhole, world_T_cam: np.ndarray) -> np.ndarray:
+    """The scene rendered straight into a pinhole camera (ground truth, no fisheye)."""
+    rays = pinhole.rays().reshape(-1, 3)
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    d = np.ascontiguousarray((rays @ world_T_cam[:3, :3].T).T, np.float32)
+    prims = R.primitives_at(
+        world.scene, R.people_state(world.scene.people, float(world.walk_time(ing.t_ns[i])))
+    )
+    o = world_T_cam[:3, 3]
+    t, pid = R.cast_culled(prims, o, d)
+    rgb = R.shade(world.scene, prims, o, d, t, pid)
+    return (
+        np.clip(rgb * 255.0 + 0.5, 0, 255)
+        .astype(np.uint8)
+        .reshape(pinhole.height, pinhole.width, 3)
+    )
+
+
+def test_gen2_stored_frames_are_the_scene_seen_upright(gen2):
+    """Every stored frame against the scene rendered directly through the stored pinhole
+    at the ground-truth pose: close, and much closer than the same frame turned 180°."""
+    world, _, ing, root = gen2
+    gt = pq.read_table(root / "ground_truth/frames.parquet")
+    gt_T = np.array(gt["world_T_camera"].to_pylist()).reshape(-1, 4, 4)
+    for i in range(len(ing)):
+        expected = _pinhole_render(world, ing, i, ing.pinhole, gt_T[i]).astype(int)
+        stored = ing.image(i).astype(int)
+        diff = np.abs(stored - expected).mean()
+        turned = np.abs(stored[::-1, ::-1] - expected).mean()
+        print(f"frame {i}: mean |stored - rendered| = {diff:.2f}, turned 180: {turned:.2f}")
+        # Measured 3.05-3.20 gray levels (JPEG, resampling, the render's aliasing); 58-61
+        # for the frame turned 180 degrees.
+        assert diff < 4.0 and turned > 10 * diff
