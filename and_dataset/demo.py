@@ -6,12 +6,14 @@ Stages: synthesise (render only the frames the default clips use: every 6th fram
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from and_dataset.atomic import DEMO, in_place
 from and_dataset.ingested import read_ingested
 from and_dataset.segment import ClipConfig
 
@@ -28,7 +30,24 @@ class DemoResult:
 
 
 def run_demo(
-    out: Path, duration_s: float = 60.0, seed: int = 0, workers: int = 2, progress: bool = True
+    out: Path,
+    duration_s: float = 60.0,
+    seed: int = 0,
+    workers: int = 2,
+    progress: bool = True,
+    overwrite: bool = False,
+) -> DemoResult:
+    """Every stage into ``out``; an earlier demo output there is replaced only with
+    ``overwrite`` (it waits aside until the new one is done, and comes back on failure)."""
+    with in_place(Path(out), DEMO, overwrite) as folder:
+        result = _run_stages(folder, duration_s, seed, workers, progress)
+        marker = {"format": "and-demo", "seed": seed, "duration_s": duration_s}
+        (folder / "demo.json").write_text(json.dumps(marker) + "\n")  # last: marks it done
+    return result
+
+
+def _run_stages(
+    out: Path, duration_s: float, seed: int, workers: int, progress: bool
 ) -> DemoResult:
     from and_dataset.blur.centerface import CenterFaceSpec
     from and_dataset.blur.engine import Engine

@@ -25,7 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from and_dataset import __version__
-from and_dataset.atomic import building
+from and_dataset.atomic import INGESTED, building, check_container, check_output, mark_container
 from and_dataset.errors import AndError, InputError, OutputError
 from and_dataset.frame_pipeline import write_frames
 from and_dataset.geometry.camera import R_CAM_CW90, Fisheye624, Pinhole, UndistortMap
@@ -131,11 +131,13 @@ def source_calibration(rec: Recording, cfg: IngestConfig):
     return calib, {"source": "online", "t_ns": t}
 
 
-def _prepare_output(out_root: Path, name: str) -> Path:
-    """``out_root/name``, after checking early that ``out_root`` can be written."""
+def _prepare_output(out_root: Path, name: str, inputs) -> Path:
+    """``out_root/name``, after checking early that ``out_root`` is a work folder apart
+    from the inputs and can be written."""
     out_root = Path(out_root)
+    check_container(out_root, INGESTED, inputs)
+    mark_container(out_root, INGESTED)
     try:
-        out_root.mkdir(parents=True, exist_ok=True)
         probe = out_root / f".{name}.write-test"
         probe.write_bytes(b"")
         probe.unlink()
@@ -144,30 +146,48 @@ def _prepare_output(out_root: Path, name: str) -> Path:
     return out_root / name
 
 
+def parameter_changes(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """``["every 1 -> 6", ...]``: the parameters (flattened) that differ between runs."""
+    changes = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            changes += parameter_changes(a, b, f"{prefix}{key}.")
+        elif a != b:
+            changes.append(f"{prefix}{key} {a} -> {b}")
+    return changes
+
+
 def ingest_recording(
     rec: Recording,
     out_root: Path,
     cfg: IngestConfig | None = None,
     progress: bool = True,
-    force: bool = False,
+    overwrite: bool = False,
     frame_workers: int = 1,
 ) -> IngestResult:
     """Ingest one recording into ``out_root/<rec.name>``; skip it when already complete.
 
-    ``frame_workers >= 2`` decodes frames in that many processes (see frame_pipeline).
+    ``frame_workers >= 2`` decodes frames in that many processes (see frame_pipeline);
+    ``overwrite`` rebuilds a complete one (moved aside, deleted once the new one is in).
     """
     cfg = cfg or IngestConfig()
     cfg.check()
     start = time.perf_counter()
-    final = _prepare_output(out_root, rec.name)
-    if is_complete(final) and not force:
+    final = _prepare_output(out_root, rec.name, rec.input_files.values())
+    if is_complete(final) and not overwrite:
         manifest = json.loads((final / MANIFEST).read_text())
-        if manifest.get("parameters") != _jsonable(asdict(cfg)):
+        changes = parameter_changes(manifest.get("parameters") or {}, _jsonable(asdict(cfg)))
+        if changes:
             raise AndError(
-                "already ingested with other parameters; use --force to rebuild it", final
+                f"already ingested with other parameters ({', '.join(changes)}); "
+                "use --overwrite to rebuild it",
+                final,
             )
         c = manifest["counts"]
         return IngestResult(rec.name, final, "skipped", c["frames_stored"], c["pose_valid"], 0.0)
+    replace = overwrite or not is_complete(final)  # an incomplete one of ours is redone
+    check_output(final, INGESTED, replace)
 
     indices = rec.frames.indices
     chosen = indices % cfg.every == 0
@@ -192,7 +212,7 @@ def ingest_recording(
     gaze = frame_gaze(rec.eye_gaze, t_ns, cfg.max_gaze_gap_ms) if rec.eye_gaze else None
     points = filter_points(rec.points, cfg.points)
 
-    with building(final) as tmp:
+    with building(final, INGESTED, replace) as tmp:
         (tmp / "frames").mkdir()
         files = [f"frames/{i:06d}.jpg" for i in keep]
         t_frames = time.perf_counter()

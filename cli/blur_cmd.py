@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import overwrite_option, user_errors
 from and_dataset.blur.anonymize import METHODS, SHAPES, BlurStyle
 from and_dataset.blur.centerface import CenterFaceSpec
 from and_dataset.blur.egoblur import GENERATION_DEFAULTS, EgoBlurSpec
@@ -205,9 +205,10 @@ def _config(o: dict) -> BlurConfig:
     default=1,
     help="Processes working on frames at once (each loads the detector).",
 )
+@overwrite_option("With --image: replace existing output images (or a folder this command wrote).")
 @_detector_options
 @user_errors
-def blur(work, image, out, workers, **o) -> None:
+def blur(work, image, out, workers, overwrite, **o) -> None:
     """Detect and blur faces in ingested frames (WORK: a work folder or one recording).
 
     Blurred frames replace the originals under the same names; blur/log.jsonl gets a
@@ -221,11 +222,15 @@ def blur(work, image, out, workers, **o) -> None:
     if image is not None and out is None:
         raise InputError("--image needs --out (an image file, or a folder)")
     spec, cfg = _spec(o), _config(o)
+    if image is not None:
+        from and_dataset.blur.images import check_targets
+
+        check_targets(image, out, overwrite)  # before the detector loads
     with Engine(spec, workers) as engine:
         if image is not None:
             from and_dataset.blur.images import blur_images
 
-            for r in blur_images(image, out, engine, cfg):
+            for r in blur_images(image, out, engine, cfg, overwrite=overwrite):
                 click.echo(f"{r.source} -> {r.output}: {len(r.boxes)} boxes")
             return
         from and_dataset.blur.recording import blur_work
@@ -259,9 +264,10 @@ def blur(work, image, out, workers, **o) -> None:
     type=click.Path(path_type=Path),
     help="Write a JSON line per blurred-stream frame (stream, record, boxes) here.",
 )
+@overwrite_option("Replace an existing OUTPUT (and --log) file.")
 @_detector_options
 @user_errors
-def blur_vrs(source, output, slam, copy_undecodable, log, **o) -> None:
+def blur_vrs(source, output, slam, copy_undecodable, log, overwrite, **o) -> None:
     """Write OUTPUT, a copy of the VRS recording SOURCE with faces blurred.
 
     Every other stream, every timestamp and the calibration stay as they were; frames
@@ -279,6 +285,7 @@ def blur_vrs(source, output, slam, copy_undecodable, log, **o) -> None:
         copy_undecodable=copy_undecodable,
         progress=o["progress"],
         log=log,
+        overwrite=overwrite,
     )
     for line in report.lines():
         click.echo(line)

@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import functools
 import sys
+from pathlib import Path
 
 import click
 
 from and_dataset.errors import AndError
+
+OVERWRITE_HELP = (
+    "Replace an existing output of this command (moved aside, deleted only once the new "
+    "one is in place); a folder holding anything else is never touched."
+)
 
 
 def user_errors(fn):
@@ -22,3 +28,13 @@ def user_errors(fn):
             sys.exit(1)
 
     return wrapper
+
+
+def overwrite_option(help_text: str = OVERWRITE_HELP):
+    """``--overwrite``: the one name every writing command uses to replace its own output."""
+    return click.option("--overwrite", is_flag=True, help=help_text)
+
+
+def entry_inputs(entries) -> list[Path]:
+    """Every input file or folder a list of ``RecordingEntry`` names."""
+    return [p for e in entries for p in (e.vrs, e.mps, e.folder) if p is not None]

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import overwrite_option, user_errors
 
 
 @click.command()
@@ -20,14 +20,15 @@ from and_cli.common import user_errors
 @click.option("--duration", default=60.0, help="Length of the synthetic walk, s.")
 @click.option("--seed", default=0, help="Seed of the synthetic scene and walk.")
 @click.option("--workers", default=2, help="Processes for rendering.")
+@overwrite_option("Replace the output of an earlier demo at OUT.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
-def demo(out, duration, seed, workers, quiet):
+def demo(out, duration, seed, workers, overwrite, quiet):
     """Synthesise a walk (no device, no download), ingest, blur, segment; print a summary."""
     from and_cli.segment_cmd import print_info
     from and_dataset.demo import run_demo
 
-    r = run_demo(out, duration, seed, workers, progress=not quiet)
+    r = run_demo(out, duration, seed, workers, progress=not quiet, overwrite=overwrite)
     click.echo("")
     click.echo(
         f"demo: {r.frames} frames ingested, {sum(r.clips.values())} clips, "

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import entry_inputs, user_errors
+from and_dataset.atomic import INGESTED, check_container
 from and_dataset.errors import AndError
 from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES
 from and_dataset.ingest import IngestConfig, ingest_recording
@@ -87,7 +88,12 @@ P = PointFilterConfig()
     help="Processes decoding one recording's frames (1: one process; used from "
     f"{MIN_FRAMES_FOR_PROCESSES} frames up, and only when --workers is 1).",
 )
-@click.option("--force", is_flag=True, help="Rebuild recordings that are already complete.")
+@click.option(
+    "--overwrite",
+    is_flag=True,
+    help="Rebuild recordings already complete in OUT (the old one is deleted once the "
+    "new one is in place).",
+)
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
 def ingest(
@@ -115,7 +121,7 @@ def ingest(
     voxel,
     workers,
     frame_workers,
-    force,
+    overwrite,
     quiet,
 ):
     """Decode, undistort (upright pinhole), pose and filter recordings into OUT.
@@ -147,7 +153,8 @@ def ingest(
         entries = [RecordingEntry(name or folder.name, location, split, folder=folder)]
     else:
         entries = [RecordingEntry(name or vrs.stem, location, split, vrs=vrs, mps=mps)]
-    failures = run_ingest(entries, out, cfg, workers, force, not quiet, frame_workers)
+    check_container(out, INGESTED, entry_inputs(entries))
+    failures = run_ingest(entries, out, cfg, workers, overwrite, not quiet, frame_workers)
     if failures:
         sys.exit(1)
 
@@ -156,14 +163,14 @@ def _one(
     entry: RecordingEntry,
     out: Path,
     cfg: IngestConfig,
-    force: bool,
+    overwrite: bool,
     progress: bool,
     frame_workers: int = 1,
 ):
     try:
         rec = entry.open(online_calibration=cfg.calibration == "online")
         res = ingest_recording(
-            rec, out, cfg, progress=progress, force=force, frame_workers=frame_workers
+            rec, out, cfg, progress=progress, overwrite=overwrite, frame_workers=frame_workers
         )
         return entry.name, res, None
     except AndError as exc:
@@ -171,7 +178,7 @@ def _one(
 
 
 def run_ingest(
-    entries, out, cfg, workers=1, force=False, progress=True, frame_workers=1
+    entries, out, cfg, workers=1, overwrite=False, progress=True, frame_workers=1
 ) -> list[tuple[str, str]]:
     """Ingest every entry; a failing recording is reported and the others carry on."""
     results = []
@@ -179,10 +186,10 @@ def run_ingest(
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(_one, e, out, cfg, force, False) for e in entries]
+            futures = [pool.submit(_one, e, out, cfg, overwrite, False) for e in entries]
             results = [f.result() for f in futures]
     else:
-        results = [_one(e, out, cfg, force, progress, frame_workers) for e in entries]
+        results = [_one(e, out, cfg, overwrite, progress, frame_workers) for e in entries]
     failures = [(name, err) for name, _, err in results if err is not None]
     for name, res, err in results:
         if err is not None:

@@ -9,9 +9,10 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import entry_inputs, overwrite_option, user_errors
 from and_cli.ingest_cmd import run_ingest
 from and_cli.segment_cmd import _csv, print_info
+from and_dataset.atomic import DATASET, INGESTED, check_container, check_output
 from and_dataset.errors import InputError
 from and_dataset.ingest import IngestConfig
 from and_dataset.ingested import is_complete
@@ -45,10 +46,23 @@ C = ClipConfig()
 @click.option("--blur-workers", default=1, help="Detector processes in blur.")
 @click.option("--val-locations", default="", help="Comma-separated locations for val.")
 @click.option("--test-locations", default="", help="Comma-separated held-out test locations.")
+@overwrite_option(
+    "Replace an existing dataset at OUT (recordings already ingested and blurred in WORK "
+    "with the same parameters are kept)."
+)
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
 def run(
-    manifest, work, out, every, frame_workers, blur_workers, val_locations, test_locations, quiet
+    manifest,
+    work,
+    out,
+    every,
+    frame_workers,
+    blur_workers,
+    val_locations,
+    test_locations,
+    overwrite,
+    quiet,
 ):
     """Ingest, blur (CenterFace) and segment (default clips) every recording of MANIFEST.
 
@@ -60,6 +74,9 @@ def run(
     from and_dataset.blur.recording import BlurConfig, blur_recording
 
     entries = read_manifest(manifest)
+    inputs = [manifest, *entry_inputs(entries)]
+    check_container(work, INGESTED, inputs, option="--work")
+    check_output(out, DATASET, overwrite, inputs=[*inputs, work])
     progress = not quiet
     seconds = {}
     t = time.perf_counter()
@@ -82,7 +99,7 @@ def run(
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()
     cfg = SegmentConfig(split=SplitConfig(_csv(val_locations), _csv(test_locations)))
-    summary = build_dataset(ready, out, cfg, progress=progress)
+    summary = build_dataset(ready, out, cfg, progress=progress, overwrite=overwrite)
     seconds["segment"] = time.perf_counter() - t
     click.echo("time per stage: " + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()))
     print_info(summary.path)

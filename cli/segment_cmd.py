@@ -8,7 +8,8 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import overwrite_option, user_errors
+from and_dataset.atomic import DATASET, EXPORT, check_output
 from and_dataset.errors import InputError
 from and_dataset.ingested import find_recordings
 from and_dataset.segment import ClipConfig, SplitConfig
@@ -56,6 +57,7 @@ def _csv(value: str) -> tuple[str, ...]:
     is_flag=True,
     help="Accept frames without a blur record (recorded in meta/info.json).",
 )
+@overwrite_option()
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
 def segment(
@@ -71,9 +73,11 @@ def segment(
     heldout_fraction,
     seed,
     allow_unblurred,
+    overwrite,
     quiet,
 ):
     """Cut clips from ingested (and blurred) recordings into Parquet shards in OUT."""
+    check_output(out, DATASET, overwrite, inputs=work)
     cfg = SegmentConfig(
         clip=ClipConfig(past, future, dilation, stride),
         split=SplitConfig(_csv(val_locations), _csv(test_locations), heldout_fraction, seed),
@@ -81,7 +85,9 @@ def segment(
         allow_unblurred=allow_unblurred,
         row_group_frames=max(S.row_group_frames, past + future),
     )
-    summary = build_dataset(resolve_recordings(work), out, cfg, progress=not quiet)
+    summary = build_dataset(
+        resolve_recordings(work), out, cfg, progress=not quiet, overwrite=overwrite
+    )
     clips = ", ".join(f"{k} {v}" for k, v in sorted(summary.clips.items()))
     dropped = ", ".join(f"{k} {v}" for k, v in sorted(summary.drops.items()) if v) or "none"
     click.echo(
@@ -183,18 +189,20 @@ def validate(dataset):
 
 @click.command()
 @click.argument("dataset", type=click.Path(path_type=Path))
-@click.option("--out", "-o", required=True, type=click.Path(path_type=Path))
+@click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Export folder.")
 @click.option(
     "--embed-frames",
     is_flag=True,
     required=True,
     help="One row per clip with its T JPEGs embedded (the only export format).",
 )
-@click.option("--quiet", is_flag=True)
+@overwrite_option()
+@click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
-def export(dataset, out, embed_frames, quiet):
+def export(dataset, out, embed_frames, overwrite, quiet):
     """Write self-contained one-row-per-clip shards."""
     from and_dataset.shards.export import export_embedded
 
-    written = export_embedded(dataset, out, progress=not quiet)
+    check_output(out, EXPORT, overwrite, inputs=[dataset])
+    written = export_embedded(dataset, out, progress=not quiet, overwrite=overwrite)
     click.echo(f"exported {len(written)} shards -> {out}")

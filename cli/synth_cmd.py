@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import overwrite_option, user_errors
+from and_dataset.atomic import SYNTHETIC, check_container
 from and_dataset.sources.synthetic import PointOptions, SynthOptions, replace, synthesize
 from and_dataset.sources.synthetic_scene import SceneOptions
 from and_dataset.sources.synthetic_walk import WalkOptions
@@ -62,6 +63,7 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
 @click.option("--points-per-s", default=P.per_second, help="Semidense points per second.")
 @click.option("--outlier-share", default=P.outlier_share, help="Share of injected outliers.")
 @click.option("--workers", default=1, help="Processes rendering frames.")
+@overwrite_option("Rebuild OUT/<name> when it is a synthetic recording made with other options.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors
 def synth(
@@ -83,12 +85,14 @@ def synth(
     points_per_s,
     outlier_share,
     workers,
+    overwrite,
     quiet,
 ):
     """Synthesise an Aria-like recording: a street scene with people, a walker's 1 kHz head
     trajectory, fisheye RGB frames rendered through the factory calibration, MPS trajectory
     and semidense points, and exact per-frame ground truth. `and-build ingest --folder`
     reads the result like any recording."""
+    check_container(out, SYNTHETIC)
     opts = replace(
         SynthOptions(),
         seed=seed,
@@ -107,5 +111,7 @@ def synth(
         points__per_second=points_per_s,
         points__outlier_share=outlier_share,
     )
-    result = synthesize(Path(out), opts, name=name, workers=workers, progress=not quiet)
+    result = synthesize(
+        Path(out), opts, name=name, workers=workers, progress=not quiet, overwrite=overwrite
+    )
     click.echo(f"{result.status} {result.path} ({result.frames} frames, {result.seconds:.1f} s)")

@@ -510,11 +510,13 @@ def test_blur_vrs_bad_input(tmp_path, aea_vrs):
     for args, message in [
         ([tmp_path / "none.vrs", tmp_path / "o.vrs"], "VRS file not found"),
         ([tmp_path / "x.vrs", tmp_path / "o.vrs"], "not a VRS file"),
-        ([aea_vrs, aea_vrs], "output must be a new file"),
+        ([aea_vrs, aea_vrs], "OUTPUT is the input"),
+        ([aea_vrs, tmp_path / "x.vrs"], "exists; use --overwrite"),
         ([aea_vrs, tmp_path / "no" / "o.vrs"], "output folder does not exist"),
     ]:
         code, text = run_cli(blur_vrs, [*args, "--no-progress"])
         assert code == 1 and message in text and text.count("\n") == 1, text
+    assert (tmp_path / "x.vrs").read_text() == "not a vrs"
 
 
 def test_blur_after_the_real_ingest(aea_vrs, tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.build import main
+from and_dataset.atomic import WORK_MARKER
 from and_dataset.ingested import is_complete
 from conftest import write_retimed_mps
 
@@ -120,7 +122,8 @@ def test_failure_mid_ingest_leaves_nothing(tmp_path, aea_vrs, mps_dir, monkeypat
     monkeypatch.setattr(vrs_mps.VrsFrames, "decode", flaky)
     code, _, err = run(aea_vrs, mps_dir, "--out", tmp_path / "work")
     assert_one_line_error(code, err, "frame 5")
-    assert list((tmp_path / "work").iterdir()) == []
+    # Nothing but the marker that makes it a work folder.
+    assert [p.name for p in (tmp_path / "work").iterdir()] == [WORK_MARKER]
 
 
 def both_fixtures(tmp_path, aea_vrs):
@@ -149,7 +152,8 @@ def test_manifest_run_carries_on_and_summarises(tmp_path, aea_vrs):
 
     # A rerun skips the complete ones and redoes an incomplete one.
     victim = tmp_path / "work" / "timecode_calib"
-    (victim / "manifest.json").unlink()
+    manifest_json = json.loads((victim / "manifest.json").read_text())
+    (victim / "manifest.json").write_text(json.dumps({**manifest_json, "complete": False}))
     code, out, _ = run("--manifest", manifest, "--out", tmp_path / "work")
     assert "skipped   aea_recording" in out
     assert "ingested  timecode_calib" in out
@@ -172,8 +176,8 @@ def test_csv_manifest(tmp_path, aea_vrs):
 def test_rerun_with_other_parameters_is_refused(tmp_path, aea_vrs, mps_dir):
     assert run(aea_vrs, mps_dir, "--out", tmp_path / "w")[0] == 0
     code, _, err = run(aea_vrs, mps_dir, "--out", tmp_path / "w", "--every", "2")
-    assert_one_line_error(code, err, "other parameters", "--force")
-    assert run(aea_vrs, mps_dir, "--out", tmp_path / "w", "--every", "2", "--force")[0] == 0
+    assert_one_line_error(code, err, "other parameters", "every 1 -> 2", "--overwrite")
+    assert run(aea_vrs, mps_dir, "--out", tmp_path / "w", "--every", "2", "--overwrite")[0] == 0
     shutil.rmtree(tmp_path / "w")
 
 

@@ -43,6 +43,11 @@ def test_run_builds_a_dataset_and_reports_failures(tmp_path):
     ds = AndDataset(tmp_path / "ds")
     assert ds.info["counts"]["clips"] == {"train": 9, "test": 9}
     assert ds.info["privacy"]["unblurred_frames"] == 0
-    # A rerun skips what is complete.
+    # A rerun refuses to replace the dataset unless asked to, and then skips what is
+    # complete in the work folder.
+    info_before = (tmp_path / "ds" / "meta" / "info.json").read_bytes()
     r = CliRunner().invoke(main, args)
+    assert r.exit_code == 1 and "use --overwrite" in r.stderr and r.stdout == ""
+    assert (tmp_path / "ds" / "meta" / "info.json").read_bytes() == info_before
+    r = CliRunner().invoke(main, [*args, "--overwrite"])
     assert "skipped   walk1" in r.stdout and "0 frames checked, 24 already blurred" in r.stdout

@@ -377,8 +377,11 @@ def test_cli_writes_skips_and_reports_errors(tmp_path):
     first = (tmp_path / "synth_seed0/rgb/000000.jpg").read_bytes()
     res = runner.invoke(and_build, args)
     assert res.exit_code == 0 and res.output.startswith("skipped ")
-    # Other options rebuild the recording.
+    # Other options rebuild the recording, with --overwrite only.
     res = runner.invoke(and_build, [*args, "--crowd", "0"])
+    assert res.exit_code == 1 and "use --overwrite" in res.output
+    assert (tmp_path / "synth_seed0/rgb/000000.jpg").read_bytes() == first
+    res = runner.invoke(and_build, [*args, "--crowd", "0", "--overwrite"])
     assert res.exit_code == 0 and res.output.startswith("written ")
     assert (tmp_path / "synth_seed0/rgb/000000.jpg").read_bytes() != first
     assert (

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from and_dataset.atomic import BLURRED_IMAGES, building, check_file_output, check_output
 from and_dataset.blur.engine import Engine, FrameJob
 from and_dataset.blur.recording import BlurConfig
 from and_dataset.errors import InputError, OutputError
 
+MARKER = ".and-blur.json"  # marks a folder of blurred images this command wrote
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
 
@@ -36,12 +39,38 @@ def _pairs(source: Path, out: Path) -> list[tuple[Path, Path]]:
     return [(p, out / p.name) for p in images]
 
 
-def blur_images(
-    source: Path | str, out: Path | str, engine: Engine, cfg: BlurConfig
-) -> list[ImageBlurResult]:
-    """Blur ``source`` (a file or a folder's images) into ``out`` (a file or a folder)."""
-    cfg.check()
+def check_targets(source: Path, out: Path, overwrite: bool) -> list[tuple[Path, Path]]:
+    """(image, output) pairs, after checking that no output destroys a file it should not."""
     pairs = _pairs(Path(source), Path(out))
+    if Path(source).is_file():
+        check_file_output(pairs[0][1], overwrite, [source])
+    else:
+        check_output(out, BLURRED_IMAGES, overwrite, inputs=[source])
+    return pairs
+
+
+def blur_images(
+    source: Path | str,
+    out: Path | str,
+    engine: Engine,
+    cfg: BlurConfig,
+    overwrite: bool = False,
+) -> list[ImageBlurResult]:
+    """Blur ``source`` (a file or a folder's images) into ``out`` (a file, or a folder the
+    command owns); existing outputs are replaced only with ``overwrite``."""
+    cfg.check()
+    source, out = Path(source), Path(out)
+    pairs = check_targets(source, out, overwrite)
+    if source.is_file():
+        return _blur_pairs(pairs, engine, cfg)
+    with building(out, BLURRED_IMAGES, overwrite) as tmp:
+        results = _blur_pairs([(src, tmp / dst.name) for src, dst in pairs], engine, cfg)
+        marker = {"format": "and-blurred-images", "source": str(source.resolve())}
+        (tmp / MARKER).write_text(json.dumps(marker) + "\n")
+    return [ImageBlurResult(r.source, out / r.output.name, r.boxes) for r in results]
+
+
+def _blur_pairs(pairs, engine: Engine, cfg: BlurConfig) -> list[ImageBlurResult]:
     for _, target in pairs:
         if not target.parent.is_dir():
             try:

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from and_dataset.atomic import check_file_output
 from and_dataset.blur.anonymize import anonymize
 from and_dataset.blur.recording import BlurConfig
 from and_dataset.errors import InputError, OutputError
@@ -104,16 +105,19 @@ def blur_vrs(
     copy_undecodable: bool = False,
     progress: bool = True,
     log: Path | str | None = None,
+    overwrite: bool = False,
 ) -> VrsBlurReport:
-    """Write ``output``: ``source`` with faces in its RGB (and SLAM) images blurred."""
+    """Write ``output``: ``source`` with faces in its RGB (and SLAM) images blurred; an
+    existing ``output`` (or ``log``) is replaced only with ``overwrite``."""
     import vrsbindings  # the `vrs` package (pyvrs); imported here: only this mode needs it
 
     cfg.check()
     source, output = Path(source), Path(output)
     if not source.is_file():
         raise InputError("VRS file not found", source)
-    if output.resolve() == source.resolve():
-        raise OutputError("output must be a new file, not the input", output)
+    check_file_output(output, overwrite, [source], option="OUTPUT")
+    if log is not None:
+        check_file_output(Path(log), overwrite, [source, output], option="--log")
     if not output.parent.is_dir():
         raise OutputError("output folder does not exist", output.parent)
     partial = output.with_name(f".{output.name}.partial")
@@ -130,7 +134,7 @@ def blur_vrs(
         hint = f" ({'; '.join(errors)[:200]})" if errors else ""
         if any("input file" in e for e in errors):
             raise InputError(f"not a VRS file pyvrs can read{hint}", source)
-        raise OutputError(f"cannot create the output VRS (code {status}){hint}", partial)
+        raise OutputError(f"cannot create the output VRS (code {status}){hint}", output)
     ok = False
     try:
         _filter(
@@ -147,7 +151,7 @@ def blur_vrs(
         with capture_native_stderr():
             status = filt.close_file()
         if status != 0:
-            raise OutputError(f"writing the output VRS failed (code {status})", partial)
+            raise OutputError(f"writing the output VRS failed (code {status})", output)
         os.replace(partial, output)
         ok = True
     finally:

@@ -9,16 +9,20 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from and_dataset.atomic import building
+from and_dataset.atomic import EXPORT, building, check_output
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 
-def export_embedded(root: Path, out: Path, progress: bool = True) -> list[Path]:
-    """Write ``out/NNNNN.parquet``: every clip column plus ``jpegs`` (list of T JPEGs)."""
-    ds = AndDataset(root)
+def export_embedded(
+    root: Path, out: Path, progress: bool = True, overwrite: bool = False
+) -> list[Path]:
+    """Write ``out/NNNNN.parquet``: every clip column plus ``jpegs`` (list of T JPEGs);
+    an existing export there is replaced only with ``overwrite``."""
     out = Path(out)
+    check_output(out, EXPORT, overwrite, inputs=[root])
+    ds = AndDataset(root)
     written = []
-    with building(out) as tmp:
+    with building(out, EXPORT, overwrite) as tmp:
         for shard in tqdm(ds.shards, desc="export", unit="shard", disable=not progress):
             frames = ds.read_table(shard.frames, "frames", ["jpeg"])["jpeg"]
             clips = ds.read_table(shard.clips, "clips")
@@ -37,4 +41,6 @@ def export_embedded(root: Path, out: Path, progress: bool = True) -> list[Path]:
         (tmp / "info.json").write_text(
             json.dumps({"source": str(Path(root).resolve()), **ds.info}, indent=2, sort_keys=True)
         )
+        marker = {"format": "and-export", "kind": "embed-frames", "shards": len(written)}
+        (tmp / "export.json").write_text(json.dumps(marker, indent=2) + "\n")  # last
     return written

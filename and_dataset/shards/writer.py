@@ -25,7 +25,7 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from and_dataset import __version__
-from and_dataset.atomic import building
+from and_dataset.atomic import DATASET, building, check_output
 from and_dataset.errors import AndError, InputError
 from and_dataset.ingested import IngestedRecording, read_ingested
 from and_dataset.provenance import sha256_file, tool_versions
@@ -249,10 +249,16 @@ def _load_recordings(work: list[Path], cfg: SegmentConfig, progress: bool) -> li
 
 
 def build_dataset(
-    work: list[Path], out: Path, cfg: SegmentConfig | None = None, progress: bool = True
+    work: list[Path],
+    out: Path,
+    cfg: SegmentConfig | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
 ) -> BuildSummary:
-    """Cut clips from ingested recordings ``work`` and write the dataset to ``out``."""
+    """Cut clips from ingested recordings ``work`` and write the dataset to ``out``
+    (an existing dataset there is replaced only with ``overwrite``)."""
     cfg = cfg or SegmentConfig()
+    check_output(out, DATASET, overwrite, inputs=work)
     if cfg.row_group_frames < cfg.clip.length:
         raise AndError("row_group_frames must be at least the clip length")
     recs = _load_recordings(sorted(work, key=lambda p: Path(p).name), cfg, progress)
@@ -267,7 +273,7 @@ def build_dataset(
             Path(work[0]).parent if work else None,
         )
     out = Path(out)
-    with building(out) as tmp:
+    with building(out, DATASET, overwrite) as tmp:
         for sub in ("meta", "schemas", "shards", "points"):
             (tmp / sub).mkdir()
         files = []

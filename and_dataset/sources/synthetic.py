@@ -43,8 +43,6 @@ import csv
 import dataclasses
 import gzip
 import json
-import os
-import shutil
 import time
 import uuid
 from concurrent.futures import ProcessPoolExecutor
@@ -59,6 +57,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from and_dataset import __version__
+from and_dataset.atomic import SYNTHETIC, building, check_output
 from and_dataset.errors import AndError, OutputError
 from and_dataset.geometry.se3 import interpolate_poses, make_T
 from and_dataset.sources import synthetic_render as render
@@ -623,12 +622,16 @@ def is_complete(root: Path, opts: SynthOptions) -> bool:
     )
 
 
-def _is_ours(root: Path) -> bool:
-    path = root / "ground_truth" / "scene.json"
+def _scene(root: Path) -> dict:
     try:
-        return json.loads(path.read_text()).get("generator") == GENERATOR
+        scene = json.loads((root / "ground_truth" / "scene.json").read_text())
     except (OSError, ValueError):
-        return False
+        return {}
+    return scene if isinstance(scene, dict) else {}
+
+
+def _is_ours(root: Path) -> bool:
+    return _scene(root).get("generator") == GENERATOR
 
 
 @dataclass(frozen=True)
@@ -645,11 +648,12 @@ def synthesize(
     name: str | None = None,
     workers: int = 1,
     progress: bool = True,
+    overwrite: bool = False,
 ) -> SynthResult:
     """Write a synthetic recording to ``out_dir/name``.
 
-    A complete recording made with the same options is kept as it is; an incomplete one, or
-    one made with other options, is rebuilt. A folder there that is not a synthetic
+    A complete recording made with the same options is kept as it is; one made with other
+    options is rebuilt only with ``overwrite``. A folder there that is not a synthetic
     recording is never touched. The folder is built beside it and renamed when complete.
     """
     start = time.perf_counter()
@@ -661,30 +665,16 @@ def synthesize(
     if is_complete(root, opts):
         frames = json.loads((root / "ground_truth" / "scene.json").read_text())["counts"]["frames"]
         return SynthResult(root, "skipped", int(frames), 0.0)
-    if root.exists() and not _is_ours(root):
-        raise OutputError(
-            "exists and is not a synthetic recording; choose another --out or --name", root
-        )
-    tmp = out_dir / f".{name}.partial-{os.getpid()}"
+    complete_other = _is_ours(root) and _scene(root).get("complete") is True
+    replace = overwrite or not complete_other  # an incomplete one of ours is redone
+    check_output(root, SYNTHETIC, replace)
     try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        for d in ("rgb", "mps/slam", "ground_truth"):
-            (tmp / d).mkdir(parents=True)
+        with building(root, SYNTHETIC, replace) as tmp:
+            for d in ("rgb", "mps/slam", "ground_truth"):
+                (tmp / d).mkdir(parents=True)
+            world = _write_recording(tmp, opts, workers, progress)
     except OSError as exc:
-        raise OutputError(f"cannot create the output folder ({exc.strerror})", out_dir) from exc
-    try:
-        world = _write_recording(tmp, opts, workers, progress)
-        if root.exists():
-            shutil.rmtree(root)
-        tmp.rename(root)
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise OutputError(f"cannot write the recording ({exc})", root) from exc
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        raise OutputError(f"cannot write the recording ({exc.strerror or exc})", root) from exc
     return SynthResult(root, "written", len(world.frame_t_ns), time.perf_counter() - start)
 
 
