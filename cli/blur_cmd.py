@@ -242,7 +242,7 @@ def blur(work, image, out, workers, overwrite, **o) -> None:
         click.echo(
             f"{r.name}: {r.frames} frames, {r.checked} checked, {r.skipped} already "
             f"blurred; {r.frames_with_detections} frames with detections, {r.boxes} "
-            f"boxes ({r.seconds:.1f} s)"
+            f"boxes (run time {r.seconds:.1f} s)"
         )
 
 

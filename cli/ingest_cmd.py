@@ -194,17 +194,15 @@ def run_ingest(
     for name, res, err in results:
         if err is not None:
             click.echo(f"error: {err}", err=True)
+        elif res.status == "skipped":
+            click.echo(f"skipped   {name}: {res.frames} frames already ingested -> {res.path}")
         else:
             click.echo(
                 f"{res.status:9s} {name}: {res.frames} frames, {res.pose_valid} posed, "
-                f"{res.seconds:.1f} s -> {res.path}"
+                f"run time {res.seconds:.1f} s -> {res.path}"
             )
-    if len(entries) > 1 or failures:
+    if len(entries) > 1:  # each failure was printed once above; the summary names them
         ok = len(entries) - len(failures)
-        click.echo(
-            f"summary: {ok} of {len(entries)} recordings ingested or complete, "
-            f"{len(failures)} failed" + (":" if failures else "")
-        )
-        for name, err in failures:
-            click.echo(f"  FAILED {name}: {err}")
+        failed = f"; failed: {', '.join(n for n, _ in failures)}" if failures else ""
+        click.echo(f"summary: {ok} of {len(entries)} recordings ingested or complete{failed}")
     return failures

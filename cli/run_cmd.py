@@ -103,8 +103,7 @@ def run(
     seconds["segment"] = time.perf_counter() - t
     click.echo("time per stage: " + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()))
     print_info(summary.path)
-    if failures:
-        click.echo(f"{len(failures)} recording(s) left out:", err=True)
-        for name, err in failures:
-            click.echo(f"  {name}: {err}", err=True)
+    if failures:  # their errors were printed by ingest; name them once more, briefly
+        names = ", ".join(name for name, _ in failures)
+        click.echo(f"left out of the dataset ({len(failures)}, see above): {names}", err=True)
         sys.exit(1)

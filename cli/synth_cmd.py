@@ -114,4 +114,8 @@ def synth(
     result = synthesize(
         Path(out), opts, name=name, workers=workers, progress=not quiet, overwrite=overwrite
     )
-    click.echo(f"{result.status} {result.path} ({result.frames} frames, {result.seconds:.1f} s)")
+    if result.status == "skipped":
+        click.echo(f"skipped {result.path} ({result.frames} frames, made earlier)")
+    else:
+        took = f"run time {result.seconds:.1f} s"
+        click.echo(f"{result.status} {result.path} ({result.frames} frames, {took})")

@@ -145,7 +145,8 @@ def test_manifest_run_carries_on_and_summarises(tmp_path, aea_vrs):
     code, out, err = run("--manifest", manifest, "--out", tmp_path / "work")
     assert code == 1
     assert "missing.vrs: VRS file not found" in err
-    assert "summary: 2 of 3 recordings" in out and "FAILED missing" in out
+    assert "summary: 2 of 3 recordings" in out and "failed: missing" in out
+    assert err.count("VRS file not found") == 1
     assert is_complete(tmp_path / "work" / "aea_recording")
     assert is_complete(tmp_path / "work" / "timecode_calib")
     assert not (tmp_path / "work" / "missing").exists()

@@ -1,0 +1,256 @@
+"""No command destroys a file it did not make: foreign folders, inputs, `.`, `/` and home
+are refused before any work; its own earlier output is replaced only with --overwrite."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from and_cli.build import main
+from and_dataset.atomic import DATASET, OutputKind, building
+from and_dataset.errors import OutputError
+from and_dataset.ingest import IngestConfig, ingest_recording
+from and_dataset.shards.writer import SegmentConfig, build_dataset
+from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
+
+SYNTH = SynthOptions(seed=5, duration_s=7.0, image_size=96, frame_stride=6)
+SMALL = ["--width", "96", "--height", "96", "--focal", "30"]
+
+
+def tree_digest(root: Path) -> dict[str, str]:
+    """Every file under ``root`` (relative name -> sha256): what must survive, byte for byte."""
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+def foreign(folder: Path) -> Path:
+    """A user's folder with a sentinel file in it."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "sentinel.txt").write_text("the user's file")
+    return folder
+
+
+def invoke(*args) -> tuple[int, str]:
+    r = CliRunner().invoke(main, [str(a) for a in args])
+    assert isinstance(r.exception, SystemExit | None), r.exception
+    return r.exit_code, r.output
+
+
+def assert_refused(code: int, output: str, *needles: str) -> None:
+    lines = [ln for ln in output.splitlines() if ln.strip()]
+    assert code == 1 and len(lines) == 1 and lines[0].startswith("error: "), output
+    assert "Traceback" not in output
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """A synthetic recording, its ingest in a work folder, and a dataset (unblurred)."""
+    tmp = tmp_path_factory.mktemp("safe")
+    rec = synthesize(tmp / "recs", SYNTH, name="walk", progress=False).path
+    ingest_recording(
+        open_synthetic_recording(rec, location="plaza"),
+        tmp / "work",
+        IngestConfig(width=96, height=96, focal=30.0),
+        progress=False,
+    )
+    build_dataset(
+        [tmp / "work" / "walk"], tmp / "ds", SegmentConfig(allow_unblurred=True), progress=False
+    )
+    return tmp
+
+
+@pytest.fixture()
+def site(built, tmp_path, monkeypatch):
+    """A private copy of ``built`` (tests change it), the current folder inside it."""
+    import shutil
+
+    for name in ("recs", "work", "ds"):
+        shutil.copytree(built / name, tmp_path / name, symlinks=True)
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+# -- the mechanism -------------------------------------------------------------------
+
+
+def test_replacing_keeps_the_old_output_until_the_new_one_is_whole(site):
+    ds = site / "ds"
+    before = tree_digest(ds)
+    with pytest.raises(RuntimeError), building(ds, DATASET, overwrite=True) as tmp:
+        (tmp / "half").write_text("x")
+        raise RuntimeError("killed half way")
+    assert tree_digest(ds) == before and not list(site.glob(".ds.*"))
+    # A crash between moving the old one aside and renaming the new one in: the next
+    # command finds the old one back in place.
+    os.rename(ds, site / ".ds.old")
+    with pytest.raises(OutputError, match="use --overwrite"), building(ds, DATASET):
+        pass
+    assert tree_digest(ds) == before
+
+
+def test_a_kind_is_recognised_only_by_its_own_manifest(site):
+    other = OutputKind("a thing", lambda p: False)
+    with pytest.raises(OutputError, match="is not a thing"), building(site / "ds", other, True):
+        pass
+    assert (site / "ds" / "meta" / "info.json").is_file()
+
+
+# -- per command ---------------------------------------------------------------------
+
+
+def test_ingest(site):
+    rec = site / "recs" / "walk"
+    args = ["ingest", "--folder", rec, "--location", "plaza", "--quiet", *SMALL]
+    args += ["--frame-workers", "1"]
+    mine = foreign(site / "mine")
+    code, out = invoke(*args, "--out", mine)
+    assert_refused(code, out, "mine", "not empty and holds no ingested recording")
+    # OUT/<name> a user's folder, inside a real work folder.
+    foreign(site / "work" / "walk2")
+    code, out = invoke(*args, "--name", "walk2", "--out", site / "work")
+    assert_refused(code, out, "walk2", "is not an ingested recording")
+    assert (site / "work" / "walk2" / "sentinel.txt").read_text() == "the user's file"
+    # The work folder holding the input (OUT/<name> would be the input itself).
+    code, out = invoke(*args, "--name", "walk", "--out", site / "recs")
+    assert_refused(code, out, "holds the input")
+    code, out = invoke(*args, "--out", ".")
+    assert_refused(code, out, "not /, the home folder or the current folder")
+    # Its own output: same parameters skip, other parameters need --overwrite.
+    before = tree_digest(site / "work" / "walk")
+    code, out = invoke(*args, "--out", site / "work")
+    assert code == 0 and out.startswith("skipped"), out
+    code, out = invoke(*args[:-2], "--frame-workers", "1", "--jpeg-quality", "80", "--out", "work")
+    assert_refused(code, out, "other parameters (jpeg_quality 90 -> 80)", "--overwrite")
+    assert tree_digest(site / "work" / "walk") == before
+    code, out = invoke(*args, "--jpeg-quality", "80", "--out", "work", "--overwrite")
+    assert code == 0 and out.startswith("ingested"), out
+    assert tree_digest(site / "work" / "walk") != before
+    assert (site / "work" / "walk2" / "sentinel.txt").is_file()
+    assert tree_digest(mine) == {"sentinel.txt": tree_digest(mine)["sentinel.txt"]}
+
+
+def test_blur_images(site):
+    image = site / "photo.jpg"
+    cv2.imwrite(str(image), np.full((64, 64, 3), 128, np.uint8))
+    original = image.read_bytes()
+    code, out = invoke("blur", "--image", image, "--out", image, "--no-progress")
+    assert_refused(code, out, "is the input")
+    other = site / "other.jpg"
+    other.write_bytes(b"mine")
+    code, out = invoke("blur", "--image", image, "--out", other, "--no-progress")
+    assert_refused(code, out, "exists; use --overwrite")
+    assert other.read_bytes() == b"mine" and image.read_bytes() == original
+    photos = site / "photos"
+    photos.mkdir()
+    cv2.imwrite(str(photos / "a.jpg"), np.full((64, 64, 3), 90, np.uint8))
+    mine = foreign(site / "mine")
+    code, out = invoke("blur", "--image", photos, "--out", mine, "--no-progress")
+    assert_refused(code, out, "is not a folder of blurred images")
+    code, out = invoke("blur", "--image", photos, "--out", photos / "b", "--no-progress")
+    assert_refused(code, out, "is inside the input")
+    code, out = invoke("blur", "--image", photos, "--out", site / "blurred", "--no-progress")
+    assert code == 0 and (site / "blurred" / "a.jpg").is_file(), out
+    code, out = invoke("blur", "--image", photos, "--out", site / "blurred", "--no-progress")
+    assert_refused(code, out, "use --overwrite")
+    code, out = invoke(
+        "blur", "--image", photos, "--out", site / "blurred", "--no-progress", "--overwrite"
+    )
+    assert code == 0, out
+    assert (mine / "sentinel.txt").is_file() and image.read_bytes() == original
+
+
+def test_segment(site):
+    work, ds = site / "work", site / "ds"
+    kept = {p: tree_digest(p) for p in (work, ds)}
+    args = ["segment", work, "--allow-unblurred", "--quiet", "--out"]
+    for out, needle in [
+        (work, "is the input"),
+        (work / "walk" / "ds", "is inside the input"),
+        (work / "ds", "is inside the input"),
+        (site, "not /, the home folder or the current folder"),
+        (Path("/"), "not /, the home folder or the current folder"),
+        (Path.home(), "not /, the home folder or the current folder"),
+        (foreign(site / "mine"), "is not an AND dataset"),
+        (ds, "use --overwrite"),
+    ]:
+        code, output = invoke(*args, out)
+        assert_refused(code, output, needle)
+    assert {p: tree_digest(p) for p in (work, ds)} == kept
+    assert (site / "mine" / "sentinel.txt").is_file()
+    (ds / "meta" / "old-note.txt").write_text("made by the old build")
+    code, output = invoke(*args, ds, "--overwrite")
+    assert code == 0, output
+    assert not (ds / "meta" / "old-note.txt").exists() and not list(site.glob(".ds.*"))
+
+
+def test_export(site):
+    ds = site / "ds"
+    kept = tree_digest(ds)
+    args = ["export", ds, "--embed-frames", "--quiet", "--out"]
+    for out, needle in [
+        (ds, "is the input"),
+        (ds / "export", "is inside the input"),
+        (foreign(site / "mine"), "is not an AND export"),
+    ]:
+        code, output = invoke(*args, out)
+        assert_refused(code, output, needle)
+    assert tree_digest(ds) == kept
+    code, output = invoke(*args, site / "exp")
+    assert code == 0, output
+    code, output = invoke(*args, site / "exp")
+    assert_refused(code, output, "use --overwrite")
+    code, output = invoke(*args, site / "exp", "--overwrite")
+    assert code == 0 and (site / "exp" / "export.json").is_file(), output
+    assert (site / "mine" / "sentinel.txt").is_file()
+
+
+def test_run(site):
+    manifest = site / "recordings.toml"
+    manifest.write_text('[[recording]]\nfolder = "recs/walk"\nlocation = "plaza"\n')
+    kept = {p: tree_digest(p) for p in (site / "work", site / "ds", site / "recs")}
+    args = ["run", "--manifest", manifest, "--quiet", "--frame-workers", "1"]
+    for extra, needle in [
+        (["--work", foreign(site / "mine"), "--out", site / "ds2"], "holds no ingested"),
+        (["--work", site / "recs", "--out", site / "ds2"], "holds the input"),
+        (["--work", site / "work", "--out", site / "work"], "is the input"),
+        (["--work", site / "work", "--out", site / "mine"], "is not an AND dataset"),
+        (["--work", site / "work", "--out", site / "ds"], "use --overwrite"),
+        (["--work", ".", "--out", site / "ds2"], "--work must be a folder of its own"),
+    ]:
+        code, output = invoke(*args, *extra)
+        assert_refused(code, output, needle)
+    assert {p: tree_digest(p) for p in kept} == kept
+    assert (site / "mine" / "sentinel.txt").is_file()
+
+
+def test_synth(site):
+    args = ["synth", "--duration", "0.5", "--size", "32", "--quiet", "--out"]
+    code, output = invoke(*args, foreign(site / "mine"))
+    assert_refused(code, output, "holds no synthetic recording")
+    foreign(site / "recs" / "synth_seed0")
+    code, output = invoke(*args, site / "recs")
+    assert_refused(code, output, "synth_seed0", "is not a synthetic recording")
+    assert (site / "recs" / "synth_seed0" / "sentinel.txt").is_file()
+    before = tree_digest(site / "recs" / "walk")
+    code, output = invoke(*args, site / "recs", "--name", "walk")
+    assert_refused(code, output, "use --overwrite")
+    assert tree_digest(site / "recs" / "walk") == before
+
+
+def test_demo(site):
+    code, output = invoke("demo", "--quiet", "--out", foreign(site / "mine"))
+    assert_refused(code, output, "is not an and-build demo output")
+    code, output = invoke("demo", "--quiet", "--out", ".")
+    assert_refused(code, output, "not /, the home folder or the current folder")
+    assert (site / "mine" / "sentinel.txt").is_file()
