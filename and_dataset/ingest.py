@@ -61,6 +61,11 @@ class IngestConfig:
             raise AndError(f"--jpeg-quality must be 1..100, got {self.jpeg_quality}")
         if self.calibration not in ("factory", "online"):
             raise AndError(f"--calibration must be factory or online, got {self.calibration}")
+        if not self.max_pose_gap_ms > 0:
+            raise AndError(f"--max-pose-gap-ms must be positive, got {self.max_pose_gap_ms}")
+        if not self.max_gaze_gap_ms > 0:
+            raise AndError(f"max_gaze_gap_ms must be positive, got {self.max_gaze_gap_ms}")
+        self.points.check()
 
 
 @dataclass(frozen=True)

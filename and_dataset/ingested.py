@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 
+from and_dataset.atomic import DATASET
 from and_dataset.errors import InputError
 from and_dataset.geometry.camera import Pinhole
 
@@ -127,10 +128,19 @@ def find_recordings(path: Path | str) -> tuple[list[Path], list[Path]]:
     path = Path(path)
     if not path.is_dir():
         raise InputError("work folder not found", path)
+    if DATASET.owns(path):
+        raise InputError(
+            "is an AND dataset, not ingested recordings (give the work folder of "
+            "`and-build ingest`; `and-build info` reads datasets)",
+            path,
+        )
     if (path / MANIFEST).exists() or (path / "frames.parquet").exists():
         return ([path], []) if is_complete(path) else ([], [path])
     complete, incomplete = [], []
     for child in sorted(path.iterdir()):
         if child.is_dir() and not child.name.startswith("."):
-            (complete if is_complete(child) else incomplete).append(child)
+            if is_complete(child):
+                complete.append(child)
+            elif (child / MANIFEST).exists() or (child / "frames.parquet").exists():
+                incomplete.append(child)  # other folders (a dataset, notes) are not ours
     return complete, incomplete

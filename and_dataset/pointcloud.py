@@ -20,6 +20,20 @@ class PointFilterConfig:
     sor_std_ratio: float = 2.0
     voxel_m: float = 0.0  # 0 keeps every point
 
+    def check(self) -> None:
+        """Refuse thresholds no filter can use (named by their ingest options)."""
+        for option, value in (
+            ("--max-inv-dist-std", self.max_inv_dist_std),
+            ("--max-dist-std", self.max_dist_std),
+            ("--sor-std-ratio", self.sor_std_ratio),
+        ):
+            if not value > 0:
+                raise AndError(f"{option} must be positive, got {value}")
+        if self.sor_neighbors < 0 or self.voxel_m < 0:
+            bad = ("--sor-neighbors", self.sor_neighbors)
+            bad = bad if self.sor_neighbors < 0 else ("--voxel", self.voxel_m)
+            raise AndError(f"{bad[0]} must be 0 (off) or positive, got {bad[1]}")
+
 
 @dataclass(frozen=True)
 class FilteredPoints:

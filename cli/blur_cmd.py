@@ -134,6 +134,11 @@ def _spec(o: dict, vrs: bool = False):
     working = o["working_size"]
     if working is not None and working < 0:
         raise InputError(f"--working-size must be 0 or positive, got {working}")
+    if o["threads"] < 0:
+        raise InputError(f"--threads must be 0 (automatic) or positive, got {o['threads']}")
+    for key in ("face_threshold", "lp_threshold", "nms_iou"):
+        if o[key] is not None and not 0 < o[key] <= 1:
+            raise InputError(f"--{key.replace('_', '-')} must be in (0, 1], got {o[key]}")
     if o["backend"] == "centerface":
         if o["lp_model"] is not None:
             raise InputError("--lp-model needs --backend egoblur (CenterFace finds faces only)")
@@ -201,7 +206,7 @@ def _config(o: dict) -> BlurConfig:
 )
 @click.option(
     "--workers",
-    type=int,
+    type=click.IntRange(min=1),
     default=1,
     help="Processes working on frames at once (each loads the detector).",
 )

@@ -81,10 +81,16 @@ P = PointFilterConfig()
 )
 @click.option("--sor-std-ratio", default=P.sor_std_ratio, help="Statistical outlier removal ratio.")
 @click.option("--voxel", default=P.voxel_m, help="Voxel down-sampling size, m (0: off).")
-@click.option("--workers", default=1, help="Recordings ingested in parallel (manifest runs).")
+@click.option(
+    "--workers",
+    default=1,
+    type=click.IntRange(min=1),
+    help="Recordings ingested in parallel (manifest runs).",
+)
 @click.option(
     "--frame-workers",
     default=min(os.cpu_count() or 1, 4),
+    type=click.IntRange(min=1),
     help="Processes decoding one recording's frames (1: one process; used from "
     f"{MIN_FRAMES_FOR_PROCESSES} frames up, and only when --workers is 1).",
 )

@@ -13,6 +13,7 @@ from and_cli.common import entry_inputs, overwrite_option, user_errors
 from and_cli.ingest_cmd import run_ingest
 from and_cli.segment_cmd import _csv, print_info
 from and_dataset.atomic import DATASET, INGESTED, check_container, check_output
+from and_dataset.checks import check_locations, check_split
 from and_dataset.errors import InputError
 from and_dataset.ingest import IngestConfig
 from and_dataset.ingested import is_complete
@@ -41,9 +42,12 @@ C = ClipConfig()
 @click.option(
     "--frame-workers",
     default=min(os.cpu_count() or 1, 4),
+    type=click.IntRange(min=1),
     help="Decoding processes per recording in ingest.",
 )
-@click.option("--blur-workers", default=1, help="Detector processes in blur.")
+@click.option(
+    "--blur-workers", default=1, type=click.IntRange(min=1), help="Detector processes in blur."
+)
 @click.option("--val-locations", default="", help="Comma-separated locations for val.")
 @click.option("--test-locations", default="", help="Comma-separated held-out test locations.")
 @overwrite_option(
@@ -77,6 +81,9 @@ def run(
     inputs = [manifest, *entry_inputs(entries)]
     check_container(work, INGESTED, inputs, option="--work")
     check_output(out, DATASET, overwrite, inputs=[*inputs, work])
+    split = SplitConfig(_csv(val_locations), _csv(test_locations))
+    check_split(split)
+    check_locations(split, [e.location for e in entries], manifest)
     progress = not quiet
     seconds = {}
     t = time.perf_counter()
@@ -98,7 +105,7 @@ def run(
             )
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()
-    cfg = SegmentConfig(split=SplitConfig(_csv(val_locations), _csv(test_locations)))
+    cfg = SegmentConfig(split=split)
     summary = build_dataset(ready, out, cfg, progress=progress, overwrite=overwrite)
     seconds["segment"] = time.perf_counter() - t
     click.echo("time per stage: " + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()))

@@ -21,14 +21,19 @@ S = SegmentConfig()
 
 def resolve_recordings(paths: tuple[Path, ...]) -> list[Path]:
     """Recording folders from work folders and/or recording folders; incomplete ones skipped."""
-    found = []
+    found, unfinished = [], []
     for path in paths:
         complete, incomplete = find_recordings(path)
-        for p in incomplete:
-            click.echo(f"skipping {p}: ingest is incomplete", err=True)
         found.extend(complete)
+        unfinished.extend(incomplete)
+    where = paths[0] if paths else None
+    if not found and unfinished:
+        names = ", ".join(p.name for p in unfinished)
+        raise InputError(f"no complete ingested recording; ingest is incomplete for {names}", where)
     if not found:
-        raise InputError("no complete ingested recording found", paths[0] if paths else None)
+        raise InputError("holds no ingested recording (run `and-build ingest` first)", where)
+    for p in unfinished:
+        click.echo(f"skipping {p}: ingest is incomplete", err=True)
     return found
 
 
@@ -85,6 +90,7 @@ def segment(
         allow_unblurred=allow_unblurred,
         row_group_frames=max(S.row_group_frames, past + future),
     )
+    cfg.check()
     summary = build_dataset(
         resolve_recordings(work), out, cfg, progress=not quiet, overwrite=overwrite
     )

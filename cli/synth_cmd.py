@@ -62,7 +62,9 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
 )
 @click.option("--points-per-s", default=P.per_second, help="Semidense points per second.")
 @click.option("--outlier-share", default=P.outlier_share, help="Share of injected outliers.")
-@click.option("--workers", default=1, help="Processes rendering frames.")
+@click.option(
+    "--workers", default=1, type=click.IntRange(min=1), help="Processes rendering frames."
+)
 @overwrite_option("Rebuild OUT/<name> when it is a synthetic recording made with other options.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors

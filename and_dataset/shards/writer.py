@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from and_dataset import __version__
 from and_dataset.atomic import DATASET, building, check_output
+from and_dataset.checks import check_locations, check_segment, clip_need, describe_drops
 from and_dataset.errors import AndError, InputError
 from and_dataset.ingested import IngestedRecording, read_ingested
 from and_dataset.provenance import sha256_file, tool_versions
@@ -53,6 +54,9 @@ class SegmentConfig:
     row_group_frames: int = 64  # >= clip length, so a clip spans at most two row groups
     allow_unblurred: bool = False
     compression: str = "zstd"
+
+    def check(self) -> None:
+        check_segment(self)
 
 
 @dataclass
@@ -244,7 +248,8 @@ def _load_recordings(work: list[Path], cfg: SegmentConfig, progress: bool) -> li
         recs.append(_Rec(ing, location, split, clips, drops, blur, stats, gaze))
     names = [r.ing.name for r in recs]
     if len(set(names)) != len(names):
-        raise AndError(f"recording names must be unique across inputs: {sorted(names)}")
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        raise AndError(f"recording names must be unique across inputs: {', '.join(dupes)}")
     return recs
 
 
@@ -258,20 +263,23 @@ def build_dataset(
     """Cut clips from ingested recordings ``work`` and write the dataset to ``out``
     (an existing dataset there is replaced only with ``overwrite``)."""
     cfg = cfg or SegmentConfig()
+    cfg.check()
     check_output(out, DATASET, overwrite, inputs=work)
+    known = [read_ingested(p).manifest.get("location") or "" for p in work]
+    check_locations(cfg.split, known, Path(work[0]).parent if work else None)
     if cfg.row_group_frames < cfg.clip.length:
         raise AndError("row_group_frames must be at least the clip length")
     recs = _load_recordings(sorted(work, key=lambda p: Path(p).name), cfg, progress)
     total_clips = sum(len(r.clips) for r in recs)
     drops = sum((r.drops for r in recs), Counter())
     if total_clips == 0:
-        hint = ""
+        if not drops:
+            why = f"recordings too short: {clip_need(cfg.clip, [r.ing for r in recs])}"
+        else:
+            why = f"dropped: {describe_drops(drops)}"
         if drops.get("unblurred"):
-            hint = "; frames lack blur records: run `and-build blur` first, or --allow-unblurred"
-        raise InputError(
-            f"no clip survives ({dict(drops) or 'recordings too short'}){hint}",
-            Path(work[0]).parent if work else None,
-        )
+            why += "; frames lack blur records: run `and-build blur` first, or --allow-unblurred"
+        raise InputError(f"no clip survives ({why})", Path(work[0]).parent if work else None)
     out = Path(out)
     with building(out, DATASET, overwrite) as tmp:
         for sub in ("meta", "schemas", "shards", "points"):

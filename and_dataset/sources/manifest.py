@@ -47,6 +47,15 @@ class RecordingEntry:
         )
 
 
+FIELDS = ("vrs", "mps", "folder", "location", "split", "name")
+
+
+def _check_fields(names, what: str, path: Path) -> None:
+    unknown = [str(n) for n in names if n not in FIELDS]
+    if unknown:
+        raise InputError(f"unknown {what} {', '.join(unknown)} (known: {', '.join(FIELDS)})", path)
+
+
 def _entry(raw: dict, base: Path, where: str, path: Path) -> RecordingEntry:
     def resolve(key):
         value = (raw.get(key) or "").strip() if isinstance(raw.get(key), str) else raw.get(key)
@@ -72,15 +81,21 @@ def read_manifest(path: Path | str) -> list[RecordingEntry]:
     try:
         if path.suffix.lower() == ".toml":
             rows = tomllib.loads(path.read_text()).get("recording", [])
-            if not isinstance(rows, list):
+            if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
                 raise InputError("[[recording]] tables expected", path)
+            for row in rows:
+                _check_fields(row, "key", path)
         elif path.suffix.lower() == ".csv":
             with path.open(newline="") as fh:
-                rows = list(csv.DictReader(fh))
+                reader = csv.DictReader(fh)
+                _check_fields(reader.fieldnames or [], "column", path)
+                rows = list(reader)
         else:
             raise InputError("recordings manifest must be .toml or .csv", path)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"invalid TOML ({exc})", path) from exc
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(f"not a readable text manifest ({exc})", path) from exc
     entries = [_entry(r, base, f"entry {i + 1}", path) for i, r in enumerate(rows)]
     if not entries:
         raise InputError("no recordings listed", path)
