@@ -224,6 +224,9 @@ def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
             os.rename(final, old)
         os.rename(tmp, final)
         shutil.rmtree(old, ignore_errors=True)
+    except OSError as exc:  # named by the output, not by the temporary folder
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise OutputError(f"cannot write the output ({exc.strerror or exc})", final) from exc
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -38,7 +38,7 @@ def _detector_options(fn):
         click.option(
             "--lp-model",
             type=click.Path(path_type=Path),
-            help="egoblur: the EgoBlur licence-plate model.",
+            help="egoblur: the EgoBlur licence-plate model (default: none, faces only).",
         ),
         click.option(
             "--egoblur-gen",
@@ -267,7 +267,8 @@ def blur(work, image, out, workers, overwrite, **o) -> None:
 @click.option(
     "--log",
     type=click.Path(path_type=Path),
-    help="Write a JSON line per blurred-stream frame (stream, record, boxes) here.",
+    help="Write a JSON line per blurred-stream frame (stream, record, boxes) to this "
+    "file (default: no log).",
 )
 @overwrite_option("Replace an existing OUTPUT (and --log) file.")
 @_detector_options

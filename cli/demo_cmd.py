@@ -24,9 +24,7 @@ from and_cli.common import overwrite_option, user_errors
     help="Length of the synthetic walk, s.",
 )
 @click.option("--seed", default=0, help="Seed of the synthetic scene and walk.")
-@click.option(
-    "--workers", default=2, type=click.IntRange(min=1), help="Processes for rendering."
-)
+@click.option("--workers", default=2, type=click.IntRange(min=1), help="Processes for rendering.")
 @overwrite_option("Replace the output of an earlier demo at OUT.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors

@@ -31,7 +31,7 @@ P = PointFilterConfig()
 @click.option(
     "--folder",
     type=click.Path(path_type=Path),
-    help="A frame-folder recording (rgb/ + mps/, as `and-build synth` writes).",
+    help="A frame-folder recording (rgb/ + mps/, as `and-build synth` writes) instead of VRS MPS.",
 )
 @click.option(
     "--out",
@@ -42,7 +42,12 @@ P = PointFilterConfig()
 )
 @click.option("--name", help="Recording name (default: the VRS file or folder name).")
 @click.option("--location", default="", help="Location name (splits are by location).")
-@click.option("--split", default=None, help="Split to record for this recording.")
+@click.option(
+    "--split",
+    default=None,
+    help="Split to record for this recording (default: none; segment then chooses it "
+    "from the location).",
+)
 @click.option(
     "--every", default=D.every, help="Keep every N-th RGB frame (6 = only those clips use)."
 )

@@ -113,7 +113,7 @@ def process_batch(
             try:
                 Path(tmp).write_bytes(out)
             except OSError as exc:
-                raise OutputError(f"cannot write ({exc.strerror})", tmp) from exc
+                raise OutputError(f"cannot write ({exc.strerror})", job.out_path) from exc
         outcomes.append(
             FrameOutcome(
                 job.key,
