@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import overwrite_option, user_errors
 from and_dataset.blur.anonymize import METHODS, SHAPES, BlurStyle
 from and_dataset.blur.centerface import CenterFaceSpec
 from and_dataset.blur.egoblur import GENERATION_DEFAULTS, EgoBlurSpec
@@ -38,7 +38,7 @@ def _detector_options(fn):
         click.option(
             "--lp-model",
             type=click.Path(path_type=Path),
-            help="egoblur: the EgoBlur licence-plate model.",
+            help="egoblur: the EgoBlur licence-plate model (default: none, faces only).",
         ),
         click.option(
             "--egoblur-gen",
@@ -134,6 +134,11 @@ def _spec(o: dict, vrs: bool = False):
     working = o["working_size"]
     if working is not None and working < 0:
         raise InputError(f"--working-size must be 0 or positive, got {working}")
+    if o["threads"] < 0:
+        raise InputError(f"--threads must be 0 (automatic) or positive, got {o['threads']}")
+    for key in ("face_threshold", "lp_threshold", "nms_iou"):
+        if o[key] is not None and not 0 < o[key] <= 1:
+            raise InputError(f"--{key.replace('_', '-')} must be in (0, 1], got {o[key]}")
     if o["backend"] == "centerface":
         if o["lp_model"] is not None:
             raise InputError("--lp-model needs --backend egoblur (CenterFace finds faces only)")
@@ -201,13 +206,14 @@ def _config(o: dict) -> BlurConfig:
 )
 @click.option(
     "--workers",
-    type=int,
+    type=click.IntRange(min=1),
     default=1,
     help="Processes working on frames at once (each loads the detector).",
 )
+@overwrite_option("With --image: replace existing output images (or a folder this command wrote).")
 @_detector_options
 @user_errors
-def blur(work, image, out, workers, **o) -> None:
+def blur(work, image, out, workers, overwrite, **o) -> None:
     """Detect and blur faces in ingested frames (WORK: a work folder or one recording).
 
     Blurred frames replace the originals under the same names; blur/log.jsonl gets a
@@ -221,11 +227,15 @@ def blur(work, image, out, workers, **o) -> None:
     if image is not None and out is None:
         raise InputError("--image needs --out (an image file, or a folder)")
     spec, cfg = _spec(o), _config(o)
+    if image is not None:
+        from and_dataset.blur.images import check_targets
+
+        check_targets(image, out, overwrite)  # before the detector loads
     with Engine(spec, workers) as engine:
         if image is not None:
             from and_dataset.blur.images import blur_images
 
-            for r in blur_images(image, out, engine, cfg):
+            for r in blur_images(image, out, engine, cfg, overwrite=overwrite):
                 click.echo(f"{r.source} -> {r.output}: {len(r.boxes)} boxes")
             return
         from and_dataset.blur.recording import blur_work
@@ -237,7 +247,7 @@ def blur(work, image, out, workers, **o) -> None:
         click.echo(
             f"{r.name}: {r.frames} frames, {r.checked} checked, {r.skipped} already "
             f"blurred; {r.frames_with_detections} frames with detections, {r.boxes} "
-            f"boxes ({r.seconds:.1f} s)"
+            f"boxes (run time {r.seconds:.1f} s)"
         )
 
 
@@ -257,11 +267,13 @@ def blur(work, image, out, workers, **o) -> None:
 @click.option(
     "--log",
     type=click.Path(path_type=Path),
-    help="Write a JSON line per blurred-stream frame (stream, record, boxes) here.",
+    help="Write a JSON line per blurred-stream frame (stream, record, boxes) to this "
+    "file (default: no log).",
 )
+@overwrite_option("Replace an existing OUTPUT (and --log) file.")
 @_detector_options
 @user_errors
-def blur_vrs(source, output, slam, copy_undecodable, log, **o) -> None:
+def blur_vrs(source, output, slam, copy_undecodable, log, overwrite, **o) -> None:
     """Write OUTPUT, a copy of the VRS recording SOURCE with faces blurred.
 
     Every other stream, every timestamp and the calibration stay as they were; frames
@@ -279,6 +291,7 @@ def blur_vrs(source, output, slam, copy_undecodable, log, **o) -> None:
         copy_undecodable=copy_undecodable,
         progress=o["progress"],
         log=log,
+        overwrite=overwrite,
     )
     for line in report.lines():
         click.echo(line)
