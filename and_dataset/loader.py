@@ -19,6 +19,7 @@ A sample (dict):
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -29,6 +30,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
+from and_dataset.epoch_plan import epoch_blocks, share, worker_pieces
 from and_dataset.errors import AndError
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.geometry.se3 import inverse
@@ -256,7 +258,11 @@ def _points_crop(index: ClipIndex, i: int, cache: FrameCache, cfg: SampleConfig)
 
 
 class ClipDataset(Dataset):
-    """Map-style dataset of clips (random access)."""
+    """Map-style dataset of clips (random access): any sampler, e.g. ``DistributedSampler``.
+
+    Picklable at any time (the frame cache is per process and is not pickled), so it
+    works with spawned DataLoader workers.
+    """
 
     def __init__(
         self,
@@ -279,9 +285,19 @@ class ClipDataset(Dataset):
             )
         return make_sample(self.index, int(i), self._cache, self.config)
 
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_cache": None}
+
 
 class IterableClips(IterableDataset):
-    """Shard-aware iterable dataset: blocks of neighbouring clips, each frame decoded once."""
+    """Shard-aware iterable dataset: blocks of neighbouring clips, each frame decoded once.
+
+    ``rank``/``world_size`` (both or neither; default: torch.distributed's, else 0 of 1)
+    choose this rank's contiguous share of the epoch's order (``and_dataset.epoch_plan``);
+    DataLoader workers split that share. Resume: ``state_dict()``/``load_state_dict()``
+    (the torchdata Stateful protocol) hold what this rank's worker consumed; with workers,
+    use torchdata's ``StatefulDataLoader``, which keeps one such state per worker.
+    """
 
     def __init__(
         self,
@@ -296,99 +312,117 @@ class IterableClips(IterableDataset):
         even_ranks: bool = True,
         allow_unblurred: bool = False,
     ):
+        if (rank is None) != (world_size is None):
+            raise AndError(f"give both rank and world_size or neither (got {rank}, {world_size})")
+        if rank is not None and not 0 <= rank < world_size:
+            raise AndError(f"rank {rank} is not in 0..{world_size - 1}")
+        if block_clips < 1:
+            raise AndError(f"block_clips must be at least 1, got {block_clips}")
         self.index = ClipIndex(root, split, allow_unblurred)
         self.config = config or SampleConfig()
         self.block_clips, self.seed, self.shuffle = block_clips, seed, shuffle
         self.rank, self.world_size, self.even_ranks = rank, world_size, even_ranks
-        self.epoch = 0
-        self.skip = 0  # samples of this epoch already consumed (global order)
+        # Shared memory: set_epoch in the main process reaches persistent workers too.
+        self._epoch = torch.zeros((), dtype=torch.int64).share_memory_()
+        self._skip = 0  # samples of this worker's share the next __iter__ skips (resume)
+        self._at: dict | None = None  # the running iteration's position (see state_dict)
+        self._clips_sha1 = hashlib.sha1("\n".join(self.index.clip_id).encode()).hexdigest()
+
+    @property
+    def epoch(self) -> int:
+        return int(self._epoch)
 
     def set_epoch(self, epoch: int) -> None:
-        self.epoch, self.skip = int(epoch), 0
-
-    def state_dict(self, samples_done: int) -> dict:
-        """Resume point after ``samples_done`` samples of the current epoch."""
-        return {"epoch": self.epoch, "seed": self.seed, "samples_done": int(samples_done)}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.epoch, self.seed, self.skip = state["epoch"], state["seed"], state["samples_done"]
-
-    def blocks(self) -> list[np.ndarray]:
-        """This epoch's blocks (clip positions) in their global order."""
-        order = np.lexsort((self.index.frame_rows[:, 0], self.index.shard))
-        shards = self.index.shard[order]
-        blocks = []
-        for s in np.unique(shards):
-            members = order[shards == s]
-            blocks += [
-                members[k : k + self.block_clips] for k in range(0, len(members), self.block_clips)
-            ]
-        if self.shuffle:
-            rng = np.random.default_rng([self.seed, self.epoch])
-            blocks = [blocks[j] for j in rng.permutation(len(blocks))]
-            blocks = [
-                b[np.random.default_rng([self.seed, self.epoch, 1 + k]).permutation(len(b))]
-                for k, b in enumerate(blocks)
-            ]
-        return blocks
+        """Start epoch ``epoch`` from its beginning at the next ``iter()``."""
+        self._epoch.fill_(int(epoch))
+        self._skip, self._at = 0, None
 
     def _world(self) -> tuple[int, int]:
         if self.rank is not None:
-            return self.rank, self.world_size or 1
+            return self.rank, self.world_size
         if torch.distributed.is_available() and torch.distributed.is_initialized():
             return torch.distributed.get_rank(), torch.distributed.get_world_size()
         return 0, 1
 
-    def assignment(self, rank: int, world: int, worker: int, workers: int):
-        """``[(block, global offset of its first sample)]`` for one worker of one rank."""
-        blocks = self.blocks()
-        offsets = np.concatenate([[0], np.cumsum([len(b) for b in blocks])])
-        slots = world * workers
-        mine = [
-            (b, int(offsets[j]))
-            for j, b in enumerate(blocks)
-            if j % slots == rank * workers + worker
-        ]
-        if self.even_ranks and world > 1:  # every rank the same number of samples
-            per_rank = [
-                sum(len(b) for j, b in enumerate(blocks) if (j % slots) // workers == r)
-                for r in range(world)
-            ]
-            budget = min(per_rank)
-            mine = self._trim_rank(blocks, slots, rank, workers, worker, budget, offsets)
-        return mine
-
-    @staticmethod
-    def _trim_rank(blocks, slots, rank, workers, worker, budget, offsets):
-        """Keep a rank's first ``budget`` samples (in global order), then take this worker's."""
-        out, used = [], 0
-        for j, b in enumerate(blocks):
-            if (j % slots) // workers != rank:
-                continue
-            take = min(len(b), budget - used)
-            if take <= 0:
-                break
-            if j % slots == rank * workers + worker:
-                out.append((b[:take], int(offsets[j])))
-            used += take
-        return out
-
-    def __len__(self) -> int:
-        rank, world = self._world()
-        return sum(len(b) for b, _ in self.assignment(rank, world, 0, 1))
-
-    def __iter__(self):
+    def _where(self) -> dict:
         rank, world = self._world()
         info = get_worker_info()
         worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
+        return {
+            "version": 1,
+            "clips_sha1": self._clips_sha1,
+            "seed": self.seed,
+            "shuffle": self.shuffle,
+            "block_clips": self.block_clips,
+            "even_ranks": self.even_ranks,
+            "rank": rank,
+            "world_size": world,
+            "worker": worker,
+            "workers": workers,
+        }
+
+    def state_dict(self) -> dict:
+        """This worker's (or the in-process iteration's) position: epoch and samples done."""
+        if self._at is not None:
+            return dict(self._at)
+        return {**self._where(), "epoch": self.epoch, "samples_done": self._skip}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Resume where ``state`` stopped; raises if it was saved by another setup."""
+        here = self._where()
+        for key, value in here.items():
+            if state.get(key) != value:
+                raise AndError(
+                    f"loader state was saved with {key}={state.get(key)!r}, "
+                    f"this loader has {key}={value!r}"
+                )
+        n = sum(len(p) for p in self.pieces(state["epoch"], **_slot(here)))
+        if not 0 <= state["samples_done"] <= n:
+            raise AndError(f"loader state has {state['samples_done']} samples done of {n}")
+        self._epoch.fill_(int(state["epoch"]))
+        self._skip, self._at = int(state["samples_done"]), None
+
+    def pieces(
+        self, epoch: int, rank: int, world_size: int, worker: int = 0, workers: int = 1
+    ) -> list[np.ndarray]:
+        """Clip positions one worker of one rank reads in ``epoch``, in order."""
+        blocks = epoch_blocks(
+            self.index.shard,
+            self.index.frame_rows[:, 0],
+            self.block_clips,
+            self.seed,
+            epoch,
+            self.shuffle,
+        )
+        return worker_pieces(blocks, rank, world_size, worker, workers, self.even_ranks)
+
+    def __len__(self) -> int:
+        """Samples this rank reads per epoch (all its workers together)."""
+        rank, world = self._world()
+        start, stop = share(len(self.index), rank, world, self.even_ranks)
+        return stop - start
+
+    def __iter__(self):
+        here = self._where()
+        pieces = self.pieces(self.epoch, **_slot(here))
+        skip, self._skip = self._skip, 0
+        self._at = {**here, "epoch": self.epoch, "samples_done": skip}
+        return self._samples(pieces, skip, self._at)
+
+    def _samples(self, pieces: list[np.ndarray], skip: int, at: dict):
         cache = FrameCache(
             self.index.ds,
             self.config,
             max_groups=max(4, math.ceil(self.block_clips / 16) + 2),
             allow_unblurred=self.index.allow_unblurred,
         )
-        for block, offset in self.assignment(rank, world, worker, workers):
-            for k, i in enumerate(block):
-                if offset + k < self.skip:
-                    continue
-                yield make_sample(self.index, int(i), cache, self.config)
+        order = np.concatenate(pieces) if pieces else np.zeros(0, np.int64)
+        for i in order[skip:].tolist():
+            sample = make_sample(self.index, i, cache, self.config)
+            at["samples_done"] += 1
+            yield sample
+
+
+def _slot(where: dict) -> dict:
+    keys = ("rank", "world_size", "worker", "workers")
+    return {k: where[k] for k in keys}

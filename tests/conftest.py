@@ -101,3 +101,32 @@ def write_retimed_mps(vrs: Path, out: Path, lead_s: float = 2.0) -> tuple[Path, 
 def retimed_mps(tmp_path, vrs_path):
     folder, _ = write_retimed_mps(vrs_path, tmp_path / "mps")
     return folder
+
+
+@pytest.fixture(scope="session")
+def synthetic_dataset(tmp_path_factory) -> Path:
+    """100 two-frame clips (48 x 48 px) of a synthetic walk in 6 shards of unequal size."""
+    from and_dataset.ingest import IngestConfig, ingest_recording
+    from and_dataset.segment import ClipConfig
+    from and_dataset.shards.writer import SegmentConfig, build_dataset
+    from and_dataset.sources.synthetic import (
+        SynthOptions,
+        open_synthetic_recording,
+        synthesize,
+    )
+
+    tmp = tmp_path_factory.mktemp("synthetic_dataset")
+    rec = synthesize(
+        tmp / "rec", SynthOptions(seed=3, duration_s=5.05, image_size=128), progress=False
+    ).path
+    work = ingest_recording(
+        open_synthetic_recording(rec),
+        tmp / "work",
+        IngestConfig(width=48, height=48, focal=15.0),
+        progress=False,
+    ).path
+    cfg = SegmentConfig(
+        clip=ClipConfig(1, 1, 1, 1), allow_unblurred=True, row_group_frames=8, shard_bytes=40_000
+    )
+    build_dataset([work], tmp / "ds", cfg, progress=False)
+    return tmp / "ds"

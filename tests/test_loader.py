@@ -6,9 +6,20 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+
 from and_dataset.ingest import IngestConfig, ingest_recording  # noqa: E402
-from and_dataset.loader import ClipDataset, IterableClips, SampleConfig  # noqa: E402
+from and_dataset.loader import (  # noqa: E402
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    ClipDataset,
+    IterableClips,
+    SampleConfig,
+)
 from and_dataset.segment import ClipConfig  # noqa: E402
+from and_dataset.shards.reader import AndDataset  # noqa: E402
 from and_dataset.shards.writer import SegmentConfig, build_dataset  # noqa: E402
 from and_dataset.sources.vrs_mps import open_vrs_recording  # noqa: E402
 from conftest import write_retimed_mps  # noqa: E402
@@ -33,13 +44,19 @@ def ids(it):
     return [s["clip_id"] for s in it]
 
 
+def table_ids(dataset) -> list[str]:
+    """Every clip id, read from the clips tables with pyarrow."""
+    files = sorted((dataset / "shards").glob("*.clips.parquet"))
+    return [c for f in files for c in pq.read_table(f, columns=["clip_id"])["clip_id"].to_pylist()]
+
+
 def test_several_shards(dataset):
     assert len(list((dataset / "shards").glob("*.clips.parquet"))) >= 3
 
 
 def test_epoch_covers_every_clip_once_and_is_deterministic(dataset):
     it = IterableClips(dataset, block_clips=2, seed=7, allow_unblurred=True)
-    everything = sorted(ClipDataset(dataset, allow_unblurred=True).index.clip_id)
+    everything = sorted(table_ids(dataset))
     first = ids(it)
     assert sorted(first) == everything and len(first) == 7
     assert ids(IterableClips(dataset, block_clips=2, seed=7, allow_unblurred=True)) == first
@@ -48,54 +65,87 @@ def test_epoch_covers_every_clip_once_and_is_deterministic(dataset):
     assert sorted(second) == everything and second != first
 
 
-def test_workers_split_blocks(dataset):
+def test_workers_split_the_epoch(dataset):
     it = IterableClips(dataset, block_clips=2, seed=3, allow_unblurred=True)
     loader = torch.utils.data.DataLoader(it, batch_size=None, num_workers=2)
     got = [s["clip_id"] for s in loader]
-    assert sorted(got) == sorted(ids(it))
+    assert sorted(got) == sorted(table_ids(dataset)) and len(got) == 7
 
 
 def test_ranks_are_disjoint_and_even(dataset):
-    parts = [
-        ids(
+    def part(rank, even):
+        return ids(
             IterableClips(
-                dataset, block_clips=2, seed=1, rank=r, world_size=2, allow_unblurred=True
+                dataset,
+                block_clips=2,
+                seed=1,
+                rank=rank,
+                world_size=2,
+                even_ranks=even,
+                allow_unblurred=True,
             )
         )
-        for r in range(2)
-    ]
-    assert not set(parts[0]) & set(parts[1])
-    assert len(parts[0]) == len(parts[1])
-    whole = IterableClips(
-        dataset, block_clips=2, seed=1, rank=0, world_size=2, even_ranks=False, allow_unblurred=True
-    )
-    assert len(whole) >= len(parts[0])
+
+    even = [part(r, True) for r in range(2)]
+    assert [len(p) for p in even] == [3, 3] and not set(even[0]) & set(even[1])
+    whole = [part(r, False) for r in range(2)]
+    assert sorted(whole[0] + whole[1]) == sorted(table_ids(dataset))
 
 
 def test_resume_mid_epoch(dataset):
     it = IterableClips(dataset, block_clips=2, seed=5, allow_unblurred=True)
     it.set_epoch(2)
     full = ids(it)
-    state = it.state_dict(samples_done=3)
-    resumed = IterableClips(dataset, block_clips=2, seed=0, allow_unblurred=True)
-    resumed.load_state_dict(state)
-    assert ids(resumed) == full[3:]
+    stream = iter(it)
+    head = [next(stream)["clip_id"] for _ in range(3)]
+    resumed = IterableClips(dataset, block_clips=2, seed=5, allow_unblurred=True)
+    resumed.load_state_dict(it.state_dict())
+    assert head + ids(resumed) == full
 
 
-def test_samples_match_map_style(dataset):
-    cfg = SampleConfig(image_size=112, normalize=True)
-    by_id = {
-        s["clip_id"]: s
-        for s in IterableClips(dataset, config=cfg, block_clips=3, allow_unblurred=True)
-    }
-    mapped = ClipDataset(dataset, config=cfg, allow_unblurred=True)
-    for i in range(len(mapped)):
-        s = mapped[i]
-        other = by_id[s["clip_id"]]
-        assert s["images"].dtype == torch.float32 and s["images"].shape == (1, 3, 112, 112)
-        assert torch.equal(s["images"], other["images"])
-        assert torch.equal(s["future_poses"], other["future_poses"])
-        assert torch.allclose(s["K"][0, 0, 0], torch.tensor(75.0 * 112 / 256))
+def _reference_frames(dataset, size: int) -> dict[tuple[str, int], np.ndarray]:
+    """Every stored frame decoded in full by OpenCV and area-resized: (S, S, 3) RGB."""
+    out = {}
+    for f in sorted((dataset / "shards").glob("*.frames.parquet")):
+        t = pq.read_table(f, columns=["recording_id", "frame_index", "jpeg"])
+        for rec, idx, jpeg in zip(*(t[c].to_pylist() for c in t.column_names), strict=True):
+            bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+            small = cv2.resize(bgr, (size, size), interpolation=cv2.INTER_AREA)
+            out[(rec, idx)] = cv2.cvtColor(small, cv2.COLOR_BGR2RGB)
+    return out
+
+
+def test_samples_are_the_stored_frames_and_poses(dataset):
+    """Images against an independent full decode + resize; poses against the clips table."""
+    S = 112
+    ref = _reference_frames(dataset, S)
+    table = {r["clip_id"]: r for r in AndDataset(dataset).clips().to_pylist()}
+    raw = IterableClips(dataset, config=SampleConfig(image_size=S), allow_unblurred=True)
+    normed = ClipDataset(
+        dataset, config=SampleConfig(image_size=S, normalize=True), allow_unblurred=True
+    )
+    normed_by_id = {normed[i]["clip_id"]: normed[i] for i in range(len(normed))}
+    diffs = []
+    for s in raw:
+        row = table[s["clip_id"]]
+        want = ref[(row["recording_id"], row["frame_indices"][0])]
+        got = s["images"][0].numpy().transpose(1, 2, 0)
+        diffs.append(np.abs(got.astype(int) - want.astype(int)))
+        poses = np.asarray(row["canon_T_camera"], np.float32).reshape(-1, 4, 4)
+        assert np.array_equal(s["past_poses"].numpy(), poses[:1])
+        assert np.array_equal(s["future_poses"].numpy(), poses[1:])
+        assert np.allclose(s["goal"].numpy(), row["goal"])
+        x = normed_by_id[s["clip_id"]]["images"]  # float32 (x / 255 - mean) / std
+        back = (
+            x * torch.tensor(IMAGENET_STD)[:, None, None]
+            + torch.tensor(IMAGENET_MEAN)[:, None, None]
+        ) * 255
+        assert x.dtype == torch.float32 and torch.allclose(back, s["images"].float(), atol=1e-3)
+    diffs = np.stack(diffs)
+    # DCT-scaled decode (256 -> 128 px in the decoder, then area) vs full decode + area:
+    # measured mean 0.58, 99th percentile 6, max 24 (8-bit levels); a 1 px shift: mean 3.2.
+    stats = diffs.mean(), np.percentile(diffs, 99), diffs.max()
+    assert stats[0] < 0.8 and stats[1] <= 8 and stats[2] <= 32, stats
 
 
 def test_unblurred_dataset_is_refused_without_opt_in(dataset):
