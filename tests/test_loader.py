@@ -9,7 +9,9 @@ torch = pytest.importorskip("torch")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
+from scipy.special import erf  # noqa: E402
 
+from and_dataset.geometry.camera import Pinhole  # noqa: E402
 from and_dataset.ingest import IngestConfig, ingest_recording  # noqa: E402
 from and_dataset.loader import (  # noqa: E402
     IMAGENET_MEAN,
@@ -17,6 +19,7 @@ from and_dataset.loader import (  # noqa: E402
     ClipDataset,
     IterableClips,
     SampleConfig,
+    decode_resized,
 )
 from and_dataset.segment import ClipConfig  # noqa: E402
 from and_dataset.shards.reader import AndDataset  # noqa: E402
@@ -178,3 +181,69 @@ def test_optional_fields(dataset):
     back = transform_points(ds.index.world_T_canon[2], kept)
     nearest = np.min(np.linalg.norm(back[:50, None] - cloud[None], axis=2), axis=1)
     assert nearest.max() < 1e-4  # every cropped point is a point of the recording
+
+
+def _spots(width: int, height: int, uv: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian spots at sub-pixel centres ``uv`` (N, 2), integrated over each pixel.
+
+    Pixel (i, j) covers [i - 0.5, i + 0.5] x [j - 0.5, j + 0.5]: integer coordinates are
+    pixel centres, the convention of ``Pinhole.project``. Peak about 1, (H, W) float.
+    """
+    ex, ey = np.arange(width + 1) - 0.5, np.arange(height + 1) - 0.5
+    img = np.zeros((height, width))
+    for u, v in uv:
+        gx = np.diff(erf((ex - u) / (np.sqrt(2) * sigma))) / 2
+        gy = np.diff(erf((ey - v) / (np.sqrt(2) * sigma))) / 2
+        img += np.outer(gy, gx) * 2 * np.pi * sigma**2
+    return img
+
+
+def _centroids(gray: np.ndarray, near: np.ndarray, radius: float) -> np.ndarray:
+    """Intensity centroids (N, 2) of the spots in windows of ``radius`` px around ``near``."""
+    out = []
+    for u, v in near:
+        x0, y0 = round(u - radius), round(v - radius)
+        win = gray[y0 : round(v + radius) + 1, x0 : round(u + radius) + 1]
+        yy, xx = np.mgrid[y0 : y0 + win.shape[0], x0 : x0 + win.shape[1]]
+        out.append(((win * xx).sum() / win.sum(), (win * yy).sum() / win.sum()))
+    return np.array(out)
+
+
+@pytest.mark.parametrize(
+    "width,height,size",
+    [
+        (512, 512, 224),  # decoder 1/2 (256 px), then area 256 -> 224
+        (512, 512, 128),  # decoder 1/4 alone
+        (512, 512, 64),  # decoder 1/8 alone
+        (1024, 1024, 224),  # decoder 1/4, then area
+        (512, 512, 300),  # area alone
+        (640, 480, 200),  # area alone, anisotropic (non-square stored frame)
+    ],
+)
+def test_resized_intrinsics_find_a_drawn_spot(width, height, size):
+    """A spot drawn on a 3D point's ray is found, after the loader's decode and resize,
+    where the resized intrinsics project that point (the pixel-centre convention)."""
+    rng = np.random.default_rng(width + size)
+    full = Pinhole(width, height, 150.0, 160.0, width / 2 + 3.3, height / 2 - 2.7)
+    sigma_out = 2.0  # px, after resizing
+    sigma = sigma_out * min(width, height) / size
+    grid = np.linspace(0.2, 0.8, 3)
+    uv = np.array([(a * width, b * height) for a in grid for b in grid])
+    uv += rng.uniform(-0.5, 0.5, uv.shape)  # sub-pixel centres
+    depth = rng.uniform(1.0, 5.0, (len(uv), 1))
+    xyz = np.column_stack([(uv - [full.cx, full.cy]) / [full.fx, full.fy], np.ones(len(uv))])
+    xyz *= depth  # points on the spots' rays
+    level = np.clip(np.round(16 + 200 * _spots(width, height, uv, sigma)), 0, 255)
+    gray8 = level.astype(np.uint8)
+    # The experiment resolves its own spots in the full frame (renderer + centroid).
+    # (measured at most 0.0063 px: 8-bit levels).
+    assert np.abs(_centroids(level - 16, uv, 5 * sigma) - uv).max() < 0.01
+    ok, jpeg = cv2.imencode(".jpg", cv2.merge([gray8] * 3), [cv2.IMWRITE_JPEG_QUALITY, 90])
+    K = np.array([[full.fx, 0, full.cx], [0, full.fy, full.cy], [0, 0, 1]])
+    rgb, small = decode_resized(jpeg.tobytes(), width, height, K, size)
+    assert rgb.shape == (size, size, 3) and (small.width, small.height) == (size, size)
+    want = small.project(xyz)
+    found = _centroids(rgb[..., 1].astype(np.float64) - 16, want, 5 * sigma_out)
+    # Measured: at most 0.018 px off over these cases (JPEG q90, 8-bit levels); without
+    # the half-pixel term the projections would be 0.2-0.44 px away from the spots.
+    assert np.abs(found - want).max() < 0.03, np.abs(found - want).max()
