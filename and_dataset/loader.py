@@ -2,8 +2,9 @@
 
 ``ClipDataset`` is map-style (random access, any sampler). ``IterableClips`` is
 shard-aware: it walks blocks of neighbouring clips, decodes each frame once per block,
-shuffles deterministically from ``(seed, epoch)``, splits blocks across DataLoader
-workers and distributed ranks, and resumes mid-epoch from ``state_dict()``.
+shuffles deterministically from ``(seed, epoch)``, gives each distributed rank, then
+each DataLoader worker, a contiguous share (``and_dataset.epoch_plan``), and resumes
+exactly under torchdata's ``StatefulDataLoader`` (guarantees: docs/format.md).
 
 A sample (dict):
 

@@ -9,6 +9,7 @@ uninterrupted run.
 from __future__ import annotations
 
 import json
+import pickle
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -155,13 +156,14 @@ def test_set_epoch_reaches_persistent_workers(synthetic_dataset, all_ids):
     assert epochs[0] != epochs[1] and sorted(epochs[1]) == sorted(all_ids)
 
 
-def test_next_epoch_after_a_resumed_one_is_whole(synthetic_dataset, all_ids):
+@pytest.mark.parametrize("workers", [0, 2])
+def test_next_epoch_after_a_resumed_one_is_whole(synthetic_dataset, all_ids, workers):
     it = make(synthetic_dataset, 0, 1)
-    ld = loader(it, 2)
+    ld = loader(it, workers)
     it.set_epoch(5)
     _, state = run(ld, stop=4)
     it2 = make(synthetic_dataset, 0, 1)
-    ld2 = loader(it2, 2)
+    ld2 = loader(it2, workers)
     ld2.load_state_dict(state)
     rest = clip_ids(run(ld2)[0])
     assert len(rest) == 100 - 4 * BATCH
@@ -186,7 +188,9 @@ def test_clip_dataset_with_distributed_samplers(synthetic_dataset, all_ids):
     from torch.utils.data import DataLoader, DistributedSampler
 
     ds = ClipDataset(synthetic_dataset, config=CFG, allow_unblurred=True)
-    ds[0]  # opens the frame cache in this process; workers must not inherit it
+    first = ds[5]  # opens the frame cache (parquet files) in this process
+    clone = pickle.loads(pickle.dumps(ds))  # as spawned workers get it: without the cache
+    assert same_batches([clone[5]], [first])
     seen = []
     for rank in range(3):
         sampler = DistributedSampler(ds, num_replicas=3, rank=rank, seed=4, drop_last=True)
