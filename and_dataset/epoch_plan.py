@@ -5,7 +5,7 @@ The epoch's order is a list of blocks (neighbouring clips of one shard), shuffle
 sample (not only at block boundaries), so ranks differ by at most one sample; with
 ``even`` every rank takes ``N // W`` and the last ``N mod W`` samples of the order are
 left out. Inside a rank, worker ``w`` of ``k`` takes a contiguous run of the rank's share
-the same way. Pure numpy, no torch.
+the same way (in whole batches when given the batch size). Pure numpy, no torch.
 """
 
 from __future__ import annotations
@@ -61,10 +61,20 @@ def cut(blocks: list[np.ndarray], start: int, stop: int) -> list[np.ndarray]:
 
 
 def worker_pieces(
-    blocks: list[np.ndarray], rank: int, world: int, worker: int, workers: int, even: bool
+    blocks: list[np.ndarray],
+    rank: int,
+    world: int,
+    worker: int,
+    workers: int,
+    even: bool,
+    batch: int = 1,
 ) -> list[np.ndarray]:
-    """The pieces of the epoch's blocks one worker of one rank reads, in its order."""
+    """The pieces of the epoch's blocks one worker of one rank reads, in its order.
+
+    Workers' runs are cut at multiples of ``batch`` samples of the rank's share, so with
+    ``batch`` = the DataLoader's batch size only the rank's last batch can be short.
+    """
     n = sum(len(b) for b in blocks)
     r0, r1 = share(n, rank, world, even)
-    w0, w1 = share(r1 - r0, worker, workers)
-    return cut(blocks, r0 + w0, r0 + w1)
+    b0, b1 = share(-(-(r1 - r0) // batch), worker, workers)
+    return cut(blocks, r0 + b0 * batch, r0 + min(b1 * batch, r1 - r0))

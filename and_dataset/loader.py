@@ -295,9 +295,11 @@ class IterableClips(IterableDataset):
 
     ``rank``/``world_size`` (both or neither; default: torch.distributed's, else 0 of 1)
     choose this rank's contiguous share of the epoch's order (``and_dataset.epoch_plan``);
-    DataLoader workers split that share. Resume: ``state_dict()``/``load_state_dict()``
-    (the torchdata Stateful protocol) hold what this rank's worker consumed; with workers,
-    use torchdata's ``StatefulDataLoader``, which keeps one such state per worker.
+    DataLoader workers split that share (in whole batches when ``batch_size`` is the
+    DataLoader's, so a rank yields exactly ``ceil(len / batch_size)`` batches). Resume:
+    ``state_dict()``/``load_state_dict()`` (the torchdata Stateful protocol) hold what this
+    rank's worker consumed; with workers, use torchdata's ``StatefulDataLoader``, which
+    keeps one such state per worker.
     """
 
     def __init__(
@@ -312,30 +314,33 @@ class IterableClips(IterableDataset):
         world_size: int | None = None,
         even_ranks: bool = True,
         allow_unblurred: bool = False,
+        batch_size: int = 1,
     ):
         if (rank is None) != (world_size is None):
             raise AndError(f"give both rank and world_size or neither (got {rank}, {world_size})")
         if rank is not None and not 0 <= rank < world_size:
             raise AndError(f"rank {rank} is not in 0..{world_size - 1}")
-        if block_clips < 1:
-            raise AndError(f"block_clips must be at least 1, got {block_clips}")
+        if block_clips < 1 or batch_size < 1:
+            raise AndError(f"block_clips and batch_size must be >= 1: {block_clips}, {batch_size}")
         self.index = ClipIndex(root, split, allow_unblurred)
         self.config = config or SampleConfig()
         self.block_clips, self.seed, self.shuffle = block_clips, seed, shuffle
         self.rank, self.world_size, self.even_ranks = rank, world_size, even_ranks
-        # Shared memory: set_epoch in the main process reaches persistent workers too.
-        self._epoch = torch.zeros((), dtype=torch.int64).share_memory_()
+        self.batch_size = batch_size
+        # Shared memory, so that set_epoch in the main process reaches persistent workers
+        # and the main process knows when workers did the reading: [epoch, in_workers].
+        self._shared = torch.zeros(2, dtype=torch.int64).share_memory_()
         self._skip = 0  # samples of this worker's share the next __iter__ skips (resume)
         self._at: dict | None = None  # the running iteration's position (see state_dict)
         self._clips_sha1 = hashlib.sha1("\n".join(self.index.clip_id).encode()).hexdigest()
 
     @property
     def epoch(self) -> int:
-        return int(self._epoch)
+        return int(self._shared[0])
 
     def set_epoch(self, epoch: int) -> None:
         """Start epoch ``epoch`` from its beginning at the next ``iter()``."""
-        self._epoch.fill_(int(epoch))
+        self._shared[0] = int(epoch)
         self._skip, self._at = 0, None
 
     def _world(self) -> tuple[int, int]:
@@ -356,6 +361,7 @@ class IterableClips(IterableDataset):
             "shuffle": self.shuffle,
             "block_clips": self.block_clips,
             "even_ranks": self.even_ranks,
+            "batch_size": self.batch_size,
             "rank": rank,
             "world_size": world,
             "worker": worker,
@@ -364,6 +370,11 @@ class IterableClips(IterableDataset):
 
     def state_dict(self) -> dict:
         """This worker's (or the in-process iteration's) position: epoch and samples done."""
+        if get_worker_info() is None and int(self._shared[1]):
+            raise AndError(
+                "this IterableClips was read by DataLoader workers: take the resume state "
+                "from torchdata's StatefulDataLoader.state_dict(), not from the dataset"
+            )
         if self._at is not None:
             return dict(self._at)
         return {**self._where(), "epoch": self.epoch, "samples_done": self._skip}
@@ -380,7 +391,7 @@ class IterableClips(IterableDataset):
         n = sum(len(p) for p in self.pieces(state["epoch"], **_slot(here)))
         if not 0 <= state["samples_done"] <= n:
             raise AndError(f"loader state has {state['samples_done']} samples done of {n}")
-        self._epoch.fill_(int(state["epoch"]))
+        self._shared[0] = int(state["epoch"])
         self._skip, self._at = int(state["samples_done"]), None
 
     def pieces(
@@ -395,7 +406,9 @@ class IterableClips(IterableDataset):
             epoch,
             self.shuffle,
         )
-        return worker_pieces(blocks, rank, world_size, worker, workers, self.even_ranks)
+        return worker_pieces(
+            blocks, rank, world_size, worker, workers, self.even_ranks, self.batch_size
+        )
 
     def __len__(self) -> int:
         """Samples this rank reads per epoch (all its workers together)."""
@@ -405,6 +418,7 @@ class IterableClips(IterableDataset):
 
     def __iter__(self):
         here = self._where()
+        self._shared[1] = int(get_worker_info() is not None)
         pieces = self.pieces(self.epoch, **_slot(here))
         skip, self._skip = self._skip, 0
         self._at = {**here, "epoch": self.epoch, "samples_done": skip}

@@ -209,3 +209,23 @@ def test_clip_dataset_with_distributed_samplers(synthetic_dataset, all_ids):
         full, _ = sampled(rank)
         head, state = sampled(rank, stop=5)
         assert same_batches(head + sampled(rank, state)[0], full)
+
+
+@pytest.mark.parametrize("world,workers", [(1, 2), (3, 2)])
+def test_whole_batches_per_worker(synthetic_dataset, world, workers):
+    """With the DataLoader's batch size, a rank yields ceil(n / B) batches, one short."""
+    for rank in range(world):
+        it = make(synthetic_dataset, rank, world, batch_size=BATCH)
+        ld = loader(it, workers)
+        sizes = [len(b["clip_id"]) for b in run(ld)[0]]
+        assert len(sizes) == len(ld) == -(-len(it) // BATCH)
+        assert sum(sizes) == len(it) and all(s == BATCH for s in sizes[:-1])
+
+
+def test_dataset_state_after_worker_reading_is_refused(synthetic_dataset):
+    it = make(synthetic_dataset, 0, 1)
+    assert len(clip_ids(torch.utils.data.DataLoader(it, batch_size=BATCH, num_workers=2))) == 100
+    with pytest.raises(AndError, match="read by DataLoader workers"):
+        it.state_dict()
+    list(it)  # read in this process again: its own state is valid
+    assert it.state_dict()["samples_done"] == 100
