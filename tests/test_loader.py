@@ -14,8 +14,6 @@ from scipy.special import erf  # noqa: E402
 from and_dataset.geometry.camera import Pinhole  # noqa: E402
 from and_dataset.ingest import IngestConfig, ingest_recording  # noqa: E402
 from and_dataset.loader import (  # noqa: E402
-    IMAGENET_MEAN,
-    IMAGENET_STD,
     ClipDataset,
     IterableClips,
     SampleConfig,
@@ -139,10 +137,8 @@ def test_samples_are_the_stored_frames_and_poses(dataset):
         assert np.array_equal(s["future_poses"].numpy(), poses[1:])
         assert np.allclose(s["goal"].numpy(), row["goal"])
         x = normed_by_id[s["clip_id"]]["images"]  # float32 (x / 255 - mean) / std
-        back = (
-            x * torch.tensor(IMAGENET_STD)[:, None, None]
-            + torch.tensor(IMAGENET_MEAN)[:, None, None]
-        ) * 255
+        std, mean = torch.tensor([0.229, 0.224, 0.225]), torch.tensor([0.485, 0.456, 0.406])
+        back = (x * std[:, None, None] + mean[:, None, None]) * 255  # ImageNet statistics
         assert x.dtype == torch.float32 and torch.allclose(back, s["images"].float(), atol=1e-3)
     diffs = np.stack(diffs)
     # DCT-scaled decode (256 -> 128 px in the decoder, then area) vs full decode + area:

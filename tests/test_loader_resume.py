@@ -21,6 +21,7 @@ stateful = pytest.importorskip("torchdata.stateful_dataloader")
 from and_dataset.errors import AndError  # noqa: E402
 from and_dataset.loader import ClipDataset, IterableClips, SampleConfig  # noqa: E402
 
+pytestmark = pytest.mark.filterwarnings("ignore:'set_vital' is deprecated")
 StatefulDataLoader = stateful.StatefulDataLoader
 StatefulDistributedSampler = pytest.importorskip(
     "torchdata.stateful_dataloader.sampler"
