@@ -293,13 +293,13 @@ class ClipDataset(Dataset):
 class IterableClips(IterableDataset):
     """Shard-aware iterable dataset: blocks of neighbouring clips, each frame decoded once.
 
-    ``rank``/``world_size`` (both or neither; default: torch.distributed's, else 0 of 1)
-    choose this rank's contiguous share of the epoch's order (``and_dataset.epoch_plan``);
-    DataLoader workers split that share (in whole batches when ``batch_size`` is the
-    DataLoader's, so a rank yields exactly ``ceil(len / batch_size)`` batches). Resume:
-    ``state_dict()``/``load_state_dict()`` (the torchdata Stateful protocol) hold what this
-    rank's worker consumed; with workers, use torchdata's ``StatefulDataLoader``, which
-    keeps one such state per worker.
+    ``rank``/``world_size`` (both or neither; default: torch.distributed's when the
+    dataset is made, else 0 of 1) choose this rank's contiguous share of the epoch's
+    order (``and_dataset.epoch_plan``); DataLoader workers split that share, in whole
+    batches when ``batch_size`` is the DataLoader's (a rank then yields exactly
+    ``ceil(len / batch_size)`` batches). Resume: ``state_dict()``/``load_state_dict()``
+    (the torchdata Stateful protocol) hold what this rank's worker consumed; with
+    workers, use torchdata's ``StatefulDataLoader``, which keeps one state per worker.
     """
 
     def __init__(
@@ -325,6 +325,8 @@ class IterableClips(IterableDataset):
         self.index = ClipIndex(root, split, allow_unblurred)
         self.config = config or SampleConfig()
         self.block_clips, self.seed, self.shuffle = block_clips, seed, shuffle
+        if rank is None:  # read here: spawned DataLoader workers have no process group
+            rank, world_size = _distributed_rank()
         self.rank, self.world_size, self.even_ranks = rank, world_size, even_ranks
         self.batch_size = batch_size
         # Shared memory, so that set_epoch in the main process reaches persistent workers
@@ -343,15 +345,8 @@ class IterableClips(IterableDataset):
         self._shared[0] = int(epoch)
         self._skip, self._at = 0, None
 
-    def _world(self) -> tuple[int, int]:
-        if self.rank is not None:
-            return self.rank, self.world_size
-        if torch.distributed.is_available() and torch.distributed.is_initialized():
-            return torch.distributed.get_rank(), torch.distributed.get_world_size()
-        return 0, 1
-
     def _where(self) -> dict:
-        rank, world = self._world()
+        rank, world = self.rank, self.world_size
         info = get_worker_info()
         worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
         return {
@@ -381,6 +376,8 @@ class IterableClips(IterableDataset):
 
     def load_state_dict(self, state: dict) -> None:
         """Resume where ``state`` stopped; raises if it was saved by another setup."""
+        if not isinstance(state, dict) or not {"epoch", "samples_done"} <= state.keys():
+            raise AndError("not an IterableClips state: it needs epoch and samples_done")
         here = self._where()
         for key, value in here.items():
             if state.get(key) != value:
@@ -412,8 +409,7 @@ class IterableClips(IterableDataset):
 
     def __len__(self) -> int:
         """Samples this rank reads per epoch (all its workers together)."""
-        rank, world = self._world()
-        start, stop = share(len(self.index), rank, world, self.even_ranks)
+        start, stop = share(len(self.index), self.rank, self.world_size, self.even_ranks)
         return stop - start
 
     def __iter__(self):
@@ -436,6 +432,12 @@ class IterableClips(IterableDataset):
             sample = make_sample(self.index, i, cache, self.config)
             at["samples_done"] += 1
             yield sample
+
+
+def _distributed_rank() -> tuple[int, int]:
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
 
 
 def _slot(where: dict) -> dict:
