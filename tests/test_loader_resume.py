@@ -180,8 +180,15 @@ def test_state_of_another_setup_is_refused(synthetic_dataset):
         make(synthetic_dataset, 0, 2, seed=12).load_state_dict(state)
     with pytest.raises(AndError, match="samples done of 50"):
         make(synthetic_dataset, 0, 2).load_state_dict({**state, "samples_done": 51})
+    with pytest.raises(AndError, match="world_size=2, this loader has world_size=3"):
+        make(synthetic_dataset, 0, 3).load_state_dict(state)
     with pytest.raises(AndError, match="both rank and world_size"):
         IterableClips(synthetic_dataset, rank=0, allow_unblurred=True)
+    _, two_workers = run(loader(make(synthetic_dataset, 0, 1), 2), stop=2)
+    other = loader(make(synthetic_dataset, 0, 1), 1)
+    other.load_state_dict(two_workers)
+    with pytest.raises(AndError, match="workers=2, this loader has workers=1"):
+        next(iter(other))  # raised in the worker, re-raised here
 
 
 def test_clip_dataset_with_distributed_samplers(synthetic_dataset, all_ids):
