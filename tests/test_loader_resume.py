@@ -76,11 +76,11 @@ def same_batches(a, b) -> bool:
     return True
 
 
-def resumed_in_pieces(ds, rank, world, workers, epoch, stops):
+def resumed_in_pieces(ds, rank, world, workers, epoch, stops, even):
     """One epoch of one rank, stopped after each of ``stops`` batches and resumed anew."""
     got, state = [], None
     for stop in [*stops, None]:
-        it = make(ds, rank, world)  # a fresh one (epoch 0): the state says where to go on
+        it = make(ds, rank, world, even_ranks=even)  # fresh (epoch 0): the state decides
         ld = loader(it, workers)
         if state is None:
             it.set_epoch(epoch)
@@ -91,38 +91,34 @@ def resumed_in_pieces(ds, rank, world, workers, epoch, stops):
     return got
 
 
+@pytest.mark.parametrize("even", [False, True])
 @pytest.mark.parametrize("workers", [0, 1, 2])
 @pytest.mark.parametrize("world", [1, 2, 3])
-def test_ranks_workers_stop_and_resume(synthetic_dataset, all_ids, world, workers):
-    rng = np.random.default_rng(100 * world + workers)
+def test_ranks_workers_stop_and_resume(synthetic_dataset, all_ids, world, workers, even):
+    """Each rank stopped twice at random batches and resumed in a new loader: the same
+    batches as the uninterrupted run; every clip once per epoch, or with ``even_ranks``
+    100 // world per rank (the issue's 3 ranks x 2 workers read 60 of 100, now 99)."""
+    rng = np.random.default_rng(100 * world + 10 * workers + even)
     per_rank = []
     for rank in range(world):
-        it = make(synthetic_dataset, rank, world)
+        it = make(synthetic_dataset, rank, world, even_ranks=even)
         it.set_epoch(2)
         full, _ = run(loader(it, workers))
         stops = sorted(rng.choice(np.arange(1, len(full)), size=2, replace=False).tolist())
         stops = [stops[0], stops[1] - stops[0]]  # batches per interrupted piece
-        again = resumed_in_pieces(synthetic_dataset, rank, world, workers, 2, stops)
+        again = resumed_in_pieces(synthetic_dataset, rank, world, workers, 2, stops, even)
         assert same_batches(again, full), (rank, stops)  # same order, same content
         ids = clip_ids(full)
         assert len(ids) == len(it) and len(set(ids)) == len(ids)
         per_rank.append(ids)
     everything = [c for ids in per_rank for c in ids]
-    assert sorted(everything) == sorted(all_ids) and len(all_ids) == 100
-    assert max(map(len, per_rank)) - min(map(len, per_rank)) <= 1
-
-
-@pytest.mark.parametrize("world,workers", [(2, 0), (3, 2)])
-def test_even_ranks_trim_at_most_one_sample_per_rank(synthetic_dataset, all_ids, world, workers):
-    """100 clips, even ranks: each rank 100 // world samples (was 60 of 100 on 3 x 2)."""
-    parts = []
-    for rank in range(world):
-        it = make(synthetic_dataset, rank, world, even_ranks=True)
-        it.set_epoch(1)
-        parts.append(clip_ids(run(loader(it, workers))[0]))
-    assert [len(p) for p in parts] == [100 // world] * world
-    used = [c for p in parts for c in p]
-    assert len(set(used)) == len(used) and set(used) <= set(all_ids)
+    assert len(set(everything)) == len(everything) and len(all_ids) == 100
+    if even:
+        assert [len(ids) for ids in per_rank] == [100 // world] * world
+        assert set(everything) <= set(all_ids)
+    else:
+        assert sorted(everything) == sorted(all_ids)
+        assert max(map(len, per_rank)) - min(map(len, per_rank)) <= 1
 
 
 def test_in_process_resume_without_a_dataloader(synthetic_dataset):
