@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import overwrite_option, user_errors
+from and_dataset.atomic import SYNTHETIC, check_container
 from and_dataset.sources.synthetic import PointOptions, SynthOptions, replace, synthesize
 from and_dataset.sources.synthetic_scene import SceneOptions
 from and_dataset.sources.synthetic_walk import WalkOptions
@@ -77,7 +78,10 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
 )
 @click.option("--points-per-s", default=P.per_second, help="Semidense points per second.")
 @click.option("--outlier-share", default=P.outlier_share, help="Share of injected outliers.")
-@click.option("--workers", default=1, help="Processes rendering frames.")
+@click.option(
+    "--workers", default=1, type=click.IntRange(min=1), help="Processes rendering frames."
+)
+@overwrite_option("Rebuild OUT/<name> when it is a synthetic recording made with other options.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors
 def synth(
@@ -101,12 +105,14 @@ def synth(
     points_per_s,
     outlier_share,
     workers,
+    overwrite,
     quiet,
 ):
     """Synthesise an Aria-like recording: a street scene with people, a walker's 1 kHz head
     trajectory, fisheye RGB frames rendered through a factory calibration, MPS trajectory
     and semidense points, and exact per-frame ground truth. `and-build ingest --folder`
     reads the result like any recording."""
+    check_container(out, SYNTHETIC)
     opts = replace(
         SynthOptions(),
         seed=seed,
@@ -127,5 +133,11 @@ def synth(
         points__per_second=points_per_s,
         points__outlier_share=outlier_share,
     )
-    result = synthesize(Path(out), opts, name=name, workers=workers, progress=not quiet)
-    click.echo(f"{result.status} {result.path} ({result.frames} frames, {result.seconds:.1f} s)")
+    result = synthesize(
+        Path(out), opts, name=name, workers=workers, progress=not quiet, overwrite=overwrite
+    )
+    if result.status == "skipped":
+        click.echo(f"skipped {result.path} ({result.frames} frames, made earlier)")
+    else:
+        took = f"run time {result.seconds:.1f} s"
+        click.echo(f"{result.status} {result.path} ({result.frames} frames, {took})")
