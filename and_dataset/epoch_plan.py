@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from and_dataset.errors import AndError
-
 
 def epoch_blocks(
     shard: np.ndarray, first_row: np.ndarray, block_clips: int, seed: int, epoch: int, shuffle: bool
@@ -42,7 +40,7 @@ def share(n: int, part: int, parts: int, even: bool = False) -> tuple[int, int]:
     last ``n mod parts`` items belong to no part.
     """
     if not 0 <= part < parts:
-        raise AndError(f"part {part} is not in 0..{parts - 1}")
+        raise ValueError(f"part {part} is not in 0..{parts - 1}")  # callers check ranks
     if even:
         per = n // parts
         return part * per, (part + 1) * per
