@@ -1,0 +1,126 @@
+"""``and-train eval``: the paper's metrics for baselines (and trained models) on a split."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from and_cli.common import user_errors
+from and_dataset.errors import AndError
+from and_dataset.lookout.astar import AStarConfig
+
+A = AStarConfig()
+
+
+def _people(spec: str | None, evalset):
+    """``synthetic:PATH`` or ``depth-mask:PATH`` to a provider (None: no Col_dyn)."""
+    if spec is None:
+        return None
+    from and_dataset.lookout.people import DepthMaskPeople, SyntheticPeople
+
+    kind, _, path = spec.partition(":")
+    if not path:
+        raise AndError(f"--people {spec!r}: expected synthetic:PATH or depth-mask:PATH")
+    if kind == "synthetic":
+        return SyntheticPeople(Path(path))
+    if kind == "depth-mask":
+        return DepthMaskPeople(Path(path), evalset.ds)
+    raise AndError(f"--people {spec!r}: unknown provider {kind!r} (synthetic, depth-mask)")
+
+
+@click.command("eval")
+@click.option(
+    "--data",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Dataset folder (and-build segment output).",
+)
+@click.option("--split", default="test", help="Split to evaluate (held-out locations).")
+@click.option(
+    "--methods",
+    default="const_vel,lin_ext,astar_lin_ext,gt",
+    help="Comma-separated methods: const_vel, lin_ext, astar_lin_ext, gt, run:RUN_DIR.",
+)
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Output folder: results.json, results.md, results.csv, predictions/.",
+)
+@click.option("--overwrite", is_flag=True, help="Replace an earlier evaluation in --out.")
+@click.option(
+    "--people",
+    default=None,
+    help="People for Col_dyn: synthetic:RECORDINGS_DIR (exact, synthetic recordings) or "
+    "depth-mask:DIR (your depth + mask files, docs/metrics.md). Without it Col_dyn is empty.",
+)
+@click.option(
+    "--dyn-variant",
+    type=click.Choice(["distance", "depth"]),
+    default="distance",
+    help="Col_dyn: 3D distance from the predicted head to the nearest person point, or the "
+    "smallest person depth seen from the predicted camera.",
+)
+@click.option(
+    "--rot-form",
+    type=click.Choice(["transpose", "paper-literal"]),
+    default="transpose",
+    help="L1_rot: ||R^T R_hat - I||_1 (zero at the truth) or the paper's printed "
+    "||R R_hat - I||_1.",
+)
+@click.option("--astar-cell", default=A.cell_m, help="A* grid cell, m (the model's voxel).")
+@click.option(
+    "--astar-clearance", default=A.clearance_m, help="A*: grow obstacles by this radius, m."
+)
+@click.option(
+    "--max-speed",
+    default=A.max_speed_mps,
+    type=float,
+    help="A*: human maximum speed, m/s (0: no limit).",
+)
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+@user_errors
+def eval_(
+    data,
+    split,
+    methods,
+    out,
+    overwrite,
+    people,
+    dyn_variant,
+    rot_form,
+    astar_cell,
+    astar_clearance,
+    max_speed,
+    quiet,
+):
+    """Evaluate methods on a split with the paper's metrics (L1_trans, L1_rot, Col_stt_k,
+    Col_dyn_k) and print the paper's Table 1 layout."""
+    from and_dataset.lookout.evaluate import EvalSet, evaluate, make_predictor
+    from and_dataset.lookout.report import check_out, results_md, write_results
+
+    check_out(out, overwrite)
+    specs = [m.strip() for m in methods.split(",") if m.strip()]
+    if not specs:
+        raise AndError("--methods is empty")
+    evalset = EvalSet(data, split)
+    options = {
+        "astar": AStarConfig(
+            cell_m=astar_cell,
+            clearance_m=astar_clearance,
+            max_speed_mps=max_speed if max_speed and max_speed > 0 else None,
+        )
+    }
+    predictors = [make_predictor(s, evalset, options) for s in specs]
+    result = evaluate(
+        evalset,
+        predictors,
+        people=_people(people, evalset),
+        rot_form=rot_form,
+        dyn_variant=dyn_variant,
+        progress=not quiet,
+    )
+    write_results(result, out, overwrite=overwrite)
+    click.echo(results_md(result).split("\n## ")[0].rstrip())
+    click.echo(f"written {out}")
