@@ -1,0 +1,217 @@
+"""`and-train eval` on synthetic recordings: the GT row against an independent computation,
+people providers against the generator's ground truth, and the output folder rules."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+from and_cli.eval_cmd import eval_
+from and_dataset.errors import AndError, InputError
+from and_dataset.geometry.camera import Pinhole
+from and_dataset.geometry.rotations import rotation_6d_to_matrix
+from and_dataset.ingest import IngestConfig, ingest_recording
+from and_dataset.lookout import evaluate as ev
+from and_dataset.lookout.people import DepthMaskPeople, SyntheticPeople
+from and_dataset.segment import SplitConfig
+from and_dataset.shards.writer import SegmentConfig, build_dataset
+from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
+
+METHODS = "const_vel,lin_ext,astar_lin_ext,gt"
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """Two 7 s synthetic walks at two locations, both held out for test (64 px frames)."""
+    tmp = tmp_path_factory.mktemp("eval")
+    works = []
+    for seed, loc in ((1, "plaza"), (2, "market")):
+        opts = SynthOptions(seed=seed, duration_s=7.0, image_size=64, frame_stride=6)
+        rec = synthesize(tmp / "recs", opts, name=f"walk{seed}", progress=False).path
+        ing = ingest_recording(
+            open_synthetic_recording(rec, location=loc),
+            tmp / "work",
+            IngestConfig(width=64, height=64, focal=20.0, every=6),
+            progress=False,
+        )
+        works.append(ing.path)
+    cfg = SegmentConfig(allow_unblurred=True, split=SplitConfig(test_locations=("plaza", "market")))
+    build_dataset(works, tmp / "ds", cfg, progress=False)
+    return tmp
+
+
+def run(args):
+    return CliRunner().invoke(eval_, args)
+
+
+@pytest.fixture(scope="module")
+def evaluated(built):
+    out = built / "ev"
+    r = run(["--data", str(built / "ds"), "--out", str(out), "--methods", METHODS, "--quiet",
+             "--people", f"synthetic:{built / 'recs'}"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    return out, r.output
+
+
+def independent_gt(built):
+    """GT positions from the frames tables (world_T_camera of each future frame), their
+    distance to the point cloud by brute force, with plain pyarrow and numpy."""
+    clips = pq.read_table(built / "ds" / "shards" / "00000.clips.parquet").to_pylist()
+    frames = pq.read_table(built / "ds" / "shards" / "00000.frames.parquet")
+    centres = np.array(frames["world_T_camera"].to_pylist()).reshape(-1, 4, 4)[:, :3, 3]
+    out = {}
+    for c in clips:
+        pts = pq.read_table(built / "ds" / "points" / f"{c['recording_id']}.parquet")
+        xyz = np.stack([pts[k].to_numpy() for k in "xyz"], 1)
+        pos = centres[c["frame_rows"][8:]]
+        out[c["clip_id"]] = (np.sqrt(((pos[:, None] - xyz[None]) ** 2).sum(-1)).min(1), c)
+    return out
+
+
+def test_gt_row_matches_an_independent_computation(built, evaluated):
+    out, printed = evaluated
+    res = json.loads((out / "results.json").read_text())
+    assert res["split"] == "test" and res["kind"] == "and-train eval"
+    ref = independent_gt(built)
+    d = np.concatenate([v[0] for v in ref.values()])
+    gt = res["methods"]["gt"]
+    assert gt["clips"] == len(ref) and gt["clips"] > 10
+    assert gt["L1_trans"] == pytest.approx(0, abs=1e-6) and gt["L1_rot"] < 1e-6
+    for k in (15, 25, 35):
+        assert gt[f"Col_stt_{k}"] == pytest.approx(100 * np.mean(d >= k / 100), abs=1e-9)
+    assert gt["Col_stt_avg"] == pytest.approx(np.mean([gt[f"Col_stt_{k}"] for k in (15, 25, 35)]))
+    # The static scores discriminate here (not all 100 %).
+    assert min(res["methods"][m]["Col_stt_35"] for m in res["methods"]) < 100
+    # The table is printed in the paper's layout, goal methods after the others.
+    lines = printed.splitlines()
+    rows = [ln.split("|")[1].strip() for ln in lines if ln.startswith("| ")]
+    assert rows[:4] == ["Method", "Const_Vel", "Lin_Ext", "GT"]
+    assert rows[4:] == ["*with goal*", "A*+Lin_Ext"]
+
+
+def test_per_location_and_predictions_recompute_the_numbers(built, evaluated):
+    out, _ = evaluated
+    res = json.loads((out / "results.json").read_text())
+    assert set(res["per_location"]) == {"plaza", "market"}
+    ref = independent_gt(built)
+    for name in METHODS.split(","):
+        m = res["methods"][name]
+        per = [res["per_location"][loc][name] for loc in ("plaza", "market")]
+        assert sum(p["clips"] for p in per) == m["clips"]
+        avg = sum(p["L1_trans"] * p["clips"] for p in per) / m["clips"]
+        assert avg == pytest.approx(m["L1_trans"])
+        t = pq.read_table(out / "predictions" / f"{name}.parquet")
+        assert t.num_rows == m["clips"]
+        poses = np.array(t["poses"].to_pylist()).reshape(-1, 8, 4, 4)
+        nine = np.array(t["poses_9d"].to_pylist()).reshape(-1, 8, 9)
+        assert np.allclose(nine[..., :3], poses[..., :3, 3])
+        assert np.allclose(rotation_6d_to_matrix(nine[..., 3:]), poses[..., :3, :3], atol=1e-9)
+        truth = np.stack([np.array(ref[c][1]["canon_T_camera"]).reshape(16, 4, 4)[8:]
+                          for c in t["clip_id"].to_pylist()])  # fmt: skip
+        l1 = np.abs(poses[..., :3, 3] - truth[..., :3, 3]).sum(-1).mean()
+        assert l1 == pytest.approx(m["L1_trans"], abs=1e-6)
+        stt = np.array(t["static_m"].to_pylist())
+        dyn = np.array(t["dynamic_m"].to_pylist())
+        assert 100 * np.mean(stt >= 0.25) == pytest.approx(m["Col_stt_25"])
+        assert 100 * np.mean(dyn >= 0.15) == pytest.approx(m["Col_dyn_15"])
+        if name == "gt":
+            assert np.abs(poses - truth).max() < 1e-6
+    csv_rows = (out / "results.csv").read_text().splitlines()
+    assert len(csv_rows) == 1 + 3 * 4 and csv_rows[0].startswith("location,method,L1_trans")
+    assert "## Location plaza" in (out / "results.md").read_text()
+
+
+def test_synthetic_people_match_the_generator(built):
+    """Distances from the walker's head to the sampled people against the generator's own
+    nearest_person_m (body exact; the head there is a bounding sphere, up to 3.5 cm closer)."""
+    people = SyntheticPeople(built / "recs")
+    gt = pq.read_table(built / "recs" / "walk1" / "ground_truth" / "frames.parquet").to_pylist()
+    for row in gt[::4]:
+        head = np.array(row["world_T_cpf"]).reshape(4, 4)[:3, 3]
+        pts = people.points("walk1", row["index"], row["t_ns"])
+        d = np.linalg.norm(pts - head, axis=1).min()
+        assert row["nearest_person_m"] - 1e-3 <= d <= row["nearest_person_m"] + 0.035 + 0.01
+    with pytest.raises(InputError, match="no synthetic recording 'nope'"):
+        people.points("nope", 0, 0)
+
+
+def test_depth_mask_people_unproject_with_the_dataset_camera(built, tmp_path):
+    es = ev.EvalSet(built / "ds", "test")
+    people = DepthMaskPeople(tmp_path, es.ds)
+    rid, fi = es.recording_id[0], int(es.frame_indices[0, 9])
+    pin, world_T_camera = people._camera(rid, fi)
+    # A half-size map (32 x 32): one person pixel at (20, 9), 3 m deep.
+    depth = np.full((32, 32), 7.0, np.float32)
+    mask = np.zeros((32, 32), np.uint8)
+    mask[9, 20] = 255
+    (tmp_path / rid).mkdir()
+    np.save(tmp_path / rid / f"{fi:06d}.depth.npy", np.where(mask > 0, 3.0, depth))
+    import cv2
+
+    cv2.imwrite(str(tmp_path / rid / f"{fi:06d}.mask.png"), mask)
+    pts = people.points(rid, fi, 0)
+    assert pts.shape == (1, 3)
+    # Back into the camera: 3 m deep, and on pixel (20, 9) of the half-size pinhole.
+    cam = (pts - world_T_camera[:3, 3]) @ world_T_camera[:3, :3]
+    assert cam[0, 2] == pytest.approx(3.0)
+    half = Pinhole(
+        32, 32, pin.fx / 2, pin.fy / 2, (pin.cx + 0.5) / 2 - 0.5, (pin.cy + 0.5) / 2 - 0.5
+    )
+    assert half.project(cam)[0] == pytest.approx([20.0, 9.0])
+    with pytest.raises(InputError, match="depth file is missing"):
+        people.points(rid, int(es.frame_indices[0, 10]), 0)
+
+
+def test_output_folder_rules_and_errors(built, evaluated, tmp_path):
+    data = str(built / "ds")
+    out, _ = evaluated
+    before = (out / "results.json").read_bytes()
+    r = run(["--data", data, "--out", str(out), "--methods", "gt", "--quiet"])
+    assert r.exit_code == 1 and "pass --overwrite" in r.output
+    assert (out / "results.json").read_bytes() == before
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    r = run(["--data", data, "--out", str(other), "--methods", "gt", "--quiet"])
+    assert r.exit_code == 1 and "not an evaluation output" in r.output
+    assert sorted(p.name for p in other.iterdir()) == ["notes.txt"]
+    fresh = tmp_path / "fresh"
+    r = run(["--data", data, "--out", str(fresh), "--methods", "gt,lin_ext", "--quiet"])
+    assert r.exit_code == 0, r.output
+    r = run(["--data", data, "--out", str(fresh), "--methods", "gt", "--quiet", "--overwrite"])
+    assert r.exit_code == 0
+    assert sorted(p.name for p in (fresh / "predictions").iterdir()) == ["gt.parquet"]
+    res = json.loads((fresh / "results.json").read_text())
+    assert res["methods"]["gt"]["Col_dyn_15"] is None  # no --people: no dynamic scores
+    for args, msg in (
+        (["--methods", "nope"], "unknown method 'nope'"),
+        (["--methods", "run:somewhere"], "does not have yet"),
+        (["--split", "val"], "no clips in split 'val'"),
+        (["--people", "ghosts:x"], "unknown provider"),
+    ):
+        r = run(["--data", data, "--out", str(tmp_path / "x"), "--quiet", *args])
+        assert r.exit_code == 1 and msg in r.output and "Traceback" not in r.output, r.output
+        assert not (tmp_path / "x").exists()
+
+
+def test_a_registered_predictor_plugs_in(built):
+    """Any callable clip -> (T2, 4, 4) is a method; a wrong shape is refused by name."""
+
+    @ev.register_predictor("stand_still")
+    def _stand(evalset, arg, options):
+        return ev.FunctionPredictor("stand_still", lambda c: np.repeat(c.past[-1:], 8, 0))
+
+    try:
+        es = ev.EvalSet(built / "ds", "test")
+        res = ev.evaluate(es, [ev.make_predictor("stand_still", es)], progress=False)
+        expected = np.abs(es.future[..., :3, 3]).sum(-1).mean()  # the anchor is the origin
+        assert res.methods["stand_still"]["L1_trans"] == pytest.approx(expected)
+        bad = ev.FunctionPredictor("bad", lambda c: np.zeros((7, 4, 4)))
+        with pytest.raises(AndError, match="method 'bad' returned shape"):
+            ev.evaluate(es, [bad], progress=False)
+    finally:
+        ev.PREDICTORS.pop("stand_still")
