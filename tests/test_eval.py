@@ -187,11 +187,20 @@ def test_output_folder_rules_and_errors(built, evaluated, tmp_path):
     assert sorted(p.name for p in (fresh / "predictions").iterdir()) == ["gt.parquet"]
     res = json.loads((fresh / "results.json").read_text())
     assert res["methods"]["gt"]["Col_dyn_15"] is None  # no --people: no dynamic scores
+    people = ["--people", f"synthetic:{built / 'recs'}", "--dyn-variant", "depth"]
+    r = run(
+        ["--data", data, "--out", str(fresh), "--methods", "gt", "--quiet", "--overwrite", *people]
+    )
+    assert r.exit_code == 0, r.output
+    res = json.loads((fresh / "results.json").read_text())
+    assert res["options"]["dyn_variant"] == "depth" and res["options"]["people"] == "synthetic"
+    assert 0 <= res["methods"]["gt"]["Col_dyn_avg"] <= 100
     for args, msg in (
         (["--methods", "nope"], "unknown method 'nope'"),
         (["--methods", "run:somewhere"], "does not have yet"),
         (["--split", "val"], "no clips in split 'val'"),
         (["--people", "ghosts:x"], "unknown provider"),
+        (["--astar-cell", "0"], "A* cell must be > 0"),
     ):
         r = run(["--data", data, "--out", str(tmp_path / "x"), "--quiet", *args])
         assert r.exit_code == 1 and msg in r.output and "Traceback" not in r.output, r.output

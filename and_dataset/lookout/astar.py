@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import binary_dilation
 
+from and_dataset.errors import AndError
+
 SQRT2 = float(np.sqrt(2.0))
 
 
@@ -27,6 +29,14 @@ class AStarConfig:
     margin_m: float = 3.0  # grid around the start and goal
     max_speed_mps: float | None = 2.0  # human maximum walking speed; None: no limit
     min_points: int = 1  # points in a cell to call it occupied
+
+    def __post_init__(self):
+        if not self.cell_m > 0 or self.clearance_m < 0 or self.margin_m < 0:
+            raise AndError("A* cell must be > 0 m, clearance and margin >= 0 m")
+        if self.band_m[0] >= self.band_m[1] or self.min_points < 1:
+            raise AndError("A* height band must be (low, high) with low < high; min_points >= 1")
+        if self.max_speed_mps is not None and not self.max_speed_mps > 0:
+            raise AndError("A* maximum speed must be > 0 m/s (or None: no limit)")
 
 
 @dataclass(frozen=True)
