@@ -8,6 +8,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from and_dataset.errors import AndError
+from and_dataset.geometry.camera import Pinhole
 from and_dataset.geometry.se3 import make_T
 from and_dataset.lookout import metrics
 
@@ -74,6 +75,13 @@ def test_min_depth_seen_from_a_camera():
     assert metrics.min_depths(pts, cam) == pytest.approx(1.5)  # the point behind is ignored
     assert metrics.min_depths(pts[2:], cam) == np.inf
     assert metrics.min_depths(np.zeros((0, 3)), cam) == np.inf
+    # In a 100 x 100 image with f = 50 (90 deg field of view): the point at 1.5 m depth lies
+    # 1 m to the side, at u = 50 + 50 * 1 / 1.5 = 83.3, inside; at 0.5 m depth it would not be.
+    pin = Pinhole(100, 100, 50.0, 50.0, 49.5, 49.5)
+    assert metrics.min_depths(pts, cam, pin) == pytest.approx(1.5)
+    side = np.array([[2.0, 0.0, 0.5], [1.0, 0.0, 2.0]])  # u = 49.5 + 50 * 1 / 0.5 = 149.5: out
+    assert metrics.min_depths(side, cam, pin) == pytest.approx(2.0)
+    assert metrics.min_depths(side, cam) == pytest.approx(0.5)
 
 
 def test_summary_leaves_dynamic_scores_empty_without_people():

@@ -23,6 +23,7 @@ from and_dataset.errors import AndError, InputError
 from and_dataset.geometry.se3 import inverse, transform_points
 from and_dataset.lookout import astar as astar_mod
 from and_dataset.lookout import baselines, metrics
+from and_dataset.lookout.people import frame_cameras
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 
@@ -248,32 +249,53 @@ def static_distances(evalset: EvalSet, pred: np.ndarray) -> np.ndarray:
     return out
 
 
-def dynamic_distances(
-    evalset: EvalSet, preds: dict[str, np.ndarray], people, variant: str, progress: bool
-) -> dict[str, np.ndarray]:
-    """Per method (N, T2): distance (or ``depth``) from predictions to people at each step."""
-    if variant not in metrics.DYN_VARIANTS:
-        raise AndError(f"unknown Col_dyn variant {variant!r} ({', '.join(metrics.DYN_VARIANTS)})")
-    T1 = evalset.T1
-    out = {name: np.empty((len(evalset), pred.shape[1])) for name, pred in preds.items()}
-    world = {
-        name: evalset.world_T_canon[:, None] @ pred for name, pred in preds.items()
-    }  # N, T2, 4, 4
-    keys: dict[tuple[str, int], list[tuple[int, int]]] = {}
+PEOPLE_RANGE_M = 5.0  # people farther than this from every query are left out (d = inf)
+
+
+def _future_frames(evalset: EvalSet) -> dict[tuple[str, int], list[tuple[int, int]]]:
+    """(recording, frame index) of every future step -> its (clip row, step) pairs."""
+    T1, keys = evalset.T1, {}
     for i in range(len(evalset)):
         for k in range(evalset.poses.shape[1] - T1):
             key = (evalset.recording_id[i], int(evalset.frame_indices[i, T1 + k]))
             keys.setdefault(key, []).append((i, k))
-    for (rid, fi), members in tqdm(keys.items(), desc="people", disable=not progress):
+    return keys
+
+
+def dynamic_distances(
+    evalset: EvalSet, preds: dict[str, np.ndarray], people, variant: str, progress: bool
+) -> dict[str, np.ndarray]:
+    """Per method (N, T2): distance (or ``depth``) from predictions to people at each step.
+
+    Values above ``PEOPLE_RANGE_M`` are inf (the scores count up to 35 cm only).
+    """
+    if variant not in metrics.DYN_VARIANTS:
+        raise AndError(f"unknown Col_dyn variant {variant!r} ({', '.join(metrics.DYN_VARIANTS)})")
+    T1 = evalset.T1
+    out = {name: np.empty((len(evalset), pred.shape[1])) for name, pred in preds.items()}
+    world = {name: evalset.world_T_canon[:, None] @ pred for name, pred in preds.items()}
+    cameras = frame_cameras(evalset.ds) if variant == "depth" else None
+    for (rid, fi), members in tqdm(
+        _future_frames(evalset).items(), desc="people", disable=not progress
+    ):
         i0, k0 = members[0]
-        pts = people.points(rid, fi, int(evalset.t_ns[i0, T1 + k0]))
-        tree = cKDTree(pts) if len(pts) else None
         ii, kk = np.array(members).T
+        near = np.concatenate([w[ii, kk, :3, 3] for w in world.values()])  # queries, world
+        pts = people.points(
+            rid, fi, int(evalset.t_ns[i0, T1 + k0]), near=near, radius_m=PEOPLE_RANGE_M
+        )
+        box = np.all(
+            (pts >= near.min(0) - PEOPLE_RANGE_M) & (pts <= near.max(0) + PEOPLE_RANGE_M), axis=1
+        )
+        pts = pts[box]
+        tree = cKDTree(pts, balanced_tree=False) if len(pts) else None
         for name, w in world.items():
-            if variant == "distance":
-                out[name][ii, kk] = metrics.nearest_distances(tree, w[ii, kk, :3, 3])
-            else:
-                out[name][ii, kk] = [metrics.min_depths(pts, P) for P in w[ii, kk]]
+            d = metrics.nearest_distances(tree, w[ii, kk, :3, 3])
+            if variant == "depth":
+                pin = cameras[(rid, fi)][0]
+                d = metrics.min_depths(pts, w[ii, kk], pin)
+            d[d > PEOPLE_RANGE_M] = np.inf
+            out[name][ii, kk] = d
     return out
 
 

@@ -55,14 +55,24 @@ def nearest_distances(tree: cKDTree | None, xyz: np.ndarray) -> np.ndarray:
     return d
 
 
-def min_depths(xyz_world: np.ndarray, world_T_camera: np.ndarray) -> float:
-    """Smallest depth (camera Z) of points (P, 3) in front of a camera pose (4, 4); inf: none."""
-    if len(xyz_world) == 0:
-        return float(np.inf)
-    R, t = world_T_camera[:3, :3], world_T_camera[:3, 3]
-    z = (xyz_world - t) @ R[:, 2]
-    z = z[z > 0]
-    return float(z.min()) if len(z) else float(np.inf)
+def min_depths(xyz_world: np.ndarray, world_T_cameras: np.ndarray, pin=None) -> np.ndarray:
+    """Smallest depth (camera Z) of points (P, 3) in front of each camera pose (M, 4, 4) or
+    (4, 4) -> (M,) or scalar; inf where none. With ``pin`` (a ``Pinhole``) only points that
+    project inside its image count."""
+    poses = np.asarray(world_T_cameras, dtype=np.float64)
+    single = poses.ndim == 2
+    poses = poses[None] if single else poses
+    out = np.full(len(poses), np.inf)
+    for m, P in enumerate(poses if len(xyz_world) else ()):
+        xyz = (xyz_world - P[:3, 3]) @ P[:3, :3]  # camera frame
+        xyz = xyz[xyz[:, 2] > 0]
+        if pin is not None and len(xyz):
+            uv = pin.project(xyz)
+            inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= pin.width - 0.5)
+            xyz = xyz[inside & (uv[:, 1] >= -0.5) & (uv[:, 1] <= pin.height - 0.5)]
+        if len(xyz):
+            out[m] = xyz[:, 2].min()
+    return float(out[0]) if single else out
 
 
 def non_collision(distances_m: np.ndarray, k_cm: float) -> float:

@@ -30,7 +30,16 @@ class PeopleProvider(Protocol):
 
     name: str
 
-    def points(self, recording_id: str, frame_index: int, t_ns: int) -> np.ndarray: ...
+    def points(
+        self,
+        recording_id: str,
+        frame_index: int,
+        t_ns: int,
+        near: np.ndarray | None = None,
+        radius_m: float = np.inf,
+    ) -> np.ndarray:
+        """World points (P, 3); all of those within ``radius_m`` of ``near`` (M, 3) at least."""
+        ...
 
 
 # --- synthetic recordings: exact people ------------------------------------------------------
@@ -89,6 +98,7 @@ class SyntheticPeople:
     def __init__(self, root: Path | str, spacing_m: float = 0.02):
         self.root, self.spacing = Path(root), float(spacing_m)
         self._scenes: dict[str, tuple] = {}
+        self._templates: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
     def _folder(self, recording_id: str) -> Path:
         for folder in (self.root / recording_id, self.root):
@@ -111,26 +121,51 @@ class SyntheticPeople:
                 zero_ns = int(meta["time"]["walk_clock_zero_ns"])
             except (OSError, ValueError, KeyError, TypeError) as exc:
                 raise InputError(f"not a readable synthetic scene ({exc})", path) from exc
-            self._scenes[recording_id] = (people, zero_ns)
+            reach = np.array([[p.radius + max(p.HEAD_RADII)] for p in people]).reshape(-1, 1)
+            lo = np.array([p.path_xy.min(axis=0) for p in people]).reshape(-1, 2) - reach
+            hi = np.array([p.path_xy.max(axis=0) for p in people]).reshape(-1, 2) + reach
+            self._scenes[recording_id] = (people, zero_ns, lo, hi)
         return self._scenes[recording_id]
 
-    def points(self, recording_id: str, frame_index: int, t_ns: int) -> np.ndarray:
+    def _template(self, p) -> tuple[np.ndarray, np.ndarray]:
+        """A person's body (z of the side in 0..1, cap at 1) and head, in local axes."""
+        key = (p.person_id, p.radius, p.body_top)
+        if key not in self._templates:
+            body = _cylinder_surface((0.0, 0.0), p.radius, p.body_top, self.spacing)
+            body[:, 2] /= p.body_top
+            head = _ellipsoid_surface((0.0, 0.0, 0.0), p.HEAD_RADII, 0.0, self.spacing)
+            self._templates[key] = (body, head)
+        return self._templates[key]
+
+    def points(
+        self,
+        recording_id: str,
+        frame_index: int,
+        t_ns: int,
+        near: np.ndarray | None = None,
+        radius_m: float = np.inf,
+    ) -> np.ndarray:
+        """Surface points (P, 3) of every person; with ``near`` (M, 3), people whose whole
+        path stays farther than ``radius_m`` from the box around ``near`` may be left out."""
         from and_dataset.sources.synthetic_render import people_state
 
-        people, zero_ns = self._scene(recording_id)
-        if not people:
+        people, zero_ns, lo, hi = self._scene(recording_id)
+        keep = np.ones(len(people), bool)
+        if near is not None and len(near) and np.isfinite(radius_m):
+            qlo, qhi = near[:, :2].min(axis=0) - radius_m, near[:, :2].max(axis=0) + radius_m
+            keep = np.all((hi >= qlo) & (lo <= qhi), axis=1)
+        chosen = tuple(p for p, k in zip(people, keep, strict=True) if k)
+        if not chosen:
             return np.zeros((0, 3))
-        state = people_state(people, (int(t_ns) - zero_ns) * 1e-9)
+        state = people_state(chosen, (int(t_ns) - zero_ns) * 1e-9)
         parts = []
-        for j, p in enumerate(people):
-            parts.append(
-                _cylinder_surface(state.xy[j], p.radius, p.body_top + state.bob[j], self.spacing)
-            )
-            parts.append(
-                _ellipsoid_surface(
-                    state.head_center[j], p.HEAD_RADII, state.heading[j], self.spacing
-                )
-            )
+        for j, p in enumerate(chosen):
+            body, head = self._template(p)
+            top = p.body_top + state.bob[j]
+            parts.append(body * [1.0, 1.0, top] + [state.xy[j, 0], state.xy[j, 1], 0.0])
+            c, sn = np.cos(state.heading[j]), np.sin(state.heading[j])
+            R = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+            parts.append(head @ R.T + state.head_center[j])
         return np.concatenate(parts)
 
 
@@ -198,7 +233,15 @@ class DepthMaskPeople:
             )
         return depth, mask != 0
 
-    def points(self, recording_id: str, frame_index: int, t_ns: int) -> np.ndarray:
+    def points(
+        self,
+        recording_id: str,
+        frame_index: int,
+        t_ns: int,
+        near: np.ndarray | None = None,
+        radius_m: float = np.inf,
+    ) -> np.ndarray:
+        """Every person pixel's 3D point (``near`` is not used: all are returned)."""
         pin, world_T_camera = self._camera(recording_id, frame_index)
         depth, mask = self._read(recording_id, frame_index)
         H, W = depth.shape
