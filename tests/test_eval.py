@@ -224,3 +224,29 @@ def test_a_registered_predictor_plugs_in(built):
             ev.evaluate(es, [bad], progress=False)
     finally:
         ev.PREDICTORS.pop("stand_still")
+
+
+def test_unreachable_goals_are_counted_and_named(built, tmp_path, monkeypatch):
+    """Goals enclosed by obstacles: the clips are counted in results.json and results.md."""
+    es = ev.EvalSet(built / "ds", "test")
+    a = np.linspace(0, 2 * np.pi, 300, endpoint=False)
+    ring = np.stack([0.5 * np.cos(a), np.zeros_like(a), 0.5 * np.sin(a)], 1)
+    monkeypatch.setattr(es, "points_canon", lambda c: ring + c.goal * [1, 0, 1])
+    res = ev.evaluate(es, [ev.make_predictor("astar_lin_ext", es)], progress=False)
+    info = res.info["astar_lin_ext"]
+    assert info["unreachable"] == len(es) and info["unreachable_clips"] == es.clip_id
+    # The straight line to the goal there, at most 2 m/s: the last step is on the goal or
+    # 2 m/s x 2.4 s along the line to it.
+    g = es.goal[:, [0, 2]]
+    reach = 2.0 * (es.t_ns[:, -1] - es.t_ns[:, 7]) * 1e-9
+    expected = g * np.minimum(1.0, reach / np.linalg.norm(g, axis=1))[:, None]
+    assert np.allclose(res.predictions["astar_lin_ext"][:, -1, :3, 3][:, [0, 2]], expected)
+    from and_dataset.lookout.report import write_results
+
+    write_results(res, tmp_path / "ev")
+    saved = json.loads((tmp_path / "ev" / "results.json").read_text())
+    assert saved["methods"]["astar_lin_ext"]["info"]["unreachable"] == len(es)
+    assert (
+        f"unreachable on the occupancy grid in {len(es)} clips"
+        in (tmp_path / "ev" / "results.md").read_text()
+    )
