@@ -197,6 +197,7 @@ def test_output_folder_rules_and_errors(built, evaluated, tmp_path):
     assert 0 <= res["methods"]["gt"]["Col_dyn_avg"] <= 100
     for args, msg in (
         (["--methods", "nope"], "unknown method 'nope'"),
+        (["--methods", "gt:x"], "takes no argument"),
         (["--methods", "run:somewhere"], "does not have yet"),
         (["--split", "val"], "no clips in split 'val'"),
         (["--people", "ghosts:x"], "unknown provider"),

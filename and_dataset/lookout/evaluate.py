@@ -171,8 +171,14 @@ def make_predictor(spec: str, evalset: EvalSet, options: dict | None = None) -> 
     raise AndError(f"unknown method {spec!r} (known: {known})")
 
 
+def _no_arg(name: str, arg: str | None) -> None:
+    if arg:
+        raise AndError(f"method {name!r} takes no argument (got {name}:{arg})")
+
+
 @register_predictor("const_vel")
 def _const_vel(evalset: EvalSet, arg: str | None, options: dict) -> Predictor:
+    _no_arg("const_vel", arg)
     twist = options.get("const_vel_twist", False)
     return FunctionPredictor(
         "const_vel", lambda c: baselines.const_vel(c.past, c.t_past_ns, c.t_future_ns, twist)
@@ -181,6 +187,7 @@ def _const_vel(evalset: EvalSet, arg: str | None, options: dict) -> Predictor:
 
 @register_predictor("lin_ext")
 def _lin_ext(evalset: EvalSet, arg: str | None, options: dict) -> Predictor:
+    _no_arg("lin_ext", arg)
     return FunctionPredictor(
         "lin_ext", lambda c: baselines.lin_ext(c.past, c.t_past_ns, c.t_future_ns)
     )
@@ -188,24 +195,38 @@ def _lin_ext(evalset: EvalSet, arg: str | None, options: dict) -> Predictor:
 
 @register_predictor("gt")
 def _gt(evalset: EvalSet, arg: str | None, options: dict) -> Predictor:
+    _no_arg("gt", arg)
     return FunctionPredictor("gt", lambda c: baselines.gt_future(c.future))
+
+
+@dataclass
+class AStarLinExt:
+    """``astar_lin_ext`` over an EvalSet's point clouds; ``info`` counts unreachable goals."""
+
+    evalset: EvalSet
+    cfg: astar_mod.AStarConfig
+    name: str = "astar_lin_ext"
+    uses_goal: bool = True
+    info: dict = field(default_factory=dict)
+
+    def predict(self, clips: Sequence[EvalClip]) -> np.ndarray:
+        self.info = {"unreachable": 0, "unreachable_clips": []}
+        out = []
+        for c in clips:
+            poses, reachable = baselines.astar_lin_ext(
+                c.past, c.t_past_ns, c.t_future_ns, c.goal, self.evalset.points_canon(c), self.cfg
+            )
+            if not reachable:
+                self.info["unreachable"] += 1
+                self.info["unreachable_clips"].append(c.clip_id)
+            out.append(poses)
+        return np.stack(out)
 
 
 @register_predictor("astar_lin_ext")
 def _astar_lin_ext(evalset: EvalSet, arg: str | None, options: dict) -> Predictor:
-    cfg = options.get("astar", astar_mod.AStarConfig())
-    info = {"unreachable": 0, "unreachable_clips": []}
-
-    def predict(c: EvalClip) -> np.ndarray:
-        poses, reachable = baselines.astar_lin_ext(
-            c.past, c.t_past_ns, c.t_future_ns, c.goal, evalset.points_canon(c), cfg
-        )
-        if not reachable:
-            info["unreachable"] += 1
-            info["unreachable_clips"].append(c.clip_id)
-        return poses
-
-    return FunctionPredictor("astar_lin_ext", predict, uses_goal=True, info=info)
+    _no_arg("astar_lin_ext", arg)
+    return AStarLinExt(evalset, options.get("astar", astar_mod.AStarConfig()))
 
 
 # --- evaluation -------------------------------------------------------------------------------
