@@ -9,21 +9,24 @@ clearance. The search is 8-connected (no corner cutting) with the octile heurist
 from __future__ import annotations
 
 import heapq
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from scipy.ndimage import binary_dilation
 
 from and_dataset.errors import AndError
+from and_dataset.lookout.config import ModelConfig
 
 SQRT2 = float(np.sqrt(2.0))
+# The model's default voxel (Z, Y, X) size; X = Z there.
+MODEL_VOXEL_X_M = float(next(f.default for f in fields(ModelConfig) if f.name == "voxel_m")[2])
 
 
 @dataclass(frozen=True)
 class AStarConfig:
     """The A* baseline's options; cell size = the model's voxel size (10 cm)."""
 
-    cell_m: float = 0.10  # grid cell (the model's voxel X / Z size)
+    cell_m: float = MODEL_VOXEL_X_M  # grid cell: the model's voxel X / Z size (0.10 m)
     band_m: tuple[float, float] = (-1.3, 0.3)  # canonical Y range of obstacle points (head at 0)
     clearance_m: float = 0.0  # grow obstacles by this radius (0: cells with points only)
     margin_m: float = 3.0  # grid around the start and goal
