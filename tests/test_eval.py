@@ -251,3 +251,34 @@ def test_unreachable_goals_are_counted_and_named(built, tmp_path, monkeypatch):
         f"unreachable on the occupancy grid in {len(es)} clips"
         in (tmp_path / "ev" / "results.md").read_text()
     )
+
+
+def test_a_model_plugs_in_through_the_loader(built):
+    """A tiny random-init LookOut as a method: its poses are the model's own outputs on the
+    loader's samples of the same clips."""
+    torch = pytest.importorskip("torch")
+    from and_dataset.loader import ClipDataset, SampleConfig
+    from and_dataset.lookout.config import ModelConfig
+    from and_dataset.lookout.model import build_model
+    from and_dataset.lookout.model_predictor import ModelPredictor
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(backbone="cnn", image_size=32, feature_size=4, grid_zyx=(12, 4, 12),
+                      voxel_m=(0.5, 0.5, 0.5), grid_min_m=(-1.0, -1.5, -3.0), bev_dim=8,
+                      head_dim=16, cnn_dim=8, goal=True)  # fmt: skip
+    model = build_model(cfg)
+    es = ev.EvalSet(built / "ds", "test")
+    pred = ModelPredictor(model, es, name="tiny", batch_size=5, allow_unblurred=True)
+    res = ev.evaluate(es, [pred, ev.make_predictor("gt", es)], progress=False)
+    assert res.order == ["gt", "tiny"] and res.uses_goal["tiny"]
+    poses = res.predictions["tiny"]
+    ds = ClipDataset(built / "ds", "test", SampleConfig(image_size=32, normalize=True),
+                     allow_unblurred=True)  # fmt: skip
+    for i in (0, len(es) - 1):
+        s = ds[i]
+        with torch.no_grad():
+            nine = model.eval()({k: s[k][None] for k in ("images", "K", "past_poses", "goal")})
+        assert np.allclose(poses[i, :, :3, 3], nine[0, :, :3].numpy(), atol=1e-5)
+        assert np.allclose(poses[i, :, :3, 0], nine[0, :, 3:6].numpy(), atol=1e-5)
+        assert np.allclose(poses[i, :, :3, 1], nine[0, :, 6:9].numpy(), atol=1e-5)
+    assert res.methods["tiny"]["L1_trans"] > 0
