@@ -10,4 +10,17 @@ from and_dataset import __version__
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "show_default": True})
 @click.version_option(__version__, prog_name="and-train")
 def main() -> None:
-    """Train and evaluate the reference LookOut model on AND shards (not built yet)."""
+    """Train and evaluate the reference LookOut model on AND shards."""
+
+
+def _register() -> None:
+    # One line per command module; keep the imports here so `--help` lists them all.
+    from and_cli.train_fit import fit
+
+    main.add_command(fit)
+    from and_cli.train_cache import cache_features
+
+    main.add_command(cache_features)
+
+
+_register()

@@ -1,0 +1,170 @@
+"""A training run's folder: resolved config, metrics CSV, atomic checkpoints.
+
+    run.json              marks the folder as made by ``and-train fit`` (dataset, world size)
+    config.toml           the resolved ``[train]`` and ``[model]`` configuration
+    metrics.csv           one row per log interval (train) and per validation (val)
+    tensorboard/          the same scalars, where ``tensorboard`` is installed
+    checkpoints/          step_NNNNNNNN.pt (the newest ``keep`` of them) and last.pt
+
+Nothing in the folder that ``and-train`` did not write is ever removed.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shutil
+from pathlib import Path
+
+import torch
+
+from and_dataset.errors import InputError, OutputError
+
+MARKER = "run.json"
+OURS = (MARKER, "config.toml", "metrics.csv", "tensorboard", "checkpoints")
+METRICS = ("step", "split", "loss", "trans", "rot", "lr", "grad_norm", "steps_per_s", "clips")
+
+
+class RunFolder:
+    """The files of one run; only rank 0 creates one."""
+
+    def __init__(self, path: Path | str):
+        self.path = Path(path)
+        self.checkpoints = self.path / "checkpoints"
+        self.metrics = self.path / "metrics.csv"
+        self.config = self.path / "config.toml"
+
+    @property
+    def last(self) -> Path:
+        return self.checkpoints / "last.pt"
+
+    def is_run(self) -> bool:
+        return (self.path / MARKER).is_file()
+
+    def info(self) -> dict:
+        try:
+            return json.loads((self.path / MARKER).read_text())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"not a readable run folder ({exc})", self.path) from exc
+
+
+def check_folder(path: Path | str, resume: bool, overwrite: bool) -> RunFolder:
+    """Refuse a folder that may not be used; touches nothing (every rank may call it)."""
+    run = RunFolder(path)
+    if resume and overwrite:
+        raise OutputError("--resume and --overwrite exclude each other", run.path)
+    if run.path.exists() and not run.path.is_dir():
+        raise OutputError("exists and is not a folder", run.path)
+    non_empty = run.path.is_dir() and any(run.path.iterdir())
+    if resume:
+        if not run.is_run() or not run.last.is_file():
+            raise InputError("nothing to resume (no run.json and checkpoints/last.pt)", run.path)
+    elif non_empty:
+        if not overwrite:
+            raise OutputError(
+                "exists; pass --resume to continue the run or --overwrite to replace it", run.path
+            )
+        if not run.is_run():
+            raise OutputError(
+                "is not a run folder made by and-train; refusing to replace it", run.path
+            )
+    return run
+
+
+def create(run: RunFolder, info: dict, config_toml: str, overwrite: bool) -> None:
+    """Make the folder (replacing only and-train's own files when ``overwrite``)."""
+    try:
+        if overwrite:
+            for name in OURS:
+                p = run.path / name
+                if p.is_dir():
+                    shutil.rmtree(p)
+                elif p.exists():
+                    p.unlink()
+        run.checkpoints.mkdir(parents=True, exist_ok=True)
+        _atomic_write(run.config, config_toml.encode())
+        _atomic_write(run.path / MARKER, (json.dumps(info, indent=2) + "\n").encode())
+        _atomic_write(run.metrics, (",".join(METRICS) + "\n").encode())
+    except OSError as exc:
+        raise OutputError(f"cannot write the run folder ({exc.strerror})", run.path) from exc
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def save_checkpoint(run: RunFolder, state: dict, step: int, keep: int) -> Path:
+    """``step_NNNNNNNN.pt`` and ``last.pt``, each complete or absent; prune to ``keep``."""
+    final = run.checkpoints / f"step_{step:08d}.pt"
+    tmp = run.checkpoints / f".{final.name}.tmp"
+    try:
+        torch.save(state, tmp)
+        last_tmp = run.checkpoints / ".last.pt.tmp"
+        if last_tmp.exists():
+            last_tmp.unlink()
+        try:
+            os.link(tmp, last_tmp)  # same bytes, no second write
+        except OSError:
+            shutil.copyfile(tmp, last_tmp)
+        os.replace(tmp, final)
+        os.replace(last_tmp, run.last)
+    except OSError as exc:
+        raise OutputError(f"cannot write a checkpoint ({exc.strerror})", run.checkpoints) from exc
+    old = sorted(run.checkpoints.glob("step_*.pt"))
+    for p in old[: max(0, len(old) - keep)]:
+        p.unlink()
+    return final
+
+
+def load_checkpoint(path: Path, map_location="cpu") -> dict:
+    try:
+        # Our own file: it holds NumPy / Python RNG states, not only tensors.
+        return torch.load(path, map_location=map_location, weights_only=False)
+    except (OSError, RuntimeError, EOFError) as exc:
+        raise InputError(f"unreadable checkpoint ({exc})", path) from exc
+
+
+class Metrics:
+    """Append-only CSV of ``METRICS`` columns (rank 0)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def write(self, row: dict) -> None:
+        buf = io.StringIO()
+        csv.DictWriter(buf, METRICS, lineterminator="\n").writerow(
+            {k: _fmt(row.get(k, "")) for k in METRICS}
+        )
+        with self.path.open("a") as fh:
+            fh.write(buf.getvalue())
+
+    def truncate_after(self, step: int) -> None:
+        """Drop rows past ``step`` (logged after the checkpoint a run resumes from)."""
+        with self.path.open(newline="") as fh:
+            rows = [r for r in csv.DictReader(fh) if int(r["step"]) <= step]
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, METRICS, lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+        _atomic_write(self.path, buf.getvalue().encode())
+
+
+def _fmt(v) -> str:
+    return f"{v:.9g}" if isinstance(v, float) else str(v)
+
+
+def read_metrics(path: Path | str, split: str = "train") -> list[dict]:
+    """The rows of one split, numbers as floats (step as int)."""
+    with Path(path).open(newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["split"] == split]
+    return [
+        {
+            k: (int(v) if k == "step" else float(v) if v not in ("", split) else v)
+            for k, v in r.items()
+        }
+        for r in rows
+    ]

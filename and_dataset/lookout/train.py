@@ -1,0 +1,370 @@
+"""The LookOut trainer: one process or ``torchrun`` DDP, exact resume, a run folder.
+
+Exact resume: the data order is a function of ``(seed, epoch)`` and samples are
+deterministic, so a checkpoint holds the model, optimiser, scheduler, RNG states and the
+stream position (epoch, batch); a resumed run sees the same batches and computes the
+same losses as one that was never stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from and_dataset.errors import AndError, InputError
+from and_dataset.lookout import runs
+from and_dataset.lookout.cache import find_cache
+from and_dataset.lookout.data import Position, TrainStream, open_split, to_device, val_batches
+from and_dataset.lookout.optim import build_optimizer, build_scheduler, clip_gradients
+from and_dataset.lookout.trainconfig import RESUMABLE_KEYS, TrainConfig, diff, to_toml
+
+LOSSES = ("loss", "trans", "rot")
+
+
+@dataclass
+class World:
+    rank: int = 0
+    size: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+@dataclass
+class FitResult:
+    out: Path
+    step: int
+    train: list[tuple[int, float]] = field(default_factory=list)  # (step, mean loss) rows
+    val: list[dict] = field(default_factory=list)
+    features: str = ""  # where the backbone's features came from
+
+
+def init_world(device: str) -> World:
+    """The ``torchrun`` environment (RANK, WORLD_SIZE, LOCAL_RANK); gloo on CPU, nccl on GPU."""
+    size = int(os.environ.get("WORLD_SIZE", "1"))
+    if size == 1:
+        return World()
+    world = World(int(os.environ["RANK"]), size, int(os.environ.get("LOCAL_RANK", "0")))
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+    return world
+
+
+def pick_device(name: str, world: World) -> torch.device:
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise AndError(f"train.device={name} but no CUDA device is available")
+        if world.size > 1:
+            torch.cuda.set_device(world.local_rank)
+            return torch.device("cuda", world.local_rank)
+    return torch.device(name)
+
+
+def loss_of(model, batch: dict, cfg: TrainConfig, device: torch.device):
+    """Forward and pose loss of one batch (bf16 autocast on CUDA when ``cfg.amp``)."""
+    from and_dataset.lookout.losses import pose_loss
+
+    amp = cfg.amp and device.type == "cuda"
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
+        pred = model(batch)  # B, T2, 9
+    return pose_loss(
+        pred.float(), batch["future_9d"], cfg.lambda_t, cfg.lambda_r, rot_form=cfg.rot_loss
+    )
+
+
+def set_train_mode(model) -> None:
+    """Train mode, except a frozen backbone, which stays as the feature cache saw it."""
+    model.train()
+    if model.cfg.freeze_backbone:
+        model.backbone.eval()
+
+
+def _rng_state(device: torch.device) -> dict:
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+    }
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def _set_rng_state(state: dict, device: torch.device) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+    if "cuda" in state and device.type == "cuda":
+        torch.cuda.set_rng_state(state["cuda"], device)
+
+
+def _all_sum(values: list[float], device, world: World) -> list[float]:
+    """Element-wise sums over ranks."""
+    t = torch.tensor(values, dtype=torch.float64, device=device)
+    if world.size > 1:
+        dist.all_reduce(t)
+    return [float(v) for v in t]
+
+
+@torch.no_grad()
+def validate(model, dataset, cfg: TrainConfig, device, world: World) -> dict:
+    """Mean loss and terms over the held-out split (all ranks together)."""
+    model.eval()
+    sums = [0.0, 0.0, 0.0, 0.0]  # loss, trans, rot (each times clips), clips
+    loader = val_batches(
+        dataset, cfg.batch_size, world.rank, world.size, cfg.workers, cfg.val_batches
+    )
+    for batch in loader:
+        batch = to_device(batch, device)
+        loss, parts = loss_of(model, batch, cfg, device)
+        n = batch["future_9d"].shape[0]
+        for k, v in enumerate((loss, parts["trans"], parts["rot"])):
+            sums[k] += float(v) * n
+        sums[3] += n
+    loss, trans, rot, clips = _all_sum(sums, device, world)
+    set_train_mode(model)
+    return {"loss": loss / clips, "trans": trans / clips, "rot": rot / clips, "clips": int(clips)}
+
+
+def _features_source(data, model, cfg: TrainConfig, say):
+    """The cache folder to read features from (None: run the backbone), said once."""
+    if not model.cfg.freeze_backbone:
+        if cfg.features not in ("auto", "off"):
+            raise InputError("train.features needs a frozen backbone (model.freeze_backbone=true)")
+        return None, "backbone (fine-tuned)"
+    feature_id = model.backbone.feature_id()
+    folder = find_cache(data, cfg.features, feature_id)
+    if folder is None:
+        how = "off" if cfg.features == "off" else "none built; `and-train cache-features` makes one"
+        say(f"features: the frozen backbone runs every step (cache {how})")
+        return None, "backbone"
+    say(f"features: read from the cache {folder}")
+    return folder, str(folder)
+
+
+def resolve_resume(out: Path | str, sets=()):
+    """On ``--resume``: the run's saved config, with ``--set`` only of bookkeeping keys."""
+    from and_dataset.lookout.trainconfig import apply_sets, read_toml, resolve
+
+    saved = read_toml(runs.RunFolder(out).config)
+    old_train, old_model = resolve(saved)
+    train, model = resolve(apply_sets(saved, sets))
+    changed = diff(old_train, train, "train") + diff(old_model, model, "model")
+    bad = [k for k in changed if k.startswith("model.") or k[len("train.") :] not in RESUMABLE_KEYS]
+    if bad:
+        raise InputError(
+            f"a resumed run keeps its configuration; cannot change {', '.join(bad)} "
+            f"(changeable: {', '.join('train.' + k for k in sorted(RESUMABLE_KEYS))})",
+            out,
+        )
+    return train, model
+
+
+def fit(
+    data: Path | str,
+    train: TrainConfig,
+    model_cfg,
+    out: Path | str,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    say=print,
+) -> FitResult:
+    """Train ``model_cfg`` on ``data`` into the run folder ``out`` (see module docstring)."""
+    from tqdm import tqdm
+
+    from and_dataset.lookout.model import build_model
+
+    train.check()
+    world = init_world(train.device)
+    device = pick_device(train.device, world)
+    say = say if world.main else (lambda *_: None)
+    run = runs.check_folder(out, resume, overwrite)
+
+    torch.manual_seed(train.seed)  # every rank the same initial weights
+    model = build_model(model_cfg).to(device)
+    cache_dir, source = _features_source(data, model, train, say)
+    feature_id = model.backbone.feature_id() if cache_dir is not None else None
+    train_ds = open_split(data, train.train_split, model_cfg, train, cache_dir, feature_id)
+    if train_ds is None:
+        raise InputError(f"no clips in the {train.train_split!r} split", data)
+    val_ds = None
+    if train.val_split:
+        val_ds = open_split(data, train.val_split, model_cfg, train, cache_dir, feature_id)
+        if val_ds is None:
+            say(f"validation: the dataset has no {train.val_split!r} clips; none is run")
+    opt = build_optimizer(model, train)
+    sched = build_scheduler(opt, train)
+
+    step, position, acc = 0, Position(), _Acc()
+    info = {"made_by": "and-train fit", "dataset": str(Path(data).resolve()), "world": world.size}
+    if resume:
+        step, position, acc = _restore(run, model, opt, sched, device, world, data)
+    elif world.main:
+        runs.create(run, info, to_toml(train, model_cfg), overwrite)
+    if world.size > 1:
+        dist.barrier()
+    metrics = runs.Metrics(run.metrics)
+    if resume and world.main:
+        metrics.truncate_after(step)
+    tb = _tensorboard(run, say) if world.main else None
+
+    net = model
+    if world.size > 1:
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+    stream = TrainStream(
+        train_ds, train.batch_size, world.rank, world.size, train.seed, train.workers
+    )
+    stream.position = position
+    batches = iter(stream)
+    result = FitResult(Path(out), step, features=source)
+    bar = tqdm(
+        total=train.steps,
+        initial=step,
+        unit="step",
+        desc="fit",
+        disable=not (progress and world.main),
+    )
+    set_train_mode(model)
+    t_log = time.perf_counter()
+    while step < train.steps:
+        batch = to_device(next(batches), device)
+        loss, parts = loss_of(net, batch, train, device)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = clip_gradients(model, train.grad_clip)
+        opt.step()
+        sched.step()
+        step += 1
+        acc.add(loss, parts, grad_norm)
+        bar.update(1)
+        if step % train.log_every == 0 or step == train.steps:
+            row = acc.reduce(device, world)
+            now = time.perf_counter()
+            row.update(
+                step=step,
+                split="train",
+                lr=sched.get_last_lr()[0],
+                steps_per_s=acc.steps / max(now - t_log, 1e-9),
+                clips=acc.steps * train.batch_size * world.size,
+            )
+            t_log, acc = now, _Acc()
+            if world.main:
+                metrics.write(row)
+                _tb_write(tb, row, step)
+                bar.set_postfix(loss=f"{row['loss']:.4f}", refresh=False)
+            result.train.append((step, row["loss"]))
+        last = step == train.steps
+        if val_ds is not None and ((train.val_every and step % train.val_every == 0) or last):
+            row = {**validate(model, val_ds, train, device, world), "step": step, "split": "val"}
+            if world.main:
+                metrics.write(row)
+                _tb_write(tb, row, step)
+                say(f"step {step}: val " + ", ".join(f"{k} {row[k]:.4f}" for k in LOSSES))
+            result.val.append(row)
+        if step % train.checkpoint_every == 0 or last:
+            if world.main:
+                state = _state(
+                    model, opt, sched, step, stream.position, acc, device, train, model_cfg, world
+                )
+                runs.save_checkpoint(run, state, step, train.keep_checkpoints)
+            if world.size > 1:
+                dist.barrier()
+    bar.close()
+    if tb is not None:
+        tb.close()
+    result.step = step
+    return result
+
+
+@dataclass
+class _Acc:
+    """Sums of the losses of the steps since the last metrics row."""
+
+    loss: float = 0.0
+    trans: float = 0.0
+    rot: float = 0.0
+    grad_norm: float = 0.0
+    steps: int = 0
+
+    def add(self, loss, parts, grad_norm: float) -> None:
+        self.loss += float(loss.detach())
+        self.trans += float(parts["trans"].detach())
+        self.rot += float(parts["rot"].detach())
+        self.grad_norm += grad_norm
+        self.steps += 1
+
+    def reduce(self, device, world: World) -> dict:
+        """Means over the interval's steps and all ranks (equal batches: the union's mean)."""
+        loss, trans, rot, n = _all_sum(
+            [self.loss, self.trans, self.rot, float(self.steps)], device, world
+        )
+        return {
+            "loss": loss / n,
+            "trans": trans / n,
+            "rot": rot / n,
+            "grad_norm": self.grad_norm / max(self.steps, 1),
+        }
+
+
+def _state(model, opt, sched, step, position, acc, device, train, model_cfg, world) -> dict:
+    return {
+        "step": step,
+        "position": dataclasses.asdict(position),
+        "acc": dataclasses.asdict(acc),
+        "model": model.state_dict(),
+        "optimizer": opt.state_dict(),
+        "scheduler": sched.state_dict(),
+        "rng": _rng_state(device),
+        "world": world.size,
+        "config": {"train": dataclasses.asdict(train), "model": dataclasses.asdict(model_cfg)},
+    }
+
+
+def _restore(run, model, opt, sched, device, world: World, data):
+    info = run.info()
+    if info.get("world") != world.size:
+        raise InputError(
+            f"the run used {info.get('world')} process(es); resume it with as many "
+            f"(this is {world.size}) so that each rank sees the same batches",
+            run.path,
+        )
+    if Path(info["dataset"]) != Path(data).resolve():
+        raise InputError(
+            f"the run trained on {info['dataset']}, not {Path(data).resolve()}", run.path
+        )
+    state = runs.load_checkpoint(run.last, map_location=device)
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["optimizer"])
+    sched.load_state_dict(state["scheduler"])
+    _set_rng_state(state["rng"], device)
+    return state["step"], Position(**state["position"]), _Acc(**state["acc"])
+
+
+def _tensorboard(run, say):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        say("tensorboard is not installed: metrics go to metrics.csv only")
+        return None
+    return SummaryWriter(str(run.path / "tensorboard"))
+
+
+def _tb_write(tb, row: dict, step: int) -> None:
+    if tb is None:
+        return
+    for key in ("loss", "trans", "rot", "lr", "grad_norm", "steps_per_s"):
+        if key in row and row[key] != "":
+            tb.add_scalar(f"{row['split']}/{key}", row[key], step)

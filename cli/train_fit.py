@@ -1,0 +1,61 @@
+"""``and-train fit``: train LookOut on an AND dataset into a run folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from and_cli.common import user_errors
+
+
+def _epilog() -> str:
+    from and_dataset.lookout.trainconfig import options_help
+
+    return (
+        "Every key below is a TOML key of its section in --config FILE and a --set "
+        "SECTION.KEY=VALUE override (values are TOML literals: 100, 3e-4, true, [96, 32, 96], "
+        "cnn).\n\n\b\n" + options_help()
+    )
+
+
+@click.command(epilog=_epilog())
+@click.option("--data", required=True, type=click.Path(path_type=Path), help="AND dataset folder.")
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="Run folder.")
+@click.option("--config", type=click.Path(path_type=Path), help="TOML with [train] and [model].")
+@click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE", help="Override a key.")
+@click.option(
+    "--rot-loss",
+    type=click.Choice(["transpose", "paper-literal"]),
+    help="Rotation term: |R^T R_hat - I|_1, or the paper's printed |R R_hat - I|_1.",
+)
+@click.option("--resume", is_flag=True, help="Continue the run in --out exactly where it stopped.")
+@click.option("--overwrite", is_flag=True, help="Replace an earlier run's files in --out.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@user_errors
+def fit(data, out, config, sets, rot_loss, resume, overwrite, quiet):
+    """Train the reference LookOut model (one process, or DDP under torchrun)."""
+    from and_dataset.errors import InputError
+    from and_dataset.lookout.train import fit as run_fit
+    from and_dataset.lookout.train import resolve_resume
+    from and_dataset.lookout.trainconfig import load
+
+    sets = list(sets) + ([f"train.rot_loss={rot_loss}"] if rot_loss else [])
+    if resume:
+        if config is not None:
+            raise InputError("--resume reads the run's own config.toml; drop --config")
+        train, model = resolve_resume(out, sets)
+    else:
+        train, model = load(config, sets)
+    result = run_fit(
+        data,
+        train,
+        model,
+        out,
+        resume=resume,
+        overwrite=overwrite,
+        progress=not quiet,
+        say=click.echo,
+    )
+    last = f", train loss {result.train[-1][1]:.4f}" if result.train else ""
+    click.echo(f"fit: {result.step} steps{last}; run folder {result.out}")
