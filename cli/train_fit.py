@@ -31,9 +31,14 @@ def _epilog() -> str:
 )
 @click.option("--resume", is_flag=True, help="Continue the run in --out exactly where it stopped.")
 @click.option("--overwrite", is_flag=True, help="Replace an earlier run's files in --out.")
+@click.option(
+    "--stop-after",
+    type=int,
+    help="End after this many steps in all (checkpointed; continue with --resume).",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors
-def fit(data, out, config, sets, rot_loss, resume, overwrite, quiet):
+def fit(data, out, config, sets, rot_loss, resume, overwrite, stop_after, quiet):
     """Train the reference LookOut model (one process, or DDP under torchrun)."""
     from and_dataset.errors import InputError
     from and_dataset.lookout.train import fit as run_fit
@@ -56,6 +61,7 @@ def fit(data, out, config, sets, rot_loss, resume, overwrite, quiet):
         overwrite=overwrite,
         progress=not quiet,
         say=click.echo,
+        stop_after=stop_after,
     )
     last = f", train loss {result.train[-1][1]:.4f}" if result.train else ""
     click.echo(f"fit: {result.step} steps{last}; run folder {result.out}")

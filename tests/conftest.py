@@ -101,3 +101,37 @@ def write_retimed_mps(vrs: Path, out: Path, lead_s: float = 2.0) -> tuple[Path, 
 def retimed_mps(tmp_path, vrs_path):
     folder, _ = write_retimed_mps(vrs_path, tmp_path / "mps")
     return folder
+
+
+def build_train_dataset(tmp: Path) -> Path:
+    """A small AND dataset for trainer tests: two 6 s synthetic walks at 64 px, one per
+    location (plaza_a: train, plaza_b: val), clips of 4 past + 4 future frames."""
+    from and_dataset.ingest import IngestConfig, ingest_recording
+    from and_dataset.segment import ClipConfig, SplitConfig
+    from and_dataset.shards.writer import SegmentConfig, build_dataset
+    from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
+
+    ingested = []
+    for seed, location in ((1, "plaza_a"), (2, "plaza_b")):
+        opts = SynthOptions(seed=seed, duration_s=6.0, image_size=64, frame_stride=3)
+        rec = synthesize(tmp / f"rec{seed}", opts, progress=False).path
+        res = ingest_recording(
+            open_synthetic_recording(rec, location=location),
+            tmp / f"work{seed}",
+            IngestConfig(width=64, height=64, focal=20.0, every=3),
+            progress=False,
+        )
+        ingested.append(res.path)
+    cfg = SegmentConfig(
+        clip=ClipConfig(past=4, future=4, dilation=3, stride=3),
+        split=SplitConfig(val_locations=("plaza_b",)),
+        allow_unblurred=True,
+    )
+    build_dataset(ingested, tmp / "dataset", cfg, progress=False)
+    return tmp / "dataset"
+
+
+@pytest.fixture(scope="session")
+def train_dataset(tmp_path_factory) -> Path:
+    """The trainer tests' dataset (read-only: copy it before writing beside it)."""
+    return build_train_dataset(tmp_path_factory.mktemp("train_data"))

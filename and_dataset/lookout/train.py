@@ -170,6 +170,43 @@ def resolve_resume(out: Path | str, sets=()):
     return train, model
 
 
+@dataclass
+class _Session:
+    """Everything one process of a run holds."""
+
+    world: World
+    device: torch.device
+    run: runs.RunFolder
+    model: torch.nn.Module
+    train_ds: object
+    val_ds: object
+    source: str
+
+
+def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> _Session:
+    from and_dataset.lookout.model import build_model
+
+    train.check()
+    world = init_world(train.device)
+    device = pick_device(train.device, world)
+    run = runs.check_folder(out, resume, overwrite)
+    torch.manual_seed(train.seed)  # every rank the same initial weights
+    model = build_model(model_cfg).to(device)
+    cache_dir, source = _features_source(data, model, train, say)
+    feature_id = model.backbone.feature_id() if cache_dir is not None else None
+    train_ds = open_split(data, train.train_split, model_cfg, train, cache_dir, feature_id)
+    if train_ds is None:
+        raise InputError(f"no clips in the {train.train_split!r} split", data)
+    if train.subset:
+        train_ds = torch.utils.data.Subset(train_ds, range(min(train.subset, len(train_ds))))
+    val_ds = None
+    if train.val_split:
+        val_ds = open_split(data, train.val_split, model_cfg, train, cache_dir, feature_id)
+        if val_ds is None:
+            say(f"validation: the dataset has no {train.val_split!r} clips; none is run")
+    return _Session(world, device, run, model, train_ds, val_ds, source)
+
+
 def fit(
     data: Path | str,
     train: TrainConfig,
@@ -179,38 +216,30 @@ def fit(
     overwrite: bool = False,
     progress: bool = True,
     say=print,
+    stop_after: int | None = None,
 ) -> FitResult:
-    """Train ``model_cfg`` on ``data`` into the run folder ``out`` (see module docstring)."""
+    """Train ``model_cfg`` on ``data`` into the run folder ``out`` (see module docstring).
+
+    ``stop_after``: end this invocation after that many steps in all (checkpointed there),
+    to be continued with ``resume=True``.
+    """
     from tqdm import tqdm
 
-    from and_dataset.lookout.model import build_model
-
-    train.check()
-    world = init_world(train.device)
-    device = pick_device(train.device, world)
-    say = say if world.main else (lambda *_: None)
-    run = runs.check_folder(out, resume, overwrite)
-
-    torch.manual_seed(train.seed)  # every rank the same initial weights
-    model = build_model(model_cfg).to(device)
-    cache_dir, source = _features_source(data, model, train, say)
-    feature_id = model.backbone.feature_id() if cache_dir is not None else None
-    train_ds = open_split(data, train.train_split, model_cfg, train, cache_dir, feature_id)
-    if train_ds is None:
-        raise InputError(f"no clips in the {train.train_split!r} split", data)
-    val_ds = None
-    if train.val_split:
-        val_ds = open_split(data, train.val_split, model_cfg, train, cache_dir, feature_id)
-        if val_ds is None:
-            say(f"validation: the dataset has no {train.val_split!r} clips; none is run")
+    main = int(os.environ.get("RANK", "0")) == 0
+    say = say if main else (lambda *_: None)
+    s = _setup(data, train, model_cfg, out, resume, overwrite, say)
+    world, device, model, run = s.world, s.device, s.model, s.run
     opt = build_optimizer(model, train)
     sched = build_scheduler(opt, train)
-
     step, position, acc = 0, Position(), _Acc()
-    info = {"made_by": "and-train fit", "dataset": str(Path(data).resolve()), "world": world.size}
     if resume:
         step, position, acc = _restore(run, model, opt, sched, device, world, data)
     elif world.main:
+        info = {
+            "made_by": "and-train fit",
+            "dataset": str(Path(data).resolve()),
+            "world": world.size,
+        }
         runs.create(run, info, to_toml(train, model_cfg), overwrite)
     if world.size > 1:
         dist.barrier()
@@ -218,18 +247,17 @@ def fit(
     if resume and world.main:
         metrics.truncate_after(step)
     tb = _tensorboard(run, say) if world.main else None
-
     net = model
     if world.size > 1:
-        net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None
-        )
+        ids = [device.index] if device.type == "cuda" else None
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
     stream = TrainStream(
-        train_ds, train.batch_size, world.rank, world.size, train.seed, train.workers
+        s.train_ds, train.batch_size, world.rank, world.size, train.seed, train.workers
     )
     stream.position = position
     batches = iter(stream)
-    result = FitResult(Path(out), step, features=source)
+    result = FitResult(Path(out), step, features=s.source)
+    end = train.steps if stop_after is None else min(train.steps, stop_after)
     bar = tqdm(
         total=train.steps,
         initial=step,
@@ -239,7 +267,7 @@ def fit(
     )
     set_train_mode(model)
     t_log = time.perf_counter()
-    while step < train.steps:
+    while step < end:
         batch = to_device(next(batches), device)
         loss, parts = loss_of(net, batch, train, device)
         opt.zero_grad(set_to_none=True)
@@ -251,30 +279,31 @@ def fit(
         acc.add(loss, parts, grad_norm)
         bar.update(1)
         if step % train.log_every == 0 or step == train.steps:
-            row = acc.reduce(device, world)
             now = time.perf_counter()
-            row.update(
-                step=step,
-                split="train",
-                lr=sched.get_last_lr()[0],
-                steps_per_s=acc.steps / max(now - t_log, 1e-9),
-                clips=acc.steps * train.batch_size * world.size,
-            )
+            row = {
+                **acc.reduce(device, world),
+                "step": step,
+                "split": "train",
+                "lr": sched.get_last_lr()[0],
+                "steps_per_s": acc.steps / (now - t_log),
+                "clips": acc.steps * train.batch_size * world.size,
+            }
             t_log, acc = now, _Acc()
             if world.main:
                 metrics.write(row)
                 _tb_write(tb, row, step)
                 bar.set_postfix(loss=f"{row['loss']:.4f}", refresh=False)
             result.train.append((step, row["loss"]))
-        last = step == train.steps
-        if val_ds is not None and ((train.val_every and step % train.val_every == 0) or last):
-            row = {**validate(model, val_ds, train, device, world), "step": step, "split": "val"}
+        if s.val_ds is not None and (
+            (train.val_every and step % train.val_every == 0) or step == train.steps
+        ):
+            row = {**validate(model, s.val_ds, train, device, world), "step": step, "split": "val"}
             if world.main:
                 metrics.write(row)
                 _tb_write(tb, row, step)
                 say(f"step {step}: val " + ", ".join(f"{k} {row[k]:.4f}" for k in LOSSES))
             result.val.append(row)
-        if step % train.checkpoint_every == 0 or last:
+        if step % train.checkpoint_every == 0 or step == end:
             if world.main:
                 state = _state(
                     model, opt, sched, step, stream.position, acc, device, train, model_cfg, world

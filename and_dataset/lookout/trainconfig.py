@@ -44,6 +44,7 @@ class TrainConfig:
     seed: int = 0  # model initialisation and data order
     workers: int = 2  # DataLoader worker processes per rank
     train_split: str = "train"  # split the optimiser sees
+    subset: int = 0  # train on only the first N clips of train_split (0: all; overfit checks)
     val_split: str = "val"  # held-out split evaluated every val_every steps ("" for none)
     val_every: int = 5000  # steps between validations (0: only at the end)
     val_batches: int = 0  # batches per validation and rank (0: the whole split)
@@ -60,7 +61,7 @@ class TrainConfig:
         for key in positive:
             if getattr(self, key) <= 0:
                 raise ConfigError(f"train.{key} must be > 0, got {getattr(self, key)}")
-        for key in ("weight_decay", "grad_clip", "workers", "val_every", "val_batches"):
+        for key in ("weight_decay", "grad_clip", "workers", "val_every", "val_batches", "subset"):
             if getattr(self, key) < 0:
                 raise ConfigError(f"train.{key} must be >= 0, got {getattr(self, key)}")
         if not 0.0 < self.pct_start < 1.0:
