@@ -103,6 +103,24 @@ def retimed_mps(tmp_path, vrs_path):
     return folder
 
 
+# Trainer tests: a model small enough that a step takes milliseconds on a CPU.
+TINY = [
+    "model.backbone=cnn",
+    "model.image_size=32",
+    "model.feature_size=8",
+    "model.cnn_dim=8",
+    "model.freeze_backbone=false",
+    "model.T1=4",
+    "model.T2=4",
+    "model.grid_zyx=[16, 4, 16]",
+    "model.voxel_m=[0.6, 0.5, 0.6]",
+    "model.bev_dim=8",
+    "model.head_dim=32",
+    "train.allow_unblurred=true",
+    "train.workers=0",
+]
+
+
 def build_train_dataset(tmp: Path) -> Path:
     """A small AND dataset for trainer tests: two 6 s synthetic walks at 64 px, one per
     location (plaza_a: train, plaza_b: val), clips of 4 past + 4 future frames."""

@@ -1,0 +1,76 @@
+"""Two gloo processes on loopback: averaged gradients and the loss curve equal a single
+process's on the union of the two ranks' batches."""
+
+from __future__ import annotations
+
+import os
+import socket
+
+import torch
+import torch.multiprocessing as mp
+
+from and_dataset.lookout.data import TrainStream, open_split
+from and_dataset.lookout.runs import read_metrics
+from and_dataset.lookout.train import fit, loss_of
+from and_dataset.lookout.trainconfig import load
+from conftest import TINY
+
+SETS = TINY + ["train.steps=3", "train.log_every=1", "train.val_every=2", "train.batch_size=2"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _first_batch_grads(data, train, model_cfg, rank: int, world: int, net_of=lambda m: m):
+    from and_dataset.lookout.model import build_model
+
+    torch.manual_seed(train.seed)
+    model = build_model(model_cfg)
+    net = net_of(model)
+    ds = open_split(data, train.train_split, model_cfg, train)
+    batch = next(iter(TrainStream(ds, train.batch_size, rank, world, train.seed, 0)))
+    loss, _ = loss_of(net, batch, train, torch.device("cpu"))
+    loss.backward()
+    return {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+
+
+def _rank(rank: int, world: int, port: int, data: str, out: str) -> None:
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1",
+        MASTER_PORT=str(port),
+        RANK=str(rank),
+        WORLD_SIZE=str(world),
+        LOCAL_RANK=str(rank),
+    )
+    torch.distributed.init_process_group("gloo", rank=rank, world_size=world)
+    train, model_cfg = load(None, SETS)
+    ddp = torch.nn.parallel.DistributedDataParallel
+    grads = _first_batch_grads(data, train, model_cfg, rank, world, net_of=ddp)
+    if rank == 0:
+        torch.save(grads, os.path.join(out, "ddp_grads.pt"))
+    fit(data, train, model_cfg, os.path.join(out, "run"), progress=False, say=lambda *_: None)
+    torch.distributed.destroy_process_group()
+
+
+def test_two_gloo_ranks_match_one_process(train_dataset, tmp_path):
+    mp.spawn(_rank, args=(2, _free_port(), str(train_dataset), str(tmp_path)), nprocs=2)
+    ddp_grads = torch.load(tmp_path / "ddp_grads.pt")
+    # One process, batch 4: the union of the ranks' batches of 2 (rank r takes every
+    # second clip of the shuffled order), gradients of the mean loss over it.
+    train, model_cfg = load(None, SETS + ["train.batch_size=4"])
+    single = _first_batch_grads(train_dataset, train, model_cfg, 0, 1)
+    assert ddp_grads.keys() == single.keys() and len(single) > 4
+    for name, g in single.items():
+        torch.testing.assert_close(ddp_grads[name], g, rtol=1e-4, atol=1e-6, msg=name)
+    fit(train_dataset, train, model_cfg, tmp_path / "single", progress=False, say=lambda *_: None)
+    for split in ("train", "val"):
+        a = read_metrics(tmp_path / "run" / "metrics.csv", split)
+        b = read_metrics(tmp_path / "single" / "metrics.csv", split)
+        assert [r["step"] for r in a] == [r["step"] for r in b] and len(a) >= 2
+        for ra, rb in zip(a, b, strict=True):
+            assert ra["clips"] == rb["clips"]
+            for key in ("loss", "trans", "rot"):
+                assert abs(ra[key] - rb[key]) <= 1e-5 * max(1.0, abs(rb[key])), (split, key)
