@@ -118,6 +118,7 @@ TINY = [
     "model.head_dim=32",
     "train.allow_unblurred=true",
     "train.workers=0",
+    "train.threads=1",
 ]
 
 

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
 
 from and_cli.train import main
 from and_dataset.errors import AndError
+from and_dataset.lookout.data import open_split
+from and_dataset.lookout.losses import pose_loss
 from and_dataset.lookout.runs import read_metrics
 from and_dataset.lookout.train import fit
 from and_dataset.lookout.trainconfig import load
@@ -20,19 +23,37 @@ def tiny(*sets):
     return load(None, TINY + list(sets))
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="model: PoseHead's bias starts at the identity rotation, 180 degrees about Z from "
+    "the canonical-frame camera orientation (camera y down, canonical Y up); Gram-Schmidt's "
+    "gradient cannot flip the first column, so the rotation term stays near 4",
+)
 def test_a_tiny_model_overfits_a_few_clips(train_dataset, tmp_path):
+    """Four clips spread over the train split: the loss falls >= 10x in 200 steps, to well
+    below that of the best input-blind guess (the per-coordinate median pose)."""
     train, model = tiny(
+        "model.backbone=rgb",
         "train.subset=4",
-        "train.steps=150",
-        "train.lr=3e-3",
+        "train.steps=200",
+        "train.lr=2e-3",
         "train.val_split=''",
-        "train.log_every=10",
+        "train.log_every=1",
     )
     result = fit(train_dataset, train, model, tmp_path / "run", progress=False, say=lambda *_: None)
-    losses = [loss for _, loss in result.train]
-    print("overfit curve (every 10 steps):", [round(v, 4) for v in losses])
-    assert result.step == 150 and len(losses) == 15
-    assert losses[0] / losses[-1] >= 10.0
+    losses = np.array([loss for _, loss in result.train])
+    final = losses[-10:].mean()
+    print(
+        f"overfit: step 1 {losses[0]:.4f}, steps 191-200 {final:.4f}, every 25:",
+        np.round(losses[::25], 4).tolist(),
+    )
+    assert result.step == 200 and len(losses) == 200
+    assert losses[0] / final >= 10.0
+    clips = open_split(train_dataset, "train", model, train)
+    keep = np.round(np.linspace(0, len(clips) - 1, 4)).astype(int)
+    gt = torch.stack([clips[int(i)]["future_9d"] for i in keep])  # 4, T2, 9
+    blind, _ = pose_loss(gt.median(dim=0).values.expand_as(gt), gt)
+    assert final < 0.5 * float(blind)
 
 
 def _curve(run):

@@ -187,6 +187,8 @@ def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> 
     from and_dataset.lookout.model import build_model
 
     train.check()
+    if train.threads:
+        torch.set_num_threads(train.threads)
     world = init_world(train.device)
     device = pick_device(train.device, world)
     run = runs.check_folder(out, resume, overwrite)
@@ -198,7 +200,9 @@ def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> 
     if train_ds is None:
         raise InputError(f"no clips in the {train.train_split!r} split", data)
     if train.subset:
-        train_ds = torch.utils.data.Subset(train_ds, range(min(train.subset, len(train_ds))))
+        n = min(train.subset, len(train_ds))
+        keep = np.round(np.linspace(0, len(train_ds) - 1, n)).astype(int).tolist()
+        train_ds = torch.utils.data.Subset(train_ds, keep)
     val_ds = None
     if train.val_split:
         val_ds = open_split(data, train.val_split, model_cfg, train, cache_dir, feature_id)

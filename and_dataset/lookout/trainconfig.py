@@ -43,8 +43,9 @@ class TrainConfig:
     device: str = "cpu"  # "cpu", "cuda" or "cuda:N" (under torchrun: each rank its local GPU)
     seed: int = 0  # model initialisation and data order
     workers: int = 2  # DataLoader worker processes per rank
+    threads: int = 0  # torch CPU threads per process (0: torch's default)
     train_split: str = "train"  # split the optimiser sees
-    subset: int = 0  # train on only the first N clips of train_split (0: all; overfit checks)
+    subset: int = 0  # train on N clips evenly spread over train_split (0: all; overfit checks)
     val_split: str = "val"  # held-out split evaluated every val_every steps ("" for none)
     val_every: int = 5000  # steps between validations (0: only at the end)
     val_batches: int = 0  # batches per validation and rank (0: the whole split)
@@ -61,7 +62,15 @@ class TrainConfig:
         for key in positive:
             if getattr(self, key) <= 0:
                 raise ConfigError(f"train.{key} must be > 0, got {getattr(self, key)}")
-        for key in ("weight_decay", "grad_clip", "workers", "val_every", "val_batches", "subset"):
+        for key in (
+            "weight_decay",
+            "grad_clip",
+            "workers",
+            "val_every",
+            "val_batches",
+            "subset",
+            "threads",
+        ):
             if getattr(self, key) < 0:
                 raise ConfigError(f"train.{key} must be >= 0, got {getattr(self, key)}")
         if not 0.0 < self.pct_start < 1.0:
@@ -76,7 +85,15 @@ class TrainConfig:
 
 # Keys that may differ when a run is resumed: they change bookkeeping, not the numbers.
 RESUMABLE_KEYS = frozenset(
-    {"workers", "log_every", "checkpoint_every", "keep_checkpoints", "device", "val_batches"}
+    {
+        "workers",
+        "threads",
+        "log_every",
+        "checkpoint_every",
+        "keep_checkpoints",
+        "device",
+        "val_batches",
+    }
 )
 
 
