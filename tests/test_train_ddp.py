@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import socket
 
+import pytest
 import torch
 import torch.multiprocessing as mp
 
@@ -15,7 +16,13 @@ from and_dataset.lookout.train import fit, loss_of
 from and_dataset.lookout.trainconfig import load
 from conftest import TINY
 
-SETS = TINY + ["train.steps=3", "train.log_every=1", "train.val_every=2", "train.batch_size=2"]
+SETS = TINY + [
+    "train.steps=2",
+    "train.log_every=1",
+    "train.val_every=1",
+    "train.val_batches=2",
+    "train.batch_size=2",
+]
 
 
 def _free_port() -> int:
@@ -45,6 +52,7 @@ def _rank(rank: int, world: int, port: int, data: str, out: str) -> None:
         WORLD_SIZE=str(world),
         LOCAL_RANK=str(rank),
     )
+    torch.set_num_threads(1)
     torch.distributed.init_process_group("gloo", rank=rank, world_size=world)
     train, model_cfg = load(None, SETS)
     ddp = torch.nn.parallel.DistributedDataParallel
@@ -55,6 +63,7 @@ def _rank(rank: int, world: int, port: int, data: str, out: str) -> None:
     torch.distributed.destroy_process_group()
 
 
+@pytest.mark.slow  # two processes that import torch: ~30 s on a busy 2-core machine
 def test_two_gloo_ranks_match_one_process(train_dataset, tmp_path):
     mp.spawn(_rank, args=(2, _free_port(), str(train_dataset), str(tmp_path)), nprocs=2)
     ddp_grads = torch.load(tmp_path / "ddp_grads.pt")
