@@ -121,57 +121,51 @@ def run(sets: list[str], steps: int, B: int, device: torch.device) -> dict:
     mem = {k: 0 for k in stages}
     steps_s = {"uncached": [], "cached": []}
 
-    def measure(name, fn):
-        with PeakRSS(device) as m:
-            out = fn()
-        stages[name].append(m.seconds)
-        mem[name] = max(mem[name], m.bytes)
-        return out
-
     def autocast():
         return torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp)
 
+    def record(name: str, m: PeakRSS) -> None:
+        stages[name].append(m.seconds)
+        mem[name] = max(mem[name], m.bytes)
+
+    Z, Y, X = cfg.grid_zyx
     for i in range(steps + 1):  # the first step warms up and is not counted
         t0 = time.perf_counter()
         with autocast():
-            feats = measure("backbone", lambda: model.encode_frames(batch["images"]))
-            vol = measure("unprojection", lambda: model.volume(feats, batch["K"], batch["past_poses"]))
-
-            def rest():
-                Z, Y, X = cfg.grid_zyx
+            with PeakRSS(device) as m:
+                feats = model.encode_frames(batch["images"])  # B, T1, C, h, w
+            record("backbone", m)
+            with PeakRSS(device) as m:
+                vol = model.volume(feats, batch["K"], batch["past_poses"])  # B, C, Y, Z, X
+            record("unprojection", m)
+            with PeakRSS(device) as m:
                 x = model.net(model.squeeze(vol.reshape(B, -1, Z, X)))
-                return model.pose_head(x.flatten(2).mean(dim=-1))
-
-            pred = measure("bev net", rest)
-        loss, _ = pose_loss(pred.float(), batch["future_9d"])
-
-        def back():
+                pred = model.pose_head(x.flatten(2).mean(dim=-1))
+            record("bev net", m)
+        with PeakRSS(device) as m:
+            loss, _ = pose_loss(pred.float(), batch["future_9d"])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             sched.step()
-
-        measure("backward", back)
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
+        record("backward", m)
         t_uncached = time.perf_counter() - t0
-        cached = {**batch, "feats": feats.detach().half().float()}
-        cached.pop("images")
-
-        def cached_step():
+        cached = {k: v for k, v in batch.items() if k != "images"}
+        cached["feats"] = feats.detach().half().float()  # what the cache holds: fp16
+        del feats, vol, x, pred, loss
+        with PeakRSS(device) as m:
             with autocast():
                 p = model(cached)
-            l_, _ = pose_loss(p.float(), cached["future_9d"])
+            loss, _ = pose_loss(p.float(), cached["future_9d"])
             opt.zero_grad(set_to_none=True)
-            l_.backward()
+            loss.backward()
             opt.step()
             sched.step()
-
-        measure("cached step", cached_step)
+        record("cached step", m)
+        del p, loss, cached
         if i:
             steps_s["uncached"].append(1.0 / t_uncached)
             steps_s["cached"].append(1.0 / stages["cached step"][-1])
-        del feats, vol, pred, loss, cached
     med = {k: statistics.median(v[1:]) for k, v in stages.items()}
     return {
         "seconds": med,

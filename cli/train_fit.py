@@ -63,5 +63,7 @@ def fit(data, out, config, sets, rot_loss, resume, overwrite, stop_after, quiet)
         say=click.echo,
         stop_after=stop_after,
     )
+    if not result.main:
+        return
     last = f", train loss {result.train[-1][1]:.4f}" if result.train else ""
     click.echo(f"fit: {result.step} steps{last}; run folder {result.out}")

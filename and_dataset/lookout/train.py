@@ -47,6 +47,7 @@ class FitResult:
     train: list[tuple[int, float]] = field(default_factory=list)  # (step, mean loss) rows
     val: list[dict] = field(default_factory=list)
     features: str = ""  # where the backbone's features came from
+    main: bool = True  # rank 0 (the process that writes and reports)
 
 
 def init_world(device: str) -> World:
@@ -260,7 +261,7 @@ def fit(
     )
     stream.position = position
     batches = iter(stream)
-    result = FitResult(Path(out), step, features=s.source)
+    result = FitResult(Path(out), step, features=s.source, main=world.main)
     end = train.steps if stop_after is None else min(train.steps, stop_after)
     bar = tqdm(
         total=train.steps,
@@ -277,6 +278,7 @@ def fit(
         opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = clip_gradients(model, train.grad_clip)
+        lr = sched.get_last_lr()[0]  # the rate this step used
         opt.step()
         sched.step()
         step += 1
@@ -288,7 +290,7 @@ def fit(
                 **acc.reduce(device, world),
                 "step": step,
                 "split": "train",
-                "lr": sched.get_last_lr()[0],
+                "lr": lr,
                 "steps_per_s": acc.steps / (now - t_log),
                 "clips": acc.steps * train.batch_size * world.size,
             }
