@@ -14,7 +14,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from and_dataset import __version__
-from and_dataset.atomic import building
+from and_dataset.atomic import OutputKind, building
 from and_dataset.errors import OutputError
 from and_dataset.geometry.rotations import poses_to_9d
 from and_dataset.lookout.evaluate import EvalResult
@@ -170,6 +170,9 @@ def is_eval_output(path: Path) -> bool:
         return False
 
 
+EVAL_OUTPUT = OutputKind("an evaluation output", is_eval_output)
+
+
 def check_out(out: Path, overwrite: bool) -> None:
     """Refuse a non-empty folder that is not an eval output, and an eval output unless
     ``overwrite``."""
@@ -187,7 +190,7 @@ def write_results(result: EvalResult, out: Path | str, overwrite: bool = False) 
     """Write every output file into ``out`` (built beside it, then renamed)."""
     out = Path(out)
     check_out(out, overwrite)
-    with building(out) as tmp:
+    with building(out, EVAL_OUTPUT, overwrite) as tmp:
         (tmp / "predictions").mkdir()
         for name in result.order:
             pq.write_table(
