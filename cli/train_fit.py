@@ -29,6 +29,13 @@ def _epilog() -> str:
     type=click.Choice(["transpose", "paper-literal"]),
     help="Rotation term: |R^T R_hat - I|_1, or the paper's printed |R R_hat - I|_1.",
 )
+@click.option(
+    "--model",
+    "kind",
+    type=click.Choice(["lookout", "egocast"]),
+    help="Model to train (model.kind): LookOut, or the EgoCast-style baseline (default: "
+    "the model.kind of --config and --set, else lookout).",
+)
 @click.option("--resume", is_flag=True, help="Continue the run in --out exactly where it stopped.")
 @click.option("--overwrite", is_flag=True, help="Replace an earlier run's files in --out.")
 @click.option(
@@ -38,14 +45,16 @@ def _epilog() -> str:
 )
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors
-def fit(data, out, config, sets, rot_loss, resume, overwrite, stop_after, quiet):
-    """Train the reference LookOut model (one process, or DDP under torchrun)."""
+def fit(data, out, config, sets, rot_loss, kind, resume, overwrite, stop_after, quiet):
+    """Train the reference LookOut model, or with --model egocast the EgoCast-style
+    baseline (one process, or DDP under torchrun)."""
     from and_dataset.errors import InputError
     from and_dataset.lookout.train import fit as run_fit
     from and_dataset.lookout.train import resolve_resume
     from and_dataset.lookout.trainconfig import load
 
     sets = list(sets) + ([f"train.rot_loss={rot_loss}"] if rot_loss else [])
+    sets += [f"model.kind={kind}"] if kind else []
     if resume:
         if config is not None:
             raise InputError("--resume reads the run's own config.toml; drop --config")

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from and_dataset.errors import AndError
 
+KINDS = ("lookout", "egocast")
 BACKBONES = ("dinov2", "rgb", "cnn", "none")
 VARIANTS = ("bev", "2d-only", "3d-conv")
 SAMPLE_MODES = ("bilinear", "nearest")
@@ -67,11 +68,20 @@ class ModelConfig:
     occupancy: bool = False
     # bev (paper) | 2d-only (time-pooled 2D features, no unprojection) | 3d-conv (no BEV squeeze)
     variant: str = "bev"
+    # lookout (the paper's model) | egocast (past-pose transformer + last-frame feature baseline)
+    kind: str = "lookout"
+    # egocast only: width of the per-step pose embedding and of the transformer encoder
+    egocast_dim: int = 256
+    # egocast only: transformer encoder layers
+    egocast_layers: int = 3
+    # egocast only: attention heads
+    egocast_heads: int = 8
 
     def __post_init__(self) -> None:
         for name in ("grid_zyx", "voxel_m", "grid_min_m"):  # TOML / CLI give lists
             if isinstance(getattr(self, name), list):
                 object.__setattr__(self, name, tuple(getattr(self, name)))
+        _check_choice("kind", self.kind, KINDS)
         _check_choice("backbone", self.backbone, BACKBONES)
         _check_choice("variant", self.variant, VARIANTS)
         _check_choice("sample_mode", self.sample_mode, SAMPLE_MODES)
@@ -99,7 +109,9 @@ class ModelConfig:
                 "model.backbone dinov2 needs model.backbone_path: an official "
                 "dinov2_vits14_reg4_pretrain.pth, a Hugging Face folder or hub id, or 'random'"
             )
-        if self.backbone == "none" and not self.occupancy:
+        if self.kind == "egocast":
+            _check_egocast(self)
+        elif self.backbone == "none" and not self.occupancy:
             raise ConfigError("model.backbone none (PCD only) needs model.occupancy = true")
         if self.occupancy and self.variant == "2d-only":
             raise ConfigError("model.occupancy needs a 3D variant (bev or 3d-conv), not 2d-only")
@@ -108,6 +120,19 @@ class ModelConfig:
     def extent_m(self) -> tuple[float, float, float]:
         """The grid's metric size (Z, Y, X) in metres."""
         return tuple(n * v for n, v in zip(self.grid_zyx, self.voxel_m, strict=True))
+
+
+def _check_egocast(cfg: ModelConfig) -> None:
+    for name in ("egocast_dim", "egocast_layers", "egocast_heads"):
+        if getattr(cfg, name) < 1:
+            raise ConfigError(f"model.{name} must be positive, got {getattr(cfg, name)}")
+    if cfg.egocast_dim % cfg.egocast_heads:
+        raise ConfigError(
+            f"model.egocast_dim {cfg.egocast_dim} is not a multiple of "
+            f"model.egocast_heads {cfg.egocast_heads}"
+        )
+    if cfg.occupancy:
+        raise ConfigError("model.kind egocast takes no point cloud: set model.occupancy = false")
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:

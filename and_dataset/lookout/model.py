@@ -147,6 +147,11 @@ class LookOut(nn.Module):
         )
 
 
-def build_model(cfg: ModelConfig) -> LookOut:
-    """The model a configuration describes (dinov2 weights loaded from ``cfg.backbone_path``)."""
+def build_model(cfg: ModelConfig) -> nn.Module:
+    """The model a configuration describes (dinov2 weights loaded from ``cfg.backbone_path``):
+    LookOut, or with ``model.kind = egocast`` the EgoCast-style baseline."""
+    if cfg.kind == "egocast":
+        from and_dataset.lookout.egocast import build_egocast
+
+        return build_egocast(cfg)
     return LookOut(cfg, build_backbone(cfg))

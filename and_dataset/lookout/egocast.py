@@ -1,0 +1,94 @@
+"""An EgoCast-style forecaster: the paper's learned baseline (section 5.1).
+
+Shapes (defaults): past poses (B, T1, 4, 4) -> 9-D rows ``[t | R[:, 0] | R[:, 1]]`` (B, T1, 9)
+-> Linear 256 + a learned step embedding -> 3-layer, 8-head transformer encoder -> mean
+over steps (B, 256); the last past frame -> backbone (B, C, h, w) -> mean over cells (B, C);
+both (and the goal, with ``model.goal``) concatenated -> 3-layer MLP -> (B, T2, 9).
+
+The MLP's output is added to the last past pose's 9-D row, so an untrained model predicts
+"stand still, keep looking the same way" instead of a fixed pose (the canonical camera is a
+half turn from the identity, a saddle of the Gram-Schmidt rotation loss).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from and_dataset.lookout.backbones import Backbone, build_backbone
+from and_dataset.lookout.config import ModelConfig
+from and_dataset.lookout.losses import matrix_to_rotation_6d, rotation_6d_to_matrix
+
+
+def poses_9d(T: Tensor) -> Tensor:
+    """(..., 4, 4) -> (..., 9): translation, then the rotation's first two columns."""
+    return torch.cat([T[..., :3, 3], matrix_to_rotation_6d(T[..., :3, :3])], dim=-1)
+
+
+class EgoCast(nn.Module):
+    """``forward(batch) -> (B, T2, 9)`` from ``past_poses`` and the last past frame."""
+
+    def __init__(self, cfg: ModelConfig, backbone: Backbone):
+        super().__init__()
+        self.cfg, self.backbone = cfg, backbone
+        if cfg.freeze_backbone:
+            backbone.requires_grad_(False)
+            backbone.eval()
+        D = cfg.egocast_dim
+        self.embed = nn.Linear(9, D)
+        self.step = nn.Parameter(torch.zeros(cfg.T1, D))
+        nn.init.normal_(self.step, std=0.02)
+        layer = nn.TransformerEncoderLayer(
+            D, cfg.egocast_heads, 4 * D, dropout=0.0, activation="gelu", batch_first=True,
+            norm_first=True,
+        )  # fmt: skip
+        self.encoder = nn.TransformerEncoder(layer, cfg.egocast_layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(D)
+        c_in = D + backbone.out_channels + 3 * int(cfg.goal)
+        H = cfg.head_dim
+        self.head = nn.Sequential(
+            nn.Linear(c_in, H), nn.LayerNorm(H), nn.GELU(),
+            nn.Linear(H, H), nn.LayerNorm(H), nn.GELU(),
+            nn.Linear(H, cfg.T2 * 9),
+        )  # fmt: skip
+        with torch.no_grad():  # starts at the last past pose
+            self.head[-1].weight.mul_(0.01)
+            self.head[-1].bias.zero_()
+
+    def train(self, mode: bool = True) -> EgoCast:
+        super().train(mode)
+        if self.cfg.freeze_backbone:
+            self.backbone.eval()
+        return self
+
+    def encode_frames(self, images: Tensor) -> Tensor:
+        """(B, T, 3, S, S) -> (B, T, C, h, w), as ``LookOut.encode_frames`` (the feature cache)."""
+        B, T = images.shape[:2]
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.cfg.freeze_backbone):
+            feats = self.backbone.encode(images.flatten(0, 1))
+        return feats.view(B, T, *feats.shape[1:])
+
+    def forward(self, batch: dict) -> Tensor:
+        """Uses ``batch["feats"]`` (B, T1, C, h, w) when present, else the last of ``images``."""
+        past = poses_9d(batch["past_poses"].float())  # B, T1, 9
+        B, T1 = past.shape[:2]
+        if T1 != self.cfg.T1:
+            raise ValueError(f"past_poses has {T1} steps, the model takes {self.cfg.T1}")
+        x = self.encoder(self.embed(past) + self.step)  # B, T1, D
+        parts = [self.norm(x.mean(dim=1))]
+        feats = batch.get("feats")
+        if feats is not None:
+            last = feats[:, -1].float()  # B, C, h, w
+        else:
+            last = self.encode_frames(batch["images"][:, -1:])[:, 0].float()
+        parts.append(last.flatten(2).mean(dim=-1))  # B, C
+        if self.cfg.goal:
+            parts.append(batch["goal"].float())
+        out = self.head(torch.cat(parts, dim=-1)).view(B, self.cfg.T2, 9) + past[:, -1:]
+        R = rotation_6d_to_matrix(out[..., 3:])
+        return torch.cat([out[..., :3], matrix_to_rotation_6d(R)], dim=-1)
+
+
+def build_egocast(cfg: ModelConfig) -> EgoCast:
+    """The EgoCast-style model of a configuration (its backbone as LookOut's)."""
+    return EgoCast(cfg, build_backbone(cfg))
