@@ -66,6 +66,12 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
 @click.option("--crowd", default=S.crowd_per_100m2, help="People per 100 m^2 of walkway.")
 @click.option("--planters", default=S.planters_per_100m, help="Obstacles in the lanes per 100 m.")
 @click.option(
+    "--overhangs",
+    default=S.overhangs_per_100m,
+    help="Awnings hanging across the walkway per 100 m, undersides 1.9-2.1 m up (default: "
+    "none; a tighter scene for Col_stt).",
+)
+@click.option(
     "--speed",
     default=None,
     type=float,
@@ -100,6 +106,7 @@ def synth(
     block,
     crowd,
     planters,
+    overhangs,
     speed,
     look,
     points_per_s,
@@ -128,6 +135,7 @@ def synth(
         scene__block_m=block,
         scene__crowd_per_100m2=crowd,
         scene__planters_per_100m=planters,
+        scene__overhangs_per_100m=overhangs,
         walker__speed_mps=speed,
         walker__look_before_crossing=look,
         points__per_second=points_per_s,

@@ -31,14 +31,19 @@ class SceneOptions:
     tile_m: float = 0.6  # checkerboard paving tile
     crowd_per_100m2: float = 1.5  # people per 100 m^2 of walkway
     planters_per_100m: float = 6.0  # obstacles standing in the walking lanes
+    # awnings / signs hanging across the walkway, undersides 1.9-2.1 m up (walkers pass under
+    # them, heads close to their points: a tighter scene for Col_stt); 0 leaves none
+    overhangs_per_100m: float = 0.0
 
     def __post_init__(self):
         if self.length_m < 20:
             raise ValueError(f"length_m must be at least 20 m, got {self.length_m}")
         if not 6.0 <= self.walkway_width_m <= 30.0:
             raise ValueError(f"walkway_width_m must be in [6, 30], got {self.walkway_width_m}")
-        if self.crowd_per_100m2 < 0 or self.planters_per_100m < 0:
-            raise ValueError("crowd_per_100m2 and planters_per_100m must be >= 0")
+        if self.crowd_per_100m2 < 0 or self.planters_per_100m < 0 or self.overhangs_per_100m < 0:
+            raise ValueError(
+                "crowd_per_100m2, planters_per_100m and overhangs_per_100m must be >= 0"
+            )
         if self.zebra_width_m >= self.walkway_width_m - 1.0:
             raise ValueError("zebra_width_m must leave room for kerbs on the walkway")
         if self.block_m < self.road_width_m + 4.0:
@@ -404,6 +409,32 @@ def _street_furniture(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: n
         )
 
 
+def _overhangs(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: np.random.Generator):
+    """Slatted awnings and signs across the walkway between the pillar rows, undersides
+    1.9-2.1 m above the ground (above ``obstacle_footprints``' 1.9 m: walkers pass under)."""
+    hw = opts.walkway_width_m / 2
+    n = int(round(opts.overhangs_per_100m * opts.length_m / 100.0))
+    placed: list[float] = []
+    for _ in range(20 * n):
+        if len(placed) >= n:
+            break
+        x0 = float(rng.uniform(2.0, opts.length_m - 6.0))
+        length = float(rng.uniform(1.5, 4.0))
+        if _in_roads(x0, x0 + length, roads, 1.0) or any(abs(x0 - q) < 3.0 for q in placed):
+            continue
+        placed.append(x0)
+        z0 = float(rng.uniform(1.9, 2.1))
+        wood = rng.uniform([0.35, 0.25, 0.15], [0.7, 0.5, 0.35])
+        b.box(
+            "overhang",
+            (x0, -hw + 1.0, z0),
+            (x0 + length, hw - 1.0, z0 + float(rng.uniform(0.08, 0.25))),
+            BENCH,
+            wood,
+            rng.integers(1 << 30),
+        )
+
+
 # --- lanes and detours -----------------------------------------------------------------
 
 
@@ -550,6 +581,8 @@ def build_static_scene(opts: SceneOptions, rng: np.random.Generator) -> Scene:
     _facades(b, opts, roads, rng)
     _kerbs(b, opts, roads)
     _street_furniture(b, opts, roads, rng)
+    if opts.overhangs_per_100m > 0:  # no draws otherwise: older scenes stay byte-identical
+        _overhangs(b, opts, roads, rng)
     boxes, box_kinds = b.boxes()
     cylinders, cylinder_kinds = b.cylinders()
     return Scene(
