@@ -70,7 +70,8 @@ class Squeeze(nn.Module):
 
 
 class PoseHead(nn.Module):
-    """3-layer MLP with LayerNorm and GELU -> (B, T2, 9); starts near identity rotations."""
+    """3-layer MLP with LayerNorm and GELU -> (B, T2, 9); starts at the canonical frame's
+    level camera orientation (camera x right = -X, y down = -Y, z forward = Z)."""
 
     def __init__(self, c_in: int, hidden: int, T2: int):
         super().__init__()
@@ -84,9 +85,11 @@ class PoseHead(nn.Module):
             nn.GELU(),
             nn.Linear(hidden, T2 * 9),
         )
-        with torch.no_grad():  # bias: zero translation, 6D of the identity rotation
-            identity = torch.tensor([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
-            self.mlp[-1].bias.copy_(identity.repeat(T2))
+        # Bias: zero translation, 6D of diag(-1, -1, 1). The identity, a half turn away, is a
+        # saddle of the Gram-Schmidt rotation loss (its gradient cannot flip a column).
+        with torch.no_grad():
+            level = torch.tensor([0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0])
+            self.mlp[-1].bias.copy_(level.repeat(T2))
 
     def forward(self, x: Tensor) -> Tensor:
         return self.mlp(x).view(x.shape[0], self.T2, 9)
