@@ -25,6 +25,8 @@ DISPLAY = {
     "lin_ext": "Lin_Ext",
     "astar_lin_ext": "A*+Lin_Ext",
     "egocast": "EgoCast",
+    "lookout": "LookOut",
+    "lookout_goal": "LookOut+goal",
     "gt": "GT",
 }
 COLUMNS = [

@@ -1,0 +1,36 @@
+"""``and-train demo``: synthetic data -> short training -> evaluation table, in minutes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from and_cli.common import overwrite_option, user_errors
+
+
+@click.command("demo")
+@click.option(
+    "--out",
+    default=Path("train-demo-output"),
+    type=click.Path(path_type=Path),
+    help="Output folder: data/, runs/, eval/, pictures/, train_demo.json.",
+)
+@click.option("--duration", default=45.0, help="Length of each synthetic street walk, s.")
+@click.option("--steps", default=150, help="Optimiser steps of each training run.")
+@click.option("--threads", default=2, help="CPU threads (and render processes) to use.")
+@overwrite_option("Replace an earlier and-train demo output in --out.")
+@user_errors
+def demo(out, duration, steps, threads, overwrite):
+    """The training loop end to end, small: two synthetic streets (one held out), LookOut
+    and the EgoCast-style baseline trained briefly, the paper's metrics table for them and
+    the baselines, and pictures where `and-train viz` is installed (about 4 min on 2 cores)."""
+    import time
+
+    from and_dataset.lookout.train_demo import DemoSize, run_train_demo
+
+    t = time.perf_counter()
+    size = DemoSize(duration_s=duration, steps=steps, threads=threads)
+    result = run_train_demo(out, size, overwrite=overwrite, say=click.echo)
+    times = ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items())
+    click.echo(f"demo: {time.perf_counter() - t:.0f} s in all ({times}); output {result.out}")
