@@ -57,10 +57,10 @@ LOOKOUT = [
     "model.bev_dim=32",
 ]
 EGOCAST = ["model.backbone=cnn"]
-RUNS = {  # run name -> (--model, extra sets)
-    "lookout": (None, LOOKOUT),
-    "lookout_goal": (None, [*LOOKOUT, "model.goal=true"]),
-    "egocast": ("egocast", EGOCAST),
+RUNS = {  # run name -> (--model, extra sets, steps: about 15 min each with all three at once)
+    "lookout": (None, LOOKOUT, 450),
+    "lookout_goal": (None, [*LOOKOUT, "model.goal=true"], 450),
+    "egocast": ("egocast", EGOCAST, 700),
 }
 
 
@@ -68,7 +68,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=Path("out/results"))
     ap.add_argument("--stage", choices=["all", "data", "fit", "eval"], default="all")
-    ap.add_argument("--steps", type=int, default=3000, help="optimiser steps per run")
+    ap.add_argument("--steps", type=int, default=0, help="optimiser steps per run (0: RUNS')")
     ap.add_argument("--runs", default=",".join(RUNS), help="runs to train / evaluate")
     ap.add_argument("--workers", type=int, default=1, help="render / ingest processes")
     args = ap.parse_args()
@@ -83,19 +83,14 @@ def main() -> None:
         build_synthetic_dataset(DATA, out / "data", workers=args.workers)
         timings["data_s"] = time.perf_counter() - t
     if args.stage in ("all", "fit"):
-        for name in names:
-            kind, sets = RUNS[name]
-            argv = fit_argv(
-                data, out / "runs" / name, COMMON + sets + [f"train.steps={args.steps}"], kind
-            )
-            step = run_cli(argv)
-            timings[f"fit_{name}"] = {
-                "seconds": step.seconds,
-                "steps": args.steps,
-                "command": step.line,
-            }
+        for name in names:  # one file per run: several fit stages may run at once
+            kind, sets, steps = RUNS[name]
+            steps = args.steps or steps
+            sets = COMMON + sets + [f"train.steps={steps}"]
+            step = run_cli(fit_argv(data, out / "runs" / name, sets, kind))
+            timed = {"seconds": step.seconds, "steps": steps, "command": step.line}
+            (out / f"timing_fit_{name}.json").write_text(json.dumps(timed, indent=1) + "\n")
             print(f"  {name}: {step.seconds:.0f} s")
-            timing_file.write_text(json.dumps(timings, indent=1) + "\n")
     if args.stage in ("all", "eval"):
         methods = ["const_vel", "lin_ext", "gt", "astar_lin_ext"]
         methods += [f"run:{out / 'runs' / n}" for n in names]
@@ -103,6 +98,8 @@ def main() -> None:
             eval_argv(data, out / "eval", methods, out / "data" / "recordings"), echo=True
         )
         timings["eval"] = {"seconds": step.seconds, "command": step.line}
+        for name in names:
+            timings[f"fit_{name}"] = json.loads((out / f"timing_fit_{name}.json").read_text())
     timing_file.write_text(json.dumps(timings, indent=1) + "\n")
 
 

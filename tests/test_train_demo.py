@@ -1,0 +1,43 @@
+"""`and-train demo` end to end, reduced (10 s streets, 3 steps per run)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from and_cli.train import main
+from and_dataset.lookout.runs import read_metrics
+from and_dataset.shards.reader import AndDataset
+
+
+@pytest.mark.slow
+def test_train_demo_runs_the_whole_loop(tmp_path):
+    out = tmp_path / "demo"
+    args = ["demo", "--out", str(out), "--duration", "10", "--steps", "3", "--threads", "1"]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    ds = AndDataset(out / "data" / "dataset")
+    splits = ds.clips(columns=["split", "location"]).to_pydict()
+    assert set(zip(splits["split"], splits["location"])) == {
+        ("train", "street_1"),
+        ("test", "street_2"),
+    }
+    for run in ("lookout", "egocast"):
+        rows = read_metrics(out / "runs" / run / "metrics.csv")
+        assert rows[-1]["step"] == 3
+    res = json.loads((out / "eval" / "results.json").read_text())
+    methods = ["const_vel", "lin_ext", "gt", "astar_lin_ext", "lookout", "egocast"]
+    assert sorted(res["methods"]) == sorted(methods)
+    n_test = splits["split"].count("test")
+    assert all(res["methods"][m]["clips"] == n_test for m in methods)
+    assert res["methods"]["gt"]["L1_trans"] == 0.0
+    for row in ("| LookOut |", "| EgoCast |", "| Const_Vel |", "| GT |"):
+        assert row in r.output
+    marker = json.loads((out / "train_demo.json").read_text())
+    assert [c.split()[1] for c in marker["commands"]][:3] == ["fit", "fit", "eval"]
+    # A second demo into the same folder needs --overwrite; the first stays.
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 1 and "--overwrite" in r.output
+    assert (out / "train_demo.json").is_file()
