@@ -1,11 +1,12 @@
 # Set-up-free entry points: `make demo` runs the pipeline on a synthetic recording,
+# `make train-demo` trains and evaluates LookOut on synthetic streets (about 4 min),
 # `make test` runs the tests. Both create the virtual environment first.
 PY ?= python3.11
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test lint bench clean
+.PHONY: venv demo train-demo results test lint bench clean
 
 $(STAMP): pyproject.toml requirements/nodeps.txt
 	@command -v apt-get >/dev/null && ! ldconfig -p | grep -q libusb-1.0.so.0 && \
@@ -21,6 +22,12 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/and-build demo --out demo-output
 
+train-demo: $(STAMP)
+	$(BIN)/and-train demo --out train-demo-output --overwrite
+
+results: $(STAMP)
+	$(BIN)/python bench/results.py --out out/results
+
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
@@ -31,4 +38,4 @@ bench: $(STAMP)
 	$(BIN)/python bench/ingest.py
 
 clean:
-	rm -rf $(VENV) demo-output
+	rm -rf $(VENV) demo-output train-demo-output

@@ -58,8 +58,8 @@ LOOKOUT = [
 ]
 EGOCAST = ["model.backbone=cnn"]
 RUNS = {  # run name -> (--model, extra sets, steps: about 15 min each with all three at once)
-    "lookout": (None, LOOKOUT, 450),
-    "lookout_goal": (None, [*LOOKOUT, "model.goal=true"], 450),
+    "lookout": (None, LOOKOUT, 320),
+    "lookout_goal": (None, [*LOOKOUT, "model.goal=true"], 320),
     "egocast": ("egocast", EGOCAST, 700),
 }
 
