@@ -57,10 +57,15 @@ LOOKOUT = [
     "model.bev_dim=32",
 ]
 EGOCAST = ["model.backbone=cnn"]
-RUNS = {  # run name -> (--model, extra sets, steps: about 15 min each with all three at once)
+# The rgb backbone (the paper's "w/o DINO"), frozen, its features cached once: no backbone
+# work per step, so about 7x the steps of the cnn runs in the same time.
+RGB = [s.replace("backbone=cnn", "backbone=rgb") for s in LOOKOUT]
+RGB += ["model.freeze_backbone=true", "train.features=FEATURES"]
+RUNS = {  # run name -> (--model, extra sets, steps: each under 15 min on the shared 2 cores)
     "lookout": (None, LOOKOUT, 320),
     "lookout_goal": (None, [*LOOKOUT, "model.goal=true"], 320),
     "egocast": ("egocast", EGOCAST, 700),
+    "lookout_rgb": (None, RGB, 2400),
 }
 
 
@@ -87,6 +92,13 @@ def main() -> None:
             kind, sets, steps = RUNS[name]
             steps = args.steps or steps
             sets = COMMON + sets + [f"train.steps={steps}"]
+            if "train.features=FEATURES" in sets:
+                sets = [x.replace("FEATURES", str(out / "features")) for x in sets]
+                argv = ["and-train", "cache-features", str(data), "--backbone", "rgb"]
+                argv += ["--set", "model.image_size=64", "--set", "model.feature_size=16"]
+                argv += ["--out", str(out / "features"), "--allow-unblurred", "--quiet"]
+                if not (out / "features").is_dir():
+                    run_cli(argv)
             step = run_cli(fit_argv(data, out / "runs" / name, sets, kind))
             timed = {"seconds": step.seconds, "steps": steps, "command": step.line}
             (out / f"timing_fit_{name}.json").write_text(json.dumps(timed, indent=1) + "\n")

@@ -20,7 +20,7 @@ def test_train_demo_runs_the_whole_loop(tmp_path):
     assert r.exit_code == 0, r.output
     ds = AndDataset(out / "data" / "dataset")
     splits = ds.clips(columns=["split", "location"]).to_pydict()
-    assert set(zip(splits["split"], splits["location"])) == {
+    assert set(zip(splits["split"], splits["location"], strict=True)) == {
         ("train", "street_1"),
         ("test", "street_2"),
     }

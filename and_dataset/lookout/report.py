@@ -26,7 +26,6 @@ DISPLAY = {
     "astar_lin_ext": "A*+Lin_Ext",
     "egocast": "EgoCast",
     "lookout": "LookOut",
-    "lookout_goal": "LookOut+goal",
     "gt": "GT",
 }
 COLUMNS = [
