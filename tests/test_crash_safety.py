@@ -1,0 +1,197 @@
+"""SIGKILL `and-build run` at random moments in ingest, blur and segment, rerun each time:
+the readers never accept a partial file, and the final dataset is byte-identical to an
+uninterrupted build's."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from and_dataset.blur.records import read_blur_records
+from and_dataset.errors import InputError
+from and_dataset.ingested import find_recordings, read_ingested
+from and_dataset.shards.reader import AndDataset
+from and_dataset.shards.validate import validate_dataset
+from and_dataset.sources.synthetic import SynthOptions, synthesize
+
+KILLS_PER_STAGE = 5
+TIME_LIMIT_S = 240.0
+
+
+class Attempt:
+    """One `and-build run` in its own process group, its stdout read as it comes."""
+
+    def __init__(self, site: Path, work: str, out: str):
+        args = ["run", "--manifest", "m.toml", "--work", work, "--out", out, "--overwrite"]
+        args += ["--test-locations", "station", "--frame-workers", "1", "--quiet"]
+        code = "import sys; from and_cli.build import main; sys.exit(main())"
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", code, *args],
+            cwd=site,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            start_new_session=True,
+        )
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line)
+
+    def saw(self, prefix: str) -> bool:
+        return any(line.startswith(prefix) for line in self.lines)
+
+    def kill(self) -> bool:
+        """SIGKILL the whole group; True when it was still running."""
+        alive = self.proc.poll() is None
+        if alive:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        self.finish()
+        return alive
+
+    def finish(self) -> int:
+        code = self.proc.wait()
+        self._reader.join()
+        self.stderr = self.proc.stderr.read()
+        return code
+
+
+def wait_for(condition, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def check_readers(site: Path) -> None:
+    """What a reader accepts after a kill is whole: complete recordings decode, their blur
+    logs read, temporaries are never listed, a dataset present validates."""
+    work = site / "work"
+    if work.is_dir():
+        complete, incomplete = find_recordings(work)
+        assert not [p for p in complete + incomplete if p.name.startswith(".")]
+        for path in complete:
+            ing = read_ingested(path)
+            for i in range(len(ing)):
+                assert ing.image(i).shape == (512, 512, 3)
+            read_blur_records(path)
+    if (site / "ds").exists():
+        report = validate_dataset(site / "ds")
+        assert report.ok, report.problems
+        AndDataset(site / "ds").clips()
+
+
+def stage_now(site: Path, attempt: Attempt) -> str:
+    if attempt.saw("blurred   walk2"):
+        return "segment"
+    if attempt.saw("summary:"):
+        return "blur"
+    if list((site / "work").glob(".*.partial")):
+        return "ingest"
+    return "startup"
+
+
+def dataset_bytes(root: Path) -> dict[str, bytes]:
+    """Every file of a dataset; in meta/recordings.json the hash of each ingest manifest
+    is left out (the manifest holds its creation time and run time)."""
+    files = {}
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        rel = str(path.relative_to(root))
+        data = path.read_bytes()
+        if rel == "meta/recordings.json":
+            recs = json.loads(data)
+            for rec in recs.values():
+                rec.pop("ingest_sha256")
+            data = json.dumps(recs, sort_keys=True).encode()
+        files[rel] = data
+    return files
+
+
+@pytest.mark.slow
+def test_sigkill_at_random_moments_then_rerun_gives_the_same_dataset(tmp_path):
+    start = time.monotonic()
+    rng = np.random.default_rng(8)
+    for seed in (1, 2):
+        opts = SynthOptions(seed=seed, duration_s=7.0, image_size=128, frame_stride=6)
+        synthesize(tmp_path / "recs", opts, name=f"walk{seed}", progress=False)
+    (tmp_path / "m.toml").write_text(
+        '[[recording]]\nfolder = "recs/walk1"\nlocation = "plaza"\n\n'
+        '[[recording]]\nfolder = "recs/walk2"\nlocation = "station"\n'
+    )
+    reference = Attempt(tmp_path, "ref_work", "ref_ds")
+    assert reference.finish() == 0, reference.stderr
+
+    kills = {"startup": 0, "ingest": 0, "blur": 0, "segment": 0}
+    plan = ["ingest"] * KILLS_PER_STAGE + ["blur"] * KILLS_PER_STAGE
+    plan += ["segment"] * KILLS_PER_STAGE
+    for target in plan:
+        if time.monotonic() - start > TIME_LIMIT_S:
+            break
+        attempt = Attempt(tmp_path, "work", "ds")
+        if target == "ingest":
+            seen = wait_for(lambda: list((tmp_path / "work").glob(".*.partial")), 60)
+            delay = rng.uniform(0.0, 0.8)
+        elif target == "blur":
+            seen = wait_for(lambda a=attempt: a.saw("summary:"), 120)
+            delay = rng.uniform(0.0, 2.0)
+        else:
+            seen = wait_for(lambda a=attempt: a.saw("blurred   walk2"), 120)
+            delay = rng.uniform(0.0, 0.6)
+        time.sleep(delay if seen else 0.0)
+        stage = stage_now(tmp_path, attempt)
+        if attempt.kill():
+            kills[stage] += 1
+        else:
+            assert attempt.proc.returncode == 0, attempt.stderr
+        check_readers(tmp_path)
+
+    final = Attempt(tmp_path, "work", "ds")
+    assert final.finish() == 0, final.stderr
+    check_readers(tmp_path)
+    print(f"kills per stage: {kills}; {time.monotonic() - start:.0f} s")
+    assert sum(kills.values()) >= 15, kills
+    assert min(kills["ingest"], kills["blur"], kills["segment"]) >= 2, kills
+    ours, ref = dataset_bytes(tmp_path / "ds"), dataset_bytes(tmp_path / "ref_ds")
+    assert sorted(ours) == sorted(ref)
+    assert [k for k in ours if ours[k] != ref[k]] == []
+    assert not list(tmp_path.glob(".ds.*")) and not list((tmp_path / "work").glob(".*.partial"))
+
+
+def test_readers_refuse_a_truncated_shard(tmp_path):
+    """The reader side of crash safety: a shard cut short is an error, never short data."""
+    from and_dataset.ingest import IngestConfig, ingest_recording
+    from and_dataset.shards.writer import SegmentConfig, build_dataset
+    from and_dataset.sources.synthetic import open_synthetic_recording
+
+    opts = SynthOptions(seed=3, duration_s=7.0, image_size=64, frame_stride=6)
+    rec = synthesize(tmp_path / "recs", opts, progress=False).path
+    ingest_recording(
+        open_synthetic_recording(rec),
+        tmp_path / "work",
+        IngestConfig(width=64, height=64, focal=20.0),
+        progress=False,
+    )
+    ds = tmp_path / "ds"
+    build_dataset(
+        [tmp_path / "work" / rec.name], ds, SegmentConfig(allow_unblurred=True), progress=False
+    )
+    shard = ds / "shards" / "00000.clips.parquet"
+    shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])
+    with pytest.raises(InputError, match="truncated or corrupt"):
+        AndDataset(ds).clips()
+    assert not validate_dataset(ds).ok
