@@ -96,12 +96,17 @@ def test_ingested_poses_and_frames_are_the_ground_truth(run):
     # Ingested frames are upright: their camera is the RGB camera turned 90 degrees.
     np.testing.assert_allclose(ing.world_T_camera, gt_T @ _rot4(R_CAM_CW90), rtol=0, atol=1e-12)
     np.testing.assert_allclose(ing.gravity_world, [[0.0, 0.0, -9.81]] * len(ing))
+    # The CPF (the walker's head, ground truth) seen from every stored camera.
+    gt_cpf = np.array(gt["world_T_cpf"].to_pylist()).reshape(-1, 4, 4)
+    camera_T_cpf = inverse(ing.world_T_camera) @ gt_cpf
+    np.testing.assert_allclose(camera_T_cpf, [ing.camera_T_cpf] * len(ing), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ing.device_T_cpf, world.device_T_cpf, rtol=0, atol=0)
 
 
 def _corner_errors(world, ing, pinhole: Pinhole):
     """Reprojection error of visible checkerboard-paving corners: the projection of each
     exact 3D corner against the corner found in the ingested image (cornerSubPix)."""
-    tile = OPTS.scene.tile_m
+    tile = world.scene.options.tile_m
     roads = world.scene.roads
     errors = []
     for i in range(len(ing)):
