@@ -6,7 +6,26 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PROJECT_ERRORS = {"AndError", "InputError", "OutputError", "SynthError", "UsageError"}
+SOURCES = [*sorted(ROOT.glob("and_dataset/**/*.py")), *sorted(ROOT.glob("cli/*.py"))]
+
+
+def project_errors() -> set[str]:
+    """``AndError`` and every class derived from it (by name, across the sources), plus
+    click's ``UsageError`` raised by the CLI."""
+    bases: dict[str, set[str]] = {}
+    for path in SOURCES:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef):
+                names = {
+                    b.id if isinstance(b, ast.Name) else getattr(b, "attr", "") for b in node.bases
+                }
+                bases[node.name] = names
+    found = {"AndError"}
+    while True:
+        more = {name for name, of in bases.items() if of & found} - found
+        if not more:
+            return found | {"UsageError"}
+        found |= more
 
 
 def _fragments(node: ast.expr) -> list[str]:
@@ -22,14 +41,14 @@ def _fragments(node: ast.expr) -> list[str]:
 
 def raised_messages() -> list[tuple[str, str]]:
     """(where, longest literal piece) of every ``raise <ProjectError>("...")``."""
-    found = []
-    for path in sorted([*ROOT.glob("and_dataset/**/*.py"), *ROOT.glob("cli/*.py")]):
+    errors, found = project_errors(), []
+    for path in SOURCES:
         for node in ast.walk(ast.parse(path.read_text())):
             if not (isinstance(node, ast.Raise) and isinstance(node.exc, ast.Call)):
                 continue
             func = node.exc.func
             name = func.id if isinstance(func, ast.Name) else getattr(func, "attr", "")
-            if name not in PROJECT_ERRORS or not node.exc.args:
+            if name not in errors or not node.exc.args:
                 continue
             pieces = [p.strip(" ;:,()") for p in _fragments(node.exc.args[0])]
             longest = max(pieces, key=len, default="")
