@@ -82,7 +82,7 @@ CASES = [
     ("segment {work}", 2, "Missing option '--out'"),
     # info, validate, export
     ("info {work}", 1, "not a complete AND dataset"),
-    ("validate {tmp}/nothing", 1, "not a complete AND dataset"),
+    ("validate {tmp}/nothing", 1, "dataset folder not found"),
     ("export {work} --out {new} --embed-frames", 1, "not a complete AND dataset"),
     ("export {ds} --out {new}", 2, "--embed-frames"),
     # run

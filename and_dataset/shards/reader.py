@@ -38,6 +38,8 @@ class AndDataset:
     def __init__(self, root: Path | str):
         self.root = Path(root)
         info_path = self.root / "meta" / "info.json"
+        if not self.root.is_dir():
+            raise InputError("dataset folder not found", self.root)
         if not info_path.is_file():
             raise InputError("not a complete AND dataset (no meta/info.json)", self.root)
         self.info = _read_json(info_path)
