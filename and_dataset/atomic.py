@@ -59,7 +59,7 @@ WORK_MARKER = ".and-work.json"
 
 
 def _resolved(path: Path) -> Path:
-    return Path(os.path.abspath(Path(path).expanduser()))
+    return Path(os.path.realpath(Path(path).expanduser()))  # symlinks followed
 
 
 def _inside(a: Path, b: Path) -> bool:

@@ -174,8 +174,11 @@ def test_segment(site):
     work, ds = site / "work", site / "ds"
     kept = {p: tree_digest(p) for p in (work, ds)}
     args = ["segment", work, "--allow-unblurred", "--quiet", "--out"]
+    (site / "link").symlink_to(work, target_is_directory=True)
     for out, needle in [
         (work, "is the input"),
+        (site / "link", "is the input"),  # a symlink to it
+        (site / "link" / "walk", "is inside the input"),
         (work / "walk" / "ds", "is inside the input"),
         (work / "ds", "is inside the input"),
         (site, "not /, the home folder or the current folder"),
