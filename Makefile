@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml requirements/nodeps.txt
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/and-build demo --out demo-output
+	$(BIN)/and-build demo --out demo-output --overwrite
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
