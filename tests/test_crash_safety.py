@@ -106,6 +106,10 @@ def stage_now(site: Path, attempt: Attempt) -> str:
     return "startup"
 
 
+def ingested(work: Path) -> int:
+    return len(find_recordings(work)[0]) if work.is_dir() else 0
+
+
 def dataset_bytes(root: Path) -> dict[str, bytes]:
     """Every file of a dataset; in meta/recordings.json the hash of each ingest manifest
     is left out (the manifest holds its creation time and run time)."""
@@ -137,28 +141,31 @@ def test_sigkill_at_random_moments_then_rerun_gives_the_same_dataset(tmp_path):
     assert reference.finish() == 0, reference.stderr
 
     kills = {"startup": 0, "ingest": 0, "blur": 0, "segment": 0}
-    plan = ["ingest"] * KILLS_PER_STAGE + ["blur"] * KILLS_PER_STAGE
-    plan += ["segment"] * KILLS_PER_STAGE
-    for target in plan:
-        if time.monotonic() - start > TIME_LIMIT_S:
-            break
-        attempt = Attempt(tmp_path, "work", "ds")
-        if target == "ingest":
-            seen = wait_for(lambda: list((tmp_path / "work").glob(".*.partial")), 60)
-            delay = rng.uniform(0.0, 0.8)
-        elif target == "blur":
-            seen = wait_for(lambda a=attempt: a.saw("summary:"), 120)
-            delay = rng.uniform(0.0, 2.0)
-        else:
-            seen = wait_for(lambda a=attempt: a.saw("blurred   walk2"), 120)
-            delay = rng.uniform(0.0, 0.6)
-        time.sleep(delay if seen else 0.0)
-        stage = stage_now(tmp_path, attempt)
-        if attempt.kill():
-            kills[stage] += 1
-        else:
-            assert attempt.proc.returncode == 0, attempt.stderr
-        check_readers(tmp_path)
+    for target in ("ingest", "blur", "segment"):
+        tries = 0
+        while kills[target] < KILLS_PER_STAGE and tries < 3 * KILLS_PER_STAGE:
+            if time.monotonic() - start > TIME_LIMIT_S or (
+                target == "ingest" and ingested(tmp_path / "work") == 2
+            ):
+                break  # out of time, or nothing left to ingest
+            tries += 1
+            attempt = Attempt(tmp_path, "work", "ds")
+            if target == "ingest":
+                seen = wait_for(lambda: list((tmp_path / "work").glob(".*.partial")), 60)
+                delay = rng.uniform(0.0, 0.8)
+            elif target == "blur":
+                seen = wait_for(lambda a=attempt: a.saw("summary:"), 120)
+                delay = rng.uniform(0.0, 2.0)
+            else:
+                seen = wait_for(lambda a=attempt: a.saw("blurred   walk2"), 120)
+                delay = rng.uniform(0.0, 0.6)
+            time.sleep(delay if seen else 0.0)
+            stage = stage_now(tmp_path, attempt)
+            if attempt.kill():
+                kills[stage] += 1
+            else:
+                assert attempt.proc.returncode == 0, attempt.stderr
+            check_readers(tmp_path)
 
     final = Attempt(tmp_path, "work", "ds")
     assert final.finish() == 0, final.stderr
