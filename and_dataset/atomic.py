@@ -89,15 +89,17 @@ def refuse_overlap(out: Path, inputs: Iterable[Path], option: str = "--out") -> 
             raise OutputError(f"{option} {where} the input {given}; choose another {option}", out)
 
 
-def _ours_temporary(path: Path) -> bool:
-    """A build or replacement left behind by an interrupted run of this toolkit."""
-    name = path.name
-    return name.startswith(".") and (name.endswith(".partial") or name.endswith(".old"))
-
-
 def _is_empty_dir(path: Path) -> bool:
-    """True for a folder holding nothing, or only temporaries an interrupted run left."""
-    return path.is_dir() and all(_ours_temporary(p) for p in path.iterdir())
+    return path.is_dir() and not any(path.iterdir())
+
+
+def _holds_only_builds(folder: Path) -> bool:
+    """True for a folder holding nothing but ``.<name>.partial`` folders: builds a killed
+    run of this toolkit left (the next build of that name removes its own)."""
+    return all(
+        p.is_dir() and p.name.startswith(".") and p.name.endswith(".partial")
+        for p in folder.iterdir()
+    )
 
 
 def check_output(
@@ -155,7 +157,7 @@ def check_container(
         return
     if not folder.is_dir():
         raise OutputError(f"exists and is not a folder; choose another {option}", folder)
-    if _is_empty_dir(folder) or json_field(WORK_MARKER, "holds", kind.name)(folder):
+    if _holds_only_builds(folder) or json_field(WORK_MARKER, "holds", kind.name)(folder):
         return
     if any(kind.owns(child) for child in folder.iterdir() if child.is_dir()):
         return
@@ -178,15 +180,15 @@ def mark_container(folder: Path, kind: OutputKind) -> None:
 
 
 def _aside(final: Path) -> Path:
-    return final.parent / f".{final.name}.old"
+    return final.parent / f".{final.name}.replaced"
 
 
 def _restore_aside(final: Path, kind: OutputKind) -> None:
     """Finish a replacement a crash interrupted: put the old output back if the new one
     never arrived, or delete it if the new one is complete."""
     old = _aside(final)
-    if not old.is_dir():
-        return
+    if not old.is_dir() or old.is_symlink() or not kind.owns(old):
+        return  # nothing of ours was set aside there
     if not final.exists():
         os.rename(old, final)
     elif kind.owns(final):

@@ -140,7 +140,7 @@ def test_sigkill_at_random_moments_then_rerun_gives_the_same_dataset(tmp_path):
     reference = Attempt(tmp_path, "ref_work", "ref_ds")
     assert reference.finish() == 0, reference.stderr
 
-    kills = {"startup": 0, "ingest": 0, "blur": 0, "segment": 0}
+    kills = {"startup": 0, "ingest": 0, "blur": 0, "segment": 0, "segment, dataset half built": 0}
     for target in ("ingest", "blur", "segment"):
         tries = 0
         while kills[target] < KILLS_PER_STAGE and tries < 3 * KILLS_PER_STAGE:
@@ -161,8 +161,10 @@ def test_sigkill_at_random_moments_then_rerun_gives_the_same_dataset(tmp_path):
                 delay = rng.uniform(0.0, 0.6)
             time.sleep(delay if seen else 0.0)
             stage = stage_now(tmp_path, attempt)
+            building = bool(list(tmp_path.glob(".ds.*")))
             if attempt.kill():
                 kills[stage] += 1
+                kills["segment, dataset half built"] += stage == "segment" and building
             else:
                 assert attempt.proc.returncode == 0, attempt.stderr
             check_readers(tmp_path)
@@ -171,7 +173,7 @@ def test_sigkill_at_random_moments_then_rerun_gives_the_same_dataset(tmp_path):
     assert final.finish() == 0, final.stderr
     check_readers(tmp_path)
     print(f"kills per stage: {kills}; {time.monotonic() - start:.0f} s")
-    assert sum(kills.values()) >= 15, kills
+    assert sum(kills[k] for k in ("startup", "ingest", "blur", "segment")) >= 15, kills
     assert min(kills["ingest"], kills["blur"], kills["segment"]) >= 2, kills
     ours, ref = dataset_bytes(tmp_path / "ds"), dataset_bytes(tmp_path / "ref_ds")
     assert sorted(ours) == sorted(ref)

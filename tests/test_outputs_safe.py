@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.build import main
-from and_dataset.atomic import DATASET, OutputKind, building
+from and_dataset.atomic import DATASET, DEMO, OutputKind, building, in_place
 from and_dataset.errors import OutputError
 from and_dataset.ingest import IngestConfig, ingest_recording
 from and_dataset.shards.writer import SegmentConfig, build_dataset
@@ -93,10 +93,33 @@ def test_replacing_keeps_the_old_output_until_the_new_one_is_whole(site):
     assert tree_digest(ds) == before and not list(site.glob(".ds.*"))
     # A crash between moving the old one aside and renaming the new one in: the next
     # command finds the old one back in place.
-    os.rename(ds, site / ".ds.old")
+    os.rename(ds, site / ".ds.replaced")
     with pytest.raises(OutputError, match="use --overwrite"), building(ds, DATASET):
         pass
     assert tree_digest(ds) == before
+    # A user's own folder of that name is never taken for ours.
+    foreign(site / ".ds.replaced")
+    with pytest.raises(OutputError, match="use --overwrite"), building(ds, DATASET):
+        pass
+    assert (site / ".ds.replaced" / "sentinel.txt").is_file() and tree_digest(ds) == before
+
+
+def test_building_in_place_brings_the_old_output_back_on_failure(tmp_path):
+    out = tmp_path / "demo"
+    out.mkdir()
+    (out / "demo.json").write_text('{"format": "and-demo"}')
+    (out / "picture.png").write_bytes(b"old picture")
+    before = tree_digest(out)
+    with pytest.raises(OutputError, match="use --overwrite"), in_place(out, DEMO):
+        pass
+    with pytest.raises(RuntimeError), in_place(out, DEMO, overwrite=True) as folder:
+        assert folder == out and not any(out.iterdir())  # the old one waits aside
+        (out / "half.png").write_bytes(b"new")
+        raise RuntimeError("stage failed")
+    assert tree_digest(out) == before and [p.name for p in tmp_path.iterdir()] == ["demo"]
+    with in_place(out, DEMO, overwrite=True):
+        (out / "demo.json").write_text('{"format": "and-demo", "seed": 1}')
+    assert tree_digest(out) != before and [p.name for p in tmp_path.iterdir()] == ["demo"]
 
 
 def test_a_kind_is_recognised_only_by_its_own_manifest(site):
