@@ -74,16 +74,19 @@ class IngestedRecording:
     @property
     def upright_turn_cw_deg(self) -> int:
         """Clockwise turn (0, 90, 180, 270) from the sensor image to the stored frames."""
-        if "upright_turn_cw_deg" not in self.camera:
-            raise InputError("camera.json has no upright_turn_cw_deg; re-ingest", self.path)
-        return int(self.camera["upright_turn_cw_deg"])
+        return int(self._required("upright_turn_cw_deg"))
 
     def _matrix(self, key: str) -> np.ndarray:
+        return np.asarray(self._required(key), dtype=np.float64).reshape(4, 4)
+
+    def _required(self, key: str):
         if key not in self.camera:
             raise InputError(
-                f"camera.json has no {key} (ingested by an older version); re-ingest", self.path
+                f"camera.json has no {key} (ingested by an older version); ingest the "
+                "recording again, replacing this output",
+                self.path,
             )
-        return np.asarray(self.camera[key], dtype=np.float64).reshape(4, 4)
+        return self.camera[key]
 
     @cached_property
     def t_ns(self) -> np.ndarray:

@@ -6,6 +6,8 @@ the real MPS sample re-timed to their frame times (``write_retimed_mps`` in conf
 
 from __future__ import annotations
 
+import json
+
 import cv2
 import numpy as np
 import pytest
@@ -273,3 +275,22 @@ def test_cpf_stored_with_the_camera(ingested, vrs_path):
     expected = rotated.get_transform_device_camera().inverse().to_matrix() @ device_T_cpf
     np.testing.assert_allclose(ing.camera_T_cpf, expected, rtol=0, atol=1e-12)
     assert ing.upright_turn_cw_deg == 90
+
+
+def test_older_ingest_without_cpf_says_so(ingested, tmp_path):
+    """An ingest from before the CPF keys: reading them is a clear error, not a KeyError."""
+    import shutil
+
+    from and_dataset.errors import InputError
+
+    _, ing, _ = ingested
+    old = tmp_path / "old"
+    shutil.copytree(ing.path, old)
+    camera = json.loads((old / "camera.json").read_text())
+    for key in ("device_T_cpf", "camera_T_cpf", "upright_turn_cw_deg"):
+        del camera[key]
+    (old / "camera.json").write_text(json.dumps(camera))
+    rec = read_ingested(old)
+    for attr in ("device_T_cpf", "camera_T_cpf", "upright_turn_cw_deg"):
+        with pytest.raises(InputError, match=f"camera.json has no {attr} .*older version"):
+            getattr(rec, attr)
