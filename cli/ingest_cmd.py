@@ -8,7 +8,8 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import entry_inputs, user_errors
+from and_dataset.atomic import INGESTED, check_container
 from and_dataset.errors import AndError
 from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES
 from and_dataset.ingest import IngestConfig, ingest_recording
@@ -30,7 +31,7 @@ P = PointFilterConfig()
 @click.option(
     "--folder",
     type=click.Path(path_type=Path),
-    help="A frame-folder recording (rgb/ + mps/, as `and-build synth` writes).",
+    help="A frame-folder recording (rgb/ + mps/, as `and-build synth` writes) instead of VRS MPS.",
 )
 @click.option(
     "--out",
@@ -41,7 +42,12 @@ P = PointFilterConfig()
 )
 @click.option("--name", help="Recording name (default: the VRS file or folder name).")
 @click.option("--location", default="", help="Location name (splits are by location).")
-@click.option("--split", default=None, help="Split to record for this recording.")
+@click.option(
+    "--split",
+    default=None,
+    help="Split to record for this recording (default: none; segment then chooses it "
+    "from the location).",
+)
 @click.option(
     "--every", default=D.every, help="Keep every N-th RGB frame (6 = only those clips use)."
 )
@@ -80,14 +86,25 @@ P = PointFilterConfig()
 )
 @click.option("--sor-std-ratio", default=P.sor_std_ratio, help="Statistical outlier removal ratio.")
 @click.option("--voxel", default=P.voxel_m, help="Voxel down-sampling size, m (0: off).")
-@click.option("--workers", default=1, help="Recordings ingested in parallel (manifest runs).")
+@click.option(
+    "--workers",
+    default=1,
+    type=click.IntRange(min=1),
+    help="Recordings ingested in parallel (manifest runs).",
+)
 @click.option(
     "--frame-workers",
     default=min(os.cpu_count() or 1, 4),
+    type=click.IntRange(min=1),
     help="Processes decoding one recording's frames (1: one process; used from "
     f"{MIN_FRAMES_FOR_PROCESSES} frames up, and only when --workers is 1).",
 )
-@click.option("--force", is_flag=True, help="Rebuild recordings that are already complete.")
+@click.option(
+    "--overwrite",
+    is_flag=True,
+    help="Rebuild recordings already complete in OUT (the old one is deleted once the "
+    "new one is in place).",
+)
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
 def ingest(
@@ -115,7 +132,7 @@ def ingest(
     voxel,
     workers,
     frame_workers,
-    force,
+    overwrite,
     quiet,
 ):
     """Decode, undistort (upright pinhole), pose and filter recordings into OUT.
@@ -147,7 +164,8 @@ def ingest(
         entries = [RecordingEntry(name or folder.name, location, split, folder=folder)]
     else:
         entries = [RecordingEntry(name or vrs.stem, location, split, vrs=vrs, mps=mps)]
-    failures = run_ingest(entries, out, cfg, workers, force, not quiet, frame_workers)
+    check_container(out, INGESTED, entry_inputs(entries))
+    failures = run_ingest(entries, out, cfg, workers, overwrite, not quiet, frame_workers)
     if failures:
         sys.exit(1)
 
@@ -156,14 +174,14 @@ def _one(
     entry: RecordingEntry,
     out: Path,
     cfg: IngestConfig,
-    force: bool,
+    overwrite: bool,
     progress: bool,
     frame_workers: int = 1,
 ):
     try:
         rec = entry.open(online_calibration=cfg.calibration == "online")
         res = ingest_recording(
-            rec, out, cfg, progress=progress, force=force, frame_workers=frame_workers
+            rec, out, cfg, progress=progress, overwrite=overwrite, frame_workers=frame_workers
         )
         return entry.name, res, None
     except AndError as exc:
@@ -171,7 +189,7 @@ def _one(
 
 
 def run_ingest(
-    entries, out, cfg, workers=1, force=False, progress=True, frame_workers=1
+    entries, out, cfg, workers=1, overwrite=False, progress=True, frame_workers=1
 ) -> list[tuple[str, str]]:
     """Ingest every entry; a failing recording is reported and the others carry on."""
     results = []
@@ -179,25 +197,23 @@ def run_ingest(
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(_one, e, out, cfg, force, False) for e in entries]
+            futures = [pool.submit(_one, e, out, cfg, overwrite, False) for e in entries]
             results = [f.result() for f in futures]
     else:
-        results = [_one(e, out, cfg, force, progress, frame_workers) for e in entries]
+        results = [_one(e, out, cfg, overwrite, progress, frame_workers) for e in entries]
     failures = [(name, err) for name, _, err in results if err is not None]
     for name, res, err in results:
         if err is not None:
             click.echo(f"error: {err}", err=True)
+        elif res.status == "skipped":
+            click.echo(f"skipped   {name}: {res.frames} frames already ingested -> {res.path}")
         else:
             click.echo(
                 f"{res.status:9s} {name}: {res.frames} frames, {res.pose_valid} posed, "
-                f"{res.seconds:.1f} s -> {res.path}"
+                f"run time {res.seconds:.1f} s -> {res.path}"
             )
-    if len(entries) > 1 or failures:
+    if len(entries) > 1:  # each failure was printed once above; the summary names them
         ok = len(entries) - len(failures)
-        click.echo(
-            f"summary: {ok} of {len(entries)} recordings ingested or complete, "
-            f"{len(failures)} failed" + (":" if failures else "")
-        )
-        for name, err in failures:
-            click.echo(f"  FAILED {name}: {err}")
+        failed = f"; failed: {', '.join(n for n, _ in failures)}" if failures else ""
+        click.echo(f"summary: {ok} of {len(entries)} recordings ingested or complete{failed}")
     return failures
