@@ -485,3 +485,21 @@ def test_folder_without_device_T_cpf_is_refused(tmp_path):
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith(f"error: {calib}: no device_T_cpf"), lines
     assert not (tmp_path / "work" / root.name).exists()
+
+
+def test_cli_camera_option(tmp_path):
+    args = ["synth", "--out", str(tmp_path), "--duration", "0.3", "--fps", "10", "--quiet"]
+    res = CliRunner().invoke(and_build, [*args, "--camera", "gen2", "--size", "64"])
+    assert res.exit_code == 0, res.output
+    assert "(3 frames" in res.output
+    root = tmp_path / "synth_seed0"
+    spec = json.loads((root / "rgb/calibration.json").read_text())
+    assert (spec["width"], spec["height"]) == (64, 48)
+    assert spec["device_T_camera"] == D.ARIA_GEN2_RGB_FACTORY["device_T_camera"]
+    assert cv2.imread(str(root / "rgb/000000.jpg")).shape == (48, 64, 3)
+    res = CliRunner().invoke(and_build, [*args, "--camera", "gen2", "--size", "66"])
+    assert res.exit_code == 1
+    assert res.output.strip().splitlines() == [
+        "error: image size must be in [16, 2016] px and a multiple of 4 (gen2 frames are 4:3), "
+        "got 66"
+    ]
