@@ -41,6 +41,7 @@ class RepeatedFrames:
     def __init__(self, frames: VrsFrames, repeat: int):
         self.inner = frames
         self.calibration = frames.calibration
+        self.device_T_cpf = frames.device_T_cpf
         self.size = frames.size
         self.path = frames.path
         n = len(frames) * repeat
