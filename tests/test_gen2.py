@@ -203,7 +203,7 @@ def test_gen2_pixels_match_distort_by_calibration(gen2):
         ref = calibration.distort_by_calibration(raw, dst, src).astype(int)
         ours = undistort.apply(raw)
         diff = np.abs(ours.astype(int) - ref)
-        # Measured 0.012 (max 1) on these frames, and the same on Gen1 synthetic frames:
+        # Measured 0.011-0.012 (max 1) on these frames, 0.012 on Gen1 synthetic frames:
         # cv2.remap's 1/32 px weights flip a truncated value more often at the renderer's
         # sharp edges than in real photos (0.003-0.004 on the Gen1 fixtures, test_ingest).
         assert diff[undistort.valid].mean() <= 0.015 and diff.max() <= 1
