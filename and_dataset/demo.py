@@ -43,7 +43,8 @@ def run_demo(
     seconds = {}
 
     t = time.perf_counter()
-    opts = SynthOptions(seed=seed, duration_s=duration_s, frame_stride=clip.dilation)
+    # Render only the frames of the clip step (synthetic recordings run at 20 fps).
+    opts = SynthOptions(seed=seed, duration_s=duration_s, frame_stride=round(clip.step_s * 20))
     rec_dir = synthesize(
         out / "recordings", opts, name="demo_walk", workers=workers, progress=progress
     ).path
@@ -54,7 +55,7 @@ def run_demo(
     ingested = ingest_recording(
         rec,
         out / "work",
-        IngestConfig(every=clip.dilation),
+        IngestConfig(every_s=clip.step_s),
         progress=progress,
         frame_workers=workers,
     )

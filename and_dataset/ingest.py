@@ -34,6 +34,7 @@ from and_dataset.ingested import FORMAT, FORMAT_VERSION, MANIFEST, is_complete
 from and_dataset.pointcloud import PointFilterConfig, filter_points
 from and_dataset.provenance import describe_file, tool_versions
 from and_dataset.sources.recording import EyeGaze, Recording, Trajectory
+from and_dataset.timing import thin_mask
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,7 @@ class IngestConfig:
     width: int = 512  # stored (upright) frame width, px
     height: int = 512
     focal: float = 150.0  # pinhole focal length at that size, px (projectaria-tools tutorials)
-    every: int = 1  # keep every N-th RGB frame (6 = only the frames default clips use)
+    every_s: float = 0.0  # keep the frames of a clip step of this many s (0: every frame)
     jpeg_quality: int = 90
     calibration: str = "factory"  # or "online": MPS online calibration nearest the middle
     rounding: str = "floor"  # "floor" matches distort_by_calibration; "nearest" rounds
@@ -55,8 +56,8 @@ class IngestConfig:
     def check(self) -> None:
         if self.width < 8 or self.height < 8 or self.focal <= 0:
             raise AndError(f"bad output camera {self.width}x{self.height} f={self.focal}")
-        if self.every < 1:
-            raise AndError(f"--every must be at least 1, got {self.every}")
+        if not self.every_s >= 0:
+            raise AndError(f"--every must be 0 or a clip step in seconds, got {self.every_s}")
         if not 1 <= self.jpeg_quality <= 100:
             raise AndError(f"--jpeg-quality must be 1..100, got {self.jpeg_quality}")
         if self.calibration not in ("factory", "online"):
@@ -170,10 +171,10 @@ def ingest_recording(
         return IngestResult(rec.name, final, "skipped", c["frames_stored"], c["pose_valid"], 0.0)
 
     indices = rec.frames.indices
-    chosen = indices % cfg.every == 0
+    chosen = thin_mask(indices, rec.frames.t_ns, cfg.every_s, path=rec.frames.path)
     keep, t_ns = indices[chosen], rec.frames.t_ns[chosen]
     if len(keep) == 0:
-        raise InputError(f"no frame index is a multiple of --every {cfg.every}", rec.frames.path)
+        raise InputError(f"no frame is on the --every {cfg.every_s:g} s step", rec.frames.path)
     traj = rec.trajectory
     overlap = (t_ns >= traj.t_ns[0]) & (t_ns <= traj.t_ns[-1])
     if not overlap.any():

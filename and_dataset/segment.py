@@ -1,10 +1,13 @@
 """Segment: ingested (and blurred) recordings to clips of T1 past + T2 future frames.
 
-A clip of recording frames ``s, s + d, ..., s + (T1 + T2 - 1) d`` (d = dilation) starts
+Clip timing is in seconds: clip frames are ``step_s`` apart and clips start every
+``stride_s``. Per recording both become whole numbers of frames at its measured rate
+(``and_dataset.timing``): a clip of frames ``s, s + d, ..., s + (T1 + T2 - 1) d`` starts
 every ``stride`` frames. Poses go to the head-centred canonical frame of the last past
-frame. A clip is kept only if every frame is ingested, posed (``pose_valid``), blurred
-(a blur record matching the file on disk, unless ``allow_unblurred``) and the frames are
-evenly spaced in time; the others are counted by reason.
+frame. A clip is kept only if every frame is ingested, readable, posed (``pose_valid``),
+blurred (a blur record matching the file on disk, unless ``allow_unblurred``) and every
+gap between clip frames is the step within the tolerance; the others are counted by
+reason.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import hashlib
 from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -19,35 +23,71 @@ from and_dataset.blur.records import read_blur_records
 from and_dataset.geometry.canonical import to_canonical
 from and_dataset.geometry.rotations import poses_to_9d
 from and_dataset.ingested import IngestedRecording
+from and_dataset.jpeg import jpeg_problem
 from and_dataset.provenance import sha256_bytes
+from and_dataset.timing import STEP_S, TOLERANCE, measure_fps, step_frames
 
-DROP_REASONS = ("frame_not_ingested", "pose_invalid", "unblurred", "time_gap", "heading")
+DROP_REASONS = (
+    "frame_not_ingested",
+    "frame_unreadable",
+    "pose_invalid",
+    "unblurred",
+    "time_gap",
+    "heading",
+)
 
 
 @dataclass(frozen=True)
 class ClipConfig:
-    """Clip parameters; defaults are the paper's (4.5 s at 20 fps)."""
+    """Clip parameters; defaults are the paper's (8 + 8 frames 0.3 s apart: 4.5 s)."""
 
     past: int = 8  # T1
     future: int = 8  # T2
-    dilation: int = 6  # frames between clip frames
-    stride: int = 6  # frames between clip starts
-    max_gap_factor: float = 1.5  # drop clips with a frame gap above this x the nominal one
+    step_s: float = STEP_S  # time between clip frames
+    stride_s: float = STEP_S  # time between clip starts
+    tolerance: float = TOLERANCE  # accepted step error, fraction of step_s
 
     @property
     def length(self) -> int:
         return self.past + self.future
 
     @property
+    def span_s(self) -> float:
+        """Time from the first to the last clip frame."""
+        return (self.length - 1) * self.step_s
+
+    def frames(self, fps: float, path: Path | str | None = None) -> ClipFrames:
+        """Step and stride in frames of a recording at ``fps``; refuses a rate that cannot
+        make them within the tolerance."""
+        step = step_frames(fps, self.step_s, self.tolerance, "clip step", path)
+        stride = step_frames(fps, self.stride_s, self.tolerance, "clip stride", path)
+        return ClipFrames(fps, step.frames, stride.frames, self.length)
+
+
+@dataclass(frozen=True)
+class ClipFrames:
+    """One recording's clip timing in frames."""
+
+    fps: float  # measured
+    step: int  # frames between clip frames
+    stride: int  # frames between clip starts
+    length: int  # T
+
+    @property
     def span(self) -> int:
         """Recording frames from the first to the last clip frame, inclusive."""
-        return (self.length - 1) * self.dilation + 1
+        return (self.length - 1) * self.step + 1
 
     def starts(self, n_frames: int) -> np.ndarray:
         """First frame index of every clip a recording of ``n_frames`` frames holds."""
         if n_frames < self.span:
             return np.zeros(0, dtype=np.int64)
         return np.arange(0, n_frames - self.span + 1, self.stride, dtype=np.int64)
+
+
+def recording_frames(ing: IngestedRecording, cfg: ClipConfig) -> ClipFrames:
+    """The clip timing of one ingested recording, from its measured frame rate."""
+    return cfg.frames(measure_fps(ing.t_ns, ing.frame_index, ing.path), ing.path)
 
 
 @dataclass(frozen=True)
@@ -90,7 +130,7 @@ class Clip:
 
 @dataclass
 class BlurState:
-    """Per stored frame: blurred or not, and the record's identity for the shards."""
+    """Per stored frame: readable, blurred or not, and the record's identity for the shards."""
 
     blurred: np.ndarray  # (N,) bool
     backend: dict[int, str]  # row -> detector backend, for blurred rows
@@ -98,23 +138,33 @@ class BlurState:
     models: dict[int, str]  # row -> model checksums
     boxes: dict[int, int]
     jpeg: dict[int, bytes] = field(repr=False, default_factory=dict)
+    unreadable: dict[int, str] = field(default_factory=dict)  # row -> "<file>: why"
 
 
-def clip_rows(ing: IngestedRecording, cfg: ClipConfig) -> np.ndarray:
-    """Rows any clip can use: with stride a multiple of dilation, one phase of frames."""
-    if cfg.stride % cfg.dilation == 0:
-        return np.flatnonzero(ing.frame_index % cfg.dilation == 0)
+def clip_rows(ing: IngestedRecording, frames: ClipFrames) -> np.ndarray:
+    """Rows any clip can use: with stride a multiple of the step, one phase of frames."""
+    if frames.stride % frames.step == 0:
+        return np.flatnonzero(ing.frame_index % frames.step == 0)
     return np.arange(len(ing))
 
 
 def blur_state(ing: IngestedRecording, rows: np.ndarray) -> BlurState:
-    """Read the JPEGs of ``rows`` once and match each against the recording's blur log."""
+    """Read and check the JPEGs of ``rows`` once and match each against the blur log."""
     records = read_blur_records(ing.path)
     files = ing.column("file")
     state = BlurState(np.zeros(len(ing), bool), {}, {}, {}, {})
     for i in rows.tolist():
         rel = files[i]
-        data = (ing.path / rel).read_bytes()
+        path = ing.path / rel
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            state.unreadable[i] = f"{path}: frame cannot be read ({exc.strerror})"
+            continue
+        problem = jpeg_problem(data)
+        if problem is not None:
+            state.unreadable[i] = f"{path}: {problem}"
+            continue
         state.jpeg[i] = data
         rec = records.get(int(ing.frame_index[i]))
         if rec is not None and rec.file == rel and sha256_bytes(data) == rec.sha256_after:
@@ -127,31 +177,39 @@ def blur_state(ing: IngestedRecording, rows: np.ndarray) -> BlurState:
 
 
 def cut_clips(
-    ing: IngestedRecording, cfg: ClipConfig, blurred: np.ndarray, allow_unblurred: bool = False
+    ing: IngestedRecording,
+    cfg: ClipConfig,
+    frames: ClipFrames,
+    blur: BlurState,
+    allow_unblurred: bool = False,
 ) -> tuple[list[Clip], Counter]:
     """Clips of one ingested recording, and the number of clips dropped per reason."""
     n_stream = int(ing.manifest["counts"]["frames_in_stream"])
     row_of = {int(f): i for i, f in enumerate(ing.frame_index)}
-    offsets = np.arange(cfg.length, dtype=np.int64) * cfg.dilation
-    period = _frame_period_ns(ing)
+    offsets = np.arange(cfg.length, dtype=np.int64) * frames.step
+    gap_lo = cfg.step_s * (1 - cfg.tolerance) * 1e9
+    gap_hi = cfg.step_s * (1 + cfg.tolerance) * 1e9
     valid, t_ns, poses = ing.pose_valid, ing.t_ns, ing.world_T_camera
     gravity, pose_dt = ing.gravity_world, ing.column("pose_dt_ns")
     clips, drops = [], Counter()
-    for start in cfg.starts(n_stream):
+    for start in frames.starts(n_stream):
         indices = start + offsets
         rows = [row_of.get(int(i)) for i in indices]
         if any(r is None for r in rows):
             drops["frame_not_ingested"] += 1
             continue
+        if any(r in blur.unreadable for r in rows):
+            drops["frame_unreadable"] += 1
+            continue
         rows = np.asarray(rows)
         if not valid[rows].all():
             drops["pose_invalid"] += 1
             continue
-        if not allow_unblurred and not blurred[rows].all():
+        if not allow_unblurred and not blur.blurred[rows].all():
             drops["unblurred"] += 1
             continue
         gaps = np.diff(t_ns[rows])
-        if gaps.max() > cfg.max_gap_factor * cfg.dilation * period:
+        if gaps.min() < gap_lo or gaps.max() > gap_hi:
             drops["time_gap"] += 1
             continue
         anchor = cfg.past - 1
@@ -176,11 +234,3 @@ def cut_clips(
             )
         )
     return clips, drops
-
-
-def _frame_period_ns(ing: IngestedRecording) -> float:
-    """Nominal time between consecutive stream frames (median over stored frames)."""
-    if len(ing) < 2:
-        return float("inf")
-    dt = np.diff(ing.t_ns) / np.maximum(np.diff(ing.frame_index), 1)
-    return float(np.median(dt))

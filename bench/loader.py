@@ -34,7 +34,7 @@ def build(root: Path, duration: float) -> Path:
         root / "synth", SynthOptions(duration_s=duration), workers=2, progress=False
     ).path
     rec = open_synthetic_recording(rec_dir, location="bench")
-    res = ingest_recording(rec, root / "work", IngestConfig(every=6), progress=False)
+    res = ingest_recording(rec, root / "work", IngestConfig(every_s=0.3), progress=False)
     build_dataset([res.path], root / "ds", SegmentConfig(allow_unblurred=True), progress=False)
     return root / "ds"
 

@@ -13,10 +13,24 @@ from and_dataset.errors import AndError
 from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES
 from and_dataset.ingest import IngestConfig, ingest_recording
 from and_dataset.pointcloud import PointFilterConfig
+from and_dataset.segment import ClipConfig
 from and_dataset.sources.manifest import RecordingEntry, read_manifest
 
 D = IngestConfig()
 P = PointFilterConfig()
+
+# One --every for ``ingest`` and ``run``: by default keep only the frames of the default
+# clip step (6th at 20 fps, 9th at 30 fps, 3rd at 10 fps).
+EVERY_DEFAULT_S = ClipConfig().step_s
+every_option = click.option(
+    "--every",
+    "every_s",
+    default=EVERY_DEFAULT_S,
+    type=float,
+    help="Keep only the frames of a clip step of this many seconds, chosen from each "
+    "recording's measured frame rate; 0 keeps every frame. Segment with the same "
+    f"--step. Default {EVERY_DEFAULT_S:g} s (the default clip step).",
+)
 
 
 @click.command()
@@ -42,9 +56,7 @@ P = PointFilterConfig()
 @click.option("--name", help="Recording name (default: the VRS file or folder name).")
 @click.option("--location", default="", help="Location name (splits are by location).")
 @click.option("--split", default=None, help="Split to record for this recording.")
-@click.option(
-    "--every", default=D.every, help="Keep every N-th RGB frame (6 = only those clips use)."
-)
+@every_option
 @click.option("--width", default=D.width, help="Stored (upright) frame width, px.")
 @click.option("--height", default=D.height, help="Stored (upright) frame height, px.")
 @click.option("--focal", default=D.focal, help="Pinhole focal length, px.")
@@ -99,7 +111,7 @@ def ingest(
     name,
     location,
     split,
-    every,
+    every_s,
     width,
     height,
     focal,
@@ -127,7 +139,7 @@ def ingest(
         width=width,
         height=height,
         focal=focal,
-        every=every,
+        every_s=every_s,
         jpeg_quality=jpeg_quality,
         calibration=calibration,
         rounding=rounding,

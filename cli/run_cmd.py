@@ -10,16 +10,14 @@ from pathlib import Path
 import click
 
 from and_cli.common import user_errors
-from and_cli.ingest_cmd import run_ingest
+from and_cli.ingest_cmd import every_option, run_ingest
 from and_cli.segment_cmd import _csv, print_info
 from and_dataset.errors import InputError
 from and_dataset.ingest import IngestConfig
 from and_dataset.ingested import is_complete
-from and_dataset.segment import ClipConfig, SplitConfig
+from and_dataset.segment import SplitConfig
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.manifest import read_manifest
-
-C = ClipConfig()
 
 
 @click.command()
@@ -36,7 +34,7 @@ C = ClipConfig()
     help="Folder for the ingested (and blurred) recordings.",
 )
 @click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Dataset folder.")
-@click.option("--every", default=C.dilation, help="Ingest every N-th frame (the clips' dilation).")
+@every_option
 @click.option(
     "--frame-workers",
     default=min(os.cpu_count() or 1, 4),
@@ -48,7 +46,7 @@ C = ClipConfig()
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
 def run(
-    manifest, work, out, every, frame_workers, blur_workers, val_locations, test_locations, quiet
+    manifest, work, out, every_s, frame_workers, blur_workers, val_locations, test_locations, quiet
 ):
     """Ingest, blur (CenterFace) and segment (default clips) every recording of MANIFEST.
 
@@ -64,7 +62,7 @@ def run(
     seconds = {}
     t = time.perf_counter()
     failures = run_ingest(
-        entries, work, IngestConfig(every=every), 1, False, progress, frame_workers
+        entries, work, IngestConfig(every_s=every_s), 1, False, progress, frame_workers
     )
     seconds["ingest"] = time.perf_counter() - t
     failed = {name for name, _ in failures}

@@ -16,6 +16,7 @@ from and_dataset.shards.writer import SegmentConfig, build_dataset
 
 C = ClipConfig()
 S = SegmentConfig()
+CLIP_KEYS = ("past", "future", "step_s", "stride_s", "tolerance", "span_s")
 
 
 def resolve_recordings(paths: tuple[Path, ...]) -> list[Path]:
@@ -38,10 +39,27 @@ def _csv(value: str) -> tuple[str, ...]:
 @click.command()
 @click.argument("work", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Dataset folder.")
-@click.option("--past", default=C.past, help="T1: past frames per clip.")
-@click.option("--future", default=C.future, help="T2: future frames per clip.")
-@click.option("--dilation", default=C.dilation, help="Recording frames between clip frames.")
-@click.option("--stride", default=C.stride, help="Recording frames between clip starts.")
+@click.option("--past", default=C.past, help=f"T1: past frames per clip. Default {C.past}.")
+@click.option("--future", default=C.future, help=f"T2: future frames per clip. Default {C.future}.")
+@click.option(
+    "--step",
+    "step_s",
+    default=C.step_s,
+    help="Seconds between clip frames; each recording takes the nearest whole number of "
+    f"frames at its measured rate. Default {C.step_s:g} s (6 frames at 20 fps).",
+)
+@click.option(
+    "--stride",
+    "stride_s",
+    default=C.stride_s,
+    help=f"Seconds between clip starts. Default {C.stride_s:g} s.",
+)
+@click.option(
+    "--step-tolerance",
+    default=C.tolerance,
+    help="A recording whose rate misses --step or --stride by more than this fraction is "
+    f"refused. Default {C.tolerance:g}.",
+)
 @click.option("--shard-mb", default=S.shard_bytes // (1 << 20), help="Target JPEG MiB per shard.")
 @click.option("--val-locations", default="", help="Comma-separated locations for the val split.")
 @click.option("--test-locations", default="", help="Comma-separated held-out test locations.")
@@ -63,8 +81,9 @@ def segment(
     out,
     past,
     future,
-    dilation,
-    stride,
+    step_s,
+    stride_s,
+    step_tolerance,
     shard_mb,
     val_locations,
     test_locations,
@@ -75,13 +94,15 @@ def segment(
 ):
     """Cut clips from ingested (and blurred) recordings into Parquet shards in OUT."""
     cfg = SegmentConfig(
-        clip=ClipConfig(past, future, dilation, stride),
+        clip=ClipConfig(past, future, step_s, stride_s, step_tolerance),
         split=SplitConfig(_csv(val_locations), _csv(test_locations), heldout_fraction, seed),
         shard_bytes=shard_mb << 20,
         allow_unblurred=allow_unblurred,
         row_group_frames=max(S.row_group_frames, past + future),
     )
     summary = build_dataset(resolve_recordings(work), out, cfg, progress=not quiet)
+    for why in summary.unreadable:
+        click.echo(f"warning: {why}; its clips are dropped (frame_unreadable)", err=True)
     clips = ", ".join(f"{k} {v}" for k, v in sorted(summary.clips.items()))
     dropped = ", ".join(f"{k} {v}" for k, v in sorted(summary.drops.items()) if v) or "none"
     click.echo(
@@ -96,10 +117,18 @@ def dataset_summary(root: Path) -> dict:
 
     ds = AndDataset(root)
     files = ds.files
+    recordings = ds.recordings
+    by_location: dict[str, dict[str, int]] = {}
+    for r in recordings.values():
+        per = by_location.setdefault(r["split"], {})
+        per[r["location"]] = per.get(r["location"], 0) + r["clips"]
     return {
         "path": str(root),
         "schema_version": ds.info["schema_version"],
-        "clip": {k: ds.info["clip"][k] for k in ("past", "future", "dilation", "stride")},
+        "clip": {k: ds.info["clip"].get(k) for k in CLIP_KEYS},
+        "fps": {name: r.get("fps") for name, r in sorted(recordings.items())},
+        "step_frames": {name: r.get("step_frames") for name, r in sorted(recordings.items())},
+        "clips_by_location": by_location,
         "image": ds.info["image"],
         "recordings": ds.info["counts"]["recordings"],
         "clips": ds.info["counts"]["clips"],
@@ -126,22 +155,46 @@ def info(dataset, as_json):
     print_info(dataset)
 
 
+def mixed_rates(summary: dict) -> str | None:
+    """A warning when the recordings have different frame rates (0.1 fps apart), else None."""
+    groups: dict[float, list[str]] = {}
+    for name, fps in summary["fps"].items():
+        if fps is not None:
+            groups.setdefault(round(fps, 1), []).append(name)
+    if len(groups) < 2:
+        return None
+    parts = []
+    for fps, names in sorted(groups.items()):
+        step = summary["step_frames"][names[0]]
+        parts.append(
+            f"{len(names)} at {fps:g} fps (step {step} frames, {step / fps:.3f} s)"
+            if step
+            else f"{len(names)} at {fps:g} fps"
+        )
+    return "warning: the dataset mixes frame rates: " + ", ".join(parts)
+
+
 def print_info(dataset: Path) -> None:
     """The human-readable summary table of ``and-build info``."""
     s = dataset_summary(dataset)
+    c = s["clip"]
+    rates = sorted({round(v, 1) for v in s["fps"].values() if v is not None})
     rows = [
         ("dataset", s["path"]),
         ("schema", s["schema_version"]),
         (
             "clip",
-            "past {past}, future {future}, dilation {dilation}, stride {stride}".format(
-                **s["clip"]
-            ),
+            f"past {c['past']}, future {c['future']}, step {c['step_s']:g} s, "
+            f"stride {c['stride_s']:g} s, span {c['span_s']:g} s",
         ),
         ("image", f"{s['image']['width']}x{s['image']['height']} {s['image']['encoding']}"),
         ("recordings", str(s["recordings"])),
+        ("frame rate", ", ".join(f"{r:g} fps" for r in rates) or "unknown"),
     ]
-    rows += [(f"clips {k}", str(v)) for k, v in sorted(s["clips"].items())]
+    for split, n in sorted(s["clips"].items()):
+        per = s["clips_by_location"].get(split, {})
+        where = ", ".join(f"{loc or '(no location)'} {k}" for loc, k in sorted(per.items()))
+        rows.append((f"clips {split}", f"{n} ({where})" if where else str(n)))
     rows += [
         ("frames stored", str(s["frames_stored"])),
         ("shards", str(s["shards"])),
@@ -160,16 +213,24 @@ def print_info(dataset: Path) -> None:
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         click.echo(f"{k:<{width}}  {v}")
+    warning = mixed_rates(s)
+    if warning:
+        click.echo(warning, err=True)
 
 
 @click.command()
 @click.argument("dataset", type=click.Path(path_type=Path))
+@click.option(
+    "--deep",
+    is_flag=True,
+    help="Also decode every stored frame (slower). Default: off.",
+)
 @user_errors
-def validate(dataset):
+def validate(dataset, deep):
     """Check every checksum, schema, frame reference and pose; non-zero exit on problems."""
     from and_dataset.shards.validate import validate_dataset
 
-    report = validate_dataset(dataset)
+    report = validate_dataset(dataset, deep=deep)
     if report.ok:
         click.echo(f"ok: {dataset} ({', '.join(f'{k} {v}' for k, v in report.checked.items())})")
         return

@@ -155,16 +155,18 @@ def test_projection_consistency_with_fisheye(ingested):
     assert checked >= 50
 
 
-def test_every_n_skips_frames(vrs_path, tmp_path):
+def test_every_keeps_the_frames_of_a_time_step(vrs_path, tmp_path):
+    # A 0.1 s step is 2 frames of the 20 fps fixture and 3 of the 30 fps one.
     mps_dir, _ = write_retimed_mps(vrs_path, tmp_path / "mps")
     rec = open_vrs_recording(vrs_path, mps_dir)
-    res = ingest_recording(rec, tmp_path / "work", IngestConfig(every=3), progress=False)
+    res = ingest_recording(rec, tmp_path / "work", IngestConfig(every_s=0.1), progress=False)
     ing = read_ingested(res.path)
     n = len(rec.frames)
-    assert ing.frame_index.tolist() == list(range(0, n, 3))
-    assert np.array_equal(ing.t_ns, rec.frames.t_ns[::3])
+    d = {"aea_recording": 2, "timecode_calib": 3}[vrs_path.stem]
+    assert ing.frame_index.tolist() == list(range(0, n, d))
+    assert np.array_equal(ing.t_ns, rec.frames.t_ns[::d])
     names = sorted(p.name for p in (res.path / "frames").iterdir())
-    assert names == [f"{i:06d}.jpg" for i in range(0, n, 3)]
+    assert names == [f"{i:06d}.jpg" for i in range(0, n, d)]
 
 
 def test_real_mps_sample_counts(mps_sample):

@@ -113,13 +113,13 @@ def test_failure_mid_ingest_leaves_nothing(tmp_path, aea_vrs, mps_dir, monkeypat
     real = vrs_mps.VrsFrames.decode
 
     def flaky(self, index):
-        if index == 5:
+        if index == 6:  # the second frame the default --every 0.3 (s) keeps at 20 fps
             raise InputError(f"RGB frame {index} cannot be decoded", self.path)
         return real(self, index)
 
     monkeypatch.setattr(vrs_mps.VrsFrames, "decode", flaky)
     code, _, err = run(aea_vrs, mps_dir, "--out", tmp_path / "work")
-    assert_one_line_error(code, err, "frame 5")
+    assert_one_line_error(code, err, "frame 6")
     assert list((tmp_path / "work").iterdir()) == []
 
 
@@ -160,7 +160,7 @@ def test_csv_manifest(tmp_path, aea_vrs):
     mps_a, _ = write_retimed_mps(aea_vrs, tmp_path / "mps_a")
     manifest = tmp_path / "recordings.csv"
     manifest.write_text(f"vrs,mps,location,split,name\n{aea_vrs},{mps_a},home,train,walk1\n")
-    code, out, err = run("--manifest", manifest, "--out", tmp_path / "work", "--every", "4")
+    code, out, err = run("--manifest", manifest, "--out", tmp_path / "work", "--every", "0.2")
     assert code == 0, err
     from and_dataset import read_ingested
 
@@ -171,9 +171,9 @@ def test_csv_manifest(tmp_path, aea_vrs):
 
 def test_rerun_with_other_parameters_is_refused(tmp_path, aea_vrs, mps_dir):
     assert run(aea_vrs, mps_dir, "--out", tmp_path / "w")[0] == 0
-    code, _, err = run(aea_vrs, mps_dir, "--out", tmp_path / "w", "--every", "2")
+    code, _, err = run(aea_vrs, mps_dir, "--out", tmp_path / "w", "--every", "0.1")
     assert_one_line_error(code, err, "other parameters", "--force")
-    assert run(aea_vrs, mps_dir, "--out", tmp_path / "w", "--every", "2", "--force")[0] == 0
+    assert run(aea_vrs, mps_dir, "--out", tmp_path / "w", "--every", "0.1", "--force")[0] == 0
     shutil.rmtree(tmp_path / "w")
 
 

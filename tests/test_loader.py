@@ -23,7 +23,10 @@ def dataset(aea_vrs, tmp_path_factory):
         rec, tmp / "work", IngestConfig(width=256, height=256, focal=75.0), progress=False
     )
     cfg = SegmentConfig(
-        clip=ClipConfig(1, 1, 1, 1), allow_unblurred=True, row_group_frames=4, shard_bytes=30_000
+        clip=ClipConfig(1, 1, 0.05, 0.05),
+        allow_unblurred=True,
+        row_group_frames=4,
+        shard_bytes=30_000,
     )  # several shards from 8 frames
     build_dataset([tmp / "work" / "aea_recording"], tmp / "ds", cfg, progress=False)
     return tmp / "ds"

@@ -1,7 +1,7 @@
 """Clips, shards, meta/ and validation on real fixture frames.
 
 The fixture VRS holds 8 frames, so these tests use short clips (the default 16-frame,
-dilation-6 clips are tested on synthetic recordings); poses come from the real MPS
+0.3 s-step clips are tested on synthetic recordings); poses come from the real MPS
 sample re-timed to the VRS frame times (conftest.write_retimed_mps).
 """
 
@@ -28,7 +28,7 @@ from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.vrs_mps import open_vrs_recording
 from conftest import write_retimed_mps
 
-SHORT = ClipConfig(past=2, future=2, dilation=1, stride=1)
+SHORT = ClipConfig(past=2, future=2, step_s=0.05, stride_s=0.05)  # 1 frame at 20 fps
 
 
 @pytest.fixture(scope="module")
@@ -48,24 +48,30 @@ def dataset(work, tmp_path_factory):
     return out
 
 
-def expected_starts(n, cfg):
-    span = (cfg.past + cfg.future - 1) * cfg.dilation
-    return [s for s in range(0, n, cfg.stride) if s + span <= n - 1]
+def expected_starts(n, length, step, stride):
+    span = (length - 1) * step
+    return [s for s in range(0, n, stride) if s + span <= n - 1]
 
 
 @pytest.mark.parametrize(
-    "cfg", [SHORT, ClipConfig(2, 2, 2, 1), ClipConfig(3, 2, 1, 2), ClipConfig(1, 1, 3, 3)]
+    "cfg, step, stride",  # the fixture is 20 fps: 0.05 s per frame
+    [
+        (SHORT, 1, 1),
+        (ClipConfig(2, 2, 0.1, 0.05), 2, 1),
+        (ClipConfig(3, 2, 0.05, 0.1), 1, 2),
+        (ClipConfig(1, 1, 0.15, 0.15), 3, 3),
+    ],
 )
-def test_clip_indices_follow_the_formula(work, tmp_path, cfg):
+def test_clip_indices_follow_the_formula(work, tmp_path, cfg, step, stride):
     out = tmp_path / "ds"
     summary = build_dataset(
         [work / "aea_recording"], out, SegmentConfig(clip=cfg, allow_unblurred=True), progress=False
     )
-    starts = expected_starts(8, cfg)
+    starts = expected_starts(8, cfg.length, step, stride)
     assert summary.clips == {"train": len(starts)}
     clips = AndDataset(out).clips()
     idx = fixed_to_numpy(clips["frame_indices"], (cfg.length,))
-    assert idx.tolist() == [[s + k * cfg.dilation for k in range(cfg.length)] for s in starts]
+    assert idx.tolist() == [[s + k * step for k in range(cfg.length)] for s in starts]
     assert clips["clip_id"].to_pylist() == [f"aea_recording/{s:06d}" for s in starts]
 
 
@@ -81,10 +87,10 @@ def test_unblurred_frames_are_refused_by_default(work, tmp_path):
             "2",
             "--future",
             "2",
-            "--dilation",
-            "1",
+            "--step",
+            "0.05",
             "--stride",
-            "1",
+            "0.05",
             "--quiet",
         ],
     )
@@ -256,7 +262,7 @@ def test_stats_merge_exactly(dataset):
     from and_dataset.shards.stats import FieldStats, merge_stats
 
     recs = json.loads((dataset / "meta" / "recordings.json").read_text())
-    stats = json.loads((dataset / "meta" / "stats.json").read_text())
+    stats = json.loads((dataset / "meta" / "stats.json").read_text())["all"]
     parts = [{k: FieldStats.from_json(v) for k, v in r["stats"].items()} for r in recs.values()]
     merged = merge_stats(parts + parts)
     speed = merged["speed_mps"].to_json()
@@ -328,15 +334,42 @@ def test_splits_by_location(work, tmp_path, aea_vrs):
         progress=False,
     ).path
     both = [work / "aea_recording", other]
+    # 0.1 s: 2 frames of the 20 fps recording, 3 of the 30 fps one (8 and 4 frames long).
+    clip = ClipConfig(past=1, future=1, step_s=0.1, stride_s=0.1)
     cfg = SegmentConfig(
-        clip=SHORT, allow_unblurred=True, split=SplitConfig(test_locations=("office",))
+        clip=clip, allow_unblurred=True, split=SplitConfig(test_locations=("office",))
     )
     s = build_dataset(both, tmp_path / "a", cfg, progress=False)
-    assert s.clips == {"train": 5, "test": 1}
-    clips = AndDataset(tmp_path / "a").clips()
+    assert s.clips == {"train": 3, "test": 1}
+    ds = AndDataset(tmp_path / "a")
+    clips = ds.clips()
     by_rec = dict(zip(clips["recording_id"].to_pylist(), clips["split"].to_pylist(), strict=False))
     assert by_rec == {"aea_recording": "train", "timecode_calib": "test"}
-    assert AndDataset(tmp_path / "a").clips("test").num_rows == 1
+    assert ds.clips("test").num_rows == 1
+    idx = fixed_to_numpy(clips["frame_indices"], (2,)).tolist()
+    assert idx == [[0, 2], [2, 4], [4, 6], [0, 3]]
+    # Statistics per split: train holds only the train recording's clips.
+    per_rec = {k: v["stats"]["speed_mps"]["count"] for k, v in ds.recordings.items()}
+    assert ds.stats("train")["speed_mps"]["count"] == per_rec["aea_recording"] == 3
+    assert ds.stats("test")["speed_mps"]["count"] == per_rec["timecode_calib"] == 1
+    assert ds.stats("val")["speed_mps"]["count"] == 0
+    assert ds.stats("all")["speed_mps"]["count"] == 4
+    test_speed = ds.stats("test")["speed_mps"]["mean"]
+    assert test_speed == ds.recordings["timecode_calib"]["stats"]["speed_mps"]["mean"]
+    # Rates are measured and stored; info lists clips per split and location, and warns.
+    assert round(ds.recordings["aea_recording"]["fps"], 1) == 20.0
+    assert round(ds.recordings["timecode_calib"]["fps"], 1) == 30.0
+    r = CliRunner().invoke(main, ["info", str(tmp_path / "a")])
+    assert r.exit_code == 0
+    lines = r.stdout.splitlines()
+    assert any(ln.split() == ["clips", "train", "3", "(bedroom", "3)"] for ln in lines)
+    assert any(ln.split() == ["clips", "test", "1", "(office", "1)"] for ln in lines)
+    assert any(ln.split() == ["frame", "rate", "20", "fps,", "30", "fps"] for ln in lines)
+    assert r.stderr.count("warning: the dataset mixes frame rates") == 1
+    assert "1 at 20 fps (step 2 frames, 0.100 s)" in r.stderr
+    assert "1 at 30 fps (step 3 frames, 0.100 s)" in r.stderr
+    j = json.loads(CliRunner().invoke(main, ["info", str(tmp_path / "a"), "--json"]).stdout)
+    assert j["clips_by_location"] == {"train": {"bedroom": 3}, "test": {"office": 1}}
     # A seeded hash holds out whole locations, the same way on every build.
     picks = {SplitConfig(heldout_fraction=0.5, seed=k).split_of("office", None) for k in range(20)}
     assert picks == {"train", "test"}

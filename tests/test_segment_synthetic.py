@@ -1,4 +1,4 @@
-"""Default clips (8 + 8 frames, dilation 6, stride 6) on synthetic recordings."""
+"""Default clips (8 + 8 frames 0.3 s apart, a start every 0.3 s) on synthetic recordings."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
 
 
-def n_clips(n_frames: int, cfg: ClipConfig) -> int:
-    span = (cfg.past + cfg.future - 1) * cfg.dilation + 1
-    return 0 if n_frames < span else (n_frames - span) // cfg.stride + 1
+def n_clips(n_frames: int, length: int, step: int, stride: int) -> int:
+    span = (length - 1) * step + 1
+    return 0 if n_frames < span else (n_frames - span) // stride + 1
 
 
 @pytest.fixture(scope="module")
@@ -38,11 +38,10 @@ def dense(tmp_path_factory):
 def test_counts_and_phase_on_a_dense_recording(dense, tmp_path):
     ing = read_ingested(dense)
     assert len(ing) == 120
-    cfg = ClipConfig()
     summary = build_dataset(
         [dense], tmp_path / "ds", SegmentConfig(allow_unblurred=True), progress=False
     )
-    expected = n_clips(120, cfg)  # starts 0, 6, ..., 24: 5 clips
+    expected = n_clips(120, 16, 6, 6)  # 0.3 s = 6 frames at 20 fps; starts 0, 6, ..., 24
     assert summary.clips == {"train": expected} == {"train": 5}
     clips = AndDataset(tmp_path / "ds").clips()
     idx = fixed_to_numpy(clips["frame_indices"], (16,))
@@ -57,11 +56,11 @@ def test_counts_and_phase_on_a_dense_recording(dense, tmp_path):
 
 
 def test_other_stride_stores_other_phases(dense, tmp_path):
-    cfg = ClipConfig(past=4, future=4, dilation=3, stride=4)
+    cfg = ClipConfig(past=4, future=4, step_s=0.15, stride_s=0.2)  # 3 and 4 frames
     s = build_dataset(
         [dense], tmp_path / "ds", SegmentConfig(clip=cfg, allow_unblurred=True), progress=False
     )
-    assert s.clips == {"train": n_clips(120, cfg)}
+    assert s.clips == {"train": n_clips(120, 8, 3, 4)}
     clips = AndDataset(tmp_path / "ds").clips()
     starts = fixed_to_numpy(clips["frame_indices"], (8,))[:, 0]
     assert starts.tolist() == list(range(0, 120 - 21, 4))
@@ -74,7 +73,7 @@ def test_sparse_recording_of_only_clip_frames(tmp_path):
     res = ingest_recording(
         open_synthetic_recording(rec_dir),
         tmp_path / "work",
-        IngestConfig(width=256, height=256, focal=75.0, every=6),
+        IngestConfig(width=256, height=256, focal=75.0, every_s=0.3),
         progress=False,
     )
     ing = read_ingested(res.path)
@@ -83,7 +82,7 @@ def test_sparse_recording_of_only_clip_frames(tmp_path):
     s = build_dataset(
         [res.path], tmp_path / "ds", SegmentConfig(allow_unblurred=True), progress=False
     )
-    assert s.clips == {"train": n_clips(235, ClipConfig())} == {"train": 25}
+    assert s.clips == {"train": n_clips(235, 16, 6, 6)} == {"train": 25}
     clips = AndDataset(tmp_path / "ds").clips()
     P = fixed_to_numpy(clips["canon_T_camera"], (16, 4, 4))
     # A walker moves forward (+Z in the canonical frame) over the future, about 1-1.6 m/s.

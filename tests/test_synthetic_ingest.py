@@ -304,15 +304,17 @@ def test_clips_of_a_synthetic_walk_carry_its_exact_motion(tmp_path):
     """Long enough for the paper's clips (16 frames, dilation 6: 91 stream frames): only the
     frames clips use are rendered, ingested and cut; each clip's canonical poses are the
     ground-truth head motion (Y up against gravity, Z the heading, metric)."""
-    from and_dataset.segment import ClipConfig, cut_clips
+    from and_dataset.segment import BlurState, ClipConfig, cut_clips, recording_frames
 
     opts = S.SynthOptions(seed=8, duration_s=6.0, image_size=128, frame_stride=6)
     synth = S.synthesize(tmp_path / "synth", opts, progress=False)
     rec = S.open_synthetic_recording(synth.path)
     assert np.array_equal(rec.frames.indices, np.arange(0, 120, 6))  # 6 s at 20 fps
-    cfg = IngestConfig(width=128, height=128, focal=37.5, every=6)
+    cfg = IngestConfig(width=128, height=128, focal=37.5, every_s=0.3)
     ing = read_ingested(ingest_recording(rec, tmp_path / "work", cfg, progress=False).path)
-    clips, drops = cut_clips(ing, ClipConfig(), np.zeros(len(ing), bool), allow_unblurred=True)
+    none_blurred = BlurState(np.zeros(len(ing), bool), {}, {}, {}, {})
+    frames = recording_frames(ing, ClipConfig())
+    clips, drops = cut_clips(ing, ClipConfig(), frames, none_blurred, allow_unblurred=True)
     assert len(clips) == 5 and sum(drops.values()) == 0  # starts 0, 6, ..., 24
     gt = pq.read_table(synth.path / "ground_truth/frames.parquet")
     gt_index = gt["index"].to_numpy()

@@ -56,6 +56,18 @@ class AndDataset:
         self.T = self.past + self.future
 
     @cached_property
+    def recordings(self) -> dict[str, dict]:
+        """meta/recordings.json: per recording location, split, fps, counts, statistics."""
+        return _read_json(self.root / "meta" / "recordings.json")
+
+    def stats(self, split: str = "train") -> dict[str, dict]:
+        """meta/stats.json of one split (train, val, test) or "all"; normalise with train."""
+        stats = _read_json(self.root / "meta" / "stats.json")
+        if split not in stats:
+            raise InputError(f"no statistics for split {split!r} (has {sorted(stats)})", self.root)
+        return stats[split]
+
+    @cached_property
     def shards(self) -> list[ShardFiles]:
         numbers = sorted(
             {

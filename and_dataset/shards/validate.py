@@ -1,7 +1,8 @@
 """``and-build validate``: every checksum, schema, frame reference and pose of a dataset.
 
-Checks run class by class (files, schema, references, poses); the first class with
-problems stops the run and is reported with every problem of that class.
+Checks run class by class (files, schema, references, poses, geometry, and with ``deep``
+frames: every JPEG decoded); the first class with problems stops the run and is reported
+with every problem of that class (up to 20 per shard).
 """
 
 from __future__ import annotations
@@ -11,11 +12,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from and_dataset.errors import InputError
-from and_dataset.geometry.rotations import poses_to_9d
+from and_dataset.geometry.rotations import geodesic_angle, poses_to_9d
+from and_dataset.jpeg import decode_rgb
 from and_dataset.provenance import sha256_file
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
-CLASSES = ("files", "schema", "references", "poses")
+CLASSES = ("files", "schema", "references", "poses", "geometry", "frames")
+POSE_TOL_M = 1e-6  # composed poses, goal: float64 arithmetic is ~1e-12
+ANGLE_TOL_DEG = 1e-4  # canonical up, anchor heading
+MAX_PER_SHARD = 20
 
 
 @dataclass
@@ -122,12 +127,90 @@ def _check_poses(ds: AndDataset) -> list[str]:
     return problems
 
 
-def validate_dataset(root) -> Report:
+def _deg(x) -> np.ndarray:
+    return np.degrees(np.asarray(x))
+
+
+def _clip_geometry(P, W, world_T_camera, gravity, goal, anchor) -> list[str]:
+    """Why one clip's geometry is wrong (empty when right): P (T, 4, 4) canon_T_camera,
+    W (4, 4) world_T_canon, world_T_camera (T, 4, 4) and gravity (T, 3) of its frames."""
+    why = []
+    composed = W[None] @ P
+    dt = np.linalg.norm(composed[:, :3, 3] - world_T_camera[:, :3, 3], axis=1)
+    dR = _deg(geodesic_angle(np.swapaxes(composed[:, :3, :3], 1, 2) @ world_T_camera[:, :3, :3]))
+    if dt.max() > POSE_TOL_M or dR.max() > ANGLE_TOL_DEG:
+        k = int(np.argmax(dt + dR))
+        why.append(
+            f"world_T_canon @ canon_T_camera differs from the frames' world_T_camera "
+            f"(frame {k}: {dt[k]:.3g} m, {dR[k]:.3g} deg)"
+        )
+    up = -gravity[anchor] / np.linalg.norm(gravity[anchor])
+    tilt = _deg(np.arccos(np.clip(W[:3, 1] @ up, -1, 1)))
+    if tilt > ANGLE_TOL_DEG:
+        why.append(f"canonical Y axis is {tilt:.3g} deg from up (against gravity)")
+    view = P[anchor, :3, 2]
+    heading = _deg(np.arctan2(view[0], view[2]))
+    if abs(heading) > ANGLE_TOL_DEG:
+        why.append(f"anchor heading is {heading:.3g} deg, expected 0")
+    miss = np.linalg.norm(goal - P[-1, :3, 3])
+    if miss > POSE_TOL_M:
+        why.append(f"goal is {miss:.3g} m from the last future translation")
+    return why
+
+
+def _check_geometry(ds: AndDataset) -> list[str]:
+    """The canonical frame of every clip against its frames' poses and gravity."""
+    problems = []
+    for shard in ds.shards:
+        frames = ds.read_table(shard.frames, "frames", ["world_T_camera", "gravity_world"])
+        Tw = fixed_to_numpy(frames["world_T_camera"], (4, 4))
+        g = fixed_to_numpy(frames["gravity_world"], (3,))
+        clips = ds.read_table(shard.clips, "clips")
+        rows = fixed_to_numpy(clips["frame_rows"], (ds.T,))
+        P = fixed_to_numpy(clips["canon_T_camera"], (ds.T, 4, 4))
+        W = fixed_to_numpy(clips["world_T_canon"], (4, 4))
+        goal = fixed_to_numpy(clips["goal"], (3,))
+        found = []
+        for c, cid in enumerate(clips["clip_id"].to_pylist()):
+            r = rows[c]
+            for why in _clip_geometry(P[c], W[c], Tw[r], g[r], goal[c], ds.past - 1):
+                found.append(f"{cid}: {why}")
+        problems += found[:MAX_PER_SHARD]
+    return problems
+
+
+def _check_frames(ds: AndDataset) -> list[str]:
+    """Decode every stored JPEG and compare its size with the frames table."""
+    problems = []
+    for shard in ds.shards:
+        pf = ds.open_parquet(shard.frames, "frames")
+        found, row = [], 0
+        cols = ["recording_id", "frame_index", "jpeg", "width", "height"]
+        for g in range(pf.metadata.num_row_groups):
+            t = pf.read_row_group(g, columns=cols)
+            for rid, fi, blob, w, h in zip(*(t[k].to_pylist() for k in cols), strict=True):
+                where = f"shard {shard.number:05d} frame row {row} ({rid} frame {fi})"
+                try:
+                    rgb = decode_rgb(blob)
+                    if rgb.shape[:2] != (h, w):
+                        found.append(
+                            f"{where}: JPEG is {rgb.shape[1]}x{rgb.shape[0]}, table says {w}x{h}"
+                        )
+                except InputError as exc:
+                    found.append(f"{where}: {str(exc).split(': ', 1)[-1]}")
+                row += 1
+        problems += found[:MAX_PER_SHARD]
+    return problems
+
+
+def validate_dataset(root, deep: bool = False) -> Report:
+    """Check ``root`` class by class; ``deep`` also decodes every frame."""
     ds = AndDataset(root)
     report = Report()
-    for name, check in zip(
-        CLASSES, (_check_files, _check_schema, _check_references, _check_poses), strict=True
-    ):
+    checks = [_check_files, _check_schema, _check_references, _check_poses, _check_geometry]
+    if deep:
+        checks.append(_check_frames)
+    for name, check in zip(CLASSES, checks, strict=False):
         problems = check(ds)
         report.checked[name] = len(ds.files) if name in ("files", "schema") else len(ds.shards)
         if problems:

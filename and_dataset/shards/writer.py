@@ -34,15 +34,18 @@ from and_dataset.segment import (
     BlurState,
     Clip,
     ClipConfig,
+    ClipFrames,
     SplitConfig,
     blur_state,
     clip_rows,
     cut_clips,
+    recording_frames,
 )
 from and_dataset.shards import schema as shard_schema
 from and_dataset.shards.stats import add_clip, empty_stats, merge_stats
 
 DATASET_FORMAT = shard_schema.DATASET_FORMAT
+STATS_SPLITS = ("train", "val", "test", "all")  # meta/stats.json: normalise with "train"
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,7 @@ class SegmentConfig:
 @dataclass
 class _Rec:
     ing: IngestedRecording
+    frames: ClipFrames
     location: str
     split: str
     clips: list[Clip]
@@ -76,6 +80,7 @@ class BuildSummary:
     bytes: int
     drops: Counter
     recordings: int
+    unreadable: list[str] = field(default_factory=list)  # "<file>: why", one per frame
 
 
 def _jpeg_size(blur: BlurState, row: int) -> int:
@@ -228,8 +233,9 @@ def _load_recordings(work: list[Path], cfg: SegmentConfig, progress: bool) -> li
     recs = []
     for path in tqdm(work, desc="segment", unit="rec", disable=not progress):
         ing = read_ingested(path)
-        blur = blur_state(ing, clip_rows(ing, cfg.clip))
-        clips, drops = cut_clips(ing, cfg.clip, blur.blurred, cfg.allow_unblurred)
+        frames = recording_frames(ing, cfg.clip)
+        blur = blur_state(ing, clip_rows(ing, frames))
+        clips, drops = cut_clips(ing, cfg.clip, frames, blur, cfg.allow_unblurred)
         location = ing.manifest.get("location") or ""
         split = cfg.split.split_of(location, ing.manifest.get("split"))
         stats = empty_stats()
@@ -241,7 +247,7 @@ def _load_recordings(work: list[Path], cfg: SegmentConfig, progress: bool) -> li
             if "gaze_yaw" in names
             else None
         )
-        recs.append(_Rec(ing, location, split, clips, drops, blur, stats, gaze))
+        recs.append(_Rec(ing, frames, location, split, clips, drops, blur, stats, gaze))
     names = [r.ing.name for r in recs]
     if len(set(names)) != len(names):
         raise AndError(f"recording names must be unique across inputs: {sorted(names)}")
@@ -259,13 +265,7 @@ def build_dataset(
     total_clips = sum(len(r.clips) for r in recs)
     drops = sum((r.drops for r in recs), Counter())
     if total_clips == 0:
-        hint = ""
-        if drops.get("unblurred"):
-            hint = "; frames lack blur records: run `and-build blur` first, or --allow-unblurred"
-        raise InputError(
-            f"no clip survives ({dict(drops) or 'recordings too short'}){hint}",
-            Path(work[0]).parent if work else None,
-        )
+        raise InputError(_no_clip_message(recs, drops, cfg.clip), _common_parent(work))
     out = Path(out)
     with building(out) as tmp:
         for sub in ("meta", "schemas", "shards", "points"):
@@ -288,7 +288,41 @@ def build_dataset(
         (tmp / "schemas" / shard_schema.SCHEMA_FILE).write_text(shard_schema.schema_text())
         summary = _write_meta(tmp, recs, files, cfg)
     summary.path = out
+    summary.unreadable = [why for r in recs for why in r.blur.unreadable.values()]
     return summary
+
+
+_HINTS = {
+    "frame_not_ingested": "frames the clips need were not ingested: ingest with --every "
+    "equal to the clip step, or 0 for every frame",
+    "frame_unreadable": "frame files are missing or corrupt: re-ingest those recordings",
+    "unblurred": "frames lack blur records: run `and-build blur` first, or --allow-unblurred",
+    "time_gap": "frames are missing from the recordings' streams (gaps in time)",
+}
+
+
+def _no_clip_message(recs: list[_Rec], drops: Counter, clip: ClipConfig) -> str:
+    """Why no clip survives: the drop counts with a hint, or the length a clip needs."""
+    if drops:
+        counts = ", ".join(f"{k} {v}" for k, v in drops.items() if v)
+        hints = "; ".join(_HINTS[k] for k in DROP_REASONS if drops.get(k) and k in _HINTS)
+        return f"no clip survives (dropped: {counts})" + (f"; {hints}" if hints else "")
+    longest = max(recs, key=lambda r: r.ing.t_ns[-1] - r.ing.t_ns[0])
+    have = int(longest.ing.manifest["counts"]["frames_in_stream"])
+    f = longest.frames
+    return (
+        f"no recording is long enough for one clip: a clip of {clip.length} frames "
+        f"{clip.step_s:g} s apart needs {clip.span_s:g} s ({f.span} frames at "
+        f"{f.fps:.1f} fps); the longest, {longest.ing.name}, has {have} frames "
+        f"({have / f.fps:.2f} s)"
+    )
+
+
+def _common_parent(work: list[Path]) -> Path | None:
+    if not work:
+        return None
+    parents = {Path(p).parent for p in work}
+    return parents.pop() if len(parents) == 1 else None
 
 
 def _write_meta(tmp: Path, recs: list[_Rec], files: list[dict], cfg: SegmentConfig) -> BuildSummary:
@@ -314,6 +348,7 @@ def _write_meta(tmp: Path, recs: list[_Rec], files: list[dict], cfg: SegmentConf
         "clip": {
             **asdict(cfg.clip),
             "length": cfg.clip.length,
+            "span_s": cfg.clip.span_s,
             "anchor": "last past frame (index past - 1)",
         },
         "image": {
@@ -360,6 +395,9 @@ def _write_meta(tmp: Path, recs: list[_Rec], files: list[dict], cfg: SegmentConf
             "split": r.split,
             "frames_ingested": len(r.ing),
             "frames_in_stream": r.ing.manifest["counts"]["frames_in_stream"],
+            "fps": round(r.frames.fps, 4),
+            "step_frames": r.frames.step,
+            "stride_frames": r.frames.stride,
             "clips": len(r.clips),
             "dropped": {k: r.drops.get(k, 0) for k in DROP_REASONS},
             "points": int(len(r.ing.points)),
@@ -368,7 +406,13 @@ def _write_meta(tmp: Path, recs: list[_Rec], files: list[dict], cfg: SegmentConf
         }
         for r in recs
     }
-    stats = {k: v.to_json() for k, v in merge_stats([r.stats for r in recs]).items()}
+    stats = {
+        split: {
+            k: v.to_json()
+            for k, v in merge_stats([r.stats for r in recs if split in (r.split, "all")]).items()
+        }
+        for split in STATS_SPLITS
+    }
     _dump(tmp / "meta" / "recordings.json", recordings)
     _dump(tmp / "meta" / "stats.json", stats)
     _dump(tmp / "meta" / "shards.json", files)
