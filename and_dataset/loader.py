@@ -32,6 +32,7 @@ from torch.utils.data import Dataset, IterableDataset, get_worker_info
 from and_dataset.errors import AndError
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.geometry.se3 import inverse
+from and_dataset.jpeg import decode_rgb
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
@@ -113,7 +114,7 @@ class FrameCache:
             g = row // size
             key = (shard, g)
             if key not in self._groups:
-                self._groups[key] = self._decode_group(pf, g)
+                self._groups[key] = self._decode_group(pf, g, shard)
                 while len(self._groups) > self.max_groups:
                     self._groups.popitem(last=False)
             self._groups.move_to_end(key)
@@ -123,10 +124,12 @@ class FrameCache:
             out_gaze.append(gaze[row - g * size])
         return {"images": np.stack(out_img), "K": np.stack(out_K), "gaze": np.stack(out_gaze)}
 
-    def _decode_group(self, pf, g: int):
+    def _decode_group(self, pf, g: int, shard: int):
         t = pf.read_row_group(
             g,
             columns=[
+                "recording_id",
+                "frame_index",
                 "jpeg",
                 "width",
                 "height",
@@ -144,8 +147,10 @@ class FrameCache:
         images = np.empty((t.num_rows, 3, S, S), np.uint8)  # stored CHW, ready to stack
         Ks = np.empty((t.num_rows, 3, 3), np.float32)
         widths, heights = t["width"].to_numpy(), t["height"].to_numpy()
+        rids, fis = t["recording_id"].to_pylist(), t["frame_index"].to_pylist()
         for i, blob in enumerate(t["jpeg"].to_pylist()):
-            rgb, pin = decode_resized(blob, widths[i], heights[i], K[i], S)
+            where = f"{self.ds.shards_by_number[shard].frames}: {rids[i]} frame {fis[i]}"
+            rgb, pin = decode_resized(blob, widths[i], heights[i], K[i], S, where)
             images[i] = rgb.transpose(2, 0, 1)
             Ks[i] = pin.K
         gaze = np.stack(
@@ -163,39 +168,32 @@ class FrameCache:
         return self._points[recording_id]
 
 
-_REDUCED = {
-    2: cv2.IMREAD_REDUCED_COLOR_2,
-    4: cv2.IMREAD_REDUCED_COLOR_4,
-    8: cv2.IMREAD_REDUCED_COLOR_8,
-}
-
-
 def decode_resized(
-    jpeg: bytes, width: int, height: int, K: np.ndarray, size: int
+    jpeg: bytes, width: int, height: int, K: np.ndarray, size: int, where: str | None = None
 ) -> tuple[np.ndarray, Pinhole]:
     """JPEG to (size, size, 3) RGB and the pinhole of that image.
 
     The decoder's DCT scaling (1/2, 1/4, 1/8) is used when the image stays at least
     ``size`` wide and divides evenly; intrinsics follow each resize with the half-pixel term.
+    A corrupt or truncated JPEG raises ``InputError`` naming ``where``.
     """
-    buf = np.frombuffer(jpeg, np.uint8)
     pin = Pinhole(int(width), int(height), K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-    bgr = None
+    reduce = 1
     for f in (8, 4, 2):
         if pin.width % f == 0 and pin.height % f == 0 and min(pin.width, pin.height) // f >= size:
-            bgr = cv2.imdecode(buf, _REDUCED[f])
-            pin = pin.scaled(pin.width // f, pin.height // f)
+            reduce = f
             break
-    if bgr is None:
-        bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-    if bgr.shape[:2] != (pin.height, pin.width):
+    rgb = decode_rgb(jpeg, reduce, where)
+    pin = pin.scaled(pin.width // reduce, pin.height // reduce) if reduce > 1 else pin
+    if rgb.shape[:2] != (pin.height, pin.width):
         raise AndError(
-            f"decoded frame is {bgr.shape[1]}x{bgr.shape[0]}, expected {pin.width}x{pin.height}"
+            f"{where}: decoded frame is {rgb.shape[1]}x{rgb.shape[0]}, expected "
+            f"{pin.width}x{pin.height}"
         )
     if (pin.width, pin.height) != (size, size):
-        bgr = cv2.resize(bgr, (size, size), interpolation=cv2.INTER_AREA)
+        rgb = cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)
         pin = pin.scaled(size, size)
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), pin
+    return rgb, pin
 
 
 def _to_chw(images: np.ndarray, normalize: bool) -> torch.Tensor:
