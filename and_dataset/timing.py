@@ -54,11 +54,14 @@ def step_frames(
     by more than ``tolerance`` x ``step_s``."""
     if not step_s > 0:
         raise InputError(f"the {what} must be positive, got {step_s} s", path)
-    n = max(1, round(step_s * fps))
+    below = int(np.floor(step_s * fps))
+    options = [n for n in (below, below + 1) if n >= 1]
+    n = min(options, key=lambda k: abs(k / fps - step_s))
     if abs(n / fps - step_s) > tolerance * step_s + 1e-12:
+        took = " or ".join(f"{k} frames take {k / fps:.3f} s" for k in options)
         raise InputError(
-            f"frame rate {fps:.2f} fps cannot make a {what} of {step_s:g} s: {n} frames "
-            f"take {n / fps:.3f} s, more than {tolerance:.0%} off (tolerance {tolerance:g})",
+            f"frame rate {fps:.2f} fps cannot make a {what} of {step_s:g} s within "
+            f"{tolerance:.0%} ({took})",
             path,
         )
     return StepFrames(n, fps)
