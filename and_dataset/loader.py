@@ -14,7 +14,9 @@ A sample (dict):
     t_ns          (T,) int64;  frame_indices (T,) int64
     clip_id, recording_id, location, split   (str)
     optional: points (P, 3) + points_mask (P,) canonical-frame crop;
-              gaze (T1, 3) yaw, pitch, depth (NaN unknown); future_images (T2, 3, S, S)
+              gaze (T1, 3) yaw, pitch, depth (NaN unknown), gaze_dir (T1, 3) unit
+              direction to the gaze point in the upright camera, gaze_uv (T1, 2) its pixel
+              in the resized frame (NaN unknown); future_images (T2, 3, S, S)
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
 from and_dataset.errors import AndError
 from and_dataset.geometry.camera import Pinhole
+from and_dataset.geometry.gaze import DEFAULT_DEPTH_M, gaze_in_camera
 from and_dataset.geometry.se3 import inverse
 from and_dataset.jpeg import decode_rgb
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
@@ -45,6 +48,7 @@ class SampleConfig:
     normalize: bool = False  # False: uint8; True: float32 (x / 255 - mean) / std
     future_images: bool = False
     gaze: bool = False
+    gaze_depth_m: float = DEFAULT_DEPTH_M  # gaze point depth where MPS has none (gaze_uv)
     points: int = 0  # > 0: a crop of up to this many points around the clip, canonical frame
     points_radius_m: float = 8.0
     points_height_m: tuple[float, float] = (-3.0, 2.0)  # canonical Y range kept
@@ -160,7 +164,21 @@ class FrameCache:
             ],
             axis=1,
         )
+        if self.cfg.gaze:  # N, 8: yaw, pitch, depth | direction (camera) | pixel
+            gaze = np.concatenate([gaze, *self._gaze_in_image(pf, g, shard, gaze, Ks)], axis=1)
         return images, Ks, gaze.astype(np.float32)
+
+    def _gaze_in_image(self, pf, g: int, shard: int, gaze: np.ndarray, Ks: np.ndarray):
+        """Gaze direction in the upright camera (N, 3) and pixel of the resized frame (N, 2)."""
+        if "camera_T_cpf" not in pf.schema_arrow.names:
+            raise AndError(
+                f"{self.ds.shards_by_number[shard].frames}: no camera_T_cpf (schema 1.0); "
+                "segment the recordings again for gaze_dir and gaze_uv"
+            )
+        C = fixed_to_numpy(pf.read_row_group(g, columns=["camera_T_cpf"])["camera_T_cpf"], (4, 4))
+        return gaze_in_camera(
+            gaze[:, 0], gaze[:, 1], gaze[:, 2], C, Ks.astype(np.float64), self.cfg.gaze_depth_m
+        )
 
     def points(self, recording_id: str) -> np.ndarray:
         if recording_id not in self._points:
@@ -230,7 +248,9 @@ def make_sample(index: ClipIndex, i: int, cache: FrameCache, cfg: SampleConfig) 
     if cfg.future_images:
         sample["future_images"] = _to_chw(frames["images"][T1:], cfg.normalize)
     if cfg.gaze:
-        sample["gaze"] = torch.from_numpy(frames["gaze"][:T1])
+        sample["gaze"] = torch.from_numpy(frames["gaze"][:T1, :3])
+        sample["gaze_dir"] = torch.from_numpy(frames["gaze"][:T1, 3:6])
+        sample["gaze_uv"] = torch.from_numpy(frames["gaze"][:T1, 6:8])
     if cfg.points > 0:
         sample["points"], sample["points_mask"] = _points_crop(index, i, cache, cfg)
     return sample

@@ -45,6 +45,16 @@ def major(version_text: str) -> int:
     return int(str(version_text).split(".")[0])
 
 
+def _parts(version_text: str) -> tuple[int, ...]:
+    return tuple(int(p) for p in str(version_text).split("."))
+
+
+def added_after(table: str, found: str) -> set[str]:
+    """Columns of ``table`` added in a minor version after ``found`` (absent from its shards)."""
+    cols = schema_spec()["tables"][table]["columns"]
+    return {c["name"] for c in cols if "since" in c and _parts(c["since"]) > _parts(found)}
+
+
 def _size(shape: list, T: int) -> int:
     n = 1
     for dim in shape:
@@ -70,7 +80,10 @@ def arrow_schema(table: str, T: int) -> pa.Schema:
 
 
 def check_shard_schema(schema: pa.Schema, table: str, T: int, path) -> None:
-    """Refuse a shard of another major version, another table, or with other columns."""
+    """Refuse a shard of another major version, another table, or with other columns.
+
+    A shard of an older minor version may lack the columns added since (``since`` in the
+    schema); every other column must be there with its type."""
     meta = schema.metadata or {}
     if META_VERSION not in meta:
         raise InputError("not an AND shard (no and.schema_version in its metadata)", path)
@@ -84,8 +97,11 @@ def check_shard_schema(schema: pa.Schema, table: str, T: int, path) -> None:
     if meta.get(META_TABLE, b"").decode() != table:
         raise InputError(f"expected a {table} shard, found {meta.get(META_TABLE)!r}", path)
     expected = arrow_schema(table, T)
+    optional = added_after(table, found)
     for field in expected:
         if field.name not in schema.names:
+            if field.name in optional:
+                continue  # an older 1.x shard: readers treat the column as absent
             raise InputError(f"column {field.name} is missing", path)
         if schema.field(field.name).type != field.type:
             raise InputError(

@@ -132,8 +132,10 @@ def _write_shard(out: Path, number: int, shard, recs: list[_Rec], cfg: SegmentCo
             "gy",
             "gp",
             "gd",
+            "C",
         )
     }
+    camera_T_cpf = {r: recs[r].ing.camera_T_cpf for r in {r for r, _ in frame_keys}}
     for r, row in frame_keys:
         rec = recs[r]
         ing = rec.ing
@@ -152,6 +154,7 @@ def _write_shard(out: Path, number: int, shard, recs: list[_Rec], cfg: SegmentCo
         for key, name in (("gy", "gaze_yaw"), ("gp", "gaze_pitch"), ("gd", "gaze_depth_m")):
             value = rec.gaze[name][row] if rec.gaze is not None else np.nan
             cols[key].append(None if not np.isfinite(value) else float(value))
+        cols["C"].append(camera_T_cpf[r])
     frames_schema = shard_schema.arrow_schema("frames", T)
     frames = pa.table(
         [
@@ -170,6 +173,7 @@ def _write_shard(out: Path, number: int, shard, recs: list[_Rec], cfg: SegmentCo
             pa.array(cols["gy"], pa.float64()),
             pa.array(cols["gp"], pa.float64()),
             pa.array(cols["gd"], pa.float64()),
+            _fixed(np.stack(cols["C"]), pa.float64(), 16),
         ],
         schema=frames_schema,
     )
