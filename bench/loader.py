@@ -136,7 +136,7 @@ def main() -> None:
         runs[workers] = json.loads(out.stdout.strip().splitlines()[-1])
     c = s["clips"]
     print(
-        f"\ndataset: {c} clips of 8 + 8 frames (dilation 6, stride 6), "
+        f"\ndataset: {c} clips of 8 + 8 frames (step 0.3 s, stride 0.3 s), "
         f"{args.duration:.0f} s synthetic recording"
     )
     print("| measure | value | ratio |")

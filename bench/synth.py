@@ -3,7 +3,7 @@
 Prints (a) the render time of one fisheye frame (ray casting + shading, no encoding) at
 each ``--sizes``, CPU time of this process and wall time, over frames spread along a walk;
 (b) the wall time of ``synthesize`` for ``--duration`` seconds rendering every
-``--stride``-th frame (the frames dilation-6 clips use) at ``--size``, with 1 and
+``--stride``-th frame (the frames 0.3 s-step clips use at 20 fps) at ``--size``, with 1 and
 ``--workers`` render processes, and where that time goes.
 
     python bench/synth.py [--sizes 256 512 704] [--duration 60] [--stride 6] [--size 512]

@@ -81,6 +81,8 @@ def run(
     t = time.perf_counter()
     cfg = SegmentConfig(split=SplitConfig(_csv(val_locations), _csv(test_locations)))
     summary = build_dataset(ready, out, cfg, progress=progress)
+    for why in summary.unreadable:
+        click.echo(f"warning: {why}; its clips are dropped (frame_unreadable)", err=True)
     seconds["segment"] = time.perf_counter() - t
     click.echo("time per stage: " + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()))
     print_info(summary.path)

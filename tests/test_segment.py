@@ -379,3 +379,16 @@ def test_splits_by_location(work, tmp_path, aea_vrs):
     ]
     # A recording's own split (from its recordings manifest) wins.
     assert SplitConfig(test_locations=("office",)).split_of("office", "val") == "val"
+
+
+def test_a_recording_too_short_for_one_clip_is_explained(work, tmp_path):
+    r = CliRunner().invoke(
+        main, ["segment", str(work), "--out", str(tmp_path / "d"), "--allow-unblurred", "--quiet"]
+    )
+    assert r.exit_code == 1 and r.stderr.count("\n") == 1
+    assert r.stderr == (
+        f"error: {work}: no recording is long enough for one clip: a clip of 16 frames 0.3 s "
+        "apart needs 4.5 s (91 frames at 20.0 fps); the longest, aea_recording, has 8 frames "
+        "(0.40 s)\n"
+    )
+    assert not (tmp_path / "d").exists()
