@@ -17,6 +17,7 @@ from and_dataset.shards.writer import SegmentConfig, build_dataset
 C = ClipConfig()
 S = SegmentConfig()
 CLIP_KEYS = ("past", "future", "step_s", "stride_s", "tolerance", "span_s")
+LEGACY_KEYS = ("dilation", "stride")  # in frames, datasets built before timing in seconds
 
 
 def resolve_recordings(paths: tuple[Path, ...]) -> list[Path]:
@@ -125,7 +126,7 @@ def dataset_summary(root: Path) -> dict:
     return {
         "path": str(root),
         "schema_version": ds.info["schema_version"],
-        "clip": {k: ds.info["clip"].get(k) for k in CLIP_KEYS},
+        "clip": {k: ds.info["clip"][k] for k in (*CLIP_KEYS, *LEGACY_KEYS) if k in ds.info["clip"]},
         "fps": {name: r.get("fps") for name, r in sorted(recordings.items())},
         "step_frames": {name: r.get("step_frames") for name, r in sorted(recordings.items())},
         "clips_by_location": by_location,
@@ -174,6 +175,18 @@ def mixed_rates(summary: dict) -> str | None:
     return "warning: the dataset mixes frame rates: " + ", ".join(parts)
 
 
+def _clip_text(c: dict) -> str:
+    if "step_s" not in c:  # built before clip timing was in seconds
+        return (
+            f"past {c['past']}, future {c['future']}, dilation {c.get('dilation')} frames, "
+            f"stride {c.get('stride')} frames"
+        )
+    return (
+        f"past {c['past']}, future {c['future']}, step {c['step_s']:g} s, "
+        f"stride {c['stride_s']:g} s, span {c['span_s']:g} s"
+    )
+
+
 def print_info(dataset: Path) -> None:
     """The human-readable summary table of ``and-build info``."""
     s = dataset_summary(dataset)
@@ -182,11 +195,7 @@ def print_info(dataset: Path) -> None:
     rows = [
         ("dataset", s["path"]),
         ("schema", s["schema_version"]),
-        (
-            "clip",
-            f"past {c['past']}, future {c['future']}, step {c['step_s']:g} s, "
-            f"stride {c['stride_s']:g} s, span {c['span_s']:g} s",
-        ),
+        ("clip", _clip_text(c)),
         ("image", f"{s['image']['width']}x{s['image']['height']} {s['image']['encoding']}"),
         ("recordings", str(s["recordings"])),
         ("frame rate", ", ".join(f"{r:g} fps" for r in rates) or "unknown"),
