@@ -44,7 +44,9 @@ def run_demo(
 
     t = time.perf_counter()
     # Render only the frames of the clip step (synthetic recordings run at 20 fps).
-    opts = SynthOptions(seed=seed, duration_s=duration_s, frame_stride=round(clip.step_s * 20))
+    opts = SynthOptions(
+        seed=seed, duration_s=duration_s, frame_stride=round(clip.step_s * SynthOptions().fps)
+    )
     rec_dir = synthesize(
         out / "recordings", opts, name="demo_walk", workers=workers, progress=progress
     ).path

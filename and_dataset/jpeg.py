@@ -24,7 +24,7 @@ def _decode(data: bytes, reduce: int, where) -> tuple[np.ndarray, tuple[int, int
             if reduce > 1:
                 im.draft("RGB", (size[0] // reduce, size[1] // reduce))
             im.load()
-            return np.asarray(im.convert("RGB")), size
+            return np.asarray(im if im.mode == "RGB" else im.convert("RGB")), size
     except InputError:
         raise
     except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as exc:
