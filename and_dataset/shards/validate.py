@@ -90,8 +90,9 @@ def _check_references(ds: AndDataset) -> list[str]:
 
 def _orthonormal(R: np.ndarray, tol: float = 1e-6) -> np.ndarray:
     eye = np.eye(3)
-    err = np.abs(np.swapaxes(R, -1, -2) @ R - eye).max(axis=(-2, -1))
-    return (err < tol) & (np.abs(np.linalg.det(R) - 1) < tol)
+    with np.errstate(invalid="ignore"):  # NaN poses are reported, not warned about
+        err = np.abs(np.swapaxes(R, -1, -2) @ R - eye).max(axis=(-2, -1))
+        return (err < tol) & (np.abs(np.linalg.det(R) - 1) < tol)
 
 
 def _check_poses(ds: AndDataset) -> list[str]:
