@@ -191,14 +191,20 @@ def print_info(dataset: Path) -> None:
     """The human-readable summary table of ``and-build info``."""
     s = dataset_summary(dataset)
     c = s["clip"]
-    rates = sorted({round(v, 1) for v in s["fps"].values() if v is not None})
+    rates: dict[float, int] = {}
+    for v in s["fps"].values():
+        if v is not None:
+            rates[round(v, 1)] = rates.get(round(v, 1), 0) + 1
     rows = [
         ("dataset", s["path"]),
         ("schema", s["schema_version"]),
         ("clip", _clip_text(c)),
         ("image", f"{s['image']['width']}x{s['image']['height']} {s['image']['encoding']}"),
         ("recordings", str(s["recordings"])),
-        ("frame rate", ", ".join(f"{r:g} fps" for r in rates) or "unknown"),
+        (
+            "frame rate",
+            ", ".join(f"{r:g} fps ({n} rec.)" for r, n in sorted(rates.items())) or "unknown",
+        ),
     ]
     for split, n in sorted(s["clips"].items()):
         per = s["clips_by_location"].get(split, {})

@@ -364,7 +364,7 @@ def test_splits_by_location(work, tmp_path, aea_vrs):
     lines = r.stdout.splitlines()
     assert any(ln.split() == ["clips", "train", "3", "(bedroom", "3)"] for ln in lines)
     assert any(ln.split() == ["clips", "test", "1", "(office", "1)"] for ln in lines)
-    assert any(ln.split() == ["frame", "rate", "20", "fps,", "30", "fps"] for ln in lines)
+    assert any(ln.split() == "frame rate 20 fps (1 rec.), 30 fps (1 rec.)".split() for ln in lines)
     assert r.stderr.count("warning: the dataset mixes frame rates") == 1
     assert "1 at 20 fps (step 2 frames, 0.100 s)" in r.stderr
     assert "1 at 30 fps (step 3 frames, 0.100 s)" in r.stderr
