@@ -84,6 +84,11 @@ CASES = [
         "a clip of 80 frames 0.3 s apart needs 23.7 s (475 frames at 20.0 fps)",
     ),
     ("segment {work}", 2, "Missing option '--out'"),
+    ("segment {work} --out {new} --step 0", 1, "--step must be positive, got 0"),
+    ("segment {work} --out {new} --stride -0.3", 1, "--stride must be positive"),
+    ("segment {work} --out {new} --step-tolerance 1.5", 1, "--step-tolerance must be below 1"),
+    ("segment {work} --out {new} --step 0.15", 1, "frames the clips need were not ingested"),
+    ("ingest --folder {recs}/walk --out {new} --every -1", 1, "--every must be 0 or a clip"),
     # info, validate, export
     ("info {work}", 1, "not a complete AND dataset"),
     ("validate {tmp}/nothing", 1, "not a complete AND dataset"),
