@@ -126,7 +126,10 @@ def synthetic_dataset(tmp_path_factory) -> Path:
         progress=False,
     ).path
     cfg = SegmentConfig(
-        clip=ClipConfig(1, 1, 1, 1), allow_unblurred=True, row_group_frames=8, shard_bytes=40_000
+        clip=ClipConfig(1, 1, 0.05, 0.05),
+        allow_unblurred=True,
+        row_group_frames=8,
+        shard_bytes=40_000,
     )
     build_dataset([work], tmp / "ds", cfg, progress=False)
     return tmp / "ds"

@@ -29,7 +29,7 @@ def dataset(tmp_path_factory):
     opts = S.SynthOptions(seed=8, duration_s=6.0, image_size=128, frame_stride=6)
     synth = S.synthesize(tmp / "synth", opts, progress=False)
     rec = S.open_synthetic_recording(synth.path)
-    cfg = IngestConfig(width=128, height=128, focal=37.5, every=6)
+    cfg = IngestConfig(width=128, height=128, focal=37.5, every_s=0.3)
     work = ingest_recording(rec, tmp / "work", cfg, progress=False).path
     build_dataset([work], tmp / "ds", SegmentConfig(allow_unblurred=True), progress=False)
     return tmp / "ds"

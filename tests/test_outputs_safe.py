@@ -61,7 +61,7 @@ def built(tmp_path_factory):
     ingest_recording(
         open_synthetic_recording(rec, location="plaza"),
         tmp / "work",
-        IngestConfig(width=96, height=96, focal=30.0),
+        IngestConfig(width=96, height=96, focal=30.0, every_s=0.3),
         progress=False,
     )
     build_dataset(
