@@ -169,12 +169,12 @@ def build_train_dataset(tmp: Path) -> Path:
         res = ingest_recording(
             open_synthetic_recording(rec, location=location),
             tmp / f"work{seed}",
-            IngestConfig(width=64, height=64, focal=20.0, every=3),
+            IngestConfig(width=64, height=64, focal=20.0, every_s=0.15),
             progress=False,
         )
         ingested.append(res.path)
     cfg = SegmentConfig(
-        clip=ClipConfig(past=4, future=4, dilation=3, stride=3),
+        clip=ClipConfig(past=4, future=4, step_s=0.15, stride_s=0.15),  # 3 frames at 20 fps
         split=SplitConfig(val_locations=("plaza_b",)),
         allow_unblurred=True,
     )

@@ -35,7 +35,7 @@ def built(tmp_path_factory):
         ing = ingest_recording(
             open_synthetic_recording(rec, location=loc),
             tmp / "work",
-            IngestConfig(width=64, height=64, focal=20.0, every=6),
+            IngestConfig(width=64, height=64, focal=20.0, every_s=0.3),
             progress=False,
         )
         works.append(ing.path)
