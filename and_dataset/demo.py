@@ -62,7 +62,10 @@ def _run_stages(
     seconds = {}
 
     t = time.perf_counter()
-    opts = SynthOptions(seed=seed, duration_s=duration_s, frame_stride=clip.dilation)
+    # Render only the frames of the clip step (synthetic recordings run at 20 fps).
+    opts = SynthOptions(
+        seed=seed, duration_s=duration_s, frame_stride=round(clip.step_s * SynthOptions().fps)
+    )
     rec_dir = synthesize(
         out / "recordings", opts, name="demo_walk", workers=workers, progress=progress
     ).path
@@ -73,7 +76,7 @@ def _run_stages(
     ingested = ingest_recording(
         rec,
         out / "work",
-        IngestConfig(every=clip.dilation),
+        IngestConfig(every_s=clip.step_s),
         progress=progress,
         frame_workers=workers,
     )
