@@ -138,7 +138,9 @@ def field_docs(cls: type) -> dict[str, str]:
 
 
 def _type_name(tp) -> str:
-    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+    if typing.get_origin(tp) is not None:  # tuple[int, int, int], str | None
+        return str(tp).replace("typing.", "")
+    return getattr(tp, "__name__", str(tp))
 
 
 def _coerce(value, tp, key: str):
