@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import threading
 import time
 
@@ -163,6 +164,8 @@ def run(sets: list[str], steps: int, B: int, device: torch.device) -> dict:
             sched.step()
         record("cached step", m)
         del p, loss, cached
+        done = ", ".join(f"{k} {v[-1]:.2f}" for k, v in stages.items())
+        print(f"step {i}{' (warm-up)' if i == 0 else ''}: {done} s", file=sys.stderr, flush=True)
         if i:
             steps_s["uncached"].append(1.0 / t_uncached)
             steps_s["cached"].append(1.0 / stages["cached step"][-1])

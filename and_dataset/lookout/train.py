@@ -193,6 +193,8 @@ def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> 
     world = init_world(train.device)
     device = pick_device(train.device, world)
     run = runs.check_folder(out, resume, overwrite)
+    if world.size > 1:  # every rank has looked before rank 0 creates anything
+        dist.barrier()
     torch.manual_seed(train.seed)  # every rank the same initial weights
     model = build_model(model_cfg).to(device)
     cache_dir, source = _features_source(data, model, train, say)
@@ -380,7 +382,8 @@ def _restore(run, model, opt, sched, device, world: World, data):
         raise InputError(
             f"the run trained on {info['dataset']}, not {Path(data).resolve()}", run.path
         )
-    state = runs.load_checkpoint(run.last, map_location=device)
+    # On the CPU: RNG states must stay CPU tensors; load_state_dict moves the rest.
+    state = runs.load_checkpoint(run.last, map_location="cpu")
     model.load_state_dict(state["model"])
     opt.load_state_dict(state["optimizer"])
     sched.load_state_dict(state["scheduler"])
