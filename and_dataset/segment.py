@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from and_dataset.blur.records import read_blur_records
+from and_dataset.checks import describe_drops
 from and_dataset.geometry.canonical import to_canonical
 from and_dataset.geometry.rotations import poses_to_9d
 from and_dataset.ingested import IngestedRecording
@@ -234,3 +235,31 @@ def cut_clips(
             )
         )
     return clips, drops
+
+
+_HINTS = {
+    "frame_not_ingested": "frames the clips need were not ingested: ingest with --every "
+    "equal to the clip step, or 0 for every frame",
+    "frame_unreadable": "frame files are missing or corrupt: re-ingest those recordings",
+    "unblurred": "frames lack blur records: run `and-build blur` first, or --allow-unblurred",
+    "time_gap": "frames are missing from the recordings' streams (gaps in time)",
+}
+
+
+def no_clip_message(
+    recordings: list[tuple[IngestedRecording, ClipFrames]], drops: Counter, clip: ClipConfig
+) -> str:
+    """Why no clip survives: the drop counts with a hint each, or what one clip needs."""
+    if drops:
+        hints = "; ".join(_HINTS[k] for k in DROP_REASONS if drops.get(k) and k in _HINTS)
+        return f"no clip survives (dropped: {describe_drops(drops)})" + (
+            f"; {hints}" if hints else ""
+        )
+    ing, f = max(recordings, key=lambda r: r[0].t_ns[-1] - r[0].t_ns[0])
+    have = int(ing.manifest["counts"]["frames_in_stream"])
+    return (
+        f"no recording is long enough for one clip: a clip of {clip.length} frames "
+        f"{clip.step_s:g} s apart needs {clip.span_s:g} s ({f.span} frames at "
+        f"{f.fps:.1f} fps); the longest, {ing.name}, has {have} frames "
+        f"({have / f.fps:.2f} s)"
+    )

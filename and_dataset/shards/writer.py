@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from and_dataset import __version__
 from and_dataset.atomic import DATASET, building, check_output
-from and_dataset.checks import check_locations, check_segment, describe_drops
+from and_dataset.checks import check_locations, check_segment
 from and_dataset.errors import AndError, InputError
 from and_dataset.ingested import IngestedRecording, read_ingested
 from and_dataset.provenance import sha256_file, tool_versions
@@ -40,6 +40,7 @@ from and_dataset.segment import (
     blur_state,
     clip_rows,
     cut_clips,
+    no_clip_message,
     recording_frames,
 )
 from and_dataset.shards import schema as shard_schema
@@ -283,7 +284,10 @@ def build_dataset(
     total_clips = sum(len(r.clips) for r in recs)
     drops = sum((r.drops for r in recs), Counter())
     if total_clips == 0:
-        raise InputError(_no_clip_message(recs, drops, cfg.clip), _common_parent(work))
+        raise InputError(
+            no_clip_message([(r.ing, r.frames) for r in recs], drops, cfg.clip),
+            _common_parent(work),
+        )
     out = Path(out)
     with building(out, DATASET, overwrite) as tmp:
         for sub in ("meta", "schemas", "shards", "points"):
@@ -308,32 +312,6 @@ def build_dataset(
     summary.path = out
     summary.unreadable = [why for r in recs for why in r.blur.unreadable.values()]
     return summary
-
-
-_HINTS = {
-    "frame_not_ingested": "frames the clips need were not ingested: ingest with --every "
-    "equal to the clip step, or 0 for every frame",
-    "frame_unreadable": "frame files are missing or corrupt: re-ingest those recordings",
-    "unblurred": "frames lack blur records: run `and-build blur` first, or --allow-unblurred",
-    "time_gap": "frames are missing from the recordings' streams (gaps in time)",
-}
-
-
-def _no_clip_message(recs: list[_Rec], drops: Counter, clip: ClipConfig) -> str:
-    """Why no clip survives: the drop counts with a hint, or the length a clip needs."""
-    if drops:
-        counts = describe_drops(drops)
-        hints = "; ".join(_HINTS[k] for k in DROP_REASONS if drops.get(k) and k in _HINTS)
-        return f"no clip survives (dropped: {counts})" + (f"; {hints}" if hints else "")
-    longest = max(recs, key=lambda r: r.ing.t_ns[-1] - r.ing.t_ns[0])
-    have = int(longest.ing.manifest["counts"]["frames_in_stream"])
-    f = longest.frames
-    return (
-        f"no recording is long enough for one clip: a clip of {clip.length} frames "
-        f"{clip.step_s:g} s apart needs {clip.span_s:g} s ({f.span} frames at "
-        f"{f.fps:.1f} fps); the longest, {longest.ing.name}, has {have} frames "
-        f"({have / f.fps:.2f} s)"
-    )
 
 
 def _common_parent(work: list[Path]) -> Path | None:
