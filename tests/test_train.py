@@ -23,12 +23,6 @@ def tiny(*sets):
     return load(None, TINY + list(sets))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="model: PoseHead's bias starts at the identity rotation, 180 degrees about Z from "
-    "the canonical-frame camera orientation (camera y down, canonical Y up); Gram-Schmidt's "
-    "gradient cannot flip the first column, so the rotation term stays near 4",
-)
 def test_a_tiny_model_overfits_a_few_clips(train_dataset, tmp_path):
     """Four clips spread over the train split: the loss falls >= 10x in 200 steps, to well
     below that of the best input-blind guess (the per-coordinate median pose)."""

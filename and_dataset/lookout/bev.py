@@ -70,7 +70,8 @@ class Squeeze(nn.Module):
 
 
 class PoseHead(nn.Module):
-    """3-layer MLP with LayerNorm and GELU -> (B, T2, 9); starts near identity rotations."""
+    """3-layer MLP with LayerNorm and GELU -> (B, T2, 9): translations and 6D rotations
+    relative to the last past camera (see ``LookOut.head``); starts at zero and identity."""
 
     def __init__(self, c_in: int, hidden: int, T2: int):
         super().__init__()

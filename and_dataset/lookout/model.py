@@ -129,7 +129,12 @@ class LookOut(nn.Module):
                 raise ValueError("model.goal is set: the batch needs 'goal' (B, 3)")
             pooled = torch.cat([pooled, goal.to(pooled.dtype)], dim=-1)
         out = self.pose_head(pooled)  # B, T2, 9
-        R = rotation_6d_to_matrix(out[..., 3:].float())
+        # Rotations are predicted relative to the last past camera (canon_R_camera at T1):
+        # the canonical frame is Y up / X left while the camera is Y down / X right, a half
+        # turn that Gram-Schmidt's gradient cannot reach from the identity. The head's
+        # identity bias therefore starts at "keep looking where you look now".
+        canon_R_anchor = past_poses[:, -1, :3, :3].float()  # B, 3, 3
+        R = canon_R_anchor[:, None] @ rotation_6d_to_matrix(out[..., 3:].float())  # B, T2, 3, 3
         return torch.cat([out[..., :3].float(), matrix_to_rotation_6d(R)], dim=-1)
 
     def forward(self, batch: dict) -> Tensor:
