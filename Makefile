@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml requirements/nodeps.txt
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/and-build demo --out demo-output
+	$(BIN)/and-build demo --out demo-output --overwrite
 
 train-demo: $(STAMP)
 	$(BIN)/and-train demo --out train-demo-output --overwrite

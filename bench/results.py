@@ -62,11 +62,12 @@ EGOCAST = ["model.backbone=cnn"]
 RGB = [s.replace("backbone=cnn", "backbone=rgb") for s in LOOKOUT]
 RGB += ["model.freeze_backbone=true", "train.features=FEATURES"]
 RUNS = {  # run name -> (--model, extra sets, steps: each under 15 min on the shared 2 cores)
-    "lookout": (None, LOOKOUT, 320),
-    "lookout_goal": (None, [*LOOKOUT, "model.goal=true"], 320),
+    "lookout": (None, RGB, 2400),
+    "lookout_goal": (None, [*RGB, "model.goal=true"], 2400),
     "egocast": ("egocast", EGOCAST, 700),
-    "lookout_rgb": (None, RGB, 2400),
+    "lookout_cnn": (None, LOOKOUT, 320),  # not in the default list: ~2 s a step here
 }
+DEFAULT_RUNS = ("lookout", "lookout_goal", "egocast")
 
 
 def main() -> None:
@@ -74,7 +75,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("out/results"))
     ap.add_argument("--stage", choices=["all", "data", "fit", "eval"], default="all")
     ap.add_argument("--steps", type=int, default=0, help="optimiser steps per run (0: RUNS')")
-    ap.add_argument("--runs", default=",".join(RUNS), help="runs to train / evaluate")
+    ap.add_argument("--runs", default=",".join(DEFAULT_RUNS), help="runs to train / evaluate")
     ap.add_argument("--workers", type=int, default=1, help="render / ingest processes")
     args = ap.parse_args()
     out = args.out

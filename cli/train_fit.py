@@ -22,12 +22,17 @@ def _epilog() -> str:
 @click.command(epilog=_epilog())
 @click.option("--data", required=True, type=click.Path(path_type=Path), help="AND dataset folder.")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="Run folder.")
-@click.option("--config", type=click.Path(path_type=Path), help="TOML with [train] and [model].")
+@click.option(
+    "--config",
+    type=click.Path(path_type=Path),
+    help="TOML with [train] and [model] [default: the built-in defaults].",
+)
 @click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE", help="Override a key.")
 @click.option(
     "--rot-loss",
     type=click.Choice(["transpose", "paper-literal"]),
-    help="Rotation term: |R^T R_hat - I|_1, or the paper's printed |R R_hat - I|_1.",
+    help="Rotation term: |R^T R_hat - I|_1, or the paper's printed |R R_hat - I|_1 "
+    "[default: train.rot_loss of the config, transpose].",
 )
 @click.option(
     "--model",

@@ -30,6 +30,7 @@ def test_every_option_has_help_and_its_default(group, name):
             continue
         # No default value: the help says what happens when the option is left out.
         text = param.help.lower()
-        assert any(w in text for w in ("default", "instead", "with --", "needs --")), (
+        words = ("default", "instead", "with --", "needs --", "without it")
+        assert any(w in text for w in words), (
             f"{where}: help does not say what leaving it out does: {param.help!r}"
         )

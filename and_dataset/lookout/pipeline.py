@@ -38,7 +38,7 @@ class SynthDatasetConfig:
     planters_per_100m: float = 12.0
     crowd_per_100m2: float = 3.0
     overhangs_per_100m: float = 6.0
-    clip_stride: int = 6
+    clip_stride_s: float = 0.3  # time between clip starts
 
     def location_name(self, loc: Location) -> str:
         return f"street_{loc.seed}"
@@ -60,7 +60,7 @@ def build_synthetic_dataset(
     from and_dataset.sources.synthetic_scene import SceneOptions
     from and_dataset.sources.synthetic_walk import WalkOptions
 
-    clip = ClipConfig(stride=cfg.clip_stride)
+    clip = ClipConfig(stride_s=cfg.clip_stride_s)
     scene = SceneOptions(
         walkway_width_m=cfg.walkway_width_m,
         planters_per_100m=cfg.planters_per_100m,
@@ -75,7 +75,7 @@ def build_synthetic_dataset(
             seed=loc.seed,
             duration_s=cfg.duration_s,
             image_size=cfg.render_px,
-            frame_stride=clip.dilation,
+            frame_stride=round(clip.step_s * SynthOptions().fps),  # the clip frames only
             scene=scene,
             walker=WalkOptions(eye_height_m=loc.eye_height_m),
         )
@@ -84,7 +84,7 @@ def build_synthetic_dataset(
             open_synthetic_recording(rec.path, location=name),
             out / "work",
             IngestConfig(
-                width=cfg.frame_px, height=cfg.frame_px, focal=cfg.focal_px, every=clip.dilation
+                width=cfg.frame_px, height=cfg.frame_px, focal=cfg.focal_px, every_s=clip.step_s
             ),
             progress=progress,
             frame_workers=workers,

@@ -38,6 +38,8 @@ class AndDataset:
     def __init__(self, root: Path | str):
         self.root = Path(root)
         info_path = self.root / "meta" / "info.json"
+        if not self.root.is_dir():
+            raise InputError("dataset folder not found", self.root)
         if not info_path.is_file():
             raise InputError("not a complete AND dataset (no meta/info.json)", self.root)
         self.info = _read_json(info_path)
@@ -54,6 +56,18 @@ class AndDataset:
         clip = self.info["clip"]
         self.past, self.future = int(clip["past"]), int(clip["future"])
         self.T = self.past + self.future
+
+    @cached_property
+    def recordings(self) -> dict[str, dict]:
+        """meta/recordings.json: per recording location, split, fps, counts, statistics."""
+        return _read_json(self.root / "meta" / "recordings.json")
+
+    def stats(self, split: str = "train") -> dict[str, dict]:
+        """meta/stats.json of one split (train, val, test) or "all"; normalise with train."""
+        stats = _read_json(self.root / "meta" / "stats.json")
+        if split not in stats:
+            raise InputError(f"no statistics for split {split!r} (has {sorted(stats)})", self.root)
+        return stats[split]
 
     @cached_property
     def shards(self) -> list[ShardFiles]:
