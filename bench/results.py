@@ -1,9 +1,10 @@
 """docs/results.md: LookOut and the baselines on a held-out synthetic location.
 
 Six synthetic streets (scene seeds 31-36, tight: 6 m walkways, planters, awnings at head
-height, a crowd), 90 s each; street_36 is the test split. Trains LookOut (cnn backbone,
-a small grid), LookOut + goal and the EgoCast-style baseline on this CPU for a bounded
-number of steps each, then evaluates every method on the test location.
+height, a crowd), 90 s each; street_36 is the test split. Trains LookOut (rgb backbone on
+cached features, a 32 x 8 x 32 grid of 25 cm voxels) and the EgoCast-style baseline (cnn
+frame encoder) on this CPU for a bounded number of steps each, then evaluates them and the
+training-free baselines on the test location.
 
     python bench/results.py [--out out/results] [--stage all|data|fit|eval] [--steps N]
 
@@ -65,9 +66,9 @@ RUNS = {  # run name -> (--model, extra sets, steps: each under 15 min on the sh
     "lookout": (None, RGB, 2400),
     "lookout_goal": (None, [*RGB, "model.goal=true"], 2400),
     "egocast": ("egocast", EGOCAST, 700),
-    "lookout_cnn": (None, LOOKOUT, 320),  # not in the default list: ~2 s a step here
+    "lookout_cnn": (None, LOOKOUT, 320),  # ~2 s a step here
 }
-DEFAULT_RUNS = ("lookout", "lookout_goal", "egocast")
+DEFAULT_RUNS = ("lookout", "egocast")  # + lookout_goal, lookout_cnn with --runs
 
 
 def main() -> None:

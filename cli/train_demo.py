@@ -16,8 +16,8 @@ from and_cli.common import overwrite_option, user_errors
     type=click.Path(path_type=Path),
     help="Output folder: data/, runs/, eval/, pictures/, train_demo.json.",
 )
-@click.option("--duration", default=45.0, help="Length of each synthetic street walk, s.")
-@click.option("--steps", default=150, help="Optimiser steps of each training run.")
+@click.option("--duration", default=40.0, help="Length of each synthetic street walk, s.")
+@click.option("--steps", default=400, help="Optimiser steps of each training run.")
 @click.option("--threads", default=2, help="CPU threads (and render processes) to use.")
 @overwrite_option("Replace an earlier and-train demo output in --out.")
 @user_errors

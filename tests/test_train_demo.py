@@ -1,4 +1,4 @@
-"""`and-train demo` end to end, reduced (10 s streets, 3 steps per run)."""
+"""`and-train demo` end to end, reduced (10 s streets, 40 steps per run)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from and_dataset.shards.reader import AndDataset
 @pytest.mark.slow
 def test_train_demo_runs_the_whole_loop(tmp_path):
     out = tmp_path / "demo"
-    args = ["demo", "--out", str(out), "--duration", "10", "--steps", "3", "--threads", "1"]
+    args = ["demo", "--out", str(out), "--duration", "10", "--steps", "40", "--threads", "1"]
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output
     ds = AndDataset(out / "data" / "dataset")
@@ -26,7 +26,7 @@ def test_train_demo_runs_the_whole_loop(tmp_path):
     }
     for run in ("lookout", "egocast"):
         rows = read_metrics(out / "runs" / run / "metrics.csv")
-        assert rows[-1]["step"] == 3
+        assert rows[-1]["step"] == 40
     res = json.loads((out / "eval" / "results.json").read_text())
     methods = ["const_vel", "lin_ext", "gt", "astar_lin_ext", "lookout", "egocast"]
     assert sorted(res["methods"]) == sorted(methods)
@@ -36,7 +36,12 @@ def test_train_demo_runs_the_whole_loop(tmp_path):
     for row in ("| LookOut |", "| EgoCast |", "| Const_Vel |", "| GT |"):
         assert row in r.output
     marker = json.loads((out / "train_demo.json").read_text())
-    assert [c.split()[1] for c in marker["commands"]][:3] == ["fit", "fit", "eval"]
+    assert [c.split()[1] for c in marker["commands"]][:4] == [
+        "cache-features",
+        "fit",
+        "fit",
+        "eval",
+    ]
     # A second demo into the same folder needs --overwrite; the first stays.
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 1 and "--overwrite" in r.output

@@ -122,7 +122,7 @@ def run_cli(argv: list[str], say=print, echo: bool = False) -> Step:
     step = Step(argv, time.perf_counter() - t, proc.stdout + proc.stderr)
     if proc.returncode != 0:
         tail = step.output.strip().splitlines()[-1:] or ["(no output)"]
-        raise AndError(f"{shlex.join(argv)} failed: {tail[0]}")
+        raise AndError(f"{shlex.join(argv[:2])} failed: {tail[0]}")
     if echo:
         say(proc.stdout.rstrip())
     return step

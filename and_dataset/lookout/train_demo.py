@@ -3,6 +3,7 @@ out) -> short LookOut and EgoCast runs -> ``and-train eval`` table (-> ``and-tra
 pictures when that command is installed).
 
     OUT/data/        recordings, ingested folders, dataset (street_1: train, street_2: test)
+    OUT/features/    the rgb backbone's cached frame features (and-train cache-features)
     OUT/runs/        lookout/, egocast/ (and-train fit run folders)
     OUT/eval/        results.{md,json,csv}, predictions/
     OUT/pictures/    and-train viz output, where available
@@ -29,12 +30,12 @@ from and_dataset.lookout.pipeline import (
 TRAIN_DEMO = OutputKind(
     "an and-train demo output", json_field("train_demo.json", "format", "and-train-demo")
 )
+# The rgb backbone (frozen, parameter-free) with its features cached once: steps take tens
+# of milliseconds on a CPU, so a few hundred fit in a minute.
+FEATURES = ["model.backbone=rgb", "model.image_size=64", "model.feature_size=16"]
 MODEL = [
-    "model.backbone=cnn",
-    "model.image_size=64",
-    "model.feature_size=16",
-    "model.cnn_dim=16",
-    "model.freeze_backbone=false",
+    *FEATURES,
+    "model.freeze_backbone=true",
     "model.grid_zyx=[32, 8, 32]",
     "model.voxel_m=[0.25, 0.25, 0.25]",
     "model.grid_min_m=[-2.4, -1.85, -4.0]",
@@ -55,8 +56,8 @@ TRAIN = [
 
 @dataclass(frozen=True)
 class DemoSize:
-    duration_s: float = 45.0  # per street
-    steps: int = 150  # per run
+    duration_s: float = 40.0  # per street
+    steps: int = 400  # per run
     threads: int = 2
 
 
@@ -94,7 +95,13 @@ def _stages(out: Path, size: DemoSize, say) -> TrainDemoResult:
     t = time.perf_counter()
     data = build_synthetic_dataset(data_cfg, out / "data", workers=size.threads, say=say)
     seconds["data"] = time.perf_counter() - t
+    argv = ["and-train", "cache-features", str(data), "--out", str(out / "features")]
+    argv += [a for s in FEATURES for a in ("--set", s)] + ["--allow-unblurred", "--quiet"]
+    step = run_cli(argv, say=say)
+    seconds["cache_features"] = step.seconds
+    commands.append(step.line)
     common = MODEL + TRAIN + [f"train.steps={size.steps}", f"train.threads={size.threads}"]
+    common += [f"train.features={out / 'features'}"]
     runs = {"lookout": None, "egocast": "egocast"}
     for name, kind in runs.items():
         step = run_cli(fit_argv(data, out / "runs" / name, common, kind), say=say)
