@@ -18,7 +18,7 @@ from and_cli.common import overwrite_option, user_errors
 )
 @click.option("--duration", default=40.0, help="Length of each synthetic street walk, s.")
 @click.option("--steps", default=400, help="Optimiser steps of each training run.")
-@click.option("--threads", default=2, help="CPU threads (and render processes) to use.")
+@click.option("--threads", default=1, help="CPU threads per process (and render processes).")
 @overwrite_option("Replace an earlier and-train demo output in --out.")
 @user_errors
 def demo(out, duration, steps, threads, overwrite):

@@ -58,7 +58,7 @@ TRAIN = [
 class DemoSize:
     duration_s: float = 40.0  # per street
     steps: int = 400  # per run
-    threads: int = 2
+    threads: int = 1
 
 
 @dataclass
