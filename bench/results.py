@@ -68,7 +68,7 @@ RUNS = {  # run name -> (--model, extra sets, steps: each under 15 min on the sh
     "egocast": ("egocast", EGOCAST, 700),
     "lookout_cnn": (None, LOOKOUT, 320),  # ~2 s a step here
 }
-DEFAULT_RUNS = ("lookout", "egocast")  # + lookout_goal, lookout_cnn with --runs
+DEFAULT_RUNS = ("lookout", "lookout_goal", "egocast")  # lookout_cnn with --runs
 
 
 def main() -> None:
