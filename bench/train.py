@@ -7,6 +7,7 @@ origin, so the unprojection does its full work). Per stage: wall time (median ov
 steps) and the peak resident memory above the stage's start, sampled every 2 ms.
 
     python bench/train.py [--steps 3] [--batch 4] [--device cpu|cuda] [--small]
+                          [--set model.grid_zyx=[48,16,48] ...]
 
 ``--small`` runs a tiny cnn model (a smoke test of the script, seconds).
 """
@@ -186,12 +187,20 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--small", action="store_true")
+    ap.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override, as `and-train fit --set`",
+    )
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
-    r = run(SMALL if args.small else PAPER, args.steps, args.batch, device)
+    r = run((SMALL if args.small else PAPER) + args.sets, args.steps, args.batch, device)
     cfg = r["cfg"]
     print(
         f"{cfg.backbone} backbone (frozen), {cfg.image_size} px, T1 {cfg.T1}, grid "
