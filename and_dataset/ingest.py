@@ -26,7 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from and_dataset import __version__
-from and_dataset.atomic import building
+from and_dataset.atomic import INGESTED, building, check_container, check_output, mark_container
 from and_dataset.errors import AndError, InputError, OutputError
 from and_dataset.frame_pipeline import write_frames
 from and_dataset.geometry.camera import (
@@ -42,6 +42,7 @@ from and_dataset.ingested import FORMAT, FORMAT_VERSION, MANIFEST, is_complete
 from and_dataset.pointcloud import PointFilterConfig, filter_points
 from and_dataset.provenance import describe_file, tool_versions
 from and_dataset.sources.recording import EyeGaze, Recording, Trajectory
+from and_dataset.timing import thin_mask
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,7 @@ class IngestConfig:
     width: int = 512  # stored (upright) frame width, px
     height: int = 512
     focal: float = 150.0  # pinhole focal length at that size, px (projectaria-tools tutorials)
-    every: int = 1  # keep every N-th RGB frame (6 = only the frames default clips use)
+    every_s: float = 0.0  # keep the frames of a clip step of this many s (0: every frame)
     jpeg_quality: int = 90
     calibration: str = "factory"  # or "online": MPS online calibration nearest the middle
     rounding: str = "floor"  # "floor" matches distort_by_calibration; "nearest" rounds
@@ -63,12 +64,17 @@ class IngestConfig:
     def check(self) -> None:
         if self.width < 8 or self.height < 8 or self.focal <= 0:
             raise AndError(f"bad output camera {self.width}x{self.height} f={self.focal}")
-        if self.every < 1:
-            raise AndError(f"--every must be at least 1, got {self.every}")
+        if not self.every_s >= 0:
+            raise AndError(f"--every must be 0 or a clip step in seconds, got {self.every_s}")
         if not 1 <= self.jpeg_quality <= 100:
             raise AndError(f"--jpeg-quality must be 1..100, got {self.jpeg_quality}")
         if self.calibration not in ("factory", "online"):
             raise AndError(f"--calibration must be factory or online, got {self.calibration}")
+        if not self.max_pose_gap_ms > 0:
+            raise AndError(f"--max-pose-gap-ms must be positive, got {self.max_pose_gap_ms}")
+        if not self.max_gaze_gap_ms > 0:
+            raise AndError(f"max_gaze_gap_ms must be positive, got {self.max_gaze_gap_ms}")
+        self.points.check()
 
 
 @dataclass(frozen=True)
@@ -165,11 +171,13 @@ def upright_camera(calib, device_T_cpf: np.ndarray, cfg: IngestConfig) -> Uprigh
     )
 
 
-def _prepare_output(out_root: Path, name: str) -> Path:
-    """``out_root/name``, after checking early that ``out_root`` can be written."""
+def _prepare_output(out_root: Path, name: str, inputs) -> Path:
+    """``out_root/name``, after checking early that ``out_root`` is a work folder apart
+    from the inputs and can be written."""
     out_root = Path(out_root)
+    check_container(out_root, INGESTED, inputs)
+    mark_container(out_root, INGESTED)
     try:
-        out_root.mkdir(parents=True, exist_ok=True)
         probe = out_root / f".{name}.write-test"
         probe.write_bytes(b"")
         probe.unlink()
@@ -178,36 +186,54 @@ def _prepare_output(out_root: Path, name: str) -> Path:
     return out_root / name
 
 
+def parameter_changes(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """``["every 1 -> 6", ...]``: the parameters (flattened) that differ between runs."""
+    changes = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            changes += parameter_changes(a, b, f"{prefix}{key}.")
+        elif a != b:
+            changes.append(f"{prefix}{key} {a} -> {b}")
+    return changes
+
+
 def ingest_recording(
     rec: Recording,
     out_root: Path,
     cfg: IngestConfig | None = None,
     progress: bool = True,
-    force: bool = False,
+    overwrite: bool = False,
     frame_workers: int = 1,
 ) -> IngestResult:
     """Ingest one recording into ``out_root/<rec.name>``; skip it when already complete.
 
-    ``frame_workers >= 2`` decodes frames in that many processes (see frame_pipeline).
+    ``frame_workers >= 2`` decodes frames in that many processes (see frame_pipeline);
+    ``overwrite`` rebuilds a complete one (moved aside, deleted once the new one is in).
     """
     cfg = cfg or IngestConfig()
     cfg.check()
     start = time.perf_counter()
-    final = _prepare_output(out_root, rec.name)
-    if is_complete(final) and not force:
+    final = _prepare_output(out_root, rec.name, rec.input_files.values())
+    if is_complete(final) and not overwrite:
         manifest = json.loads((final / MANIFEST).read_text())
-        if manifest.get("parameters") != _jsonable(asdict(cfg)):
+        changes = parameter_changes(manifest.get("parameters") or {}, _jsonable(asdict(cfg)))
+        if changes:
             raise AndError(
-                "already ingested with other parameters; use --force to rebuild it", final
+                f"already ingested with other parameters ({', '.join(changes)}); "
+                "use --overwrite to rebuild it",
+                final,
             )
         c = manifest["counts"]
         return IngestResult(rec.name, final, "skipped", c["frames_stored"], c["pose_valid"], 0.0)
+    replace = overwrite or not is_complete(final)  # an incomplete one of ours is redone
+    check_output(final, INGESTED, replace)
 
     indices = rec.frames.indices
-    chosen = indices % cfg.every == 0
+    chosen = thin_mask(indices, rec.frames.t_ns, cfg.every_s, path=rec.frames.path)
     keep, t_ns = indices[chosen], rec.frames.t_ns[chosen]
     if len(keep) == 0:
-        raise InputError(f"no frame index is a multiple of --every {cfg.every}", rec.frames.path)
+        raise InputError(f"no frame is on the --every {cfg.every_s:g} s step", rec.frames.path)
     traj = rec.trajectory
     overlap = (t_ns >= traj.t_ns[0]) & (t_ns <= traj.t_ns[-1])
     if not overlap.any():
@@ -226,7 +252,7 @@ def ingest_recording(
     gaze = frame_gaze(rec.eye_gaze, t_ns, cfg.max_gaze_gap_ms) if rec.eye_gaze else None
     points = filter_points(rec.points, cfg.points)
 
-    with building(final) as tmp:
+    with building(final, INGESTED, replace) as tmp:
         (tmp / "frames").mkdir()
         files = [f"frames/{i:06d}.jpg" for i in keep]
         t_frames = time.perf_counter()
@@ -253,7 +279,7 @@ def ingest_recording(
             "device_T_cpf": rec.frames.device_T_cpf.tolist(),
             "camera_T_cpf": upright.camera_T_cpf.tolist(),
             "upright_turn_cw_deg": upright.turn_cw_deg,
-            "orientation": f"upright (sensor image turned {TURN_NAMES[upright.turn_cw_deg]})",
+            "orientation": _orientation(upright.turn_cw_deg),
             "rounding": cfg.rounding,
             "valid_fraction": float(undistort.valid.mean()),
             "source": {
@@ -279,6 +305,12 @@ def ingest_recording(
         int(poses.pose_valid.sum()),
         time.perf_counter() - start,
     )
+
+
+def _orientation(turn_cw_deg: int) -> str:
+    if turn_cw_deg == 0:
+        return "upright (sensor image as recorded)"
+    return f"upright (sensor image turned {TURN_NAMES[turn_cw_deg]})"
 
 
 def _rot4(R: np.ndarray) -> np.ndarray:

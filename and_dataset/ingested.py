@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 
+from and_dataset.atomic import DATASET
 from and_dataset.errors import InputError
 from and_dataset.geometry.camera import Pinhole
 
@@ -74,16 +75,19 @@ class IngestedRecording:
     @property
     def upright_turn_cw_deg(self) -> int:
         """Clockwise turn (0, 90, 180, 270) from the sensor image to the stored frames."""
-        if "upright_turn_cw_deg" not in self.camera:
-            raise InputError("camera.json has no upright_turn_cw_deg; re-ingest", self.path)
-        return int(self.camera["upright_turn_cw_deg"])
+        return int(self._required("upright_turn_cw_deg"))
 
     def _matrix(self, key: str) -> np.ndarray:
+        return np.asarray(self._required(key), dtype=np.float64).reshape(4, 4)
+
+    def _required(self, key: str):
         if key not in self.camera:
             raise InputError(
-                f"camera.json has no {key} (ingested by an older version); re-ingest", self.path
+                f"camera.json has no {key} (ingested by an older version); ingest the "
+                "recording again, replacing this output",
+                self.path,
             )
-        return np.asarray(self.camera[key], dtype=np.float64).reshape(4, 4)
+        return self.camera[key]
 
     @cached_property
     def t_ns(self) -> np.ndarray:
@@ -152,10 +156,19 @@ def find_recordings(path: Path | str) -> tuple[list[Path], list[Path]]:
     path = Path(path)
     if not path.is_dir():
         raise InputError("work folder not found", path)
+    if DATASET.owns(path):
+        raise InputError(
+            "is an AND dataset, not ingested recordings (give the work folder of "
+            "`and-build ingest`; `and-build info` reads datasets)",
+            path,
+        )
     if (path / MANIFEST).exists() or (path / "frames.parquet").exists():
         return ([path], []) if is_complete(path) else ([], [path])
     complete, incomplete = [], []
     for child in sorted(path.iterdir()):
         if child.is_dir() and not child.name.startswith("."):
-            (complete if is_complete(child) else incomplete).append(child)
+            if is_complete(child):
+                complete.append(child)
+            elif (child / MANIFEST).exists() or (child / "frames.parquet").exists():
+                incomplete.append(child)  # other folders (a dataset, notes) are not ours
     return complete, incomplete

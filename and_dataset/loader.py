@@ -2,8 +2,9 @@
 
 ``ClipDataset`` is map-style (random access, any sampler). ``IterableClips`` is
 shard-aware: it walks blocks of neighbouring clips, decodes each frame once per block,
-shuffles deterministically from ``(seed, epoch)``, splits blocks across DataLoader
-workers and distributed ranks, and resumes mid-epoch from ``state_dict()``.
+shuffles deterministically from ``(seed, epoch)``, gives each distributed rank, then
+each DataLoader worker, a contiguous share (``and_dataset.epoch_plan``), and resumes
+exactly under torchdata's ``StatefulDataLoader`` (guarantees: docs/format.md).
 
 A sample (dict):
 
@@ -14,11 +15,14 @@ A sample (dict):
     t_ns          (T,) int64;  frame_indices (T,) int64
     clip_id, recording_id, location, split   (str)
     optional: points (P, 3) + points_mask (P,) canonical-frame crop;
-              gaze (T1, 3) yaw, pitch, depth (NaN unknown); future_images (T2, 3, S, S)
+              gaze (T1, 3) yaw, pitch, depth (NaN unknown), gaze_dir (T1, 3) unit
+              direction to the gaze point in the upright camera, gaze_uv (T1, 2) its pixel
+              in the resized frame (NaN unknown); future_images (T2, 3, S, S)
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -29,9 +33,12 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
+from and_dataset.epoch_plan import epoch_blocks, share, worker_pieces
 from and_dataset.errors import AndError
 from and_dataset.geometry.camera import Pinhole
+from and_dataset.geometry.gaze import DEFAULT_DEPTH_M, gaze_in_camera
 from and_dataset.geometry.se3 import inverse
+from and_dataset.jpeg import decode_rgb
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
@@ -44,6 +51,7 @@ class SampleConfig:
     normalize: bool = False  # False: uint8; True: float32 (x / 255 - mean) / std
     future_images: bool = False
     gaze: bool = False
+    gaze_depth_m: float = DEFAULT_DEPTH_M  # gaze point depth where MPS has none (gaze_uv)
     points: int = 0  # > 0: a crop of up to this many points around the clip, canonical frame
     points_radius_m: float = 8.0
     points_height_m: tuple[float, float] = (-3.0, 2.0)  # canonical Y range kept
@@ -113,7 +121,7 @@ class FrameCache:
             g = row // size
             key = (shard, g)
             if key not in self._groups:
-                self._groups[key] = self._decode_group(pf, g)
+                self._groups[key] = self._decode_group(pf, g, shard)
                 while len(self._groups) > self.max_groups:
                     self._groups.popitem(last=False)
             self._groups.move_to_end(key)
@@ -123,10 +131,12 @@ class FrameCache:
             out_gaze.append(gaze[row - g * size])
         return {"images": np.stack(out_img), "K": np.stack(out_K), "gaze": np.stack(out_gaze)}
 
-    def _decode_group(self, pf, g: int):
+    def _decode_group(self, pf, g: int, shard: int):
         t = pf.read_row_group(
             g,
             columns=[
+                "recording_id",
+                "frame_index",
                 "jpeg",
                 "width",
                 "height",
@@ -144,8 +154,10 @@ class FrameCache:
         images = np.empty((t.num_rows, 3, S, S), np.uint8)  # stored CHW, ready to stack
         Ks = np.empty((t.num_rows, 3, 3), np.float32)
         widths, heights = t["width"].to_numpy(), t["height"].to_numpy()
+        rids, fis = t["recording_id"].to_pylist(), t["frame_index"].to_pylist()
         for i, blob in enumerate(t["jpeg"].to_pylist()):
-            rgb, pin = decode_resized(blob, widths[i], heights[i], K[i], S)
+            where = f"{self.ds.shards_by_number[shard].frames}: {rids[i]} frame {fis[i]}"
+            rgb, pin = decode_resized(blob, widths[i], heights[i], K[i], S, where)
             images[i] = rgb.transpose(2, 0, 1)
             Ks[i] = pin.K
         gaze = np.stack(
@@ -155,7 +167,21 @@ class FrameCache:
             ],
             axis=1,
         )
+        if self.cfg.gaze:  # N, 8: yaw, pitch, depth | direction (camera) | pixel
+            gaze = np.concatenate([gaze, *self._gaze_in_image(pf, g, shard, gaze, Ks)], axis=1)
         return images, Ks, gaze.astype(np.float32)
+
+    def _gaze_in_image(self, pf, g: int, shard: int, gaze: np.ndarray, Ks: np.ndarray):
+        """Gaze direction in the upright camera (N, 3) and pixel of the resized frame (N, 2)."""
+        if "camera_T_cpf" not in pf.schema_arrow.names:
+            raise AndError(
+                f"{self.ds.shards_by_number[shard].frames}: no camera_T_cpf (schema 1.0); "
+                "segment the recordings again for gaze_dir and gaze_uv"
+            )
+        C = fixed_to_numpy(pf.read_row_group(g, columns=["camera_T_cpf"])["camera_T_cpf"], (4, 4))
+        return gaze_in_camera(
+            gaze[:, 0], gaze[:, 1], gaze[:, 2], C, Ks.astype(np.float64), self.cfg.gaze_depth_m
+        )
 
     def points(self, recording_id: str) -> np.ndarray:
         if recording_id not in self._points:
@@ -163,39 +189,32 @@ class FrameCache:
         return self._points[recording_id]
 
 
-_REDUCED = {
-    2: cv2.IMREAD_REDUCED_COLOR_2,
-    4: cv2.IMREAD_REDUCED_COLOR_4,
-    8: cv2.IMREAD_REDUCED_COLOR_8,
-}
-
-
 def decode_resized(
-    jpeg: bytes, width: int, height: int, K: np.ndarray, size: int
+    jpeg: bytes, width: int, height: int, K: np.ndarray, size: int, where: str | None = None
 ) -> tuple[np.ndarray, Pinhole]:
     """JPEG to (size, size, 3) RGB and the pinhole of that image.
 
     The decoder's DCT scaling (1/2, 1/4, 1/8) is used when the image stays at least
     ``size`` wide and divides evenly; intrinsics follow each resize with the half-pixel term.
+    A corrupt or truncated JPEG raises ``InputError`` naming ``where``.
     """
-    buf = np.frombuffer(jpeg, np.uint8)
     pin = Pinhole(int(width), int(height), K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-    bgr = None
+    reduce = 1
     for f in (8, 4, 2):
         if pin.width % f == 0 and pin.height % f == 0 and min(pin.width, pin.height) // f >= size:
-            bgr = cv2.imdecode(buf, _REDUCED[f])
-            pin = pin.scaled(pin.width // f, pin.height // f)
+            reduce = f
             break
-    if bgr is None:
-        bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-    if bgr.shape[:2] != (pin.height, pin.width):
+    rgb = decode_rgb(jpeg, reduce, where)
+    pin = pin.scaled(pin.width // reduce, pin.height // reduce) if reduce > 1 else pin
+    if rgb.shape[:2] != (pin.height, pin.width):
         raise AndError(
-            f"decoded frame is {bgr.shape[1]}x{bgr.shape[0]}, expected {pin.width}x{pin.height}"
+            f"{where}: decoded frame is {rgb.shape[1]}x{rgb.shape[0]}, expected "
+            f"{pin.width}x{pin.height}"
         )
     if (pin.width, pin.height) != (size, size):
-        bgr = cv2.resize(bgr, (size, size), interpolation=cv2.INTER_AREA)
+        rgb = cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)
         pin = pin.scaled(size, size)
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), pin
+    return rgb, pin
 
 
 def _to_chw(images: np.ndarray, normalize: bool) -> torch.Tensor:
@@ -232,7 +251,9 @@ def make_sample(index: ClipIndex, i: int, cache: FrameCache, cfg: SampleConfig) 
     if cfg.future_images:
         sample["future_images"] = _to_chw(frames["images"][T1:], cfg.normalize)
     if cfg.gaze:
-        sample["gaze"] = torch.from_numpy(frames["gaze"][:T1])
+        sample["gaze"] = torch.from_numpy(frames["gaze"][:T1, :3])
+        sample["gaze_dir"] = torch.from_numpy(frames["gaze"][:T1, 3:6])
+        sample["gaze_uv"] = torch.from_numpy(frames["gaze"][:T1, 6:8])
     if cfg.points > 0:
         sample["points"], sample["points_mask"] = _points_crop(index, i, cache, cfg)
     return sample
@@ -256,7 +277,11 @@ def _points_crop(index: ClipIndex, i: int, cache: FrameCache, cfg: SampleConfig)
 
 
 class ClipDataset(Dataset):
-    """Map-style dataset of clips (random access)."""
+    """Map-style dataset of clips (random access): any sampler, e.g. ``DistributedSampler``.
+
+    Picklable at any time (the frame cache is per process and is not pickled), so it
+    works with spawned DataLoader workers.
+    """
 
     def __init__(
         self,
@@ -279,9 +304,21 @@ class ClipDataset(Dataset):
             )
         return make_sample(self.index, int(i), self._cache, self.config)
 
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_cache": None}
+
 
 class IterableClips(IterableDataset):
-    """Shard-aware iterable dataset: blocks of neighbouring clips, each frame decoded once."""
+    """Shard-aware iterable dataset: blocks of neighbouring clips, each frame decoded once.
+
+    ``rank``/``world_size`` (both or neither; default: torch.distributed's when the
+    dataset is made, else 0 of 1) choose this rank's contiguous share of the epoch's
+    order (``and_dataset.epoch_plan``); DataLoader workers split that share, in whole
+    batches when ``batch_size`` is the DataLoader's (a rank then yields exactly
+    ``ceil(len / batch_size)`` batches). Resume: ``state_dict()``/``load_state_dict()``
+    (the torchdata Stateful protocol) hold what this rank's worker consumed; with
+    workers, use torchdata's ``StatefulDataLoader``, which keeps one state per worker.
+    """
 
     def __init__(
         self,
@@ -295,100 +332,132 @@ class IterableClips(IterableDataset):
         world_size: int | None = None,
         even_ranks: bool = True,
         allow_unblurred: bool = False,
+        batch_size: int = 1,
     ):
+        if (rank is None) != (world_size is None):
+            raise AndError(f"give both rank and world_size or neither (got {rank}, {world_size})")
+        if rank is not None and not 0 <= rank < world_size:
+            raise AndError(f"rank {rank} is not in 0..{world_size - 1}")
+        if block_clips < 1 or batch_size < 1:
+            raise AndError(f"block_clips and batch_size must be >= 1: {block_clips}, {batch_size}")
         self.index = ClipIndex(root, split, allow_unblurred)
         self.config = config or SampleConfig()
         self.block_clips, self.seed, self.shuffle = block_clips, seed, shuffle
+        if rank is None:  # read here: spawned DataLoader workers have no process group
+            rank, world_size = _distributed_rank()
         self.rank, self.world_size, self.even_ranks = rank, world_size, even_ranks
-        self.epoch = 0
-        self.skip = 0  # samples of this epoch already consumed (global order)
+        self.batch_size = batch_size
+        # Shared memory, so that set_epoch in the main process reaches persistent workers
+        # and the main process knows when workers did the reading: [epoch, in_workers].
+        self._shared = torch.zeros(2, dtype=torch.int64).share_memory_()
+        self._skip = 0  # samples of this worker's share the next __iter__ skips (resume)
+        self._at: dict | None = None  # the running iteration's position (see state_dict)
+        self._clips_sha1 = hashlib.sha1("\n".join(self.index.clip_id).encode()).hexdigest()
+
+    @property
+    def epoch(self) -> int:
+        return int(self._shared[0])
 
     def set_epoch(self, epoch: int) -> None:
-        self.epoch, self.skip = int(epoch), 0
+        """Start epoch ``epoch`` from its beginning at the next ``iter()``."""
+        self._shared[0] = int(epoch)
+        self._skip, self._at = 0, None
 
-    def state_dict(self, samples_done: int) -> dict:
-        """Resume point after ``samples_done`` samples of the current epoch."""
-        return {"epoch": self.epoch, "seed": self.seed, "samples_done": int(samples_done)}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.epoch, self.seed, self.skip = state["epoch"], state["seed"], state["samples_done"]
-
-    def blocks(self) -> list[np.ndarray]:
-        """This epoch's blocks (clip positions) in their global order."""
-        order = np.lexsort((self.index.frame_rows[:, 0], self.index.shard))
-        shards = self.index.shard[order]
-        blocks = []
-        for s in np.unique(shards):
-            members = order[shards == s]
-            blocks += [
-                members[k : k + self.block_clips] for k in range(0, len(members), self.block_clips)
-            ]
-        if self.shuffle:
-            rng = np.random.default_rng([self.seed, self.epoch])
-            blocks = [blocks[j] for j in rng.permutation(len(blocks))]
-            blocks = [
-                b[np.random.default_rng([self.seed, self.epoch, 1 + k]).permutation(len(b))]
-                for k, b in enumerate(blocks)
-            ]
-        return blocks
-
-    def _world(self) -> tuple[int, int]:
-        if self.rank is not None:
-            return self.rank, self.world_size or 1
-        if torch.distributed.is_available() and torch.distributed.is_initialized():
-            return torch.distributed.get_rank(), torch.distributed.get_world_size()
-        return 0, 1
-
-    def assignment(self, rank: int, world: int, worker: int, workers: int):
-        """``[(block, global offset of its first sample)]`` for one worker of one rank."""
-        blocks = self.blocks()
-        offsets = np.concatenate([[0], np.cumsum([len(b) for b in blocks])])
-        slots = world * workers
-        mine = [
-            (b, int(offsets[j]))
-            for j, b in enumerate(blocks)
-            if j % slots == rank * workers + worker
-        ]
-        if self.even_ranks and world > 1:  # every rank the same number of samples
-            per_rank = [
-                sum(len(b) for j, b in enumerate(blocks) if (j % slots) // workers == r)
-                for r in range(world)
-            ]
-            budget = min(per_rank)
-            mine = self._trim_rank(blocks, slots, rank, workers, worker, budget, offsets)
-        return mine
-
-    @staticmethod
-    def _trim_rank(blocks, slots, rank, workers, worker, budget, offsets):
-        """Keep a rank's first ``budget`` samples (in global order), then take this worker's."""
-        out, used = [], 0
-        for j, b in enumerate(blocks):
-            if (j % slots) // workers != rank:
-                continue
-            take = min(len(b), budget - used)
-            if take <= 0:
-                break
-            if j % slots == rank * workers + worker:
-                out.append((b[:take], int(offsets[j])))
-            used += take
-        return out
-
-    def __len__(self) -> int:
-        rank, world = self._world()
-        return sum(len(b) for b, _ in self.assignment(rank, world, 0, 1))
-
-    def __iter__(self):
-        rank, world = self._world()
+    def _where(self) -> dict:
+        rank, world = self.rank, self.world_size
         info = get_worker_info()
         worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
+        return {
+            "version": 1,
+            "clips_sha1": self._clips_sha1,
+            "seed": self.seed,
+            "shuffle": self.shuffle,
+            "block_clips": self.block_clips,
+            "even_ranks": self.even_ranks,
+            "batch_size": self.batch_size,
+            "rank": rank,
+            "world_size": world,
+            "worker": worker,
+            "workers": workers,
+        }
+
+    def state_dict(self) -> dict:
+        """This worker's (or the in-process iteration's) position: epoch and samples done."""
+        if get_worker_info() is None and int(self._shared[1]):
+            raise AndError(
+                "this IterableClips was read by DataLoader workers: take the resume state "
+                "from torchdata's StatefulDataLoader.state_dict(), not from the dataset"
+            )
+        if self._at is not None:
+            return dict(self._at)
+        return {**self._where(), "epoch": self.epoch, "samples_done": self._skip}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Resume where ``state`` stopped; raises if it was saved by another setup."""
+        if not isinstance(state, dict) or not {"epoch", "samples_done"} <= state.keys():
+            raise AndError("not an IterableClips state: it needs epoch and samples_done")
+        here = self._where()
+        for key, value in here.items():
+            if state.get(key) != value:
+                raise AndError(
+                    f"loader state was saved with {key}={state.get(key)!r}, "
+                    f"this loader has {key}={value!r}"
+                )
+        n = sum(len(p) for p in self.pieces(state["epoch"], **_slot(here)))
+        if not 0 <= state["samples_done"] <= n:
+            raise AndError(f"loader state has {state['samples_done']} samples done of {n}")
+        self._shared[0] = int(state["epoch"])
+        self._skip, self._at = int(state["samples_done"]), None
+
+    def pieces(
+        self, epoch: int, rank: int, world_size: int, worker: int = 0, workers: int = 1
+    ) -> list[np.ndarray]:
+        """Clip positions one worker of one rank reads in ``epoch``, in order."""
+        blocks = epoch_blocks(
+            self.index.shard,
+            self.index.frame_rows[:, 0],
+            self.block_clips,
+            self.seed,
+            epoch,
+            self.shuffle,
+        )
+        return worker_pieces(
+            blocks, rank, world_size, worker, workers, self.even_ranks, self.batch_size
+        )
+
+    def __len__(self) -> int:
+        """Samples this rank reads per epoch (all its workers together)."""
+        start, stop = share(len(self.index), self.rank, self.world_size, self.even_ranks)
+        return stop - start
+
+    def __iter__(self):
+        here = self._where()
+        self._shared[1] = int(get_worker_info() is not None)
+        pieces = self.pieces(self.epoch, **_slot(here))
+        skip, self._skip = self._skip, 0
+        self._at = {**here, "epoch": self.epoch, "samples_done": skip}
+        return self._samples(pieces, skip, self._at)
+
+    def _samples(self, pieces: list[np.ndarray], skip: int, at: dict):
         cache = FrameCache(
             self.index.ds,
             self.config,
             max_groups=max(4, math.ceil(self.block_clips / 16) + 2),
             allow_unblurred=self.index.allow_unblurred,
         )
-        for block, offset in self.assignment(rank, world, worker, workers):
-            for k, i in enumerate(block):
-                if offset + k < self.skip:
-                    continue
-                yield make_sample(self.index, int(i), cache, self.config)
+        order = np.concatenate(pieces) if pieces else np.zeros(0, np.int64)
+        for i in order[skip:].tolist():
+            sample = make_sample(self.index, i, cache, self.config)
+            at["samples_done"] += 1
+            yield sample
+
+
+def _distributed_rank() -> tuple[int, int]:
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+def _slot(where: dict) -> dict:
+    keys = ("rank", "world_size", "worker", "workers")
+    return {k: where[k] for k in keys}

@@ -103,6 +103,38 @@ def retimed_mps(tmp_path, vrs_path):
     return folder
 
 
+@pytest.fixture(scope="session")
+def synthetic_dataset(tmp_path_factory) -> Path:
+    """100 two-frame clips (48 x 48 px) of a synthetic walk in 6 shards of unequal size."""
+    from and_dataset.ingest import IngestConfig, ingest_recording
+    from and_dataset.segment import ClipConfig
+    from and_dataset.shards.writer import SegmentConfig, build_dataset
+    from and_dataset.sources.synthetic import (
+        SynthOptions,
+        open_synthetic_recording,
+        synthesize,
+    )
+
+    tmp = tmp_path_factory.mktemp("synthetic_dataset")
+    rec = synthesize(
+        tmp / "rec", SynthOptions(seed=3, duration_s=5.05, image_size=128), progress=False
+    ).path
+    work = ingest_recording(
+        open_synthetic_recording(rec),
+        tmp / "work",
+        IngestConfig(width=48, height=48, focal=15.0),
+        progress=False,
+    ).path
+    cfg = SegmentConfig(
+        clip=ClipConfig(1, 1, 0.05, 0.05),
+        allow_unblurred=True,
+        row_group_frames=8,
+        shard_bytes=40_000,
+    )
+    build_dataset([work], tmp / "ds", cfg, progress=False)
+    return tmp / "ds"
+
+
 # Trainer tests: a model small enough that a step takes milliseconds on a CPU.
 TINY = [
     "model.backbone=cnn",
@@ -137,12 +169,12 @@ def build_train_dataset(tmp: Path) -> Path:
         res = ingest_recording(
             open_synthetic_recording(rec, location=location),
             tmp / f"work{seed}",
-            IngestConfig(width=64, height=64, focal=20.0, every=3),
+            IngestConfig(width=64, height=64, focal=20.0, every_s=0.15),
             progress=False,
         )
         ingested.append(res.path)
     cfg = SegmentConfig(
-        clip=ClipConfig(past=4, future=4, dilation=3, stride=3),
+        clip=ClipConfig(past=4, future=4, step_s=0.15, stride_s=0.15),  # 3 frames at 20 fps
         split=SplitConfig(val_locations=("plaza_b",)),
         allow_unblurred=True,
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.build import main
+from and_dataset.atomic import WORK_MARKER
 from and_dataset.ingested import is_complete
 from conftest import write_retimed_mps
 
@@ -113,14 +115,15 @@ def test_failure_mid_ingest_leaves_nothing(tmp_path, aea_vrs, mps_dir, monkeypat
     real = vrs_mps.VrsFrames.decode
 
     def flaky(self, index):
-        if index == 5:
+        if index == 6:  # the second frame the default --every 0.3 (s) keeps at 20 fps
             raise InputError(f"RGB frame {index} cannot be decoded", self.path)
         return real(self, index)
 
     monkeypatch.setattr(vrs_mps.VrsFrames, "decode", flaky)
     code, _, err = run(aea_vrs, mps_dir, "--out", tmp_path / "work")
-    assert_one_line_error(code, err, "frame 5")
-    assert list((tmp_path / "work").iterdir()) == []
+    assert_one_line_error(code, err, "frame 6")
+    # Nothing but the marker that makes it a work folder.
+    assert [p.name for p in (tmp_path / "work").iterdir()] == [WORK_MARKER]
 
 
 def both_fixtures(tmp_path, aea_vrs):
@@ -142,14 +145,16 @@ def test_manifest_run_carries_on_and_summarises(tmp_path, aea_vrs):
     code, out, err = run("--manifest", manifest, "--out", tmp_path / "work")
     assert code == 1
     assert "missing.vrs: VRS file not found" in err
-    assert "summary: 2 of 3 recordings" in out and "FAILED missing" in out
+    assert "summary: 2 of 3 recordings" in out and "failed: missing" in out
+    assert err.count("VRS file not found") == 1
     assert is_complete(tmp_path / "work" / "aea_recording")
     assert is_complete(tmp_path / "work" / "timecode_calib")
     assert not (tmp_path / "work" / "missing").exists()
 
     # A rerun skips the complete ones and redoes an incomplete one.
     victim = tmp_path / "work" / "timecode_calib"
-    (victim / "manifest.json").unlink()
+    manifest_json = json.loads((victim / "manifest.json").read_text())
+    (victim / "manifest.json").write_text(json.dumps({**manifest_json, "complete": False}))
     code, out, _ = run("--manifest", manifest, "--out", tmp_path / "work")
     assert "skipped   aea_recording" in out
     assert "ingested  timecode_calib" in out
@@ -160,7 +165,7 @@ def test_csv_manifest(tmp_path, aea_vrs):
     mps_a, _ = write_retimed_mps(aea_vrs, tmp_path / "mps_a")
     manifest = tmp_path / "recordings.csv"
     manifest.write_text(f"vrs,mps,location,split,name\n{aea_vrs},{mps_a},home,train,walk1\n")
-    code, out, err = run("--manifest", manifest, "--out", tmp_path / "work", "--every", "4")
+    code, out, err = run("--manifest", manifest, "--out", tmp_path / "work", "--every", "0.2")
     assert code == 0, err
     from and_dataset import read_ingested
 
@@ -171,9 +176,9 @@ def test_csv_manifest(tmp_path, aea_vrs):
 
 def test_rerun_with_other_parameters_is_refused(tmp_path, aea_vrs, mps_dir):
     assert run(aea_vrs, mps_dir, "--out", tmp_path / "w")[0] == 0
-    code, _, err = run(aea_vrs, mps_dir, "--out", tmp_path / "w", "--every", "2")
-    assert_one_line_error(code, err, "other parameters", "--force")
-    assert run(aea_vrs, mps_dir, "--out", tmp_path / "w", "--every", "2", "--force")[0] == 0
+    code, _, err = run(aea_vrs, mps_dir, "--out", tmp_path / "w", "--every", "0.1")
+    assert_one_line_error(code, err, "other parameters", "every_s 0.3 -> 0.1", "--overwrite")
+    assert run(aea_vrs, mps_dir, "--out", tmp_path / "w", "--every", "0.1", "--overwrite")[0] == 0
     shutil.rmtree(tmp_path / "w")
 
 

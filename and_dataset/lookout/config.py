@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 from and_dataset.errors import AndError
 
-BACKBONES = ("dinov2", "rgb", "cnn")
+KINDS = ("lookout", "egocast")
+BACKBONES = ("dinov2", "rgb", "cnn", "none")
 VARIANTS = ("bev", "2d-only", "3d-conv")
 SAMPLE_MODES = ("bilinear", "nearest")
 
@@ -19,7 +20,7 @@ class ConfigError(AndError):
 class ModelConfig:
     """Every field is one ``--set model.<field>=value`` / TOML ``[model]`` key."""
 
-    # image encoder: dinov2 (ViT-S/14 + 4 registers) | rgb (paper's w/o DINO) | cnn (from scratch)
+    # image encoder: dinov2 (ViT-S/14 + 4 registers) | rgb (w/o DINO) | cnn | none (PCD only)
     backbone: str = "dinov2"
     # dinov2 weights: official .pth, Hugging Face folder, hub id, or "random" (tests, benchmarks)
     backbone_path: str | None = None
@@ -36,7 +37,7 @@ class ModelConfig:
     # voxel size (Z, Y, X) in metres; 10 x 6 x 10 cm = 600 cm^3 as in the paper
     voxel_m: tuple[float, float, float] = (0.10, 0.06, 0.10)
     # canonical coordinate (Z, Y, X) of the grid's minimum corner, metres (head at 0, Y up)
-    grid_min_m: tuple[float, float, float] = (-2.4, -1.7, -4.8)
+    grid_min_m: tuple[float, float, float] = (-2.4, -1.85, -4.8)
     # feature-map sampling: bilinear (paper) | nearest
     sample_mode: str = "bilinear"
     # grid_sample's align_corners; the normalisation always matches it
@@ -47,10 +48,13 @@ class ModelConfig:
     feature_size: int = 16
     # channels of the cnn backbone's feature map
     cnn_dim: int = 64
-    # dinov2 "random" init only: transformer width, depth, heads, patch size
+    # dinov2 with backbone_path "random" only: transformer width
     vit_dim: int = 384
+    # dinov2 with backbone_path "random" only: transformer layers
     vit_layers: int = 12
+    # dinov2 with backbone_path "random" only: attention heads
     vit_heads: int = 6
+    # dinov2 with backbone_path "random" only: patch size (pixels)
     vit_patch: int = 14
     # BEV width after the squeeze MLP (paper 384); the BEV net doubles it twice (x4)
     bev_dim: int = 384
@@ -64,11 +68,20 @@ class ModelConfig:
     occupancy: bool = False
     # bev (paper) | 2d-only (time-pooled 2D features, no unprojection) | 3d-conv (no BEV squeeze)
     variant: str = "bev"
+    # lookout (the paper's model) | egocast (past-pose transformer + last-frame feature baseline)
+    kind: str = "lookout"
+    # egocast only: width of the per-step pose embedding and of the transformer encoder
+    egocast_dim: int = 256
+    # egocast only: transformer encoder layers
+    egocast_layers: int = 3
+    # egocast only: attention heads
+    egocast_heads: int = 8
 
     def __post_init__(self) -> None:
         for name in ("grid_zyx", "voxel_m", "grid_min_m"):  # TOML / CLI give lists
             if isinstance(getattr(self, name), list):
                 object.__setattr__(self, name, tuple(getattr(self, name)))
+        _check_choice("kind", self.kind, KINDS)
         _check_choice("backbone", self.backbone, BACKBONES)
         _check_choice("variant", self.variant, VARIANTS)
         _check_choice("sample_mode", self.sample_mode, SAMPLE_MODES)
@@ -96,6 +109,10 @@ class ModelConfig:
                 "model.backbone dinov2 needs model.backbone_path: an official "
                 "dinov2_vits14_reg4_pretrain.pth, a Hugging Face folder or hub id, or 'random'"
             )
+        if self.kind == "egocast":
+            _check_egocast(self)
+        elif self.backbone == "none" and not self.occupancy:
+            raise ConfigError("model.backbone none (PCD only) needs model.occupancy = true")
         if self.occupancy and self.variant == "2d-only":
             raise ConfigError("model.occupancy needs a 3D variant (bev or 3d-conv), not 2d-only")
 
@@ -104,9 +121,18 @@ class ModelConfig:
         """The grid's metric size (Z, Y, X) in metres."""
         return tuple(n * v for n, v in zip(self.grid_zyx, self.voxel_m, strict=True))
 
-    @classmethod
-    def field_names(cls) -> list[str]:
-        return [f.name for f in fields(cls)]
+
+def _check_egocast(cfg: ModelConfig) -> None:
+    for name in ("egocast_dim", "egocast_layers", "egocast_heads"):
+        if getattr(cfg, name) < 1:
+            raise ConfigError(f"model.{name} must be positive, got {getattr(cfg, name)}")
+    if cfg.egocast_dim % cfg.egocast_heads:
+        raise ConfigError(
+            f"model.egocast_dim {cfg.egocast_dim} is not a multiple of "
+            f"model.egocast_heads {cfg.egocast_heads}"
+        )
+    if cfg.occupancy:
+        raise ConfigError("model.kind egocast takes no point cloud: set model.occupancy = false")
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
