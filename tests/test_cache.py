@@ -120,3 +120,26 @@ def test_a_stale_or_foreign_cache_is_refused(cached, tmp_path):
     )
     assert r.exit_code == 1 and "another version of the dataset" in r.stderr
     assert (folder / "00000.feats.npy").is_file()
+
+
+def test_cached_samples_carry_the_point_crop(cached, tmp_path):
+    """The occupancy variant from the cache: the loader's own point crop, same losses."""
+    ds, folder, model, _ = cached
+    sets = FROZEN + [
+        "model.occupancy=true",
+        "train.points=256",
+        "train.steps=2",
+        "train.log_every=1",
+        "train.val_split=''",
+    ]
+    train, model_cfg = load(None, sets)
+    plain = ClipDataset(ds, "train", SampleConfig(image_size=32, normalize=True, points=256), True)
+    fast = open_split(ds, "train", model_cfg, train, folder, model.backbone.feature_id())
+    a, b = plain[3], fast[3]
+    assert torch.equal(a["points"], b["points"]) and torch.equal(a["points_mask"], b["points_mask"])
+    assert int(b["points_mask"].sum()) > 0
+    r1 = fit(ds, train, model_cfg, tmp_path / "cached", progress=False, say=lambda *_: None)
+    train_off, _ = load(None, sets + ["train.features=off"])
+    r2 = fit(ds, train_off, model_cfg, tmp_path / "plain", progress=False, say=lambda *_: None)
+    assert r1.features == str(folder) and r2.features == "backbone"
+    assert np.allclose([v for _, v in r1.train], [v for _, v in r2.train], rtol=1e-3, atol=0)
