@@ -15,9 +15,11 @@ import csv
 import io
 import json
 import os
+import random
 import shutil
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from and_dataset.errors import InputError, OutputError
@@ -168,3 +170,79 @@ def read_metrics(path: Path | str, split: str = "train") -> list[dict]:
         }
         for r in rows
     ]
+
+
+def rng_state(device: torch.device) -> dict:
+    """The torch (and CUDA), NumPy and Python RNG states."""
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+    }
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def set_rng_state(state: dict, device: torch.device) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+    if "cuda" in state and device.type == "cuda":
+        torch.cuda.set_rng_state(state["cuda"], device)
+
+
+def checkpoint_state(
+    model, opt, sched, step: int, stream: dict, device, configs: dict, world: int
+) -> dict:
+    """What a checkpoint holds: weights, optimiser, scheduler, RNG, stream position."""
+    return {
+        "step": step,
+        **stream,  # "position" and "acc": where the data stream and the log interval are
+        "model": model.state_dict(),
+        "optimizer": opt.state_dict(),
+        "scheduler": sched.state_dict(),
+        "rng": rng_state(device),
+        "world": world,
+        "config": configs,
+    }
+
+
+def restore(run: RunFolder, model, opt, sched, device, world: int, data) -> dict:
+    """Load ``last.pt`` into model, optimiser, scheduler and the RNGs; returns the state."""
+    info = run.info()
+    if info.get("world") != world:
+        raise InputError(
+            f"the run used {info.get('world')} process(es); resume it with as many "
+            f"(this is {world}) so that each rank sees the same batches",
+            run.path,
+        )
+    if Path(info["dataset"]) != Path(data).resolve():
+        raise InputError(
+            f"the run trained on {info['dataset']}, not {Path(data).resolve()}", run.path
+        )
+    # On the CPU: RNG states must stay CPU tensors; load_state_dict moves the rest.
+    state = load_checkpoint(run.last, map_location="cpu")
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["optimizer"])
+    sched.load_state_dict(state["scheduler"])
+    set_rng_state(state["rng"], device)
+    return state
+
+
+def tensorboard(run: RunFolder, say):
+    """A SummaryWriter in ``tensorboard/``, or None (said once) without the package."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        say("tensorboard is not installed: metrics go to metrics.csv only")
+        return None
+    return SummaryWriter(str(run.path / "tensorboard"))
+
+
+def tb_write(tb, row: dict, step: int) -> None:
+    if tb is None:
+        return
+    for key in ("loss", "trans", "rot", "lr", "grad_norm", "steps_per_s"):
+        if key in row and row[key] != "":
+            tb.add_scalar(f"{row['split']}/{key}", row[key], step)

@@ -8,11 +8,9 @@ same losses as one that was never stopped.
 
 from __future__ import annotations
 
-import dataclasses
 import os
-import random
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -88,25 +86,6 @@ def set_train_mode(model) -> None:
     model.train()
     if model.cfg.freeze_backbone:
         model.backbone.eval()
-
-
-def _rng_state(device: torch.device) -> dict:
-    state = {
-        "torch": torch.get_rng_state(),
-        "numpy": np.random.get_state(),
-        "python": random.getstate(),
-    }
-    if device.type == "cuda":
-        state["cuda"] = torch.cuda.get_rng_state(device)
-    return state
-
-
-def _set_rng_state(state: dict, device: torch.device) -> None:
-    torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
-    if "cuda" in state and device.type == "cuda":
-        torch.cuda.set_rng_state(state["cuda"], device)
 
 
 def _all_sum(values: list[float], device, world: World) -> list[float]:
@@ -240,7 +219,8 @@ def fit(
     sched = build_scheduler(opt, train)
     step, position, acc = 0, Position(), _Acc()
     if resume:
-        step, position, acc = _restore(run, model, opt, sched, device, world, data)
+        state = runs.restore(run, model, opt, sched, device, world.size, data)
+        step, position, acc = state["step"], Position(**state["position"]), _Acc(**state["acc"])
     elif world.main:
         info = {
             "made_by": "and-train fit",
@@ -253,7 +233,7 @@ def fit(
     metrics = runs.Metrics(run.metrics)
     if resume and world.main:
         metrics.truncate_after(step)
-    tb = _tensorboard(run, say) if world.main else None
+    tb = runs.tensorboard(run, say) if world.main else None
     net = model
     if world.size > 1:
         ids = [device.index] if device.type == "cuda" else None
@@ -299,7 +279,7 @@ def fit(
             t_log, acc = now, _Acc()
             if world.main:
                 metrics.write(row)
-                _tb_write(tb, row, step)
+                runs.tb_write(tb, row, step)
                 bar.set_postfix(loss=f"{row['loss']:.4f}", refresh=False)
             result.train.append((step, row["loss"]))
         if s.val_ds is not None and (
@@ -308,13 +288,15 @@ def fit(
             row = {**validate(model, s.val_ds, train, device, world), "step": step, "split": "val"}
             if world.main:
                 metrics.write(row)
-                _tb_write(tb, row, step)
+                runs.tb_write(tb, row, step)
                 say(f"step {step}: val " + ", ".join(f"{k} {row[k]:.4f}" for k in LOSSES))
             result.val.append(row)
         if step % train.checkpoint_every == 0 or step == end:
             if world.main:
-                state = _state(
-                    model, opt, sched, step, stream.position, acc, device, train, model_cfg, world
+                stream_state = {"position": asdict(stream.position), "acc": asdict(acc)}
+                configs = {"train": asdict(train), "model": asdict(model_cfg)}
+                state = runs.checkpoint_state(
+                    model, opt, sched, step, stream_state, device, configs, world.size
                 )
                 runs.save_checkpoint(run, state, step, train.keep_checkpoints)
             if world.size > 1:
@@ -354,55 +336,3 @@ class _Acc:
             "rot": rot / n,
             "grad_norm": self.grad_norm / max(self.steps, 1),
         }
-
-
-def _state(model, opt, sched, step, position, acc, device, train, model_cfg, world) -> dict:
-    return {
-        "step": step,
-        "position": dataclasses.asdict(position),
-        "acc": dataclasses.asdict(acc),
-        "model": model.state_dict(),
-        "optimizer": opt.state_dict(),
-        "scheduler": sched.state_dict(),
-        "rng": _rng_state(device),
-        "world": world.size,
-        "config": {"train": dataclasses.asdict(train), "model": dataclasses.asdict(model_cfg)},
-    }
-
-
-def _restore(run, model, opt, sched, device, world: World, data):
-    info = run.info()
-    if info.get("world") != world.size:
-        raise InputError(
-            f"the run used {info.get('world')} process(es); resume it with as many "
-            f"(this is {world.size}) so that each rank sees the same batches",
-            run.path,
-        )
-    if Path(info["dataset"]) != Path(data).resolve():
-        raise InputError(
-            f"the run trained on {info['dataset']}, not {Path(data).resolve()}", run.path
-        )
-    # On the CPU: RNG states must stay CPU tensors; load_state_dict moves the rest.
-    state = runs.load_checkpoint(run.last, map_location="cpu")
-    model.load_state_dict(state["model"])
-    opt.load_state_dict(state["optimizer"])
-    sched.load_state_dict(state["scheduler"])
-    _set_rng_state(state["rng"], device)
-    return state["step"], Position(**state["position"]), _Acc(**state["acc"])
-
-
-def _tensorboard(run, say):
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        say("tensorboard is not installed: metrics go to metrics.csv only")
-        return None
-    return SummaryWriter(str(run.path / "tensorboard"))
-
-
-def _tb_write(tb, row: dict, step: int) -> None:
-    if tb is None:
-        return
-    for key in ("loss", "trans", "rot", "lr", "grad_norm", "steps_per_s"):
-        if key in row and row[key] != "":
-            tb.add_scalar(f"{row['split']}/{key}", row[key], step)
