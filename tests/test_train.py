@@ -143,6 +143,13 @@ def test_run_folder_and_cli(train_dataset, tmp_path):
     # A resumed run may not change what the numbers depend on.
     r = CliRunner().invoke(main, args + ["--resume", "--set", "train.lr=1"])
     assert r.exit_code == 1 and "cannot change train.lr" in r.stderr
+    # --stop-after, then --resume (changing a bookkeeping key) to the end.
+    r = CliRunner().invoke(main, args + sets + ["--overwrite", "--stop-after", "2"])
+    assert r.exit_code == 0 and "fit: 2 steps" in r.output
+    r = CliRunner().invoke(main, args + ["--resume", "--set", "train.keep_checkpoints=2"])
+    assert r.exit_code == 0 and "fit: 3 steps" in r.output, r.output
+    steps = [int(r["step"]) for r in csv.DictReader((run / "metrics.csv").open())]
+    assert steps == [1, 2, 2, 3, 3]
 
 
 def test_overwrite_refuses_a_folder_it_did_not_make(train_dataset, tmp_path):
