@@ -56,6 +56,7 @@ def test_resolved_config_round_trips(tmp_path):
         (["train.steps"], "expected section.key=value"),
         (["train.pct_start=1.5"], "train.pct_start must be in (0, 1)"),
         (["train.rot_loss=literal"], "train.rot_loss must be transpose or paper-literal"),
+        (["train.device=gpu"], "train.device must be cpu, cuda or cuda:N, got 'gpu'"),
     ],
 )
 def test_bad_keys_and_values_are_one_line_errors(sets, message):

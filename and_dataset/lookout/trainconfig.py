@@ -79,6 +79,8 @@ class TrainConfig:
             raise ConfigError(
                 f"train.rot_loss must be transpose or paper-literal, got {self.rot_loss!r}"
             )
+        if not (self.device == "cpu" or self.device.split(":")[0] == "cuda"):
+            raise ConfigError(f"train.device must be cpu, cuda or cuda:N, got {self.device!r}")
         if self.checkpoint_every <= 0 or self.keep_checkpoints < 0:
             raise ConfigError("train.checkpoint_every must be > 0 and train.keep_checkpoints >= 0")
 
