@@ -24,6 +24,9 @@ def _register() -> None:
     from and_cli.eval_cmd import eval_
 
     main.add_command(eval_)
+    from and_cli.train_predict import predict
+
+    main.add_command(predict)
 
 
 _register()

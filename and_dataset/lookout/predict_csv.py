@@ -1,0 +1,111 @@
+"""``and-train predict``: a run's model streamed over an ingested recording, to a CSV.
+
+One row per frame that completes a clip: ``t_ns``, ``frame_index``, the commands
+(``and_dataset.lookout.commands``), then per future step k = 1..T2: ``fk_t_ns``, the
+world head position ``fk_x/y/z`` (m) and orientation quaternion ``fk_qw/qx/qy/qz``
+(``world_T_camera``), and the canonical position ``fk_cx/cy/cz`` (m, X left, Y up, Z ahead).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from and_dataset.atomic import check_file_output
+from and_dataset.errors import InputError, OutputError
+from and_dataset.ingested import IngestedRecording
+from and_dataset.lookout.commands import FIELDS
+from and_dataset.lookout.predictor import (
+    LookOutPredictor,
+    Prediction,
+    clip_step_s,
+    frames_from_ingested,
+)
+from and_dataset.lookout.runs import RunFolder
+
+
+def run_step_s(run_dir: Path | str) -> float:
+    """The clip step of the dataset a run was trained on (its ``run.json``)."""
+    run = RunFolder(run_dir)
+    if not run.is_run():
+        raise InputError("not a run folder of and-train fit (no run.json)", run.path)
+    data = Path(run.info().get("dataset", ""))
+    if not (data / "meta" / "info.json").is_file():
+        raise InputError(
+            f"the run's training dataset {data} is not here to read the clip step from; "
+            "pass --step-s",
+            run.path,
+        )
+    return clip_step_s(data)
+
+
+def header(T2: int) -> list[str]:
+    cols = ["t_ns", "frame_index", *FIELDS]
+    for k in range(1, T2 + 1):
+        cols += [f"f{k}_{c}" for c in ("t_ns", "x", "y", "z", "qw", "qx", "qy", "qz")]
+        cols += [f"f{k}_{c}" for c in ("cx", "cy", "cz")]
+    return cols
+
+
+def row(p: Prediction, frame_index: int) -> list:
+    out = [p.t_ns, frame_index, *(f"{v:.6f}" for v in p.commands.as_dict().values())]
+    quats = Rotation.from_matrix(p.world_T_future[:, :3, :3]).as_quat()  # x, y, z, w
+    for k in range(len(p.future_t_ns)):
+        q = quats[k]
+        out.append(int(p.future_t_ns[k]))
+        out += [f"{v:.6f}" for v in p.world_T_future[k, :3, 3]]
+        out += [f"{v:.6f}" for v in (q[3], q[0], q[1], q[2])]
+        out += [f"{v:.6f}" for v in p.canon_T_future[k, :3, 3]]
+    return out
+
+
+def predict_recording(
+    run_dir: Path | str,
+    ing: IngestedRecording,
+    out: Path | str,
+    step_s: float,
+    checkpoint=None,
+    command_steps: int = 1,
+    goal_world=None,
+    device: str = "cpu",
+    overwrite: bool = False,
+    quiet: bool = True,
+) -> int:
+    """Write the CSV (whole or not at all); returns the number of predictions."""
+    out = Path(out)
+    check_file_output(out, overwrite, inputs=[ing.path, Path(run_dir)])
+    pred = LookOutPredictor.from_run(
+        run_dir, checkpoint, step_s=step_s, command_steps=command_steps, device=device
+    )
+    index_of = dict(zip(ing.t_ns.tolist(), ing.frame_index.tolist(), strict=True))
+    tmp = out.with_name(f".{out.name}.partial")
+    n = 0
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tmp.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(header(pred.cfg.T2))
+            frames = frames_from_ingested(ing)
+            for frame in tqdm(frames, total=int(ing.pose_valid.sum()), disable=quiet):
+                p = pred.push(frame, goal_world)
+                if p is not None:
+                    w.writerow(row(p, int(index_of[p.t_ns])))
+                    n += 1
+        if n == 0:
+            raise InputError(
+                f"no prediction: the recording has no {pred.cfg.T1} posed frames "
+                f"{step_s:.3f} s apart (the clip step)",
+                ing.path,
+            )
+        os.replace(tmp, out)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"cannot write the CSV ({exc.strerror or exc})", out) from exc
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return n

@@ -1,0 +1,256 @@
+"""Deployment API: a trained LookOut model on frames and poses as they arrive.
+
+``LookOutPredictor.push(frame)`` takes one frame at a time, at any rate (times in ns):
+an already undistorted, upright pinhole frame (the ingested recordings' kind: RGB array
+or its JPEG bytes) with its intrinsics ``K`` and head pose ``world_T_camera`` (camera X
+right, Y down, Z forward; world metric with gravity ``gravity_world``). It keeps the
+frames of the last ``(T1 - 1) * step_s`` seconds and, once it holds T1 frames at the clip
+step (each the frame nearest to ``t_newest - k * step_s``, within ``tolerance_s``), builds
+the model's input exactly as the dataset and loader do (canonical frame of the newest
+frame, frames resized to the model's size with K scaled) and returns a ``Prediction``:
+future head poses in the world and canonical frames and the controller commands
+(``and_dataset.lookout.commands``). ``frames_from_ingested`` replays an ingested recording.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from and_dataset.errors import AndError, InputError
+from and_dataset.geometry.camera import Pinhole
+from and_dataset.geometry.canonical import to_canonical
+from and_dataset.geometry.rotations import rotation_6d_to_matrix
+from and_dataset.geometry.se3 import make_T
+from and_dataset.ingested import IngestedRecording
+from and_dataset.loader import _to_chw, decode_resized
+from and_dataset.lookout.commands import Commands, velocity_commands
+
+PAPER_STEP_S = 0.3  # 6 frames at 20 fps between clip frames (the dataset's default)
+MPS_GRAVITY = (0.0, 0.0, -9.81)  # MPS worlds are Z up
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One undistorted upright frame: ``image`` (H, W, 3) uint8 RGB or JPEG bytes of it."""
+
+    t_ns: int
+    image: np.ndarray | bytes
+    K: np.ndarray  # (3, 3) intrinsics of ``image`` (pixel centres at integer coordinates)
+    world_T_camera: np.ndarray  # (4, 4)
+    size: tuple[int, int] | None = None  # (W, H); needed for JPEG bytes
+    gravity_world: np.ndarray | None = None  # (3,); None: the predictor's
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The model's output for the clip ending at ``t_ns`` (its newest frame)."""
+
+    t_ns: int
+    past_t_ns: np.ndarray  # (T1,) times of the frames the model saw
+    future_t_ns: np.ndarray  # (T2,) anchor + k * step
+    canon_T_future: np.ndarray  # (T2, 4, 4) future head poses, canonical frame
+    world_T_future: np.ndarray  # (T2, 4, 4) the same in the world
+    world_T_canon: np.ndarray  # (4, 4)
+    commands: Commands
+
+
+@dataclass
+class _Stored:
+    t_ns: int
+    image: np.ndarray  # (3, S, S) uint8
+    K: np.ndarray  # (3, 3) of the resized frame
+    world_T_camera: np.ndarray
+    gravity_world: np.ndarray
+
+
+def resize_frame(frame: Frame, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(image (S, S, 3) uint8 RGB, K (3, 3))`` as the loader resizes stored frames."""
+    K = np.asarray(frame.K, dtype=np.float64)
+    if isinstance(frame.image, bytes | bytearray | memoryview):
+        if frame.size is None:
+            raise AndError("a JPEG frame needs its size (W, H)")
+        rgb, pin = decode_resized(bytes(frame.image), *frame.size, K, size)
+        return rgb, pin.K
+    img = np.asarray(frame.image)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise AndError(f"a frame must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
+    H, W = img.shape[:2]
+    pin = Pinhole(W, H, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+    if (W, H) != (size, size):
+        img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+        pin = pin.scaled(size, size)
+    return img, pin.K
+
+
+class LookOutPredictor:
+    """Streams frames into a LookOut model (see the module docstring)."""
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        step_s: float = PAPER_STEP_S,
+        gravity_world=MPS_GRAVITY,
+        tolerance_s: float | None = None,
+        command_steps: int = 1,
+        device: str = "cpu",
+    ):
+        self.model, self.cfg = model, model.cfg
+        if self.cfg.occupancy:
+            raise AndError("LookOutPredictor does not feed point clouds (model.occupancy)")
+        if not step_s > 0:
+            raise AndError(f"step_s must be positive, got {step_s}")
+        self.step_ns = int(round(step_s * 1e9))
+        self.tolerance_ns = int(
+            round((0.25 * step_s if tolerance_s is None else tolerance_s) * 1e9)
+        )
+        self.gravity_world = np.asarray(gravity_world, dtype=np.float64)
+        self.command_steps = int(command_steps)
+        self.device = torch.device(device)
+        self.model.eval().to(self.device)
+        self._frames: deque[_Stored] = deque()
+
+    @classmethod
+    def from_run(cls, run_dir: Path | str, checkpoint: Path | str | None = None, **kw):
+        """A predictor for a run folder of ``and-train fit`` (its ``last.pt`` by default)."""
+        return cls(load_run_model(run_dir, checkpoint), **kw)
+
+    @property
+    def span_ns(self) -> int:
+        return (self.cfg.T1 - 1) * self.step_ns
+
+    def add(self, frame: Frame) -> None:
+        """Keep ``frame`` (resized now) and forget frames too old for any future clip."""
+        t = int(frame.t_ns)
+        if self._frames and t <= self._frames[-1].t_ns:
+            raise AndError(f"frame times must increase: {t} after {self._frames[-1].t_ns}")
+        P = np.asarray(frame.world_T_camera, dtype=np.float64)
+        if P.shape != (4, 4) or not np.all(np.isfinite(P)):
+            raise AndError(f"world_T_camera must be a finite (4, 4) pose, got {P.shape}")
+        img, K = resize_frame(frame, self.cfg.image_size)
+        g = self.gravity_world if frame.gravity_world is None else frame.gravity_world
+        self._frames.append(
+            _Stored(t, img.transpose(2, 0, 1).copy(), K, P, np.asarray(g, dtype=np.float64))
+        )
+        while self._frames[0].t_ns < t - self.span_ns - self.tolerance_ns:
+            self._frames.popleft()
+
+    def _picks(self) -> list[_Stored] | None:
+        """The T1 frames of the clip ending at the newest frame, or None if some is missing."""
+        if not self._frames:
+            return None
+        times = np.array([f.t_ns for f in self._frames])
+        newest = times[-1]
+        picks = []
+        for k in range(self.cfg.T1 - 1, -1, -1):
+            target = newest - k * self.step_ns
+            j = int(np.argmin(np.abs(times - target)))
+            if abs(times[j] - target) > self.tolerance_ns or (picks and j <= picks[-1]):
+                return None
+            picks.append(j)
+        return [self._frames[j] for j in picks]
+
+    def ready(self) -> bool:
+        return self._picks() is not None
+
+    def inputs(self, normalize: bool = True) -> dict | None:
+        """The model's input for the newest clip (one sample, the loader's keys), or None."""
+        picks = self._picks()
+        if picks is None:
+            return None
+        T1 = self.cfg.T1
+        poses = np.stack([f.world_T_camera for f in picks])
+        try:
+            canon_T_camera, world_T_canon = to_canonical(poses, T1 - 1, picks[-1].gravity_world)
+        except ValueError as exc:
+            raise AndError(f"no canonical frame at t={picks[-1].t_ns} ns ({exc})") from exc
+        return {
+            "images": _to_chw(np.stack([f.image for f in picks]), normalize),  # T1, 3, S, S
+            "K": torch.from_numpy(np.stack([f.K for f in picks]).astype(np.float32)),
+            "past_poses": torch.from_numpy(canon_T_camera.astype(np.float32)),
+            "t_ns": torch.tensor([f.t_ns for f in picks], dtype=torch.int64),
+            "world_T_canon": world_T_canon,
+        }
+
+    @torch.no_grad()
+    def predict(self, goal_world: np.ndarray | None = None) -> Prediction | None:
+        """Future poses for the clip ending at the newest frame (None until T1 are held)."""
+        x = self.inputs()
+        if x is None:
+            return None
+        world_T_canon = x.pop("world_T_canon")
+        batch = {k: v[None].to(self.device) for k, v in x.items() if k != "t_ns"}
+        if self.cfg.goal:
+            if goal_world is None:
+                raise AndError("this model is goal-conditioned: pass goal_world (3,)")
+            g = np.linalg.inv(world_T_canon) @ np.append(np.asarray(goal_world, float), 1.0)
+            batch["goal"] = torch.tensor(g[None, :3], dtype=torch.float32, device=self.device)
+        nine = self.model(batch)[0].double().cpu().numpy()  # T2, 9
+        canon = make_T(rotation_6d_to_matrix(nine[:, 3:]), nine[:, :3])
+        t_ns = int(x["t_ns"][-1])
+        dt_ns = np.arange(1, self.cfg.T2 + 1, dtype=np.int64) * self.step_ns
+        return Prediction(
+            t_ns=t_ns,
+            past_t_ns=x["t_ns"].numpy(),
+            future_t_ns=t_ns + dt_ns,
+            canon_T_future=canon,
+            world_T_future=world_T_canon[None] @ canon,
+            world_T_canon=world_T_canon,
+            commands=velocity_commands(canon, dt_ns * 1e-9, self.command_steps),
+        )
+
+    def push(self, frame: Frame, goal_world: np.ndarray | None = None) -> Prediction | None:
+        """``add`` then ``predict``: the prediction at this frame, once enough are held."""
+        self.add(frame)
+        return self.predict(goal_world)
+
+
+def frames_from_ingested(ing: IngestedRecording, jpeg: bool = True) -> Iterator[Frame]:
+    """The posed frames of an ingested recording in time order (JPEG bytes or RGB arrays)."""
+    K, size = ing.K, (int(ing.camera["width"]), int(ing.camera["height"]))
+    P, g, valid = ing.world_T_camera, ing.gravity_world, ing.pose_valid
+    for i in np.flatnonzero(valid).tolist():
+        if jpeg:
+            path = ing.image_path(i)
+            try:
+                image = path.read_bytes()
+            except OSError as exc:
+                raise InputError("frame image missing or unreadable", path) from exc
+        else:
+            image = ing.image(i)
+        yield Frame(int(ing.t_ns[i]), image, K, P[i], size, g[i])
+
+
+def load_run_model(run_dir: Path | str, checkpoint: Path | str | None = None) -> torch.nn.Module:
+    """The model of an ``and-train fit`` run: ``config.toml`` and a checkpoint's weights."""
+    from and_dataset.lookout import runs
+    from and_dataset.lookout.model import build_model
+    from and_dataset.lookout.trainconfig import read_toml, resolve
+
+    run = runs.RunFolder(run_dir)
+    if not run.is_run():
+        raise InputError("not a run folder of and-train fit (no run.json)", run.path)
+    path = Path(checkpoint) if checkpoint is not None else run.last
+    if not path.is_file():
+        raise InputError("checkpoint not found", path)
+    _, model_cfg = resolve(read_toml(run.config))
+    model = build_model(model_cfg)
+    model.load_state_dict(runs.load_checkpoint(path)["model"])
+    return model.eval()
+
+
+def clip_step_s(dataset_root: Path | str) -> float:
+    """The time between clip frames of a dataset (median over its clips), seconds."""
+    from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+
+    ds = AndDataset(dataset_root)
+    t = fixed_to_numpy(ds.clips(None, columns=["t_ns"])["t_ns"], (ds.T,))
+    if len(t) == 0:
+        raise InputError("the dataset has no clips to read the clip step from", dataset_root)
+    return float(np.median(np.diff(t, axis=1))) * 1e-9

@@ -1,0 +1,58 @@
+"""``and-train predict``: a trained run over an ingested recording, frame by frame, as a
+deployed model sees it; future head poses and controller commands to a CSV."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from and_cli.common import overwrite_option, user_errors
+
+
+@click.command("predict")
+@click.argument("run_dir", type=click.Path(path_type=Path))
+@click.argument("recording", type=click.Path(path_type=Path))
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="CSV file to write.")
+@overwrite_option("Replace an existing CSV at --out.")
+@click.option("--checkpoint", type=click.Path(path_type=Path), help="Default: the run's last.pt.")
+@click.option(
+    "--step-s",
+    type=float,
+    default=None,
+    help="Time between clip frames, s. Default: that of the run's training dataset.",
+)
+@click.option("--command-steps", default=1, help="Future steps the commands average over.")
+@click.option("--goal", default=None, help="Goal-conditioned models: world x,y,z in metres.")
+@click.option("--device", default="cpu", help="torch device.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@user_errors
+def predict(
+    run_dir, recording, out, overwrite, checkpoint, step_s, command_steps, goal, device, quiet
+):
+    """Run RUN_DIR's model over the ingested RECORDING as frames arrive and write, per
+    frame that completes a clip, the future head poses and the velocity commands."""
+    from and_dataset.ingested import read_ingested
+    from and_dataset.lookout.predict_csv import predict_recording, run_step_s
+
+    ing = read_ingested(recording)
+    step = step_s if step_s is not None else run_step_s(run_dir)
+    goal_world = _goal(goal)
+    n = predict_recording(
+        run_dir, ing, out, step, checkpoint, command_steps, goal_world, device, overwrite, quiet
+    )
+    click.echo(f"written {out}: {n} predictions (clip step {step:.3f} s)")
+
+
+def _goal(text: str | None):
+    if text is None:
+        return None
+    from and_dataset.errors import AndError
+
+    try:
+        xyz = [float(v) for v in text.split(",")]
+    except ValueError:
+        xyz = []
+    if len(xyz) != 3:
+        raise AndError(f"--goal {text!r}: expected x,y,z in metres")
+    return xyz

@@ -1,0 +1,174 @@
+"""Deployment API: a stream of frames gives the loader's sample and the evaluator's output;
+controller commands on hand-made walks; ``and-train predict`` over a recording."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from and_cli.train import main
+from and_dataset.errors import AndError
+from and_dataset.ingested import read_ingested
+from and_dataset.loader import ClipDataset, SampleConfig
+from and_dataset.lookout.commands import velocity_commands
+from and_dataset.lookout.model import build_model
+from and_dataset.lookout.predictor import (
+    LookOutPredictor,
+    clip_step_s,
+    frames_from_ingested,
+    load_run_model,
+)
+from and_dataset.lookout.train import fit
+from and_dataset.lookout.trainconfig import load
+from conftest import TINY
+
+
+@pytest.fixture(scope="module")
+def tiny_run(train_dataset, tmp_path_factory):
+    train, model = load(None, TINY + ["train.steps=2", "train.val_split=''"])
+    out = tmp_path_factory.mktemp("predict") / "run"
+    fit(train_dataset, train, model, out, progress=False, say=lambda *_: None)
+    return out
+
+
+def _stream_until(pred: LookOutPredictor, ing, t_end_ns: int, jpeg: bool) -> None:
+    for frame in frames_from_ingested(ing, jpeg=jpeg):
+        if frame.t_ns > t_end_ns:
+            break
+        pred.add(frame)
+
+
+@pytest.mark.parametrize("jpeg", [True, False])
+def test_stream_inputs_equal_the_loader_sample(train_dataset, jpeg):
+    """Frames pushed one by one up to a clip's last past frame give that clip's K, past
+    poses, frame times and images (JPEG bytes: equal; decoded arrays: within resampling)."""
+    _, model_cfg = load(None, TINY)
+    ds = ClipDataset(train_dataset, "train", SampleConfig(image_size=32), allow_unblurred=True)
+    ing = read_ingested(train_dataset.parent / "work1" / "synth_seed1")
+    T1 = model_cfg.T1
+    step = clip_step_s(train_dataset)
+    assert step == pytest.approx(0.15, abs=1e-6)  # 3 frames at 20 fps
+    for i in (0, len(ds) // 2, len(ds) - 1):
+        sample = ds[i]
+        assert sample["recording_id"] == ing.name
+        pred = LookOutPredictor(build_model(model_cfg), step_s=step)
+        _stream_until(pred, ing, int(sample["t_ns"][T1 - 1]), jpeg)
+        x = pred.inputs(normalize=False)
+        assert torch.equal(x["t_ns"], sample["t_ns"][:T1])
+        torch.testing.assert_close(x["K"], sample["K"], rtol=0, atol=1e-5)
+        torch.testing.assert_close(x["past_poses"], sample["past_poses"], rtol=0, atol=1e-5)
+        diff = (x["images"].int() - sample["images"].int()).abs()
+        if jpeg:
+            assert int(diff.max()) == 0
+        else:  # full decode + area resize vs the loader's DCT-scaled decode + area resize
+            assert float(diff.float().mean()) < 2.0 and int(diff.max()) <= 40
+
+
+def test_not_ready_until_the_clip_span_is_held(train_dataset):
+    _, model_cfg = load(None, TINY)
+    ing = read_ingested(train_dataset.parent / "work1" / "synth_seed1")
+    pred = LookOutPredictor(build_model(model_cfg), step_s=0.15)
+    frames = list(frames_from_ingested(ing))
+    for f in frames[: model_cfg.T1 - 1]:
+        assert pred.push(f) is None
+    assert pred.push(frames[model_cfg.T1 - 1]) is not None
+    with pytest.raises(AndError, match="frame times must increase"):
+        pred.add(frames[0])
+    slow = LookOutPredictor(build_model(model_cfg), step_s=0.3)  # stream at 6.7 Hz: gaps
+    for f in frames[::3][: model_cfg.T1 - 1]:
+        assert slow.push(f) is None
+
+
+def test_predictions_equal_the_evaluator_on_the_same_clip(train_dataset, tiny_run):
+    """The run's model through the stream and through the evaluator's ModelPredictor."""
+    from and_dataset.lookout.evaluate import EvalSet
+    from and_dataset.lookout.model_predictor import ModelPredictor
+
+    model = load_run_model(tiny_run)
+    evalset = EvalSet(train_dataset, "train")
+    i = len(evalset) // 2
+    clip = evalset.clip(i)
+    want = ModelPredictor(model, evalset, allow_unblurred=True).predict([clip])[0]
+    pred = LookOutPredictor.from_run(tiny_run, step_s=clip_step_s(train_dataset))
+    ing = read_ingested(train_dataset.parent / "work1" / "synth_seed1")
+    _stream_until(pred, ing, int(clip.t_past_ns[-1]), jpeg=True)
+    got = pred.predict()
+    np.testing.assert_array_equal(got.future_t_ns, clip.t_future_ns)
+    np.testing.assert_allclose(got.canon_T_future, want, atol=1e-5)
+    np.testing.assert_allclose(got.world_T_canon, clip.world_T_canon, atol=1e-6)
+    np.testing.assert_allclose(got.world_T_future, clip.world_T_canon @ want, atol=1e-5)
+
+
+def _pose(x: float, z: float, heading: float, pitch: float = 0.0) -> np.ndarray:
+    """Canonical head pose at (x, head height 0, z) looking along heading / pitch."""
+    view = np.array(
+        [np.sin(heading) * np.cos(pitch), np.sin(pitch), np.cos(heading) * np.cos(pitch)]
+    )
+    right = np.array([-np.cos(heading), 0.0, np.sin(heading)])  # camera X (canonical X is left)
+    down = np.cross(view, right)  # camera Y = Z x X
+    T = np.eye(4)
+    T[:3, :3] = np.stack([right, down, view], axis=1)
+    T[:3, 3] = [x, 0.0, z]
+    return T
+
+
+def test_commands_of_a_straight_walk():
+    """1.2 m/s straight ahead, head 10 degrees down: forward 1.2, no sideways, no turn."""
+    dt = 0.3 * np.arange(1, 9)
+    future = np.stack([_pose(0.0, 1.2 * t, 0.0, np.radians(-10)) for t in dt])
+    c = velocity_commands(future, dt)
+    assert c.forward_mps == pytest.approx(1.2, abs=1e-9)
+    assert c.lateral_mps == pytest.approx(0.0, abs=1e-9)
+    assert c.yaw_rate_radps == pytest.approx(0.0, abs=1e-9)
+    assert c.head_yaw_rad == pytest.approx(0.0, abs=1e-9)
+    assert c.head_pitch_rad == pytest.approx(np.radians(-10), abs=1e-9)
+
+
+@pytest.mark.parametrize("omega", [0.5, -0.8])
+def test_commands_of_a_constant_turn(omega):
+    """1.2 m/s on a circle turning at omega rad/s (positive: left): the chord of the first
+    step(s) gives forward R sin(w t) / t, lateral R (1 - cos(w t)) / t, yaw rate w."""
+    v, dt = 1.2, 0.3 * np.arange(1, 9)
+    R = v / omega  # signed radius: centre on the left (+X) for a left turn
+    future = np.stack(
+        [_pose(R * (1 - np.cos(omega * t)), R * np.sin(omega * t), omega * t) for t in dt]
+    )
+    for steps in (1, 3):
+        t = dt[steps - 1]
+        c = velocity_commands(future, dt, steps)
+        assert c.yaw_rate_radps == pytest.approx(omega, abs=1e-9)
+        assert c.forward_mps == pytest.approx(R * np.sin(omega * t) / t, abs=1e-9)
+        assert c.lateral_mps == pytest.approx(R * (1 - np.cos(omega * t)) / t, abs=1e-9)
+        assert np.sign(c.lateral_mps) == np.sign(omega)
+        assert c.head_yaw_rad == pytest.approx(omega * t, abs=1e-9)
+    with pytest.raises(AndError, match="command steps"):
+        velocity_commands(future, dt, 9)
+
+
+def test_predict_cli_writes_one_row_per_ready_frame(train_dataset, tiny_run, tmp_path):
+    work = train_dataset.parent / "work1" / "synth_seed1"
+    out = tmp_path / "pred.csv"
+    args = ["predict", str(tiny_run), str(work), "--out", str(out)]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    with out.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    ing = read_ingested(work)
+    t = ing.t_ns[ing.pose_valid]
+    T1 = 4
+    assert len(rows) == len(t) - (T1 - 1)  # every posed frame from the T1-th on (regular)
+    assert [int(r["t_ns"]) for r in rows] == t[T1 - 1 :].tolist()
+    first = rows[0]
+    for k in ("forward_mps", "lateral_mps", "yaw_rate_radps", "head_yaw_rad", "head_pitch_rad"):
+        assert np.isfinite(float(first[k]))
+    assert int(first["f1_t_ns"]) - int(first["t_ns"]) == 150_000_000
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 1 and "exists; use --overwrite" in r.output
+    r = CliRunner().invoke(
+        main, ["predict", str(tmp_path), str(work), "--out", str(tmp_path / "x.csv")]
+    )
+    assert r.exit_code == 1 and "not a run folder" in r.output
