@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from and_dataset.errors import OutputError
 from and_dataset.ingested import IngestedRecording
 
 
@@ -31,6 +33,131 @@ def contact_sheet(
     return path
 
 
+@dataclass(frozen=True)
+class TopView:
+    """A top view's world-to-pixel map. Point ``p`` lands on pixel (column, row)
+
+        u = (p . e1 - lo[0]) * scale,   v = (height - 1) - (p . e2 - lo[1]) * scale,
+
+    ``scale = px_per_cell / cell_m`` pixels per metre; ``e1`` (picture right) and ``e2``
+    (picture up) are horizontal, ``up`` points against gravity. Height-map cells are
+    ``px_per_cell`` pixels square: cell (gx, gy) covers u in [gx, gx + 1) * px_per_cell."""
+
+    e1: np.ndarray
+    e2: np.ndarray
+    up: np.ndarray
+    lo: np.ndarray  # (2,) metres along e1, e2 at the picture's left / bottom edge
+    cell_m: float
+    nx: int
+    ny: int
+    px_per_cell: int
+
+    @property
+    def scale(self) -> float:
+        return self.px_per_cell / self.cell_m
+
+    @property
+    def width(self) -> int:
+        return self.nx * self.px_per_cell
+
+    @property
+    def height(self) -> int:
+        return self.ny * self.px_per_cell
+
+    def to_px(self, xyz: np.ndarray) -> np.ndarray:
+        """(N, 3) points to (N, 2) float pixel coordinates (u right, v down)."""
+        xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+        u = (xyz @ self.e1 - self.lo[0]) * self.scale
+        v = (self.height - 1) - (xyz @ self.e2 - self.lo[1]) * self.scale
+        return np.stack([u, v], axis=1)
+
+    def as_json(self) -> dict:
+        return {
+            "e1": self.e1.tolist(),
+            "e2": self.e2.tolist(),
+            "up": self.up.tolist(),
+            "lo": self.lo.tolist(),
+            "scale_px_per_m": self.scale,
+            "width": self.width,
+            "height": self.height,
+            "mapping": "u = (p.e1 - lo[0]) * scale; v = (height - 1) - (p.e2 - lo[1]) * scale",
+        }
+
+
+def horizontal_basis(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two horizontal unit vectors (e1, e2) with e1 x e2 = up, for any gravity direction."""
+    a = np.cross(up, [1.0, 0, 0]) if abs(up[0]) < 0.9 else np.cross(up, [0, 1.0, 0])
+    e1 = np.cross(a, up)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(up, e1)
+
+
+def fit_view(
+    up: np.ndarray, pts: np.ndarray, path: np.ndarray, cell_m: float, px_per_cell: int
+) -> TopView:
+    """A world top view holding the bulk of ``pts`` (outliers trimmed) and all of ``path``."""
+    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    e1, e2 = horizontal_basis(up)
+    both = np.concatenate([pts, path]) if len(pts) else path
+    u_all, v_all = both @ e1, both @ e2
+    lo = (
+        np.minimum(
+            [np.percentile(u_all, 0.5), np.percentile(v_all, 0.5)],
+            [(path @ e1).min(), (path @ e2).min()],
+        )
+        - 1.0
+    )
+    hi = (
+        np.maximum(
+            [np.percentile(u_all, 99.5), np.percentile(v_all, 99.5)],
+            [(path @ e1).max(), (path @ e2).max()],
+        )
+        + 1.0
+    )
+    nx, ny = (np.ceil((hi - lo) / cell_m).astype(int) + 1).clip(1, 600)
+    cell = max((hi[0] - lo[0]) / (nx - 1), (hi[1] - lo[1]) / (ny - 1))
+    return TopView(e1, e2, up, lo, float(cell), int(nx), int(ny), int(px_per_cell))
+
+
+def height_map(view: TopView, pts: np.ndarray, max_m: float = 3.0) -> np.ndarray:
+    """(height, width, 3) BGR: the highest point per cell above the ground (5th percentile
+    of the heights), viridis over 0..``max_m``; cells without points dark grey."""
+    nx, ny = view.nx, view.ny
+    grid = np.full((ny, nx), -np.inf)
+    if len(pts):
+        h = pts @ view.up
+        h = h - np.percentile(h, 5)  # ground level about zero
+        gx = np.floor((pts @ view.e1 - view.lo[0]) / view.cell_m).astype(int)
+        gy = (ny - 1) - np.floor((pts @ view.e2 - view.lo[1]) / view.cell_m).astype(int)
+        ok = (gx >= 0) & (gx < nx) & (gy >= 0) & (gy < ny)
+        np.maximum.at(grid, (gy[ok], gx[ok]), h[ok])
+    seen = np.isfinite(grid)
+    level = np.zeros((ny, nx), np.uint8)
+    level[seen] = np.clip(grid[seen] / max_m * 255, 0, 255).astype(np.uint8)
+    canvas = cv2.applyColorMap(level, cv2.COLORMAP_VIRIDIS)
+    canvas[~seen] = (16, 16, 16)
+    return cv2.resize(canvas, (view.width, view.height), interpolation=cv2.INTER_NEAREST)
+
+
+def scale_bar(
+    canvas: np.ndarray, view: TopView, label: str = "colour: height 0-3 m", bar_m: float = 5.0
+) -> None:
+    """A ``bar_m`` metre bar and a caption at the bottom left."""
+    H = canvas.shape[0]
+    bar = int(round(bar_m * view.scale))
+    cv2.line(canvas, (10, H - 12), (10 + bar, H - 12), (255, 255, 255), 3)
+    cv2.putText(
+        canvas,
+        f"{bar_m:g} m   {label}",
+        (14 + bar, H - 8),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.5,
+        (255, 255, 255),
+        1,
+        cv2.LINE_AA,
+    )
+
+
 def birdseye(
     ing: IngestedRecording,
     path: Path,
@@ -40,82 +167,29 @@ def birdseye(
 ) -> Path:
     """Top view: the point cloud's height map (highest point per cell above the ground,
     colour scale), the camera path in white (green start, red end), clip goals in yellow."""
-    up = -ing.gravity_world[0] / np.linalg.norm(ing.gravity_world[0])
-    # A horizontal basis of the world, so any gravity direction gives a top view.
-    a = np.cross(up, [1.0, 0, 0]) if abs(up[0]) < 0.9 else np.cross(up, [0, 1.0, 0])
-    e1 = np.cross(a, up)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(up, e1)
     pts = ing.points.astype(np.float64)
     cams = ing.world_T_camera[ing.pose_valid, :3, 3]
-    both = np.concatenate([pts, cams]) if len(pts) else cams
-    u_all, v_all = both @ e1, both @ e2
-    # Bounds: the bulk of the points (outliers trimmed) and the whole camera path.
-    lo = (
-        np.minimum(
-            [np.percentile(u_all, 0.5), np.percentile(v_all, 0.5)],
-            [(cams @ e1).min(), (cams @ e2).min()],
-        )
-        - 1.0
-    )
-    hi = (
-        np.maximum(
-            [np.percentile(u_all, 99.5), np.percentile(v_all, 99.5)],
-            [(cams @ e1).max(), (cams @ e2).max()],
-        )
-        + 1.0
-    )
-    nx, ny = (np.ceil((hi - lo) / cell_m).astype(int) + 1).clip(1, 600)
-    cell = max((hi[0] - lo[0]) / (nx - 1), (hi[1] - lo[1]) / (ny - 1))
-    grid = np.full((ny, nx), -np.inf)
-    if len(pts):
-        h = pts @ up
-        h = h - np.percentile(h, 5)  # ground level about zero
-        gx = ((pts @ e1 - lo[0]) / cell).astype(int)
-        gy = (ny - 1) - ((pts @ e2 - lo[1]) / cell).astype(int)
-        ok = (gx >= 0) & (gx < nx) & (gy >= 0) & (gy < ny)
-        np.maximum.at(grid, (gy[ok], gx[ok]), h[ok])
-    seen = np.isfinite(grid)
-    level = np.zeros((ny, nx), np.uint8)
-    level[seen] = np.clip(grid[seen] / 3.0 * 255, 0, 255).astype(np.uint8)  # 0..3 m
-    canvas = cv2.applyColorMap(level, cv2.COLORMAP_VIRIDIS)
-    canvas[~seen] = (16, 16, 16)
-    canvas = cv2.resize(
-        canvas, (nx * px_per_cell, ny * px_per_cell), interpolation=cv2.INTER_NEAREST
-    )
-    scale = px_per_cell / cell
-
-    def to_px(xyz):
-        return np.stack(
-            [(xyz @ e1 - lo[0]) * scale, (ny * px_per_cell - 1) - (xyz @ e2 - lo[1]) * scale], 1
-        )
-
+    view = fit_view(-ing.gravity_world[0], pts, cams, cell_m, px_per_cell)
+    canvas = height_map(view, pts)
     if goals_world is not None and len(goals_world):
-        for p in to_px(goals_world).round().astype(int):
+        for p in view.to_px(goals_world).round().astype(int):
             cv2.circle(canvas, (int(p[0]), int(p[1])), 2, (0, 220, 255), -1, cv2.LINE_AA)
-    path_px = to_px(cams).round().astype(np.int32)
+    path_px = view.to_px(cams).round().astype(np.int32)
     cv2.polylines(canvas, [path_px.reshape(-1, 1, 2)], False, (255, 255, 255), 2, cv2.LINE_AA)
     cv2.circle(canvas, (int(path_px[0, 0]), int(path_px[0, 1])), 6, (0, 200, 0), -1)
     cv2.circle(canvas, (int(path_px[-1, 0]), int(path_px[-1, 1])), 6, (0, 0, 230), -1)
-    H = canvas.shape[0]
-    bar = int(round(5 * scale))
-    cv2.line(canvas, (10, H - 12), (10 + bar, H - 12), (255, 255, 255), 3)
-    cv2.putText(
-        canvas,
-        "5 m   colour: height 0-3 m",
-        (14 + bar, H - 8),
-        cv2.FONT_HERSHEY_SIMPLEX,
-        0.5,
-        (255, 255, 255),
-        1,
-        cv2.LINE_AA,
-    )
+    scale_bar(canvas, view)
     _write(path, canvas)
     return path
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    """Write a BGR image (folders made as needed)."""
+    _write(path, image)
 
 
 def _write(path: Path, image: np.ndarray) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), image):
-        raise OSError(f"cannot write {path}")
+        raise OutputError("cannot write the image", path)

@@ -1,0 +1,236 @@
+"""``and-train viz``: pictures of predictions on a split of a dataset.
+
+The output folder (built beside its place, then renamed; ``viz.json`` written last):
+
+    bev/<clip>.png      the clip's canonical frame from above (``trajectories.clip_birdseye``)
+    frame/<clip>.png    its last past frame with the future on the ground (``frame_overlay``)
+    grid.png            the examples side by side
+    <recording>.mp4     every clip of one recording in time order: frame and world top view
+    viz.json            method, clips, files and each picture's world-to-pixel map
+
+Predictions come from an evaluation (``predictions/<method>.parquet`` of ``and-train
+eval``) or from any evaluator method computed on the fly.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+
+from and_dataset.atomic import OutputKind, building, json_field
+from and_dataset.errors import AndError, InputError, OutputError
+from and_dataset.geometry.se3 import inverse, transform_points
+from and_dataset.loader import ClipIndex
+from and_dataset.lookout.evaluate import EvalSet, make_predictor
+from and_dataset.viz import trajectories as tr
+from and_dataset.viz.pictures import fit_view, height_map, write_png
+
+VIZ = OutputKind("an and-train viz output", json_field("viz.json", "format", "and-viz"))
+EVAL_KIND = "and-train eval"
+
+
+def read_predictions(path: Path | str) -> dict[str, np.ndarray]:
+    """clip_id -> predicted future poses (T2, 4, 4), canonical, from an eval parquet."""
+    path = Path(path)
+    try:
+        table = pq.read_table(path)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"not a readable predictions parquet ({exc})", path) from exc
+    meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
+    if meta.get("and.kind") != EVAL_KIND or "poses" not in table.column_names:
+        raise InputError("not a predictions file of and-train eval", path)
+    T2 = int(meta["and.T2"])
+    flat = table["poses"].combine_chunks().flatten().to_numpy()
+    poses = flat.reshape(table.num_rows, T2, 4, 4)
+    return dict(zip(table["clip_id"].to_pylist(), poses, strict=True))
+
+
+@dataclass
+class Scene:
+    """A split's clips (poses, point clouds) and their stored frames."""
+
+    evalset: EvalSet
+    index: ClipIndex
+
+    @classmethod
+    def open(cls, root: Path | str, split: str | None, allow_unblurred: bool = False) -> Scene:
+        evalset = EvalSet(root, split)
+        index = ClipIndex(root, split, allow_unblurred)
+        if index.clip_id != evalset.clip_id:
+            raise AndError(f"{evalset.root}: the loader's clips differ from the evaluator's")
+        return cls(evalset, index)
+
+    def frame(self, i: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Clip ``i``'s frame ``k`` at its stored size: RGB (H, W, 3) and K (3, 3)."""
+        ds, shard = self.index.ds, int(self.index.shard[i])
+        pf = ds.open_parquet(ds.shards_by_number[shard].frames, "frames")
+        row = int(self.index.frame_rows[i, k])
+        size = pf.metadata.row_group(0).num_rows
+        t = pf.read_row_group(row // size, columns=["jpeg", "K", "blur_record"])
+        r = row % size
+        if not t["blur_record"][r].is_valid and not self.index.allow_unblurred:
+            raise AndError(f"{ds.root}: frame of clip {self.index.clip_id[i]} has no blur record")
+        bgr = cv2.imdecode(np.frombuffer(t["jpeg"][r].as_py(), np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise InputError(
+                f"clip {self.index.clip_id[i]}: a stored frame does not decode", ds.root
+            )
+        K = np.asarray(t["K"][r].as_py(), dtype=np.float64).reshape(3, 3)
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), K
+
+
+def method_predictions(scene: Scene, spec: str, rows: list[int], options=None) -> dict:
+    """clip_id -> poses of evaluator method ``spec`` (``lin_ext``, ``run:RUN_DIR``, ...)."""
+    es = scene.evalset
+    clips = [es.clip(i) for i in rows]
+    poses = make_predictor(spec, es, options or {}).predict(clips)
+    return {c.clip_id: np.asarray(p, dtype=np.float64) for c, p in zip(clips, poses, strict=True)}
+
+
+def _people_canon(people, es: EvalSet, i: int) -> np.ndarray | None:
+    """People at clip ``i``'s last past frame, in its canonical frame."""
+    if people is None:
+        return None
+    T1 = es.T1
+    w_T_c = es.world_T_canon[i]
+    pts = people.points(
+        es.recording_id[i],
+        int(es.frame_indices[i, T1 - 1]),
+        int(es.t_ns[i, T1 - 1]),
+        near=w_T_c[None, :3, 3],
+        radius_m=12.0,
+    )
+    return transform_points(inverse(w_T_c), pts) if len(pts) else pts
+
+
+def clip_pictures(scene: Scene, i: int, pred: np.ndarray | None, people=None, label: str = ""):
+    """``(bird's-eye view, frame overlay, view)`` of clip ``i`` (BGR images)."""
+    es = scene.evalset
+    c = es.clip(i)
+    pts = es.points_canon(c)
+    view = tr.canonical_view(np.concatenate([c.past, c.future] + ([] if pred is None else [pred])))
+    bev = tr.clip_birdseye(pts, c.past, c.future, pred, _people_canon(people, es, i), view, label)
+    rgb, K = scene.frame(i, es.T1 - 1)
+    frame = tr.frame_overlay(rgb, K, c.past, c.future, pred, tr.ground_height(pts), label=label)
+    return bev, frame, view
+
+
+def _file(clip_id: str) -> str:
+    return clip_id.replace("/", "_") + ".png"
+
+
+def _label(es: EvalSet, i: int, pred: np.ndarray | None) -> str:
+    if pred is None:
+        return es.clip_id[i]
+    err = np.abs(pred[:, :3, 3] - es.future[i, :, :3, 3]).sum(axis=1).mean()
+    return f"{es.clip_id[i]}  L1 {err:.2f} m"
+
+
+def pick_clips(es: EvalSet, preds: dict, n: int) -> list[int]:
+    """``n`` clips with predictions, evenly spread over the split."""
+    have = [i for i, cid in enumerate(es.clip_id) if cid in preds]
+    if not have:
+        raise InputError(f"the predictions hold no clip of split {es.split!r}", es.root)
+    keep = np.unique(np.round(np.linspace(0, len(have) - 1, min(n, len(have)))).astype(int))
+    return [have[k] for k in keep]
+
+
+def rollout_video(scene: Scene, preds: dict, recording_id: str, path: Path, people=None) -> dict:
+    """MP4 (mp4v) of every clip of a recording with a prediction, in time order: the frame
+    overlay beside the recording's world top view with the clip drawn in the world."""
+    es = scene.evalset
+    T1 = es.T1
+    rows = [
+        i for i, r in enumerate(es.recording_id) if r == recording_id and es.clip_id[i] in preds
+    ]
+    if not rows:
+        raise InputError(f"no clip of recording {recording_id!r} has a prediction", es.root)
+    rows.sort(key=lambda i: es.t_ns[i, T1 - 1])
+    pts = es.points_world(recording_id)
+    path_world = (es.world_T_canon[rows][:, None] @ es.poses[rows])[:, :, :3, 3].reshape(-1, 3)
+    up = es.world_T_canon[rows[0]][:3, 1]  # canonical Y: against gravity
+    view = fit_view(up, pts, path_world, 0.1, 3)
+    background = height_map(view, pts)
+    anchors = es.t_ns[rows, T1 - 1]
+    fps = float(np.clip(1e9 / np.median(np.diff(anchors)), 1, 30)) if len(rows) > 1 else 5.0
+    writer, n = None, 0
+    try:
+        for i in rows:
+            c = es.clip(i)
+            pred = preds[c.clip_id]
+            _, frame, _ = clip_pictures(scene, i, pred, people, _label(es, i, pred))
+            top = background.copy()
+            w = c.world_T_canon
+            tr.draw_steps(top, view, w @ c.past, w @ c.future, w @ pred)
+            image = _even(tr.side_by_side([frame, top], 480))
+            if writer is None:
+                writer = cv2.VideoWriter(
+                    str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, image.shape[1::-1]
+                )
+                if not writer.isOpened():
+                    raise OutputError("cannot open an mp4v video writer", path)
+            writer.write(image)
+            n += 1
+    finally:
+        if writer is not None:
+            writer.release()
+    return {
+        "file": path.name,
+        "recording_id": recording_id,
+        "frames": n,
+        "fps": fps,
+        "top_view": view.as_json(),
+    }
+
+
+def _even(img: np.ndarray) -> np.ndarray:
+    return img[: img.shape[0] // 2 * 2, : img.shape[1] // 2 * 2]
+
+
+def write_viz(
+    scene: Scene,
+    preds: dict,
+    method: str,
+    out: Path | str,
+    clips: int = 8,
+    video: str | None = "",
+    people=None,
+    overwrite: bool = False,
+) -> dict:
+    """Write the pictures (module docstring); ``video`` a recording id, "" for the first
+    example's recording, None for none. Returns ``viz.json``'s content."""
+    es = scene.evalset
+    rows = pick_clips(es, preds, clips)
+    info = {"format": "and-viz", "method": method, "dataset": str(es.root), "split": es.split}
+    with building(Path(out), VIZ, overwrite) as tmp:
+        tiles, entries = [], []
+        for i in rows:
+            pred = preds[es.clip_id[i]]
+            bev, frame, view = clip_pictures(scene, i, pred, people, _label(es, i, pred))
+            name = _file(es.clip_id[i])
+            write_png(tmp / "bev" / name, bev)
+            write_png(tmp / "frame" / name, frame)
+            tiles.append(tr.side_by_side([bev, frame], 360))
+            entries.append(
+                {
+                    "clip_id": es.clip_id[i],
+                    "bev": f"bev/{name}",
+                    "frame": f"frame/{name}",
+                    "bev_view": view.as_json(),
+                }
+            )
+        write_png(tmp / "grid.png", tr.tile(tiles, 2))
+        info["clips"] = entries
+        info["grid"] = "grid.png"
+        if video is not None:
+            rid = video or es.recording_id[rows[0]]
+            name = rid.replace("/", "_") + ".mp4"
+            info["video"] = rollout_video(scene, preds, rid, tmp / name, people)
+        info["colours"] = tr.__doc__.split("\n\n")[1].replace("\n", " ")
+        (tmp / "viz.json").write_text(json.dumps(info, indent=1) + "\n")
+    return info
