@@ -27,6 +27,9 @@ def _register() -> None:
     from and_cli.train_predict import predict
 
     main.add_command(predict)
+    from and_cli.train_viz import viz
+
+    main.add_command(viz)
 
 
 _register()

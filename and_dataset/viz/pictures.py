@@ -121,7 +121,8 @@ def fit_view(
 
 def height_map(view: TopView, pts: np.ndarray, max_m: float = 3.0) -> np.ndarray:
     """(height, width, 3) BGR: the highest point per cell above the ground (5th percentile
-    of the heights), viridis over 0..``max_m``; cells without points dark grey."""
+    of the heights), viridis at level ``round(255 h / max_m)``; cells without points dark
+    grey."""
     nx, ny = view.nx, view.ny
     grid = np.full((ny, nx), -np.inf)
     if len(pts):
@@ -133,7 +134,7 @@ def height_map(view: TopView, pts: np.ndarray, max_m: float = 3.0) -> np.ndarray
         np.maximum.at(grid, (gy[ok], gx[ok]), h[ok])
     seen = np.isfinite(grid)
     level = np.zeros((ny, nx), np.uint8)
-    level[seen] = np.clip(grid[seen] / max_m * 255, 0, 255).astype(np.uint8)
+    level[seen] = np.clip(np.round(grid[seen] / max_m * 255), 0, 255).astype(np.uint8)
     canvas = cv2.applyColorMap(level, cv2.COLORMAP_VIRIDIS)
     canvas[~seen] = (16, 16, 16)
     return cv2.resize(canvas, (view.width, view.height), interpolation=cv2.INTER_NEAREST)

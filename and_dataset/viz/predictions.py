@@ -140,6 +140,16 @@ def pick_clips(es: EvalSet, preds: dict, n: int) -> list[int]:
     return [have[k] for k in keep]
 
 
+def rows_needed(es: EvalSet, n: int, video: str | None) -> list[int]:
+    """The clips ``write_viz`` draws when every clip has a prediction: the examples and
+    the video's recording (so a method computed on the fly runs on these alone)."""
+    rows = list(pick_clips(es, dict.fromkeys(es.clip_id), n))
+    if video is not None:
+        rid = video or es.recording_id[rows[0]]
+        rows += [i for i, r in enumerate(es.recording_id) if r == rid]
+    return sorted(set(rows))
+
+
 def rollout_video(scene: Scene, preds: dict, recording_id: str, path: Path, people=None) -> dict:
     """MP4 (mp4v) of every clip of a recording with a prediction, in time order: the frame
     overlay beside the recording's world top view with the clip drawn in the world."""
@@ -201,11 +211,13 @@ def write_viz(
     video: str | None = "",
     people=None,
     overwrite: bool = False,
+    examples: list[int] | None = None,
 ) -> dict:
     """Write the pictures (module docstring); ``video`` a recording id, "" for the first
-    example's recording, None for none. Returns ``viz.json``'s content."""
+    example's recording, None for none; ``examples`` (clip rows) default to ``clips``
+    clips spread over those with predictions. Returns ``viz.json``'s content."""
     es = scene.evalset
-    rows = pick_clips(es, preds, clips)
+    rows = examples if examples is not None else pick_clips(es, preds, clips)
     info = {"format": "and-viz", "method": method, "dataset": str(es.root), "split": es.split}
     with building(Path(out), VIZ, overwrite) as tmp:
         tiles, entries = [], []

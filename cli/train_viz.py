@@ -1,0 +1,82 @@
+"""``and-train viz``: pictures of predictions (bird's-eye views, frames, grid, MP4)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from and_cli.common import overwrite_option, user_errors
+from and_dataset.errors import AndError
+
+
+@click.command("viz")
+@click.option("--data", required=True, type=click.Path(path_type=Path), help="Dataset folder.")
+@click.option("--split", default="test", help="Split the predictions are of.")
+@click.option(
+    "--predictions",
+    type=click.Path(path_type=Path),
+    help="predictions/<method>.parquet of an and-train eval output.",
+)
+@click.option(
+    "--method", default=None, help="Or compute a method now: const_vel, lin_ext, run:RUN_DIR, ..."
+)
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder.")
+@overwrite_option()
+@click.option("--clips", default=8, help="Example clips (evenly spread over the split).")
+@click.option(
+    "--video",
+    default="",
+    help="Recording to roll out as an MP4 (default: the first example's; 'none': no video).",
+)
+@click.option(
+    "--people",
+    default=None,
+    help="People to draw: synthetic:RECORDINGS_DIR or depth-mask:DIR (as in and-train eval).",
+)
+@click.option(
+    "--allow-unblurred", is_flag=True, help="Read a dataset built with --allow-unblurred."
+)
+@user_errors
+def viz(data, split, predictions, method, out, overwrite, clips, video, people, allow_unblurred):
+    """Draw predictions over the dataset: past (white), ground truth and prediction
+    (colour by time) from above and on the last past frame, and a roll-out video."""
+    from and_cli.eval_cmd import _people
+    from and_dataset.atomic import check_output
+    from and_dataset.viz.predictions import (
+        VIZ,
+        Scene,
+        method_predictions,
+        pick_clips,
+        read_predictions,
+        rows_needed,
+        write_viz,
+    )
+
+    if (predictions is None) == (method is None):
+        raise AndError("give exactly one of --predictions FILE and --method NAME")
+    if clips < 1:
+        raise AndError(f"--clips must be at least 1, got {clips}")
+    inputs = [data] + ([predictions] if predictions is not None else [])
+    check_output(out, VIZ, overwrite, inputs=inputs)
+    scene = Scene.open(data, split, allow_unblurred)
+    examples = None
+    if predictions is not None:
+        preds, name = read_predictions(predictions), predictions.stem
+    else:
+        examples = pick_clips(scene.evalset, dict.fromkeys(scene.evalset.clip_id), clips)
+        rows = rows_needed(scene.evalset, clips, None if video == "none" else video)
+        preds, name = method_predictions(scene, method, rows), method
+    info = write_viz(
+        scene,
+        preds,
+        name,
+        out,
+        clips=clips,
+        video=None if video == "none" else video,
+        people=_people(people, scene.evalset),
+        overwrite=overwrite,
+        examples=examples,
+    )
+    video_note = f", {info['video']['file']}" if "video" in info else ""
+    click.echo(f"written {out}: {len(info['clips'])} clips, grid.png{video_note}")
