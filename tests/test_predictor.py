@@ -35,11 +35,11 @@ def tiny_run(train_dataset, tmp_path_factory):
     return out
 
 
-def _stream_until(pred: LookOutPredictor, ing, t_end_ns: int, jpeg: bool) -> None:
+def _stream_until(pred: LookOutPredictor, ing, t_end_ns: int, jpeg: bool, push=False) -> None:
     for frame in frames_from_ingested(ing, jpeg=jpeg):
         if frame.t_ns > t_end_ns:
             break
-        pred.add(frame)
+        pred.push(frame) if push else pred.add(frame)
 
 
 @pytest.mark.parametrize("jpeg", [True, False])
@@ -83,8 +83,11 @@ def test_not_ready_until_the_clip_span_is_held(train_dataset):
         assert slow.push(f) is None
 
 
-def test_predictions_equal_the_evaluator_on_the_same_clip(train_dataset, tiny_run):
-    """The run's model through the stream and through the evaluator's ModelPredictor."""
+@pytest.mark.parametrize("push", [False, True])
+def test_predictions_equal_the_evaluator_on_the_same_clip(train_dataset, tiny_run, push):
+    """The run's model through the stream and through the evaluator's ModelPredictor; with
+    ``push`` every frame is predicted on arrival, so each frame's backbone features are
+    computed once and reused by later clips."""
     from and_dataset.lookout.evaluate import EvalSet
     from and_dataset.lookout.model_predictor import ModelPredictor
 
@@ -95,7 +98,7 @@ def test_predictions_equal_the_evaluator_on_the_same_clip(train_dataset, tiny_ru
     want = ModelPredictor(model, evalset, allow_unblurred=True).predict([clip])[0]
     pred = LookOutPredictor.from_run(tiny_run, step_s=clip_step_s(train_dataset))
     ing = read_ingested(train_dataset.parent / "work1" / "synth_seed1")
-    _stream_until(pred, ing, int(clip.t_past_ns[-1]), jpeg=True)
+    _stream_until(pred, ing, int(clip.t_past_ns[-1]), jpeg=True, push=push)
     got = pred.predict()
     np.testing.assert_array_equal(got.future_t_ns, clip.t_future_ns)
     np.testing.assert_allclose(got.canon_T_future, want, atol=1e-5)

@@ -68,6 +68,7 @@ class _Stored:
     K: np.ndarray  # (3, 3) of the resized frame
     world_T_camera: np.ndarray
     gravity_world: np.ndarray
+    feat: torch.Tensor | None = None  # (C, h, w) backbone features, computed once
 
 
 def resize_frame(frame: Frame, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -162,8 +163,9 @@ class LookOutPredictor:
     def inputs(self, normalize: bool = True) -> dict | None:
         """The model's input for the newest clip (one sample, the loader's keys), or None."""
         picks = self._picks()
-        if picks is None:
-            return None
+        return None if picks is None else self._inputs(picks, normalize)
+
+    def _inputs(self, picks: list[_Stored], normalize: bool) -> dict:
         T1 = self.cfg.T1
         poses = np.stack([f.world_T_camera for f in picks])
         try:
@@ -181,11 +183,14 @@ class LookOutPredictor:
     @torch.no_grad()
     def predict(self, goal_world: np.ndarray | None = None) -> Prediction | None:
         """Future poses for the clip ending at the newest frame (None until T1 are held)."""
-        x = self.inputs()
-        if x is None:
+        picks = self._picks()
+        if picks is None:
             return None
+        x = self._inputs(picks, normalize=True)
         world_T_canon = x.pop("world_T_canon")
+        self._encode(picks, x.pop("images"))
         batch = {k: v[None].to(self.device) for k, v in x.items() if k != "t_ns"}
+        batch["feats"] = torch.stack([f.feat for f in picks])[None]  # 1, T1, C, h, w
         if self.cfg.goal:
             if goal_world is None:
                 raise AndError("this model is goal-conditioned: pass goal_world (3,)")
@@ -204,6 +209,15 @@ class LookOutPredictor:
             world_T_canon=world_T_canon,
             commands=velocity_commands(canon, dt_ns * 1e-9, self.command_steps),
         )
+
+    def _encode(self, picks: list[_Stored], images: torch.Tensor) -> None:
+        """Backbone features of the picked frames that have none yet (each frame once: the
+        backbone sees one frame at a time, so a frame's features do not depend on its clip)."""
+        todo = [j for j, f in enumerate(picks) if f.feat is None]
+        if todo:
+            feats = self.model.encode_frames(images[todo][None].to(self.device))[0]
+            for j, feat in zip(todo, feats, strict=True):
+                picks[j].feat = feat
 
     def push(self, frame: Frame, goal_world: np.ndarray | None = None) -> Prediction | None:
         """``add`` then ``predict``: the prediction at this frame, once enough are held."""

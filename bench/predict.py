@@ -1,0 +1,114 @@
+"""Per-frame latency of the deployment API (``LookOutPredictor.push``) at 20 Hz.
+
+A frame arrives every 50 ms; each push resizes it to the model's size (``add``), picks
+the T1 frames at the clip step, builds the canonical frame and runs the model
+(``predict``), and derives the commands. Frames are 512 x 512 RGB noise or its JPEG bytes
+(the ingested recordings' kind), the head walks straight at 1.2 m/s. Times: median and
+max over ``--frames`` predictions after ``--warmup`` ones, per stage.
+
+    python bench/predict.py [--frames 20] [--warmup 3] [--device cpu|cuda] [--threads N]
+
+Models: ``tiny`` (the tests' cnn model), ``paper`` (DINOv2 ViT-S/14 + 4 registers at
+224 px, random init, 96 x 32 x 96 grid, T1 = T2 = 8).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import cv2
+import numpy as np
+import torch
+
+from and_dataset.lookout.model import build_model
+from and_dataset.lookout.predictor import Frame, LookOutPredictor
+from and_dataset.lookout.trainconfig import load
+
+MODELS = {
+    "tiny": [
+        "model.backbone=cnn",
+        "model.image_size=32",
+        "model.feature_size=8",
+        "model.cnn_dim=8",
+        "model.T1=4",
+        "model.T2=4",
+        "model.grid_zyx=[16, 4, 16]",
+        "model.voxel_m=[0.6, 0.5, 0.6]",
+        "model.bev_dim=8",
+        "model.head_dim=32",
+    ],
+    "paper": ["model.backbone=dinov2", "model.backbone_path=random"],
+}
+SIZE, FOCAL, HZ = 512, 150.0, 20.0
+
+
+def frames(n: int, jpeg: bool, seed: int = 0):
+    """``n`` frames at 20 Hz of a straight walk along world +X (Z up, head at 1.6 m)."""
+    rng = np.random.default_rng(seed)
+    K = np.array([[FOCAL, 0, (SIZE - 1) / 2], [0, FOCAL, (SIZE - 1) / 2], [0, 0, 1.0]])
+    R = np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])  # camera Z along world X, Y down
+    base = rng.integers(0, 255, (SIZE, SIZE, 3), dtype=np.uint8)
+    for i in range(n):
+        P = np.eye(4)
+        P[:3, :3], P[:3, 3] = R, [1.2 * i / HZ, 0.0, 1.6]
+        img = np.roll(base, i, axis=1)
+        if jpeg:
+            img = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
+        yield Frame(int(i * 1e9 / HZ), img, K, P, (SIZE, SIZE))
+
+
+def bench(name: str, args) -> list[str]:
+    _, cfg = load(None, MODELS[name])
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    rows = []
+    for jpeg in (False, True):
+        pred = LookOutPredictor(model, step_s=0.3, device=args.device)
+        need = int(round((cfg.T1 - 1) * 0.3 * HZ)) + 1  # frames before the first prediction
+        t_add, t_pred, done = [], [], 0
+        for f in frames(need + args.warmup + args.frames, jpeg):
+            t0 = time.perf_counter()
+            pred.add(f)
+            t1 = time.perf_counter()
+            out = pred.predict()
+            if args.device.startswith("cuda"):
+                torch.cuda.synchronize()
+            t2 = time.perf_counter()
+            if out is None:
+                continue
+            done += 1
+            if done > args.warmup:
+                t_add.append(t1 - t0)
+                t_pred.append(t2 - t1)
+        total = [a + b for a, b in zip(t_add, t_pred, strict=True)]
+        kind = "JPEG bytes" if jpeg else "RGB array"
+        for stage, ts in (("add (resize)", t_add), ("predict", t_pred), ("push total", total)):
+            rows.append(
+                f"| {name:5s} | {kind:10s} | {stage:13s} | {1e3 * statistics.median(ts):9.1f} "
+                f"| {1e3 * max(ts):8.1f} |"
+            )
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--models", default="tiny,paper")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    print(f"device {args.device}, torch threads {torch.get_num_threads()}, {args.frames} frames")
+    print("| model | input      | stage         | median ms |   max ms |")
+    print("|-------|------------|---------------|-----------|----------|")
+    for name in args.models.split(","):
+        for row in bench(name, args):
+            print(row)
+
+
+if __name__ == "__main__":
+    main()
