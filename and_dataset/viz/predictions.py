@@ -92,20 +92,25 @@ def method_predictions(scene: Scene, spec: str, rows: list[int], options=None) -
     return {c.clip_id: np.asarray(p, dtype=np.float64) for c, p in zip(clips, poses, strict=True)}
 
 
-def _people_canon(people, es: EvalSet, i: int) -> np.ndarray | None:
-    """People at clip ``i``'s last past frame, in its canonical frame."""
+def _people_world(people, es: EvalSet, i: int) -> np.ndarray | None:
+    """People (P, 3) at clip ``i``'s last past frame, world frame (None: no provider)."""
     if people is None:
         return None
     T1 = es.T1
-    w_T_c = es.world_T_canon[i]
-    pts = people.points(
+    return people.points(
         es.recording_id[i],
         int(es.frame_indices[i, T1 - 1]),
         int(es.t_ns[i, T1 - 1]),
-        near=w_T_c[None, :3, 3],
+        near=es.world_T_canon[i][None, :3, 3],
         radius_m=12.0,
     )
-    return transform_points(inverse(w_T_c), pts) if len(pts) else pts
+
+
+def _people_canon(people, es: EvalSet, i: int) -> np.ndarray | None:
+    pts = _people_world(people, es, i)
+    if pts is None or not len(pts):
+        return pts
+    return transform_points(inverse(es.world_T_canon[i]), pts)
 
 
 def clip_pictures(scene: Scene, i: int, pred: np.ndarray | None, people=None, label: str = ""):
@@ -166,6 +171,8 @@ def rollout_video(scene: Scene, preds: dict, recording_id: str, path: Path, peop
     up = es.world_T_canon[rows[0]][:3, 1]  # canonical Y: against gravity
     view = fit_view(up, pts, path_world, 0.1, 3)
     background = height_map(view, pts)
+    whole = np.round(view.to_px(path_world[:: es.poses.shape[1]])).astype(np.int32)
+    cv2.polylines(background, [whole.reshape(-1, 1, 2)], False, (128, 128, 128), 1, cv2.LINE_AA)
     anchors = es.t_ns[rows, T1 - 1]
     fps = float(np.clip(1e9 / np.median(np.diff(anchors)), 1, 30)) if len(rows) > 1 else 5.0
     writer, n = None, 0
@@ -175,6 +182,10 @@ def rollout_video(scene: Scene, preds: dict, recording_id: str, path: Path, peop
             pred = preds[c.clip_id]
             _, frame, _ = clip_pictures(scene, i, pred, people, _label(es, i, pred))
             top = background.copy()
+            crowd = _people_world(people, es, i)
+            if crowd is not None and len(crowd):
+                for p in np.round(view.to_px(crowd)).astype(int):
+                    cv2.circle(top, (int(p[0]), int(p[1])), 1, tr.PEOPLE, -1, cv2.LINE_8)
             w = c.world_T_canon
             tr.draw_steps(top, view, w @ c.past, w @ c.future, w @ pred)
             image = _even(tr.side_by_side([frame, top], 480))
