@@ -8,11 +8,10 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import fields
 
-import numpy as np
-
 from and_dataset.errors import AndError, InputError
 
 COUNTS = ("past", "future")  # T1, T2: frames, at least 1 each
+CLIP_OPTIONS = {"step_s": "--step", "stride_s": "--stride", "tolerance": "--step-tolerance"}
 
 
 def _option(name: str) -> str:
@@ -20,14 +19,18 @@ def _option(name: str) -> str:
 
 
 def check_clip(clip) -> None:
-    """T1, T2 >= 1; every other clip parameter (steps, strides, tolerances) > 0."""
+    """T1, T2 >= 1; every other clip parameter (steps, strides, tolerances) > 0; the step
+    tolerance below 1 (a fraction of the step)."""
     for f in fields(clip):
         value = getattr(clip, f.name)
+        option = CLIP_OPTIONS.get(f.name, _option(f.name))
         if f.name in COUNTS:
             if int(value) != value or value < 1:
-                raise AndError(f"{_option(f.name)} must be at least 1 frame, got {value}")
+                raise AndError(f"{option} must be at least 1 frame, got {value}")
         elif isinstance(value, int | float) and not value > 0:
-            raise AndError(f"{_option(f.name)} must be positive, got {value}")
+            raise AndError(f"{option} must be positive, got {value}")
+    if not clip.tolerance < 1:
+        raise AndError(f"--step-tolerance must be below 1, got {clip.tolerance}")
 
 
 def check_split(split) -> None:
@@ -66,24 +69,3 @@ def check_segment(cfg) -> None:
 def describe_drops(drops: dict) -> str:
     """``pose_invalid 3, time_gap 1``: drop counts for a person, zeros left out."""
     return ", ".join(f"{k} {v}" for k, v in sorted(drops.items()) if v) or "none"
-
-
-def clip_need(clip, recordings) -> str:
-    """What a clip needs against what the longest recording holds, in frames and seconds
-    of the source stream, e.g. ``a clip spans 91 frames (4.5 s), the longest recording 60
-    frames (3.0 s)``."""
-    longest, seconds_each = 0, 0.05
-    for ing in recordings:
-        idx, t = ing.frame_index, ing.t_ns
-        n = int(idx[-1] - idx[0] + 1) if len(idx) else 0
-        if n > longest:
-            longest = n
-            if len(idx) > 1:
-                seconds_each = float(np.median(np.diff(t) / np.diff(idx))) / 1e9
-    need = clip.span
-    return (
-        f"a clip spans {need} frames ({(need - 1) * seconds_each:.2f} s at "
-        f"{1 / seconds_each:.1f} fps: T1 {clip.past} + T2 {clip.future} frames, "
-        f"{clip.dilation} apart), the longest recording {longest} frames "
-        f"({max(longest - 1, 0) * seconds_each:.2f} s)"
-    )

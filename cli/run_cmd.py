@@ -10,18 +10,16 @@ from pathlib import Path
 import click
 
 from and_cli.common import entry_inputs, overwrite_option, user_errors
-from and_cli.ingest_cmd import run_ingest
+from and_cli.ingest_cmd import every_option, run_ingest
 from and_cli.segment_cmd import _csv, print_info
 from and_dataset.atomic import DATASET, INGESTED, check_container, check_output
 from and_dataset.checks import check_locations, check_split
 from and_dataset.errors import InputError
 from and_dataset.ingest import IngestConfig
 from and_dataset.ingested import is_complete
-from and_dataset.segment import ClipConfig, SplitConfig
+from and_dataset.segment import SplitConfig
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.manifest import read_manifest
-
-C = ClipConfig()
 
 
 @click.command()
@@ -38,7 +36,7 @@ C = ClipConfig()
     help="Folder for the ingested (and blurred) recordings.",
 )
 @click.option("--out", "-o", required=True, type=click.Path(path_type=Path), help="Dataset folder.")
-@click.option("--every", default=C.dilation, help="Ingest every N-th frame (the clips' dilation).")
+@every_option
 @click.option(
     "--frame-workers",
     default=min(os.cpu_count() or 1, 4),
@@ -60,7 +58,7 @@ def run(
     manifest,
     work,
     out,
-    every,
+    every_s,
     frame_workers,
     blur_workers,
     val_locations,
@@ -88,7 +86,7 @@ def run(
     seconds = {}
     t = time.perf_counter()
     failures = run_ingest(
-        entries, work, IngestConfig(every=every), 1, False, progress, frame_workers
+        entries, work, IngestConfig(every_s=every_s), 1, False, progress, frame_workers
     )
     seconds["ingest"] = time.perf_counter() - t
     failed = {name for name, _ in failures}
@@ -107,6 +105,8 @@ def run(
     t = time.perf_counter()
     cfg = SegmentConfig(split=split)
     summary = build_dataset(ready, out, cfg, progress=progress, overwrite=overwrite)
+    for why in summary.unreadable:
+        click.echo(f"warning: {why}; its clips are dropped (frame_unreadable)", err=True)
     seconds["segment"] = time.perf_counter() - t
     click.echo("time per stage: " + ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()))
     print_info(summary.path)
