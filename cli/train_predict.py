@@ -11,11 +11,10 @@ from and_cli.common import overwrite_option, user_errors
 
 
 @click.command("predict")
-@click.argument("run_dir", type=click.Path(path_type=Path))
+@click.argument("run", type=click.Path(path_type=Path))
 @click.argument("recording", type=click.Path(path_type=Path))
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="CSV file to write.")
 @overwrite_option("Replace an existing CSV at --out.")
-@click.option("--checkpoint", type=click.Path(path_type=Path), help="Default: the run's last.pt.")
 @click.option(
     "--step-s",
     type=float,
@@ -27,19 +26,16 @@ from and_cli.common import overwrite_option, user_errors
 @click.option("--device", default="cpu", help="torch device.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors
-def predict(
-    run_dir, recording, out, overwrite, checkpoint, step_s, command_steps, goal, device, quiet
-):
-    """Run RUN_DIR's model over the ingested RECORDING as frames arrive and write, per
-    frame that completes a clip, the future head poses and the velocity commands."""
+def predict(run, recording, out, overwrite, step_s, command_steps, goal, device, quiet):
+    """Run the model of RUN (a run folder of and-train fit, or a checkpoint in its
+    checkpoints/) over the ingested RECORDING as frames arrive and write, per frame that
+    completes a clip, the future head poses and the velocity commands."""
     from and_dataset.ingested import read_ingested
-    from and_dataset.lookout.predict_csv import predict_recording, run_step_s
+    from and_dataset.lookout.predict_csv import predict_recording
 
     ing = read_ingested(recording)
-    step = step_s if step_s is not None else run_step_s(run_dir)
-    goal_world = _goal(goal)
-    n = predict_recording(
-        run_dir, ing, out, step, checkpoint, command_steps, goal_world, device, overwrite, quiet
+    n, step = predict_recording(
+        run, ing, out, step_s, command_steps, _goal(goal), device, overwrite, quiet
     )
     click.echo(f"written {out}: {n} predictions (clip step {step:.3f} s)")
 

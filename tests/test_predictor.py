@@ -20,7 +20,6 @@ from and_dataset.lookout.predictor import (
     LookOutPredictor,
     clip_step_s,
     frames_from_ingested,
-    load_run_model,
 )
 from and_dataset.lookout.train import fit
 from and_dataset.lookout.trainconfig import load
@@ -90,8 +89,9 @@ def test_predictions_equal_the_evaluator_on_the_same_clip(train_dataset, tiny_ru
     computed once and reused by later clips."""
     from and_dataset.lookout.evaluate import EvalSet
     from and_dataset.lookout.model_predictor import ModelPredictor
+    from and_dataset.lookout.run_predictor import load_run
 
-    model = load_run_model(tiny_run)
+    model = load_run(tiny_run).model
     evalset = EvalSet(train_dataset, "train")
     i = len(evalset) // 2
     clip = evalset.clip(i)

@@ -29,10 +29,8 @@ from and_dataset.lookout.runs import RunFolder
 
 
 def run_step_s(run_dir: Path | str) -> float:
-    """The clip step of the dataset a run was trained on (its ``run.json``)."""
+    """The clip step of the dataset a run was trained on (named in its ``run.json``)."""
     run = RunFolder(run_dir)
-    if not run.is_run():
-        raise InputError("not a run folder of and-train fit (no run.json)", run.path)
     data = Path(run.info().get("dataset", ""))
     if not (data / "meta" / "info.json").is_file():
         raise InputError(
@@ -64,23 +62,25 @@ def row(p: Prediction, frame_index: int) -> list:
 
 
 def predict_recording(
-    run_dir: Path | str,
+    run: Path | str,
     ing: IngestedRecording,
     out: Path | str,
-    step_s: float,
-    checkpoint=None,
+    step_s: float | None = None,
     command_steps: int = 1,
     goal_world=None,
     device: str = "cpu",
     overwrite: bool = False,
     quiet: bool = True,
-) -> int:
-    """Write the CSV (whole or not at all); returns the number of predictions."""
+) -> tuple[int, float]:
+    """Write the CSV (whole or not at all) for a run folder or a checkpoint in one;
+    ``step_s`` None: the run's dataset's. Returns (predictions, clip step in s)."""
+    from and_dataset.lookout.run_predictor import load_run
+
     out = Path(out)
-    check_file_output(out, overwrite, inputs=[ing.path, Path(run_dir)])
-    pred = LookOutPredictor.from_run(
-        run_dir, checkpoint, step_s=step_s, command_steps=command_steps, device=device
-    )
+    check_file_output(out, overwrite, inputs=[ing.path, Path(run)])
+    loaded = load_run(run, device)
+    step_s = run_step_s(loaded.folder) if step_s is None else step_s
+    pred = LookOutPredictor(loaded.model, step_s=step_s, command_steps=command_steps, device=device)
     index_of = dict(zip(ing.t_ns.tolist(), ing.frame_index.tolist(), strict=True))
     tmp = out.with_name(f".{out.name}.partial")
     n = 0
@@ -108,4 +108,4 @@ def predict_recording(
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    return n
+    return n, step_s

@@ -31,8 +31,8 @@ from and_dataset.geometry.se3 import make_T
 from and_dataset.ingested import IngestedRecording
 from and_dataset.loader import _to_chw, decode_resized
 from and_dataset.lookout.commands import Commands, velocity_commands
+from and_dataset.timing import STEP_S
 
-PAPER_STEP_S = 0.3  # 6 frames at 20 fps between clip frames (the dataset's default)
 MPS_GRAVITY = (0.0, 0.0, -9.81)  # MPS worlds are Z up
 
 
@@ -96,7 +96,7 @@ class LookOutPredictor:
     def __init__(
         self,
         model: torch.nn.Module,
-        step_s: float = PAPER_STEP_S,
+        step_s: float = STEP_S,
         gravity_world=MPS_GRAVITY,
         tolerance_s: float | None = None,
         command_steps: int = 1,
@@ -118,9 +118,12 @@ class LookOutPredictor:
         self._frames: deque[_Stored] = deque()
 
     @classmethod
-    def from_run(cls, run_dir: Path | str, checkpoint: Path | str | None = None, **kw):
-        """A predictor for a run folder of ``and-train fit`` (its ``last.pt`` by default)."""
-        return cls(load_run_model(run_dir, checkpoint), **kw)
+    def from_run(cls, run: Path | str, device: str = "cpu", **kw) -> LookOutPredictor:
+        """A predictor for a run folder of ``and-train fit`` (its ``last.pt``) or a
+        checkpoint inside one (``run_predictor.load_run``)."""
+        from and_dataset.lookout.run_predictor import load_run
+
+        return cls(load_run(run, device).model, device=device, **kw)
 
     @property
     def span_ns(self) -> int:
@@ -239,24 +242,6 @@ def frames_from_ingested(ing: IngestedRecording, jpeg: bool = True) -> Iterator[
         else:
             image = ing.image(i)
         yield Frame(int(ing.t_ns[i]), image, K, P[i], size, g[i])
-
-
-def load_run_model(run_dir: Path | str, checkpoint: Path | str | None = None) -> torch.nn.Module:
-    """The model of an ``and-train fit`` run: ``config.toml`` and a checkpoint's weights."""
-    from and_dataset.lookout import runs
-    from and_dataset.lookout.model import build_model
-    from and_dataset.lookout.trainconfig import read_toml, resolve
-
-    run = runs.RunFolder(run_dir)
-    if not run.is_run():
-        raise InputError("not a run folder of and-train fit (no run.json)", run.path)
-    path = Path(checkpoint) if checkpoint is not None else run.last
-    if not path.is_file():
-        raise InputError("checkpoint not found", path)
-    _, model_cfg = resolve(read_toml(run.config))
-    model = build_model(model_cfg)
-    model.load_state_dict(runs.load_checkpoint(path)["model"])
-    return model.eval()
 
 
 def clip_step_s(dataset_root: Path | str) -> float:
