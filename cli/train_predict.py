@@ -22,7 +22,11 @@ from and_cli.common import overwrite_option, user_errors
     help="Time between clip frames, s. Default: that of the run's training dataset.",
 )
 @click.option("--command-steps", default=1, help="Future steps the commands average over.")
-@click.option("--goal", default=None, help="Goal-conditioned models: world x,y,z in metres.")
+@click.option(
+    "--goal",
+    default=None,
+    help="Goal-conditioned models: world x,y,z in metres (needed by them; default: none).",
+)
 @click.option("--device", default="cpu", help="torch device.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors

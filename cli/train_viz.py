@@ -16,10 +16,12 @@ from and_dataset.errors import AndError
 @click.option(
     "--predictions",
     type=click.Path(path_type=Path),
-    help="predictions/<method>.parquet of an and-train eval output.",
+    help="predictions/<method>.parquet of an and-train eval output (instead of --method).",
 )
 @click.option(
-    "--method", default=None, help="Or compute a method now: const_vel, lin_ext, run:RUN_DIR, ..."
+    "--method",
+    default=None,
+    help="Compute a method now instead of --predictions: const_vel, lin_ext, run:RUN_DIR, ...",
 )
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder.")
 @overwrite_option()
