@@ -34,7 +34,8 @@ from and_dataset.errors import AndError
 @click.option(
     "--people",
     default=None,
-    help="People to draw: synthetic:RECORDINGS_DIR or depth-mask:DIR (as in and-train eval); without it none.",
+    help="People to draw: synthetic:RECORDINGS_DIR or depth-mask:DIR (as in and-train "
+    "eval); without it none.",
 )
 @click.option(
     "--allow-unblurred", is_flag=True, help="Read a dataset built with --allow-unblurred."
