@@ -2,7 +2,8 @@
 
 A frame arrives every 50 ms; each push resizes it to the model's size (``add``), picks
 the T1 frames at the clip step, builds the canonical frame and runs the model
-(``predict``), and derives the commands. Frames are 512 x 512 RGB noise or its JPEG bytes
+(``predict``: the backbone on the one new frame, its features kept for the next clips,
+then the head on all T1), and derives the commands. Frames are 512 x 512 RGB noise or its JPEG bytes
 (the ingested recordings' kind), the head walks straight at 1.2 m/s. Times: median and
 max over ``--frames`` predictions after ``--warmup`` ones, per stage.
 
@@ -59,12 +60,28 @@ def frames(n: int, jpeg: bool, seed: int = 0):
         yield Frame(int(i * 1e9 / HZ), img, K, P, (SIZE, SIZE))
 
 
+def timed(obj, name: str, store: list) -> None:
+    """Record the wall time of every call of ``obj.name`` into ``store``."""
+    fn = getattr(obj, name)
+
+    def wrapper(*a, **kw):
+        t = time.perf_counter()
+        out = fn(*a, **kw)
+        store.append(time.perf_counter() - t)
+        return out
+
+    setattr(obj, name, wrapper)
+
+
 def bench(name: str, args) -> list[str]:
     _, cfg = load(None, MODELS[name])
     torch.manual_seed(0)
     model = build_model(cfg)
     rows = []
     for jpeg in (False, True):
+        t_backbone, t_head = [], []
+        timed(model, "encode_frames", t_backbone)
+        timed(model, "head", t_head)
         pred = LookOutPredictor(model, step_s=0.3, device=args.device)
         need = int(round((cfg.T1 - 1) * 0.3 * HZ)) + 1  # frames before the first prediction
         t_add, t_pred, done = [], [], 0
@@ -82,9 +99,20 @@ def bench(name: str, args) -> list[str]:
             if done > args.warmup:
                 t_add.append(t1 - t0)
                 t_pred.append(t2 - t1)
+            else:
+                t_backbone.clear()  # the first prediction encodes all T1 frames
+                t_head.clear()
+        del model.encode_frames, model.head  # the instance wrappers: back to the methods
         total = [a + b for a, b in zip(t_add, t_pred, strict=True)]
         kind = "JPEG bytes" if jpeg else "RGB array"
-        for stage, ts in (("add (resize)", t_add), ("predict", t_pred), ("push total", total)):
+        stages = (
+            ("add (resize)", t_add),
+            ("backbone", t_backbone),
+            ("head", t_head),
+            ("predict", t_pred),
+            ("push total", total),
+        )
+        for stage, ts in stages:
             rows.append(
                 f"| {name:5s} | {kind:10s} | {stage:13s} | {1e3 * statistics.median(ts):9.1f} "
                 f"| {1e3 * max(ts):8.1f} |"

@@ -168,20 +168,23 @@ class LookOutPredictor:
         picks = self._picks()
         return None if picks is None else self._inputs(picks, normalize)
 
-    def _inputs(self, picks: list[_Stored], normalize: bool) -> dict:
+    def _inputs(self, picks: list[_Stored], normalize: bool | None) -> dict:
+        """Model inputs of ``picks``; ``normalize=None``: without images."""
         T1 = self.cfg.T1
         poses = np.stack([f.world_T_camera for f in picks])
         try:
             canon_T_camera, world_T_canon = to_canonical(poses, T1 - 1, picks[-1].gravity_world)
         except ValueError as exc:
             raise AndError(f"no canonical frame at t={picks[-1].t_ns} ns ({exc})") from exc
-        return {
-            "images": _to_chw(np.stack([f.image for f in picks]), normalize),  # T1, 3, S, S
+        out = {
             "K": torch.from_numpy(np.stack([f.K for f in picks]).astype(np.float32)),
             "past_poses": torch.from_numpy(canon_T_camera.astype(np.float32)),
             "t_ns": torch.tensor([f.t_ns for f in picks], dtype=torch.int64),
             "world_T_canon": world_T_canon,
         }
+        if normalize is not None:
+            out["images"] = _to_chw(np.stack([f.image for f in picks]), normalize)  # T1, 3, S, S
+        return out
 
     @torch.no_grad()
     def predict(self, goal_world: np.ndarray | None = None) -> Prediction | None:
@@ -189,9 +192,9 @@ class LookOutPredictor:
         picks = self._picks()
         if picks is None:
             return None
-        x = self._inputs(picks, normalize=True)
+        x = self._inputs(picks, normalize=None)
         world_T_canon = x.pop("world_T_canon")
-        self._encode(picks, x.pop("images"))
+        self._encode(picks)
         batch = {k: v[None].to(self.device) for k, v in x.items() if k != "t_ns"}
         batch["feats"] = torch.stack([f.feat for f in picks])[None]  # 1, T1, C, h, w
         if self.cfg.goal:
@@ -213,12 +216,13 @@ class LookOutPredictor:
             commands=velocity_commands(canon, dt_ns * 1e-9, self.command_steps),
         )
 
-    def _encode(self, picks: list[_Stored], images: torch.Tensor) -> None:
+    def _encode(self, picks: list[_Stored]) -> None:
         """Backbone features of the picked frames that have none yet (each frame once: the
         backbone sees one frame at a time, so a frame's features do not depend on its clip)."""
         todo = [j for j, f in enumerate(picks) if f.feat is None]
         if todo:
-            feats = self.model.encode_frames(images[todo][None].to(self.device))[0]
+            images = _to_chw(np.stack([picks[j].image for j in todo]), True)  # n, 3, S, S
+            feats = self.model.encode_frames(images[None].to(self.device))[0]
             for j, feat in zip(todo, feats, strict=True):
                 picks[j].feat = feat
 
