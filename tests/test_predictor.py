@@ -17,6 +17,7 @@ from and_dataset.loader import ClipDataset, SampleConfig
 from and_dataset.lookout.commands import velocity_commands
 from and_dataset.lookout.model import build_model
 from and_dataset.lookout.predictor import (
+    Frame,
     LookOutPredictor,
     clip_step_s,
     frames_from_ingested,
@@ -83,6 +84,39 @@ def test_not_ready_until_the_clip_span_is_held(train_dataset):
 
 
 @pytest.mark.parametrize("push", [False, True])
+def _walk(hz: float, n: int, jitter_ns: int = 0):
+    """``n`` frames at ``hz`` of a straight walk along world +X (Z up), 16 x 16 px."""
+    rng = np.random.default_rng(0)
+    K = np.array([[10.0, 0, 7.5], [0, 10.0, 7.5], [0, 0, 1]])
+    R = np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])  # camera Z along X, Y down
+    for i in range(n):
+        P = np.eye(4)
+        P[:3, :3], P[:3, 3] = R, [1.2 * i / hz, 0.0, 1.6]
+        t = int(round(i * 1e9 / hz)) + int(rng.integers(-jitter_ns, jitter_ns + 1))
+        yield Frame(t, rng.integers(0, 255, (16, 16, 3), dtype=np.uint8), K, P)
+
+
+@pytest.mark.parametrize(("hz", "every"), [(20.0, 6), (30.0, 9), (10.0, 3), (15.0, None)])
+def test_frames_at_the_clip_step_at_any_rate(hz, every):
+    """0.3 s steps: every 6th frame at 20 Hz (5 ms jitter), 9th at 30 Hz, 3rd at 10 Hz;
+    none at 15 Hz (4 or 5 frames are 11 % off the step), as the dataset's clip timing."""
+    _, model_cfg = load(None, TINY)
+    pred = LookOutPredictor(build_model(model_cfg), step_s=0.3)
+    frames = list(_walk(hz, 40, jitter_ns=5_000_000 if hz == 20.0 else 0))
+    for f in frames:
+        pred.add(f)
+    x = pred.inputs(normalize=False)
+    if every is None:
+        assert x is None
+        return
+    T1 = model_cfg.T1
+    want = [frames[len(frames) - 1 - every * k].t_ns for k in range(T1 - 1, -1, -1)]
+    assert x["t_ns"].tolist() == want
+    # The walk is straight along the heading: past positions on canonical -Z at 1.2 m/s.
+    z = x["past_poses"][:, 2, 3].numpy()
+    np.testing.assert_allclose(z, -1.2 * every / hz * np.arange(T1 - 1, -1, -1), atol=1e-5)
+
+
 def test_predictions_equal_the_evaluator_on_the_same_clip(train_dataset, tiny_run, push):
     """The run's model through the stream and through the evaluator's ModelPredictor; with
     ``push`` every frame is predicted on arrival, so each frame's backbone features are

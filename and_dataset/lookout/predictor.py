@@ -31,7 +31,7 @@ from and_dataset.geometry.se3 import make_T
 from and_dataset.ingested import IngestedRecording
 from and_dataset.loader import _to_chw, decode_resized
 from and_dataset.lookout.commands import Commands, velocity_commands
-from and_dataset.timing import STEP_S
+from and_dataset.timing import STEP_S, TOLERANCE
 
 MPS_GRAVITY = (0.0, 0.0, -9.81)  # MPS worlds are Z up
 
@@ -108,9 +108,8 @@ class LookOutPredictor:
         if not step_s > 0:
             raise AndError(f"step_s must be positive, got {step_s}")
         self.step_ns = int(round(step_s * 1e9))
-        self.tolerance_ns = int(
-            round((0.25 * step_s if tolerance_s is None else tolerance_s) * 1e9)
-        )
+        tol = TOLERANCE * step_s if tolerance_s is None else tolerance_s
+        self.tolerance_ns = int(round(tol * 1e9))
         self.gravity_world = np.asarray(gravity_world, dtype=np.float64)
         self.command_steps = int(command_steps)
         self.device = torch.device(device)
