@@ -83,7 +83,6 @@ def test_not_ready_until_the_clip_span_is_held(train_dataset):
         assert slow.push(f) is None
 
 
-@pytest.mark.parametrize("push", [False, True])
 def _walk(hz: float, n: int, jitter_ns: int = 0):
     """``n`` frames at ``hz`` of a straight walk along world +X (Z up), 16 x 16 px."""
     rng = np.random.default_rng(0)
@@ -117,6 +116,7 @@ def test_frames_at_the_clip_step_at_any_rate(hz, every):
     np.testing.assert_allclose(z, -1.2 * every / hz * np.arange(T1 - 1, -1, -1), atol=1e-5)
 
 
+@pytest.mark.parametrize("push", [False, True])
 def test_predictions_equal_the_evaluator_on_the_same_clip(train_dataset, tiny_run, push):
     """The run's model through the stream and through the evaluator's ModelPredictor; with
     ``push`` every frame is predicted on arrival, so each frame's backbone features are
