@@ -141,6 +141,12 @@ def pick_clips(es: EvalSet, preds: dict, n: int) -> list[int]:
     have = [i for i, cid in enumerate(es.clip_id) if cid in preds]
     if not have:
         raise InputError(f"the predictions hold no clip of split {es.split!r}", es.root)
+    T2 = es.poses.shape[1] - es.T1
+    first = preds[es.clip_id[have[0]]]
+    if first is not None and np.shape(first) != (T2, 4, 4):
+        raise InputError(
+            f"the predictions have {np.shape(first)[0]} future steps, the clips {T2}", es.root
+        )
     keep = np.unique(np.round(np.linspace(0, len(have) - 1, min(n, len(have)))).astype(int))
     return [have[k] for k in keep]
 
