@@ -46,7 +46,13 @@ def test_birdseye_puts_each_step_and_height_where_the_map_says():
     col = [-(lo[0] + (gx + 0.5) * cell), -0.4, lo[1] + (gy + 0.5) * cell]
     ground = np.stack(np.meshgrid(np.arange(-2, 2, 0.5), [-1.6], np.arange(5, 7, 0.5)), -1)
     pts = np.concatenate([ground.reshape(-1, 3), [col]])
-    img = tr.clip_birdseye(pts, past, None, pred, view=view)
+    person = np.array([[2.0, -0.5, 1.0]])  # 2 m to the left, 1 m ahead
+    img = tr.clip_birdseye(pts, past, None, pred, people_canon=person, view=view)
+    got, n = _centroid(img, np.array(tr.PEOPLE))
+    assert (
+        n >= 5
+        and np.abs(got - np.round([(-2.0 - lo[0]) * s, (H - 1) - (1.0 - lo[1]) * s])).max() <= 0.5
+    )
     for k, p in enumerate(pred[:, :3, 3]):
         want = np.array([(-p[0] - lo[0]) * s, (H - 1) - (p[2] - lo[1]) * s])  # e1 = -X, e2 = Z
         got, n = _centroid(img, _colour(round(255 * k / 2), cv2.COLORMAP_AUTUMN))
