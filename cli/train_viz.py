@@ -16,7 +16,8 @@ from and_dataset.errors import AndError
 @click.option(
     "--predictions",
     type=click.Path(path_type=Path),
-    help="predictions/<method>.parquet of an and-train eval output (instead of --method).",
+    help="predictions/<method>.parquet of an and-train eval output, or the output folder "
+    "itself with --method naming one of its methods (without it, --method is computed).",
 )
 @click.option(
     "--method",
@@ -49,6 +50,7 @@ def viz(data, split, predictions, method, out, overwrite, clips, video, people, 
     from and_dataset.viz.predictions import (
         VIZ,
         Scene,
+        eval_predictions_file,
         method_predictions,
         pick_clips,
         read_predictions,
@@ -56,8 +58,12 @@ def viz(data, split, predictions, method, out, overwrite, clips, video, people, 
         write_viz,
     )
 
-    if (predictions is None) == (method is None):
-        raise AndError("give exactly one of --predictions FILE and --method NAME")
+    if predictions is None and method is None:
+        raise AndError("give --predictions (an eval output) or --method NAME (or both)")
+    if predictions is not None and predictions.is_dir():
+        predictions = eval_predictions_file(predictions, method)
+    elif predictions is not None and method is not None:
+        raise AndError("--method with --predictions FILE: give the eval folder, or one alone")
     if clips < 1:
         raise AndError(f"--clips must be at least 1, got {clips}")
     inputs = [data] + ([predictions] if predictions is not None else [])
@@ -65,7 +71,7 @@ def viz(data, split, predictions, method, out, overwrite, clips, video, people, 
     scene = Scene.open(data, split, allow_unblurred)
     examples = None
     if predictions is not None:
-        preds, name = read_predictions(predictions), predictions.stem
+        preds, name = read_predictions(predictions), method or predictions.stem
     else:
         examples = pick_clips(scene.evalset, dict.fromkeys(scene.evalset.clip_id), clips)
         rows = rows_needed(scene.evalset, clips, None if video == "none" else video)

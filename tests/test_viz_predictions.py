@@ -120,7 +120,18 @@ def test_viz_cli_pictures_grid_and_video(train_dataset, tmp_path):
     again = CliRunner().invoke(main, args)
     assert again.exit_code == 1 and "already here; use --overwrite" in again.output
     r = CliRunner().invoke(main, args + ["--overwrite", "--method", "const_vel"])
-    assert r.exit_code == 1 and "exactly one of --predictions" in r.output
+    assert r.exit_code == 1 and "give the eval folder, or one alone" in r.output
+    folder = tmp_path / "eval"
+    (folder / "predictions").mkdir(parents=True)
+    path.rename(folder / "predictions" / path.name)
+    by_name = [a if a != str(path) else str(folder) for a in args] + ["--overwrite"]
+    r = CliRunner().invoke(main, by_name + ["--method", "const_vel", "--video", "none"])
+    assert (
+        r.exit_code == 1 and "no predictions of method 'const_vel' here (has: lin_ext)" in r.output
+    )
+    r = CliRunner().invoke(main, by_name + ["--method", "lin_ext", "--video", "none"])
+    assert r.exit_code == 0, r.output
+    assert json.loads((out / "viz.json").read_text())["method"] == "lin_ext"
 
 
 def test_viz_cli_computes_a_method_without_video(train_dataset, tmp_path):

@@ -50,6 +50,23 @@ def read_predictions(path: Path | str) -> dict[str, np.ndarray]:
     return dict(zip(table["clip_id"].to_pylist(), poses, strict=True))
 
 
+def eval_predictions_file(folder: Path | str, method: str | None) -> Path:
+    """``folder/predictions/<method>.parquet`` of an ``and-train eval`` output folder."""
+    from and_dataset.lookout.report import file_name
+
+    folder = Path(folder)
+    files = sorted((folder / "predictions").glob("*.parquet"))
+    if not files:
+        raise InputError("not an and-train eval output (no predictions/*.parquet)", folder)
+    names = ", ".join(f.stem for f in files)
+    if method is None:
+        raise InputError(f"name one of its methods with --method: {names}", folder)
+    path = folder / "predictions" / f"{file_name(method)}.parquet"
+    if not path.is_file():
+        raise InputError(f"no predictions of method {method!r} here (has: {names})", folder)
+    return path
+
+
 @dataclass
 class Scene:
     """A split's clips (poses, point clouds) and their stored frames."""
