@@ -143,3 +143,22 @@ def test_viz_cli_computes_a_method_without_video(train_dataset, tmp_path):
     info = json.loads((out / "viz.json").read_text())
     assert "video" not in info and not list(out.glob("*.mp4"))
     assert [c["clip_id"] for c in info["clips"]] == ["synth_seed1/000000", "synth_seed1/000096"]
+
+
+def test_frame_overlay_draws_the_next_steps_frustum():
+    """Next camera 0.3 m ahead, same heading, corners at 0.3 m: seen from 0.6 m the frame's
+    outline halves about the centre (u 49.5..149.5, v 39.5..119.5); row 80 crosses its two
+    sides and, at the centre, the lines from the camera centre to the corners."""
+    K = np.array([[100.0, 0, 99.5], [0, 100.0, 79.5], [0, 0, 1]])
+    rgb = np.zeros((160, 200, 3), np.uint8)
+    past = _poses([[0.0, 0, -0.5], [0.0, 0, 0.0]])
+    pred = _poses([[0.0, 0.0, 0.3], [0.0, 0.0, 0.6]])
+    img = tr.frame_overlay(rgb, K, past, None, pred, -1.5, frustum_m=0.3, min_size=0)
+    red = img[80, :, 2].astype(int)
+    lit = np.flatnonzero(red > 40)
+    groups = np.split(lit, np.flatnonzero(np.diff(lit) > 3) + 1)
+    centres = [float(np.average(g, weights=red[g])) for g in groups]
+    np.testing.assert_allclose(centres, [49.5, 99.5, 149.5], atol=1.0)
+    cols = img[:, 149, 2].astype(int) + img[:, 150, 2]
+    assert np.flatnonzero(cols > 40).min() == pytest.approx(39.5, abs=1.5)
+    assert np.flatnonzero(cols > 40).max() == pytest.approx(119.5, abs=1.5)

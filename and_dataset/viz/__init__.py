@@ -1,1 +1,1 @@
-"""Pictures a person can look at: contact sheets, bird's-eye views."""
+"""Pictures a person can look at: contact sheets, bird's-eye views, predictions."""
