@@ -24,6 +24,12 @@ def _register() -> None:
     from and_cli.eval_cmd import eval_
 
     main.add_command(eval_)
+    from and_cli.train_predict import predict
+
+    main.add_command(predict)
+    from and_cli.train_viz import viz
+
+    main.add_command(viz)
 
 
 _register()
