@@ -10,7 +10,9 @@ class AndError(Exception):
 
     def __init__(self, message: str, path: Path | str | None = None):
         self.path = None if path is None else Path(path)
-        super().__init__(f"{self.path}: {message}" if self.path is not None else message)
+        # A URL (remote dataset root) is printed as given: Path() would fold its "//".
+        where = path if isinstance(path, str) and "://" in path else self.path
+        super().__init__(f"{where}: {message}" if path is not None else message)
 
 
 class InputError(AndError):

@@ -13,12 +13,13 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from and_dataset.errors import InputError
+from and_dataset.interop.remote import RemoteRoot, is_remote
 from and_dataset.shards import schema as shard_schema
 
 
-def _read_json(path: Path):
+def _read_json(path: Path, text: bytes | None = None):
     try:
-        return json.loads(path.read_text())
+        return json.loads(path.read_text() if text is None else text)
     except OSError as exc:
         raise InputError(f"cannot read ({exc.strerror})", path) from exc
     except ValueError as exc:
@@ -28,19 +29,26 @@ def _read_json(path: Path):
 @dataclass(frozen=True)
 class ShardFiles:
     number: int
-    frames: Path
-    clips: Path
+    frames: Path | str  # a str URL for a remote root
+    clips: Path | str
 
 
 class AndDataset:
-    """A built dataset folder. Shards are opened lazily and checked against the schema."""
+    """A built dataset folder or URL (s3://, gs://, hf://, http(s)://: ``interop.remote``).
+    Shards are opened lazily and checked against the schema."""
 
-    def __init__(self, root: Path | str):
-        self.root = Path(root)
-        info_path = self.root / "meta" / "info.json"
-        if not info_path.is_file():
+    def __init__(self, root: Path | str, cache_dir: Path | None = None, block_bytes=None):
+        self.remote = None
+        if is_remote(root):
+            opts = {} if block_bytes is None else {"block_bytes": int(block_bytes)}
+            self.remote = RemoteRoot(str(root), cache_dir, **opts)
+            self.root = self.remote.url
+        else:
+            self.root = Path(root)
+        if not self._is_file("meta/info.json"):
             raise InputError("not a complete AND dataset (no meta/info.json)", self.root)
-        self.info = _read_json(info_path)
+        info_path = self._path("meta/info.json")
+        self.info = self._json("meta/info.json")
         if self.info.get("format") != shard_schema.DATASET_FORMAT:
             raise InputError(f"not an AND dataset (format {self.info.get('format')!r})", info_path)
         found = self.info.get("schema_version", "0")
@@ -50,7 +58,7 @@ class AndDataset:
                 f"{shard_schema.major(shard_schema.version())}.x)",
                 info_path,
             )
-        self.files = _read_json(self.root / "meta" / "shards.json")
+        self.files = self._json("meta/shards.json")
         clip = self.info["clip"]
         self.past, self.future = int(clip["past"]), int(clip["future"])
         self.T = self.past + self.future
@@ -67,8 +75,8 @@ class AndDataset:
         return [
             ShardFiles(
                 n,
-                self.root / f"shards/{n:05d}.frames.parquet",
-                self.root / f"shards/{n:05d}.clips.parquet",
+                self._path(f"shards/{n:05d}.frames.parquet"),
+                self._path(f"shards/{n:05d}.clips.parquet"),
             )
             for n in numbers
         ]
@@ -77,10 +85,25 @@ class AndDataset:
     def shards_by_number(self) -> dict[int, ShardFiles]:
         return {s.number: s for s in self.shards}
 
-    def open_parquet(self, path: Path, table: str) -> pq.ParquetFile:
+    def _path(self, rel: str) -> Path | str:
+        return self.root / rel if self.remote is None else self.remote.join(rel)
+
+    def _is_file(self, rel: str) -> bool:
+        return (self.root / rel).is_file() if self.remote is None else self.remote.is_file(rel)
+
+    def _json(self, rel: str):
+        """A meta JSON file; reading shards.json of a remote root starts its block cache."""
+        if self.remote is None:
+            return _read_json(self.root / rel)
+        text = self.remote.read_bytes(rel)
+        if rel == "meta/shards.json":
+            self.remote.start_cache(text)
+        return _read_json(self.remote.join(rel), text)
+
+    def open_parquet(self, path: Path | str, table: str) -> pq.ParquetFile:
         """Open one shard file, refusing corrupt files and other schema versions."""
         try:
-            pf = pq.ParquetFile(path)
+            pf = pq.ParquetFile(path if self.remote is None else self.remote.open(str(path)))
         except FileNotFoundError as exc:
             raise InputError("shard file is missing", path) from exc
         except (pa.ArrowInvalid, OSError) as exc:
@@ -108,7 +131,7 @@ class AndDataset:
         return table
 
     def points(self, recording_id: str) -> np.ndarray:
-        path = self.root / "points" / f"{recording_id}.parquet"
+        path = self._path(f"points/{recording_id}.parquet")
         t = self.read_table(path, "points")
         return np.stack([t[k].to_numpy() for k in "xyz"], axis=1)
 
