@@ -199,14 +199,34 @@ def validate(dataset):
 @click.option(
     "--embed-frames",
     is_flag=True,
-    required=True,
-    help="One row per clip with its T JPEGs embedded (the only export format).",
+    help="One row per clip with its T JPEGs embedded (the same as --format embed-frames).",
+)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["embed-frames", "lerobot"]),
+    help="embed-frames: one row per clip; lerobot: a LeRobot v3 dataset (docs/lerobot.md). "
+    "Needs --embed-frames instead when left out.",
 )
 @overwrite_option()
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
-def export(dataset, out, embed_frames, overwrite, quiet):
-    """Write self-contained one-row-per-clip shards."""
+def export(dataset, out, embed_frames, fmt, overwrite, quiet):
+    """Write self-contained one-row-per-clip shards, or a LeRobot v3 dataset."""
+    if fmt is None and not embed_frames:
+        raise click.UsageError("give --embed-frames or --format {embed-frames,lerobot}")
+    if embed_frames and fmt not in (None, "embed-frames"):
+        raise click.UsageError(f"--embed-frames and --format {fmt} are two formats; give one")
+    if fmt == "lerobot":
+        from and_dataset.interop.lerobot import LEROBOT, export_lerobot
+
+        check_output(out, LEROBOT, overwrite, inputs=[dataset])
+        info = export_lerobot(dataset, out, progress=not quiet, overwrite=overwrite)
+        click.echo(
+            f"exported {info['total_episodes']} episodes, {info['total_frames']} frames at "
+            f"{info['fps']:.4g} fps (LeRobot {info['codebase_version']}) -> {out}"
+        )
+        return
     from and_dataset.shards.export import export_embedded
 
     check_output(out, EXPORT, overwrite, inputs=[dataset])

@@ -1,0 +1,192 @@
+"""and-build export --format lerobot: a LeRobot v3 dataset whose windows are the AND clips."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+from and_cli.build import main
+from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+
+
+@pytest.fixture(scope="module")
+def paper_clips(synthetic_dataset, tmp_path_factory) -> Path:
+    """The synthetic recording segmented with the paper's clips: 8 + 8 frames, 6 apart."""
+    from and_dataset.ingested import find_recordings
+    from and_dataset.segment import ClipConfig
+    from and_dataset.shards.writer import SegmentConfig, build_dataset
+
+    work, _ = find_recordings(synthetic_dataset.parent / "work")
+    out = tmp_path_factory.mktemp("paper_clips") / "ds"
+    cfg = SegmentConfig(
+        clip=ClipConfig(8, 8, 6, 6), allow_unblurred=True, row_group_frames=16, shard_bytes=20_000
+    )
+    build_dataset(work, out, cfg, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def exported(paper_clips, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("lerobot") / "lr"
+    res = CliRunner().invoke(
+        main, ["export", str(paper_clips), "--format", "lerobot", "--out", str(out), "--quiet"]
+    )
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def _data(out: Path):
+    files = sorted((out / "data").glob("chunk-*/file-*.parquet"))
+    return pq.ParquetFile(files[0]).read() if len(files) == 1 else None, files
+
+
+def test_layout_and_info(exported, paper_clips):
+    info = json.loads((exported / "meta" / "info.json").read_text())
+    assert info["codebase_version"] == "v3.0"
+    assert info["fps"] == pytest.approx(20 / 6)  # the stored frames: every 6th of 20 fps
+    ds = AndDataset(paper_clips)
+    stored = {
+        (r["recording_id"], r["frame_index"])
+        for s in ds.shards
+        for r in ds.read_table(s.frames, "frames", ["recording_id", "frame_index"]).to_pylist()
+    }
+    assert len(ds.shards) > 1  # frames at shard boundaries are stored in both shards
+    assert info["total_frames"] == len(stored) < ds.info["counts"]["frames_stored"]
+    assert info["total_episodes"] == 1 and info["splits"] == {"train": "0:1"}
+    window = [round(0.3 * k, 6) for k in range(-7, 9)]
+    assert info["and"]["delta_timestamps"] == {
+        "observation.images.rgb": window[:8],
+        "observation.state": window,
+        "observation.world_T_camera": window,
+    }
+    table, files = _data(exported)
+    assert [f.relative_to(exported).as_posix() for f in files] == [
+        "data/chunk-000/file-000.parquet"
+    ]
+    assert set(table.column_names) == set(info["features"])
+    eps = pq.read_table(exported / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    ep = eps.to_pylist()[0]
+    assert (ep["dataset_from_index"], ep["dataset_to_index"]) == (0, info["total_frames"])
+    assert ep["tasks"] == ["walk"] and ep["recording_id"] == "synth_seed3"
+    tasks = pq.read_table(exported / "meta" / "tasks.parquet").to_pandas()
+    assert tasks.loc["walk"].task_index == 0 and tasks.iloc[0].name == "walk"
+
+
+def test_delta_windows_are_the_and_clips(exported, paper_clips):
+    """Each AND clip is the window the documented delta_timestamps give at its anchor."""
+    info = json.loads((exported / "meta" / "info.json").read_text())
+    table, _ = _data(exported)
+    src = table["source_frame_index"].to_numpy()
+    poses = fixed_to_numpy(table["observation.world_T_camera"], (4, 4))
+    images = [cell["bytes"] for cell in table["observation.images.rgb"].to_pylist()]
+    deltas = info["and"]["delta_timestamps"]
+    for d in deltas["observation.state"]:  # LeRobot's check_delta_timestamps, tolerance 1e-4 s
+        assert abs(d * info["fps"] - round(d * info["fps"])) / info["fps"] <= 1e-4
+    ds = AndDataset(paper_clips)
+    clips = ds.clips()
+    assert clips.num_rows >= 2
+    for shard in ds.shards:
+        frames = pq.read_table(shard.frames, columns=["jpeg"])["jpeg"].to_pylist()
+        part = pq.read_table(shard.clips)
+        for clip in part.to_pylist():
+            anchor = clip["frame_indices"][ds.past - 1]
+            (row,) = np.flatnonzero(src == anchor)
+            # LeRobot's rule: frame offset = round(delta * fps) (get_delta_indices).
+            idx = [row + round(d * info["fps"]) for d in deltas["observation.world_T_camera"]]
+            want = np.reshape(clip["world_T_canon"], (4, 4)) @ np.reshape(
+                clip["canon_T_camera"], (-1, 4, 4)
+            )
+            np.testing.assert_allclose(poses[idx], want, atol=1e-9)
+            assert src[idx].tolist() == clip["frame_indices"]
+            past = [row + round(d * info["fps"]) for d in deltas["observation.images.rgb"]]
+            assert [images[i] for i in past] == [frames[r] for r in clip["frame_rows"][:8]]
+
+
+def test_stats(exported, paper_clips):
+    stats = json.loads((exported / "meta" / "stats.json").read_text())
+    ds = AndDataset(paper_clips)
+    T = np.concatenate(
+        [
+            fixed_to_numpy(ds.read_table(s.frames, "frames")["world_T_camera"], (16,))
+            for s in ds.shards
+        ]
+    )
+    T = np.unique(T, axis=0)  # frames at shard boundaries are stored in both shards
+    got = stats["observation.world_T_camera"]
+    assert got["count"] == [len(T)]
+    np.testing.assert_allclose(got["mean"], T.mean(0), atol=1e-12)
+    np.testing.assert_allclose(got["std"], T.std(0), atol=1e-12)
+    np.testing.assert_allclose(got["q50"], np.median(T, axis=0), atol=1e-12)
+    img = stats["observation.images.rgb"]
+    assert np.shape(img["mean"]) == (3, 1, 1)
+    assert (np.array(img["min"]) <= np.array(img["mean"])).all()
+    assert (np.array(img["mean"]) <= np.array(img["max"])).all()
+    assert set(img) == {"min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99"}
+
+
+def test_hf_datasets_reads_the_images(exported, paper_clips):
+    datasets = pytest.importorskip("datasets", reason="datasets is not installed (interop extra)")
+    import cv2
+
+    files = sorted(str(p) for p in (exported / "data").glob("*/*.parquet"))
+    d = datasets.Dataset.from_parquet(files, cache_dir=str(exported.parent / "hf"))
+    assert isinstance(d.features["observation.images.rgb"], datasets.Image)
+    first = np.asarray(d[0]["observation.images.rgb"])
+    ds = AndDataset(paper_clips)
+    jpeg = ds.read_table(ds.shards[0].frames, "frames", ["jpeg"])["jpeg"][0].as_py()
+    bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    assert np.abs(first.astype(int) - bgr[..., ::-1].astype(int)).max() <= 2  # two decoders
+
+
+def _lerobot_dataset_class():
+    try:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    except Exception as exc:  # ImportError, or torchvision's ops failing to register
+        pytest.skip(f"LeRobot's loader cannot be imported here: {type(exc).__name__}: {exc}")
+    return LeRobotDataset
+
+
+def test_lerobot_loader(exported, paper_clips):
+    LeRobotDataset = _lerobot_dataset_class()
+    info = json.loads((exported / "meta" / "info.json").read_text())
+    lr = LeRobotDataset(
+        "local/and", root=exported, delta_timestamps=info["and"]["delta_timestamps"]
+    )
+    assert len(lr) == info["total_frames"]
+    clip = AndDataset(paper_clips).clips().to_pylist()[0]
+    table, _ = _data(exported)
+    (row,) = np.flatnonzero(table["source_frame_index"].to_numpy() == clip["frame_indices"][7])
+    item = lr[int(row)]
+    want = np.reshape(clip["world_T_canon"], (4, 4)) @ np.reshape(
+        clip["canon_T_camera"], (-1, 4, 4)
+    )
+    got = np.asarray(item["observation.world_T_camera"]).reshape(-1, 4, 4)
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    assert not np.asarray(item["observation.world_T_camera_is_pad"]).any()
+    assert tuple(item["observation.images.rgb"].shape)[:2] == (8, 3)
+
+
+def test_export_refuses(exported, paper_clips, tmp_path):
+    runner = CliRunner()
+    again = runner.invoke(
+        main, ["export", str(paper_clips), "--format", "lerobot", "--out", str(exported)]
+    )
+    assert again.exit_code == 1 and "a LeRobot export is already here" in again.output
+    both = runner.invoke(
+        main,
+        ["export", str(paper_clips), "--embed-frames", "--format", "lerobot", "--out", "x"],
+    )
+    assert both.exit_code == 2 and "two formats" in both.output
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "mine.txt").write_text("keep")
+    res = runner.invoke(
+        main, ["export", str(paper_clips), "--format", "lerobot", "--out", str(other)]
+    )
+    assert res.exit_code == 1 and "is not a LeRobot export" in res.output
+    assert (other / "mine.txt").read_text() == "keep"
