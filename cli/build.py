@@ -35,6 +35,9 @@ def _register() -> None:
     from and_cli.synth_cmd import synth
 
     main.add_command(synth)
+    from and_cli.viz_cmd import viz
+
+    main.add_command(viz)
 
 
 _register()
