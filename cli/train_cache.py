@@ -12,9 +12,20 @@ from and_cli.common import user_errors
 
 @click.command("cache-features")
 @click.argument("dataset", type=click.Path(path_type=Path))
-@click.option("--backbone", type=click.Choice(["dinov2", "rgb", "cnn"]), help="model.backbone")
-@click.option("--backbone-path", help="model.backbone_path (dinov2 weights or 'random').")
-@click.option("--config", type=click.Path(path_type=Path), help="The run's TOML config.")
+@click.option(
+    "--backbone",
+    type=click.Choice(["dinov2", "rgb", "cnn"]),
+    help="model.backbone [default: the config's, else dinov2]",
+)
+@click.option(
+    "--backbone-path",
+    help="model.backbone_path: dinov2 weights or 'random' [default: the config's].",
+)
+@click.option(
+    "--config",
+    type=click.Path(path_type=Path),
+    help="The run's TOML config [default: the built-in defaults].",
+)
 @click.option("--set", "sets", multiple=True, metavar="SECTION.KEY=VALUE", help="Override a key.")
 @click.option(
     "--out",

@@ -24,7 +24,10 @@ def paper_clips(synthetic_dataset, tmp_path_factory) -> Path:
     work, _ = find_recordings(synthetic_dataset.parent / "work")
     out = tmp_path_factory.mktemp("paper_clips") / "ds"
     cfg = SegmentConfig(
-        clip=ClipConfig(8, 8, 6, 6), allow_unblurred=True, row_group_frames=16, shard_bytes=20_000
+        clip=ClipConfig(8, 8, 0.3, 0.3),
+        allow_unblurred=True,
+        row_group_frames=16,
+        shard_bytes=20_000,
     )
     build_dataset(work, out, cfg, progress=False)
     return out

@@ -124,6 +124,7 @@ def test_memory_root(synthetic_dataset, chain, tmp_path):
     ds = AndDataset(chain + url)
     local = AndDataset(synthetic_dataset)
     assert ds.clips("train").equals(local.clips("train"))
+    assert ds.recordings == local.recordings and ds.stats("all") == local.stats("all")
     rid = local.clips()["recording_id"][0].as_py()
     np.testing.assert_array_equal(ds.points(rid), local.points(rid))
 

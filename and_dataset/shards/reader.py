@@ -45,6 +45,8 @@ class AndDataset:
             self.root = self.remote.url
         else:
             self.root = Path(root)
+            if not self.root.is_dir():
+                raise InputError("dataset folder not found", self.root)
         if not self._is_file("meta/info.json"):
             raise InputError("not a complete AND dataset (no meta/info.json)", self.root)
         info_path = self._path("meta/info.json")
@@ -62,6 +64,18 @@ class AndDataset:
         clip = self.info["clip"]
         self.past, self.future = int(clip["past"]), int(clip["future"])
         self.T = self.past + self.future
+
+    @cached_property
+    def recordings(self) -> dict[str, dict]:
+        """meta/recordings.json: per recording location, split, fps, counts, statistics."""
+        return self._json("meta/recordings.json")
+
+    def stats(self, split: str = "train") -> dict[str, dict]:
+        """meta/stats.json of one split (train, val, test) or "all"; normalise with train."""
+        stats = self._json("meta/stats.json")
+        if split not in stats:
+            raise InputError(f"no statistics for split {split!r} (has {sorted(stats)})", self.root)
+        return stats[split]
 
     @cached_property
     def shards(self) -> list[ShardFiles]:
