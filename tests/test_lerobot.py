@@ -193,3 +193,52 @@ def test_export_refuses(exported, paper_clips, tmp_path):
     )
     assert res.exit_code == 1 and "is not a LeRobot export" in res.output
     assert (other / "mine.txt").read_text() == "keep"
+
+
+def _lerobot_constants() -> dict:
+    """LeRobot's format constants, read from its installed source without importing it
+    (importing needs torchvision, which may not load here)."""
+    import ast
+    import importlib.util
+
+    spec = importlib.util.find_spec("lerobot")
+    if spec is None or not spec.submodule_search_locations:
+        pytest.skip("lerobot is not installed (pip install --no-deps lerobot for this check)")
+    base = Path(next(iter(spec.submodule_search_locations))) / "datasets"
+    values: dict = {}
+
+    def value(node):
+        if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Add):
+            return value(node.left) + value(node.right)
+        if isinstance(node, ast.Name):
+            return values[node.id]
+        return ast.literal_eval(node)
+
+    for name in ("utils.py", "lerobot_dataset.py", "compute_stats.py"):
+        for node in ast.parse((base / name).read_text()).body:
+            if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name):
+                try:
+                    values[node.targets[0].id] = value(node.value)
+                except (ValueError, KeyError, TypeError):
+                    pass
+    return values
+
+
+def test_layout_matches_lerobot_source(exported):
+    c = _lerobot_constants()
+    info = json.loads((exported / "meta" / "info.json").read_text())
+    assert info["codebase_version"] == c["CODEBASE_VERSION"]
+    assert info["data_path"] == c["DEFAULT_DATA_PATH"]
+    assert info["chunks_size"] == c["DEFAULT_CHUNK_SIZE"]
+    assert info["data_files_size_in_mb"] == c["DEFAULT_DATA_FILE_SIZE_IN_MB"]
+    for rel in (c["INFO_PATH"], c["STATS_PATH"], c["DEFAULT_TASKS_PATH"],
+                c["DEFAULT_EPISODES_PATH"].format(chunk_index=0, file_index=0),
+                c["DEFAULT_DATA_PATH"].format(chunk_index=0, file_index=0)):  # fmt: skip
+        assert (exported / rel).is_file(), rel
+    for key, ft in c["DEFAULT_FEATURES"].items():
+        got = info["features"][key]
+        assert (got["dtype"], tuple(got["shape"])) == (ft["dtype"], ft["shape"]), key
+    stats = json.loads((exported / "meta" / "stats.json").read_text())
+    quantiles = {f"q{round(q * 100):02d}" for q in c["DEFAULT_QUANTILES"]}
+    for key in info["features"]:
+        assert set(stats[key]) == {"min", "max", "mean", "std", "count"} | quantiles, key
