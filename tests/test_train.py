@@ -11,6 +11,8 @@ from click.testing import CliRunner
 
 from and_cli.train import main
 from and_dataset.errors import AndError
+from and_dataset.lookout.data import open_split
+from and_dataset.lookout.losses import pose_loss
 from and_dataset.lookout.runs import read_metrics
 from and_dataset.lookout.train import fit
 from and_dataset.lookout.trainconfig import load
@@ -22,7 +24,9 @@ def tiny(*sets):
 
 
 def test_a_tiny_model_overfits_a_few_clips(train_dataset, tmp_path):
-    """Four clips in one batch: the loss falls >= 10x in 200 steps (seeds 0-2 gave 21-30x)."""
+    """Four clips spread over the train split, one batch: the loss falls >= 10x in 200 steps,
+    to well below that of the best input-blind guess (the per-coordinate median pose; seeds
+    0-2 end at 0.04, 0.22 and 0.08 of it)."""
     train, model = tiny(
         "model.backbone=rgb",
         "train.subset=4",
@@ -40,6 +44,11 @@ def test_a_tiny_model_overfits_a_few_clips(train_dataset, tmp_path):
     )
     assert result.step == 200 and len(losses) == 200
     assert losses[0] / final >= 10.0
+    clips = open_split(train_dataset, "train", model, train)
+    keep = np.round(np.linspace(0, len(clips) - 1, 4)).astype(int)
+    gt = torch.stack([clips[int(i)]["future_9d"] for i in keep])  # 4, T2, 9
+    blind, _ = pose_loss(gt.median(dim=0).values.expand_as(gt), gt)
+    assert final < 0.25 * float(blind)
 
 
 def _curve(run):

@@ -44,6 +44,7 @@ class LookOut(nn.Module):
             self.squeeze = None
             self.net = BEVNet(c_vol, cfg.bev_dim, cfg.bev_mlp_ratio, dims=3)
         self.pose_head = PoseHead(self.net.out_channels + 3 * int(cfg.goal), cfg.head_dim, cfg.T2)
+        init_after_backbone(self)
 
     def train(self, mode: bool = True) -> LookOut:
         super().train(mode)
@@ -150,6 +151,20 @@ class LookOut(nn.Module):
             points=batch.get("points") if self.cfg.occupancy else None,
             points_mask=batch.get("points_mask") if self.cfg.occupancy else None,
         )
+
+
+def init_after_backbone(model: LookOut) -> None:
+    """He-normal weights and zero biases for everything after the backbone but the head's
+    last layer. PyTorch's default init shrinks each layer's signal by about sqrt(3); over
+    the squeeze, 11 BEV modules and the MLP the clip-to-clip differences fell to ~1 % of
+    the bias-driven common part and a tiny model could not fit four clips apart."""
+    last = model.pose_head.mlp[-1]
+    for part in (model.squeeze, model.net, model.pose_head):
+        for m in part.modules() if part is not None else ():
+            if isinstance(m, nn.Conv2d | nn.Conv3d | nn.Linear) and m is not last:
+                nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
 
 
 def build_model(cfg: ModelConfig) -> nn.Module:

@@ -13,6 +13,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.distributed as dist
 
@@ -181,7 +182,9 @@ def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> 
     if train_ds is None:
         raise InputError(f"no clips in the {train.train_split!r} split", data)
     if train.subset:
-        train_ds = torch.utils.data.Subset(train_ds, range(min(train.subset, len(train_ds))))
+        n = min(train.subset, len(train_ds))  # spread over the split: distinct clips
+        keep = np.round(np.linspace(0, len(train_ds) - 1, n)).astype(int).tolist()
+        train_ds = torch.utils.data.Subset(train_ds, keep)
     val_ds = None
     if train.val_split:
         val_ds = open_split(data, train.val_split, model_cfg, train, cache_dir, feature_id)

@@ -45,7 +45,7 @@ class TrainConfig:
     workers: int = 2  # DataLoader worker processes per rank
     threads: int = 0  # torch CPU threads per process (0: torch's default)
     train_split: str = "train"  # split the optimiser sees
-    subset: int = 0  # train on the first N clips of train_split only (0: all; overfit checks)
+    subset: int = 0  # train on N clips spread evenly over train_split (0: all; overfit checks)
     val_split: str = "val"  # held-out split evaluated every val_every steps ("" for none)
     val_every: int = 5000  # steps between validations (0: only at the end)
     val_batches: int = 0  # batches per validation and rank (0: the whole split)
