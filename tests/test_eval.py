@@ -198,7 +198,7 @@ def test_output_folder_rules_and_errors(built, evaluated, tmp_path):
     for args, msg in (
         (["--methods", "nope"], "unknown method 'nope'"),
         (["--methods", "gt:x"], "takes no argument"),
-        (["--methods", "run:somewhere"], "does not have yet"),
+        (["--methods", "run:somewhere"], "no such run folder"),
         (["--split", "val"], "no clips in split 'val'"),
         (["--people", "ghosts:x"], "unknown provider"),
         (["--astar-cell", "0"], "A* cell must be > 0"),
