@@ -35,6 +35,9 @@ def _register() -> None:
     from and_cli.synth_cmd import synth
 
     main.add_command(synth)
+    from and_cli.check_cmd import check
+
+    main.add_command(check)
 
 
 _register()

@@ -17,6 +17,7 @@ from and_dataset.checks import check_locations, check_split
 from and_dataset.errors import InputError
 from and_dataset.ingest import IngestConfig
 from and_dataset.ingested import is_complete
+from and_dataset.recording_check import WARN, check_entry
 from and_dataset.segment import ClipConfig, SplitConfig
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.manifest import read_manifest
@@ -54,6 +55,11 @@ C = ClipConfig()
     "Replace an existing dataset at OUT (recordings already ingested and blurred in WORK "
     "with the same parameters are kept)."
 )
+@click.option(
+    "--check/--no-check",
+    default=True,
+    help="First check every recording (as `and-build check`) and leave out those that fail.",
+)
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
 def run(
@@ -66,6 +72,7 @@ def run(
     val_locations,
     test_locations,
     overwrite,
+    check,
     quiet,
 ):
     """Ingest, blur (CenterFace) and segment (default clips) every recording of MANIFEST.
@@ -87,14 +94,17 @@ def run(
     progress = not quiet
     seconds = {}
     t = time.perf_counter()
-    failures = run_ingest(
+    entries, failures = check_recordings(entries) if check else (entries, [])
+    seconds["check"] = time.perf_counter() - t
+    t = time.perf_counter()
+    failures += run_ingest(
         entries, work, IngestConfig(every=every), 1, False, progress, frame_workers
     )
     seconds["ingest"] = time.perf_counter() - t
     failed = {name for name, _ in failures}
     ready = [work / e.name for e in entries if e.name not in failed and is_complete(work / e.name)]
     if not ready:
-        raise InputError("no recording of the manifest was ingested", manifest)
+        raise InputError("no recording of the manifest passed the checks and ingest", manifest)
     t = time.perf_counter()
     with Engine(CenterFaceSpec(), blur_workers) as engine:
         for rec in ready:
@@ -114,3 +124,21 @@ def run(
         names = ", ".join(name for name, _ in failures)
         click.echo(f"left out of the dataset ({len(failures)}, see above): {names}", err=True)
         sys.exit(1)
+
+
+def check_recordings(entries) -> tuple[list, list[tuple[str, str]]]:
+    """The entries that pass ``and-build check``, and (name, reason) of those that fail."""
+    passed, failures = [], []
+    for entry in entries:
+        report = check_entry(entry)
+        warns = [f"{f.check} ({f.detail})" for f in report.findings if f.result == WARN]
+        if report.passed:
+            passed.append(entry)
+            note = f"; warnings: {'; '.join(warns)}" if warns else ""
+            click.echo(f"checked   {entry.name}: pass{note}")
+        else:
+            reason = "; ".join(report.reasons)
+            message = f"error: {entry.name}: fails the recording check, left out: {reason}"
+            click.echo(message, err=True)
+            failures.append((entry.name, reason))
+    return passed, failures

@@ -89,7 +89,8 @@ def read_trajectory(path: Path) -> Trajectory:
     """The closed-loop trajectory; keeps the graph with the most rows (worlds are disjoint)."""
     path = Path(path)
     poses = _read_rows(mps.read_closed_loop_trajectory, path, "closed-loop trajectory")
-    graphs = Counter(p.graph_uid for p in poses)
+    uids = [p.graph_uid for p in poses]
+    graphs = Counter(uids)
     graph_uid = graphs.most_common(1)[0][0]
     kept = [p for p in poses if p.graph_uid == graph_uid]
     t_ns = np.array([p.tracking_timestamp // _US * 1000 for p in kept], dtype=np.int64)
@@ -110,6 +111,8 @@ def read_trajectory(path: Path) -> Trajectory:
         path=path,
         rows_total=len(poses),
         rows_other_graphs=len(poses) - len(kept),
+        graph_count=len(graphs),
+        graph_changes=sum(a != b for a, b in zip(uids, uids[1:], strict=False)),
     )
 
 

@@ -21,6 +21,8 @@ class Trajectory:
     path: Path
     rows_total: int  # rows in the file, all graphs
     rows_other_graphs: int  # rows dropped because they belong to another graph_uid
+    graph_count: int = 1  # distinct graph_uid values in the file
+    graph_changes: int = 0  # times graph_uid changes from one row to the next
 
 
 @dataclass(frozen=True)
