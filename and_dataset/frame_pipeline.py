@@ -18,8 +18,10 @@ import cv2
 from tqdm import tqdm
 
 from and_dataset.errors import OutputError
+from and_dataset.sources.jpeg import Decode
 
 _WORKER: dict = {}
+REFERENCE = Decode()  # projectaria-tools, full size
 # Starting spawned workers costs 0.5-1.5 s (imports, opening the VRS); below about this
 # many frames one process with a helper thread finishes first (measured: 85 vs 115 fps).
 MIN_FRAMES_FOR_PROCESSES = 500
@@ -35,14 +37,15 @@ def write_frame(path: Path, pixels, undistort, quality: int) -> int:
     return len(jpeg)
 
 
-def _init_worker(frames, undistort, quality: int) -> None:
+def _init_worker(frames, undistort, quality: int, decode: Decode) -> None:
     cv2.setNumThreads(1)  # one core per process
-    _WORKER.update(frames=frames, undistort=undistort, quality=quality)
+    _WORKER.update(frames=frames, undistort=undistort, quality=quality, decode=decode)
 
 
 def _frame_task(index: int, path: str) -> int:
     w = _WORKER
-    return write_frame(Path(path), w["frames"].decode(index), w["undistort"], w["quality"])
+    pixels = w["decode"].frame(w["frames"], index)
+    return write_frame(Path(path), pixels, w["undistort"], w["quality"])
 
 
 def write_frames(
@@ -54,13 +57,17 @@ def write_frames(
     workers: int = 1,
     progress: bool = True,
     desc: str = "ingest",
+    decode: Decode = REFERENCE,
 ) -> list[int]:
-    """Write every frame ``indices[n]`` of ``frames`` to ``paths[n]``; returns JPEG sizes."""
+    """Write every frame ``indices[n]`` of ``frames`` to ``paths[n]``; returns JPEG sizes.
+
+    ``undistort`` maps images of the size ``decode`` gives (its source is the calibration
+    rescaled to 1/``decode.scale``)."""
     bar = tqdm(total=len(indices), desc=desc, unit="frame", disable=not progress)
     try:
         if workers >= 2 and len(indices) >= MIN_FRAMES_FOR_PROCESSES:
-            return _with_processes(frames, indices, paths, undistort, quality, workers, bar)
-        return _with_thread(frames, indices, paths, undistort, quality, bar)
+            return _with_processes(frames, indices, paths, undistort, quality, workers, bar, decode)
+        return _with_thread(frames, indices, paths, undistort, quality, bar, decode)
     finally:
         bar.close()
 
@@ -81,19 +88,20 @@ def _collect(submissions, n: int, window: int, bar) -> list[int]:
     return sizes
 
 
-def _with_thread(frames, indices, paths, undistort, quality, bar) -> list[int]:
+def _with_thread(frames, indices, paths, undistort, quality, bar, decode) -> list[int]:
     with ThreadPoolExecutor(max_workers=1) as pool:
         jobs = (
-            (n, pool.submit(write_frame, paths[n], frames.decode(int(i)), undistort, quality))
+            (n, pool.submit(write_frame, paths[n], decode.frame(frames, i), undistort, quality))
             for n, i in enumerate(indices)
         )
         return _collect(jobs, len(indices), 2, bar)
 
 
-def _with_processes(frames, indices, paths, undistort, quality, workers, bar) -> list[int]:
+def _with_processes(frames, indices, paths, undistort, quality, workers, bar, decode):
     ctx = mp.get_context("spawn")  # a forked child would share the parent's open decoder
+    init = (frames, undistort, quality, decode)
     with ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=_init_worker, initargs=(frames, undistort, quality)
+        workers, mp_context=ctx, initializer=_init_worker, initargs=init
     ) as pool:
         jobs = ((n, pool.submit(_frame_task, int(i), str(paths[n]))) for n, i in enumerate(indices))
         return _collect(jobs, len(indices), 4 * workers, bar)

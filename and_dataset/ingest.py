@@ -41,6 +41,7 @@ from and_dataset.geometry.se3 import interpolate_poses, inverse
 from and_dataset.ingested import FORMAT, FORMAT_VERSION, MANIFEST, is_complete
 from and_dataset.pointcloud import PointFilterConfig, filter_points
 from and_dataset.provenance import describe_file, tool_versions
+from and_dataset.sources.jpeg import check_decode, plan_decode
 from and_dataset.sources.recording import EyeGaze, Recording, Trajectory
 
 
@@ -55,6 +56,8 @@ class IngestConfig:
     jpeg_quality: int = 90
     calibration: str = "factory"  # or "online": MPS online calibration nearest the middle
     rounding: str = "floor"  # "floor" matches distort_by_calibration; "nearest" rounds
+    decoder: str = "jpeg"  # "jpeg" (raw payload, libjpeg-turbo) or "projectaria"
+    decode_scale: int = 0  # DCT scale 1, 2, 4, 8; 0 = the largest the output allows
     max_pose_gap_ms: float = 50.0  # larger gaps between trajectory samples: pose_valid false
     min_quality: float = 0.0  # trajectory quality_score below this: pose_valid false
     max_gaze_gap_ms: float = 100.0
@@ -69,6 +72,7 @@ class IngestConfig:
             raise AndError(f"--jpeg-quality must be 1..100, got {self.jpeg_quality}")
         if self.calibration not in ("factory", "online"):
             raise AndError(f"--calibration must be factory or online, got {self.calibration}")
+        check_decode(self.decoder, self.decode_scale)
         if not self.max_pose_gap_ms > 0:
             raise AndError(f"--max-pose-gap-ms must be positive, got {self.max_pose_gap_ms}")
         if not self.max_gaze_gap_ms > 0:
@@ -245,7 +249,13 @@ def ingest_recording(
     calib, calib_info = source_calibration(rec, cfg)
     fisheye = Fisheye624.from_calibration(calib)
     upright = upright_camera(calib, rec.frames.device_T_cpf, cfg)
-    undistort = UndistortMap(fisheye, upright.sensor_target, upright.turn_cw_deg, cfg.rounding)
+    decode, decoded = plan_decode(calib, upright.sensor_target, cfg.decoder, cfg.decode_scale)
+    undistort = UndistortMap(
+        Fisheye624.from_calibration(decoded),
+        upright.sensor_target,
+        upright.turn_cw_deg,
+        cfg.rounding,
+    )
     device_T_camera = upright.device_T_camera
     poses = frame_poses(traj, t_ns, device_T_camera, cfg)
     gaze = frame_gaze(rec.eye_gaze, t_ns, cfg.max_gaze_gap_ms) if rec.eye_gaze else None
@@ -264,6 +274,7 @@ def ingest_recording(
             workers=frame_workers,
             progress=progress,
             desc=f"ingest {rec.name}",
+            decode=decode,
         )
         t_frames = time.perf_counter() - t_frames
         _write_frames_table(tmp, keep, t_ns, files, jpeg_bytes, poses, gaze)
@@ -280,6 +291,7 @@ def ingest_recording(
             "upright_turn_cw_deg": upright.turn_cw_deg,
             "orientation": _orientation(upright.turn_cw_deg),
             "rounding": cfg.rounding,
+            "decode": {"decoder": decode.decoder, "scale": decode.scale},
             "valid_fraction": float(undistort.valid.mean()),
             "source": {
                 **calib_info,

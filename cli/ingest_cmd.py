@@ -68,6 +68,21 @@ P = PointFilterConfig()
     help="floor matches projectaria-tools distort_by_calibration; nearest is faster.",
 )
 @click.option(
+    "--decoder",
+    type=click.Choice(["jpeg", "projectaria"]),
+    default=D.decoder,
+    help="jpeg: the RGB payload read raw and decoded by libjpeg-turbo, DCT-scaled when the "
+    "output allows (same pixels at scale 1); projectaria: projectaria-tools' decoder, "
+    "full size (the bit-faithful reference).",
+)
+@click.option(
+    "--decode-scale",
+    type=click.Choice(["auto", "1", "2", "4", "8"]),
+    default="auto",
+    help="Decode at 1/N size (jpeg); auto: the largest N that keeps the decoded frame at "
+    "least as dense as the output everywhere.",
+)
+@click.option(
     "--max-pose-gap-ms",
     default=D.max_pose_gap_ms,
     help="Frames between trajectory samples further apart get pose_valid false.",
@@ -123,6 +138,8 @@ def ingest(
     jpeg_quality,
     calibration,
     rounding,
+    decoder,
+    decode_scale,
     max_pose_gap_ms,
     min_quality,
     max_inv_dist_std,
@@ -148,6 +165,8 @@ def ingest(
         jpeg_quality=jpeg_quality,
         calibration=calibration,
         rounding=rounding,
+        decoder=decoder,
+        decode_scale=0 if decode_scale == "auto" else int(decode_scale),
         max_pose_gap_ms=max_pose_gap_ms,
         min_quality=min_quality,
         points=PointFilterConfig(

@@ -23,6 +23,7 @@ from projectaria_tools.core.sophus import SE3
 
 from and_dataset.errors import InputError
 from and_dataset.sources import mps as mps_io
+from and_dataset.sources.jpeg import decode_jpeg, reduced_size
 from and_dataset.sources.recording import Recording
 
 
@@ -111,14 +112,25 @@ class FolderFrames:
     def __setstate__(self, state: dict) -> None:
         self.__init__(Path(state["path"]))
 
-    def decode(self, index: int) -> np.ndarray:
+    def decode(self, index: int, scale: int = 1, decoder: str = "projectaria") -> np.ndarray:
+        """Frame ``index`` as (H, W, 3) uint8 RGB; with ``decoder="jpeg"`` at 1/``scale``
+        size (DCT-scaled JPEG; block means of the full image for PNG). OpenCV decodes both."""
+        if decoder != "jpeg" and scale != 1:
+            raise ValueError("the reference decoder decodes at full size only")
         path = self._files.get(int(index))
         if path is None:
             raise InputError(f"frame {index} listed but its image file is missing", self.path)
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None or bgr.shape[:2] != (self.size[1], self.size[0]):
+        try:
+            jpeg = path.suffix == ".jpg"  # DCT-scaled; other formats: full size, block means
+            rgb = decode_jpeg(path.read_bytes(), scale if jpeg else 1)
+            if not jpeg and scale > 1 and rgb is not None:
+                rgb = cv2.resize(rgb, reduced_size(self.size, scale), interpolation=cv2.INTER_AREA)
+        except OSError as exc:
+            raise InputError(f"cannot read frame image ({exc.strerror})", path) from exc
+        w, h = reduced_size(self.size, scale)
+        if rgb is None or rgb.shape != (h, w, 3):
             raise InputError("frame image cannot be decoded or has the wrong size", path)
-        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        return rgb
 
 
 def open_folder_recording(

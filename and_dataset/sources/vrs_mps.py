@@ -12,6 +12,7 @@ from projectaria_tools.core.stream_id import StreamId
 from and_dataset.errors import InputError
 from and_dataset.native_log import capture_native_stderr
 from and_dataset.sources import mps as mps_io
+from and_dataset.sources.jpeg import decode_jpeg, reduced_size
 from and_dataset.sources.recording import Recording
 
 RGB_STREAM = "214-1"
@@ -19,7 +20,9 @@ RGB_LABEL = "camera-rgb"
 
 
 class VrsFrames:
-    """RGB frames of a VRS file, decoded with projectaria-tools on demand."""
+    """RGB frames of a VRS file, decoded on demand: by projectaria-tools (the reference),
+    or read raw with pyvrs and decoded by libjpeg-turbo, DCT-scaled (``jpeg``; the
+    same pixels at scale 1, sources/jpeg.py)."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
@@ -55,6 +58,7 @@ class VrsFrames:
         self.device_T_cpf = calib.get_transform_device_cpf().to_matrix()
         w, h = (int(x) for x in self.calibration.get_image_size())
         self.size = (w, h)
+        self._records = None  # pyvrs records of the RGB stream, opened on first raw read
 
     def __len__(self) -> int:
         return len(self.t_ns)
@@ -66,14 +70,60 @@ class VrsFrames:
     def __setstate__(self, state: dict) -> None:
         self.__init__(Path(state["path"]))
 
-    def decode(self, index: int) -> np.ndarray:
-        """Frame ``index`` as (H, W, 3) uint8 RGB, sensor orientation."""
+    def decode(self, index: int, scale: int = 1, decoder: str = "projectaria") -> np.ndarray:
+        """Frame ``index`` as (H, W, 3) uint8 RGB, sensor orientation; ``decoder="jpeg"``
+        decodes the raw payload at 1/``scale`` size (H / scale, W / scale rounded up)."""
+        if decoder == "jpeg":
+            return self._decode_jpeg(int(index), scale)
+        if scale != 1:
+            raise ValueError("projectaria-tools decodes at full size only")
         image, record = self._provider.get_image_data_by_index(self.stream, int(index))
         pixels = image.to_numpy_array() if image.is_valid() else None
         if pixels is None or pixels.shape[:2] != (self.size[1], self.size[0]):
             raise InputError(f"RGB frame {index} cannot be decoded", self.path)
         if pixels.ndim == 2:  # a monochrome RGB stream is not an Aria configuration we use
             raise InputError(f"RGB frame {index} is single-channel", self.path)
+        return pixels
+
+    def _raw_records(self):
+        if self._records is None:
+            from pyvrs import ImageConversion, SyncVRSReader
+
+            with capture_native_stderr():
+                reader = SyncVRSReader(str(self.path))
+                reader.set_stream_image_conversion(RGB_STREAM, ImageConversion.RAW_BUFFER)
+                records = reader.filtered_by_fields(stream_ids={RGB_STREAM}, record_types={"data"})
+            if len(records) != self.stream_length:
+                raise InputError(
+                    f"pyvrs finds {len(records)} RGB records, projectaria-tools "
+                    f"{self.stream_length}; use --decoder projectaria",
+                    self.path,
+                )
+            self._records = records
+        return self._records
+
+    def raw_jpeg(self, index: int) -> np.ndarray:
+        """The JPEG payload of frame ``index`` as stored in the VRS, (bytes,) uint8."""
+        record = self._raw_records()[index]
+        spec = record.image_specs[0]
+        if spec.image_format != "jpg":
+            raise InputError(
+                f"RGB frames are {spec.image_format}, not JPEG: use --decoder projectaria",
+                self.path,
+            )
+        if abs(record.timestamp * 1e9 - self.t_ns[index]) > 1e3:
+            raise InputError(
+                f"RGB record {index} is at {record.timestamp:.6f} s, projectaria-tools' frame "
+                f"at {self.t_ns[index] / 1e9:.6f} s; use --decoder projectaria",
+                self.path,
+            )
+        return record.image_blocks[0]
+
+    def _decode_jpeg(self, index: int, scale: int) -> np.ndarray:
+        pixels = decode_jpeg(self.raw_jpeg(index), scale)
+        w, h = reduced_size(self.size, scale)
+        if pixels is None or pixels.shape != (h, w, 3):
+            raise InputError(f"RGB frame {index} cannot be decoded", self.path)
         return pixels
 
 
