@@ -27,9 +27,14 @@ REFERENCE = Decode()  # projectaria-tools, full size
 MIN_FRAMES_FOR_PROCESSES = 500
 
 
-def write_frame(path: Path, pixels, undistort, quality: int) -> int:
-    """Undistort one fisheye frame, encode it as JPEG at ``path``; returns its size."""
+def write_frame(path: Path, pixels, undistort, quality: int, blurrer=None, key: int = -1):
+    """Undistort one fisheye frame, encode it as JPEG at ``path``; returns its size, and
+    with a ``blurrer`` (blur/fused.py) blurs faces first: returns (size, BlurredFrame)."""
     upright_bgr = undistort.apply(pixels, bgr=True)
+    if blurrer is not None:
+        data, blurred = blurrer.encode(key, upright_bgr, quality, path)
+        Path(path).write_bytes(data)
+        return len(data), blurred
     ok, jpeg = cv2.imencode(".jpg", upright_bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
         raise OutputError("JPEG encoding failed", path)
@@ -37,15 +42,18 @@ def write_frame(path: Path, pixels, undistort, quality: int) -> int:
     return len(jpeg)
 
 
-def _init_worker(frames, undistort, quality: int, decode: Decode) -> None:
+def _init_worker(frames, undistort, quality: int, decode: Decode, fused) -> None:
     cv2.setNumThreads(1)  # one core per process
-    _WORKER.update(frames=frames, undistort=undistort, quality=quality, decode=decode)
+    blurrer = fused.build() if fused is not None else None
+    _WORKER.update(
+        frames=frames, undistort=undistort, quality=quality, decode=decode, blurrer=blurrer
+    )
 
 
-def _frame_task(index: int, path: str) -> int:
+def _frame_task(index: int, path: str):
     w = _WORKER
     pixels = w["decode"].frame(w["frames"], index)
-    return write_frame(Path(path), pixels, w["undistort"], w["quality"])
+    return write_frame(Path(path), pixels, w["undistort"], w["quality"], w["blurrer"], index)
 
 
 def write_frames(
@@ -58,21 +66,26 @@ def write_frames(
     progress: bool = True,
     desc: str = "ingest",
     decode: Decode = REFERENCE,
-) -> list[int]:
-    """Write every frame ``indices[n]`` of ``frames`` to ``paths[n]``; returns JPEG sizes.
+    fused=None,
+) -> list:
+    """Write every frame ``indices[n]`` of ``frames`` to ``paths[n]``; returns JPEG sizes
+    (with ``fused``, a ``blur.fused.FusedBlur``: ``(size, BlurredFrame)`` per frame).
 
     ``undistort`` maps images of the size ``decode`` gives (its source is the calibration
     rescaled to 1/``decode.scale``)."""
     bar = tqdm(total=len(indices), desc=desc, unit="frame", disable=not progress)
     try:
         if workers >= 2 and len(indices) >= MIN_FRAMES_FOR_PROCESSES:
-            return _with_processes(frames, indices, paths, undistort, quality, workers, bar, decode)
-        return _with_thread(frames, indices, paths, undistort, quality, bar, decode)
+            fused = fused.for_workers(workers) if fused is not None else None
+            args = (frames, indices, paths, undistort, quality, workers, bar, decode, fused)
+            return _with_processes(*args)
+        blurrer = fused.build() if fused is not None else None
+        return _with_thread(frames, indices, paths, undistort, quality, bar, decode, blurrer)
     finally:
         bar.close()
 
 
-def _collect(submissions, n: int, window: int, bar) -> list[int]:
+def _collect(submissions, n: int, window: int, bar) -> list:
     """Keep at most ``window`` frames in flight; results in frame order."""
     sizes = [0] * n
     pending: deque = deque()
@@ -88,18 +101,29 @@ def _collect(submissions, n: int, window: int, bar) -> list[int]:
     return sizes
 
 
-def _with_thread(frames, indices, paths, undistort, quality, bar, decode) -> list[int]:
+def _with_thread(frames, indices, paths, undistort, quality, bar, decode, blurrer) -> list:
     with ThreadPoolExecutor(max_workers=1) as pool:
         jobs = (
-            (n, pool.submit(write_frame, paths[n], decode.frame(frames, i), undistort, quality))
+            (
+                n,
+                pool.submit(
+                    write_frame,
+                    paths[n],
+                    decode.frame(frames, i),
+                    undistort,
+                    quality,
+                    blurrer,
+                    int(i),
+                ),
+            )
             for n, i in enumerate(indices)
         )
         return _collect(jobs, len(indices), 2, bar)
 
 
-def _with_processes(frames, indices, paths, undistort, quality, workers, bar, decode):
+def _with_processes(frames, indices, paths, undistort, quality, workers, bar, decode, fused):
     ctx = mp.get_context("spawn")  # a forked child would share the parent's open decoder
-    init = (frames, undistort, quality, decode)
+    init = (frames, undistort, quality, decode, fused)
     with ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=_init_worker, initargs=init
     ) as pool:

@@ -208,11 +208,14 @@ def ingest_recording(
     progress: bool = True,
     overwrite: bool = False,
     frame_workers: int = 1,
+    blur=None,
 ) -> IngestResult:
     """Ingest one recording into ``out_root/<rec.name>``; skip it when already complete.
 
     ``frame_workers >= 2`` decodes frames in that many processes (see frame_pipeline);
     ``overwrite`` rebuilds a complete one (moved aside, deleted once the new one is in).
+    ``blur`` (a ``blur.fused.FusedBlur``) blurs faces in each frame before it is encoded
+    and writes the blur log, as ``and-build blur`` would (unblurred pixels never on disk).
     """
     cfg = cfg or IngestConfig()
     cfg.check()
@@ -275,9 +278,17 @@ def ingest_recording(
             progress=progress,
             desc=f"ingest {rec.name}",
             decode=decode,
+            fused=blur,
         )
         t_frames = time.perf_counter() - t_frames
+        blurred = None
+        if blur is not None:
+            jpeg_bytes, blurred = [r[0] for r in jpeg_bytes], [r[1] for r in jpeg_bytes]
         _write_frames_table(tmp, keep, t_ns, files, jpeg_bytes, poses, gaze)
+        if blurred is not None:
+            from and_dataset.blur.fused import write_blur_log
+
+            write_blur_log(tmp, files, blurred, blur, cfg.jpeg_quality)
         pq.write_table(
             pa.table({k: points.xyz_world[:, j] for j, k in enumerate(("x", "y", "z"))}),
             tmp / "points.parquet",

@@ -115,6 +115,12 @@ P = PointFilterConfig()
     f"{MIN_FRAMES_FOR_PROCESSES} frames up, and only when --workers is 1).",
 )
 @click.option(
+    "--blur",
+    is_flag=True,
+    help="Detect and blur faces (CenterFace, the defaults of `and-build blur`) in each frame "
+    "before it is encoded, writing the blur log: unblurred pixels never reach disk.",
+)
+@click.option(
     "--overwrite",
     is_flag=True,
     help="Rebuild recordings already complete in OUT (the old one is deleted once the "
@@ -149,6 +155,7 @@ def ingest(
     voxel,
     workers,
     frame_workers,
+    blur,
     overwrite,
     quiet,
 ):
@@ -184,9 +191,20 @@ def ingest(
     else:
         entries = [RecordingEntry(name or vrs.stem, location, split, vrs=vrs, mps=mps)]
     check_container(out, INGESTED, entry_inputs(entries))
-    failures = run_ingest(entries, out, cfg, workers, overwrite, not quiet, frame_workers)
+    fused = fused_blur() if blur else None
+    failures = run_ingest(entries, out, cfg, workers, overwrite, not quiet, frame_workers, fused)
     if failures:
         sys.exit(1)
+
+
+def fused_blur():
+    """The ``FusedBlur`` of ``--blur``: CenterFace with ``and-build blur``'s defaults."""
+    from and_dataset.blur.engine import Engine
+    from and_dataset.blur.fused import FusedBlur
+
+    fused = FusedBlur()
+    Engine(fused.spec)._check_spec()  # a missing model or runtime fails here, once
+    return fused
 
 
 def _one(
@@ -196,11 +214,18 @@ def _one(
     overwrite: bool,
     progress: bool,
     frame_workers: int = 1,
+    blur=None,
 ):
     try:
         rec = entry.open(online_calibration=cfg.calibration == "online")
         res = ingest_recording(
-            rec, out, cfg, progress=progress, overwrite=overwrite, frame_workers=frame_workers
+            rec,
+            out,
+            cfg,
+            progress=progress,
+            overwrite=overwrite,
+            frame_workers=frame_workers,
+            blur=blur,
         )
         return entry.name, res, None
     except AndError as exc:
@@ -208,7 +233,7 @@ def _one(
 
 
 def run_ingest(
-    entries, out, cfg, workers=1, overwrite=False, progress=True, frame_workers=1
+    entries, out, cfg, workers=1, overwrite=False, progress=True, frame_workers=1, blur=None
 ) -> list[tuple[str, str]]:
     """Ingest every entry; a failing recording is reported and the others carry on."""
     results = []
@@ -216,10 +241,10 @@ def run_ingest(
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(_one, e, out, cfg, overwrite, False) for e in entries]
+            futures = [pool.submit(_one, e, out, cfg, overwrite, False, 1, blur) for e in entries]
             results = [f.result() for f in futures]
     else:
-        results = [_one(e, out, cfg, overwrite, progress, frame_workers) for e in entries]
+        results = [_one(e, out, cfg, overwrite, progress, frame_workers, blur) for e in entries]
     failures = [(name, err) for name, _, err in results if err is not None]
     for name, res, err in results:
         if err is not None:

@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import entry_inputs, overwrite_option, user_errors
+from and_cli.ingest_cmd import fused_blur as make_fused_blur
 from and_cli.ingest_cmd import run_ingest
 from and_cli.segment_cmd import _csv, print_info
 from and_dataset.atomic import DATASET, INGESTED, check_container, check_output
@@ -56,6 +57,12 @@ C = ClipConfig()
     "with the same parameters are kept)."
 )
 @click.option(
+    "--fused-blur/--separate-blur",
+    default=True,
+    help="Blur faces inside ingest, before each frame is encoded (unblurred pixels never "
+    "reach disk); --separate-blur ingests first and blurs the stored frames after.",
+)
+@click.option(
     "--check/--no-check",
     default=True,
     help="First check every recording (as `and-build check`) and leave out those that fail.",
@@ -72,6 +79,7 @@ def run(
     val_locations,
     test_locations,
     overwrite,
+    fused_blur,
     check,
     quiet,
 ):
@@ -80,10 +88,6 @@ def run(
     Each stage skips what is already complete, so a rerun picks up where one stopped.
     A recording that fails is listed and left out; the others go on to the dataset.
     """
-    from and_dataset.blur.centerface import CenterFaceSpec
-    from and_dataset.blur.engine import Engine
-    from and_dataset.blur.recording import BlurConfig, blur_recording
-
     entries = read_manifest(manifest)
     inputs = [manifest, *entry_inputs(entries)]
     check_container(work, INGESTED, inputs, option="--work")
@@ -97,8 +101,9 @@ def run(
     entries, failures = check_recordings(entries) if check else (entries, [])
     seconds["check"] = time.perf_counter() - t
     t = time.perf_counter()
+    fused = make_fused_blur() if fused_blur else None
     failures += run_ingest(
-        entries, work, IngestConfig(every=every), 1, False, progress, frame_workers
+        entries, work, IngestConfig(every=every), 1, False, progress, frame_workers, fused
     )
     seconds["ingest"] = time.perf_counter() - t
     failed = {name for name, _ in failures}
@@ -106,13 +111,7 @@ def run(
     if not ready:
         raise InputError("no recording of the manifest passed the checks and ingest", manifest)
     t = time.perf_counter()
-    with Engine(CenterFaceSpec(), blur_workers) as engine:
-        for rec in ready:
-            r = blur_recording(rec, engine, BlurConfig(), progress=progress)
-            click.echo(
-                f"blurred   {r.name}: {r.checked} frames checked, {r.skipped} already "
-                f"blurred, {r.boxes} boxes"
-            )
+    blur_stage(ready, blur_workers, progress)
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()
     cfg = SegmentConfig(split=split)
@@ -124,6 +123,35 @@ def run(
         names = ", ".join(name for name, _ in failures)
         click.echo(f"left out of the dataset ({len(failures)}, see above): {names}", err=True)
         sys.exit(1)
+
+
+def blur_stage(ready: list[Path], workers: int, progress: bool) -> None:
+    """Blur what ingest left unblurred (``--separate-blur``, or recordings ingested
+    before); the detector processes start only when some frame needs them."""
+    import json
+
+    from and_dataset.blur.centerface import CenterFaceSpec
+    from and_dataset.blur.engine import Engine
+    from and_dataset.blur.recording import BlurConfig, blur_recording
+    from and_dataset.blur.records import summary_path, unblurred_frames
+
+    todo = [rec for rec in ready if unblurred_frames(rec)]
+    for rec in ready:
+        if rec not in todo:
+            summary = json.loads(summary_path(rec).read_text())
+            click.echo(
+                f"blurred   {rec.name}: 0 frames checked, {summary['frames']} already "
+                f"blurred, {summary['boxes']} boxes"
+            )
+    if not todo:
+        return
+    with Engine(CenterFaceSpec(), workers) as engine:
+        for rec in todo:
+            r = blur_recording(rec, engine, BlurConfig(), progress=progress)
+            click.echo(
+                f"blurred   {r.name}: {r.checked} frames checked, {r.skipped} already "
+                f"blurred, {r.boxes} boxes"
+            )
 
 
 def check_recordings(entries) -> tuple[list, list[tuple[str, str]]]:
