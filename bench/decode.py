@@ -20,6 +20,7 @@ write) with one and two frame-worker processes for both decoders.
 from __future__ import annotations
 
 import argparse
+import resource
 import sys
 import tempfile
 import time
@@ -129,25 +130,41 @@ class Repeated:
         return self.inner.decode(index % len(self.inner), scale=scale, decoder=decoder)
 
 
-def _rate(n: int, seconds: float) -> float:
-    return n / seconds
+def _cpu_s() -> float:
+    """CPU seconds of this process (all threads) and its finished children."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def speed(vrs: Path, repeat: int, tmp: Path) -> list[tuple[str, float]]:
+class Timer:
+    """Wall-clock frames/s and CPU ms per frame of a block (worker processes included)."""
+
+    def __init__(self, n: int):
+        self.n = n
+
+    def __enter__(self):
+        self.wall, self.cpu = time.perf_counter(), _cpu_s()
+        return self
+
+    def __exit__(self, *exc):
+        self.fps = self.n / (time.perf_counter() - self.wall)
+        self.cpu_ms = 1e3 * (_cpu_s() - self.cpu) / self.n
+
+
+def speed(vrs: Path, repeat: int, tmp: Path) -> list[tuple[str, Timer]]:
     frames = VrsFrames(vrs)
     n = len(frames) * repeat
     rows = []
-    t = time.perf_counter()
-    for i in range(n):
-        frames.decode(i % len(frames))
-    rows.append(("decode only: projectaria-tools, 1 process", _rate(n, time.perf_counter() - t)))
-    for scale in (1, 2, 4):
-        t = time.perf_counter()
+    with Timer(n) as t:
         for i in range(n):
-            frames.decode(i % len(frames), scale=scale, decoder="jpeg")
-        rows.append(
-            (f"decode only: raw + libjpeg, scale {scale}", _rate(n, time.perf_counter() - t))
-        )
+            frames.decode(i % len(frames))
+    rows.append(("decode only: projectaria-tools, 1 process", t))
+    for scale in (1, 2, 4):
+        with Timer(n) as t:
+            for i in range(n):
+                frames.decode(i % len(frames), scale=scale, decoder="jpeg")
+        rows.append((f"decode only: raw + libjpeg, scale {scale}", t))
 
     many = Repeated(frames, repeat)
     src = frames.calibration
@@ -161,12 +178,12 @@ def speed(vrs: Path, repeat: int, tmp: Path) -> list[tuple[str, float]]:
                 out = tmp / f"{decoder}{w}{workers}"
                 out.mkdir()
                 paths = [out / f"{i:06d}.jpg" for i in range(n)]
-                t = time.perf_counter()
-                frame_pipeline.write_frames(
-                    many, many.indices, paths, undistort, 90, workers, False, decode=decode
-                )
+                with Timer(n) as t:
+                    frame_pipeline.write_frames(
+                        many, many.indices, paths, undistort, 90, workers, False, decode=decode
+                    )
                 label = f"ingest {name}: {decoder} (scale {decode.scale}), {workers} proc"
-                rows.append((label, _rate(n, time.perf_counter() - t)))
+                rows.append((label, t))
     return rows
 
 
@@ -194,10 +211,12 @@ def main() -> None:
         rows = speed(VRS_FILES["aea"], args.repeat, tmp)
     base = rows[0][1]
     print(f"\nspeed: aea_recording.vrs, 1408 px frames, {args.repeat} passes over 8 frames")
-    print(f"| {'step':62s} | {'frames/s':>8s} | {'vs baseline':>11s} |")
-    print(f"|{'-' * 64}|{'-' * 10}|{'-' * 13}|")
-    for name, fps in rows:
-        print(f"| {name:62s} | {fps:8.1f} | {fps / base:10.2f}x |")
+    print("(CPU: ms of CPU per frame, worker processes included; vs baseline: CPU cost ratio)")
+    print(f"| {'step':62s} | {'frames/s':>8s} | {'CPU ms':>6s} | {'vs baseline':>11s} |")
+    print(f"|{'-' * 64}|{'-' * 10}|{'-' * 8}|{'-' * 13}|")
+    for name, t in rows:
+        ratio = base.cpu_ms / t.cpu_ms
+        print(f"| {name:62s} | {t.fps:8.1f} | {t.cpu_ms:6.1f} | {ratio:10.2f}x |")
 
 
 if __name__ == "__main__":
