@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from and_dataset import __version__
 from and_dataset.atomic import DATASET, building, check_output
-from and_dataset.checks import check_locations, check_segment, clip_need, describe_drops
+from and_dataset.checks import check_locations, check_segment
 from and_dataset.errors import AndError, InputError
 from and_dataset.ingested import IngestedRecording, read_ingested
 from and_dataset.provenance import sha256_file, tool_versions
@@ -35,15 +35,19 @@ from and_dataset.segment import (
     BlurState,
     Clip,
     ClipConfig,
+    ClipFrames,
     SplitConfig,
     blur_state,
     clip_rows,
     cut_clips,
+    no_clip_message,
+    recording_frames,
 )
 from and_dataset.shards import schema as shard_schema
 from and_dataset.shards.stats import add_clip, empty_stats, merge_stats
 
 DATASET_FORMAT = shard_schema.DATASET_FORMAT
+STATS_SPLITS = ("train", "val", "test", "all")  # meta/stats.json: normalise with "train"
 
 
 @dataclass(frozen=True)
@@ -62,6 +66,7 @@ class SegmentConfig:
 @dataclass
 class _Rec:
     ing: IngestedRecording
+    frames: ClipFrames
     location: str
     split: str
     clips: list[Clip]
@@ -80,6 +85,7 @@ class BuildSummary:
     bytes: int
     drops: Counter
     recordings: int
+    unreadable: list[str] = field(default_factory=list)  # "<file>: why", one per frame
 
 
 def _jpeg_size(blur: BlurState, row: int) -> int:
@@ -131,8 +137,10 @@ def _write_shard(out: Path, number: int, shard, recs: list[_Rec], cfg: SegmentCo
             "gy",
             "gp",
             "gd",
+            "C",
         )
     }
+    camera_T_cpf = {r: recs[r].ing.camera_T_cpf for r in {r for r, _ in frame_keys}}
     for r, row in frame_keys:
         rec = recs[r]
         ing = rec.ing
@@ -151,6 +159,7 @@ def _write_shard(out: Path, number: int, shard, recs: list[_Rec], cfg: SegmentCo
         for key, name in (("gy", "gaze_yaw"), ("gp", "gaze_pitch"), ("gd", "gaze_depth_m")):
             value = rec.gaze[name][row] if rec.gaze is not None else np.nan
             cols[key].append(None if not np.isfinite(value) else float(value))
+        cols["C"].append(camera_T_cpf[r])
     frames_schema = shard_schema.arrow_schema("frames", T)
     frames = pa.table(
         [
@@ -169,6 +178,7 @@ def _write_shard(out: Path, number: int, shard, recs: list[_Rec], cfg: SegmentCo
             pa.array(cols["gy"], pa.float64()),
             pa.array(cols["gp"], pa.float64()),
             pa.array(cols["gd"], pa.float64()),
+            _fixed(np.stack(cols["C"]), pa.float64(), 16),
         ],
         schema=frames_schema,
     )
@@ -232,8 +242,9 @@ def _load_recordings(work: list[Path], cfg: SegmentConfig, progress: bool) -> li
     recs = []
     for path in tqdm(work, desc="segment", unit="rec", disable=not progress):
         ing = read_ingested(path)
-        blur = blur_state(ing, clip_rows(ing, cfg.clip))
-        clips, drops = cut_clips(ing, cfg.clip, blur.blurred, cfg.allow_unblurred)
+        frames = recording_frames(ing, cfg.clip)
+        blur = blur_state(ing, clip_rows(ing, frames))
+        clips, drops = cut_clips(ing, cfg.clip, frames, blur, cfg.allow_unblurred)
         location = ing.manifest.get("location") or ""
         split = cfg.split.split_of(location, ing.manifest.get("split"))
         stats = empty_stats()
@@ -245,7 +256,7 @@ def _load_recordings(work: list[Path], cfg: SegmentConfig, progress: bool) -> li
             if "gaze_yaw" in names
             else None
         )
-        recs.append(_Rec(ing, location, split, clips, drops, blur, stats, gaze))
+        recs.append(_Rec(ing, frames, location, split, clips, drops, blur, stats, gaze))
     names = [r.ing.name for r in recs]
     if len(set(names)) != len(names):
         dupes = sorted({n for n in names if names.count(n) > 1})
@@ -273,13 +284,10 @@ def build_dataset(
     total_clips = sum(len(r.clips) for r in recs)
     drops = sum((r.drops for r in recs), Counter())
     if total_clips == 0:
-        if not drops:
-            why = f"recordings too short: {clip_need(cfg.clip, [r.ing for r in recs])}"
-        else:
-            why = f"dropped: {describe_drops(drops)}"
-        if drops.get("unblurred"):
-            why += "; frames lack blur records: run `and-build blur` first, or --allow-unblurred"
-        raise InputError(f"no clip survives ({why})", Path(work[0]).parent if work else None)
+        raise InputError(
+            no_clip_message([(r.ing, r.frames) for r in recs], drops, cfg.clip),
+            _common_parent(work),
+        )
     out = Path(out)
     with building(out, DATASET, overwrite) as tmp:
         for sub in ("meta", "schemas", "shards", "points"):
@@ -302,7 +310,15 @@ def build_dataset(
         (tmp / "schemas" / shard_schema.SCHEMA_FILE).write_text(shard_schema.schema_text())
         summary = _write_meta(tmp, recs, files, cfg)
     summary.path = out
+    summary.unreadable = [why for r in recs for why in r.blur.unreadable.values()]
     return summary
+
+
+def _common_parent(work: list[Path]) -> Path | None:
+    if not work:
+        return None
+    parents = {Path(p).parent for p in work}
+    return parents.pop() if len(parents) == 1 else None
 
 
 def _write_meta(tmp: Path, recs: list[_Rec], files: list[dict], cfg: SegmentConfig) -> BuildSummary:
@@ -328,6 +344,7 @@ def _write_meta(tmp: Path, recs: list[_Rec], files: list[dict], cfg: SegmentConf
         "clip": {
             **asdict(cfg.clip),
             "length": cfg.clip.length,
+            "span_s": cfg.clip.span_s,
             "anchor": "last past frame (index past - 1)",
         },
         "image": {
@@ -374,6 +391,9 @@ def _write_meta(tmp: Path, recs: list[_Rec], files: list[dict], cfg: SegmentConf
             "split": r.split,
             "frames_ingested": len(r.ing),
             "frames_in_stream": r.ing.manifest["counts"]["frames_in_stream"],
+            "fps": round(r.frames.fps, 4),
+            "step_frames": r.frames.step,
+            "stride_frames": r.frames.stride,
             "clips": len(r.clips),
             "dropped": {k: r.drops.get(k, 0) for k in DROP_REASONS},
             "points": int(len(r.ing.points)),
@@ -382,7 +402,13 @@ def _write_meta(tmp: Path, recs: list[_Rec], files: list[dict], cfg: SegmentConf
         }
         for r in recs
     }
-    stats = {k: v.to_json() for k, v in merge_stats([r.stats for r in recs]).items()}
+    stats = {
+        split: {
+            k: v.to_json()
+            for k, v in merge_stats([r.stats for r in recs if split in (r.split, "all")]).items()
+        }
+        for split in STATS_SPLITS
+    }
     _dump(tmp / "meta" / "recordings.json", recordings)
     _dump(tmp / "meta" / "stats.json", stats)
     _dump(tmp / "meta" / "shards.json", files)
