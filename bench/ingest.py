@@ -58,8 +58,8 @@ class RepeatedFrames:
     def __setstate__(self, state):
         self.__init__(state["inner"], state["n"] // len(state["inner"]))
 
-    def decode(self, index):
-        return self.inner.decode(index % len(self.inner))
+    def decode(self, index, scale=1, decoder="projectaria"):
+        return self.inner.decode(index % len(self.inner), scale=scale, decoder=decoder)
 
 
 def rate(n, seconds):

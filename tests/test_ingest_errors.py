@@ -114,10 +114,10 @@ def test_failure_mid_ingest_leaves_nothing(tmp_path, aea_vrs, mps_dir, monkeypat
 
     real = vrs_mps.VrsFrames.decode
 
-    def flaky(self, index):
+    def flaky(self, index, **decoding):
         if index == 6:  # the second frame the default --every 0.3 (s) keeps at 20 fps
             raise InputError(f"RGB frame {index} cannot be decoded", self.path)
-        return real(self, index)
+        return real(self, index, **decoding)
 
     monkeypatch.setattr(vrs_mps.VrsFrames, "decode", flaky)
     code, _, err = run(aea_vrs, mps_dir, "--out", tmp_path / "work")
