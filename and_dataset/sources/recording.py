@@ -56,8 +56,9 @@ class FrameSource(Protocol):
     device_T_cpf: np.ndarray  # (4, 4) central pupil frame (X left, Y up, Z forward) in device
     path: Path
 
-    def decode(self, index: int) -> np.ndarray:
-        """Frame ``index`` as (H, W, 3) uint8 RGB."""
+    def decode(self, index: int, scale: int = 1, decoder: str = "projectaria") -> np.ndarray:
+        """Frame ``index`` as (H, W, 3) uint8 RGB; ``decoder="jpeg"`` may decode it at
+        1/``scale`` size (sources/jpeg.py), "projectaria" (the reference) at full size."""
         ...
 
 
