@@ -90,7 +90,7 @@ def _streams_detail(rates: dict, ids: tuple[str, ...]) -> str:
 def check_profile(report: RecordingReport, frames, cfg: CheckConfig) -> None:
     """The VRS streams against the paper's recording profile (warnings, not failures:
     MPS worked from what was recorded, and clip steps are times)."""
-    rates = _stream_rates(frames._provider)
+    rates = _stream_rates(frames.provider)
     _, n, fps = rates["214-1"]
     w, h = frames.size
     rate_ok = abs(fps - cfg.profile_fps) <= FPS_TOLERANCE * cfg.profile_fps

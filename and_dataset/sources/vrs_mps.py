@@ -63,6 +63,11 @@ class VrsFrames:
     def __len__(self) -> int:
         return len(self.t_ns)
 
+    @property
+    def provider(self):
+        """The projectaria-tools ``VrsDataProvider`` of the file (every stream)."""
+        return self._provider
+
     # Pickled by path: a worker process opens its own decoder.
     def __getstate__(self) -> dict:
         return {"path": str(self.path)}
