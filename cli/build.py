@@ -38,6 +38,9 @@ def _register() -> None:
     from and_cli.viz_cmd import viz
 
     main.add_command(viz)
+    from and_cli.check_cmd import check
+
+    main.add_command(check)
 
 
 _register()
