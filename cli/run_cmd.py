@@ -11,12 +11,14 @@ import click
 
 from and_cli.common import entry_inputs, overwrite_option, user_errors
 from and_cli.ingest_cmd import every_option, run_ingest
+from and_cli.ingest_cmd import fused_blur as make_fused_blur
 from and_cli.segment_cmd import _csv, print_info
 from and_dataset.atomic import DATASET, INGESTED, check_container, check_output
 from and_dataset.checks import check_locations, check_split
 from and_dataset.errors import InputError
 from and_dataset.ingest import IngestConfig
 from and_dataset.ingested import is_complete
+from and_dataset.recording_check import WARN, check_entry
 from and_dataset.segment import SplitConfig
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.manifest import read_manifest
@@ -52,6 +54,17 @@ from and_dataset.sources.manifest import read_manifest
     "Replace an existing dataset at OUT (recordings already ingested and blurred in WORK "
     "with the same parameters are kept)."
 )
+@click.option(
+    "--fused-blur/--separate-blur",
+    default=True,
+    help="Blur faces inside ingest, before each frame is encoded (unblurred pixels never "
+    "reach disk); --separate-blur ingests first and blurs the stored frames after.",
+)
+@click.option(
+    "--check/--no-check",
+    default=True,
+    help="First check every recording (as `and-build check`) and leave out those that fail.",
+)
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
 def run(
@@ -64,6 +77,8 @@ def run(
     val_locations,
     test_locations,
     overwrite,
+    fused_blur,
+    check,
     quiet,
 ):
     """Ingest, blur (CenterFace) and segment (default clips) every recording of MANIFEST.
@@ -71,10 +86,6 @@ def run(
     Each stage skips what is already complete, so a rerun picks up where one stopped.
     A recording that fails is listed and left out; the others go on to the dataset.
     """
-    from and_dataset.blur.centerface import CenterFaceSpec
-    from and_dataset.blur.engine import Engine
-    from and_dataset.blur.recording import BlurConfig, blur_recording
-
     entries = read_manifest(manifest)
     inputs = [manifest, *entry_inputs(entries)]
     check_container(work, INGESTED, inputs, option="--work")
@@ -85,22 +96,20 @@ def run(
     progress = not quiet
     seconds = {}
     t = time.perf_counter()
-    failures = run_ingest(
-        entries, work, IngestConfig(every_s=every_s), 1, False, progress, frame_workers
+    entries, failures = check_recordings(entries) if check else (entries, [])
+    seconds["check"] = time.perf_counter() - t
+    t = time.perf_counter()
+    fused = make_fused_blur() if fused_blur else None
+    failures += run_ingest(
+        entries, work, IngestConfig(every_s=every_s), 1, False, progress, frame_workers, fused
     )
     seconds["ingest"] = time.perf_counter() - t
     failed = {name for name, _ in failures}
     ready = [work / e.name for e in entries if e.name not in failed and is_complete(work / e.name)]
     if not ready:
-        raise InputError("no recording of the manifest was ingested", manifest)
+        raise InputError("no recording of the manifest passed the checks and ingest", manifest)
     t = time.perf_counter()
-    with Engine(CenterFaceSpec(), blur_workers) as engine:
-        for rec in ready:
-            r = blur_recording(rec, engine, BlurConfig(), progress=progress)
-            click.echo(
-                f"blurred   {r.name}: {r.checked} frames checked, {r.skipped} already "
-                f"blurred, {r.boxes} boxes"
-            )
+    blur_stage(ready, blur_workers, progress)
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()
     cfg = SegmentConfig(split=split)
@@ -114,3 +123,50 @@ def run(
         names = ", ".join(name for name, _ in failures)
         click.echo(f"left out of the dataset ({len(failures)}, see above): {names}", err=True)
         sys.exit(1)
+
+
+def blur_stage(ready: list[Path], workers: int, progress: bool) -> None:
+    """Blur what ingest left unblurred (``--separate-blur``, or recordings ingested
+    before); the detector processes start only when some frame needs them."""
+    import json
+
+    from and_dataset.blur.centerface import CenterFaceSpec
+    from and_dataset.blur.engine import Engine
+    from and_dataset.blur.recording import BlurConfig, blur_recording
+    from and_dataset.blur.records import summary_path, unblurred_frames
+
+    todo = [rec for rec in ready if unblurred_frames(rec)]
+    for rec in ready:
+        if rec not in todo:
+            summary = json.loads(summary_path(rec).read_text())
+            click.echo(
+                f"blurred   {rec.name}: 0 frames checked, {summary['frames']} already "
+                f"blurred, {summary['boxes']} boxes"
+            )
+    if not todo:
+        return
+    with Engine(CenterFaceSpec(), workers) as engine:
+        for rec in todo:
+            r = blur_recording(rec, engine, BlurConfig(), progress=progress)
+            click.echo(
+                f"blurred   {r.name}: {r.checked} frames checked, {r.skipped} already "
+                f"blurred, {r.boxes} boxes"
+            )
+
+
+def check_recordings(entries) -> tuple[list, list[tuple[str, str]]]:
+    """The entries that pass ``and-build check``, and (name, reason) of those that fail."""
+    passed, failures = [], []
+    for entry in entries:
+        report = check_entry(entry)
+        warns = [f"{f.check} ({f.detail})" for f in report.findings if f.result == WARN]
+        if report.passed:
+            passed.append(entry)
+            note = f"; warnings: {'; '.join(warns)}" if warns else ""
+            click.echo(f"checked   {entry.name}: pass{note}")
+        else:
+            reason = "; ".join(report.reasons)
+            message = f"error: {entry.name}: fails the recording check, left out: {reason}"
+            click.echo(message, err=True)
+            failures.append((entry.name, reason))
+    return passed, failures

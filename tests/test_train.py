@@ -24,8 +24,9 @@ def tiny(*sets):
 
 
 def test_a_tiny_model_overfits_a_few_clips(train_dataset, tmp_path):
-    """Four clips spread over the train split: the loss falls >= 10x in 200 steps, to well
-    below that of the best input-blind guess (the per-coordinate median pose)."""
+    """Four clips spread over the train split, one batch: the loss falls >= 10x in 200 steps,
+    to well below that of the best input-blind guess (the per-coordinate median pose; seeds
+    0-2 end at 0.04, 0.22 and 0.08 of it)."""
     train, model = tiny(
         "model.backbone=rgb",
         "train.subset=4",
@@ -47,7 +48,7 @@ def test_a_tiny_model_overfits_a_few_clips(train_dataset, tmp_path):
     keep = np.round(np.linspace(0, len(clips) - 1, 4)).astype(int)
     gt = torch.stack([clips[int(i)]["future_9d"] for i in keep])  # 4, T2, 9
     blind, _ = pose_loss(gt.median(dim=0).values.expand_as(gt), gt)
-    assert final < 0.5 * float(blind)
+    assert final < 0.25 * float(blind)
 
 
 def _curve(run):
@@ -137,6 +138,13 @@ def test_run_folder_and_cli(train_dataset, tmp_path):
     # A resumed run may not change what the numbers depend on.
     r = CliRunner().invoke(main, args + ["--resume", "--set", "train.lr=1"])
     assert r.exit_code == 1 and "cannot change train.lr" in r.stderr
+    # --stop-after, then --resume (changing a bookkeeping key) to the end.
+    r = CliRunner().invoke(main, args + sets + ["--overwrite", "--stop-after", "2"])
+    assert r.exit_code == 0 and "fit: 2 steps" in r.output
+    r = CliRunner().invoke(main, args + ["--resume", "--set", "train.keep_checkpoints=2"])
+    assert r.exit_code == 0 and "fit: 3 steps" in r.output, r.output
+    steps = [int(r["step"]) for r in csv.DictReader((run / "metrics.csv").open())]
+    assert steps == [1, 2, 2, 3, 3]
 
 
 def test_overwrite_refuses_a_folder_it_did_not_make(train_dataset, tmp_path):
