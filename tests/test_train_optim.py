@@ -89,6 +89,20 @@ def test_one_cycle_is_linear_with_five_percent_warm_up():
         assert np.allclose(d, d[0], rtol=1e-6, atol=1e-12)
 
 
+def test_every_short_run_has_a_schedule():
+    """1 to 80 steps, among them 20 (a warm-up of exactly one step, where OneCycleLR alone
+    divides by zero): every learning rate finite, positive and at most the peak."""
+    for steps in range(1, 81):
+        cfg = TrainConfig(lr=1e-3, steps=steps)
+        opt = build_optimizer(nn.Linear(2, 2), cfg)
+        sched = build_scheduler(opt, cfg)
+        for _ in range(steps):
+            lr = opt.param_groups[0]["lr"]
+            assert np.isfinite(lr) and 0 < lr <= 1e-3 * (1 + 1e-9), (steps, lr)
+            opt.step()
+            sched.step()
+
+
 def test_gradient_clipping_caps_the_global_norm():
     model = nn.Linear(3, 3)
     for p in model.parameters():

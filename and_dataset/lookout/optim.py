@@ -3,6 +3,8 @@ linear annealing, optional gradient-norm clipping."""
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -60,11 +62,19 @@ def build_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig):
         opt,
         max_lr=cfg.lr,
         total_steps=cfg.steps,
-        pct_start=cfg.pct_start,
+        pct_start=_warmup_share(cfg.pct_start, cfg.steps),
         anneal_strategy="linear",
         div_factor=cfg.div_factor,
         final_div_factor=cfg.final_div_factor,
     )
+
+
+def _warmup_share(pct_start: float, steps: int) -> float:
+    """``pct_start``, unless the warm-up comes out at exactly one step: OneCycleLR then
+    divides by a zero-length phase (e.g. 20 steps at 0.05), so take half a step more."""
+    if math.isclose(pct_start * steps, 1.0):
+        return 1.5 / steps
+    return pct_start
 
 
 def clip_gradients(model: nn.Module, max_norm: float) -> float:
