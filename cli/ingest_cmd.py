@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
+from functools import partial
 from pathlib import Path
 
 import click
@@ -201,11 +202,24 @@ def _one(
 
 
 def run_ingest(
-    entries, out, cfg, workers=1, overwrite=False, progress=True, frame_workers=1
+    entries, out, cfg, workers=1, overwrite=False, progress=True, frame_workers=1, executor=None
 ) -> list[tuple[str, str]]:
-    """Ingest every entry; a failing recording is reported and the others carry on."""
+    """Ingest every entry; a failing recording is reported and the others carry on.
+
+    With ``executor`` (``and_dataset.executors``), each recording is one of its tasks."""
     results = []
-    if workers > 1 and len(entries) > 1:
+    if executor is not None:
+        task = partial(_one, out=out, cfg=cfg, overwrite=overwrite, progress=progress)
+        if executor.remote:  # one CPU per task: no bars, no process pool inside
+            task = partial(task, progress=False, frame_workers=1)
+        else:
+            task = partial(task, frame_workers=frame_workers)
+        outcomes = executor.map(task, entries)
+        results = [
+            o.value if o.error is None else (e.name, None, o.error)
+            for e, o in zip(entries, outcomes, strict=True)
+        ]
+    elif workers > 1 and len(entries) > 1:
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=workers) as pool:

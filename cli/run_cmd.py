@@ -15,6 +15,7 @@ from and_cli.segment_cmd import _csv, print_info
 from and_dataset.atomic import DATASET, INGESTED, check_container, check_output
 from and_dataset.checks import check_locations, check_split
 from and_dataset.errors import InputError
+from and_dataset.executors import BlurTask, make_executor
 from and_dataset.ingest import IngestConfig
 from and_dataset.ingested import is_complete
 from and_dataset.segment import SplitConfig
@@ -52,6 +53,18 @@ from and_dataset.sources.manifest import read_manifest
     "Replace an existing dataset at OUT (recordings already ingested and blurred in WORK "
     "with the same parameters are kept)."
 )
+@click.option(
+    "--executor",
+    type=click.Choice(["local", "ray"]),
+    default="local",
+    help="Where the per-recording stages (ingest, blur) run: in this process, or one Ray "
+    "task per recording (pip install 'and-toolkit[ray]'); segment runs here either way.",
+)
+@click.option(
+    "--ray-address",
+    default=None,
+    help="Ray cluster to join (e.g. ray://head:10001 or auto); default: start a local one.",
+)
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
 def run(
@@ -64,6 +77,8 @@ def run(
     val_locations,
     test_locations,
     overwrite,
+    executor,
+    ray_address,
     quiet,
 ):
     """Ingest, blur (CenterFace) and segment (default clips) every recording of MANIFEST.
@@ -71,10 +86,6 @@ def run(
     Each stage skips what is already complete, so a rerun picks up where one stopped.
     A recording that fails is listed and left out; the others go on to the dataset.
     """
-    from and_dataset.blur.centerface import CenterFaceSpec
-    from and_dataset.blur.engine import Engine
-    from and_dataset.blur.recording import BlurConfig, blur_recording
-
     entries = read_manifest(manifest)
     inputs = [manifest, *entry_inputs(entries)]
     check_container(work, INGESTED, inputs, option="--work")
@@ -85,22 +96,32 @@ def run(
     progress = not quiet
     seconds = {}
     t = time.perf_counter()
-    failures = run_ingest(
-        entries, work, IngestConfig(every_s=every_s), 1, False, progress, frame_workers
-    )
-    seconds["ingest"] = time.perf_counter() - t
-    failed = {name for name, _ in failures}
-    ready = [work / e.name for e in entries if e.name not in failed and is_complete(work / e.name)]
-    if not ready:
-        raise InputError("no recording of the manifest was ingested", manifest)
-    t = time.perf_counter()
-    with Engine(CenterFaceSpec(), blur_workers) as engine:
-        for rec in ready:
-            r = blur_recording(rec, engine, BlurConfig(), progress=progress)
+    with make_executor(executor, ray_address) as ex:
+        if ex.remote:  # Ray workers may not share this process's current folder
+            work = work.absolute()
+        failures = run_ingest(
+            entries, work, IngestConfig(every_s=every_s), 1, False, progress, frame_workers, ex
+        )
+        seconds["ingest"] = time.perf_counter() - t
+        failed = {name for name, _ in failures}
+        ready = [
+            work / e.name for e in entries if e.name not in failed and is_complete(work / e.name)
+        ]
+        if not ready:
+            raise InputError("no recording of the manifest was ingested", manifest)
+        t = time.perf_counter()
+        blur = BlurTask(1, False) if ex.remote else BlurTask(blur_workers, progress)
+        for rec, o in zip(ready, ex.map(blur, ready), strict=True):
+            if o.error is not None:
+                click.echo(f"error: {o.error}", err=True)
+                failures.append((rec.name, o.error))
+                continue
+            r = o.value
             click.echo(
                 f"blurred   {r.name}: {r.checked} frames checked, {r.skipped} already "
                 f"blurred, {r.boxes} boxes"
             )
+    ready = [rec for rec in ready if rec.name not in {name for name, _ in failures}]
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()
     cfg = SegmentConfig(split=split)

@@ -1,0 +1,173 @@
+"""Where the per-recording stages run: in this process (local) or as Ray tasks.
+
+One interface: ``Executor.map(fn, items)`` returns one :class:`Outcome` per item, in the
+items' order. A project error (:class:`AndError`) raised by ``fn`` for one item becomes
+that item's ``Outcome.error``; the other items still run. Any other exception is a bug and
+is raised, as it would be without an executor.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from and_dataset.errors import AndError, InputError
+
+RAY_MISSING = "--executor ray needs Ray: pip install 'and-toolkit[ray]' (ray>=2.9)"
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What ``fn(item)`` returned, or the one-line message of the project error it raised."""
+
+    value: Any = None
+    error: str | None = None
+
+
+def call(fn: Callable[[Any], Any], item: Any) -> Outcome:
+    """``fn(item)`` with a project error turned into the item's outcome."""
+    try:
+        return Outcome(fn(item))
+    except AndError as exc:
+        return Outcome(error=str(exc))
+
+
+class Executor(Protocol):
+    name: str
+    remote: bool  # tasks run in other processes: no progress bars, no nested process pools
+
+    def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Outcome]: ...
+
+    def __enter__(self) -> Executor: ...
+
+    def __exit__(self, *exc) -> None: ...
+
+
+class LocalExecutor:
+    """Each item in turn, in this process (what ``and-build run`` always did)."""
+
+    name = "local"
+    remote = False
+
+    def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Outcome]:
+        return [call(fn, item) for item in items]
+
+    def __enter__(self) -> LocalExecutor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        close_engines()
+
+
+def import_ray():
+    try:
+        import ray
+    except ImportError as exc:
+        raise InputError(RAY_MISSING) from exc
+    return ray
+
+
+class RayExecutor:
+    """Each item as a Ray task of one CPU, on a cluster (``address``) or a local instance.
+
+    A local instance this executor starts is shut down on exit; one already running in
+    this process (``ray.init`` called before) is used and left running.
+    """
+
+    name = "ray"
+    remote = True
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None):
+        self.address = address
+        self.num_cpus = num_cpus
+        self._started = False
+        self._ray = None
+
+    def __enter__(self) -> RayExecutor:
+        ray = self._ray = import_ray()
+        if not ray.is_initialized():
+            try:
+                ray.init(
+                    address=self.address,
+                    num_cpus=self.num_cpus if self.address is None else None,
+                    include_dashboard=False,
+                    configure_logging=False,
+                    log_to_driver=True,
+                )
+            except ConnectionError as exc:
+                where = self.address or "a local Ray instance"
+                raise InputError(f"cannot connect to Ray at {where} ({exc})") from exc
+            self._started = True
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._started:
+            self._ray.shutdown()
+            self._started = False
+
+    def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Outcome]:
+        ray = self._ray
+        if ray is None:
+            raise RuntimeError("RayExecutor.map outside its `with` block")
+        task = ray.remote(num_cpus=1, max_retries=0)(call)
+        refs = [task.remote(fn, item) for item in items]
+        outcomes = []
+        for item, ref in zip(items, refs, strict=True):
+            try:
+                outcomes.append(ray.get(ref))
+            except ray.exceptions.RayTaskError as exc:  # a bug in fn: raised as locally
+                raise exc.as_instanceof_cause() from None
+            except ray.exceptions.RayError as exc:  # the worker died (killed, out of memory)
+                lines = str(exc).strip().splitlines() or [type(exc).__name__]
+                name = getattr(item, "name", item)
+                outcomes.append(Outcome(error=f"{name}: the Ray task failed: {lines[0]}"))
+        return outcomes
+
+
+def make_executor(kind: str, ray_address: str | None = None) -> Executor:
+    """``local`` or ``ray`` (``ray_address``: a cluster to join; none starts one here)."""
+    if kind == "local":
+        if ray_address is not None:
+            raise InputError("--ray-address needs --executor ray")
+        return LocalExecutor()
+    if kind == "ray":
+        import_ray()  # fail before any work, with the install line
+        return RayExecutor(ray_address)
+    raise InputError(f"unknown executor {kind!r} (local or ray)")
+
+
+# --- blur as a per-recording task ------------------------------------------------------
+
+_ENGINES: dict[int, Any] = {}  # detector processes per worker count, kept across tasks
+
+
+def _engine(workers: int):
+    """One CenterFace engine per process and worker count: Ray workers load it once."""
+    if workers not in _ENGINES:
+        from and_dataset.blur.centerface import CenterFaceSpec
+        from and_dataset.blur.engine import Engine
+
+        _ENGINES[workers] = Engine(CenterFaceSpec(), workers).__enter__()
+    return _ENGINES[workers]
+
+
+def close_engines() -> None:
+    """Stop the detector processes this process started."""
+    while _ENGINES:
+        _, engine = _ENGINES.popitem()
+        engine.__exit__(None, None, None)
+
+
+@dataclass(frozen=True)
+class BlurTask:
+    """Blur one ingested recording (``and-build blur``'s defaults, CenterFace)."""
+
+    workers: int = 1
+    progress: bool = False
+
+    def __call__(self, recording: Path):
+        from and_dataset.blur.recording import BlurConfig, blur_recording
+
+        return blur_recording(recording, _engine(self.workers), BlurConfig(), self.progress)

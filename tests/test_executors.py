@@ -1,0 +1,99 @@
+"""Executors: per-item failures reported, the rest run; `run --executor ray` gives the
+same dataset bytes as the local executor."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+from click.testing import CliRunner
+from test_crash_safety import dataset_bytes
+
+from and_cli.build import main
+from and_dataset.errors import InputError
+from and_dataset.executors import RAY_MISSING, LocalExecutor, RayExecutor, make_executor
+from and_dataset.sources.synthetic import SynthOptions, synthesize
+
+
+def _half(x: int) -> int:
+    if x == 3:
+        raise InputError("three is not allowed", f"item{x}")
+    return x // 2
+
+
+def _bug(x: int) -> int:
+    raise ValueError("a bug, not a user error")
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    root = tmp_path_factory.mktemp("site")
+    for seed in (1, 2):
+        opts = SynthOptions(seed=seed, duration_s=7.0, image_size=128, frame_stride=6)
+        synthesize(root / "recs", opts, name=f"walk{seed}", progress=False)
+    (root / "m.toml").write_text(
+        '[[recording]]\nfolder = "recs/walk1"\nlocation = "plaza"\n\n'
+        '[[recording]]\nfolder = "recs/missing"\nlocation = "plaza"\n\n'
+        '[[recording]]\nfolder = "recs/walk2"\nlocation = "station"\n'
+    )
+    return root
+
+
+def _run(site, name: str, *extra: str):
+    args = ["run", "--manifest", str(site / "m.toml"), "--work", str(site / f"{name}_work")]
+    args += ["--out", str(site / f"{name}_ds"), "--test-locations", "station", "--quiet"]
+    return CliRunner().invoke(main, [*args, "--frame-workers", "1", *extra])
+
+
+def _check_failure_reported(r) -> None:
+    assert r.exit_code == 1, r.output
+    assert "missing: " in r.stderr and "recording folder not found" in r.stderr
+    assert "left out of the dataset (1, see above): missing" in r.stderr
+    assert "blurred   walk1" in r.stdout and "blurred   walk2" in r.stdout
+
+
+def test_local_executor_keeps_order_and_reports_each_failure():
+    with LocalExecutor() as ex:
+        out = ex.map(_half, [2, 3, 8])
+    assert [o.value for o in out] == [1, None, 4]
+    assert [o.error for o in out] == [None, "item3: three is not allowed", None]
+    with pytest.raises(ValueError, match="a bug"), LocalExecutor() as ex:
+        ex.map(_bug, [1])
+
+
+def test_ray_missing_is_one_line_with_the_install(site, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
+    with pytest.raises(InputError, match="pip install 'and-toolkit\\[ray\\]'"):
+        make_executor("ray")
+    r = _run(site, "noray", "--executor", "ray")
+    assert r.exit_code == 1 and r.stderr.strip() == f"error: {RAY_MISSING}"
+    assert not (site / "noray_ds").exists() and not (site / "noray_work").exists()
+    r = _run(site, "noray", "--ray-address", "auto")
+    assert r.exit_code == 1 and "--ray-address needs --executor ray" in r.stderr
+
+
+def test_ray_executor_gives_the_local_dataset_bytes(site):
+    try:
+        import ray
+    except ImportError as exc:
+        pytest.skip(f"Ray cannot be imported ({exc}); pip install 'and-toolkit[ray]'")
+    # this test module is not importable in Ray's workers: its functions go by value
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    local = _run(site, "local")
+    _check_failure_reported(local)
+    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
+    try:
+        with RayExecutor() as ex:  # uses the running instance, leaves it running
+            out = ex.map(_half, [2, 3, 8])
+            assert [o.value for o in out] == [1, None, 4]
+            assert out[1].error == "item3: three is not allowed"
+            with pytest.raises(ValueError, match="a bug"):
+                ex.map(_bug, [1])
+        assert ray.is_initialized()
+        remote = _run(site, "ray", "--executor", "ray")
+    finally:
+        ray.shutdown()
+    _check_failure_reported(remote)
+    ours, ref = dataset_bytes(site / "ray_ds"), dataset_bytes(site / "local_ds")
+    assert sorted(ours) == sorted(ref) and any(k.endswith(".parquet") for k in ours)
+    assert [k for k in ours if ours[k] != ref[k]] == []
