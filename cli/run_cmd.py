@@ -11,6 +11,7 @@ import click
 
 from and_cli.common import entry_inputs, overwrite_option, user_errors
 from and_cli.ingest_cmd import every_option, run_ingest
+from and_cli.ingest_cmd import fused_blur as make_fused_blur
 from and_cli.segment_cmd import _csv, print_info
 from and_dataset.atomic import DATASET, INGESTED, check_container, check_output
 from and_dataset.checks import check_locations, check_split
@@ -18,6 +19,7 @@ from and_dataset.errors import InputError
 from and_dataset.executors import BlurTask, make_executor
 from and_dataset.ingest import IngestConfig
 from and_dataset.ingested import is_complete
+from and_dataset.recording_check import WARN, check_entry
 from and_dataset.segment import SplitConfig
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.manifest import read_manifest
@@ -54,6 +56,17 @@ from and_dataset.sources.manifest import read_manifest
     "with the same parameters are kept)."
 )
 @click.option(
+    "--fused-blur/--separate-blur",
+    default=True,
+    help="Blur faces inside ingest, before each frame is encoded (unblurred pixels never "
+    "reach disk); --separate-blur ingests first and blurs the stored frames after.",
+)
+@click.option(
+    "--check/--no-check",
+    default=True,
+    help="First check every recording (as `and-build check`) and leave out those that fail.",
+)
+@click.option(
     "--executor",
     type=click.Choice(["local", "ray"]),
     default="local",
@@ -77,6 +90,8 @@ def run(
     val_locations,
     test_locations,
     overwrite,
+    fused_blur,
+    check,
     executor,
     ray_address,
     quiet,
@@ -93,34 +108,28 @@ def run(
     split = SplitConfig(_csv(val_locations), _csv(test_locations))
     check_split(split)
     check_locations(split, [e.location for e in entries], manifest)
+    runner = make_executor(executor, ray_address)  # Ray missing: fail before any work
     progress = not quiet
     seconds = {}
     t = time.perf_counter()
-    with make_executor(executor, ray_address) as ex:
+    entries, failures = check_recordings(entries) if check else (entries, [])
+    seconds["check"] = time.perf_counter() - t
+    t = time.perf_counter()
+    fused = make_fused_blur() if fused_blur else None
+    with runner as ex:
         if ex.remote:  # Ray workers may not share this process's current folder
             work = work.absolute()
-        failures = run_ingest(
-            entries, work, IngestConfig(every_s=every_s), 1, False, progress, frame_workers, ex
-        )
+        cfg = IngestConfig(every_s=every_s)
+        failures += run_ingest(entries, work, cfg, 1, False, progress, frame_workers, fused, ex)
         seconds["ingest"] = time.perf_counter() - t
         failed = {name for name, _ in failures}
         ready = [
             work / e.name for e in entries if e.name not in failed and is_complete(work / e.name)
         ]
         if not ready:
-            raise InputError("no recording of the manifest was ingested", manifest)
+            raise InputError("no recording of the manifest passed the checks and ingest", manifest)
         t = time.perf_counter()
-        blur = BlurTask(1, False) if ex.remote else BlurTask(blur_workers, progress)
-        for rec, o in zip(ready, ex.map(blur, ready), strict=True):
-            if o.error is not None:
-                click.echo(f"error: {o.error}", err=True)
-                failures.append((rec.name, o.error))
-                continue
-            r = o.value
-            click.echo(
-                f"blurred   {r.name}: {r.checked} frames checked, {r.skipped} already "
-                f"blurred, {r.boxes} boxes"
-            )
+        failures += blur_stage(ready, blur_workers, progress, ex)
     ready = [rec for rec in ready if rec.name not in {name for name, _ in failures}]
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -135,3 +144,52 @@ def run(
         names = ", ".join(name for name, _ in failures)
         click.echo(f"left out of the dataset ({len(failures)}, see above): {names}", err=True)
         sys.exit(1)
+
+
+def blur_stage(ready: list[Path], workers: int, progress: bool, ex) -> list[tuple[str, str]]:
+    """Blur what ingest left unblurred (``--separate-blur``, or recordings ingested
+    before), each recording one task of ``ex``; the detector starts only when some frame
+    needs it. Returns (name, error) of the recordings whose blur failed."""
+    import json
+
+    from and_dataset.blur.records import summary_path, unblurred_frames
+
+    todo = [rec for rec in ready if unblurred_frames(rec)]
+    for rec in ready:
+        if rec not in todo:
+            summary = json.loads(summary_path(rec).read_text())
+            click.echo(
+                f"blurred   {rec.name}: 0 frames checked, {summary['frames']} already "
+                f"blurred, {summary['boxes']} boxes"
+            )
+    failures = []
+    task = BlurTask(1, False) if ex.remote else BlurTask(workers, progress)
+    for rec, o in zip(todo, ex.map(task, todo) if todo else [], strict=True):
+        if o.error is not None:
+            click.echo(f"error: {o.error}", err=True)
+            failures.append((rec.name, o.error))
+            continue
+        r = o.value
+        click.echo(
+            f"blurred   {r.name}: {r.checked} frames checked, {r.skipped} already "
+            f"blurred, {r.boxes} boxes"
+        )
+    return failures
+
+
+def check_recordings(entries) -> tuple[list, list[tuple[str, str]]]:
+    """The entries that pass ``and-build check``, and (name, reason) of those that fail."""
+    passed, failures = [], []
+    for entry in entries:
+        report = check_entry(entry)
+        warns = [f"{f.check} ({f.detail})" for f in report.findings if f.result == WARN]
+        if report.passed:
+            passed.append(entry)
+            note = f"; warnings: {'; '.join(warns)}" if warns else ""
+            click.echo(f"checked   {entry.name}: pass{note}")
+        else:
+            reason = "; ".join(report.reasons)
+            message = f"error: {entry.name}: fails the recording check, left out: {reason}"
+            click.echo(message, err=True)
+            failures.append((entry.name, reason))
+    return passed, failures

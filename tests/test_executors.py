@@ -42,7 +42,8 @@ def site(tmp_path_factory):
 def _run(site, name: str, *extra: str):
     args = ["run", "--manifest", str(site / "m.toml"), "--work", str(site / f"{name}_work")]
     args += ["--out", str(site / f"{name}_ds"), "--test-locations", "station", "--quiet"]
-    return CliRunner().invoke(main, [*args, "--frame-workers", "1", *extra])
+    # --no-check: the missing recording then fails inside the executor's ingest task
+    return CliRunner().invoke(main, [*args, "--frame-workers", "1", "--no-check", *extra])
 
 
 def _check_failure_reported(r) -> None:
