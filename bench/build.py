@@ -1,7 +1,8 @@
 """``and-build run`` end to end on synthetic recordings: local executor with 1 and 2
 workers, and Ray on a local instance, each in a fresh process, one after the other.
 
-Prints per stage (ingest, blur, segment) seconds and used frames/s, end-to-end frames/s,
+Prints per stage (check, ingest with fused blur, blur of leftovers, segment) seconds and
+used frames/s, end-to-end frames/s,
 scaling efficiency against the one-worker run, peak memory of the driver and of its worker
 processes (local; Ray's workers are not children of the driver, so ``n/a``), and the
 projected time for the paper's 45.7k used frames (274k recorded) at that rate. The Ray
@@ -94,15 +95,16 @@ def main() -> None:
             results[name] = json.loads(out.strip().splitlines()[-1])
     base = results["local, 1 worker"]
     print(f"{a.recordings} synthetic walks of {a.duration:g} s at {a.size} px")
-    print("config            | frames | ingest f/s | blur f/s | segment s | end-to-end f/s "
+    print("config            | frames | check s | ingest+blur f/s | segment s | end-to-end f/s "
           "| efficiency | driver MiB | worker MiB | paper's 45.7k used frames")  # fmt: skip
     for name, r in results.items():
         n, st = r["frames"], r["stages"]
         rate = n / r["seconds"]
         eff = rate / (base["frames"] / base["seconds"]) / CONFIGS[name][2]
         worker = "n/a" if r["worker_rss_mib"] is None else f"{r['worker_rss_mib']:.0f}"
-        worker = "in driver" if CONFIGS[name][2] == 1 else worker
-        print(f"{name:17s} | {n:6d} | {n / st['ingest']:10.1f} | {n / st['blur']:8.1f} | "
+        worker = "none" if worker == "0" else worker  # short recordings: a helper thread
+        ingest = st["ingest"] + st["blur"]
+        print(f"{name:17s} | {n:6d} | {st['check']:7.1f} | {n / ingest:15.1f} | "
               f"{st['segment']:9.1f} | {rate:14.1f} | {eff:10.0%} | {r['rss_mib']:10.0f} | "
               f"{worker:>10s} | {PAPER_USED_FRAMES / rate / 60:.1f} min")  # fmt: skip
 
