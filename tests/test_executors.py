@@ -3,6 +3,7 @@ same dataset bytes as the local executor."""
 
 from __future__ import annotations
 
+import re
 import sys
 
 import pytest
@@ -12,6 +13,7 @@ from test_crash_safety import dataset_bytes
 from and_cli.build import main
 from and_dataset.errors import InputError
 from and_dataset.executors import RAY_MISSING, LocalExecutor, RayExecutor, make_executor
+from and_dataset.shards.reader import AndDataset
 from and_dataset.sources.synthetic import SynthOptions, synthesize
 
 
@@ -92,9 +94,16 @@ def test_ray_executor_gives_the_local_dataset_bytes(site):
                 ex.map(_bug, [1])
         assert ray.is_initialized()
         remote = _run(site, "ray", "--executor", "ray")
+        # the separate blur stage as Ray tasks: every frame checked by the detector
+        separate = _run(site, "ray_sep", "--executor", "ray", "--separate-blur")
     finally:
         ray.shutdown()
     _check_failure_reported(remote)
+    _check_failure_reported(separate)
+    assert re.search(r"blurred   walk1: [1-9]\d* frames checked, 0 already", separate.stdout)
+    sep, ref_ds = AndDataset(site / "ray_sep_ds"), AndDataset(site / "local_ds")
+    assert sep.info["privacy"]["unblurred_frames"] == 0
+    assert sep.info["counts"]["clips"] == ref_ds.info["counts"]["clips"]
     ours, ref = dataset_bytes(site / "ray_ds"), dataset_bytes(site / "local_ds")
     assert sorted(ours) == sorted(ref) and any(k.endswith(".parquet") for k in ours)
     assert [k for k in ours if ours[k] != ref[k]] == []
