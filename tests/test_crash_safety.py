@@ -32,7 +32,10 @@ class Attempt:
 
     def __init__(self, site: Path, work: str, out: str):
         args = ["run", "--manifest", "m.toml", "--work", work, "--out", out, "--overwrite"]
+        # --separate-blur: the blur stage of its own, killed like the others (the default
+        # fused blur writes inside ingest's own .partial folder, killed as ingest).
         args += ["--test-locations", "station", "--frame-workers", "1", "--quiet"]
+        args += ["--separate-blur"]
         code = "import sys; from and_cli.build import main; sys.exit(main())"
         self.proc = subprocess.Popen(
             [sys.executable, "-c", code, *args],
