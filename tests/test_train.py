@@ -26,7 +26,7 @@ def tiny(*sets):
 def test_a_tiny_model_overfits_a_few_clips(train_dataset, tmp_path):
     """Four clips spread over the train split, one batch: the loss falls >= 10x in 200 steps,
     to well below that of the best input-blind guess (the per-coordinate median pose; seeds
-    0-2 end at 0.04, 0.22 and 0.08 of it)."""
+    0-2 end at 0.08, 0.16 and 0.07 of it)."""
     train, model = tiny(
         "model.backbone=rgb",
         "train.subset=4",

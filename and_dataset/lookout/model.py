@@ -154,17 +154,17 @@ class LookOut(nn.Module):
 
 
 def init_after_backbone(model: LookOut) -> None:
-    """He-normal weights and zero biases for everything after the backbone but the head's
-    last layer. PyTorch's default init shrinks each layer's signal by about sqrt(3); over
-    the squeeze, 11 BEV modules and the MLP the clip-to-clip differences fell to ~1 % of
-    the bias-driven common part and a tiny model could not fit four clips apart."""
+    """He-normal weights for everything after the backbone but the head's last layer
+    (biases keep PyTorch's default). With PyTorch's default weights each layer shrinks its
+    signal by about sqrt(3): over the squeeze, 11 BEV modules and the MLP the clip-to-clip
+    differences fell to ~1 % of the bias-driven common part and a tiny model could not fit
+    four clips apart. Biases are not zeroed: unseen voxels are exact zeros, and LayerNorm
+    over an all-zero vector divides by sqrt(eps) (initial gradient norms of 1e10)."""
     last = model.pose_head.mlp[-1]
     for part in (model.squeeze, model.net, model.pose_head):
         for m in part.modules() if part is not None else ():
             if isinstance(m, nn.Conv2d | nn.Conv3d | nn.Linear) and m is not last:
                 nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
-                if m.bias is not None:
-                    nn.init.zeros_(m.bias)
 
 
 def build_model(cfg: ModelConfig) -> nn.Module:
