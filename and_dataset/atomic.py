@@ -55,6 +55,7 @@ DEMO = OutputKind("an and-build demo output", json_field("demo.json", "format", 
 BLURRED_IMAGES = OutputKind(
     "a folder of blurred images", json_field(".and-blur.json", "format", "and-blurred-images")
 )
+PEOPLE = OutputKind("a people annotation", json_field("people.json", "format", "and-people"))
 WORK_MARKER = ".and-work.json"
 
 

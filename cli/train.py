@@ -33,6 +33,9 @@ def _register() -> None:
     from and_cli.train_viz import viz
 
     main.add_command(viz)
+    from and_cli.train_people import people
+
+    main.add_command(people)
 
 
 _register()

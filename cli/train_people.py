@@ -1,0 +1,63 @@
+"""``and-train people``: people annotations (metric depth + person masks) made with models."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from and_cli.common import overwrite_option, user_errors
+
+
+@click.command("people")
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option(
+    "--depth-model",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Local folder of a transformers metric-depth model (Depth Pro or metric Depth Anything).",
+)
+@click.option(
+    "--seg-model",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Local folder of a transformers Mask2Former segmentation model.",
+)
+@click.option("--person-label", default="person", help="The segmentation class of people.")
+@click.option(
+    "--split", default=None, help="Only the frames of this split's clips (default: every frame)."
+)
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="Output folder.")
+@overwrite_option()
+@click.option("--batch", default=8, help="Frames per model call.")
+@click.option("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...).")
+@click.option(
+    "--allow-unblurred", is_flag=True, help="Read a dataset built with --allow-unblurred."
+)
+@user_errors
+def people(
+    dataset,
+    depth_model,
+    seg_model,
+    person_label,
+    split,
+    out,
+    overwrite,
+    batch,
+    device,
+    allow_unblurred,
+):
+    """Run a depth and a segmentation model over the dataset's frames and write the
+    depth-mask layout (and-train eval --people depth-mask:OUT reads it)."""
+    from and_dataset.lookout.people_models import (
+        TransformersPeople,
+        annotate_people,
+        check_people_output,
+        model_info,
+    )
+
+    check_people_output(out, overwrite, [dataset, depth_model, seg_model])
+    models = TransformersPeople(depth_model, seg_model, person_label, device)
+    info = model_info(depth_model, seg_model, person_label)
+    meta = annotate_people(dataset, models, out, split, overwrite, batch, allow_unblurred, info)
+    click.echo(f"{meta['frames']} frames annotated in {out}")
