@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.train import main
-from and_dataset.errors import InputError
+from and_dataset.errors import InputError, OutputError
 from and_dataset.lookout.people import DepthMaskPeople
 from and_dataset.lookout.people_models import TransformersPeople, annotate_people
 from and_dataset.shards.reader import AndDataset
@@ -126,20 +126,22 @@ def _run(*args):
     return CliRunner().invoke(main, ["people", *map(str, args)])
 
 
-def test_people_command_writes_the_depth_mask_layout(synthetic_dataset, models, tmp_path):
+def test_people_command_writes_the_depth_mask_layout(train_dataset, models, tmp_path):
     depth_dir, seg_dir = models
     out = tmp_path / "people"
-    args = [synthetic_dataset, "--depth-model", depth_dir, "--seg-model", seg_dir, "--out", out]
-    res = _run(*args, "--allow-unblurred", "--batch", "16")
+    args = [train_dataset, "--depth-model", depth_dir, "--seg-model", seg_dir, "--out", out]
+    res = _run(*args, "--split", "val", "--allow-unblurred", "--batch", "32")
     assert res.exit_code == 0, res.output
-    frames = _frames(synthetic_dataset)
-    assert len(frames) > 50
+    ds = AndDataset(train_dataset)
+    val = ds.clips("val", ["recording_id", "frame_indices", "split"]).to_pylist()
+    used = {(c["recording_id"], int(f)) for c in val for f in c["frame_indices"]}
+    frames = [f for f in _frames(train_dataset) if (f["recording_id"], f["frame_index"]) in used]
+    assert len(frames) == len(used) > 10 and len({f["recording_id"] for f in frames}) == 1
     meta = json.loads((out / "people.json").read_text())
-    assert meta["frames"] == len(frames)
-    written = sorted(p.name for p in out.rglob("*.depth.npy"))
-    assert len(written) == len(frames) == len(list(out.rglob("*.mask.png")))
-    provider = DepthMaskPeople(out, AndDataset(synthetic_dataset))
-    for fr in frames[::7]:
+    assert meta["frames"] == len(frames) and meta["split"] == "val"
+    assert len(list(out.rglob("*.depth.npy"))) == len(frames) == len(list(out.rglob("*.mask.png")))
+    provider = DepthMaskPeople(out, ds)
+    for fr in frames:
         base = out / fr["recording_id"] / f"{fr['frame_index']:06d}"
         depth = np.load(f"{base}.depth.npy")
         mask = cv2.imread(f"{base}.mask.png", cv2.IMREAD_UNCHANGED)
@@ -152,10 +154,10 @@ def test_people_command_writes_the_depth_mask_layout(synthetic_dataset, models, 
         files = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in folder.iterdir()}
         assert meta["models"][key]["sha256"] == files
         assert "model.safetensors" in files
-    # the same output again: refused without --overwrite, replaced with it
-    again = _run(*args, "--allow-unblurred")
+    # the same output again: refused before any model loads without --overwrite
+    again = _run(*args, "--split", "val", "--allow-unblurred")
     assert again.exit_code == 1 and "--overwrite" in again.output
-    assert _run(*args, "--allow-unblurred", "--overwrite").exit_code == 0
+    assert (out / "people.json").read_text() == json.dumps(meta, indent=2) + "\n"
 
 
 class StandIn:
@@ -173,7 +175,16 @@ class StandIn:
 
 def test_people_points_lie_3m_along_the_rectangle_rays(synthetic_dataset, tmp_path):
     out = tmp_path / "people"
+    (out / "r").mkdir(parents=True)
+    with pytest.raises(OutputError, match="is not a people annotation"):
+        annotate_people(synthetic_dataset, StandIn(), out, allow_unblurred=True, progress=False)
+    (out / "r").rmdir()
     annotate_people(synthetic_dataset, StandIn(), out, allow_unblurred=True, progress=False)
+    with pytest.raises(OutputError, match="use --overwrite"):
+        annotate_people(synthetic_dataset, StandIn(), out, allow_unblurred=True, progress=False)
+    kw = {"allow_unblurred": True, "progress": False, "overwrite": True}
+    meta = annotate_people(synthetic_dataset, StandIn(), out, **kw)
+    assert meta["frames"] == len(_frames(synthetic_dataset))  # each frame once
     provider = DepthMaskPeople(out, AndDataset(synthetic_dataset))
     v, u = np.mgrid[10:20, 5:30].reshape(2, -1)
     frames = _frames(synthetic_dataset)
