@@ -161,10 +161,14 @@ def test_people_command_writes_the_depth_mask_layout(train_dataset, models, tmp_
 
 
 class StandIn:
-    """A 3 m plane in front of the camera and a person rectangle (rows 10-19, cols 5-29)."""
+    """A plane ``depth_m`` in front of the camera and a person rectangle (rows 10-19,
+    cols 5-29)."""
+
+    def __init__(self, depth_m: float = 3.0):
+        self.depth_m = depth_m
 
     def depth(self, rgbs, Ks):
-        return [np.full(im.shape[:2], 3.0) for im in rgbs]
+        return [np.full(im.shape[:2], self.depth_m) for im in rgbs]
 
     def person_mask(self, rgbs):
         masks = [np.zeros(im.shape[:2], bool) for im in rgbs]
@@ -195,6 +199,20 @@ def test_people_points_lie_3m_along_the_rectangle_rays(synthetic_dataset, tmp_pa
         expected = (R @ (3.0 * rays / rays[2])).T + t
         np.testing.assert_allclose(pts, expected, atol=1e-9)
         np.testing.assert_allclose((pts - t) @ R[:, 2], 3.0, atol=1e-9)
+    # and-train eval reads the annotation: people 3 m ahead of every frame's camera are
+    # clear of the ground truth's positions, people 10 cm ahead are not
+    near = tmp_path / "near"
+    annotate_people(synthetic_dataset, StandIn(0.1), near, allow_unblurred=True, progress=False)
+    for folder, score in ((out, 100.0), (near, 0.0)):
+        res = CliRunner().invoke(
+            main,
+            ["eval", "--data", str(synthetic_dataset), "--split", "train", "--methods", "gt"]
+            + ["--people", f"depth-mask:{folder}", "--out", str(tmp_path / f"eval_{folder.name}")],
+        )
+        assert res.exit_code == 0, res.output
+        results = json.loads((tmp_path / f"eval_{folder.name}" / "results.json").read_text())
+        gt = results["methods"]["gt"]
+        assert [gt[f"Col_dyn_{k}"] for k in (15, 25)] == [score, score], gt
 
 
 def test_wrong_model_folders_are_one_line_errors(synthetic_dataset, models, tmp_path):
