@@ -235,3 +235,69 @@ def test_wrong_model_folders_are_one_line_errors(synthetic_dataset, models, tmp_
     relative = _depth_anything(tmp_path / "relative", metric=False)
     with pytest.raises(InputError, match="relative-depth"):
         TransformersPeople(relative, seg_dir)
+
+
+def _depth_pro(folder):
+    from transformers import DepthProConfig, DepthProForDepthEstimation
+
+    torch.manual_seed(0)
+    cfg = DepthProConfig(
+        patch_size=16,
+        fusion_hidden_size=16,
+        intermediate_hook_ids=[1, 0],
+        intermediate_feature_dims=[10, 8],
+        scaled_images_ratios=[0.5, 1.0],
+        scaled_images_overlap_ratios=[0.0, 0.2],
+        scaled_images_feature_dims=[12, 12],
+        image_model_config={
+            "model_type": "dinov2",
+            "num_hidden_layers": 2,
+            "hidden_size": 16,
+            "num_attention_heads": 1,
+            "patch_size": 4,
+        },
+        patch_model_config={
+            "model_type": "vit",
+            "num_hidden_layers": 2,
+            "hidden_size": 24,
+            "num_attention_heads": 2,
+            "patch_size": 6,
+        },
+        fov_model_config={
+            "model_type": "vit",
+            "num_hidden_layers": 2,
+            "hidden_size": 32,
+            "num_attention_heads": 4,
+            "patch_size": 8,
+        },
+    )
+    DepthProForDepthEstimation(cfg).save_pretrained(folder)
+    # written by hand: DepthProImageProcessor itself needs torchvision, not installed here
+    processor = {
+        "image_processor_type": "DepthProImageProcessor",
+        "size": {"height": 32, "width": 32},
+    }
+    (folder / "preprocessor_config.json").write_text(json.dumps(processor))
+    return folder
+
+
+def test_depth_pro_depth_is_metric_with_the_frames_focal_length(models, tmp_path):
+    people = TransformersPeople(_depth_pro(tmp_path / "dp"), models[1])
+    rng = np.random.default_rng(0)
+    rgbs = [rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)] * 2
+    # fx = W (Depth Pro's canonical camera) and fx = 2 W
+    Ks = np.array(
+        [[[64.0, 0, 32], [0, 64, 24], [0, 0, 1]], [[128.0, 0, 32], [0, 128, 24], [0, 0, 1]]]
+    )
+    depths = people.depth(rgbs, Ks)
+    assert [d.shape for d in depths] == [(48, 64)] * 2
+    assert all(np.isfinite(d).all() and (d > 0).all() for d in depths)
+    # the model's canonical inverse depth on DepthProImageProcessor's input (normalised
+    # with mean = std = 0.5, then resized): at fx = W, depth is its inverse at frame size
+    pixels = (torch.from_numpy(np.stack(rgbs)).permute(0, 3, 1, 2).float() * (1 / 255) - 0.5) / 0.5
+    pixels = torch.nn.functional.interpolate(pixels, (32, 32), mode="bilinear")
+    with torch.no_grad():
+        inv = people.depth_model(pixel_values=pixels).predicted_depth
+    inv = torch.nn.functional.interpolate(inv[:1, None], (48, 64), mode="bilinear")[0, 0]
+    np.testing.assert_allclose(depths[0], 1 / inv.clamp(1e-4, 1e4).numpy(), rtol=1e-4)
+    np.testing.assert_allclose(depths[1] / depths[0], 2.0, rtol=1e-5)  # depth grows with fx

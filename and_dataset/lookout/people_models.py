@@ -60,9 +60,40 @@ def _processor(path: Path):
 
     try:
         return AutoImageProcessor.from_pretrained(str(path), local_files_only=True)
+    except (OSError, ValueError, ImportError) as exc:
+        msg = f"has no readable image processor (preprocessor_config.json: {exc})"
+        raise InputError(msg, path) from exc
+
+
+def _depth_pro_settings(path: Path) -> dict:
+    """Depth Pro's preprocessing (its processor's defaults, overridden by the folder's
+    preprocessor_config.json): read here because its processor class needs torchvision."""
+    try:
+        given = json.loads((Path(path) / "preprocessor_config.json").read_text())
     except (OSError, ValueError) as exc:
         msg = f"has no readable image processor (preprocessor_config.json: {exc})"
         raise InputError(msg, path) from exc
+    size = given.get("size") or {"height": 1536, "width": 1536}
+    return {
+        "size": (int(size["height"]), int(size["width"])),
+        "scale": float(given.get("rescale_factor", 1 / 255)),
+        "mean": given.get("image_mean", [0.5, 0.5, 0.5]),
+        "std": given.get("image_std", [0.5, 0.5, 0.5]),
+    }
+
+
+def depth_pro_pixels(rgbs: list[np.ndarray], settings: dict, torch):
+    """(B, 3, h, w) Depth Pro input: rescaled and normalised first, then resized
+    (bilinear, no antialiasing), as ``DepthProImageProcessor`` does."""
+    out = []
+    mean = torch.tensor(settings["mean"], dtype=torch.float32)[:, None, None]
+    std = torch.tensor(settings["std"], dtype=torch.float32)[:, None, None]
+    for im in rgbs:
+        x = torch.from_numpy(np.ascontiguousarray(im)).permute(2, 0, 1).float()
+        x = (x * settings["scale"] - mean) / std
+        x = torch.nn.functional.interpolate(x[None], settings["size"], mode="bilinear")
+        out.append(x[0])
+    return torch.stack(out)
 
 
 def _load(cls, path: Path):
@@ -95,7 +126,11 @@ class TransformersPeople:
         self.seg_model = _load(Mask2FormerForUniversalSegmentation, seg_path)
         self.depth_model.eval().to(self.device)
         self.seg_model.eval().to(self.device)
-        self.depth_proc, self.seg_proc = _processor(depth_path), _processor(seg_path)
+        if self.depth_type == "depth_pro":
+            self.depth_proc, self.depth_pro = None, _depth_pro_settings(depth_path)
+        else:
+            self.depth_proc = _processor(depth_path)
+        self.seg_proc = _processor(seg_path)
         labels = {str(v): int(k) for k, v in self.seg_model.config.id2label.items()}
         if person_label not in labels:
             raise InputError(
@@ -108,9 +143,12 @@ class TransformersPeople:
         """Metric z-depth (H, W) per frame; Depth Pro's scale uses the frame's own fx."""
         torch = self.torch
         sizes = [im.shape[:2] for im in rgbs]
-        x = self.depth_proc(images=rgbs, return_tensors="pt").to(self.device)
+        if self.depth_proc is None:
+            pixels = depth_pro_pixels(rgbs, self.depth_pro, torch)
+        else:
+            pixels = self.depth_proc(images=rgbs, return_tensors="pt")["pixel_values"]
         with torch.no_grad():
-            out = self.depth_model(pixel_values=x["pixel_values"])
+            out = self.depth_model(pixel_values=pixels.to(self.device))
         if self.depth_type == "depth_anything":
             res = self.depth_proc.post_process_depth_estimation(out, target_sizes=sizes)
             return [r["predicted_depth"].float().cpu().numpy() for r in res]
