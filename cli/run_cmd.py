@@ -16,6 +16,7 @@ from and_cli.segment_cmd import _csv, print_info
 from and_dataset.atomic import DATASET, INGESTED, check_container, check_output
 from and_dataset.checks import check_locations, check_split
 from and_dataset.errors import InputError
+from and_dataset.executors import BlurTask, make_executor
 from and_dataset.ingest import IngestConfig
 from and_dataset.ingested import is_complete
 from and_dataset.recording_check import WARN, check_entry
@@ -65,6 +66,18 @@ from and_dataset.sources.manifest import read_manifest
     default=True,
     help="First check every recording (as `and-build check`) and leave out those that fail.",
 )
+@click.option(
+    "--executor",
+    type=click.Choice(["local", "ray"]),
+    default="local",
+    help="Where the per-recording stages (ingest, blur) run: in this process, or one Ray "
+    "task per recording (pip install 'and-toolkit[ray]'); segment runs here either way.",
+)
+@click.option(
+    "--ray-address",
+    default=None,
+    help="Ray cluster to join (e.g. ray://head:10001 or auto); default: start a local one.",
+)
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
 def run(
@@ -79,6 +92,8 @@ def run(
     overwrite,
     fused_blur,
     check,
+    executor,
+    ray_address,
     quiet,
 ):
     """Ingest, blur (CenterFace) and segment (default clips) every recording of MANIFEST.
@@ -93,6 +108,7 @@ def run(
     split = SplitConfig(_csv(val_locations), _csv(test_locations))
     check_split(split)
     check_locations(split, [e.location for e in entries], manifest)
+    runner = make_executor(executor, ray_address)  # Ray missing: fail before any work
     progress = not quiet
     seconds = {}
     t = time.perf_counter()
@@ -100,16 +116,21 @@ def run(
     seconds["check"] = time.perf_counter() - t
     t = time.perf_counter()
     fused = make_fused_blur() if fused_blur else None
-    failures += run_ingest(
-        entries, work, IngestConfig(every_s=every_s), 1, False, progress, frame_workers, fused
-    )
-    seconds["ingest"] = time.perf_counter() - t
-    failed = {name for name, _ in failures}
-    ready = [work / e.name for e in entries if e.name not in failed and is_complete(work / e.name)]
-    if not ready:
-        raise InputError("no recording of the manifest passed the checks and ingest", manifest)
-    t = time.perf_counter()
-    blur_stage(ready, blur_workers, progress)
+    with runner as ex:
+        if ex.remote:  # Ray workers may not share this process's current folder
+            work = work.absolute()
+        cfg = IngestConfig(every_s=every_s)
+        failures += run_ingest(entries, work, cfg, 1, False, progress, frame_workers, fused, ex)
+        seconds["ingest"] = time.perf_counter() - t
+        failed = {name for name, _ in failures}
+        ready = [
+            work / e.name for e in entries if e.name not in failed and is_complete(work / e.name)
+        ]
+        if not ready:
+            raise InputError("no recording of the manifest passed the checks and ingest", manifest)
+        t = time.perf_counter()
+        failures += blur_stage(ready, blur_workers, progress, ex)
+    ready = [rec for rec in ready if rec.name not in {name for name, _ in failures}]
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()
     cfg = SegmentConfig(split=split)
@@ -125,14 +146,12 @@ def run(
         sys.exit(1)
 
 
-def blur_stage(ready: list[Path], workers: int, progress: bool) -> None:
+def blur_stage(ready: list[Path], workers: int, progress: bool, ex) -> list[tuple[str, str]]:
     """Blur what ingest left unblurred (``--separate-blur``, or recordings ingested
-    before); the detector processes start only when some frame needs them."""
+    before), each recording one task of ``ex``; the detector starts only when some frame
+    needs it. Returns (name, error) of the recordings whose blur failed."""
     import json
 
-    from and_dataset.blur.centerface import CenterFaceSpec
-    from and_dataset.blur.engine import Engine
-    from and_dataset.blur.recording import BlurConfig, blur_recording
     from and_dataset.blur.records import summary_path, unblurred_frames
 
     todo = [rec for rec in ready if unblurred_frames(rec)]
@@ -143,15 +162,19 @@ def blur_stage(ready: list[Path], workers: int, progress: bool) -> None:
                 f"blurred   {rec.name}: 0 frames checked, {summary['frames']} already "
                 f"blurred, {summary['boxes']} boxes"
             )
-    if not todo:
-        return
-    with Engine(CenterFaceSpec(), workers) as engine:
-        for rec in todo:
-            r = blur_recording(rec, engine, BlurConfig(), progress=progress)
-            click.echo(
-                f"blurred   {r.name}: {r.checked} frames checked, {r.skipped} already "
-                f"blurred, {r.boxes} boxes"
-            )
+    failures = []
+    task = BlurTask(1, False) if ex.remote else BlurTask(workers, progress)
+    for rec, o in zip(todo, ex.map(task, todo) if todo else [], strict=True):
+        if o.error is not None:
+            click.echo(f"error: {o.error}", err=True)
+            failures.append((rec.name, o.error))
+            continue
+        r = o.value
+        click.echo(
+            f"blurred   {r.name}: {r.checked} frames checked, {r.skipped} already "
+            f"blurred, {r.boxes} boxes"
+        )
+    return failures
 
 
 def check_recordings(entries) -> tuple[list, list[tuple[str, str]]]:
