@@ -301,3 +301,6 @@ def test_depth_pro_depth_is_metric_with_the_frames_focal_length(models, tmp_path
     inv = torch.nn.functional.interpolate(inv[:1, None], (48, 64), mode="bilinear")[0, 0]
     np.testing.assert_allclose(depths[0], 1 / inv.clamp(1e-4, 1e4).numpy(), rtol=1e-4)
     np.testing.assert_allclose(depths[1] / depths[0], 2.0, rtol=1e-5)  # depth grows with fx
+    (tmp_path / "dp" / "preprocessor_config.json").unlink()
+    with pytest.raises(InputError, match="has no readable image processor"):
+        TransformersPeople(tmp_path / "dp", models[1])
