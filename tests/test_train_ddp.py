@@ -73,7 +73,10 @@ def test_two_gloo_ranks_match_one_process(train_dataset, tmp_path):
     single = _first_batch_grads(train_dataset, train, model_cfg, 0, 1)
     assert ddp_grads.keys() == single.keys() and len(single) > 4
     for name, g in single.items():
-        torch.testing.assert_close(ddp_grads[name], g, rtol=1e-4, atol=1e-6, msg=name)
+        # fp32 reduction order (all-reduce of two half-batch means vs one mean): measured
+        # differences up to 6e-6 of the tensor's largest gradient
+        atol = 2e-5 * float(g.abs().max())
+        torch.testing.assert_close(ddp_grads[name], g, rtol=1e-4, atol=atol, msg=name)
     fit(train_dataset, train, model_cfg, tmp_path / "single", progress=False, say=lambda *_: None)
     for split in ("train", "val"):
         a = read_metrics(tmp_path / "run" / "metrics.csv", split)
