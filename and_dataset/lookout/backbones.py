@@ -43,6 +43,31 @@ class Backbone(nn.Module):
         return h.hexdigest()
 
 
+class OnBackbone(nn.Module):
+    """A model over a backbone: freezes it when ``cfg.freeze_backbone`` (kept in eval mode,
+    no gradients) and encodes clips of frames with it (the feature cache's entry point)."""
+
+    def __init__(self, cfg: ModelConfig, backbone: Backbone):
+        super().__init__()
+        self.cfg, self.backbone = cfg, backbone
+        if cfg.freeze_backbone:
+            backbone.requires_grad_(False)
+            backbone.eval()
+
+    def train(self, mode: bool = True) -> OnBackbone:
+        super().train(mode)
+        if self.cfg.freeze_backbone:
+            self.backbone.eval()  # frozen: no dropout / drop-path changes in training
+        return self
+
+    def encode_frames(self, images: Tensor) -> Tensor:
+        """(B, T, 3, S, S) ImageNet-normalised -> (B, T, C, h, w)."""
+        B, T = images.shape[:2]
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.cfg.freeze_backbone):
+            feats = self.backbone.encode(images.flatten(0, 1))
+        return feats.view(B, T, *feats.shape[1:])
+
+
 class RGBBackbone(Backbone):
     """The frame itself, average-pooled to ``size`` x ``size`` cells (no parameters)."""
 

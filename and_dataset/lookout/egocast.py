@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from and_dataset.lookout.backbones import Backbone, build_backbone
+from and_dataset.lookout.backbones import Backbone, OnBackbone, build_backbone
 from and_dataset.lookout.config import ModelConfig
 from and_dataset.lookout.losses import matrix_to_rotation_6d, rotation_6d_to_matrix
 
@@ -25,15 +25,11 @@ def poses_9d(T: Tensor) -> Tensor:
     return torch.cat([T[..., :3, 3], matrix_to_rotation_6d(T[..., :3, :3])], dim=-1)
 
 
-class EgoCast(nn.Module):
+class EgoCast(OnBackbone):
     """``forward(batch) -> (B, T2, 9)`` from ``past_poses`` and the last past frame."""
 
     def __init__(self, cfg: ModelConfig, backbone: Backbone):
-        super().__init__()
-        self.cfg, self.backbone = cfg, backbone
-        if cfg.freeze_backbone:
-            backbone.requires_grad_(False)
-            backbone.eval()
+        super().__init__(cfg, backbone)
         D = cfg.egocast_dim
         self.embed = nn.Linear(9, D)
         self.step = nn.Parameter(torch.zeros(cfg.T1, D))
@@ -54,19 +50,6 @@ class EgoCast(nn.Module):
         with torch.no_grad():  # starts at the last past pose
             self.head[-1].weight.mul_(0.01)
             self.head[-1].bias.zero_()
-
-    def train(self, mode: bool = True) -> EgoCast:
-        super().train(mode)
-        if self.cfg.freeze_backbone:
-            self.backbone.eval()
-        return self
-
-    def encode_frames(self, images: Tensor) -> Tensor:
-        """(B, T, 3, S, S) -> (B, T, C, h, w), as ``LookOut.encode_frames`` (the feature cache)."""
-        B, T = images.shape[:2]
-        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.cfg.freeze_backbone):
-            feats = self.backbone.encode(images.flatten(0, 1))
-        return feats.view(B, T, *feats.shape[1:])
 
     def forward(self, batch: dict) -> Tensor:
         """Uses ``batch["feats"]`` (B, T1, C, h, w) when present, else the last of ``images``."""

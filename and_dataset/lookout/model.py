@@ -12,22 +12,18 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from and_dataset.lookout.backbones import Backbone, build_backbone
+from and_dataset.lookout.backbones import Backbone, OnBackbone, build_backbone
 from and_dataset.lookout.bev import BEVNet, PoseHead, Squeeze
 from and_dataset.lookout.config import ModelConfig
 from and_dataset.lookout.losses import matrix_to_rotation_6d, rotation_6d_to_matrix
 from and_dataset.lookout.unproject import unproject_mean, voxel_centres, voxelize_points
 
 
-class LookOut(nn.Module):
+class LookOut(OnBackbone):
     """The reference model; ``forward(batch) -> (B, T2, 9)``."""
 
     def __init__(self, cfg: ModelConfig, backbone: Backbone):
-        super().__init__()
-        self.cfg, self.backbone = cfg, backbone
-        if cfg.freeze_backbone:
-            backbone.requires_grad_(False)
-            backbone.eval()
+        super().__init__(cfg, backbone)
         C = backbone.out_channels
         Z, Y, X = cfg.grid_zyx
         centres = voxel_centres(cfg.grid_zyx, cfg.voxel_m, cfg.grid_min_m)  # Z, Y, X, 3
@@ -45,23 +41,6 @@ class LookOut(nn.Module):
             self.net = BEVNet(c_vol, cfg.bev_dim, cfg.bev_mlp_ratio, dims=3)
         self.pose_head = PoseHead(self.net.out_channels + 3 * int(cfg.goal), cfg.head_dim, cfg.T2)
         init_after_backbone(self)
-
-    def train(self, mode: bool = True) -> LookOut:
-        super().train(mode)
-        if self.cfg.freeze_backbone:
-            self.backbone.eval()  # frozen: no dropout / drop-path changes in training
-        return self
-
-    def encode_frames(self, images: Tensor) -> Tensor:
-        """(B, T1, 3, S, S) ImageNet-normalised -> (B, T1, C, h, w)."""
-        B, T = images.shape[:2]
-        flat = images.flatten(0, 1)
-        if self.cfg.freeze_backbone:
-            with torch.no_grad():
-                feats = self.backbone.encode(flat)
-        else:
-            feats = self.backbone.encode(flat)
-        return feats.view(B, T, *feats.shape[1:])
 
     def volume(
         self,
