@@ -1,14 +1,18 @@
 """Where the per-recording stages run: in this process (local) or as Ray tasks.
 
 One interface: ``Executor.map(fn, items)`` returns one :class:`Outcome` per item, in the
-items' order. A project error (:class:`AndError`) raised by ``fn`` for one item becomes
-that item's ``Outcome.error``; the other items still run. Any other exception is a bug and
-is raised, as it would be without an executor.
+items' order; ``as_completed`` yields them as they finish; ``share(obj)`` gives what items
+may carry instead of a large object that many tasks use (``resolve`` in the task).
+A project error (:class:`AndError`) raised by ``fn`` for one item becomes that item's
+``Outcome.error``; the other items still run. Any other exception is a bug and is
+raised, as it would be without an executor.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import sys
+from collections import OrderedDict
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -40,6 +44,12 @@ class Executor(Protocol):
 
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Outcome]: ...
 
+    def as_completed(
+        self, fn: Callable[[Any], Any], items: Sequence[Any]
+    ) -> Iterator[tuple[int, Outcome]]: ...
+
+    def share(self, obj: Any) -> Any: ...
+
     def __enter__(self) -> Executor: ...
 
     def __exit__(self, *exc) -> None: ...
@@ -53,6 +63,14 @@ class LocalExecutor:
 
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Outcome]:
         return [call(fn, item) for item in items]
+
+    def as_completed(self, fn: Callable[[Any], Any], items: Sequence[Any]):
+        """``(position, outcome)`` of each item, in order (one at a time here)."""
+        for n, item in enumerate(items):
+            yield n, call(fn, item)
+
+    def share(self, obj: Any) -> Any:
+        return obj
 
     def __enter__(self) -> LocalExecutor:
         return self
@@ -108,22 +126,35 @@ class RayExecutor:
             self._started = False
 
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Outcome]:
+        outcomes: list[Any] = [None] * len(items)
+        for n, outcome in self.as_completed(fn, items):
+            outcomes[n] = outcome
+        return outcomes
+
+    def as_completed(self, fn: Callable[[Any], Any], items: Sequence[Any]):
+        """``(position, outcome)`` of each item as its task finishes (all submitted first)."""
         ray = self._ray
         if ray is None:
-            raise RuntimeError("RayExecutor.map outside its `with` block")
+            raise RuntimeError("RayExecutor used outside its `with` block")
         task = ray.remote(num_cpus=1, max_retries=0)(call)
         refs = [task.remote(fn, item) for item in items]
-        outcomes = []
-        for item, ref in zip(items, refs, strict=True):
+        position = {ref: n for n, ref in enumerate(refs)}
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            n = position[ready[0]]
             try:
-                outcomes.append(ray.get(ref))
+                yield n, ray.get(ready[0])
             except ray.exceptions.RayTaskError as exc:  # a bug in fn: raised as locally
                 raise exc.as_instanceof_cause() from None
             except ray.exceptions.RayError as exc:  # the worker died (killed, out of memory)
                 lines = str(exc).strip().splitlines() or [type(exc).__name__]
-                name = getattr(item, "name", item)
-                outcomes.append(Outcome(error=f"{name}: the Ray task failed: {lines[0]}"))
-        return outcomes
+                name = getattr(items[n], "name", items[n])
+                yield n, Outcome(error=f"{name}: the Ray task failed: {lines[0]}")
+
+    def share(self, obj: Any) -> Any:
+        """A reference to ``obj`` in Ray's object store (put once, fetched once per worker)."""
+        return self._ray.put(obj)
 
 
 def make_executor(kind: str, ray_address: str | None = None) -> Executor:
@@ -136,6 +167,25 @@ def make_executor(kind: str, ray_address: str | None = None) -> Executor:
         import_ray()  # fail before any work, with the install line
         return RayExecutor(ray_address)
     raise InputError(f"unknown executor {kind!r} (local or ray)")
+
+
+_SHARED: OrderedDict[str, Any] = OrderedDict()  # shared objects fetched in this worker
+_SHARED_KEPT = 4  # the last few recordings' frame sources and undistortion maps
+
+
+def resolve(obj: Any) -> Any:
+    """``obj`` itself, or the object a Ray ``share`` reference stands for (fetched and
+    unpickled once per worker process, then kept for the next tasks)."""
+    ray = sys.modules.get("ray")
+    if ray is None or not isinstance(obj, ray.ObjectRef):
+        return obj
+    key = obj.hex()
+    if key not in _SHARED:
+        _SHARED[key] = ray.get(obj)
+        while len(_SHARED) > _SHARED_KEPT:
+            _SHARED.popitem(last=False)
+    _SHARED.move_to_end(key)
+    return _SHARED[key]
 
 
 # --- blur as a per-recording task ------------------------------------------------------

@@ -25,6 +25,16 @@ REFERENCE = Decode()  # projectaria-tools, full size
 # Starting spawned workers costs 0.5-1.5 s (imports, opening the VRS); below about this
 # many frames one process with a helper thread finishes first (measured: 85 vs 115 fps).
 MIN_FRAMES_FOR_PROCESSES = 500
+# With fused blur a frame costs ~55 ms (the detector), so the start-up (and one detector
+# load per process) pays off far sooner; see docs/performance.md for the measurement.
+MIN_FUSED_FRAMES_FOR_PROCESSES = 100
+
+
+def min_frames_for_processes(fused: bool) -> int:
+    """The fewest frames for which ``write_frames`` starts worker processes."""
+    if fused:
+        return min(MIN_FRAMES_FOR_PROCESSES, MIN_FUSED_FRAMES_FOR_PROCESSES)
+    return MIN_FRAMES_FOR_PROCESSES
 
 
 def write_frame(path: Path, pixels, undistort, quality: int, blurrer=None, key: int = -1):
@@ -75,7 +85,7 @@ def write_frames(
     rescaled to 1/``decode.scale``)."""
     bar = tqdm(total=len(indices), desc=desc, unit="frame", disable=not progress)
     try:
-        if workers >= 2 and len(indices) >= MIN_FRAMES_FOR_PROCESSES:
+        if workers >= 2 and len(indices) >= min_frames_for_processes(fused is not None):
             fused = fused.for_workers(workers) if fused is not None else None
             args = (frames, indices, paths, undistort, quality, workers, bar, decode, fused)
             return _with_processes(*args)

@@ -18,19 +18,14 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import asdict, dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 
-from and_dataset import __version__
 from and_dataset.atomic import INGESTED, building, check_container, check_output, mark_container
 from and_dataset.errors import AndError, InputError, OutputError
 from and_dataset.frame_pipeline import write_frames
 from and_dataset.geometry.camera import (
-    TURN_NAMES,
     Fisheye624,
     Pinhole,
     UndistortMap,
@@ -38,10 +33,10 @@ from and_dataset.geometry.camera import (
     upright_turn,
 )
 from and_dataset.geometry.se3 import interpolate_poses, inverse
-from and_dataset.ingested import FORMAT, FORMAT_VERSION, MANIFEST, is_complete
+from and_dataset.ingest_output import jsonable, write_outputs
+from and_dataset.ingested import MANIFEST, is_complete
 from and_dataset.pointcloud import PointFilterConfig, filter_points
-from and_dataset.provenance import describe_file, tool_versions
-from and_dataset.sources.jpeg import check_decode, plan_decode
+from and_dataset.sources.jpeg import Decode, check_decode, plan_decode
 from and_dataset.sources.recording import EyeGaze, Recording, Trajectory
 from and_dataset.timing import thin_mask
 
@@ -202,29 +197,54 @@ def parameter_changes(old: dict, new: dict, prefix: str = "") -> list[str]:
     return changes
 
 
-def ingest_recording(
+@dataclass(frozen=True)
+class IngestPlan:
+    """What the plan phase decided for one recording: the kept frames, their poses and
+    gaze, the filtered points and the undistortion (cheap; the frames come next)."""
+
+    rec: Recording
+    cfg: IngestConfig
+    final: Path  # out_root/<name>
+    replace: bool  # an output there (incomplete, or --overwrite) is replaced
+    keep: np.ndarray  # (N,) source frame indices of the kept frames
+    t_ns: np.ndarray  # (N,)
+    files: list[str]  # (N,) "frames/NNNNNN.jpg"
+    poses: FramePoses
+    gaze: dict | None
+    points: object  # pointcloud.FilteredPoints
+    calib: object  # projectaria-tools CameraCalibration of the source frames
+    calib_info: dict
+    fisheye: Fisheye624
+    upright: UprightCamera
+    decode: Decode
+    undistort: UndistortMap
+    blur: object  # blur.fused.FusedBlur or None
+    start: float  # perf_counter at the start of the plan
+
+    def result(self, status: str = "ingested") -> IngestResult:
+        n, valid = len(self.keep), int(self.poses.pose_valid.sum())
+        return IngestResult(self.rec.name, self.final, status, n, valid, self.elapsed())
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.start
+
+
+def plan_ingest(
     rec: Recording,
     out_root: Path,
     cfg: IngestConfig | None = None,
-    progress: bool = True,
     overwrite: bool = False,
-    frame_workers: int = 1,
     blur=None,
-) -> IngestResult:
-    """Ingest one recording into ``out_root/<rec.name>``; skip it when already complete.
-
-    ``frame_workers >= 2`` decodes frames in that many processes (see frame_pipeline);
-    ``overwrite`` rebuilds a complete one (moved aside, deleted once the new one is in).
-    ``blur`` (a ``blur.fused.FusedBlur``) blurs faces in each frame before it is encoded
-    and writes the blur log, as ``and-build blur`` would (unblurred pixels never on disk).
-    """
+) -> IngestPlan | IngestResult:
+    """Check the output, choose the frames, pose them, filter the points and build the
+    undistortion map; an ``IngestResult`` ("skipped") when the recording is complete."""
     cfg = cfg or IngestConfig()
     cfg.check()
     start = time.perf_counter()
     final = _prepare_output(out_root, rec.name, rec.input_files.values())
     if is_complete(final) and not overwrite:
         manifest = json.loads((final / MANIFEST).read_text())
-        changes = parameter_changes(manifest.get("parameters") or {}, _jsonable(asdict(cfg)))
+        changes = parameter_changes(manifest.get("parameters") or {}, jsonable(asdict(cfg)))
         if changes:
             raise AndError(
                 f"already ingested with other parameters ({', '.join(changes)}); "
@@ -249,9 +269,7 @@ def ingest_recording(
             f"the RGB frames ({t_ns[0] / 1e9:.3f}-{t_ns[-1] / 1e9:.3f} s)",
             traj.path,
         )
-
     calib, calib_info = source_calibration(rec, cfg)
-    fisheye = Fisheye624.from_calibration(calib)
     upright = upright_camera(calib, rec.frames.device_T_cpf, cfg)
     decode, decoded = plan_decode(calib, upright.sensor_target, cfg.decoder, cfg.decode_scale)
     undistort = UndistortMap(
@@ -260,144 +278,104 @@ def ingest_recording(
         upright.turn_cw_deg,
         cfg.rounding,
     )
-    device_T_camera = upright.device_T_camera
-    poses = frame_poses(traj, t_ns, device_T_camera, cfg)
-    gaze = frame_gaze(rec.eye_gaze, t_ns, cfg.max_gaze_gap_ms) if rec.eye_gaze else None
-    points = filter_points(rec.points, cfg.points)
-
-    with building(final, INGESTED, replace) as tmp:
-        (tmp / "frames").mkdir()
-        files = [f"frames/{i:06d}.jpg" for i in keep]
-        t_frames = time.perf_counter()
-        jpeg_bytes = write_frames(
-            rec.frames,
-            keep,
-            [tmp / f for f in files],
-            undistort,
-            cfg.jpeg_quality,
-            workers=frame_workers,
-            progress=progress,
-            desc=f"ingest {rec.name}",
-            decode=decode,
-            fused=blur,
-        )
-        t_frames = time.perf_counter() - t_frames
-        blurred = None
-        if blur is not None:
-            jpeg_bytes, blurred = [r[0] for r in jpeg_bytes], [r[1] for r in jpeg_bytes]
-        _write_frames_table(tmp, keep, t_ns, files, jpeg_bytes, poses, gaze)
-        if blurred is not None:
-            from and_dataset.blur.fused import write_blur_log
-
-            write_blur_log(tmp, files, blurred, blur, cfg.jpeg_quality)
-        pq.write_table(
-            pa.table({k: points.xyz_world[:, j] for j, k in enumerate(("x", "y", "z"))}),
-            tmp / "points.parquet",
-        )
-        camera = {
-            **undistort.pinhole.to_dict(),
-            "K": undistort.pinhole.K.tolist(),
-            "device_T_camera": device_T_camera.tolist(),
-            "device_T_cpf": rec.frames.device_T_cpf.tolist(),
-            "camera_T_cpf": upright.camera_T_cpf.tolist(),
-            "upright_turn_cw_deg": upright.turn_cw_deg,
-            "orientation": _orientation(upright.turn_cw_deg),
-            "rounding": cfg.rounding,
-            "decode": {"decoder": decode.decoder, "scale": decode.scale},
-            "valid_fraction": float(undistort.valid.mean()),
-            "source": {
-                **calib_info,
-                "label": calib.get_label(),
-                "model": "FISHEYE624",
-                "params": fisheye.params.tolist(),
-                "width": fisheye.width,
-                "height": fisheye.height,
-                "valid_radius": fisheye.valid_radius,
-                "max_solid_angle": fisheye.max_solid_angle,
-                "device_T_camera": calib.get_transform_device_camera().to_matrix().tolist(),
-            },
-        }
-        (tmp / "camera.json").write_text(json.dumps(camera, indent=2))
-        manifest = _manifest(rec, cfg, keep, poses, gaze, points.counts, t_frames)
-        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
-    return IngestResult(
-        rec.name,
-        final,
-        "ingested",
-        len(keep),
-        int(poses.pose_valid.sum()),
-        time.perf_counter() - start,
+    return IngestPlan(
+        rec=rec,
+        cfg=cfg,
+        final=final,
+        replace=replace,
+        keep=keep,
+        t_ns=t_ns,
+        files=[f"frames/{i:06d}.jpg" for i in keep],
+        poses=frame_poses(traj, t_ns, upright.device_T_camera, cfg),
+        gaze=frame_gaze(rec.eye_gaze, t_ns, cfg.max_gaze_gap_ms) if rec.eye_gaze else None,
+        points=filter_points(rec.points, cfg.points),
+        calib=calib,
+        calib_info=calib_info,
+        fisheye=Fisheye624.from_calibration(calib),
+        upright=upright,
+        decode=decode,
+        undistort=undistort,
+        blur=blur,
+        start=start,
     )
 
 
-def _orientation(turn_cw_deg: int) -> str:
-    if turn_cw_deg == 0:
-        return "upright (sensor image as recorded)"
-    return f"upright (sensor image turned {TURN_NAMES[turn_cw_deg]})"
+def start_build(plan: IngestPlan):
+    """Enter the build of ``plan``'s recording: ``(context, tmp)``, ``tmp`` the empty
+    ``.<name>.partial`` folder (with ``frames/``) that ``finish_build`` renames."""
+    context = building(plan.final, INGESTED, plan.replace)
+    tmp = context.__enter__()
+    try:
+        (tmp / "frames").mkdir()
+    except BaseException as exc:
+        context.__exit__(type(exc), exc, exc.__traceback__)
+        raise
+    return context, tmp
+
+
+def finish_build(context, plan: IngestPlan, tmp: Path, frames: list, t_frames: float):
+    """Write the tables and JSON files of ``plan`` into ``tmp`` and rename it into place;
+    ``frames`` the per-frame results of ``write_frame`` in frame order (any error: the
+    build folder is removed and the error raised)."""
+    try:
+        blurred = None
+        if plan.blur is not None:
+            frames, blurred = [r[0] for r in frames], [r[1] for r in frames]
+        write_outputs(plan, tmp, frames, blurred, t_frames)
+    except BaseException as exc:
+        context.__exit__(type(exc), exc, exc.__traceback__)
+        raise
+    context.__exit__(None, None, None)
+    return plan.result()
+
+
+def abort_build(context, error: BaseException) -> None:
+    """Remove the build folder of a recording whose frames failed (``error`` is not raised)."""
+    context.__exit__(type(error), error, error.__traceback__)
+
+
+def ingest_recording(
+    rec: Recording,
+    out_root: Path,
+    cfg: IngestConfig | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+    frame_workers: int = 1,
+    blur=None,
+) -> IngestResult:
+    """Ingest one recording into ``out_root/<rec.name>``; skip it when already complete.
+
+    ``frame_workers >= 2`` decodes frames in that many processes (see frame_pipeline);
+    ``overwrite`` rebuilds a complete one (moved aside, deleted once the new one is in).
+    ``blur`` (a ``blur.fused.FusedBlur``) blurs faces in each frame before it is encoded
+    and writes the blur log, as ``and-build blur`` would (unblurred pixels never on disk).
+    """
+    plan = plan_ingest(rec, out_root, cfg, overwrite, blur)
+    if isinstance(plan, IngestResult):
+        return plan
+    context, tmp = start_build(plan)
+    try:
+        t_frames = time.perf_counter()
+        frames = write_frames(
+            rec.frames,
+            plan.keep,
+            [tmp / f for f in plan.files],
+            plan.undistort,
+            plan.cfg.jpeg_quality,
+            workers=frame_workers,
+            progress=progress,
+            desc=f"ingest {rec.name}",
+            decode=plan.decode,
+            fused=blur,
+        )
+        t_frames = time.perf_counter() - t_frames
+    except BaseException as exc:
+        abort_build(context, exc)
+        raise
+    return finish_build(context, plan, tmp, frames, t_frames)
 
 
 def _rot4(R: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = R
     return T
-
-
-def _write_frames_table(tmp, keep, t_ns, files, jpeg_bytes, poses: FramePoses, gaze) -> None:
-    n = len(keep)
-    cols = {
-        "frame_index": pa.array(keep, pa.int64()),
-        "t_ns": pa.array(t_ns, pa.int64()),
-        "file": pa.array(files, pa.string()),
-        "jpeg_bytes": pa.array(jpeg_bytes, pa.int64()),
-        "pose_valid": pa.array(poses.pose_valid, pa.bool_()),
-        "pose_dt_ns": pa.array(poses.pose_dt_ns, pa.int64()),
-        "pose_quality": pa.array(poses.quality, pa.float64()),
-        "world_T_camera": pa.FixedSizeListArray.from_arrays(
-            pa.array(poses.world_T_camera.reshape(-1), pa.float64()), 16
-        ),
-        "gravity_world": pa.FixedSizeListArray.from_arrays(
-            pa.array(poses.gravity_world.reshape(-1), pa.float64()), 3
-        ),
-    }
-    if gaze is not None:
-        for key, values in gaze.items():
-            cols[key] = pa.array(values, pa.bool_() if key == "gaze_valid" else pa.float64())
-    else:
-        cols["gaze_valid"] = pa.array(np.zeros(n, bool), pa.bool_())
-    pq.write_table(pa.table(cols), tmp / "frames.parquet")
-
-
-def _jsonable(obj):
-    return json.loads(json.dumps(obj))
-
-
-def _manifest(rec, cfg, keep, poses, gaze, point_counts, t_frames) -> dict:
-    traj = rec.trajectory
-    return {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "name": rec.name,
-        "location": rec.location,
-        "split": rec.split,
-        "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-        "tool": {"and_toolkit": __version__, "versions": tool_versions()},
-        "parameters": _jsonable(asdict(cfg)),
-        "inputs": {role: describe_file(path) for role, path in rec.input_files.items()},
-        "counts": {
-            "frames_in_stream": int(rec.frames.stream_length),
-            "frames_stored": int(len(keep)),
-            "pose_valid": int(poses.pose_valid.sum()),
-            "gaze_valid": int(gaze["gaze_valid"].sum()) if gaze is not None else 0,
-            "trajectory_rows": int(traj.rows_total),
-            "trajectory_rows_used": int(len(traj.t_ns)),
-            "trajectory_rows_other_graphs": int(traj.rows_other_graphs),
-            "points": point_counts,
-        },
-        "trajectory": {
-            "graph_uid": traj.graph_uid,
-            "t0_ns": int(traj.t_ns[0]),
-            "t1_ns": int(traj.t_ns[-1]),
-        },
-        "seconds_frames": round(t_frames, 3),
-        "complete": True,
-    }

@@ -12,7 +12,8 @@ import click
 from and_cli.common import entry_inputs, user_errors
 from and_dataset.atomic import INGESTED, check_container
 from and_dataset.errors import AndError
-from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES
+from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES, MIN_FUSED_FRAMES_FOR_PROCESSES
+from and_dataset.frame_ranges import RANGE_FRAMES
 from and_dataset.ingest import IngestConfig, ingest_recording
 from and_dataset.pointcloud import PointFilterConfig
 from and_dataset.segment import ClipConfig
@@ -125,7 +126,8 @@ every_option = click.option(
     default=min(os.cpu_count() or 1, 4),
     type=click.IntRange(min=1),
     help="Processes decoding one recording's frames (1: one process; used from "
-    f"{MIN_FRAMES_FOR_PROCESSES} frames up, and only when --workers is 1).",
+    f"{MIN_FRAMES_FOR_PROCESSES} frames up, {MIN_FUSED_FRAMES_FOR_PROCESSES} with --blur, and "
+    "only when --workers is 1).",
 )
 @click.option(
     "--blur",
@@ -255,17 +257,22 @@ def run_ingest(
     frame_workers=1,
     blur=None,
     executor=None,
+    range_frames: int = RANGE_FRAMES,
 ) -> list[tuple[str, str]]:
     """Ingest every entry; a failing recording is reported and the others carry on.
 
-    With ``executor`` (``and_dataset.executors``), each recording is one of its tasks."""
+    With ``executor`` (``and_dataset.executors``), each recording is one of its tasks, or
+    with a remote one (Ray) each range of ``range_frames`` kept frames of each recording."""
     results = []
-    if executor is not None:
+    if executor is not None and executor.remote:
+        from and_dataset.ranged_ingest import ingest_in_ranges
+
+        results = ingest_in_ranges(
+            entries, out, cfg, executor, range_frames, overwrite, blur, progress
+        )
+    elif executor is not None:
         task = partial(_one, out=out, cfg=cfg, overwrite=overwrite, progress=progress, blur=blur)
-        if executor.remote:  # one CPU per task: no bars, no process pool inside
-            task = partial(task, progress=False, frame_workers=1)
-        else:
-            task = partial(task, frame_workers=frame_workers)
+        task = partial(task, frame_workers=frame_workers)
         outcomes = executor.map(task, entries)
         results = [
             o.value if o.error is None else (e.name, None, o.error)

@@ -17,6 +17,7 @@ from and_dataset.atomic import DATASET, INGESTED, check_container, check_output
 from and_dataset.checks import check_locations, check_split
 from and_dataset.errors import InputError
 from and_dataset.executors import BlurTask, make_executor
+from and_dataset.frame_ranges import RANGE_FRAMES
 from and_dataset.ingest import IngestConfig
 from and_dataset.ingested import is_complete
 from and_dataset.recording_check import WARN, check_entry
@@ -70,8 +71,17 @@ from and_dataset.sources.manifest import read_manifest
     "--executor",
     type=click.Choice(["local", "ray"]),
     default="local",
-    help="Where the per-recording stages (ingest, blur) run: in this process, or one Ray "
-    "task per recording (pip install 'and-toolkit[ray]'); segment runs here either way.",
+    help="Where the per-recording stages (ingest, blur) run: in this process, or as Ray "
+    "tasks (pip install 'and-toolkit[ray]'): ingest one task per frame range (see "
+    "--range-frames), blur one per recording; segment runs here either way.",
+)
+@click.option(
+    "--range-frames",
+    default=RANGE_FRAMES,
+    show_default=True,
+    type=click.IntRange(min=1),
+    help="With --executor ray: each recording's kept frames are ingested in ranges of at "
+    "most this many frames, each one Ray task of one CPU (all recordings' ranges at once).",
 )
 @click.option(
     "--ray-address",
@@ -94,6 +104,7 @@ def run(
     check,
     executor,
     ray_address,
+    range_frames,
     quiet,
 ):
     """Ingest, blur (CenterFace) and segment (default clips) every recording of MANIFEST.
@@ -120,7 +131,9 @@ def run(
         if ex.remote:  # Ray workers may not share this process's current folder
             work = work.absolute()
         cfg = IngestConfig(every_s=every_s)
-        failures += run_ingest(entries, work, cfg, 1, False, progress, frame_workers, fused, ex)
+        failures += run_ingest(
+            entries, work, cfg, 1, False, progress, frame_workers, fused, ex, range_frames
+        )
         seconds["ingest"] = time.perf_counter() - t
         failed = {name for name, _ in failures}
         ready = [
