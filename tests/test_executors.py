@@ -1,14 +1,17 @@
-"""Executors: per-item failures reported, the rest run; `run --executor ray` gives the
-same dataset bytes as the local executor."""
+"""Executors: per-item failures reported, the rest run; `run --executor ray` (each
+recording's frames in ranges of Ray tasks) gives the same dataset and ingested bytes as
+the local executor, and a range that fails fails its recording only."""
 
 from __future__ import annotations
 
 import re
+import shutil
 import sys
 
 import pytest
 from click.testing import CliRunner
 from test_crash_safety import dataset_bytes
+from test_frame_ranges import recording_bytes
 
 from and_cli.build import main
 from and_dataset.errors import InputError
@@ -75,29 +78,35 @@ def test_ray_missing_is_one_line_with_the_install(site, monkeypatch):
     assert r.exit_code == 1 and "--ray-address needs --executor ray" in r.stderr
 
 
-def test_ray_executor_gives_the_local_dataset_bytes(site):
+@pytest.fixture(scope="module")
+def ray_instance():
+    """One local Ray instance of 2 CPUs for this module's Ray tests."""
     try:
         import ray
     except ImportError as exc:
         pytest.skip(f"Ray cannot be imported ({exc}); pip install 'and-toolkit[ray]'")
     # this test module is not importable in Ray's workers: its functions go by value
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_executor_gives_the_local_dataset_bytes(site, ray_instance):
+    ray = ray_instance
     local = _run(site, "local")
     _check_failure_reported(local)
-    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
-    try:
-        with RayExecutor() as ex:  # uses the running instance, leaves it running
-            out = ex.map(_half, [2, 3, 8])
-            assert [o.value for o in out] == [1, None, 4]
-            assert out[1].error == "item3: three is not allowed"
-            with pytest.raises(ValueError, match="a bug"):
-                ex.map(_bug, [1])
-        assert ray.is_initialized()
-        remote = _run(site, "ray", "--executor", "ray")
-        # the separate blur stage as Ray tasks: every frame checked by the detector
-        separate = _run(site, "ray_sep", "--executor", "ray", "--separate-blur")
-    finally:
-        ray.shutdown()
+    with RayExecutor() as ex:  # uses the running instance, leaves it running
+        out = ex.map(_half, [2, 3, 8])
+        assert [o.value for o in out] == [1, None, 4]
+        assert out[1].error == "item3: three is not allowed"
+        with pytest.raises(ValueError, match="a bug"):
+            ex.map(_bug, [1])
+    assert ray.is_initialized()
+    # ranges of 7 kept frames: each walk is 3 ranges or more, on 2 workers
+    remote = _run(site, "ray", "--executor", "ray", "--range-frames", "7")
+    # the separate blur stage as Ray tasks: every frame checked by the detector
+    separate = _run(site, "ray_sep", "--executor", "ray", "--separate-blur")
     _check_failure_reported(remote)
     _check_failure_reported(separate)
     assert re.search(r"blurred   walk1: [1-9]\d* frames checked, 0 already", separate.stdout)
@@ -107,3 +116,35 @@ def test_ray_executor_gives_the_local_dataset_bytes(site):
     ours, ref = dataset_bytes(site / "ray_ds"), dataset_bytes(site / "local_ds")
     assert sorted(ours) == sorted(ref) and any(k.endswith(".parquet") for k in ours)
     assert [k for k in ours if ours[k] != ref[k]] == []
+    for name in ("walk1", "walk2"):  # the ingested recordings, fused blur log included
+        ours = recording_bytes(site / "ray_work" / name)
+        ref = recording_bytes(site / "local_work" / name)
+        assert sorted(ours) == sorted(ref) and "blur/log.jsonl" in ours
+        assert len([k for k in ours if k.startswith("frames/")]) > 2 * 7
+        assert [k for k in ours if ours[k] != ref[k]] == []
+
+
+def test_a_failing_range_on_ray_fails_its_recording_only(site, ray_instance, tmp_path):
+    bad = shutil.copytree(site / "recs" / "walk2", tmp_path / "walk3")
+    corrupt = sorted((bad / "rgb").glob("*.jpg"))[10]
+    corrupt.write_bytes(corrupt.read_bytes()[:200])  # truncated: cannot be decoded
+    (tmp_path / "m.toml").write_text(
+        "".join(
+            f'[[recording]]\nfolder = "{folder}"\nlocation = "{where}"\n\n'
+            for folder, where in [
+                (site / "recs" / "walk1", "plaza"),
+                (bad, "park"),
+                (site / "recs" / "walk2", "station"),
+            ]
+        )
+    )
+    r = _run(tmp_path, "bad", "--executor", "ray", "--range-frames", "7")
+    assert r.exit_code == 1, r.output
+    errors = [line for line in r.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and errors[0].startswith("error: walk3 frames ")
+    assert f"{corrupt}: frame image cannot be decoded" in errors[0]
+    assert "left out of the dataset (1, see above): walk3" in r.stderr
+    work = tmp_path / "bad_work"  # nothing of walk3, not even its build folder
+    assert sorted(p.name for p in work.iterdir()) == [".and-work.json", "walk1", "walk2"]
+    ours = dataset_bytes(tmp_path / "bad_ds")
+    assert ours == dataset_bytes(site / "local_ds")  # the two others, as without walk3
