@@ -25,9 +25,9 @@ REFERENCE = Decode()  # projectaria-tools, full size
 # Starting spawned workers costs 0.5-1.5 s (imports, opening the VRS); below about this
 # many frames one process with a helper thread finishes first (measured: 85 vs 115 fps).
 MIN_FRAMES_FOR_PROCESSES = 500
-# With fused blur a frame costs ~55 ms (the detector), so the start-up (and one detector
+# With fused blur a frame costs ~58 ms (the detector), so the start-up (and one detector
 # load per process) pays off far sooner; see docs/performance.md for the measurement.
-MIN_FUSED_FRAMES_FOR_PROCESSES = 100
+MIN_FUSED_FRAMES_FOR_PROCESSES = 150
 
 
 def min_frames_for_processes(fused: bool) -> int:

@@ -17,6 +17,7 @@ from and_dataset.atomic import DATASET, INGESTED, check_container, check_output
 from and_dataset.checks import check_locations, check_split
 from and_dataset.errors import InputError
 from and_dataset.executors import BlurTask, make_executor
+from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES, MIN_FUSED_FRAMES_FOR_PROCESSES
 from and_dataset.frame_ranges import RANGE_FRAMES
 from and_dataset.ingest import IngestConfig
 from and_dataset.ingested import is_complete
@@ -45,7 +46,8 @@ from and_dataset.sources.manifest import read_manifest
     "--frame-workers",
     default=min(os.cpu_count() or 1, 4),
     type=click.IntRange(min=1),
-    help="Decoding processes per recording in ingest.",
+    help="Decoding processes per recording in ingest (--executor local; used from "
+    f"{MIN_FRAMES_FOR_PROCESSES} frames up, {MIN_FUSED_FRAMES_FOR_PROCESSES} with fused blur).",
 )
 @click.option(
     "--blur-workers", default=1, type=click.IntRange(min=1), help="Detector processes in blur."
