@@ -8,7 +8,7 @@ import click
 
 from and_cli.common import overwrite_option, user_errors
 from and_dataset.blur.anonymize import METHODS, SHAPES, BlurStyle
-from and_dataset.blur.centerface import CenterFaceSpec
+from and_dataset.blur.centerface import PRECISIONS, RUNTIMES, CenterFaceSpec
 from and_dataset.blur.egoblur import GENERATION_DEFAULTS, EgoBlurSpec
 from and_dataset.blur.recording import BlurConfig
 from and_dataset.errors import InputError
@@ -77,10 +77,18 @@ def _detector_options(fn):
         ),
         click.option(
             "--runtime",
-            type=click.Choice(["onnxruntime", "opencv"]),
+            type=click.Choice(list(RUNTIMES)),
             default=CF.runtime,
-            help="centerface: run the ONNX model with onnxruntime or OpenCV DNN "
-            "(same detections; onnxruntime is about twice as fast per core).",
+            help="centerface: run the ONNX model with OpenVINO (bf16 where the CPU has "
+            "it: ~1.8x onnxruntime per core, same recall), onnxruntime or OpenCV DNN "
+            "(float32, same detections; onnxruntime ~2x OpenCV).",
+        ),
+        click.option(
+            "--precision",
+            type=click.Choice(list(PRECISIONS)),
+            default=CF.precision,
+            help="centerface with --runtime openvino: auto (bf16 where the CPU has bf16 "
+            "units, else f32), f32 or bf16.",
         ),
         click.option("--device", default="cpu", help="torch device for egoblur (cpu, cuda:0)."),
         click.option(
@@ -156,7 +164,10 @@ def _spec(o: dict, vrs: bool = False):
             working_size=default_size if working is None else (working or None),
             threads=o["threads"],
             runtime=o["runtime"],
+            precision=o["precision"],
         )
+    if o["precision"] != CF.precision:
+        raise InputError("--precision is for --backend centerface (EgoBlur runs in torch)")
     if o["face_model"] is None and o["lp_model"] is None:
         raise InputError(
             "--backend egoblur needs --face-model and/or --lp-model "

@@ -218,13 +218,51 @@ def test_onnxruntime_and_opencv_runtimes_agree(face_photo, aria_frames, face_pat
         np.testing.assert_allclose(a.scores, b.scores, atol=1e-4)
 
 
+def _has_bf16() -> bool:
+    import openvino
+
+    return "BF16" in openvino.Core().get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+
+
+def test_openvino_against_onnxruntime_float32(face_photo, aria_frames, face_patch):
+    """OpenVINO float32 gives onnxruntime's boxes; bf16 (the default where the CPU has it)
+    the same faces with boxes within 0.75 px (measured: 0.58 px, scores 0.005, IoU 0.985),
+    on the photo, a 100 px face in a raw frame, 24-80 px faces in undistorted frames and
+    the empty frames."""
+    raw, und = aria_frames
+    images = [face_photo, paste(raw[0], face_patch, 100, 700, 500)[0], *raw, *und]
+    for k, (w, x, y) in enumerate([(24, 60, 300), (32, 300, 180), (40, 100, 300), (80, 200, 380)]):
+        images.append(paste(und[k % 3], face_patch, w, x, y)[0])
+    ref = CenterFaceSpec(runtime="onnxruntime").build().detect(images)
+    assert [len(d) for d in ref] == [1, 1, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1]
+    f32 = CenterFaceSpec(runtime="openvino", precision="f32").build()
+    assert f32.describe()["runtime"].endswith("cpu f32")
+    for a, b in zip(ref, f32.detect(images), strict=True):
+        assert len(a) == len(b)
+        np.testing.assert_allclose(a.boxes, b.boxes, atol=1e-3)  # measured 6e-5 px
+        np.testing.assert_allclose(a.scores, b.scores, atol=1e-5)
+    if not _has_bf16():
+        pytest.skip("this CPU has no bf16 units: OpenVINO would run bf16 in float32")
+    bf16 = CenterFaceSpec(runtime="openvino", precision="bf16").build()
+    assert CenterFaceSpec().build().describe()["runtime"].endswith("cpu bf16")  # auto
+    for a, b in zip(ref, bf16.detect(images), strict=True):
+        assert len(a) == len(b)
+        np.testing.assert_allclose(a.boxes, b.boxes, atol=0.75)
+        np.testing.assert_allclose(a.scores, b.scores, atol=0.0075)
+        assert all(iou(p, q) >= 0.98 for p, q in zip(a.boxes, b.boxes, strict=True))
+
+
 def test_bad_models_and_parameters_fail_with_input_errors(tmp_path):
     with pytest.raises(InputError, match="not found"):
         CenterFaceSpec(model=tmp_path / "missing.onnx").build()
     (tmp_path / "junk.onnx").write_bytes(b"not a model")
-    for runtime in ("onnxruntime", "opencv"):
+    for runtime in ("openvino", "onnxruntime", "opencv"):
         with pytest.raises(InputError, match="ONNX"):
             CenterFaceSpec(model=tmp_path / "junk.onnx", runtime=runtime).build()
+    with pytest.raises(InputError, match="needs --runtime openvino"):
+        CenterFaceSpec(runtime="onnxruntime", precision="bf16").build()
+    with pytest.raises(InputError, match="precision must be"):
+        CenterFaceSpec(precision="int4").build()
     with pytest.raises(InputError, match="threshold"):
         CenterFaceSpec(score_threshold=1.5).build()
     with pytest.raises(InputError, match="strength"):

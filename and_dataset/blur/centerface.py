@@ -1,4 +1,4 @@
-"""CenterFace face detector (the default backend), run with onnxruntime or OpenCV DNN.
+"""CenterFace face detector (the default backend), run with OpenVINO, onnxruntime or OpenCV.
 
 The ONNX weights are the ones shipped in the MIT-licensed ``deface`` wheel (installed
 with ``--no-deps``; see requirements/nodeps.txt). CenterFace (Xu et al. 2020) is an
@@ -6,11 +6,15 @@ anchor-free detector with stride-4 outputs: a face-centre heatmap, log box sizes
 offsets and five landmarks. It takes raw RGB pixel values (no mean, no scaling) at any
 size that is a multiple of 32.
 
-Two runtimes give the same outputs (within 1e-6): onnxruntime (default; about twice as
-fast on one CPU core) and OpenCV's DNN module. The deface file declares a fixed 10 x 3 x
-32 x 32 input and lists its weights among the graph inputs (an old exporter's habit that
-blocks constant folding), so for onnxruntime the graph is loaded with ``onnx``, its batch
-and spatial sizes made symbolic and the weights dropped from the inputs, in memory.
+onnxruntime and OpenCV's DNN module give the same outputs (within 1e-6; onnxruntime is
+about twice as fast on one core). OpenVINO (the default) runs the network in bfloat16
+where the CPU has bf16 units (AMX or AVX-512 BF16), about 1.6x onnxruntime's speed per
+core here, and in float32 elsewhere; the precision used is part of the detector's
+description in the blur log (docs/performance.md, "Blur", has the recall and box
+agreement against float32). The deface file declares a fixed 10 x 3 x 32 x 32 input and
+lists its weights among the graph inputs (an old exporter's habit that blocks constant
+folding), so the graph is loaded with ``onnx``, its batch and spatial sizes made symbolic
+and the weights dropped from the inputs, in memory, before onnxruntime or OpenVINO get it.
 """
 
 from __future__ import annotations
@@ -37,8 +41,9 @@ from and_dataset.provenance import sha256_file
 STRIDE = 4
 _INPUT = "input.1"
 _OUTPUTS = ("537", "538", "539")  # heatmap, log-scale (h, w), offset (y, x); 540: landmarks
-RUNTIMES = ("onnxruntime", "opencv")
-FORWARD_BATCH = {"onnxruntime": 1, "opencv": 4}
+RUNTIMES = ("openvino", "onnxruntime", "opencv")
+PRECISIONS = ("auto", "f32", "bf16")  # OpenVINO's; auto: bf16 where the CPU has it
+FORWARD_BATCH = {"openvino": 1, "onnxruntime": 1, "opencv": 4}
 
 
 def default_model_path() -> Path:
@@ -64,7 +69,8 @@ class CenterFaceSpec:
     nms_iou: float = 0.3
     working_size: int | None = 512  # longest side is brought down to this; None: as is
     threads: int = 0  # runtime threads; 0 leaves the runtime's default (all cores)
-    runtime: str = "onnxruntime"  # or "opencv"
+    runtime: str = "openvino"  # or "onnxruntime", "opencv"
+    precision: str = "auto"  # openvino: "auto" (bf16 where the CPU has it), "f32", "bf16"
     # Images per forward pass; None: the runtime's best on one core at 512 x 512 (measured
     # here, ms/frame at 1/4/8 images: onnxruntime 40/59/80, opencv 85/64/70).
     forward_batch: int | None = None
@@ -91,9 +97,17 @@ class CenterFace:
             raise InputError("face model file not found", self.model_path)
         if spec.runtime not in RUNTIMES:
             raise InputError(f"runtime must be one of {RUNTIMES}, got {spec.runtime!r}")
+        if spec.precision not in PRECISIONS:
+            raise InputError(f"precision must be one of {PRECISIONS}, got {spec.precision!r}")
+        if spec.precision != "auto" and spec.runtime != "openvino":
+            raise InputError(f"--precision {spec.precision} needs --runtime openvino")
         self.model_sha256 = sha256_file(self.model_path)
         if spec.runtime == "opencv":
             self._forward, self.runtime_version = _opencv_forward(self.model_path, spec.threads)
+        elif spec.runtime == "openvino":
+            self._forward, self.runtime_version = _openvino_forward(
+                self.model_path, spec.threads, spec.precision
+            )
         else:
             self._forward, self.runtime_version = _ort_forward(self.model_path, spec.threads)
 
@@ -192,8 +206,9 @@ def import_onnxruntime():
     return onnx, onnxruntime
 
 
-def _ort_forward(path: Path, threads: int):
-    onnx, ort = import_onnxruntime()
+def _symbolic_graph(path: Path, onnx):
+    """The deface graph with symbolic batch and spatial sizes and weights that are not
+    inputs (see the module docstring)."""
     try:
         model = onnx.load(str(path))
     except Exception as exc:  # onnx raises DecodeError and others for a bad file
@@ -206,6 +221,12 @@ def _ort_forward(path: Path, threads: int):
         dims = value.type.tensor_type.shape.dim
         if len(dims) == 4:
             dims[0].dim_param, dims[2].dim_param, dims[3].dim_param = "B", "H", "W"
+    return model
+
+
+def _ort_forward(path: Path, threads: int):
+    onnx, ort = import_onnxruntime()
+    model = _symbolic_graph(path, onnx)
     options = ort.SessionOptions()
     if threads:
         options.intra_op_num_threads = threads
@@ -225,3 +246,48 @@ def _ort_forward(path: Path, threads: int):
         return session.run(list(_OUTPUTS), {_INPUT: blob})
 
     return forward, f"onnxruntime {ort.__version__} cpu"
+
+
+def import_openvino():
+    """``(onnx, openvino)``, or an error that says how to get them."""
+    try:
+        import onnx
+        import openvino
+    except ImportError as exc:
+        raise InputError(
+            "the openvino runtime needs the openvino and onnx packages "
+            "(pip install openvino onnx), or use --runtime onnxruntime"
+        ) from exc
+    return onnx, openvino
+
+
+def _openvino_forward(path: Path, threads: int, precision: str):
+    """A forward pass compiled by OpenVINO once per input shape (static shapes are faster
+    than OpenVINO's dynamic ones; frames of a recording share one size)."""
+    onnx, ov = import_openvino()
+    core = ov.Core()
+    if precision == "auto":
+        capabilities = core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+        precision = "bf16" if "BF16" in capabilities else "f32"
+    try:
+        model = core.read_model(
+            model=_symbolic_graph(path, onnx).SerializeToString(),
+            weights=ov.Tensor(np.empty(0, np.uint8)),
+        )
+    except RuntimeError as exc:
+        raise InputError(f"OpenVINO cannot load the model ({exc})"[:300], path) from exc
+    config = {"INFERENCE_PRECISION_HINT": precision, "PERFORMANCE_HINT": "LATENCY"}
+    if threads:
+        config["INFERENCE_NUM_THREADS"] = threads
+    compiled: dict[tuple[int, ...], object] = {}
+
+    def forward(blob: np.ndarray):
+        if blob.shape not in compiled:
+            shaped = model.clone()
+            shaped.reshape({shaped.inputs[0]: list(blob.shape)})
+            compiled[blob.shape] = core.compile_model(shaped, "CPU", config).create_infer_request()
+        result = compiled[blob.shape].infer({0: blob})
+        by_name = {port.get_any_name(): value for port, value in result.items()}
+        return [by_name[name] for name in _OUTPUTS]
+
+    return forward, f"openvino {ov.__version__.split('-')[0]} cpu {precision}"

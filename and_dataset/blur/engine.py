@@ -193,12 +193,18 @@ class Engine:
 
             _import_torch()
         else:
-            from and_dataset.blur.centerface import default_model_path, import_onnxruntime
+            from and_dataset.blur.centerface import (
+                default_model_path,
+                import_onnxruntime,
+                import_openvino,
+            )
 
             if self.spec.model is None:
                 default_model_path()
             if self.spec.runtime == "onnxruntime":
                 import_onnxruntime()
+            elif self.spec.runtime == "openvino":
+                import_openvino()
 
     def run(
         self, batches: Iterable[list[FrameJob]], style: BlurStyle, jpeg_quality: int
