@@ -1,37 +1,52 @@
-"""``and-build run`` end to end on synthetic recordings: local executor with 1 and 2
-workers, and Ray on a local instance, each in a fresh process, one after the other.
+"""``and-build run`` end to end on synthetic recordings at the Aria RGB stream's size:
+local executor with 1 and 2 workers, and Ray on a local instance, each in a fresh
+process, one after the other, on the same recordings.
 
-Prints per stage (check, ingest with fused blur, blur of leftovers, segment) seconds and
-used frames/s, end-to-end frames/s,
-scaling efficiency against the one-worker run, peak memory of the driver and of its worker
-processes (local; Ray's workers are not children of the driver, so ``n/a``), and the
-projected time for the paper's 45.7k used frames (274k recorded) at that rate. The Ray
+One walk is rendered (``--duration`` s, every 6th frame of a 20 fps stream, 1408 px
+frames as Gen1 records them, so decoding costs what a real recording's does) and copied
+by hard links into ``--recordings`` recordings. With ``--every-frame`` each rendered
+frame also stands for the five frames after it (hard links, 20 fps times), and the runs
+keep every frame (``--every 0``); otherwise they use the default 0.3 s step, i.e. the
+frames the default clips use.
+
+Prints per stage (check, ingest with fused blur, segment) seconds, used frames/s end to
+end and for ingest, scaling efficiency against the one-worker run, peak memory of the
+driver and of its worker processes (local; Ray's workers are not children of the driver:
+``n/a``), and the projected time for the paper's dataset (274k frames recorded, 45.7k of
+them on the default step) at the measured rate, on this machine and on more cores (the
+one-worker rate per core times the measured two-worker efficiency: a projection). The Ray
 timing starts once its local instance is up (``ray.init``, a few seconds, not counted).
 
-    python bench/build.py [--recordings 3] [--duration 20] [--size 512] [--no-ray]
+    python bench/build.py [--recordings 4] [--duration 30] [--size 1408] [--every-frame]
+                          [--no-ray] [--configs local1,local2,ray]
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
+import os
 import re
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-PAPER_USED_FRAMES = 45_700  # the paper's 274k frames at the default clip step (every 6th)
+PAPER_FRAMES = 274_000  # recorded RGB frames
+PAPER_USED_FRAMES = 45_700  # on the default 0.3 s step (every 6th frame at 20 fps)
 CONFIGS = {  # name: (run options, Ray CPUs or None, workers)
-    "local, 1 worker": (["--frame-workers", "1", "--blur-workers", "1"], None, 1),
-    "local, 2 workers": (["--frame-workers", "2", "--blur-workers", "2"], None, 2),
+    "local, 1 worker": (["--frame-workers", "1"], None, 1),
+    "local, 2 workers": (["--frame-workers", "2"], None, 2),
     "ray, 2 CPUs": (["--executor", "ray"], 2, 2),
 }
+KEYS = dict(zip(("local1", "local2", "ray"), CONFIGS, strict=True))  # for --configs
 
 
-def one(site: Path, name: str) -> dict:
+def one(site: Path, name: str, every: str) -> dict:
     """One build in this process; returns its timings (printed as JSON by --one)."""
     from click.testing import CliRunner
 
@@ -44,8 +59,9 @@ def one(site: Path, name: str) -> dict:
         ray.init(num_cpus=ray_cpus, include_dashboard=False, configure_logging=False)
     tag = re.sub(r"\W+", "_", name)
     args = ["run", "--manifest", str(site / "m.toml"), "--work", str(site / f"w_{tag}")]
+    args += ["--out", str(site / f"d_{tag}"), "--quiet", "--every", every, *opts]
     start = time.perf_counter()
-    r = CliRunner().invoke(main, [*args, "--out", str(site / f"d_{tag}"), "--quiet", *opts])
+    r = CliRunner().invoke(main, args)
     total = time.perf_counter() - start
     if ray_cpus is not None:
         ray.shutdown()
@@ -61,52 +77,97 @@ def one(site: Path, name: str) -> dict:
             "worker_rss_mib": None if ray_cpus else child / 1024}  # fmt: skip
 
 
-def make_site(site: Path, recordings: int, duration: float, size: int) -> None:
+def every_frame(rec: Path, stride: int = 6, fps: float = 20.0) -> None:
+    """Make ``rec`` (every ``stride``-th frame rendered) a recording of every frame: each
+    rendered image also stands for the ``stride - 1`` frames after it."""
+    table = rec / "rgb" / "frames.csv"
+    with table.open(newline="") as fh:
+        rows = [(int(r["index"]), int(r["t_ns"])) for r in csv.DictReader(fh)]
+    out = []
+    for index, t_ns in rows:
+        src = rec / "rgb" / f"{index:06d}.jpg"
+        for j in range(stride):
+            out.append((index + j, t_ns + round(j * 1e9 / fps)))
+            if j:
+                os.link(src, src.with_name(f"{index + j:06d}.jpg"))
+    with table.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["index", "t_ns"])
+        w.writerows(out)
+
+
+def make_site(site: Path, recordings: int, duration: float, size: int, all_frames: bool):
     from and_dataset.sources.synthetic import SynthOptions, synthesize
 
+    opts = SynthOptions(seed=1, duration_s=duration, image_size=size, frame_stride=6)
+    synthesize(site / "render", opts, name="walk", progress=False)
     lines = []
     for i in range(recordings):
-        opts = SynthOptions(seed=i + 1, duration_s=duration, image_size=size, frame_stride=6)
-        synthesize(site / "recs", opts, name=f"walk{i}", progress=False)
+        rec = site / "recs" / f"walk{i}"
+        shutil.copytree(site / "render" / "walk", rec, copy_function=os.link)
+        if all_frames:
+            every_frame(rec)
         lines.append(f'[[recording]]\nfolder = "recs/walk{i}"\nlocation = "loc{i}"\n')
     (site / "m.toml").write_text("\n".join(lines))
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--recordings", type=int, default=3)
-    ap.add_argument("--duration", type=float, default=20.0, help="seconds per recording")
-    ap.add_argument("--size", type=int, default=512, help="synthetic frame width, px")
-    ap.add_argument("--no-ray", action="store_true")
-    ap.add_argument("--one", nargs=2, metavar=("SITE", "CONFIG"), help=argparse.SUPPRESS)
-    a = ap.parse_args()
-    if a.one:
-        print(json.dumps(one(Path(a.one[0]), a.one[1])))
-        return
-    with tempfile.TemporaryDirectory() as tmp:
-        site = Path(tmp)
-        make_site(site, a.recordings, a.duration, a.size)
-        results = {}
-        for name in CONFIGS:
-            if a.no_ray and CONFIGS[name][1] is not None:
-                continue
-            cmd = [sys.executable, __file__, "--one", str(site), name]
-            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-            results[name] = json.loads(out.strip().splitlines()[-1])
-    base = results["local, 1 worker"]
-    print(f"{a.recordings} synthetic walks of {a.duration:g} s at {a.size} px")
-    print("config            | frames | check s | ingest+blur f/s | segment s | end-to-end f/s "
-          "| efficiency | driver MiB | worker MiB | paper's 45.7k used frames")  # fmt: skip
+def report(results: dict, a) -> None:
+    base = results.get("local, 1 worker")
+    kind = "every frame (--every 0)" if a.every_frame else "default step (--every 0.3)"
+    print(f"{a.recordings} synthetic recordings of {a.duration:g} s at {a.size} px, {kind}")
+    print("| config | frames | check s | ingest+blur f/s | segment s | end-to-end f/s "
+          "| efficiency | driver MiB | worker MiB | paper's dataset |")  # fmt: skip
+    print("|---" * 10 + "|")
+    paper = PAPER_FRAMES if a.every_frame else PAPER_USED_FRAMES
     for name, r in results.items():
         n, st = r["frames"], r["stages"]
         rate = n / r["seconds"]
-        eff = rate / (base["frames"] / base["seconds"]) / CONFIGS[name][2]
+        eff = rate / (base["frames"] / base["seconds"]) / CONFIGS[name][2] if base else 1.0
         worker = "n/a" if r["worker_rss_mib"] is None else f"{r['worker_rss_mib']:.0f}"
-        worker = "none" if worker == "0" else worker  # short recordings: a helper thread
+        worker = "none" if worker == "0" else worker  # one process: a helper thread
         ingest = st["ingest"] + st["blur"]
-        print(f"{name:17s} | {n:6d} | {st['check']:7.1f} | {n / ingest:15.1f} | "
-              f"{st['segment']:9.1f} | {rate:14.1f} | {eff:10.0%} | {r['rss_mib']:10.0f} | "
-              f"{worker:>10s} | {PAPER_USED_FRAMES / rate / 60:.1f} min")  # fmt: skip
+        print(f"| {name} | {n} | {st['check']:.1f} | {n / ingest:.1f} | {st['segment']:.1f} | "
+              f"{rate:.1f} | {eff:.0%} | {r['rss_mib']:.0f} | {worker} | "
+              f"{paper / rate / 60:.1f} min |")  # fmt: skip
+    two = results.get("local, 2 workers")
+    if base and two:
+        per_core = base["frames"] / base["seconds"]
+        eff = two["frames"] / two["seconds"] / per_core / 2
+        cells = " | ".join(
+            f"{cores} cores {paper / (per_core * cores * eff) / 60:.1f} min"
+            for cores in (2, 4, 8, 16)
+        )
+        print(f"projected ({per_core:.1f} f/s per core x {eff:.0%}): {cells}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--recordings", type=int, default=4)
+    ap.add_argument("--duration", type=float, default=30.0, help="seconds per recording")
+    ap.add_argument("--size", type=int, default=1408, help="synthetic frame width, px")
+    ap.add_argument("--every-frame", action="store_true", help="keep every frame (--every 0)")
+    ap.add_argument("--no-ray", action="store_true")
+    ap.add_argument("--configs", help="comma-separated subset of the configurations")
+    ap.add_argument("--one", nargs=3, metavar=("SITE", "CONFIG", "EVERY"), help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.one:
+        print(json.dumps(one(Path(a.one[0]), a.one[1], a.one[2])))
+        return
+    names = [n for n in CONFIGS if not (a.no_ray and CONFIGS[n][1] is not None)]
+    if a.configs:
+        names = [KEYS[k] for k in a.configs.split(",")]
+    with tempfile.TemporaryDirectory() as tmp:
+        site = Path(tmp)
+        t = time.perf_counter()
+        make_site(site, a.recordings, a.duration, a.size, a.every_frame)
+        print(f"rendered in {time.perf_counter() - t:.0f} s", file=sys.stderr)
+        results = {}
+        for name in names:
+            every = "0" if a.every_frame else "0.3"
+            cmd = [sys.executable, __file__, "--one", str(site), name, every]
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+            results[name] = json.loads(out.strip().splitlines()[-1])
+    report(results, a)
 
 
 if __name__ == "__main__":

@@ -38,7 +38,14 @@ class FusedBlur:
         return self
 
     def build(self) -> FrameBlurrer:
-        return FrameBlurrer(self.spec.build(), self.cfg)
+        """The detector of these settings, built once per process (loading and compiling
+        the network takes about a second; a worker reuses it for every recording)."""
+        if self not in _BUILT:
+            _BUILT[self] = FrameBlurrer(self.spec.build(), self.cfg)
+        return _BUILT[self]
+
+
+_BUILT: dict[FusedBlur, FrameBlurrer] = {}
 
 
 @dataclass(frozen=True)

@@ -69,9 +69,18 @@ def source_density(source, target) -> np.ndarray:
         ],
         axis=-1,
     )  # (H W, 2, 2)
-    sigma_min = np.linalg.svd(J, compute_uv=False)[:, 1]
+    sigma_min = _smallest_singular_value(J)
     seen = source.visible(rays, source.project(rays))
     return np.where(seen, sigma_min, np.nan).reshape(target.height, target.width)
+
+
+def _smallest_singular_value(J: np.ndarray) -> np.ndarray:
+    """Smallest singular value of each 2 x 2 matrix in ``J`` (N, 2, 2), in closed form
+    (|det| / largest; a batched SVD of a frame's 262k Jacobians takes over a second)."""
+    frob2 = (J**2).sum(axis=(1, 2))
+    det = np.abs(J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0])
+    largest = np.sqrt((frob2 + np.sqrt(np.maximum(frob2**2 - 4 * det**2, 0.0))) / 2)
+    return np.divide(det, largest, out=np.zeros_like(det), where=largest > 0)
 
 
 def choose_scale(source, target) -> int:
