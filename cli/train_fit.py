@@ -57,7 +57,9 @@ def fit(data, out, config, sets, rot_loss, kind, resume, overwrite, stop_after, 
     from and_dataset.lookout.train import fit as run_fit
     from and_dataset.lookout.train import resolve_resume
     from and_dataset.lookout.trainconfig import load
+    from and_dataset.shards.reader import AndDataset
 
+    AndDataset(data)  # a missing or unfinished dataset is named before any config problem
     sets = list(sets) + ([f"train.rot_loss={rot_loss}"] if rot_loss else [])
     sets += [f"model.kind={kind}"] if kind else []
     if resume:

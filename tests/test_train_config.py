@@ -90,10 +90,20 @@ def test_help_lists_every_key_with_its_comment():
     assert "fit" in top and "cache-features" in top
 
 
-def test_cli_config_error_is_one_line(tmp_path):
-    r = CliRunner().invoke(
-        main, ["fit", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--set", "train.x=1"]
-    )
+def test_cli_config_error_is_one_line(train_dataset, tmp_path):
+    args = ["fit", "--data", str(train_dataset), "--out", str(tmp_path / "run")]
+    r = CliRunner().invoke(main, [*args, "--set", "train.x=1"])
     assert r.exit_code == 1
     assert r.stderr.startswith("error: unknown key train.x; known train keys: steps,")
     assert r.stderr.count("\n") == 1 and not (tmp_path / "run").exists()
+
+
+def test_fit_names_a_missing_dataset_before_config_problems(tmp_path):
+    """The default backbone needs a weights path; a missing --data is still said first."""
+    out = tmp_path / "run"
+    r = CliRunner().invoke(main, ["fit", "--data", str(tmp_path / "nowhere"), "--out", str(out)])
+    assert r.exit_code == 1
+    assert r.output.strip().splitlines() == [
+        f"error: {tmp_path / 'nowhere'}: dataset folder not found"
+    ]
+    assert not out.exists()
