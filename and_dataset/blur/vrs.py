@@ -7,8 +7,10 @@ format; all other buffers (and every non-image record: IMU, audio, calibration,
 configuration, timestamps) are written back as they were. Frames in which nothing is
 found are written back byte for byte.
 
-Detection runs on the upright image (Aria Gen1 RGB and SLAM images are stored turned
-90 degrees; turned clockwise they are upright), and boxes in the log are in those
+Detection runs on the upright image: each stream's image turned by the quarter turn that
+brings its image-down closest to the wearer's down, from the recording's own factory
+calibration (Aria Gen1 RGB and SLAM images are stored sideways and turned 90 degrees
+clockwise; an upright-mounted camera is not turned), and boxes in the log are in those
 upright pixels. Streams whose images cannot be decoded (H.265 video of Aria Gen2, raw
 pixel buffers, JPEG XL) stop the run before anything is written, unless the user asks
 for them to be copied unblurred.
@@ -29,11 +31,13 @@ from and_dataset.atomic import check_file_output
 from and_dataset.blur.anonymize import anonymize
 from and_dataset.blur.recording import BlurConfig
 from and_dataset.errors import InputError, OutputError
+from and_dataset.geometry.camera import turn_image, upright_turn
 from and_dataset.native_log import capture_native_stderr
 
 RGB_TYPE = 214  # camera-rgb
 SLAM_TYPE = 1201  # camera-slam-left / -right (Gen2: four of them)
 DECODABLE = {"jpg": ".jpg", "png": ".png"}
+SHORT_TURNS = {0: "as stored", 90: "cw90", 180: "180", 270: "ccw90"}  # in the log
 
 
 @dataclass
@@ -84,6 +88,30 @@ def _selected_frames(source: Path, slam: bool) -> int:
         total = sum(reader.get_records_count(s, pyvrs.RecordType.DATA) for s in ids)
         reader.close()
     return total
+
+
+def stream_turns(source: Path, slam: bool) -> dict[str, int]:
+    """Clockwise upright turn of each selected camera stream, from the VRS's calibration."""
+    from projectaria_tools.core import data_provider
+    from projectaria_tools.core.stream_id import StreamId
+
+    with capture_native_stderr():
+        provider = data_provider.create_vrs_data_provider(str(source))
+    calib = provider.get_device_calibration() if provider is not None else None
+    if calib is None:
+        raise InputError("no device calibration in the VRS: the upright turn is unknown", source)
+    device_T_cpf = calib.get_transform_device_cpf().to_matrix()
+    turns = {}
+    for stream in provider.get_all_streams():
+        sid = f"{int(stream.get_type_id())}-{int(stream.get_instance_id())}"
+        if not _selected(int(sid.split("-")[0]), slam):
+            continue
+        camera = calib.get_camera_calib(provider.get_label_from_stream_id(StreamId(sid)))
+        if camera is None:
+            raise InputError(f"stream {sid}: no camera calibration in the VRS", source)
+        device_T_camera = camera.get_transform_device_camera().to_matrix()
+        turns[sid] = upright_turn(np.linalg.inv(device_T_camera) @ device_T_cpf)
+    return turns
 
 
 def _decode(buf, fmt: str) -> np.ndarray:
@@ -137,6 +165,7 @@ def blur_vrs(
         raise OutputError(f"cannot create the output VRS (code {status}){hint}", output)
     ok = False
     try:
+        turns = stream_turns(source, slam)
         _filter(
             filt,
             vrsbindings.ImageBuffer,
@@ -144,6 +173,7 @@ def blur_vrs(
             records,
             detector,
             cfg,
+            turns,
             slam,
             copy_undecodable,
             progress,
@@ -171,7 +201,7 @@ def blur_vrs(
 
 
 def _filter(
-    filt, image_buffer, report, records, detector, cfg, slam, copy_undecodable, progress
+    filt, image_buffer, report, records, detector, cfg, turns, slam, copy_undecodable, progress
 ) -> None:
     """Feed every image buffer through; blur those of the selected streams in batches."""
     held: list = []  # (buf, stream_id, timestamp, upright image) awaiting one detector call
@@ -192,9 +222,8 @@ def _filter(
             if len(dets):
                 stream.frames_with_detections += 1
                 stream.boxes += len(dets)
-                blurred = cv2.rotate(
-                    anonymize(upright, dets.boxes, cfg.style), cv2.ROTATE_90_COUNTERCLOCKWISE
-                )
+                blurred = turn_image(anonymize(upright, dets.boxes, cfg.style), -turns[sid] % 360)
+                blurred = np.ascontiguousarray(blurred)
                 ext = DECODABLE[stream.image_format]
                 params = [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality] if ext == ".jpg" else []
                 ok, enc = cv2.imencode(ext, blurred, params)
@@ -208,7 +237,7 @@ def _filter(
                     "stream_id": sid,
                     "record_index": int(buf.record_index),
                     "timestamp_s": ts,
-                    "orientation": "upright (cw90)",
+                    "orientation": f"upright ({SHORT_TURNS[turns[sid]]})",
                     "boxes": dets.to_json(),
                 }
             )
@@ -241,9 +270,8 @@ def _filter(
                 stream.frames += 1
                 filt.write_processed_image(buf)
                 continue
-            held.append(
-                (buf, sid, float(info.timestamp), cv2.rotate(image, cv2.ROTATE_90_CLOCKWISE))
-            )
+            upright = np.ascontiguousarray(turn_image(image, turns[sid]))
+            held.append((buf, sid, float(info.timestamp), upright))
             if len(held) >= cfg.batch_size:
                 flush()
         flush()
