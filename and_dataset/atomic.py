@@ -47,9 +47,12 @@ INGESTED = OutputKind(
 )
 DATASET = OutputKind("an AND dataset", json_field("meta/info.json", "format", "and-dataset"))
 EXPORT = OutputKind("an AND export", json_field("export.json", "format", "and-export"))
+# The "generator" tag of a synthetic recording's scene.json: a format tag that recordings on
+# disk carry (the generator's module path when the format was made), not an import path.
+SYNTHETIC_GENERATOR = "and_dataset.sources.synthetic"
 SYNTHETIC = OutputKind(
     "a synthetic recording",
-    json_field("ground_truth/scene.json", "generator", "and_dataset.sources.synthetic"),
+    json_field("ground_truth/scene.json", "generator", SYNTHETIC_GENERATOR),
 )
 DEMO = OutputKind("an and-build demo output", json_field("demo.json", "format", "and-demo"))
 BLURRED_IMAGES = OutputKind(

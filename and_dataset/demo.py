@@ -54,7 +54,8 @@ def _run_stages(
     from and_dataset.blur.recording import BlurConfig, blur_work
     from and_dataset.ingest import IngestConfig, ingest_recording
     from and_dataset.shards.writer import SegmentConfig, build_dataset
-    from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
+    from and_dataset.sources.folder import open_synthetic_recording
+    from and_dataset.synthetic import SynthOptions, synthesize
     from and_dataset.viz.pictures import birdseye, contact_sheet
 
     out = Path(out)

@@ -62,7 +62,7 @@ def one(site: Path, name: str) -> dict:
 
 
 def make_site(site: Path, recordings: int, duration: float, size: int) -> None:
-    from and_dataset.sources.synthetic import SynthOptions, synthesize
+    from and_dataset.synthetic import SynthOptions, synthesize
 
     lines = []
     for i in range(recordings):

@@ -34,11 +34,11 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from and_dataset import frame_pipeline  # noqa: E402
 from and_dataset.geometry.camera import Fisheye624, Pinhole, UndistortMap  # noqa: E402
-from and_dataset.sources import synthetic_render as render  # noqa: E402
 from and_dataset.sources.folder import FolderFrames  # noqa: E402
 from and_dataset.sources.jpeg import plan_decode  # noqa: E402
-from and_dataset.sources.synthetic import SynthOptions, build_world, synthesize  # noqa: E402
 from and_dataset.sources.vrs_mps import VrsFrames  # noqa: E402
+from and_dataset.synthetic import SynthOptions, build_world, synthesize  # noqa: E402
+from and_dataset.synthetic.render import FisheyeRenderer  # noqa: E402
 
 # Output cameras relative to the source: the default 512 px, f = 150 on the 1408 px
 # Gen1 frames, and 256 px, f = 75 (half the sampling density), scaled to the source size.
@@ -80,7 +80,7 @@ def fidelity(size: int, n_frames: int, tmp: Path) -> list[tuple]:
         dst = calibration.get_linear_camera_calibration(
             w, w, f, "camera-rgb", src.get_transform_device_camera()
         )
-        truth_renderer = render.FisheyeRenderer(PinholeCamera(target), antialias=4)
+        truth_renderer = FisheyeRenderer(PinholeCamera(target), antialias=4)
         full_map = UndistortMap(Fisheye624.from_calibration(src), target)
         auto, _ = plan_decode(src, target, "jpeg", 0)
         variants = [("projectaria + distort_by_calibration", None)]

@@ -28,7 +28,8 @@ import pyarrow.parquet as pq
 def build(root: Path, duration: float) -> Path:
     from and_dataset.ingest import IngestConfig, ingest_recording
     from and_dataset.shards.writer import SegmentConfig, build_dataset
-    from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
+    from and_dataset.sources.folder import open_synthetic_recording
+    from and_dataset.synthetic import SynthOptions, synthesize
 
     rec_dir = synthesize(
         root / "synth", SynthOptions(duration_s=duration), workers=2, progress=False

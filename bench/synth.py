@@ -21,15 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-from and_dataset.sources import synthetic as S
-from and_dataset.sources import synthetic_render as R
+from and_dataset import synthetic as S
+from and_dataset.synthetic.devices import rgb_calibration
+from and_dataset.synthetic.render import FisheyeRenderer, fisheye_from_dict
 
 
 def render_times(world: S.World, sizes: list[int], frames: int) -> dict:
     out = {}
     picks = np.linspace(0, len(world.frame_t_ns) - 1, frames).astype(int)
     for size in sizes:
-        renderer = R.FisheyeRenderer(R.fisheye_from_dict(R.rgb_calibration(size)))
+        renderer = FisheyeRenderer(fisheye_from_dict(rgb_calibration(size)))
         renderer.render(world.scene, world.frame_world_T_device[0] @ world.device_T_camera, 0.0)
         cpu, wall = time.process_time(), time.perf_counter()
         for i in picks:

@@ -8,9 +8,14 @@ import click
 
 from and_cli.common import overwrite_option, user_errors
 from and_dataset.atomic import SYNTHETIC, check_container
-from and_dataset.sources.synthetic import PointOptions, SynthOptions, replace, synthesize
-from and_dataset.sources.synthetic_scene import SceneOptions
-from and_dataset.sources.synthetic_walk import WalkOptions
+from and_dataset.synthetic import (
+    PointOptions,
+    SceneOptions,
+    SynthOptions,
+    WalkOptions,
+    replace,
+    synthesize,
+)
 
 D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
 

@@ -109,11 +109,8 @@ def synthetic_dataset(tmp_path_factory) -> Path:
     from and_dataset.ingest import IngestConfig, ingest_recording
     from and_dataset.segment import ClipConfig
     from and_dataset.shards.writer import SegmentConfig, build_dataset
-    from and_dataset.sources.synthetic import (
-        SynthOptions,
-        open_synthetic_recording,
-        synthesize,
-    )
+    from and_dataset.sources.folder import open_synthetic_recording
+    from and_dataset.synthetic import SynthOptions, synthesize
 
     tmp = tmp_path_factory.mktemp("synthetic_dataset")
     rec = synthesize(
@@ -160,7 +157,8 @@ def build_train_dataset(tmp: Path) -> Path:
     from and_dataset.ingest import IngestConfig, ingest_recording
     from and_dataset.segment import ClipConfig, SplitConfig
     from and_dataset.shards.writer import SegmentConfig, build_dataset
-    from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
+    from and_dataset.sources.folder import open_synthetic_recording
+    from and_dataset.synthetic import SynthOptions, synthesize
 
     ingested = []
     for seed, location in ((1, "plaza_a"), (2, "plaza_b")):

@@ -21,7 +21,7 @@ from and_dataset.errors import InputError
 from and_dataset.ingested import find_recordings, read_ingested
 from and_dataset.shards.reader import AndDataset
 from and_dataset.shards.validate import validate_dataset
-from and_dataset.sources.synthetic import SynthOptions, synthesize
+from and_dataset.synthetic import SynthOptions, synthesize
 
 KILLS_PER_STAGE = 5
 TIME_LIMIT_S = 240.0
@@ -188,7 +188,7 @@ def test_readers_refuse_a_truncated_shard(tmp_path):
     """The reader side of crash safety: a shard cut short is an error, never short data."""
     from and_dataset.ingest import IngestConfig, ingest_recording
     from and_dataset.shards.writer import SegmentConfig, build_dataset
-    from and_dataset.sources.synthetic import open_synthetic_recording
+    from and_dataset.sources.folder import open_synthetic_recording
 
     opts = SynthOptions(seed=3, duration_s=7.0, image_size=64, frame_stride=6)
     rec = synthesize(tmp_path / "recs", opts, progress=False).path

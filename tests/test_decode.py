@@ -19,8 +19,8 @@ from and_dataset import read_ingested
 from and_dataset.geometry.camera import Fisheye624, Pinhole
 from and_dataset.sources.folder import FolderFrames
 from and_dataset.sources.jpeg import choose_scale, rescaled_calibration
-from and_dataset.sources.synthetic import SynthOptions, synthesize
 from and_dataset.sources.vrs_mps import VrsFrames
+from and_dataset.synthetic import SynthOptions, synthesize
 from conftest import write_retimed_mps
 
 

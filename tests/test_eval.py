@@ -19,7 +19,8 @@ from and_dataset.lookout import evaluate as ev
 from and_dataset.lookout.people import DepthMaskPeople, SyntheticPeople
 from and_dataset.segment import SplitConfig
 from and_dataset.shards.writer import SegmentConfig, build_dataset
-from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
+from and_dataset.sources.folder import open_synthetic_recording
+from and_dataset.synthetic import SynthOptions, synthesize
 
 METHODS = "const_vel,lin_ext,astar_lin_ext,gt"
 

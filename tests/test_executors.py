@@ -14,7 +14,7 @@ from and_cli.build import main
 from and_dataset.errors import InputError
 from and_dataset.executors import RAY_MISSING, LocalExecutor, RayExecutor, make_executor
 from and_dataset.shards.reader import AndDataset
-from and_dataset.sources.synthetic import SynthOptions, synthesize
+from and_dataset.synthetic import SynthOptions, synthesize
 
 
 def _half(x: int) -> int:

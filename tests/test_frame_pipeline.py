@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from and_dataset import frame_pipeline, read_ingested
 from and_dataset.ingest import IngestConfig, ingest_recording
-from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
+from and_dataset.sources.folder import open_synthetic_recording
+from and_dataset.synthetic import SynthOptions, synthesize
 
 
 def test_processes_and_thread_write_identical_frames(tmp_path, monkeypatch):

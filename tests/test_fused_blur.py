@@ -17,8 +17,8 @@ from and_dataset.blur.recording import BlurConfig, blur_recording
 from and_dataset.blur.records import read_blur_records, unblurred_frames
 from and_dataset.ingest import IngestConfig, ingest_recording
 from and_dataset.provenance import sha256_file
-from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
-from and_dataset.sources.synthetic_scene import SceneOptions
+from and_dataset.sources.folder import open_synthetic_recording
+from and_dataset.synthetic import SceneOptions, SynthOptions, synthesize
 
 
 def _iou(a, b) -> float:

@@ -15,6 +15,7 @@ import pytest
 from projectaria_tools.core import calibration, data_provider
 from test_synthetic_ingest import _corner_errors
 
+from and_dataset import synthetic as S
 from and_dataset.geometry.camera import (
     TURN_NAMES,
     Fisheye624,
@@ -26,11 +27,12 @@ from and_dataset.geometry.camera import (
 from and_dataset.geometry.se3 import inverse
 from and_dataset.ingest import IngestConfig, ingest_recording, upright_camera
 from and_dataset.ingested import read_ingested
-from and_dataset.sources import synthetic as S
-from and_dataset.sources import synthetic_devices as D
-from and_dataset.sources import synthetic_render as R
-from and_dataset.sources.folder import calibration_from_json
-from and_dataset.sources.synthetic_scene import SceneOptions
+from and_dataset.sources.folder import calibration_from_json, open_synthetic_recording
+from and_dataset.synthetic import SceneOptions
+from and_dataset.synthetic import devices as D
+from and_dataset.synthetic.primitives import people_state, primitives_at
+from and_dataset.synthetic.raycast import cast_culled
+from and_dataset.synthetic.shading import shade
 from conftest import ARIA, VRS_FILES, _require
 
 GEN2_JSON = ARIA / "gen2" / "factory_calibration.json"
@@ -157,7 +159,7 @@ STORED = (640, 480, 300.0)  # non-square stored frames (--width 640 --height 480
 def gen2(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("gen2")
     synth = S.synthesize(tmp / "synth", GEN2, progress=False)
-    rec = S.open_synthetic_recording(synth.path)
+    rec = open_synthetic_recording(synth.path)
     w, h, f = STORED
     res = ingest_recording(
         rec, tmp / "work", IngestConfig(width=w, height=h, focal=f), progress=False
@@ -233,12 +235,12 @@ def _pinhole_render(world, ing, i: int, pinhole: Pinhole, world_T_cam: np.ndarra
     rays = pinhole.rays().reshape(-1, 3)
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
     d = np.ascontiguousarray((rays @ world_T_cam[:3, :3].T).T, np.float32)
-    prims = R.primitives_at(
-        world.scene, R.people_state(world.scene.people, float(world.walk_time(ing.t_ns[i])))
+    prims = primitives_at(
+        world.scene, people_state(world.scene.people, float(world.walk_time(ing.t_ns[i])))
     )
     o = world_T_cam[:3, 3]
-    t, pid = R.cast_culled(prims, o, d)
-    rgb = R.shade(world.scene, prims, o, d, t, pid)
+    t, pid = cast_culled(prims, o, d)
+    rgb = shade(world.scene, prims, o, d, t, pid)
     return (
         np.clip(rgb * 255.0 + 0.5, 0, 255)
         .astype(np.uint8)

@@ -12,13 +12,14 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from and_dataset import synthetic as S
 from and_dataset.ingest import IngestConfig, ingest_recording
 from and_dataset.loader import ClipDataset, SampleConfig
 from and_dataset.lookout.config import ModelConfig
 from and_dataset.lookout.model import build_model
 from and_dataset.lookout.unproject import unproject_mean
 from and_dataset.shards.writer import SegmentConfig, build_dataset
-from and_dataset.sources import synthetic as S
+from and_dataset.sources.folder import open_synthetic_recording
 
 SIZE = 96
 
@@ -28,7 +29,7 @@ def dataset(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("lookout_data")
     opts = S.SynthOptions(seed=8, duration_s=6.0, image_size=128, frame_stride=6)
     synth = S.synthesize(tmp / "synth", opts, progress=False)
-    rec = S.open_synthetic_recording(synth.path)
+    rec = open_synthetic_recording(synth.path)
     cfg = IngestConfig(width=128, height=128, focal=37.5, every_s=0.3)
     work = ingest_recording(rec, tmp / "work", cfg, progress=False).path
     build_dataset([work], tmp / "ds", SegmentConfig(allow_unblurred=True), progress=False)

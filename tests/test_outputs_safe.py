@@ -17,7 +17,8 @@ from and_dataset.atomic import DATASET, DEMO, OutputKind, building, in_place
 from and_dataset.errors import OutputError
 from and_dataset.ingest import IngestConfig, ingest_recording
 from and_dataset.shards.writer import SegmentConfig, build_dataset
-from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
+from and_dataset.sources.folder import open_synthetic_recording
+from and_dataset.synthetic import SynthOptions, synthesize
 
 SYNTH = SynthOptions(seed=5, duration_s=7.0, image_size=96, frame_stride=6)
 SMALL = ["--width", "96", "--height", "96", "--focal", "30"]

@@ -6,7 +6,7 @@ from click.testing import CliRunner
 
 from and_cli.build import main
 from and_dataset.shards.reader import AndDataset
-from and_dataset.sources.synthetic import SynthOptions, synthesize
+from and_dataset.synthetic import SynthOptions, synthesize
 
 
 def test_run_builds_a_dataset_and_reports_failures(tmp_path):

@@ -11,7 +11,8 @@ from and_dataset.ingest import IngestConfig, ingest_recording
 from and_dataset.segment import ClipConfig
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 from and_dataset.shards.writer import SegmentConfig, build_dataset
-from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
+from and_dataset.sources.folder import open_synthetic_recording
+from and_dataset.synthetic import SynthOptions, synthesize
 
 
 def n_clips(n_frames: int, length: int, step: int, stride: int) -> int:

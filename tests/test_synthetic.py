@@ -20,15 +20,17 @@ from projectaria_tools.core import data_provider, mps
 from scipy.spatial.transform import Rotation
 
 from and_cli.build import main as and_build
+from and_dataset import synthetic as S
 from and_dataset.errors import AndError, OutputError
 from and_dataset.geometry.camera import R_CAM_CW90
 from and_dataset.geometry.se3 import inverse, transform_points
-from and_dataset.sources import synthetic as S
-from and_dataset.sources import synthetic_devices as D
-from and_dataset.sources import synthetic_render as R
-from and_dataset.sources import synthetic_walk as W
-from and_dataset.sources.folder import calibration_from_json
-from and_dataset.sources.synthetic_scene import SceneOptions
+from and_dataset.sources.folder import calibration_from_json, open_synthetic_recording
+from and_dataset.synthetic import SceneOptions
+from and_dataset.synthetic import devices as D
+from and_dataset.synthetic.behaviour import MODES, SIM_DT, wrap_angle
+from and_dataset.synthetic.primitives import people_state
+from and_dataset.synthetic.render import FisheyeRenderer, fisheye_from_dict
+from and_dataset.synthetic.walker import walker_lane
 
 SMALL = S.SynthOptions(seed=11, duration_s=2.0, image_size=128, frame_stride=2)
 
@@ -54,20 +56,20 @@ def _factory_rgb(vrs: Path):
 
 def test_embedded_factory_calibration_is_the_fixtures(aea_vrs):
     rgb, device_T_cpf = _factory_rgb(aea_vrs)
-    f = R.ARIA_RGB_FACTORY
+    f = D.ARIA_RGB_FACTORY
     assert f["params"] == list(rgb.get_projection_params())
     assert [f["width"], f["height"]] == list(rgb.get_image_size())
     assert f["valid_radius"] == rgb.get_valid_radius()
     assert f["max_solid_angle"] == rgb.get_max_solid_angle()
     assert np.array_equal(f["device_T_camera"], rgb.get_transform_device_camera().to_matrix())
-    assert np.array_equal(W.ARIA_DEVICE_T_CPF, device_T_cpf)
+    assert np.array_equal(D.ARIA_DEVICE_T_CPF, device_T_cpf)
 
 
 @pytest.mark.parametrize("size", [128, 512, 704, 1408])
 def test_scaled_calibration_is_projectaria_rescale(aea_vrs, size):
     rgb, _ = _factory_rgb(aea_vrs)
     ref = rgb.rescale(np.array([size, size]), size / 1408)
-    mine = R.rgb_calibration(size)
+    mine = D.rgb_calibration(size)
     np.testing.assert_allclose(mine["params"], ref.get_projection_params(), rtol=0, atol=1e-9)
     assert [mine["width"], mine["height"]] == list(ref.get_image_size())
     assert mine["valid_radius"] == pytest.approx(ref.get_valid_radius(), abs=1e-9)
@@ -75,8 +77,8 @@ def test_scaled_calibration_is_projectaria_rescale(aea_vrs, size):
 
 def test_render_rays_follow_the_projectaria_camera_model():
     """Each pixel's ray, projected by projectaria-tools' own Fisheye624, lands on that pixel."""
-    calib_dict = R.rgb_calibration(96)
-    renderer = R.FisheyeRenderer(R.fisheye_from_dict(calib_dict))
+    calib_dict = D.rgb_calibration(96)
+    renderer = FisheyeRenderer(fisheye_from_dict(calib_dict))
     path = Path(__file__).parent / "_calib_tmp.json"
     try:
         path.write_text(json.dumps(calib_dict))
@@ -149,7 +151,7 @@ def test_trajectory_columns_are_those_of_real_mps(small, mps_sample):
 
 
 def test_folder_layout_and_frame_times(small):
-    rec = S.open_synthetic_recording(small)
+    rec = open_synthetic_recording(small)
     frames = (small / "rgb/frames.csv").read_text().split()
     assert frames[0] == "index,t_ns"
     index = np.array([int(r.split(",")[0]) for r in frames[1:]])
@@ -162,7 +164,7 @@ def test_folder_layout_and_frame_times(small):
     assert img.shape == (128, 128, 3) and img.dtype == np.uint8
     # Outside the valid radius the fisheye image is black.
     u, v = np.meshgrid(np.arange(128), np.arange(128))
-    c = R.rgb_calibration(128)
+    c = D.rgb_calibration(128)
     outside = np.hypot(u - c["params"][1], v - c["params"][2]) > c["valid_radius"] + 3
     assert img[outside].mean() < 1.0 and np.percentile(img[outside], 99) <= 6  # JPEG ringing
     assert rec.trajectory.t_ns[0] < t_ns[0] and rec.trajectory.t_ns[-1] > t_ns[-1]
@@ -187,7 +189,7 @@ def test_same_seed_same_bytes_other_seed_other_recording(small, tmp_path):
 def test_frames_are_in_sensor_orientation(small):
     """Raw Aria RGB frames are rotated: the sky is on the left of the raw image and on top
     once turned 90 degrees clockwise, as ingest does."""
-    rec = S.open_synthetic_recording(small)
+    rec = open_synthetic_recording(small)
     img = rec.frames.decode(0).astype(np.float32)
     sky = (img[..., 2] > img[..., 0] + 25) & (img[..., 2] > 150)
     v, u = np.nonzero(sky)
@@ -227,7 +229,7 @@ def test_device_sits_on_the_head_as_on_the_real_walk(long_world, mps_sample):
 
 def test_walker_moves_like_a_pedestrian(long_world):
     walk, world = long_world.walk, long_world
-    mode = np.array(W.MODES)[walk.mode]
+    mode = np.array(MODES)[walk.mode]
     walking = np.isin(mode, ["walk", "reroute"])
     assert 1.0 <= np.median(walk.speed[walking]) <= 1.6
     assert walk.speed.max() < 2.0
@@ -252,22 +254,22 @@ def test_walker_moves_like_a_pedestrian(long_world):
 
 def test_walker_looks_left_and_right_before_each_road(long_world):
     walk, scene = long_world.walk, long_world.scene
-    mode = np.array(W.MODES)[walk.mode]
+    mode = np.array(MODES)[walk.mode]
     look = mode == "look"
     starts = np.flatnonzero(np.diff(look.astype(int)) == 1) + 1
     ends = np.flatnonzero(np.diff(look.astype(int)) == -1) + 1
     assert len(starts) >= 1
     # The GT yaw (from the poses) relative to the body, at 20 Hz.
-    cpf = long_world.world_T_device @ W.ARIA_DEVICE_T_CPF
+    cpf = long_world.world_T_device @ D.ARIA_DEVICE_T_CPF
     t_sim = walk.sim_t_s
     idx = np.clip(np.round(t_sim * 1000).astype(int), 0, len(cpf) - 1)
     fwd = cpf[idx, :3, 2]
-    yaw = np.degrees(W._wrap(np.arctan2(fwd[:, 1], fwd[:, 0]) - walk.body_heading))
+    yaw = np.degrees(wrap_angle(np.arctan2(fwd[:, 1], fwd[:, 0]) - walk.body_heading))
     for a, b in zip(starts, ends, strict=False):
         assert yaw[a:b].max() > 45 and yaw[a:b].min() < -45  # left (+) and right (-)
         assert np.argmax(yaw[a:b]) < np.argmin(yaw[a:b])  # left first (traffic from the left)
         assert walk.speed[a:b].max() < 0.15 and walk.speed[a + 5 : b].max() < 0.01
-        assert (b - a) * W.SIM_DT > 2.5
+        assert (b - a) * SIM_DT > 2.5
         # The stop is at the kerb, just before the road.
         x = walk.body_xy[a, 0]
         d = np.min(np.abs(scene.roads - x))
@@ -284,14 +286,14 @@ def test_walker_looks_left_and_right_before_each_road(long_world):
 
 def test_walker_yields_to_crossers_and_reroutes(long_world):
     walk, scene = long_world.walk, long_world.scene
-    mode = np.array(W.MODES)[walk.mode]
+    mode = np.array(MODES)[walk.mode]
     kinds = np.array([p.kind for p in scene.people])
     yielding = (mode == "yield") & (walk.conflict >= 0)
     assert yielding.any()
     assert (kinds[walk.conflict[yielding]] == "crosser").any()
     assert walk.speed[yielding].min() < 0.2  # slows down or stops and waits
     # Rerouting: off the lane by more than half a metre around obstacles, never into one.
-    lane = W.walker_lane(scene)
+    lane = walker_lane(scene)
     assert np.abs(np.abs(walk.body_xy[:, 1]) - lane).max() > 0.5
     rects = scene.obstacle_footprints()
     xy = walk.body_xy
@@ -324,19 +326,19 @@ def test_ground_truth_agrees_with_the_pixels(small):
         assert all((p["head_u0"] >= 0) == (p["head_pixels"] > 0) for p in rows)
     poses = np.array([f["world_T_camera"] for f in frames]).reshape(-1, 4, 4)
     assert np.array_equal(poses, world.frame_world_T_device @ world.device_T_camera)
-    assert all(f["mode"] in W.MODES for f in frames)
+    assert all(f["mode"] in MODES for f in frames)
 
 
 def test_head_boxes_and_visibility_match_the_rendered_people(long_world):
     """Where a person's head is drawn, its true centre projects inside the drawn head's box."""
     world = long_world
-    camera = R.fisheye_from_dict(R.rgb_calibration(256))
-    renderer = R.FisheyeRenderer(camera)
+    camera = fisheye_from_dict(D.rgb_calibration(256))
+    renderer = FisheyeRenderer(camera)
     checked = 0
     for i in range(0, len(world.frame_t_ns), 20):
         t_s = float(world.walk_time(world.frame_t_ns[i]))
         world_T_cam = world.frame_world_T_device[i] @ world.device_T_camera
-        state = R.people_state(world.scene.people, t_s)
+        state = people_state(world.scene.people, t_s)
         xyz_cam = transform_points(inverse(world_T_cam), state.head_center)
         near = (xyz_cam[:, 2] > 0.5) & (np.linalg.norm(xyz_cam, axis=1) < 6.0)
         if not near.any():
@@ -455,7 +457,7 @@ def test_gen2_frames_are_upright_in_sensor_orientation(tmp_path):
     no turn (Gen1's have it on the left, test above)."""
     opts = S.SynthOptions(seed=11, duration_s=0.2, camera="gen2", image_size=160, fps=10.0)
     root = S.synthesize(tmp_path, opts, progress=False).path
-    rec = S.open_synthetic_recording(root)
+    rec = open_synthetic_recording(root)
     assert rec.frames.size == (160, 120)
     np.testing.assert_array_equal(rec.frames.device_T_cpf, D.ARIA_GEN2_DEVICE_T_CPF)
     img = rec.frames.decode(0).astype(np.float32)

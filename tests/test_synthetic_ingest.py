@@ -14,14 +14,17 @@ import pytest
 from scipy.ndimage import map_coordinates
 from scipy.spatial import cKDTree
 
+from and_dataset import synthetic as S
 from and_dataset.geometry.camera import R_CAM_CW90, Pinhole
 from and_dataset.geometry.se3 import inverse, transform_points
 from and_dataset.ingest import IngestConfig, ingest_recording
 from and_dataset.ingested import read_ingested
 from and_dataset.pointcloud import PointFilterConfig, confidence_mask
-from and_dataset.sources import synthetic as S
-from and_dataset.sources import synthetic_render as R
-from and_dataset.sources.synthetic_scene import SceneOptions
+from and_dataset.sources.folder import open_synthetic_recording
+from and_dataset.synthetic import SceneOptions
+from and_dataset.synthetic.primitives import GROUND_ID, people_state, primitives_at
+from and_dataset.synthetic.raycast import cast, cast_culled
+from and_dataset.synthetic.render import fisheye_from_dict
 
 # A 12 s walk in a short street: a road at x = 12..18 m, reached after about 9 s.
 OPTS = S.SynthOptions(
@@ -38,22 +41,22 @@ OPTS = S.SynthOptions(
 def run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("synth_ingest")
     synth = S.synthesize(tmp / "synth", OPTS, progress=False)
-    rec = S.open_synthetic_recording(synth.path)
+    rec = open_synthetic_recording(synth.path)
     result = ingest_recording(rec, tmp / "work", IngestConfig(), progress=False)
     return S.build_world(OPTS), rec, read_ingested(result.path), synth.path
 
 
 def _prims(world, t_ns):
-    state = R.people_state(world.scene.people, float(world.walk_time(t_ns)))
-    return R.primitives_at(world.scene, state)
+    state = people_state(world.scene.people, float(world.walk_time(t_ns)))
+    return primitives_at(world.scene, state)
 
 
 def _ground_visible(world, prims, origin, xyz):
     """Whether each ground point is the first thing seen along its ray from ``origin``."""
     d = xyz - origin
     dist = np.linalg.norm(d, axis=1)
-    t, pid = R.cast(prims, origin, np.ascontiguousarray((d / dist[:, None]).T, np.float32))
-    return (pid == R.GROUND_ID) & (np.abs(t - dist) < 0.01)
+    t, pid = cast(prims, origin, np.ascontiguousarray((d / dist[:, None]).T, np.float32))
+    return (pid == GROUND_ID) & (np.abs(t - dist) < 0.01)
 
 
 def _pixels_see_ground(prims, world_T_cam, pinhole: Pinhole, uv):
@@ -68,8 +71,8 @@ def _pixels_see_ground(prims, world_T_cam, pinhole: Pinhole, uv):
     )
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
     d = rays @ world_T_cam[:3, :3].T
-    _, pid = R.cast_culled(prims, world_T_cam[:3, 3], np.ascontiguousarray(d.T, np.float32))
-    return pid == R.GROUND_ID
+    _, pid = cast_culled(prims, world_T_cam[:3, 3], np.ascontiguousarray(d.T, np.float32))
+    return pid == GROUND_ID
 
 
 def _window_sees_ground(prims, world_T_cam, pinhole, centres, half: int):
@@ -226,7 +229,7 @@ def test_straight_scene_edges_stay_straight_after_undistortion(run, record_prope
     """Zebra-stripe edges (straight 4 m lines on the road) are straight in the ingested
     frames, while the same edges in the raw fisheye frames are visibly curved."""
     world, rec, ing, _ = run
-    camera = R.fisheye_from_dict(world.calibration)
+    camera = fisheye_from_dict(world.calibration)
     x0 = world.scene.roads[0, 0]
     worst, raw_worst, n_edges = 0.0, 0.0, 0
     rms = []
@@ -313,7 +316,7 @@ def test_clips_of_a_synthetic_walk_carry_its_exact_motion(tmp_path):
 
     opts = S.SynthOptions(seed=8, duration_s=6.0, image_size=128, frame_stride=6)
     synth = S.synthesize(tmp_path / "synth", opts, progress=False)
-    rec = S.open_synthetic_recording(synth.path)
+    rec = open_synthetic_recording(synth.path)
     assert np.array_equal(rec.frames.indices, np.arange(0, 120, 6))  # 6 s at 20 fps
     cfg = IngestConfig(width=128, height=128, focal=37.5, every_s=0.3)
     ing = read_ingested(ingest_recording(rec, tmp_path / "work", cfg, progress=False).path)

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from and_dataset.sources.synthetic import SynthOptions, build_world
-from and_dataset.sources.synthetic_scene import SceneOptions
-from and_dataset.sources.synthetic_walk import WalkOptions
+from and_dataset.synthetic import SceneOptions, SynthOptions, WalkOptions, build_world
 
 
 def test_walkers_pass_under_the_overhangs_and_default_scenes_have_none():

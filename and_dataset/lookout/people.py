@@ -112,7 +112,7 @@ class SyntheticPeople:
 
     def _scene(self, recording_id: str):
         if recording_id not in self._scenes:
-            from and_dataset.sources.synthetic_scene import Person
+            from and_dataset.synthetic.scene import Person
 
             path = self._folder(recording_id) / "ground_truth" / "scene.json"
             try:
@@ -147,7 +147,7 @@ class SyntheticPeople:
     ) -> np.ndarray:
         """Surface points (P, 3) of every person; with ``near`` (M, 3), people whose whole
         path stays farther than ``radius_m`` from the box around ``near`` may be left out."""
-        from and_dataset.sources.synthetic_render import people_state
+        from and_dataset.synthetic.primitives import people_state
 
         people, zero_ns, lo, hi = self._scene(recording_id)
         keep = np.ones(len(people), bool)

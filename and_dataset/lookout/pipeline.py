@@ -56,9 +56,8 @@ def build_synthetic_dataset(
     from and_dataset.ingest import IngestConfig, ingest_recording
     from and_dataset.segment import ClipConfig, SplitConfig
     from and_dataset.shards.writer import SegmentConfig, build_dataset
-    from and_dataset.sources.synthetic import SynthOptions, open_synthetic_recording, synthesize
-    from and_dataset.sources.synthetic_scene import SceneOptions
-    from and_dataset.sources.synthetic_walk import WalkOptions
+    from and_dataset.sources.folder import open_synthetic_recording
+    from and_dataset.synthetic import SceneOptions, SynthOptions, WalkOptions, synthesize
 
     clip = ClipConfig(stride_s=cfg.clip_stride_s)
     scene = SceneOptions(

@@ -154,3 +154,8 @@ def open_folder_recording(
         online_calibration,
         extra_inputs={"frames": frames.path / "frames.csv"},
     )
+
+
+def open_synthetic_recording(root: Path, name: str | None = None, location: str = "synthetic"):
+    """The ``Recording`` of a synthetic folder (``and-build synth``), read as any frame folder."""
+    return open_folder_recording(Path(root), name=name, location=location)

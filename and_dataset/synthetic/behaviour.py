@@ -1,38 +1,16 @@
-"""A walker's head trajectory through a synthetic scene, with the behaviours LookOut learns.
-
-The walker follows lanes along the walkway (rerouted around planters), yields (slows,
-stops, waits, looks at them) when a person is about to cross its path, side-steps people
-standing or walking in its lane, and stops at every marked road to look left, right and
-left again before crossing; the head bobs and sways with the gait, glances around and
-pitches down near kerbs.
-
-The head pose is Aria's central pupil frame (CPF: X left, Y up, Z forward, between the
-eyes); the device sits on it by the factory ``device_T_cpf`` of the device rendered
-(``synthetic_devices``: Gen1, device frame ``camera-slam-left``, or Gen2,
-``slam-front-left``), so ``world_T_device = world_T_cpf @ inverse(device_T_cpf)``, as the
-real devices define the CPF. With the CPF level, the Gen1 factory RGB extrinsics point the
-RGB camera about 8 degrees down (Gen2: about 6); with the walker's nominal
-head pitch of -3 degrees the camera looks about 11 degrees down, close to the median of the
-real MPS sample walk (about -9 degrees), and the device X axis points down (0.98 of gravity
-on that walk), as on a real head.
-"""
+"""The walker's 20 Hz behaviour simulation: lanes, yielding to crossers, side-steps around
+people in its lane, looking before road crossings, glances."""
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
-from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.ndimage import gaussian_filter1d
 
-from and_dataset.geometry.se3 import inverse, make_T
-from and_dataset.sources.synthetic_devices import ARIA_DEVICE_T_CPF  # noqa: F401 (re-export)
-from and_dataset.sources.synthetic_scene import Scene
+from and_dataset.synthetic.scene import Scene
 
-# CPF axes in a forward-left-up head frame: CPF X = left, Y = up, Z = forward.
-FLU_R_CPF = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+if TYPE_CHECKING:
+    from and_dataset.synthetic.walker import Route, WalkOptions
 
 SIM_DT = 0.05  # s, the behaviour simulation step (20 Hz)
 LATERAL_SPEED = 0.7  # m/s, side-steps
@@ -40,162 +18,7 @@ LATERAL_ACCEL = 2.5  # m/s^2
 MODES = ("walk", "reroute", "avoid", "yield", "look", "cross", "turn", "start")
 
 
-@dataclass(frozen=True)
-class WalkOptions:
-    """The walker; ``None`` draws a value from human ranges with the seed."""
-
-    speed_mps: float | None = None  # preferred walking speed, drawn in [1.15, 1.45]
-    eye_height_m: float | None = None  # drawn in [1.55, 1.75]
-    head_pitch_deg: float = -3.0  # nominal CPF pitch while walking (negative = down)
-    look_before_crossing: bool = True
-    glance_every_s: float = 6.0  # mean time between random glances (0 disables)
-
-    def __post_init__(self):
-        if self.glance_every_s < 0:
-            raise ValueError(f"glance_every_s must be >= 0, got {self.glance_every_s}")
-        if self.speed_mps is not None and not 0.5 <= self.speed_mps <= 2.2:
-            raise ValueError(f"speed_mps must be in [0.5, 2.2], got {self.speed_mps}")
-        if self.eye_height_m is not None and not 1.0 <= self.eye_height_m <= 2.1:
-            raise ValueError(f"eye_height_m must be in [1.0, 2.1], got {self.eye_height_m}")
-
-
-@dataclass(frozen=True)
-class Route:
-    """The walker's planned path: dense samples with arc length, and road crossings."""
-
-    xy: np.ndarray  # (K, 2)
-    s: np.ndarray  # (K,) arc length
-    lane_y: np.ndarray  # (K,) the lane before rerouting (NaN on U-turns)
-    crossings: np.ndarray  # (C, 2): arc length of the stop point and of the far side
-
-    def _lerp(self, table: np.ndarray, s) -> np.ndarray:
-        """``table`` (K, 2) at arc lengths ``s``: the samples are evenly spaced."""
-        u = np.clip(np.asarray(s, dtype=np.float64) / self.s[1], 0.0, len(self.s) - 1.000001)
-        i = u.astype(np.int64)
-        f = (u - i)[..., None]
-        return table[i] * (1.0 - f) + table[i + 1] * f
-
-    def at(self, s: np.ndarray) -> np.ndarray:
-        return self._lerp(self.xy, s)
-
-    def tangent(self, s: np.ndarray) -> np.ndarray:
-        """Unit direction of travel, from the positions 0.25 m behind and ahead."""
-        d = self._lerp(self._chords, s)
-        return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
-
-    @cached_property
-    def _chords(self) -> np.ndarray:
-        return self.at(self.s + 0.25) - self.at(self.s - 0.25)
-
-
-@dataclass(frozen=True)
-class Walk:
-    """The walk: head poses at the trajectory rate and behaviour labels at 20 Hz."""
-
-    t_s: np.ndarray  # (N,) walk clock of the poses, s
-    world_T_cpf: np.ndarray  # (N, 4, 4)
-    sim_t_s: np.ndarray  # (M,) 20 Hz behaviour clock
-    mode: np.ndarray  # (M,) index into MODES
-    body_xy: np.ndarray  # (M, 2)
-    body_heading: np.ndarray  # (M,) rad
-    head_yaw_offset: np.ndarray  # (M,) head yaw relative to the body, rad
-    speed: np.ndarray  # (M,) m/s
-    conflict: np.ndarray  # (M,) id of the person the walker reacts to, -1 if none
-    preferred_speed: float
-    eye_height: float
-
-    def world_T_device(self, device_T_cpf: np.ndarray) -> np.ndarray:
-        """(N, 4, 4) the device frame of a device worn with CPF ``device_T_cpf``."""
-        return self.world_T_cpf @ inverse(device_T_cpf)
-
-
-def walker_lane(scene: Scene) -> float:
-    """Walking lanes are at y = -lane (outbound, +X) and y = +lane (back): keep right."""
-    return min(1.0, scene.half_width - 2.2)
-
-
-def plan_route(scene: Scene, distance_m: float, spacing: float = 0.05) -> Route:
-    """Out along y = -lane, U-turn, back along y = +lane, ... until ``distance_m`` is covered;
-    lanes detour around static obstacles."""
-    from and_dataset.sources.synthetic_scene import detour_profile
-
-    opts = scene.options
-    lane = walker_lane(scene)
-    x0, x1 = 3.0, opts.length_m - 4.0
-    radius = lane
-    rects = scene.obstacle_footprints()
-    ymax = scene.half_width - 2.0
-    xs = np.arange(x0, x1 + 1e-9, 0.1)
-    out_y = detour_profile(xs, -lane, rects, 0.75, -ymax, ymax)
-    back_y = detour_profile(xs, lane, rects, 0.75, -ymax, ymax)
-    pieces, lanes = [], []
-    arc = np.linspace(-np.pi / 2, np.pi / 2, 40)
-    total = 0.0
-    leg_len = (x1 - x0) + np.pi * radius
-    while total < distance_m + 10.0:
-        pieces += [
-            np.stack([xs, out_y], 1),
-            np.stack([x1 + radius * np.cos(arc), radius * np.sin(arc)], 1),
-        ]
-        lanes += [np.full(len(xs), -lane), np.full(len(arc), np.nan)]
-        pieces += [
-            np.stack([xs[::-1], back_y[::-1]], 1),
-            np.stack([x0 - radius * np.cos(arc), -radius * np.sin(arc)], 1),
-        ]
-        lanes += [np.full(len(xs), lane), np.full(len(arc), np.nan)]
-        total += 2 * leg_len
-    xy = np.concatenate(pieces)
-    lane_y = np.concatenate(lanes)
-    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    keep = np.concatenate([[True], seg > 1e-9])
-    xy, lane_y = xy[keep], lane_y[keep]
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-    # Resample evenly.
-    s_new = np.arange(0.0, s[-1], spacing)
-    xy = np.stack([np.interp(s_new, s, xy[:, 0]), np.interp(s_new, s, xy[:, 1])], 1)
-    lane_y = np.interp(s_new, s, np.nan_to_num(lane_y, nan=1e6))
-    lane_y[np.abs(lane_y) > 1e5] = np.nan
-    crossings = []
-    for rx0, rx1 in scene.roads:
-        for direction in (1.0, -1.0):
-            near, far = (rx0 - 0.5, rx1 + 0.5) if direction > 0 else (rx1 + 0.5, rx0 - 0.5)
-            dx = np.diff(xy[:, 0])
-            on_lane = ~np.isnan(lane_y[:-1])
-            hits = np.flatnonzero(
-                on_lane
-                & (np.sign(dx) == direction)
-                & ((xy[:-1, 0] - near) * (xy[1:, 0] - near) <= 0)
-            )
-            for h in hits:
-                fh = h + int(np.argmax(((xy[h:, 0] - far) * direction) >= 0))
-                crossings.append((s_new[h], s_new[fh]))
-    crossings = np.array(sorted(crossings), dtype=np.float64).reshape(-1, 2)
-    return Route(xy=xy, s=s_new, lane_y=lane_y, crossings=crossings)
-
-
-def expected_schedule(
-    scene: Scene,
-    route: Route,
-    opts: WalkOptions,
-    speed: float,
-    duration_s: float,
-    every_m: float = 8.0,
-) -> list[tuple[float, float, float]]:
-    """(x, y, t) of the walker every ``every_m`` of its lanes, from a walk through the scene
-    without people (the same seed-free simulation); crossers are timed with it."""
-    empty = dataclasses.replace(scene, people=())
-    log = simulate(empty, route, opts, speed, duration_s, np.random.default_rng(0))
-    out = []
-    for s_mark in np.arange(every_m, log["s"][-1], every_m):
-        i = int(np.argmax(log["s"] >= s_mark))
-        j = min(int(np.searchsorted(route.s, s_mark)), len(route.s) - 1)
-        if np.isnan(route.lane_y[j]):
-            continue
-        out.append((float(log["x"][i]), float(route.lane_y[j]), float(log["t"][i])))
-    return out
-
-
-def _smoothstep(x: np.ndarray) -> np.ndarray:
+def smoothstep(x: np.ndarray) -> np.ndarray:
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3 - 2 * x)
 
@@ -206,7 +29,7 @@ def _keyframes(t: float, keys: list[tuple[float, float]]) -> float:
         return keys[0][1]
     for (ta, va), (tb, vb) in zip(keys[:-1], keys[1:], strict=True):
         if t <= tb:
-            return va + (vb - va) * float(_smoothstep(np.array((t - ta) / max(tb - ta, 1e-9))))
+            return va + (vb - va) * float(smoothstep(np.array((t - ta) / max(tb - ta, 1e-9))))
     return keys[-1][1]
 
 
@@ -273,7 +96,7 @@ def simulate(
             if not crossing_now:
                 gap = s_stop - s
                 if gap < 3.0:
-                    pitch_target = np.radians(-14.0) * float(_smoothstep(np.array(1.0 - gap / 3.0)))
+                    pitch_target = np.radians(-14.0) * float(smoothstep(np.array(1.0 - gap / 3.0)))
                 if opts.look_before_crossing:
                     v_des = min(v_des, np.sqrt(2.0 * 0.9 * max(gap, 0.0)))
                     if gap < 0.08 and v < 0.15:
@@ -366,7 +189,7 @@ def simulate(
                 v_des = min(v_des, np.sqrt(2.0 * 1.2 * max(ahead_m - clear, 0.0)))
                 conflict = None  # handled
                 rel = pxy[j] - pos_now
-                gaze = _wrap(np.arctan2(rel[1], rel[0]) - heading)
+                gaze = wrap_angle(np.arctan2(rel[1], rel[0]) - heading)
                 yaw_target = float(np.clip(gaze, -1.1, 1.1)) * 0.8
         if conflict is not None:
             k, j = conflict
@@ -405,7 +228,7 @@ def simulate(
                         v_des = 0.0 if k <= 4 else min(v_des, 0.5 * speed)
             if not looking:
                 rel = pxy[j] - (route.at(np.array(s)) + e * normal)
-                gaze = _wrap(np.arctan2(rel[1], rel[0]) - heading)
+                gaze = wrap_angle(np.arctan2(rel[1], rel[0]) - heading)
                 yaw_target = float(np.clip(gaze, -1.1, 1.1)) * 0.8
         elif yield_to < 0:
             clear_for += SIM_DT
@@ -500,104 +323,5 @@ def _reachable(offsets: np.ndarray, e: float, step: float = 0.1) -> np.ndarray:
     return runs[int(np.argmin(dist))]
 
 
-def _wrap(a):
+def wrap_angle(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
-def head_poses(
-    log: dict[str, np.ndarray],
-    t_s: np.ndarray,
-    speed: float,
-    eye_height: float,
-    head_pitch: float,
-    rng: np.random.Generator,
-) -> np.ndarray:
-    """world_T_cpf (N, 4, 4) at ``t_s`` from the 20 Hz log: smooth base motion plus gait."""
-    sim_t = log["t"]
-    heading = gaussian_filter1d(np.unwrap(log["heading"]), 3.0, mode="nearest")
-    # Head yaw follows its target with a ~0.2 s lag, like a head-neck system.
-    yaw_off = gaussian_filter1d(log["yaw_target"], 3.0, mode="nearest")
-    pitch = head_pitch + gaussian_filter1d(log["pitch_target"], 6.0, mode="nearest")
-    noise = gaussian_filter1d(rng.normal(size=(3, len(sim_t))), 8.0, axis=1, mode="nearest")
-    noise *= np.radians([2.0, 1.0, 0.5])[:, None] / np.maximum(
-        noise.std(axis=1, keepdims=True), 1e-9
-    )
-    x = CubicSpline(sim_t, log["x"])(t_s)
-    y = CubicSpline(sim_t, log["y"])(t_s)
-    yaw = CubicSpline(sim_t, heading + yaw_off + noise[0])(t_s)
-    pitch = CubicSpline(sim_t, pitch + noise[1])(t_s)
-    roll = CubicSpline(sim_t, noise[2])(t_s)
-    v = np.interp(t_s, sim_t, log["v"])
-    # Gait: cadence grows with speed; vertical bob at the step rate, sway at the stride rate.
-    cadence = np.clip(1.8 + 0.5 * (v - 1.25), 1.4, 2.3)  # steps / s
-    dt = np.diff(t_s, prepend=t_s[0])
-    phase = np.cumsum(cadence * dt)
-    amp = _smoothstep(v / 0.8) * (speed / 1.3)
-    base_heading = np.interp(t_s, sim_t, heading)
-    left = np.stack([-np.sin(base_heading), np.cos(base_heading)], 1)
-    z = eye_height + 0.022 * amp * np.cos(2 * np.pi * phase)
-    sway = 0.015 * amp * np.sin(np.pi * phase)
-    x, y = x + sway * left[:, 0], y + sway * left[:, 1]
-    pitch = pitch + np.radians(1.2) * amp * np.sin(2 * np.pi * phase + 0.6)
-    roll = roll + np.radians(1.5) * amp * np.sin(np.pi * phase + 0.3)
-    yaw = yaw + np.radians(1.0) * amp * np.sin(np.pi * phase)
-    world_R_flu = _rot_z(yaw) @ _rot_y(-pitch) @ _rot_x(roll)
-    return make_T(world_R_flu @ FLU_R_CPF, np.stack([x, y, z], 1))
-
-
-def _rot_x(a):
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack(
-        [np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2
-    )
-
-
-def _rot_y(a):
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack(
-        [np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2
-    )
-
-
-def _rot_z(a):
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack(
-        [np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2
-    )
-
-
-def draw_walker(opts: WalkOptions, rng: np.random.Generator) -> tuple[float, float]:
-    """Preferred speed and eye height: the options, or drawn from human ranges."""
-    speed = opts.speed_mps if opts.speed_mps is not None else float(rng.uniform(1.15, 1.45))
-    eye = opts.eye_height_m if opts.eye_height_m is not None else float(rng.uniform(1.55, 1.75))
-    return speed, eye
-
-
-def walk(
-    scene: Scene,
-    route: Route,
-    opts: WalkOptions,
-    speed: float,
-    eye_height: float,
-    t_s: np.ndarray,
-    rng: np.random.Generator,
-) -> Walk:
-    """Simulate the walk and return head poses at ``t_s`` (walk clock, s, from 0)."""
-    log = simulate(scene, route, opts, speed, float(t_s[-1]), rng)
-    world_T_cpf = head_poses(log, t_s, speed, eye_height, np.radians(opts.head_pitch_deg), rng)
-    return Walk(
-        conflict=log["conflict"],
-        t_s=t_s,
-        world_T_cpf=world_T_cpf,
-        sim_t_s=log["t"],
-        mode=log["mode"],
-        body_xy=np.stack([log["x"], log["y"]], 1),
-        body_heading=log["heading"],
-        head_yaw_offset=log["yaw_target"],
-        speed=log["v"],
-        preferred_speed=speed,
-        eye_height=eye_height,
-    )

@@ -1,0 +1,233 @@
+"""A procedural street scene for synthetic recordings: analytic primitives and walking people.
+
+World frame as MPS: metres, Z up, ground at z = 0. The walkway runs along +X between two rows
+of building fronts at ``|y| = walkway_width / 2``; cross streets (roads along Y, with zebra
+crossings and kerbs) cut it every ``block_m``. Pillars, benches and planters stand on the
+walkway; people walk along it, cross it, or stand. Everything is a box, a vertical cylinder
+or (for heads) an ellipsoid, so rays can be cast against it in closed form.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+# Material ids (the renderer shades by these).
+GROUND, FACADE, KERB, PILLAR, BENCH, PLANTER, BODY, HEAD = range(8)
+MATERIAL_NAMES = ("ground", "facade", "kerb", "pillar", "bench", "planter", "body", "head")
+
+
+@dataclass(frozen=True)
+class SceneOptions:
+    """Scene size and crowd; defaults make a busy pedestrian street with two road crossings."""
+
+    length_m: float = 80.0  # walkway length along X
+    walkway_width_m: float = 8.0  # between the two building fronts
+    block_m: float = 28.0  # distance between cross streets
+    road_width_m: float = 7.0
+    zebra_width_m: float = 4.0  # width (along Y) of the marked crossing, kerb dropped there
+    tile_m: float = 0.6  # checkerboard paving tile
+    crowd_per_100m2: float = 1.5  # people per 100 m^2 of walkway
+    planters_per_100m: float = 6.0  # obstacles standing in the walking lanes
+    # awnings / signs hanging across the walkway, undersides 1.9-2.1 m up (walkers pass under
+    # them, heads close to their points: a tighter scene for Col_stt); 0 leaves none
+    overhangs_per_100m: float = 0.0
+
+    def __post_init__(self):
+        if self.length_m < 20:
+            raise ValueError(f"length_m must be at least 20 m, got {self.length_m}")
+        if not 6.0 <= self.walkway_width_m <= 30.0:
+            raise ValueError(f"walkway_width_m must be in [6, 30], got {self.walkway_width_m}")
+        if self.crowd_per_100m2 < 0 or self.planters_per_100m < 0 or self.overhangs_per_100m < 0:
+            raise ValueError(
+                "crowd_per_100m2, planters_per_100m and overhangs_per_100m must be >= 0"
+            )
+        if self.zebra_width_m >= self.walkway_width_m - 1.0:
+            raise ValueError("zebra_width_m must leave room for kerbs on the walkway")
+        if self.block_m < self.road_width_m + 4.0:
+            raise ValueError("block_m must exceed road_width_m by at least 4 m")
+        if self.tile_m <= 0.05 or self.road_width_m < 3.0:
+            raise ValueError("tile_m must exceed 0.05 m and road_width_m 3 m")
+
+
+@dataclass(frozen=True)
+class Boxes:
+    """Axis-aligned boxes."""
+
+    lo: np.ndarray  # (N, 3)
+    hi: np.ndarray  # (N, 3)
+    material: np.ndarray  # (N,) int
+    color: np.ndarray  # (N, 3) base colour in [0, 1]
+    seed: np.ndarray  # (N,) int, per-instance texture variation
+
+
+@dataclass(frozen=True)
+class Cylinders:
+    """Vertical cylinders (axis along Z) with a flat top."""
+
+    xy: np.ndarray  # (N, 2) axis position
+    radius: np.ndarray  # (N,)
+    z0: np.ndarray  # (N,)
+    z1: np.ndarray  # (N,)
+    material: np.ndarray  # (N,)
+    color: np.ndarray  # (N, 3)
+    seed: np.ndarray  # (N,)
+
+
+@dataclass(frozen=True)
+class Person:
+    """One pedestrian walking back and forth along ``path_xy`` (a stander has a 1-point path)."""
+
+    person_id: int
+    kind: str  # "stroller" (along the walkway), "crosser" (across it), "stander"
+    path_xy: np.ndarray  # (K, 2) polyline
+    speed: float  # m/s
+    pause_s: float  # wait at each end of the path
+    phase_s: float  # time offset into the back-and-forth cycle
+    height: float  # top of head, m
+    radius: float  # body cylinder radius
+    facing: float  # heading of a stander, rad
+    shirt: np.ndarray  # (3,)
+    trousers: np.ndarray  # (3,)
+    skin: np.ndarray  # (3,)
+    hair: np.ndarray  # (3,)
+
+    # A head is an ellipsoid: forward, sideways and vertical semi-axes (m).
+    HEAD_RADII = (0.095, 0.08, 0.115)
+
+    @property
+    def head_z(self) -> float:
+        return self.height - self.HEAD_RADII[2]
+
+    @property
+    def body_top(self) -> float:
+        return self.height - 2 * self.HEAD_RADII[2] - 0.02
+
+    def _cumlen(self) -> np.ndarray:
+        seg = np.linalg.norm(np.diff(self.path_xy, axis=0), axis=1)
+        return np.concatenate([[0.0], np.cumsum(seg)])
+
+    def _arc(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Arc length along the path and the walking direction sign (+1, -1, 0 at rest)."""
+        length = self._cumlen()[-1]
+        if length <= 0 or self.speed <= 0:
+            return np.zeros_like(t), np.zeros_like(t)
+        walk = length / self.speed
+        cycle = 2 * (walk + self.pause_s)
+        u = np.mod(t + self.phase_s, cycle)
+        s = np.where(u < walk, u * self.speed, length)
+        d = np.where(u < walk, 1.0, 0.0)
+        back = u >= walk + self.pause_s
+        ub = u - walk - self.pause_s
+        s = np.where(back, np.where(ub < walk, length - ub * self.speed, 0.0), s)
+        d = np.where(back, np.where(ub < walk, -1.0, 0.0), d)
+        return s, d
+
+    def _at_arc(self, s: np.ndarray) -> np.ndarray:
+        cum = self._cumlen()
+        x = np.interp(s, cum, self.path_xy[:, 0])
+        y = np.interp(s, cum, self.path_xy[:, 1])
+        return np.stack([x, y], axis=-1)
+
+    def state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position (T, 2), heading (T,) and speed (T,) at times ``t`` (s, walk clock)."""
+        t = np.asarray(t, dtype=np.float64)
+        s, d = self._arc(t)
+        xy = self._at_arc(s)
+        if len(self.path_xy) < 2:
+            return xy, np.full(t.shape, self.facing), np.zeros(t.shape)
+        # Heading from a centred difference along the path, so bends turn smoothly.
+        ahead = self._at_arc(s + 0.3 * np.where(d == 0, 1.0, d))
+        behind = self._at_arc(s - 0.3 * np.where(d == 0, 1.0, d))
+        delta = ahead - behind
+        heading = np.arctan2(delta[..., 1], delta[..., 0])
+        # At rest at an end, face back along the path (about to return).
+        end = self.path_xy[-1] - self.path_xy[-2]
+        start = self.path_xy[1] - self.path_xy[0]
+        at_end = (d == 0) & (s > 0)
+        at_start = (d == 0) & (s <= 0)
+        heading = np.where(at_end, np.arctan2(end[1], end[0]), heading)
+        heading = np.where(at_start, np.arctan2(start[1], start[0]), heading)
+        return xy, heading, np.abs(d) * self.speed
+
+    def to_json(self) -> dict:
+        out = {k: v for k, v in asdict(self).items() if not isinstance(v, np.ndarray)}
+        out.update(
+            path_xy=np.round(self.path_xy, 4).tolist(),
+            shirt=self.shirt.tolist(),
+            trousers=self.trousers.tolist(),
+            skin=self.skin.tolist(),
+            hair=self.hair.tolist(),
+            head_radii=list(self.HEAD_RADII),
+        )
+        return out
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Static primitives, the ground layout, the people, and the walker's lanes."""
+
+    options: SceneOptions
+    boxes: Boxes
+    box_kinds: tuple[str, ...]
+    cylinders: Cylinders
+    cylinder_kinds: tuple[str, ...]
+    roads: np.ndarray  # (R, 2) x ranges of the cross streets
+    people: tuple[Person, ...]
+    sun_dir: np.ndarray  # (3,) unit vector towards the sun
+
+    @property
+    def half_width(self) -> float:
+        return self.options.walkway_width_m / 2.0
+
+    def obstacle_footprints(self) -> np.ndarray:
+        """XY rectangles (N, 4: x0, y0, x1, y1) of every static thing a walker must avoid,
+        standing people included."""
+        b = self.boxes
+        low = (b.lo[:, 2] < 1.9) & (b.material != KERB)
+        rects = [np.concatenate([b.lo[low, :2], b.hi[low, :2]], axis=1)]
+        c = self.cylinders
+        rects.append(np.concatenate([c.xy - c.radius[:, None], c.xy + c.radius[:, None]], axis=1))
+        for p in self.people:
+            if p.kind == "stander":
+                r = p.radius + 0.25  # personal space
+                rects.append(np.concatenate([p.path_xy[0] - r, p.path_xy[0] + r])[None])
+        return np.concatenate(rects, axis=0)
+
+    def walkway_footprints(self) -> np.ndarray:
+        """The obstacle footprints that stand on the walkway (not the buildings along it)."""
+        rects = self.obstacle_footprints()
+        hw = self.half_width - 1e-6
+        return rects[(rects[:, 1] < hw) & (rects[:, 3] > -hw)]
+
+    def to_json(self) -> dict:
+        b, c = self.boxes, self.cylinders
+        return {
+            "frame": "MPS world: metres, Z up, ground z = 0",
+            "options": asdict(self.options),
+            "roads_x": self.roads.tolist(),
+            "sun_dir": self.sun_dir.tolist(),
+            "boxes": [
+                {
+                    "kind": k,
+                    "lo": np.round(b.lo[i], 6).tolist(),
+                    "hi": np.round(b.hi[i], 6).tolist(),
+                    "material": MATERIAL_NAMES[b.material[i]],
+                    "color": np.round(b.color[i], 4).tolist(),
+                }
+                for i, k in enumerate(self.box_kinds)
+            ],
+            "cylinders": [
+                {
+                    "kind": k,
+                    "xy": np.round(c.xy[i], 6).tolist(),
+                    "radius": float(c.radius[i]),
+                    "z0": float(c.z0[i]),
+                    "z1": float(c.z1[i]),
+                    "material": MATERIAL_NAMES[c.material[i]],
+                }
+                for i, k in enumerate(self.cylinder_kinds)
+            ],
+            "people": [p.to_json() for p in self.people],
+        }

@@ -1,0 +1,228 @@
+"""Colours of the rays' hits: procedural textures (paving, facades, faces), Lambert shading
+under the scene's sun, and the sky gradient."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from and_dataset.synthetic.primitives import GROUND_ID, SKY_ID, Primitives
+from and_dataset.synthetic.scene import BENCH, BODY, FACADE, KERB, PLANTER, Scene
+
+# --- hashing and textures ----------------------------------------------------------------
+
+
+_HASH_MUL = tuple(np.uint32(m) for m in (0x85EBCA6B, 0xC2B2AE35, 0x27D4EB2F, 0x165667B1))
+
+
+def _hash(*ints: np.ndarray) -> np.ndarray:
+    """A deterministic hash of integer-valued arrays to float32 in [0, 1)."""
+    h = np.uint32(0x9E3779B9)
+    for k, a in enumerate(ints):
+        h = h + np.asarray(a).astype(np.int32).view(np.uint32) * _HASH_MUL[k % 4]
+    for mul in (np.uint32(0x2C1B3C6D), np.uint32(0x297A2D39)):
+        h = (h ^ (h >> np.uint32(15))) * mul
+    h = h ^ (h >> np.uint32(13))
+    return (h >> np.uint32(8)).astype(np.float32) * np.float32(1.0 / (1 << 24))
+
+
+def _frac(x):
+    return x - np.floor(x)
+
+
+def ground_color(scene: Scene, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Checkerboard paving on the walkway; asphalt with a zebra crossing on the roads."""
+    opts = scene.options
+    rgb = np.empty((len(x), 3), dtype=np.float32)
+    on_road = np.zeros(x.shape, dtype=bool)
+    for x0, x1 in scene.roads:
+        on_road |= (x >= x0) & (x < x1)
+    walk = np.flatnonzero(~on_road)
+    xw, yw = x[walk], y[walk]
+    inv_tile = np.float32(1.0 / opts.tile_m)
+    i, j = np.floor(xw * inv_tile), np.floor(yw * inv_tile)
+    light = ((i + j) % 2) == 0
+    tone = np.where(light, np.float32(0.74), np.float32(0.42)) + 0.05 * (_hash(i, j, 7) - 0.5)
+    tone += 0.05 * (_hash(np.floor(xw * 25), np.floor(yw * 25), 3) - 0.5)  # 4 cm grain
+    rgb[walk] = tone[:, None] * np.array([1.0, 0.96, 0.88], dtype=np.float32)
+    road = np.flatnonzero(on_road)
+    if len(road):
+        xr, yr = x[road], y[road]
+        value = 0.2 + 0.06 * _hash(np.floor(xr * 20), np.floor(yr * 20), 11)  # asphalt
+        half = opts.zebra_width_m / 2
+        for x0, x1 in scene.roads:
+            stripe = _frac(xr - x0 - 0.5) < 0.5  # 0.5 m stripes, 1 m apart
+            zebra = stripe & (np.abs(yr) < half) & (xr > x0 + 0.5) & (xr < x1 - 0.5)
+            value[zebra] = 0.92
+        rgb[road] = value[:, None] * np.array([0.95, 0.95, 1.0], dtype=np.float32)
+    return rgb
+
+
+def facade_color(a, z, color, seed):
+    """A building front: storeys of windows, a shop front at street level, panel variation."""
+    bay, storey = np.float32(2.2), np.float32(3.2)
+    ib, iz = np.floor(a / bay), np.floor(z / storey)
+    ua, uz = a - ib * bay, z - iz * storey
+    panel = 0.9 + 0.15 * _hash(np.floor(a * np.float32(1 / 0.55)), np.floor(z * 2.5), seed)
+    rgb = color * panel[:, None]
+    ground_floor = iz == 0
+    upper = ~ground_floor
+    win = upper & (ua > 0.45) & (ua < 1.75) & (uz > 0.9) & (uz < 2.5)
+    shop = ground_floor & (ua > 0.15) & (ua < 2.05) & (uz > 0.35) & (uz < 2.7)
+    frame = upper & ~win & (ua > 0.35) & (ua < 1.85) & (uz > 0.8) & (uz < 2.6)
+    rgb[frame] = 0.9
+    glass = np.flatnonzero(win | shop)
+    tone = 0.12 + 0.25 * _hash(ib[glass], iz[glass], seed[glass] + 1)
+    rgb[glass] = tone[:, None] * np.array([0.8, 0.9, 1.1], dtype=np.float32)
+    rgb[shop & (np.abs(ua - 1.1) < 0.04)] = 0.15  # mullions
+    return rgb
+
+
+def face_color(q: np.ndarray, skin, hair) -> np.ndarray:
+    """A face-like head texture; ``q`` are unit-sphere coordinates, +X = where the face looks."""
+    az = np.arctan2(q[:, 1], q[:, 0])
+    el = np.arcsin(np.clip(q[:, 2], -1, 1))
+    rgb = skin.copy()
+    is_hair = (el > 0.5) | ((np.abs(az) > 1.45) & (el > -0.35)) | (np.abs(az) > 2.0)
+    for side in (-1.0, 1.0):
+        dx, dy = (az - side * 0.42) / 0.16, (el - 0.12) / 0.08
+        eye = dx * dx + dy * dy < 1.0
+        pupil = ((az - side * 0.42) / 0.07) ** 2 + ((el - 0.12) / 0.07) ** 2 < 1.0
+        brow = (np.abs(az - side * 0.42) < 0.2) & (np.abs(el - 0.3) < 0.035)
+        rgb = np.where(eye[:, None], np.float32(0.95), rgb)
+        rgb = np.where(pupil[:, None], np.float32(0.08), rgb)
+        rgb = np.where(brow[:, None], hair, rgb)
+    nose = (np.abs(az) < 0.09) & (el > -0.18) & (el < 0.08)
+    mouth = (np.abs(az) < 0.3) & (np.abs(el + 0.36) < 0.05)
+    rgb = np.where(nose[:, None], skin * 0.75, rgb)
+    rgb = np.where(mouth[:, None], np.array([0.55, 0.12, 0.12], dtype=np.float32), rgb)
+    return np.where(is_hair[:, None], hair, rgb)
+
+
+# --- shading --------------------------------------------------------------------------------
+
+_SKY_LOW = np.array([0.85, 0.9, 0.97], np.float32)
+_SKY_HIGH = np.array([0.35, 0.55, 0.9], np.float32)
+
+
+def _lambert(cos_sun):
+    return np.float32(0.55) + np.float32(0.45) * np.clip(cos_sun, 0, 1).astype(np.float32)
+
+
+def shade(
+    scene: Scene,
+    prims: Primitives,
+    origin: np.ndarray,
+    d: np.ndarray,
+    t: np.ndarray,
+    pid: np.ndarray,
+) -> np.ndarray:
+    """Colour (R, 3) float32 in [0, 1] of each ray's hit (rays ``d`` (3, R)); Lambert +
+    ambient, sky gradient."""
+    n_box, n_cyl, _ = prims.counts
+    out = np.empty((d.shape[1], 3), dtype=np.float32)
+    sun = scene.sun_dir.astype(np.float32)
+    o = origin.astype(np.float32)
+
+    def hit_points(sel):
+        ts = t[sel]
+        return tuple(o[i] + ts * d[i][sel] for i in range(3))
+
+    sky = np.flatnonzero(pid == SKY_ID)
+    elev = np.clip(d[2][sky], 0, 1)[:, None]
+    out[sky] = (1 - elev) * _SKY_LOW + elev * _SKY_HIGH
+
+    g = np.flatnonzero(pid == GROUND_ID)
+    if len(g):
+        x, y, _ = hit_points(g)
+        out[g] = ground_color(scene, x, y) * _lambert(sun[2])
+
+    b = np.flatnonzero((pid >= 0) & (pid < n_box))
+    if len(b):
+        k = pid[b]
+        x, y, z = hit_points(b)
+        # The face hit: the axis where the point is farthest out of the box's centre,
+        # relative to the box's half size.
+        centre = ((prims.box_lo + prims.box_hi) / 2).astype(np.float32)
+        inv_half = (2.0 / np.maximum(prims.box_hi - prims.box_lo, 1e-6)).astype(np.float32)
+        qx = (x - centre[:, 0][k]) * inv_half[:, 0][k]
+        qy = (y - centre[:, 1][k]) * inv_half[:, 1][k]
+        qz = (z - centre[:, 2][k]) * inv_half[:, 2][k]
+        ax, ay, az = np.abs(qx), np.abs(qy), np.abs(qz)
+        axis = np.where(ax >= ay, np.where(ax >= az, 0, 2), np.where(ay >= az, 1, 2))
+        q_axis = np.where(axis == 0, qx, np.where(axis == 1, qy, qz))
+        cos_sun = np.where(q_axis < 0, -sun[axis], sun[axis])
+        # Texture coordinate along the face: x on +-Y faces, y on +-X faces.
+        a = np.where(axis == 1, x, y)
+        mat = prims.box_material[k]
+        color = prims.box_color.astype(np.float32)[k]
+        seed = prims.box_seed[k]
+        rgb = color * (0.92 + 0.12 * _hash(np.floor(a / 0.3), np.floor(z / 0.3), seed))[:, None]
+        m = mat == FACADE
+        if m.any():
+            rgb[m] = facade_color(a[m], z[m], color[m], seed[m])
+        m = mat == KERB
+        if m.any():
+            joint = _frac(a[m] / 1.0) < 0.04
+            rgb[m] = np.where(joint[:, None], np.float32(0.45), color[m])
+        m = mat == BENCH
+        if m.any():
+            slat = _frac(np.where(axis[m] == 2, y[m], z[m]) / 0.11) < 0.78
+            rgb[m] = color[m] * np.where(slat, 1.0, 0.45).astype(np.float32)[:, None]
+        m = mat == PLANTER
+        if m.any():
+            top = axis[m] == 2
+            leaf = _hash(np.floor(x[m] / 0.06), np.floor(y[m] / 0.06), seed[m])
+            plant = np.stack([0.12 + 0.2 * leaf, 0.3 + 0.35 * leaf, 0.08 + 0.1 * leaf], 1)
+            band = _frac(z[m] / 0.25) < 0.5
+            side = color[m] * np.where(band, 1.0, 0.8).astype(np.float32)[:, None]
+            rgb[m] = np.where(top[:, None], plant, side)
+        out[b] = rgb * _lambert(cos_sun)[:, None]
+
+    c = np.flatnonzero((pid >= n_box) & (pid < n_box + n_cyl))
+    if len(c):
+        k = pid[c] - n_box
+        x, y, z = hit_points(c)
+        rx = x - prims.cyl_xy[k, 0].astype(np.float32)
+        ry = y - prims.cyl_xy[k, 1].astype(np.float32)
+        top = np.abs(z - prims.cyl_z1[k]) < 1e-3
+        rn = np.maximum(np.sqrt(rx * rx + ry * ry), np.float32(1e-9))
+        cos_sun = np.where(top, sun[2], (rx * sun[0] + ry * sun[1]) / rn)
+        ang = np.arctan2(ry, rx)
+        mat = prims.cyl_material[k]
+        color = prims.cyl_color[k].astype(np.float32)
+        band = _frac(z / 0.5) < 0.5
+        sector = np.floor((ang + np.pi) / (np.pi / 4))
+        vary = 0.9 + 0.2 * _hash(sector, np.floor(z / 0.5), prims.cyl_seed[k])
+        rgb = color * (np.where(band, 1.0, 0.7) * vary).astype(np.float32)[:, None]
+        m = mat == BODY
+        if m.any():
+            person = prims.cyl_person[k[m]]
+            heights = np.array([pp.height for pp in scene.people])[person]
+            legs = z[m] < 0.47 * heights
+            stripe = _frac(z[m] / 0.12) < 0.35
+            shirt = color[m] * np.where(stripe, 0.75, 1.0).astype(np.float32)[:, None]
+            rgb[m] = np.where(legs[:, None], prims.cyl_color2[k[m]].astype(np.float32), shirt)
+        out[c] = rgb * _lambert(cos_sun)[:, None]
+
+    e = np.flatnonzero(pid >= n_box + n_cyl)
+    if len(e):
+        k = pid[e] - n_box - n_cyl
+        p = np.stack(hit_points(e), 1).astype(np.float64)
+        rel = p - prims.ell_center[k]
+        yaw = prims.ell_yaw[k]
+        cs, sn = np.cos(yaw), np.sin(yaw)
+        local = np.stack(
+            [cs * rel[:, 0] + sn * rel[:, 1], -sn * rel[:, 0] + cs * rel[:, 1], rel[:, 2]], 1
+        )
+        q = local / prims.ell_radii[k]
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        nl = local / prims.ell_radii[k] ** 2
+        normal = np.stack(
+            [cs * nl[:, 0] - sn * nl[:, 1], sn * nl[:, 0] + cs * nl[:, 1], nl[:, 2]], 1
+        )
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        rgb = face_color(
+            q, prims.ell_skin[k].astype(np.float32), prims.ell_hair[k].astype(np.float32)
+        )
+        out[e] = rgb.astype(np.float32) * _lambert(normal @ sun)[:, None]
+    return out
