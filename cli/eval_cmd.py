@@ -13,22 +13,6 @@ from and_dataset.lookout.astar import AStarConfig
 A = AStarConfig()
 
 
-def _people(spec: str | None, evalset):
-    """``synthetic:PATH`` or ``depth-mask:PATH`` to a provider (None: no Col_dyn)."""
-    if spec is None:
-        return None
-    from and_dataset.lookout.people import DepthMaskPeople, SyntheticPeople
-
-    kind, _, path = spec.partition(":")
-    if not path:
-        raise AndError(f"--people {spec!r}: expected synthetic:PATH or depth-mask:PATH")
-    if kind == "synthetic":
-        return SyntheticPeople(Path(path))
-    if kind == "depth-mask":
-        return DepthMaskPeople(Path(path), evalset.ds)
-    raise AndError(f"--people {spec!r}: unknown provider {kind!r} (synthetic, depth-mask)")
-
-
 @click.command("eval")
 @click.option(
     "--data",
@@ -98,6 +82,7 @@ def eval_(
     """Evaluate methods on a split with the paper's metrics (L1_trans, L1_rot, Col_stt_k,
     Col_dyn_k) and print the paper's Table 1 layout."""
     from and_dataset.lookout.evaluate import EvalSet, evaluate, make_predictor
+    from and_dataset.lookout.people import people_provider
     from and_dataset.lookout.report import check_out, results_md, write_results
 
     check_out(out, overwrite)
@@ -116,7 +101,7 @@ def eval_(
     result = evaluate(
         evalset,
         predictors,
-        people=_people(people, evalset),
+        people=people_provider(people, evalset),
         rot_form=rot_form,
         dyn_variant=dyn_variant,
         progress=not quiet,

@@ -45,8 +45,8 @@ from and_dataset.errors import AndError
 def viz(data, split, predictions, method, out, overwrite, clips, video, people, allow_unblurred):
     """Draw predictions over the dataset: past (white), ground truth and prediction
     (colour by time) from above and on the last past frame, and a roll-out video."""
-    from and_cli.eval_cmd import _people
     from and_dataset.atomic import check_output
+    from and_dataset.lookout.people import people_provider
     from and_dataset.viz.predictions import (
         VIZ,
         Scene,
@@ -83,7 +83,7 @@ def viz(data, split, predictions, method, out, overwrite, clips, video, people, 
         out,
         clips=clips,
         video=None if video == "none" else video,
-        people=_people(people, scene.evalset),
+        people=people_provider(people, scene.evalset),
         overwrite=overwrite,
         examples=examples,
     )

@@ -23,7 +23,8 @@ import numpy as np
 import torch
 
 from and_dataset.errors import InputError, OutputError
-from and_dataset.loader import IMAGENET_MEAN, IMAGENET_STD, FrameCache, SampleConfig
+from and_dataset.frame_cache import IMAGENET_MEAN, IMAGENET_STD, FrameCache
+from and_dataset.samples import SampleConfig
 from and_dataset.shards.reader import AndDataset
 
 FORMAT = "and-feature-cache"

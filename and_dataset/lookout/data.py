@@ -15,8 +15,10 @@ import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from and_dataset.errors import InputError
-from and_dataset.loader import ClipDataset, ClipIndex, FrameCache, SampleConfig
+from and_dataset.frame_cache import FrameCache
+from and_dataset.loader import ClipDataset
 from and_dataset.lookout.cache import FeatureCache
+from and_dataset.samples import ClipIndex, SampleConfig, points_crop  # the loader's own crop
 
 # The keys a training sample carries to the model and the loss.
 MODEL_KEYS = ("K", "past_poses", "future_9d", "goal", "points", "points_mask")
@@ -71,11 +73,9 @@ class CachedClips(Dataset):
             "clip_id": ix.clip_id[i],
         }
         if self.clips.config.points > 0:
-            from and_dataset.loader import _points_crop  # the loader's own crop, same bytes
-
             if self._points is None:  # holds point clouds only; no frame is decoded
                 self._points = FrameCache(ix.ds, self.clips.config)
-            sample["points"], sample["points_mask"] = _points_crop(
+            sample["points"], sample["points_mask"] = points_crop(
                 ix, i, self._points, self.clips.config
             )
         return sample

@@ -20,7 +20,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from and_dataset.errors import InputError
+from and_dataset.errors import AndError, InputError
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
@@ -254,6 +254,21 @@ class DepthMaskPeople:
         u, v, z = u[ok], v[ok], z[ok]
         xyz_cam = np.stack([(u - pin.cx) / pin.fx * z, (v - pin.cy) / pin.fy * z, z], axis=1)
         return xyz_cam @ world_T_camera[:3, :3].T + world_T_camera[:3, 3]
+
+
+def people_provider(spec: str | None, evalset) -> PeopleProvider | None:
+    """The provider of a ``--people`` value, ``synthetic:PATH`` or ``depth-mask:PATH`` (None:
+    no Col_dyn); ``evalset`` (an ``EvalSet``) gives the dataset a depth-mask reads with."""
+    if spec is None:
+        return None
+    kind, _, path = spec.partition(":")
+    if not path:
+        raise AndError(f"--people {spec!r}: expected synthetic:PATH or depth-mask:PATH")
+    if kind == "synthetic":
+        return SyntheticPeople(Path(path))
+    if kind == "depth-mask":
+        return DepthMaskPeople(Path(path), evalset.ds)
+    raise AndError(f"--people {spec!r}: unknown provider {kind!r} (synthetic, depth-mask)")
 
 
 def frame_cameras(ds: AndDataset) -> dict[tuple[str, int], tuple[Pinhole, np.ndarray]]:

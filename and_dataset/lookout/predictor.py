@@ -24,12 +24,12 @@ import numpy as np
 import torch
 
 from and_dataset.errors import AndError, InputError
+from and_dataset.frame_cache import decode_resized, to_chw
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.geometry.canonical import to_canonical
 from and_dataset.geometry.rotations import rotation_6d_to_matrix
 from and_dataset.geometry.se3 import make_T
 from and_dataset.ingested import IngestedRecording
-from and_dataset.loader import _to_chw, decode_resized
 from and_dataset.lookout.commands import Commands, velocity_commands
 from and_dataset.timing import STEP_S, TOLERANCE
 
@@ -182,7 +182,7 @@ class LookOutPredictor:
             "world_T_canon": world_T_canon,
         }
         if normalize is not None:
-            out["images"] = _to_chw(np.stack([f.image for f in picks]), normalize)  # T1, 3, S, S
+            out["images"] = to_chw(np.stack([f.image for f in picks]), normalize)  # T1, 3, S, S
         return out
 
     @torch.no_grad()
@@ -220,7 +220,7 @@ class LookOutPredictor:
         backbone sees one frame at a time, so a frame's features do not depend on its clip)."""
         todo = [j for j, f in enumerate(picks) if f.feat is None]
         if todo:
-            images = _to_chw(np.stack([picks[j].image for j in todo]), True)  # n, 3, S, S
+            images = to_chw(np.stack([picks[j].image for j in todo]), True)  # n, 3, S, S
             feats = self.model.encode_frames(images[None].to(self.device))[0]
             for j, feat in zip(todo, feats, strict=True):
                 picks[j].feat = feat
