@@ -49,6 +49,8 @@ def _fixed(values: np.ndarray, typ: pa.DataType, n: int) -> pa.Array:
 def write_shard(
     out: Path, number: int, shard, recs: list[SegmentedRecording], cfg: SegmentConfig
 ) -> list[dict]:
+    """Write shard ``number`` (its clips, as planned) as frames and clips tables under
+    ``out/shards``; returns their meta/shards.json entries."""
     T = cfg.clip.length
     frame_keys = sorted({(r, int(row)) for r, clip in shard for row in clip.rows})
     key_row = {key: i for i, key in enumerate(frame_keys)}
@@ -151,12 +153,14 @@ def write_shard(
 
 
 def atomic_parquet(table: pa.Table, path: Path, compression: str, row_group: int | None) -> None:
+    """Write ``table`` beside ``path`` and rename it there."""
     tmp = path.with_name(path.name + ".tmp")
     pq.write_table(table, tmp, compression=compression, row_group_size=row_group)
     os.replace(tmp, path)
 
 
 def file_entry(out: Path, rel: str, rows: int, kind: str) -> dict:
+    """The meta/shards.json entry of file ``rel``: table, rows, bytes, sha256."""
     path = out / rel
     return {
         "file": rel,

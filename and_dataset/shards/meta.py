@@ -41,6 +41,7 @@ def _dump(path: Path, obj) -> None:
 def write_meta(
     tmp: Path, recs: list[SegmentedRecording], files: list[dict], cfg: SegmentConfig
 ) -> BuildSummary:
+    """Write meta/ of the dataset being built in ``tmp`` (info.json last) and summarise it."""
     frames_stored = sum(f["rows"] for f in files if f["table"] == "frames")
     clips_per_split = Counter()
     for r in recs:

@@ -19,6 +19,7 @@ MODES = ("walk", "reroute", "avoid", "yield", "look", "cross", "turn", "start")
 
 
 def smoothstep(x: np.ndarray) -> np.ndarray:
+    """3x^2 - 2x^3 of ``x`` clipped to [0, 1]."""
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3 - 2 * x)
 
@@ -324,4 +325,5 @@ def _reachable(offsets: np.ndarray, e: float, step: float = 0.1) -> np.ndarray:
 
 
 def wrap_angle(a):
+    """Angles (rad) wrapped to [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi

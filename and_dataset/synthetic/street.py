@@ -31,6 +31,7 @@ def road_ranges(opts: SceneOptions) -> np.ndarray:
 
 
 def in_roads(x0: float, x1: float, roads: np.ndarray, margin: float) -> bool:
+    """Whether [x0, x1] comes within ``margin`` of a cross street (``roads`` (R, 2) x ranges)."""
     return bool(np.any((x1 > roads[:, 0] - margin) & (x0 < roads[:, 1] + margin)))
 
 
