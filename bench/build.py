@@ -97,7 +97,7 @@ def every_frame(rec: Path, stride: int = 6, fps: float = 20.0) -> None:
 
 
 def make_site(site: Path, recordings: int, duration: float, size: int, all_frames: bool):
-    from and_dataset.sources.synthetic import SynthOptions, synthesize
+    from and_dataset.synthetic import SynthOptions, synthesize
 
     opts = SynthOptions(seed=1, duration_s=duration, image_size=size, frame_stride=6)
     synthesize(site / "render", opts, name="walk", progress=False)
