@@ -12,7 +12,6 @@ result is the same bytes as one ``ingest_recording`` whatever the split.
 
 from __future__ import annotations
 
-import pickle
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -21,7 +20,6 @@ from and_dataset.frame_pipeline import write_frame
 from and_dataset.sources.jpeg import Decode
 
 RANGE_FRAMES = 256  # kept frames per range: ~14 s of work with fused blur at ~55 ms/frame
-_BLURRERS: dict[bytes, Any] = {}  # FrameBlurrer per FusedBlur, kept across tasks
 
 
 @dataclass(frozen=True)
@@ -109,20 +107,9 @@ def run_range(r: FrameRange) -> RangeDone:
 
         cv2.setNumThreads(1)
     frames, undistort = resolve(r.frames), resolve(r.undistort)
-    blurrer = _blurrer(r.fused)
+    blurrer = r.fused.build() if r.fused is not None else None  # once per process
     out = [
         write_frame(Path(path), r.decode.frame(frames, i), undistort, r.quality, blurrer, i)
         for i, path in zip(r.indices, r.paths, strict=True)
     ]
     return RangeDone(r.recording, r.first, out)
-
-
-def _blurrer(fused):
-    """One detector per process and blur setting: a worker loads it once, for every range."""
-    if fused is None:
-        return None
-    key = pickle.dumps(fused)
-    if key not in _BLURRERS:
-        _BLURRERS.clear()  # another setting: the old detector is not needed any more
-        _BLURRERS[key] = fused.build()
-    return _BLURRERS[key]

@@ -16,7 +16,7 @@ from and_dataset.ingest import IngestConfig, ingest_recording
 from and_dataset.ingested import is_complete
 from and_dataset.ranged_ingest import ingest_in_ranges
 from and_dataset.sources.manifest import RecordingEntry
-from and_dataset.sources.synthetic import SynthOptions, synthesize
+from and_dataset.synthetic import SynthOptions, synthesize
 
 CFG = IngestConfig(width=96, height=96, focal=30.0)
 TIMES = ("created_utc", "seconds_frames", "utc")  # when and how long: differ between runs
