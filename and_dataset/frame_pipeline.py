@@ -25,9 +25,10 @@ REFERENCE = Decode()  # projectaria-tools, full size
 # Starting spawned workers costs 0.5-1.5 s (imports, opening the VRS); below about this
 # many frames one process with a helper thread finishes first (measured: 85 vs 115 fps).
 MIN_FRAMES_FOR_PROCESSES = 500
-# With fused blur a frame costs ~58 ms (the detector), so the start-up (and one detector
-# load per process) pays off far sooner; see docs/performance.md for the measurement.
-MIN_FUSED_FRAMES_FOR_PROCESSES = 150
+# With fused blur (OpenVINO CenterFace) a frame costs 26 ms in one process on its default
+# threads, 35 ms on one thread; a worker's start-up with its detector 2.3 s: two workers
+# on two free cores catch up from ~270 frames (docs/performance.md, measured).
+MIN_FUSED_FRAMES_FOR_PROCESSES = 300
 
 
 def min_frames_for_processes(fused: bool) -> int:
