@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import sys
 from collections import OrderedDict
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -45,7 +45,7 @@ class Executor(Protocol):
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Outcome]: ...
 
     def as_completed(
-        self, fn: Callable[[Any], Any], items: Sequence[Any]
+        self, fn: Callable[[Any], Any], items: Iterable[Any]
     ) -> Iterator[tuple[int, Outcome]]: ...
 
     def share(self, obj: Any) -> Any: ...
@@ -64,8 +64,9 @@ class LocalExecutor:
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Outcome]:
         return [call(fn, item) for item in items]
 
-    def as_completed(self, fn: Callable[[Any], Any], items: Sequence[Any]):
-        """``(position, outcome)`` of each item, in order (one at a time here)."""
+    def as_completed(self, fn: Callable[[Any], Any], items: Iterable[Any]):
+        """``(position, outcome)`` of each item, in order (one at a time here; ``items``
+        may be a generator, each item taken when the one before is done)."""
         for n, item in enumerate(items):
             yield n, call(fn, item)
 
@@ -131,13 +132,17 @@ class RayExecutor:
             outcomes[n] = outcome
         return outcomes
 
-    def as_completed(self, fn: Callable[[Any], Any], items: Sequence[Any]):
-        """``(position, outcome)`` of each item as its task finishes (all submitted first)."""
+    def as_completed(self, fn: Callable[[Any], Any], items: Iterable[Any]):
+        """``(position, outcome)`` of each item as its task finishes; every item is
+        submitted (``items`` may be a generator) before the first outcome is awaited."""
         ray = self._ray
         if ray is None:
             raise RuntimeError("RayExecutor used outside its `with` block")
         task = ray.remote(num_cpus=1, max_retries=0)(call)
-        refs = [task.remote(fn, item) for item in items]
+        submitted, refs = [], []
+        for item in items:  # a generator's next item is made while this one runs
+            submitted.append(item)
+            refs.append(task.remote(fn, item))
         position = {ref: n for n, ref in enumerate(refs)}
         pending = list(refs)
         while pending:
@@ -149,7 +154,7 @@ class RayExecutor:
                 raise exc.as_instanceof_cause() from None
             except ray.exceptions.RayError as exc:  # the worker died (killed, out of memory)
                 lines = str(exc).strip().splitlines() or [type(exc).__name__]
-                name = getattr(items[n], "name", items[n])
+                name = getattr(submitted[n], "name", submitted[n])
                 yield n, Outcome(error=f"{name}: the Ray task failed: {lines[0]}")
 
     def share(self, obj: Any) -> Any:

@@ -1,8 +1,9 @@
 """Ingest many recordings as frame ranges on an executor (``and-build run --executor ray``).
 
-Every recording is planned here (``ingest.plan_ingest``, cheap), all ranges of all of
-them are submitted together (``frame_ranges``), and each recording is finished here as
-soon as its last range is done. A range that fails fails its recording only (its build
+Every recording is planned here (``ingest.plan_ingest``, cheap) and its ranges
+(``frame_ranges``) submitted at once, before the next recording is planned; all ranges of
+all recordings are submitted before any result is awaited, and each recording is finished
+here as soon as its last range is done. A range that fails fails its recording only (its build
 folder is removed once its other ranges have stopped writing into it); the others finish.
 """
 
@@ -16,7 +17,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from and_dataset.errors import AndError
-from and_dataset.frame_ranges import RANGE_FRAMES, RangeDone, plan_ranges, run_range
+from and_dataset.frame_ranges import RANGE_FRAMES, FrameRange, RangeDone, plan_ranges, run_range
 from and_dataset.ingest import (
     IngestConfig,
     IngestPlan,
@@ -62,8 +63,12 @@ def ingest_in_ranges(
     in order (an error string for the failed ones)."""
     results: dict[int, Result] = {}
     builds: dict[int, _Build] = {}
-    tasks = []
-    try:
+    tasks: list[FrameRange] = []  # in the order they were submitted
+    bar = tqdm(total=0, desc="ingest", unit="frame", disable=not progress)
+
+    def planned():
+        """Each recording's ranges right after its plan: the first ones run while the next
+        recordings are planned."""
         for k, entry in enumerate(entries):
             try:
                 rec = entry.open(online_calibration=cfg.calibration == "online")
@@ -77,11 +82,14 @@ def ingest_in_ranges(
                 continue
             ranges = plan_ranges(plan, tmp, k, range_frames, executor.share, executor.remote)
             builds[k] = _Build(plan, context, tmp, len(ranges))
-            tasks += ranges
-        bar = tqdm(total=sum(len(r.indices) for r in tasks), unit="frame", disable=not progress)
+            bar.total += len(plan.keep)
+            bar.refresh()
+            tasks.extend(ranges)
+            yield from ranges
+
+    try:
         with bar:
-            bar.set_description(f"ingest {len(builds)} recordings, {len(tasks)} ranges")
-            for n, outcome in executor.as_completed(run_range, tasks):
+            for n, outcome in executor.as_completed(run_range, planned()):
                 bar.update(len(tasks[n].indices))
                 done = _range_done(builds, tasks[n], outcome)
                 if done is not None:

@@ -44,9 +44,11 @@ def _drop_times(data: bytes) -> bytes:
 
 
 class Reversed(LocalExecutor):
-    """Runs the items last to first: ranges complete out of frame order."""
+    """Takes every item first (as Ray submits them all), then runs them last to first:
+    ranges complete out of frame order."""
 
     def as_completed(self, fn, items):
+        items = list(items)
         for n in reversed(range(len(items))):
             yield n, call(fn, items[n])
 
