@@ -4,6 +4,7 @@ same bytes as one ``ingest_recording``; a range that fails fails its recording o
 from __future__ import annotations
 
 import json
+import pickle
 import shutil
 from pathlib import Path
 
@@ -108,3 +109,25 @@ def test_a_failing_range_fails_its_recording_only(recs, tmp_path):
     assert f"{corrupt}: frame image cannot be decoded" in err2 and "\n" not in err2
     # nothing of walk2 is left, not even its build folder
     assert sorted(p.name for p in work.iterdir()) == [".and-work.json", "walk1"]
+
+
+class Pickling(LocalExecutor):
+    """Shares by pickling, as Ray's object store does: the frame source reopens."""
+
+    def share(self, obj):
+        return pickle.loads(pickle.dumps(obj))
+
+
+def test_vrs_recording_in_ranges_of_a_pickled_source(aea_vrs, tmp_path):
+    from conftest import write_retimed_mps
+
+    mps_dir, _ = write_retimed_mps(aea_vrs, tmp_path / "mps")
+    entry = RecordingEntry("aea", "bedroom", "train", vrs=aea_vrs, mps=mps_dir)
+    cfg = IngestConfig(width=128, height=128, focal=37.5, decoder="jpeg")
+    whole = ingest_recording(entry.open(), tmp_path / "whole", cfg, progress=False)
+    with Pickling() as ex:
+        [(_, res, err)] = ingest_in_ranges([entry], tmp_path / "split", cfg, ex, 3)
+    assert err is None and res.frames == whole.frames > 3
+    ours, ref = recording_bytes(res.path), recording_bytes(whole.path)
+    assert sorted(ours) == sorted(ref)
+    assert [k for k in ours if ours[k] != ref[k]] == []
