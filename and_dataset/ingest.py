@@ -35,7 +35,7 @@ from and_dataset.geometry.camera import (
 from and_dataset.geometry.se3 import interpolate_poses, inverse
 from and_dataset.ingest_output import jsonable, write_outputs
 from and_dataset.ingested import MANIFEST, is_complete
-from and_dataset.pointcloud import PointFilterConfig, filter_points
+from and_dataset.pointcloud import FilteredPoints, PointFilterConfig, filter_points
 from and_dataset.sources.jpeg import Decode, check_decode, plan_decode
 from and_dataset.sources.recording import EyeGaze, Recording, Trajectory
 from and_dataset.timing import thin_mask
@@ -211,7 +211,7 @@ class IngestPlan:
     files: list[str]  # (N,) "frames/NNNNNN.jpg"
     poses: FramePoses
     gaze: dict | None
-    points: object  # pointcloud.FilteredPoints
+    points: FilteredPoints
     calib: object  # projectaria-tools CameraCalibration of the source frames
     calib_info: dict
     fisheye: Fisheye624
