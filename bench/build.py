@@ -4,21 +4,24 @@ process, one after the other, on the same recordings.
 
 One walk is rendered (``--duration`` s, every 6th frame of a 20 fps stream, 1408 px
 frames as Gen1 records them, so decoding costs what a real recording's does) and copied
-by hard links into ``--recordings`` recordings. With ``--every-frame`` each rendered
-frame also stands for the five frames after it (hard links, 20 fps times), and the runs
-keep every frame (``--every 0``); otherwise they use the default 0.3 s step, i.e. the
-frames the default clips use.
+by hard links into ``--recordings`` recordings (``--cache DIR`` keeps the rendering for
+the next run: 1408 px frames take about a second each to render). With
+``--every-frame`` each rendered frame also stands for the five frames after it (hard
+links, 20 fps times), and the runs keep every frame (``--every 0``); otherwise they use
+the default 0.3 s step, i.e. the frames the default clips use.
 
-Prints per stage (check, ingest with fused blur, segment) seconds, used frames/s end to
-end and for ingest, scaling efficiency against the one-worker run, peak memory of the
-driver and of its worker processes (local; Ray's workers are not children of the driver:
-``n/a``), and the projected time for the paper's dataset (274k frames recorded, 45.7k of
-them on the default step) at the measured rate, on this machine and on more cores (the
-one-worker rate per core times the measured two-worker efficiency: a projection). The Ray
-timing starts once its local instance is up (``ray.init``, a few seconds, not counted).
+The one-worker run is held to one core (``sched_setaffinity``, inherited by every
+process and thread it starts), so that it is the per-core baseline. Prints per stage
+(check, ingest with fused blur, segment) seconds, used frames/s end to end and for
+ingest, scaling efficiency against the one-worker run, peak memory of the driver and of
+its worker processes (local; Ray's workers are not children of the driver: ``n/a``), and
+the projected time for the paper's dataset (274k frames recorded, 45.7k of them on the
+default step) at the measured rate, on this machine and on more cores (the one-worker
+rate per core times the measured two-worker efficiency: a projection). The Ray timing
+starts once its local instance is up (``ray.init``, a few seconds, not counted).
 
     python bench/build.py [--recordings 4] [--duration 30] [--size 1408] [--every-frame]
-                          [--no-ray] [--configs local1,local2,ray]
+                          [--no-ray] [--configs local1,local2,ray] [--cache DIR]
 """
 
 from __future__ import annotations
@@ -52,7 +55,9 @@ def one(site: Path, name: str, every: str) -> dict:
 
     from and_cli.build import main
 
-    opts, ray_cpus, _ = CONFIGS[name]
+    opts, ray_cpus, workers = CONFIGS[name]
+    if workers == 1:  # one core, for this process and every process and thread it starts
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     if ray_cpus is not None:
         import ray
 
@@ -83,6 +88,7 @@ def every_frame(rec: Path, stride: int = 6, fps: float = 20.0) -> None:
     table = rec / "rgb" / "frames.csv"
     with table.open(newline="") as fh:
         rows = [(int(r["index"]), int(r["t_ns"])) for r in csv.DictReader(fh)]
+    table.unlink()  # a hard link to the cached rendering: write a file of its own
     out = []
     for index, t_ns in rows:
         src = rec / "rgb" / f"{index:06d}.jpg"
@@ -96,15 +102,18 @@ def every_frame(rec: Path, stride: int = 6, fps: float = 20.0) -> None:
         w.writerows(out)
 
 
-def make_site(site: Path, recordings: int, duration: float, size: int, all_frames: bool):
+def make_site(site: Path, recordings: int, duration: float, size: int, all_frames: bool, cache):
     from and_dataset.synthetic import SynthOptions, synthesize
 
-    opts = SynthOptions(seed=1, duration_s=duration, image_size=size, frame_stride=6)
-    synthesize(site / "render", opts, name="walk", progress=False)
+    render = Path(cache) if cache else site / "render"
+    name = f"walk_{duration:g}s_{size}px"
+    if not (render / name / "rgb" / "frames.csv").is_file():
+        opts = SynthOptions(seed=1, duration_s=duration, image_size=size, frame_stride=6)
+        synthesize(render, opts, name=name, workers=os.cpu_count() or 1, progress=False)
     lines = []
     for i in range(recordings):
         rec = site / "recs" / f"walk{i}"
-        shutil.copytree(site / "render" / "walk", rec, copy_function=os.link)
+        shutil.copytree(render / name, rec, copy_function=os.link)
         if all_frames:
             every_frame(rec)
         lines.append(f'[[recording]]\nfolder = "recs/walk{i}"\nlocation = "loc{i}"\n')
@@ -147,6 +156,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=1408, help="synthetic frame width, px")
     ap.add_argument("--every-frame", action="store_true", help="keep every frame (--every 0)")
     ap.add_argument("--no-ray", action="store_true")
+    ap.add_argument("--cache", help="keep the rendered walk in this folder, reuse it next time")
     ap.add_argument("--configs", help="comma-separated subset of the configurations")
     ap.add_argument("--one", nargs=3, metavar=("SITE", "CONFIG", "EVERY"), help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -159,7 +169,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         site = Path(tmp)
         t = time.perf_counter()
-        make_site(site, a.recordings, a.duration, a.size, a.every_frame)
+        make_site(site, a.recordings, a.duration, a.size, a.every_frame, a.cache)
         print(f"rendered in {time.perf_counter() - t:.0f} s", file=sys.stderr)
         results = {}
         for name in names:
