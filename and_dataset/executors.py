@@ -80,6 +80,89 @@ class LocalExecutor:
         close_engines()
 
 
+class ProcessExecutor:
+    """Items on ``workers`` spawned processes kept for the whole run (``and-build run
+    --frame-workers N``): every recording's frame ranges share one pool, so process
+    start-up (imports, detector compile: ~2.3 s) is paid once, not per recording.
+
+    The pool starts once the items given reach ``start_at`` in ``weight`` (start-up
+    only pays off above that much work); a run that ends below it runs its items here,
+    one after the other, as ``LocalExecutor`` would.
+    """
+
+    name = "local"
+    remote = False  # items run here until the pool starts: progress bars are fine
+
+    def __init__(self, workers: int, start_at: float = 0, weight=lambda item: 1):
+        self.workers, self.start_at, self.weight = workers, start_at, weight
+        self._pool = None
+
+    def __enter__(self) -> ProcessExecutor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=exc[0] is not None)
+            self._pool = None
+        close_engines()
+
+    def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Outcome]:
+        outcomes: list[Any] = [None] * len(items)
+        for n, outcome in self.as_completed(fn, items):
+            outcomes[n] = outcome
+        return outcomes
+
+    def as_completed(self, fn: Callable[[Any], Any], items: Iterable[Any]):
+        """``(position, outcome)`` as items finish; every item is submitted (``items`` may
+        be a generator) before the first outcome is awaited."""
+        import concurrent.futures as cf
+
+        held, total, futures = [], 0.0, {}
+        for item in items:
+            if self._pool is None:
+                held.append(item)
+                total += self.weight(item)
+                if total < self.start_at:
+                    continue
+                self._pool = self._start()
+                item_list, held = held, []
+            else:
+                item_list = [item]
+            for it in item_list:
+                futures[self._pool.submit(call, fn, it)] = len(futures)
+        if self._pool is None:  # too little work for the pool: here, in order
+            for n, item in enumerate(held):
+                yield n, call(fn, item)
+            return
+        for future in cf.as_completed(futures):
+            yield futures[future], future.result()
+
+    def share(self, obj: Any) -> Any:
+        return obj  # pickled with each range (the undistortion map is a few MB)
+
+    def _start(self):
+        import multiprocessing as mp
+        import os
+        from concurrent.futures import ProcessPoolExecutor
+
+        threads = max(1, (os.cpu_count() or 1) // self.workers)
+        ctx = mp.get_context("spawn")  # a forked child would share this process's decoders
+        return ProcessPoolExecutor(
+            self.workers, mp_context=ctx, initializer=_init_pool_worker, initargs=(threads,)
+        )
+
+
+POOL_THREADS = 0  # in a ProcessExecutor worker: the threads each task may use (0: any)
+
+
+def _init_pool_worker(threads: int) -> None:
+    import cv2
+
+    global POOL_THREADS
+    POOL_THREADS = threads
+    cv2.setNumThreads(threads)
+
+
 def import_ray():
     try:
         import ray

@@ -1,6 +1,6 @@
 """Frame ranges: a recording's kept frames cut into contiguous slices, each one task of an
-executor (``and-build run --executor ray``), so that one long recording keeps many
-workers busy.
+executor (``and-build run --executor ray``, or the local pool of ``--frame-workers N``),
+so that one long recording keeps many workers busy.
 
 A range does the expensive per-frame work of ingest (decode, undistort, fused blur,
 encode, write into the recording's ``.partial`` build folder) and returns what each frame
@@ -100,14 +100,17 @@ def plan_ranges(
 
 def run_range(r: FrameRange) -> RangeDone:
     """Decode, undistort, (blur,) encode and write every frame of ``r``."""
-    from and_dataset.executors import resolve
+    from and_dataset import executors
 
     if r.one_core:
         import cv2
 
         cv2.setNumThreads(1)
-    frames, undistort = resolve(r.frames), resolve(r.undistort)
-    blurrer = r.fused.build() if r.fused is not None else None  # once per process
+    frames, undistort = executors.resolve(r.frames), executors.resolve(r.undistort)
+    fused, threads = r.fused, executors.POOL_THREADS  # threads: a local pool worker's share
+    if fused is not None and threads and not fused.spec.threads:
+        fused = replace(fused, spec=replace(fused.spec, threads=threads))
+    blurrer = fused.build() if fused is not None else None  # once per process
     out = [
         write_frame(Path(path), r.decode.frame(frames, i), undistort, r.quality, blurrer, i)
         for i, path in zip(r.indices, r.paths, strict=True)

@@ -125,9 +125,10 @@ every_option = click.option(
     "--frame-workers",
     default=min(os.cpu_count() or 1, 4),
     type=click.IntRange(min=1),
-    help="Processes decoding one recording's frames (1: one process; used from "
-    f"{MIN_FRAMES_FOR_PROCESSES} frames up, {MIN_FUSED_FRAMES_FOR_PROCESSES} with --blur, and "
-    "only when --workers is 1).",
+    help="Frame worker processes, one pool for the whole run: every recording's frame "
+    "ranges (--range-frames of `run`) go to it (1: all in this process; the pool starts "
+    f"once the run has {MIN_FRAMES_FOR_PROCESSES} frames, {MIN_FUSED_FRAMES_FOR_PROCESSES} "
+    "with --blur; only when --workers is 1).",
 )
 @click.option(
     "--blur",
@@ -261,8 +262,10 @@ def run_ingest(
 ) -> list[tuple[str, str]]:
     """Ingest every entry; a failing recording is reported and the others carry on.
 
-    With ``executor`` (``and_dataset.executors``), each recording is one of its tasks, or
-    with a remote one (Ray) each range of ``range_frames`` kept frames of each recording."""
+    With a remote ``executor`` (Ray) each range of ``range_frames`` kept frames of each
+    recording is one of its tasks; with ``frame_workers`` >= 2 those ranges run on one pool
+    of that many processes for the whole run (started once there is enough work for it);
+    otherwise each recording is one task of ``executor`` (or of a pool of ``workers``)."""
     results = []
     if executor is not None and executor.remote:
         from and_dataset.ranged_ingest import ingest_in_ranges
@@ -270,6 +273,17 @@ def run_ingest(
         results = ingest_in_ranges(
             entries, out, cfg, executor, range_frames, overwrite, blur, progress
         )
+    elif frame_workers > 1 and workers <= 1:  # one pool of frame workers for every recording
+        from and_dataset.executors import ProcessExecutor
+        from and_dataset.frame_pipeline import min_frames_for_processes
+        from and_dataset.ranged_ingest import ingest_in_ranges
+
+        start_at = min_frames_for_processes(blur is not None)
+        pool = ProcessExecutor(frame_workers, start_at, weight=lambda r: len(r.indices))
+        with pool:
+            results = ingest_in_ranges(
+                entries, out, cfg, pool, range_frames, overwrite, blur, progress
+            )
     elif executor is not None:
         task = partial(_one, out=out, cfg=cfg, overwrite=overwrite, progress=progress, blur=blur)
         task = partial(task, frame_workers=frame_workers)

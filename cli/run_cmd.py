@@ -46,8 +46,10 @@ from and_dataset.sources.manifest import read_manifest
     "--frame-workers",
     default=min(os.cpu_count() or 1, 4),
     type=click.IntRange(min=1),
-    help="Decoding processes per recording in ingest (--executor local; used from "
-    f"{MIN_FRAMES_FOR_PROCESSES} frames up, {MIN_FUSED_FRAMES_FOR_PROCESSES} with fused blur).",
+    help="Frame worker processes of ingest (--executor local), one pool for the whole "
+    "run that every recording's frame ranges go to (1: all in this process; the pool "
+    f"starts once the run has {MIN_FRAMES_FOR_PROCESSES} frames, "
+    f"{MIN_FUSED_FRAMES_FOR_PROCESSES} with fused blur).",
 )
 @click.option(
     "--blur-workers", default=1, type=click.IntRange(min=1), help="Detector processes in blur."
@@ -82,8 +84,9 @@ from and_dataset.sources.manifest import read_manifest
     default=RANGE_FRAMES,
     show_default=True,
     type=click.IntRange(min=1),
-    help="With --executor ray: each recording's kept frames are ingested in ranges of at "
-    "most this many frames, each one Ray task of one CPU (all recordings' ranges at once).",
+    help="Each recording's kept frames are ingested in ranges of at most this many "
+    "frames, each one task (a Ray task of one CPU, or one job of the local frame "
+    "workers); all recordings' ranges are submitted at once.",
 )
 @click.option(
     "--ray-address",

@@ -4,6 +4,7 @@ same bytes as one ``ingest_recording``; a range that fails fails its recording o
 from __future__ import annotations
 
 import json
+import os
 import pickle
 import shutil
 from pathlib import Path
@@ -131,3 +132,22 @@ def test_vrs_recording_in_ranges_of_a_pickled_source(aea_vrs, tmp_path):
     ours, ref = recording_bytes(res.path), recording_bytes(whole.path)
     assert sorted(ours) == sorted(ref)
     assert [k for k in ours if ours[k] != ref[k]] == []
+
+
+def _pid(_item) -> int:
+    return os.getpid()
+
+
+def test_local_pool_starts_only_for_enough_work():
+    """Below ``start_at`` the items run here, in order; from it on, on the pool's processes,
+    every item once."""
+    from and_dataset.executors import ProcessExecutor
+
+    with ProcessExecutor(2, start_at=5) as ex:
+        small = list(ex.as_completed(_pid, range(4)))
+    assert [n for n, _ in small] == [0, 1, 2, 3]
+    assert all(o.value == os.getpid() for _, o in small)
+    with ProcessExecutor(2, start_at=5) as ex:
+        big = list(ex.as_completed(_pid, range(12)))
+    assert sorted(n for n, _ in big) == list(range(12))
+    assert all(o.error is None and o.value != os.getpid() for _, o in big)
