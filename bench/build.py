@@ -120,10 +120,27 @@ def make_site(site: Path, recordings: int, duration: float, size: int, all_frame
     (site / "m.toml").write_text("\n".join(lines))
 
 
-def report(results: dict, a) -> None:
+def reference_decode_ms(site: Path) -> float:
+    """ms to decode one rendered frame on one core: this machine's speed, for comparing
+    runs taken on different days (the same VM has measured 8 and 18 ms here)."""
+    import cv2
+    import numpy as np
+
+    frame = next(iter(sorted((site / "recs" / "walk0" / "rgb").glob("*.jpg"))))
+    buf = np.frombuffer(frame.read_bytes(), np.uint8)
+    cv2.setNumThreads(1)
+    cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    t = time.perf_counter()
+    for _ in range(20):
+        cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    return (time.perf_counter() - t) / 20 * 1000
+
+
+def report(results: dict, a, decode_ms: float) -> None:
     base = results.get("local, 1 worker")
     kind = "every frame (--every 0)" if a.every_frame else "default step (--every 0.3)"
-    print(f"{a.recordings} synthetic recordings of {a.duration:g} s at {a.size} px, {kind}")
+    print(f"{a.recordings} synthetic recordings of {a.duration:g} s at {a.size} px, {kind}; "
+          f"one frame's JPEG decode on one core: {decode_ms:.1f} ms")  # fmt: skip
     print("| config | frames | check s | ingest+blur f/s | segment s | end-to-end f/s "
           "| efficiency | driver MiB | worker MiB | paper's dataset |")  # fmt: skip
     print("|---" * 10 + "|")
@@ -171,13 +188,14 @@ def main() -> None:
         t = time.perf_counter()
         make_site(site, a.recordings, a.duration, a.size, a.every_frame, a.cache)
         print(f"rendered in {time.perf_counter() - t:.0f} s", file=sys.stderr)
+        decode_ms = reference_decode_ms(site)
         results = {}
         for name in names:
             every = "0" if a.every_frame else "0.3"
             cmd = [sys.executable, __file__, "--one", str(site), name, every]
             out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
             results[name] = json.loads(out.strip().splitlines()[-1])
-    report(results, a)
+    report(results, a, decode_ms)
 
 
 if __name__ == "__main__":

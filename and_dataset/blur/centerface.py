@@ -277,6 +277,7 @@ def _openvino_forward(path: Path, threads: int, precision: str):
     except RuntimeError as exc:
         raise InputError(f"OpenVINO cannot load the model ({exc})"[:300], path) from exc
     config = {"INFERENCE_PRECISION_HINT": precision, "PERFORMANCE_HINT": "LATENCY"}
+    config["ENABLE_CPU_PINNING"] = False  # pinned, every process would take the same core
     if threads:
         config["INFERENCE_NUM_THREADS"] = threads
     compiled: dict[tuple[int, ...], object] = {}
