@@ -10,7 +10,9 @@ the next run: 1408 px frames take about a second each to render). With
 links, 20 fps times), and the runs keep every frame (``--every 0``); otherwise they use
 the default 0.3 s step, i.e. the frames the default clips use.
 
-The one-worker run is held to one core (``sched_setaffinity``, inherited by every
+The configurations take ``--repeat`` turns each, one after the other, and each keeps its
+fastest turn (this VM's speed drifts by 20-30 % within minutes). The one-worker run is
+held to one core (``sched_setaffinity``, inherited by every
 process and thread it starts), so that it is the per-core baseline. Prints per stage
 (check, ingest with fused blur, segment) seconds, used frames/s end to end and for
 ingest, scaling efficiency against the one-worker run, peak memory of the driver and of
@@ -22,6 +24,7 @@ starts once its local instance is up (``ray.init``, a few seconds, not counted).
 
     python bench/build.py [--recordings 4] [--duration 30] [--size 1408] [--every-frame]
                           [--no-ray] [--configs local1,local2,ray] [--cache DIR]
+                          [--repeat 2]
 """
 
 from __future__ import annotations
@@ -173,6 +176,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=1408, help="synthetic frame width, px")
     ap.add_argument("--every-frame", action="store_true", help="keep every frame (--every 0)")
     ap.add_argument("--no-ray", action="store_true")
+    ap.add_argument("--repeat", type=int, default=2, help="turns per configuration (fastest kept)")
     ap.add_argument("--cache", help="keep the rendered walk in this folder, reuse it next time")
     ap.add_argument("--configs", help="comma-separated subset of the configurations")
     ap.add_argument("--one", nargs=3, metavar=("SITE", "CONFIG", "EVERY"), help=argparse.SUPPRESS)
@@ -190,11 +194,16 @@ def main() -> None:
         print(f"rendered in {time.perf_counter() - t:.0f} s", file=sys.stderr)
         decode_ms = reference_decode_ms(site)
         results = {}
-        for name in names:
-            every = "0" if a.every_frame else "0.3"
-            cmd = [sys.executable, __file__, "--one", str(site), name, every]
-            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-            results[name] = json.loads(out.strip().splitlines()[-1])
+        for _ in range(a.repeat):  # the configurations take turns; each keeps its fastest
+            for name in names:
+                every = "0" if a.every_frame else "0.3"
+                cmd = [sys.executable, __file__, "--one", str(site), name, every]
+                out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+                r = json.loads(out.strip().splitlines()[-1])
+                if name not in results or r["seconds"] < results[name]["seconds"]:
+                    results[name] = r
+                for tag in ("w_", "d_"):  # the next turn builds from scratch again
+                    shutil.rmtree(site / (tag + re.sub(r"\W+", "_", name)), ignore_errors=True)
     report(results, a, decode_ms)
 
 
