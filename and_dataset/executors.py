@@ -55,6 +55,14 @@ class Executor(Protocol):
     def __exit__(self, *exc) -> None: ...
 
 
+def in_order(completed: Iterable[tuple[int, Outcome]], n: int) -> list[Outcome]:
+    """The outcomes ``as_completed`` yields, put back in the items' order."""
+    outcomes: list[Any] = [None] * n
+    for k, outcome in completed:
+        outcomes[k] = outcome
+    return outcomes
+
+
 class LocalExecutor:
     """Each item in turn, in this process (what ``and-build run`` always did)."""
 
@@ -107,10 +115,7 @@ class ProcessExecutor:
         close_engines()
 
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Outcome]:
-        outcomes: list[Any] = [None] * len(items)
-        for n, outcome in self.as_completed(fn, items):
-            outcomes[n] = outcome
-        return outcomes
+        return in_order(self.as_completed(fn, items), len(items))
 
     def as_completed(self, fn: Callable[[Any], Any], items: Iterable[Any]):
         """``(position, outcome)`` as items finish; every item is submitted (``items`` may
@@ -210,10 +215,7 @@ class RayExecutor:
             self._started = False
 
     def map(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> list[Outcome]:
-        outcomes: list[Any] = [None] * len(items)
-        for n, outcome in self.as_completed(fn, items):
-            outcomes[n] = outcome
-        return outcomes
+        return in_order(self.as_completed(fn, items), len(items))
 
     def as_completed(self, fn: Callable[[Any], Any], items: Iterable[Any]):
         """``(position, outcome)`` of each item as its task finishes; every item is
