@@ -273,7 +273,6 @@ class UndistortMap:
         self.source = source
         self.rounding = rounding
         self._fixed = cv2.convertMaps(self.map_x, self.map_y, cv2.CV_16SC2)
-        self._lut16 = np.arange(256, dtype=np.uint16) << 8
         self._local = threading.local()
 
     def apply(self, image: np.ndarray, bgr: bool = False) -> np.ndarray:
@@ -294,7 +293,7 @@ class UndistortMap:
             return cv2.cvtColor(out, cv2.COLOR_RGB2BGR) if bgr else out
         # floor(bilinear) = high byte of the bilinear value of the image scaled by 256.
         image16, out16 = self._buffers(image.shape)
-        cv2.LUT(image, self._lut16, dst=image16)
+        np.left_shift(image, 8, out=image16, dtype=np.uint16)  # 2.1 ms at 1408 px (LUT: 5.1)
         cv2.remap(
             image16,
             self.map_x,
@@ -304,9 +303,9 @@ class UndistortMap:
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=0,
         )
-        h, w = self.map_x.shape
-        high = out16.view(np.uint8).reshape(h, w, image.shape[2], 2)[..., 1]
-        return np.ascontiguousarray(high[..., ::-1] if bgr else high)
+        high = np.right_shift(out16, 8, out=out16).astype(np.uint8)  # 0.4 ms (a strided
+        # copy of the high bytes, reversed: 1.9 ms)
+        return cv2.cvtColor(high, cv2.COLOR_RGB2BGR) if bgr else high
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
