@@ -124,17 +124,15 @@ class ProcessExecutor:
 
         held, total, futures = [], 0.0, {}
         for item in items:
+            held.append(item)
             if self._pool is None:
-                held.append(item)
                 total += self.weight(item)
                 if total < self.start_at:
                     continue
                 self._pool = self._start()
-                item_list, held = held, []
-            else:
-                item_list = [item]
-            for it in item_list:
+            for it in held:
                 futures[self._pool.submit(call, fn, it)] = len(futures)
+            held.clear()
         if self._pool is None:  # too little work for the pool: here, in order
             for n, item in enumerate(held):
                 yield n, call(fn, item)

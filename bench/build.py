@@ -75,6 +75,8 @@ def one(site: Path, name: str, every: str) -> dict:
         ray.shutdown()
     if r.exit_code != 0:
         raise SystemExit(f"{name}: run failed: {r.output}")
+    for built in (f"w_{tag}", f"d_{tag}"):  # the next turn builds from scratch again
+        shutil.rmtree(site / built)
     stages = dict(
         (k, float(v)) for k, v in re.findall(r"(\w+) ([\d.]+) s", r.stdout.split("time per")[1])
     )
@@ -202,8 +204,6 @@ def main() -> None:
                 r = json.loads(out.strip().splitlines()[-1])
                 if name not in results or r["seconds"] < results[name]["seconds"]:
                     results[name] = r
-                for tag in ("w_", "d_"):  # the next turn builds from scratch again
-                    shutil.rmtree(site / (tag + re.sub(r"\W+", "_", name)), ignore_errors=True)
     report(results, a, decode_ms)
 
 
