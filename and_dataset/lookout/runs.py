@@ -15,6 +15,7 @@ import csv
 import io
 import json
 import os
+import pickle
 import random
 import shutil
 from pathlib import Path
@@ -122,10 +123,26 @@ def save_checkpoint(run: RunFolder, state: dict, step: int, keep: int) -> Path:
     return final
 
 
+def _numpy_rng_globals() -> list:
+    """What the NumPy RNG state of a checkpoint pickles (an ndarray of uint32), allowed
+    through torch's weights-only unpickler beside tensors and plain data."""
+    reconstruct = np.ndarray.__reduce__(np.zeros(1, np.uint32))[0]  # numpy(._core).multiarray
+    return [np.dtype, np.ndarray, reconstruct, type(np.dtype(np.uint32))]
+
+
 def load_checkpoint(path: Path, map_location="cpu") -> dict:
+    """A checkpoint read with ``weights_only=True``: tensors, plain data and the NumPy RNG
+    array only, so a checkpoint from someone else's folder cannot run code when loaded."""
     try:
-        # Our own file: it holds NumPy / Python RNG states, not only tensors.
-        return torch.load(path, map_location=map_location, weights_only=False)
+        with torch.serialization.safe_globals(_numpy_rng_globals()):
+            return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        lines = [ln.strip() for ln in str(exc).splitlines() if "global" in ln.lower()]
+        first = lines[0].removeprefix("WeightsUnpickler error: ") if lines else type(exc).__name__
+        raise InputError(
+            f"checkpoint holds more than weights and plain data, refused unloaded ({first})",
+            path,
+        ) from exc
     except (OSError, RuntimeError, EOFError) as exc:
         raise InputError(f"unreadable checkpoint ({exc})", path) from exc
 

@@ -15,6 +15,7 @@ import pyarrow.parquet as pq
 from and_dataset.errors import InputError
 from and_dataset.interop.remote import RemoteRoot, is_remote
 from and_dataset.shards import schema as shard_schema
+from and_dataset.untrusted import contained, relative_path_problem
 
 
 def _read_json(path: Path, text: bytes | None = None):
@@ -60,7 +61,7 @@ class AndDataset:
                 f"{shard_schema.major(shard_schema.version())}.x)",
                 info_path,
             )
-        self.files = self._json("meta/shards.json")
+        self.files = self._checked_entries(self._json("meta/shards.json"))
         clip = self.info["clip"]
         self.past, self.future = int(clip["past"]), int(clip["future"])
         self.T = self.past + self.future
@@ -77,11 +78,29 @@ class AndDataset:
             raise InputError(f"no statistics for split {split!r} (has {sorted(stats)})", self.root)
         return stats[split]
 
+    def _checked_entries(self, entries) -> list[dict]:
+        """meta/shards.json entries whose paths stay inside the root and whose shard files
+        are named ``shards/NNNNN.<table>.parquet`` (a dataset is data, never a pointer to
+        other files)."""
+        where = self._path("meta/shards.json")
+        if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+            raise InputError("a list of file entries expected", where)
+        for e in entries:
+            rel = e.get("file")
+            if self.remote is None:
+                contained(self.root, rel, where)
+            elif (problem := relative_path_problem(rel)) is not None:
+                raise InputError(f"{problem}; paths in it must stay inside the dataset", where)
+            if e.get("table") in ("frames", "clips"):
+                _shard_number(rel, e["table"], where)
+        return entries
+
     @cached_property
     def shards(self) -> list[ShardFiles]:
+        where = self._path("meta/shards.json")
         numbers = sorted(
             {
-                int(Path(f["file"]).name.split(".")[0])
+                _shard_number(f["file"], f["table"], where)
                 for f in self.files
                 if f["table"] in ("frames", "clips")
             }
@@ -145,9 +164,26 @@ class AndDataset:
         return table
 
     def points(self, recording_id: str) -> np.ndarray:
-        path = self._path(f"points/{recording_id}.parquet")
+        rel = f"points/{recording_id}.parquet"
+        if self.remote is None:
+            path = contained(self.root, rel, self.root)
+        elif (problem := relative_path_problem(rel)) is not None:
+            raise InputError(problem, self.root)
+        else:
+            path = self._path(rel)
         t = self.read_table(path, "points")
         return np.stack([t[k].to_numpy() for k in "xyz"], axis=1)
+
+
+def _shard_number(rel: str, table: str, where) -> int:
+    """The NNNNN of ``shards/NNNNN.<table>.parquet``; any other name is refused in one line."""
+    head, _, name = rel.rpartition("/")
+    number, _, rest = name.partition(".")
+    if head != "shards" or rest != f"{table}.parquet" or not number.isdigit():
+        raise InputError(
+            f"{table} shard entry {rel!r} is not named shards/NNNNN.{table}.parquet", where
+        )
+    return int(number)
 
 
 def fixed_to_numpy(column, shape: tuple[int, ...]) -> np.ndarray:
