@@ -106,7 +106,9 @@ def load_npy(path: Path | str, shapes: tuple[tuple[int | None, ...], ...] | None
 
 
 def _fits(shape: tuple[int, ...], want: tuple[int | None, ...]) -> bool:
-    return len(shape) == len(want) and all(w is None or w == n for n, w in zip(shape, want))
+    return len(shape) == len(want) and all(
+        w is None or w == n for n, w in zip(shape, want, strict=True)
+    )
 
 
 def relative_path_problem(rel: object) -> str | None:

@@ -41,6 +41,9 @@ def _register() -> None:
     from and_cli.check_cmd import check
 
     main.add_command(check)
+    from and_cli.release_cmd import import_release
+
+    main.add_command(import_release)
 
 
 _register()

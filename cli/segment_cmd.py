@@ -280,19 +280,35 @@ def validate(dataset, deep):
 @click.option(
     "--format",
     "fmt",
-    type=click.Choice(["embed-frames", "lerobot"]),
-    help="embed-frames: one row per clip; lerobot: a LeRobot v3 dataset (docs/lerobot.md). "
-    "Needs --embed-frames instead when left out.",
+    type=click.Choice(["embed-frames", "lerobot", "lookout-release", "vint"]),
+    help="embed-frames: one row per clip; lerobot: a LeRobot v3 dataset (docs/lerobot.md); "
+    "lookout-release: the released dataset's session layout; vint: GNM/ViNT/NoMaD "
+    "trajectory folders (docs/release.md). Needs --embed-frames instead when left out.",
 )
 @overwrite_option()
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
 def export(dataset, out, embed_frames, fmt, overwrite, quiet):
-    """Write self-contained one-row-per-clip shards, or a LeRobot v3 dataset."""
+    """Write self-contained one-row-per-clip shards, a LeRobot v3 dataset, the release's
+    session layout or ViNT trajectory folders."""
     if fmt is None and not embed_frames:
         raise click.UsageError("give --embed-frames or --format {embed-frames,lerobot}")
     if embed_frames and fmt not in (None, "embed-frames"):
         raise click.UsageError(f"--embed-frames and --format {fmt} are two formats; give one")
+    if fmt in ("lookout-release", "vint"):
+        from and_dataset.interop.release_export import export_release, export_vint
+
+        check_output(out, EXPORT, overwrite, inputs=[dataset])
+        if fmt == "vint":
+            info = export_vint(dataset, out, progress=not quiet, overwrite=overwrite)
+            click.echo(f"exported {info['trajectories']} trajectories (vint) -> {out}")
+        else:
+            info = export_release(dataset, out, progress=not quiet, overwrite=overwrite)
+            click.echo(
+                f"exported {info['sessions']} sessions, {info['frames']} frames "
+                f"(lookout-release) -> {out}"
+            )
+        return
     if fmt == "lerobot":
         from and_dataset.interop.lerobot import LEROBOT, export_lerobot
 

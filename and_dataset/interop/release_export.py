@@ -1,0 +1,254 @@
+"""Export an AND dataset in the released dataset's layout (``--format lookout-release``)
+or the GNM / ViNT / NoMaD training layout (``--format vint``); docs/release.md.
+
+The shards keep each stored frame's ``world_T_camera`` but not the device frame of the
+VRS, so a lookout-release export takes the stored camera as the device:
+``device_T_rgbcam.npy`` is the identity and the closed-loop trajectory holds
+``world_T_camera`` at the frame times (``rgb_data/device_T_cpf.npy``, our addition, keeps
+the central pupil frame). ``import-release`` of the export gives back the same poses.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import pickle
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from and_dataset.atomic import EXPORT, building, check_output
+from and_dataset.depth import decode_depth_png
+from and_dataset.errors import InputError, OutputError
+from and_dataset.interop.release import (
+    CPF_FILE,
+    DEPTH_SUFFIX,
+    EXTRINSIC_FILE,
+    FRAMES_DIR,
+    INFO_FILE,
+    K_FILE,
+    POINTS_FILE,
+    TRAJECTORY_FILE,
+)
+from and_dataset.jpeg import decode_rgb
+from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+from and_dataset.synthetic.mps import POINT_COLUMNS, TRAJECTORY_COLUMNS
+
+SESSIONS_CSV = "sessions.csv"  # session,location,split: `import-release --manifest` reads it
+GRAPH_UID = "and-export"
+_FRAME_COLUMNS = ["frame_index", "t_ns", "jpeg", "K", "world_T_camera", "gravity_world"]
+
+
+def recording_frames(ds: AndDataset, rid: str) -> dict:
+    """Every stored frame of recording ``rid`` once, sorted by frame index (plus the
+    ``camera_T_cpf`` and, where the shards have it, ``depth_png`` columns)."""
+    parts = []
+    for shard in ds.shards:
+        pf = ds.open_parquet(shard.frames, "frames")
+        names = set(pf.schema_arrow.names)
+        cols = _FRAME_COLUMNS + [c for c in ("camera_T_cpf", "depth_png") if c in names]
+        t = ds.read_table(shard.frames, "frames", ["recording_id", *cols])
+        t = t.filter(pc.equal(t["recording_id"], rid))
+        if t.num_rows:
+            parts.append(t.drop_columns(["recording_id"]))
+    if not parts:
+        raise InputError(f"recording {rid} has no stored frames", ds.root)
+    names = set.intersection(*(set(p.column_names) for p in parts))
+    table = pa.concat_tables([p.select(sorted(names)) for p in parts])
+    _, first = np.unique(table["frame_index"].to_numpy(), return_index=True)
+    table = table.take(pa.array(first))  # sorted by frame index, shard duplicates dropped
+    out = {
+        "frame_index": table["frame_index"].to_numpy(),
+        "t_ns": table["t_ns"].to_numpy(),
+        "jpeg": table["jpeg"].to_pylist(),
+        "K": fixed_to_numpy(table["K"], (3, 3)),
+        "world_T_camera": fixed_to_numpy(table["world_T_camera"], (4, 4)),
+        "gravity_world": fixed_to_numpy(table["gravity_world"], (3,)),
+    }
+    if "camera_T_cpf" in names:
+        out["camera_T_cpf"] = fixed_to_numpy(table["camera_T_cpf"], (4, 4))
+    if "depth_png" in names:
+        out["depth_png"] = table["depth_png"].to_pylist()
+    return out
+
+
+def _recordings(ds: AndDataset) -> dict[str, tuple[str, str]]:
+    clips = ds.clips(columns=["recording_id", "location", "split"])
+    if clips.num_rows == 0:
+        raise InputError("the dataset has no clips to export", ds.root)
+    out: dict[str, tuple[str, str]] = {}
+    for rid, loc, split in zip(
+        clips["recording_id"].to_pylist(),
+        clips["location"].to_pylist(),
+        clips["split"].to_pylist(),
+        strict=True,
+    ):
+        out.setdefault(rid, (loc, split))
+    return out
+
+
+def _session_name(rid: str, root) -> str:
+    if not rid or "/" in rid or "\\" in rid or rid.startswith(".") or rid in ("..",):
+        raise InputError(f"recording id {rid!r} cannot name a session folder", root)
+    return rid
+
+
+def _write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data)
+
+
+def _npy(path: Path, arr: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.save(path, np.ascontiguousarray(arr), allow_pickle=False)
+
+
+def write_trajectory_csv(path: Path, t_ns, world_T_device, gravity_world) -> None:
+    """MPS ``closed_loop_trajectory.csv`` with one row per pose (microsecond timestamps,
+    17 significant digits so that the poses read back to float64 rounding)."""
+    q = Rotation.from_matrix(world_T_device[:, :3, :3]).as_quat()  # x, y, z, w
+    t = world_T_device[:, :3, 3]
+    rows = [TRAJECTORY_COLUMNS]
+    for i in range(len(t_ns)):
+        g = gravity_world[i]
+        rows.append(
+            f"{GRAPH_UID},{int(t_ns[i]) // 1000},{int(t_ns[i])},"
+            + ",".join(f"{v:.17g}" for v in (*t[i], *q[i]))
+            + ",0,0,0,0,0,0,"
+            + ",".join(f"{v:.17g}" for v in g)
+            + ",1.0,0,0,0,0,0,0,0,1"
+        )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(rows) + "\n")
+
+
+def write_points_csv(path: Path, xyz_world: np.ndarray) -> None:
+    """MPS ``semidense_points.csv.gz`` of the filtered points (no uncertainties kept: 0)."""
+    lines = [POINT_COLUMNS]
+    lines += [
+        f"{i},{GRAPH_UID},{x:.9g},{y:.9g},{z:.9g},0,0" for i, (x, y, z) in enumerate(xyz_world)
+    ]
+    with open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as fh:
+        fh.write(("\n".join(lines) + "\n").encode())
+
+
+def _frame_name(index: int, width: int, focal: float) -> str:
+    return f"{index}_undistorted_{width}_{focal:g}"
+
+
+def export_session(ds: AndDataset, rid: str, folder: Path) -> int:
+    """One recording as a release session folder; returns the frames written."""
+    f = recording_frames(ds, rid)
+    K = f["K"][0]
+    if not np.allclose(f["K"], K):
+        raise InputError(f"recording {rid} has frames of several cameras", ds.root)
+    first = decode_rgb(f["jpeg"][0])
+    height, width = first.shape[:2]
+    focal = float(K[0, 0])
+    for n, index in enumerate(f["frame_index"].tolist()):
+        rgb = decode_rgb(f["jpeg"][n])
+        ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        if not ok:
+            raise OutputError("PNG encoding failed", folder)
+        name = _frame_name(index, width, focal)
+        _write(folder / FRAMES_DIR / f"{name}.png", png.tobytes())
+        depth = f.get("depth_png", [None] * len(f["jpeg"]))[n]
+        if depth is not None:
+            _npy(folder / FRAMES_DIR / f"{name}{DEPTH_SUFFIX}", decode_depth_png(depth))
+    _npy(folder / K_FILE, K)
+    _npy(folder / EXTRINSIC_FILE, np.eye(4))  # the device is the stored camera (see above)
+    if "camera_T_cpf" in f:
+        _npy(folder / CPF_FILE, f["camera_T_cpf"][0])
+    info = [(int(i), int(t)) for i, t in zip(f["frame_index"], f["t_ns"], strict=True)]
+    _write(folder / INFO_FILE, pickle.dumps(info, protocol=4))
+    write_trajectory_csv(
+        folder / TRAJECTORY_FILE, f["t_ns"], f["world_T_camera"], f["gravity_world"]
+    )
+    xyz = ds.points(rid).astype(np.float64)
+    _npy(folder / POINTS_FILE, xyz)
+    write_points_csv(folder / "slam" / "semidense_points.csv.gz", xyz)
+    return len(info)
+
+
+def export_release(
+    root: Path | str, out: Path, progress: bool = True, overwrite: bool = False
+) -> dict:
+    """Write ``out/<recording>/`` per recording in the release layout, ``sessions.csv``
+    (location and split of each) and ``export.json`` last; returns the latter."""
+    out = Path(out)
+    check_output(out, EXPORT, overwrite, inputs=[] if isinstance(root, str) else [root])
+    ds = AndDataset(root)
+    recordings = _recordings(ds)
+    with building(out, EXPORT, overwrite) as tmp:
+        frames = 0
+        lines = ["session,location,split"]
+        for rid in tqdm(recordings, desc="export", unit="session", disable=not progress):
+            frames += export_session(ds, rid, tmp / _session_name(rid, ds.root))
+            loc, split = recordings[rid]
+            lines.append(f"{rid},{loc},{split}")
+        (tmp / SESSIONS_CSV).write_text("\n".join(lines) + "\n")
+        marker = {
+            "format": "and-export",
+            "kind": "lookout-release",
+            "sessions": len(recordings),
+            "frames": frames,
+            "source": str(ds.root),
+        }
+        (tmp / "export.json").write_text(json.dumps(marker, indent=2) + "\n")
+    return marker
+
+
+def ground_pose(world_T_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``position`` (T, 2) and ``yaw`` (T,) on the ground plane of a Z-up world: the
+    camera's x, y, and the heading of its viewing direction (+Z) from the world X axis."""
+    forward = world_T_camera[:, :3, 2]
+    return world_T_camera[:, :2, 3].copy(), np.arctan2(forward[:, 1], forward[:, 0])
+
+
+def _runs(frame_index: np.ndarray, t_ns: np.ndarray) -> list[tuple[int, int]]:
+    """``[(a, b)]`` runs of stored frames at the recording's usual step (gaps cut)."""
+    if len(frame_index) < 2:
+        return [(0, len(frame_index))]
+    step = int(np.median(np.diff(frame_index)))
+    dt = float(np.median(np.diff(t_ns)))
+    cut = (np.diff(frame_index) != step) | (np.diff(t_ns) > 1.5 * dt)
+    bounds = [0, *(np.flatnonzero(cut) + 1).tolist(), len(frame_index)]
+    return list(zip(bounds[:-1], bounds[1:], strict=True))
+
+
+def export_vint(
+    root: Path | str, out: Path, progress: bool = True, overwrite: bool = False
+) -> dict:
+    """GNM / ViNT / NoMaD layout: ``out/<recording>_<k>/`` per run of consecutive stored
+    frames with ``0.jpg`` ... and ``traj_data.pkl`` (``position`` (T, 2), ``yaw`` (T,))."""
+    out = Path(out)
+    check_output(out, EXPORT, overwrite, inputs=[] if isinstance(root, str) else [root])
+    ds = AndDataset(root)
+    recordings = _recordings(ds)
+    folders = []
+    with building(out, EXPORT, overwrite) as tmp:
+        for rid in tqdm(recordings, desc="export", unit="recording", disable=not progress):
+            f = recording_frames(ds, rid)
+            for k, (a, b) in enumerate(_runs(f["frame_index"], f["t_ns"])):
+                if b - a < 2:
+                    continue  # a single frame is no trajectory
+                name = f"{_session_name(rid, ds.root)}_{k}"
+                for n, jpeg in enumerate(f["jpeg"][a:b]):
+                    _write(tmp / name / f"{n}.jpg", jpeg)  # the stored JPEG, not re-encoded
+                position, yaw = ground_pose(f["world_T_camera"][a:b])
+                traj = {"position": position.astype(np.float64), "yaw": yaw.astype(np.float64)}
+                _write(tmp / name / "traj_data.pkl", pickle.dumps(traj, protocol=4))
+                folders.append(name)
+        marker = {
+            "format": "and-export",
+            "kind": "vint",
+            "trajectories": len(folders),
+            "source": str(ds.root),
+        }
+        (tmp / "export.json").write_text(json.dumps(marker, indent=2) + "\n")
+    return marker

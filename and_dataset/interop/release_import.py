@@ -1,0 +1,373 @@
+"""``import-release``: sessions of the released dataset to ingested recordings.
+
+Each session becomes ``<out>/<session>/`` exactly as ``ingest`` writes a recording
+(docs/ingested.md): frames as JPEG at ingest's quality, ``frames.parquet`` with the poses
+interpolated from the closed-loop trajectory by ingest's own ``frame_poses``, the points
+of ``xyz_world.npy``, ``camera.json``, gaze when the session has MPS eye gaze, and
+``depth/NNNNNN.png`` from the release's metric depth. The release's frames are blurred
+by its authors: each frame gets a blur record saying so (``blurred upstream:
+lookout-release``), or, with ``blur``, the record of our own detector run over it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from and_dataset import __version__
+from and_dataset.atomic import INGESTED, building, check_container, check_output, mark_container
+from and_dataset.blur.records import LOG_VERSION, append_records
+from and_dataset.depth import encode_depth_png
+from and_dataset.errors import AndError, InputError, OutputError
+from and_dataset.geometry.camera import TURN_NAMES, Pinhole, turn_image, turn_R
+from and_dataset.geometry.se3 import inverse
+from and_dataset.ingest import frame_gaze, frame_poses, parameter_changes
+from and_dataset.ingest_output import jsonable, write_frames_table
+from and_dataset.ingested import FORMAT, FORMAT_VERSION, MANIFEST, is_complete
+from and_dataset.interop.release import ReleaseSession
+from and_dataset.provenance import describe_file, sha256_bytes, tool_versions
+from and_dataset.untrusted import load_npy
+
+UPSTREAM = "lookout-release"
+UPSTREAM_BACKEND = f"upstream:{UPSTREAM}"  # the blur backend named in shards and info.json
+
+
+@dataclass(frozen=True)
+class ImportConfig:
+    """Import parameters; pose and gaze tolerances as in ``IngestConfig``."""
+
+    jpeg_quality: int = 90  # ingest's default
+    max_pose_gap_ms: float = 50.0
+    min_quality: float = 0.0
+    max_gaze_gap_ms: float = 100.0
+    turn: int | None = None  # clockwise turn applied to the frames; None: they must be upright
+
+    def check(self) -> None:
+        if not 1 <= self.jpeg_quality <= 100:
+            raise AndError(f"--jpeg-quality must be 1..100, got {self.jpeg_quality}")
+        if self.turn is not None and self.turn not in TURN_NAMES:
+            raise AndError(f"--turn must be 0, 90, 180 or 270, got {self.turn}")
+        if not self.max_pose_gap_ms > 0:
+            raise AndError(f"--max-pose-gap-ms must be positive, got {self.max_pose_gap_ms}")
+
+
+@dataclass(frozen=True)
+class ImportResult:
+    name: str
+    path: Path
+    status: str  # "imported" or "skipped"
+    frames: int
+    pose_valid: int
+    depth: int  # frames with a depth image
+    seconds: float
+
+
+def _rot4(R: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    return T
+
+
+def import_session(
+    session: ReleaseSession,
+    out_root: Path,
+    location: str,
+    split: str | None = None,
+    cfg: ImportConfig | None = None,
+    overwrite: bool = False,
+    blur=None,
+    progress: bool = True,
+) -> ImportResult:
+    """Write ``out_root/<session.name>`` (built as ``.<name>.partial``, renamed when
+    complete); a complete one with the same parameters is skipped. ``blur`` a
+    ``blur.fused.FusedBlur`` to run our face detector over the frames as well."""
+    cfg = cfg or ImportConfig()
+    cfg.check()
+    start = time.perf_counter()
+    out_root = Path(out_root)
+    check_container(out_root, INGESTED, [session.path])
+    mark_container(out_root, INGESTED)
+    final = out_root / session.name
+    params = {**jsonable(asdict(cfg)), "blur": None if blur is None else type(blur.spec).__name__}
+    if is_complete(final) and not overwrite:
+        manifest = json.loads((final / MANIFEST).read_text())
+        changes = parameter_changes(manifest.get("parameters") or {}, params)
+        if changes:
+            raise AndError(
+                f"already imported with other parameters ({', '.join(changes)}); "
+                "use --overwrite to rebuild it",
+                final,
+            )
+        c = manifest["counts"]
+        return ImportResult(
+            session.name, final, "skipped", c["frames_stored"], c["pose_valid"], c["depth"], 0.0
+        )
+    replace = overwrite or not is_complete(final)
+    check_output(final, INGESTED, replace)
+
+    turn = cfg.turn or 0
+    K = session.K
+    pinhole = Pinhole(session.width, session.height, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+    pinhole = pinhole.turned(turn)
+    device_T_camera = session.device_T_camera @ _rot4(turn_R(turn))
+    t_ns, keep = session.t_ns, session.frame_index
+    poses = frame_poses(session.trajectory, t_ns, device_T_camera, cfg)
+    gaze = frame_gaze(session.eye_gaze, t_ns, cfg.max_gaze_gap_ms) if session.eye_gaze else None
+    files = [f"frames/{i:06d}.jpg" for i in keep]
+    blurrer = blur.build() if blur is not None else None
+    with building(final, INGESTED, replace) as tmp:
+        (tmp / "frames").mkdir()
+        written = _write_frames(session, tmp, files, turn, cfg.jpeg_quality, blurrer, progress)
+        write_frames_table(tmp, keep, t_ns, files, written.sizes, poses, gaze)
+        table = pq.read_table(tmp / "frames.parquet")
+        table = table.append_column("depth_file", pa.array(written.depth_files, pa.string()))
+        table = table.append_column("source_sha256", pa.array(written.source_sha, pa.string()))
+        pq.write_table(table, tmp / "frames.parquet")
+        _write_blur_log(tmp, session, files, written, blur, cfg.jpeg_quality)
+        xyz = session.xyz_world.astype(np.float32)
+        pq.write_table(
+            pa.table({k: xyz[:, j] for j, k in enumerate(("x", "y", "z"))}),
+            tmp / "points.parquet",
+        )
+        camera = _camera_json(session, pinhole, device_T_camera, turn)
+        (tmp / "camera.json").write_text(json.dumps(camera, indent=2))
+        manifest = _manifest(session, location, split, params, poses, gaze, written, start)
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))  # last: marks it complete
+    n_depth = sum(d is not None for d in written.depth_files)
+    return ImportResult(
+        session.name,
+        final,
+        "imported",
+        len(keep),
+        int(poses.pose_valid.sum()),
+        n_depth,
+        time.perf_counter() - start,
+    )
+
+
+@dataclass
+class _Written:
+    sizes: list[int]
+    depth_files: list[str | None]
+    source_sha: list[str]
+    stored_sha: list[str]
+    blurred: list  # BlurredFrame per frame with our detector, else empty
+
+
+def _write_frames(session, tmp: Path, files, turn: int, quality: int, blurrer, progress):
+    """Every PNG decoded, turned, (blurred,) JPEG-encoded; metric depth to 16-bit PNG."""
+    out = _Written([], [], [], [], [])
+    bar = tqdm(session.frames, desc=f"import {session.name}", unit="frame", disable=not progress)
+    for frame, rel in zip(bar, files, strict=True):
+        data = _read_bytes(frame.png)
+        bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise InputError("frame is not a readable image", frame.png)
+        if bgr.shape[:2] != (session.height, session.width):
+            raise InputError(
+                f"frame is {bgr.shape[1]}x{bgr.shape[0]}, the session's frames "
+                f"{session.width}x{session.height}",
+                frame.png,
+            )
+        bgr = np.ascontiguousarray(turn_image(bgr, turn))
+        path = tmp / rel
+        if blurrer is not None:
+            jpeg, blurred = blurrer.encode(frame.frame_index, bgr, quality, path)
+            out.blurred.append(blurred)
+        else:
+            ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
+            if not ok:
+                raise OutputError("JPEG encoding failed", path)
+            jpeg = buf.tobytes()
+        path.write_bytes(jpeg)
+        out.sizes.append(len(jpeg))
+        out.source_sha.append(sha256_bytes(data))
+        out.stored_sha.append(sha256_bytes(jpeg))
+        out.depth_files.append(_write_depth(session, frame, tmp, turn))
+    bar.close()
+    return out
+
+
+def _read_bytes(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read ({exc.strerror})", path) from exc
+
+
+def _write_depth(session, frame, tmp: Path, turn: int) -> str | None:
+    if frame.depth is None:
+        return None
+    depth = load_npy(frame.depth, ((session.height, session.width),)).astype(np.float32)
+    bad = ~np.isfinite(depth) | (depth < 0)
+    if bad.any():
+        depth = np.where(bad, 0.0, depth)  # 0 = no depth, as in the stored encoding
+    rel = f"depth/{frame.frame_index:06d}.png"
+    (tmp / "depth").mkdir(exist_ok=True)
+    (tmp / rel).write_bytes(encode_depth_png(np.ascontiguousarray(turn_image(depth, turn))))
+    return rel
+
+
+def _write_blur_log(tmp: Path, session, files, written: _Written, blur, quality: int) -> None:
+    """One record per frame: ``blurred upstream: lookout-release``, or our detector's own
+    record (which says the frames were blurred upstream too)."""
+    if blur is not None:
+        from dataclasses import replace
+
+        from and_dataset.blur.recording import _record, write_summary
+
+        bcfg = replace(blur.cfg, jpeg_quality=quality)
+        records = []
+        for f, file in zip(written.blurred, files, strict=True):
+            rec = _record(f.outcome, file, f.detector, bcfg)
+            rec["upstream"] = f"blurred upstream: {UPSTREAM}"
+            records.append(rec)
+        append_records(tmp, records)
+        write_summary(tmp, written.blurred[0].detector, bcfg, checked=len(files), skipped=0)
+        return
+    utc = datetime.now(UTC).isoformat(timespec="seconds")
+    records = [
+        {
+            "v": LOG_VERSION,
+            "frame_index": int(frame.frame_index),
+            "file": file,
+            "backend": UPSTREAM_BACKEND,
+            "upstream": f"blurred upstream: {UPSTREAM}",
+            "models": {},
+            "thresholds": {},
+            "boxes": [],
+            "blurred": False,  # not by us: the release's authors blurred the frames
+            "source_sha256": src,
+            "sha256_before": stored,
+            "sha256_after": stored,
+            "utc": utc,
+        }
+        for frame, file, src, stored in zip(
+            session.frames, files, written.source_sha, written.stored_sha, strict=True
+        )
+    ]
+    append_records(tmp, records)
+    from and_dataset.blur.recording import write_summary
+
+    write_summary(tmp, {"backend": UPSTREAM_BACKEND}, _NoBlurConfig(), len(files), 0)
+
+
+@dataclass(frozen=True)
+class _NoBlurConfig:
+    """The blur summary's ``config`` of an import without our detector."""
+
+    upstream: str = UPSTREAM
+
+
+def _camera_json(session, pinhole: Pinhole, device_T_camera: np.ndarray, turn: int) -> dict:
+    camera_T_cpf = inverse(device_T_camera) @ session.device_T_cpf
+    return {
+        **pinhole.to_dict(),
+        "K": pinhole.K.tolist(),
+        "device_T_camera": device_T_camera.tolist(),
+        "device_T_cpf": session.device_T_cpf.tolist(),
+        "camera_T_cpf": camera_T_cpf.tolist(),
+        "device_T_cpf_source": session.cpf_source,
+        "upright_turn_cw_deg": turn,
+        "orientation": "upright (as released)"
+        if turn == 0
+        else f"upright (released frames turned {TURN_NAMES[turn]} by --turn)",
+        "valid_fraction": None,  # the release's frames are stored pinholes: not known here
+        "source": {
+            "format": UPSTREAM,
+            "session": str(session.path.resolve()),
+            "K": session.K.tolist(),
+            "width": session.width,
+            "height": session.height,
+            "device_T_camera": session.device_T_camera.tolist(),
+        },
+    }
+
+
+def _manifest(session, location, split, params, poses, gaze, written, start) -> dict:
+    traj = session.trajectory
+    inputs = {role: describe_file(p) for role, p in session.input_files.items()}
+    listing = "".join(
+        f"{f.png.name} {s}\n" for f, s in zip(session.frames, written.source_sha, strict=True)
+    )
+    inputs["frames"] = {
+        "path": str((session.path / "rgb_data" / "undistorted_aa").resolve()),
+        "files": len(session.frames),
+        "sha256": sha256_bytes(listing.encode()),  # of "<png name> <sha256>" lines, in order
+        "per_frame": "frames.parquet column source_sha256",
+    }
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "name": session.name,
+        "location": location,
+        "split": split,
+        "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "tool": {"and_toolkit": __version__, "versions": tool_versions()},
+        "source": {"format": UPSTREAM, "blurred": f"blurred upstream: {UPSTREAM}"},
+        "parameters": params,
+        "inputs": inputs,
+        "notes": session.notes,
+        "counts": {
+            "frames_in_stream": int(session.frame_index.max()) + 1,
+            "frames_stored": len(session.frames),
+            "pose_valid": int(poses.pose_valid.sum()),
+            "gaze_valid": int(gaze["gaze_valid"].sum()) if gaze is not None else 0,
+            "depth": sum(d is not None for d in written.depth_files),
+            "trajectory_rows": int(traj.rows_total),
+            "trajectory_rows_used": int(len(traj.t_ns)),
+            "trajectory_rows_other_graphs": int(traj.rows_other_graphs),
+            "points": {"xyz_world.npy": int(len(session.xyz_world))},
+        },
+        "trajectory": {
+            "graph_uid": traj.graph_uid,
+            "t0_ns": int(traj.t_ns[0]),
+            "t1_ns": int(traj.t_ns[-1]),
+        },
+        "seconds_frames": round(time.perf_counter() - start, 3),
+        "complete": True,
+    }
+
+
+def read_session_manifest(path: Path | str) -> dict[str, tuple[str, str | None]]:
+    """``{session: (location, split)}`` from a ``.csv`` (columns ``session,location`` and
+    optionally ``split``) or ``.toml`` (``[[session]]`` tables with ``name``, ``location``,
+    ``split``) manifest."""
+    import csv
+    import tomllib
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("session manifest not found", path)
+    try:
+        if path.suffix.lower() == ".toml":
+            rows = tomllib.loads(path.read_text()).get("session", [])
+            rows = [{**r, "session": r.get("name")} for r in rows if isinstance(r, dict)]
+        elif path.suffix.lower() == ".csv":
+            with path.open(newline="") as fh:
+                rows = list(csv.DictReader(fh))
+        else:
+            raise InputError("session manifest must be .csv or .toml", path)
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(f"not a readable session manifest ({exc})", path) from exc
+    out: dict[str, tuple[str, str | None]] = {}
+    for n, row in enumerate(rows, 1):
+        name = str(row.get("session") or "").strip()
+        location = str(row.get("location") or "").strip()
+        if not name or not location:
+            raise InputError(f"entry {n}: needs session and location", path)
+        if name in out:
+            raise InputError(f"session {name} is listed twice", path)
+        out[name] = (location, str(row.get("split") or "").strip() or None)
+    if not out:
+        raise InputError("no sessions listed (columns session,location[,split])", path)
+    return out

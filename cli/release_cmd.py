@@ -1,0 +1,127 @@
+"""``and-build import-release``: the released Aria Navigation Dataset to ingested recordings."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from and_cli.common import overwrite_option, user_errors
+from and_dataset.atomic import INGESTED, check_container
+from and_dataset.errors import AndError, InputError
+from and_dataset.interop.release_import import ImportConfig
+
+D = ImportConfig()
+
+
+@click.command("import-release")
+@click.argument("root", type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    "-o",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Work folder; each session goes to OUT/<session>/, as `ingest` writes one.",
+)
+@click.option(
+    "--location",
+    default=None,
+    help="Location of every session (default: each session's name without its date "
+    "suffix, Mainquad_jan10 -> Mainquad).",
+)
+@click.option("--split", default=None, help="Split of every session (default: none).")
+@click.option(
+    "--manifest",
+    type=click.Path(path_type=Path),
+    help="CSV (session,location[,split]) or TOML ([[session]] name, location, split): "
+    "location and split per session; only the sessions it lists are imported.",
+)
+@click.option(
+    "--turn",
+    type=click.Choice(["0", "90", "180", "270"]),
+    default=None,
+    help="Turn the frames clockwise by this many degrees on import (default: none, and "
+    "frames whose image-down axis does not point down are refused).",
+)
+@click.option("--jpeg-quality", default=D.jpeg_quality, help="JPEG quality of stored frames.")
+@click.option(
+    "--max-pose-gap-ms",
+    default=D.max_pose_gap_ms,
+    help="Larger gaps between trajectory samples mark a frame's pose invalid.",
+)
+@click.option(
+    "--blur",
+    is_flag=True,
+    help="Also run our face detector (CenterFace, `and-build blur`'s defaults) over the "
+    "frames, which the release's authors blurred already.",
+)
+@overwrite_option()
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+@user_errors
+def import_release(
+    root,
+    out,
+    location,
+    split,
+    manifest,
+    turn,
+    jpeg_quality,
+    max_pose_gap_ms,
+    blur,
+    overwrite,
+    quiet,
+):
+    """Import sessions of the released dataset (ROOT: aria_navigation_blurred/ or one
+    session folder) as ingested recordings; `segment` then reads them (docs/release.md)."""
+    from and_dataset.interop.release import find_sessions, location_of, read_session
+    from and_dataset.interop.release_import import import_session, read_session_manifest
+
+    cfg = ImportConfig(
+        jpeg_quality=jpeg_quality,
+        max_pose_gap_ms=max_pose_gap_ms,
+        turn=None if turn is None else int(turn),
+    )
+    cfg.check()
+    if manifest is not None and (location is not None or split is not None):
+        raise click.UsageError("give --manifest or --location/--split, not both")
+    sessions = find_sessions(root)
+    check_container(out, INGESTED, [root])
+    places = read_session_manifest(manifest) if manifest is not None else None
+    if places is not None:
+        unknown = sorted(set(places) - {s.name for s in sessions})
+        if unknown:
+            raise InputError(f"lists sessions not in {root}: {', '.join(unknown)}", manifest)
+        sessions = [s for s in sessions if s.name in places]
+    fused = None
+    if blur:
+        from and_cli.ingest_cmd import fused_blur
+
+        fused = fused_blur()
+    failures = []
+    for path in sessions:
+        where, what = places[path.name] if places else (location or location_of(path.name), split)
+        try:
+            session = read_session(path, cfg.turn)
+            for note in session.notes:
+                click.echo(f"note: {session.name}: {note}")
+            res = import_session(session, out, where, what, cfg, overwrite, fused, not quiet)
+        except AndError as exc:
+            click.echo(f"error: {exc}", err=True)
+            failures.append(path.name)
+            continue
+        if res.status == "skipped":
+            click.echo(f"skipped   {res.name}: {res.frames} frames already imported -> {res.path}")
+        else:
+            click.echo(
+                f"imported  {res.name} ({where}): {res.frames} frames, {res.pose_valid} posed, "
+                f"{res.depth} with depth, {res.seconds:.1f} s -> {res.path}"
+            )
+    if len(sessions) > 1:
+        failed = f"; failed: {', '.join(failures)}" if failures else ""
+        click.echo(
+            f"summary: {len(sessions) - len(failures)} of {len(sessions)} sessions imported "
+            f"or complete{failed}"
+        )
+    if failures:
+        sys.exit(1)
