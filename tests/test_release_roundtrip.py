@@ -16,12 +16,6 @@ from and_dataset.jpeg import decode_rgb
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 
-def _build(tmp, work_args, name="ds"):
-    r = CliRunner().invoke(main, work_args)
-    assert r.exit_code == 0, r.output + r.stderr
-    return tmp / name
-
-
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     """A synthetic walk ingested at 64 px, f = 24, and segmented (2 + 2 frames, 0.3 s)."""
@@ -61,7 +55,9 @@ def _frames(ds: AndDataset) -> dict:
     for shard in ds.shards:
         t = ds.read_table(shard.frames, "frames", ["frame_index", "jpeg", "world_T_camera"])
         T = fixed_to_numpy(t["world_T_camera"], (4, 4))
-        for i, (fi, jpeg) in enumerate(zip(t["frame_index"].to_pylist(), t["jpeg"].to_pylist())):
+        for i, (fi, jpeg) in enumerate(
+            zip(t["frame_index"].to_pylist(), t["jpeg"].to_pylist(), strict=True)
+        ):
             out[fi] = (decode_rgb(jpeg), T[i])
     return out
 

@@ -1,0 +1,348 @@
+"""`import-release` on hand-made sessions: what it reads, and each check of the layout with
+its own one-line refusal (nothing half-imported left behind)."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+from PIL import Image
+from scipy.spatial.transform import Rotation
+
+from and_cli.build import main
+from and_dataset.blur.records import read_blur_records
+from and_dataset.depth import decode_depth_png
+from and_dataset.ingested import read_ingested
+from and_dataset.interop.release import location_of
+from and_dataset.synthetic.mps import TRAJECTORY_COLUMNS
+
+SIZE, FOCAL, N = 32, 16.0, 12
+T0_NS, FRAME_DT_NS, TRAJ_DT_NS = 2_000_000_000, 100_000_000, 10_000_000
+# The upright camera walking along world +X (Z up): X right = -Y, Y down = -Z, Z = +X.
+R_WORLD_UPRIGHT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+R_CW90 = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # image turned CW
+
+
+def _traj_rows(t_ns: np.ndarray) -> list[str]:
+    q = [float(v) for v in Rotation.from_matrix(R_WORLD_UPRIGHT).as_quat()]
+    rows = [TRAJECTORY_COLUMNS]
+    for t in t_ns:
+        x = float(t - T0_NS) * 1e-9  # 1 m/s along +X
+        rows.append(
+            f"g0,{t // 1000},{t},{x!r},0.0,1.6,{q[0]!r},{q[1]!r},{q[2]!r},{q[3]!r},"
+            "0,0,0,0,0,0,0,0,-9.81,1.0,0,0,0,0,0,0,0,1"
+        )
+    return rows
+
+
+def _picture(rng) -> np.ndarray:
+    """A smooth picture that tells its four turns apart (JPEG keeps it within a few levels)."""
+    v, u = np.mgrid[0:SIZE, 0:SIZE]
+    img = np.stack([u * 7, v * 5, (u + 2 * v) * 2], -1) + rng.integers(0, 8, (SIZE, SIZE, 1))
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def make_session(
+    root: Path,
+    name: str = "Plaza_jan10",
+    K4: bool = False,
+    extra_fields: int = 0,
+    frames_turned_cw: int = 0,
+    frame_shift_ns: int = 0,
+    drop_png: int | None = None,
+) -> Path:
+    """A tiny release session made with numpy, PIL and pickle only: N frames at 10 fps of
+    a camera walking 1 m/s along +X, trajectory at 100 Hz around them, metric depth."""
+    s = root / name
+    frames = s / "rgb_data" / "undistorted_aa"
+    frames.mkdir(parents=True)
+    (s / "slam").mkdir()
+    rng = np.random.default_rng(0)
+    info = []
+    for i in range(N):
+        t = T0_NS + i * FRAME_DT_NS + frame_shift_ns
+        info.append((i, t, *(["x"] * extra_fields)))
+        img = _picture(rng)
+        stem = f"{i}_undistorted_{SIZE}_{FOCAL:g}"
+        if i != drop_png:
+            Image.fromarray(img).save(frames / f"{stem}.png")
+        Image.fromarray(img[..., 0]).save(frames / f"{stem}_depth.png")  # a visualisation
+        depth = (1.0 + i + rng.uniform(0, 4, (SIZE, SIZE))).astype(np.float32)
+        np.save(frames / f"{stem}_depth_metric.npy", depth)
+    with open(s / "rgb_data" / "rgb_info.pkl", "wb") as fh:
+        pickle.dump(info, fh)
+    K = np.array([[FOCAL, 0, (SIZE - 1) / 2], [0, FOCAL, (SIZE - 1) / 2], [0, 0, 1]])
+    if K4:
+        K = np.block([[K, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]])
+    np.save(s / "rgb_data" / "pix_T_rgbcam_ver_aa.npy", K)
+    device_T_rgbcam = np.eye(4)  # the device is the upright camera, or, for frames stored
+    # turned clockwise, the camera of the turned image (ingested.md: device_T_cam @ R^k).
+    device_T_rgbcam[:3, :3] = np.linalg.matrix_power(R_CW90, frames_turned_cw // 90)
+    np.save(s / "rgb_data" / "device_T_rgbcam.npy", device_T_rgbcam)
+    t_traj = np.arange(T0_NS - 100_000_000, T0_NS + N * FRAME_DT_NS + 100_000_000, TRAJ_DT_NS)
+    (s / "slam" / "closed_loop_trajectory.csv").write_text("\n".join(_traj_rows(t_traj)) + "\n")
+    np.save(s / "xyz_world.npy", rng.normal(size=(40, 3)))
+    return s
+
+
+def _import(*args):
+    return CliRunner().invoke(main, ["import-release", *map(str, args), "--quiet"])
+
+
+def _nothing_left(out: Path):
+    return not out.exists() or not [p for p in out.iterdir() if p.name != ".and-work.json"]
+
+
+def test_import_a_session_as_ingest_writes_one(tmp_path):
+    s = make_session(tmp_path / "release")
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 0, r.output + r.stderr
+    assert "imported  Plaza_jan10 (Plaza): 12 frames, 12 posed, 12 with depth" in r.output
+    # Every absent optional file named, once.
+    assert r.output.count("not in the session:") == 1
+    assert "open-loop trajectory" in r.output and "eye gaze (eye_gaze/)" in r.output
+    assert f"focal length fx {FOCAL:g}, fy {FOCAL:g} px, not the release's 243" in r.output
+    rec = read_ingested(tmp_path / "work" / "Plaza_jan10")
+    assert rec.manifest["location"] == "Plaza" and len(rec) == N
+    assert np.array_equal(rec.frame_index, np.arange(N))
+    assert np.array_equal(rec.t_ns, T0_NS + np.arange(N) * FRAME_DT_NS)
+    # Poses at frame times: the walk's own (x = t, R upright), from the 100 Hz trajectory.
+    assert np.allclose(rec.world_T_camera[:, 0, 3], np.arange(N) * 0.1, atol=1e-12)
+    assert np.allclose(rec.world_T_camera[:, :3, :3], R_WORLD_UPRIGHT, atol=1e-12)
+    assert rec.pose_valid.all()
+    assert np.allclose(rec.K, [[16, 0, 15.5], [0, 16, 15.5], [0, 0, 1]])
+    assert rec.upright_turn_cw_deg == 0
+    # Frames: JPEG (quality 90) of the PNG's pixels.
+    png = np.asarray(Image.open(s / "rgb_data/undistorted_aa/3_undistorted_32_16.png"))
+    diff = np.abs(rec.image(3).astype(int) - png)
+    assert diff.mean() < 2.5 and diff.max() <= 12, (diff.mean(), diff.max())  # 1.70, 8
+    # Depth: the metric depth as 16-bit millimetres, 0.5 mm at most from the release's.
+    depth_file = rec.column("depth_file")
+    assert depth_file[3] == "depth/000003.png"
+    want = np.load(s / "rgb_data/undistorted_aa/3_undistorted_32_16_depth_metric.npy")
+    got = decode_depth_png((rec.path / depth_file[3]).read_bytes())
+    assert np.abs(got - want).max() <= 0.0005 + 1e-6
+    assert np.allclose(rec.points, np.load(s / "xyz_world.npy").astype(np.float32))
+    # Provenance: every source file's sha256, and each frame's.
+    inputs = rec.manifest["inputs"]
+    assert {"intrinsics", "extrinsic", "rgb_info", "trajectory", "points"} <= set(inputs)
+    assert len(rec.column("source_sha256")[0]) == 64
+    # Blurred upstream: one record per frame that matches the stored file.
+    records = read_blur_records(rec.path)
+    assert len(records) == N and {r.backend for r in records.values()} == {
+        "upstream:lookout-release"
+    }
+    assert all(r.matches(rec.path) for r in records.values())
+    assert records[0].raw["upstream"] == "blurred upstream: lookout-release"
+    # A rerun skips it.
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 0 and "skipped   Plaza_jan10" in r.output
+
+
+def test_location_is_the_session_name_without_its_date():
+    assert location_of("Mainquad_jan10") == "Mainquad"
+    assert location_of("SanmateoDT2_Jan12") == "SanmateoDT2"
+    assert location_of("Gates_Oct3_2") == "Gates"
+    assert location_of("walk1") == "walk1"
+
+
+def test_4x4_intrinsics_and_extra_pkl_fields_are_read(tmp_path):
+    make_session(tmp_path / "release", K4=True, extra_fields=2)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work", "--location", "campus")
+    assert r.exit_code == 0, r.output + r.stderr
+    assert "rgb_info.pkl entries carry 2 field(s) beyond (index, time)" in r.output
+    rec = read_ingested(tmp_path / "work" / "Plaza_jan10")
+    assert np.allclose(rec.K, [[16, 0, 15.5], [0, 16, 15.5], [0, 0, 1]])
+    assert rec.manifest["location"] == "campus"
+
+
+def test_a_missing_png_is_refused_and_nothing_is_left(tmp_path):
+    make_session(tmp_path / "release", drop_png=3)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 1
+    assert "1 frame(s) listed in rgb_info.pkl have no PNG (first: 3_undistorted_32_16.png)" in (
+        r.stderr
+    )
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert _nothing_left(tmp_path / "work")
+
+
+def test_timestamps_outside_the_trajectory_are_refused(tmp_path):
+    make_session(tmp_path / "release", frame_shift_ns=10_000_000_000)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 1
+    assert "rgb_info.pkl: no frame time of rgb_info.pkl (12.000-13.100 s) lies inside" in r.stderr
+    assert _nothing_left(tmp_path / "work")
+
+
+def test_some_frames_outside_the_trajectory_are_stored_unposed(tmp_path):
+    make_session(tmp_path / "release", frame_shift_ns=500_000_000)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 0, r.stderr
+    # The trajectory ends at 1.29 s, the frames run from 0.5 to 1.6 s.
+    assert "4 of 12 frames lie outside the trajectory (stored with pose_valid false)" in r.output
+    rec = read_ingested(tmp_path / "work" / "Plaza_jan10")
+    assert rec.pose_valid.tolist() == [True] * 8 + [False] * 4
+
+
+def test_a_turned_session_is_refused_unless_turn_is_given(tmp_path):
+    make_session(tmp_path / "release", frames_turned_cw=90)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 1
+    assert "the frames look turned: their image-down axis is 90 degrees from gravity" in r.stderr
+    assert "turned 90 degrees counterclockwise it is 0; pass --turn 270" in r.stderr
+    assert _nothing_left(tmp_path / "work")
+    r = _import(tmp_path / "release", "--out", tmp_path / "work", "--turn", "270")
+    assert r.exit_code == 0, r.stderr
+    rec = read_ingested(tmp_path / "work" / "Plaza_jan10")
+    assert rec.upright_turn_cw_deg == 270
+    assert np.allclose(rec.world_T_camera[:, :3, :3], R_WORLD_UPRIGHT, atol=1e-12)
+    src = np.asarray(
+        Image.open(tmp_path / "release/Plaza_jan10/rgb_data/undistorted_aa/0_undistorted_32_16.png")
+    )
+    errors = [np.abs(rec.image(0).astype(int) - np.rot90(src, k=k)).mean() for k in range(4)]
+    assert errors[1] < 3 and min(errors[0], errors[2], errors[3]) > 20, errors
+
+
+def test_a_pickle_that_runs_code_is_refused_unrun(tmp_path):
+    s = make_session(tmp_path / "release")
+    marker = tmp_path / "marker"
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    with open(s / "rgb_data" / "rgb_info.pkl", "wb") as fh:
+        pickle.dump([(0, T0_NS, Payload())], fh)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 1
+    assert "rgb_info.pkl: holds a posix.system, which a data file has no reason to hold" in (
+        r.stderr
+    )
+    assert not marker.exists()
+    assert _nothing_left(tmp_path / "work")
+
+
+def test_an_object_array_npy_is_refused(tmp_path):
+    s = make_session(tmp_path / "release")
+    np.save(s / "xyz_world.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 1
+    assert "xyz_world.npy: not a plain NumPy array file" in r.stderr
+
+
+def test_a_frame_symlinked_out_of_the_session_is_refused(tmp_path):
+    s = make_session(tmp_path / "release")
+    outside = tmp_path / "secret.png"
+    frame = s / "rgb_data/undistorted_aa/2_undistorted_32_16.png"
+    outside.write_bytes(frame.read_bytes())
+    frame.unlink()
+    frame.symlink_to(outside)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 1
+    assert "path 'rgb_data/undistorted_aa/2_undistorted_32_16.png' leads outside" in r.stderr
+
+
+def test_manifest_sets_location_and_split(tmp_path):
+    make_session(tmp_path / "release", name="Gates_feb2")
+    make_session(tmp_path / "release", name="Oval_feb3")
+    manifest = tmp_path / "sessions.csv"
+    manifest.write_text("session,location,split\nGates_feb2,gates,val\n")
+    r = _import(tmp_path / "release", "--out", tmp_path / "work", "--manifest", manifest)
+    assert r.exit_code == 0, r.stderr
+    rec = read_ingested(tmp_path / "work" / "Gates_feb2")
+    assert (rec.manifest["location"], rec.manifest["split"]) == ("gates", "val")
+    assert not (tmp_path / "work" / "Oval_feb3").exists()  # not listed: not imported
+
+
+def test_frames_table_has_ingest_columns(tmp_path):
+    make_session(tmp_path / "release")
+    _import(tmp_path / "release", "--out", tmp_path / "work")
+    names = pq.read_schema(tmp_path / "work/Plaza_jan10/frames.parquet").names
+    ingest_columns = ["frame_index", "t_ns", "file", "jpeg_bytes", "pose_valid", "pose_dt_ns"]
+    ingest_columns += ["pose_quality", "world_T_camera", "gravity_world", "gaze_valid"]
+    assert set(ingest_columns) | {"depth_file"} <= set(names)
+    camera = json.loads((tmp_path / "work/Plaza_jan10/camera.json").read_text())
+    assert camera["device_T_cpf_source"].startswith("Aria Gen1 nominal")
+
+
+@pytest.mark.parametrize("rel", ["/etc/passwd", "../outside.parquet", "shards/x.frames.parquet"])
+def test_shards_json_paths_stay_inside_the_dataset(synthetic_dataset, tmp_path, rel):
+    import shutil
+
+    ds = tmp_path / "ds"
+    shutil.copytree(synthetic_dataset, ds)
+    path = ds / "meta" / "shards.json"
+    entries = json.loads(path.read_text())
+    entries[0]["file"] = rel
+    path.write_text(json.dumps(entries))
+    r = CliRunner().invoke(main, ["validate", str(ds)])
+    assert r.exit_code == 1
+    assert len(r.stderr.strip().splitlines()) == 1 and "shards.json" in r.stderr
+    assert "Traceback" not in r.output + r.stderr and "passwd: " not in r.stderr
+    want = {
+        "/etc/passwd": "path '/etc/passwd' is not relative to the dataset folder",
+        "../outside.parquet": "path '../outside.parquet' leaves the dataset folder",
+        "shards/x.frames.parquet": "shard entry 'shards/x.frames.parquet' is not named",
+    }[rel]
+    assert want in r.stderr
+    from and_dataset.errors import InputError
+    from and_dataset.loader import ClipDataset
+
+    with pytest.raises(InputError, match="shards.json"):
+        ClipDataset(ds, allow_unblurred=True)
+
+
+def test_shards_json_symlink_out_is_refused(synthetic_dataset, tmp_path):
+    import shutil
+
+    ds = tmp_path / "ds"
+    shutil.copytree(synthetic_dataset, ds)
+    entries = json.loads((ds / "meta" / "shards.json").read_text())
+    target = ds / entries[0]["file"]
+    outside = tmp_path / "elsewhere.parquet"
+    shutil.move(target, outside)
+    target.symlink_to(outside)
+    r = CliRunner().invoke(main, ["validate", str(ds)])
+    assert r.exit_code == 1 and "leads outside" in r.stderr
+
+
+def test_checkpoints_load_weights_only(tmp_path):
+    import random
+
+    import torch
+
+    from and_dataset.errors import InputError
+    from and_dataset.lookout.runs import load_checkpoint
+
+    good = tmp_path / "good.pt"
+    state = {
+        "model": {"w": torch.arange(3.0)},
+        "rng": {
+            "torch": torch.get_rng_state(),
+            "numpy": np.random.get_state(),
+            "python": random.getstate(),
+        },  # fmt: skip
+        "config": {"train": {"lr": 1e-3, "grid": (1, 2)}},
+    }
+    torch.save(state, good)
+    back = load_checkpoint(good)
+    assert torch.equal(back["model"]["w"], state["model"]["w"])
+    assert np.array_equal(back["rng"]["numpy"][1], state["rng"]["numpy"][1])
+    marker = tmp_path / "marker"
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    evil = tmp_path / "evil.pt"
+    torch.save({"model": {}, "x": Payload()}, evil)
+    with pytest.raises(InputError, match="GLOBAL posix.system"):
+        load_checkpoint(evil)
+    assert not marker.exists()
