@@ -41,10 +41,10 @@ def _traj_rows(t_ns: np.ndarray) -> list[str]:
     return rows
 
 
-def _picture(rng) -> np.ndarray:
+def _picture(rng, size: int = SIZE) -> np.ndarray:
     """A smooth picture that tells its four turns apart (JPEG keeps it within a few levels)."""
-    v, u = np.mgrid[0:SIZE, 0:SIZE]
-    img = np.stack([u * 7, v * 5, (u + 2 * v) * 2], -1) + rng.integers(0, 8, (SIZE, SIZE, 1))
+    v, u = np.mgrid[0:size, 0:size] * (SIZE / size)
+    img = np.stack([u * 7, v * 5, (u + 2 * v) * 2], -1) + rng.integers(0, 8, (size, size, 1))
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
@@ -56,6 +56,7 @@ def make_session(
     frames_turned_cw: int = 0,
     frame_shift_ns: int = 0,
     drop_png: int | None = None,
+    size: int = SIZE,
 ) -> Path:
     """A tiny release session made with numpy, PIL and pickle only: N frames at 10 fps of
     a camera walking 1 m/s along +X, trajectory at 100 Hz around them, metric depth."""
@@ -68,16 +69,16 @@ def make_session(
     for i in range(N):
         t = T0_NS + i * FRAME_DT_NS + frame_shift_ns
         info.append((i, t, *(["x"] * extra_fields)))
-        img = _picture(rng)
-        stem = f"{i}_undistorted_{SIZE}_{FOCAL:g}"
+        img = _picture(rng, size)
+        stem = f"{i}_undistorted_{size}_{FOCAL:g}"
         if i != drop_png:
             Image.fromarray(img).save(frames / f"{stem}.png")
         Image.fromarray(img[..., 0]).save(frames / f"{stem}_depth.png")  # a visualisation
-        depth = (1.0 + i + rng.uniform(0, 4, (SIZE, SIZE))).astype(np.float32)
+        depth = (1.0 + i + rng.uniform(0, 4, (size, size))).astype(np.float32)
         np.save(frames / f"{stem}_depth_metric.npy", depth)
     with open(s / "rgb_data" / "rgb_info.pkl", "wb") as fh:
         pickle.dump(info, fh)
-    K = np.array([[FOCAL, 0, (SIZE - 1) / 2], [0, FOCAL, (SIZE - 1) / 2], [0, 0, 1]])
+    K = np.array([[FOCAL, 0, (size - 1) / 2], [0, FOCAL, (size - 1) / 2], [0, 0, 1]])
     if K4:
         K = np.block([[K, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]])
     np.save(s / "rgb_data" / "pix_T_rgbcam_ver_aa.npy", K)
@@ -346,3 +347,16 @@ def test_checkpoints_load_weights_only(tmp_path):
     with pytest.raises(InputError, match="GLOBAL posix.system"):
         load_checkpoint(evil)
     assert not marker.exists()
+
+
+def test_blur_runs_our_detector_over_the_released_frames(tmp_path, fixtures_dir):
+    s = make_session(tmp_path / "release", size=256)
+    face = Image.open(fixtures_dir / "faces" / "one_face.jpg").convert("RGB").resize((256, 256))
+    face.save(s / "rgb_data/undistorted_aa/0_undistorted_256_16.png")
+    r = _import(tmp_path / "release", "--out", tmp_path / "work", "--blur")
+    assert r.exit_code == 0, r.output + r.stderr
+    records = read_blur_records(tmp_path / "work" / "Plaza_jan10")
+    assert {r.backend for r in records.values()} == {"centerface"}
+    assert records[0].n_boxes >= 1 and records[0].sha256_after != records[0].sha256_before
+    assert all(r.raw["upstream"] == "blurred upstream: lookout-release" for r in records.values())
+    assert all(r.matches(tmp_path / "work" / "Plaza_jan10") for r in records.values())
