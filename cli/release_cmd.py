@@ -35,7 +35,8 @@ D = ImportConfig()
     "--manifest",
     type=click.Path(path_type=Path),
     help="CSV (session,location[,split]) or TOML ([[session]] name, location, split): "
-    "location and split per session; only the sessions it lists are imported.",
+    "location and split per session; only the sessions it lists are imported (default: "
+    "every session, located by --location or its name).",
 )
 @click.option(
     "--turn",
