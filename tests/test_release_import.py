@@ -360,3 +360,35 @@ def test_blur_runs_our_detector_over_the_released_frames(tmp_path, fixtures_dir)
     assert records[0].n_boxes >= 1 and records[0].sha256_after != records[0].sha256_before
     assert all(r.raw["upstream"] == "blurred upstream: lookout-release" for r in records.values())
     assert all(r.matches(tmp_path / "work" / "Plaza_jan10") for r in records.values())
+
+
+def test_eye_gaze_is_read_when_the_session_has_it(tmp_path):
+    s = make_session(tmp_path / "release")
+    (s / "eye_gaze").mkdir()
+    header = "tracking_timestamp_us,yaw_rads_cpf,pitch_rads_cpf,yaw_low_rads_cpf,"
+    header += "pitch_low_rads_cpf,yaw_high_rads_cpf,pitch_high_rads_cpf,depth_m,session_uid"
+    rows = [header]
+    for k in range(25):  # 20 Hz over the frames' 1.1 s; yaw 0.1 rad per sample
+        t_us = (T0_NS + k * 50_000_000) // 1000
+        rows.append(f"{t_us},{0.1 * k:.6f},-0.05,0,0,0,0,2.0,abc")
+    (s / "eye_gaze" / "general_eye_gaze.csv").write_text("\n".join(rows) + "\n")
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 0, r.stderr
+    assert "eye gaze" not in r.output  # not named as absent
+    rec = read_ingested(tmp_path / "work" / "Plaza_jan10")
+    assert rec.column("gaze_valid").all()
+    assert np.allclose(rec.column("gaze_yaw"), 0.2 * np.arange(N), atol=1e-6)
+    assert np.allclose(rec.column("gaze_pitch"), -0.05) and np.allclose(
+        rec.column("gaze_depth_m"), 2.0
+    )
+    assert rec.manifest["counts"]["gaze_valid"] == N
+
+
+def test_relative_path_rules():
+    from and_dataset.untrusted import relative_path_problem
+
+    for ok in ("shards/00000.frames.parquet", "points/rec01.parquet", "a/b.c"):
+        assert relative_path_problem(ok) is None
+    for bad in ("/etc/passwd", "//evil.example/x", "s3://bucket/x", "https://h/x", "a/../../b",
+                "..", "C:/x", "a\\b", "~/x", "", None, 3, "a//b"):  # fmt: skip
+        assert relative_path_problem(bad) is not None, bad
