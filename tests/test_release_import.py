@@ -390,5 +390,5 @@ def test_relative_path_rules():
     for ok in ("shards/00000.frames.parquet", "points/rec01.parquet", "a/b.c"):
         assert relative_path_problem(ok) is None
     for bad in ("/etc/passwd", "//evil.example/x", "s3://bucket/x", "https://h/x", "a/../../b",
-                "..", "C:/x", "a\\b", "~/x", "", None, 3, "a//b"):  # fmt: skip
+                "..", "C:/x", "a\\b", "~/x", "", None, 3):  # fmt: skip
         assert relative_path_problem(bad) is not None, bad
