@@ -83,7 +83,9 @@ class AndDataset:
         are named ``shards/NNNNN.<table>.parquet`` (a dataset is data, never a pointer to
         other files)."""
         where = self._path("meta/shards.json")
-        if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        if not isinstance(entries, list) or not all(
+            isinstance(e, dict) and isinstance(e.get("table"), str) for e in entries
+        ):
             raise InputError("a list of file entries expected", where)
         for e in entries:
             rel = e.get("file")
