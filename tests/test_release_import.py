@@ -392,3 +392,39 @@ def test_relative_path_rules():
     for bad in ("/etc/passwd", "//evil.example/x", "s3://bucket/x", "https://h/x", "a/../../b",
                 "..", "C:/x", "a\\b", "~/x", "", None, 3):  # fmt: skip
         assert relative_path_problem(bad) is not None, bad
+
+
+def test_orientation_check_on_a_real_walk(tmp_path, mps_sample):
+    """The real Gen1 MPS sample: its trajectory and gravity, with the camera-rgb extrinsic
+    of its own online calibration. Frames stored as the sensor records them (sideways) are
+    refused with the turn ingest derives from the calibration (90 degrees clockwise, by the
+    central pupil frame, not gravity); the upright camera is accepted."""
+    import shutil
+
+    from and_dataset.geometry.camera import turn_R
+    from and_dataset.sources.mps import read_online_rgb_calibrations, read_trajectory
+
+    traj_csv = mps_sample / "trajectory" / "closed_loop_trajectory.csv"
+    traj = read_trajectory(traj_csv)
+    _, calib = read_online_rgb_calibrations(mps_sample / "trajectory" / "online_calibration.jsonl")[
+        0
+    ]
+    device_T_sensor = calib.get_transform_device_camera().to_matrix()
+    s = make_session(tmp_path / "release")
+    shutil.copy(traj_csv, s / "slam" / "closed_loop_trajectory.csv")
+    times = np.linspace(traj.t_ns[0], traj.t_ns[-1], N + 2)[1:-1].astype(np.int64)
+    with open(s / "rgb_data" / "rgb_info.pkl", "wb") as fh:
+        pickle.dump([(i, int(t)) for i, t in enumerate(times)], fh)
+    np.save(s / "rgb_data" / "device_T_rgbcam.npy", device_T_sensor)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 1 and "the frames look turned" in r.stderr
+    assert "turned 90 degrees clockwise it is" in r.stderr and "pass --turn 90 " in r.stderr
+    upright = device_T_sensor.copy()
+    upright[:3, :3] = device_T_sensor[:3, :3] @ turn_R(90)
+    np.save(s / "rgb_data" / "device_T_rgbcam.npy", upright)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 0, r.stderr
+    rec = read_ingested(tmp_path / "work" / "Plaza_jan10")
+    down = rec.world_T_camera[:, :3, 1] @ np.array([0.0, 0.0, -1.0])  # MPS world: Z up
+    # measured: 5.4 to 28.7 degrees over the 12 frames (the wearer looks down and around)
+    assert down.min() > np.cos(np.radians(35)), np.degrees(np.arccos(down))
