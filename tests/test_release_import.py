@@ -428,3 +428,36 @@ def test_orientation_check_on_a_real_walk(tmp_path, mps_sample):
     down = rec.world_T_camera[:, :3, 1] @ np.array([0.0, 0.0, -1.0])  # MPS world: Z up
     # measured: 5.4 to 28.7 degrees over the 12 frames (the wearer looks down and around)
     assert down.min() > np.cos(np.radians(35)), np.degrees(np.arccos(down))
+
+
+@pytest.mark.parametrize("rel", ["https://other.example/x.parquet", "//other.example/x", "../x"])
+def test_remote_roots_read_no_other_host(synthetic_dataset, rel):
+    import fsspec
+
+    from and_dataset.errors import InputError
+    from and_dataset.shards.reader import AndDataset
+
+    fs = fsspec.filesystem("memory")
+    name = f"hostile_{abs(hash(rel))}"
+    for path in synthetic_dataset.rglob("*"):
+        if path.is_file():
+            fs.pipe_file(
+                f"/{name}/{path.relative_to(synthetic_dataset).as_posix()}", path.read_bytes()
+            )
+    entries = json.loads((synthetic_dataset / "meta" / "shards.json").read_text())
+    entries[0]["file"] = rel
+    fs.pipe_file(f"/{name}/meta/shards.json", json.dumps(entries).encode())
+    with pytest.raises(InputError, match="paths in it must stay inside the dataset"):
+        AndDataset(f"memory://{name}")
+
+
+def test_one_bad_session_does_not_stop_the_others(tmp_path):
+    make_session(tmp_path / "release", name="Gates_feb2", drop_png=0)
+    make_session(tmp_path / "release", name="Oval_feb3")
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 1
+    assert "have no PNG (first: 0_undistorted_32_16.png)" in r.stderr
+    assert "summary: 1 of 2 sessions imported or complete; failed: Gates_feb2" in r.output
+    assert read_ingested(tmp_path / "work" / "Oval_feb3").manifest["location"] == "Oval"
+    assert not (tmp_path / "work" / "Gates_feb2").exists()
+    assert not list((tmp_path / "work").glob(".*.partial"))
