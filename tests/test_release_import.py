@@ -362,16 +362,21 @@ def test_blur_runs_our_detector_over_the_released_frames(tmp_path, fixtures_dir)
     assert all(r.matches(tmp_path / "work" / "Plaza_jan10") for r in records.values())
 
 
-def test_eye_gaze_is_read_when_the_session_has_it(tmp_path):
-    s = make_session(tmp_path / "release")
+def _write_gaze(s: Path) -> None:
+    """MPS eye gaze at 20 Hz over the frames' 1.1 s, yaw 0.1 rad more per sample."""
     (s / "eye_gaze").mkdir()
     header = "tracking_timestamp_us,yaw_rads_cpf,pitch_rads_cpf,yaw_low_rads_cpf,"
     header += "pitch_low_rads_cpf,yaw_high_rads_cpf,pitch_high_rads_cpf,depth_m,session_uid"
     rows = [header]
-    for k in range(25):  # 20 Hz over the frames' 1.1 s; yaw 0.1 rad per sample
+    for k in range(25):
         t_us = (T0_NS + k * 50_000_000) // 1000
         rows.append(f"{t_us},{0.1 * k:.6f},-0.05,0,0,0,0,2.0,abc")
     (s / "eye_gaze" / "general_eye_gaze.csv").write_text("\n".join(rows) + "\n")
+
+
+def test_eye_gaze_is_read_when_the_session_has_it(tmp_path):
+    s = make_session(tmp_path / "release")
+    _write_gaze(s)
     r = _import(tmp_path / "release", "--out", tmp_path / "work")
     assert r.exit_code == 0, r.stderr
     assert "eye gaze" not in r.output  # not named as absent
@@ -461,3 +466,45 @@ def test_one_bad_session_does_not_stop_the_others(tmp_path):
     assert read_ingested(tmp_path / "work" / "Oval_feb3").manifest["location"] == "Oval"
     assert not (tmp_path / "work" / "Gates_feb2").exists()
     assert not list((tmp_path / "work").glob(".*.partial"))
+
+
+def test_release_to_dataset_and_back(tmp_path):
+    """release -> import -> segment -> export -> import: the same frames, poses, gaze,
+    camera and points (the export's device is the stored camera)."""
+    s = make_session(tmp_path / "release")
+    _write_gaze(s)
+    assert _import(tmp_path / "release", "--out", tmp_path / "work").exit_code == 0
+    clip = ["--past", "2", "--future", "2", "--step", "0.1", "--stride", "0.1", "--quiet"]
+    r = CliRunner().invoke(
+        main, ["segment", str(tmp_path / "work"), "--out", str(tmp_path / "ds"), *clip]
+    )
+    assert r.exit_code == 0, r.output + r.stderr
+    r = CliRunner().invoke(
+        main,
+        [
+            "export",
+            str(tmp_path / "ds"),
+            "--format",
+            "lookout-release",
+            "--out",
+            str(tmp_path / "rel2"),
+        ],
+    )
+    assert r.exit_code == 0, r.output + r.stderr
+    r = _import(
+        tmp_path / "rel2", "--out", tmp_path / "work2", "--manifest", tmp_path / "rel2/sessions.csv"
+    )
+    assert r.exit_code == 0, r.output + r.stderr
+    a, b = (
+        read_ingested(tmp_path / "work/Plaza_jan10"),
+        read_ingested(tmp_path / "work2/Plaza_jan10"),
+    )
+    assert np.array_equal(a.frame_index, b.frame_index) and np.array_equal(a.t_ns, b.t_ns)
+    assert np.abs(a.world_T_camera - b.world_T_camera).max() < 1e-12
+    assert np.abs(a.camera_T_cpf - b.camera_T_cpf).max() < 1e-12
+    assert np.allclose(a.K, b.K)
+    for col in ("gaze_yaw", "gaze_pitch", "gaze_depth_m"):
+        assert np.abs(a.column(col) - b.column(col)).max() < 1e-12, col
+    assert b.column("gaze_valid").all()
+    assert np.allclose(a.points, b.points)
+    assert b.manifest["location"] == "Plaza"

@@ -42,6 +42,12 @@ from and_dataset.synthetic.mps import POINT_COLUMNS, TRAJECTORY_COLUMNS
 SESSIONS_CSV = "sessions.csv"  # session,location,split: `import-release --manifest` reads it
 GRAPH_UID = "and-export"
 _FRAME_COLUMNS = ["frame_index", "t_ns", "jpeg", "K", "world_T_camera", "gravity_world"]
+_GAZE_COLUMNS = ["gaze_yaw", "gaze_pitch", "gaze_depth_m"]
+GAZE_FILE = "eye_gaze/general_eye_gaze.csv"
+GAZE_HEADER = (
+    "tracking_timestamp_us,yaw_rads_cpf,pitch_rads_cpf,yaw_low_rads_cpf,pitch_low_rads_cpf,"
+    "yaw_high_rads_cpf,pitch_high_rads_cpf,depth_m,session_uid"
+)
 
 
 def recording_frames(ds: AndDataset, rid: str) -> dict:
@@ -51,7 +57,8 @@ def recording_frames(ds: AndDataset, rid: str) -> dict:
     for shard in ds.shards:
         pf = ds.open_parquet(shard.frames, "frames")
         names = set(pf.schema_arrow.names)
-        cols = _FRAME_COLUMNS + [c for c in ("camera_T_cpf", "depth_png") if c in names]
+        optional = ("camera_T_cpf", "depth_png", *_GAZE_COLUMNS)
+        cols = _FRAME_COLUMNS + [c for c in optional if c in names]
         t = ds.read_table(shard.frames, "frames", ["recording_id", *cols])
         t = t.filter(pc.equal(t["recording_id"], rid))
         if t.num_rows:
@@ -74,7 +81,25 @@ def recording_frames(ds: AndDataset, rid: str) -> dict:
         out["camera_T_cpf"] = fixed_to_numpy(table["camera_T_cpf"], (4, 4))
     if "depth_png" in names:
         out["depth_png"] = table["depth_png"].to_pylist()
+    for c in _GAZE_COLUMNS:
+        if c in names:
+            out[c] = table[c].to_numpy(zero_copy_only=False).astype(np.float64)  # null: NaN
     return out
+
+
+def write_gaze_csv(path: Path, t_ns, yaw, pitch, depth_m) -> int:
+    """MPS ``general_eye_gaze.csv`` with a row per frame whose gaze is known (the CPF
+    angles as stored, no confidence interval: low = high = the value); rows written."""
+    known = np.isfinite(yaw) & np.isfinite(pitch)
+    rows = [GAZE_HEADER]
+    for i in np.flatnonzero(known):
+        d = "" if not np.isfinite(depth_m[i]) else f"{depth_m[i]:.17g}"
+        y, p = f"{yaw[i]:.17g}", f"{pitch[i]:.17g}"
+        rows.append(f"{int(t_ns[i]) // 1000},{y},{p},{y},{p},{y},{p},{d},{GRAPH_UID}")
+    if known.any():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("\n".join(rows) + "\n")
+    return int(known.sum())
 
 
 def _recordings(ds: AndDataset) -> dict[str, tuple[str, str]]:
@@ -169,6 +194,9 @@ def export_session(ds: AndDataset, rid: str, folder: Path) -> int:
     write_trajectory_csv(
         folder / TRAJECTORY_FILE, f["t_ns"], f["world_T_camera"], f["gravity_world"]
     )
+    if "gaze_yaw" in f:
+        gaze = (f["gaze_yaw"], f["gaze_pitch"], f["gaze_depth_m"])
+        write_gaze_csv(folder / GAZE_FILE, f["t_ns"], *gaze)
     xyz = ds.points(rid).astype(np.float64)
     _npy(folder / POINTS_FILE, xyz)
     write_points_csv(folder / "slam" / "semidense_points.csv.gz", xyz)
