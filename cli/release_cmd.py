@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -57,6 +58,13 @@ D = ImportConfig()
     help="Also run our face detector (CenterFace, `and-build blur`'s defaults) over the "
     "frames, which the release's authors blurred already.",
 )
+@click.option(
+    "--threads",
+    default=min(4, os.cpu_count() or 1),
+    type=click.IntRange(1),
+    help="Frames decoded and encoded at a time (not with --blur); the output is the same "
+    "bytes for any number. Default: the cores, up to 4.",
+)
 @overwrite_option()
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
@@ -70,6 +78,7 @@ def import_release(
     jpeg_quality,
     max_pose_gap_ms,
     blur,
+    threads,
     overwrite,
     quiet,
 ):
@@ -106,7 +115,9 @@ def import_release(
             session = read_session(path, cfg.turn)
             for note in session.notes:
                 click.echo(f"note: {session.name}: {note}")
-            res = import_session(session, out, where, what, cfg, overwrite, fused, not quiet)
+            res = import_session(
+                session, out, where, what, cfg, overwrite, fused, not quiet, threads
+            )
         except AndError as exc:
             click.echo(f"error: {exc}", err=True)
             failures.append(path.name)

@@ -508,3 +508,15 @@ def test_release_to_dataset_and_back(tmp_path):
     assert b.column("gaze_valid").all()
     assert np.allclose(a.points, b.points)
     assert b.manifest["location"] == "Plaza"
+
+
+def test_threads_write_the_same_bytes(tmp_path):
+    make_session(tmp_path / "release")
+    for n in (1, 3):
+        r = _import(tmp_path / "release", "--out", tmp_path / f"work{n}", "--threads", n)
+        assert r.exit_code == 0, r.stderr
+    a, b = tmp_path / "work1/Plaza_jan10", tmp_path / "work3/Plaza_jan10"
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.suffix in (".jpg", ".png"))
+    assert len(files) == 2 * N
+    assert all((a / f).read_bytes() == (b / f).read_bytes() for f in files)
+    assert pq.read_table(a / "frames.parquet").equals(pq.read_table(b / "frames.parquet"))

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -86,10 +87,12 @@ def import_session(
     overwrite: bool = False,
     blur=None,
     progress: bool = True,
+    threads: int = 1,
 ) -> ImportResult:
     """Write ``out_root/<session.name>`` (built as ``.<name>.partial``, renamed when
     complete); a complete one with the same parameters is skipped. ``blur`` a
-    ``blur.fused.FusedBlur`` to run our face detector over the frames as well."""
+    ``blur.fused.FusedBlur`` to run our face detector over the frames as well;
+    ``threads`` frames are written at a time (without ``blur``)."""
     cfg = cfg or ImportConfig()
     cfg.check()
     start = time.perf_counter()
@@ -126,7 +129,9 @@ def import_session(
     blurrer = blur.build() if blur is not None else None
     with building(final, INGESTED, replace) as tmp:
         (tmp / "frames").mkdir()
-        written = _write_frames(session, tmp, files, turn, cfg.jpeg_quality, blurrer, progress)
+        written = _write_frames(
+            session, tmp, files, turn, cfg.jpeg_quality, blurrer, progress, threads
+        )
         write_frames_table(tmp, keep, t_ns, files, written.sizes, poses, gaze)
         table = pq.read_table(tmp / "frames.parquet")
         table = table.append_column("depth_file", pa.array(written.depth_files, pa.string()))
@@ -163,38 +168,71 @@ class _Written:
     blurred: list  # BlurredFrame per frame with our detector, else empty
 
 
-def _write_frames(session, tmp: Path, files, turn: int, quality: int, blurrer, progress):
-    """Every PNG decoded, turned, (blurred,) JPEG-encoded; metric depth to 16-bit PNG."""
+def _write_frames(
+    session, tmp: Path, files, turn: int, quality: int, blurrer, progress, threads: int = 1
+):
+    """Every PNG decoded, turned, (blurred,) JPEG-encoded; metric depth to 16-bit PNG.
+    Without a detector, ``threads`` frames at a time (OpenCV's codecs release the GIL);
+    the bytes written do not depend on it."""
     out = _Written([], [], [], [], [])
-    bar = tqdm(session.frames, desc=f"import {session.name}", unit="frame", disable=not progress)
-    for frame, rel in zip(bar, files, strict=True):
-        data = _read_bytes(frame.png)
-        bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise InputError("frame is not a readable image", frame.png)
-        if bgr.shape[:2] != (session.height, session.width):
-            raise InputError(
-                f"frame is {bgr.shape[1]}x{bgr.shape[0]}, the session's frames "
-                f"{session.width}x{session.height}",
-                frame.png,
-            )
-        bgr = np.ascontiguousarray(turn_image(bgr, turn))
-        path = tmp / rel
-        if blurrer is not None:
-            jpeg, blurred = blurrer.encode(frame.frame_index, bgr, quality, path)
-            out.blurred.append(blurred)
+    (tmp / "depth").mkdir()
+    jobs = list(zip(session.frames, files, strict=True))
+    bar = tqdm(total=len(jobs), desc=f"import {session.name}", unit="frame", disable=not progress)
+
+    def one(job):
+        return _write_frame(session, tmp, *job, turn, quality, blurrer)
+
+    try:
+        if blurrer is None and threads > 1:
+            with ThreadPoolExecutor(threads) as pool:
+                results = []
+                for r in pool.map(one, jobs):
+                    results.append(r)
+                    bar.update(1)
         else:
-            ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
-            if not ok:
-                raise OutputError("JPEG encoding failed", path)
-            jpeg = buf.tobytes()
-        path.write_bytes(jpeg)
-        out.sizes.append(len(jpeg))
-        out.source_sha.append(sha256_bytes(data))
-        out.stored_sha.append(sha256_bytes(jpeg))
-        out.depth_files.append(_write_depth(session, frame, tmp, turn))
-    bar.close()
+            results = []
+            for job in jobs:
+                results.append(one(job))
+                bar.update(1)
+    finally:
+        bar.close()
+    for size, src, stored, depth, blurred in results:
+        out.sizes.append(size)
+        out.source_sha.append(src)
+        out.stored_sha.append(stored)
+        out.depth_files.append(depth)
+        if blurred is not None:
+            out.blurred.append(blurred)
+    if not any(out.depth_files):
+        (tmp / "depth").rmdir()
     return out
+
+
+def _write_frame(session, tmp: Path, frame, rel: str, turn: int, quality: int, blurrer):
+    """One frame: (JPEG bytes, source sha256, stored sha256, depth file or None, blur)."""
+    data = _read_bytes(frame.png)
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise InputError("frame is not a readable image", frame.png)
+    if bgr.shape[:2] != (session.height, session.width):
+        raise InputError(
+            f"frame is {bgr.shape[1]}x{bgr.shape[0]}, the session's frames "
+            f"{session.width}x{session.height}",
+            frame.png,
+        )
+    bgr = np.ascontiguousarray(turn_image(bgr, turn))
+    path = tmp / rel
+    blurred = None
+    if blurrer is not None:
+        jpeg, blurred = blurrer.encode(frame.frame_index, bgr, quality, path)
+    else:
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        if not ok:
+            raise OutputError("JPEG encoding failed", path)
+        jpeg = buf.tobytes()
+    path.write_bytes(jpeg)
+    depth = _write_depth(session, frame, tmp, turn)
+    return len(jpeg), sha256_bytes(data), sha256_bytes(jpeg), depth, blurred
 
 
 def _read_bytes(path: Path) -> bytes:
@@ -208,11 +246,7 @@ def _write_depth(session, frame, tmp: Path, turn: int) -> str | None:
     if frame.depth is None:
         return None
     depth = load_npy(frame.depth, ((session.height, session.width),)).astype(np.float32)
-    bad = ~np.isfinite(depth) | (depth < 0)
-    if bad.any():
-        depth = np.where(bad, 0.0, depth)  # 0 = no depth, as in the stored encoding
-    rel = f"depth/{frame.frame_index:06d}.png"
-    (tmp / "depth").mkdir(exist_ok=True)
+    rel = f"depth/{frame.frame_index:06d}.png"  # NaN, inf, <= 0: code 0, no depth
     (tmp / rel).write_bytes(encode_depth_png(np.ascontiguousarray(turn_image(depth, turn))))
     return rel
 
