@@ -520,3 +520,24 @@ def test_threads_write_the_same_bytes(tmp_path):
     assert len(files) == 2 * N
     assert all((a / f).read_bytes() == (b / f).read_bytes() for f in files)
     assert pq.read_table(a / "frames.parquet").equals(pq.read_table(b / "frames.parquet"))
+
+
+def test_rgb_info_as_an_integer_array_is_read(tmp_path):
+    s = make_session(tmp_path / "release")
+    info = np.array([(i, T0_NS + i * FRAME_DT_NS, 7) for i in range(N)], np.int64)
+    with open(s / "rgb_data" / "rgb_info.pkl", "wb") as fh:
+        pickle.dump(info, fh)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 0, r.stderr
+    assert np.array_equal(read_ingested(tmp_path / "work/Plaza_jan10").t_ns, info[:, 1])
+
+
+def test_rgb_info_with_float_times_is_refused(tmp_path):
+    s = make_session(tmp_path / "release")
+    with open(s / "rgb_data" / "rgb_info.pkl", "wb") as fh:
+        pickle.dump([(i, T0_NS / 1e9 + i * 0.1) for i in range(N)], fh)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 1
+    assert "entry 0: frame_index and capture_timestamp_ns must be integers, got int and float" in (
+        r.stderr
+    )

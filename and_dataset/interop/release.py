@@ -170,6 +170,8 @@ def read_rgb_info(path: Path) -> tuple[list[tuple[int, int]], int]:
     """``[(frame_index, t_ns)]`` from ``rgb_info.pkl`` (through the plain-data unpickler)
     and the number of extra fields per entry (allowed, not used)."""
     info = load_data_pickle(path)
+    if isinstance(info, np.ndarray) and info.ndim == 2:
+        info = [tuple(row) for row in info]  # an (N, >= 2) integer array: the same entries
     if not isinstance(info, list | tuple) or not info:
         raise InputError(
             f"holds a {type(info).__name__}, not a list of (frame_index, capture_timestamp_ns)",
@@ -177,6 +179,8 @@ def read_rgb_info(path: Path) -> tuple[list[tuple[int, int]], int]:
         )
     out, extra = [], 0
     for n, entry in enumerate(info):
+        if isinstance(entry, np.ndarray) and entry.ndim == 1:
+            entry = tuple(entry)
         if not isinstance(entry, list | tuple) or len(entry) < 2:
             raise InputError(
                 f"entry {n} is {entry!r:.60}, not (frame_index, capture_timestamp_ns, ...)", path
