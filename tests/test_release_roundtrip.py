@@ -102,6 +102,11 @@ def test_release_round_trip_gives_the_same_clips(built):
     print(f"pose {pose_err:.2e} world {world_err:.2e} mean {diff.mean():.3f} max {diff.max()}")
     assert diff.mean() < 0.6 and diff.max() <= 12  # measured 0.383 and 8
     assert a.info["clip"] == b.info["clip"]
+    # The loader reads the imported frames without allow_unblurred.
+    from and_dataset.loader import ClipDataset
+
+    loaded = ClipDataset(tmp / "ds2")
+    assert len(loaded) == len(cb) and loaded[0]["images"].shape[0] == b.past
     assert b.recordings["plaza_walk"]["location"] == "plaza"
 
 
