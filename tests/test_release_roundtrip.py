@@ -86,7 +86,9 @@ def test_release_round_trip_gives_the_same_clips(built):
     assert r.exit_code == 0, r.output + r.stderr
     a, b = AndDataset(tmp / "ds"), AndDataset(tmp / "ds2")
     assert b.info["privacy"]["unblurred_frames"] == 0
-    assert b.info["privacy"]["blurred_frames"] == {"upstream:lookout-release": len(_frames(b))}
+    n = len(_frames(b))
+    assert b.info["privacy"]["blurred_frames"] == {"upstream:lookout-release": n}
+    assert b.info["privacy"]["models"] == {"upstream:lookout-release": n}
     ca, cb = _clips(a), _clips(b)
     assert sorted(ca) == sorted(cb) and len(ca) > 5
     pose_err = max(np.abs(ca[k][0] - cb[k][0]).max() for k in ca)

@@ -276,7 +276,7 @@ def _write_blur_log(tmp: Path, session, files, written: _Written, blur, quality:
             "file": file,
             "backend": UPSTREAM_BACKEND,
             "upstream": f"blurred upstream: {UPSTREAM}",
-            "models": {},
+            "models": {"upstream": UPSTREAM},  # no model of ours: info.json says whose
             "thresholds": {},
             "boxes": [],
             "blurred": False,  # not by us: the release's authors blurred the frames
