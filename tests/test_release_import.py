@@ -541,3 +541,28 @@ def test_rgb_info_with_float_times_is_refused(tmp_path):
     assert "entry 0: frame_index and capture_timestamp_ns must be integers, got int and float" in (
         r.stderr
     )
+
+
+def test_intrinsics_against_the_frames(tmp_path):
+    from and_dataset.errors import InputError
+    from and_dataset.interop.release import check_intrinsics, read_intrinsics
+
+    K = np.array([[243.0, 0, 255.5], [0, 243.0, 255.5], [0, 0, 1]])
+    assert check_intrinsics(K, 512, 512, 243.0, "K") == []  # the release's camera: silent
+    notes = check_intrinsics(
+        K * [[1], [1], [1]] + [[0, 0, 40], [0, 0, 0], [0, 0, 0]], 512, 512, 150.0, "K"
+    )
+    assert "focal length 243 px differs from the 150 in the file names" in notes
+    assert "principal point (295.5, 255.5) is off the 512x512 centre" in notes
+    with pytest.raises(
+        InputError, match=r"principal point \(255.5, 255.5\) lies outside the 128x128"
+    ):
+        check_intrinsics(K, 128, 128, 243.0, "K")
+    skewed = K.copy()
+    skewed[0, 1] = 0.5
+    np.save(tmp_path / "K.npy", skewed)
+    with pytest.raises(InputError, match=r"not pinhole intrinsics"):
+        read_intrinsics(tmp_path / "K.npy")
+    np.save(tmp_path / "K.npy", np.eye(5))
+    with pytest.raises(InputError, match=r"has shape \(5, 5\), expected 3x3 or 4x4"):
+        read_intrinsics(tmp_path / "K.npy")
