@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import asdict, dataclass, field
+from dataclasses import replace as dc_replace
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +37,7 @@ from and_dataset.geometry.se3 import interpolate_poses, inverse
 from and_dataset.ingest_output import jsonable, write_outputs
 from and_dataset.ingested import MANIFEST, is_complete
 from and_dataset.pointcloud import FilteredPoints, PointFilterConfig, filter_points
-from and_dataset.sources.jpeg import Decode, check_decode, plan_decode
+from and_dataset.sources.jpeg import Decode, check_decode, plan_decode, resolve_decoder
 from and_dataset.sources.recording import EyeGaze, Recording, Trajectory
 from and_dataset.timing import thin_mask
 
@@ -52,7 +53,9 @@ class IngestConfig:
     jpeg_quality: int = 90
     calibration: str = "factory"  # or "online": MPS online calibration nearest the middle
     rounding: str = "floor"  # "floor" matches distort_by_calibration; "nearest" rounds
-    decoder: str = "jpeg"  # "jpeg" (raw payload, libjpeg-turbo) or "projectaria"
+    # "auto" (JPEG streams: "jpeg", video: "projectaria"), "jpeg" (raw payload,
+    # libjpeg-turbo) or "projectaria"; an ingested recording records the resolved one.
+    decoder: str = "auto"
     decode_scale: int = 0  # DCT scale 1, 2, 4, 8; 0 = the largest the output allows
     max_pose_gap_ms: float = 50.0  # larger gaps between trajectory samples: pose_valid false
     min_quality: float = 0.0  # trajectory quality_score below this: pose_valid false
@@ -95,6 +98,7 @@ class IngestResult:
     frames: int
     pose_valid: int
     seconds: float
+    note: str = ""  # said once in the log: how the frames were decoded
 
 
 def frame_poses(
@@ -220,13 +224,28 @@ class IngestPlan:
     undistort: UndistortMap
     blur: object  # blur.fused.FusedBlur or None
     start: float  # perf_counter at the start of the plan
+    decode_choice: dict = field(default_factory=dict)  # camera.json "decode": how, why
 
     def result(self, status: str = "ingested") -> IngestResult:
         n, valid = len(self.keep), int(self.poses.pose_valid.sum())
-        return IngestResult(self.rec.name, self.final, status, n, valid, self.elapsed())
+        note = self.decode_choice.get("why", "")
+        return IngestResult(self.rec.name, self.final, status, n, valid, self.elapsed(), note)
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.start
+
+
+def _resolve_decoder(rec: Recording, cfg: IngestConfig) -> tuple[IngestConfig, dict]:
+    """``cfg`` with ``--decoder auto`` resolved for ``rec``'s RGB payload, and what
+    camera.json records of the choice (requested, payload, projectaria's video decoder)."""
+    payload = getattr(rec.frames, "payload", "jpg")
+    chosen, why = resolve_decoder(cfg.decoder, payload, cfg.decode_scale, rec.frames.path)
+    choice = {"requested": cfg.decoder, "payload": payload, "why": why}
+    video = getattr(rec.frames, "video_decoder", "")
+    if chosen == "projectaria" and video:
+        choice["video_decoder"] = video  # e.g. "H.265/SW/hevc"; HW where CUDA is found
+        choice["why"] = f"{why}, {video}"
+    return dc_replace(cfg, decoder=chosen), choice
 
 
 def plan_ingest(
@@ -241,6 +260,7 @@ def plan_ingest(
     cfg = cfg or IngestConfig()
     cfg.check()
     start = time.perf_counter()
+    cfg, decode_choice = _resolve_decoder(rec, cfg)
     final = _prepare_output(out_root, rec.name, rec.input_files.values())
     if is_complete(final) and not overwrite:
         manifest = json.loads((final / MANIFEST).read_text())
@@ -297,6 +317,7 @@ def plan_ingest(
         undistort=undistort,
         blur=blur,
         start=start,
+        decode_choice=decode_choice,
     )
 
 

@@ -49,7 +49,11 @@ def camera_json(plan) -> dict:
         "upright_turn_cw_deg": upright.turn_cw_deg,
         "orientation": _orientation(upright.turn_cw_deg),
         "rounding": plan.cfg.rounding,
-        "decode": {"decoder": plan.decode.decoder, "scale": plan.decode.scale},
+        "decode": {
+            "decoder": plan.decode.decoder,
+            "scale": plan.decode.scale,
+            **{k: v for k, v in plan.decode_choice.items() if k != "why"},
+        },
         "valid_fraction": float(undistort.valid.mean()),
         "source": {
             **plan.calib_info,

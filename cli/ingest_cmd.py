@@ -83,11 +83,13 @@ every_option = click.option(
 )
 @click.option(
     "--decoder",
-    type=click.Choice(["jpeg", "projectaria"]),
+    type=click.Choice(["auto", "jpeg", "projectaria"]),
     default=D.decoder,
-    help="jpeg: the RGB payload read raw and decoded by libjpeg-turbo, DCT-scaled when the "
-    "output allows (same pixels at scale 1); projectaria: projectaria-tools' decoder, "
-    "full size (the bit-faithful reference).",
+    help="auto: jpeg for JPEG streams (Aria Gen1), projectaria for video (Gen2 H.265), "
+    "said in the log and camera.json; jpeg: the RGB payload read raw and decoded by "
+    "libjpeg-turbo, DCT-scaled when the output allows (same pixels at scale 1; JPEG "
+    "streams only); projectaria: projectaria-tools' decoder, full size (the bit-faithful "
+    f"reference, and its video decoder). Default {D.decoder}.",
 )
 @click.option(
     "--decode-scale",
@@ -307,9 +309,10 @@ def run_ingest(
         elif res.status == "skipped":
             click.echo(f"skipped   {name}: {res.frames} frames already ingested -> {res.path}")
         else:
+            note = f" ({res.note})" if res.note else ""
             click.echo(
                 f"{res.status:9s} {name}: {res.frames} frames, {res.pose_valid} posed, "
-                f"run time {res.seconds:.1f} s -> {res.path}"
+                f"run time {res.seconds:.1f} s -> {res.path}{note}"
             )
     if len(entries) > 1:  # each failure was printed once above; the summary names them
         ok = len(entries) - len(failures)

@@ -103,6 +103,10 @@ class FolderFrames:
                 if f.stem.isdigit():
                     self._files[int(f.stem)] = f
 
+    # JPEG (or PNG) files, which OpenCV decodes on the fast path: ``--decoder auto`` picks it.
+    payload = "jpg"
+    video_decoder = ""
+
     def __len__(self) -> int:
         return len(self.t_ns)
 

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from and_dataset.errors import AndError
+from and_dataset.errors import AndError, InputError
 
-DECODERS = ("jpeg", "projectaria")
+DECODERS = ("auto", "jpeg", "projectaria")
 SCALES = (1, 2, 4, 8)
 _FLAGS = {  # RGB out: IMREAD_COLOR_RGB replaces the colour bit of the reduced flags
     1: cv2.IMREAD_COLOR_RGB,
@@ -110,12 +110,43 @@ def check_decode(decoder: str, scale: int) -> None:
         raise AndError("--decode-scale above 1 needs --decoder jpeg")
 
 
+def describe_payload(payload: str) -> str:
+    """``"JPEG"`` or ``"H.265 video"``: how a payload format reads in messages."""
+    return {"jpg": "JPEG"}.get(payload, payload.replace("video/", "") + " video")
+
+
+def resolve_decoder(decoder: str, payload: str, scale: int, where) -> tuple[str, str]:
+    """``(decoder, why)`` for an RGB stream whose payload is ``payload`` ("jpg", or
+    "video/<codec>"): ``auto`` picks the raw JPEG path for JPEG and projectaria-tools'
+    decoder (its video decoder) for anything else; ``jpeg`` on video is an error."""
+    kind = describe_payload(payload)
+    if payload == "jpg":
+        chosen = "jpeg" if decoder == "auto" else decoder
+    elif decoder == "jpeg":
+        raise InputError(
+            f"RGB frames are {kind}, not JPEG: --decoder jpeg reads JPEG streams only "
+            "(use --decoder auto or projectaria)",
+            where,
+        )
+    else:
+        chosen = "projectaria"
+        if scale > 1:
+            raise InputError(
+                f"RGB frames are {kind}: --decode-scale above 1 needs JPEG frames", where
+            )
+    how = "chosen by --decoder auto" if decoder == "auto" else f"--decoder {decoder}"
+    return chosen, f"RGB {kind}: decoder {chosen} ({how})"
+
+
 def plan_decode(calib, target, decoder: str, scale: int = 0):
     """``(Decode, calibration of the decoded images)`` for undistorting to ``target``;
-    ``scale`` 0 chooses it (``choose_scale``), the "projectaria" decoder always uses 1."""
+    ``scale`` 0 chooses it (``choose_scale``), the "projectaria" decoder always uses 1
+    (``decoder`` resolved already: "jpeg" or "projectaria", see ``resolve_decoder``)."""
     from and_dataset.geometry.camera import Fisheye624
 
     check_decode(decoder, scale)
+    if decoder == "auto":
+        raise ValueError("resolve --decoder auto per recording first (resolve_decoder)")
     if decoder == "projectaria":
         return Decode(decoder, 1), calib
     source = Fisheye624.from_calibration(calib)

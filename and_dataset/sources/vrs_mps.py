@@ -58,7 +58,11 @@ class VrsFrames:
         self.device_T_cpf = calib.get_transform_device_cpf().to_matrix()
         w, h = (int(x) for x in self.calibration.get_image_size())
         self.size = (w, h)
+        # projectaria-tools' video decoder of the RGB stream ("H.265/SW/hevc"; HW where its
+        # build finds CUDA), as its open log says; "" for JPEG streams.
+        self.video_decoder = _video_decoder(log, self.size)
         self._records = None  # pyvrs records of the RGB stream, opened on first raw read
+        self._payload = None
 
     def __len__(self) -> int:
         return len(self.t_ns)
@@ -89,6 +93,27 @@ class VrsFrames:
         if pixels.ndim == 2:  # a monochrome RGB stream is not an Aria configuration we use
             raise InputError(f"RGB frame {index} is single-channel", self.path)
         return pixels
+
+    @property
+    def payload(self) -> str:
+        """The RGB payload format: "jpg" (Gen1), "video/H.265" (Gen2), or another VRS
+        image format, from the stream's first data record."""
+        if self._payload is None:
+            from pyvrs import ImageConversion, SyncVRSReader
+
+            with capture_native_stderr():
+                reader = SyncVRSReader(str(self.path))
+                reader.set_stream_image_conversion(RGB_STREAM, ImageConversion.RAW_BUFFER)
+                records = reader.filtered_by_fields(stream_ids={RGB_STREAM}, record_types={"data"})
+                spec = records[0].image_specs[0] if len(records) else None
+                reader.close()
+            if spec is None:
+                raise InputError(
+                    f"RGB stream {RGB_STREAM}: no data record pyvrs can read", self.path
+                )
+            fmt = str(spec.image_format)
+            self._payload = f"video/{spec.codec_name}" if fmt == "video" else fmt
+        return self._payload
 
     def _raw_records(self):
         if self._records is None:
@@ -130,6 +155,15 @@ class VrsFrames:
         if pixels is None or pixels.shape != (h, w, 3):
             raise InputError(f"RGB frame {index} cannot be decoded", self.path)
         return pixels
+
+
+def _video_decoder(log, size: tuple[int, int]) -> str:
+    """ "H.265/SW/hevc" from projectaria-tools' open log line for a ``size`` video stream."""
+    tag = f"video/{size[0]}x{size[1]}/"
+    for line in log.lines("make_xprs_decoder"):
+        if tag in line and ": " in line:
+            return line.rsplit(": ", 1)[-1].split(",")[0].strip()
+    return ""
 
 
 def open_vrs_recording(

@@ -1,0 +1,109 @@
+"""The real Aria Gen2 recording (fixtures/aria/gen2/gen2_unit.vrs: RGB 2016x1512 H.265 at
+10 fps, 3 frames; SLAM x4, ET x2, IMU, on-device VIO and eye gaze) through ingest, check,
+blur-vrs and the Gen2 calibration and gaze paths, against projectaria-tools.
+
+The recording has no MPS output: where a test needs one it writes an MPS-format folder
+for the VRS frame times (``conftest.write_retimed_mps``: the real MPS sample re-timed; an
+online calibration written from the recording's own factory calibration), and says so.
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from projectaria_tools.core import calibration, data_provider
+from projectaria_tools.core.stream_id import StreamId
+
+from and_cli.build import main
+from and_dataset.ingested import read_ingested
+from conftest import ARIA, _require, write_retimed_mps
+
+GEN2_VRS = ARIA / "gen2" / "gen2_unit.vrs"
+SMALL = ["--width", "256", "--height", "192", "--focal", "120", "--every", "0"]
+
+
+@pytest.fixture(scope="module")
+def gen2_vrs():
+    return _require(GEN2_VRS)
+
+
+@pytest.fixture(scope="module")
+def gen2_mps(gen2_vrs, tmp_path_factory):
+    """An MPS-format folder for the Gen2 frame times (the MPS sample re-timed: the fixture
+    has no MPS output of its own)."""
+    folder, _ = write_retimed_mps(gen2_vrs, tmp_path_factory.mktemp("gen2_mps") / "mps")
+    return folder
+
+
+def _ingest(vrs, mps, out, *extra):
+    args = ["ingest", str(vrs), str(mps), "--out", str(out), "--quiet", "--frame-workers", "1"]
+    return CliRunner().invoke(main, [*args, *SMALL, *extra])
+
+
+@pytest.fixture(scope="module")
+def gen2_ingested(gen2_vrs, gen2_mps, tmp_path_factory):
+    """The Gen2 recording ingested with every default decoder option (no Gen2 flag)."""
+    out = tmp_path_factory.mktemp("gen2_ingest")
+    r = _ingest(gen2_vrs, gen2_mps, out)
+    assert r.exit_code == 0, r.output
+    return r, read_ingested(out / gen2_vrs.stem)
+
+
+# --- item 1: --decoder auto ----------------------------------------------------------------
+
+
+def test_auto_decoder_takes_gen2_video_through_projectaria(
+    gen2_ingested, gen2_vrs, gen2_mps, tmp_path
+):
+    r, ing = gen2_ingested
+    assert "RGB H.265 video: decoder projectaria (chosen by --decoder auto)" in r.output
+    assert r.output.count("decoder projectaria") == 1  # said once
+    camera = json.loads((ing.path / "camera.json").read_text())
+    decode = camera["decode"]
+    assert decode["decoder"] == "projectaria" and decode["requested"] == "auto"
+    assert decode["payload"] == "video/H.265" and decode["video_decoder"].startswith("H.265/")
+    assert camera["upright_turn_cw_deg"] == 0 and len(ing) == 3
+    # The same frames, byte for byte, as an explicit --decoder projectaria ingest.
+    ref = _ingest(gen2_vrs, gen2_mps, tmp_path, "--decoder", "projectaria")
+    assert ref.exit_code == 0, ref.output
+    ref_ing = read_ingested(tmp_path / gen2_vrs.stem)
+    for i in range(len(ing)):
+        assert ing.image_path(i).read_bytes() == ref_ing.image_path(i).read_bytes()
+
+
+def test_auto_frames_match_projectaria_undistortion(gen2_ingested, gen2_vrs):
+    """Stored frames against projectaria-tools' own decode + distort_by_calibration."""
+    _, ing = gen2_ingested
+    provider = data_provider.create_vrs_data_provider(str(gen2_vrs))
+    src = provider.get_device_calibration().get_camera_calib("camera-rgb")
+    assert list(src.get_image_size()) == [2016, 1512]
+    dst = calibration.get_linear_camera_calibration(
+        256, 192, 120.0, "camera-rgb", src.get_transform_device_camera()
+    )
+    for i in range(len(ing)):
+        image, _ = provider.get_image_data_by_index(StreamId("214-1"), int(ing.frame_index[i]))
+        ref = calibration.distort_by_calibration(image.to_numpy_array(), dst, src)
+        diff = np.abs(ing.image(i).astype(int) - ref.astype(int))
+        # The JPEG floor: the reference itself through a q90 JPEG (OpenCV's encoder).
+        _, enc = cv2.imencode(".jpg", ref[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])
+        floor = np.abs(cv2.imdecode(enc, cv2.IMREAD_COLOR_RGB).astype(int) - ref.astype(int))
+        print(f"frame {i}: mean {diff.mean():.4f} (floor {floor.mean():.4f})")
+        # Measured: mean 2.165 / 2.677 / 3.618 levels against a floor of 2.163 / 2.676 /
+        # 3.618 (256x192 from 2016x1512 keeps much fine detail for the JPEG to lose).
+        assert diff.mean() <= floor.mean() + 0.01
+        assert np.percentile(diff, 99) <= np.percentile(floor, 99)
+
+
+def test_jpeg_decoder_on_video_stays_an_error(gen2_vrs, gen2_mps, tmp_path):
+    r = _ingest(gen2_vrs, gen2_mps, tmp_path, "--decoder", "jpeg")
+    assert r.exit_code == 1
+    assert (
+        "RGB frames are H.265 video, not JPEG: --decoder jpeg reads JPEG streams only" in r.stderr
+    )
+    assert not (tmp_path / gen2_vrs.stem).exists()
+    r = _ingest(gen2_vrs, gen2_mps, tmp_path, "--decode-scale", "2")
+    assert r.exit_code == 1 and "--decode-scale above 1 needs JPEG frames" in r.stderr
