@@ -14,21 +14,49 @@ from and_dataset.sources.manifest import RecordingEntry, read_manifest
 D = CheckConfig()
 
 
+def health_options(f):
+    """``--health/--no-health``, ``--health-config``, ``--require-health`` (check and run)."""
+    f = click.option(
+        "--require-health",
+        is_flag=True,
+        help="A recording that fails Meta's VRS health check fails the check (run leaves "
+        "it out). Default: off (its verdict is shown as a warning).",
+    )(f)
+    f = click.option(
+        "--health-config",
+        default="",
+        help="Configuration of Meta's VRS health check (AriaGen1_Default, AriaGen1_Location, "
+        "AriaGen2_Default, AriaGen2_Location, ...). Default: Aria<generation>_Default of "
+        "each recording.",
+    )(f)
+    return click.option(
+        "--health/--no-health",
+        default=True,
+        help="Run Meta's VRS health check (projectaria-vrs-health-check) on each VRS. Default: on.",
+    )(f)
+
+
 def entries_from(paths, manifest, folders) -> list[RecordingEntry]:
-    """Manifest entries from ``VRS MPS`` pairs, ``--folder`` recordings or a manifest."""
-    if len(paths) % 2:
-        raise click.UsageError("give recordings as VRS MPS pairs")
+    """Manifest entries from ``VRS [MPS]`` arguments (a VRS followed by a folder is a
+    pair; a VRS alone is checked without MPS), ``--folder`` recordings or a manifest."""
     if not paths and manifest is None and not folders:
-        raise click.UsageError("give VRS MPS pairs, --folder DIR or --manifest FILE")
+        raise click.UsageError("give VRS [MPS] recordings, --folder DIR or --manifest FILE")
     entries = read_manifest(manifest) if manifest is not None else []
-    for vrs, mps in zip(paths[::2], paths[1::2], strict=True):
-        entries.append(RecordingEntry(Path(vrs).stem, "", None, vrs=Path(vrs), mps=Path(mps)))
+    paths = [Path(p) for p in paths]
+    i = 0
+    while i < len(paths):
+        vrs = paths[i]
+        if vrs.is_dir():
+            raise click.UsageError(f"{vrs} is a folder where a VRS file was expected (VRS [MPS])")
+        mps = paths[i + 1] if i + 1 < len(paths) and paths[i + 1].is_dir() else None
+        entries.append(RecordingEntry(vrs.stem, "", None, vrs=vrs, mps=mps))
+        i += 2 if mps is not None else 1
     entries += [RecordingEntry(f.name, "", None, folder=f) for f in folders]
     return entries
 
 
 @click.command()
-@click.argument("paths", nargs=-1, type=click.Path(path_type=Path), metavar="[VRS MPS]...")
+@click.argument("paths", nargs=-1, type=click.Path(path_type=Path), metavar="[VRS [MPS]]...")
 @click.option(
     "--manifest",
     type=click.Path(path_type=Path),
@@ -51,17 +79,28 @@ def entries_from(paths, manifest, folders) -> list[RecordingEntry]:
     default=D.min_valid_poses,
     help="Fail below this share of RGB frames with a valid pose (ingest's gap rule).",
 )
+@health_options
 @user_errors
-def check(paths, manifest, folders, min_coverage, min_valid_poses):
-    """Check recordings before a build: VRS streams against the paper's recording profile
-    (RGB 20 fps, SLAM, eye tracking, IMU), MPS summary.json, trajectory coverage of the
-    RGB frames, valid poses, graph_uid changes. Prints a table per recording; exits 1
-    when any recording fails (warnings do not fail)."""
-    cfg = CheckConfig(min_coverage=min_coverage, min_valid_poses=min_valid_poses)
+def check(
+    paths, manifest, folders, min_coverage, min_valid_poses, health, health_config, require_health
+):
+    """Check recordings before a build: the VRS stream table against its device
+    generation's profile (Gen1: RGB 20 fps 1408 or 2880 px; Gen2: RGB 10/20/30 fps
+    2016x1512 or 4032x3024, SLAM x4, ET x2; IMU), Meta's VRS health check, and where an MPS
+    folder follows the VRS: summary.json, trajectory coverage of the RGB frames, valid
+    poses, graph_uid changes. Prints a table per recording; exits 1 when any recording
+    fails (warnings do not fail)."""
+    cfg = CheckConfig(
+        min_coverage=min_coverage,
+        min_valid_poses=min_valid_poses,
+        health=health,
+        health_config=health_config,
+        require_health=require_health,
+    )
     cfg.check()
     reports = [check_entry(e, cfg) for e in entries_from(paths, manifest, folders)]
     for report in reports:
-        click.echo(format_report(report))
+        click.echo(format_report(report, streams=True))
     failed = [r.name for r in reports if not r.passed]
     if len(reports) > 1:
         click.echo(

@@ -21,7 +21,7 @@ from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES, MIN_FUSED_FRAME
 from and_dataset.frame_ranges import RANGE_FRAMES
 from and_dataset.ingest import IngestConfig
 from and_dataset.ingested import is_complete
-from and_dataset.recording_check import WARN, check_entry
+from and_dataset.recording_check import WARN, CheckConfig, check_entry
 from and_dataset.segment import SplitConfig
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.manifest import read_manifest
@@ -72,6 +72,12 @@ from and_dataset.sources.manifest import read_manifest
     help="First check every recording (as `and-build check`) and leave out those that fail.",
 )
 @click.option(
+    "--require-health",
+    is_flag=True,
+    help="Also leave out recordings that fail Meta's VRS health check (as `and-build "
+    "check --require-health`). Default: off (its verdict is a warning).",
+)
+@click.option(
     "--executor",
     type=click.Choice(["local", "ray"]),
     default="local",
@@ -107,6 +113,7 @@ def run(
     overwrite,
     fused_blur,
     check,
+    require_health,
     executor,
     ray_address,
     range_frames,
@@ -128,7 +135,8 @@ def run(
     progress = not quiet
     seconds = {}
     t = time.perf_counter()
-    entries, failures = check_recordings(entries) if check else (entries, [])
+    check_cfg = CheckConfig(require_health=require_health)
+    entries, failures = check_recordings(entries, check_cfg) if check else (entries, [])
     seconds["check"] = time.perf_counter() - t
     t = time.perf_counter()
     fused = make_fused_blur() if fused_blur else None
@@ -195,11 +203,11 @@ def blur_stage(ready: list[Path], workers: int, progress: bool, ex) -> list[tupl
     return failures
 
 
-def check_recordings(entries) -> tuple[list, list[tuple[str, str]]]:
+def check_recordings(entries, cfg: CheckConfig | None = None) -> tuple[list, list[tuple[str, str]]]:
     """The entries that pass ``and-build check``, and (name, reason) of those that fail."""
     passed, failures = [], []
     for entry in entries:
-        report = check_entry(entry)
+        report = check_entry(entry, cfg)
         warns = [f"{f.check} ({f.detail})" for f in report.findings if f.result == WARN]
         if report.passed:
             passed.append(entry)

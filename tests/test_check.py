@@ -117,8 +117,10 @@ def test_unreadable_inputs_fail_with_the_reason(tmp_path):
     bad.write_bytes(b"not a vrs")
     report = check_entry(RecordingEntry("bad", "", None, vrs=bad, mps=tmp_path))
     assert not report.passed and report.reasons[0].startswith(f"readable: {bad}: not a readable")
-    r = CliRunner().invoke(main, ["check", str(bad)])
-    assert r.exit_code == 2 and "VRS MPS pairs" in r.output
+    r = CliRunner().invoke(main, ["check", str(bad)])  # a VRS alone is checked without MPS
+    assert r.exit_code == 1 and "readable" in r.stdout and "not a readable" in r.stdout
+    r = CliRunner().invoke(main, ["check", str(tmp_path)])
+    assert r.exit_code == 2 and "is a folder where a VRS file was expected" in r.output
     r = CliRunner().invoke(main, ["check", "--folder", str(tmp_path / "none")])
     assert r.exit_code == 1 and "recording folder not found" in r.stdout
     r = CliRunner().invoke(main, ["check", str(bad), str(tmp_path), "--min-coverage", "2"])

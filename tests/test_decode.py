@@ -91,7 +91,8 @@ def test_ingest_dct_scaled_close_to_projectaria(aea_vrs, tmp_path):
     fast = _ingest(aea_vrs, mps, tmp_path / "fast", *small)
     ref = _ingest(aea_vrs, mps, tmp_path / "ref", *small, "--decoder", "projectaria")
     camera = json.loads((tmp_path / "fast" / aea_vrs.stem / "camera.json").read_text())
-    assert camera["decode"] == {"decoder": "jpeg", "scale": 2, "requested": "auto", "payload": "jpg"}
+    decode = {"decoder": "jpeg", "scale": 2, "requested": "auto", "payload": "jpg"}
+    assert camera["decode"] == decode
     assert camera["source"]["width"] == 1408  # the recording's calibration, not the decoded
     assert np.allclose(fast.K, ref.K)
     for i in range(len(ref.t_ns)):

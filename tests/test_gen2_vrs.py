@@ -107,3 +107,85 @@ def test_jpeg_decoder_on_video_stays_an_error(gen2_vrs, gen2_mps, tmp_path):
     assert not (tmp_path / gen2_vrs.stem).exists()
     r = _ingest(gen2_vrs, gen2_mps, tmp_path, "--decode-scale", "2")
     assert r.exit_code == 1 and "--decode-scale above 1 needs JPEG frames" in r.stderr
+
+
+# --- item 2: and-build check VRS [MPS] -----------------------------------------------------
+
+
+def _meta_health(vrs, tmp_path) -> dict:
+    """Meta's own health-check CLI (run_vrs_health_check) on ``vrs``: its compact JSON."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "health.json"
+    cli = Path(sys.executable).parent / "run_vrs_health_check"
+    subprocess.run(
+        [str(cli), "--path", str(vrs), "--output-json-compact", str(out), "-q"],
+        capture_output=True,
+        check=False,
+    )
+    return json.loads(out.read_text())
+
+
+@pytest.mark.filterwarnings("error")  # no numpy warning on 0-, 1- or 2-sample streams
+def test_check_a_gen2_vrs_alone(gen2_vrs, tmp_path):
+    import pyvrs
+
+    r = CliRunner().invoke(main, ["check", str(gen2_vrs)])
+    assert r.exit_code == 0, r.output
+    out = r.stdout
+    assert "Aria Gen2" in out.splitlines()[0]
+    # The stream table: every stream, with the record counts pyvrs reads.
+    reader = pyvrs.SyncVRSReader(str(gen2_vrs))
+    rows = {ln.split()[0]: ln.split() for ln in out.splitlines() if ln.startswith("    ")}
+    assert set(rows) == {str(s) for s in reader.stream_ids}
+    for sid in reader.stream_ids:
+        assert int(rows[sid][2]) == reader.get_records_count(sid, pyvrs.RecordType.DATA)
+    assert rows["214-1"][1:] == ["camera-rgb", "3", "10.0", "Hz"]
+    assert rows["500-1"][-2:] == ["-", "Hz"] and rows["283-1"][-2:] == ["-", "Hz"]
+    assert "rgb stream    ok    214-1 2016x1512, 3 frames at 10.0 fps (Gen2 profile" in out
+    assert "slam cameras  ok    1201-1 slam-front-left 30.0 Hz" in out and "1201-4" in out
+    assert "eye tracking  ok    211-1 camera-et-left 5.0 Hz, 211-2 camera-et-right" in out
+    assert "mps summary" not in out and "coverage" not in out  # MPS columns only when given
+    # Meta's verdict and failed checks, as its own CLI reports them.
+    meta = _meta_health(gen2_vrs, tmp_path)["AriaGen2_Default"]
+    assert meta["final_result"] == "fail" and meta["failed_checks"]
+    health = next(ln for ln in out.splitlines() if ln.startswith("  vrs health"))
+    assert health.split()[2] == "warn" and "AriaGen2_Default: fail" in health
+    for name in meta["failed_checks"] + meta["warn_checks"]:
+        assert name in health
+    assert "ALS" in health and "GPS" in health
+
+
+def test_require_health_fails_the_gen2_fixture(gen2_vrs, gen2_mps, tmp_path):
+    from and_cli.run_cmd import check_recordings
+    from and_dataset.recording_check import CheckConfig
+    from and_dataset.sources.manifest import RecordingEntry
+
+    r = CliRunner().invoke(main, ["check", str(gen2_vrs), str(gen2_mps), "--require-health"])
+    assert r.exit_code == 1 and "vrs health    FAIL  AriaGen2_Default: fail" in r.stdout
+    assert "coverage      ok    100.0 % of 3 RGB frames" in r.stdout
+    entry = RecordingEntry("g2", "x", None, vrs=gen2_vrs, mps=gen2_mps)
+    assert check_recordings([entry])[0] == [entry]  # by default run keeps it
+    passed, failures = check_recordings([entry], CheckConfig(require_health=True))
+    assert passed == [] and failures[0][1].startswith("vrs health: AriaGen2_Default: fail")
+    # Location configuration: only GPS fails there (Meta's own verdict).
+    r = CliRunner().invoke(main, ["check", str(gen2_vrs), "--health-config", "AriaGen2_Location"])
+    meta = _meta_health(gen2_vrs, tmp_path)["AriaGen2_Location"]
+    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("  vrs health"))
+    assert meta["failed_checks"] == ["GPS Data Class #2.total"] and "GPS" in line
+    assert "ALS" not in line
+    r = CliRunner().invoke(main, ["check", str(gen2_vrs), "--health-config", "AriaGen1_Default"])
+    assert r.exit_code == 1 and "configuration AriaGen1_Default does not apply" in r.stdout
+
+
+def test_gen1_passes_meta_health_check(tmp_path):
+    from conftest import VRS_FILES
+
+    vrs = _require(VRS_FILES["aea"])
+    r = CliRunner().invoke(main, ["check", str(vrs)])
+    assert r.exit_code == 0, r.output
+    assert _meta_health(vrs, tmp_path)["AriaGen1_Default"]["final_result"] == "pass"
+    assert "vrs health    ok    AriaGen1_Default: pass" in r.stdout
+    assert "rgb stream    ok    214-1 1408x1408, 8 frames at 20.0 fps (profile 20 fps)" in r.stdout
