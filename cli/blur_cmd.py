@@ -11,11 +11,14 @@ from and_dataset.blur.anonymize import METHODS, SHAPES, BlurStyle
 from and_dataset.blur.centerface import PRECISIONS, RUNTIMES, CenterFaceSpec
 from and_dataset.blur.egoblur import GENERATION_DEFAULTS, EgoBlurSpec
 from and_dataset.blur.recording import BlurConfig
+from and_dataset.blur.vrs_video import PRESETS as VIDEO_PRESETS
+from and_dataset.blur.vrs_video import VideoConfig
 from and_dataset.errors import InputError
 
 S = BlurStyle()
 C = BlurConfig()
 CF = CenterFaceSpec()
+VIDEO = VideoConfig()
 VRS_WORKING_SIZE = 1024  # raw Aria RGB is 1408 px: faces are small, keep more of them
 
 
@@ -281,16 +284,33 @@ def blur(work, image, out, workers, overwrite, **o) -> None:
     help="Write a JSON line per blurred-stream frame (stream, record, boxes) to this "
     "file (default: no log).",
 )
+@click.option(
+    "--video-crf",
+    type=float,
+    default=VIDEO.crf,
+    help="H.265 streams (Aria Gen2): libx265 constant rate factor of re-encoded frames, "
+    f"0-51, lower is closer to the source. Default {VIDEO.crf:g}.",
+)
+@click.option(
+    "--video-preset",
+    type=click.Choice(VIDEO_PRESETS),
+    default=VIDEO.preset,
+    help=f"H.265 streams: libx265 speed preset. Default {VIDEO.preset}.",
+)
 @overwrite_option("Replace an existing OUTPUT (and --log) file.")
 @_detector_options
 @user_errors
-def blur_vrs(source, output, slam, copy_undecodable, log, overwrite, **o) -> None:
+def blur_vrs(
+    source, output, slam, copy_undecodable, log, video_crf, video_preset, overwrite, **o
+) -> None:
     """Write OUTPUT, a copy of the VRS recording SOURCE with faces blurred.
 
     Every other stream, every timestamp and the calibration stay as they were; frames
-    with nothing found are copied byte for byte. Works on Aria Gen1 (JPEG) recordings.
+    with nothing found are copied byte for byte. Aria Gen1 (JPEG) and Gen2 (H.265:
+    blurred frames re-encoded with libx265, each an intra frame; needs PyAV) recordings.
     """
     from and_dataset.blur.vrs import blur_vrs as run
+    from and_dataset.blur.vrs_video import VideoConfig
 
     spec, cfg = _spec(o, vrs=True), _config(o)
     report = run(
@@ -303,6 +323,7 @@ def blur_vrs(source, output, slam, copy_undecodable, log, overwrite, **o) -> Non
         progress=o["progress"],
         log=log,
         overwrite=overwrite,
+        video=VideoConfig(video_crf, video_preset),
     )
     for line in report.lines():
         click.echo(line)

@@ -189,3 +189,133 @@ def test_gen1_passes_meta_health_check(tmp_path):
     assert _meta_health(vrs, tmp_path)["AriaGen1_Default"]["final_result"] == "pass"
     assert "vrs health    ok    AriaGen1_Default: pass" in r.stdout
     assert "rgb stream    ok    214-1 1408x1408, 8 frames at 20.0 fps (profile 20 fps)" in r.stdout
+
+
+# --- item 3: blur-vrs on Gen2 (H.265) ------------------------------------------------------
+
+FACE_BOX = (900, 450, 1170, 930)  # where the face photo is pasted into RGB frame 1 (x0 y0 x1 y1)
+
+
+def _paste_face(src, out, face_jpg, frame: int = 1, box=FACE_BOX) -> None:
+    """Test input: ``src`` with the fixture face photo pasted into RGB frame ``frame``
+    (re-encoded with libx265 at crf 8, every other record copied): the Gen2 fixture has no
+    face of its own."""
+    import vrsbindings
+
+    from and_dataset.blur.vrs_video import VideoConfig, VideoStream
+
+    face = cv2.imread(str(face_jpg), cv2.IMREAD_COLOR_RGB)
+    x0, y0, x1, y1 = box
+    face = cv2.resize(face, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+    filt = vrsbindings.AsyncImageFilter(vrsbindings.FilteredFileReader(str(src)))
+    assert filt.create_output_file(str(out)) == 0
+    stream, n = VideoStream("214-1", "H.265", VideoConfig(crf=8, preset="ultrafast")), 0
+    for buf in filt:
+        if filt.get_image_record_info(buf.record_index).streamId.get_numeric_name() != "214-1":
+            filt.write_processed_image(buf)
+            continue
+        decoded, image = stream.decode(bytes(buf.bytes))
+        if n == frame:
+            image = image.copy()
+            image[y0:y1, x0:x1] = face
+            changed = np.zeros(image.shape[:2], bool)
+            changed[y0:y1, x0:x1] = True
+            data = stream.reencode(decoded, image, changed)
+            filt.write_processed_image(vrsbindings.ImageBuffer(buf.spec, buf.record_index, data))
+        else:
+            stream.keep(decoded)
+            filt.write_processed_image(buf)
+        n += 1
+    assert filt.close_file() == 0
+
+
+def _records(path) -> list[tuple]:
+    """Every record of a VRS as (stream, type, timestamp, image and audio specs, content
+    bytes, metadata), images as their raw payloads (pyvrs)."""
+    import pyvrs
+
+    reader = pyvrs.SyncVRSReader(str(path))
+    for sid in reader.stream_ids:
+        reader.set_stream_image_conversion(sid, pyvrs.ImageConversion.RAW_BUFFER)
+    out = []
+    for rec in reader:
+        blocks = [bytes(b) for b in rec.image_blocks] + [bytes(b) for b in rec.custom_blocks]
+        # Audio: its spec only. pyvrs hands this mic stream's (compressed) blocks out as a
+        # 320 x 8 int16 array whose tail past the payload differs from read to read.
+        specs = [dict(s.items()) for s in rec.image_specs]
+        specs += [dict(s.items()) for s in rec.audio_specs]
+        meta = json.dumps([dict(m) for m in rec.metadata_blocks], sort_keys=True, default=str)
+        out.append((rec.stream_id, str(rec.record_type), rec.timestamp, specs, blocks, meta))
+    return out
+
+
+@pytest.fixture(scope="module")
+def gen2_face_blurred(gen2_vrs, tmp_path_factory):
+    pytest.importorskip("av")
+    from conftest import FIXTURES
+
+    tmp = tmp_path_factory.mktemp("gen2_blur")
+    face_vrs, out, log = tmp / "face.vrs", tmp / "blurred.vrs", tmp / "blur.jsonl"
+    _paste_face(gen2_vrs, face_vrs, _require(FIXTURES / "faces" / "one_face.jpg"))
+    args = ["blur-vrs", str(face_vrs), str(out), "--log", str(log), "--no-progress"]
+    # 0.5: CenterFace's default 0.2 also fires on two textures of this recording (scores
+    # 0.22, 0.27): they would be blurred too, and this test wants one known face.
+    r = CliRunner().invoke(main, [*args, "--face-threshold", "0.5"])
+    assert r.exit_code == 0, r.output
+    return face_vrs, out, [json.loads(ln) for ln in log.read_text().splitlines()], r.output
+
+
+@pytest.mark.slow
+def test_blur_vrs_gen2_blurs_the_face_only(gen2_face_blurred):
+    from and_dataset.blur.anonymize import scale_boxes
+
+    face_vrs, out, log, output = gen2_face_blurred
+    assert "214-1 (video): 3 frames, 1 with detections, 1 boxes blurred" in output
+    assert log[0]["video"] == {"encoder": "libx265", "crf": 12.0, "preset": "veryfast", "keyint": 1}
+    frames = log[1:]
+    assert [len(f["boxes"]) for f in frames] == [0, 1, 0]
+    x1, y1, x2, y2 = frames[1]["boxes"][0]["xyxy"]
+    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2  # the pasted face (its head in the photo)
+    assert FACE_BOX[0] < cx < FACE_BOX[2] and FACE_BOX[1] < cy < FACE_BOX[3]
+    a = data_provider.create_vrs_data_provider(str(face_vrs))
+    b = data_provider.create_vrs_data_provider(str(out))
+    src, dst = _records(face_vrs), _records(out)
+    rgb_src = [r for r in src if r[0] == "214-1" and r[1] == "data"]
+    rgb_dst = [r for r in dst if r[0] == "214-1" and r[1] == "data"]
+    assert rgb_dst[0][4] == rgb_src[0][4] and rgb_dst[2][4] == rgb_src[2][4]  # byte for byte
+    assert rgb_dst[1][4] != rgb_src[1][4]
+    assert [r[3] for r in rgb_dst] == [r[3] for r in rgb_src]  # image specs as they were
+    x = a.get_image_data_by_index(StreamId("214-1"), 1)[0].to_numpy_array().astype(float)
+    y = b.get_image_data_by_index(StreamId("214-1"), 1)[0].to_numpy_array().astype(float)
+    inside = np.zeros(x.shape[:2], bool)
+    bx = scale_boxes(np.array([[x1, y1, x2, y2]]), log[0]["style"]["box_scale"], *x.shape[:2])[0]
+    inside[int(bx[1]) : int(np.ceil(bx[3])), int(bx[0]) : int(np.ceil(bx[2]))] = True
+    mse = ((x - y) ** 2)[~inside].mean()
+    psnr = 10 * np.log10(255**2 / mse)
+    print(f"PSNR outside the blurred box: {psnr:.2f} dB, max {np.abs(x - y)[~inside].max():.0f}")
+    # Measured 51.3 dB (max 6 levels) outside the box at crf 12 veryfast: the codec's
+    # error; inside, the blur: mean 30 levels from the face.
+    assert psnr > 49.0 and np.abs(x - y)[~inside].max() <= 12
+    assert np.abs(x - y)[inside].mean() > 15
+    # The re-encoded record is an intra frame that decodes on its own.
+    import av
+
+    packet = av.Packet(rgb_dst[1][4][0])
+    (alone,) = av.CodecContext.create("hevc", "r").decode(packet)
+    assert alone.key_frame and (alone.width, alone.height) == (2016, 1512)
+    # Every other record (streams, configuration and state records) byte for byte.
+    others = [r for r in src if not (r[0] == "214-1" and r[1] == "data")]
+    assert [r for r in dst if not (r[0] == "214-1" and r[1] == "data")] == others
+
+
+@pytest.mark.slow
+def test_blurred_gen2_vrs_checks_and_reingests(gen2_face_blurred, gen2_mps, tmp_path):
+    face_vrs, out, _, _ = gen2_face_blurred
+    r = CliRunner().invoke(main, ["check", str(out), "--no-health"])
+    ref = CliRunner().invoke(main, ["check", str(face_vrs), "--no-health"])
+    assert r.exit_code == 0 and "=> pass" in r.stdout
+    assert r.stdout.splitlines()[1:] == ref.stdout.splitlines()[1:]  # the same stream table
+    r = _ingest(out, gen2_mps, tmp_path)
+    assert r.exit_code == 0, r.output
+    ing = read_ingested(tmp_path / out.stem)
+    assert len(ing) == 3 and ing.pose_valid.all()

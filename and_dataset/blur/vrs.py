@@ -11,9 +11,11 @@ Detection runs on the upright image: each stream's image turned by the quarter t
 brings its image-down closest to the wearer's down, from the recording's own factory
 calibration (Aria Gen1 RGB and SLAM images are stored sideways and turned 90 degrees
 clockwise; an upright-mounted camera is not turned), and boxes in the log are in those
-upright pixels. Streams whose images cannot be decoded (H.265 video of Aria Gen2, raw
-pixel buffers, JPEG XL) stop the run before anything is written, unless the user asks
-for them to be copied unblurred.
+upright pixels. H.265 streams (Aria Gen2 RGB and SLAM) are decoded in record order and
+blurred frames re-encoded with libx265, every one an intra frame (blur/vrs_video.py).
+Streams whose images cannot be decoded (raw pixel buffers, JPEG XL, video without PyAV)
+stop the run before anything is written, unless the user asks for them to be copied
+unblurred.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from tqdm import tqdm
 from and_dataset.atomic import check_file_output
 from and_dataset.blur.anonymize import anonymize
 from and_dataset.blur.recording import BlurConfig
+from and_dataset.blur.vrs_video import VideoConfig, VideoStream, unsupported
 from and_dataset.errors import InputError, OutputError
 from and_dataset.geometry.camera import turn_image, upright_turn
 from and_dataset.native_log import capture_native_stderr
@@ -134,12 +137,16 @@ def blur_vrs(
     progress: bool = True,
     log: Path | str | None = None,
     overwrite: bool = False,
+    video: VideoConfig | None = None,
 ) -> VrsBlurReport:
     """Write ``output``: ``source`` with faces in its RGB (and SLAM) images blurred; an
-    existing ``output`` (or ``log``) is replaced only with ``overwrite``."""
+    existing ``output`` (or ``log``) is replaced only with ``overwrite``; ``video``: how
+    blurred H.265 frames are re-encoded."""
     import vrsbindings  # the `vrs` package (pyvrs); imported here: only this mode needs it
 
     cfg.check()
+    video = video or VideoConfig()
+    video.check()
     source, output = Path(source), Path(output)
     if not source.is_file():
         raise InputError("VRS file not found", source)
@@ -177,6 +184,7 @@ def blur_vrs(
             slam,
             copy_undecodable,
             progress,
+            video,
         )
         with capture_native_stderr():
             status = filt.close_file()
@@ -196,15 +204,30 @@ def blur_vrs(
             "jpeg_quality": cfg.jpeg_quality,
             "slam": slam,
         }
+        if any(s.image_format == "video" for s in report.streams.values()):
+            header["video"] = video.to_dict()
         Path(log).write_text("".join(json.dumps(r) + "\n" for r in [header, *records]))
     return report
 
 
 def _filter(
-    filt, image_buffer, report, records, detector, cfg, turns, slam, copy_undecodable, progress
+    filt,
+    image_buffer,
+    report,
+    records,
+    detector,
+    cfg,
+    turns,
+    slam,
+    copy_undecodable,
+    progress,
+    video_cfg=None,
 ) -> None:
     """Feed every image buffer through; blur those of the selected streams in batches."""
-    held: list = []  # (buf, stream_id, timestamp, upright image) awaiting one detector call
+    # (buf, stream_id, timestamp, upright image, video state or None) awaiting one
+    # detector call; video: (VideoStream, decoded frame, sensor image).
+    held: list = []
+    videos: dict[str, VideoStream] = {}
     bar = tqdm(
         total=_selected_frames(report.source, slam),
         desc=f"blur-vrs {report.source.name}",
@@ -216,10 +239,28 @@ def _filter(
         if not held:
             return
         found = detector.detect([item[3] for item in held])
-        for (buf, sid, ts, upright), dets in zip(held, found, strict=True):
+        for (buf, sid, ts, upright, vid), dets in zip(held, found, strict=True):
             stream = report.streams[sid]
             stream.frames += 1
-            if len(dets):
+            if vid is not None:
+                vs, frame, image = vid
+                if len(dets):
+                    stream.frames_with_detections += 1
+                    stream.boxes += len(dets)
+                    blurred = anonymize(upright, dets.boxes, cfg.style)
+                    blurred = np.ascontiguousarray(turn_image(blurred, -turns[sid] % 360))
+                    changed = blurred != image
+                    changed = changed.any(axis=-1) if changed.ndim == 3 else changed
+                    data = vs.reencode(frame, blurred, changed)
+                elif vs.keep(frame):
+                    data = None
+                else:  # an inter frame whose reference was re-encoded: re-encode it too
+                    data = vs.reencode(frame, image, np.zeros(image.shape[:2], bool))
+                if data is None:
+                    filt.write_processed_image(buf)
+                else:
+                    filt.write_processed_image(image_buffer(buf.spec, buf.record_index, data))
+            elif len(dets):
                 stream.frames_with_detections += 1
                 stream.boxes += len(dets)
                 blurred = turn_image(anonymize(upright, dets.boxes, cfg.style), -turns[sid] % 360)
@@ -257,8 +298,19 @@ def _filter(
                 stream.frames += 1
                 filt.write_processed_image(buf)
                 continue
+            vid = None
             try:
-                image = _decode(buf, fmt)
+                if fmt == "video":
+                    if sid not in videos:
+                        why = unsupported(str(buf.spec.codec_name))
+                        if why is not None:
+                            raise _Undecodable(why)
+                        codec = str(buf.spec.codec_name)
+                        videos[sid] = VideoStream(sid, codec, video_cfg, report.source)
+                    frame, image = videos[sid].decode(bytes(buf.bytes))
+                    vid = (videos[sid], frame, image)
+                else:
+                    image = _decode(buf, fmt)
             except _Undecodable as exc:
                 if not copy_undecodable:
                     raise InputError(
@@ -271,7 +323,7 @@ def _filter(
                 filt.write_processed_image(buf)
                 continue
             upright = np.ascontiguousarray(turn_image(image, turns[sid]))
-            held.append((buf, sid, float(info.timestamp), upright))
+            held.append((buf, sid, float(info.timestamp), upright, vid))
             if len(held) >= cfg.batch_size:
                 flush()
         flush()
