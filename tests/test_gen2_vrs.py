@@ -319,3 +319,57 @@ def test_blurred_gen2_vrs_checks_and_reingests(gen2_face_blurred, gen2_mps, tmp_
     assert r.exit_code == 0, r.output
     ing = read_ingested(tmp_path / out.stem)
     assert len(ing) == 3 and ing.pose_valid.all()
+
+
+# --- item 4: Gen2 online calibration -------------------------------------------------------
+
+
+def _write_gen2_online_calibration(mps, times_us) -> None:
+    """An MPS-format online_calibration.jsonl for the Gen2 fixture, written from the
+    device's factory calibration (fixtures/aria/gen2/factory_calibration.json, 4032x3024
+    camera-rgb, as projectaria-tools serialises it): the fixture has no MPS output."""
+    from conftest import ARIA
+
+    text = _require(ARIA / "gen2" / "factory_calibration.json").read_text()
+    device = json.loads(
+        calibration.device_calibration_to_json_string(
+            calibration.device_calibration_from_json_string(text)
+        )
+    )
+    with (mps / "slam" / "online_calibration.jsonl").open("w") as fh:
+        for t in times_us:
+            row = {"tracking_timestamp_us": int(t), "utc_timestamp_ns": 0}
+            row.update({k: device[k] for k in ("CameraCalibrations", "ImuCalibrations")})
+            fh.write(json.dumps(row) + "\n")
+
+
+def test_gen2_online_calibration_is_scaled_as_projectaria_does(gen2_vrs, tmp_path):
+    from and_dataset.sources.mps import read_online_rgb_calibrations
+    from and_dataset.sources.vrs_mps import VrsFrames
+
+    mps, _ = write_retimed_mps(gen2_vrs, tmp_path / "mps")
+    frames = VrsFrames(gen2_vrs)
+    _write_gen2_online_calibration(mps, frames.t_ns[[0, 2]] // 1000)
+    online = read_online_rgb_calibrations(mps / "slam" / "online_calibration.jsonl", frames.size)
+    assert [t for t, _ in online] == list(frames.t_ns[[0, 2]] // 1000 * 1000)
+    # projectaria's VRS data provider hands out this device's factory calibration rescaled
+    # to the 2016x1512 stream: the online rows (written from it) must come out the same.
+    ref = data_provider.create_vrs_data_provider(str(gen2_vrs)).get_device_calibration()
+    ref = ref.get_camera_calib("camera-rgb")
+    for _, calib in online:
+        assert list(calib.get_image_size()) == [2016, 1512]
+        np.testing.assert_allclose(
+            calib.get_projection_params(), ref.get_projection_params(), rtol=0, atol=1e-9
+        )
+        assert calib.get_valid_radius() == pytest.approx(ref.get_valid_radius(), abs=1e-9)
+    # ingest --calibration online takes it, and stores the frames factory would (same model).
+    r = _ingest(gen2_vrs, mps, tmp_path / "online", "--calibration", "online")
+    assert r.exit_code == 0, r.output
+    f = _ingest(gen2_vrs, mps, tmp_path / "factory")
+    assert f.exit_code == 0, f.output
+    online_ing = read_ingested(tmp_path / "online" / gen2_vrs.stem)
+    factory_ing = read_ingested(tmp_path / "factory" / gen2_vrs.stem)
+    camera = json.loads((online_ing.path / "camera.json").read_text())
+    assert camera["source"]["source"] == "online" and camera["source"]["width"] == 2016
+    for i in range(3):
+        assert online_ing.image_path(i).read_bytes() == factory_ing.image_path(i).read_bytes()

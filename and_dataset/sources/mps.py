@@ -148,24 +148,38 @@ def read_eye_gaze(path: Path) -> EyeGaze:
     )
 
 
-def read_online_rgb_calibrations(path: Path, width: int = 1408) -> list[tuple[int, object]]:
-    """``(t_ns, camera-rgb CameraCalibration)`` per online-calibration row, at ``width`` px.
+def read_online_rgb_calibrations(
+    path: Path, size: tuple[int, int] | int = (1408, 1408)
+) -> list[tuple[int, object]]:
+    """``(t_ns, camera-rgb CameraCalibration)`` per online-calibration row, at the RGB
+    stream's ``size`` (W, H).
 
-    MPS stores camera-rgb at 2880 px; it is brought to 1408 with projectaria-tools'
-    ``rescale(1408, 0.5, offset 32)``, not a plain scale (ARIA_NOTES).
+    MPS stores camera-rgb at the sensor's full size. Gen1: 2880 px, brought to a 1408 px
+    stream with projectaria-tools' ``rescale(1408, 0.5, offset 32)``, not a plain scale
+    (ARIA_NOTES); Gen2: 4032x3024, brought to a 2016x1512 stream by ``rescale(size,
+    W / 4032)`` as projectaria's VRS data provider does with the factory calibration.
     """
     path = Path(path)
+    w, h = (size, size) if isinstance(size, int) else size
     rows = _read_rows(mps.read_online_calibration, path, "online calibration", header=False)
     out = []
     for row in rows:
         calib = row.get_camera_calib("camera-rgb")
         if calib is None:
             continue
-        size = int(calib.get_image_size()[0])
-        if size == 2880 and width == 1408:
+        cw, ch = (int(x) for x in calib.get_image_size())
+        if (cw, ch) == (w, h):
+            pass
+        elif (cw, ch) == (2880, 2880) and (w, h) == (1408, 1408):
             calib = calib.rescale(np.array([1408, 1408]), 0.5, np.array([32.0, 32.0]))
-        elif size != width:
-            raise InputError(f"online camera-rgb calibration is {size} px, frames {width}", path)
+        elif w < cw and cw * h == ch * w:  # the same sensor read out at a lower resolution
+            calib = calib.rescale(np.array([w, h]), w / cw)
+        else:
+            raise InputError(
+                f"online camera-rgb calibration is {cw}x{ch} px, frames {w}x{h}: no known "
+                "rescaling between them",
+                path,
+            )
         out.append((int(row.tracking_timestamp // _US * 1000), calib))
     if not out:
         raise InputError("online calibration has no camera-rgb entry", path)
@@ -194,7 +208,7 @@ def assemble_recording(
             raise InputError(
                 f"--calibration online asked for, but no {ONLINE_CALIBRATION}", mps_root
             )
-        online = read_online_rgb_calibrations(files["online_calibration"], frames.size[0])
+        online = read_online_rgb_calibrations(files["online_calibration"], tuple(frames.size))
     inputs = dict(extra_inputs or {})
     inputs.update({k: v for k, v in files.items() if v is not None})
     if not online_calibration:
