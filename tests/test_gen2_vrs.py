@@ -373,3 +373,62 @@ def test_gen2_online_calibration_is_scaled_as_projectaria_does(gen2_vrs, tmp_pat
     assert camera["source"]["source"] == "online" and camera["source"]["width"] == 2016
     for i in range(3):
         assert online_ing.image_path(i).read_bytes() == factory_ing.image_path(i).read_bytes()
+
+
+# --- item 5: Gen2 eye gaze -----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def gen2_on_device_mps(gen2_vrs, tmp_path_factory):
+    """The recording's own on-device perception in MPS formats, as projectaria-tools'
+    gen2_mp_csv_exporter writes it (slam/open_loop_trajectory.csv from the VIO,
+    eye_gaze/generalized_eye_gaze.csv in the Gen2 schema: left/right yaw, eye origins)."""
+    from projectaria_tools.core import gen2_mp_csv_exporter
+
+    out = tmp_path_factory.mktemp("gen2_mp")
+    gen2_mp_csv_exporter.run_gen2_mp_csv_exporter(str(gen2_vrs), str(out), 1)
+    return out
+
+
+def test_gen2_gaze_lands_where_projectaria_puts_it(gen2_vrs, gen2_on_device_mps, tmp_path):
+    """Gen2 eye-gaze MPS (two eyes; the exporter's file: the fixture has no MPS eye gaze)
+    through ingest, placed in the stored camera and pixel, against projectaria-tools'
+    get_eyegaze_point_at_depth, the Gen2 calibration's CPF and its linear camera."""
+    import shutil
+
+    from projectaria_tools.core import mps as pmps
+
+    from and_dataset.geometry.gaze import gaze_in_camera
+
+    mps, _ = write_retimed_mps(gen2_vrs, tmp_path / "mps")
+    gaze_csv = gen2_on_device_mps / "eye_gaze" / "generalized_eye_gaze.csv"
+    assert "left_yaw_rads_cpf" in gaze_csv.read_text().splitlines()[0]  # the Gen2 schema
+    shutil.copy(gaze_csv, mps / "eye_gaze" / "generalized_eye_gaze.csv")
+    r = _ingest(gen2_vrs, mps, tmp_path / "w")
+    assert r.exit_code == 0, r.output
+    ing = read_ingested(tmp_path / "w" / gen2_vrs.stem)
+    device = data_provider.create_vrs_data_provider(str(gen2_vrs)).get_device_calibration()
+    # The Gen2 CPF convention: projectaria's default for Gen2 is the SVD-based CPF.
+    svd = device.get_transform_device_cpf(calibration.CpfType.SvdBased).to_matrix()
+    cad = device.get_transform_device_cpf(calibration.CpfType.CadBased).to_matrix()
+    np.testing.assert_allclose(ing.device_T_cpf, svd, rtol=0, atol=1e-12)
+    assert np.abs(ing.device_T_cpf - cad).max() > 1e-3
+    samples = pmps.read_eyegaze(str(gaze_csv))
+    t = np.array([int(s.tracking_timestamp.total_seconds() * 1e6) * 1000 for s in samples])
+    yaw, pitch = ing.column("gaze_yaw"), ing.column("gaze_pitch")
+    valid = ing.column("gaze_valid")
+    assert valid[1:].all()  # frame 0 is 1 ms before the first gaze sample
+    np.testing.assert_allclose(yaw[1:], np.interp(ing.t_ns[1:], t, [s.yaw for s in samples]))
+    depth = ing.column("gaze_depth_m")
+    _, uv = gaze_in_camera(yaw, pitch, depth, ing.camera_T_cpf, np.stack([ing.K] * len(ing)))
+    rgb = device.get_camera_calib("camera-rgb")
+    cam = calibration.get_linear_camera_calibration(
+        256, 192, 120.0, "camera-rgb", rgb.get_transform_device_camera()
+    )
+    camera_T_device = cam.get_transform_device_camera().inverse()
+    for i in np.flatnonzero(valid):
+        p_cpf = pmps.get_eyegaze_point_at_depth(yaw[i], pitch[i], depth[i])
+        p_cam = camera_T_device @ device.get_transform_device_cpf() @ p_cpf
+        ref = cam.project(p_cam.ravel())
+        print(f"frame {i}: ours {uv[i]}, projectaria {ref}")
+        np.testing.assert_allclose(uv[i], ref, rtol=0, atol=1e-6)
