@@ -324,6 +324,11 @@ def blur_vrs(
         log=log,
         overwrite=overwrite,
         video=VideoConfig(video_crf, video_preset),
+        # EgoBlur Gen2 on a Gen2 recording: its per-camera thresholds, unless given.
+        gen2_thresholds=o["backend"] == "egoblur"
+        and o["egoblur_gen"] == "2"
+        and o["face_threshold"] is None
+        and o["lp_threshold"] is None,
     )
     for line in report.lines():
         click.echo(line)

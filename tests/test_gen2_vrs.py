@@ -432,3 +432,55 @@ def test_gen2_gaze_lands_where_projectaria_puts_it(gen2_vrs, gen2_on_device_mps,
         ref = cam.project(p_cam.ravel())
         print(f"frame {i}: ours {uv[i]}, projectaria {ref}")
         np.testing.assert_allclose(uv[i], ref, rtol=0, atol=1e-6)
+
+
+# --- item 6: EgoBlur's Gen2 thresholds per camera ------------------------------------------
+
+
+class _FixedScores:
+    """Finds one face (score 0.69) and one licence plate (0.80) in every image: stands in
+    for EgoBlur, whose weights cannot be fetched here, to test which stream keeps which
+    detection under EgoBlur's Gen2 per-camera thresholds."""
+
+    def describe(self) -> dict:
+        return {"backend": "fixed scores (test)"}
+
+    def detect(self, images):
+        from and_dataset.blur.detector import FACE, LICENSE_PLATE, Detections
+
+        boxes = np.array([[10, 10, 40, 40], [60, 60, 120, 90]], np.float32)
+        scores = np.array([0.69, 0.80], np.float32)
+        return [Detections(boxes, scores, (FACE, LICENSE_PLATE)) for _ in images]
+
+
+@pytest.mark.slow
+def test_egoblur_gen2_thresholds_per_camera(gen2_vrs, tmp_path):
+    pytest.importorskip("av")
+    from and_dataset.blur.recording import BlurConfig
+    from and_dataset.blur.vrs import blur_vrs
+    from and_dataset.blur.vrs_video import VideoConfig
+
+    log = tmp_path / "log.jsonl"
+    report = blur_vrs(
+        gen2_vrs,
+        tmp_path / "out.vrs",
+        _FixedScores(),
+        BlurConfig(),
+        slam=True,
+        progress=False,
+        log=log,
+        video=VideoConfig(crf=30, preset="ultrafast"),
+        gen2_thresholds=True,
+    )
+    header, *frames = [json.loads(ln) for ln in log.read_text().splitlines()]
+    limits = header["detector"]["stream_thresholds"]
+    assert limits["214-1"] == {"face": 0.67416, "license_plate": 0.74475}
+    kept = {}
+    for f in frames:
+        kept.setdefault(f["stream_id"], set()).add(tuple(b["label"] for b in f["boxes"]))
+    # RGB keeps both (0.69 >= 0.67416, 0.80 >= 0.74475); the side SLAM cameras the face
+    # only (0.69 >= 0.68160, 0.80 < 0.95242); the front ones nothing (0.69 < 0.69862).
+    assert kept["214-1"] == {("face", "license_plate")}
+    assert kept["1201-3"] == kept["1201-4"] == {("face",)}
+    assert kept["1201-1"] == kept["1201-2"] == {()}
+    assert report.streams["1201-1"].boxes == 0 and report.streams["1201-3"].boxes == 9

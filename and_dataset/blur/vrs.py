@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from and_dataset.atomic import check_file_output
 from and_dataset.blur.anonymize import anonymize
+from and_dataset.blur.egoblur_gen2 import camera_thresholds, keep_above
 from and_dataset.blur.recording import BlurConfig
 from and_dataset.blur.vrs_video import VideoConfig, VideoStream, unsupported
 from and_dataset.errors import InputError, OutputError
@@ -117,6 +118,24 @@ def stream_turns(source: Path, slam: bool) -> dict[str, int]:
     return turns
 
 
+def stream_thresholds(source: Path, slam: bool) -> dict[str, dict[str, float]]:
+    """EgoBlur's per-camera thresholds of the selected Aria Gen2 camera streams
+    (``{stream id: {class: threshold}}``); empty for a Gen1 recording."""
+    from projectaria_tools.core import data_provider
+    from projectaria_tools.core.stream_id import StreamId
+
+    with capture_native_stderr():
+        provider = data_provider.create_vrs_data_provider(str(source))
+    out = {}
+    for stream in provider.get_all_streams():
+        sid = f"{int(stream.get_type_id())}-{int(stream.get_instance_id())}"
+        if _selected(int(sid.split("-")[0]), slam):
+            found = camera_thresholds(provider.get_label_from_stream_id(StreamId(sid)))
+            if found is not None:
+                out[sid] = found
+    return out
+
+
 def _decode(buf, fmt: str) -> np.ndarray:
     if fmt not in DECODABLE:
         raise _Undecodable(f"{fmt} images cannot be decoded here")
@@ -138,10 +157,13 @@ def blur_vrs(
     log: Path | str | None = None,
     overwrite: bool = False,
     video: VideoConfig | None = None,
+    gen2_thresholds: bool = False,
 ) -> VrsBlurReport:
     """Write ``output``: ``source`` with faces in its RGB (and SLAM) images blurred; an
     existing ``output`` (or ``log``) is replaced only with ``overwrite``; ``video``: how
-    blurred H.265 frames are re-encoded."""
+    blurred H.265 frames are re-encoded; ``gen2_thresholds``: each Aria Gen2 camera
+    stream keeps the detections at or above EgoBlur's threshold for that camera
+    (blur/egoblur_gen2.py; the detector runs at the lowest)."""
     import vrsbindings  # the `vrs` package (pyvrs); imported here: only this mode needs it
 
     cfg.check()
@@ -173,6 +195,9 @@ def blur_vrs(
     ok = False
     try:
         turns = stream_turns(source, slam)
+        limits = stream_thresholds(source, slam) if gen2_thresholds else {}
+        if limits:
+            report.detector["stream_thresholds"] = limits
         _filter(
             filt,
             vrsbindings.ImageBuffer,
@@ -185,6 +210,7 @@ def blur_vrs(
             copy_undecodable,
             progress,
             video,
+            limits,
         )
         with capture_native_stderr():
             status = filt.close_file()
@@ -222,6 +248,7 @@ def _filter(
     copy_undecodable,
     progress,
     video_cfg=None,
+    limits=None,
 ) -> None:
     """Feed every image buffer through; blur those of the selected streams in batches."""
     # (buf, stream_id, timestamp, upright image, video state or None) awaiting one
@@ -239,6 +266,11 @@ def _filter(
         if not held:
             return
         found = detector.detect([item[3] for item in held])
+        if limits:
+            found = [
+                keep_above(d, limits[item[1]]) if item[1] in limits else d
+                for item, d in zip(held, found, strict=True)
+            ]
         for (buf, sid, ts, upright, vid), dets in zip(held, found, strict=True):
             stream = report.streams[sid]
             stream.frames += 1
