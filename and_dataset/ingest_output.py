@@ -130,6 +130,7 @@ def _manifest(plan, t_frames: float) -> dict:
             "points": plan.points.counts,
         },
         "trajectory": {
+            "source": rec.pose_source,
             "graph_uid": traj.graph_uid,
             "t0_ns": int(traj.t_ns[0]),
             "t1_ns": int(traj.t_ns[-1]),

@@ -56,6 +56,12 @@ every_option = click.option(
     type=click.Path(path_type=Path),
     help="Work folder; each recording goes to OUT/<name>/.",
 )
+@click.option(
+    "--on-device",
+    is_flag=True,
+    help="Aria Gen2 VRS without MPS: poses from the glasses' own VIO and gaze from their "
+    "eye tracking (open loop, no point cloud). Default: off (VRS MPS).",
+)
 @click.option("--name", help="Recording name (default: the VRS file or folder name).")
 @click.option("--location", default="", help="Location name (splits are by location).")
 @click.option(
@@ -152,6 +158,7 @@ def ingest(
     manifest,
     folder,
     out,
+    on_device,
     name,
     location,
     split,
@@ -200,14 +207,18 @@ def ingest(
     )
     cfg.check()
     given = sum(x is not None for x in (manifest, folder, vrs))
-    if given != 1 or (vrs is not None) != (mps is not None):
+    if on_device and (vrs is None or mps is not None or given != 1):
+        raise click.UsageError("--on-device takes a VRS alone (no MPS, --folder or --manifest)")
+    if given != 1 or (not on_device and (vrs is not None) != (mps is not None)):
         raise click.UsageError("give either VRS MPS, --folder DIR, or --manifest FILE")
     if manifest is not None:
         entries = read_manifest(manifest)
     elif folder is not None:
         entries = [RecordingEntry(name or folder.name, location, split, folder=folder)]
     else:
-        entries = [RecordingEntry(name or vrs.stem, location, split, vrs=vrs, mps=mps)]
+        entries = [
+            RecordingEntry(name or vrs.stem, location, split, vrs=vrs, mps=mps, on_device=on_device)
+        ]
     check_container(out, INGESTED, entry_inputs(entries))
     fused = fused_blur() if blur else None
     failures = run_ingest(entries, out, cfg, workers, overwrite, not quiet, frame_workers, fused)

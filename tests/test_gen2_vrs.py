@@ -484,3 +484,90 @@ def test_egoblur_gen2_thresholds_per_camera(gen2_vrs, tmp_path):
     assert kept["1201-3"] == kept["1201-4"] == {("face",)}
     assert kept["1201-1"] == kept["1201-2"] == {()}
     assert report.streams["1201-1"].boxes == 0 and report.streams["1201-3"].boxes == 9
+
+
+# --- item 7: Gen2 without MPS (--on-device) ------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def gen2_on_device(gen2_vrs, tmp_path_factory):
+    out = tmp_path_factory.mktemp("gen2_on_device")
+    args = ["ingest", str(gen2_vrs), "--on-device", "--out", str(out), "--quiet"]
+    r = CliRunner().invoke(main, [*args, "--frame-workers", "1", *SMALL])
+    assert r.exit_code == 0, r.output
+    return read_ingested(out / gen2_vrs.stem)
+
+
+def test_on_device_poses_are_projectaria_vio(gen2_on_device, gen2_vrs, gen2_on_device_mps):
+    """Poses against the open-loop trajectory projectaria-tools' gen2_mp_csv_exporter
+    writes from the same VIO stream, read with mps.read_open_loop_trajectory and
+    interpolated here (slerp), times the RGB camera's extrinsics."""
+    from projectaria_tools.core import mps as pmps
+    from scipy.spatial.transform import Rotation, Slerp
+
+    ing = gen2_on_device
+    manifest = json.loads((ing.path / "manifest.json").read_text())
+    assert manifest["trajectory"]["source"] == "on-device VIO (open loop, no point cloud)"
+    assert manifest["counts"]["points"]["input"] == 0 and len(ing.points) == 0
+    assert ing.pose_valid.all()
+    rows = pmps.read_open_loop_trajectory(
+        str(gen2_on_device_mps / "slam" / "open_loop_trajectory.csv")
+    )
+    t = np.array([r.tracking_timestamp.total_seconds() for r in rows]) * 1e9
+    T = np.stack([r.transform_odometry_device.to_matrix() for r in rows])
+    assert manifest["counts"]["trajectory_rows"] == len(rows) == 237
+    device = data_provider.create_vrs_data_provider(str(gen2_vrs)).get_device_calibration()
+    device_T_cam = device.get_camera_calib("camera-rgb").get_transform_device_camera()
+    slerp = Slerp(t, Rotation.from_matrix(T[:, :3, :3]))
+    for i, t_ns in enumerate(ing.t_ns):
+        ref = np.eye(4)
+        ref[:3, :3] = slerp([t_ns]).as_matrix()[0]
+        ref[:3, 3] = [np.interp(t_ns, t, T[:, k, 3]) for k in range(3)]
+        ref = ref @ device_T_cam.to_matrix()
+        np.testing.assert_allclose(ing.world_T_camera[i], ref, rtol=0, atol=2e-6)
+
+
+def test_on_device_gaze_is_projectaria_gaze_point(gen2_vrs, gen2_on_device):
+    """Each on-device gaze record, as stored (CPF-origin yaw, pitch, depth), gives back
+    projectaria-tools' own 3D gaze point of the record (get_eyegaze_point_at_depth)."""
+    from projectaria_tools.core import mps as pmps
+    from projectaria_tools.core.stream_id import StreamId
+
+    from and_dataset.sources.on_device import read_on_device_gaze
+    from and_dataset.sources.vrs_mps import VrsFrames
+
+    frames = VrsFrames(gen2_vrs)
+    gaze = read_on_device_gaze(frames)
+    assert len(gaze.t_ns) == 9
+    for i in range(len(gaze.t_ns)):
+        rec = frames.provider.get_eye_gaze_data_by_index(StreamId("373-1"), i)
+        assert rec.spatial_gaze_point_valid
+        point = pmps.get_eyegaze_point_at_depth(gaze.yaw[i], gaze.pitch[i], gaze.depth_m[i])
+        np.testing.assert_allclose(
+            point.ravel(), np.ravel(rec.spatial_gaze_point_in_cpf), rtol=0, atol=1e-6
+        )
+    # ingest stores it for the frames inside the gaze samples (frame 0 is 1 ms before).
+    assert list(gen2_on_device.column("gaze_valid")) == [False, True, True]
+    r = CliRunner().invoke(main, ["ingest", str(gen2_vrs), "x", "--on-device", "--out", "o"])
+    assert r.exit_code == 2 and "--on-device takes a VRS alone" in r.output
+
+
+def test_manifest_on_device_column(gen2_vrs, tmp_path):
+    from and_dataset.errors import InputError
+    from and_dataset.sources.manifest import read_manifest
+
+    path = tmp_path / "m.csv"
+    path.write_text(f"vrs,mps,location,on_device\n{gen2_vrs},,plaza,true\n")
+    (entry,) = read_manifest(path)
+    assert entry.on_device and entry.mps is None
+    rec = entry.open()  # poses from the VRS itself
+    assert rec.trajectory.path == gen2_vrs.resolve() and rec.pose_source.startswith("on-device")
+    path.write_text(f"vrs,mps,location,on_device\n{gen2_vrs},,plaza,maybe\n")
+    with pytest.raises(InputError, match="on_device must be true or false, got maybe"):
+        read_manifest(path)
+    toml = tmp_path / "m.toml"
+    toml.write_text(
+        f'[[recording]]\nvrs = "{gen2_vrs}"\nmps = "{tmp_path}"\nlocation = "p"\non_device = true\n'
+    )
+    with pytest.raises(InputError, match="on_device needs a vrs and no mps or folder"):
+        read_manifest(toml)

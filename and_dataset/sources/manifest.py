@@ -8,8 +8,10 @@ TOML::
     location = "campus_plaza"
     split = "train"              # optional; otherwise derived from held-out locations
     name = "rec01"               # optional; defaults to the VRS / folder name
+    on_device = true             # optional, Aria Gen2 without mps: the glasses' own VIO
+                                 # poses and eye gaze (open loop, no point cloud)
 
-CSV: a header row with ``vrs,mps,location`` and optionally ``split,name,folder``.
+CSV: a header row with ``vrs,mps,location`` and optionally ``split,name,folder,on_device``.
 Relative paths are relative to the manifest file.
 """
 
@@ -31,9 +33,16 @@ class RecordingEntry:
     vrs: Path | None = None
     mps: Path | None = None
     folder: Path | None = None
+    on_device: bool = False  # a Gen2 VRS without MPS: on-device VIO poses and eye gaze
 
     def open(self, online_calibration: bool = False):
         """The ``Recording`` this entry names (every input is checked here)."""
+        if self.on_device:
+            from and_dataset.sources.on_device import open_on_device_recording
+
+            if online_calibration:
+                raise InputError("--calibration online needs MPS (not --on-device)", self.vrs)
+            return open_on_device_recording(self.vrs, self.name, self.location, self.split)
         if self.folder is not None:
             from and_dataset.sources.folder import open_folder_recording
 
@@ -47,7 +56,8 @@ class RecordingEntry:
         )
 
 
-FIELDS = ("vrs", "mps", "folder", "location", "split", "name")
+FIELDS = ("vrs", "mps", "folder", "location", "split", "name", "on_device")
+TRUE, FALSE = ("true", "1", "yes"), ("false", "0", "no", "")
 
 
 def _check_fields(names, what: str, path: Path) -> None:
@@ -62,14 +72,21 @@ def _entry(raw: dict, base: Path, where: str, path: Path) -> RecordingEntry:
         return None if not value else (base / str(value)).resolve()
 
     vrs, mps, folder = resolve("vrs"), resolve("mps"), resolve("folder")
-    if folder is None and (vrs is None or mps is None):
+    flag = raw.get("on_device", False)
+    flag = flag if isinstance(flag, bool) else str(flag).strip().lower()
+    if flag not in (True, False, *TRUE, *FALSE):
+        raise InputError(f"{where}: on_device must be true or false, got {flag}", path)
+    on_device = flag is True or flag in TRUE
+    if on_device and (vrs is None or mps is not None or folder is not None):
+        raise InputError(f"{where}: on_device needs a vrs and no mps or folder", path)
+    if not on_device and folder is None and (vrs is None or mps is None):
         raise InputError(f"{where}: needs vrs and mps, or folder", path)
     location = str(raw.get("location") or "").strip()
     if not location:
         raise InputError(f"{where}: location is missing", path)
     name = str(raw.get("name") or "").strip() or (folder or vrs).stem
     split = str(raw.get("split") or "").strip() or None
-    return RecordingEntry(name, location, split, vrs, mps, folder)
+    return RecordingEntry(name, location, split, vrs, mps, folder, on_device)
 
 
 def read_manifest(path: Path | str) -> list[RecordingEntry]:

@@ -76,3 +76,6 @@ class Recording:
     location: str = ""
     split: str | None = None
     input_files: dict[str, Path] = field(default_factory=dict)
+    # Where the poses come from: MPS's closed-loop trajectory, or the glasses' own VIO
+    # (sources/on_device.py: open loop, no point cloud).
+    pose_source: str = "mps closed loop"
