@@ -275,7 +275,7 @@ def blur(work, image, out, workers, overwrite, **o) -> None:
     "--copy-undecodable",
     is_flag=True,
     default=False,
-    help="Copy selected streams whose images cannot be decoded (e.g. Gen2 H.265) "
+    help="Copy selected streams whose images cannot be decoded (e.g. H.265 without PyAV) "
     "UNBLURRED instead of stopping; the report names them.",
 )
 @click.option(
