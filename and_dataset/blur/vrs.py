@@ -11,9 +11,11 @@ Detection runs on the upright image: each stream's image turned by the quarter t
 brings its image-down closest to the wearer's down, from the recording's own factory
 calibration (Aria Gen1 RGB and SLAM images are stored sideways and turned 90 degrees
 clockwise; an upright-mounted camera is not turned), and boxes in the log are in those
-upright pixels. Streams whose images cannot be decoded (H.265 video of Aria Gen2, raw
-pixel buffers, JPEG XL) stop the run before anything is written, unless the user asks
-for them to be copied unblurred.
+upright pixels. H.265 streams (Aria Gen2 RGB and SLAM) are decoded in record order and
+blurred frames re-encoded with libx265, every one an intra frame (blur/vrs_video.py).
+Streams whose images cannot be decoded (raw pixel buffers, JPEG XL, video without PyAV)
+stop the run before anything is written, unless the user asks for them to be copied
+unblurred.
 """
 
 from __future__ import annotations
@@ -29,7 +31,9 @@ from tqdm import tqdm
 
 from and_dataset.atomic import check_file_output
 from and_dataset.blur.anonymize import anonymize
+from and_dataset.blur.egoblur_gen2 import camera_thresholds, keep_above
 from and_dataset.blur.recording import BlurConfig
+from and_dataset.blur.vrs_video import VideoConfig, VideoStream, unsupported
 from and_dataset.errors import InputError, OutputError
 from and_dataset.geometry.camera import turn_image, upright_turn
 from and_dataset.native_log import capture_native_stderr
@@ -114,6 +118,24 @@ def stream_turns(source: Path, slam: bool) -> dict[str, int]:
     return turns
 
 
+def stream_thresholds(source: Path, slam: bool) -> dict[str, dict[str, float]]:
+    """EgoBlur's per-camera thresholds of the selected Aria Gen2 camera streams
+    (``{stream id: {class: threshold}}``); empty for a Gen1 recording."""
+    from projectaria_tools.core import data_provider
+    from projectaria_tools.core.stream_id import StreamId
+
+    with capture_native_stderr():
+        provider = data_provider.create_vrs_data_provider(str(source))
+    out = {}
+    for stream in provider.get_all_streams():
+        sid = f"{int(stream.get_type_id())}-{int(stream.get_instance_id())}"
+        if _selected(int(sid.split("-")[0]), slam):
+            found = camera_thresholds(provider.get_label_from_stream_id(StreamId(sid)))
+            if found is not None:
+                out[sid] = found
+    return out
+
+
 def _decode(buf, fmt: str) -> np.ndarray:
     if fmt not in DECODABLE:
         raise _Undecodable(f"{fmt} images cannot be decoded here")
@@ -134,12 +156,19 @@ def blur_vrs(
     progress: bool = True,
     log: Path | str | None = None,
     overwrite: bool = False,
+    video: VideoConfig | None = None,
+    gen2_thresholds: bool = False,
 ) -> VrsBlurReport:
     """Write ``output``: ``source`` with faces in its RGB (and SLAM) images blurred; an
-    existing ``output`` (or ``log``) is replaced only with ``overwrite``."""
+    existing ``output`` (or ``log``) is replaced only with ``overwrite``; ``video``: how
+    blurred H.265 frames are re-encoded; ``gen2_thresholds``: each Aria Gen2 camera
+    stream keeps the detections at or above EgoBlur's threshold for that camera
+    (blur/egoblur_gen2.py; the detector runs at the lowest)."""
     import vrsbindings  # the `vrs` package (pyvrs); imported here: only this mode needs it
 
     cfg.check()
+    video = video or VideoConfig()
+    video.check()
     source, output = Path(source), Path(output)
     if not source.is_file():
         raise InputError("VRS file not found", source)
@@ -166,6 +195,9 @@ def blur_vrs(
     ok = False
     try:
         turns = stream_turns(source, slam)
+        limits = stream_thresholds(source, slam) if gen2_thresholds else {}
+        if limits:
+            report.detector["stream_thresholds"] = limits
         _filter(
             filt,
             vrsbindings.ImageBuffer,
@@ -177,6 +209,8 @@ def blur_vrs(
             slam,
             copy_undecodable,
             progress,
+            video,
+            limits,
         )
         with capture_native_stderr():
             status = filt.close_file()
@@ -196,15 +230,31 @@ def blur_vrs(
             "jpeg_quality": cfg.jpeg_quality,
             "slam": slam,
         }
+        if any(s.image_format == "video" for s in report.streams.values()):
+            header["video"] = video.to_dict()
         Path(log).write_text("".join(json.dumps(r) + "\n" for r in [header, *records]))
     return report
 
 
 def _filter(
-    filt, image_buffer, report, records, detector, cfg, turns, slam, copy_undecodable, progress
+    filt,
+    image_buffer,
+    report,
+    records,
+    detector,
+    cfg,
+    turns,
+    slam,
+    copy_undecodable,
+    progress,
+    video_cfg=None,
+    limits=None,
 ) -> None:
     """Feed every image buffer through; blur those of the selected streams in batches."""
-    held: list = []  # (buf, stream_id, timestamp, upright image) awaiting one detector call
+    # (buf, stream_id, timestamp, upright image, video state or None) awaiting one
+    # detector call; video: (VideoStream, decoded frame, sensor image).
+    held: list = []
+    videos: dict[str, VideoStream] = {}
     bar = tqdm(
         total=_selected_frames(report.source, slam),
         desc=f"blur-vrs {report.source.name}",
@@ -216,10 +266,33 @@ def _filter(
         if not held:
             return
         found = detector.detect([item[3] for item in held])
-        for (buf, sid, ts, upright), dets in zip(held, found, strict=True):
+        if limits:
+            found = [
+                keep_above(d, limits[item[1]]) if item[1] in limits else d
+                for item, d in zip(held, found, strict=True)
+            ]
+        for (buf, sid, ts, upright, vid), dets in zip(held, found, strict=True):
             stream = report.streams[sid]
             stream.frames += 1
-            if len(dets):
+            if vid is not None:
+                vs, frame, image = vid
+                if len(dets):
+                    stream.frames_with_detections += 1
+                    stream.boxes += len(dets)
+                    blurred = anonymize(upright, dets.boxes, cfg.style)
+                    blurred = np.ascontiguousarray(turn_image(blurred, -turns[sid] % 360))
+                    changed = blurred != image
+                    changed = changed.any(axis=-1) if changed.ndim == 3 else changed
+                    data = vs.reencode(frame, blurred, changed)
+                elif vs.keep(frame):
+                    data = None
+                else:  # an inter frame whose reference was re-encoded: re-encode it too
+                    data = vs.reencode(frame, image, np.zeros(image.shape[:2], bool))
+                if data is None:
+                    filt.write_processed_image(buf)
+                else:
+                    filt.write_processed_image(image_buffer(buf.spec, buf.record_index, data))
+            elif len(dets):
                 stream.frames_with_detections += 1
                 stream.boxes += len(dets)
                 blurred = turn_image(anonymize(upright, dets.boxes, cfg.style), -turns[sid] % 360)
@@ -257,8 +330,19 @@ def _filter(
                 stream.frames += 1
                 filt.write_processed_image(buf)
                 continue
+            vid = None
             try:
-                image = _decode(buf, fmt)
+                if fmt == "video":
+                    if sid not in videos:
+                        why = unsupported(str(buf.spec.codec_name))
+                        if why is not None:
+                            raise _Undecodable(why)
+                        codec = str(buf.spec.codec_name)
+                        videos[sid] = VideoStream(sid, codec, video_cfg, report.source)
+                    frame, image = videos[sid].decode(bytes(buf.bytes))
+                    vid = (videos[sid], frame, image)
+                else:
+                    image = _decode(buf, fmt)
             except _Undecodable as exc:
                 if not copy_undecodable:
                     raise InputError(
@@ -271,7 +355,7 @@ def _filter(
                 filt.write_processed_image(buf)
                 continue
             upright = np.ascontiguousarray(turn_image(image, turns[sid]))
-            held.append((buf, sid, float(info.timestamp), upright))
+            held.append((buf, sid, float(info.timestamp), upright, vid))
             if len(held) >= cfg.batch_size:
                 flush()
         flush()
