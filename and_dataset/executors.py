@@ -281,14 +281,17 @@ def resolve(obj: Any) -> Any:
 _ENGINES: dict[int, Any] = {}  # detector processes per worker count, kept across tasks
 
 
-def _engine(workers: int):
-    """One CenterFace engine per process and worker count: Ray workers load it once."""
-    if workers not in _ENGINES:
+def _engine(workers: int, plates: bool = False):
+    """One CenterFace engine (with the plate detector for ``plates``) per process, worker
+    count and detector: Ray workers load it once."""
+    if (workers, plates) not in _ENGINES:
         from and_dataset.blur.centerface import CenterFaceSpec
         from and_dataset.blur.engine import Engine
+        from and_dataset.blur.plates import FacesAndPlatesSpec
 
-        _ENGINES[workers] = Engine(CenterFaceSpec(), workers).__enter__()
-    return _ENGINES[workers]
+        spec = FacesAndPlatesSpec(CenterFaceSpec()) if plates else CenterFaceSpec()
+        _ENGINES[workers, plates] = Engine(spec, workers).__enter__()
+    return _ENGINES[workers, plates]
 
 
 def close_engines() -> None:
@@ -300,12 +303,15 @@ def close_engines() -> None:
 
 @dataclass(frozen=True)
 class BlurTask:
-    """Blur one ingested recording (``and-build blur``'s defaults, CenterFace)."""
+    """Blur one ingested recording (``and-build blur``'s defaults, CenterFace; with
+    ``plates``, licence plates too)."""
 
     workers: int = 1
     progress: bool = False
+    plates: bool = False
 
     def __call__(self, recording: Path):
         from and_dataset.blur.recording import BlurConfig, blur_recording
 
-        return blur_recording(recording, _engine(self.workers), BlurConfig(), self.progress)
+        engine = _engine(self.workers, self.plates)
+        return blur_recording(recording, engine, BlurConfig(), self.progress)

@@ -139,6 +139,7 @@ class BlurState:
     models: dict[int, str]  # row -> model checksums
     boxes: dict[int, int]
     jpeg: dict[int, bytes] = field(repr=False, default_factory=dict)
+    labels: dict[int, dict[str, int]] = field(default_factory=dict)  # row -> boxes per class
     unreadable: dict[int, str] = field(default_factory=dict)  # row -> "<file>: why"
 
 
@@ -174,6 +175,7 @@ def blur_state(ing: IngestedRecording, rows: np.ndarray) -> BlurState:
             state.record[i] = rec.sha256_after
             state.models[i] = rec.model_sha256
             state.boxes[i] = rec.n_boxes
+            state.labels[i] = dict(Counter(b["label"] for b in rec.boxes))
     return state
 
 

@@ -10,12 +10,16 @@ from and_cli.common import overwrite_option, user_errors
 from and_dataset.blur.anonymize import METHODS, SHAPES, BlurStyle
 from and_dataset.blur.centerface import PRECISIONS, RUNTIMES, CenterFaceSpec
 from and_dataset.blur.egoblur import GENERATION_DEFAULTS, EgoBlurSpec
+from and_dataset.blur.plates import LICENCE as PLATE_LICENCE
+from and_dataset.blur.plates import RUNTIMES as PLATE_RUNTIMES
+from and_dataset.blur.plates import FacesAndPlatesSpec, PlateSpec
 from and_dataset.blur.recording import BlurConfig
 from and_dataset.errors import InputError
 
 S = BlurStyle()
 C = BlurConfig()
 CF = CenterFaceSpec()
+PL = PlateSpec()
 VRS_WORKING_SIZE = 1024  # raw Aria RGB is 1408 px: faces are small, keep more of them
 
 
@@ -90,6 +94,19 @@ def _detector_options(fn):
             help="centerface with --runtime openvino: auto (bf16 where the CPU has bf16 "
             "units, else f32), f32 or bf16.",
         ),
+        click.option(
+            "--plates/--no-plates",
+            default=False,
+            help=f"Blur licence plates too, with the platedet model (licence {PLATE_LICENCE}; "
+            "pip install 'and-toolkit[plates]'), run in --runtime (openvino or onnxruntime).",
+        ),
+        click.option(
+            "--plate-threshold",
+            type=float,
+            default=PL.score_threshold,
+            show_default=True,
+            help="With --plates: plate score threshold.",
+        ),
         click.option("--device", default="cpu", help="torch device for egoblur (cpu, cuda:0)."),
         click.option(
             "--threads",
@@ -139,6 +156,27 @@ def _detector_options(fn):
 
 
 def _spec(o: dict, vrs: bool = False):
+    """The detector spec of the options: faces, and plates with ``--plates``."""
+    faces = _face_spec(o, vrs)
+    if not o["plates"]:
+        if o["plate_threshold"] != PL.score_threshold:
+            raise InputError("--plate-threshold needs --plates")
+        return faces
+    if o["lp_model"] is not None:
+        raise InputError("give --plates or --lp-model, not both (each blurs licence plates)")
+    if not 0 < o["plate_threshold"] <= 1:
+        raise InputError(f"--plate-threshold must be in (0, 1], got {o['plate_threshold']}")
+    if o["runtime"] not in PLATE_RUNTIMES:
+        raise InputError(f"--plates runs in {' or '.join(PLATE_RUNTIMES)}, not {o['runtime']}")
+    plates = PlateSpec(score_threshold=o["plate_threshold"], runtime=o["runtime"])
+    spec = FacesAndPlatesSpec(faces, plates)
+    from and_dataset.blur.engine import check_spec
+
+    check_spec(spec)  # the plate model missing: say how to get it, before any work
+    return spec
+
+
+def _face_spec(o: dict, vrs: bool = False):
     working = o["working_size"]
     if working is not None and working < 0:
         raise InputError(f"--working-size must be 0 or positive, got {working}")
@@ -225,7 +263,8 @@ def _config(o: dict) -> BlurConfig:
 @_detector_options
 @user_errors
 def blur(work, image, out, workers, overwrite, **o) -> None:
-    """Detect and blur faces in ingested frames (WORK: a work folder or one recording).
+    """Detect and blur faces (and plates) in ingested frames (WORK: a work folder or one
+    recording).
 
     Blurred frames replace the originals under the same names; blur/log.jsonl gets a
     record per frame (detector, model checksum, thresholds, boxes) and blur/summary.json

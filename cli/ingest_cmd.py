@@ -11,7 +11,7 @@ import click
 
 from and_cli.common import entry_inputs, user_errors
 from and_dataset.atomic import INGESTED, check_container
-from and_dataset.errors import AndError
+from and_dataset.errors import AndError, InputError
 from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES, MIN_FUSED_FRAMES_FOR_PROCESSES
 from and_dataset.frame_ranges import RANGE_FRAMES
 from and_dataset.ingest import IngestConfig, ingest_recording
@@ -137,6 +137,12 @@ every_option = click.option(
     "before it is encoded, writing the blur log: unblurred pixels never reach disk.",
 )
 @click.option(
+    "--plates",
+    is_flag=True,
+    help="With --blur: blur licence plates too (platedet model, licence AGPL-3.0; "
+    "pip install 'and-toolkit[plates]').",
+)
+@click.option(
     "--overwrite",
     is_flag=True,
     help="Rebuild recordings already complete in OUT (the old one is deleted once the "
@@ -172,6 +178,7 @@ def ingest(
     workers,
     frame_workers,
     blur,
+    plates,
     overwrite,
     quiet,
 ):
@@ -207,18 +214,25 @@ def ingest(
     else:
         entries = [RecordingEntry(name or vrs.stem, location, split, vrs=vrs, mps=mps)]
     check_container(out, INGESTED, entry_inputs(entries))
-    fused = fused_blur() if blur else None
+    if plates and not blur:
+        raise InputError("--plates needs --blur (plates are blurred with the faces)")
+    fused = fused_blur(plates) if blur else None
     failures = run_ingest(entries, out, cfg, workers, overwrite, not quiet, frame_workers, fused)
     if failures:
         sys.exit(1)
 
 
-def fused_blur():
-    """The ``FusedBlur`` of ``--blur``: CenterFace with ``and-build blur``'s defaults."""
+def fused_blur(plates: bool = False):
+    """The ``FusedBlur`` of ``--blur``: CenterFace with ``and-build blur``'s defaults (and
+    the plate detector's, with ``plates``)."""
     from and_dataset.blur.engine import Engine
     from and_dataset.blur.fused import FusedBlur
 
     fused = FusedBlur()
+    if plates:
+        from and_dataset.blur.plates import FacesAndPlatesSpec
+
+        fused = FusedBlur(spec=FacesAndPlatesSpec(fused.spec))
     Engine(fused.spec)._check_spec()  # a missing model or runtime fails here, once
     return fused
 

@@ -67,6 +67,12 @@ from and_dataset.sources.manifest import read_manifest
     "reach disk); --separate-blur ingests first and blurs the stored frames after.",
 )
 @click.option(
+    "--plates",
+    is_flag=True,
+    help="Blur licence plates too, with the faces (platedet model, licence AGPL-3.0; "
+    "pip install 'and-toolkit[plates]').",
+)
+@click.option(
     "--check/--no-check",
     default=True,
     help="First check every recording (as `and-build check`) and leave out those that fail.",
@@ -106,13 +112,15 @@ def run(
     test_locations,
     overwrite,
     fused_blur,
+    plates,
     check,
     executor,
     ray_address,
     range_frames,
     quiet,
 ):
-    """Ingest, blur (CenterFace) and segment (default clips) every recording of MANIFEST.
+    """Ingest, blur (CenterFace; --plates: and platedet) and segment (default clips)
+    every recording of MANIFEST.
 
     Each stage skips what is already complete, so a rerun picks up where one stopped.
     A recording that fails is listed and left out; the others go on to the dataset.
@@ -124,6 +132,12 @@ def run(
     split = SplitConfig(_csv(val_locations), _csv(test_locations))
     check_split(split)
     check_locations(split, [e.location for e in entries], manifest)
+    if plates:  # the plate model missing: say how to get it, before any work
+        from and_dataset.blur.centerface import CenterFaceSpec
+        from and_dataset.blur.engine import check_spec
+        from and_dataset.blur.plates import FacesAndPlatesSpec
+
+        check_spec(FacesAndPlatesSpec(CenterFaceSpec()))
     runner = make_executor(executor, ray_address)  # Ray missing: fail before any work
     progress = not quiet
     seconds = {}
@@ -131,7 +145,7 @@ def run(
     entries, failures = check_recordings(entries) if check else (entries, [])
     seconds["check"] = time.perf_counter() - t
     t = time.perf_counter()
-    fused = make_fused_blur() if fused_blur else None
+    fused = make_fused_blur(plates) if fused_blur else None
     with runner as ex:
         if ex.remote:  # Ray workers may not share this process's current folder
             work = work.absolute()
@@ -147,7 +161,7 @@ def run(
         if not ready:
             raise InputError("no recording of the manifest passed the checks and ingest", manifest)
         t = time.perf_counter()
-        failures += blur_stage(ready, blur_workers, progress, ex)
+        failures += blur_stage(ready, blur_workers, progress, ex, plates)
     ready = [rec for rec in ready if rec.name not in {name for name, _ in failures}]
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -164,7 +178,9 @@ def run(
         sys.exit(1)
 
 
-def blur_stage(ready: list[Path], workers: int, progress: bool, ex) -> list[tuple[str, str]]:
+def blur_stage(
+    ready: list[Path], workers: int, progress: bool, ex, plates: bool = False
+) -> list[tuple[str, str]]:
     """Blur what ingest left unblurred (``--separate-blur``, or recordings ingested
     before), each recording one task of ``ex``; the detector starts only when some frame
     needs it. Returns (name, error) of the recordings whose blur failed."""
@@ -181,7 +197,7 @@ def blur_stage(ready: list[Path], workers: int, progress: bool, ex) -> list[tupl
                 f"blurred, {summary['boxes']} boxes"
             )
     failures = []
-    task = BlurTask(1, False) if ex.remote else BlurTask(workers, progress)
+    task = BlurTask(1, False, plates) if ex.remote else BlurTask(workers, progress, plates)
     for rec, o in zip(todo, ex.map(task, todo) if todo else [], strict=True):
         if o.error is not None:
             click.echo(f"error: {o.error}", err=True)

@@ -150,8 +150,12 @@ def dataset_summary(root: Path) -> dict:
         "shards": len(ds.shards),
         "bytes": sum(f["bytes"] for f in files),
         "privacy": {
-            k: ds.info["privacy"][k]
-            for k in ("allow_unblurred", "blurred_frames", "unblurred_frames")
+            **{
+                k: ds.info["privacy"][k]
+                for k in ("allow_unblurred", "blurred_frames", "unblurred_frames")
+            },
+            # datasets built before the classes were counted have no boxes_by_label
+            "boxes_by_label": ds.info["privacy"].get("boxes_by_label"),
         },
     }
 
@@ -199,6 +203,14 @@ def _clip_text(c: dict) -> str:
     )
 
 
+def _boxes_text(by_label: dict | None) -> str:
+    """Blurred boxes per class, faces and plates always named (0 when none)."""
+    if by_label is None:
+        return "not counted (dataset built before boxes were counted by class)"
+    counts = {"face": 0, "license_plate": 0, **by_label}
+    return ", ".join(f"{k} {v}" for k, v in counts.items())
+
+
 def print_info(dataset: Path) -> None:
     """The human-readable summary table of ``and-build info``."""
     s = dataset_summary(dataset)
@@ -231,6 +243,7 @@ def print_info(dataset: Path) -> None:
             "blurred frames",
             ", ".join(f"{k} {v}" for k, v in s["privacy"]["blurred_frames"].items()) or "none",
         ),
+        ("blurred boxes", _boxes_text(s["privacy"]["boxes_by_label"])),
         (
             "unblurred frames",
             f"{s['privacy']['unblurred_frames']}"

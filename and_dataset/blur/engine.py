@@ -20,10 +20,11 @@ import numpy as np
 from and_dataset.blur.anonymize import BlurStyle, anonymize
 from and_dataset.blur.centerface import CenterFaceSpec
 from and_dataset.blur.egoblur import EgoBlurSpec
+from and_dataset.blur.plates import FacesAndPlatesSpec
 from and_dataset.errors import InputError, OutputError
 from and_dataset.provenance import sha256_bytes
 
-DetectorSpec = CenterFaceSpec | EgoBlurSpec
+DetectorSpec = CenterFaceSpec | EgoBlurSpec | FacesAndPlatesSpec
 TMP_SUFFIX = ".blurtmp"
 
 
@@ -185,26 +186,7 @@ class Engine:
 
     def _check_spec(self) -> None:
         """Fail here, with one message, on what would fail in every worker."""
-        for path in _spec_paths(self.spec):
-            if not Path(path).is_file():
-                raise InputError("model file not found", path)
-        if isinstance(self.spec, EgoBlurSpec):
-            from and_dataset.blur.egoblur import _import_torch
-
-            _import_torch()
-        else:
-            from and_dataset.blur.centerface import (
-                default_model_path,
-                import_onnxruntime,
-                import_openvino,
-            )
-
-            if self.spec.model is None:
-                default_model_path()
-            if self.spec.runtime == "onnxruntime":
-                import_onnxruntime()
-            elif self.spec.runtime == "openvino":
-                import_openvino()
+        check_spec(self.spec)
 
     def run(
         self, batches: Iterable[list[FrameJob]], style: BlurStyle, jpeg_quality: int
@@ -223,7 +205,44 @@ class Engine:
         yield from self._pool.imap_unordered(_work, tasks)
 
 
+def check_spec(spec: DetectorSpec) -> None:
+    """Fail here, with one message, on what would fail when ``spec`` is built: a missing
+    model file, package or runtime."""
+    for path in _spec_paths(spec):
+        if not Path(path).is_file():
+            raise InputError("model file not found", path)
+    if isinstance(spec, FacesAndPlatesSpec):
+        from and_dataset.blur.plates import default_plate_model
+
+        check_spec(spec.faces)
+        if spec.plates.model is None:
+            default_plate_model()
+        _check_runtime(spec.plates.runtime)
+    elif isinstance(spec, EgoBlurSpec):
+        from and_dataset.blur.egoblur import _import_torch
+
+        _import_torch()
+    else:
+        from and_dataset.blur.centerface import default_model_path
+
+        if spec.model is None:
+            default_model_path()
+        _check_runtime(spec.runtime)
+
+
+def _check_runtime(runtime: str) -> None:
+    from and_dataset.blur.centerface import import_onnxruntime, import_openvino
+
+    if runtime == "onnxruntime":
+        import_onnxruntime()
+    elif runtime == "openvino":
+        import_openvino()
+
+
 def _spec_paths(spec: DetectorSpec) -> list[Path]:
+    if isinstance(spec, FacesAndPlatesSpec):
+        plates = [spec.plates.model] if spec.plates.model is not None else []
+        return [*_spec_paths(spec.faces), *plates]
     if isinstance(spec, EgoBlurSpec):
         return [p for p in (spec.face_model, spec.lp_model) if p is not None]
     return [spec.model] if spec.model is not None else []

@@ -64,7 +64,7 @@ class RecordingBlurResult:
 
 
 def _record(outcome: FrameOutcome, file: str, detector: dict, cfg: BlurConfig) -> dict:
-    return {
+    record = {
         "v": LOG_VERSION,
         "frame_index": outcome.key,
         "file": file,
@@ -81,6 +81,9 @@ def _record(outcome: FrameOutcome, file: str, detector: dict, cfg: BlurConfig) -
         "sha256_after": outcome.sha256_after,
         "utc": datetime.now(UTC).isoformat(timespec="seconds"),
     }
+    if detector.get("licences"):  # models under a licence of their own (platedet: AGPL-3.0)
+        record["licences"] = detector["licences"]
+    return record
 
 
 def _remove_stale_temporaries(recording: Path, files: list[str]) -> None:

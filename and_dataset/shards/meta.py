@@ -47,13 +47,14 @@ def write_meta(
     for r in recs:
         clips_per_split[r.split] += len(r.clips)
     drops = sum((r.drops for r in recs), Counter())
-    backends, models, unblurred = Counter(), Counter(), 0
+    backends, models, unblurred, labels = Counter(), Counter(), 0, Counter()
     for r in recs:
         used = {int(w) for c in r.clips for w in c.rows}
         for w in used:
             if r.blur.blurred[w]:
                 backends[r.blur.backend[w]] += 1
                 models[r.blur.models[w]] += 1
+                labels.update(r.blur.labels.get(w, {}))
             else:
                 unblurred += 1
     first = recs[0].ing.camera
@@ -89,6 +90,7 @@ def write_meta(
             "allow_unblurred": cfg.allow_unblurred,
             "blurred_frames": dict(backends),
             "models": dict(models),
+            "boxes_by_label": dict(labels),  # blurred boxes (face, license_plate) in clip frames
             "unblurred_frames": unblurred,
         },
         "build": {
