@@ -187,6 +187,9 @@ def ingest(
     Give VRS and MPS (one recording), --folder (a frame-folder recording), or --manifest.
     A rerun skips complete recordings and redoes incomplete ones.
     """
+    if plates and not blur:
+        raise InputError("--plates needs --blur (plates are blurred with the faces)")
+    fused = fused_blur(plates) if blur else None  # a missing model fails before any work
     cfg = IngestConfig(
         width=width,
         height=height,
@@ -214,8 +217,6 @@ def ingest(
     else:
         entries = [RecordingEntry(name or vrs.stem, location, split, vrs=vrs, mps=mps)]
     check_container(out, INGESTED, entry_inputs(entries))
-    if plates and not blur:
-        raise InputError("--plates needs --blur (plates are blurred with the faces)")
     fused = fused_blur(plates) if blur else None
     failures = run_ingest(entries, out, cfg, workers, overwrite, not quiet, frame_workers, fused)
     if failures:

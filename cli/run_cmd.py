@@ -125,6 +125,12 @@ def run(
     Each stage skips what is already complete, so a rerun picks up where one stopped.
     A recording that fails is listed and left out; the others go on to the dataset.
     """
+    if plates:  # the plate model missing: say how to get it, before any work
+        from and_dataset.blur.centerface import CenterFaceSpec
+        from and_dataset.blur.engine import check_spec
+        from and_dataset.blur.plates import FacesAndPlatesSpec
+
+        check_spec(FacesAndPlatesSpec(CenterFaceSpec()))
     entries = read_manifest(manifest)
     inputs = [manifest, *entry_inputs(entries)]
     check_container(work, INGESTED, inputs, option="--work")
@@ -132,12 +138,6 @@ def run(
     split = SplitConfig(_csv(val_locations), _csv(test_locations))
     check_split(split)
     check_locations(split, [e.location for e in entries], manifest)
-    if plates:  # the plate model missing: say how to get it, before any work
-        from and_dataset.blur.centerface import CenterFaceSpec
-        from and_dataset.blur.engine import check_spec
-        from and_dataset.blur.plates import FacesAndPlatesSpec
-
-        check_spec(FacesAndPlatesSpec(CenterFaceSpec()))
     runner = make_executor(executor, ray_address)  # Ray missing: fail before any work
     progress = not quiet
     seconds = {}
