@@ -185,3 +185,48 @@ def test_bad_egoblur_inputs(models, tmp_path):
     torch.jit.save(torch.jit.script(torch.nn.Identity()), str(tmp_path / "identity.pt"))
     with pytest.raises(InputError, match=r"not \(boxes, labels, scores, dims\)"):
         EgoBlurSpec(face_model=tmp_path / "identity.pt").build().detect([image_with_markers()])
+
+
+# A TorchScript file calling torchvision's operators, as EgoBlur's scripted Faster R-CNN
+# does. torchvision cannot be installed against this torch build, so the file is scripted
+# in a child process that registers stand-in schemas for torchvision::nms and roi_align
+# (creation only); this process never registers them, as for a user without a working
+# torchvision, so loading it fails as it would fail for that user.
+_SCRIPT_TORCHVISION_MODEL = """
+import sys, torch
+lib = torch.library.Library("torchvision", "DEF")
+lib.define("nms(Tensor dets, Tensor scores, float iou_threshold) -> Tensor")
+lib.define("roi_align(Tensor input, Tensor rois, float spatial_scale, SymInt pooled_height, "
+           "SymInt pooled_width, int sampling_ratio, bool aligned) -> Tensor")
+
+class Pool(torch.nn.Module):
+    def forward(self, x: torch.Tensor, rois: torch.Tensor):
+        return torch.ops.torchvision.roi_align(x, rois, 1.0, 7, 7, 2, False)
+
+class Detector(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.pool = Pool()
+
+    def forward(self, image: torch.Tensor):
+        boxes = torch.zeros(1, 4)
+        scores = torch.ones(1)
+        self.pool(image.float()[None], torch.zeros(1, 5))
+        keep = torch.ops.torchvision.nms(boxes, scores, 0.5)
+        return boxes[keep], keep, scores[keep], torch.tensor(image.shape)
+
+torch.jit.save(torch.jit.script(Detector()), sys.argv[1])
+"""
+
+
+def test_scripted_torchvision_model_names_the_missing_operators(tmp_path):
+    path, script = tmp_path / "faster_rcnn_like.jit", tmp_path / "make_model.py"
+    script.write_text(_SCRIPT_TORCHVISION_MODEL)  # torch.jit.script reads the source file
+    subprocess.run([sys.executable, str(script), str(path)], check=True)
+    assert not torch._C._jit_get_schemas_for_operator("torchvision::nms")  # not here
+    with pytest.raises(InputError) as info:
+        EgoBlurSpec(face_model=path).build()
+    message = str(info.value)
+    assert "torchvision::nms, torchvision::roi_align" in message, message
+    assert f"install the torchvision built for torch {torch.__version__}" in message
+    assert "not a TorchScript model" not in message and "\n" not in message

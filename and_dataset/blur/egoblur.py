@@ -76,6 +76,40 @@ def _import_torch():
     return torch
 
 
+def _import_torchvision() -> str | None:
+    """Import torchvision, whose import registers the ``torchvision::`` operators that
+    EgoBlur's scripted detectors call; what went wrong when it is installed but broken."""
+    try:
+        import torchvision  # noqa: F401
+    except ImportError:
+        return None  # not installed: the load names the operators it lacks
+    except Exception as exc:  # e.g. "operator torchvision::nms does not exist"
+        return f"import torchvision fails here: {str(exc).strip().splitlines()[-1][:120]}"
+    return None
+
+
+def _missing_operators(torch, path: Path) -> list[str]:
+    """``namespace::name`` of the operators the scripted code in ``path`` calls that this
+    torch does not know (read from the archive's code, not run)."""
+    import re
+    import zipfile
+
+    called = set()
+    try:
+        with zipfile.ZipFile(path) as archive:
+            for name in archive.namelist():
+                if "/code/" in name and name.endswith(".py"):
+                    text = archive.read(name).decode("utf-8", "replace")
+                    called |= set(re.findall(r"\bops\.(\w+)\.(\w+)\(", text))
+    except (OSError, zipfile.BadZipFile):
+        return []
+    missing = []
+    for namespace, op in sorted(called):
+        if not torch._C._jit_get_schemas_for_operator(f"{namespace}::{op}"):
+            missing.append(f"{namespace}::{op}")
+    return missing
+
+
 class EgoBlur:
     """One or two TorchScript EgoBlur models behind the ``Detector`` interface."""
 
@@ -116,9 +150,21 @@ class EgoBlur:
         self.model_sha256 = {label: sha256_file(p) for label, p in self.model_paths.items()}
 
     def _load(self, path: Path):
+        broken = _import_torchvision()  # registers torchvision's operators where it works
         try:
             model = self.torch.jit.load(str(path), map_location=self.device)
         except (RuntimeError, ValueError) as exc:
+            missing = (
+                _missing_operators(self.torch, path) if "Unknown builtin op" in str(exc) else []
+            )
+            if missing:
+                raise InputError(
+                    f"the model calls operators this torch ({self.torch.__version__}) does not "
+                    f"have: {', '.join(missing)}; they come with torchvision's C++ library: "
+                    f"install the torchvision built for torch {self.torch.__version__} (the "
+                    "same CPU/CUDA build)" + (f" ({broken})" if broken else ""),
+                    path,
+                ) from exc
             raise InputError("not a TorchScript model file", path) from exc
         model.eval()
         if hasattr(model, "inference"):  # Gen2 scripted detectron2 export
