@@ -261,3 +261,34 @@ def test_fused_ingest_blurs_plates_and_faces(plate_photo, tmp_path):
             continue
         assert [b["label"] for b in rec.boxes] == [b["label"] for b in faces[index].boxes]
         assert (outs["plates"] / rec.file).read_bytes() == (outs["faces"] / rec.file).read_bytes()
+
+
+def test_info_counts_faces_and_plates(aea_vrs, plate_photo, tmp_path):
+    """The real ingest of the aea fixture, the plate (with its car around it) pasted into
+    one stored frame, ``blur --plates``, a dataset: info counts the plate and no face."""
+    from and_cli.build import main
+    from and_dataset.ingest import IngestConfig, ingest_recording
+    from and_dataset.segment import ClipConfig
+    from and_dataset.shards.writer import SegmentConfig, build_dataset
+    from and_dataset.sources.vrs_mps import open_vrs_recording
+    from conftest import write_retimed_mps
+
+    mps_dir, _ = write_retimed_mps(aea_vrs, tmp_path / "mps")
+    rec = open_vrs_recording(aea_vrs, mps_dir, location="bedroom")
+    cfg = IngestConfig(width=512, height=512, focal=243.0)
+    ingested = ingest_recording(rec, tmp_path / "work", cfg, progress=False).path
+    frame_file = sorted((ingested / "frames").glob("*.jpg"))[3]
+    frame = cv2.imread(str(frame_file))
+    x1, y1, x2, y2 = PLATE_BOX
+    w, h = x2 - x1, y2 - y1
+    frame[100:385, 150:369] = plate_photo[y1 - h : y2 + h, x1 - w : x2 + w]  # 219 x 285
+    cv2.imwrite(str(frame_file), frame, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    code, text = run_cli(main, ["blur", tmp_path / "work", "--plates", "--no-progress"])
+    assert code == 0 and "1 frames with detections, 1 boxes" in text, text
+    clip = ClipConfig(past=2, future=2, step_s=0.05, stride_s=0.05)
+    build_dataset([ingested], tmp_path / "ds", SegmentConfig(clip=clip), progress=False)
+    info = json.loads((tmp_path / "ds" / "meta" / "info.json").read_text())
+    assert info["privacy"]["boxes_by_label"] == {LICENSE_PLATE: 1}
+    assert info["privacy"]["blurred_frames"] == {"centerface+platedet": 8}
+    code, text = run_cli(main, ["info", tmp_path / "ds"])
+    assert code == 0 and "blurred boxes     face 0, license_plate 1" in text, text
