@@ -92,7 +92,7 @@ def test_plate_found_as_platedet_itself_finds_it(plate_photo, plates):
     ref = Platedet().inference(plate_photo[:, :, ::-1].copy(), 0.25, 0.45, ["boxes"])
     assert ref["boxes"]["boxes"].tolist() == [list(PLATE_BOX)]
     for runtime in ("openvino", "onnxruntime"):
-        (det,) = PlateSpec(runtime=runtime).build().detect([plate_photo])
+        (det,) = PlateSpec(runtime=runtime, scales=(1.0,)).build().detect([plate_photo])
         assert det.labels == (LICENSE_PLATE,)
         # platedet truncates to integers; the float16 graph in two runtimes: 0.1 px
         assert np.abs(det.boxes[0] - np.array(PLATE_BOX)).max() < 1.0, runtime
@@ -134,8 +134,8 @@ def test_blur_plates_blurs_the_plate_and_nothing_else(plate_photo, tmp_path):
     code, text = run_cli(blur, ["--image", src, "--out", out, "--plates"])
     assert code == 0 and "1 boxes" in text, text
     blurred = cv2.imread(str(out))
-    # measured: 1.4e3 -> 8 (the plate's characters gone); require a 20x drop
-    assert sharpness(blurred, PLATE_BOX) < sharpness(plate_photo, PLATE_BOX) / 20
+    # measured: 213 -> 1.5 (139x: the characters gone); require a 50x drop
+    assert sharpness(blurred, PLATE_BOX) < sharpness(plate_photo, PLATE_BOX) / 50
     # outside the grown box (box scale 1.3) the PNG is the photo, pixel for pixel
     x1, y1, x2, y2 = PLATE_BOX
     cx, cy, hw, hh = (x1 + x2) / 2, (y1 + y2) / 2, (x2 - x1) * 0.65 + 1, (y2 - y1) * 0.65 + 1
@@ -292,3 +292,24 @@ def test_info_counts_faces_and_plates(aea_vrs, plate_photo, tmp_path):
     assert info["privacy"]["blurred_frames"] == {"centerface+platedet": 8}
     code, text = run_cli(main, ["info", tmp_path / "ds"])
     assert code == 0 and "blurred boxes     face 0, license_plate 1" in text, text
+
+
+def test_a_near_plate_is_found_by_the_half_size_pass(plate_photo):
+    """The photo scaled so the plate is 120 px wide in a 512 x 512 window (a car about a
+    metre away): the full-size pass misses it (measured score 0.07), the half-size pass
+    finds it (0.87)."""
+    x1, y1, x2, y2 = PLATE_BOX
+    s = 120 / (x2 - x1)
+    scaled = cv2.resize(plate_photo, None, fx=s, fy=s, interpolation=cv2.INTER_LINEAR)
+    cx, cy = int((x1 + x2) / 2 * s), int((y1 + y2) / 2 * s)
+    window = np.ascontiguousarray(scaled[cy - 256 : cy + 256, cx - 256 : cx + 256])
+    plate = np.array(PLATE_BOX) * s - np.array([cx - 256, cy - 256] * 2)
+    assert len(PlateSpec(scales=(1.0,)).build().detect([window])[0]) == 0
+    (det,) = PlateSpec().build().detect([window])
+    assert len(det) == 1 and det.scores[0] > 0.5
+    x1, y1, x2, y2 = det.boxes[0]
+    inter = max(0, min(x2, plate[2]) - max(x1, plate[0])) * max(
+        0, min(y2, plate[3]) - max(y1, plate[1])
+    )
+    union = (x2 - x1) * (y2 - y1) + (plate[2] - plate[0]) * (plate[3] - plate[1]) - inter
+    assert inter / union > 0.5

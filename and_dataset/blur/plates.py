@@ -21,7 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from and_dataset.blur.detector import LICENSE_PLATE, Detections, as_bgr, clip_boxes
+from and_dataset.blur.detector import LICENSE_PLATE, Detections, as_bgr, clip_boxes, nms
 from and_dataset.errors import InputError
 from and_dataset.provenance import sha256_file
 
@@ -58,15 +58,21 @@ class PlateSpec:
     nms_iou: float = 0.45
     threads: int = 0
     runtime: str = "openvino"  # or "onnxruntime"
+    # Passes per image, each the letterbox of the image at this fraction of the fitting
+    # size: the model misses plates over ~100 px of its input (a car a metre away), which
+    # the half-size pass finds (docs/performance.md, "Licence plates"); boxes of all
+    # passes go through one NMS.
+    scales: tuple[float, ...] = (1.0, 0.5)
 
     def build(self) -> PlateDetector:
         return PlateDetector(self)
 
 
-def letterbox(bgr: np.ndarray) -> tuple[np.ndarray, float, tuple[float, float]]:
-    """The (1, 3, 640, 640) float32 RGB input in [0, 1], the scale and the (x, y) padding."""
+def letterbox(bgr: np.ndarray, scale: float = 1.0) -> tuple[np.ndarray, float, tuple[float, float]]:
+    """The (1, 3, 640, 640) float32 RGB input in [0, 1], the image scaled to fit (times
+    ``scale``) and centred; the scale and the (x, y) padding."""
     height, width = bgr.shape[:2]
-    r = min(INPUT_SIZE / height, INPUT_SIZE / width)
+    r = min(INPUT_SIZE / height, INPUT_SIZE / width) * scale
     new_w, new_h = int(round(width * r)), int(round(height * r))
     pad_w, pad_h = (INPUT_SIZE - new_w) / 2, (INPUT_SIZE - new_h) / 2
     resized = cv2.resize(bgr, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
@@ -117,6 +123,8 @@ class PlateDetector:
             raise InputError(f"plate score threshold must be in [0, 1], got {spec.score_threshold}")
         if not 0.0 < spec.nms_iou <= 1.0:
             raise InputError(f"plate NMS IoU threshold must be in (0, 1], got {spec.nms_iou}")
+        if not spec.scales or not all(0.1 <= x <= 1.0 for x in spec.scales):
+            raise InputError(f"plate scales must be in [0.1, 1], got {spec.scales}")
         if spec.runtime not in RUNTIMES:
             raise InputError(f"plate runtime must be one of {RUNTIMES}, got {spec.runtime!r}")
         self.spec = spec
@@ -135,23 +143,33 @@ class PlateDetector:
             "models": {LICENSE_PLATE: {"path": str(self.model_path), "sha256": self.model_sha256}},
             "thresholds": {LICENSE_PLATE: self.spec.score_threshold, "nms_iou": self.spec.nms_iou},
             "working_size": INPUT_SIZE,
+            "scales": list(self.spec.scales),
             "runtime": self.runtime_version,
             "licences": {LICENSE_PLATE: LICENCE},
         }
 
-    def raw_head(self, image: np.ndarray) -> tuple[np.ndarray, float, tuple[float, float]]:
+    def raw_head(
+        self, image: np.ndarray, scale: float = 1.0
+    ) -> tuple[np.ndarray, float, tuple[float, float]]:
         """The network's (4 + nc + 32, 8400) head for one image, with its letterbox."""
-        blob, r, pad = letterbox(as_bgr(image))
+        blob, r, pad = letterbox(as_bgr(image), scale)
         return self._forward(blob).astype(np.float32), r, pad
 
     def detect(self, images: Sequence[np.ndarray]) -> list[Detections]:
         out = []
         for image in images:
-            head, r, (pad_w, pad_h) = self.raw_head(image)
-            boxes, scores, _ = decode(head, self.spec.score_threshold, self.spec.nms_iou)
-            boxes = (boxes - np.array([pad_w, pad_h, pad_w, pad_h], np.float32)) / r
-            boxes = clip_boxes(boxes, *image.shape[:2])
-            out.append(Detections(boxes, scores.astype(np.float32), (LICENSE_PLATE,) * len(boxes)))
+            boxes, scores = [], []
+            for scale in self.spec.scales:
+                head, r, (pad_w, pad_h) = self.raw_head(image, scale)
+                b, s, _ = decode(head, self.spec.score_threshold, self.spec.nms_iou)
+                boxes.append((b - np.array([pad_w, pad_h, pad_w, pad_h], np.float32)) / r)
+                scores.append(s)
+            boxes = clip_boxes(np.concatenate(boxes), *image.shape[:2])
+            scores = np.concatenate(scores).astype(np.float32)
+            if len(self.spec.scales) > 1:  # one plate seen at two scales: one box
+                keep = nms(boxes, scores, self.spec.score_threshold, self.spec.nms_iou)
+                boxes, scores = boxes[keep], scores[keep]
+            out.append(Detections(boxes, scores, (LICENSE_PLATE,) * len(boxes)))
         return out
 
 
