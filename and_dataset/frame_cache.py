@@ -11,6 +11,8 @@ import cv2
 import numpy as np
 import torch
 
+from and_dataset.depth import DEPTH_SHARD_COLUMN, decode_depth_png
+from and_dataset.depth_frames import resize_depth
 from and_dataset.errors import AndError
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.geometry.gaze import gaze_in_camera
@@ -86,7 +88,7 @@ class FrameCache:
         """Images (len(rows), S, S, 3) uint8 and K (len(rows), 3, 3) for frame rows."""
         pf = self._file(shard)
         size = pf.metadata.row_group(0).num_rows
-        out_img, out_K, out_gaze = [], [], []
+        out_img, out_K, out_gaze, out_depth = [], [], [], []
         for row in rows.tolist():
             g = row // size
             key = (shard, g)
@@ -95,11 +97,16 @@ class FrameCache:
                 while len(self._groups) > self.max_groups:
                     self._groups.popitem(last=False)
             self._groups.move_to_end(key)
-            img, K, gaze = self._groups[key]
+            img, K, gaze, depth = self._groups[key]
             out_img.append(img[row - g * size])
             out_K.append(K[row - g * size])
             out_gaze.append(gaze[row - g * size])
-        return {"images": np.stack(out_img), "K": np.stack(out_K), "gaze": np.stack(out_gaze)}
+            if depth is not None:
+                out_depth.append(depth[row - g * size])
+        out = {"images": np.stack(out_img), "K": np.stack(out_K), "gaze": np.stack(out_gaze)}
+        if out_depth:
+            out["depth"] = np.stack(out_depth)
+        return out
 
     def _decode_group(self, pf, g: int, shard: int):
         t = pf.read_row_group(
@@ -139,7 +146,23 @@ class FrameCache:
         )
         if self.cfg.gaze:  # N, 8: yaw, pitch, depth | direction (camera) | pixel
             gaze = np.concatenate([gaze, *self._gaze_in_image(pf, g, shard, gaze, Ks)], axis=1)
-        return images, Ks, gaze.astype(np.float32)
+        depth = self._depth(pf, g, shard, rids, fis) if self.cfg.depth else None
+        return images, Ks, gaze.astype(np.float32), depth
+
+    def _depth(self, pf, g: int, shard: int, rids: list, fis: list) -> np.ndarray:
+        """Stored depth (N, S, S) float32 metres of row group ``g``, resized like the frames
+        (nearest on the same pixel-centre mapping); 0 where a frame has none."""
+        path = self.ds.shards_by_number[shard].frames
+        if DEPTH_SHARD_COLUMN not in pf.schema_arrow.names:
+            raise AndError(f"{path}: no {DEPTH_SHARD_COLUMN} column (schema before 1.2)")
+        S = self.cfg.image_size
+        blobs = pf.read_row_group(g, columns=[DEPTH_SHARD_COLUMN])[DEPTH_SHARD_COLUMN]
+        out = np.zeros((len(blobs), S, S), np.float32)
+        for i, blob in enumerate(blobs.to_pylist()):
+            if blob is not None:
+                where = f"{path}: {rids[i]} frame {fis[i]}"
+                out[i] = resize_depth(decode_depth_png(blob, where), S, S)
+        return out
 
     def _gaze_in_image(self, pf, g: int, shard: int, gaze: np.ndarray, Ks: np.ndarray):
         """Gaze direction in the upright camera (N, 3) and pixel of the resized frame (N, 2)."""

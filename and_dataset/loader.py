@@ -17,7 +17,9 @@ A sample (dict):
     optional: points (P, 3) + points_mask (P,) canonical-frame crop;
               gaze (T1, 3) yaw, pitch, depth (NaN unknown), gaze_dir (T1, 3) unit
               direction to the gaze point in the upright camera, gaze_uv (T1, 2) its pixel
-              in the resized frame (NaN unknown); future_images (T2, 3, S, S)
+              in the resized frame (NaN unknown); future_images (T2, 3, S, S);
+              depth (T1, S, S) float32 metres, z along the camera axis, 0 = no depth,
+              resized like the frame but by nearest sampling (no blend of depth and none)
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from torch.utils.data import Dataset, IterableDataset, get_worker_info
 from and_dataset.epoch_plan import epoch_blocks, share, worker_pieces
 from and_dataset.errors import AndError
 from and_dataset.frame_cache import IMAGENET_MEAN, IMAGENET_STD, FrameCache, decode_resized
-from and_dataset.samples import ClipIndex, SampleConfig, make_sample
+from and_dataset.samples import ClipIndex, SampleConfig, check_sample_config, make_sample
 
 __all__ = [
     "IMAGENET_MEAN",
@@ -64,6 +66,7 @@ class ClipDataset(Dataset):
     ):
         self.index = ClipIndex(root, split, allow_unblurred)
         self.config = config or SampleConfig()
+        check_sample_config(self.index.ds, self.config)
         self._cache = None
 
     def __len__(self) -> int:
@@ -114,6 +117,7 @@ class IterableClips(IterableDataset):
             raise AndError(f"block_clips and batch_size must be >= 1: {block_clips}, {batch_size}")
         self.index = ClipIndex(root, split, allow_unblurred)
         self.config = config or SampleConfig()
+        check_sample_config(self.index.ds, self.config)
         self.block_clips, self.seed, self.shuffle = block_clips, seed, shuffle
         if rank is None:  # read here: spawned DataLoader workers have no process group
             rank, world_size = _distributed_rank()

@@ -27,6 +27,16 @@ class SampleConfig:
     points: int = 0  # > 0: a crop of up to this many points around the clip, canonical frame
     points_radius_m: float = 8.0
     points_height_m: tuple[float, float] = (-3.0, 2.0)  # canonical Y range kept
+    depth: bool = False  # per past frame: stored metric depth at the model input size
+
+
+def check_sample_config(ds: AndDataset, cfg: SampleConfig) -> None:
+    """Refuse, in one line, a sample that asks for what the dataset does not store."""
+    if cfg.depth and not int((ds.info.get("depth") or {}).get("frames", 0)):
+        raise AndError(
+            f"{ds.root}: the dataset stores no depth (SampleConfig(depth=True)); segment "
+            "recordings that have depth (import-release, synth) or drop depth=True"
+        )
 
 
 class ClipIndex:
@@ -92,6 +102,8 @@ def make_sample(index: ClipIndex, i: int, cache: FrameCache, cfg: SampleConfig) 
         sample["gaze"] = torch.from_numpy(frames["gaze"][:T1, :3])
         sample["gaze_dir"] = torch.from_numpy(frames["gaze"][:T1, 3:6])
         sample["gaze_uv"] = torch.from_numpy(frames["gaze"][:T1, 6:8])
+    if cfg.depth:
+        sample["depth"] = torch.from_numpy(frames["depth"][:T1])
     if cfg.points > 0:
         sample["points"], sample["points_mask"] = points_crop(index, i, cache, cfg)
     return sample

@@ -149,6 +149,7 @@ def dataset_summary(root: Path) -> dict:
         "dropped": ds.info["counts"]["dropped"],
         "shards": len(ds.shards),
         "bytes": sum(f["bytes"] for f in files),
+        "depth_frames": int((ds.info.get("depth") or {}).get("frames", 0)),
         "privacy": {
             k: ds.info["privacy"][k]
             for k in ("allow_unblurred", "blurred_frames", "unblurred_frames")
@@ -224,6 +225,12 @@ def print_info(dataset: Path) -> None:
         rows.append((f"clips {split}", f"{n} ({where})" if where else str(n)))
     rows += [
         ("frames stored", str(s["frames_stored"])),
+        (
+            "depth",
+            f"{s['depth_frames']} frames (frames.depth_png: 16-bit PNG, mm)"
+            if s["depth_frames"]
+            else "none",
+        ),
         ("shards", str(s["shards"])),
         ("bytes", f"{s['bytes']:,}"),
         ("dropped", ", ".join(f"{k} {v}" for k, v in s["dropped"].items() if v) or "none"),

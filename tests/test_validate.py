@@ -110,7 +110,9 @@ def only_problem(ds, text: str) -> None:
 def test_the_built_dataset_is_valid(dataset):
     report = validate_dataset(dataset, deep=True)
     assert report.ok, report.problems
-    assert set(report.checked) == {"files", "schema", "references", "poses", "geometry", "frames"}
+    assert set(report.checked) == {
+        *("files", "schema", "references", "poses", "geometry", "depth", "frames")
+    }
 
 
 def test_world_T_canon_that_misses_the_frames_poses(copy):

@@ -73,6 +73,7 @@ def write_shard(
             "gp",
             "gd",
             "C",
+            "D",
         )
     }
     camera_T_cpf = {r: recs[r].ing.camera_T_cpf for r in {r for r, _ in frame_keys}}
@@ -95,6 +96,7 @@ def write_shard(
             value = rec.gaze[name][row] if rec.gaze is not None else np.nan
             cols[key].append(None if not np.isfinite(value) else float(value))
         cols["C"].append(camera_T_cpf[r])
+        cols["D"].append(rec.depth.get(row) if rec.depth is not None else None)
     frames_schema = shard_schema.arrow_schema("frames", T)
     frames = pa.table(
         [
@@ -114,6 +116,7 @@ def write_shard(
             pa.array(cols["gp"], pa.float64()),
             pa.array(cols["gd"], pa.float64()),
             _fixed(np.stack(cols["C"]), pa.float64(), 16),
+            pa.array(cols["D"], pa.binary()),
         ],
         schema=frames_schema,
     )

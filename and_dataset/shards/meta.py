@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from and_dataset import __version__
+from and_dataset.depth import DEPTH_SHARD_COLUMN, DEPTH_UNIT_M
 from and_dataset.provenance import sha256_file, tool_versions
 from and_dataset.segment import DROP_REASONS
 from and_dataset.shards import schema as shard_schema
@@ -36,6 +37,18 @@ class BuildSummary:
 
 def _dump(path: Path, obj) -> None:
     path.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def depth_info(recs: list[SegmentedRecording]) -> dict:
+    """info.json ``depth``: how many of the clips' frames have a stored depth map, and how
+    it is encoded (``frames.depth_png``; 0 frames: the dataset has no depth)."""
+    return {
+        "frames": sum(len(r.depth) for r in recs if r.depth is not None),
+        "column": f"frames.{DEPTH_SHARD_COLUMN}",
+        "encoding": "png16",
+        "unit_m": DEPTH_UNIT_M,
+        "meaning": "z-depth along the stored camera's Z axis; 0 = no depth",
+    }
 
 
 def write_meta(
@@ -85,6 +98,7 @@ def write_meta(
             "poses_9d": "[t | R[:, 0] | R[:, 1]] of canon_T_camera",
             "goal": "translation of the last future pose in canon",
         },
+        "depth": depth_info(recs),
         "privacy": {
             "allow_unblurred": cfg.allow_unblurred,
             "blurred_frames": dict(backends),

@@ -1,8 +1,9 @@
 """``and-build validate``: every checksum, schema, frame reference and pose of a dataset.
 
-Checks run class by class (files, schema, references, poses, geometry, and with ``deep``
-frames: every JPEG decoded); the first class with problems stops the run and is reported
-with every problem of that class (up to 20 per shard).
+Checks run class by class (files, schema, references, poses, geometry, depth: the stored
+depth maps' PNG headers, and with ``deep`` frames: every JPEG and depth map decoded); the
+first class with problems stops the run and is reported with every problem of that class
+(up to 20 per shard).
 """
 
 from __future__ import annotations
@@ -11,13 +12,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from and_dataset.depth import DEPTH_SHARD_COLUMN, decode_depth_png
+from and_dataset.depth_frames import png_header_problem
 from and_dataset.errors import InputError
 from and_dataset.geometry.rotations import geodesic_angle, poses_to_9d
 from and_dataset.jpeg import decode_rgb
 from and_dataset.provenance import sha256_file
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
-CLASSES = ("files", "schema", "references", "poses", "geometry", "frames")
+CLASSES = ("files", "schema", "references", "poses", "geometry", "depth", "frames")
 POSE_TOL_M = 1e-6  # composed poses, goal: float64 arithmetic is ~1e-12
 ANGLE_TOL_DEG = 1e-4  # canonical up, anchor heading
 MAX_PER_SHARD = 20
@@ -181,15 +184,20 @@ def _check_geometry(ds: AndDataset) -> list[str]:
 
 
 def _check_frames(ds: AndDataset) -> list[str]:
-    """Decode every stored JPEG and compare its size with the frames table."""
+    """Decode every stored JPEG (and depth map, where stored) and compare its size with the
+    frames table."""
     problems = []
     for shard in ds.shards:
         pf = ds.open_parquet(shard.frames, "frames")
         found, row = [], 0
         cols = ["recording_id", "frame_index", "jpeg", "width", "height"]
+        has_depth = DEPTH_SHARD_COLUMN in pf.schema_arrow.names
         for g in range(pf.metadata.num_row_groups):
-            t = pf.read_row_group(g, columns=cols)
-            for rid, fi, blob, w, h in zip(*(t[k].to_pylist() for k in cols), strict=True):
+            t = pf.read_row_group(g, columns=cols + ([DEPTH_SHARD_COLUMN] if has_depth else []))
+            depth = t[DEPTH_SHARD_COLUMN].to_pylist() if has_depth else [None] * t.num_rows
+            for rid, fi, blob, w, h, d in zip(
+                *(t[k].to_pylist() for k in cols), depth, strict=True
+            ):
                 where = f"shard {shard.number:05d} frame row {row} ({rid} frame {fi})"
                 try:
                     rgb = decode_rgb(blob)
@@ -199,7 +207,42 @@ def _check_frames(ds: AndDataset) -> list[str]:
                         )
                 except InputError as exc:
                     found.append(f"{where}: {str(exc).split(': ', 1)[-1]}")
+                if d is not None:
+                    found += _depth_problems(d, w, h, where)
                 row += 1
+        problems += found[:MAX_PER_SHARD]
+    return problems
+
+
+def _depth_problems(data: bytes, w: int, h: int, where: str) -> list[str]:
+    """A stored depth map that does not decode as 16-bit millimetres of the frame's size."""
+    try:
+        depth = decode_depth_png(data)
+    except InputError as exc:
+        return [f"{where}: {str(exc).split(': ', 1)[-1]}"]
+    if depth.shape != (h, w):
+        return [f"{where}: depth is {depth.shape[1]}x{depth.shape[0]}, table says {w}x{h}"]
+    return []
+
+
+def _check_depth_headers(ds: AndDataset) -> list[str]:
+    """Every stored depth map is a 16-bit PNG of its frame's size (from the PNG header)."""
+    problems = []
+    for shard in ds.shards:
+        pf = ds.open_parquet(shard.frames, "frames")
+        if DEPTH_SHARD_COLUMN not in pf.schema_arrow.names:
+            continue
+        cols = ["recording_id", "frame_index", "width", "height", DEPTH_SHARD_COLUMN]
+        t = ds.read_table(shard.frames, "frames", cols)
+        found = []
+        for row, (rid, fi, w, h, d) in enumerate(
+            zip(*(t[k].to_pylist() for k in cols), strict=True)
+        ):
+            problem = None if d is None else png_header_problem(d, w, h)
+            if problem is not None:
+                found.append(
+                    f"shard {shard.number:05d} frame row {row} ({rid} frame {fi}): {problem}"
+                )
         problems += found[:MAX_PER_SHARD]
     return problems
 
@@ -208,7 +251,14 @@ def validate_dataset(root, deep: bool = False) -> Report:
     """Check ``root`` class by class; ``deep`` also decodes every frame."""
     ds = AndDataset(root)
     report = Report()
-    checks = [_check_files, _check_schema, _check_references, _check_poses, _check_geometry]
+    checks = [
+        _check_files,
+        _check_schema,
+        _check_references,
+        _check_poses,
+        _check_geometry,
+        _check_depth_headers,
+    ]
     if deep:
         checks.append(_check_frames)
     for name, check in zip(CLASSES, checks, strict=False):

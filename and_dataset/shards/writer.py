@@ -17,11 +17,13 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 from tqdm import tqdm
 
 from and_dataset.atomic import DATASET, building, check_output
 from and_dataset.checks import check_locations, check_segment
+from and_dataset.depth_frames import read_depth_files
 from and_dataset.errors import AndError, InputError
 from and_dataset.ingested import IngestedRecording, read_ingested
 from and_dataset.segment import (
@@ -70,6 +72,7 @@ class SegmentedRecording:
     blur: BlurState
     stats: dict
     gaze: dict | None
+    depth: dict[int, bytes] | None = None  # row -> stored depth PNG (None: no depth column)
 
 
 def _load_recordings(
@@ -92,8 +95,10 @@ def _load_recordings(
             if "gaze_yaw" in names
             else None
         )
+        used = np.unique(np.concatenate([c.rows for c in clips])) if clips else []
+        depth = read_depth_files(ing, used)
         recs.append(
-            SegmentedRecording(ing, frames, location, split, clips, drops, blur, stats, gaze)
+            SegmentedRecording(ing, frames, location, split, clips, drops, blur, stats, gaze, depth)
         )
     names = [r.ing.name for r in recs]
     if len(set(names)) != len(names):
