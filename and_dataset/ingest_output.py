@@ -13,6 +13,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from and_dataset import __version__
+from and_dataset.depth import DEPTH_FILE_COLUMN
+from and_dataset.depth_undistort import write_ray_depth
 from and_dataset.geometry.camera import TURN_NAMES
 from and_dataset.ingested import FORMAT, FORMAT_VERSION, MANIFEST
 from and_dataset.provenance import describe_file, tool_versions
@@ -23,7 +25,10 @@ def write_outputs(plan, tmp: Path, jpeg_bytes: list[int], blurred, t_frames: flo
     ``ingest.IngestPlan``, ``jpeg_bytes`` and ``blurred`` (``BlurredFrame`` or None) per
     kept frame in frame order, ``t_frames`` the seconds the frames took."""
     cfg = plan.cfg
-    write_frames_table(tmp, plan.keep, plan.t_ns, plan.files, jpeg_bytes, plan.poses, plan.gaze)
+    depth_files = write_ray_depth(plan.rec.frames, plan.keep, plan, tmp)
+    write_frames_table(
+        tmp, plan.keep, plan.t_ns, plan.files, jpeg_bytes, plan.poses, plan.gaze, depth_files
+    )
     if blurred is not None:
         from and_dataset.blur.fused import write_blur_log
 
@@ -71,8 +76,9 @@ def _orientation(turn_cw_deg: int) -> str:
     return f"upright (sensor image turned {TURN_NAMES[turn_cw_deg]})"
 
 
-def write_frames_table(tmp, keep, t_ns, files, jpeg_bytes, poses, gaze) -> None:
-    """frames.parquet: one row per kept frame (``poses`` an ``ingest.FramePoses``)."""
+def write_frames_table(tmp, keep, t_ns, files, jpeg_bytes, poses, gaze, depth_files=None) -> None:
+    """frames.parquet: one row per kept frame (``poses`` an ``ingest.FramePoses``;
+    ``depth_files`` the ``depth_file`` column where the recording has depth)."""
     n = len(keep)
     cols = {
         "frame_index": pa.array(keep, pa.int64()),
@@ -94,6 +100,8 @@ def write_frames_table(tmp, keep, t_ns, files, jpeg_bytes, poses, gaze) -> None:
             cols[key] = pa.array(values, pa.bool_() if key == "gaze_valid" else pa.float64())
     else:
         cols["gaze_valid"] = pa.array(np.zeros(n, bool), pa.bool_())
+    if depth_files is not None:
+        cols[DEPTH_FILE_COLUMN] = pa.array(depth_files, pa.string())
     pq.write_table(pa.table(cols), tmp / "frames.parquet")
 
 

@@ -7,6 +7,10 @@ Layout::
     <root>/rgb/calibration.json    camera-rgb Fisheye624: label, model, params, width, height,
                                    valid_radius, max_solid_angle, device_T_camera (4x4), and
                                    the device's device_T_cpf (4x4, the central pupil frame)
+    <root>/rgb/depth/000000.png    (optional) per frame, the distance along each pixel
+                                   centre's ray to the surface it sees: 16-bit PNG, mm, 0 =
+                                   nothing (``and_dataset.depth``); ingest turns it into the
+                                   stored camera's z-depth
     <root>/mps/                    MPS outputs, as for a VRS recording
 """
 
@@ -21,10 +25,13 @@ import numpy as np
 from projectaria_tools.core import calibration as pa_calibration
 from projectaria_tools.core.sophus import SE3
 
+from and_dataset.depth import decode_depth_png
 from and_dataset.errors import InputError
 from and_dataset.sources import mps as mps_io
 from and_dataset.sources.jpeg import decode_jpeg, reduced_size
 from and_dataset.sources.recording import Recording
+
+RAY_DEPTH_DIR = "depth"  # rgb/depth/NNNNNN.png: ray distance per fisheye pixel, mm
 
 
 def calibration_from_json(path: Path):
@@ -102,6 +109,7 @@ class FolderFrames:
             for f in self.path.glob(f"*{ext}"):
                 if f.stem.isdigit():
                     self._files[int(f.stem)] = f
+        self.has_ray_depth = (self.path / RAY_DEPTH_DIR).is_dir()
 
     def __len__(self) -> int:
         return len(self.t_ns)
@@ -111,6 +119,22 @@ class FolderFrames:
 
     def __setstate__(self, state: dict) -> None:
         self.__init__(Path(state["path"]))
+
+    def ray_depth(self, index: int) -> np.ndarray:
+        """Frame ``index``'s ray distance (H, W) float32 m at full size, 0 = nothing seen;
+        only for a folder with ``rgb/depth/`` (``has_ray_depth``)."""
+        path = self.path / RAY_DEPTH_DIR / f"{int(index):06d}.png"
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise InputError(f"cannot read the frame's depth ({exc.strerror})", path) from exc
+        depth = decode_depth_png(data, path)
+        w, h = self.size
+        if depth.shape != (h, w):
+            raise InputError(
+                f"depth is {depth.shape[1]}x{depth.shape[0]}, the frames are {w}x{h}", path
+            )
+        return depth
 
     def decode(self, index: int, scale: int = 1, decoder: str = "projectaria") -> np.ndarray:
         """Frame ``index`` as (H, W, 3) uint8 RGB; with ``decoder="jpeg"`` at 1/``scale``

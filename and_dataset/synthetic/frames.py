@@ -10,7 +10,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from and_dataset.depth import encode_depth_png
 from and_dataset.errors import OutputError
+from and_dataset.sources.folder import RAY_DEPTH_DIR
 from and_dataset.synthetic.options import SynthError, SynthOptions
 from and_dataset.synthetic.render import FisheyeRenderer, SurfaceSamples, fisheye_from_dict
 from and_dataset.synthetic.world import World
@@ -37,11 +39,14 @@ def _render_frames(indices: list[int]) -> list[tuple]:
             n_samples=int(rng.poisson(per_frame)) if per_frame > 0 else 0,
             rng=rng,
             max_depth=opts.points.max_distance_m,
+            depth=True,
         )
         ok, buf = cv2.imencode(f".{fmt}", cv2.cvtColor(r.image, cv2.COLOR_RGB2BGR), params)
         if not ok:
             raise OutputError(f"cannot encode frame {i}")
         (rgb_dir / f"{world.frame_index[i]:06d}.{fmt}").write_bytes(buf.tobytes())
+        depth_png = encode_depth_png(r.ray_depth)  # ray distance, sensor orientation
+        (rgb_dir / RAY_DEPTH_DIR / f"{world.frame_index[i]:06d}.png").write_bytes(depth_png)
         out.append((i, (r.person_pixels, r.head_pixels, r.head_boxes), r.samples))
     return out
 
@@ -49,11 +54,13 @@ def _render_frames(indices: list[int]) -> list[tuple]:
 def render_frames(
     world: World, opts: SynthOptions, rgb_dir: Path, workers: int = 1, progress: bool = True
 ) -> tuple[dict[int, tuple], list[SurfaceSamples]]:
-    """Render every frame of ``world`` into ``rgb_dir``. Returns per-frame person pixel
+    """Render every frame of ``world`` into ``rgb_dir`` (and its ray depth into
+    ``rgb_dir/depth``). Returns per-frame person pixel
     counts and head boxes, and the surface samples for the points, in frame order."""
     if workers < 1:
         raise SynthError(f"workers must be at least 1, got {workers}")
     camera = fisheye_from_dict(world.calibration)
+    (rgb_dir / RAY_DEPTH_DIR).mkdir(exist_ok=True)
     _WORKER.update(
         world=world,
         renderer=FisheyeRenderer(camera, opts.antialias),

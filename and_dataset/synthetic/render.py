@@ -56,6 +56,9 @@ class Rendered:
     head_pixels: np.ndarray  # (P,) pixels showing each person's head
     head_boxes: np.ndarray  # (P, 4) u0, v0, u1, v1 of the head's pixels (-1 where unseen)
     samples: SurfaceSamples | None = None
+    # (H, W) float32 distance along each pixel centre's ray to the first surface, m; 0 where
+    # the pixel sees nothing (sky, outside the valid radius or the view cone); with depth=True
+    ray_depth: np.ndarray | None = None
 
 
 class FisheyeRenderer:
@@ -112,9 +115,11 @@ class FisheyeRenderer:
         n_samples: int = 0,
         rng: np.random.Generator | None = None,
         max_depth: float = 15.0,
+        depth: bool = False,
     ) -> Rendered:
         """One frame at ``world_T_camera`` and walk time ``t_s``; with ``n_samples``, also
-        pick that many pixels for semidense points (``rng`` draws them)."""
+        pick that many pixels for semidense points (``rng`` draws them); with ``depth``, the
+        exact ray distance of every pixel centre (``Rendered.ray_depth``)."""
         state = people_state(scene.people, t_s)
         prims = primitives_at(scene, state)
         R, o = world_T_camera[:3, :3], world_T_camera[:3, 3]
@@ -171,7 +176,30 @@ class FisheyeRenderer:
         samples = None
         if n_samples > 0:
             samples = self._surface_samples(prims, o, d, t, pid0, image, n_samples, rng, max_depth)
-        return Rendered(image.reshape(H, W, 3), person_pixels, head_pixels, head_boxes, samples)
+        ray_depth = self._ray_depth(prims, o, R, t) if depth else None
+        return Rendered(
+            image.reshape(H, W, 3), person_pixels, head_pixels, head_boxes, samples, ray_depth
+        )
+
+    def _ray_depth(self, prims, o: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """(H, W) float32 hit distance along each pixel centre's ray, 0 where nothing is hit.
+        With one sample per pixel the cast's own distances are the centres'; with
+        antialiasing the centres are cast once more (without culling)."""
+        W, H = self.camera.width, self.camera.height
+        if self.antialias == 1:
+            hit = t.astype(np.float32)
+        else:
+            if not hasattr(self, "_centre_rays"):
+                u, v = self.pixel % W, self.pixel // W
+                rays = self.camera.unproject(np.stack([u, v], 1).astype(np.float64))
+                rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+                self._centre_rays = rays
+            hit, _ = cast(prims, o, (self._centre_rays @ R.T).T.astype(np.float32))
+            hit = hit.astype(np.float32)
+        hit = np.where(np.isfinite(hit) & self.cone_ok, hit, np.float32(0))
+        out = np.zeros(H * W, np.float32)
+        out[self.pixel] = hit
+        return out.reshape(H, W)
 
     def _surface_samples(self, prims, o, d, t, pid0, image, n, rng, max_depth) -> SurfaceSamples:
         """Semidense tracking keeps points where the image has contrast, and more of them
