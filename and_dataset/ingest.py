@@ -47,7 +47,7 @@ class IngestConfig:
 
     width: int = 512  # stored (upright) frame width, px
     height: int = 512
-    focal: float = 150.0  # pinhole focal length at that size, px (projectaria-tools tutorials)
+    focal: float = 243.0  # pinhole focal length at that size, px (the release's 512 px, f 243)
     every_s: float = 0.0  # keep the frames of a clip step of this many s (0: every frame)
     jpeg_quality: int = 90
     calibration: str = "factory"  # or "online": MPS online calibration nearest the middle

@@ -67,7 +67,12 @@ every_option = click.option(
 @every_option
 @click.option("--width", default=D.width, help="Stored (upright) frame width, px.")
 @click.option("--height", default=D.height, help="Stored (upright) frame height, px.")
-@click.option("--focal", default=D.focal, help="Pinhole focal length, px.")
+@click.option(
+    "--focal",
+    default=D.focal,
+    help="Pinhole focal length, px (243: the released dataset's 512 px camera; 150: the "
+    "wider view of earlier versions, partly outside the fisheye).",
+)
 @click.option("--jpeg-quality", default=D.jpeg_quality, help="JPEG quality of stored frames.")
 @click.option(
     "--calibration",

@@ -30,7 +30,10 @@ def ingested(vrs_path, tmp_path_factory):
     return rec, read_ingested(result.path), mps_dir
 
 
-def _reference_upright(frames: VrsFrames, index: int, width=512, height=512, focal=150.0):
+RELEASE_F = 243.0  # ingest's default output camera: the release's 512 x 512 at f = 243 px
+
+
+def _reference_upright(frames: VrsFrames, index: int, width=512, height=512, focal=RELEASE_F):
     """projectaria-tools' own undistortion + np.rot90(k=3), the reference of the issue."""
     src = frames.calibration
     dst = calibration.get_linear_camera_calibration(
@@ -71,8 +74,9 @@ def test_stored_jpeg_close_to_reference(ingested, vrs_path):
     rec, ing, _ = ingested
     frames = VrsFrames(vrs_path)
     valid = UndistortMap(
-        Fisheye624.from_calibration(frames.calibration), Pinhole.centered(512, 512, 150.0), 90
+        Fisheye624.from_calibration(frames.calibration), Pinhole.centered(512, 512, RELEASE_F), 90
     ).valid
+    assert valid.all()  # at f = 243 the whole frame sees the fisheye
     for i in range(len(ing)):
         ref = _reference_upright(frames, int(ing.frame_index[i])).astype(int)
         stored = ing.image(i).astype(int)
@@ -109,7 +113,8 @@ def test_frames_times_and_counts(ingested, vrs_path):
     assert np.array_equal(ing.t_ns, frames.t_ns)
     assert ing.t_ns.dtype == np.int64
     assert ing.pose_valid.all()
-    assert np.allclose(ing.K, [[150, 0, 255.5], [0, 150, 255.5], [0, 0, 1]])
+    assert np.allclose(ing.K, [[243, 0, 255.5], [0, 243, 255.5], [0, 0, 1]])
+    assert ing.camera["valid_fraction"] == 1.0
     assert ing.manifest["counts"]["frames_stored"] == len(frames)
 
 
@@ -120,7 +125,7 @@ def test_poses_match_projectaria_interpolation(ingested):
     src = rec.frames.calibration
     dst = calibration.rotate_camera_calib_cw90deg(
         calibration.get_linear_camera_calibration(
-            512, 512, 150.0, "camera-rgb", src.get_transform_device_camera()
+            512, 512, RELEASE_F, "camera-rgb", src.get_transform_device_camera()
         )
     )
     device_T_cam = dst.get_transform_device_camera().to_matrix()
@@ -162,7 +167,7 @@ def test_projection_consistency_with_fisheye(ingested):
     rec, ing, _ = ingested
     src = rec.frames.calibration
     undistort = UndistortMap(
-        Fisheye624.from_calibration(src), Pinhole.centered(512, 512, 150.0), turn_cw_deg=90
+        Fisheye624.from_calibration(src), Pinhole.centered(512, 512, RELEASE_F), turn_cw_deg=90
     )
     world_T_device = ing.world_T_camera[0] @ inverse(ing.device_T_camera)
     rng = np.random.default_rng(3)
@@ -245,10 +250,10 @@ def test_online_calibration(aea_vrs, tmp_path):
     calib = next(c for t, c in rec.online_calibrations if t == src["t_ns"])
     assert np.allclose(calib.get_projection_params(), online)
     dst = calibration.get_linear_camera_calibration(
-        512, 512, 150.0, "camera-rgb", calib.get_transform_device_camera()
+        512, 512, RELEASE_F, "camera-rgb", calib.get_transform_device_camera()
     )
     valid = UndistortMap(
-        Fisheye624.from_calibration(calib), Pinhole.centered(512, 512, 150.0), 90
+        Fisheye624.from_calibration(calib), Pinhole.centered(512, 512, RELEASE_F), 90
     ).valid
     for i in range(len(ing)):
         ref = np.rot90(calibration.distort_by_calibration(rec.frames.decode(i), dst, calib), k=3)
@@ -269,7 +274,7 @@ def test_cpf_stored_with_the_camera(ingested, vrs_path):
         calibration.get_linear_camera_calibration(
             512,
             512,
-            150.0,
+            RELEASE_F,
             "camera-rgb",
             device.get_camera_calib("camera-rgb").get_transform_device_camera(),
         )

@@ -42,7 +42,10 @@ def run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("synth_ingest")
     synth = S.synthesize(tmp / "synth", OPTS, progress=False)
     rec = open_synthetic_recording(synth.path)
-    result = ingest_recording(rec, tmp / "work", IngestConfig(), progress=False)
+    # f = 150 (not the default 243): the wider view holds the paving corners and zebra
+    # edges these checks measure, and the fisheye's black border.
+    cfg = IngestConfig(focal=150.0)
+    result = ingest_recording(rec, tmp / "work", cfg, progress=False)
     return S.build_world(OPTS), rec, read_ingested(result.path), synth.path
 
 

@@ -11,6 +11,10 @@ A synthetic recording is a folder::
 
     <root>/rgb/000000.jpg ...            fisheye RGB frames, sensor orientation (not upright),
                                          named by their index in the stream (``fps``)
+    <root>/rgb/depth/000000.png ...      per frame, the exact distance along each pixel
+                                         centre's ray to the surface it sees (16-bit PNG,
+                                         mm, 0 = nothing: sky, outside the fisheye); ingest
+                                         stores it as the upright pinhole's z-depth
     <root>/rgb/frames.csv                index,t_ns (stream index, device time in ns)
     <root>/rgb/calibration.json          camera-rgb Fisheye624 + device_T_camera and the
                                          device's device_T_cpf (factory)
