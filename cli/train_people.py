@@ -13,9 +13,10 @@ from and_cli.common import overwrite_option, user_errors
 @click.argument("dataset", type=click.Path(path_type=Path))
 @click.option(
     "--depth-model",
-    required=True,
+    default=None,
     type=click.Path(path_type=Path),
-    help="Local folder of a transformers metric-depth model (Depth Pro or metric Depth Anything).",
+    help="Local folder of a transformers metric-depth model (Depth Pro or metric Depth "
+    "Anything). Default: none, the depth the dataset stores (synth, import-release).",
 )
 @click.option(
     "--seg-model",
@@ -47,8 +48,9 @@ def people(
     device,
     allow_unblurred,
 ):
-    """Run a depth and a segmentation model over the dataset's frames and write the
-    depth-mask layout (and-train eval --people depth-mask:OUT reads it)."""
+    """Run a segmentation model (and a depth model, unless the dataset stores depth) over
+    the dataset's frames and write the depth-mask layout (and-train eval --people
+    depth-mask:OUT reads it)."""
     from and_dataset.lookout.people_models import (
         TransformersPeople,
         annotate_people,
@@ -56,7 +58,7 @@ def people(
         model_info,
     )
 
-    check_people_output(out, overwrite, [dataset, depth_model, seg_model])
+    check_people_output(out, overwrite, [p for p in (dataset, depth_model, seg_model) if p])
     models = TransformersPeople(depth_model, seg_model, person_label, device)
     info = model_info(depth_model, seg_model, person_label)
     meta = annotate_people(dataset, models, out, split, overwrite, batch, allow_unblurred, info)

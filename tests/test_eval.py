@@ -163,7 +163,9 @@ def test_depth_mask_people_unproject_with_the_dataset_camera(built, tmp_path):
         32, 32, pin.fx / 2, pin.fy / 2, (pin.cx + 0.5) / 2 - 0.5, (pin.cy + 0.5) / 2 - 0.5
     )
     assert half.project(cam)[0] == pytest.approx([20.0, 9.0])
-    with pytest.raises(InputError, match="depth file is missing"):
+    # Another frame has no files: its depth would come from the dataset (synth stores it),
+    # but its person mask is missing.
+    with pytest.raises(InputError, match="person mask is missing"):
         people.points(rid, int(es.frame_indices[0, 10]), 0)
 
 

@@ -5,8 +5,9 @@ every person at that instant. Two are built in:
 
 - ``SyntheticPeople``: the exact people of a synthetic recording (``and-build synth``),
   rebuilt from its ``ground_truth/scene.json`` and sampled on their surfaces.
-- ``DepthMaskPeople``: per-frame metric depth and person masks the user brings (any depth
-  and segmentation model), unprojected with the dataset's intrinsics and poses.
+- ``DepthMaskPeople``: per-frame person masks and metric depth the user brings (any depth
+  and segmentation model), unprojected with the dataset's intrinsics and poses; where a
+  frame has no depth file, the depth the dataset stores (``frames.depth_png``) is used.
 
 The layout of the user's files is in docs/metrics.md.
 """
@@ -20,6 +21,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from and_dataset.depth import DEPTH_SHARD_COLUMN, decode_depth_png
+from and_dataset.depth_frames import resize_depth
 from and_dataset.errors import AndError, InputError
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
@@ -186,7 +189,10 @@ class DepthMaskPeople:
     ``folder/<recording_id>/<frame_index:06d>.depth.npy``: (H, W) z-depth in metres along
     the stored upright pinhole camera's axis (0, NaN or inf: unknown);
     ``<frame_index:06d>.mask.png`` (or ``.mask.npy``): (H, W), nonzero = person. H x W is
-    the stored frame's size or any resize of it (intrinsics scaled to match).
+    the stored frame's size or any resize of it (intrinsics scaled to match). Without a
+    ``.depth.npy``, the frame's stored depth (the dataset's ``frames.depth_png``: the
+    release's Depth Pro maps, or synth's exact depth) is read, resized to the mask's size
+    by nearest sampling (``depth_frames.resize_depth``).
     """
 
     name = "depth-mask"
@@ -196,6 +202,7 @@ class DepthMaskPeople:
         if not self.folder.is_dir():
             raise InputError("people folder does not exist", self.folder)
         self._cameras: dict[tuple[str, int], tuple[Pinhole, np.ndarray]] | None = None
+        self.stored_depth = StoredDepth(dataset)
 
     def _camera(self, recording_id: str, frame_index: int) -> tuple[Pinhole, np.ndarray]:
         if self._cameras is None:
@@ -205,10 +212,17 @@ class DepthMaskPeople:
     def _read(self, recording_id: str, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
         base = self.folder / recording_id / f"{int(frame_index):06d}"
         depth_path = base.with_name(base.name + ".depth.npy")
+        depth = None
         try:
             depth = np.load(depth_path).astype(np.float64)
         except FileNotFoundError as exc:
-            raise InputError("depth file is missing", depth_path) from exc
+            if not self.stored_depth.has(recording_id, frame_index):
+                why = "depth file is missing"
+                if not self.stored_depth.frames:
+                    why += " (and the dataset stores no depth)"
+                else:
+                    why += " (and the dataset stores none for this frame)"
+                raise InputError(why, depth_path) from exc
         except (OSError, ValueError) as exc:
             raise InputError(f"not a readable .npy depth map ({exc})", depth_path) from exc
         png, npy = base.with_name(base.name + ".mask.png"), base.with_name(base.name + ".mask.npy")
@@ -227,6 +241,9 @@ class DepthMaskPeople:
             raise InputError("person mask is missing (.mask.png or .mask.npy)", png)
         if mask.ndim == 3:
             mask = mask.max(axis=2)
+        if depth is None:  # the dataset's stored depth, at the mask's size
+            stored = self.stored_depth.read(recording_id, frame_index)
+            depth = resize_depth(stored, mask.shape[1], mask.shape[0]).astype(np.float64)
         if depth.ndim != 2 or mask.shape != depth.shape:
             raise InputError(
                 f"depth {depth.shape} and mask {mask.shape} must be the same (H, W)", mask_path
@@ -254,6 +271,52 @@ class DepthMaskPeople:
         u, v, z = u[ok], v[ok], z[ok]
         xyz_cam = np.stack([(u - pin.cx) / pin.fx * z, (v - pin.cy) / pin.fy * z, z], axis=1)
         return xyz_cam @ world_T_camera[:3, :3].T + world_T_camera[:3, 3]
+
+
+class StoredDepth:
+    """The depth maps a dataset stores (``frames.depth_png``), read frame by frame: one
+    row group of one shard is kept decoded-on-demand at a time."""
+
+    def __init__(self, ds: AndDataset):
+        self.ds = ds
+        self._where: dict[tuple[str, int], tuple[int, int]] | None = None
+        self._group: tuple[tuple[int, int], list] | None = None
+
+    @property
+    def frames(self) -> int:
+        """Frames with stored depth (meta/info.json ``depth.frames``; 0: none)."""
+        return int((self.ds.info.get("depth") or {}).get("frames", 0))
+
+    def _index(self) -> dict[tuple[str, int], tuple[int, int]]:
+        if self._where is None:
+            self._where = {}
+            for shard in self.ds.shards if self.frames else ():
+                pf = self.ds.open_parquet(shard.frames, "frames")
+                if DEPTH_SHARD_COLUMN not in pf.schema_arrow.names:
+                    continue
+                cols = ["recording_id", "frame_index", DEPTH_SHARD_COLUMN]
+                t = self.ds.read_table(shard.frames, "frames", cols)
+                has = t[DEPTH_SHARD_COLUMN].is_valid().to_numpy(zero_copy_only=False)
+                rids, fis = t["recording_id"].to_pylist(), t["frame_index"].to_pylist()
+                for row in np.flatnonzero(has).tolist():
+                    self._where.setdefault((rids[row], int(fis[row])), (shard.number, row))
+        return self._where
+
+    def has(self, recording_id: str, frame_index: int) -> bool:
+        return (recording_id, int(frame_index)) in self._index()
+
+    def read(self, recording_id: str, frame_index: int) -> np.ndarray:
+        """(H, W) float32 metres of one stored frame (0 = no depth)."""
+        number, row = self._index()[(recording_id, int(frame_index))]
+        path = self.ds.shards_by_number[number].frames
+        pf = self.ds.open_parquet(path, "frames")
+        size = pf.metadata.row_group(0).num_rows
+        key = (number, row // size)
+        if self._group is None or self._group[0] != key:
+            col = pf.read_row_group(key[1], columns=[DEPTH_SHARD_COLUMN])[DEPTH_SHARD_COLUMN]
+            self._group = (key, col.to_pylist())
+        blob = self._group[1][row - key[1] * size]
+        return decode_depth_png(blob, f"{path}: {recording_id} frame {frame_index}")
 
 
 def people_provider(spec: str | None, evalset) -> PeopleProvider | None:

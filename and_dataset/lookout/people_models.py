@@ -29,7 +29,8 @@ SEG_TYPES = ("mask2former",)
 
 
 class PeopleModels(Protocol):
-    """Metric z-depth and person masks for a batch of frames."""
+    """Metric z-depth and person masks for a batch of frames. ``depth`` is None when the
+    depth is the dataset's own (``frames.depth_png``): only masks are then written."""
 
     def depth(self, rgbs: list[np.ndarray], Ks: np.ndarray) -> list[np.ndarray]:
         """(H, W) metres per (H, W, 3) uint8 RGB frame; ``Ks`` (B, 3, 3) their intrinsics."""
@@ -107,29 +108,28 @@ class TransformersPeople:
     """A depth model and a Mask2Former model from local folders (nothing is downloaded)."""
 
     def __init__(
-        self, depth_path: Path, seg_path: Path, person_label: str = "person", device: str = "cpu"
+        self,
+        depth_path: Path | None,
+        seg_path: Path,
+        person_label: str = "person",
+        device: str = "cpu",
     ):
         import torch
         from transformers import AutoModelForDepthEstimation, Mask2FormerForUniversalSegmentation
 
         self.torch, self.device = torch, torch.device(device)
-        self.depth_type = _model_type(depth_path, DEPTH_TYPES, "metric depth model")
+        if depth_path is not None:
+            self.depth_type = _model_type(depth_path, DEPTH_TYPES, "metric depth model")
+            cfg = json.loads((Path(depth_path) / "config.json").read_text())
+            if self.depth_type == "depth_anything" and cfg.get("depth_estimation_type") != "metric":
+                raise InputError(
+                    "is a relative-depth Depth Anything model; use a metric one "
+                    "(depth_estimation_type 'metric')",
+                    depth_path,
+                )
         _model_type(seg_path, SEG_TYPES, "Mask2Former segmentation model")
-        cfg = json.loads((Path(depth_path) / "config.json").read_text())
-        if self.depth_type == "depth_anything" and cfg.get("depth_estimation_type") != "metric":
-            raise InputError(
-                "is a relative-depth Depth Anything model; use a metric one "
-                "(depth_estimation_type 'metric')",
-                depth_path,
-            )
-        self.depth_model = _load(AutoModelForDepthEstimation, depth_path)
         self.seg_model = _load(Mask2FormerForUniversalSegmentation, seg_path)
-        self.depth_model.eval().to(self.device)
         self.seg_model.eval().to(self.device)
-        if self.depth_type == "depth_pro":
-            self.depth_proc, self.depth_pro = None, _depth_pro_settings(depth_path)
-        else:
-            self.depth_proc = _processor(depth_path)
         self.seg_proc = _processor(seg_path)
         labels = {str(v): int(k) for k, v in self.seg_model.config.id2label.items()}
         if person_label not in labels:
@@ -138,6 +138,15 @@ class TransformersPeople:
                 seg_path,
             )
         self.person_id = labels[person_label]
+        if depth_path is None:  # the dataset's stored depth: masks only
+            self.depth = None
+            return
+        self.depth_model = _load(AutoModelForDepthEstimation, depth_path)
+        self.depth_model.eval().to(self.device)
+        if self.depth_type == "depth_pro":
+            self.depth_proc, self.depth_pro = None, _depth_pro_settings(depth_path)
+        else:
+            self.depth_proc = _processor(depth_path)
 
     def depth(self, rgbs: list[np.ndarray], Ks: np.ndarray) -> list[np.ndarray]:
         """Metric z-depth (H, W) per frame; Depth Pro's scale uses the frame's own fx."""
@@ -232,16 +241,22 @@ def sha256(folder: Path) -> dict[str, str]:
 
 
 def _write(tmp: Path, frames: list[StoredFrame], models: PeopleModels, counts: dict) -> None:
-    """Depth (.depth.npy, float32) and mask (.mask.png, 0/255) of a batch of frames."""
+    """Depth (.depth.npy, float32; unless the depth is the dataset's) and mask (.mask.png,
+    0/255) of a batch of frames."""
     rgbs = [f.rgb for f in frames]
-    depths = models.depth(rgbs, np.stack([f.K for f in frames]))
     masks = models.person_mask(rgbs)
+    if models.depth is None:
+        depths = [None] * len(frames)
+    else:
+        depths = models.depth(rgbs, np.stack([f.K for f in frames]))
     for f, depth, mask in zip(frames, depths, masks, strict=True):
-        if depth.shape != f.rgb.shape[:2] or mask.shape != f.rgb.shape[:2]:
-            raise InputError(f"model output {depth.shape}/{mask.shape} is not the frame's size")
+        shape = mask.shape if depth is None else depth.shape
+        if shape != f.rgb.shape[:2] or mask.shape != f.rgb.shape[:2]:
+            raise InputError(f"model output {shape}/{mask.shape} is not the frame's size")
         folder = tmp / f.recording_id
         folder.mkdir(exist_ok=True)
-        np.save(folder / f"{f.frame_index:06d}.depth.npy", depth.astype(np.float32))
+        if depth is not None:
+            np.save(folder / f"{f.frame_index:06d}.depth.npy", depth.astype(np.float32))
         cv2.imwrite(str(folder / f"{f.frame_index:06d}.mask.png"), mask.astype(np.uint8) * 255)
         c = counts.setdefault(f.recording_id, {"frames": 0, "person_pixels": 0})
         c["frames"] += 1
@@ -260,10 +275,16 @@ def annotate_people(
     progress: bool = True,
 ) -> dict:
     """Write ``out/<recording_id>/<frame_index:06d>.{depth.npy,mask.png}`` for every stored
-    frame (of ``split``'s clips when given) and ``out/people.json``; returns people.json."""
+    frame (of ``split``'s clips when given) and ``out/people.json``; returns people.json.
+    With ``models.depth`` None only masks are written: the depth is the dataset's own."""
     from tqdm import tqdm
 
     ds = AndDataset(dataset)
+    stored_depth = int((ds.info.get("depth") or {}).get("frames", 0))
+    if models.depth is None and not stored_depth:
+        raise InputError(
+            "stores no depth (frames.depth_png): give --depth-model to estimate it", ds.root
+        )
     wanted = split_frames(ds, split)
     counts: dict[str, dict] = {}
     with building(out, PEOPLE, overwrite) as tmp:
@@ -283,7 +304,9 @@ def annotate_people(
             "format": PEOPLE_FORMAT,
             "dataset": str(Path(dataset).resolve()),
             "split": split,
-            "layout": "<recording_id>/<frame_index:06d>.depth.npy (metres) + .mask.png",
+            "layout": "<recording_id>/<frame_index:06d>.depth.npy (metres) + .mask.png"
+            if models.depth is not None
+            else "<recording_id>/<frame_index:06d>.mask.png; depth: the dataset's frames.depth_png",
             "models": model_info or {},
             "recordings": counts,
             "frames": sum(c["frames"] for c in counts.values()),
@@ -297,10 +320,16 @@ def check_people_output(out: Path, overwrite: bool, inputs: list[Path]) -> None:
     check_output(out, PEOPLE, overwrite, inputs)
 
 
-def model_info(depth_path: Path, seg_path: Path, person_label: str) -> dict:
-    """people.json's record of the models: paths, types, every file's sha256."""
+def model_info(depth_path: Path | None, seg_path: Path, person_label: str) -> dict:
+    """people.json's record of the models: paths, types, every file's sha256 (depth: the
+    dataset's when ``depth_path`` is None)."""
+    depth = (
+        {"source": "dataset frames.depth_png"}
+        if depth_path is None
+        else {"path": str(Path(depth_path).resolve()), "sha256": sha256(depth_path)}
+    )
     return {
-        "depth": {"path": str(Path(depth_path).resolve()), "sha256": sha256(depth_path)},
+        "depth": depth,
         "segmentation": {
             "path": str(Path(seg_path).resolve()),
             "sha256": sha256(seg_path),
