@@ -33,11 +33,16 @@ class RayDepthToPinhole:
         valid &= (iuv[:, 0] >= 0) & (iuv[:, 0] <= source.width - 1)
         valid &= (iuv[:, 1] >= 0) & (iuv[:, 1] <= source.height - 1)
         iuv = np.where(valid[:, None], iuv, 0).astype(np.int64)
-        src_rays = source.unproject(iuv.astype(np.float64))
-        cos_z = src_rays[:, 2] / np.linalg.norm(src_rays, axis=1)
+        flat = iuv[:, 1] * source.width + iuv[:, 0]
+        # Each source pixel once (many output pixels share one when the source is coarser);
+        # Newton has converged to 1e-15 by 6 iterations on the Gen1 and Gen2 calibrations.
+        pixels, which = np.unique(flat, return_inverse=True)
+        uv_src = np.stack([pixels % source.width, pixels // source.width], 1)
+        src_rays = source.unproject(uv_src.astype(np.float64), iterations=8)
+        cos_z = (src_rays[:, 2] / np.linalg.norm(src_rays, axis=1))[which.ravel()]
         shape = (target.height, target.width)
         self.source_size = (source.width, source.height)
-        flat = (iuv[:, 1] * source.width + iuv[:, 0]).reshape(shape)
+        flat = flat.reshape(shape)
         self.flat = np.ascontiguousarray(turn_image(flat, turn_cw_deg))
         z_per_m = np.where(valid, cos_z, 0.0).reshape(shape)
         self.z_per_m = np.ascontiguousarray(turn_image(z_per_m, turn_cw_deg))

@@ -62,6 +62,7 @@ def built(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("depth_shards")
     opts = SynthOptions(seed=5, duration_s=1.0, image_size=96)
     rec = synthesize(tmp / "rec", opts, progress=False).path
+    shutil.rmtree(rec / "rgb" / "depth")  # a recording without depth of its own (as a VRS)
     cfg = IngestConfig(width=W, height=H, focal=15.0)
     work = ingest_recording(open_synthetic_recording(rec), tmp / "work", cfg, progress=False).path
     plain = tmp / "plain"
