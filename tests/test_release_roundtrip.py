@@ -12,6 +12,7 @@ from click.testing import CliRunner
 from PIL import Image
 
 from and_cli.build import main
+from and_dataset.depth import decode_depth_png
 from and_dataset.jpeg import decode_rgb
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
@@ -51,14 +52,16 @@ def _clips(ds: AndDataset) -> dict:
 
 
 def _frames(ds: AndDataset) -> dict:
+    """frame index -> (RGB, world_T_camera, depth in metres)."""
     out = {}
     for shard in ds.shards:
-        t = ds.read_table(shard.frames, "frames", ["frame_index", "jpeg", "world_T_camera"])
+        cols = ["frame_index", "jpeg", "world_T_camera", "depth_png"]
+        t = ds.read_table(shard.frames, "frames", cols)
         T = fixed_to_numpy(t["world_T_camera"], (4, 4))
-        for i, (fi, jpeg) in enumerate(
-            zip(t["frame_index"].to_pylist(), t["jpeg"].to_pylist(), strict=True)
+        for i, (fi, jpeg, depth) in enumerate(
+            zip(*(t[c].to_pylist() for c in ("frame_index", "jpeg", "depth_png")), strict=True)
         ):
-            out[fi] = (decode_rgb(jpeg), T[i])
+            out[fi] = (decode_rgb(jpeg), T[i], decode_depth_png(depth))
     return out
 
 
@@ -103,6 +106,10 @@ def test_release_round_trip_gives_the_same_clips(built):
     diff = np.concatenate([np.abs(fa[k][0].astype(int) - fb[k][0].astype(int)).ravel() for k in fa])
     print(f"pose {pose_err:.2e} world {world_err:.2e} mean {diff.mean():.3f} max {diff.max()}")
     assert diff.mean() < 0.6 and diff.max() <= 12  # measured 0.383 and 8
+    # Depth (the renderer's exact z-depth, stored as millimetres): out as the release's
+    # metres in float32 .npy, back in as millimetres, so every stored value is the same.
+    assert all(np.array_equal(fa[k][2], fb[k][2]) for k in fa)
+    assert all((fa[k][2] > 0).mean() > 0.5 for k in fa)
     assert a.info["clip"] == b.info["clip"]
     # The loader reads the imported frames without allow_unblurred.
     from and_dataset.loader import ClipDataset
