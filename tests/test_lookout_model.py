@@ -162,3 +162,73 @@ def test_rgb_backbone_is_the_frame_averaged_over_each_cell():
     torch.testing.assert_close(backbone.encode(images), torch.from_numpy(want))
     with pytest.raises(ValueError, match="56, 56"):
         backbone.encode(torch.zeros(1, 3, 64, 64))
+
+
+def _level_camera_R() -> torch.Tensor:
+    """canon_R_camera of an upright camera looking horizontally, through the canonical-frame
+    code (camera X right, Y down, Z forward; world Z up, looking along world Y)."""
+    import numpy as np
+
+    from and_dataset.geometry.canonical import world_T_canon
+    from and_dataset.geometry.se3 import inverse
+
+    world_T_cam = np.eye(4)
+    world_T_cam[:3, :3] = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # columns x, y, z
+    canon_T_world = inverse(world_T_canon(world_T_cam, np.array([0.0, 0.0, -9.81])))
+    return torch.tensor((canon_T_world @ world_T_cam)[:3, :3], dtype=torch.float32)
+
+
+def _zero_last_layer(model) -> None:
+    with torch.no_grad():
+        model.pose_head.mlp[-1].weight.zero_()
+
+
+def _tilted_poses(n: int) -> torch.Tensor:
+    """Past cameras pitched and rolled differently per step (canon_T_camera)."""
+    from scipy.spatial.transform import Rotation
+
+    level = _level_camera_R().double().numpy()
+    rots = Rotation.from_euler("xz", [[0.1 * i, -0.05 * i] for i in range(1, n + 1)])
+    P = torch.eye(4).repeat(B, n, 1, 1)
+    P[:, :, :3, :3] = torch.tensor(level @ rots.as_matrix(), dtype=torch.float32)
+    P[:, :, :3, 3] = torch.linspace(-1.0, 0.0, n)[:, None] * torch.tensor([0.0, 0.0, 1.0])
+    return P
+
+
+def test_rotations_are_canonical_and_start_at_the_level_camera():
+    """The head predicts canonical rotations; with its last weights zeroed it outputs its
+    bias: zero translation and exactly the level camera, whatever the past cameras' tilt."""
+    model = build_model(small_cfg(backbone="rgb"))
+    _zero_last_layer(model)
+    b = {**batch(), "past_poses": _tilted_poses(T1)}
+    out = model(b)
+    from and_dataset.lookout.losses import rotation_6d_to_matrix
+
+    R = rotation_6d_to_matrix(out[..., 3:])
+    torch.testing.assert_close(R, _level_camera_R().expand(B, T2, 3, 3), atol=1e-6, rtol=0)
+    torch.testing.assert_close(out[..., :3], torch.zeros(B, T2, 3))
+
+
+def test_rot_relative_composes_onto_the_last_camera_and_is_refused_in_2d_only():
+    model = build_model(small_cfg(backbone="rgb", rot_relative=True))
+    _zero_last_layer(model)
+    P = _tilted_poses(T1)
+    out = model({**batch(), "past_poses": P})
+    from and_dataset.lookout.losses import rotation_6d_to_matrix
+
+    R = rotation_6d_to_matrix(out[..., 3:])
+    torch.testing.assert_close(R, P[:, -1:, :3, :3].expand(B, T2, 3, 3), atol=1e-6, rtol=0)
+    with pytest.raises(ConfigError, match="model.rot_relative"):
+        small_cfg(backbone="rgb", variant="2d-only", rot_relative=True)
+
+
+def test_2d_only_sees_no_geometry():
+    """2d-only: neither the past poses nor the intrinsics change the prediction."""
+    torch.manual_seed(0)
+    model = build_model(small_cfg(backbone="rgb", variant="2d-only"))
+    b = batch()
+    other = {**b, "past_poses": _tilted_poses(T1), "K": b["K"] * 1.3}
+    torch.testing.assert_close(model(b), model(other), atol=0, rtol=0)
+    torch.manual_seed(0)
+    bev = build_model(small_cfg(backbone="rgb"))  # the 3D model does see them
+    assert not torch.allclose(bev(b), bev(other))

@@ -69,11 +69,22 @@ class Squeeze(nn.Module):
         return self.mlp(x)
 
 
-class PoseHead(nn.Module):
-    """3-layer MLP with LayerNorm and GELU -> (B, T2, 9): translations and 6D rotations
-    relative to the last past camera (see ``LookOut.head``); starts at zero and identity."""
+# 6D [R[:, 0] | R[:, 1]] of canon_R_camera for a level camera looking forward: the camera
+# is X right, Y down, Z forward, the canonical frame X left, Y up, Z forward, so
+# canon_R_camera = diag(-1, -1, 1). The identity's 6D is half a turn from every camera
+# (a Gram-Schmidt saddle: the first column cannot be pulled through zero).
+LEVEL_CAMERA_6D = (-1.0, 0.0, 0.0, 0.0, -1.0, 0.0)
+IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
-    def __init__(self, c_in: int, hidden: int, T2: int):
+
+class PoseHead(nn.Module):
+    """3-layer MLP with LayerNorm and GELU -> (B, T2, 9): translations and 6D rotations.
+    The last layer's bias starts at zero translation and ``rot_6d`` (the level camera for
+    canonical rotations, the identity for rotations relative to the last camera)."""
+
+    def __init__(
+        self, c_in: int, hidden: int, T2: int, rot_6d: tuple[float, ...] = LEVEL_CAMERA_6D
+    ):
         super().__init__()
         self.T2 = T2
         self.mlp = nn.Sequential(
@@ -85,9 +96,9 @@ class PoseHead(nn.Module):
             nn.GELU(),
             nn.Linear(hidden, T2 * 9),
         )
-        with torch.no_grad():  # bias: zero translation, 6D of the identity rotation
-            identity = torch.tensor([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
-            self.mlp[-1].bias.copy_(identity.repeat(T2))
+        with torch.no_grad():  # bias: zero translation, then the 6D rotation
+            start = torch.tensor([0.0, 0.0, 0.0, *rot_6d])
+            self.mlp[-1].bias.copy_(start.repeat(T2))
 
     def forward(self, x: Tensor) -> Tensor:
         return self.mlp(x).view(x.shape[0], self.T2, 9)

@@ -10,6 +10,7 @@ KINDS = ("lookout", "egocast")
 BACKBONES = ("dinov2", "rgb", "cnn", "none")
 VARIANTS = ("bev", "2d-only", "3d-conv")
 SAMPLE_MODES = ("bilinear", "nearest")
+GOAL_EMBEDS = ("mlp", "raw")
 
 
 class ConfigError(AndError):
@@ -64,6 +65,12 @@ class ModelConfig:
     head_dim: int = 512
     # concatenate the goal position (canonical, metres) to the output MLP's input (+goal)
     goal: bool = False
+    # how the goal enters the final MLP: mlp (embedded, pooled features layer-normed) | raw
+    goal_embed: str = "mlp"
+    # goal_embed mlp only: width of the goal's embedding
+    goal_dim: int = 64
+    # compose predicted rotations onto the last past camera's (hands the head its pitch/roll)
+    rot_relative: bool = False
     # add an occupancy channel voxelised from the clip's point cloud (PCD modality)
     occupancy: bool = False
     # bev (paper) | 2d-only (time-pooled 2D features, no unprojection) | 3d-conv (no BEV squeeze)
@@ -85,13 +92,23 @@ class ModelConfig:
         _check_choice("backbone", self.backbone, BACKBONES)
         _check_choice("variant", self.variant, VARIANTS)
         _check_choice("sample_mode", self.sample_mode, SAMPLE_MODES)
+        _check_choice("goal_embed", self.goal_embed, GOAL_EMBEDS)
         if len(self.grid_zyx) != 3 or min(self.grid_zyx) < 1:
             raise ConfigError(f"model.grid_zyx must be 3 positive sizes, got {self.grid_zyx}")
         if len(self.voxel_m) != 3 or min(self.voxel_m) <= 0:
             raise ConfigError(f"model.voxel_m must be 3 positive sizes, got {self.voxel_m}")
         if len(self.grid_min_m) != 3:
             raise ConfigError(f"model.grid_min_m must be 3 numbers, got {self.grid_min_m}")
-        for name in ("image_size", "T1", "T2", "feature_size", "cnn_dim", "bev_dim", "head_dim"):
+        for name in (
+            "image_size",
+            "T1",
+            "T2",
+            "feature_size",
+            "cnn_dim",
+            "bev_dim",
+            "head_dim",
+            "goal_dim",
+        ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"model.{name} must be positive, got {getattr(self, name)}")
         if self.backbone in ("rgb", "cnn") and self.image_size % self.feature_size:
@@ -115,6 +132,10 @@ class ModelConfig:
             raise ConfigError("model.backbone none (PCD only) needs model.occupancy = true")
         if self.occupancy and self.variant == "2d-only":
             raise ConfigError("model.occupancy needs a 3D variant (bev or 3d-conv), not 2d-only")
+        if self.rot_relative and self.variant == "2d-only":
+            raise ConfigError(
+                "model.rot_relative uses the last camera's pose, which 2d-only never sees"
+            )
 
     @property
     def extent_m(self) -> tuple[float, float, float]:

@@ -13,7 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from and_dataset.lookout.backbones import Backbone, OnBackbone, build_backbone
-from and_dataset.lookout.bev import BEVNet, PoseHead, Squeeze
+from and_dataset.lookout.bev import IDENTITY_6D, LEVEL_CAMERA_6D, BEVNet, PoseHead, Squeeze
 from and_dataset.lookout.config import ModelConfig
 from and_dataset.lookout.losses import matrix_to_rotation_6d, rotation_6d_to_matrix
 from and_dataset.lookout.unproject import unproject_mean, voxel_centres, voxelize_points
@@ -39,7 +39,11 @@ class LookOut(OnBackbone):
         else:  # 3d-conv: 3D modules directly on the volume
             self.squeeze = None
             self.net = BEVNet(c_vol, cfg.bev_dim, cfg.bev_mlp_ratio, dims=3)
-        self.pose_head = PoseHead(self.net.out_channels + 3 * int(cfg.goal), cfg.head_dim, cfg.T2)
+        c_pool = self.net.out_channels
+        self.goal_embed: GoalEmbed | None = GoalEmbed(cfg, c_pool) if cfg.goal else None
+        c_head = c_pool + (self.goal_embed.out_channels if cfg.goal else 0)
+        rot_6d = IDENTITY_6D if cfg.rot_relative else LEVEL_CAMERA_6D
+        self.pose_head = PoseHead(c_head, cfg.head_dim, cfg.T2, rot_6d)
         init_after_backbone(self)
 
     def volume(
@@ -104,17 +108,16 @@ class LookOut(OnBackbone):
             else:
                 x = self.net(vol)
         pooled = x.flatten(2).mean(dim=-1)  # B, C_out
-        if cfg.goal:
+        if self.goal_embed is not None:
             if goal is None:
                 raise ValueError("model.goal is set: the batch needs 'goal' (B, 3)")
-            pooled = torch.cat([pooled, goal.to(pooled.dtype)], dim=-1)
+            pooled = self.goal_embed(pooled, goal.to(pooled.dtype))
         out = self.pose_head(pooled)  # B, T2, 9
-        # Rotations are predicted relative to the last past camera (canon_R_camera at T1):
-        # the canonical frame is Y up / X left while the camera is Y down / X right, a half
-        # turn that Gram-Schmidt's gradient cannot reach from the identity. The head's
-        # identity bias therefore starts at "keep looking where you look now".
-        canon_R_anchor = past_poses[:, -1, :3, :3].float()  # B, 3, 3
-        R = canon_R_anchor[:, None] @ rotation_6d_to_matrix(out[..., 3:].float())  # B, T2, 3, 3
+        if not cfg.rot_relative:  # canonical rotations; the bias starts at the level camera
+            R = rotation_6d_to_matrix(out[..., 3:].float())
+        else:  # composed onto the last past camera's rotation (canon_R_camera at T1)
+            canon_R_anchor = past_poses[:, -1, :3, :3].float()  # B, 3, 3
+            R = canon_R_anchor[:, None] @ rotation_6d_to_matrix(out[..., 3:].float())
         return torch.cat([out[..., :3].float(), matrix_to_rotation_6d(R)], dim=-1)
 
     def forward(self, batch: dict) -> Tensor:
@@ -130,6 +133,32 @@ class LookOut(OnBackbone):
             points=batch.get("points") if self.cfg.occupancy else None,
             points_mask=batch.get("points_mask") if self.cfg.occupancy else None,
         )
+
+
+class GoalEmbed(nn.Module):
+    """The goal (B, 3) joined to the pooled features (B, C) for the final MLP (paper +goal).
+
+    ``mlp``: the pooled features layer-normed and the goal through Linear-GELU-Linear-
+    LayerNorm to ``goal_dim`` channels, so both halves enter the head at unit scale (raw,
+    three numbers in metres next to C lively channels barely moved the head). ``raw``: the
+    goal as three numbers, concatenated unchanged (the literal reading of the paper).
+    """
+
+    def __init__(self, cfg: ModelConfig, c_pool: int):
+        super().__init__()
+        self.kind = cfg.goal_embed
+        if self.kind == "raw":
+            self.out_channels = 3
+            return
+        D = cfg.goal_dim
+        self.norm = nn.LayerNorm(c_pool)
+        self.mlp = nn.Sequential(nn.Linear(3, D), nn.GELU(), nn.Linear(D, D), nn.LayerNorm(D))
+        self.out_channels = D
+
+    def forward(self, pooled: Tensor, goal: Tensor) -> Tensor:
+        if self.kind == "raw":
+            return torch.cat([pooled, goal], dim=-1)
+        return torch.cat([self.norm(pooled), self.mlp(goal)], dim=-1)
 
 
 def init_after_backbone(model: LookOut) -> None:
