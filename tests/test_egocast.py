@@ -42,7 +42,8 @@ def test_default_sizes_follow_the_paper_baseline():
 
 def test_shapes_and_the_untrained_model_stands_still(train_dataset):
     """(B, T2, 9) with orthonormal rotations; before training every future pose is the
-    last past pose; the frame feature enters (another image changes the output)."""
+    last past pose; every past frame enters (changing only the first one changes the
+    output), not only the last."""
     train, cfg = load(None, SMALL)
     torch.manual_seed(0)
     model = build_model(cfg).eval()
@@ -55,9 +56,11 @@ def test_shapes_and_the_untrained_model_stands_still(train_dataset):
     last = batch["past_poses"][:, -1:]
     assert torch.allclose(out[..., :3], last[..., :3, 3].expand(-1, cfg.T2, -1), atol=0.05)
     assert torch.allclose(R.float(), last[..., :3, :3].expand(-1, cfg.T2, -1, -1), atol=0.05)
-    other = dict(batch, images=batch["images"].flip(0))
+    first = batch["images"].clone()
+    first[:, 0] = first[:, 0].roll(1, dims=0)  # another clip's first frame, the rest kept
     with torch.no_grad():
-        assert not torch.allclose(model(other), out)
+        changed = (model(dict(batch, images=first)) - out).abs().amax(dim=(1, 2))
+        assert bool((changed > 1e-5).all()), changed  # float noise: < 1e-6
         feats = model.encode_frames(batch["images"])
         assert torch.allclose(model({**batch, "feats": feats, "images": None}), out, atol=1e-6)
 

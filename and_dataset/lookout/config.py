@@ -73,6 +73,8 @@ class ModelConfig:
     rot_relative: bool = False
     # add an occupancy channel voxelised from the clip's point cloud (PCD modality)
     occupancy: bool = False
+    # add an occupancy channel unprojected from the past frames' depth maps (Depth modality)
+    depth: bool = False
     # bev (paper) | 2d-only (time-pooled 2D features, no unprojection) | 3d-conv (no BEV squeeze)
     variant: str = "bev"
     # lookout (the paper's model) | egocast (past-pose transformer + last-frame feature baseline)
@@ -128,10 +130,13 @@ class ModelConfig:
             )
         if self.kind == "egocast":
             _check_egocast(self)
-        elif self.backbone == "none" and not self.occupancy:
-            raise ConfigError("model.backbone none (PCD only) needs model.occupancy = true")
-        if self.occupancy and self.variant == "2d-only":
-            raise ConfigError("model.occupancy needs a 3D variant (bev or 3d-conv), not 2d-only")
+        elif self.backbone == "none" and not (self.occupancy or self.depth):
+            raise ConfigError(
+                "model.backbone none (PCD only / Depth only) needs model.occupancy or model.depth"
+            )
+        for name in ("occupancy", "depth"):
+            if getattr(self, name) and self.variant == "2d-only":
+                raise ConfigError(f"model.{name} needs a 3D variant (bev or 3d-conv), not 2d-only")
         if self.rot_relative and self.variant == "2d-only":
             raise ConfigError(
                 "model.rot_relative uses the last camera's pose, which 2d-only never sees"
@@ -154,6 +159,8 @@ def _check_egocast(cfg: ModelConfig) -> None:
         )
     if cfg.occupancy:
         raise ConfigError("model.kind egocast takes no point cloud: set model.occupancy = false")
+    if cfg.depth:
+        raise ConfigError("model.kind egocast takes no depth maps: set model.depth = false")
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:

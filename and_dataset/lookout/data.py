@@ -7,7 +7,7 @@ The one place that adapts the loader (``and_dataset.loader``) to the trainer.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -21,12 +21,24 @@ from and_dataset.lookout.cache import FeatureCache
 from and_dataset.samples import ClipIndex, SampleConfig, points_crop  # the loader's own crop
 
 # The keys a training sample carries to the model and the loss.
-MODEL_KEYS = ("K", "past_poses", "future_9d", "goal", "points", "points_mask")
+MODEL_KEYS = ("K", "past_poses", "future_9d", "goal", "points", "points_mask", "depth")
 
 
-def sample_config(model_cfg, train_cfg) -> SampleConfig:
-    points = train_cfg.points if getattr(model_cfg, "occupancy", False) else 0
-    return SampleConfig(image_size=model_cfg.image_size, normalize=True, points=points)
+def sample_config(model_cfg, train_cfg=None, points: int | None = None) -> SampleConfig:
+    """The loader's options for a model: normalised frames at its size, the point crop
+    when it takes occupancy, the past frames' depth maps when it takes depth."""
+    if points is None:
+        points = train_cfg.points
+    points = points if getattr(model_cfg, "occupancy", False) else 0
+    extra = {}
+    if getattr(model_cfg, "depth", False):
+        if "depth" not in {f.name for f in fields(SampleConfig)}:
+            raise InputError(
+                "model.depth needs a loader with depth maps (SampleConfig.depth); "
+                "this toolkit's loader has none"
+            )
+        extra["depth"] = True
+    return SampleConfig(image_size=model_cfg.image_size, normalize=True, points=points, **extra)
 
 
 def check_clip_lengths(index: ClipIndex, model_cfg, root: Path | str) -> None:
@@ -72,6 +84,9 @@ class CachedClips(Dataset):
             "goal": torch.from_numpy(ix.goal[i]),
             "clip_id": ix.clip_id[i],
         }
+        if getattr(self.clips.config, "depth", False):
+            # the loader's depth maps; its sample decodes the frames too (images unused)
+            sample["depth"] = self.clips[i]["depth"]
         if self.clips.config.points > 0:
             if self._points is None:  # holds point clouds only; no frame is decoded
                 self._points = FrameCache(ix.ds, self.clips.config)

@@ -1,9 +1,11 @@
 """An EgoCast-style forecaster: the paper's learned baseline (section 5.1).
 
-Shapes (defaults): past poses (B, T1, 4, 4) -> 9-D rows ``[t | R[:, 0] | R[:, 1]]`` (B, T1, 9)
--> Linear 256 + a learned step embedding -> 3-layer, 8-head transformer encoder -> mean
-over steps (B, 256); the last past frame -> backbone (B, C, h, w) -> mean over cells (B, C);
-both (and the goal, with ``model.goal``) concatenated -> 3-layer MLP -> (B, T2, 9).
+The paper repurposes EgoCast's forecasting module "to take past head poses (instead of
+full-body poses) and the egocentric video". Shapes (defaults): past poses (B, T1, 4, 4) ->
+9-D rows ``[t | R[:, 0] | R[:, 1]]`` (B, T1, 9) -> Linear 256; every past frame -> backbone
+(B, T1, C, h, w) -> mean over cells, LayerNorm, Linear 256; per step the two embeddings and
+a learned step embedding summed -> 3-layer, 8-head transformer encoder -> mean over steps
+(B, 256) [+ the goal, with ``model.goal``] -> 3-layer MLP -> (B, T2, 9).
 
 The MLP's output is added to the last past pose's 9-D row, so an untrained model predicts
 "stand still, keep looking the same way" instead of a fixed pose (the canonical camera is a
@@ -26,12 +28,15 @@ def poses_9d(T: Tensor) -> Tensor:
 
 
 class EgoCast(OnBackbone):
-    """``forward(batch) -> (B, T2, 9)`` from ``past_poses`` and the last past frame."""
+    """``forward(batch) -> (B, T2, 9)`` from ``past_poses`` and every past frame."""
 
     def __init__(self, cfg: ModelConfig, backbone: Backbone):
         super().__init__(cfg, backbone)
-        D = cfg.egocast_dim
+        D, C = cfg.egocast_dim, backbone.out_channels
         self.embed = nn.Linear(9, D)
+        self.frame_embed: nn.Module | None = None
+        if C > 0:  # backbone none: poses only
+            self.frame_embed = nn.Sequential(nn.LayerNorm(C), nn.Linear(C, D))
         self.step = nn.Parameter(torch.zeros(cfg.T1, D))
         nn.init.normal_(self.step, std=0.02)
         layer = nn.TransformerEncoderLayer(
@@ -40,7 +45,7 @@ class EgoCast(OnBackbone):
         )  # fmt: skip
         self.encoder = nn.TransformerEncoder(layer, cfg.egocast_layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(D)
-        c_in = D + backbone.out_channels + 3 * int(cfg.goal)
+        c_in = D + 3 * int(cfg.goal)
         H = cfg.head_dim
         self.head = nn.Sequential(
             nn.Linear(c_in, H), nn.LayerNorm(H), nn.GELU(),
@@ -52,22 +57,24 @@ class EgoCast(OnBackbone):
             self.head[-1].bias.zero_()
 
     def forward(self, batch: dict) -> Tensor:
-        """Uses ``batch["feats"]`` (B, T1, C, h, w) when present, else the last of ``images``."""
+        """Uses ``batch["feats"]`` (B, T1, C, h, w) when present, else runs the backbone on
+        every frame of ``images``."""
         past = poses_9d(batch["past_poses"].float())  # B, T1, 9
         B, T1 = past.shape[:2]
         if T1 != self.cfg.T1:
             raise ValueError(f"past_poses has {T1} steps, the model takes {self.cfg.T1}")
-        x = self.encoder(self.embed(past) + self.step)  # B, T1, D
-        parts = [self.norm(x.mean(dim=1))]
-        feats = batch.get("feats")
-        if feats is not None:
-            last = feats[:, -1].float()  # B, C, h, w
-        else:
-            last = self.encode_frames(batch["images"][:, -1:])[:, 0].float()
-        parts.append(last.flatten(2).mean(dim=-1))  # B, C
+        tokens = self.embed(past) + self.step  # B, T1, D
+        if self.frame_embed is not None:
+            feats = batch.get("feats")
+            if feats is None:
+                feats = self.encode_frames(batch["images"])
+            if feats.shape[1] != T1:
+                raise ValueError(f"feats has {feats.shape[1]} frames, past_poses {T1}")
+            tokens = tokens + self.frame_embed(feats.float().flatten(3).mean(dim=-1))
+        x = self.norm(self.encoder(tokens).mean(dim=1))  # B, D
         if self.cfg.goal:
-            parts.append(batch["goal"].float())
-        out = self.head(torch.cat(parts, dim=-1)).view(B, self.cfg.T2, 9) + past[:, -1:]
+            x = torch.cat([x, batch["goal"].float()], dim=-1)
+        out = self.head(x).view(B, self.cfg.T2, 9) + past[:, -1:]
         R = rotation_6d_to_matrix(out[..., 3:])
         return torch.cat([out[..., :3], matrix_to_rotation_6d(R)], dim=-1)
 

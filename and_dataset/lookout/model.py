@@ -16,7 +16,12 @@ from and_dataset.lookout.backbones import Backbone, OnBackbone, build_backbone
 from and_dataset.lookout.bev import IDENTITY_6D, LEVEL_CAMERA_6D, BEVNet, PoseHead, Squeeze
 from and_dataset.lookout.config import ModelConfig
 from and_dataset.lookout.losses import matrix_to_rotation_6d, rotation_6d_to_matrix
-from and_dataset.lookout.unproject import unproject_mean, voxel_centres, voxelize_points
+from and_dataset.lookout.unproject import (
+    depth_points,
+    unproject_mean,
+    voxel_centres,
+    voxelize_points,
+)
 
 
 class LookOut(OnBackbone):
@@ -28,7 +33,7 @@ class LookOut(OnBackbone):
         Z, Y, X = cfg.grid_zyx
         centres = voxel_centres(cfg.grid_zyx, cfg.voxel_m, cfg.grid_min_m)  # Z, Y, X, 3
         self.register_buffer("xyz_canon", centres.permute(1, 0, 2, 3).reshape(-1, 3), False)
-        c_vol = C + int(cfg.occupancy)
+        c_vol = C + int(cfg.occupancy) + int(cfg.depth)
         self.squeeze: nn.Module | None
         if cfg.variant == "bev":
             self.squeeze = Squeeze(c_vol * Y, cfg.bev_dim)
@@ -53,8 +58,10 @@ class LookOut(OnBackbone):
         past_poses: Tensor,
         points: Tensor | None = None,
         points_mask: Tensor | None = None,
+        depth: Tensor | None = None,
     ) -> Tensor:
-        """The time-averaged feature volume (B, C [+1 occupancy], Y, Z, X)."""
+        """The time-averaged feature volume (B, C [+1 point occupancy] [+1 depth
+        occupancy], Y, Z, X)."""
         cfg = self.cfg
         Z, Y, X = cfg.grid_zyx
         B = feats.shape[0]
@@ -79,6 +86,18 @@ class LookOut(OnBackbone):
                 points.float(), points_mask, cfg.grid_zyx, cfg.voxel_m, cfg.grid_min_m
             )
             vol = torch.cat([vol, occ.permute(0, 1, 3, 2, 4).to(vol.dtype)], dim=1)
+        if cfg.depth:
+            if depth is None:
+                raise ValueError("model.depth is set: the batch needs 'depth' (B, T1, S, S)")
+            S = cfg.image_size
+            if depth.shape[:2] != K.shape[:2] or tuple(depth.shape[2:]) != (S, S):
+                raise ValueError(
+                    f"depth {tuple(depth.shape)} must be (B, T1, {S}, {S}) like the images"
+                )
+            with torch.autocast(feats.device.type, enabled=False):  # geometry in float32
+                pts, valid = depth_points(depth, K, past_poses)
+                occ = voxelize_points(pts, valid, cfg.grid_zyx, cfg.voxel_m, cfg.grid_min_m)
+            vol = torch.cat([vol, occ.permute(0, 1, 3, 2, 4).to(vol.dtype)], dim=1)
         return vol
 
     def head(
@@ -89,6 +108,7 @@ class LookOut(OnBackbone):
         goal: Tensor | None = None,
         points: Tensor | None = None,
         points_mask: Tensor | None = None,
+        depth: Tensor | None = None,
     ) -> Tensor:
         """Everything after the backbone: feats (B, T1, C, h, w) -> poses (B, T2, 9)."""
         cfg = self.cfg
@@ -101,7 +121,7 @@ class LookOut(OnBackbone):
         if cfg.variant == "2d-only":
             x = self.net(self.squeeze(feats.float().mean(dim=1)))  # no geometry: time pooling
         else:
-            vol = self.volume(feats, K, past_poses, points, points_mask)  # B, C', Y, Z, X
+            vol = self.volume(feats, K, past_poses, points, points_mask, depth)  # B, C', Y, Z, X
             if cfg.variant == "bev":
                 Z, Y, X = cfg.grid_zyx
                 x = self.net(self.squeeze(vol.reshape(B, -1, Z, X)))
@@ -132,6 +152,7 @@ class LookOut(OnBackbone):
             goal=batch.get("goal") if self.cfg.goal else None,
             points=batch.get("points") if self.cfg.occupancy else None,
             points_mask=batch.get("points_mask") if self.cfg.occupancy else None,
+            depth=batch.get("depth") if self.cfg.depth else None,
         )
 
 

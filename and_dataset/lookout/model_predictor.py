@@ -12,7 +12,8 @@ import torch
 from and_dataset.errors import AndError
 from and_dataset.geometry.rotations import rotation_6d_to_matrix
 from and_dataset.geometry.se3 import make_T
-from and_dataset.loader import ClipDataset, SampleConfig
+from and_dataset.loader import ClipDataset
+from and_dataset.lookout.data import sample_config
 from and_dataset.lookout.evaluate import EvalClip, EvalSet
 
 
@@ -39,9 +40,7 @@ class ModelPredictor:
                 f"model {name!r} takes T1={cfg.T1}, T2={cfg.T2}; the dataset's clips have "
                 f"T1={evalset.T1}, T2={T2}"
             )
-        sample = SampleConfig(
-            image_size=cfg.image_size, normalize=True, points=points if cfg.occupancy else 0
-        )
+        sample = sample_config(cfg, points=points)
         self.dataset = ClipDataset(evalset.root, evalset.split, sample, allow_unblurred)
         if self.dataset.index.clip_id != evalset.clip_id:
             raise AndError(f"{evalset.root}: the loader's clips differ from the evaluator's")
@@ -49,7 +48,7 @@ class ModelPredictor:
     @torch.no_grad()
     def predict(self, clips: Sequence[EvalClip]) -> np.ndarray:
         self.model.eval().to(self.device)
-        keys = ["images", "K", "past_poses", "goal", "points", "points_mask"]
+        keys = ["images", "K", "past_poses", "goal", "points", "points_mask", "depth"]
         out = []
         for start in range(0, len(clips), self.batch_size):
             samples = [self.dataset[c.position] for c in clips[start : start + self.batch_size]]

@@ -150,3 +150,28 @@ def voxelize_points(
     occ = torch.zeros(B * Z * Y * X, dtype=points.dtype, device=points.device)
     occ[flat[keep]] = 1.0
     return occ.view(B, 1, Z, Y, X)
+
+
+def depth_points(depth: Tensor, K: Tensor, canon_T_cameras: Tensor) -> tuple[Tensor, Tensor]:
+    """Canonical points (B, T H W, 3) and validity (B, T H W) of depth maps (B, T, H, W).
+
+    ``depth`` is metres along each camera's Z axis (0 = no depth) at the S x S model input
+    (H = W = S), ``K`` (B, T, 3, 3) that image's intrinsics (pixel centres at integers),
+    ``canon_T_cameras`` (B, T, 4, 4): pixel (u, v) of depth d is the camera point
+    ``d K^-1 (u, v, 1)``, mapped to the canonical frame by its frame's pose.
+    """
+    B, T, H, W = depth.shape
+    f32 = torch.float32
+    v, u = torch.meshgrid(
+        torch.arange(H, device=depth.device, dtype=f32),
+        torch.arange(W, device=depth.device, dtype=f32),
+        indexing="ij",
+    )
+    pix = torch.stack([u, v, torch.ones_like(u)], dim=-1).reshape(-1, 3)  # H W, 3
+    rays = torch.einsum("btij,nj->btni", torch.linalg.inv(K.to(f32)), pix)  # B, T, HW, 3
+    d = depth.to(f32).reshape(B, T, -1)
+    cam = rays * d[..., None]
+    poses = canon_T_cameras.to(f32)
+    canon = torch.einsum("btij,btnj->btni", poses[:, :, :3, :3], cam) + poses[:, :, None, :3, 3]
+    valid = torch.isfinite(d) & (d > 0)
+    return canon.reshape(B, -1, 3), valid.reshape(B, -1)
