@@ -57,7 +57,6 @@ LOOKOUT = [
     "model.grid_min_m=[-2.4, -1.85, -4.0]",
     "model.bev_dim=32",
 ]
-EGOCAST = ["model.backbone=cnn"]
 # The rgb backbone (the paper's "w/o DINO"), frozen, its features cached once: no backbone
 # work per step, so about 7x the steps of the cnn runs in the same time.
 RGB = [s.replace("backbone=cnn", "backbone=rgb") for s in LOOKOUT]
@@ -65,7 +64,9 @@ RGB += ["model.freeze_backbone=true", "train.features=FEATURES"]
 RUNS = {  # run name -> (--model, extra sets, steps: each under 15 min on the shared 2 cores)
     "lookout": (None, RGB, 2400),
     "lookout_goal": (None, [*RGB, "model.goal=true"], 2400),
-    "egocast": ("egocast", EGOCAST, 700),
+    # EgoCast on LookOut's cached rgb features and budget (the paper: the same training split;
+    # here also the same frame features and steps)
+    "egocast": ("egocast", RGB, 2400),
     "lookout_cnn": (None, LOOKOUT, 320),  # ~2 s a step here
 }
 DEFAULT_RUNS = ("lookout", "lookout_goal", "egocast")  # lookout_cnn with --runs
