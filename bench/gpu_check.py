@@ -87,7 +87,9 @@ class StageTimer:
 
     def __init__(self, model, device: torch.device):
         self.device, self.times, self._t = device, {}, {}
-        parts = {"backbone": model.backbone, "squeeze": model.squeeze, "bev_net": model.net}
+        # encode_frames calls backbone.encode, not its forward: hook the ViT inside
+        vit = getattr(model.backbone, "model", model.backbone)
+        parts = {"backbone": vit, "squeeze": model.squeeze, "bev_net": model.net}
         parts["head"] = model.pose_head
         for name, mod in parts.items():
             mod.register_forward_pre_hook(self._start(name))
@@ -122,8 +124,10 @@ class StageTimer:
         self.times.setdefault(name, []).append(seconds)
 
 
-def run_fit(cfg, train, steps: int, device: torch.device, cached: bool, B: int = 4) -> dict:
-    """``steps`` training steps (the first 3 are warm-up, not timed); stage times in ms."""
+def run_fit(
+    cfg, train, steps: int, device: torch.device, cached: bool, B: int = 4, warm: int = 3
+) -> dict:
+    """``steps`` training steps after ``warm`` untimed ones; stage times in ms."""
     from and_dataset.lookout.losses import pose_loss
     from and_dataset.lookout.model import build_model
     from and_dataset.lookout.optim import build_optimizer, build_scheduler
@@ -142,7 +146,7 @@ def run_fit(cfg, train, steps: int, device: torch.device, cached: bool, B: int =
     amp = device.type == "cuda"
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
-    warm, losses, steps_s = 3, [], []
+    losses, steps_s = [], []
     for step in range(steps + warm):
         if step == warm:
             timer.times.clear()
@@ -342,8 +346,9 @@ def main(argv: list[str] | None = None) -> dict:
     if device.type == "cuda":
         report["gpu"] = torch.cuda.get_device_name(device)
     t = time.perf_counter()
-    report["fit"] = run_fit(cfg, train, steps, device, cached=False)
-    report["cache"] = run_fit(cfg, train, steps, device, cached=True)
+    warm = 1 if args.tiny else 3
+    report["fit"] = run_fit(cfg, train, steps, device, cached=False, warm=warm)
+    report["cache"] = run_fit(cfg, train, steps, device, cached=True, warm=warm)
     report["fit_s"] = time.perf_counter() - t
     data = args.data or tiny_dataset(out / "data")
     child_steps = 3 if args.tiny else 50

@@ -1,0 +1,69 @@
+"""The goal input works: at an equal budget LookOut+goal beats LookOut on held-out clips
+whose future is decided by the goal (each clip walks straight to its own goal)."""
+
+from __future__ import annotations
+
+import torch
+
+from and_dataset.lookout.config import ModelConfig
+from and_dataset.lookout.losses import matrix_to_rotation_6d
+from and_dataset.lookout.model import build_model
+from and_dataset.lookout.quickfit import Clips, fit_in_memory, l1_errors
+from and_dataset.lookout.trainconfig import TrainConfig
+
+T1 = T2 = 4
+S = 32
+
+
+def goal_clips(n: int, seed: int) -> Clips:
+    """A level camera walking ahead at 1.2 m/s, then straight to a goal drawn uniformly in
+    X [-2, 2] x Z [0.5, 3] m at 0.25 s steps; the frames' features are noise, so only the
+    goal tells one clip's future from another's."""
+    g = torch.Generator().manual_seed(seed)
+    R = torch.diag(torch.tensor([-1.0, -1.0, 1.0]))
+    past = torch.eye(4).repeat(n, T1, 1, 1)
+    past[..., :3, :3] = R
+    past[..., 2, 3] = 0.3 * torch.arange(-(T1 - 1), 1, dtype=torch.float32)
+    goal = torch.stack(
+        [
+            4 * torch.rand(n, generator=g) - 2,
+            torch.zeros(n),
+            0.5 + 2.5 * torch.rand(n, generator=g),
+        ],
+        dim=-1,
+    )
+    frac = torch.arange(1, T2 + 1, dtype=torch.float32) / T2
+    t = frac[None, :, None] * goal[:, None]  # n, T2, 3
+    rot = matrix_to_rotation_6d(R).expand(n, T2, 6)
+    K = torch.tensor([[S / 2, 0, (S - 1) / 2], [0, S / 2, (S - 1) / 2], [0, 0, 1.0]])
+    return Clips(
+        {
+            "feats": torch.randn(n, T1, 3, 8, 8, generator=g),
+            "K": K.expand(n, T1, 3, 3).clone(),
+            "past_poses": past,
+            "future_9d": torch.cat([t, rot], dim=-1),
+            "goal": goal,
+        }
+    )
+
+
+CFG = dict(
+    backbone="rgb", image_size=S, feature_size=8, T1=T1, T2=T2, grid_zyx=(16, 4, 16),
+    voxel_m=(0.6, 0.5, 0.6), bev_dim=8, head_dim=32,
+)  # fmt: skip
+
+
+def test_goal_variant_beats_no_goal_at_equal_budget():
+    """150 steps of batch 8, seed 0 for both. Measured over seeds 0-2 (L1_trans, m):
+    no goal 0.946 (0.9462, 0.9464, 0.9466), goal 0.311 +- 0.13 (0.169, 0.424, 0.341):
+    ratios 0.18 - 0.45; asserted below 0.7."""
+    train_set, test_set = goal_clips(96, 0), goal_clips(48, 1)
+    train = TrainConfig(steps=150, batch_size=8, lr=2e-3, grad_clip=1.0, seed=0)
+    errors = {}
+    for goal in (False, True):
+        torch.manual_seed(0)
+        model = build_model(ModelConfig(**CFG, goal=goal))
+        fit_in_memory(model, train_set, train)
+        errors[goal] = l1_errors(model, test_set)[0]
+    print("L1_trans without / with the goal:", errors)
+    assert errors[True] < 0.7 * errors[False]
