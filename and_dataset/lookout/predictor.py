@@ -105,6 +105,8 @@ class LookOutPredictor:
         self.model, self.cfg = model, model.cfg
         if self.cfg.occupancy:
             raise AndError("LookOutPredictor does not feed point clouds (model.occupancy)")
+        if getattr(self.cfg, "depth", False):
+            raise AndError("LookOutPredictor does not feed depth maps (model.depth)")
         if not step_s > 0:
             raise AndError(f"step_s must be positive, got {step_s}")
         self.step_ns = int(round(step_s * 1e9))
