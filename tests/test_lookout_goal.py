@@ -58,7 +58,7 @@ def test_goal_variant_beats_no_goal_at_equal_budget():
     no goal 0.946 (0.9462, 0.9464, 0.9466), goal 0.311 +- 0.13 (0.169, 0.424, 0.341):
     ratios 0.18 - 0.45; asserted below 0.7."""
     train_set, test_set = goal_clips(96, 0), goal_clips(48, 1)
-    train = TrainConfig(steps=150, batch_size=8, lr=2e-3, grad_clip=1.0, seed=0)
+    train = TrainConfig(steps=150, batch_size=8, lr=2e-3, grad_clip=1.0, seed=0, threads=1)
     errors = {}
     for goal in (False, True):
         torch.manual_seed(0)

@@ -59,6 +59,8 @@ def fit_in_memory(model, clips: Clips, train_cfg, log=None) -> list[float]:
     by the caller before building ``model``); returns the per-step losses."""
     from and_dataset.lookout.train import set_train_mode
 
+    if train_cfg.threads:  # as the trainer does
+        torch.set_num_threads(train_cfg.threads)
     opt = build_optimizer(model, train_cfg)
     sched = build_scheduler(opt, train_cfg)
     g = torch.Generator().manual_seed(train_cfg.seed)
