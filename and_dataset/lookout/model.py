@@ -13,10 +13,15 @@ import torch
 from torch import Tensor, nn
 
 from and_dataset.lookout.backbones import Backbone, OnBackbone, build_backbone
-from and_dataset.lookout.bev import BEVNet, PoseHead, Squeeze
+from and_dataset.lookout.bev import IDENTITY_6D, LEVEL_CAMERA_6D, BEVNet, PoseHead, Squeeze
 from and_dataset.lookout.config import ModelConfig
 from and_dataset.lookout.losses import matrix_to_rotation_6d, rotation_6d_to_matrix
-from and_dataset.lookout.unproject import unproject_mean, voxel_centres, voxelize_points
+from and_dataset.lookout.unproject import (
+    depth_points,
+    unproject_mean,
+    voxel_centres,
+    voxelize_points,
+)
 
 
 class LookOut(OnBackbone):
@@ -28,7 +33,7 @@ class LookOut(OnBackbone):
         Z, Y, X = cfg.grid_zyx
         centres = voxel_centres(cfg.grid_zyx, cfg.voxel_m, cfg.grid_min_m)  # Z, Y, X, 3
         self.register_buffer("xyz_canon", centres.permute(1, 0, 2, 3).reshape(-1, 3), False)
-        c_vol = C + int(cfg.occupancy)
+        c_vol = C + int(cfg.occupancy) + int(cfg.depth)
         self.squeeze: nn.Module | None
         if cfg.variant == "bev":
             self.squeeze = Squeeze(c_vol * Y, cfg.bev_dim)
@@ -39,7 +44,11 @@ class LookOut(OnBackbone):
         else:  # 3d-conv: 3D modules directly on the volume
             self.squeeze = None
             self.net = BEVNet(c_vol, cfg.bev_dim, cfg.bev_mlp_ratio, dims=3)
-        self.pose_head = PoseHead(self.net.out_channels + 3 * int(cfg.goal), cfg.head_dim, cfg.T2)
+        c_pool = self.net.out_channels
+        self.goal_embed: GoalEmbed | None = GoalEmbed(cfg, c_pool) if cfg.goal else None
+        c_head = c_pool + (self.goal_embed.out_channels if cfg.goal else 0)
+        rot_6d = IDENTITY_6D if cfg.rot_relative else LEVEL_CAMERA_6D
+        self.pose_head = PoseHead(c_head, cfg.head_dim, cfg.T2, rot_6d)
         init_after_backbone(self)
 
     def volume(
@@ -49,8 +58,10 @@ class LookOut(OnBackbone):
         past_poses: Tensor,
         points: Tensor | None = None,
         points_mask: Tensor | None = None,
+        depth: Tensor | None = None,
     ) -> Tensor:
-        """The time-averaged feature volume (B, C [+1 occupancy], Y, Z, X)."""
+        """The time-averaged feature volume (B, C [+1 point occupancy] [+1 depth
+        occupancy], Y, Z, X)."""
         cfg = self.cfg
         Z, Y, X = cfg.grid_zyx
         B = feats.shape[0]
@@ -75,6 +86,18 @@ class LookOut(OnBackbone):
                 points.float(), points_mask, cfg.grid_zyx, cfg.voxel_m, cfg.grid_min_m
             )
             vol = torch.cat([vol, occ.permute(0, 1, 3, 2, 4).to(vol.dtype)], dim=1)
+        if cfg.depth:
+            if depth is None:
+                raise ValueError("model.depth is set: the batch needs 'depth' (B, T1, S, S)")
+            S = cfg.image_size
+            if depth.shape[:2] != K.shape[:2] or tuple(depth.shape[2:]) != (S, S):
+                raise ValueError(
+                    f"depth {tuple(depth.shape)} must be (B, T1, {S}, {S}) like the images"
+                )
+            with torch.autocast(feats.device.type, enabled=False):  # geometry in float32
+                pts, valid = depth_points(depth, K, past_poses)
+                occ = voxelize_points(pts, valid, cfg.grid_zyx, cfg.voxel_m, cfg.grid_min_m)
+            vol = torch.cat([vol, occ.permute(0, 1, 3, 2, 4).to(vol.dtype)], dim=1)
         return vol
 
     def head(
@@ -85,6 +108,7 @@ class LookOut(OnBackbone):
         goal: Tensor | None = None,
         points: Tensor | None = None,
         points_mask: Tensor | None = None,
+        depth: Tensor | None = None,
     ) -> Tensor:
         """Everything after the backbone: feats (B, T1, C, h, w) -> poses (B, T2, 9)."""
         cfg = self.cfg
@@ -97,24 +121,23 @@ class LookOut(OnBackbone):
         if cfg.variant == "2d-only":
             x = self.net(self.squeeze(feats.float().mean(dim=1)))  # no geometry: time pooling
         else:
-            vol = self.volume(feats, K, past_poses, points, points_mask)  # B, C', Y, Z, X
+            vol = self.volume(feats, K, past_poses, points, points_mask, depth)  # B, C', Y, Z, X
             if cfg.variant == "bev":
                 Z, Y, X = cfg.grid_zyx
                 x = self.net(self.squeeze(vol.reshape(B, -1, Z, X)))
             else:
                 x = self.net(vol)
         pooled = x.flatten(2).mean(dim=-1)  # B, C_out
-        if cfg.goal:
+        if self.goal_embed is not None:
             if goal is None:
                 raise ValueError("model.goal is set: the batch needs 'goal' (B, 3)")
-            pooled = torch.cat([pooled, goal.to(pooled.dtype)], dim=-1)
+            pooled = self.goal_embed(pooled, goal.to(pooled.dtype))
         out = self.pose_head(pooled)  # B, T2, 9
-        # Rotations are predicted relative to the last past camera (canon_R_camera at T1):
-        # the canonical frame is Y up / X left while the camera is Y down / X right, a half
-        # turn that Gram-Schmidt's gradient cannot reach from the identity. The head's
-        # identity bias therefore starts at "keep looking where you look now".
-        canon_R_anchor = past_poses[:, -1, :3, :3].float()  # B, 3, 3
-        R = canon_R_anchor[:, None] @ rotation_6d_to_matrix(out[..., 3:].float())  # B, T2, 3, 3
+        if not cfg.rot_relative:  # canonical rotations; the bias starts at the level camera
+            R = rotation_6d_to_matrix(out[..., 3:].float())
+        else:  # composed onto the last past camera's rotation (canon_R_camera at T1)
+            canon_R_anchor = past_poses[:, -1, :3, :3].float()  # B, 3, 3
+            R = canon_R_anchor[:, None] @ rotation_6d_to_matrix(out[..., 3:].float())
         return torch.cat([out[..., :3].float(), matrix_to_rotation_6d(R)], dim=-1)
 
     def forward(self, batch: dict) -> Tensor:
@@ -129,7 +152,34 @@ class LookOut(OnBackbone):
             goal=batch.get("goal") if self.cfg.goal else None,
             points=batch.get("points") if self.cfg.occupancy else None,
             points_mask=batch.get("points_mask") if self.cfg.occupancy else None,
+            depth=batch.get("depth") if self.cfg.depth else None,
         )
+
+
+class GoalEmbed(nn.Module):
+    """The goal (B, 3) joined to the pooled features (B, C) for the final MLP (paper +goal).
+
+    ``mlp``: the pooled features layer-normed and the goal through Linear-GELU-Linear-
+    LayerNorm to ``goal_dim`` channels, so both halves enter the head at unit scale (raw,
+    three numbers in metres next to C lively channels barely moved the head). ``raw``: the
+    goal as three numbers, concatenated unchanged (the literal reading of the paper).
+    """
+
+    def __init__(self, cfg: ModelConfig, c_pool: int):
+        super().__init__()
+        self.kind = cfg.goal_embed
+        if self.kind == "raw":
+            self.out_channels = 3
+            return
+        D = cfg.goal_dim
+        self.norm = nn.LayerNorm(c_pool)
+        self.mlp = nn.Sequential(nn.Linear(3, D), nn.GELU(), nn.Linear(D, D), nn.LayerNorm(D))
+        self.out_channels = D
+
+    def forward(self, pooled: Tensor, goal: Tensor) -> Tensor:
+        if self.kind == "raw":
+            return torch.cat([pooled, goal], dim=-1)
+        return torch.cat([self.norm(pooled), self.mlp(goal)], dim=-1)
 
 
 def init_after_backbone(model: LookOut) -> None:
