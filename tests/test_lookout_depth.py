@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
 
-from and_dataset.errors import InputError
 from and_dataset.lookout.config import ConfigError, ModelConfig
 from and_dataset.lookout.data import sample_config
 from and_dataset.lookout.model import build_model
@@ -136,12 +133,21 @@ def test_depth_options_are_checked_and_the_loader_is_asked_for_depth():
         _cfg(backbone="rgb", variant="2d-only")
     with pytest.raises(ConfigError, match="egocast takes no depth"):
         _cfg(backbone="rgb", kind="egocast")
-    cfg = _cfg(backbone="none")
-    from and_dataset.samples import SampleConfig
+    assert sample_config(_cfg(backbone="none"), TrainConfig()).depth is True
+    assert not sample_config(_cfg(backbone="rgb", depth=False), TrainConfig()).depth
 
-    if "depth" in {f.name for f in dataclasses.fields(SampleConfig)}:
-        assert sample_config(cfg, TrainConfig()).depth is True
-        assert not sample_config(_cfg(backbone="rgb", depth=False), TrainConfig()).depth
-    else:  # the loader has no depth yet: refused in one line, never silently without
-        with pytest.raises(InputError, match="model.depth needs a loader with depth maps"):
-            sample_config(cfg, TrainConfig())
+
+def test_fit_reads_the_datasets_depth_column(train_dataset, tmp_path):
+    """`Depth only` end to end: the synthetic dataset's stored depth through the loader into
+    the occupancy channel of a fit."""
+    from click.testing import CliRunner
+
+    from and_cli.train import main
+    from conftest import TINY
+
+    run = tmp_path / "run"
+    sets = [*TINY, "model.backbone=none", "model.depth=true", "train.steps=3"]
+    args = ["fit", "--data", str(train_dataset), "--out", str(run), "--quiet"]
+    r = CliRunner().invoke(main, args + [x for s in sets for x in ("--set", s)])
+    assert r.exit_code == 0, r.output
+    assert "fit: 3 steps, train loss" in r.output

@@ -7,7 +7,7 @@ The one place that adapts the loader (``and_dataset.loader``) to the trainer.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,15 +30,12 @@ def sample_config(model_cfg, train_cfg=None, points: int | None = None) -> Sampl
     if points is None:
         points = train_cfg.points
     points = points if getattr(model_cfg, "occupancy", False) else 0
-    extra = {}
-    if getattr(model_cfg, "depth", False):
-        if "depth" not in {f.name for f in fields(SampleConfig)}:
-            raise InputError(
-                "model.depth needs a loader with depth maps (SampleConfig.depth); "
-                "this toolkit's loader has none"
-            )
-        extra["depth"] = True
-    return SampleConfig(image_size=model_cfg.image_size, normalize=True, points=points, **extra)
+    return SampleConfig(
+        image_size=model_cfg.image_size,
+        normalize=True,
+        points=points,
+        depth=bool(getattr(model_cfg, "depth", False)),
+    )
 
 
 def check_clip_lengths(index: ClipIndex, model_cfg, root: Path | str) -> None:
