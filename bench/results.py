@@ -1,25 +1,39 @@
-"""docs/results.md: LookOut and the baselines on a held-out synthetic location.
+"""docs/results.md: the paper's Table 1 and Table 2 on held-out streets of the `sight` preset,
+the learned rows as mean ± std over seeds.
 
-Six synthetic streets (scene seeds 31-36, tight: 6 m walkways, planters, awnings at head
-height, a crowd), 90 s each; street_36 is the test split. Trains LookOut (rgb backbone on
-cached features, a 32 x 8 x 32 grid of 25 cm voxels) and the EgoCast-style baseline (cnn
-frame encoder) on this CPU for a bounded number of steps each, then evaluates them and the
-training-free baselines on the test location.
+Six synthetic streets of the ``sight`` preset (``and_dataset.synthetic.presets``: people on,
+across and beside the walker's path, planters, awnings), 90 s each; the last two are the
+test split. Every learned row is trained once per seed (``train.seed``) on this CPU, one
+thread per fit, and evaluated with the training-free baselines on the test streets with
+the exact synthetic people (``--people synthetic:``).
 
-    python bench/results.py [--out out/results] [--stage all|data|fit|eval] [--steps N]
+    python bench/results.py [--out out/results] [--size full|tiny] [--runs a,b] [--docs PATH]
 
-Stages reuse what an earlier call completed (recordings, ingested folders); ``fit``
-replaces its runs. Writes OUT/eval/results.{md,json,csv} and OUT/timings.json.
+Resumable run by run: a finished fit (``OUT/done/<run>.json``) or evaluation
+(``OUT/eval/<run>/results.json``) is skipped; a fit cut off mid-way continues from its
+last checkpoint (``and-train fit --resume``). ``OUT/results.json`` holds every number, the
+commands and the git commit; ``--docs docs/results.md`` renders that file from it (no
+other input). Variants the model of this build lacks are listed and reported as "not
+available in this build", never trained under another name.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shlex
+import subprocess
+import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from and_dataset.lookout.pipeline import (
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from and_dataset.lookout.config import BACKBONES, ModelConfig  # noqa: E402
+from and_dataset.lookout.pipeline import (  # noqa: E402
     Location,
     SynthDatasetConfig,
     build_synthetic_dataset,
@@ -28,93 +42,433 @@ from and_dataset.lookout.pipeline import (
     run_cli,
 )
 
-DATA = SynthDatasetConfig(
-    locations=tuple(
-        Location(seed, eye)
-        for seed, eye in zip(range(31, 37), (1.74, 1.78, 1.82, 1.76, 1.80, 1.78), strict=True)
-    ),
-)
+METRICS = ("L1_trans", "L1_rot", "Col_stt_15", "Col_dyn_15", "Col_stt_25", "Col_dyn_25")
+METRICS += ("Col_stt_35", "Col_dyn_35", "Col_stt_avg", "Col_dyn_avg")
+BASELINES = {"const_vel": "Const_Vel", "lin_ext": "Lin_Ext", "gt": "GT"}
+GOAL_BASELINES = {"astar_lin_ext": "A*+Lin_Ext"}
+
 COMMON = [
     "model.image_size=64",
     "model.feature_size=16",
-    "model.cnn_dim=32",
-    "model.freeze_backbone=false",
     "model.head_dim=256",
+    "model.egocast_dim=128",
+    "model.grid_zyx=[32, 8, 32]",
+    "model.voxel_m=[0.25, 0.3, 0.25]",  # Y from the ground (-1.95) to 45 cm above the eye
+    "model.grid_min_m=[-2.4, -1.95, -4.0]",
+    "model.bev_dim=32",
     "train.batch_size=8",
     "train.lr=1e-3",
     "train.val_split=''",
     "train.allow_unblurred=true",
     "train.workers=0",
     "train.threads=1",
-    "train.log_every=25",
-    "train.checkpoint_every=100000",
+    "train.log_every=50",
+    "train.checkpoint_every=200",  # a cut-off fit resumes from here
     "train.grad_clip=1.0",
 ]
-LOOKOUT = [
-    "model.backbone=cnn",
-    "model.grid_zyx=[32, 8, 32]",
-    "model.voxel_m=[0.25, 0.25, 0.25]",
-    "model.grid_min_m=[-2.4, -1.85, -4.0]",
-    "model.bev_dim=32",
-]
-EGOCAST = ["model.backbone=cnn"]
-# The rgb backbone (the paper's "w/o DINO"), frozen, its features cached once: no backbone
-# work per step, so about 7x the steps of the cnn runs in the same time.
-RGB = [s.replace("backbone=cnn", "backbone=rgb") for s in LOOKOUT]
-RGB += ["model.freeze_backbone=true", "train.features=FEATURES"]
-RUNS = {  # run name -> (--model, extra sets, steps: each under 15 min on the shared 2 cores)
-    "lookout": (None, RGB, 2400),
-    "lookout_goal": (None, [*RGB, "model.goal=true"], 2400),
-    "egocast": ("egocast", EGOCAST, 700),
-    "lookout_cnn": (None, LOOKOUT, 320),  # ~2 s a step here
-}
-DEFAULT_RUNS = ("lookout", "lookout_goal", "egocast")  # lookout_cnn with --runs
+# The frozen raw-RGB backbone (the paper's "w/o DINO"), features cached once. The paper's
+# LookOut has frozen semantic features (DINOv2); where this build has a semantic backbone
+# that can exist on a CPU, LookOut uses it and the `rgb` row is the ablation.
+RGB = ["model.backbone=rgb", "model.freeze_backbone=true", "train.features=FEATURES_rgb"]
+SEMANTIC_BACKBONE = "synthetic-pretrained"  # and-train cache-features needs its weights file
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", type=Path, default=Path("out/results"))
-    ap.add_argument("--stage", choices=["all", "data", "fit", "eval"], default="all")
-    ap.add_argument("--steps", type=int, default=0, help="optimiser steps per run (0: RUNS')")
-    ap.add_argument("--runs", default=",".join(DEFAULT_RUNS), help="runs to train / evaluate")
-    ap.add_argument("--workers", type=int, default=1, help="render / ingest processes")
-    args = ap.parse_args()
-    out = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    timing_file = out / "timings.json"
-    timings = json.loads(timing_file.read_text()) if timing_file.exists() else {}
-    data = out / "data" / "dataset"
-    names = [n for n in args.runs.split(",") if n]
-    if args.stage in ("all", "data"):
+@dataclass(frozen=True)
+class Run:
+    """One learned row: ``and-train fit`` settings, which table, and what it needs."""
+
+    label: str
+    table: int  # 1 or 2
+    sets: tuple[str, ...]
+    kind: str | None = None  # --model (None: lookout)
+    goal: bool = False
+    needs: tuple[str, ...] = ()  # ModelConfig fields the variant needs
+    backbone: str = "rgb"
+
+
+def lookout_backbone() -> str:
+    """LookOut's features: the semantic backbone where this build has one, else raw RGB."""
+    return SEMANTIC_BACKBONE if SEMANTIC_BACKBONE in BACKBONES else "rgb"
+
+
+def runs() -> dict[str, Run]:
+    """Every learned row of both tables, by run name."""
+    b = lookout_backbone()
+    look = tuple(s.replace("=rgb", f"={b}").replace("_rgb", f"_{b}") for s in RGB)
+    return {
+        "egocast": Run("EgoCast", 1, tuple(RGB), kind="egocast"),
+        "lookout": Run("LookOut", 1, look, backbone=b),
+        "lookout_goal": Run("LookOut+goal", 1, (*look, "model.goal=true"), goal=True, backbone=b),
+        "pcd_only": Run("PCD only", 2, ("model.backbone=none", "model.occupancy=true")),
+        "rgb_pcd": Run("RGB+PCD", 2, (*look, "model.occupancy=true"), backbone=b),
+        "depth_only": Run(
+            "Depth only", 2, ("model.backbone=none", "model.depth=true"), needs=("depth",)
+        ),
+        "rgb_depth": Run("RGB+Depth", 2, (*look, "model.depth=true"), needs=("depth",), backbone=b),
+        "rgb": Run("w/o semantic features (rgb)", 2, tuple(RGB)),
+        "2d_only": Run("2D only", 2, (*look, "model.variant=2d-only"), backbone=b),
+        "3d_conv": Run("3D conv", 2, (*look, "model.variant=3d-conv"), backbone=b),
+    }
+
+
+TABLE2_ORDER = ("pcd_only", "rgb_pcd", "depth_only", "rgb_depth", "rgb", "2d_only", "3d_conv")
+
+
+@dataclass(frozen=True)
+class BenchSize:
+    """How much: the data, the steps of every fit and the seeds of each table."""
+
+    data: SynthDatasetConfig
+    steps: int
+    seeds: dict[int, tuple[int, ...]] = field(default_factory=dict)  # table -> seeds
+    sets: tuple[str, ...] = ()  # after COMMON and the run's own
+
+
+FULL = BenchSize(
+    data=SynthDatasetConfig(
+        locations=tuple(Location(seed) for seed in range(31, 37)),
+        duration_s=90.0,
+        preset="sight",
+        n_test=2,
+    ),
+    steps=2400,  # about 8 min a fit on one core (docs/performance.md)
+    seeds={1: (0, 1, 2), 2: (0, 1)},
+)
+TINY = BenchSize(  # the bench's test: seconds
+    data=SynthDatasetConfig(
+        locations=(Location(1, 1.7), Location(2, 1.7)),
+        duration_s=8.0,
+        render_px=32,
+        frame_px=32,
+        focal_px=9.375,
+        length_m=20.0,
+        preset="sight",
+        clip_stride_s=0.6,
+    ),
+    steps=3,
+    seeds={1: (0, 1), 2: (0, 1)},
+    sets=("train.batch_size=2",),
+)
+SIZES = {"full": FULL, "tiny": TINY}
+
+
+def unavailable(run: Run) -> str | None:
+    """Why ``run`` cannot be trained with this build's model (None: it can)."""
+    fields = ModelConfig.__dataclass_fields__
+    missing = [f"model.{n}" for n in run.needs if n not in fields]
+    if run.backbone not in BACKBONES:
+        missing.append(f"model.backbone={run.backbone}")
+    return f"not available in this build (no {', '.join(missing)})" if missing else None
+
+
+def git_commit() -> dict:
+    """The commit the numbers come from, and whether the tree had changes."""
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str:
+        out = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True)
+        return out.stdout.strip() if out.returncode == 0 else ""
+
+    return {
+        "commit": git("rev-parse", "HEAD") or "unknown",
+        "dirty": bool(git("status", "--porcelain")),
+    }
+
+
+class Bench:
+    """The runs of one size in ``out``, each skipped when an earlier call finished it."""
+
+    def __init__(self, out: Path, size: BenchSize, names: list[str] | None, say=print):
+        self.out, self.size, self.say = out, size, say
+        self.runs = {n: r for n, r in runs().items() if names is None or n in names}
+        self.data = out / "data" / "dataset"
+        self.people = out / "data" / "recordings"
+
+    def seeds(self, run: Run) -> tuple[int, ...]:
+        return self.size.seeds[run.table]
+
+    def ensure_data(self) -> None:
+        build_synthetic_dataset(self.size.data, self.out / "data", say=self.say)
+
+    def ensure_features(self, backbone: str) -> None:
+        folder = self.out / f"features_{backbone}"
+        if (folder / "features.json").is_file() or (folder.is_dir() and any(folder.iterdir())):
+            return
+        argv = ["and-train", "cache-features", str(self.data), "--backbone", backbone]
+        argv += ["--set", "model.image_size=64", "--set", "model.feature_size=16"]
+        run_cli([*argv, "--out", str(folder), "--allow-unblurred", "--quiet"], say=self.say)
+
+    def fit(self, name: str, run: Run, seed: int) -> dict:
+        """The run's fit for ``seed``: done earlier (its marker), resumed, or new."""
+        key = f"{name}_s{seed}"
+        marker = self.out / "done" / f"{key}.json"
+        if marker.is_file():
+            return json.loads(marker.read_text())
+        if "train.features=FEATURES_" + run.backbone in run.sets:
+            self.ensure_features(run.backbone)
+        sets = [
+            s.replace("FEATURES_", str(self.out / "features_")) for s in COMMON + list(run.sets)
+        ]
+        sets += [*self.size.sets, f"train.steps={self.size.steps}", f"train.seed={seed}"]
+        folder = self.out / "runs" / key
+        if any((folder / "checkpoints").glob("*.pt")):  # cut off earlier: continue it
+            argv = ["and-train", "fit", "--data", str(self.data), "--out", str(folder)]
+            step = run_cli([*argv, "--resume", "--quiet"], say=self.say)
+        else:
+            step = run_cli(fit_argv(self.data, folder, sets, run.kind), say=self.say)
+        done = {"seconds": step.seconds, "steps": self.size.steps, "command": step.line}
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text(json.dumps(done, indent=1) + "\n")  # written last
+        return done
+
+    def evaluate(self, key: str, methods: list[str]) -> dict:
+        """``and-train eval`` of ``methods`` on the test streets, once."""
+        folder = self.out / "eval" / key
+        if not (folder / "results.json").is_file():
+            run_cli(eval_argv(self.data, folder, methods, self.people), say=self.say)
+        return json.loads((folder / "results.json").read_text())
+
+    def run(self) -> dict:
+        """Everything not done yet, then ``OUT/results.json``."""
         t = time.perf_counter()
-        build_synthetic_dataset(DATA, out / "data", workers=args.workers)
-        timings["data_s"] = time.perf_counter() - t
-    if args.stage in ("all", "fit"):
-        for name in names:  # one file per run: several fit stages may run at once
-            kind, sets, steps = RUNS[name]
-            steps = args.steps or steps
-            sets = COMMON + sets + [f"train.steps={steps}"]
-            if "train.features=FEATURES" in sets:
-                sets = [x.replace("FEATURES", str(out / "features")) for x in sets]
-                argv = ["and-train", "cache-features", str(data), "--backbone", "rgb"]
-                argv += ["--set", "model.image_size=64", "--set", "model.feature_size=16"]
-                argv += ["--out", str(out / "features"), "--allow-unblurred", "--quiet"]
-                if not (out / "features").is_dir():
-                    run_cli(argv)
-            step = run_cli(fit_argv(data, out / "runs" / name, sets, kind))
-            timed = {"seconds": step.seconds, "steps": steps, "command": step.line}
-            (out / f"timing_fit_{name}.json").write_text(json.dumps(timed, indent=1) + "\n")
-            print(f"  {name}: {step.seconds:.0f} s")
-    if args.stage in ("all", "eval"):
-        methods = ["const_vel", "lin_ext", "gt", "astar_lin_ext"]
-        methods += [f"run:{out / 'runs' / n}" for n in names]
-        step = run_cli(
-            eval_argv(data, out / "eval", methods, out / "data" / "recordings"), echo=True
+        self.ensure_data()
+        data_s = time.perf_counter() - t
+        base = self.evaluate("baselines", [*BASELINES, *GOAL_BASELINES])
+        rows: dict[str, dict] = {}
+        for m, label in {**BASELINES, **GOAL_BASELINES}.items():
+            rows[m] = _row(label, [base["methods"][m]], goal=m in GOAL_BASELINES, learned=False)
+        for name, run in self.runs.items():
+            why = unavailable(run)
+            if why:
+                rows[name] = {"label": run.label, "goal": run.goal, "missing": why}
+                continue
+            fits, evals = [], []
+            for seed in self.seeds(run):
+                fits.append(self.fit(name, run, seed))
+                res = self.evaluate(
+                    f"{name}_s{seed}", [f"run:{self.out / 'runs' / f'{name}_s{seed}'}"]
+                )
+                evals.append(next(iter(res["methods"].values())))
+            rows[name] = _row(run.label, evals, goal=run.goal, learned=True)
+            rows[name]["seeds"] = list(self.seeds(run))
+            rows[name]["fit_seconds"] = [f["seconds"] for f in fits]
+            rows[name]["commands"] = [f["command"] for f in fits]
+        result = {
+            "kind": "and-bench-results",
+            **git_commit(),
+            "made": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "data": {
+                "preset": self.size.data.preset,
+                "locations": [self.size.data.location_name(x) for x in self.size.data.locations],
+                "test": list(self.size.data.test_locations),
+                "duration_s": self.size.data.duration_s,
+                "clips": base["methods"]["gt"]["clips"],
+                "seconds": data_s,
+            },
+            "steps": self.size.steps,
+            "seeds": {str(k): list(v) for k, v in self.size.seeds.items()},
+            "lookout_backbone": lookout_backbone(),
+            "eval_command": shlex.join(
+                eval_argv(self.data, self.out / "eval" / "KEY", ["..."], self.people)
+            ),
+            "rows": rows,
+        }
+        result["targets"] = targets(rows)
+        (self.out / "results.json").write_text(json.dumps(result, indent=1) + "\n")
+        return result
+
+
+def _row(label: str, evals: list[dict], goal: bool, learned: bool) -> dict:
+    """Mean and std (over seeds; 0 for one value) of every metric."""
+    row = {"label": label, "goal": goal, "learned": learned, "n": len(evals)}
+    for m in METRICS:
+        vals = [e[m] for e in evals if e.get(m) is not None]
+        if not vals:
+            row[m] = None
+            continue
+        std = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
+        row[m] = {"mean": float(np.mean(vals)), "std": std, "values": [float(v) for v in vals]}
+    return row
+
+
+def _has(rows: dict, *names: str) -> bool:
+    return all(n in rows and "missing" not in rows[n] for n in names)
+
+
+def targets(rows: dict) -> list[dict]:
+    """The issue's targets, each met / not met / not measurable, with the numbers."""
+    out = []
+
+    def add(text: str, ok: bool | None, detail: str) -> None:
+        out.append(
+            {
+                "target": text,
+                "status": {True: "met", False: "not met", None: "n/a"}[ok],
+                "detail": detail,
+            }
         )
-        timings["eval"] = {"seconds": step.seconds, "command": step.line}
-        for name in names:
-            timings[f"fit_{name}"] = json.loads((out / f"timing_fit_{name}.json").read_text())
-    timing_file.write_text(json.dumps(timings, indent=1) + "\n")
+
+    def m(name: str, metric: str) -> tuple[float, float]:
+        v = rows[name][metric]
+        return v["mean"], v["std"]
+
+    for other in ("egocast", "const_vel"):
+        label = rows.get(other, {}).get("label", other)
+        text = f"LookOut below {label} on both L1 by more than the seeds' spread"
+        if not _has(rows, "lookout", other):
+            add(text, None, "a row is missing")
+            continue
+        parts, ok = [], True
+        for metric in ("L1_trans", "L1_rot"):
+            (a, sa), (b, sb) = m("lookout", metric), m(other, metric)
+            ok &= b - a > sa + sb
+            parts.append(f"{metric} {a:.3f} ± {sa:.3f} vs {b:.3f} ± {sb:.3f}")
+        add(text, ok, "; ".join(parts))
+    text = "LookOut+goal best on L1_trans"
+    if _has(rows, "lookout_goal"):
+        best = min(
+            (r["L1_trans"]["mean"], n) for n, r in rows.items() if "missing" not in r and n != "gt"
+        )
+        a = rows["lookout_goal"]["L1_trans"]["mean"]
+        add(
+            text, best[1] == "lookout_goal", f"{a:.3f}; best {rows[best[1]]['label']} {best[0]:.3f}"
+        )
+    else:
+        add(text, None, "a row is missing")
+    text = "LookOut's Col_dyn_avg above Const_Vel's"
+    if _has(rows, "lookout", "const_vel"):
+        (a, _), (b, _) = m("lookout", "Col_dyn_avg"), m("const_vel", "Col_dyn_avg")
+        add(text, a > b, f"{a:.1f} vs {b:.1f}")
+    else:
+        add(text, None, "a row is missing")
+    pairs = [  # Table 2: (text, better, worse, metric, lower is better)
+        (
+            "semantic features help (LookOut below w/o semantic features on L1_trans)",
+            "lookout",
+            "rgb",
+            "L1_trans",
+            True,
+        ),
+        ("3D helps over 2D only (L1_trans)", "lookout", "2d_only", "L1_trans", True),
+        (
+            "depth helps Col_dyn (RGB+Depth above LookOut on Col_dyn_avg)",
+            "rgb_depth",
+            "lookout",
+            "Col_dyn_avg",
+            False,
+        ),
+        (
+            "the point cloud helps Col_stt (RGB+PCD above LookOut on Col_stt_avg)",
+            "rgb_pcd",
+            "lookout",
+            "Col_stt_avg",
+            False,
+        ),
+    ]
+    for text, good, bad, metric, lower in pairs:
+        if not _has(rows, good, bad):
+            add(text, None, "a row is not available in this build")
+            continue
+        if good == "lookout" and bad == "rgb" and lookout_backbone() == "rgb":
+            add(
+                text, None, "no semantic backbone in this build: LookOut's features are raw RGB too"
+            )
+            continue
+        (a, _), (b, _) = m(good, metric), m(bad, metric)
+        add(text, (a < b) if lower else (a > b), f"{metric} {a:.3f} vs {b:.3f}")
+    return out
+
+
+# --- docs/results.md, from results.json alone -------------------------------------------------
+
+
+def _cell(v: dict | None, metric: str, learned: bool) -> str:
+    if v is None:
+        return "–"
+    digits = 2 if metric.startswith("L1") else 1
+    s = f"{v['mean']:.{digits}f}"
+    return f"{s} ± {v['std']:.{digits}f}" if learned else s
+
+
+def render_markdown(res: dict) -> str:
+    """docs/results.md: both tables, the targets and the provenance, from ``results.json``."""
+    rows, d = res["rows"], res["data"]
+    lines = [
+        "# Results: Table 1 and Table 2 on held-out synthetic streets",
+        "",
+        "Generated by `python bench/results.py --docs docs/results.md` (`make results`) from",
+        f"`results.json`; every number below is from commit `{res['commit'][:12]}`"
+        + (" (with uncommitted changes)" if res["dirty"] else "")
+        + f", made {res['made']}.",
+        "",
+        f"Data: the `{d['preset']}` preset (`and_dataset.synthetic.presets`), streets "
+        f"{', '.join(d['locations'])}, {d['duration_s']:g} s each; test split "
+        f"{', '.join(d['test'])} ({d['clips']} clips). Learned rows: {res['steps']} steps each,"
+        f" mean ± std over seeds {res['seeds']['1']} (Table 1) and {res['seeds']['2']} (Table 2);"
+        f" LookOut's features: `{res['lookout_backbone']}`. Col_dyn: the exact synthetic people.",
+        "",
+        "## Table 1",
+        "",
+    ]
+    head = "| Method | " + " | ".join(METRICS) + " |"
+    lines += [head, "|---" * (len(METRICS) + 1) + "|"]
+    t1 = ["const_vel", "lin_ext", "egocast", "lookout", "gt"]
+    goal = ["astar_lin_ext", "lookout_goal"]
+    for name in t1 + ["*with goal*"] + goal:
+        if name == "*with goal*":
+            lines.append("| *with goal* |" + " |" * len(METRICS))
+            continue
+        lines.append(_md_row(rows, name, METRICS))
+    t2m = ("L1_trans", "L1_rot", "Col_stt_avg", "Col_dyn_avg")
+    lines += ["", "## Table 2", "", "| Method | " + " | ".join(t2m) + " |", "|---" * 5 + "|"]
+    for name in (*TABLE2_ORDER, "lookout", "gt"):
+        lines.append(_md_row(rows, name, t2m))
+    lines += ["", "## Targets", "", "| target | status | numbers |", "|---|---|---|"]
+    lines += [f"| {t['target']} | **{t['status']}** | {t['detail']} |" for t in res["targets"]]
+    lines += ["", "## Commands", "", "```bash", "python bench/results.py --out out/results"]
+    lines += [res["eval_command"]]
+    for r in rows.values():
+        if r.get("commands"):
+            lines.append(r["commands"][0])
+    lines += ["```", ""]
+    fits = [(r["label"], s) for r in rows.values() for s in r.get("fit_seconds", [])]
+    if fits:
+        worst = max(fits, key=lambda x: x[1])
+        lines += [f"Longest fit: {worst[0]}, {worst[1]:.0f} s (one thread)."]
+    lines.append(f"Data built in {d['seconds']:.0f} s (0 when made by an earlier call).")
+    return "\n".join(lines) + "\n"
+
+
+def _md_row(rows: dict, name: str, metrics) -> str:
+    if name not in rows:
+        return f"| {name} | " + " | ".join("not run" for _ in metrics) + " |"
+    r = rows[name]
+    if "missing" in r:
+        return f"| {r['label']} | {r['missing']} |" + " |" * (len(metrics) - 1)
+    return f"| {r['label']} | " + " | ".join(_cell(r[m], m, r["learned"]) for m in metrics) + " |"
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument(
+        "--out", type=Path, default=Path("out/results"), help="output folder (out/results)"
+    )
+    ap.add_argument("--size", choices=sorted(SIZES), default="full", help="full (default) or tiny")
+    ap.add_argument(
+        "--runs", default="", help="learned rows to run, comma-separated (default: all)"
+    )
+    ap.add_argument(
+        "--docs", type=Path, default=None, help="render this markdown file (default: none)"
+    )
+    args = ap.parse_args(argv)
+    names = [n for n in args.runs.split(",") if n] or None
+    args.out.mkdir(parents=True, exist_ok=True)
+    res = Bench(args.out, SIZES[args.size], names).run()
+    if args.docs:
+        args.docs.write_text(render_markdown(res))
+    for t in res["targets"]:
+        print(f"{t['status']:>8}  {t['target']}: {t['detail']}")
+    return res
 
 
 if __name__ == "__main__":

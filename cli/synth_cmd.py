@@ -16,6 +16,7 @@ from and_dataset.synthetic import (
     replace,
     synthesize,
 )
+from and_dataset.synthetic.presets import PRESETS, with_preset
 
 D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
 
@@ -65,6 +66,14 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
     default=D.image_format,
     help="Frame files: JPEG quality 95, or PNG.",
 )
+@click.option(
+    "--preset",
+    type=click.Choice(sorted(PRESETS)),
+    default=None,
+    help="Named street (default: none): sight = people on and across the walker's path that "
+    "it must react to, planters and awnings (docs/results.md). Options given explicitly "
+    "override the preset's values.",
+)
 @click.option("--length", default=S.length_m, help="Walkway length, m.")
 @click.option("--walkway-width", default=S.walkway_width_m, help="Walkway width, m.")
 @click.option("--block", default=S.block_m, help="Distance between cross streets, m.")
@@ -75,6 +84,40 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
     default=S.overhangs_per_100m,
     help="Awnings hanging across the walkway per 100 m, undersides 1.9-2.1 m up (default: "
     "none; a tighter scene for Col_stt).",
+)
+@click.option(
+    "--lane-walkers",
+    default=S.lane_walkers_per_100m,
+    help="People walking the walker's own lanes end to end, per 100 m (default: none).",
+)
+@click.option(
+    "--timed-crossers",
+    default=S.timed_crossers,
+    help="Share (0-1) of the walker's passes (one per 8 m) met by a crosser 2.5-4 m ahead "
+    "(default: none).",
+)
+@click.option(
+    "--personal-space",
+    default=W.personal_space_m,
+    help="Gap the walker keeps between its body and a person's before it reacts, m.",
+)
+@click.option(
+    "--pass-gap",
+    default=None,
+    type=float,
+    help="Gap between the bodies when the walker passes or stops for a person, m "
+    "(default: personal space + 0.1).",
+)
+@click.option(
+    "--lookahead",
+    default=W.lookahead_s,
+    help="How far ahead the walker predicts people's paths, s.",
+)
+@click.option(
+    "--eye-height",
+    default=None,
+    type=float,
+    help="Walker's eye height, m (default: drawn in 1.55-1.75 with the seed).",
 )
 @click.option(
     "--speed",
@@ -112,6 +155,13 @@ def synth(
     crowd,
     planters,
     overhangs,
+    preset,
+    lane_walkers,
+    timed_crossers,
+    personal_space,
+    pass_gap,
+    lookahead,
+    eye_height,
     speed,
     look,
     points_per_s,
@@ -125,8 +175,34 @@ def synth(
     and semidense points, and exact per-frame ground truth. `and-build ingest --folder`
     reads the result like any recording."""
     check_container(out, SYNTHETIC)
+    fields = {  # CLI parameter -> (option path, value)
+        "length": ("scene__length_m", length),
+        "walkway_width": ("scene__walkway_width_m", walkway_width),
+        "block": ("scene__block_m", block),
+        "crowd": ("scene__crowd_per_100m2", crowd),
+        "planters": ("scene__planters_per_100m", planters),
+        "overhangs": ("scene__overhangs_per_100m", overhangs),
+        "lane_walkers": ("scene__lane_walkers_per_100m", lane_walkers),
+        "timed_crossers": ("scene__timed_crossers", timed_crossers),
+        "personal_space": ("walker__personal_space_m", personal_space),
+        "pass_gap": ("walker__pass_gap_m", pass_gap),
+        "lookahead": ("walker__lookahead_s", lookahead),
+        "eye_height": ("walker__eye_height_m", eye_height),
+        "speed": ("walker__speed_mps", speed),
+        "look": ("walker__look_before_crossing", look),
+        "points_per_s": ("points__per_second", points_per_s),
+        "outlier_share": ("points__outlier_share", outlier_share),
+    }
+    ctx = click.get_current_context()
+    given = {  # a preset's value stands unless the option was given on the command line
+        key: value
+        for param, (key, value) in fields.items()
+        if preset is None
+        or key not in PRESETS[preset]
+        or ctx.get_parameter_source(param) == click.core.ParameterSource.COMMANDLINE
+    }
     opts = replace(
-        SynthOptions(),
+        with_preset(SynthOptions(), preset),
         seed=seed,
         duration_s=duration,
         fps=fps,
@@ -135,16 +211,7 @@ def synth(
         frame_stride=frame_stride,
         antialias=antialias,
         image_format=image_format,
-        scene__length_m=length,
-        scene__walkway_width_m=walkway_width,
-        scene__block_m=block,
-        scene__crowd_per_100m2=crowd,
-        scene__planters_per_100m=planters,
-        scene__overhangs_per_100m=overhangs,
-        walker__speed_mps=speed,
-        walker__look_before_crossing=look,
-        points__per_second=points_per_s,
-        points__outlier_share=outlier_share,
+        **given,
     )
     result = synthesize(
         Path(out), opts, name=name, workers=workers, progress=not quiet, overwrite=overwrite

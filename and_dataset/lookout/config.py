@@ -34,10 +34,13 @@ class ModelConfig:
     T2: int = 8
     # voxel grid size (Z forward, Y up, X left) in the canonical frame
     grid_zyx: tuple[int, int, int] = (96, 32, 96)
-    # voxel size (Z, Y, X) in metres; 10 x 6 x 10 cm = 600 cm^3 as in the paper
-    voxel_m: tuple[float, float, float] = (0.10, 0.06, 0.10)
-    # canonical coordinate (Z, Y, X) of the grid's minimum corner, metres (head at 0, Y up)
-    grid_min_m: tuple[float, float, float] = (-2.4, -1.85, -4.8)
+    # voxel size (Z, Y, X) in metres: the paper's 10 cm across; 7.5 cm up (the paper: 6 cm)
+    # so that the paper's 32 layers span 2.4 m, from the ground to above the head
+    voxel_m: tuple[float, float, float] = (0.10, 0.075, 0.10)
+    # canonical coordinate (Z, Y, X) of the grid's minimum corner, metres (head at 0, Y up):
+    # Y from -1.95 (the ground for eye heights up to 1.95 m) to +0.45 (awnings and signs
+    # up to 45 cm above the eye: the largest Col_stt threshold, 35 cm, and a voxel)
+    grid_min_m: tuple[float, float, float] = (-2.4, -1.95, -4.8)
     # feature-map sampling: bilinear (paper) | nearest
     sample_mode: str = "bilinear"
     # grid_sample's align_corners; the normalisation always matches it

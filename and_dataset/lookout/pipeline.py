@@ -27,7 +27,7 @@ class Location:
 
 @dataclass(frozen=True)
 class SynthDatasetConfig:
-    """Recordings, scenes and clips; the last location is the test split."""
+    """Recordings, scenes and clips; the last ``n_test`` locations are the test split."""
 
     locations: tuple[Location, ...]
     duration_s: float = 90.0
@@ -39,6 +39,11 @@ class SynthDatasetConfig:
     crowd_per_100m2: float = 3.0
     overhangs_per_100m: float = 6.0
     clip_stride_s: float = 0.3  # time between clip starts
+    length_m: float = 80.0  # walkway length
+    # a named street (and_dataset.synthetic.presets): its values replace the scene and
+    # walker values above that it names
+    preset: str | None = None
+    n_test: int = 1  # held-out locations, the last ones
 
     def location_name(self, loc: Location) -> str:
         return f"street_{loc.seed}"
@@ -46,6 +51,10 @@ class SynthDatasetConfig:
     @property
     def test_location(self) -> str:
         return self.location_name(self.locations[-1])
+
+    @property
+    def test_locations(self) -> tuple[str, ...]:
+        return tuple(self.location_name(x) for x in self.locations[-self.n_test :])
 
 
 def build_synthetic_dataset(
@@ -58,9 +67,11 @@ def build_synthetic_dataset(
     from and_dataset.shards.writer import SegmentConfig, build_dataset
     from and_dataset.sources.folder import open_synthetic_recording
     from and_dataset.synthetic import SceneOptions, SynthOptions, WalkOptions, synthesize
+    from and_dataset.synthetic.presets import with_preset
 
     clip = ClipConfig(stride_s=cfg.clip_stride_s)
     scene = SceneOptions(
+        length_m=cfg.length_m,
         walkway_width_m=cfg.walkway_width_m,
         planters_per_100m=cfg.planters_per_100m,
         crowd_per_100m2=cfg.crowd_per_100m2,
@@ -78,6 +89,7 @@ def build_synthetic_dataset(
             scene=scene,
             walker=WalkOptions(eye_height_m=loc.eye_height_m),
         )
+        opts = with_preset(opts, cfg.preset)
         rec = synthesize(out / "recordings", opts, name=name, workers=workers, progress=progress)
         ingested = ingest_recording(
             open_synthetic_recording(rec.path, location=name),
@@ -91,7 +103,7 @@ def build_synthetic_dataset(
         works.append(ingested.path)
         say(f"  {name}: synthesised and ingested in {time.perf_counter() - t:.1f} s")
     segment = SegmentConfig(
-        clip=clip, split=SplitConfig(test_locations=(cfg.test_location,)), allow_unblurred=True
+        clip=clip, split=SplitConfig(test_locations=cfg.test_locations), allow_unblurred=True
     )
     build_dataset(works, out / "dataset", segment, progress=progress, overwrite=True)
     return out / "dataset"

@@ -37,8 +37,8 @@ MODEL = [
     *FEATURES,
     "model.freeze_backbone=true",
     "model.grid_zyx=[32, 8, 32]",
-    "model.voxel_m=[0.25, 0.25, 0.25]",
-    "model.grid_min_m=[-2.4, -1.85, -4.0]",
+    "model.voxel_m=[0.25, 0.3, 0.25]",  # Y from the ground (-1.95) to 45 cm above the eye
+    "model.grid_min_m=[-2.4, -1.95, -4.0]",
     "model.bev_dim=16",
     "model.head_dim=128",
     "model.egocast_dim=64",
@@ -59,6 +59,7 @@ class DemoSize:
     duration_s: float = 40.0  # per street
     steps: int = 400  # per run
     threads: int = 1
+    preset: str | None = "sight"  # the street (and_dataset.synthetic.presets)
 
 
 @dataclass
@@ -89,7 +90,10 @@ def run_train_demo(
 def _stages(out: Path, size: DemoSize, say) -> TrainDemoResult:
     seconds, commands = {}, []
     data_cfg = SynthDatasetConfig(
-        locations=(Location(1, 1.78), Location(2, 1.78)), duration_s=size.duration_s, render_px=96
+        locations=(Location(1, 1.78), Location(2, 1.78)),
+        duration_s=size.duration_s,
+        render_px=96,
+        preset=size.preset,
     )
     say(f"data: two synthetic streets of {size.duration_s:g} s, {data_cfg.test_location} held out")
     t = time.perf_counter()
@@ -109,7 +113,8 @@ def _stages(out: Path, size: DemoSize, say) -> TrainDemoResult:
         commands.append(step.line)
     methods = ["const_vel", "lin_ext", "gt", "astar_lin_ext"]
     methods += [f"run:{out / 'runs' / n}" for n in runs]
-    step = run_cli(eval_argv(data, out / "eval", methods), say=say)
+    people = out / "data" / "recordings"  # the exact people: Col_dyn is filled
+    step = run_cli(eval_argv(data, out / "eval", methods, people), say=say)
     seconds["eval"] = step.seconds
     commands.append(step.line)
     table = (out / "eval" / "results.md").read_text().split("\n## ")[0].rstrip()

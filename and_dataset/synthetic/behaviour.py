@@ -66,8 +66,12 @@ def simulate(
     hw = scene.half_width
     rects = scene.obstacle_footprints()
     zebra = scene.options.zebra_width_m / 2
-    horizon = np.arange(1, 13) * 5  # look-ahead steps: 0.25 .. 3.0 s
-    safe = 0.25 + 0.6  # walker radius + margin, plus the person's radius
+    # look-ahead steps every 0.25 s up to opts.lookahead_s (default 3.0 s: 12 steps)
+    horizon = np.arange(1, int(round(opts.lookahead_s / 0.25)) + 1) * 5
+    safe = 0.25 + opts.personal_space_m  # walker radius + margin, plus the person's radius
+    # centre distance kept when passing or stopping, less the person's radius
+    gap = opts.personal_space_m + 0.1 if opts.pass_gap_m is None else opts.pass_gap_m
+    keep = 0.25 + gap
     s, e, e_target, v, ve = 0.0, 0.0, 0.0, 0.0, 0.0
     heading = float(np.arctan2(*route.tangent(np.array(0.0))[::-1]))
     crossing_i = 0
@@ -144,7 +148,7 @@ def simulate(
             # Standing at a kerb the walker predicts itself standing; otherwise walking on.
             v_pred = v if mode == "look" else max(v, 0.7 * speed)
             w_future = route.at(s + v_pred * horizon * SIM_DT) + e * normal
-            p_future = people.xy[np.minimum(i + horizon, len(people.t) - 1)]  # (12, P, 2)
+            p_future = people.xy[np.minimum(i + horizon, len(people.t) - 1)]  # (H, P, 2)
             d = np.linalg.norm(p_future - w_future[:, None, :], axis=-1) - people.radius
             now = (
                 np.linalg.norm(pxy - (route.at(np.array(s)) + e * normal), axis=-1) - people.radius
@@ -163,7 +167,7 @@ def simulate(
                 # already too close to stop before it, hurry across ahead of them.
                 pos_now = route.at(np.array(s)) + e * normal
                 ahead_m = float((pxy[j] - pos_now) @ tangent)
-                clear = safe + people.radius[j] + 0.1
+                clear = keep + people.radius[j]
                 if ahead_m - clear - v * v / (2 * 1.2) > -0.3:
                     yield_to, yield_since = j, t
                 else:
@@ -179,7 +183,7 @@ def simulate(
             ahead_m = float((pxy[j] - pos_now) @ tangent)
             across = float((pxy[j] - pos_now) @ normal)
             moving = np.array([np.cos(phead[j]), np.sin(phead[j])]) @ normal * pspeed[j]
-            clear = safe + people.radius[j] + 0.1
+            clear = keep + people.radius[j]
             passed = (across * np.sign(moving) > clear) or abs(moving) < 0.2
             if passed or ahead_m < -0.3 or t - yield_since > 12.0:
                 yield_to = -1
@@ -204,7 +208,7 @@ def simulate(
             base_k = route.at(np.array(s_k))
             normal_k = _normal(route, s_k)
             e_p = float((people.xy[min(i + ahead, len(people.t) - 1), j] - base_k) @ normal_k)
-            need = safe + people.radius[j] + 0.1
+            need = keep + people.radius[j]
             cands = _free_offsets(route, (s, s_k), rects, hw, zebra if crossing_now else None)
             cands = _reachable(cands, e)
             wide = cands[np.abs(cands - e_p) >= need] if len(cands) else cands

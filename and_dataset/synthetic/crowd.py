@@ -68,6 +68,7 @@ def _people(
     kinds = rng.choice(["stroller", "crosser", "stander"], size=n, p=[0.5, 0.3, 0.2])
     people = []
     xs = np.arange(0.5, opts.length_m - 0.5, 0.1)
+    schedule = list(crossing_times)
     crossing_times = list(crossing_times)
     for pid, kind in enumerate(kinds):
         height = float(rng.uniform(1.55, 1.92))
@@ -141,7 +142,94 @@ def _people(
                 hair=rng.uniform(0.03, 0.35, size=1).repeat(3) * np.array([1.0, 0.8, 0.6]),
             )
         )
+    if opts.lane_walkers_per_100m > 0:  # no draws otherwise: older scenes stay byte-identical
+        people += _lane_walkers(opts, rects, rng, len(people))
+    if opts.timed_crossers > 0:
+        people += _timed_crossers(opts, roads, rects, rng, schedule, len(people))
     return tuple(people)
+
+
+def _timed_crossers(
+    opts: SceneOptions,
+    roads: np.ndarray,
+    rects: np.ndarray,
+    rng: np.random.Generator,
+    schedule: list[tuple[float, float, float]],
+    first_id: int,
+) -> list[Person]:
+    """One crosser for a ``timed_crossers`` share of the walker's expected passes (x, y, t):
+    across the walkway 2.5-4 m ahead of it, reaching its lane about when it would get there
+    (timed like the crowd's crossers), where no obstacle or road is in the way."""
+    hw = opts.walkway_width_m / 2
+    out = []
+    for xw, yw, tw in schedule:
+        if rng.random() >= opts.timed_crossers:
+            continue
+        radius, speed = float(rng.uniform(0.17, 0.23)), float(rng.uniform(0.9, 1.45))
+        heading_x = 1.0 if yw < 0 else -1.0  # outbound lane y < 0 walks +X
+        xc = xw + heading_x * float(rng.uniform(2.5, 4.0))
+        clear = ~((rects[:, 0] < xc + radius + 0.3) & (rects[:, 2] > xc - radius - 0.3))
+        if in_roads(xc - 0.8, xc + 0.8, roads, 0.5) or not clear.all():
+            continue
+        path = np.array([[xc, -hw + 0.5], [xc, hw - 0.5]])
+        if rng.random() < 0.5:
+            path = path[::-1].copy()
+        t_lane = tw + (abs(xc - xw) - 1.5) / 1.3 + float(rng.uniform(-0.3, 0.7))
+        out.append(
+            Person(
+                person_id=first_id + len(out),
+                kind="crosser",
+                path_xy=path,
+                speed=speed,
+                pause_s=float(rng.uniform(1.0, 6.0)),
+                phase_s=float(abs(yw - path[0, 1]) / speed - t_lane),
+                height=float(rng.uniform(1.55, 1.92)),
+                radius=radius,
+                facing=0.0,
+                shirt=rng.uniform(0.05, 0.95, size=3),
+                trousers=rng.uniform(0.05, 0.45, size=3),
+                skin=_skin(rng),
+                hair=rng.uniform(0.03, 0.35, size=1).repeat(3) * np.array([1.0, 0.8, 0.6]),
+            )
+        )
+    return out
+
+
+def _lane_walkers(
+    opts: SceneOptions, rects: np.ndarray, rng: np.random.Generator, first_id: int
+) -> list[Person]:
+    """Strollers on the walker's lanes (``walker.walker_lane``: y = -lane out, +lane back),
+    end to end and detoured around obstacles like the walker, so that they meet it head-on
+    or walk ahead of or behind it in its lane whatever the timing."""
+    hw = opts.walkway_width_m / 2
+    lane = min(1.0, hw - 2.2)  # walker.walker_lane (that module imports this one)
+    n = int(round(opts.lane_walkers_per_100m * opts.length_m / 100.0))
+    xs = np.arange(0.5, opts.length_m - 0.5, 0.1)
+    out = []
+    for i in range(n):
+        radius = float(rng.uniform(0.17, 0.23))
+        y = float(rng.choice([-lane, lane]) + rng.uniform(-0.15, 0.15))
+        ys = detour_profile(xs, y, rects, radius + 0.35, -hw + 2.0, hw - 2.0)
+        step = max(1, len(xs) // 200)
+        path = np.stack([xs[::step], ys[::step]], axis=1)
+        out.append(
+            Person(
+                person_id=first_id + i,
+                kind="stroller",
+                path_xy=path if rng.random() < 0.5 else path[::-1].copy(),
+                speed=float(rng.uniform(0.9, 1.45)),
+                pause_s=float(rng.uniform(1.0, 6.0)),
+                phase_s=float(rng.uniform(0.0, 200.0)),
+                height=float(rng.uniform(1.55, 1.92)),
+                radius=radius,
+                facing=0.0,
+                shirt=rng.uniform(0.05, 0.95, size=3),
+                trousers=rng.uniform(0.05, 0.45, size=3),
+                skin=_skin(rng),
+                hair=rng.uniform(0.03, 0.35, size=1).repeat(3) * np.array([1.0, 0.8, 0.6]),
+            )
+        )
+    return out
 
 
 def _skin(rng: np.random.Generator) -> np.ndarray:

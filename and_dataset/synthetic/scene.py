@@ -33,16 +33,26 @@ class SceneOptions:
     # awnings / signs hanging across the walkway, undersides 1.9-2.1 m up (walkers pass under
     # them, heads close to their points: a tighter scene for Col_stt); 0 leaves none
     overhangs_per_100m: float = 0.0
+    # people walking the walker's own lanes end to end, both ways (head-on meetings and
+    # people ahead of or behind it in its lane, whatever the timing); 0 leaves none
+    lane_walkers_per_100m: float = 0.0
+    # share of the walker's expected passes (one every 8 m) met by an extra crosser timed
+    # to cross 2.5-4 m ahead of it, so that it must stop or hurry; 0 leaves none
+    timed_crossers: float = 0.0
 
     def __post_init__(self):
         if self.length_m < 20:
             raise ValueError(f"length_m must be at least 20 m, got {self.length_m}")
         if not 6.0 <= self.walkway_width_m <= 30.0:
             raise ValueError(f"walkway_width_m must be in [6, 30], got {self.walkway_width_m}")
-        if self.crowd_per_100m2 < 0 or self.planters_per_100m < 0 or self.overhangs_per_100m < 0:
+        counts = (self.crowd_per_100m2, self.planters_per_100m, self.overhangs_per_100m)
+        if min(counts) < 0 or self.lane_walkers_per_100m < 0:
             raise ValueError(
-                "crowd_per_100m2, planters_per_100m and overhangs_per_100m must be >= 0"
+                "crowd_per_100m2, planters_per_100m, overhangs_per_100m and "
+                "lane_walkers_per_100m must be >= 0"
             )
+        if not 0.0 <= self.timed_crossers <= 1.0:
+            raise ValueError(f"timed_crossers must be in [0, 1], got {self.timed_crossers}")
         if self.zebra_width_m >= self.walkway_width_m - 1.0:
             raise ValueError("zebra_width_m must leave room for kerbs on the walkway")
         if self.block_m < self.road_width_m + 4.0:

@@ -41,8 +41,21 @@ class WalkOptions:
     head_pitch_deg: float = -3.0  # nominal CPF pitch while walking (negative = down)
     look_before_crossing: bool = True
     glance_every_s: float = 6.0  # mean time between random glances (0 disables)
+    # gap the walker keeps between its body (0.25 m radius) and a person's, m: it reacts to
+    # a person predicted inside it and passes or stops that far from them
+    personal_space_m: float = 0.6
+    # gap between the bodies when it side-steps a person or stops for a crosser, m (None:
+    # personal_space_m + 0.1); below personal_space_m it reacts early but passes close
+    pass_gap_m: float | None = None
+    lookahead_s: float = 3.0  # how far ahead the walker predicts people's paths, s
 
     def __post_init__(self):
+        if not 0.0 <= self.personal_space_m <= 1.5:
+            raise ValueError(f"personal_space_m must be in [0, 1.5], got {self.personal_space_m}")
+        if self.pass_gap_m is not None and not 0.0 <= self.pass_gap_m <= 1.5:
+            raise ValueError(f"pass_gap_m must be in [0, 1.5], got {self.pass_gap_m}")
+        if not 0.5 <= self.lookahead_s <= 6.0:
+            raise ValueError(f"lookahead_s must be in [0.5, 6], got {self.lookahead_s}")
         if self.glance_every_s < 0:
             raise ValueError(f"glance_every_s must be >= 0, got {self.glance_every_s}")
         if self.speed_mps is not None and not 0.5 <= self.speed_mps <= 2.2:

@@ -1,0 +1,39 @@
+"""Named sets of synthetic-street options (``and-build synth --preset NAME``).
+
+``sight``: a street where what the walker sees decides where it goes. People walk its own
+lanes end to end both ways (head-on meetings, people ahead and behind), cross 2.5-4 m in
+front of it at most of its passes, and stroll and stand around it; it sees them late
+(1 s ahead) and passes or stops close (no gap between the bodies), so that pose-only
+extrapolation walks into people the ground truth steps around or waits for. Planters in
+the lanes and awnings at head height (undersides 1.9-2.1 m) on a 6 m walkway make the
+static encounters; stops at the kerbs and the U-turns at the end walls are cued by what
+is ahead. Measured numbers: docs/results.md.
+"""
+
+from __future__ import annotations
+
+from and_dataset.synthetic.options import SynthError, SynthOptions, replace
+
+PRESETS: dict[str, dict[str, object]] = {
+    "sight": {
+        "scene__walkway_width_m": 6.0,
+        "scene__planters_per_100m": 12.0,
+        "scene__overhangs_per_100m": 6.0,
+        "scene__crowd_per_100m2": 4.0,
+        "scene__lane_walkers_per_100m": 40.0,
+        "scene__timed_crossers": 1.0,
+        "walker__personal_space_m": 0.3,
+        "walker__pass_gap_m": 0.0,
+        "walker__lookahead_s": 1.0,
+    },
+}
+
+
+def with_preset(opts: SynthOptions, name: str | None) -> SynthOptions:
+    """``opts`` with preset ``name``'s values (None: unchanged); an unknown name raises
+    ``SynthError`` listing the known ones."""
+    if name is None:
+        return opts
+    if name not in PRESETS:
+        raise SynthError(f"unknown synthetic preset {name!r} (known: {', '.join(PRESETS)})")
+    return replace(opts, **PRESETS[name])

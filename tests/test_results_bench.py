@@ -1,0 +1,66 @@
+"""``bench/results.py`` on its tiny size: seeds, rows not in this build, resume, the writer."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_results", ROOT / "bench" / "results.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow
+def test_tiny_bench_seeds_resume_and_docs(tmp_path):
+    bench = _bench()
+    out, md = tmp_path / "res", tmp_path / "results.md"
+    argv = ["--out", str(out), "--size", "tiny", "--runs", "lookout,depth_only", "--docs", str(md)]
+    res = bench.main(argv)
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True)
+    assert res["commit"] == head.stdout.strip()
+    rows = res["rows"]
+    # Each seed's numbers are its own evaluation's, and the row is their mean and spread.
+    look = rows["lookout"]
+    assert look["seeds"] == [0, 1] and look["n"] == 2
+    per_seed = [
+        json.loads((out / "eval" / f"lookout_s{s}" / "results.json").read_text())["methods"]
+        for s in (0, 1)
+    ]
+    vals = [next(iter(m.values()))["L1_trans"] for m in per_seed]
+    assert look["L1_trans"]["values"] == vals
+    assert look["L1_trans"]["mean"] == pytest.approx(np.mean(vals))
+    assert look["L1_trans"]["std"] == pytest.approx(np.std(vals, ddof=1))
+    assert vals[0] != vals[1]  # two seeds, two models
+    gt = json.loads((out / "eval" / "baselines" / "results.json").read_text())["methods"]["gt"]
+    assert rows["gt"]["Col_dyn_avg"]["mean"] == gt["Col_dyn_avg"] is not None
+    # A variant this build's model lacks is reported, not trained.
+    assert rows["depth_only"]["missing"].startswith("not available in this build")
+    assert not (out / "runs" / "depth_only_s0").exists()
+    # The writer renders from results.json alone.
+    text = md.read_text()
+    assert text == bench.render_markdown(json.loads((out / "results.json").read_text()))
+    assert res["commit"][:12] in text and "not available in this build" in text
+    assert f"{look['L1_trans']['mean']:.2f} ± {look['L1_trans']['std']:.2f}" in text
+    # Resume: finished fits and evaluations are skipped; a lost one is redone alone.
+    marks = {p.name: p.stat().st_mtime_ns for p in (out / "done").iterdir()}
+    (out / "done" / "lookout_s1.json").unlink()
+    evals = out / "eval" / "lookout_s1"
+    for p in sorted(evals.rglob("*"), reverse=True):
+        p.unlink() if p.is_file() else p.rmdir()
+    evals.rmdir()
+    again = bench.main(argv)
+    after = {p.name: p.stat().st_mtime_ns for p in (out / "done").iterdir()}
+    assert after["lookout_s0.json"] == marks["lookout_s0.json"]
+    assert after["lookout_s1.json"] != marks["lookout_s1.json"]
+    # The cut-off fit continued from its checkpoint: the same model as before.
+    assert again["rows"]["lookout"]["L1_trans"]["values"] == vals
