@@ -69,9 +69,13 @@ def simulate(
     # look-ahead steps every 0.25 s up to opts.lookahead_s (default 3.0 s: 12 steps)
     horizon = np.arange(1, int(round(opts.lookahead_s / 0.25)) + 1) * 5
     safe = 0.25 + opts.personal_space_m  # walker radius + margin, plus the person's radius
-    # centre distance kept when passing or stopping, less the person's radius
-    gap = opts.personal_space_m + 0.1 if opts.pass_gap_m is None else opts.pass_gap_m
-    keep = 0.25 + gap
+    def keep(radius: float) -> float:
+        """Centre distance kept from a person of ``radius`` when passing or stopping (the
+        default in the form it always had: default walks stay byte-identical)."""
+        if opts.pass_gap_m is None:
+            return safe + radius + 0.1
+        return 0.25 + opts.pass_gap_m + radius
+
     s, e, e_target, v, ve = 0.0, 0.0, 0.0, 0.0, 0.0
     heading = float(np.arctan2(*route.tangent(np.array(0.0))[::-1]))
     crossing_i = 0
@@ -167,7 +171,7 @@ def simulate(
                 # already too close to stop before it, hurry across ahead of them.
                 pos_now = route.at(np.array(s)) + e * normal
                 ahead_m = float((pxy[j] - pos_now) @ tangent)
-                clear = keep + people.radius[j]
+                clear = keep(people.radius[j])
                 if ahead_m - clear - v * v / (2 * 1.2) > -0.3:
                     yield_to, yield_since = j, t
                 else:
@@ -183,7 +187,7 @@ def simulate(
             ahead_m = float((pxy[j] - pos_now) @ tangent)
             across = float((pxy[j] - pos_now) @ normal)
             moving = np.array([np.cos(phead[j]), np.sin(phead[j])]) @ normal * pspeed[j]
-            clear = keep + people.radius[j]
+            clear = keep(people.radius[j])
             passed = (across * np.sign(moving) > clear) or abs(moving) < 0.2
             if passed or ahead_m < -0.3 or t - yield_since > 12.0:
                 yield_to = -1
@@ -208,7 +212,7 @@ def simulate(
             base_k = route.at(np.array(s_k))
             normal_k = _normal(route, s_k)
             e_p = float((people.xy[min(i + ahead, len(people.t) - 1), j] - base_k) @ normal_k)
-            need = keep + people.radius[j]
+            need = keep(people.radius[j])
             cands = _free_offsets(route, (s, s_k), rects, hw, zebra if crossing_now else None)
             cands = _reachable(cands, e)
             wide = cands[np.abs(cands - e_p) >= need] if len(cands) else cands
