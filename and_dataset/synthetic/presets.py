@@ -29,6 +29,12 @@ PRESETS: dict[str, dict[str, object]] = {
 }
 
 
+# The range the sight preset's ground truth Col_dyn_k (%, exact people, distance variant)
+# keeps: from the paper's real-data GT (97.7 / 93.0 / 85.1) up to 100. Measured on a 45 s
+# street (seed 42): 100.0 / 100.0 / 96.3, Const_Vel 99.4 / 97.8 / 95.1 (docs/results.md).
+SIGHT_GT_COL_DYN = {15: (97.7, 100.0), 25: (93.0, 100.0), 35: (85.1, 100.0)}
+
+
 def with_preset(opts: SynthOptions, name: str | None) -> SynthOptions:
     """``opts`` with preset ``name``'s values (None: unchanged); an unknown name raises
     ``SynthError`` listing the known ones."""
