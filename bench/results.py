@@ -441,7 +441,8 @@ def render_markdown(res: dict) -> str:
 
 def _md_row(rows: dict, name: str, metrics) -> str:
     if name not in rows:
-        return f"| {name} | " + " | ".join("not run" for _ in metrics) + " |"
+        label = runs()[name].label if name in runs() else name
+        return f"| {label} | " + " | ".join("not run" for _ in metrics) + " |"
     r = rows[name]
     if "missing" in r:
         return f"| {r['label']} | {r['missing']} |" + " |" * (len(metrics) - 1)
