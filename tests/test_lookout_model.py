@@ -128,8 +128,11 @@ def test_config_errors_are_one_line_and_name_the_field():
 def test_paper_defaults():
     cfg = ModelConfig(backbone_path="random")
     assert (cfg.image_size, cfg.T1, cfg.T2, cfg.grid_zyx) == (224, 8, 8, (96, 32, 96))
-    vol_cm3 = 1e6 * cfg.voxel_m[0] * cfg.voxel_m[1] * cfg.voxel_m[2]
-    assert vol_cm3 == pytest.approx(600)
+    assert (cfg.voxel_m[0], cfg.voxel_m[2]) == (0.10, 0.10)  # the paper's 10 cm across
+    # Up: from the ground below eyes 1.95 m up to 45 cm above the eye (awnings; the largest
+    # Col_stt threshold is 35 cm), in the paper's 32 layers (docs/model.md).
+    y0 = cfg.grid_min_m[1]
+    assert y0 == -1.95 and y0 + cfg.grid_zyx[1] * cfg.voxel_m[1] == pytest.approx(0.45)
     assert isinstance(build_model(small_cfg(backbone="rgb")), LookOut)
 
 

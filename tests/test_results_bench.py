@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _bench():
     spec = importlib.util.spec_from_file_location("bench_results", ROOT / "bench" / "results.py")
     mod = importlib.util.module_from_spec(spec)
+    sys.modules["bench_results"] = mod  # dataclasses look their module up there
     spec.loader.exec_module(mod)
     return mod
 
@@ -27,7 +29,7 @@ def test_tiny_bench_seeds_resume_and_docs(tmp_path):
     argv = ["--out", str(out), "--size", "tiny", "--runs", "lookout,depth_only", "--docs", str(md)]
     res = bench.main(argv)
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True)
-    assert res["commit"] == head.stdout.strip()
+    assert res["commit"] == head.stdout.strip()  # the commit the numbers were made from
     rows = res["rows"]
     # Each seed's numbers are its own evaluation's, and the row is their mean and spread.
     look = rows["lookout"]
