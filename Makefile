@@ -1,5 +1,5 @@
 # Set-up-free entry points: `make demo` runs the pipeline on a synthetic recording,
-# `make train-demo` trains and evaluates LookOut on synthetic streets (about 4 min),
+# `make train-demo` trains and evaluates LookOut on synthetic streets (a few minutes),
 # `make test` runs the tests. Both create the virtual environment first.
 PY ?= python3.11
 VENV ?= .venv
@@ -26,7 +26,7 @@ train-demo: $(STAMP)
 	$(BIN)/and-train demo --out train-demo-output --overwrite
 
 results: $(STAMP)
-	$(BIN)/python bench/results.py --out out/results
+	$(BIN)/python bench/results.py --out out/results --docs docs/results.md
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

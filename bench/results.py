@@ -183,6 +183,7 @@ class Bench:
         self.runs = {n: r for n, r in runs().items() if names is None or n in names}
         self.data = out / "data" / "dataset"
         self.people = out / "data" / "recordings"
+        self.cached: set[str] = set()
 
     def seeds(self, run: Run) -> tuple[int, ...]:
         return self.size.seeds[run.table]
@@ -191,12 +192,15 @@ class Bench:
         build_synthetic_dataset(self.size.data, self.out / "data", say=self.say)
 
     def ensure_features(self, backbone: str) -> None:
-        folder = self.out / f"features_{backbone}"
-        if (folder / "features.json").is_file() or (folder.is_dir() and any(folder.iterdir())):
+        """The backbone's feature cache, once per call (cache-features keeps a complete cache
+        and redoes one an interrupted call left partial)."""
+        if backbone in self.cached:
             return
         argv = ["and-train", "cache-features", str(self.data), "--backbone", backbone]
         argv += ["--set", "model.image_size=64", "--set", "model.feature_size=16"]
+        folder = self.out / f"features_{backbone}"
         run_cli([*argv, "--out", str(folder), "--allow-unblurred", "--quiet"], say=self.say)
+        self.cached.add(backbone)
 
     def fit(self, name: str, run: Run, seed: int) -> dict:
         """The run's fit for ``seed``: done earlier (its marker), resumed, or new."""
