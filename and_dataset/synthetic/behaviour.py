@@ -69,6 +69,7 @@ def simulate(
     # look-ahead steps every 0.25 s up to opts.lookahead_s (default 3.0 s: 12 steps)
     horizon = np.arange(1, int(round(opts.lookahead_s / 0.25)) + 1) * 5
     safe = 0.25 + opts.personal_space_m  # walker radius + margin, plus the person's radius
+
     def keep(radius: float) -> float:
         """Centre distance kept from a person of ``radius`` when passing or stopping (the
         default in the form it always had: default walks stay byte-identical)."""
