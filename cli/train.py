@@ -21,6 +21,9 @@ def _register() -> None:
     from and_cli.train_cache import cache_features
 
     main.add_command(cache_features)
+    from and_cli.train_pretrain import pretrain_backbone
+
+    main.add_command(pretrain_backbone)
     from and_cli.eval_cmd import eval_
 
     main.add_command(eval_)

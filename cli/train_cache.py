@@ -14,12 +14,13 @@ from and_cli.common import user_errors
 @click.argument("dataset", type=click.Path(path_type=Path))
 @click.option(
     "--backbone",
-    type=click.Choice(["dinov2", "rgb", "cnn"]),
+    type=click.Choice(["dinov2", "rgb", "cnn", "synthetic-pretrained"]),
     help="model.backbone [default: the config's, else dinov2]",
 )
 @click.option(
     "--backbone-path",
-    help="model.backbone_path: dinov2 weights or 'random' [default: the config's].",
+    help="model.backbone_path: dinov2 weights or 'random', or the synthetic-pretrained "
+    "weights file (a CPU stand-in for DINOv2) [default: the config's].",
 )
 @click.option(
     "--config",

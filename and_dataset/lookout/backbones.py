@@ -3,7 +3,9 @@
 ``dinov2``: patch tokens of DINOv2 ViT-S/14 with registers (16 x 16 x 384 at 224 px);
 ``rgb``: the normalised frame itself, average-pooled to the feature grid (paper's w/o DINO);
 ``cnn``: a small convolutional encoder trained from scratch; ``none``: no image features (the
-ablation's PCD-only model, which sees the point-cloud occupancy alone).
+ablation's PCD-only model, which sees the point-cloud occupancy alone);
+``synthetic-pretrained``: a CNN pretrained on synthetic per-pixel class and depth, a CPU
+stand-in for DINOv2 (``synthetic_backbone.py``).
 """
 
 from __future__ import annotations
@@ -169,13 +171,18 @@ def _jsonable(value):
 
 
 def build_backbone(cfg: ModelConfig) -> Backbone:
-    """The backbone a configuration names (dinov2 weights from ``cfg.backbone_path``)."""
+    """The backbone a configuration names (dinov2 / synthetic-pretrained weights from
+    ``cfg.backbone_path``)."""
     if cfg.backbone == "rgb":
         return RGBBackbone(cfg.image_size, cfg.feature_size)
     if cfg.backbone == "none":
         return NoBackbone(cfg.image_size)
     if cfg.backbone == "cnn":
         return CNNBackbone(cfg.image_size, cfg.feature_size, cfg.cnn_dim)
+    if cfg.backbone == "synthetic-pretrained":
+        from and_dataset.lookout.synthetic_backbone import load_backbone
+
+        return load_backbone(cfg.backbone_path, cfg.image_size)
     from and_dataset.lookout import dinov2
 
     if cfg.backbone_path == "random":

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from and_dataset.errors import AndError
 
 KINDS = ("lookout", "egocast")
-BACKBONES = ("dinov2", "rgb", "cnn", "none")
+BACKBONES = ("dinov2", "rgb", "cnn", "none", "synthetic-pretrained")
 VARIANTS = ("bev", "2d-only", "3d-conv")
 SAMPLE_MODES = ("bilinear", "nearest")
 
@@ -20,9 +20,11 @@ class ConfigError(AndError):
 class ModelConfig:
     """Every field is one ``--set model.<field>=value`` / TOML ``[model]`` key."""
 
-    # image encoder: dinov2 (ViT-S/14 + 4 registers) | rgb (w/o DINO) | cnn | none (PCD only)
+    # image encoder: dinov2 (ViT-S/14 + 4 registers) | rgb (w/o DINO) | cnn | none (PCD only) |
+    # synthetic-pretrained (a CNN pretrained on synthetic labels: a CPU stand-in for DINOv2)
     backbone: str = "dinov2"
-    # dinov2 weights: official .pth, Hugging Face folder, hub id, or "random" (tests, benchmarks)
+    # dinov2 weights: official .pth, Hugging Face folder, hub id, or "random" (tests, benchmarks);
+    # synthetic-pretrained: the file `and-train pretrain-backbone` writes
     backbone_path: str | None = None
     # keep the backbone's weights fixed (run under no_grad, eval mode)
     freeze_backbone: bool = True
@@ -44,7 +46,8 @@ class ModelConfig:
     align_corners: bool = False
     # samples with camera depth at or below this (metres) count as behind the camera
     min_depth_m: float = 1e-3
-    # feature grid side for rgb / cnn backbones (dinov2: image_size / patch size)
+    # feature grid side for rgb / cnn backbones (dinov2: image_size / patch size;
+    # synthetic-pretrained: its weights file's)
     feature_size: int = 16
     # channels of the cnn backbone's feature map
     cnn_dim: int = 64
@@ -108,6 +111,11 @@ class ModelConfig:
             raise ConfigError(
                 "model.backbone dinov2 needs model.backbone_path: an official "
                 "dinov2_vits14_reg4_pretrain.pth, a Hugging Face folder or hub id, or 'random'"
+            )
+        if self.backbone == "synthetic-pretrained" and self.backbone_path in (None, "random"):
+            raise ConfigError(
+                "model.backbone synthetic-pretrained needs model.backbone_path: the weights "
+                "file `and-train pretrain-backbone --out PATH` writes"
             )
         if self.kind == "egocast":
             _check_egocast(self)

@@ -1,0 +1,104 @@
+"""``and-train pretrain-backbone``: the synthetic-pretrained backbone's weights file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from and_cli.common import user_errors
+
+
+@click.command("pretrain-backbone")
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    required=True,
+    help="The weights file to write (e.g. backbone.pt).",
+)
+@click.option("--frames", default=512, show_default=True, help="Training frames to render.")
+@click.option(
+    "--val-frames", default=128, show_default=True, help="Held-out frames (other streets)."
+)
+@click.option(
+    "--frames-per-street",
+    default=32,
+    show_default=True,
+    help="Frames from each street, 0.4 s apart.",
+)
+@click.option("--steps", default=1500, show_default=True, help="Optimiser steps.")
+@click.option("--batch", default=16, show_default=True, help="Frames per step.")
+@click.option(
+    "--lr", default=2e-3, show_default=True, help="Peak learning rate (5 % warm-up, then cosine)."
+)
+@click.option("--seed", default=0, show_default=True, help="Streets, initial weights, batches.")
+@click.option(
+    "--image-size",
+    default=64,
+    show_default=True,
+    help="Frame side S (px); must equal the model's model.image_size.",
+)
+@click.option(
+    "--feature-size", default=16, show_default=True, help="Feature grid side (S / it even)."
+)
+@click.option("--dim", default=32, show_default=True, help="Feature channels.")
+@click.option(
+    "--focal",
+    type=float,
+    help="Pinhole focal (px at --image-size) of the rendered frames "
+    "[default: the synthetic benchmark's camera, 18.75 px at 64].",
+)
+@click.option("--threads", default=1, show_default=True, help="torch CPU threads.")
+@click.option("--overwrite", is_flag=True, help="Replace an earlier weights file of this command.")
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+@user_errors
+def pretrain_backbone(
+    out,
+    frames,
+    val_frames,
+    frames_per_street,
+    steps,
+    batch,
+    lr,
+    seed,
+    image_size,
+    feature_size,
+    dim,
+    focal,
+    threads,
+    overwrite,
+    quiet,
+):
+    """Pretrain the synthetic-pretrained backbone: a CPU stand-in for DINOv2.
+
+    Renders synthetic street frames with their exact per-pixel class (sky, ground,
+    facade, obstacle, person) and depth, trains a small CNN to predict them from the
+    RGB, and writes its weights. Use them with `--set model.backbone=synthetic-pretrained
+    --set model.backbone_path=OUT` (fit, cache-features). These are not DINOv2 features:
+    DINOv2 stays the default and the backbone for real data. The same options and seed
+    give the same weights.
+    """
+    from and_dataset.errors import InputError
+    from and_dataset.lookout import synthetic_backbone as sb
+
+    sb.check_output(out, overwrite)
+    try:
+        arch = sb.Arch(image_size=image_size, feature_size=feature_size, dim=dim)
+        cfg = sb.PretrainConfig(
+            frames=frames,
+            val_frames=val_frames,
+            frames_per_street=frames_per_street,
+            steps=steps,
+            batch=batch,
+            lr=lr,
+            seed=seed,
+            focal_px=focal,
+            threads=threads,
+        )
+    except ValueError as exc:
+        raise InputError(f"pretrain-backbone: {exc}") from exc
+    weights, summary = sb.pretrain(arch, cfg, progress=not quiet)
+    sb.save_weights(weights, out, overwrite)
+    click.echo(json.dumps(summary, indent=1))
+    click.echo(f"weights: {out} ({sb.STAND_IN})")
