@@ -244,3 +244,19 @@ def test_pretrain_backbone_command_writes_only_its_own_file(tmp_path):
     assert out.read_text() == "a user's file"
     r = CliRunner().invoke(main, ["pretrain-backbone", "--out", str(out)])
     assert r.exit_code == 1 and "use --overwrite" in r.output
+
+
+def test_runs_and_tables_say_it_is_a_stand_in(tiny, train_dataset, tmp_path):
+    path, _, _ = tiny
+    sets = MODEL + ["model.backbone=synthetic-pretrained", f"model.backbone_path={path}"]
+    sets += ["train.steps=2", "train.val_split=''"]
+    fit = ["fit", "--data", str(train_dataset), "--out", str(tmp_path / "run"), "--quiet"]
+    r = CliRunner().invoke(main, fit + [x for s in sets for x in ("--set", s)])
+    assert r.exit_code == 0, r.output
+    assert f"backbone: {sb.STAND_IN}" in r.output
+    assert sb.STAND_IN in (tmp_path / "run" / "run.json").read_text()
+    ev = ["eval", "--data", str(train_dataset), "--split", "val", "--quiet"]
+    ev += ["--methods", f"const_vel,run:{tmp_path / 'run'}", "--out", str(tmp_path / "ev")]
+    r = CliRunner().invoke(main, ev)
+    assert r.exit_code == 0, r.output
+    assert f"run: {sb.STAND_IN}." in (tmp_path / "ev" / "results.md").read_text()

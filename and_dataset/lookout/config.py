@@ -114,8 +114,8 @@ class ModelConfig:
             )
         if self.backbone == "synthetic-pretrained" and self.backbone_path in (None, "random"):
             raise ConfigError(
-                "model.backbone synthetic-pretrained needs model.backbone_path: the weights "
-                "file `and-train pretrain-backbone --out PATH` writes"
+                "model.backbone synthetic-pretrained needs model.backbone_path: a weights "
+                "file that and-train pretrain-backbone --out PATH writes"
             )
         if self.kind == "egocast":
             _check_egocast(self)

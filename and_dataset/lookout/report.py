@@ -81,6 +81,8 @@ def results_md(result: EvalResult) -> str:
         table_md(result, result.methods),
     ]
     for name, info in result.info.items():
+        if info.get("backbone_note"):
+            parts.append(f"{display_name(name)}: {info['backbone_note']}.\n")
         if info.get("unreachable"):
             parts.append(
                 f"{display_name(name)}: goal unreachable on the occupancy grid in "

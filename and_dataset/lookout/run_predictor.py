@@ -88,6 +88,7 @@ def make_run_predictor(evalset, arg: str | None, options: dict):
         "step": loaded.step,
         "kind": getattr(loaded.model_cfg, "kind", "lookout"),
         "backbone": loaded.model_cfg.backbone,
+        **({"backbone_note": n} if (n := getattr(loaded.model.backbone, "note", None)) else {}),
         "goal": bool(loaded.model_cfg.goal),
     }
     return predictor

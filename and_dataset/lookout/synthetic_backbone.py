@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from and_dataset.atomic import check_file_output
 from and_dataset.errors import InputError, OutputError
 from and_dataset.frame_cache import IMAGENET_MEAN, IMAGENET_STD
 from and_dataset.lookout.backbones import Backbone, _check_images
@@ -117,6 +118,8 @@ class Heads(nn.Module):
 
 class SyntheticPretrainedBackbone(Backbone):
     """The frozen encoder of a weights file (``model.backbone=synthetic-pretrained``)."""
+
+    note = STAND_IN  # said by fit, written into run.json and the evaluation's tables
 
     def __init__(self, arch: Arch, encoder: Encoder, source: str = ""):
         super().__init__()
@@ -432,12 +435,10 @@ def save_weights(weights: dict, out: Path | str, overwrite: bool = False) -> Pat
 
 
 def check_output(out: Path | str, overwrite: bool) -> None:
-    """Refuse early (before minutes of work) an ``--out`` that ``save_weights`` would refuse."""
+    """Refuse early (before minutes of work) an ``--out`` that is a folder, an existing file
+    without ``overwrite``, or with it a file this command did not write."""
     out = Path(out)
-    if out.is_dir():
-        raise OutputError("is a folder; --out must name a file", out)
-    if out.exists() and not overwrite:
-        raise OutputError("exists; use --overwrite to replace it", out)
+    check_file_output(out, overwrite)
     if out.exists():
         try:
             load_weights(out)

@@ -176,6 +176,8 @@ def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> 
         dist.barrier()
     torch.manual_seed(train.seed)  # every rank the same initial weights
     model = build_model(model_cfg).to(device)
+    if getattr(model.backbone, "note", None):  # synthetic-pretrained: say what it is not
+        say(f"backbone: {model.backbone.note}")
     cache_dir, source = _features_source(data, model, train, say)
     feature_id = model.backbone.feature_id() if cache_dir is not None else None
     train_ds = open_split(data, train.train_split, model_cfg, train, cache_dir, feature_id)
@@ -227,6 +229,8 @@ def fit(
             "dataset": str(Path(data).resolve()),
             "world": world.size,
         }
+        if getattr(model.backbone, "note", None):
+            info["backbone_note"] = model.backbone.note
         runs.create(run, info, to_toml(train, model_cfg), overwrite)
     if world.size > 1:
         dist.barrier()
