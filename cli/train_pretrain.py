@@ -8,6 +8,9 @@ from pathlib import Path
 import click
 
 from and_cli.common import user_errors
+from and_dataset.lookout.pipeline import SynthDatasetConfig
+
+_BENCH = SynthDatasetConfig(locations=())
 
 
 @click.command("pretrain-backbone")
@@ -40,14 +43,18 @@ from and_cli.common import user_errors
     help="Frame side S (px); must equal the model's model.image_size.",
 )
 @click.option(
-    "--feature-size", default=16, show_default=True, help="Feature grid side (S / it even)."
+    "--feature-size",
+    default=16,
+    show_default=True,
+    help="Feature grid side g (S / g must be even).",
 )
 @click.option("--dim", default=32, show_default=True, help="Feature channels.")
 @click.option(
     "--focal",
     type=float,
-    help="Pinhole focal (px at --image-size) of the rendered frames "
-    "[default: the synthetic benchmark's camera, 18.75 px at 64].",
+    help="Pinhole focal (px at --image-size) of the rendered frames; match the dataset's "
+    f"camera [default: the synthetic benchmark's, {_BENCH.focal_px * 64 / _BENCH.frame_px:g} "
+    "px at 64].",
 )
 @click.option("--threads", default=1, show_default=True, help="torch CPU threads.")
 @click.option("--overwrite", is_flag=True, help="Replace an earlier weights file of this command.")
