@@ -58,6 +58,9 @@ def main() -> None:
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument(
+        "--backbones", default="rgb,synthetic-pretrained", help="train these; eval needs both"
+    )
     args = ap.parse_args()
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -65,14 +68,15 @@ def main() -> None:
     data = out / "data" / "dataset"
     if not (data / "meta" / "info.json").is_file():
         build_synthetic_dataset(DATA, out / "data", workers=args.threads)
+    names = args.backbones.split(",")
     weights = args.weights.resolve() if args.weights else out / "backbone.pt"
-    if not weights.is_file():
+    if "synthetic-pretrained" in names and not weights.is_file():
         step = run_cli(["and-train", "pretrain-backbone", "--out", str(weights), "--quiet"])
         print(f"pretrain-backbone: {step.seconds:.0f} s")
     model = [s for s in MODEL if not s.startswith("model.backbone=")]
     runs: dict[str, list[Path]] = {}
     seconds: dict[str, float] = {}
-    for name in ("rgb", "synthetic-pretrained"):
+    for name in names:
         sets = backbone_sets(name, weights) + model
         argv = ["and-train", "cache-features", str(data), "--out", str(out / "features")]
         argv += [a for s in sets for a in ("--set", s)] + ["--allow-unblurred", "--quiet"]
@@ -87,6 +91,8 @@ def main() -> None:
             step = run_cli(fit_argv(data, run, common))
             seconds[run.name] = step.seconds
             print(f"  {run.name}: {step.seconds:.0f} s")
+    if len(names) < 2:
+        return
     methods = ["const_vel", "lin_ext"] + [f"run:{r}" for rs in runs.values() for r in rs]
     step = run_cli(eval_argv(data, out / "eval", methods))
     res = json.loads((out / "eval" / "results.json").read_text())["methods"]

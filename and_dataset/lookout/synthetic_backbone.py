@@ -299,7 +299,9 @@ def losses(
 
 
 @torch.no_grad()
-def evaluate(encoder: Encoder, heads: Heads, data: dict, train: dict, batch: int = 64) -> dict:
+def evaluate(
+    encoder: Encoder, heads: Heads, data: dict, train: dict, names=(), batch: int = 64
+) -> dict:
     """Held-out class accuracy and depth L1 (m, surfaces within ``MAX_DEPTH_M``), with the
     trivial baselines from the training frames: the most frequent class and the median
     depth at each pixel position."""
@@ -324,7 +326,7 @@ def evaluate(encoder: Encoder, heads: Heads, data: dict, train: dict, batch: int
     for c in range(k):
         m = lab == c
         if m.any():
-            per_class[c] = float((pred_c[m] == c).mean())
+            per_class[names[c] if c < len(names) else str(c)] = float((pred_c[m] == c).mean())
     return {
         "class_accuracy": float((pred_c == lab).mean()),
         "class_accuracy_pixel_majority": float((majority[None] == lab).mean()),
@@ -352,13 +354,19 @@ def _warm_cosine(steps: int):
     return factor
 
 
-def pretrain(
-    arch: Arch, cfg: PretrainConfig, say=print, progress: bool = True
-) -> tuple[dict, dict]:
+def pretrain(arch: Arch, cfg: PretrainConfig, progress: bool = True) -> tuple[dict, dict]:
     """Render, train and evaluate; returns the weights file's dict and a summary."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)
+    try:
+        return _pretrain(arch, cfg, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _pretrain(arch: Arch, cfg: PretrainConfig, progress: bool) -> tuple[dict, dict]:
     from tqdm import tqdm
 
-    torch.set_num_threads(cfg.threads)
     focal = cfg.focal_px if cfg.focal_px is not None else default_focal(arch.image_size)
     t0 = time.perf_counter()
     args = (arch.image_size, focal, cfg.frames_per_street, cfg.supersample, progress)
@@ -392,7 +400,7 @@ def pretrain(
         sched.step()
         curve.append((float(ce.detach()), float(l1.detach())))
     t_train = time.perf_counter() - t1
-    metrics = evaluate(encoder, heads, val, train)
+    metrics = evaluate(encoder, heads, val, train, arch.classes)
     window = max(1, min(50, cfg.steps // 10))
     first = np.mean(curve[:window], axis=0)
     last = np.mean(curve[-window:], axis=0)
