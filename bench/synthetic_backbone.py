@@ -106,7 +106,8 @@ def main() -> None:
         summary[name] = {c: [float(v.mean()), float(v.std(ddof=1))] for c, v in vals.items()}
         summary[name]["per_seed"] = {c: v.tolist() for c, v in vals.items()}
         cells = [f"{v.mean():.3f} ± {v.std(ddof=1):.3f}" for v in vals.values()]
-        print(f"| LookOut, {name} | " + " | ".join(cells) + f" | {len(rs)} |")
+        label = f"LookOut, {name}" + (" (CPU stand-in for DINOv2)" if name != "rgb" else "")
+        print(f"| {label} | " + " | ".join(cells) + f" | {len(rs)} |")
     summary["fit_seconds"] = seconds
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
 
