@@ -11,7 +11,9 @@ as mean +- std over the seeds and writes OUT/summary.json.
 
 Without ``--weights`` it builds OUT/backbone.pt with ``and-train pretrain-backbone``
 (defaults). Each stage reuses what an earlier call completed (dataset, weights, caches,
-finished runs), so a cut-off call can be rerun.
+finished runs), so a cut-off call can be rerun. Run one call per OUT at a time: a run
+without its final checkpoint is retrained from scratch (``--backbones`` and ``--seeds``
+split the fits between calls that run side by side; the table needs both backbones).
 """
 
 from __future__ import annotations
