@@ -95,6 +95,8 @@ def runs() -> dict[str, Run]:
     """Every learned row of both tables, by run name."""
     b = lookout_backbone()
     look = tuple(s.replace("=rgb", f"={b}").replace("_rgb", f"_{b}") for s in RGB)
+    if b == SEMANTIC_BACKBONE:
+        look += ("model.backbone_path=WEIGHTS",)  # the bench's own pretrain-backbone file
     return {
         "egocast": Run("EgoCast", 1, tuple(RGB), kind="egocast"),
         "lookout": Run("LookOut", 1, look, backbone=b),
@@ -122,6 +124,7 @@ class BenchSize:
     steps: int
     seeds: dict[int, tuple[int, ...]] = field(default_factory=dict)  # table -> seeds
     sets: tuple[str, ...] = ()  # after COMMON and the run's own
+    pretrain: tuple[str, ...] = ()  # and-train pretrain-backbone options (its defaults: ())
 
 
 FULL = BenchSize(
@@ -148,6 +151,7 @@ TINY = BenchSize(  # the bench's test: seconds
     steps=3,
     seeds={1: (0, 1), 2: (0, 1)},
     sets=("train.batch_size=2",),
+    pretrain=("--frames", "8", "--val-frames", "4", "--steps", "3", "--batch", "2"),
 )
 SIZES = {"full": FULL, "tiny": TINY}
 
@@ -191,6 +195,17 @@ class Bench:
     def ensure_data(self) -> None:
         build_synthetic_dataset(self.size.data, self.out / "data", say=self.say)
 
+    @property
+    def weights(self) -> Path:
+        return self.out / "synthetic_backbone.pt"
+
+    def ensure_weights(self) -> None:
+        """The synthetic-pretrained backbone's weights, built once (seed 0) and kept."""
+        if self.weights.is_file():
+            return
+        argv = ["and-train", "pretrain-backbone", "--out", str(self.weights), "--seed", "0"]
+        run_cli([*argv, *self.size.pretrain, "--quiet"], say=self.say)
+
     def ensure_features(self, backbone: str) -> None:
         """The backbone's feature cache, once per call (cache-features keeps a complete cache
         and redoes one an interrupted call left partial)."""
@@ -198,6 +213,9 @@ class Bench:
             return
         argv = ["and-train", "cache-features", str(self.data), "--backbone", backbone]
         argv += ["--set", "model.image_size=64", "--set", "model.feature_size=16"]
+        if backbone == SEMANTIC_BACKBONE:
+            self.ensure_weights()
+            argv += ["--set", f"model.backbone_path={self.weights}"]
         folder = self.out / f"features_{backbone}"
         run_cli([*argv, "--out", str(folder), "--allow-unblurred", "--quiet"], say=self.say)
         self.cached.add(backbone)
@@ -211,7 +229,10 @@ class Bench:
         if "train.features=FEATURES_" + run.backbone in run.sets:
             self.ensure_features(run.backbone)
         sets = [
-            s.replace("FEATURES_", str(self.out / "features_")) for s in COMMON + list(run.sets)
+            s.replace("FEATURES_", str(self.out / "features_")).replace(
+                "WEIGHTS", str(self.weights)
+            )
+            for s in COMMON + list(run.sets)
         ]
         sets += [*self.size.sets, f"train.steps={self.size.steps}", f"train.seed={seed}"]
         folder = self.out / "runs" / key
