@@ -23,10 +23,15 @@ def _bench():
 
 
 @pytest.mark.slow
-def test_tiny_bench_seeds_resume_and_docs(tmp_path):
+def test_tiny_bench_seeds_resume_and_docs(tmp_path, monkeypatch):
     bench = _bench()
+    # A variant whose model option this build lacks (every real one is in the build now).
+    known = bench.runs
+    unbuilt = bench.Run("Future input", 2, ("model.future_input=true",), needs=("future_input",))
+    monkeypatch.setattr(bench, "runs", lambda: {**known(), "future_input": unbuilt})
     out, md = tmp_path / "res", tmp_path / "results.md"
-    argv = ["--out", str(out), "--size", "tiny", "--runs", "lookout,depth_only", "--docs", str(md)]
+    names = "lookout,depth_only,future_input"
+    argv = ["--out", str(out), "--size", "tiny", "--runs", names, "--docs", str(md)]
     res = bench.main(argv)
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True)
     assert res["commit"] == head.stdout.strip()  # the commit the numbers were made from
@@ -45,9 +50,11 @@ def test_tiny_bench_seeds_resume_and_docs(tmp_path):
     assert vals[0] != vals[1]  # two seeds, two models
     gt = json.loads((out / "eval" / "baselines" / "results.json").read_text())["methods"]["gt"]
     assert rows["gt"]["Col_dyn_avg"]["mean"] == gt["Col_dyn_avg"] is not None
-    # A variant this build's model lacks is reported, not trained.
-    assert rows["depth_only"]["missing"].startswith("not available in this build")
-    assert not (out / "runs" / "depth_only_s0").exists()
+    # Depth only trains on the dataset's stored depth; a variant this build's model lacks
+    # is reported, not trained.
+    assert rows["depth_only"]["n"] == 2 and "missing" not in rows["depth_only"]
+    assert rows["future_input"]["missing"] == "not available in this build (no model.future_input)"
+    assert not (out / "runs" / "future_input_s0").exists()
     # The writer renders from results.json alone.
     text = md.read_text()
     assert text == bench.render_markdown(json.loads((out / "results.json").read_text()))
