@@ -142,12 +142,30 @@ def read_ingested(path: Path | str) -> IngestedRecording:
     if not path.is_dir():
         raise InputError("ingested recording not found", path)
     if not is_complete(path):
+        _refuse_other_kind(path)
         raise InputError("ingest is incomplete (no complete manifest.json); rerun ingest", path)
     manifest = json.loads((path / MANIFEST).read_text())
     if manifest.get("format") != FORMAT:
         raise InputError(f"not an ingested recording (format {manifest.get('format')!r})", path)
     camera = json.loads((path / "camera.json").read_text())
     return IngestedRecording(path=path, manifest=manifest, camera=camera)
+
+
+def _refuse_other_kind(path: Path) -> None:
+    """Name what ``path`` is when it is a dataset or a work folder, not one recording."""
+    if DATASET.owns(path):
+        raise InputError(
+            "is an AND dataset, not an ingested recording; give one recording of the work "
+            "folder `and-build ingest` wrote (WORK/<name>)",
+            path,
+        )
+    names = [c.name for c in sorted(path.iterdir()) if c.is_dir() and is_complete(c)]
+    if names:
+        raise InputError(
+            f"is a work folder, not one ingested recording; give one of its recordings "
+            f"(e.g. {path / names[0]})",
+            path,
+        )
 
 
 def find_recordings(path: Path | str) -> tuple[list[Path], list[Path]]:

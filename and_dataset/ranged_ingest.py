@@ -64,7 +64,7 @@ def ingest_in_ranges(
     results: dict[int, Result] = {}
     builds: dict[int, _Build] = {}
     tasks: list[FrameRange] = []  # in the order they were submitted
-    bar = tqdm(total=0, desc="ingest", unit="frame", disable=not progress)
+    bar = None  # made with the first planned frames: no bar is shown before an error
 
     def planned():
         """Each recording's ranges right after its plan: the first ones run while the next
@@ -82,19 +82,23 @@ def ingest_in_ranges(
                 continue
             ranges = plan_ranges(plan, tmp, k, range_frames, executor.share, executor.remote)
             builds[k] = _Build(plan, context, tmp, len(ranges))
+            nonlocal bar
+            if bar is None:
+                bar = tqdm(total=0, desc="ingest", unit="frame", disable=not progress)
             bar.total += len(plan.keep)
             bar.refresh()
             tasks.extend(ranges)
             yield from ranges
 
     try:
-        with bar:
-            for n, outcome in executor.as_completed(run_range, planned()):
-                bar.update(len(tasks[n].indices))
-                done = _range_done(builds, tasks[n], outcome)
-                if done is not None:
-                    results[tasks[n].recording] = done
+        for n, outcome in executor.as_completed(run_range, planned()):
+            bar.update(len(tasks[n].indices))
+            done = _range_done(builds, tasks[n], outcome)
+            if done is not None:
+                results[tasks[n].recording] = done
     finally:  # an interrupt or a bug: no build folder is left behind
+        if bar is not None:
+            bar.close()
         why = sys.exc_info()[1] or AndError("stopped")
         for b in builds.values():
             if b.context is not None:

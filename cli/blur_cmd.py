@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import click
@@ -132,7 +133,16 @@ def _detector_options(fn):
             help="JPEG quality of re-encoded (blurred) frames.",
         ),
         click.option("--progress/--no-progress", default=True, help="Show progress bars."),
+        click.option("--quiet", is_flag=True, help="No progress bars (as --no-progress)."),
     ]
+    inner = fn
+
+    @functools.wraps(inner)
+    def fn(*args, quiet: bool = False, **kwargs):
+        if quiet:  # the one spelling every command takes
+            kwargs["progress"] = False
+        return inner(*args, **kwargs)
+
     for option in reversed(options):
         fn = option(fn)
     return fn

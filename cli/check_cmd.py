@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import check_vrs_mps_order, quiet_option, user_errors
 from and_dataset.recording_check import CheckConfig, check_entry, format_report
 from and_dataset.sources.manifest import RecordingEntry, read_manifest
 
@@ -22,6 +22,7 @@ def entries_from(paths, manifest, folders) -> list[RecordingEntry]:
         raise click.UsageError("give VRS MPS pairs, --folder DIR or --manifest FILE")
     entries = read_manifest(manifest) if manifest is not None else []
     for vrs, mps in zip(paths[::2], paths[1::2], strict=True):
+        check_vrs_mps_order(vrs, mps)
         entries.append(RecordingEntry(Path(vrs).stem, "", None, vrs=Path(vrs), mps=Path(mps)))
     entries += [RecordingEntry(f.name, "", None, folder=f) for f in folders]
     return entries
@@ -51,8 +52,9 @@ def entries_from(paths, manifest, folders) -> list[RecordingEntry]:
     default=D.min_valid_poses,
     help="Fail below this share of RGB frames with a valid pose (ingest's gap rule).",
 )
+@quiet_option()
 @user_errors
-def check(paths, manifest, folders, min_coverage, min_valid_poses):
+def check(paths, manifest, folders, min_coverage, min_valid_poses, quiet):
     """Check recordings before a build: VRS streams against the paper's recording profile
     (RGB 20 fps, SLAM, eye tracking, IMU), MPS summary.json, trajectory coverage of the
     RGB frames, valid poses, graph_uid changes. Prints a table per recording; exits 1

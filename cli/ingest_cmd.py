@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import entry_inputs, user_errors
+from and_cli.common import check_vrs_mps_order, entry_inputs, user_errors
 from and_dataset.atomic import INGESTED, check_container
 from and_dataset.errors import AndError
 from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES, MIN_FUSED_FRAMES_FOR_PROCESSES
@@ -205,6 +205,7 @@ def ingest(
     elif folder is not None:
         entries = [RecordingEntry(name or folder.name, location, split, folder=folder)]
     else:
+        check_vrs_mps_order(vrs, mps)
         entries = [RecordingEntry(name or vrs.stem, location, split, vrs=vrs, mps=mps)]
     check_container(out, INGESTED, entry_inputs(entries))
     fused = fused_blur() if blur else None

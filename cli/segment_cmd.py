@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import overwrite_option, user_errors
+from and_cli.common import overwrite_option, quiet_option, user_errors
 from and_dataset.atomic import DATASET, EXPORT, check_output
 from and_dataset.errors import InputError
 from and_dataset.ingested import find_recordings
@@ -159,8 +159,9 @@ def dataset_summary(root: Path) -> dict:
 @click.command()
 @click.argument("dataset", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print JSON for machines.")
+@quiet_option()
 @user_errors
-def info(dataset, as_json):
+def info(dataset, as_json, quiet):
     """Summarise a dataset: clips per split, frames, bytes, parameters."""
     if as_json:
         click.echo(json.dumps(dataset_summary(dataset), indent=2, sort_keys=True))
@@ -252,8 +253,9 @@ def print_info(dataset: Path) -> None:
     is_flag=True,
     help="Also decode every stored frame (slower). Default: off.",
 )
+@quiet_option()
 @user_errors
-def validate(dataset, deep):
+def validate(dataset, deep, quiet):
     """Check every checksum, schema, frame reference and pose; non-zero exit on problems."""
     from and_dataset.shards.validate import validate_dataset
 

@@ -60,6 +60,7 @@ def cache_features(
     import torch
 
     from and_dataset.lookout.cache import build_cache
+    from and_dataset.lookout.fit_start import check_blurred
     from and_dataset.lookout.model import build_model
     from and_dataset.lookout.trainconfig import load
 
@@ -69,6 +70,7 @@ def cache_features(
     if backbone_path:
         sets.append(f"model.backbone_path={json.dumps(backbone_path)}")
     train, model_cfg = load(config, sets)
+    check_blurred(dataset, allow_unblurred or train.allow_unblurred, "--allow-unblurred")
     torch.manual_seed(train.seed)
     model = build_model(model_cfg)
     folder = build_cache(

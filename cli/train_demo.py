@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import overwrite_option, user_errors
+from and_cli.common import overwrite_option, quiet_option, user_errors
 
 
 @click.command("demo")
@@ -20,8 +20,9 @@ from and_cli.common import overwrite_option, user_errors
 @click.option("--steps", default=400, help="Optimiser steps of each training run.")
 @click.option("--threads", default=1, help="CPU threads per process (and render processes).")
 @overwrite_option("Replace an earlier and-train demo output in --out.")
+@quiet_option("Accepted by every command; the demo's own steps already run without bars.")
 @user_errors
-def demo(out, duration, steps, threads, overwrite):
+def demo(out, duration, steps, threads, overwrite, quiet):
     """The training loop end to end, small: two synthetic streets (one held out), LookOut
     and the EgoCast-style baseline trained briefly, the paper's metrics table for them and
     the baselines, and `and-train viz` pictures (about 2.5 min on 2 cores)."""

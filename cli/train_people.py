@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import overwrite_option, user_errors
+from and_cli.common import overwrite_option, quiet_option, user_errors
 
 
 @click.command("people")
@@ -34,6 +34,7 @@ from and_cli.common import overwrite_option, user_errors
 @click.option(
     "--allow-unblurred", is_flag=True, help="Read a dataset built with --allow-unblurred."
 )
+@quiet_option("No progress bar.")
 @user_errors
 def people(
     dataset,
@@ -46,6 +47,7 @@ def people(
     batch,
     device,
     allow_unblurred,
+    quiet,
 ):
     """Run a depth and a segmentation model over the dataset's frames and write the
     depth-mask layout (and-train eval --people depth-mask:OUT reads it)."""
@@ -59,5 +61,7 @@ def people(
     check_people_output(out, overwrite, [dataset, depth_model, seg_model])
     models = TransformersPeople(depth_model, seg_model, person_label, device)
     info = model_info(depth_model, seg_model, person_label)
-    meta = annotate_people(dataset, models, out, split, overwrite, batch, allow_unblurred, info)
+    meta = annotate_people(
+        dataset, models, out, split, overwrite, batch, allow_unblurred, info, not quiet
+    )
     click.echo(f"{meta['frames']} frames annotated in {out}")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import overwrite_option, user_errors
+from and_cli.common import overwrite_option, quiet_option, user_errors
 from and_dataset.errors import AndError
 
 
@@ -41,8 +41,11 @@ from and_dataset.errors import AndError
 @click.option(
     "--allow-unblurred", is_flag=True, help="Read a dataset built with --allow-unblurred."
 )
+@quiet_option()
 @user_errors
-def viz(data, split, predictions, method, out, overwrite, clips, video, people, allow_unblurred):
+def viz(
+    data, split, predictions, method, out, overwrite, clips, video, people, allow_unblurred, quiet
+):
     """Draw predictions over the dataset: past (white), ground truth and prediction
     (colour by time) from above and on the last past frame, and a roll-out video."""
     from and_dataset.atomic import check_output

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import overwrite_option, user_errors
+from and_cli.common import overwrite_option, quiet_option, user_errors
 from and_dataset.errors import InputError
 
 
@@ -42,8 +42,9 @@ def _kind(source: Path) -> str:
     help="The dataset of an evaluation; by default the one its results.json names.",
 )
 @overwrite_option("Replace an existing .rrd file (only a Rerun recording is replaced).")
+@quiet_option()
 @user_errors
-def viz(source, out, limit, clip_ids, dataset, overwrite):
+def viz(source, out, limit, clip_ids, dataset, overwrite, quiet):
     """Write a Rerun view of SOURCE: an ingested recording, a dataset, or an evaluation."""
     from and_dataset.interop import rerun_view
 

@@ -74,7 +74,7 @@ def test_resume_continues_exactly(train_dataset, tmp_path):
     b = tmp_path / "b"
     fit(train_dataset, train, model, b, stop_after=5, **quiet)
     assert max(r["step"] for r in read_metrics(b / "metrics.csv")) == 5
-    with pytest.raises(AndError, match="pass --resume to continue"):
+    with pytest.raises(AndError, match="pass --resume to continue it"):
         fit(train_dataset, train, model, b, **quiet)
     fit(train_dataset, train, model, b, resume=True, stop_after=8, **quiet)
     fit(train_dataset, train, model, b, resume=True, **quiet)
@@ -131,7 +131,7 @@ def test_run_folder_and_cli(train_dataset, tmp_path):
     ]
     # A second fit into the same folder is refused; --overwrite replaces only our files.
     r = CliRunner().invoke(main, args + sets)
-    assert r.exit_code == 1 and "pass --resume to continue the run or --overwrite" in r.stderr
+    assert r.exit_code == 1 and "pass --resume to continue it or --overwrite" in r.stderr
     (run / "notes.txt").write_text("mine")
     r = CliRunner().invoke(main, args + sets + ["--overwrite"])
     assert r.exit_code == 0 and (run / "notes.txt").read_text() == "mine"
@@ -152,7 +152,7 @@ def test_overwrite_refuses_a_folder_it_did_not_make(train_dataset, tmp_path):
     user.mkdir()
     (user / "thesis.tex").write_text("precious")
     train, model = tiny("train.steps=1")
-    with pytest.raises(AndError, match="is not a run folder made by and-train"):
+    with pytest.raises(AndError, match="is not a run folder of and-train fit"):
         fit(train_dataset, train, model, user, overwrite=True, progress=False)
     assert sorted(p.name for p in user.iterdir()) == ["thesis.tex"]
 

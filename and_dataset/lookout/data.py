@@ -105,7 +105,8 @@ class EpochSampler(Sampler[int]):
         self.skip = 0
         if self.batches == 0:
             raise InputError(
-                f"{n} training clips give no batch of {batch_size} per rank on {world} rank(s)"
+                f"{n} training clips give no batch of {batch_size} per rank on {world} rank(s); "
+                f"pass a smaller --set train.batch_size"
             )
 
     def set_position(self, epoch: int, skip: int) -> None:

@@ -79,6 +79,18 @@ def predict_recording(
     out = Path(out)
     check_file_output(out, overwrite, inputs=[ing.path, Path(run)])
     loaded = load_run(run, device)
+    if goal_world is not None and not loaded.model_cfg.goal:
+        raise InputError(
+            "--goal given, but the run's model takes no goal (model.goal = false in its "
+            "config.toml); drop --goal or train with --set model.goal=true",
+            loaded.folder,
+        )
+    if goal_world is None and loaded.model_cfg.goal:
+        raise InputError(
+            "the run's model is goal-conditioned (model.goal = true); pass --goal x,y,z "
+            "(world coordinates, metres)",
+            loaded.folder,
+        )
     step_s = run_step_s(loaded.folder) if step_s is None else step_s
     pred = LookOutPredictor(loaded.model, step_s=step_s, command_steps=command_steps, device=device)
     index_of = dict(zip(ing.t_ns.tolist(), ing.frame_index.tolist(), strict=True))

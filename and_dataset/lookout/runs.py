@@ -58,27 +58,46 @@ def check_folder(path: Path | str, resume: bool, overwrite: bool) -> RunFolder:
     if resume and overwrite:
         raise OutputError("--resume and --overwrite exclude each other", run.path)
     if run.path.exists() and not run.path.is_dir():
-        raise OutputError("exists and is not a folder", run.path)
+        raise OutputError("exists and is not a folder; choose another --out", run.path)
     non_empty = run.path.is_dir() and any(run.path.iterdir())
     if resume:
-        if not run.is_run() or not run.last.is_file():
-            raise InputError("nothing to resume (no run.json and checkpoints/last.pt)", run.path)
-    elif non_empty:
-        if not overwrite:
-            raise OutputError(
-                "exists; pass --resume to continue the run or --overwrite to replace it", run.path
-            )
+        if not run.path.exists():
+            raise InputError("no such run folder to resume; start it without --resume", run.path)
         if not run.is_run():
-            raise OutputError(
-                "is not a run folder made by and-train; refusing to replace it", run.path
+            raise InputError(
+                "nothing to resume: not a run folder of and-train fit (no run.json)", run.path
             )
+        if not run.last.is_file():
+            raise InputError(
+                "nothing to resume: the run stopped before its first checkpoint (no "
+                "checkpoints/last.pt); start it again without --resume (its files are replaced)",
+                run.path,
+            )
+    elif non_empty and not run.is_run():
+        raise OutputError(
+            "exists and is not a run folder of and-train fit (no run.json); nothing was "
+            "changed: choose another --out or empty it",
+            run.path,
+        )
+    elif non_empty and run.last.is_file() and not overwrite:
+        raise OutputError(
+            "holds a run with checkpoints; pass --resume to continue it or --overwrite to "
+            "replace it",
+            run.path,
+        )
     return run
+
+
+def is_unstarted(run: RunFolder) -> bool:
+    """A run folder whose run stopped before its first checkpoint: nothing in it to resume,
+    so a new start replaces its files without --overwrite."""
+    return run.is_run() and not run.last.is_file()
 
 
 def create(run: RunFolder, info: dict, config_toml: str, overwrite: bool) -> None:
     """Make the folder (replacing only and-train's own files when ``overwrite``)."""
     try:
-        if overwrite:
+        if overwrite or is_unstarted(run):
             for name in OURS:
                 p = run.path / name
                 if p.is_dir():

@@ -21,6 +21,7 @@ from and_dataset.errors import AndError, InputError
 from and_dataset.lookout import runs
 from and_dataset.lookout.cache import find_cache
 from and_dataset.lookout.data import Position, TrainStream, open_split, to_device, val_batches
+from and_dataset.lookout.fit_start import check_blurred, check_checksums
 from and_dataset.lookout.optim import build_optimizer, build_scheduler, clip_gradients
 from and_dataset.lookout.trainconfig import RESUMABLE_KEYS, TrainConfig, diff, to_toml
 
@@ -136,6 +137,7 @@ def resolve_resume(out: Path | str, sets=()):
     """On ``--resume``: the run's saved config, with ``--set`` only of bookkeeping keys."""
     from and_dataset.lookout.trainconfig import apply_sets, read_toml, resolve
 
+    runs.check_folder(out, resume=True, overwrite=False)  # names what is missing
     saved = read_toml(runs.RunFolder(out).config)
     old_train, old_model = resolve(saved)
     train, model = resolve(apply_sets(saved, sets))
@@ -172,6 +174,8 @@ def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> 
     world = init_world(train.device)
     device = pick_device(train.device, world)
     run = runs.check_folder(out, resume, overwrite)
+    check_blurred(data, train.allow_unblurred, "--set train.allow_unblurred=true")
+    check_checksums(data)
     if world.size > 1:  # every rank has looked before rank 0 creates anything
         dist.barrier()
     torch.manual_seed(train.seed)  # every rank the same initial weights
@@ -221,7 +225,14 @@ def fit(
     if resume:
         state = runs.restore(run, model, opt, sched, device, world.size, data)
         step, position, acc = state["step"], Position(**state["position"]), _Acc(**state["acc"])
-    elif world.main:
+        say(f"resuming from step {step} ({run.last})")
+    stream = TrainStream(
+        s.train_ds, train.batch_size, world.rank, world.size, train.seed, train.workers
+    )
+    stream.position = position
+    batches = iter(stream)
+    first = next(batches)  # read before anything is written: a bad start leaves no folder
+    if not resume and world.main:
         info = {
             "made_by": "and-train fit",
             "dataset": str(Path(data).resolve()),
@@ -238,11 +249,6 @@ def fit(
     if world.size > 1:
         ids = [device.index] if device.type == "cuda" else None
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
-    stream = TrainStream(
-        s.train_ds, train.batch_size, world.rank, world.size, train.seed, train.workers
-    )
-    stream.position = position
-    batches = iter(stream)
     result = FitResult(Path(out), step, features=s.source, main=world.main)
     end = train.steps if stop_after is None else min(train.steps, stop_after)
     bar = tqdm(
@@ -255,7 +261,8 @@ def fit(
     set_train_mode(model)
     t_log = time.perf_counter()
     while step < end:
-        batch = to_device(next(batches), device)
+        batch = to_device(first if first is not None else next(batches), device)
+        first = None
         loss, parts = loss_of(net, batch, train, device)
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -145,6 +145,11 @@ def _type_name(tp) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+def _a(name: str) -> str:
+    """``name`` with its article: "an int", "a float"."""
+    return f"an {name}" if name[0] in "aeiou" else f"a {name}"
+
+
 def _coerce(value, tp, key: str):
     """``value`` (from TOML) as type ``tp``; a ConfigError naming ``key`` if it does not fit."""
     origin, args = typing.get_origin(tp), typing.get_args(tp)
@@ -159,7 +164,7 @@ def _coerce(value, tp, key: str):
                 return _coerce(value, arg, key)
             except ConfigError:
                 pass
-        raise ConfigError(f"{key}: {value!r} is not a {_type_name(tp)}")
+        raise ConfigError(f"{key}: {value!r} is not {_a(_type_name(tp))}")
     if origin is tuple:
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{key}: expected a list like [1, 2], got {value!r}")
@@ -180,7 +185,7 @@ def _coerce(value, tp, key: str):
     elif tp is str:
         if isinstance(value, str):
             return value
-    raise ConfigError(f"{key}: {value!r} is not a {_type_name(tp)}")
+    raise ConfigError(f"{key}: {value!r} is not {_a(_type_name(tp))}")
 
 
 def _parse_literal(text: str):
