@@ -161,9 +161,12 @@ POOL_THREADS = 0  # in a ProcessExecutor worker: the threads each task may use (
 def _init_pool_worker(threads: int) -> None:
     import cv2
 
+    from and_dataset.interrupts import ignore_sigint
+
     global POOL_THREADS
     POOL_THREADS = threads
     cv2.setNumThreads(threads)
+    ignore_sigint()  # Ctrl-C: the main process stops the pool and cleans up
 
 
 def import_ray():

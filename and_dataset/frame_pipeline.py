@@ -18,6 +18,7 @@ import cv2
 from tqdm import tqdm
 
 from and_dataset.errors import OutputError
+from and_dataset.interrupts import ignore_sigint
 from and_dataset.sources.jpeg import Decode
 
 _WORKER: dict = {}
@@ -55,6 +56,7 @@ def write_frame(path: Path, pixels, undistort, quality: int, blurrer=None, key: 
 
 def _init_worker(frames, undistort, quality: int, decode: Decode, fused) -> None:
     cv2.setNumThreads(1)  # one core per process
+    ignore_sigint()  # Ctrl-C: the main process stops the pool and cleans up
     blurrer = fused.build() if fused is not None else None
     _WORKER.update(
         frames=frames, undistort=undistort, quality=quality, decode=decode, blurrer=blurrer

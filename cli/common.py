@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import functools
+import shlex
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import click
 
 from and_dataset.errors import AndError, InputError
+from and_dataset.interrupts import EXIT_CODE as INTERRUPT_EXIT
+from and_dataset.interrupts import Interrupted
 
 OVERWRITE_HELP = (
     "Replace an existing output of this command (moved aside, deleted only once the new "
@@ -17,7 +21,9 @@ OVERWRITE_HELP = (
 
 
 def user_errors(fn):
-    """Turn ``AndError`` into ``error: <message>`` and exit code 1 (no traceback)."""
+    """Turn ``AndError`` into ``error: <message>`` and exit code 1 (no traceback), and
+    Ctrl-C into one line (what is kept, how to go on: ``on_interrupt``) and exit 130."""
+    note = getattr(fn, "interrupt_note", None)
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -26,8 +32,42 @@ def user_errors(fn):
         except AndError as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(1)
+        except KeyboardInterrupt as exc:
+            kept = exc.kept if isinstance(exc, Interrupted) else None
+            line = note(kwargs, kept) if note is not None else kept or "stopped (Ctrl-C)"
+            click.echo(f"interrupted: {line}", err=True)
+            sys.exit(INTERRUPT_EXIT)
 
     return wrapper
+
+
+def on_interrupt(note: Callable[[dict, str | None], str]):
+    """Give a command its Ctrl-C line: ``note(params, kept)``, where ``kept`` is what the
+    command said it kept (``Interrupted``), else None. Goes below ``@user_errors``."""
+
+    def mark(fn):
+        fn.interrupt_note = note
+        return fn
+
+    return mark
+
+
+def complete_recordings(work: Path) -> int:
+    """How many complete ingested recordings ``work`` holds (0 when unreadable)."""
+    from and_dataset.ingested import find_recordings
+
+    try:
+        return len(find_recordings(work)[0])
+    except (AndError, OSError):
+        return 0
+
+
+def command_line() -> str:
+    """The command line that was run, to repeat (``the same command`` when unknown)."""
+    prog = Path(sys.argv[0]).name
+    if prog in ("and-build", "and-train"):
+        return shlex.join([prog, *sys.argv[1:]])
+    return "the same command"
 
 
 NO_BARS_HELP = "Accepted by every command for scripts; this one shows no progress bar."

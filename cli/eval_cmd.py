@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import command_line, on_interrupt, user_errors
 from and_dataset.errors import AndError
 from and_dataset.lookout.astar import AStarConfig
 
@@ -65,6 +65,12 @@ A = AStarConfig()
 )
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
+@on_interrupt(
+    lambda p, kept: (
+        f"nothing was written to {p['out']} (an evaluation already there stays); "
+        f"evaluate again with: {command_line()}"
+    )
+)
 def eval_(
     data,
     split,

@@ -9,7 +9,14 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import check_vrs_mps_order, entry_inputs, user_errors
+from and_cli.common import (
+    check_vrs_mps_order,
+    command_line,
+    complete_recordings,
+    entry_inputs,
+    on_interrupt,
+    user_errors,
+)
 from and_dataset.atomic import INGESTED, check_container
 from and_dataset.errors import AndError
 from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES, MIN_FUSED_FRAMES_FOR_PROCESSES
@@ -144,6 +151,13 @@ every_option = click.option(
 )
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
+@on_interrupt(
+    lambda p, kept: (
+        f"{complete_recordings(p['out'])} complete recording(s) in {p['out']} are "
+        "kept, an unfinished one is removed; go on with the same command (it skips complete "
+        f"ones): {command_line()}"
+    )
+)
 def ingest(
     vrs,
     mps,

@@ -9,7 +9,14 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import entry_inputs, overwrite_option, user_errors
+from and_cli.common import (
+    command_line,
+    complete_recordings,
+    entry_inputs,
+    on_interrupt,
+    overwrite_option,
+    user_errors,
+)
 from and_cli.ingest_cmd import every_option, run_ingest
 from and_cli.ingest_cmd import fused_blur as make_fused_blur
 from and_cli.segment_cmd import _csv, print_info
@@ -95,6 +102,13 @@ from and_dataset.sources.manifest import read_manifest
 )
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
+@on_interrupt(
+    lambda p, kept: (
+        f"{complete_recordings(p['work'])} complete recording(s) in {p['work']} "
+        f"are kept (ingested, blurred where that finished), {p['out']} is not written; go on "
+        f"with the same command (it skips what is complete): {command_line()}"
+    )
+)
 def run(
     manifest,
     work,

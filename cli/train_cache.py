@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import command_line, on_interrupt, user_errors
 
 
 @click.command("cache-features")
@@ -38,6 +38,12 @@ from and_cli.common import user_errors
 @click.option("--allow-unblurred", is_flag=True, help="Also frames without a blur record.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors
+@on_interrupt(
+    lambda p, kept: (
+        "no feature cache was written (its partial folder is removed); build it "
+        f"with: {command_line()}"
+    )
+)
 def cache_features(
     dataset,
     backbone,

@@ -6,7 +6,23 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import on_interrupt, user_errors
+
+
+def _interrupted(params: dict, kept: str | None) -> str:
+    """What a stopped fit keeps, and the command that continues it."""
+    import shlex
+
+    from and_dataset.lookout.runs import RunFolder
+
+    out, data = params["out"], params["data"]
+    resume = shlex.join(["and-train", "fit", "--data", str(data), "--out", str(out), "--resume"])
+    last = RunFolder(out).last
+    if kept is None and last.is_file():
+        kept = f"the last checkpoint is kept ({last})"
+    if kept is None:
+        return "no checkpoint was written yet; start the run again with the same command"
+    return f"{kept}; continue with: {resume}"
 
 
 def _epilog() -> str:
@@ -50,6 +66,7 @@ def _epilog() -> str:
 )
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors
+@on_interrupt(_interrupted)
 def fit(data, out, config, sets, rot_loss, kind, resume, overwrite, stop_after, quiet):
     """Train the reference LookOut model, or with --model egocast the EgoCast-style
     baseline (one process, or DDP under torchrun)."""

@@ -16,6 +16,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from and_dataset.errors import InputError
 from and_dataset.frame_cache import FrameCache
+from and_dataset.interrupts import ignore_sigint
 from and_dataset.loader import ClipDataset
 from and_dataset.lookout.cache import FeatureCache
 from and_dataset.samples import ClipIndex, SampleConfig, points_crop  # the loader's own crop
@@ -154,6 +155,7 @@ class TrainStream:
             # Its own generator: worker seeds never draw from the global RNG, so a
             # resumed run's RNG stream matches an uninterrupted one.
             generator=torch.Generator().manual_seed(seed),
+            worker_init_fn=_worker_ignores_sigint,
         )
         self.position = Position()
 
@@ -164,6 +166,11 @@ class TrainStream:
                 self.position.batch += 1  # counts the batch handed out
                 yield batch
             self.position = Position(self.position.epoch + 1, 0)
+
+
+def _worker_ignores_sigint(worker_id: int) -> None:
+    """Ctrl-C reaches DataLoader workers too; fit alone stops (after its step)."""
+    ignore_sigint()
 
 
 def val_batches(
@@ -179,6 +186,7 @@ def val_batches(
         num_workers=workers,
         collate_fn=_collate,
         generator=torch.Generator().manual_seed(0),  # leaves the global RNG alone
+        worker_init_fn=_worker_ignores_sigint,
     )
 
 

@@ -18,6 +18,7 @@ import torch
 import torch.distributed as dist
 
 from and_dataset.errors import AndError, InputError
+from and_dataset.interrupts import Interrupted, SigintFlag
 from and_dataset.lookout import runs
 from and_dataset.lookout.cache import find_cache
 from and_dataset.lookout.data import Position, TrainStream, open_split, to_device, val_batches
@@ -260,6 +261,7 @@ def fit(
     )
     set_train_mode(model)
     t_log = time.perf_counter()
+    sigint, stop = SigintFlag.install(), False  # Ctrl-C: finish the step, checkpoint, stop
     while step < end:
         batch = to_device(first if first is not None else next(batches), device)
         first = None
@@ -298,7 +300,8 @@ def fit(
                 runs.tb_write(tb, row, step)
                 say(f"step {step}: val " + ", ".join(f"{k} {row[k]:.4f}" for k in LOSSES))
             result.val.append(row)
-        if step % train.checkpoint_every == 0 or step == end:
+        stop = _interrupt_asked(sigint, device, world)
+        if step % train.checkpoint_every == 0 or step == end or stop:
             if world.main:
                 stream_state = {"position": asdict(stream.position), "acc": asdict(acc)}
                 configs = {"train": asdict(train), "model": asdict(model_cfg)}
@@ -308,11 +311,23 @@ def fit(
                 runs.save_checkpoint(run, state, step, train.keep_checkpoints)
             if world.size > 1:
                 dist.barrier()
+        if stop:
+            break
+    sigint.restore()
     bar.close()
     if tb is not None:
         tb.close()
+    if stop:
+        raise Interrupted(f"the checkpoint of step {step} is kept ({run.last})")
     result.step = step
     return result
+
+
+def _interrupt_asked(sigint, device, world: World) -> bool:
+    """Whether Ctrl-C came during this step, on any rank (all ranks stop at one step)."""
+    if world.size == 1:
+        return sigint.set
+    return _all_sum([float(sigint.set)], device, world)[0] > 0
 
 
 @dataclass
