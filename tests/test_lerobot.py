@@ -195,16 +195,30 @@ def test_export_refuses(exported, paper_clips, tmp_path):
     assert (other / "mine.txt").read_text() == "keep"
 
 
-def _lerobot_constants() -> dict:
-    """LeRobot's format constants, read from its installed source without importing it
-    (importing needs torchvision, which may not load here)."""
-    import ast
+def _lerobot_sources() -> dict[str, str]:
+    """The text of LeRobot's datasets/{utils,lerobot_dataset,compute_stats}.py: from the
+    wheel `make test` downloads to .venv/sources (requirements/sources.txt), else from an
+    installed lerobot (its source is read, never imported: that needs torchvision)."""
     import importlib.util
+    import sys
+    import zipfile
 
+    names = ("utils.py", "lerobot_dataset.py", "compute_stats.py")
+    wheels = sorted((Path(sys.prefix) / "sources").glob("lerobot-*.whl"))
+    if wheels:
+        with zipfile.ZipFile(wheels[-1]) as whl:
+            return {n: whl.read(f"lerobot/datasets/{n}").decode() for n in names}
     spec = importlib.util.find_spec("lerobot")
     if spec is None or not spec.submodule_search_locations:
-        pytest.skip("lerobot is not installed (pip install --no-deps lerobot for this check)")
+        pytest.skip("lerobot's source is absent (make test downloads it to .venv/sources)")
     base = Path(next(iter(spec.submodule_search_locations))) / "datasets"
+    return {n: (base / n).read_text() for n in names}
+
+
+def _lerobot_constants() -> dict:
+    """LeRobot's format constants, parsed from its source without importing it."""
+    import ast
+
     values: dict = {}
 
     def value(node):
@@ -214,8 +228,8 @@ def _lerobot_constants() -> dict:
             return values[node.id]
         return ast.literal_eval(node)
 
-    for name in ("utils.py", "lerobot_dataset.py", "compute_stats.py"):
-        for node in ast.parse((base / name).read_text()).body:
+    for text in _lerobot_sources().values():
+        for node in ast.parse(text).body:
             if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name):
                 try:
                     values[node.targets[0].id] = value(node.value)
