@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import overwrite_option, user_errors
+from and_cli.common import overwrite_option, user_errors, writes
 from and_dataset.blur.anonymize import METHODS, SHAPES, BlurStyle
 from and_dataset.blur.centerface import PRECISIONS, RUNTIMES, CenterFaceSpec
 from and_dataset.blur.egoblur import GENERATION_DEFAULTS, EgoBlurSpec
@@ -234,6 +234,7 @@ def _config(o: dict) -> BlurConfig:
 @overwrite_option("With --image: replace existing output images (or a folder this command wrote).")
 @_detector_options
 @user_errors
+@writes("work:WORK", "out")
 def blur(work, image, out, workers, overwrite, **o) -> None:
     """Detect and blur faces in ingested frames (WORK: a work folder or one recording).
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
 import shlex
 import sys
 from collections.abc import Callable
@@ -39,6 +41,33 @@ def user_errors(fn):
             sys.exit(INTERRUPT_EXIT)
 
     return wrapper
+
+
+def writes(*params: str):
+    """Hold the lock (``and_dataset.locks``) of each output or work folder named by these
+    command parameters (``"out"``, or ``"work:WORK"`` for an argument shown as WORK) while
+    the command runs: a second writer refuses at once. Goes below ``@user_errors``. Under
+    ``torchrun`` only rank 0 writes, so only it locks."""
+
+    def wrap(fn):
+        @functools.wraps(fn)
+        def locked(*args, **kwargs):
+            from and_dataset.atomic import refuse_special
+            from and_dataset.locks import hold
+
+            with contextlib.ExitStack() as stack:
+                if os.environ.get("RANK", "0") == "0":
+                    for param in params:
+                        name, _, option = param.partition(":")
+                        option = option or "--" + name.replace("_", "-")
+                        if kwargs.get(name) is not None:
+                            refuse_special(kwargs[name], option)
+                            stack.enter_context(hold(kwargs[name], option))
+                return fn(*args, **kwargs)
+
+        return locked
+
+    return wrap
 
 
 def on_interrupt(note: Callable[[dict, str | None], str]):

@@ -16,6 +16,7 @@ from and_cli.common import (
     entry_inputs,
     on_interrupt,
     user_errors,
+    writes,
 )
 from and_dataset.atomic import INGESTED, check_container
 from and_dataset.errors import AndError
@@ -151,6 +152,7 @@ every_option = click.option(
 )
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
+@writes("out")
 @on_interrupt(
     lambda p, kept: (
         f"{complete_recordings(p['out'])} complete recording(s) in {p['out']} are "

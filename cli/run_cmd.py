@@ -16,6 +16,7 @@ from and_cli.common import (
     on_interrupt,
     overwrite_option,
     user_errors,
+    writes,
 )
 from and_cli.ingest_cmd import every_option, run_ingest
 from and_cli.ingest_cmd import fused_blur as make_fused_blur
@@ -102,6 +103,7 @@ from and_dataset.sources.manifest import read_manifest
 )
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
+@writes("work", "out")
 @on_interrupt(
     lambda p, kept: (
         f"{complete_recordings(p['work'])} complete recording(s) in {p['work']} "

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import overwrite_option, quiet_option, user_errors
+from and_cli.common import overwrite_option, quiet_option, user_errors, writes
 from and_dataset.atomic import DATASET, EXPORT, check_output
 from and_dataset.errors import InputError
 from and_dataset.ingested import find_recordings
@@ -84,6 +84,7 @@ def _csv(value: str) -> tuple[str, ...]:
 @overwrite_option()
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
+@writes("out")
 def segment(
     work,
     out,
@@ -289,6 +290,7 @@ def validate(dataset, deep, quiet):
 @overwrite_option()
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
+@writes("out")
 def export(dataset, out, embed_frames, fmt, overwrite, quiet):
     """Write self-contained one-row-per-clip shards, or a LeRobot v3 dataset."""
     if fmt is None and not embed_frames:

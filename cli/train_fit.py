@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import on_interrupt, user_errors
+from and_cli.common import on_interrupt, user_errors, writes
 
 
 def _interrupted(params: dict, kept: str | None) -> str:
@@ -66,6 +66,7 @@ def _epilog() -> str:
 )
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors
+@writes("out")
 @on_interrupt(_interrupted)
 def fit(data, out, config, sets, rot_loss, kind, resume, overwrite, stop_after, quiet):
     """Train the reference LookOut model, or with --model egocast the EgoCast-style

@@ -1,0 +1,140 @@
+"""One writer per output: a second segment / ingest / run / blur / export / fit on an
+output another process is writing refuses at once with one line naming the holder; a
+lock left by a dead process is taken over."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from and_cli.build import main as build_main
+from and_cli.train import main as train_main
+from and_dataset.locks import lock_path
+from and_dataset.shards.validate import validate_dataset
+from conftest import TINY
+
+HOLDER = """
+import sys, time, contextlib
+from and_dataset.locks import hold
+with contextlib.ExitStack() as stack:
+    for path in sys.argv[1:]:
+        stack.enter_context(hold(path))
+    print("held", flush=True)
+    sys.stdin.read()  # until the test closes it
+"""
+
+
+@pytest.fixture(scope="module")
+def holder(tmp_path_factory):
+    """Another process holding the locks of out/{ds,work,run,export,blur}."""
+    base = tmp_path_factory.mktemp("locks") / "out"
+    paths = {name: base / name for name in ("ds", "work", "run", "export", "blurwork")}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, *map(str, paths.values())],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout.readline().strip() == "held"
+    yield proc.pid, paths
+    proc.stdin.close()
+    assert proc.wait(timeout=30) == 0
+    assert not any(lock_path(p).exists() for p in paths.values())  # released on exit
+
+
+CASES = [
+    ("segment {input} --out {ds}", "ds", "--out"),
+    ("export {dataset} --embed-frames --out {export}", "export", "--out"),
+    ("ingest --folder {recording} --out {work}", "work", "--out"),
+    ("run --manifest {manifest} --work {work} --out {new}", "work", "--work"),
+    ("blur {blurwork}", "blurwork", "WORK"),
+    ("fit --data {dataset} --out {run}", "run", "--out"),
+]
+
+
+@pytest.mark.parametrize(("line", "held", "option"), CASES, ids=[c[0][:30] for c in CASES])
+def test_a_second_writer_refuses_naming_the_holder(
+    holder, train_dataset, tmp_path, line, held, option
+):
+    pid, paths = holder
+    manifest = tmp_path / "m.toml"
+    manifest.write_text('[[recording]]\nfolder = "rec"\nlocation = "x"\n')
+    text = {k: str(v) for k, v in paths.items()} | {
+        "input": str(train_dataset.parent / "work1"),
+        "dataset": str(train_dataset),
+        "recording": str(train_dataset.parent / "rec1"),
+        "manifest": str(manifest),
+        "new": str(tmp_path / "new"),
+    }
+    args = line.format(**text).split()
+    main = train_main if args[0] == "fit" else build_main
+    if args[0] == "fit":
+        args += [a for s in TINY for a in ("--set", s)]
+    r = CliRunner().invoke(main, [*args, "--quiet"])
+    assert r.exit_code == 1, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"error: {paths[held]}: "), r.output
+    assert f" (pid {pid} on {socket.gethostname()}, since " in lines[0]
+    assert lines[0].endswith(
+        f") is writing this {option} now; wait for it to finish or stop it (its lock: "
+        f"{lock_path(paths[held])})"
+    )
+    assert not paths[held].exists() and not (tmp_path / "new").exists()
+
+
+def test_a_lock_of_a_dead_process_is_taken_over(train_dataset, tmp_path):
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    info = {"command": "and-build segment", "pid": int(dead.stdout), "host": "h", "started": 0}
+    out = tmp_path / "ds"
+    lock_path(out).write_text(json.dumps(info))  # a killed segment's lock: no flock held
+    r = CliRunner().invoke(
+        build_main,
+        [
+            "segment",
+            str(train_dataset.parent / "work1"),
+            "--out",
+            str(out),
+            "--quiet",
+            "--allow-unblurred",
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    assert validate_dataset(out).ok and not lock_path(out).exists()
+
+
+def test_two_segments_started_together(train_dataset, tmp_path):
+    """The issue's race: two `segment work --out ds` at once. One builds the dataset, the
+    other refuses at once, naming it; the dataset is complete."""
+    out = tmp_path / "ds"
+    argv = [sys.executable, "-m", "and_cli.build", "segment"]
+    argv += [str(train_dataset.parent / "work1"), "--out", str(out), "--quiet", "--allow-unblurred"]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    go = "import sys, runpy; sys.argv = ['and-build', *sys.argv[1:]]; "
+    go += "from and_cli.build import main; main()"
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", go, *argv[3:]],
+            env=env,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )  # fmt: skip
+        for _ in range(2)
+    ]
+    results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
+    codes = sorted(code for code, _ in results)
+    refused = [err for code, err in results if code == 1]
+    assert codes == [0, 1], results
+    if "is already here" in refused[0]:  # the first had finished before the second began
+        pytest.skip("the two processes did not overlap on this machine")
+    assert "and-build segment (pid " in refused[0] and "is writing this --out now" in refused[0]
+    assert len(refused[0].strip().splitlines()) == 1
+    assert validate_dataset(out).ok
