@@ -97,3 +97,29 @@ def test_polars_recipe(in_dataset_parent, synthetic_dataset):
     for g in got:
         assert g["clips"] == len(by_split[g["split"]])
         assert g["mean_goal_m"] == pytest.approx(np.mean(by_split[g["split"]]), rel=1e-12)
+
+
+def test_the_last_past_pose_is_a_half_turn_as_the_recipe_says(synthetic_dataset):
+    """recipes.md: poses[:, past - 1] has zero translation, a zero heading, its camera Y
+    (down) tilted from gravity by what the ingested world pose of that frame says, and
+    camera X / Y against canonical X / Y (a half turn), not the identity."""
+    from and_dataset.ingested import find_recordings, read_ingested
+    from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+
+    ds = AndDataset(synthetic_dataset)
+    clips = ds.clips()
+    poses = fixed_to_numpy(clips["canon_T_camera"], (ds.T, 4, 4))[:, ds.past - 1]
+    frames = fixed_to_numpy(clips["frame_indices"], (ds.T,))[:, ds.past - 1]
+    (work,), _ = find_recordings(synthetic_dataset.parent / "work")
+    rec = read_ingested(work)
+    row = {int(f): i for i, f in enumerate(rec.frame_index)}
+    assert set(clips["recording_id"].to_pylist()) == {work.name}
+    for pose, frame in zip(poses, frames, strict=True):
+        R = pose[:3, :3]
+        np.testing.assert_allclose(pose[:3, 3], 0.0, atol=1e-12)
+        assert abs(R[0, 2]) < 1e-12  # viewing direction: no X (left) component
+        assert R[0, 0] < -0.9 and R[1, 1] < -0.9  # camera X right vs X left, Y down vs Y up
+        world_y = rec.world_T_camera[row[int(frame)], :3, 1]  # camera Y in the world (Z up)
+        tilt_world = np.arccos(np.clip(-world_y[2], -1, 1))
+        tilt_canon = np.arccos(np.clip(-R[1, 1], -1, 1))
+        assert abs(tilt_canon - tilt_world) < 1e-9
