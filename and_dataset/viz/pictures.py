@@ -140,23 +140,74 @@ def height_map(view: TopView, pts: np.ndarray, max_m: float = 3.0) -> np.ndarray
     return cv2.resize(canvas, (view.width, view.height), interpolation=cv2.INTER_NEAREST)
 
 
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+
+def fit_text(text: str, width: int, scale: float = 0.5, smallest: float = 0.3) -> list[str]:
+    """``text`` as lines that fit ``width`` pixels: the font shrunk to ``smallest`` first,
+    then the words wrapped. Returns the lines; ``text_scale`` gives the scale used."""
+    while scale > smallest and cv2.getTextSize(text, FONT, scale, 1)[0][0] > width:
+        scale = round(scale - 0.05, 2)
+    lines, line = [], ""
+    for word in text.split():
+        trial = f"{line} {word}".strip()
+        if line and cv2.getTextSize(trial, FONT, scale, 1)[0][0] > width:
+            lines.append(line)
+            line = word
+        else:
+            line = trial
+    return [*lines, line] if line else lines
+
+
+def text_scale(text: str, width: int, scale: float = 0.5, smallest: float = 0.3) -> float:
+    """The font scale ``fit_text`` settles on for ``text`` in ``width`` pixels."""
+    while scale > smallest and cv2.getTextSize(text, FONT, scale, 1)[0][0] > width:
+        scale = round(scale - 0.05, 2)
+    return scale
+
+
+def put_lines(canvas: np.ndarray, lines: list[str], x: int, y: int, scale: float) -> None:
+    """White text with a dark outline, one line per entry, the first baseline at ``y``."""
+    step = int(round(22 * scale / 0.5))
+    for k, line in enumerate(lines):
+        org = (x, y + k * step)
+        cv2.putText(canvas, line, org, FONT, scale, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(canvas, line, org, FONT, scale, (255, 255, 255), 1, cv2.LINE_AA)
+
+
 def scale_bar(
     canvas: np.ndarray, view: TopView, label: str = "colour: height 0-3 m", bar_m: float = 5.0
-) -> None:
-    """A ``bar_m`` metre bar and a caption at the bottom left."""
-    H = canvas.shape[0]
-    bar = int(round(bar_m * view.scale))
+) -> np.ndarray:
+    """A ``bar_m`` metre bar and a caption at the bottom left, in place; a caption too long
+    for the picture goes, wrapped, onto a strip added below it (the map's pixels keep their
+    places). Returns the picture."""
+    H, W = canvas.shape[:2]
+    bar = min(int(round(bar_m * view.scale)), max(W - 20, 1))
     cv2.line(canvas, (10, H - 12), (10 + bar, H - 12), (255, 255, 255), 3)
-    cv2.putText(
-        canvas,
-        f"{bar_m:g} m   {label}",
-        (14 + bar, H - 8),
-        cv2.FONT_HERSHEY_SIMPLEX,
-        0.5,
-        (255, 255, 255),
-        1,
-        cv2.LINE_AA,
-    )
+    text = f"{bar_m:g} m   {label}"
+    if cv2.getTextSize(text, FONT, 0.5, 1)[0][0] <= W - 18 - bar:
+        put_lines(canvas, [text], 14 + bar, H - 8, 0.5)
+        return canvas
+    put_lines(canvas, [f"{bar_m:g} m"], 14 + bar, H - 8, 0.4)
+    scale = text_scale(label, W - 16, 0.45, 0.35)
+    lines = fit_text(label, W - 16, scale)
+    step = int(round(22 * scale / 0.5))
+    strip = np.full((step * len(lines) + 8, W, 3), 16, np.uint8)
+    put_lines(strip, lines, 8, step, scale)
+    return np.concatenate([canvas, strip], axis=0)
+
+
+def legend(canvas: np.ndarray, entries: list[tuple[tuple[int, int, int], str]]) -> None:
+    """A key at the top left: a dot of each colour (BGR) and what it marks."""
+    W = canvas.shape[1]
+    scale = min(text_scale(text, W - 40) for _, text in entries)
+    step = int(round(22 * scale / 0.5))
+    width = max(cv2.getTextSize(t, FONT, scale, 1)[0][0] for _, t in entries) + 34
+    cv2.rectangle(canvas, (4, 4), (min(4 + width, W - 1), 10 + step * len(entries)), (0, 0, 0), -1)
+    for k, (colour, text) in enumerate(entries):
+        y = 6 + step * k + step // 2
+        cv2.circle(canvas, (16, y), 5, colour, -1, cv2.LINE_AA)
+        put_lines(canvas, [text], 28, y + int(5 * scale / 0.5), scale)
 
 
 def birdseye(
@@ -179,7 +230,11 @@ def birdseye(
     cv2.polylines(canvas, [path_px.reshape(-1, 1, 2)], False, (255, 255, 255), 2, cv2.LINE_AA)
     cv2.circle(canvas, (int(path_px[0, 0]), int(path_px[0, 1])), 6, (0, 200, 0), -1)
     cv2.circle(canvas, (int(path_px[-1, 0]), int(path_px[-1, 1])), 6, (0, 0, 230), -1)
-    scale_bar(canvas, view)
+    entries = [((0, 200, 0), "start"), ((0, 0, 230), "end"), ((255, 255, 255), "camera path")]
+    if goals_world is not None and len(goals_world):
+        entries.append(((0, 220, 255), "clip goals"))
+    legend(canvas, entries)
+    canvas = scale_bar(canvas, view)
     _write(path, canvas)
     return path
 

@@ -261,7 +261,7 @@ def write_viz(
             name = _file(es.clip_id[i])
             write_png(tmp / "bev" / name, bev)
             write_png(tmp / "frame" / name, frame)
-            tiles.append(tr.side_by_side([bev, frame], 360))
+            tiles.append((bev, frame))
             entries.append(
                 {
                     "clip_id": es.clip_id[i],
@@ -270,6 +270,8 @@ def write_viz(
                     "bev_view": view.as_json(),
                 }
             )
+        widths = [max(tr.resized_width(t[k], 360) for t in tiles) for k in (0, 1)]
+        tiles = [tr.side_by_side(list(t), 360, widths=widths) for t in tiles]
         write_png(tmp / "grid.png", tr.tile(tiles, 2))
         info["clips"] = entries
         info["grid"] = "grid.png"

@@ -87,7 +87,7 @@ def clip_birdseye(
         for p in _px(view, _inside(view, people_canon)):
             cv2.circle(canvas, (int(p[0]), int(p[1])), 1, PEOPLE, -1, cv2.LINE_8)
     draw_steps(canvas, view, past, gt, pred)
-    scale_bar(canvas, view, "past white, GT rings, prediction dots", bar_m=1.0)
+    canvas = scale_bar(canvas, view, "past white, GT rings, prediction dots", bar_m=1.0)
     if label:
         _text(canvas, label, (8, 18))
     return canvas
@@ -200,12 +200,24 @@ def frame_overlay(
     return img
 
 
-def side_by_side(images: list[np.ndarray], height: int, gap: int = 4) -> np.ndarray:
-    """Images resized to one height, left to right, ``gap`` dark pixels apart."""
+def resized_width(im: np.ndarray, height: int) -> int:
+    """The width of ``im`` resized to ``height`` (its aspect kept)."""
+    return max(1, int(round(im.shape[1] * height / im.shape[0])))
+
+
+def side_by_side(
+    images: list[np.ndarray], height: int, gap: int = 4, widths: list[int] | None = None
+) -> np.ndarray:
+    """Images resized to one height, left to right, ``gap`` dark pixels apart; with
+    ``widths``, image k is padded on the right to ``widths[k]`` (columns that line up
+    from one row of a grid to the next)."""
     parts = []
-    for im in images:
-        w = max(1, int(round(im.shape[1] * height / im.shape[0])))
-        parts.append(cv2.resize(im, (w, height), interpolation=cv2.INTER_AREA))
+    for k, im in enumerate(images):
+        w = resized_width(im, height)
+        part = cv2.resize(im, (w, height), interpolation=cv2.INTER_AREA)
+        if widths is not None and widths[k] > w:
+            part = np.pad(part, ((0, 0), (0, widths[k] - w), (0, 0)), constant_values=24)
+        parts.append(part)
         parts.append(np.full((height, gap, 3), 24, np.uint8))
     return np.concatenate(parts[:-1], axis=1)
 
