@@ -105,7 +105,7 @@ def test_run_folder_and_cli(train_dataset, tmp_path):
     r = CliRunner().invoke(main, args + sets)
     assert r.exit_code == 0, r.output
     assert "fit: 3 steps, train loss" in r.output
-    assert "tensorboard is not installed: metrics go to metrics.csv only" in r.output
+    assert list((run / "tensorboard").glob("events.out.tfevents.*"))  # the train extra has it
     assert "features: the frozen backbone" not in r.output  # fine-tuned: no cache involved
     train, model = load(run / "config.toml")
     assert (train, model) == tiny(

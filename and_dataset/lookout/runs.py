@@ -3,6 +3,7 @@
     run.json              marks the folder as made by ``and-train fit`` (dataset, world size)
     config.toml           the resolved ``[train]`` and ``[model]`` configuration
     metrics.csv           one row per log interval (train) and per validation (val)
+    curves.png            each loss term against the step, train and val, redrawn per row
     tensorboard/          the same scalars, where ``tensorboard`` is installed
     checkpoints/          step_NNNNNNNN.pt (the newest ``keep`` of them) and last.pt
 
@@ -25,7 +26,7 @@ import torch
 from and_dataset.errors import InputError, OutputError
 
 MARKER = "run.json"
-OURS = (MARKER, "config.toml", "metrics.csv", "tensorboard", "checkpoints")
+OURS = (MARKER, "config.toml", "metrics.csv", "curves.png", "tensorboard", "checkpoints")
 METRICS = ("step", "split", "loss", "trans", "rot", "lr", "grad_norm", "steps_per_s", "clips")
 
 
@@ -162,6 +163,9 @@ class Metrics:
         )
         with self.path.open("a") as fh:
             fh.write(buf.getvalue())
+        from and_dataset.lookout.curves import draw_curves
+
+        draw_curves(self.path, self.path.with_name("curves.png"))
 
     def truncate_after(self, step: int) -> None:
         """Drop rows past ``step`` (logged after the checkpoint a run resumes from)."""

@@ -1,0 +1,38 @@
+"""fit keeps curves.png up to date: each loss term, train (line) and val (dots)."""
+
+from __future__ import annotations
+
+import hashlib
+
+import cv2
+import numpy as np
+from click.testing import CliRunner
+
+from and_cli.train import main
+from and_dataset.lookout.curves import PANEL_W, TERMS, TRAIN, VAL
+from conftest import TINY
+
+
+def _colour_pixels(img: np.ndarray, colour) -> int:
+    return int((np.abs(img.astype(int) - colour).max(axis=2) <= 2).sum())
+
+
+def test_fit_keeps_a_picture_of_its_losses(train_dataset, tmp_path):
+    run = tmp_path / "run"
+    sets = [*TINY, "train.steps=6", "train.log_every=1", "train.val_every=2"]
+    args = ["fit", "--data", str(train_dataset), "--out", str(run), "--quiet"]
+    r = CliRunner().invoke(
+        main, [*args, "--stop-after", "4", *(a for s in sets for a in ("--set", s))]
+    )
+    assert r.exit_code == 0, r.output
+    png = run / "curves.png"
+    first = hashlib.sha256(png.read_bytes()).hexdigest()
+    img = cv2.imread(str(png))
+    assert img.shape[1] == len(TERMS) * PANEL_W
+    for k in range(len(TERMS)):
+        panel = img[:-26, k * PANEL_W : (k + 1) * PANEL_W]
+        assert _colour_pixels(panel, TRAIN) > 5, TERMS[k]  # four train rows, a thin line
+        assert _colour_pixels(panel, VAL) > 20, TERMS[k]  # two val rows, dots
+    r = CliRunner().invoke(main, [*args, "--resume"])
+    assert r.exit_code == 0, r.output
+    assert hashlib.sha256(png.read_bytes()).hexdigest() != first  # redrawn with steps 5-6
