@@ -25,7 +25,7 @@ from and_cli.common import overwrite_option, quiet_option, user_errors
 def demo(out, duration, steps, threads, overwrite, quiet):
     """The training loop end to end, small: two synthetic streets (one held out), LookOut
     and the EgoCast-style baseline trained briefly, the paper's metrics table for them and
-    the baselines, and `and-train viz` pictures (about 2.5 min on 2 cores)."""
+    the baselines, and `and-train viz` pictures (about 1.5 min on 2 cores)."""
     import time
 
     from and_dataset.lookout.train_demo import DemoSize, run_train_demo
