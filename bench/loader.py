@@ -52,7 +52,10 @@ def sizes(ds: Path, export_dir: Path) -> dict:
             jpeg += sum(
                 len(b) for b in pq.read_table(ds / f["file"], columns=["jpeg"])["jpeg"].to_pylist()
             )
-    export_embedded(ds, export_dir, progress=False)
+    from and_dataset.atomic import EXPORT
+
+    if not EXPORT.owns(export_dir):  # --keep DIR: a second run reuses the export it kept
+        export_embedded(ds, export_dir, progress=False)
     embedded = sum(p.stat().st_size for p in export_dir.glob("*.parquet"))
     return {
         "clips": clips,
