@@ -64,7 +64,8 @@ def hold(folder: Path | str, option: str = "--out") -> Iterator[Path]:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = _acquire(path, folder, option)
     except OSError as exc:
-        raise OutputError(f"cannot create the lock {path.name} ({exc.strerror})", folder) from exc
+        # the lock beside the output cannot be made: neither could the output
+        raise OutputError(f"output folder is not writable ({exc.strerror})", folder) from exc
     _HELD.add(path)
     try:
         yield path
