@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import click
 
-from and_cli.common import overwrite_option, user_errors
+from and_cli.common import overwrite_option, user_errors, writes
 from and_dataset.blur.anonymize import METHODS, SHAPES, BlurStyle
 from and_dataset.blur.centerface import PRECISIONS, RUNTIMES, CenterFaceSpec
 from and_dataset.blur.egoblur import GENERATION_DEFAULTS, EgoBlurSpec
@@ -152,7 +153,16 @@ def _detector_options(fn):
             help="JPEG quality of re-encoded (blurred) frames.",
         ),
         click.option("--progress/--no-progress", default=True, help="Show progress bars."),
+        click.option("--quiet", is_flag=True, help="No progress bars (as --no-progress)."),
     ]
+    inner = fn
+
+    @functools.wraps(inner)
+    def fn(*args, quiet: bool = False, **kwargs):
+        if quiet:  # the one spelling every command takes
+            kwargs["progress"] = False
+        return inner(*args, **kwargs)
+
     for option in reversed(options):
         fn = option(fn)
     return fn
@@ -265,6 +275,7 @@ def _config(o: dict) -> BlurConfig:
 @overwrite_option("With --image: replace existing output images (or a folder this command wrote).")
 @_detector_options
 @user_errors
+@writes("work:WORK", "out")
 def blur(work, image, out, workers, overwrite, **o) -> None:
     """Detect and blur faces (and plates) in ingested frames (WORK: a work folder or one
     recording).

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import check_vrs_mps_order, quiet_option, user_errors
 from and_dataset.recording_check import CheckConfig, check_entry, format_report
 from and_dataset.sources.manifest import RecordingEntry, read_manifest
 
@@ -46,9 +46,11 @@ def entries_from(paths, manifest, folders) -> list[RecordingEntry]:
     i = 0
     while i < len(paths):
         vrs = paths[i]
-        if vrs.is_dir():
-            raise click.UsageError(f"{vrs} is a folder where a VRS file was expected (VRS [MPS])")
-        mps = paths[i + 1] if i + 1 < len(paths) and paths[i + 1].is_dir() else None
+        # the next path is this VRS's MPS folder unless it is another VRS (a VRS alone);
+        # after a folder it is taken as a pair, so that swapped arguments are named
+        nxt = paths[i + 1] if i + 1 < len(paths) else None
+        mps = nxt if nxt is not None and (vrs.is_dir() or nxt.suffix != ".vrs") else None
+        check_vrs_mps_order(vrs, mps)
         entries.append(RecordingEntry(vrs.stem, "", None, vrs=vrs, mps=mps))
         i += 2 if mps is not None else 1
     entries += [RecordingEntry(f.name, "", None, folder=f) for f in folders]
@@ -80,9 +82,18 @@ def entries_from(paths, manifest, folders) -> list[RecordingEntry]:
     help="Fail below this share of RGB frames with a valid pose (ingest's gap rule).",
 )
 @health_options
+@quiet_option()
 @user_errors
 def check(
-    paths, manifest, folders, min_coverage, min_valid_poses, health, health_config, require_health
+    paths,
+    manifest,
+    folders,
+    min_coverage,
+    min_valid_poses,
+    health,
+    health_config,
+    require_health,
+    quiet,
 ):
     """Check recordings before a build: the VRS stream table against its device
     generation's profile (Gen1: RGB 20 fps 1408 or 2880 px; Gen2: RGB 10/20/30 fps

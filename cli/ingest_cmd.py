@@ -9,7 +9,15 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import entry_inputs, user_errors
+from and_cli.common import (
+    check_vrs_mps_order,
+    command_line,
+    complete_recordings,
+    entry_inputs,
+    on_interrupt,
+    user_errors,
+    writes,
+)
 from and_dataset.atomic import INGESTED, check_container
 from and_dataset.errors import AndError, InputError
 from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES, MIN_FUSED_FRAMES_FOR_PROCESSES
@@ -163,6 +171,14 @@ every_option = click.option(
 )
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
+@writes("out")
+@on_interrupt(
+    lambda p, kept: (
+        f"{complete_recordings(p['out'])} complete recording(s) in {p['out']} are "
+        "kept, an unfinished one is removed; go on with the same command (it skips complete "
+        f"ones): {command_line()}"
+    )
+)
 def ingest(
     vrs,
     mps,
@@ -231,6 +247,7 @@ def ingest(
     elif folder is not None:
         entries = [RecordingEntry(name or folder.name, location, split, folder=folder)]
     else:
+        check_vrs_mps_order(vrs, mps)
         entries = [
             RecordingEntry(name or vrs.stem, location, split, vrs=vrs, mps=mps, on_device=on_device)
         ]

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import user_errors
+from and_cli.common import command_line, on_interrupt, user_errors
 
 
 @click.command("cache-features")
@@ -39,6 +39,12 @@ from and_cli.common import user_errors
 @click.option("--allow-unblurred", is_flag=True, help="Also frames without a blur record.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors
+@on_interrupt(
+    lambda p, kept: (
+        "no feature cache was written (its partial folder is removed); build it "
+        f"with: {command_line()}"
+    )
+)
 def cache_features(
     dataset,
     backbone,
@@ -61,6 +67,7 @@ def cache_features(
     import torch
 
     from and_dataset.lookout.cache import build_cache
+    from and_dataset.lookout.fit_start import check_blurred
     from and_dataset.lookout.model import build_model
     from and_dataset.lookout.trainconfig import load
 
@@ -70,6 +77,7 @@ def cache_features(
     if backbone_path:
         sets.append(f"model.backbone_path={json.dumps(backbone_path)}")
     train, model_cfg = load(config, sets)
+    check_blurred(dataset, allow_unblurred or train.allow_unblurred, "--allow-unblurred")
     torch.manual_seed(train.seed)
     model = build_model(model_cfg)
     folder = build_cache(

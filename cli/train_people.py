@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import overwrite_option, user_errors
+from and_cli.common import overwrite_option, quiet_option, user_errors
 
 
 @click.command("people")
@@ -35,6 +35,7 @@ from and_cli.common import overwrite_option, user_errors
 @click.option(
     "--allow-unblurred", is_flag=True, help="Read a dataset built with --allow-unblurred."
 )
+@quiet_option("No progress bar.")
 @user_errors
 def people(
     dataset,
@@ -47,6 +48,7 @@ def people(
     batch,
     device,
     allow_unblurred,
+    quiet,
 ):
     """Run a segmentation model (and a depth model, unless the dataset stores depth) over
     the dataset's frames and write the depth-mask layout (and-train eval --people
@@ -61,5 +63,7 @@ def people(
     check_people_output(out, overwrite, [p for p in (dataset, depth_model, seg_model) if p])
     models = TransformersPeople(depth_model, seg_model, person_label, device)
     info = model_info(depth_model, seg_model, person_label)
-    meta = annotate_people(dataset, models, out, split, overwrite, batch, allow_unblurred, info)
+    meta = annotate_people(
+        dataset, models, out, split, overwrite, batch, allow_unblurred, info, not quiet
+    )
     click.echo(f"{meta['frames']} frames annotated in {out}")
