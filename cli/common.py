@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
+import shlex
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import click
 
-from and_dataset.errors import AndError
+from and_dataset.errors import AndError, InputError
+from and_dataset.interrupts import EXIT_CODE as INTERRUPT_EXIT
+from and_dataset.interrupts import Interrupted
 
 OVERWRITE_HELP = (
     "Replace an existing output of this command (moved aside, deleted only once the new "
@@ -17,7 +23,9 @@ OVERWRITE_HELP = (
 
 
 def user_errors(fn):
-    """Turn ``AndError`` into ``error: <message>`` and exit code 1 (no traceback)."""
+    """Turn ``AndError`` into ``error: <message>`` and exit code 1 (no traceback), and
+    Ctrl-C into one line (what is kept, how to go on: ``on_interrupt``) and exit 130."""
+    note = getattr(fn, "interrupt_note", None)
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -26,8 +34,77 @@ def user_errors(fn):
         except AndError as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(1)
+        except KeyboardInterrupt as exc:
+            kept = exc.kept if isinstance(exc, Interrupted) else None
+            line = note(kwargs, kept) if note is not None else kept or "stopped (Ctrl-C)"
+            click.echo(f"interrupted: {line}", err=True)
+            sys.exit(INTERRUPT_EXIT)
 
     return wrapper
+
+
+def writes(*params: str):
+    """Hold the lock (``and_dataset.locks``) of each output or work folder named by these
+    command parameters (``"out"``, or ``"work:WORK"`` for an argument shown as WORK) while
+    the command runs: a second writer refuses at once. Goes below ``@user_errors``. Under
+    ``torchrun`` only rank 0 writes, so only it locks."""
+
+    def wrap(fn):
+        @functools.wraps(fn)
+        def locked(*args, **kwargs):
+            from and_dataset.atomic import refuse_special
+            from and_dataset.locks import hold
+
+            with contextlib.ExitStack() as stack:
+                if os.environ.get("RANK", "0") == "0":
+                    for param in params:
+                        name, _, option = param.partition(":")
+                        option = option or "--" + name.replace("_", "-")
+                        if kwargs.get(name) is not None:
+                            refuse_special(kwargs[name], option)
+                            stack.enter_context(hold(kwargs[name], option))
+                return fn(*args, **kwargs)
+
+        return locked
+
+    return wrap
+
+
+def on_interrupt(note: Callable[[dict, str | None], str]):
+    """Give a command its Ctrl-C line: ``note(params, kept)``, where ``kept`` is what the
+    command said it kept (``Interrupted``), else None. Goes below ``@user_errors``."""
+
+    def mark(fn):
+        fn.interrupt_note = note
+        return fn
+
+    return mark
+
+
+def complete_recordings(work: Path) -> int:
+    """How many complete ingested recordings ``work`` holds (0 when unreadable)."""
+    from and_dataset.ingested import find_recordings
+
+    try:
+        return len(find_recordings(work)[0])
+    except (AndError, OSError):
+        return 0
+
+
+def command_line() -> str:
+    """The command line that was run, to repeat (``the same command`` when unknown)."""
+    prog = Path(sys.argv[0]).name
+    if prog in ("and-build", "and-train"):
+        return shlex.join([prog, *sys.argv[1:]])
+    return "the same command"
+
+
+NO_BARS_HELP = "Accepted by every command for scripts; this one shows no progress bar."
+
+
+def quiet_option(help_text: str = NO_BARS_HELP):
+    """``--quiet``: every command takes it (no progress bars where the command has any)."""
+    return click.option("--quiet", is_flag=True, help=help_text)
 
 
 def overwrite_option(help_text: str = OVERWRITE_HELP):
@@ -38,3 +115,19 @@ def overwrite_option(help_text: str = OVERWRITE_HELP):
 def entry_inputs(entries) -> list[Path]:
     """Every input file or folder a list of ``RecordingEntry`` names."""
     return [p for e in entries for p in (e.vrs, e.mps, e.folder) if p is not None]
+
+
+def check_vrs_mps_order(vrs: Path, mps: Path | None) -> None:
+    """Refuse a ``VRS MPS`` pair given the wrong way round (or one path twice) with a line
+    that says the order, before either is opened. ``mps`` None: a VRS alone."""
+    order = "give the VRS file first, then the MPS folder (VRS MPS)"
+    if mps is None:
+        if Path(vrs).is_dir():
+            raise InputError(f"is a folder, not a VRS file; {order}", vrs)
+        return
+    if Path(vrs).is_dir() and Path(mps).is_file():
+        raise InputError(f"is a folder and {mps} a file: swapped? {order}", vrs)
+    if Path(mps).is_file():
+        raise InputError(f"is a file, not an MPS folder (slam/, eye_gaze/); {order}", mps)
+    if Path(vrs).is_dir():
+        raise InputError(f"is a folder, not a VRS file; {order}", vrs)

@@ -3,6 +3,7 @@
     run.json              marks the folder as made by ``and-train fit`` (dataset, world size)
     config.toml           the resolved ``[train]`` and ``[model]`` configuration
     metrics.csv           one row per log interval (train) and per validation (val)
+    curves.png            each loss term against the step, train and val, redrawn per row
     tensorboard/          the same scalars, where ``tensorboard`` is installed
     checkpoints/          step_NNNNNNNN.pt (the newest ``keep`` of them) and last.pt
 
@@ -26,7 +27,7 @@ import torch
 from and_dataset.errors import InputError, OutputError
 
 MARKER = "run.json"
-OURS = (MARKER, "config.toml", "metrics.csv", "tensorboard", "checkpoints")
+OURS = (MARKER, "config.toml", "metrics.csv", "curves.png", "tensorboard", "checkpoints")
 METRICS = ("step", "split", "loss", "trans", "rot", "lr", "grad_norm", "steps_per_s", "clips")
 
 
@@ -59,27 +60,46 @@ def check_folder(path: Path | str, resume: bool, overwrite: bool) -> RunFolder:
     if resume and overwrite:
         raise OutputError("--resume and --overwrite exclude each other", run.path)
     if run.path.exists() and not run.path.is_dir():
-        raise OutputError("exists and is not a folder", run.path)
+        raise OutputError("exists and is not a folder; choose another --out", run.path)
     non_empty = run.path.is_dir() and any(run.path.iterdir())
     if resume:
-        if not run.is_run() or not run.last.is_file():
-            raise InputError("nothing to resume (no run.json and checkpoints/last.pt)", run.path)
-    elif non_empty:
-        if not overwrite:
-            raise OutputError(
-                "exists; pass --resume to continue the run or --overwrite to replace it", run.path
-            )
+        if not run.path.exists():
+            raise InputError("no such run folder to resume; start it without --resume", run.path)
         if not run.is_run():
-            raise OutputError(
-                "is not a run folder made by and-train; refusing to replace it", run.path
+            raise InputError(
+                "nothing to resume: not a run folder of and-train fit (no run.json)", run.path
             )
+        if not run.last.is_file():
+            raise InputError(
+                "nothing to resume: the run stopped before its first checkpoint (no "
+                "checkpoints/last.pt); start it again without --resume (its files are replaced)",
+                run.path,
+            )
+    elif non_empty and not run.is_run():
+        raise OutputError(
+            "exists and is not a run folder of and-train fit (no run.json); nothing was "
+            "changed: choose another --out or empty it",
+            run.path,
+        )
+    elif non_empty and run.last.is_file() and not overwrite:
+        raise OutputError(
+            "holds a run with checkpoints; pass --resume to continue it or --overwrite to "
+            "replace it",
+            run.path,
+        )
     return run
+
+
+def is_unstarted(run: RunFolder) -> bool:
+    """A run folder whose run stopped before its first checkpoint: nothing in it to resume,
+    so a new start replaces its files without --overwrite."""
+    return run.is_run() and not run.last.is_file()
 
 
 def create(run: RunFolder, info: dict, config_toml: str, overwrite: bool) -> None:
     """Make the folder (replacing only and-train's own files when ``overwrite``)."""
     try:
-        if overwrite:
+        if overwrite or is_unstarted(run):
             for name in OURS:
                 p = run.path / name
                 if p.is_dir():
@@ -160,6 +180,9 @@ class Metrics:
         )
         with self.path.open("a") as fh:
             fh.write(buf.getvalue())
+        from and_dataset.lookout.curves import draw_curves
+
+        draw_curves(self.path, self.path.with_name("curves.png"))
 
     def truncate_after(self, step: int) -> None:
         """Drop rows past ``step`` (logged after the checkpoint a run resumes from)."""
