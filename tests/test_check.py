@@ -120,7 +120,9 @@ def test_unreadable_inputs_fail_with_the_reason(tmp_path):
     r = CliRunner().invoke(main, ["check", str(bad)])  # a VRS alone is checked without MPS
     assert r.exit_code == 1 and "readable" in r.stdout and "not a readable" in r.stdout
     r = CliRunner().invoke(main, ["check", str(tmp_path)])
-    assert r.exit_code == 2 and "is a folder where a VRS file was expected" in r.output
+    assert r.exit_code == 1 and f"{tmp_path}: is a folder, not a VRS file; give the VRS" in r.output
+    r = CliRunner().invoke(main, ["check", str(tmp_path), str(bad)])  # swapped
+    assert r.exit_code == 1 and f"{tmp_path}: is a folder and {bad} a file: swapped?" in r.output
     r = CliRunner().invoke(main, ["check", "--folder", str(tmp_path / "none")])
     assert r.exit_code == 1 and "recording folder not found" in r.stdout
     r = CliRunner().invoke(main, ["check", str(bad), str(tmp_path), "--min-coverage", "2"])
