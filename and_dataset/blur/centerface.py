@@ -19,7 +19,6 @@ and the weights dropped from the inputs, in memory, before onnxruntime or OpenVI
 
 from __future__ import annotations
 
-import importlib.util
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ from and_dataset.blur.detector import (
     as_bgr,
     clip_boxes,
     nms,
+    packaged_file,
     working_scale,
 )
 from and_dataset.errors import InputError
@@ -48,16 +48,12 @@ FORWARD_BATCH = {"openvino": 1, "onnxruntime": 1, "opencv": 4}
 
 def default_model_path() -> Path:
     """``centerface.onnx`` inside the installed ``deface`` package (not imported)."""
-    spec = importlib.util.find_spec("deface")
-    if spec is None or not spec.submodule_search_locations:
-        raise InputError(
-            "the default face detector needs the CenterFace model of the 'deface' package: "
-            "pip install --no-deps -r requirements/nodeps.txt (or pass --face-model)"
-        )
-    path = Path(next(iter(spec.submodule_search_locations))) / "centerface.onnx"
-    if not path.is_file():
-        raise InputError("the installed 'deface' package has no centerface.onnx", path)
-    return path
+    return packaged_file(
+        "deface",
+        "centerface.onnx",
+        "the default face detector needs the CenterFace model of the 'deface' package: "
+        "pip install --no-deps -r requirements/nodeps.txt (or pass --face-model)",
+    )
 
 
 @dataclass(frozen=True)

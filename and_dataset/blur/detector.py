@@ -6,12 +6,16 @@ are ``x1, y1, x2, y2`` in pixels of the image passed in (pixel edges, not centre
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Protocol
 
 import cv2
 import numpy as np
+
+from and_dataset.errors import InputError
 
 FACE = "face"
 LICENSE_PLATE = "license_plate"
@@ -105,3 +109,15 @@ def clip_boxes(boxes: np.ndarray, height: int, width: int) -> np.ndarray:
     out[:, 0::2] = np.clip(out[:, 0::2], 0, width)
     out[:, 1::2] = np.clip(out[:, 1::2], 0, height)
     return out
+
+
+def packaged_file(package: str, relative: str, missing: str) -> Path:
+    """A model file shipped inside an installed package, found without importing it;
+    ``missing`` is the message when the package is not installed."""
+    spec = importlib.util.find_spec(package)
+    if spec is None or not spec.submodule_search_locations:
+        raise InputError(missing)
+    path = Path(next(iter(spec.submodule_search_locations))) / relative
+    if not path.is_file():
+        raise InputError(f"the installed '{package}' package has no {relative}", path)
+    return path

@@ -13,7 +13,6 @@ what gets blurred). The second output, the mask prototypes, is not read.
 
 from __future__ import annotations
 
-import importlib.util
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -21,7 +20,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from and_dataset.blur.detector import LICENSE_PLATE, Detections, as_bgr, clip_boxes, nms
+from and_dataset.blur.detector import (
+    LICENSE_PLATE,
+    Detections,
+    as_bgr,
+    clip_boxes,
+    nms,
+    packaged_file,
+)
 from and_dataset.errors import InputError
 from and_dataset.provenance import sha256_file
 
@@ -38,13 +44,7 @@ MISSING = (
 
 def default_plate_model() -> Path:
     """``platedet.onnx`` inside the installed ``platedet`` package (not imported)."""
-    spec = importlib.util.find_spec("platedet")
-    if spec is None or not spec.submodule_search_locations:
-        raise InputError(MISSING)
-    path = Path(next(iter(spec.submodule_search_locations))) / "artifacts" / "platedet.onnx"
-    if not path.is_file():
-        raise InputError("the installed 'platedet' package has no artifacts/platedet.onnx", path)
-    return path
+    return packaged_file("platedet", "artifacts/platedet.onnx", MISSING)
 
 
 @dataclass(frozen=True)
