@@ -136,10 +136,7 @@ def _people(
                 height=height,
                 radius=radius,
                 facing=facing,
-                shirt=rng.uniform(0.05, 0.95, size=3),
-                trousers=rng.uniform(0.05, 0.45, size=3),
-                skin=_skin(rng),
-                hair=rng.uniform(0.03, 0.35, size=1).repeat(3) * np.array([1.0, 0.8, 0.6]),
+                **_colours(rng),
             )
         )
     if opts.lane_walkers_per_100m > 0:  # no draws otherwise: older scenes stay byte-identical
@@ -186,10 +183,7 @@ def _timed_crossers(
                 height=float(rng.uniform(1.55, 1.92)),
                 radius=radius,
                 facing=0.0,
-                shirt=rng.uniform(0.05, 0.95, size=3),
-                trousers=rng.uniform(0.05, 0.45, size=3),
-                skin=_skin(rng),
-                hair=rng.uniform(0.03, 0.35, size=1).repeat(3) * np.array([1.0, 0.8, 0.6]),
+                **_colours(rng),
             )
         )
     return out
@@ -223,13 +217,20 @@ def _lane_walkers(
                 height=float(rng.uniform(1.55, 1.92)),
                 radius=radius,
                 facing=0.0,
-                shirt=rng.uniform(0.05, 0.95, size=3),
-                trousers=rng.uniform(0.05, 0.45, size=3),
-                skin=_skin(rng),
-                hair=rng.uniform(0.03, 0.35, size=1).repeat(3) * np.array([1.0, 0.8, 0.6]),
+                **_colours(rng),
             )
         )
     return out
+
+
+def _colours(rng: np.random.Generator) -> dict:
+    """A person's shirt, trousers, skin and hair colours (drawn in this order)."""
+    return {
+        "shirt": rng.uniform(0.05, 0.95, size=3),
+        "trousers": rng.uniform(0.05, 0.45, size=3),
+        "skin": _skin(rng),
+        "hair": rng.uniform(0.03, 0.35, size=1).repeat(3) * np.array([1.0, 0.8, 0.6]),
+    }
 
 
 def _skin(rng: np.random.Generator) -> np.ndarray:
