@@ -7,7 +7,8 @@ test split. Every learned row is trained once per seed (``train.seed``) on this 
 thread per fit, and evaluated with the training-free baselines on the test streets with
 the exact synthetic people (``--people synthetic:``).
 
-    python bench/results.py [--out out/results] [--size full|tiny] [--runs a,b] [--docs PATH]
+    python bench/results.py [--out out/results] [--size full|tiny] [--runs a,b] [--jobs N]
+        [--docs PATH]
 
 Resumable run by run: a finished fit (``OUT/done/<run>.json``) or evaluation
 (``OUT/eval/<run>/results.json``) is skipped; a fit cut off mid-way continues from its
@@ -25,6 +26,7 @@ import shlex
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -182,8 +184,10 @@ def git_commit() -> dict:
 class Bench:
     """The runs of one size in ``out``, each skipped when an earlier call finished it."""
 
-    def __init__(self, out: Path, size: BenchSize, names: list[str] | None, say=print):
-        self.out, self.size, self.say = out, size, say
+    def __init__(
+        self, out: Path, size: BenchSize, names: list[str] | None, say=print, jobs: int = 1
+    ):
+        self.out, self.size, self.say, self.jobs = out, size, say, jobs
         self.runs = {n: r for n, r in runs().items() if names is None or n in names}
         self.data = out / "data" / "dataset"
         self.people = out / "data" / "recordings"
@@ -246,6 +250,13 @@ class Bench:
         marker.write_text(json.dumps(done, indent=1) + "\n")  # written last
         return done
 
+    def fit_and_evaluate(self, name: str, seed: int, run: Run) -> tuple[dict, dict]:
+        """The fit of ``name`` for ``seed`` and its evaluation's metrics."""
+        fit = self.fit(name, run, seed)
+        key = f"{name}_s{seed}"
+        res = self.evaluate(key, [f"run:{self.out / 'runs' / key}"])
+        return fit, next(iter(res["methods"].values()))
+
     def evaluate(self, key: str, methods: list[str]) -> dict:
         """``and-train eval`` of ``methods`` on the test streets, once."""
         folder = self.out / "eval" / key
@@ -255,6 +266,7 @@ class Bench:
 
     def run(self) -> dict:
         """Everything not done yet, then ``OUT/results.json``."""
+        commit = git_commit()  # the code every fit below runs (a later edit is not theirs)
         t = time.perf_counter()
         self.ensure_data()
         data_s = time.perf_counter() - t
@@ -262,25 +274,31 @@ class Bench:
         rows: dict[str, dict] = {}
         for m, label in {**BASELINES, **GOAL_BASELINES}.items():
             rows[m] = _row(label, [base["methods"][m]], goal=m in GOAL_BASELINES, learned=False)
+        todo = {n: r for n, r in self.runs.items() if not unavailable(r)}
+        for backbone in sorted({r.backbone for r in todo.values()}):  # before any fit starts
+            if any(f"train.features=FEATURES_{backbone}" in r.sets for r in todo.values()):
+                self.ensure_features(backbone)
+        # seed-major: every row's first seed before any row's second, so that a bench cut
+        # off mid-way has the most rows; `jobs` fits side by side, one thread each
+        tasks = [(n, s) for n, r in todo.items() for s in self.seeds(r)]
+        tasks.sort(key=lambda t: self.seeds(todo[t[0]]).index(t[1]))  # stable: row order kept
+        with ThreadPoolExecutor(max_workers=self.jobs) as pool:
+            results = list(pool.map(lambda t: self.fit_and_evaluate(*t, todo[t[0]]), tasks))
+        done = dict(zip(tasks, results, strict=True))
         for name, run in self.runs.items():
             why = unavailable(run)
             if why:
                 rows[name] = {"label": run.label, "goal": run.goal, "missing": why}
                 continue
-            fits, evals = [], []
-            for seed in self.seeds(run):
-                fits.append(self.fit(name, run, seed))
-                res = self.evaluate(
-                    f"{name}_s{seed}", [f"run:{self.out / 'runs' / f'{name}_s{seed}'}"]
-                )
-                evals.append(next(iter(res["methods"].values())))
+            fits = [done[(name, s)][0] for s in self.seeds(run)]
+            evals = [done[(name, s)][1] for s in self.seeds(run)]
             rows[name] = _row(run.label, evals, goal=run.goal, learned=True)
             rows[name]["seeds"] = list(self.seeds(run))
             rows[name]["fit_seconds"] = [f["seconds"] for f in fits]
             rows[name]["commands"] = [f["command"] for f in fits]
         result = {
             "kind": "and-bench-results",
-            **git_commit(),
+            **commit,
             "made": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "data": {
                 "preset": self.size.data.preset,
@@ -486,10 +504,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument(
         "--docs", type=Path, default=None, help="render this markdown file (default: none)"
     )
+    ap.add_argument(
+        "--jobs", type=int, default=1, help="fits side by side, one thread each (default 1)"
+    )
     args = ap.parse_args(argv)
     names = [n for n in args.runs.split(",") if n] or None
     args.out.mkdir(parents=True, exist_ok=True)
-    res = Bench(args.out, SIZES[args.size], names).run()
+    res = Bench(args.out, SIZES[args.size], names, jobs=max(1, args.jobs)).run()
     if args.docs:
         args.docs.write_text(render_markdown(res))
     for t in res["targets"]:

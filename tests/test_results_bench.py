@@ -67,7 +67,7 @@ def test_tiny_bench_seeds_resume_and_docs(tmp_path, monkeypatch):
     for p in sorted(evals.rglob("*"), reverse=True):
         p.unlink() if p.is_file() else p.rmdir()
     evals.rmdir()
-    again = bench.main(argv)
+    again = bench.main([*argv, "--jobs", "2"])  # two fits side by side: the same numbers
     after = {p.name: p.stat().st_mtime_ns for p in (out / "done").iterdir()}
     assert after["lookout_s0.json"] == marks["lookout_s0.json"]
     assert after["lookout_s1.json"] != marks["lookout_s1.json"]
