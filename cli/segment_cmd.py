@@ -126,6 +126,13 @@ def segment(
     )
 
 
+def _count(values) -> dict:
+    out: dict = {}
+    for v in values:
+        out[v] = out.get(v, 0) + 1
+    return out
+
+
 def dataset_summary(root: Path) -> dict:
     from and_dataset.shards.reader import AndDataset
 
@@ -151,6 +158,8 @@ def dataset_summary(root: Path) -> dict:
         "shards": len(ds.shards),
         "bytes": sum(f["bytes"] for f in files),
         "depth_frames": int((ds.info.get("depth") or {}).get("frames", 0)),
+        # recordings per pose source (None: built before the source was recorded)
+        "poses": _count(r.get("poses") for r in recordings.values()),
         "privacy": {
             **{
                 k: ds.info["privacy"][k]
@@ -192,6 +201,14 @@ def mixed_rates(summary: dict) -> str | None:
             else f"{len(names)} at {fps:g} fps"
         )
     return "warning: the dataset mixes frame rates: " + ", ".join(parts)
+
+
+# said where a recording's poses are the glasses' own (docs/gen2.md)
+ON_DEVICE_NOTE = "; Col_stt and the PCD input need MPS's poses and points"
+
+
+def _on_device(source: str | None) -> bool:
+    return bool(source) and source.startswith("on-device")
 
 
 def _clip_text(c: dict) -> str:
@@ -237,7 +254,9 @@ def print_info(dataset: Path) -> None:
         per = s["clips_by_location"].get(split, {})
         where = ", ".join(f"{loc or '(no location)'} {k}" for loc, k in sorted(per.items()))
         rows.append((f"clips {split}", f"{n} ({where})" if where else str(n)))
+    poses = ", ".join(f"{k or 'not recorded'} {n}" for k, n in sorted(s["poses"].items(), key=str))
     rows += [
+        ("poses", poses + (ON_DEVICE_NOTE if any(_on_device(k) for k in s["poses"]) else "")),
         ("frames stored", str(s["frames_stored"])),
         (
             "depth",

@@ -552,6 +552,27 @@ def test_on_device_gaze_is_projectaria_gaze_point(gen2_vrs, gen2_on_device):
     assert r.exit_code == 2 and "--on-device takes a VRS alone" in r.output
 
 
+def test_on_device_recordings_are_marked_in_the_dataset(gen2_on_device, tmp_path):
+    """The pose source reaches meta/recordings.json and `info` (text and --json)."""
+    out = tmp_path / "ds"
+    args = ["segment", str(gen2_on_device.path), "--out", str(out), "--allow-unblurred"]
+    args += ["--past", "2", "--future", "1", "--step", "0.1", "--stride", "0.1", "--quiet"]
+    r = CliRunner().invoke(main, args)  # 3 frames at 10 fps: one clip of 2 + 1
+    assert r.exit_code == 0, r.output
+    recs = json.loads((out / "meta" / "recordings.json").read_text())
+    assert recs["gen2_unit"]["poses"] == "on-device VIO (open loop, no point cloud)"
+    assert recs["gen2_unit"]["points"] == 0
+    r = CliRunner().invoke(main, ["info", str(out)])
+    assert r.exit_code == 0, r.output
+    line = next(x for x in r.output.splitlines() if x.startswith("poses"))
+    assert line.split(None, 1)[1] == (
+        "on-device VIO (open loop, no point cloud) 1; Col_stt and the PCD input need MPS's "
+        "poses and points"
+    )
+    r = CliRunner().invoke(main, ["info", str(out), "--json"])
+    assert json.loads(r.output)["poses"] == {"on-device VIO (open loop, no point cloud)": 1}
+
+
 def test_manifest_on_device_column(gen2_vrs, tmp_path):
     from and_dataset.errors import InputError
     from and_dataset.sources.manifest import read_manifest

@@ -363,6 +363,7 @@ def _manifest(session, location, split, params, poses, gaze, written, start) -> 
             "points": {"xyz_world.npy": int(len(session.xyz_world))},
         },
         "trajectory": {
+            "source": "lookout-release (mps closed loop)",
             "graph_uid": traj.graph_uid,
             "t0_ns": int(traj.t_ns[0]),
             "t1_ns": int(traj.t_ns[-1]),

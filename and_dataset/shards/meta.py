@@ -133,6 +133,8 @@ def write_meta(
             "clips": len(r.clips),
             "dropped": {k: r.drops.get(k, 0) for k in DROP_REASONS},
             "points": int(len(r.ing.points)),
+            # where the poses come from: "mps closed loop", or the glasses' own VIO
+            "poses": r.ing.manifest.get("trajectory", {}).get("source", "mps closed loop"),
             "ingest_sha256": sha256_file(r.ing.path / "manifest.json"),
             "stats": {k: v.to_json() for k, v in r.stats.items()},
         }
