@@ -1,7 +1,11 @@
 """Strict JPEG decoding: a truncated or corrupt JPEG is an error, never a broken image.
 
 OpenCV's decoder prints libjpeg's warnings ("Premature end of JPEG file", "Corrupt JPEG
-data") and returns a partly grey image; Pillow turns the same conditions into exceptions.
+data") and returns a partly grey image. simplejpeg (libjpeg-turbo's TurboJPEG API) in its
+strict mode turns the same conditions into exceptions, decodes with the DCT scaling the
+loader needs and gives Pillow's pixels (the same libjpeg-turbo, accurate DCT and fancy
+upsampling: tests/test_jpeg.py) in about two thirds of Pillow's time
+(``bench/jpeg_decode.py``).
 """
 
 from __future__ import annotations
@@ -10,25 +14,47 @@ import io
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
+import simplejpeg
 
 from and_dataset.errors import InputError
 
 
-def _decode(data: bytes, reduce: int, where) -> tuple[np.ndarray, tuple[int, int]]:
+def _format(data: bytes) -> str:
+    """The image format Pillow sees in ``data`` (for the message only), or "unknown"."""
+    from PIL import Image
+
     try:
         with Image.open(io.BytesIO(data)) as im:
-            if im.format != "JPEG":
-                raise InputError(f"not a JPEG (found {im.format})", where)
-            size = im.size
-            if reduce > 1:
-                im.draft("RGB", (size[0] // reduce, size[1] // reduce))
-            im.load()
-            return np.asarray(im if im.mode == "RGB" else im.convert("RGB")), size
-    except InputError:
-        raise
-    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as exc:
-        raise InputError(f"JPEG cannot be decoded ({str(exc).strip()})", where) from exc
+            return str(im.format)
+    except Exception:  # noqa: BLE001 - any failure here means the format is unknown
+        return "unknown"
+
+
+def _reason(exc: ValueError) -> str:
+    text = str(exc).strip()
+    if text.startswith("Premature end"):  # libjpeg-turbo's words for a cut-off scan
+        return "image file is truncated"
+    return text
+
+
+def _decode(data: bytes, reduce: int, where) -> tuple[np.ndarray, tuple[int, int]]:
+    if not data.startswith(b"\xff\xd8"):  # SOI (simplejpeg.is_jpeg wants the end too)
+        raise InputError(f"not a JPEG (found {_format(data)})", where)
+    try:
+        h, w, _, _ = simplejpeg.decode_jpeg_header(data)
+        rgb = simplejpeg.decode_jpeg(
+            data,
+            colorspace="RGB",
+            fastdct=False,
+            fastupsample=False,
+            min_width=w // reduce,
+            min_height=h // reduce,
+            min_factor=reduce,
+            strict=True,
+        )
+    except ValueError as exc:
+        raise InputError(f"JPEG cannot be decoded ({_reason(exc)})", where) from exc
+    return rgb, (w, h)
 
 
 def decode_rgb(data: bytes, reduce: int = 1, where: Path | str | None = None) -> np.ndarray:

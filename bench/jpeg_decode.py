@@ -1,8 +1,10 @@
-"""Strict (Pillow) against OpenCV JPEG decoding of one 512 x 512 frame, per DCT scale.
+"""Strict JPEG decoding (ours: simplejpeg; Pillow) against OpenCV's, one 512 x 512 frame,
+per DCT scale.
 
-The loader decodes with ``and_dataset.jpeg.decode_rgb`` (a truncated or corrupt JPEG
-raises); OpenCV would print libjpeg's warning and return a broken image. Both give the
-same pixels; this prints the time of each, interleaved, median of ``--rounds``.
+The loader decodes with ``and_dataset.jpeg.decode_rgb`` (simplejpeg in strict mode: a
+truncated or corrupt JPEG raises); Pillow is strict too, OpenCV would print libjpeg's
+warning and return a broken image. All three give the same pixels (asserted); this prints
+the time of each, interleaved, median of ``--rounds``.
 
     python bench/jpeg_decode.py [--rounds 30] [--quality 90]
 """
@@ -10,14 +12,23 @@ same pixels; this prints the time of each, interleaved, median of ``--rounds``.
 from __future__ import annotations
 
 import argparse
+import io
 import time
 
 import cv2
 import numpy as np
+from PIL import Image
 
 from and_dataset.jpeg import decode_rgb
 
 FLAGS = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4}
+
+
+def _pillow(data: bytes, reduce: int) -> np.ndarray:
+    with Image.open(io.BytesIO(data)) as im:
+        if reduce > 1:
+            im.draft("RGB", (im.size[0] // reduce, im.size[1] // reduce))
+        return np.asarray(im.convert("RGB"))
 
 
 def main() -> None:
@@ -35,8 +46,10 @@ def main() -> None:
         ours = decode_rgb(jpeg, scale)
         theirs = cv2.cvtColor(cv2.imdecode(buf, flag), cv2.COLOR_BGR2RGB)
         assert np.array_equal(ours, theirs), "decoders disagree"
+        assert np.array_equal(ours, _pillow(jpeg, scale)), "decoders disagree"
         runs = {
-            "pillow (strict)": lambda s=scale: decode_rgb(jpeg, s),
+            "ours (simplejpeg, strict)": lambda s=scale: decode_rgb(jpeg, s),
+            "pillow (strict)": lambda s=scale: _pillow(jpeg, s),
             "opencv": lambda f=flag: cv2.cvtColor(cv2.imdecode(buf, f), cv2.COLOR_BGR2RGB),
         }
         times = {k: [] for k in runs}
