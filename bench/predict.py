@@ -8,9 +8,14 @@ then the head on all T1), and derives the commands. Frames are 512 x 512 RGB noi
 max over ``--frames`` predictions after ``--warmup`` ones, per stage.
 
     python bench/predict.py [--frames 20] [--warmup 3] [--device cpu|cuda] [--threads N]
+    python bench/predict.py --replay --models demo --threads 1 [--rounds 2]
 
-Models: ``tiny`` (the tests' cnn model), ``paper`` (DINOv2 ViT-S/14 + 4 registers at
-224 px, random init, 96 x 32 x 96 grid, T1 = T2 = 8).
+``--replay``: ms per prediction when an ingested recording is replayed (``and-train
+predict``: ``LookOutPredictor.stream``, one clip per model call and eight) beside ``and-train
+eval``'s per clip, on the same synthetic street.
+
+Models: ``tiny`` (the tests' cnn model), ``demo`` (``and-train demo``'s LookOut), ``paper``
+(DINOv2 ViT-S/14 + 4 registers at 224 px, random init, 96 x 32 x 96 grid, T1 = T2 = 8).
 """
 
 from __future__ import annotations
@@ -42,6 +47,11 @@ MODELS = {
     ],
     "paper": ["model.backbone=dinov2", "model.backbone_path=random"],
 }
+# `and-train demo`'s LookOut (and_dataset.lookout.train_demo): the replay table's model
+DEMO = ["model.image_size=64", "model.feature_size=16", "model.freeze_backbone=true"]
+DEMO += ["model.grid_zyx=[32, 8, 32]", "model.voxel_m=[0.25, 0.3, 0.25]"]
+DEMO += ["model.grid_min_m=[-2.4, -1.95, -4.0]", "model.bev_dim=16", "model.head_dim=128"]
+MODELS["demo"] = ["model.backbone=rgb", *DEMO]
 SIZE, FOCAL, HZ = 512, 150.0, 20.0
 
 
@@ -120,6 +130,50 @@ def bench(name: str, args) -> list[str]:
     return rows
 
 
+def replay(name: str, args) -> list[str]:
+    """ms per prediction of ``and-train predict`` (``LookOutPredictor.stream`` over an
+    ingested recording, one clip per model call and eight) beside ``and-train eval``'s per
+    clip (``ModelPredictor``: the loader's samples, batches of 8), on the same street: two
+    20 s synthetic streets at the demo's sizes, the second held out, a random-init model."""
+    import tempfile
+    from pathlib import Path
+
+    from and_dataset.ingested import read_ingested
+    from and_dataset.lookout.evaluate import EvalSet
+    from and_dataset.lookout.model_predictor import ModelPredictor
+    from and_dataset.lookout.pipeline import Location, SynthDatasetConfig, build_synthetic_dataset
+    from and_dataset.lookout.predictor import frames_from_ingested
+
+    _, cfg = load(None, MODELS[name])
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        data = SynthDatasetConfig(locations=(Location(1), Location(2)), duration_s=20.0)
+        ds = build_synthetic_dataset(data, Path(tmp), say=lambda *a: None)
+        ing = read_ingested(Path(tmp) / "work" / data.test_location)
+        for _ in range(args.rounds):
+            for b in (1, 8):
+                pred = LookOutPredictor(model, step_s=0.3, device=args.device)
+                t = time.perf_counter()
+                n = sum(1 for _ in pred.stream(frames_from_ingested(ing), None, b))
+                ms = 1e3 * (time.perf_counter() - t) / n
+                rows.append(
+                    f"| {name} | `and-train predict` (`stream`), batch {b} | {n} | {ms:.1f} |"
+                )
+            evalset = EvalSet(ds, "test")
+            clips = [evalset.clip(i) for i in range(len(evalset))]
+            method = ModelPredictor(model, evalset, allow_unblurred=True, device=args.device)
+            t = time.perf_counter()
+            method.predict(clips)
+            ms = 1e3 * (time.perf_counter() - t) / len(clips)
+            rows.append(
+                f"| {name} | `and-train eval` (`ModelPredictor`), batch 8 | {len(clips)} "
+                f"| {ms:.1f} |"
+            )
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=20)
@@ -127,10 +181,23 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--models", default="tiny,paper")
+    ap.add_argument("--rounds", type=int, default=2, help="--replay: rounds, interleaved")
+    ap.add_argument(
+        "--replay",
+        action="store_true",
+        help="ms per prediction of a replayed recording (and-train predict) against eval's",
+    )
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"device {args.device}, torch threads {torch.get_num_threads()}, {args.frames} frames")
+    if args.replay:
+        print("| model | path | predictions | ms per prediction |")
+        print("|---|---|---|---|")
+        for name in args.models.split(","):
+            for row in replay(name, args):
+                print(row)
+        return
     print("| model | input      | stage         | median ms |   max ms |")
     print("|-------|------------|---------------|-----------|----------|")
     for name in args.models.split(","):

@@ -28,18 +28,36 @@ from and_cli.common import overwrite_option, user_errors
     help="Goal-conditioned models: world x,y,z in metres (needed by them; default: none).",
 )
 @click.option("--device", default="cpu", help="torch device.")
+@click.option(
+    "--batch",
+    "batch_size",
+    default=8,
+    show_default=True,
+    help="Clips per model call (the recording is replayed; the predictions do not change).",
+)
+@click.option(
+    "--threads", default=0, show_default=True, help="torch CPU threads (0: torch's default)."
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors
-def predict(run, recording, out, overwrite, step_s, command_steps, goal, device, quiet):
+def predict(
+    run, recording, out, overwrite, step_s, command_steps, goal, device, batch_size, threads, quiet
+):
     """Run the model of RUN (a run folder of and-train fit, or a checkpoint in its
     checkpoints/) over the ingested RECORDING as frames arrive and write, per frame that
     completes a clip, the future head poses and the velocity commands."""
     from and_dataset.ingested import read_ingested
     from and_dataset.lookout.predict_csv import predict_recording
 
+    if batch_size < 1 or threads < 0:
+        raise click.UsageError("--batch must be >= 1 and --threads >= 0")
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
     ing = read_ingested(recording)
     n, step = predict_recording(
-        run, ing, out, step_s, command_steps, _goal(goal), device, overwrite, quiet
+        run, ing, out, step_s, command_steps, _goal(goal), device, overwrite, quiet, batch_size
     )
     click.echo(f"written {out}: {n} predictions (clip step {step:.3f} s)")
 

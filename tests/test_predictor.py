@@ -140,6 +140,41 @@ def test_predictions_equal_the_evaluator_on_the_same_clip(train_dataset, tiny_ru
     np.testing.assert_allclose(got.world_T_future, clip.world_T_canon @ want, atol=1e-5)
 
 
+def test_batched_stream_equals_one_prediction_per_frame(train_dataset, tiny_run):
+    """``stream`` runs the model on several due clips at once: the same predictions, times
+    and order as ``push`` frame by frame, and the evaluator's on every clip it shares."""
+    from and_dataset.lookout.evaluate import EvalSet
+    from and_dataset.lookout.model_predictor import ModelPredictor
+    from and_dataset.lookout.run_predictor import load_run
+
+    step = clip_step_s(train_dataset)
+    ing = read_ingested(train_dataset.parent / "work1" / "synth_seed1")
+    one = LookOutPredictor.from_run(tiny_run, step_s=step)
+    single = [p for f in frames_from_ingested(ing) if (p := one.push(f)) is not None]
+    batched = list(
+        LookOutPredictor.from_run(tiny_run, step_s=step).stream(
+            frames_from_ingested(ing), batch_size=5
+        )
+    )
+    assert len(single) == len(batched) > 10 and len(batched) % 5  # a last, partial batch
+    for a, b in zip(single, batched, strict=True):
+        assert a.t_ns == b.t_ns
+        np.testing.assert_array_equal(a.past_t_ns, b.past_t_ns)
+        np.testing.assert_allclose(b.canon_T_future, a.canon_T_future, atol=1e-5)
+        np.testing.assert_allclose(
+            list(b.commands.as_dict().values()), list(a.commands.as_dict().values()), atol=1e-4
+        )
+    evalset = EvalSet(train_dataset, "train")
+    mine = [i for i in range(len(evalset)) if evalset.clip(i).recording_id == ing.name]
+    clips = [evalset.clip(i) for i in mine]
+    want = ModelPredictor(load_run(tiny_run).model, evalset, allow_unblurred=True).predict(clips)
+    by_t = {p.t_ns: p for p in batched}
+    for clip, w in zip(clips, want, strict=True):
+        np.testing.assert_allclose(by_t[int(clip.t_past_ns[-1])].canon_T_future, w, atol=1e-5)
+    with pytest.raises(AndError, match="batch_size must be at least 1"):
+        next(one.stream([], batch_size=0))
+
+
 def _pose(x: float, z: float, heading: float, pitch: float = 0.0) -> np.ndarray:
     """Canonical head pose at (x, head height 0, z) looking along heading / pitch."""
     view = np.array(
@@ -205,6 +240,17 @@ def test_predict_cli_writes_one_row_per_ready_frame(train_dataset, tiny_run, tmp
     assert int(first["f1_t_ns"]) - int(first["t_ns"]) == 150_000_000
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 1 and "exists; use --overwrite" in r.output
+    one = tmp_path / "one.csv"  # one clip per model call: the same numbers
+    r = CliRunner().invoke(main, [*args[:-1], str(one), "--batch", "1", "--threads", "1"])
+    assert r.exit_code == 0, r.output
+    with one.open(newline="") as fh:
+        ones = list(csv.DictReader(fh))
+    assert [x["t_ns"] for x in ones] == [x["t_ns"] for x in rows]
+    a = np.array([[float(v) for v in x.values()] for x in ones])
+    b = np.array([[float(v) for v in x.values()] for x in rows])
+    np.testing.assert_allclose(a, b, rtol=0, atol=2e-5)  # 6 decimals written, float32 model
+    r = CliRunner().invoke(main, [*args[:-1], str(one), "--overwrite", "--batch", "0"])
+    assert r.exit_code == 2 and "--batch must be >= 1" in r.output
     r = CliRunner().invoke(
         main, ["predict", str(tmp_path), str(work), "--out", str(tmp_path / "x.csv")]
     )

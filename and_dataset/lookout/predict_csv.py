@@ -71,9 +71,11 @@ def predict_recording(
     device: str = "cpu",
     overwrite: bool = False,
     quiet: bool = True,
+    batch_size: int = 8,
 ) -> tuple[int, float]:
     """Write the CSV (whole or not at all) for a run folder or a checkpoint in one;
-    ``step_s`` None: the run's dataset's. Returns (predictions, clip step in s)."""
+    ``step_s`` None: the run's dataset's; the model runs on ``batch_size`` clips at a time
+    (the same predictions as one at a time). Returns (predictions, clip step in s)."""
     from and_dataset.lookout.run_predictor import load_run
 
     out = Path(out)
@@ -101,12 +103,10 @@ def predict_recording(
         with tmp.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(header(pred.cfg.T2))
-            frames = frames_from_ingested(ing)
-            for frame in tqdm(frames, total=int(ing.pose_valid.sum()), disable=quiet):
-                p = pred.push(frame, goal_world)
-                if p is not None:
-                    w.writerow(row(p, int(index_of[p.t_ns])))
-                    n += 1
+            frames = tqdm(frames_from_ingested(ing), total=int(ing.pose_valid.sum()), disable=quiet)
+            for p in pred.stream(frames, goal_world, batch_size):
+                w.writerow(row(p, int(index_of[p.t_ns])))
+                n += 1
         if n == 0:
             raise InputError(
                 f"no prediction: the recording has no {pred.cfg.T1} posed frames "

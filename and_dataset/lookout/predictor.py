@@ -15,7 +15,7 @@ future head poses in the world and canonical frames and the controller commands
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -190,32 +190,70 @@ class LookOutPredictor:
     @torch.no_grad()
     def predict(self, goal_world: np.ndarray | None = None) -> Prediction | None:
         """Future poses for the clip ending at the newest frame (None until T1 are held)."""
+        due = self._due(goal_world)
+        return None if due is None else self._run([due])[0]
+
+    @torch.no_grad()
+    def stream(
+        self, frames: Iterable[Frame], goal_world: np.ndarray | None = None, batch_size: int = 8
+    ) -> Iterator[Prediction]:
+        """``push`` over ``frames`` (a recording replayed), the model run on up to
+        ``batch_size`` due clips at a time: the same predictions, in order, at a fraction of
+        the per-clip cost of one call per frame."""
+        if batch_size < 1:
+            raise AndError(f"batch_size must be at least 1, got {batch_size}")
+        due: list = []
+        for frame in frames:
+            self.add(frame)
+            one = self._due(goal_world)
+            if one is not None:
+                due.append(one)
+            if len(due) >= batch_size:
+                yield from self._run(due)
+                due = []
+        if due:
+            yield from self._run(due)
+
+    def _due(self, goal_world) -> tuple[dict, dict] | None:
+        """The model input of the clip ending at the newest frame (one sample, no batch
+        axis; features computed) and what its Prediction needs, or None."""
         picks = self._picks()
         if picks is None:
             return None
         x = self._inputs(picks, normalize=None)
         world_T_canon = x.pop("world_T_canon")
+        t_ns = x.pop("t_ns")
         self._encode(picks)
-        batch = {k: v[None].to(self.device) for k, v in x.items() if k != "t_ns"}
-        batch["feats"] = torch.stack([f.feat for f in picks])[None]  # 1, T1, C, h, w
+        sample = {k: v.to(self.device) for k, v in x.items()}
+        sample["feats"] = torch.stack([f.feat for f in picks])  # T1, C, h, w
         if self.cfg.goal:
             if goal_world is None:
                 raise AndError("this model is goal-conditioned: pass goal_world (3,)")
             g = np.linalg.inv(world_T_canon) @ np.append(np.asarray(goal_world, float), 1.0)
-            batch["goal"] = torch.tensor(g[None, :3], dtype=torch.float32, device=self.device)
-        nine = self.model(batch)[0].double().cpu().numpy()  # T2, 9
-        canon = make_T(rotation_6d_to_matrix(nine[:, 3:]), nine[:, :3])
-        t_ns = int(x["t_ns"][-1])
+            sample["goal"] = torch.tensor(g[:3], dtype=torch.float32, device=self.device)
+        return sample, {"t_ns": t_ns, "world_T_canon": world_T_canon}
+
+    def _run(self, due: list[tuple[dict, dict]]) -> list[Prediction]:
+        """One model call for the due clips; their Predictions in the same order."""
+        batch = {k: torch.stack([d[0][k] for d in due]) for k in due[0][0]}
+        nine = self.model(batch).double().cpu().numpy()  # B, T2, 9
         dt_ns = np.arange(1, self.cfg.T2 + 1, dtype=np.int64) * self.step_ns
-        return Prediction(
-            t_ns=t_ns,
-            past_t_ns=x["t_ns"].numpy(),
-            future_t_ns=t_ns + dt_ns,
-            canon_T_future=canon,
-            world_T_future=world_T_canon[None] @ canon,
-            world_T_canon=world_T_canon,
-            commands=velocity_commands(canon, dt_ns * 1e-9, self.command_steps),
-        )
+        out = []
+        for (_, meta), n9 in zip(due, nine, strict=True):
+            canon = make_T(rotation_6d_to_matrix(n9[:, 3:]), n9[:, :3])
+            t_ns, world_T_canon = int(meta["t_ns"][-1]), meta["world_T_canon"]
+            out.append(
+                Prediction(
+                    t_ns=t_ns,
+                    past_t_ns=meta["t_ns"].numpy(),
+                    future_t_ns=t_ns + dt_ns,
+                    canon_T_future=canon,
+                    world_T_future=world_T_canon[None] @ canon,
+                    world_T_canon=world_T_canon,
+                    commands=velocity_commands(canon, dt_ns * 1e-9, self.command_steps),
+                )
+            )
+        return out
 
     def _encode(self, picks: list[_Stored]) -> None:
         """Backbone features of the picked frames that have none yet (each frame once: the
