@@ -136,7 +136,9 @@ FULL = BenchSize(
         preset="sight",
         n_test=2,
     ),
-    steps=2400,  # about 8 min a fit on one core (docs/performance.md)
+    # LookOut on the synthetic-pretrained features: 2.2 steps/s with two fits side by side
+    # on the 2-core machine, so 1200 steps (about 9 min) keep every fit within 10 minutes
+    steps=1200,
     seeds={1: (0, 1, 2), 2: (0, 1)},
 )
 TINY = BenchSize(  # the bench's test: seconds
