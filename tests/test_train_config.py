@@ -57,6 +57,8 @@ def test_resolved_config_round_trips(tmp_path):
         (["train.pct_start=1.5"], "train.pct_start must be in (0, 1)"),
         (["train.rot_loss=literal"], "train.rot_loss must be transpose or paper-literal"),
         (["train.device=gpu"], "train.device must be cpu, cuda or cuda:N, got 'gpu'"),
+        (["train.workers=many"], "train.workers must be an int >= 0 or \"auto\", got 'many'"),
+        (["train.workers=-1"], "train.workers must be >= 0, got -1"),
     ],
 )
 def test_bad_keys_and_values_are_one_line_errors(sets, message):
@@ -107,3 +109,17 @@ def test_fit_names_a_missing_dataset_before_config_problems(tmp_path):
         f"error: {tmp_path / 'nowhere'}: dataset folder not found"
     ]
     assert not out.exists()
+
+
+def test_auto_workers_leave_a_rank_its_two_cores():
+    """``train.workers = "auto"`` (the default): 0 on 2 cores (measured there: fewer steps/s
+    and wide swings with workers, bench/train_workers.py), the cores beyond two per rank,
+    at most 4; an explicit count is kept."""
+    from and_dataset.lookout.trainconfig import auto_workers
+
+    assert [auto_workers(1, c) for c in (1, 2, 3, 4, 6, 16, 64)] == [0, 0, 1, 2, 4, 4, 4]
+    assert auto_workers(4, 16) == 2 and auto_workers(8, 16) == 0
+    train, _ = load(None, ["model.backbone_path=random"])
+    assert train.workers == "auto" and train.loader_workers(1) == auto_workers(1)
+    train, _ = load(None, ["train.workers=3", "model.backbone_path=random"])
+    assert train.workers == 3 and train.loader_workers(8) == 3

@@ -104,7 +104,12 @@ def validate(model, dataset, cfg: TrainConfig, device, world: World) -> dict:
     model.eval()
     sums = [0.0, 0.0, 0.0, 0.0]  # loss, trans, rot (each times clips), clips
     loader = val_batches(
-        dataset, cfg.batch_size, world.rank, world.size, cfg.workers, cfg.val_batches
+        dataset,
+        cfg.batch_size,
+        world.rank,
+        world.size,
+        cfg.loader_workers(world.size),
+        cfg.val_batches,
     )
     for batch in loader:
         batch = to_device(batch, device)
@@ -229,9 +234,13 @@ def fit(
         state = runs.restore(run, model, opt, sched, device, world.size, data)
         step, position, acc = state["step"], Position(**state["position"]), _Acc(**state["acc"])
         say(f"resuming from step {step} ({run.last})")
-    stream = TrainStream(
-        s.train_ds, train.batch_size, world.rank, world.size, train.seed, train.workers
-    )
+    workers = train.loader_workers(world.size)
+    if train.workers == "auto":
+        say(
+            f"loader: {workers} DataLoader workers per rank (train.workers = auto, "
+            f"{os.cpu_count()} CPUs)"
+        )
+    stream = TrainStream(s.train_ds, train.batch_size, world.rank, world.size, train.seed, workers)
     stream.position = position
     batches = iter(stream)
     first = next(batches)  # read before anything is written: a bad start leaves no folder

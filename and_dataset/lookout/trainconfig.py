@@ -7,6 +7,7 @@ import ast
 import dataclasses
 import inspect
 import io
+import os
 import textwrap
 import tokenize
 import tomllib
@@ -42,7 +43,9 @@ class TrainConfig:
     amp: bool = True  # bf16 autocast on CUDA devices (CPU runs are always fp32)
     device: str = "cpu"  # "cpu", "cuda" or "cuda:N" (under torchrun: each rank its local GPU)
     seed: int = 0  # model initialisation and data order
-    workers: int = 2  # DataLoader worker processes per rank
+    # DataLoader worker processes per rank; "auto": the cores a rank has beyond the two its
+    # own step uses, at most 4 (auto_workers; 0 on 2 cores: bench/train_workers.py)
+    workers: int | str = "auto"
     threads: int = 0  # torch CPU threads per process (0: torch's default)
     train_split: str = "train"  # split the optimiser sees
     subset: int = 0  # train on N clips spread evenly over train_split (0: all; overfit checks)
@@ -56,16 +59,22 @@ class TrainConfig:
     points: int = 4096  # point-cloud crop size when the model takes occupancy
     allow_unblurred: bool = False  # train on frames without a blur record (own data only)
 
+    def loader_workers(self, world_size: int = 1) -> int:
+        """``workers`` as a count (``"auto"`` resolved for this machine)."""
+        return auto_workers(world_size) if self.workers == "auto" else int(self.workers)
+
     def check(self) -> None:
         """Refuse values that cannot run, naming the key."""
         positive = ("steps", "batch_size", "lr", "log_every", "div_factor", "final_div_factor")
         for key in positive:
             if getattr(self, key) <= 0:
                 raise ConfigError(f"train.{key} must be > 0, got {getattr(self, key)}")
+        if isinstance(self.workers, str) and self.workers != "auto":
+            raise ConfigError(f'train.workers must be an int >= 0 or "auto", got {self.workers!r}')
         for key in (
             "weight_decay",
             "grad_clip",
-            "workers",
+            *(() if isinstance(self.workers, str) else ("workers",)),
             "val_every",
             "val_batches",
             "subset",
@@ -83,6 +92,13 @@ class TrainConfig:
             raise ConfigError(f"train.device must be cpu, cuda or cuda:N, got {self.device!r}")
         if self.checkpoint_every <= 0 or self.keep_checkpoints < 0:
             raise ConfigError("train.checkpoint_every must be > 0 and train.keep_checkpoints >= 0")
+
+
+def auto_workers(world_size: int = 1, cpus: int | None = None) -> int:
+    """``train.workers = "auto"``: DataLoader workers per rank, the CPUs a rank has beyond
+    the two its own step keeps busy, at most 4 (measured: bench/train_workers.py)."""
+    cpus = (os.cpu_count() or 1) if cpus is None else cpus
+    return max(0, min(4, cpus // max(1, world_size) - 2))
 
 
 # Keys that may differ when a run is resumed: they change bookkeeping, not the numbers.
