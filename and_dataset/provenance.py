@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import platform
 from importlib import metadata
 from pathlib import Path
@@ -28,6 +29,19 @@ def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
         while block := fh.read(chunk):
             digest.update(block)
     return digest.hexdigest()
+
+
+# Manifest keys that say when a step ran and how long it took: left out of what is hashed,
+# so that two builds of the same inputs and parameters give the same bytes.
+TIME_KEYS = ("created_utc", "seconds_frames")
+
+
+def content_sha256(doc: dict, leave_out=TIME_KEYS) -> str:
+    """sha256 of ``doc`` as canonical JSON (sorted keys, no spaces), its top-level
+    ``leave_out`` keys (the times) left out."""
+    kept = {k: v for k, v in doc.items() if k not in leave_out}
+    text = json.dumps(kept, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def describe_file(path: Path) -> dict:

@@ -4,7 +4,6 @@ uninterrupted build's."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -114,19 +113,11 @@ def ingested(work: Path) -> int:
 
 
 def dataset_bytes(root: Path) -> dict[str, bytes]:
-    """Every file of a dataset; in meta/recordings.json the hash of each ingest manifest
-    is left out (the manifest holds its creation time and run time)."""
-    files = {}
-    for path in sorted(p for p in root.rglob("*") if p.is_file()):
-        rel = str(path.relative_to(root))
-        data = path.read_bytes()
-        if rel == "meta/recordings.json":
-            recs = json.loads(data)
-            for rec in recs.values():
-                rec.pop("ingest_sha256")
-            data = json.dumps(recs, sort_keys=True).encode()
-        files[rel] = data
-    return files
+    """Every file of a dataset, ``meta/`` included (the ingest manifests' hashes in
+    meta/recordings.json leave their creation and run times out)."""
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 from and_dataset import __version__
 from and_dataset.depth import DEPTH_SHARD_COLUMN, DEPTH_UNIT_M
-from and_dataset.provenance import sha256_file, tool_versions
+from and_dataset.provenance import content_sha256, tool_versions
 from and_dataset.segment import DROP_REASONS
 from and_dataset.shards import schema as shard_schema
 from and_dataset.shards.stats import merge_stats
@@ -135,7 +135,8 @@ def write_meta(
             "points": int(len(r.ing.points)),
             # where the poses come from: "mps closed loop", or the glasses' own VIO
             "poses": r.ing.manifest.get("trajectory", {}).get("source", "mps closed loop"),
-            "ingest_sha256": sha256_file(r.ing.path / "manifest.json"),
+            # the ingest manifest's content without its times (provenance.content_sha256)
+            "ingest_sha256": content_sha256(r.ing.manifest),
             "stats": {k: v.to_json() for k, v in r.stats.items()},
         }
         for r in recs
