@@ -7,7 +7,7 @@ front of it at most of its passes, and stroll and stand around it; it sees them 
 extrapolation walks into people the ground truth steps around or waits for. Planters in
 the lanes and awnings at head height (undersides 1.9-2.1 m) on a 6 m walkway make the
 static encounters; stops at the kerbs and the U-turns at the end walls are cued by what
-is ahead. Measured numbers: docs/results.md.
+is ahead. Measured numbers: docs/experiments.md.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ PRESETS: dict[str, dict[str, object]] = {
 
 # The range the sight preset's ground truth Col_dyn_k (%, exact people, distance variant)
 # keeps: from the paper's real-data GT (97.7 / 93.0 / 85.1) up to 100. Measured on a 45 s
-# street (seed 42): 100.0 / 100.0 / 96.3, Const_Vel 99.4 / 97.8 / 95.1 (docs/results.md).
+# street (seed 42): 100.0 / 100.0 / 96.3, Const_Vel 99.4 / 97.8 / 95.1 (docs/experiments.md).
 SIGHT_GT_COL_DYN = {15: (97.7, 100.0), 25: (93.0, 100.0), 35: (85.1, 100.0)}
 
 
