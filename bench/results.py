@@ -115,6 +115,9 @@ def runs() -> dict[str, Run]:
     }
 
 
+# the order fits are run in within a table and seed (rows the targets compare first)
+PRIORITY = ("lookout", "egocast", "lookout_goal", "rgb", "2d_only", "rgb_depth", "rgb_pcd")
+PRIORITY += ("pcd_only", "depth_only", "3d_conv")
 TABLE2_ORDER = ("pcd_only", "rgb_pcd", "depth_only", "rgb_depth", "rgb", "2d_only", "3d_conv")
 
 
@@ -280,10 +283,17 @@ class Bench:
         for backbone in sorted({r.backbone for r in todo.values()}):  # before any fit starts
             if any(f"train.features=FEATURES_{backbone}" in r.sets for r in todo.values()):
                 self.ensure_features(backbone)
-        # seed-major: every row's first seed before any row's second, so that a bench cut
-        # off mid-way has the most rows; `jobs` fits side by side, one thread each
+        # `jobs` fits side by side, one thread each
         tasks = [(n, s) for n, r in todo.items() for s in self.seeds(r)]
-        tasks.sort(key=lambda t: self.seeds(todo[t[0]]).index(t[1]))  # stable: row order kept
+        # Table 1 to all its seeds first, then Table 2 seed by seed, the rows its targets
+        # compare first (a bench cut off mid-way has the most complete rows that matter)
+        tasks.sort(
+            key=lambda t: (
+                todo[t[0]].table,
+                self.seeds(todo[t[0]]).index(t[1]),
+                PRIORITY.index(t[0]) if t[0] in PRIORITY else len(PRIORITY),
+            )
+        )
         with ThreadPoolExecutor(max_workers=self.jobs) as pool:
             results = list(pool.map(lambda t: self.fit_and_evaluate(*t, todo[t[0]]), tasks))
         done = dict(zip(tasks, results, strict=True))
