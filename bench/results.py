@@ -190,9 +190,16 @@ class Bench:
     """The runs of one size in ``out``, each skipped when an earlier call finished it."""
 
     def __init__(
-        self, out: Path, size: BenchSize, names: list[str] | None, say=print, jobs: int = 1
+        self,
+        out: Path,
+        size: BenchSize,
+        names: list[str] | None,
+        say=print,
+        jobs: int = 1,
+        report: bool = False,
     ):
         self.out, self.size, self.say, self.jobs = out, size, say, jobs
+        self.report = report  # no fit or evaluation: the tables from what is finished
         self.runs = {n: r for n, r in runs().items() if names is None or n in names}
         self.data = out / "data" / "dataset"
         self.people = out / "data" / "recordings"
@@ -255,6 +262,15 @@ class Bench:
         marker.write_text(json.dumps(done, indent=1) + "\n")  # written last
         return done
 
+    def finished(self, name: str, seed: int) -> tuple[dict, dict] | None:
+        """The fit record and metrics of a fit and evaluation an earlier call finished."""
+        key = f"{name}_s{seed}"
+        marker, res = self.out / "done" / f"{key}.json", self.out / "eval" / key / "results.json"
+        if not (marker.is_file() and res.is_file()):
+            return None
+        metrics = next(iter(json.loads(res.read_text())["methods"].values()))
+        return json.loads(marker.read_text()), metrics
+
     def fit_and_evaluate(self, name: str, seed: int, run: Run) -> tuple[dict, dict]:
         """The fit of ``name`` for ``seed`` and its evaluation's metrics."""
         fit = self.fit(name, run, seed)
@@ -273,7 +289,8 @@ class Bench:
         """Everything not done yet, then ``OUT/results.json``."""
         commit = git_commit()  # the code every fit below runs (a later edit is not theirs)
         t = time.perf_counter()
-        self.ensure_data()
+        if not self.report:
+            self.ensure_data()
         data_s = time.perf_counter() - t
         base = self.evaluate("baselines", [*BASELINES, *GOAL_BASELINES])
         rows: dict[str, dict] = {}
@@ -281,6 +298,8 @@ class Bench:
             rows[m] = _row(label, [base["methods"][m]], goal=m in GOAL_BASELINES, learned=False)
         todo = {n: r for n, r in self.runs.items() if not unavailable(r)}
         for backbone in sorted({r.backbone for r in todo.values()}):  # before any fit starts
+            if self.report:
+                break
             if any(f"train.features=FEATURES_{backbone}" in r.sets for r in todo.values()):
                 self.ensure_features(backbone)
         # `jobs` fits side by side, one thread each
@@ -294,18 +313,27 @@ class Bench:
                 PRIORITY.index(t[0]) if t[0] in PRIORITY else len(PRIORITY),
             )
         )
-        with ThreadPoolExecutor(max_workers=self.jobs) as pool:
-            results = list(pool.map(lambda t: self.fit_and_evaluate(*t, todo[t[0]]), tasks))
-        done = dict(zip(tasks, results, strict=True))
+        if self.report:  # what earlier calls finished, nothing new
+            done = {t: self.finished(*t) for t in tasks}
+            done = {t: v for t, v in done.items() if v is not None}
+        else:
+            with ThreadPoolExecutor(max_workers=self.jobs) as pool:
+                results = list(pool.map(lambda t: self.fit_and_evaluate(*t, todo[t[0]]), tasks))
+            done = dict(zip(tasks, results, strict=True))
         for name, run in self.runs.items():
             why = unavailable(run)
             if why:
                 rows[name] = {"label": run.label, "goal": run.goal, "missing": why}
                 continue
-            fits = [done[(name, s)][0] for s in self.seeds(run)]
-            evals = [done[(name, s)][1] for s in self.seeds(run)]
+            seeds = [s for s in self.seeds(run) if (name, s) in done]
+            if not seeds:
+                rows[name] = {"label": run.label, "goal": run.goal, "missing": "not run yet"}
+                continue
+            fits = [done[(name, s)][0] for s in seeds]
+            evals = [done[(name, s)][1] for s in seeds]
             rows[name] = _row(run.label, evals, goal=run.goal, learned=True)
-            rows[name]["seeds"] = list(self.seeds(run))
+            rows[name]["seeds"] = seeds
+            rows[name]["seeds_planned"] = list(self.seeds(run))
             rows[name]["fit_seconds"] = [f["seconds"] for f in fits]
             rows[name]["commands"] = [f["command"] for f in fits]
         result = {
@@ -327,6 +355,12 @@ class Bench:
                 eval_argv(self.data, self.out / "eval" / "KEY", ["..."], self.people)
             ),
             "rows": rows,
+            "complete": all(
+                r.get("seeds") == r.get("seeds_planned", r.get("seeds"))
+                for r in rows.values()
+                if "missing" not in r
+            )
+            and not any(r.get("missing") == "not run yet" for r in rows.values()),
         }
         result["targets"] = targets(rows)
         (self.out / "results.json").write_text(json.dumps(result, indent=1) + "\n")
@@ -442,7 +476,7 @@ def _cell(v: dict | None, metric: str, learned: bool) -> str:
         return "–"
     digits = 2 if metric.startswith("L1") else 1
     s = f"{v['mean']:.{digits}f}"
-    return f"{s} ± {v['std']:.{digits}f}" if learned else s
+    return f"{s} ± {v['std']:.{digits}f}" if learned and len(v["values"]) > 1 else s
 
 
 def render_markdown(res: dict) -> str:
@@ -462,6 +496,15 @@ def render_markdown(res: dict) -> str:
         f" mean ± std over seeds {res['seeds']['1']} (Table 1) and {res['seeds']['2']} (Table 2);"
         f" LookOut's features: `{res['lookout_backbone']}`. Col_dyn: the exact synthetic people.",
         "",
+    ]
+    if not res.get("complete", True):
+        lines += [
+            "**A report of a bench not finished** (`--report`): a row with fewer seeds than "
+            'planned names the seeds it has, and a row with none reads "not run yet"; '
+            "the next `python bench/results.py` call continues the fits where they stopped.",
+            "",
+        ]
+    lines += [
         "## Table 1",
         "",
     ]
@@ -501,7 +544,11 @@ def _md_row(rows: dict, name: str, metrics) -> str:
     r = rows[name]
     if "missing" in r:
         return f"| {r['label']} | {r['missing']} |" + " |" * (len(metrics) - 1)
-    return f"| {r['label']} | " + " | ".join(_cell(r[m], m, r["learned"]) for m in metrics) + " |"
+    label = r["label"]
+    planned = r.get("seeds_planned", r.get("seeds"))
+    if r.get("learned") and r.get("seeds") != planned:  # a report of a bench not finished
+        label += f" (seeds {', '.join(map(str, r['seeds']))} of {', '.join(map(str, planned))})"
+    return f"| {label} | " + " | ".join(_cell(r[m], m, r["learned"]) for m in metrics) + " |"
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -519,10 +566,16 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument(
         "--jobs", type=int, default=1, help="fits side by side, one thread each (default 1)"
     )
+    ap.add_argument(
+        "--report",
+        action="store_true",
+        help="no fit or evaluation: the tables from what earlier calls finished (each row "
+        "names its seeds when it has fewer than planned)",
+    )
     args = ap.parse_args(argv)
     names = [n for n in args.runs.split(",") if n] or None
     args.out.mkdir(parents=True, exist_ok=True)
-    res = Bench(args.out, SIZES[args.size], names, jobs=max(1, args.jobs)).run()
+    res = Bench(args.out, SIZES[args.size], names, jobs=max(1, args.jobs), report=args.report).run()
     if args.docs:
         args.docs.write_text(render_markdown(res))
     for t in res["targets"]:
