@@ -73,3 +73,11 @@ def test_tiny_bench_seeds_resume_and_docs(tmp_path, monkeypatch):
     assert after["lookout_s1.json"] != marks["lookout_s1.json"]
     # The cut-off fit continued from its checkpoint: the same model as before.
     assert again["rows"]["lookout"]["L1_trans"]["values"] == vals
+    # A report of a bench cut off mid-way: no fit, each row with the seeds it has.
+    (out / "done" / "lookout_s1.json").unlink()
+    part = bench.main([*argv, "--report"])
+    assert part["rows"]["lookout"]["seeds"] == [0] and not part["complete"]
+    assert part["rows"]["lookout"]["L1_trans"]["values"] == vals[:1]
+    assert not (out / "done" / "lookout_s1.json").exists()  # nothing was trained
+    text = md.read_text()
+    assert "| LookOut (seeds 0 of 0, 1) | " in text and "A report of a bench not finished" in text
