@@ -65,5 +65,5 @@ def test_sight_ground_truth_in_range_and_const_vel_collides(tmp_path):
         assert lo <= gt[f"Col_dyn_{k}"] <= hi, (k, gt)
     assert gt["Col_dyn_35"] < 99.0  # the ground truth itself passes people closely
     # Pose-only extrapolation meets people too (it does not yet score 5 points below the
-    # ground truth: docs/results.md).
+    # ground truth: docs/experiments.md).
     assert cv["Col_dyn_35"] < 99.0, cv

@@ -112,9 +112,9 @@ def test_fit_names_a_missing_dataset_before_config_problems(tmp_path):
 
 
 def test_auto_workers_leave_a_rank_its_two_cores():
-    """``train.workers = "auto"`` (the default): 0 on 2 cores (measured there: fewer steps/s
-    and wide swings with workers, bench/train_workers.py), the cores beyond two per rank,
-    at most 4; an explicit count is kept."""
+    """``train.workers = "auto"`` (the default): 0 on 2 cores (measured there: 0, 1 and 2
+    workers give the same steps/s within their spread, bench/train_workers.py), the cores
+    beyond two per rank, at most 4; an explicit count is kept."""
     from and_dataset.lookout.trainconfig import auto_workers
 
     assert [auto_workers(1, c) for c in (1, 2, 3, 4, 6, 16, 64)] == [0, 0, 1, 2, 4, 4, 4]

@@ -44,7 +44,8 @@ class TrainConfig:
     device: str = "cpu"  # "cpu", "cuda" or "cuda:N" (under torchrun: each rank its local GPU)
     seed: int = 0  # model initialisation and data order
     # DataLoader worker processes per rank; "auto": the cores a rank has beyond the two its
-    # own step uses, at most 4 (auto_workers; 0 on 2 cores: bench/train_workers.py)
+    # own step uses, at most 4 (auto_workers; 0 on 2 cores, where 0-2 workers measured
+    # the same steps/s: bench/train_workers.py, docs/performance.md)
     workers: int | str = "auto"
     threads: int = 0  # torch CPU threads per process (0: torch's default)
     train_split: str = "train"  # split the optimiser sees
