@@ -30,6 +30,7 @@ import torch
 
 from and_dataset.lookout.model import build_model
 from and_dataset.lookout.predictor import Frame, LookOutPredictor
+from and_dataset.lookout.train_demo import MODEL as DEMO_MODEL
 from and_dataset.lookout.trainconfig import load
 
 MODELS = {
@@ -47,11 +48,7 @@ MODELS = {
     ],
     "paper": ["model.backbone=dinov2", "model.backbone_path=random"],
 }
-# `and-train demo`'s LookOut (and_dataset.lookout.train_demo): the replay table's model
-DEMO = ["model.image_size=64", "model.feature_size=16", "model.freeze_backbone=true"]
-DEMO += ["model.grid_zyx=[32, 8, 32]", "model.voxel_m=[0.25, 0.3, 0.25]"]
-DEMO += ["model.grid_min_m=[-2.4, -1.95, -4.0]", "model.bev_dim=16", "model.head_dim=128"]
-MODELS["demo"] = ["model.backbone=rgb", *DEMO]
+MODELS["demo"] = list(DEMO_MODEL)  # `and-train demo`'s LookOut: the replay table's model
 SIZE, FOCAL, HZ = 512, 150.0, 20.0
 
 

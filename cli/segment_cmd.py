@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from collections import Counter
 from pathlib import Path
 
 import click
@@ -126,13 +127,6 @@ def segment(
     )
 
 
-def _count(values) -> dict:
-    out: dict = {}
-    for v in values:
-        out[v] = out.get(v, 0) + 1
-    return out
-
-
 def dataset_summary(root: Path) -> dict:
     from and_dataset.shards.reader import AndDataset
 
@@ -159,7 +153,7 @@ def dataset_summary(root: Path) -> dict:
         "bytes": sum(f["bytes"] for f in files),
         "depth_frames": int((ds.info.get("depth") or {}).get("frames", 0)),
         # recordings per pose source (None: built before the source was recorded)
-        "poses": _count(r.get("poses") for r in recordings.values()),
+        "poses": dict(Counter(r.get("poses") for r in recordings.values())),
         "privacy": {
             **{
                 k: ds.info["privacy"][k]
