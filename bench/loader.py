@@ -3,8 +3,9 @@
 Builds a dataset from a synthetic recording (default 60 s, the paper's clip parameters),
 then prints: shard bytes per clip against the bytes of the unique frames the clips
 reference and against one-row-per-clip embedding; clips/s of the iterable loader with
-one and two DataLoader workers at 8 x 224 x 224 beside the JPEG-decode floor; and the
-peak RSS of a worker.
+one and two DataLoader workers at 8 x 224 x 224 beside the JPEG-decode floor (measured
+between the loader's epochs in the same process); the peak RSS of a worker; and the
+transfer ceiling of one worker (ready clips, no decoding).
 
     python bench/loader.py [--duration 60] [--epochs 2] [--keep DIR]
 """
@@ -23,6 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pyarrow.parquet as pq
+import torch
 
 
 def build(root: Path, duration: float) -> Path:
@@ -81,9 +83,9 @@ BATCH = 8  # samples per DataLoader batch: one transfer per batch from a worker
 
 
 def throughput(ds: str, workers: int, epochs: int) -> None:
-    """Child process: iterate the loader; prints clips/s and the peak RSS of a worker."""
-    import torch
-
+    """Child process: iterate the loader; prints clips/s, the decode floor measured between
+    its epochs (same process, same minutes: the VM's speed drifts by 2-3x over a day) and
+    the peak RSS of a worker."""
     from and_dataset.loader import IterableClips
 
     cv2.setNumThreads(1)
@@ -92,15 +94,19 @@ def throughput(ds: str, workers: int, epochs: int) -> None:
     loader = torch.utils.data.DataLoader(
         it, batch_size=BATCH, num_workers=workers, persistent_workers=workers > 0
     )
-    n, start = 0, None
+    clips = len(it)
+    rates, ratios = [], []
     for epoch in range(epochs + 1):  # epoch 0 warms up (worker start, page cache)
         it.set_epoch(epoch)
-        if epoch == 1:
-            start = time.perf_counter()
+        floor_s = decode_floor(Path(ds))
+        n, start = 0, time.perf_counter()
         for batch in loader:
             assert batch["images"].shape[1:] == (8, 3, 224, 224)
-            n += batch["images"].shape[0] * (epoch >= 1)
-    elapsed = time.perf_counter() - start
+            n += batch["images"].shape[0]
+        elapsed = time.perf_counter() - start
+        if epoch >= 1:
+            rates.append(n / elapsed)
+            ratios.append(floor_s / elapsed * n / clips)
     del loader  # workers exit, so their peak RSS shows in RUSAGE_CHILDREN
     import gc
 
@@ -109,7 +115,44 @@ def throughput(ds: str, workers: int, epochs: int) -> None:
     self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     rss = child_kb if workers > 0 else self_kb
-    print(json.dumps({"clips_per_s": n / elapsed, "worker_peak_rss_mb": rss / 1024}))
+    print(
+        json.dumps(
+            {
+                "clips_per_s": float(np.median(rates)),
+                "floor_ratio": float(np.median(ratios)),
+                "worker_peak_rss_mb": rss / 1024,
+            }
+        )
+    )
+
+
+class ReadyClips(torch.utils.data.IterableDataset):
+    """Ready uint8 clips of the loader's shape, for the transfer ceiling."""
+
+    def __init__(self, clips: int):
+        self.clips = clips
+
+    def __iter__(self):
+        x = np.zeros((8, 3, 224, 224), np.uint8)
+        for _ in range(self.clips):
+            yield {"images": torch.from_numpy(x.copy())}
+
+
+def transfer_ceiling(clips: int, epochs: int) -> None:
+    """Child process: clips/s of one DataLoader worker that only hands over ready clips
+    (no reading, no decoding): the most any loader can send through a worker here."""
+    torch.set_num_threads(1)
+    loader = torch.utils.data.DataLoader(
+        ReadyClips(clips), batch_size=BATCH, num_workers=1, persistent_workers=True
+    )
+    rates = []
+    for epoch in range(epochs + 1):
+        n, start = 0, time.perf_counter()
+        for batch in loader:
+            n += batch["images"].shape[0]
+        if epoch >= 1:
+            rates.append(n / (time.perf_counter() - start))
+    print(json.dumps({"clips_per_s": float(np.median(rates))}))
 
 
 def main() -> None:
@@ -120,7 +163,10 @@ def main() -> None:
     ap.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        throughput(args.child[0], int(args.child[1]), int(args.child[2]))
+        if args.child[0] == "transfer":
+            transfer_ceiling(int(args.child[1]), int(args.child[2]))
+        else:
+            throughput(args.child[0], int(args.child[1]), int(args.child[2]))
         return
     tmp = tempfile.TemporaryDirectory()
     root = args.keep or Path(tmp.name)
@@ -138,6 +184,13 @@ def main() -> None:
             check=True,
         )
         runs[workers] = json.loads(out.stdout.strip().splitlines()[-1])
+    out = subprocess.run(
+        [sys.executable, __file__, "--child", "transfer", str(s["clips"]), str(args.epochs)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    ceiling = json.loads(out.stdout.strip().splitlines()[-1])["clips_per_s"]
     c = s["clips"]
     print(
         f"\ndataset: {c} clips of 8 + 8 frames (step 0.3 s, stride 0.3 s), "
@@ -165,9 +218,13 @@ def main() -> None:
         print(
             f"| IterableClips, {name}, 8x224x224 uint8, batch {BATCH} | "
             f"{r['clips_per_s']:.0f} clips/s | "
-            f"{r['clips_per_s'] / floor:.2f}x floor; worker peak RSS "
+            f"{r['floor_ratio']:.2f}x floor measured between its epochs; worker peak RSS "
             f"{r['worker_peak_rss_mb']:.0f} MB |"
         )
+    print(
+        f"| 1 worker handing over ready clips (no read, no decode), batch {BATCH} | "
+        f"{ceiling:.0f} clips/s | transfer ceiling of a worker |"
+    )
     tmp.cleanup()
 
 
