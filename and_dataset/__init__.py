@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
+from and_dataset.core.version import __version__
+
+__all__ = ["__version__", "read_ingested"]
 
 
 def read_ingested(path):
-    """Open an ingested recording folder (see ``and_dataset.ingested``)."""
-    from and_dataset.ingested import read_ingested as _read
+    """Open an ingested recording folder (see ``and_dataset.ingest.ingested``)."""
+    from and_dataset.ingest.ingested import read_ingested as _read
 
     return _read(path)

@@ -56,7 +56,7 @@ def main() -> None:
     from and_dataset.blur.recording import BlurConfig
     from and_dataset.blur.vrs import blur_vrs
     from and_dataset.blur.vrs_video import VideoConfig, VideoStream
-    from and_dataset.native_log import capture_native_stderr
+    from and_dataset.core.native_log import capture_native_stderr
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--settings", default="12:veryfast,8:veryfast,16:veryfast,12:ultrafast")

@@ -24,9 +24,9 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = Path(os.environ.get("AND_FIXTURES", ROOT.parent / "shared" / "fixtures"))
 ARIA = FIXTURES / "aria"
 
+from and_dataset.core.native_log import capture_native_stderr  # noqa: E402
 from and_dataset.geometry.camera import Fisheye624, UndistortMap  # noqa: E402
-from and_dataset.ingest import IngestConfig, upright_camera  # noqa: E402
-from and_dataset.native_log import capture_native_stderr  # noqa: E402
+from and_dataset.ingest.recording import IngestConfig, upright_camera  # noqa: E402
 from and_dataset.sources.jpeg import choose_scale  # noqa: E402
 
 

@@ -60,7 +60,7 @@ def _sync(device: torch.device) -> None:
 def fake_batch(cfg, B: int, device: torch.device, seed: int = 0) -> dict:
     """Random frames of a level camera walking 1.2 m/s ahead (0.3 s steps), the head at the
     canonical origin at T1; the future continues the walk."""
-    from and_dataset.lookout.losses import matrix_to_rotation_6d
+    from and_dataset.lookout.model.losses import matrix_to_rotation_6d
 
     g = torch.Generator().manual_seed(seed)
     S, T1, T2 = cfg.image_size, cfg.T1, cfg.T2
@@ -128,10 +128,10 @@ def run_fit(
     cfg, train, steps: int, device: torch.device, cached: bool, B: int = 4, warm: int = 3
 ) -> dict:
     """``steps`` training steps after ``warm`` untimed ones; stage times in ms."""
-    from and_dataset.lookout.losses import pose_loss
-    from and_dataset.lookout.model import build_model
-    from and_dataset.lookout.optim import build_optimizer, build_scheduler
-    from and_dataset.lookout.train import set_train_mode
+    from and_dataset.lookout.model.losses import pose_loss
+    from and_dataset.lookout.model.network import build_model
+    from and_dataset.lookout.train.fit import set_train_mode
+    from and_dataset.lookout.train.optim import build_optimizer, build_scheduler
 
     torch.manual_seed(0)
     model = build_model(cfg).to(device)
@@ -176,7 +176,11 @@ def run_fit(
 
 def tiny_dataset(out: Path) -> Path:
     """Two 10 s synthetic streets (one held out) at 32 px: enough clips for a few steps."""
-    from and_dataset.lookout.pipeline import Location, SynthDatasetConfig, build_synthetic_dataset
+    from and_dataset.lookout.train.pipeline import (
+        Location,
+        SynthDatasetConfig,
+        build_synthetic_dataset,
+    )
 
     cfg = SynthDatasetConfig(
         locations=(Location(1, 1.78), Location(2, 1.78)),
@@ -192,9 +196,9 @@ def child(args) -> None:
     """Under torchrun: a process group on the device, an all-reduce, then a short fit."""
     import torch.distributed as dist
 
-    from and_dataset.lookout.train import fit
-    from and_dataset.lookout.trainconfig import load
-    from and_dataset.samples import ClipIndex
+    from and_dataset.loader.samples import ClipIndex
+    from and_dataset.lookout.train.config import load
+    from and_dataset.lookout.train.fit import fit
 
     cuda = args.device.startswith("cuda")
     backend = "nccl" if cuda else "gloo"
@@ -333,8 +337,8 @@ def main(argv: list[str] | None = None) -> dict:
     device = torch.device(args.device or ("cpu" if args.tiny else "cuda"))
     if device.type == "cuda" and not torch.cuda.is_available():
         raise SystemExit("gpu_check: no CUDA device (run with --tiny on a CPU)")
-    from and_dataset.lookout.config import ModelConfig
-    from and_dataset.lookout.trainconfig import TrainConfig
+    from and_dataset.lookout.model.config import ModelConfig
+    from and_dataset.lookout.train.config import TrainConfig
 
     steps = args.steps if not args.tiny or args.steps != 200 else 3
     sizes = TINY if args.tiny else PAPER

@@ -29,9 +29,9 @@ from projectaria_tools.core import calibration
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from and_dataset import frame_pipeline  # noqa: E402
 from and_dataset.geometry.camera import Fisheye624, Pinhole, UndistortMap  # noqa: E402
-from and_dataset.ingest import IngestConfig, ingest_recording  # noqa: E402
+from and_dataset.ingest import frame_pipeline  # noqa: E402
+from and_dataset.ingest.recording import IngestConfig, ingest_recording  # noqa: E402
 from and_dataset.sources.vrs_mps import VrsFrames, open_vrs_recording  # noqa: E402
 
 

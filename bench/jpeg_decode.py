@@ -1,7 +1,7 @@
 """Strict JPEG decoding (ours: simplejpeg; Pillow) against OpenCV's, one 512 x 512 frame,
 per DCT scale.
 
-The loader decodes with ``and_dataset.jpeg.decode_rgb`` (simplejpeg in strict mode: a
+The loader decodes with ``and_dataset.core.jpeg.decode_rgb`` (simplejpeg in strict mode: a
 truncated or corrupt JPEG raises); Pillow is strict too, OpenCV would print libjpeg's
 warning and return a broken image. All three give the same pixels (asserted); this prints
 the time of each, interleaved, median of ``--rounds``.
@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from and_dataset.jpeg import decode_rgb
+from and_dataset.core.jpeg import decode_rgb
 
 FLAGS = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4}
 

@@ -28,7 +28,7 @@ import torch
 
 
 def build(root: Path, duration: float) -> Path:
-    from and_dataset.ingest import IngestConfig, ingest_recording
+    from and_dataset.ingest.recording import IngestConfig, ingest_recording
     from and_dataset.shards.writer import SegmentConfig, build_dataset
     from and_dataset.sources.folder import open_synthetic_recording
     from and_dataset.synthetic import SynthOptions, synthesize
@@ -54,7 +54,7 @@ def sizes(ds: Path, export_dir: Path) -> dict:
             jpeg += sum(
                 len(b) for b in pq.read_table(ds / f["file"], columns=["jpeg"])["jpeg"].to_pylist()
             )
-    from and_dataset.atomic import EXPORT
+    from and_dataset.core.atomic import EXPORT
 
     if not EXPORT.owns(export_dir):  # --keep DIR: a second run reuses the export it kept
         export_embedded(ds, export_dir, progress=False)

@@ -5,7 +5,7 @@
 
 Builds (once) three 40 s synthetic streets (street_1, street_3: train; street_2: test),
 fits each variant for ``--steps`` steps of batch 8 per seed in memory
-(``and_dataset.lookout.quickfit``: the trainer's model, loss, AdamW and OneCycle, the
+(``and_dataset.lookout.train.quickfit``: the trainer's model, loss, AdamW and OneCycle, the
 frozen ``rgb`` features computed once) and prints L1_trans / L1_rot on the test street
 as mean +- std over the seeds, with Const_Vel, Lin_Ext and A*+Lin_Ext from ``and-train
 eval`` on the same clips. A markdown table; rows also in ``OUT/rows.jsonl``.
@@ -21,16 +21,16 @@ from pathlib import Path
 
 import torch
 
-from and_dataset.lookout.model import build_model
-from and_dataset.lookout.pipeline import (
+from and_dataset.lookout.model.network import build_model
+from and_dataset.lookout.train.config import load
+from and_dataset.lookout.train.pipeline import (
     Location,
     SynthDatasetConfig,
     build_synthetic_dataset,
     eval_argv,
     run_cli,
 )
-from and_dataset.lookout.quickfit import fit_in_memory, l1_errors, load_clips
-from and_dataset.lookout.trainconfig import load
+from and_dataset.lookout.train.quickfit import fit_in_memory, l1_errors, load_clips
 
 DATA = SynthDatasetConfig(
     locations=(Location(1, 1.78), Location(3, 1.74), Location(2, 1.78)),

@@ -72,7 +72,7 @@ def aria_frames(focal: float) -> list[np.ndarray]:
 
 def synth_frames(focal: float, n: int) -> list[np.ndarray]:
     """``n`` frames of a synthetic street walk, ingested to the SIZE x SIZE camera."""
-    from and_dataset.ingest import IngestConfig, ingest_recording
+    from and_dataset.ingest.recording import IngestConfig, ingest_recording
     from and_dataset.sources.folder import open_synthetic_recording
     from and_dataset.synthetic import SynthOptions, synthesize
 

@@ -28,10 +28,10 @@ import cv2
 import numpy as np
 import torch
 
-from and_dataset.lookout.model import build_model
-from and_dataset.lookout.predictor import Frame, LookOutPredictor
-from and_dataset.lookout.train_demo import MODEL as DEMO_MODEL
-from and_dataset.lookout.trainconfig import load
+from and_dataset.lookout.deploy.predictor import Frame, LookOutPredictor
+from and_dataset.lookout.model.network import build_model
+from and_dataset.lookout.train.config import load
+from and_dataset.lookout.train.demo import MODEL as DEMO_MODEL
 
 MODELS = {
     "tiny": [
@@ -135,11 +135,15 @@ def replay(name: str, args) -> list[str]:
     import tempfile
     from pathlib import Path
 
-    from and_dataset.ingested import read_ingested
-    from and_dataset.lookout.evaluate import EvalSet
-    from and_dataset.lookout.model_predictor import ModelPredictor
-    from and_dataset.lookout.pipeline import Location, SynthDatasetConfig, build_synthetic_dataset
-    from and_dataset.lookout.predictor import frames_from_ingested
+    from and_dataset.ingest.ingested import read_ingested
+    from and_dataset.lookout.deploy.model_predictor import ModelPredictor
+    from and_dataset.lookout.deploy.predictor import frames_from_ingested
+    from and_dataset.lookout.evaluate.evaluation import EvalSet
+    from and_dataset.lookout.train.pipeline import (
+        Location,
+        SynthDatasetConfig,
+        build_synthetic_dataset,
+    )
 
     _, cfg = load(None, MODELS[name])
     torch.manual_seed(0)

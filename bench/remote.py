@@ -1,7 +1,7 @@
 """Remote-read throughput against local, side by side in one run.
 
 Builds (or reuses, ``--keep``) the dataset of bench/loader.py, serves it from a loopback
-HTTP server with range requests (``and_dataset.interop.http_serve``), with no added
+HTTP server with range requests (``and_dataset.storage.http_serve``), with no added
 latency and with ``--latency-ms`` per request (an object store's), and reads it:
 (a) every frames shard's JPEG column, whole, MB/s of shard bytes; (b) ``ClipDataset``
 samples (8 + 8 frames at 224 px) in shuffled order, clips/s. Remote rows run with an
@@ -59,8 +59,8 @@ def read_clips(root: str | Path, cache: Path | None, n: int, seed: int = 0) -> f
 def main() -> None:
     from loader import build
 
-    from and_dataset.interop.http_serve import serve_folder
     from and_dataset.shards.reader import AndDataset
+    from and_dataset.storage.http_serve import serve_folder
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0)

@@ -34,8 +34,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from and_dataset.lookout.config import BACKBONES, ModelConfig  # noqa: E402
-from and_dataset.lookout.pipeline import (  # noqa: E402
+from and_dataset.lookout.model.config import BACKBONES, ModelConfig  # noqa: E402
+from and_dataset.lookout.train.pipeline import (  # noqa: E402
     Location,
     SynthDatasetConfig,
     build_synthetic_dataset,

@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from and_dataset.lookout.pipeline import (
+from and_dataset.lookout.train.demo import MODEL, TRAIN
+from and_dataset.lookout.train.pipeline import (
     Location,
     SynthDatasetConfig,
     build_synthetic_dataset,
@@ -32,7 +33,6 @@ from and_dataset.lookout.pipeline import (
     fit_argv,
     run_cli,
 )
-from and_dataset.lookout.train_demo import MODEL, TRAIN
 
 DATA = SynthDatasetConfig(
     locations=tuple(

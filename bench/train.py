@@ -106,10 +106,10 @@ def synthetic_batch(cfg, B: int, device: torch.device) -> dict:
 
 
 def run(sets: list[str], steps: int, B: int, device: torch.device) -> dict:
-    from and_dataset.lookout.losses import pose_loss
-    from and_dataset.lookout.model import build_model
-    from and_dataset.lookout.optim import build_optimizer, build_scheduler
-    from and_dataset.lookout.trainconfig import load
+    from and_dataset.lookout.model.losses import pose_loss
+    from and_dataset.lookout.model.network import build_model
+    from and_dataset.lookout.train.config import load
+    from and_dataset.lookout.train.optim import build_optimizer, build_scheduler
 
     train, cfg = load(None, sets + [f"train.batch_size={B}", "train.steps=1000"])
     torch.manual_seed(0)

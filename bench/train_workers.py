@@ -34,8 +34,8 @@ FIT = [
 
 
 def build(root: Path) -> Path:
-    from and_dataset.ingest import IngestConfig, ingest_recording
-    from and_dataset.segment import SplitConfig
+    from and_dataset.clips.segment import SplitConfig
+    from and_dataset.ingest.recording import IngestConfig, ingest_recording
     from and_dataset.shards.writer import SegmentConfig, build_dataset
     from and_dataset.sources.folder import open_synthetic_recording
     from and_dataset.synthetic import SynthOptions, synthesize
@@ -70,7 +70,7 @@ def rates(ds: Path, out: Path, workers: int, steps: int, log_every: int) -> list
 
 
 def main() -> None:
-    from and_dataset.lookout.trainconfig import auto_workers
+    from and_dataset.lookout.train.config import auto_workers
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", default="0,1,2")

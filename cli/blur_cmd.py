@@ -17,7 +17,7 @@ from and_dataset.blur.plates import FacesAndPlatesSpec, PlateSpec
 from and_dataset.blur.recording import BlurConfig
 from and_dataset.blur.vrs_video import PRESETS as VIDEO_PRESETS
 from and_dataset.blur.vrs_video import VideoConfig
-from and_dataset.errors import InputError
+from and_dataset.core.errors import InputError
 
 S = BlurStyle()
 C = BlurConfig()

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import check_vrs_mps_order, quiet_option, user_errors
-from and_dataset.recording_check import CheckConfig, check_entry, format_report
+from and_dataset.ingest.check import CheckConfig, check_entry, format_report
 from and_dataset.sources.manifest import RecordingEntry, read_manifest
 
 D = CheckConfig()

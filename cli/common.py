@@ -12,9 +12,9 @@ from pathlib import Path
 
 import click
 
-from and_dataset.errors import AndError, InputError
-from and_dataset.interrupts import EXIT_CODE as INTERRUPT_EXIT
-from and_dataset.interrupts import Interrupted
+from and_dataset.core.errors import AndError, InputError
+from and_dataset.core.interrupts import EXIT_CODE as INTERRUPT_EXIT
+from and_dataset.core.interrupts import Interrupted
 
 OVERWRITE_HELP = (
     "Replace an existing output of this command (moved aside, deleted only once the new "
@@ -44,7 +44,7 @@ def user_errors(fn):
 
 
 def writes(*params: str):
-    """Hold the lock (``and_dataset.locks``) of each output or work folder named by these
+    """Hold the lock (``and_dataset.core.locks``) of each output or work folder named by these
     command parameters (``"out"``, or ``"work:WORK"`` for an argument shown as WORK) while
     the command runs: a second writer refuses at once. Goes below ``@user_errors``. Under
     ``torchrun`` only rank 0 writes, so only it locks."""
@@ -52,8 +52,8 @@ def writes(*params: str):
     def wrap(fn):
         @functools.wraps(fn)
         def locked(*args, **kwargs):
-            from and_dataset.atomic import refuse_special
-            from and_dataset.locks import hold
+            from and_dataset.core.atomic import refuse_special
+            from and_dataset.core.locks import hold
 
             with contextlib.ExitStack() as stack:
                 if os.environ.get("RANK", "0") == "0":
@@ -83,7 +83,7 @@ def on_interrupt(note: Callable[[dict, str | None], str]):
 
 def complete_recordings(work: Path) -> int:
     """How many complete ingested recordings ``work`` holds (0 when unreadable)."""
-    from and_dataset.ingested import find_recordings
+    from and_dataset.ingest.ingested import find_recordings
 
     try:
         return len(find_recordings(work)[0])

@@ -31,7 +31,7 @@ from and_cli.common import overwrite_option, user_errors
 def demo(out, duration, seed, workers, overwrite, quiet):
     """Synthesise a walk (no device, no download), ingest, blur, segment; print a summary."""
     from and_cli.segment_cmd import print_info
-    from and_dataset.demo import run_demo
+    from and_dataset.run.demo import run_demo
 
     r = run_demo(out, duration, seed, workers, progress=not quiet, overwrite=overwrite)
     click.echo("")

@@ -7,8 +7,8 @@ from pathlib import Path
 import click
 
 from and_cli.common import command_line, on_interrupt, user_errors
-from and_dataset.errors import AndError
-from and_dataset.lookout.astar import AStarConfig
+from and_dataset.core.errors import AndError
+from and_dataset.lookout.evaluate.astar import AStarConfig
 
 A = AStarConfig()
 
@@ -87,9 +87,9 @@ def eval_(
 ):
     """Evaluate methods on a split with the paper's metrics (L1_trans, L1_rot, Col_stt_k,
     Col_dyn_k) and print the paper's Table 1 layout."""
-    from and_dataset.lookout.evaluate import EvalSet, evaluate, make_predictor
-    from and_dataset.lookout.people import people_provider
-    from and_dataset.lookout.report import check_out, results_md, write_results
+    from and_dataset.lookout.evaluate.evaluation import EvalSet, evaluate, make_predictor
+    from and_dataset.lookout.evaluate.people import people_provider
+    from and_dataset.lookout.evaluate.report import check_out, results_md, write_results
 
     check_out(out, overwrite)
     specs = [m.strip() for m in methods.split(",") if m.strip()]

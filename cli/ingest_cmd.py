@@ -18,13 +18,16 @@ from and_cli.common import (
     user_errors,
     writes,
 )
-from and_dataset.atomic import INGESTED, check_container
-from and_dataset.errors import AndError, InputError
-from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES, MIN_FUSED_FRAMES_FOR_PROCESSES
-from and_dataset.frame_ranges import RANGE_FRAMES
-from and_dataset.ingest import IngestConfig, ingest_recording
-from and_dataset.pointcloud import PointFilterConfig
-from and_dataset.segment import ClipConfig
+from and_dataset.clips.segment import ClipConfig
+from and_dataset.core.atomic import INGESTED, check_container
+from and_dataset.core.errors import AndError, InputError
+from and_dataset.ingest.frame_pipeline import (
+    MIN_FRAMES_FOR_PROCESSES,
+    MIN_FUSED_FRAMES_FOR_PROCESSES,
+)
+from and_dataset.ingest.frame_ranges import RANGE_FRAMES
+from and_dataset.ingest.pointcloud import PointFilterConfig
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.sources.manifest import RecordingEntry, read_manifest
 
 D = IngestConfig()
@@ -318,15 +321,15 @@ def run_ingest(
     otherwise each recording is one task of ``executor`` (or of a pool of ``workers``)."""
     results = []
     if executor is not None and executor.remote:
-        from and_dataset.ranged_ingest import ingest_in_ranges
+        from and_dataset.ingest.ranged import ingest_in_ranges
 
         results = ingest_in_ranges(
             entries, out, cfg, executor, range_frames, overwrite, blur, progress
         )
     elif frame_workers > 1 and workers <= 1:  # one pool of frame workers for every recording
-        from and_dataset.executors import ProcessExecutor
-        from and_dataset.frame_pipeline import min_frames_for_processes
-        from and_dataset.ranged_ingest import ingest_in_ranges
+        from and_dataset.core.executors import ProcessExecutor
+        from and_dataset.ingest.frame_pipeline import min_frames_for_processes
+        from and_dataset.ingest.ranged import ingest_in_ranges
 
         start_at = min_frames_for_processes(blur is not None)
         pool = ProcessExecutor(frame_workers, start_at, weight=lambda r: len(r.indices))

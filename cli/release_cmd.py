@@ -9,8 +9,8 @@ from pathlib import Path
 import click
 
 from and_cli.common import overwrite_option, user_errors
-from and_dataset.atomic import INGESTED, check_container
-from and_dataset.errors import AndError, InputError
+from and_dataset.core.atomic import INGESTED, check_container
+from and_dataset.core.errors import AndError, InputError
 from and_dataset.interop.release_import import ImportConfig
 
 D = ImportConfig()

@@ -21,16 +21,20 @@ from and_cli.common import (
 from and_cli.ingest_cmd import every_option, run_ingest
 from and_cli.ingest_cmd import fused_blur as make_fused_blur
 from and_cli.segment_cmd import _csv, print_info
-from and_dataset.atomic import DATASET, INGESTED, check_container, check_output
-from and_dataset.checks import check_locations, check_split
-from and_dataset.errors import InputError
-from and_dataset.executors import BlurTask, make_executor
-from and_dataset.frame_pipeline import MIN_FRAMES_FOR_PROCESSES, MIN_FUSED_FRAMES_FOR_PROCESSES
-from and_dataset.frame_ranges import RANGE_FRAMES
-from and_dataset.ingest import IngestConfig
-from and_dataset.ingested import is_complete
-from and_dataset.recording_check import WARN, CheckConfig, check_entry
-from and_dataset.segment import SplitConfig
+from and_dataset.blur.task import BlurTask
+from and_dataset.clips.segment import SplitConfig
+from and_dataset.core.atomic import DATASET, INGESTED, check_container, check_output
+from and_dataset.core.checks import check_locations, check_split
+from and_dataset.core.errors import InputError
+from and_dataset.core.executors import make_executor
+from and_dataset.ingest.check import WARN, CheckConfig, check_entry
+from and_dataset.ingest.frame_pipeline import (
+    MIN_FRAMES_FOR_PROCESSES,
+    MIN_FUSED_FRAMES_FOR_PROCESSES,
+)
+from and_dataset.ingest.frame_ranges import RANGE_FRAMES
+from and_dataset.ingest.ingested import is_complete
+from and_dataset.ingest.recording import IngestConfig
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.manifest import read_manifest
 

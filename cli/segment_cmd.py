@@ -10,10 +10,10 @@ from pathlib import Path
 import click
 
 from and_cli.common import overwrite_option, quiet_option, user_errors, writes
-from and_dataset.atomic import DATASET, EXPORT, check_output
-from and_dataset.errors import InputError
-from and_dataset.ingested import find_recordings
-from and_dataset.segment import ClipConfig, SplitConfig
+from and_dataset.clips.segment import ClipConfig, SplitConfig
+from and_dataset.core.atomic import DATASET, EXPORT, check_output
+from and_dataset.core.errors import InputError
+from and_dataset.ingest.ingested import find_recordings
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 
 C = ClipConfig()

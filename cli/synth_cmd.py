@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import overwrite_option, user_errors
-from and_dataset.atomic import SYNTHETIC, check_container
+from and_dataset.core.atomic import SYNTHETIC, check_container
 from and_dataset.synthetic import (
     PointOptions,
     SceneOptions,

@@ -66,10 +66,10 @@ def cache_features(
     """
     import torch
 
-    from and_dataset.lookout.cache import build_cache
-    from and_dataset.lookout.fit_start import check_blurred
-    from and_dataset.lookout.model import build_model
-    from and_dataset.lookout.trainconfig import load
+    from and_dataset.lookout.model.network import build_model
+    from and_dataset.lookout.train.cache import build_cache
+    from and_dataset.lookout.train.config import load
+    from and_dataset.lookout.train.fit_start import check_blurred
 
     sets = list(sets)
     if backbone:

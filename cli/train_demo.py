@@ -29,7 +29,7 @@ def demo(out, duration, steps, threads, overwrite, quiet):
     (deterministic; a few minutes on 2 quiet cores)."""
     import time
 
-    from and_dataset.lookout.train_demo import DemoSize, run_train_demo
+    from and_dataset.lookout.train.demo import DemoSize, run_train_demo
 
     t = time.perf_counter()
     size = DemoSize(duration_s=duration, steps=steps, threads=threads)

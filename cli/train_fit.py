@@ -13,7 +13,7 @@ def _interrupted(params: dict, kept: str | None) -> str:
     """What a stopped fit keeps, and the command that continues it."""
     import shlex
 
-    from and_dataset.lookout.runs import RunFolder
+    from and_dataset.lookout.train.runs import RunFolder
 
     out, data = params["out"], params["data"]
     resume = shlex.join(["and-train", "fit", "--data", str(data), "--out", str(out), "--resume"])
@@ -26,7 +26,7 @@ def _interrupted(params: dict, kept: str | None) -> str:
 
 
 def _epilog() -> str:
-    from and_dataset.lookout.trainconfig import options_help
+    from and_dataset.lookout.train.config import options_help
 
     return (
         "Every key below is a TOML key of its section in --config FILE and a --set "
@@ -71,10 +71,10 @@ def _epilog() -> str:
 def fit(data, out, config, sets, rot_loss, kind, resume, overwrite, stop_after, quiet):
     """Train the reference LookOut model, or with --model egocast the EgoCast-style
     baseline (one process, or DDP under torchrun)."""
-    from and_dataset.errors import InputError
-    from and_dataset.lookout.train import fit as run_fit
-    from and_dataset.lookout.train import resolve_resume
-    from and_dataset.lookout.trainconfig import load
+    from and_dataset.core.errors import InputError
+    from and_dataset.lookout.train.config import load
+    from and_dataset.lookout.train.fit import fit as run_fit
+    from and_dataset.lookout.train.fit import resolve_resume
     from and_dataset.shards.reader import AndDataset
 
     AndDataset(data)  # a missing or unfinished dataset is named before any config problem

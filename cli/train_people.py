@@ -53,7 +53,7 @@ def people(
     """Run a segmentation model (and a depth model, unless the dataset stores depth) over
     the dataset's frames and write the depth-mask layout (and-train eval --people
     depth-mask:OUT reads it)."""
-    from and_dataset.lookout.people_models import (
+    from and_dataset.lookout.evaluate.people_models import (
         TransformersPeople,
         annotate_people,
         check_people_output,

@@ -46,8 +46,8 @@ def predict(
     """Run the model of RUN (a run folder of and-train fit, or a checkpoint in its
     checkpoints/) over the ingested RECORDING as frames arrive and write, per frame that
     completes a clip, the future head poses and the velocity commands."""
-    from and_dataset.ingested import read_ingested
-    from and_dataset.lookout.predict_csv import predict_recording
+    from and_dataset.ingest.ingested import read_ingested
+    from and_dataset.lookout.deploy.predict_csv import predict_recording
 
     if batch_size < 1 or threads < 0:
         raise click.UsageError("--batch must be >= 1 and --threads >= 0")
@@ -65,7 +65,7 @@ def predict(
 def _goal(text: str | None):
     if text is None:
         return None
-    from and_dataset.errors import AndError
+    from and_dataset.core.errors import AndError
 
     try:
         xyz = [float(v) for v in text.split(",")]

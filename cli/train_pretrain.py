@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import user_errors
-from and_dataset.lookout.pipeline import SynthDatasetConfig
+from and_dataset.lookout.train.pipeline import SynthDatasetConfig
 
 _BENCH = SynthDatasetConfig(locations=())
 
@@ -86,13 +86,14 @@ def pretrain_backbone(
     DINOv2 stays the default and the backbone for real data. The same options and seed
     give the same weights.
     """
-    from and_dataset.errors import InputError
-    from and_dataset.lookout import synthetic_backbone as sb
+    from and_dataset.core.errors import InputError
+    from and_dataset.lookout.model import synthetic_backbone as sb
+    from and_dataset.lookout.train import pretrain_backbone as pb
 
     sb.check_output(out, overwrite)
     try:
         arch = sb.Arch(image_size=image_size, feature_size=feature_size, dim=dim)
-        cfg = sb.PretrainConfig(
+        cfg = pb.PretrainConfig(
             frames=frames,
             val_frames=val_frames,
             frames_per_street=frames_per_street,
@@ -105,7 +106,7 @@ def pretrain_backbone(
         )
     except ValueError as exc:
         raise InputError(f"pretrain-backbone: {exc}") from exc
-    weights, summary = sb.pretrain(arch, cfg, progress=not quiet)
+    weights, summary = pb.pretrain(arch, cfg, progress=not quiet)
     sb.save_weights(weights, out, overwrite)
     click.echo(json.dumps(summary, indent=1))
     click.echo(f"weights: {out} ({sb.STAND_IN})")

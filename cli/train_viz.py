@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import overwrite_option, quiet_option, user_errors
-from and_dataset.errors import AndError
+from and_dataset.core.errors import AndError
 
 
 @click.command("viz")
@@ -48,8 +48,8 @@ def viz(
 ):
     """Draw predictions over the dataset: past (white), ground truth and prediction
     (colour by time) from above and on the last past frame, and a roll-out video."""
-    from and_dataset.atomic import check_output
-    from and_dataset.lookout.people import people_provider
+    from and_dataset.core.atomic import check_output
+    from and_dataset.lookout.evaluate.people import people_provider
     from and_dataset.viz.predictions import (
         VIZ,
         Scene,

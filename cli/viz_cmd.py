@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import overwrite_option, quiet_option, user_errors
-from and_dataset.errors import InputError
+from and_dataset.core.errors import InputError
 
 
 def _kind(source: Path) -> str:

@@ -106,8 +106,8 @@ def retimed_mps(tmp_path, vrs_path):
 @pytest.fixture(scope="session")
 def synthetic_dataset(tmp_path_factory) -> Path:
     """100 two-frame clips (48 x 48 px) of a synthetic walk in 6 shards of unequal size."""
-    from and_dataset.ingest import IngestConfig, ingest_recording
-    from and_dataset.segment import ClipConfig
+    from and_dataset.clips.segment import ClipConfig
+    from and_dataset.ingest.recording import IngestConfig, ingest_recording
     from and_dataset.shards.writer import SegmentConfig, build_dataset
     from and_dataset.sources.folder import open_synthetic_recording
     from and_dataset.synthetic import SynthOptions, synthesize
@@ -154,8 +154,8 @@ TINY = [
 def build_train_dataset(tmp: Path) -> Path:
     """A small AND dataset for trainer tests: two 6 s synthetic walks at 64 px, one per
     location (plaza_a: train, plaza_b: val), clips of 4 past + 4 future frames."""
-    from and_dataset.ingest import IngestConfig, ingest_recording
-    from and_dataset.segment import ClipConfig, SplitConfig
+    from and_dataset.clips.segment import ClipConfig, SplitConfig
+    from and_dataset.ingest.recording import IngestConfig, ingest_recording
     from and_dataset.shards.writer import SegmentConfig, build_dataset
     from and_dataset.sources.folder import open_synthetic_recording
     from and_dataset.synthetic import SynthOptions, synthesize

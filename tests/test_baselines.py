@@ -7,9 +7,9 @@ import pytest
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
-from and_dataset.errors import AndError
+from and_dataset.core.errors import AndError
 from and_dataset.geometry.se3 import make_T
-from and_dataset.lookout import astar, baselines
+from and_dataset.lookout.evaluate import astar, baselines
 
 DT_NS = 300_000_000  # the clip step, 0.3 s
 T_NS = np.arange(-7, 9) * DT_NS + 5_000_000_000  # 8 past (last at index 7) + 8 future

@@ -30,8 +30,8 @@ from and_dataset.blur.records import (
     summary_path,
     unblurred_frames,
 )
-from and_dataset.errors import InputError
-from and_dataset.provenance import sha256_file
+from and_dataset.core.errors import InputError
+from and_dataset.core.provenance import sha256_file
 
 # The blurred face's variance of Laplacian (high-frequency energy) must drop at least this
 # much. Measured on the fixture face with the default strength: 420x (gaussian) and 8.8x
@@ -560,8 +560,8 @@ def test_blur_vrs_bad_input(tmp_path, aea_vrs):
 def test_blur_after_the_real_ingest(aea_vrs, tmp_path):
     """The real `ingest` output (aea fixture with the MPS sample re-timed to it) is what
     `blur` reads: every stored frame gets a record; nobody is in these frames."""
-    from and_dataset.ingest import IngestConfig, ingest_recording
-    from and_dataset.ingested import read_ingested
+    from and_dataset.ingest.ingested import read_ingested
+    from and_dataset.ingest.recording import IngestConfig, ingest_recording
     from and_dataset.sources.vrs_mps import open_vrs_recording
     from conftest import write_retimed_mps
 

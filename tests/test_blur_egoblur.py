@@ -25,7 +25,7 @@ torch = pytest.importorskip(
 
 from and_dataset.blur.detector import FACE, LICENSE_PLATE  # noqa: E402
 from and_dataset.blur.egoblur import EgoBlurSpec  # noqa: E402
-from and_dataset.errors import InputError  # noqa: E402
+from and_dataset.core.errors import InputError  # noqa: E402
 
 BLUE, GREEN = (255, 0, 0), (0, 255, 0)  # BGR
 

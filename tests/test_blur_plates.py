@@ -267,8 +267,8 @@ def test_info_counts_faces_and_plates(aea_vrs, plate_photo, tmp_path):
     """The real ingest of the aea fixture, the plate (with its car around it) pasted into
     one stored frame, ``blur --plates``, a dataset: info counts the plate and no face."""
     from and_cli.build import main
-    from and_dataset.ingest import IngestConfig, ingest_recording
-    from and_dataset.segment import ClipConfig
+    from and_dataset.clips.segment import ClipConfig
+    from and_dataset.ingest.recording import IngestConfig, ingest_recording
     from and_dataset.shards.writer import SegmentConfig, build_dataset
     from and_dataset.sources.vrs_mps import open_vrs_recording
     from conftest import write_retimed_mps

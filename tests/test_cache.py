@@ -12,13 +12,13 @@ import torch
 from click.testing import CliRunner
 
 from and_cli.train import main
-from and_dataset.errors import AndError
+from and_dataset.core.errors import AndError
+from and_dataset.core.provenance import sha256_file
 from and_dataset.loader import ClipDataset, SampleConfig
-from and_dataset.lookout.data import open_split
-from and_dataset.lookout.model import build_model
-from and_dataset.lookout.train import fit
-from and_dataset.lookout.trainconfig import load
-from and_dataset.provenance import sha256_file
+from and_dataset.lookout.model.network import build_model
+from and_dataset.lookout.train.config import load
+from and_dataset.lookout.train.data import open_split
+from and_dataset.lookout.train.fit import fit
 from and_dataset.shards.validate import validate_dataset
 from conftest import TINY
 

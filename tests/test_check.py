@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 from and_cli.build import main
 from and_cli.run_cmd import check_recordings
-from and_dataset.recording_check import check_entry
+from and_dataset.ingest.check import check_entry
 from and_dataset.sources.manifest import RecordingEntry
 from conftest import VRS_FILES, _require, vrs_frame_times, write_retimed_mps
 

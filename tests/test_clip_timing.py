@@ -11,14 +11,14 @@ from click.testing import CliRunner
 
 from and_cli.build import main
 from and_dataset import read_ingested
-from and_dataset.errors import InputError
-from and_dataset.ingest import IngestConfig, ingest_recording
-from and_dataset.segment import ClipConfig
+from and_dataset.clips.segment import ClipConfig
+from and_dataset.core.errors import InputError
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.folder import open_synthetic_recording
+from and_dataset.sources.timing import measure_fps, step_frames
 from and_dataset.synthetic import SynthOptions, synthesize
-from and_dataset.timing import measure_fps, step_frames
 
 SMALL = dict(width=64, height=64, focal=19.0)
 

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from and_dataset.blur.records import read_blur_records
-from and_dataset.errors import InputError
-from and_dataset.ingested import find_recordings, read_ingested
+from and_dataset.core.errors import InputError
+from and_dataset.ingest.ingested import find_recordings, read_ingested
 from and_dataset.shards.reader import AndDataset
 from and_dataset.shards.validate import validate_dataset
 from and_dataset.synthetic import SynthOptions, synthesize
@@ -177,7 +177,7 @@ def test_sigkill_at_random_moments_then_rerun_gives_the_same_dataset(tmp_path):
 
 def test_readers_refuse_a_truncated_shard(tmp_path):
     """The reader side of crash safety: a shard cut short is an error, never short data."""
-    from and_dataset.ingest import IngestConfig, ingest_recording
+    from and_dataset.ingest.recording import IngestConfig, ingest_recording
     from and_dataset.shards.writer import SegmentConfig, build_dataset
     from and_dataset.sources.folder import open_synthetic_recording
 

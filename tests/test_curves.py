@@ -9,7 +9,7 @@ import numpy as np
 from click.testing import CliRunner
 
 from and_cli.train import main
-from and_dataset.lookout.curves import PANEL_W, TERMS, TRAIN, VAL
+from and_dataset.lookout.train.curves import PANEL_W, TERMS, TRAIN, VAL
 from conftest import TINY
 
 

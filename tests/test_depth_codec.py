@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from and_dataset.depth import decode_depth_png, encode_depth_png
-from and_dataset.errors import InputError
+from and_dataset.core.depth_png import decode_depth_png, encode_depth_png
+from and_dataset.core.errors import InputError
 
 
 def test_depth_png_is_millimetres_that_pillow_reads():

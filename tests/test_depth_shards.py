@@ -17,12 +17,12 @@ from PIL import Image
 torch = pytest.importorskip("torch")
 
 from and_cli.build import main as cli  # noqa: E402
-from and_dataset.depth import decode_depth_png, encode_depth_png  # noqa: E402
-from and_dataset.errors import AndError, InputError  # noqa: E402
-from and_dataset.ingest import IngestConfig, ingest_recording  # noqa: E402
+from and_dataset.clips.segment import ClipConfig  # noqa: E402
+from and_dataset.core.depth_png import decode_depth_png, encode_depth_png  # noqa: E402
+from and_dataset.core.errors import AndError, InputError  # noqa: E402
+from and_dataset.core.provenance import sha256_file  # noqa: E402
+from and_dataset.ingest.recording import IngestConfig, ingest_recording  # noqa: E402
 from and_dataset.loader import ClipDataset, SampleConfig  # noqa: E402
-from and_dataset.provenance import sha256_file  # noqa: E402
-from and_dataset.segment import ClipConfig  # noqa: E402
 from and_dataset.shards.reader import AndDataset  # noqa: E402
 from and_dataset.shards.validate import validate_dataset  # noqa: E402
 from and_dataset.shards.writer import SegmentConfig, build_dataset  # noqa: E402

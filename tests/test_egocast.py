@@ -10,14 +10,14 @@ import torch
 from click.testing import CliRunner
 
 from and_cli.train import main
-from and_dataset.errors import AndError
-from and_dataset.lookout.config import ModelConfig
-from and_dataset.lookout.data import open_split
-from and_dataset.lookout.egocast import EgoCast
-from and_dataset.lookout.losses import rotation_6d_to_matrix
-from and_dataset.lookout.model import build_model
-from and_dataset.lookout.train import fit
-from and_dataset.lookout.trainconfig import load
+from and_dataset.core.errors import AndError
+from and_dataset.lookout.model.config import ModelConfig
+from and_dataset.lookout.model.egocast import EgoCast
+from and_dataset.lookout.model.losses import rotation_6d_to_matrix
+from and_dataset.lookout.model.network import build_model
+from and_dataset.lookout.train.config import load
+from and_dataset.lookout.train.data import open_split
+from and_dataset.lookout.train.fit import fit
 from conftest import TINY
 
 SMALL = [*TINY, "model.kind=egocast", "model.egocast_dim=32", "model.egocast_heads=4"]

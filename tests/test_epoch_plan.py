@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from and_dataset.epoch_plan import epoch_blocks, worker_pieces
+from and_dataset.loader.epoch_plan import epoch_blocks, worker_pieces
 
 
 def _blocks(rng, n_shards: int, block: int, seed: int, epoch: int):

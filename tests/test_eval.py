@@ -11,13 +11,13 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.eval_cmd import eval_
-from and_dataset.errors import AndError, InputError
+from and_dataset.clips.segment import SplitConfig
+from and_dataset.core.errors import AndError, InputError
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.geometry.rotations import rotation_6d_to_matrix
-from and_dataset.ingest import IngestConfig, ingest_recording
-from and_dataset.lookout import evaluate as ev
-from and_dataset.lookout.people import DepthMaskPeople, SyntheticPeople
-from and_dataset.segment import SplitConfig
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
+from and_dataset.lookout.evaluate import evaluation as ev
+from and_dataset.lookout.evaluate.people import DepthMaskPeople, SyntheticPeople
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.folder import open_synthetic_recording
 from and_dataset.synthetic import SynthOptions, synthesize
@@ -245,7 +245,7 @@ def test_unreachable_goals_are_counted_and_named(built, tmp_path, monkeypatch):
     reach = 2.0 * (es.t_ns[:, -1] - es.t_ns[:, 7]) * 1e-9
     expected = g * np.minimum(1.0, reach / np.linalg.norm(g, axis=1))[:, None]
     assert np.allclose(res.predictions["astar_lin_ext"][:, -1, :3, 3][:, [0, 2]], expected)
-    from and_dataset.lookout.report import write_results
+    from and_dataset.lookout.evaluate.report import write_results
 
     write_results(res, tmp_path / "ev")
     saved = json.loads((tmp_path / "ev" / "results.json").read_text())
@@ -261,9 +261,9 @@ def test_a_model_plugs_in_through_the_loader(built):
     loader's samples of the same clips."""
     torch = pytest.importorskip("torch")
     from and_dataset.loader import ClipDataset, SampleConfig
-    from and_dataset.lookout.config import ModelConfig
-    from and_dataset.lookout.model import build_model
-    from and_dataset.lookout.model_predictor import ModelPredictor
+    from and_dataset.lookout.deploy.model_predictor import ModelPredictor
+    from and_dataset.lookout.model.config import ModelConfig
+    from and_dataset.lookout.model.network import build_model
 
     torch.manual_seed(0)
     cfg = ModelConfig(backbone="cnn", image_size=32, feature_size=4, grid_zyx=(12, 4, 12),

@@ -14,8 +14,8 @@ from test_crash_safety import dataset_bytes
 from test_frame_ranges import recording_bytes
 
 from and_cli.build import main
-from and_dataset.errors import InputError
-from and_dataset.executors import RAY_MISSING, LocalExecutor, RayExecutor, make_executor
+from and_dataset.core.errors import InputError
+from and_dataset.core.executors import RAY_MISSING, LocalExecutor, RayExecutor, make_executor
 from and_dataset.shards.reader import AndDataset
 from and_dataset.synthetic import SynthOptions, synthesize
 

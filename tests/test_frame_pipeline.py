@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from and_dataset import frame_pipeline, read_ingested
-from and_dataset.ingest import IngestConfig, ingest_recording
+from and_dataset import read_ingested
+from and_dataset.ingest import frame_pipeline
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.sources.folder import open_synthetic_recording
 from and_dataset.synthetic import SynthOptions, synthesize
 

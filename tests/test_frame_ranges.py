@@ -12,11 +12,11 @@ from pathlib import Path
 import pytest
 
 from and_dataset.blur.fused import FusedBlur
-from and_dataset.executors import LocalExecutor, call
-from and_dataset.frame_ranges import split
-from and_dataset.ingest import IngestConfig, ingest_recording
-from and_dataset.ingested import is_complete
-from and_dataset.ranged_ingest import ingest_in_ranges
+from and_dataset.core.executors import LocalExecutor, call
+from and_dataset.ingest.frame_ranges import split
+from and_dataset.ingest.ingested import is_complete
+from and_dataset.ingest.ranged import ingest_in_ranges
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.sources.manifest import RecordingEntry
 from and_dataset.synthetic import SynthOptions, synthesize
 
@@ -141,7 +141,7 @@ def _pid(_item) -> int:
 def test_local_pool_starts_only_for_enough_work():
     """Below ``start_at`` the items run here, in order; from it on, on the pool's processes,
     every item once."""
-    from and_dataset.executors import ProcessExecutor
+    from and_dataset.core.executors import ProcessExecutor
 
     with ProcessExecutor(2, start_at=5) as ex:
         small = list(ex.as_completed(_pid, range(4)))

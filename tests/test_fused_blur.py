@@ -15,8 +15,8 @@ from and_dataset.blur.engine import Engine
 from and_dataset.blur.fused import FusedBlur
 from and_dataset.blur.recording import BlurConfig, blur_recording
 from and_dataset.blur.records import read_blur_records, unblurred_frames
-from and_dataset.ingest import IngestConfig, ingest_recording
-from and_dataset.provenance import sha256_file
+from and_dataset.core.provenance import sha256_file
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.sources.folder import open_synthetic_recording
 from and_dataset.synthetic import SceneOptions, SynthOptions, synthesize
 
@@ -84,7 +84,7 @@ def test_cli_blur_in_frame_worker_processes_writes_the_same(built, tmp_path, mon
     from click.testing import CliRunner
 
     from and_cli.build import main
-    from and_dataset import frame_pipeline
+    from and_dataset.ingest import frame_pipeline
 
     _, _, fused, rec_dir = built
     monkeypatch.setattr(frame_pipeline, "MIN_FRAMES_FOR_PROCESSES", 0)

@@ -15,11 +15,11 @@ torch = pytest.importorskip("torch")
 from projectaria_tools.core import mps  # noqa: E402
 
 from and_dataset import read_ingested  # noqa: E402
-from and_dataset.errors import AndError  # noqa: E402
-from and_dataset.ingest import IngestConfig, ingest_recording  # noqa: E402
+from and_dataset.clips.segment import ClipConfig  # noqa: E402
+from and_dataset.core.errors import AndError  # noqa: E402
+from and_dataset.core.provenance import sha256_file  # noqa: E402
+from and_dataset.ingest.recording import IngestConfig, ingest_recording  # noqa: E402
 from and_dataset.loader import ClipDataset, SampleConfig  # noqa: E402
-from and_dataset.provenance import sha256_file  # noqa: E402
-from and_dataset.segment import ClipConfig  # noqa: E402
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy  # noqa: E402
 from and_dataset.shards.writer import SegmentConfig, build_dataset  # noqa: E402
 from and_dataset.sources.vrs_mps import open_vrs_recording  # noqa: E402
@@ -142,7 +142,7 @@ def test_a_1_0_shard_without_camera_T_cpf(built, tmp_path):
     # A 1.1 shard that lacks the column is broken, not old.
     meta[b"and.schema_version"] = b"1.1.0"
     pq.write_table(table.replace_schema_metadata(meta), path, row_group_size=64)
-    from and_dataset.errors import InputError
+    from and_dataset.core.errors import InputError
 
     with pytest.raises(InputError, match="column camera_T_cpf is missing"):
         AndDataset(ds).read_table(path, "frames")

@@ -25,8 +25,8 @@ from and_dataset.geometry.camera import (
     upright_turn,
 )
 from and_dataset.geometry.se3 import inverse
-from and_dataset.ingest import IngestConfig, ingest_recording, upright_camera
-from and_dataset.ingested import read_ingested
+from and_dataset.ingest.ingested import read_ingested
+from and_dataset.ingest.recording import IngestConfig, ingest_recording, upright_camera
 from and_dataset.sources.folder import calibration_from_json, open_synthetic_recording
 from and_dataset.synthetic import SceneOptions
 from and_dataset.synthetic import devices as D

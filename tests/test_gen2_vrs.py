@@ -19,7 +19,7 @@ from projectaria_tools.core import calibration, data_provider
 from projectaria_tools.core.stream_id import StreamId
 
 from and_cli.build import main
-from and_dataset.ingested import read_ingested
+from and_dataset.ingest.ingested import read_ingested
 from conftest import ARIA, _require, write_retimed_mps
 
 GEN2_VRS = ARIA / "gen2" / "gen2_unit.vrs"
@@ -160,7 +160,7 @@ def test_check_a_gen2_vrs_alone(gen2_vrs, tmp_path):
 
 def test_require_health_fails_the_gen2_fixture(gen2_vrs, gen2_mps, tmp_path):
     from and_cli.run_cmd import check_recordings
-    from and_dataset.recording_check import CheckConfig
+    from and_dataset.ingest.check import CheckConfig
     from and_dataset.sources.manifest import RecordingEntry
 
     r = CliRunner().invoke(main, ["check", str(gen2_vrs), str(gen2_mps), "--require-health"])
@@ -574,7 +574,7 @@ def test_on_device_recordings_are_marked_in_the_dataset(gen2_on_device, tmp_path
 
 
 def test_manifest_on_device_column(gen2_vrs, tmp_path):
-    from and_dataset.errors import InputError
+    from and_dataset.core.errors import InputError
     from and_dataset.sources.manifest import read_manifest
 
     path = tmp_path / "m.csv"

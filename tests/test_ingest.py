@@ -16,7 +16,7 @@ from projectaria_tools.core import calibration, data_provider, mps
 from and_dataset import read_ingested
 from and_dataset.geometry.camera import Fisheye624, Pinhole, UndistortMap
 from and_dataset.geometry.se3 import inverse, transform_points
-from and_dataset.ingest import IngestConfig, ingest_recording
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.sources.vrs_mps import VrsFrames, open_vrs_recording
 from conftest import write_retimed_mps
 
@@ -207,7 +207,7 @@ def test_every_keeps_the_frames_of_a_time_step(vrs_path, tmp_path):
 
 
 def test_real_mps_sample_counts(mps_sample):
-    from and_dataset.pointcloud import PointFilterConfig, filter_points
+    from and_dataset.ingest.pointcloud import PointFilterConfig, filter_points
     from and_dataset.sources import mps as mps_io
 
     traj = mps_io.read_trajectory(mps_sample / "trajectory" / "closed_loop_trajectory.csv")
@@ -288,7 +288,7 @@ def test_older_ingest_without_cpf_says_so(ingested, tmp_path):
     """An ingest from before the CPF keys: reading them is a clear error, not a KeyError."""
     import shutil
 
-    from and_dataset.errors import InputError
+    from and_dataset.core.errors import InputError
 
     _, ing, _ = ingested
     old = tmp_path / "old"

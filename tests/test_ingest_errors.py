@@ -10,8 +10,8 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.build import main
-from and_dataset.atomic import WORK_MARKER
-from and_dataset.ingested import is_complete
+from and_dataset.core.atomic import WORK_MARKER
+from and_dataset.ingest.ingested import is_complete
 from conftest import write_retimed_mps
 
 
@@ -109,7 +109,7 @@ def test_unwritable_output(tmp_path, aea_vrs, mps_dir):
 
 
 def test_failure_mid_ingest_leaves_nothing(tmp_path, aea_vrs, mps_dir, monkeypatch):
-    from and_dataset.errors import InputError
+    from and_dataset.core.errors import InputError
     from and_dataset.sources import vrs_mps
 
     real = vrs_mps.VrsFrames.decode

@@ -1,4 +1,4 @@
-"""Strict JPEG decoding (``and_dataset.jpeg``) against Pillow, the independent decoder."""
+"""Strict JPEG decoding (``and_dataset.core.jpeg``) against Pillow, the independent decoder."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from and_dataset.errors import InputError
-from and_dataset.jpeg import decode_rgb, jpeg_problem
+from and_dataset.core.errors import InputError
+from and_dataset.core.jpeg import decode_rgb, jpeg_problem
 
 FACE = "faces/one_face.jpg"
 

@@ -17,8 +17,8 @@ from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 @pytest.fixture(scope="module")
 def paper_clips(synthetic_dataset, tmp_path_factory) -> Path:
     """The synthetic recording segmented with the paper's clips: 8 + 8 frames, 6 apart."""
-    from and_dataset.ingested import find_recordings
-    from and_dataset.segment import ClipConfig
+    from and_dataset.clips.segment import ClipConfig
+    from and_dataset.ingest.ingested import find_recordings
     from and_dataset.shards.writer import SegmentConfig, build_dataset
 
     work, _ = find_recordings(synthetic_dataset.parent / "work")

@@ -11,15 +11,15 @@ import numpy as np  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 from scipy.special import erf  # noqa: E402
 
+from and_dataset.clips.segment import ClipConfig  # noqa: E402
 from and_dataset.geometry.camera import Pinhole  # noqa: E402
-from and_dataset.ingest import IngestConfig, ingest_recording  # noqa: E402
+from and_dataset.ingest.recording import IngestConfig, ingest_recording  # noqa: E402
 from and_dataset.loader import (  # noqa: E402
     ClipDataset,
     IterableClips,
     SampleConfig,
     decode_resized,
 )
-from and_dataset.segment import ClipConfig  # noqa: E402
 from and_dataset.shards.reader import AndDataset  # noqa: E402
 from and_dataset.shards.writer import SegmentConfig, build_dataset  # noqa: E402
 from and_dataset.sources.vrs_mps import open_vrs_recording  # noqa: E402
@@ -151,7 +151,7 @@ def test_samples_are_the_stored_frames_and_poses(dataset):
 
 
 def test_unblurred_dataset_is_refused_without_opt_in(dataset):
-    from and_dataset.errors import AndError
+    from and_dataset.core.errors import AndError
 
     with pytest.raises(AndError, match="8 frames have no blur record"):
         ClipDataset(dataset)

@@ -18,7 +18,7 @@ import pytest
 torch = pytest.importorskip("torch")
 stateful = pytest.importorskip("torchdata.stateful_dataloader")
 
-from and_dataset.errors import AndError  # noqa: E402
+from and_dataset.core.errors import AndError  # noqa: E402
 from and_dataset.loader import ClipDataset, IterableClips, SampleConfig  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:'set_vital' is deprecated")

@@ -16,13 +16,13 @@ from click.testing import CliRunner
 
 from and_cli.build import main as build_main
 from and_cli.train import main as train_main
-from and_dataset.locks import lock_path
+from and_dataset.core.locks import lock_path
 from and_dataset.shards.validate import validate_dataset
 from conftest import TINY
 
 HOLDER = """
 import sys, time, contextlib
-from and_dataset.locks import hold
+from and_dataset.core.locks import hold
 with contextlib.ExitStack() as stack:
     for path in sys.argv[1:]:
         stack.enter_context(hold(path))

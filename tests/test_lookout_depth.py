@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from and_dataset.lookout.config import ConfigError, ModelConfig
-from and_dataset.lookout.data import sample_config
-from and_dataset.lookout.model import build_model
-from and_dataset.lookout.trainconfig import TrainConfig
-from and_dataset.lookout.unproject import depth_points, voxelize_points
+from and_dataset.lookout.model.config import ConfigError, ModelConfig
+from and_dataset.lookout.model.network import build_model
+from and_dataset.lookout.model.unproject import depth_points, voxelize_points
+from and_dataset.lookout.train.config import TrainConfig
+from and_dataset.lookout.train.data import sample_config
 
 S, F, C0 = 32, 20.0, 15.5  # image side, focal, principal point (pixel centres at integers)
 GRID = (24, 8, 16)  # Z, Y, X

@@ -7,10 +7,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from and_dataset.errors import InputError
-from and_dataset.lookout import dinov2
-from and_dataset.lookout.config import ModelConfig
-from and_dataset.lookout.model import build_model
+from and_dataset.core.errors import InputError
+from and_dataset.lookout.model import dinov2
+from and_dataset.lookout.model.config import ModelConfig
+from and_dataset.lookout.model.network import build_model
 
 HIDDEN, HEADS, LAYERS, PATCH, POS_GRID, REG = 24, 2, 2, 14, 6, 4
 

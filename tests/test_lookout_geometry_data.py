@@ -13,11 +13,11 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from and_dataset import synthetic as S
-from and_dataset.ingest import IngestConfig, ingest_recording
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.loader import ClipDataset, SampleConfig
-from and_dataset.lookout.config import ModelConfig
-from and_dataset.lookout.model import build_model
-from and_dataset.lookout.unproject import unproject_mean
+from and_dataset.lookout.model.config import ModelConfig
+from and_dataset.lookout.model.network import build_model
+from and_dataset.lookout.model.unproject import unproject_mean
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.folder import open_synthetic_recording
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import torch
 
-from and_dataset.lookout.config import ModelConfig
-from and_dataset.lookout.losses import matrix_to_rotation_6d
-from and_dataset.lookout.model import build_model
-from and_dataset.lookout.quickfit import Clips, fit_in_memory, l1_errors
-from and_dataset.lookout.trainconfig import TrainConfig
+from and_dataset.lookout.model.config import ModelConfig
+from and_dataset.lookout.model.losses import matrix_to_rotation_6d
+from and_dataset.lookout.model.network import build_model
+from and_dataset.lookout.train.config import TrainConfig
+from and_dataset.lookout.train.quickfit import Clips, fit_in_memory, l1_errors
 
 T1 = T2 = 4
 S = 32

@@ -8,7 +8,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from and_dataset.geometry import rotations as np_rot
-from and_dataset.lookout.losses import matrix_to_rotation_6d, pose_loss, rotation_6d_to_matrix
+from and_dataset.lookout.model.losses import matrix_to_rotation_6d, pose_loss, rotation_6d_to_matrix
 
 
 def nine_d(t, R) -> torch.Tensor:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from and_dataset.lookout.unproject import unproject_mean, voxel_centres
+from and_dataset.lookout.model.unproject import unproject_mean, voxel_centres
 
 B, C, ZYX, S = 1, 64, (16, 8, 16), 32
 N = ZYX[0] * ZYX[1] * ZYX[2]

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from and_dataset.lookout.config import ConfigError, ModelConfig
-from and_dataset.lookout.model import LookOut, build_model
+from and_dataset.lookout.model.config import ConfigError, ModelConfig
+from and_dataset.lookout.model.network import LookOut, build_model
 
 S, T1, T2, B = 56, 3, 4, 2
 SMALL = dict(
@@ -205,7 +205,7 @@ def test_rotations_are_canonical_and_start_at_the_level_camera():
     _zero_last_layer(model)
     b = {**batch(), "past_poses": _tilted_poses(T1)}
     out = model(b)
-    from and_dataset.lookout.losses import rotation_6d_to_matrix
+    from and_dataset.lookout.model.losses import rotation_6d_to_matrix
 
     R = rotation_6d_to_matrix(out[..., 3:])
     torch.testing.assert_close(R, _level_camera_R().expand(B, T2, 3, 3), atol=1e-6, rtol=0)
@@ -217,7 +217,7 @@ def test_rot_relative_composes_onto_the_last_camera_and_is_refused_in_2d_only():
     _zero_last_layer(model)
     P = _tilted_poses(T1)
     out = model({**batch(), "past_poses": P})
-    from and_dataset.lookout.losses import rotation_6d_to_matrix
+    from and_dataset.lookout.model.losses import rotation_6d_to_matrix
 
     R = rotation_6d_to_matrix(out[..., 3:])
     torch.testing.assert_close(R, P[:, -1:, :3, :3].expand(B, T2, 3, 3), atol=1e-6, rtol=0)

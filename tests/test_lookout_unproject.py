@@ -15,9 +15,9 @@ from scipy.spatial.transform import Rotation
 
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.geometry.se3 import inverse, make_T, transform_points
-from and_dataset.lookout import unproject
-from and_dataset.lookout.config import ModelConfig
-from and_dataset.lookout.model import build_model
+from and_dataset.lookout.model import unproject
+from and_dataset.lookout.model.config import ModelConfig
+from and_dataset.lookout.model.network import build_model
 
 # an upright camera looking along canonical +Z: camera X right = canonical -X (X is left),
 # camera Y down = canonical -Y (Y is up)

@@ -7,10 +7,10 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from and_dataset.errors import AndError
+from and_dataset.core.errors import AndError
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.geometry.se3 import make_T
-from and_dataset.lookout import metrics
+from and_dataset.lookout.evaluate import metrics
 
 
 def pose(rotvec=(0.0, 0.0, 0.0), t=(0.0, 0.0, 0.0)) -> np.ndarray:

@@ -13,9 +13,9 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.build import main
-from and_dataset.atomic import DATASET, DEMO, OutputKind, building, in_place
-from and_dataset.errors import OutputError
-from and_dataset.ingest import IngestConfig, ingest_recording
+from and_dataset.core.atomic import DATASET, DEMO, OutputKind, building, in_place
+from and_dataset.core.errors import OutputError
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.folder import open_synthetic_recording
 from and_dataset.synthetic import SynthOptions, synthesize

@@ -14,9 +14,9 @@ from click.testing import CliRunner
 from PIL import Image
 
 from and_cli.train import main
-from and_dataset.errors import InputError
-from and_dataset.lookout.people import DepthMaskPeople
-from and_dataset.lookout.people_models import annotate_people
+from and_dataset.core.errors import InputError
+from and_dataset.lookout.evaluate.people import DepthMaskPeople
+from and_dataset.lookout.evaluate.people_models import annotate_people
 from and_dataset.shards.reader import AndDataset
 
 ROWS = slice(34, 46)  # the lower image rows of the 48 x 48 frames: the walkway ahead
@@ -92,7 +92,7 @@ def test_col_dyn_from_stored_depth_equals_the_same_depth_as_files(
 ):
     """Both Col_dyn variants measure the masks-only folder as a folder that holds
     the stored depth (read by Pillow) as .depth.npy files; `and-train eval` runs on it."""
-    from and_dataset.lookout import evaluate as ev
+    from and_dataset.lookout.evaluate import evaluation as ev
 
     out, _ = annotated
     files = tmp_path / "files"

@@ -11,19 +11,19 @@ import torch
 from click.testing import CliRunner
 
 from and_cli.train import main
-from and_dataset.errors import AndError
-from and_dataset.ingested import read_ingested
+from and_dataset.core.errors import AndError
+from and_dataset.ingest.ingested import read_ingested
 from and_dataset.loader import ClipDataset, SampleConfig
-from and_dataset.lookout.commands import velocity_commands
-from and_dataset.lookout.model import build_model
-from and_dataset.lookout.predictor import (
+from and_dataset.lookout.deploy.commands import velocity_commands
+from and_dataset.lookout.deploy.predictor import (
     Frame,
     LookOutPredictor,
     clip_step_s,
     frames_from_ingested,
 )
-from and_dataset.lookout.train import fit
-from and_dataset.lookout.trainconfig import load
+from and_dataset.lookout.model.network import build_model
+from and_dataset.lookout.train.config import load
+from and_dataset.lookout.train.fit import fit
 from conftest import TINY
 
 
@@ -121,9 +121,9 @@ def test_predictions_equal_the_evaluator_on_the_same_clip(train_dataset, tiny_ru
     """The run's model through the stream and through the evaluator's ModelPredictor; with
     ``push`` every frame is predicted on arrival, so each frame's backbone features are
     computed once and reused by later clips."""
-    from and_dataset.lookout.evaluate import EvalSet
-    from and_dataset.lookout.model_predictor import ModelPredictor
-    from and_dataset.lookout.run_predictor import load_run
+    from and_dataset.lookout.deploy.model_predictor import ModelPredictor
+    from and_dataset.lookout.deploy.run_predictor import load_run
+    from and_dataset.lookout.evaluate.evaluation import EvalSet
 
     model = load_run(tiny_run).model
     evalset = EvalSet(train_dataset, "train")
@@ -143,9 +143,9 @@ def test_predictions_equal_the_evaluator_on_the_same_clip(train_dataset, tiny_ru
 def test_batched_stream_equals_one_prediction_per_frame(train_dataset, tiny_run):
     """``stream`` runs the model on several due clips at once: the same predictions, times
     and order as ``push`` frame by frame, and the evaluator's on every clip it shares."""
-    from and_dataset.lookout.evaluate import EvalSet
-    from and_dataset.lookout.model_predictor import ModelPredictor
-    from and_dataset.lookout.run_predictor import load_run
+    from and_dataset.lookout.deploy.model_predictor import ModelPredictor
+    from and_dataset.lookout.deploy.run_predictor import load_run
+    from and_dataset.lookout.evaluate.evaluation import EvalSet
 
     step = clip_step_s(train_dataset)
     ing = read_ingested(train_dataset.parent / "work1" / "synth_seed1")

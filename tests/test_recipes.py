@@ -103,7 +103,7 @@ def test_the_last_past_pose_is_a_half_turn_as_the_recipe_says(synthetic_dataset)
     """recipes.md: poses[:, past - 1] has zero translation, a zero heading, its camera Y
     (down) tilted from gravity by what the ingested world pose of that frame says, and
     camera X / Y against canonical X / Y (a half turn), not the identity."""
-    from and_dataset.ingested import find_recordings, read_ingested
+    from and_dataset.ingest.ingested import find_recordings, read_ingested
     from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
     ds = AndDataset(synthetic_dataset)

@@ -17,8 +17,8 @@ from scipy.spatial.transform import Rotation
 
 from and_cli.build import main
 from and_dataset.blur.records import read_blur_records
-from and_dataset.depth import decode_depth_png
-from and_dataset.ingested import read_ingested
+from and_dataset.core.depth_png import decode_depth_png
+from and_dataset.ingest.ingested import read_ingested
 from and_dataset.interop.release import location_of
 from and_dataset.synthetic.mps import TRAJECTORY_COLUMNS
 
@@ -293,7 +293,7 @@ def test_shards_json_paths_stay_inside_the_dataset(synthetic_dataset, tmp_path, 
         "shards/x.frames.parquet": "shard entry 'shards/x.frames.parquet' is not named",
     }[rel]
     assert want in r.stderr
-    from and_dataset.errors import InputError
+    from and_dataset.core.errors import InputError
     from and_dataset.loader import ClipDataset
 
     with pytest.raises(InputError, match="shards.json"):
@@ -319,8 +319,8 @@ def test_checkpoints_load_weights_only(tmp_path):
 
     import torch
 
-    from and_dataset.errors import InputError
-    from and_dataset.lookout.runs import load_checkpoint
+    from and_dataset.core.errors import InputError
+    from and_dataset.lookout.train.runs import load_checkpoint
 
     good = tmp_path / "good.pt"
     state = {
@@ -390,7 +390,7 @@ def test_eye_gaze_is_read_when_the_session_has_it(tmp_path):
 
 
 def test_relative_path_rules():
-    from and_dataset.untrusted import relative_path_problem
+    from and_dataset.core.untrusted import relative_path_problem
 
     for ok in ("shards/00000.frames.parquet", "points/rec01.parquet", "a/b.c"):
         assert relative_path_problem(ok) is None
@@ -439,7 +439,7 @@ def test_orientation_check_on_a_real_walk(tmp_path, mps_sample):
 def test_remote_roots_read_no_other_host(synthetic_dataset, rel):
     import fsspec
 
-    from and_dataset.errors import InputError
+    from and_dataset.core.errors import InputError
     from and_dataset.shards.reader import AndDataset
 
     fs = fsspec.filesystem("memory")
@@ -544,7 +544,7 @@ def test_rgb_info_with_float_times_is_refused(tmp_path):
 
 
 def test_intrinsics_against_the_frames(tmp_path):
-    from and_dataset.errors import InputError
+    from and_dataset.core.errors import InputError
     from and_dataset.interop.release import check_intrinsics, read_intrinsics
 
     K = np.array([[243.0, 0, 255.5], [0, 243.0, 255.5], [0, 0, 1]])

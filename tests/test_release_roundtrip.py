@@ -12,8 +12,8 @@ from click.testing import CliRunner
 from PIL import Image
 
 from and_cli.build import main
-from and_dataset.depth import decode_depth_png
-from and_dataset.jpeg import decode_rgb
+from and_dataset.core.depth_png import decode_depth_png
+from and_dataset.core.jpeg import decode_rgb
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 

@@ -11,7 +11,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from and_dataset.errors import InputError
+from and_dataset.core.errors import InputError
 from and_dataset.shards.reader import AndDataset
 
 fsspec = pytest.importorskip("fsspec", reason="fsspec is not installed (interop extra)")
@@ -32,7 +32,7 @@ needs_http = pytest.mark.skipif(
 
 @pytest.fixture()
 def served(synthetic_dataset):
-    from and_dataset.interop.http_serve import serve_folder
+    from and_dataset.storage.http_serve import serve_folder
 
     with serve_folder(synthetic_dataset.parent, max_requests=3000) as (url, traffic):
         yield f"{url}/{synthetic_dataset.name}", traffic
@@ -61,7 +61,7 @@ def test_http_root_reads_the_same_clips_and_samples(served, synthetic_dataset, t
 def long_shard(synthetic_dataset, tmp_path):
     """A copy of the dataset whose first frames shard has its frames 12 times over
     (the same schema and metadata; the clips' rows still point at the first copy)."""
-    from and_dataset.interop.http_serve import serve_folder
+    from and_dataset.storage.http_serve import serve_folder
 
     ds = tmp_path / "long" / "ds"
     shutil.copytree(synthetic_dataset, ds)
@@ -130,7 +130,7 @@ def test_memory_root(synthetic_dataset, chain, tmp_path):
 
 
 def test_cache_is_keyed_by_the_shard_list(tmp_path):
-    from and_dataset.interop.remote import RemoteRoot
+    from and_dataset.storage.remote import RemoteRoot
 
     a, b = (
         RemoteRoot("https://example.invalid/ds", tmp_path),

@@ -48,7 +48,7 @@ def recording(synthetic_dataset, tmp_path) -> tuple[Path, np.ndarray]:
     from projectaria_tools.core import mps  # noqa: F401 (the gaze model viz uses)
 
     from and_dataset.blur.records import append_records
-    from and_dataset.ingested import read_ingested
+    from and_dataset.ingest.ingested import read_ingested
 
     src = synthetic_dataset.parent / "work" / "synth_seed3"
     rec_dir = shutil.copytree(src, tmp_path / "synth_seed3")
@@ -80,7 +80,7 @@ def recording(synthetic_dataset, tmp_path) -> tuple[Path, np.ndarray]:
 
 
 def test_ingested_view(recording, tmp_path):
-    from and_dataset.ingested import read_ingested
+    from and_dataset.ingest.ingested import read_ingested
 
     rec_dir, P = recording
     rec = read_ingested(rec_dir)
@@ -129,7 +129,7 @@ def _first_clip(ds: AndDataset) -> tuple[dict, int]:
 
 
 def test_clips_and_predictions_view(synthetic_dataset, tmp_path):
-    from and_dataset.lookout.report import KIND
+    from and_dataset.lookout.evaluate.report import KIND
 
     ds = AndDataset(synthetic_dataset)
     clip, shard = _first_clip(ds)

@@ -12,8 +12,8 @@ from click.testing import CliRunner
 
 from and_cli.train import main
 from and_dataset.loader import ClipDataset, SampleConfig
-from and_dataset.lookout.model import build_model
-from and_dataset.lookout.trainconfig import load
+from and_dataset.lookout.model.network import build_model
+from and_dataset.lookout.train.config import load
 from conftest import TINY
 
 

@@ -17,11 +17,11 @@ from click.testing import CliRunner
 
 from and_cli.build import main
 from and_dataset import read_ingested
-from and_dataset.errors import InputError
+from and_dataset.clips.segment import ClipConfig
+from and_dataset.core.errors import InputError
 from and_dataset.geometry.rotations import rotation_6d_to_matrix
 from and_dataset.geometry.se3 import inverse
-from and_dataset.ingest import IngestConfig, ingest_recording
-from and_dataset.segment import ClipConfig
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 from and_dataset.shards.validate import validate_dataset
 from and_dataset.shards.writer import SegmentConfig, build_dataset
@@ -234,7 +234,7 @@ def test_bad_pose_is_caught(dataset, tmp_path):
     )
     pq.write_table(table, path, compression="zstd", row_group_size=4)
     files = json.loads((ds / "meta" / "shards.json").read_text())
-    from and_dataset.provenance import sha256_file
+    from and_dataset.core.provenance import sha256_file
 
     for f in files:
         if f["file"] == "shards/00000.frames.parquet":
@@ -323,7 +323,7 @@ def test_docs_pyarrow_snippet_reads_a_clip(dataset):
 
 
 def test_splits_by_location(work, tmp_path, aea_vrs):
-    from and_dataset.segment import SplitConfig
+    from and_dataset.clips.segment import SplitConfig
 
     timecode = next(aea_vrs.parent.glob("timecode*.vrs"))
     mps_t, _ = write_retimed_mps(timecode, tmp_path / "mps_t")

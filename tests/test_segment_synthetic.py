@@ -7,8 +7,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from and_dataset import read_ingested
-from and_dataset.ingest import IngestConfig, ingest_recording
-from and_dataset.segment import ClipConfig
+from and_dataset.clips.segment import ClipConfig
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.folder import open_synthetic_recording

@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation
 
 from and_cli.build import main as and_build
 from and_dataset import synthetic as S
-from and_dataset.errors import AndError, OutputError
+from and_dataset.core.errors import AndError, OutputError
 from and_dataset.geometry.camera import R_CAM_CW90
 from and_dataset.geometry.se3 import inverse, transform_points
 from and_dataset.sources.folder import calibration_from_json, open_synthetic_recording

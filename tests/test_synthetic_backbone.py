@@ -12,12 +12,13 @@ import torch
 from click.testing import CliRunner
 
 from and_cli.train import main
-from and_dataset.errors import InputError
+from and_dataset.core.errors import InputError
 from and_dataset.loader import ClipDataset, SampleConfig
-from and_dataset.lookout import synthetic_backbone as sb
-from and_dataset.lookout.data import open_split
-from and_dataset.lookout.model import build_model
-from and_dataset.lookout.trainconfig import load
+from and_dataset.lookout.model import synthetic_backbone as sb
+from and_dataset.lookout.model.network import build_model
+from and_dataset.lookout.train import pretrain_backbone as pb
+from and_dataset.lookout.train.config import load
+from and_dataset.lookout.train.data import open_split
 from and_dataset.synthetic import SynthOptions, build_world
 from and_dataset.synthetic.labels import (
     FACADE_CLASS,
@@ -33,7 +34,7 @@ from and_dataset.synthetic.scene import SceneOptions as SO
 from conftest import TINY
 
 ARCH = sb.Arch(image_size=32, feature_size=8, dim=8, stem_dim=8)
-TINY_PRETRAIN = sb.PretrainConfig(
+TINY_PRETRAIN = pb.PretrainConfig(
     frames=8, val_frames=4, frames_per_street=4, steps=40, batch=4, lr=1e-2, supersample=1
 )
 MODEL = [s for s in TINY if not s.startswith(("model.backbone=", "model.freeze_backbone"))]
@@ -137,7 +138,7 @@ def test_the_pretraining_camera_is_upright():
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     """A tiny backbone pretrained for 40 steps: (weights path, summary, weights dict)."""
-    weights, summary = sb.pretrain(ARCH, TINY_PRETRAIN, progress=False)
+    weights, summary = pb.pretrain(ARCH, TINY_PRETRAIN, progress=False)
     path = sb.save_weights(weights, tmp_path_factory.mktemp("sb") / "backbone.pt")
     return path, summary, weights
 
@@ -147,7 +148,7 @@ def test_pretraining_lowers_the_loss_and_repeats_itself(tiny):
     first, last = summary["loss_first"], summary["loss_last"]
     assert last["class_ce"] < 0.7 * first["class_ce"]
     assert last["log_depth_l1"] < 0.7 * first["log_depth_l1"]
-    again, summary2 = sb.pretrain(ARCH, TINY_PRETRAIN, progress=False)
+    again, summary2 = pb.pretrain(ARCH, TINY_PRETRAIN, progress=False)
     for part in ("encoder", "heads"):
         for k, v in again[part].items():
             assert torch.equal(v, weights[part][k]), k

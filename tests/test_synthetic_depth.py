@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from and_dataset import read_ingested
-from and_dataset.depth import decode_depth_png
+from and_dataset.core.depth_png import decode_depth_png
 from and_dataset.geometry.camera import turn_R
-from and_dataset.ingest import IngestConfig, ingest_recording
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.sources.folder import calibration_from_json, open_synthetic_recording
 from and_dataset.synthetic import SynthOptions, synthesize
 from and_dataset.synthetic.options import replace

@@ -17,9 +17,9 @@ from scipy.spatial import cKDTree
 from and_dataset import synthetic as S
 from and_dataset.geometry.camera import R_CAM_CW90, Pinhole
 from and_dataset.geometry.se3 import inverse, transform_points
-from and_dataset.ingest import IngestConfig, ingest_recording
-from and_dataset.ingested import read_ingested
-from and_dataset.pointcloud import PointFilterConfig, confidence_mask
+from and_dataset.ingest.ingested import read_ingested
+from and_dataset.ingest.pointcloud import PointFilterConfig, confidence_mask
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.sources.folder import open_synthetic_recording
 from and_dataset.synthetic import SceneOptions
 from and_dataset.synthetic.primitives import GROUND_ID, people_state, primitives_at
@@ -315,7 +315,7 @@ def test_clips_of_a_synthetic_walk_carry_its_exact_motion(tmp_path):
     """Long enough for the paper's clips (16 frames, dilation 6: 91 stream frames): only the
     frames clips use are rendered, ingested and cut; each clip's canonical poses are the
     ground-truth head motion (Y up against gravity, Z the heading, metric)."""
-    from and_dataset.segment import BlurState, ClipConfig, cut_clips, recording_frames
+    from and_dataset.clips.segment import BlurState, ClipConfig, cut_clips, recording_frames
 
     opts = S.SynthOptions(seed=8, duration_s=6.0, image_size=128, frame_stride=6)
     synth = S.synthesize(tmp_path / "synth", opts, progress=False)

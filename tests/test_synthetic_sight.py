@@ -9,7 +9,7 @@ from click.testing import CliRunner
 
 from and_cli.build import main as build_main
 from and_cli.train import main as train_main
-from and_dataset.lookout.pipeline import Location, SynthDatasetConfig, build_synthetic_dataset
+from and_dataset.lookout.train.pipeline import Location, SynthDatasetConfig, build_synthetic_dataset
 from and_dataset.synthetic import SynthOptions, build_world
 from and_dataset.synthetic.options import SynthError
 from and_dataset.synthetic.presets import PRESETS, SIGHT_GT_COL_DYN, with_preset

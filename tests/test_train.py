@@ -10,12 +10,12 @@ import torch
 from click.testing import CliRunner
 
 from and_cli.train import main
-from and_dataset.errors import AndError
-from and_dataset.lookout.data import open_split
-from and_dataset.lookout.losses import pose_loss
-from and_dataset.lookout.runs import read_metrics
-from and_dataset.lookout.train import fit
-from and_dataset.lookout.trainconfig import load
+from and_dataset.core.errors import AndError
+from and_dataset.lookout.model.losses import pose_loss
+from and_dataset.lookout.train.config import load
+from and_dataset.lookout.train.data import open_split
+from and_dataset.lookout.train.fit import fit
+from and_dataset.lookout.train.runs import read_metrics
 from conftest import TINY
 
 

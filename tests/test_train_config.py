@@ -8,8 +8,8 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.train import main
-from and_dataset.lookout.config import ModelConfig
-from and_dataset.lookout.trainconfig import (
+from and_dataset.lookout.model.config import ModelConfig
+from and_dataset.lookout.train.config import (
     ConfigError,
     TrainConfig,
     field_docs,
@@ -115,7 +115,7 @@ def test_auto_workers_leave_a_rank_its_two_cores():
     """``train.workers = "auto"`` (the default): 0 on 2 cores (measured there: 0, 1 and 2
     workers give the same steps/s within their spread, bench/train_workers.py), the cores
     beyond two per rank, at most 4; an explicit count is kept."""
-    from and_dataset.lookout.trainconfig import auto_workers
+    from and_dataset.lookout.train.config import auto_workers
 
     assert [auto_workers(1, c) for c in (1, 2, 3, 4, 6, 16, 64)] == [0, 0, 1, 2, 4, 4, 4]
     assert auto_workers(4, 16) == 2 and auto_workers(8, 16) == 0

@@ -10,10 +10,10 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from and_dataset.lookout.data import TrainStream, open_split
-from and_dataset.lookout.runs import read_metrics
-from and_dataset.lookout.train import fit, loss_of
-from and_dataset.lookout.trainconfig import load
+from and_dataset.lookout.train.config import load
+from and_dataset.lookout.train.data import TrainStream, open_split
+from and_dataset.lookout.train.fit import fit, loss_of
+from and_dataset.lookout.train.runs import read_metrics
 from conftest import TINY
 
 SETS = TINY + [
@@ -32,7 +32,7 @@ def _free_port() -> int:
 
 
 def _first_batch_grads(data, train, model_cfg, rank: int, world: int, net_of=lambda m: m):
-    from and_dataset.lookout.model import build_model
+    from and_dataset.lookout.model.network import build_model
 
     torch.manual_seed(train.seed)
     model = build_model(model_cfg)

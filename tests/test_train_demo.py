@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.train import main
-from and_dataset.lookout.runs import read_metrics
+from and_dataset.lookout.train.runs import read_metrics
 from and_dataset.shards.reader import AndDataset
 
 

@@ -6,13 +6,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from and_dataset.lookout.optim import (
+from and_dataset.lookout.train.config import TrainConfig
+from and_dataset.lookout.train.optim import (
     build_optimizer,
     build_scheduler,
     clip_gradients,
     split_decay,
 )
-from and_dataset.lookout.trainconfig import TrainConfig
 
 
 class ChannelsNorm(nn.Module):

@@ -11,9 +11,9 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.build import main
-from and_dataset.errors import InputError
-from and_dataset.ingest import IngestConfig, ingest_recording
-from and_dataset.provenance import sha256_file
+from and_dataset.core.errors import InputError
+from and_dataset.core.provenance import sha256_file
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.sources.vrs_mps import open_vrs_recording
 from conftest import write_retimed_mps
 

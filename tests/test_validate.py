@@ -13,10 +13,10 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.build import main
+from and_dataset.clips.segment import ClipConfig
+from and_dataset.core.provenance import sha256_file
 from and_dataset.geometry.rotations import poses_to_9d
-from and_dataset.ingest import IngestConfig, ingest_recording
-from and_dataset.provenance import sha256_file
-from and_dataset.segment import ClipConfig
+from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.shards.reader import fixed_to_numpy
 from and_dataset.shards.validate import validate_dataset
 from and_dataset.shards.writer import SegmentConfig, build_dataset

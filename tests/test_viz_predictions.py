@@ -83,8 +83,8 @@ def test_frame_overlay_projects_the_future_onto_the_ground(enlarge):
 
 
 def _eval_parquet(data, tmp_path):
-    from and_dataset.lookout.evaluate import EvalSet, evaluate, make_predictor
-    from and_dataset.lookout.report import predictions_table
+    from and_dataset.lookout.evaluate.evaluation import EvalSet, evaluate, make_predictor
+    from and_dataset.lookout.evaluate.report import predictions_table
 
     es = EvalSet(data, "train")
     result = evaluate(es, [make_predictor("lin_ext", es)], progress=False)

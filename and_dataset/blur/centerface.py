@@ -35,8 +35,8 @@ from and_dataset.blur.detector import (
     packaged_file,
     working_scale,
 )
-from and_dataset.errors import InputError
-from and_dataset.provenance import sha256_file
+from and_dataset.core.errors import InputError
+from and_dataset.core.provenance import sha256_file
 
 STRIDE = 4
 _INPUT = "input.1"

@@ -15,7 +15,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from and_dataset.errors import InputError
+from and_dataset.core.errors import InputError
 
 FACE = "face"
 LICENSE_PLATE = "license_plate"

@@ -26,8 +26,8 @@ import cv2
 import numpy as np
 
 from and_dataset.blur.detector import FACE, LICENSE_PLATE, Detections, as_bgr, clip_boxes, nms
-from and_dataset.errors import InputError
-from and_dataset.provenance import sha256_file
+from and_dataset.core.errors import InputError
+from and_dataset.core.provenance import sha256_file
 
 CLASS_ID = {FACE: 0, LICENSE_PLATE: 1}  # pred_classes of the Gen2 detectron2 export
 

@@ -21,8 +21,8 @@ from and_dataset.blur.anonymize import BlurStyle, anonymize
 from and_dataset.blur.centerface import CenterFaceSpec
 from and_dataset.blur.egoblur import EgoBlurSpec
 from and_dataset.blur.plates import FacesAndPlatesSpec
-from and_dataset.errors import InputError, OutputError
-from and_dataset.provenance import sha256_bytes
+from and_dataset.core.errors import InputError, OutputError
+from and_dataset.core.provenance import sha256_bytes
 
 DetectorSpec = CenterFaceSpec | EgoBlurSpec | FacesAndPlatesSpec
 TMP_SUFFIX = ".blurtmp"

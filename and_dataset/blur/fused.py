@@ -19,8 +19,8 @@ from and_dataset.blur.centerface import CenterFaceSpec
 from and_dataset.blur.engine import DetectorSpec, FrameOutcome
 from and_dataset.blur.recording import BlurConfig, _record, write_summary
 from and_dataset.blur.records import append_records
-from and_dataset.errors import OutputError
-from and_dataset.provenance import sha256_bytes
+from and_dataset.core.errors import OutputError
+from and_dataset.core.provenance import sha256_bytes
 
 
 @dataclass(frozen=True)
@@ -36,6 +36,11 @@ class FusedBlur:
             threads = max(1, (os.cpu_count() or 1) // workers)
             return replace(self, spec=replace(self.spec, threads=threads))
         return self
+
+    def write_log(self, recording, files: list[str], frames: list, quality: int) -> dict:
+        """The blur log of the frames ingest blurred with this (``write_blur_log``): ingest
+        calls it on the object it was given, so that ingest needs no import of blur."""
+        return write_blur_log(recording, files, frames, self, quality)
 
     def build(self) -> FrameBlurrer:
         """The detector of these settings, built once per process (loading and compiling

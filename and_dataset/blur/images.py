@@ -7,10 +7,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from and_dataset.atomic import BLURRED_IMAGES, building, check_file_output, check_output
 from and_dataset.blur.engine import Engine, FrameJob
 from and_dataset.blur.recording import BlurConfig
-from and_dataset.errors import InputError, OutputError
+from and_dataset.core.atomic import BLURRED_IMAGES, building, check_file_output, check_output
+from and_dataset.core.errors import InputError, OutputError
 
 MARKER = ".and-blur.json"  # marks a folder of blurred images this command wrote
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")

@@ -28,8 +28,8 @@ from and_dataset.blur.detector import (
     nms,
     packaged_file,
 )
-from and_dataset.errors import InputError
-from and_dataset.provenance import sha256_file
+from and_dataset.core.errors import InputError
+from and_dataset.core.provenance import sha256_file
 
 INPUT_SIZE = 640  # the export's fixed square input
 N_MASK = 32  # mask coefficients after the class scores

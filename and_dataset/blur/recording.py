@@ -17,7 +17,6 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from and_dataset import __version__
 from and_dataset.blur.anonymize import BlurStyle
 from and_dataset.blur.engine import TMP_SUFFIX, Engine, FrameJob, FrameOutcome
 from and_dataset.blur.records import (
@@ -27,9 +26,10 @@ from and_dataset.blur.records import (
     stored_frames,
     summary_path,
 )
-from and_dataset.errors import InputError, OutputError
-from and_dataset.ingested import find_recordings
-from and_dataset.provenance import sha256_file
+from and_dataset.core.errors import InputError, OutputError
+from and_dataset.core.provenance import sha256_file
+from and_dataset.core.version import __version__
+from and_dataset.ingest.ingested import find_recordings
 
 
 @dataclass(frozen=True)

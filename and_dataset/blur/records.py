@@ -20,8 +20,8 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from and_dataset.errors import InputError
-from and_dataset.provenance import sha256_file
+from and_dataset.core.errors import InputError
+from and_dataset.core.provenance import sha256_file
 
 BLUR_DIR = "blur"
 LOG_NAME = "log.jsonl"

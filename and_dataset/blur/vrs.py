@@ -29,14 +29,14 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from and_dataset.atomic import check_file_output
 from and_dataset.blur.anonymize import anonymize
 from and_dataset.blur.egoblur_gen2 import camera_thresholds, keep_above
 from and_dataset.blur.recording import BlurConfig
 from and_dataset.blur.vrs_video import VideoConfig, VideoStream, unsupported
-from and_dataset.errors import InputError, OutputError
+from and_dataset.core.atomic import check_file_output
+from and_dataset.core.errors import InputError, OutputError
+from and_dataset.core.native_log import capture_native_stderr
 from and_dataset.geometry.camera import turn_image, upright_turn
-from and_dataset.native_log import capture_native_stderr
 
 RGB_TYPE = 214  # camera-rgb
 SLAM_TYPE = 1201  # camera-slam-left / -right (Gen2: four of them)

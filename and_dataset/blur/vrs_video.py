@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from and_dataset.errors import InputError
+from and_dataset.core.errors import InputError
 
 CODECS = {"H.265": ("hevc", "libx265")}
 PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow")

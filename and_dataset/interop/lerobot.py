@@ -20,8 +20,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from and_dataset.atomic import OutputKind, building, check_output, json_field
-from and_dataset.errors import InputError
+from and_dataset.core.atomic import OutputKind, building, check_output, json_field
+from and_dataset.core.errors import InputError
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 LEROBOT = OutputKind("a LeRobot export", json_field("meta/info.json", "and_export", "lerobot"))

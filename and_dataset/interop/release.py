@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from and_dataset.errors import InputError
+from and_dataset.core.errors import InputError
+from and_dataset.core.untrusted import contained, load_data_pickle, load_npy
 from and_dataset.geometry.camera import TURN_NAMES, turn_R
 from and_dataset.geometry.se3 import interpolate_poses
 from and_dataset.sources.mps import EYE_GAZE, TRAJECTORY, read_eye_gaze, read_trajectory
 from and_dataset.sources.recording import EyeGaze, Trajectory
-from and_dataset.untrusted import contained, load_data_pickle, load_npy
 
 RGB_DIR = "rgb_data"
 FRAMES_DIR = "rgb_data/undistorted_aa"

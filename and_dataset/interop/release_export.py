@@ -22,9 +22,10 @@ import pyarrow.compute as pc
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from and_dataset.atomic import EXPORT, building, check_output
-from and_dataset.depth import decode_depth_png
-from and_dataset.errors import InputError, OutputError
+from and_dataset.core.atomic import EXPORT, building, check_output
+from and_dataset.core.depth_png import decode_depth_png
+from and_dataset.core.errors import InputError, OutputError
+from and_dataset.core.jpeg import decode_rgb
 from and_dataset.interop.release import (
     CPF_FILE,
     DEPTH_SUFFIX,
@@ -35,7 +36,6 @@ from and_dataset.interop.release import (
     POINTS_FILE,
     TRAJECTORY_FILE,
 )
-from and_dataset.jpeg import decode_rgb
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 from and_dataset.synthetic.mps import POINT_COLUMNS, TRAJECTORY_COLUMNS
 

@@ -24,21 +24,25 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from and_dataset import __version__
-from and_dataset.atomic import INGESTED, building, check_container, check_output, mark_container
 from and_dataset.blur.records import LOG_VERSION, append_records
-from and_dataset.depth import encode_depth_png
-from and_dataset.errors import AndError, InputError, OutputError
+from and_dataset.core.atomic import (
+    INGESTED,
+    building,
+    check_container,
+    check_output,
+    mark_container,
+)
+from and_dataset.core.depth_png import encode_depth_png
+from and_dataset.core.errors import AndError, InputError, OutputError
+from and_dataset.core.provenance import sha256_bytes
+from and_dataset.core.untrusted import load_npy
 from and_dataset.geometry.camera import TURN_NAMES, Pinhole, turn_image, turn_R
-from and_dataset.geometry.se3 import inverse
-from and_dataset.ingest import frame_gaze, frame_poses, parameter_changes
-from and_dataset.ingest_output import jsonable, write_frames_table
-from and_dataset.ingested import FORMAT, FORMAT_VERSION, MANIFEST, is_complete
+from and_dataset.ingest.ingested import MANIFEST, is_complete
+from and_dataset.ingest.output import jsonable, write_frames_table
+from and_dataset.ingest.recording import frame_gaze, frame_poses, parameter_changes
 from and_dataset.interop.release import ReleaseSession
-from and_dataset.provenance import describe_file, sha256_bytes, tool_versions
-from and_dataset.untrusted import load_npy
+from and_dataset.interop.release_manifest import UPSTREAM, camera_json, session_manifest
 
-UPSTREAM = "lookout-release"
 UPSTREAM_BACKEND = f"upstream:{UPSTREAM}"  # the blur backend named in shards and info.json
 
 
@@ -143,9 +147,9 @@ def import_session(
             pa.table({k: xyz[:, j] for j, k in enumerate(("x", "y", "z"))}),
             tmp / "points.parquet",
         )
-        camera = _camera_json(session, pinhole, device_T_camera, turn)
+        camera = camera_json(session, pinhole, device_T_camera, turn)
         (tmp / "camera.json").write_text(json.dumps(camera, indent=2))
-        manifest = _manifest(session, location, split, params, poses, gaze, written, start)
+        manifest = session_manifest(session, location, split, params, poses, gaze, written, start)
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))  # last: marks it complete
     n_depth = sum(d is not None for d in written.depth_files)
     return ImportResult(
@@ -300,77 +304,6 @@ class _NoBlurConfig:
     """The blur summary's ``config`` of an import without our detector."""
 
     upstream: str = UPSTREAM
-
-
-def _camera_json(session, pinhole: Pinhole, device_T_camera: np.ndarray, turn: int) -> dict:
-    camera_T_cpf = inverse(device_T_camera) @ session.device_T_cpf
-    return {
-        **pinhole.to_dict(),
-        "K": pinhole.K.tolist(),
-        "device_T_camera": device_T_camera.tolist(),
-        "device_T_cpf": session.device_T_cpf.tolist(),
-        "camera_T_cpf": camera_T_cpf.tolist(),
-        "device_T_cpf_source": session.cpf_source,
-        "upright_turn_cw_deg": turn,
-        "orientation": "upright (as released)"
-        if turn == 0
-        else f"upright (released frames turned {TURN_NAMES[turn]} by --turn)",
-        "valid_fraction": None,  # the release's frames are stored pinholes: not known here
-        "source": {
-            "format": UPSTREAM,
-            "session": str(session.path.resolve()),
-            "K": session.K.tolist(),
-            "width": session.width,
-            "height": session.height,
-            "device_T_camera": session.device_T_camera.tolist(),
-        },
-    }
-
-
-def _manifest(session, location, split, params, poses, gaze, written, start) -> dict:
-    traj = session.trajectory
-    inputs = {role: describe_file(p) for role, p in session.input_files.items()}
-    listing = "".join(
-        f"{f.png.name} {s}\n" for f, s in zip(session.frames, written.source_sha, strict=True)
-    )
-    inputs["frames"] = {
-        "path": str((session.path / "rgb_data" / "undistorted_aa").resolve()),
-        "files": len(session.frames),
-        "sha256": sha256_bytes(listing.encode()),  # of "<png name> <sha256>" lines, in order
-        "per_frame": "frames.parquet column source_sha256",
-    }
-    return {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "name": session.name,
-        "location": location,
-        "split": split,
-        "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-        "tool": {"and_toolkit": __version__, "versions": tool_versions()},
-        "source": {"format": UPSTREAM, "blurred": f"blurred upstream: {UPSTREAM}"},
-        "parameters": params,
-        "inputs": inputs,
-        "notes": session.notes,
-        "counts": {
-            "frames_in_stream": int(session.frame_index.max()) + 1,
-            "frames_stored": len(session.frames),
-            "pose_valid": int(poses.pose_valid.sum()),
-            "gaze_valid": int(gaze["gaze_valid"].sum()) if gaze is not None else 0,
-            "depth": sum(d is not None for d in written.depth_files),
-            "trajectory_rows": int(traj.rows_total),
-            "trajectory_rows_used": int(len(traj.t_ns)),
-            "trajectory_rows_other_graphs": int(traj.rows_other_graphs),
-            "points": {"xyz_world.npy": int(len(session.xyz_world))},
-        },
-        "trajectory": {
-            "source": "lookout-release (mps closed loop)",
-            "graph_uid": traj.graph_uid,
-            "t0_ns": int(traj.t_ns[0]),
-            "t1_ns": int(traj.t_ns[-1]),
-        },
-        "seconds_frames": round(time.perf_counter() - start, 3),
-        "complete": True,
-    }
 
 
 def read_session_manifest(path: Path | str) -> dict[str, tuple[str, str | None]]:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from and_dataset.errors import InputError, OutputError
+from and_dataset.core.errors import InputError, OutputError
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 RRD_MAGIC = b"RRF2"  # first bytes of every .rrd file rerun-sdk 0.2x/0.3x writes
@@ -127,7 +127,7 @@ def _gaze(rec, cols: dict | None, i: int) -> np.ndarray | None:
 def view_ingested(path: Path, out: Path, overwrite: bool = False) -> dict:
     """Write ``out`` (.rrd) showing every stored frame of an ingested recording."""
     from and_dataset.blur import read_blur_records
-    from and_dataset.ingested import read_ingested
+    from and_dataset.ingest.ingested import read_ingested
 
     check_rrd_output(out, overwrite)
     rec = read_ingested(path)

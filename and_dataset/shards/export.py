@@ -9,7 +9,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from and_dataset.atomic import EXPORT, building, check_output
+from and_dataset.core.atomic import EXPORT, building, check_output
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 

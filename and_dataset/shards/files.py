@@ -11,12 +11,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from and_dataset.provenance import sha256_file
-from and_dataset.segment import BlurState, Clip
+from and_dataset.clips.segment import BlurState, Clip
+from and_dataset.core.provenance import sha256_file
 from and_dataset.shards import schema as shard_schema
 
 if TYPE_CHECKING:
-    from and_dataset.shards.writer import SegmentConfig, SegmentedRecording
+    from and_dataset.shards.config import SegmentConfig, SegmentedRecording
 
 
 def _jpeg_size(blur: BlurState, row: int) -> int:

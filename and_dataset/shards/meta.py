@@ -9,15 +9,15 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from and_dataset import __version__
-from and_dataset.depth import DEPTH_SHARD_COLUMN, DEPTH_UNIT_M
-from and_dataset.provenance import content_sha256, tool_versions
-from and_dataset.segment import DROP_REASONS
+from and_dataset.clips.segment import DROP_REASONS
+from and_dataset.core.depth_png import DEPTH_SHARD_COLUMN, DEPTH_UNIT_M
+from and_dataset.core.provenance import content_sha256, tool_versions
+from and_dataset.core.version import __version__
 from and_dataset.shards import schema as shard_schema
 from and_dataset.shards.stats import merge_stats
 
 if TYPE_CHECKING:
-    from and_dataset.shards.writer import SegmentConfig, SegmentedRecording
+    from and_dataset.shards.config import SegmentConfig, SegmentedRecording
 
 DATASET_FORMAT = shard_schema.DATASET_FORMAT
 STATS_SPLITS = ("train", "val", "test", "all")  # meta/stats.json: normalise with "train"

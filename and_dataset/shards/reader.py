@@ -12,10 +12,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from and_dataset.errors import InputError
-from and_dataset.interop.remote import RemoteRoot, is_remote
+from and_dataset.core.errors import InputError
+from and_dataset.core.untrusted import contained, relative_path_problem
 from and_dataset.shards import schema as shard_schema
-from and_dataset.untrusted import contained, relative_path_problem
+from and_dataset.storage.remote import RemoteRoot, is_remote
 
 
 def _read_json(path: Path, text: bytes | None = None):

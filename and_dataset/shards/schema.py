@@ -8,7 +8,7 @@ from importlib import resources
 
 import pyarrow as pa
 
-from and_dataset.errors import InputError
+from and_dataset.core.errors import InputError
 
 SCHEMA_FILE = "and_shard.v1.json"
 DATASET_FORMAT = "and-dataset"

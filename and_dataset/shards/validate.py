@@ -12,12 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from and_dataset.depth import DEPTH_SHARD_COLUMN, decode_depth_png
-from and_dataset.depth_frames import png_header_problem
-from and_dataset.errors import InputError
+from and_dataset.core.depth_png import DEPTH_SHARD_COLUMN, decode_depth_png
+from and_dataset.core.errors import InputError
+from and_dataset.core.jpeg import decode_rgb
+from and_dataset.core.provenance import sha256_file
 from and_dataset.geometry.rotations import geodesic_angle, poses_to_9d
-from and_dataset.jpeg import decode_rgb
-from and_dataset.provenance import sha256_file
+from and_dataset.shards.depth_frames import png_header_problem
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 CLASSES = ("files", "schema", "references", "poses", "geometry", "depth", "frames")

@@ -14,65 +14,31 @@ meta/ is written, so a dataset folder with meta/info.json is always complete.
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 from tqdm import tqdm
 
-from and_dataset.atomic import DATASET, building, check_output
-from and_dataset.checks import check_locations, check_segment
-from and_dataset.depth_frames import read_depth_files
-from and_dataset.errors import AndError, InputError
-from and_dataset.ingested import IngestedRecording, read_ingested
-from and_dataset.segment import (
-    BlurState,
-    Clip,
-    ClipConfig,
-    ClipFrames,
-    SplitConfig,
+from and_dataset.clips.segment import (
     blur_state,
     clip_rows,
     cut_clips,
     no_clip_message,
     recording_frames,
 )
+from and_dataset.core.atomic import DATASET, building, check_output
+from and_dataset.core.checks import check_locations
+from and_dataset.core.errors import AndError, InputError
+from and_dataset.ingest.ingested import read_ingested
 from and_dataset.shards import schema as shard_schema
+from and_dataset.shards.config import SegmentConfig, SegmentedRecording
+from and_dataset.shards.depth_frames import read_depth_files
 from and_dataset.shards.files import atomic_parquet, file_entry, plan_shards, write_shard
 from and_dataset.shards.meta import DATASET_FORMAT, BuildSummary, write_meta
 from and_dataset.shards.stats import add_clip, empty_stats
 
 __all__ = ["DATASET_FORMAT", "BuildSummary", "SegmentConfig", "SegmentedRecording", "build_dataset"]
-
-
-@dataclass(frozen=True)
-class SegmentConfig:
-    clip: ClipConfig = field(default_factory=ClipConfig)
-    split: SplitConfig = field(default_factory=SplitConfig)
-    shard_bytes: int = 256 * 1024 * 1024  # target JPEG bytes per shard
-    row_group_frames: int = 64  # >= clip length, so a clip spans at most two row groups
-    allow_unblurred: bool = False
-    compression: str = "zstd"
-
-    def check(self) -> None:
-        check_segment(self)
-
-
-@dataclass
-class SegmentedRecording:
-    """One ingested recording as segmented: its clips, drops, blur state and stats."""
-
-    ing: IngestedRecording
-    frames: ClipFrames
-    location: str
-    split: str
-    clips: list[Clip]
-    drops: Counter
-    blur: BlurState
-    stats: dict
-    gaze: dict | None
-    depth: dict[int, bytes] | None = None  # row -> stored depth PNG (None: no depth column)
 
 
 def _load_recordings(

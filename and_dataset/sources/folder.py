@@ -9,8 +9,8 @@ Layout::
                                    the device's device_T_cpf (4x4, the central pupil frame)
     <root>/rgb/depth/000000.png    (optional) per frame, the distance along each pixel
                                    centre's ray to the surface it sees: 16-bit PNG, mm, 0 =
-                                   nothing (``and_dataset.depth``); ingest turns it into the
-                                   stored camera's z-depth
+                                   nothing (``and_dataset.core.depth_png``); ingest turns it
+                                   into the stored camera's z-depth
     <root>/mps/                    MPS outputs, as for a VRS recording
 """
 
@@ -25,8 +25,8 @@ import numpy as np
 from projectaria_tools.core import calibration as pa_calibration
 from projectaria_tools.core.sophus import SE3
 
-from and_dataset.depth import decode_depth_png
-from and_dataset.errors import InputError
+from and_dataset.core.depth_png import decode_depth_png
+from and_dataset.core.errors import InputError
 from and_dataset.sources import mps as mps_io
 from and_dataset.sources.jpeg import decode_jpeg, reduced_size
 from and_dataset.sources.recording import Recording

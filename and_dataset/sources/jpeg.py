@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from and_dataset.errors import AndError, InputError
+from and_dataset.core.errors import AndError, InputError
 
 DECODERS = ("auto", "jpeg", "projectaria")
 SCALES = (1, 2, 4, 8)

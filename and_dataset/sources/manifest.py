@@ -22,7 +22,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from and_dataset.errors import InputError
+from and_dataset.core.errors import InputError
 
 
 @dataclass(frozen=True)

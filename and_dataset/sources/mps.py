@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 from projectaria_tools.core import mps
 
-from and_dataset.errors import InputError
-from and_dataset.native_log import capture_native_stderr
+from and_dataset.core.errors import InputError
+from and_dataset.core.native_log import capture_native_stderr
 from and_dataset.sources.recording import EyeGaze, PointCloud, Trajectory
 
 TRAJECTORY = "closed_loop_trajectory.csv"

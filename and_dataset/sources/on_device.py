@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from and_dataset.errors import InputError
+from and_dataset.core.errors import InputError
 from and_dataset.sources.recording import EyeGaze, PointCloud, Recording, Trajectory
 
 VIO_STREAM = "371-3"  # vio_high_frequency

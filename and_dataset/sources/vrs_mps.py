@@ -9,8 +9,8 @@ from projectaria_tools.core import data_provider
 from projectaria_tools.core.sensor_data import TimeDomain
 from projectaria_tools.core.stream_id import StreamId
 
-from and_dataset.errors import InputError
-from and_dataset.native_log import capture_native_stderr
+from and_dataset.core.errors import InputError
+from and_dataset.core.native_log import capture_native_stderr
 from and_dataset.sources import mps as mps_io
 from and_dataset.sources.jpeg import decode_jpeg, reduced_size
 from and_dataset.sources.recording import Recording

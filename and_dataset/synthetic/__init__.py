@@ -48,8 +48,8 @@ whatever the number of render workers.
 """
 
 from and_dataset.synthetic.options import PointOptions, SynthError, SynthOptions, replace
+from and_dataset.synthetic.route import WalkOptions
 from and_dataset.synthetic.scene import SceneOptions
-from and_dataset.synthetic.walker import WalkOptions
 from and_dataset.synthetic.world import World, build_world
 from and_dataset.synthetic.writer import SynthResult, is_complete, synthesize, synthetic_recording
 

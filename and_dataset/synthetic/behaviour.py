@@ -7,21 +7,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from and_dataset.synthetic.route import smoothstep
 from and_dataset.synthetic.scene import Scene
 
 if TYPE_CHECKING:
-    from and_dataset.synthetic.walker import Route, WalkOptions
+    from and_dataset.synthetic.route import Route, WalkOptions
 
 SIM_DT = 0.05  # s, the behaviour simulation step (20 Hz)
 LATERAL_SPEED = 0.7  # m/s, side-steps
 LATERAL_ACCEL = 2.5  # m/s^2
 MODES = ("walk", "reroute", "avoid", "yield", "look", "cross", "turn", "start")
-
-
-def smoothstep(x: np.ndarray) -> np.ndarray:
-    """3x^2 - 2x^3 of ``x`` clipped to [0, 1]."""
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3 - 2 * x)
 
 
 def _keyframes(t: float, keys: list[tuple[float, float]]) -> float:

@@ -10,8 +10,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from and_dataset.depth import encode_depth_png
-from and_dataset.errors import OutputError
+from and_dataset.core.depth_png import encode_depth_png
+from and_dataset.core.errors import OutputError
 from and_dataset.sources.folder import RAY_DEPTH_DIR
 from and_dataset.synthetic.options import SynthError, SynthOptions
 from and_dataset.synthetic.render import FisheyeRenderer, SurfaceSamples, fisheye_from_dict

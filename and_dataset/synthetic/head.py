@@ -8,7 +8,7 @@ from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d
 
 from and_dataset.geometry.se3 import make_T
-from and_dataset.synthetic.behaviour import smoothstep
+from and_dataset.synthetic.route import smoothstep
 
 # CPF axes in a forward-left-up head frame: CPF X = left, Y = up, Z = forward.
 FLU_R_CPF = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])

@@ -8,10 +8,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from and_dataset.errors import AndError
+from and_dataset.core.errors import AndError
 from and_dataset.synthetic.devices import rgb_calibration
+from and_dataset.synthetic.route import WalkOptions
 from and_dataset.synthetic.scene import SceneOptions
-from and_dataset.synthetic.walker import WalkOptions
 
 FIRST_FRAME_NS = 1_000_000_000  # device time of frame 0
 TRAJECTORY_MARGIN_NS = 500_000_000  # trajectory starts this long before frame 0 and ends after

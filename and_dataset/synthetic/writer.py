@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from and_dataset import __version__
-from and_dataset.atomic import SYNTHETIC, SYNTHETIC_GENERATOR, building, check_output
-from and_dataset.errors import OutputError
+from and_dataset.core.atomic import SYNTHETIC, SYNTHETIC_GENERATOR, building, check_output
+from and_dataset.core.errors import OutputError
+from and_dataset.core.version import __version__
 from and_dataset.sources.folder import open_synthetic_recording
 from and_dataset.synthetic.frames import render_frames
 from and_dataset.synthetic.groundtruth import ground_truth_tables, points_table

@@ -8,8 +8,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from and_dataset.errors import OutputError
-from and_dataset.ingested import IngestedRecording
+from and_dataset.core.errors import OutputError
+from and_dataset.ingest.ingested import IngestedRecording
 
 
 def contact_sheet(

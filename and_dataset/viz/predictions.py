@@ -22,11 +22,11 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 
-from and_dataset.atomic import OutputKind, building, json_field
-from and_dataset.errors import AndError, InputError, OutputError
+from and_dataset.core.atomic import OutputKind, building, json_field
+from and_dataset.core.errors import AndError, InputError, OutputError
 from and_dataset.geometry.se3 import inverse, transform_points
-from and_dataset.loader import ClipIndex
-from and_dataset.lookout.evaluate import EvalSet, make_predictor
+from and_dataset.loader.samples import ClipIndex
+from and_dataset.lookout.evaluate.evaluation import EvalSet, make_predictor
 from and_dataset.viz import trajectories as tr
 from and_dataset.viz.pictures import fit_view, height_map, write_png
 
@@ -52,7 +52,7 @@ def read_predictions(path: Path | str) -> dict[str, np.ndarray]:
 
 def eval_predictions_file(folder: Path | str, method: str | None) -> Path:
     """``folder/predictions/<method>.parquet`` of an ``and-train eval`` output folder."""
-    from and_dataset.lookout.report import file_name
+    from and_dataset.lookout.evaluate.report import file_name
 
     folder = Path(folder)
     files = sorted((folder / "predictions").glob("*.parquet"))

@@ -1,0 +1,47 @@
+"""Blur as a per-recording task for an executor (``and-build run``, local processes or Ray):
+one CenterFace engine per worker process, started on the first task and kept."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from and_dataset.blur.centerface import CenterFaceSpec
+from and_dataset.blur.engine import Engine
+from and_dataset.blur.plates import FacesAndPlatesSpec
+from and_dataset.blur.recording import BlurConfig, blur_recording
+from and_dataset.core.executors import on_close
+
+_ENGINES: dict[int, Any] = {}  # detector processes per worker count, kept across tasks
+
+
+def _engine(workers: int, plates: bool = False):
+    """One CenterFace engine (with the plate detector for ``plates``) per process, worker
+    count and detector: Ray workers load it once."""
+    if (workers, plates) not in _ENGINES:
+        spec = FacesAndPlatesSpec(CenterFaceSpec()) if plates else CenterFaceSpec()
+        _ENGINES[workers, plates] = Engine(spec, workers).__enter__()
+        on_close(close_engines)
+    return _ENGINES[workers, plates]
+
+
+def close_engines() -> None:
+    """Stop the detector processes this process started."""
+    while _ENGINES:
+        _, engine = _ENGINES.popitem()
+        engine.__exit__(None, None, None)
+
+
+@dataclass(frozen=True)
+class BlurTask:
+    """Blur one ingested recording (``and-build blur``'s defaults, CenterFace; with
+    ``plates``, licence plates too)."""
+
+    workers: int = 1
+    progress: bool = False
+    plates: bool = False
+
+    def __call__(self, recording: Path):
+        engine = _engine(self.workers, self.plates)
+        return blur_recording(recording, engine, BlurConfig(), self.progress)

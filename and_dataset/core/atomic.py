@@ -1,0 +1,266 @@
+"""Outputs that appear whole or not at all, and never at the cost of a user's files.
+
+Every folder a command writes is of a kind (an ingested recording, a dataset, an export,
+...) that its own files identify. A command writes into a missing or empty folder, or
+replaces an output of its own kind when asked to (``--overwrite``); anything else is
+refused before work starts. The new output is built beside the final place and renamed;
+an old one is moved aside and deleted only once the new one is in place.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from and_dataset.core.errors import OutputError
+
+
+@dataclass(frozen=True)
+class OutputKind:
+    """What a command writes, and how to recognise a folder it wrote earlier."""
+
+    name: str  # "an AND dataset", as in "exists and is not an AND dataset"
+    owns: Callable[[Path], bool]
+
+
+def json_field(relpath: str, key: str, value: str) -> Callable[[Path], bool]:
+    """A test for folders whose ``relpath`` JSON file has ``key == value``."""
+
+    def owns(folder: Path) -> bool:
+        try:
+            data = json.loads((Path(folder) / relpath).read_text())
+        except (OSError, ValueError):
+            return False
+        return isinstance(data, dict) and data.get(key) == value
+
+    return owns
+
+
+# The kinds, each recognised by the manifest its own command writes last.
+INGESTED = OutputKind(
+    "an ingested recording", json_field("manifest.json", "format", "and-ingested")
+)
+DATASET = OutputKind("an AND dataset", json_field("meta/info.json", "format", "and-dataset"))
+EXPORT = OutputKind("an AND export", json_field("export.json", "format", "and-export"))
+# The "generator" tag of a synthetic recording's scene.json: a format tag that recordings on
+# disk carry (the generator's module path when the format was made), not an import path.
+SYNTHETIC_GENERATOR = "and_dataset.sources.synthetic"
+SYNTHETIC = OutputKind(
+    "a synthetic recording",
+    json_field("ground_truth/scene.json", "generator", SYNTHETIC_GENERATOR),
+)
+DEMO = OutputKind("an and-build demo output", json_field("demo.json", "format", "and-demo"))
+BLURRED_IMAGES = OutputKind(
+    "a folder of blurred images", json_field(".and-blur.json", "format", "and-blurred-images")
+)
+PEOPLE = OutputKind("a people annotation", json_field("people.json", "format", "and-people"))
+WORK_MARKER = ".and-work.json"
+
+
+def _resolved(path: Path) -> Path:
+    return Path(os.path.realpath(Path(path).expanduser()))  # symlinks followed
+
+
+def _inside(a: Path, b: Path) -> bool:
+    """True when ``a`` is ``b`` or lies under it (both resolved)."""
+    return a == b or b in a.parents
+
+
+def refuse_special(out: Path, option: str = "--out") -> None:
+    """Refuse ``/``, the home folder and the current folder (or one holding it) as outputs."""
+    path = _resolved(out)
+    cwd = _resolved(Path.cwd())
+    if path == Path(path.anchor) or path == _resolved(Path.home()) or _inside(cwd, path):
+        raise OutputError(
+            f"{option} must be a folder of its own, not /, the home folder or the current "
+            "folder (or a folder holding it)",
+            out,
+        )
+
+
+def refuse_overlap(out: Path, inputs: Iterable[Path], option: str = "--out") -> None:
+    """Refuse ``out`` equal to, inside, or holding any input file or folder."""
+    path = _resolved(out)
+    for given in inputs:
+        inp = _resolved(given)
+        if _inside(path, inp) or _inside(inp, path):
+            where = "is" if path == inp else "is inside" if _inside(path, inp) else "holds"
+            raise OutputError(f"{option} {where} the input {given}; choose another {option}", out)
+
+
+def _is_empty_dir(path: Path) -> bool:
+    return path.is_dir() and not any(path.iterdir())
+
+
+def _holds_only_builds(folder: Path) -> bool:
+    """True for a folder holding nothing but ``.<name>.partial`` folders: builds a killed
+    run of this toolkit left (the next build of that name removes its own)."""
+    return all(
+        p.is_dir() and p.name.startswith(".") and p.name.endswith(".partial")
+        for p in folder.iterdir()
+    )
+
+
+def check_output(
+    out: Path,
+    kind: OutputKind,
+    overwrite: bool = False,
+    inputs: Iterable[Path] = (),
+    option: str = "--out",
+) -> None:
+    """Raise ``OutputError`` unless ``out`` may receive a new output of ``kind``."""
+    out = Path(out)
+    refuse_special(out, option)
+    refuse_overlap(out, inputs, option)
+    _restore_aside(out, kind)
+    if not out.exists() and not out.is_symlink():
+        return
+    if not out.is_dir() or out.is_symlink():
+        raise OutputError(f"exists and is not a folder; choose another {option}", out)
+    if _is_empty_dir(out):
+        return
+    if not kind.owns(out):
+        raise OutputError(
+            f"exists and is not {kind.name}; nothing was changed: choose another {option} "
+            "or empty it",
+            out,
+        )
+    if not overwrite:
+        raise OutputError(f"{kind.name} is already here; use --overwrite to replace it", out)
+
+
+def check_file_output(
+    out: Path, overwrite: bool = False, inputs: Iterable[Path] = (), option: str = "--out"
+) -> None:
+    """Raise ``OutputError`` unless ``out`` may receive a new file: not an input, not a
+    folder, and not an existing file unless ``overwrite``."""
+    out = Path(out)
+    for given in inputs:
+        if _resolved(out) == _resolved(given):
+            raise OutputError(f"{option} is the input {given}; choose a new file", out)
+    if out.is_dir():
+        raise OutputError(f"is a folder; {option} must name a file", out)
+    if out.exists() and not overwrite:
+        raise OutputError("exists; use --overwrite to replace it", out)
+
+
+def check_container(
+    folder: Path, kind: OutputKind, inputs: Iterable[Path] = (), option: str = "--out"
+) -> None:
+    """Refuse a folder meant to hold outputs of ``kind`` (a work folder) that holds other
+    things: it must be missing, empty, marked as a work folder, or hold such an output."""
+    folder = Path(folder)
+    refuse_special(folder, option)
+    refuse_overlap(folder, inputs, option)
+    if not folder.exists():
+        return
+    if not folder.is_dir():
+        raise OutputError(f"exists and is not a folder; choose another {option}", folder)
+    if _holds_only_builds(folder) or json_field(WORK_MARKER, "holds", kind.name)(folder):
+        return
+    if any(kind.owns(child) for child in folder.iterdir() if child.is_dir()):
+        return
+    raise OutputError(
+        f"is not empty and holds no {kind.name.split(' ', 1)[1]}; choose another {option}",
+        folder,
+    )
+
+
+def mark_container(folder: Path, kind: OutputKind) -> None:
+    """Create ``folder`` (if needed) and mark it as a work folder for outputs of ``kind``."""
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        marker = folder / WORK_MARKER
+        if not marker.exists():
+            marker.write_text(json.dumps({"format": "and-work", "holds": kind.name}) + "\n")
+    except OSError as exc:
+        raise OutputError(f"output folder is not writable ({exc.strerror})", folder) from exc
+
+
+def _aside(final: Path) -> Path:
+    return final.parent / f".{final.name}.replaced"
+
+
+def _restore_aside(final: Path, kind: OutputKind) -> None:
+    """Finish a replacement a crash interrupted: put the old output back if the new one
+    never arrived, or delete it if the new one is complete."""
+    old = _aside(final)
+    if not old.is_dir() or old.is_symlink() or not kind.owns(old):
+        return  # nothing of ours was set aside there
+    if not final.exists():
+        os.rename(old, final)
+    elif kind.owns(final):
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        raise OutputError(
+            f"an interrupted replacement left the earlier output at {old.name} beside an "
+            "incomplete new one; delete the one you do not want",
+            final,
+        )
+
+
+@contextlib.contextmanager
+def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator[Path]:
+    """Yield an empty ``.<name>.partial`` folder beside ``final``; on success it takes the
+    place of ``final`` (an old output there is moved aside, then deleted), on any error it
+    is removed, so a later stage never sees a half-built one."""
+    final = Path(final)
+    check_output(final, kind, overwrite)
+    tmp = final.parent / f".{final.name}.partial"
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir()
+    except OSError as exc:
+        raise OutputError(f"output folder is not writable ({exc.strerror})", final.parent) from exc
+    try:
+        yield tmp
+        check_output(final, kind, overwrite)  # nothing else appeared there meanwhile
+        old = _aside(final)
+        if final.is_dir() and not any(final.iterdir()):
+            final.rmdir()  # empty: nothing to keep
+        elif final.exists():
+            os.rename(final, old)
+        os.rename(tmp, final)
+        shutil.rmtree(old, ignore_errors=True)
+    except OSError as exc:  # named by the output, not by the temporary folder
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise OutputError(f"cannot write the output ({exc.strerror or exc})", final) from exc
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+@contextlib.contextmanager
+def in_place(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator[Path]:
+    """Like ``building`` for outputs whose files record their own paths: the new output is
+    built at ``final`` itself (its marker written last), the old one waits aside meanwhile
+    and comes back if the build fails."""
+    final = Path(final)
+    check_output(final, kind, overwrite)
+    old = _aside(final)
+    existed = final.exists()
+    try:
+        if existed and not _is_empty_dir(final):
+            os.rename(final, old)
+            existed = False
+        final.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"output folder is not writable ({exc.strerror})", final) from exc
+    try:
+        yield final
+    except BaseException:
+        shutil.rmtree(final, ignore_errors=True)
+        if old.exists():
+            os.rename(old, final)
+        elif existed:
+            final.mkdir()
+        raise
+    shutil.rmtree(old, ignore_errors=True)

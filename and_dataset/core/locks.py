@@ -1,0 +1,114 @@
+"""One writer per output: a lock beside each output or work folder a command writes.
+
+``.<name>.lock`` beside the folder holds an exclusive ``flock`` for as long as the command
+runs, and says who holds it (pid, host, command, start time). The kernel drops the lock
+of a process that dies, so a lock file left by a killed command is stale by itself: the
+next command takes it over. A second command on the same output refuses at once, naming
+the holder. (Beside, not inside: outputs appear by renaming a finished build into place.)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import socket
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+from and_dataset.core.errors import OutputError
+
+
+def lock_path(folder: Path | str) -> Path:
+    """Where the lock of ``folder`` lives: ``.<name>.lock`` in its parent."""
+    folder = Path(os.path.abspath(Path(folder).expanduser()))
+    return folder.parent / f".{folder.name}.lock"
+
+
+def _holder(path: Path) -> str:
+    try:
+        info = json.loads(path.read_text())
+        return (
+            f"{info['command']} (pid {info['pid']} on {info['host']}, since "
+            f"{time.strftime('%H:%M:%S', time.localtime(info['started']))})"
+        )
+    except (OSError, ValueError, KeyError, TypeError):
+        return "another command (its lock file is being written)"
+
+
+def _command() -> str:
+    """The holder's command as its user typed it (``and-build segment``)."""
+    import click
+
+    ctx = click.get_current_context(silent=True)
+    if ctx is not None:
+        return ctx.command_path
+    prog = sys.argv[0] if sys.argv else ""
+    return "python" if prog in ("", "-c") else Path(prog).name
+
+
+@contextlib.contextmanager
+def hold(folder: Path | str, option: str = "--out") -> Iterator[Path]:
+    """Hold the lock of ``folder`` while the block runs; ``OutputError`` naming the holder
+    when another process holds it. Re-entrant within one process (``run`` locks what its
+    stages lock again)."""
+    path = lock_path(folder)
+    if path in _HELD:
+        yield path
+        return
+    made_parent = not path.parent.exists()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = _acquire(path, folder, option)
+    except OSError as exc:
+        # the lock beside the output cannot be made: neither could the output
+        raise OutputError(f"output folder is not writable ({exc.strerror})", folder) from exc
+    _HELD.add(path)
+    try:
+        yield path
+    finally:
+        _HELD.discard(path)
+        with contextlib.suppress(OSError):
+            path.unlink()  # before the unlock: a newcomer finds no file or its own
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+        if made_parent:
+            with contextlib.suppress(OSError):
+                path.parent.rmdir()  # only if still empty: a start that wrote nothing
+
+
+_HELD: set[Path] = set()
+
+
+def _acquire(path: Path, folder, option: str) -> int:
+    """The open, locked lock file (checked to still be the file at ``path``)."""
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise OutputError(
+                f"{_holder(path)} is writing this {option} now; wait for it to finish or "
+                f"stop it (its lock: {path})",
+                folder,
+            ) from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:  # not a file its holder unlinked while we opened it
+            break
+        os.close(fd)
+    info = {
+        "command": _command(),
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "started": time.time(),
+    }
+    os.ftruncate(fd, 0)
+    os.write(fd, (json.dumps(info) + "\n").encode())
+    return fd

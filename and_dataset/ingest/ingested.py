@@ -1,0 +1,192 @@
+"""Reading API for ingested recordings: ``read_ingested(path)``."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+
+from and_dataset.core.atomic import DATASET
+from and_dataset.core.errors import InputError
+from and_dataset.geometry.camera import Pinhole
+
+FORMAT = "and-ingested"
+FORMAT_VERSION = "1.0"
+MANIFEST = "manifest.json"
+
+
+def is_complete(folder: Path) -> bool:
+    """True when ``folder`` holds a finished ingest (manifest with the complete marker)."""
+    try:
+        return json.loads((Path(folder) / MANIFEST).read_text()).get("complete") is True
+    except (OSError, ValueError):
+        return False
+
+
+@dataclass
+class IngestedRecording:
+    """One ingested recording. Row ``i`` of every array is the ``i``-th stored frame."""
+
+    path: Path
+    manifest: dict
+    camera: dict
+
+    @cached_property
+    def _frames(self):
+        return pq.read_table(self.path / "frames.parquet")
+
+    @property
+    def name(self) -> str:
+        return self.manifest["name"]
+
+    def __len__(self) -> int:
+        return self._frames.num_rows
+
+    @property
+    def pinhole(self) -> Pinhole:
+        c = self.camera
+        return Pinhole(c["width"], c["height"], c["fx"], c["fy"], c["cx"], c["cy"])
+
+    @property
+    def K(self) -> np.ndarray:
+        """(3, 3) intrinsics of every stored (upright) frame."""
+        return np.asarray(self.camera["K"], dtype=np.float64)
+
+    @property
+    def device_T_camera(self) -> np.ndarray:
+        """(4, 4) the stored upright camera in the device frame."""
+        return np.asarray(self.camera["device_T_camera"], dtype=np.float64)
+
+    @property
+    def device_T_cpf(self) -> np.ndarray:
+        """(4, 4) the central pupil frame (CPF: X left, Y up, Z forward) in the device frame."""
+        return self._matrix("device_T_cpf")
+
+    @property
+    def camera_T_cpf(self) -> np.ndarray:
+        """(4, 4) the CPF in the stored upright camera frame (eye gaze lives in the CPF)."""
+        return self._matrix("camera_T_cpf")
+
+    @property
+    def upright_turn_cw_deg(self) -> int:
+        """Clockwise turn (0, 90, 180, 270) from the sensor image to the stored frames."""
+        return int(self._required("upright_turn_cw_deg"))
+
+    def _matrix(self, key: str) -> np.ndarray:
+        return np.asarray(self._required(key), dtype=np.float64).reshape(4, 4)
+
+    def _required(self, key: str):
+        if key not in self.camera:
+            raise InputError(
+                f"camera.json has no {key} (ingested by an older version); ingest the "
+                "recording again, replacing this output",
+                self.path,
+            )
+        return self.camera[key]
+
+    @cached_property
+    def t_ns(self) -> np.ndarray:
+        return self._frames["t_ns"].to_numpy()
+
+    @cached_property
+    def frame_index(self) -> np.ndarray:
+        return self._frames["frame_index"].to_numpy()
+
+    @cached_property
+    def world_T_camera(self) -> np.ndarray:
+        flat = self._frames["world_T_camera"].combine_chunks().flatten().to_numpy()
+        return flat.reshape(-1, 4, 4)
+
+    @cached_property
+    def gravity_world(self) -> np.ndarray:
+        return self._frames["gravity_world"].combine_chunks().flatten().to_numpy().reshape(-1, 3)
+
+    @cached_property
+    def pose_valid(self) -> np.ndarray:
+        return self._frames["pose_valid"].to_numpy(zero_copy_only=False)
+
+    @property
+    def column_names(self) -> list[str]:
+        return self._frames.column_names
+
+    def column(self, name: str) -> np.ndarray:
+        """Any per-frame column of frames.parquet (``pose_dt_ns``, ``gaze_yaw``, ...)."""
+        return self._frames[name].to_numpy(zero_copy_only=False)
+
+    def image_path(self, i: int) -> Path:
+        return self.path / self._frames["file"][int(i)].as_py()
+
+    def image(self, i: int) -> np.ndarray:
+        """Stored frame ``i`` as (H, W, 3) uint8 RGB, upright."""
+        path = self.image_path(i)
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise InputError("frame image missing or unreadable", path)
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    @cached_property
+    def points(self) -> np.ndarray:
+        """Filtered point cloud (M, 3) float32 in the world frame."""
+        t = pq.read_table(self.path / "points.parquet")
+        return np.stack([t[k].to_numpy() for k in ("x", "y", "z")], axis=1)
+
+
+def read_ingested(path: Path | str) -> IngestedRecording:
+    """Open an ingested recording folder; refuses one whose ingest did not complete."""
+    path = Path(path)
+    if not path.is_dir():
+        raise InputError("ingested recording not found", path)
+    if not is_complete(path):
+        _refuse_other_kind(path)
+        raise InputError("ingest is incomplete (no complete manifest.json); rerun ingest", path)
+    manifest = json.loads((path / MANIFEST).read_text())
+    if manifest.get("format") != FORMAT:
+        raise InputError(f"not an ingested recording (format {manifest.get('format')!r})", path)
+    camera = json.loads((path / "camera.json").read_text())
+    return IngestedRecording(path=path, manifest=manifest, camera=camera)
+
+
+def _refuse_other_kind(path: Path) -> None:
+    """Name what ``path`` is when it is a dataset or a work folder, not one recording."""
+    if DATASET.owns(path):
+        raise InputError(
+            "is an AND dataset, not an ingested recording; give one recording of the work "
+            "folder `and-build ingest` wrote (WORK/<name>)",
+            path,
+        )
+    names = [c.name for c in sorted(path.iterdir()) if c.is_dir() and is_complete(c)]
+    if names:
+        raise InputError(
+            f"is a work folder, not one ingested recording; give one of its recordings "
+            f"(e.g. {path / names[0]})",
+            path,
+        )
+
+
+def find_recordings(path: Path | str) -> tuple[list[Path], list[Path]]:
+    """``(complete, incomplete)`` ingested recordings in a work folder, or ``path`` itself
+    when it is one recording folder."""
+    path = Path(path)
+    if not path.is_dir():
+        raise InputError("work folder not found", path)
+    if DATASET.owns(path):
+        raise InputError(
+            "is an AND dataset, not ingested recordings (give the work folder of "
+            "`and-build ingest`; `and-build info` reads datasets)",
+            path,
+        )
+    if (path / MANIFEST).exists() or (path / "frames.parquet").exists():
+        return ([path], []) if is_complete(path) else ([], [path])
+    complete, incomplete = [], []
+    for child in sorted(path.iterdir()):
+        if child.is_dir() and not child.name.startswith("."):
+            if is_complete(child):
+                complete.append(child)
+            elif (child / MANIFEST).exists() or (child / "frames.parquet").exists():
+                incomplete.append(child)  # other folders (a dataset, notes) are not ours
+    return complete, incomplete

@@ -1,0 +1,182 @@
+"""Shard frames as a model takes them: JPEG decoding with the decoder's DCT scaling, resizing
+with the intrinsics that follow, CHW tensors (optionally ImageNet-normalised), and a cache
+of decoded row groups."""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+import torch
+
+from and_dataset.core.depth_png import DEPTH_SHARD_COLUMN, decode_depth_png
+from and_dataset.core.errors import AndError
+from and_dataset.core.jpeg import decode_rgb
+from and_dataset.geometry.camera import Pinhole
+from and_dataset.geometry.gaze import gaze_in_camera
+from and_dataset.shards.depth_frames import resize_depth
+from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+
+if TYPE_CHECKING:
+    from and_dataset.loader.config import SampleConfig
+
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
+
+
+def decode_resized(
+    jpeg: bytes, width: int, height: int, K: np.ndarray, size: int, where: str | None = None
+) -> tuple[np.ndarray, Pinhole]:
+    """JPEG to (size, size, 3) RGB and the pinhole of that image.
+
+    The decoder's DCT scaling (1/2, 1/4, 1/8) is used when the image stays at least
+    ``size`` wide and divides evenly; intrinsics follow each resize with the half-pixel term.
+    A corrupt or truncated JPEG raises ``InputError`` naming ``where``.
+    """
+    pin = Pinhole(int(width), int(height), K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+    reduce = 1
+    for f in (8, 4, 2):
+        if pin.width % f == 0 and pin.height % f == 0 and min(pin.width, pin.height) // f >= size:
+            reduce = f
+            break
+    rgb = decode_rgb(jpeg, reduce, where)
+    pin = pin.scaled(pin.width // reduce, pin.height // reduce) if reduce > 1 else pin
+    if rgb.shape[:2] != (pin.height, pin.width):
+        raise AndError(
+            f"{where}: decoded frame is {rgb.shape[1]}x{rgb.shape[0]}, expected "
+            f"{pin.width}x{pin.height}"
+        )
+    if (pin.width, pin.height) != (size, size):
+        rgb = cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)
+        pin = pin.scaled(size, size)
+    return rgb, pin
+
+
+def to_chw(images: np.ndarray, normalize: bool) -> torch.Tensor:
+    """(T, 3, S, S) uint8 images as a tensor: as they are, or float32 ImageNet-normalised."""
+    x = torch.from_numpy(np.ascontiguousarray(images))  # T, 3, S, S
+    if not normalize:
+        return x
+    x = x.float() / 255.0
+    mean = torch.from_numpy(IMAGENET_MEAN)[None, :, None, None]
+    std = torch.from_numpy(IMAGENET_STD)[None, :, None, None]
+    return (x - mean) / std
+
+
+class FrameCache:
+    """Decoded, resized frames of recently read row groups of one shard's frames table."""
+
+    def __init__(
+        self, ds: AndDataset, cfg: SampleConfig, max_groups: int = 8, allow_unblurred: bool = False
+    ):
+        self.ds, self.cfg, self.max_groups = ds, cfg, max_groups
+        self.allow_unblurred = allow_unblurred
+        self._files: dict[int, object] = {}
+        self._groups: OrderedDict = OrderedDict()
+        self._points: dict[str, np.ndarray] = {}
+
+    def _file(self, shard: int):
+        if shard not in self._files:
+            self._files[shard] = self.ds.open_parquet(
+                self.ds.shards_by_number[shard].frames, "frames"
+            )
+        return self._files[shard]
+
+    def frames(self, shard: int, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """Images (len(rows), S, S, 3) uint8 and K (len(rows), 3, 3) for frame rows."""
+        pf = self._file(shard)
+        size = pf.metadata.row_group(0).num_rows
+        out_img, out_K, out_gaze, out_depth = [], [], [], []
+        for row in rows.tolist():
+            g = row // size
+            key = (shard, g)
+            if key not in self._groups:
+                self._groups[key] = self._decode_group(pf, g, shard)
+                while len(self._groups) > self.max_groups:
+                    self._groups.popitem(last=False)
+            self._groups.move_to_end(key)
+            img, K, gaze, depth = self._groups[key]
+            out_img.append(img[row - g * size])
+            out_K.append(K[row - g * size])
+            out_gaze.append(gaze[row - g * size])
+            if depth is not None:
+                out_depth.append(depth[row - g * size])
+        out = {"images": np.stack(out_img), "K": np.stack(out_K), "gaze": np.stack(out_gaze)}
+        if out_depth:
+            out["depth"] = np.stack(out_depth)
+        return out
+
+    def _decode_group(self, pf, g: int, shard: int):
+        t = pf.read_row_group(
+            g,
+            columns=[
+                "recording_id",
+                "frame_index",
+                "jpeg",
+                "width",
+                "height",
+                "K",
+                "blur_record",
+                "gaze_yaw",
+                "gaze_pitch",
+                "gaze_depth_m",
+            ],
+        )
+        if t["blur_record"].null_count and not self.allow_unblurred:
+            raise AndError(f"shard row group {g} holds frames without a blur record")
+        S = self.cfg.image_size
+        K = fixed_to_numpy(t["K"], (3, 3))
+        images = np.empty((t.num_rows, 3, S, S), np.uint8)  # stored CHW, ready to stack
+        Ks = np.empty((t.num_rows, 3, 3), np.float32)
+        widths, heights = t["width"].to_numpy(), t["height"].to_numpy()
+        rids, fis = t["recording_id"].to_pylist(), t["frame_index"].to_pylist()
+        for i, blob in enumerate(t["jpeg"].to_pylist()):
+            where = f"{self.ds.shards_by_number[shard].frames}: {rids[i]} frame {fis[i]}"
+            rgb, pin = decode_resized(blob, widths[i], heights[i], K[i], S, where)
+            images[i] = rgb.transpose(2, 0, 1)
+            Ks[i] = pin.K
+        gaze = np.stack(
+            [
+                t[k].to_numpy(zero_copy_only=False)
+                for k in ("gaze_yaw", "gaze_pitch", "gaze_depth_m")
+            ],
+            axis=1,
+        )
+        if self.cfg.gaze:  # N, 8: yaw, pitch, depth | direction (camera) | pixel
+            gaze = np.concatenate([gaze, *self._gaze_in_image(pf, g, shard, gaze, Ks)], axis=1)
+        depth = self._depth(pf, g, shard, rids, fis) if self.cfg.depth else None
+        return images, Ks, gaze.astype(np.float32), depth
+
+    def _depth(self, pf, g: int, shard: int, rids: list, fis: list) -> np.ndarray:
+        """Stored depth (N, S, S) float32 metres of row group ``g``, resized like the frames
+        (nearest on the same pixel-centre mapping); 0 where a frame has none."""
+        path = self.ds.shards_by_number[shard].frames
+        if DEPTH_SHARD_COLUMN not in pf.schema_arrow.names:
+            raise AndError(f"{path}: no {DEPTH_SHARD_COLUMN} column (schema before 1.2)")
+        S = self.cfg.image_size
+        blobs = pf.read_row_group(g, columns=[DEPTH_SHARD_COLUMN])[DEPTH_SHARD_COLUMN]
+        out = np.zeros((len(blobs), S, S), np.float32)
+        for i, blob in enumerate(blobs.to_pylist()):
+            if blob is not None:
+                where = f"{path}: {rids[i]} frame {fis[i]}"
+                out[i] = resize_depth(decode_depth_png(blob, where), S, S)
+        return out
+
+    def _gaze_in_image(self, pf, g: int, shard: int, gaze: np.ndarray, Ks: np.ndarray):
+        """Gaze direction in the upright camera (N, 3) and pixel of the resized frame (N, 2)."""
+        if "camera_T_cpf" not in pf.schema_arrow.names:
+            raise AndError(
+                f"{self.ds.shards_by_number[shard].frames}: no camera_T_cpf (schema 1.0); "
+                "segment the recordings again for gaze_dir and gaze_uv"
+            )
+        C = fixed_to_numpy(pf.read_row_group(g, columns=["camera_T_cpf"])["camera_T_cpf"], (4, 4))
+        return gaze_in_camera(
+            gaze[:, 0], gaze[:, 1], gaze[:, 2], C, Ks.astype(np.float64), self.cfg.gaze_depth_m
+        )
+
+    def points(self, recording_id: str) -> np.ndarray:
+        if recording_id not in self._points:
+            self._points[recording_id] = self.ds.points(recording_id).astype(np.float64)
+        return self._points[recording_id]

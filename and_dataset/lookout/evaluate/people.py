@@ -1,0 +1,351 @@
+"""People's 3D points at a frame's time, for the dynamic non-collision score (``Col_dyn``).
+
+A provider answers ``points(recording_id, frame_index, t_ns) -> (P, 3)`` world points of
+every person at that instant. Two are built in:
+
+- ``SyntheticPeople``: the exact people of a synthetic recording (``and-build synth``),
+  rebuilt from its ``ground_truth/scene.json`` and sampled on their surfaces.
+- ``DepthMaskPeople``: per-frame person masks and metric depth the user brings (any depth
+  and segmentation model), unprojected with the dataset's intrinsics and poses; where a
+  frame has no depth file, the depth the dataset stores (``frames.depth_png``) is used.
+
+The layout of the user's files is in docs/metrics.md.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from and_dataset.core.depth_png import DEPTH_SHARD_COLUMN, decode_depth_png
+from and_dataset.core.errors import AndError, InputError
+from and_dataset.geometry.camera import Pinhole
+from and_dataset.shards.depth_frames import resize_depth
+from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+
+
+class PeopleProvider(Protocol):
+    """Where the people are: world points (P, 3) at one frame of a recording."""
+
+    name: str
+
+    def points(
+        self,
+        recording_id: str,
+        frame_index: int,
+        t_ns: int,
+        near: np.ndarray | None = None,
+        radius_m: float = np.inf,
+    ) -> np.ndarray:
+        """World points (P, 3); all of those within ``radius_m`` of ``near`` (M, 3) at least."""
+        ...
+
+
+# --- synthetic recordings: exact people ------------------------------------------------------
+
+
+def _cylinder_surface(xy, radius: float, top: float, spacing: float) -> np.ndarray:
+    """Points on a vertical cylinder's side (z in [0, top]) and top disc, ``spacing`` apart."""
+    n_a = max(8, int(np.ceil(2 * np.pi * radius / spacing)))
+    n_z = max(2, int(np.ceil(top / spacing)) + 1)
+    a = np.linspace(0, 2 * np.pi, n_a, endpoint=False)
+    z = np.linspace(0.0, top, n_z)
+    A, Z = np.meshgrid(a, z)
+    side = np.stack([radius * np.cos(A), radius * np.sin(A), Z], axis=-1).reshape(-1, 3)
+    rings = [np.zeros((1, 3))]
+    for r in np.linspace(spacing, radius, max(1, int(np.ceil(radius / spacing)))):
+        n = max(6, int(np.ceil(2 * np.pi * r / spacing)))
+        b = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        rings.append(np.stack([r * np.cos(b), r * np.sin(b), np.zeros(n)], axis=1))
+    cap = np.concatenate(rings) + [0.0, 0.0, top]
+    return np.concatenate([side, cap]) + [xy[0], xy[1], 0.0]
+
+
+def _ellipsoid_surface(centre, radii, yaw: float, spacing: float) -> np.ndarray:
+    """Points on an ellipsoid (semi-axes forward, sideways, up; forward at ``yaw``)."""
+    n_lat = max(6, int(np.ceil(np.pi * max(radii) / spacing)) + 1)
+    n_lon = max(8, int(np.ceil(2 * np.pi * max(radii) / spacing)))
+    lat = np.linspace(-np.pi / 2, np.pi / 2, n_lat)
+    lon = np.linspace(0, 2 * np.pi, n_lon, endpoint=False)
+    La, Lo = np.meshgrid(lat, lon)
+    local = np.stack(
+        [
+            radii[0] * np.cos(La) * np.cos(Lo),
+            radii[1] * np.cos(La) * np.sin(Lo),
+            radii[2] * np.sin(La),
+        ],
+        axis=-1,
+    ).reshape(-1, 3)
+    c, s = np.cos(yaw), np.sin(yaw)
+    world = np.stack(
+        [c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1], local[:, 2]], axis=1
+    )
+    return world + np.asarray(centre)
+
+
+class SyntheticPeople:
+    """The people of synthetic recordings, exact: body cylinders and head ellipsoids.
+
+    ``root`` is one synthetic recording folder or a folder of them; a dataset recording
+    ``rid`` is read from ``root/rid`` (or ``root`` itself when its name is ``rid``).
+    Surfaces are sampled about ``spacing_m`` apart, so a distance to them is exact to
+    about ``spacing_m / 2``.
+    """
+
+    name = "synthetic"
+
+    def __init__(self, root: Path | str, spacing_m: float = 0.02):
+        self.root, self.spacing = Path(root), float(spacing_m)
+        self._scenes: dict[str, tuple] = {}
+        self._templates: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _folder(self, recording_id: str) -> Path:
+        for folder in (self.root / recording_id, self.root):
+            if folder.name == recording_id and (folder / "ground_truth" / "scene.json").is_file():
+                return folder
+        raise InputError(
+            f"no synthetic recording {recording_id!r} here (wanted "
+            f"{recording_id}/ground_truth/scene.json)",
+            self.root,
+        )
+
+    def _scene(self, recording_id: str):
+        if recording_id not in self._scenes:
+            from and_dataset.synthetic.scene import Person
+
+            path = self._folder(recording_id) / "ground_truth" / "scene.json"
+            try:
+                meta = json.loads(path.read_text())
+                people = tuple(_person(Person, p) for p in meta["scene"]["people"])
+                zero_ns = int(meta["time"]["walk_clock_zero_ns"])
+            except (OSError, ValueError, KeyError, TypeError) as exc:
+                raise InputError(f"not a readable synthetic scene ({exc})", path) from exc
+            reach = np.array([[p.radius + max(p.HEAD_RADII)] for p in people]).reshape(-1, 1)
+            lo = np.array([p.path_xy.min(axis=0) for p in people]).reshape(-1, 2) - reach
+            hi = np.array([p.path_xy.max(axis=0) for p in people]).reshape(-1, 2) + reach
+            self._scenes[recording_id] = (people, zero_ns, lo, hi)
+        return self._scenes[recording_id]
+
+    def _template(self, p) -> tuple[np.ndarray, np.ndarray]:
+        """A person's body (z of the side in 0..1, cap at 1) and head, in local axes."""
+        key = (p.person_id, p.radius, p.body_top)
+        if key not in self._templates:
+            body = _cylinder_surface((0.0, 0.0), p.radius, p.body_top, self.spacing)
+            body[:, 2] /= p.body_top
+            head = _ellipsoid_surface((0.0, 0.0, 0.0), p.HEAD_RADII, 0.0, self.spacing)
+            self._templates[key] = (body, head)
+        return self._templates[key]
+
+    def points(
+        self,
+        recording_id: str,
+        frame_index: int,
+        t_ns: int,
+        near: np.ndarray | None = None,
+        radius_m: float = np.inf,
+    ) -> np.ndarray:
+        """Surface points (P, 3) of every person; with ``near`` (M, 3), people whose whole
+        path stays farther than ``radius_m`` from the box around ``near`` may be left out."""
+        from and_dataset.synthetic.primitives import people_state
+
+        people, zero_ns, lo, hi = self._scene(recording_id)
+        keep = np.ones(len(people), bool)
+        if near is not None and len(near) and np.isfinite(radius_m):
+            qlo, qhi = near[:, :2].min(axis=0) - radius_m, near[:, :2].max(axis=0) + radius_m
+            keep = np.all((hi >= qlo) & (lo <= qhi), axis=1)
+        chosen = tuple(p for p, k in zip(people, keep, strict=True) if k)
+        if not chosen:
+            return np.zeros((0, 3))
+        state = people_state(chosen, (int(t_ns) - zero_ns) * 1e-9)
+        parts = []
+        for j, p in enumerate(chosen):
+            body, head = self._template(p)
+            top = p.body_top + state.bob[j]
+            parts.append(body * [1.0, 1.0, top] + [state.xy[j, 0], state.xy[j, 1], 0.0])
+            c, sn = np.cos(state.heading[j]), np.sin(state.heading[j])
+            R = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+            parts.append(head @ R.T + state.head_center[j])
+        return np.concatenate(parts)
+
+
+def _person(cls, d: dict):
+    """A ``Person`` from its scene.json entry."""
+    fields = {k: v for k, v in d.items() if k != "head_radii"}
+    for k in ("path_xy", "shirt", "trousers", "skin", "hair"):
+        fields[k] = np.asarray(fields[k], dtype=np.float64)
+    return cls(**fields)
+
+
+# --- user-brought depth and person masks ------------------------------------------------------
+
+
+class DepthMaskPeople:
+    """People from per-frame metric depth and person masks the user brings.
+
+    ``folder/<recording_id>/<frame_index:06d>.depth.npy``: (H, W) z-depth in metres along
+    the stored upright pinhole camera's axis (0, NaN or inf: unknown);
+    ``<frame_index:06d>.mask.png`` (or ``.mask.npy``): (H, W), nonzero = person. H x W is
+    the stored frame's size or any resize of it (intrinsics scaled to match). Without a
+    ``.depth.npy``, the frame's stored depth (the dataset's ``frames.depth_png``: the
+    release's Depth Pro maps, or synth's exact depth) is read, resized to the mask's size
+    by nearest sampling (``depth_frames.resize_depth``).
+    """
+
+    name = "depth-mask"
+
+    def __init__(self, folder: Path | str, dataset: AndDataset, stride: int = 1):
+        self.folder, self.ds, self.stride = Path(folder), dataset, max(1, int(stride))
+        if not self.folder.is_dir():
+            raise InputError("people folder does not exist", self.folder)
+        self._cameras: dict[tuple[str, int], tuple[Pinhole, np.ndarray]] | None = None
+        self.stored_depth = StoredDepth(dataset)
+
+    def _camera(self, recording_id: str, frame_index: int) -> tuple[Pinhole, np.ndarray]:
+        if self._cameras is None:
+            self._cameras = frame_cameras(self.ds)
+        return self._cameras[(recording_id, int(frame_index))]
+
+    def _read(self, recording_id: str, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
+        base = self.folder / recording_id / f"{int(frame_index):06d}"
+        depth_path = base.with_name(base.name + ".depth.npy")
+        depth = None
+        try:
+            depth = np.load(depth_path).astype(np.float64)
+        except FileNotFoundError as exc:
+            if not self.stored_depth.has(recording_id, frame_index):
+                why = "depth file is missing"
+                if not self.stored_depth.frames:
+                    why += " (and the dataset stores no depth)"
+                else:
+                    why += " (and the dataset stores none for this frame)"
+                raise InputError(why, depth_path) from exc
+        except (OSError, ValueError) as exc:
+            raise InputError(f"not a readable .npy depth map ({exc})", depth_path) from exc
+        png, npy = base.with_name(base.name + ".mask.png"), base.with_name(base.name + ".mask.npy")
+        if png.is_file():
+            mask = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
+            if mask is None:
+                raise InputError("not a readable PNG mask", png)
+            mask_path = png
+        elif npy.is_file():
+            mask_path = npy
+            try:
+                mask = np.load(npy)
+            except (OSError, ValueError) as exc:
+                raise InputError(f"not a readable .npy mask ({exc})", npy) from exc
+        else:
+            raise InputError("person mask is missing (.mask.png or .mask.npy)", png)
+        if mask.ndim == 3:
+            mask = mask.max(axis=2)
+        if depth is None:  # the dataset's stored depth, at the mask's size
+            stored = self.stored_depth.read(recording_id, frame_index)
+            depth = resize_depth(stored, mask.shape[1], mask.shape[0]).astype(np.float64)
+        if depth.ndim != 2 or mask.shape != depth.shape:
+            raise InputError(
+                f"depth {depth.shape} and mask {mask.shape} must be the same (H, W)", mask_path
+            )
+        return depth, mask != 0
+
+    def points(
+        self,
+        recording_id: str,
+        frame_index: int,
+        t_ns: int,
+        near: np.ndarray | None = None,
+        radius_m: float = np.inf,
+    ) -> np.ndarray:
+        """Every person pixel's 3D point (``near`` is not used: all are returned)."""
+        pin, world_T_camera = self._camera(recording_id, frame_index)
+        depth, mask = self._read(recording_id, frame_index)
+        H, W = depth.shape
+        if (W, H) != (pin.width, pin.height):
+            pin = pin.scaled(W, H)
+        v, u = np.nonzero(mask[:: self.stride, :: self.stride])
+        v, u = v * self.stride, u * self.stride
+        z = depth[v, u]
+        ok = np.isfinite(z) & (z > 0)
+        u, v, z = u[ok], v[ok], z[ok]
+        xyz_cam = np.stack([(u - pin.cx) / pin.fx * z, (v - pin.cy) / pin.fy * z, z], axis=1)
+        return xyz_cam @ world_T_camera[:3, :3].T + world_T_camera[:3, 3]
+
+
+class StoredDepth:
+    """The depth maps a dataset stores (``frames.depth_png``), read frame by frame: one
+    row group of one shard is kept decoded-on-demand at a time."""
+
+    def __init__(self, ds: AndDataset):
+        self.ds = ds
+        self._where: dict[tuple[str, int], tuple[int, int]] | None = None
+        self._group: tuple[tuple[int, int], list] | None = None
+
+    @property
+    def frames(self) -> int:
+        """Frames with stored depth (meta/info.json ``depth.frames``; 0: none)."""
+        return int((self.ds.info.get("depth") or {}).get("frames", 0))
+
+    def _index(self) -> dict[tuple[str, int], tuple[int, int]]:
+        if self._where is None:
+            self._where = {}
+            for shard in self.ds.shards if self.frames else ():
+                pf = self.ds.open_parquet(shard.frames, "frames")
+                if DEPTH_SHARD_COLUMN not in pf.schema_arrow.names:
+                    continue
+                cols = ["recording_id", "frame_index", DEPTH_SHARD_COLUMN]
+                t = self.ds.read_table(shard.frames, "frames", cols)
+                has = t[DEPTH_SHARD_COLUMN].is_valid().to_numpy(zero_copy_only=False)
+                rids, fis = t["recording_id"].to_pylist(), t["frame_index"].to_pylist()
+                for row in np.flatnonzero(has).tolist():
+                    self._where.setdefault((rids[row], int(fis[row])), (shard.number, row))
+        return self._where
+
+    def has(self, recording_id: str, frame_index: int) -> bool:
+        return (recording_id, int(frame_index)) in self._index()
+
+    def read(self, recording_id: str, frame_index: int) -> np.ndarray:
+        """(H, W) float32 metres of one stored frame (0 = no depth)."""
+        number, row = self._index()[(recording_id, int(frame_index))]
+        path = self.ds.shards_by_number[number].frames
+        pf = self.ds.open_parquet(path, "frames")
+        size = pf.metadata.row_group(0).num_rows
+        key = (number, row // size)
+        if self._group is None or self._group[0] != key:
+            col = pf.read_row_group(key[1], columns=[DEPTH_SHARD_COLUMN])[DEPTH_SHARD_COLUMN]
+            self._group = (key, col.to_pylist())
+        blob = self._group[1][row - key[1] * size]
+        return decode_depth_png(blob, f"{path}: {recording_id} frame {frame_index}")
+
+
+def people_provider(spec: str | None, evalset) -> PeopleProvider | None:
+    """The provider of a ``--people`` value, ``synthetic:PATH`` or ``depth-mask:PATH`` (None:
+    no Col_dyn); ``evalset`` (an ``EvalSet``) gives the dataset a depth-mask reads with."""
+    if spec is None:
+        return None
+    kind, _, path = spec.partition(":")
+    if not path:
+        raise AndError(f"--people {spec!r}: expected synthetic:PATH or depth-mask:PATH")
+    if kind == "synthetic":
+        return SyntheticPeople(Path(path))
+    if kind == "depth-mask":
+        return DepthMaskPeople(Path(path), evalset.ds)
+    raise AndError(f"--people {spec!r}: unknown provider {kind!r} (synthetic, depth-mask)")
+
+
+def frame_cameras(ds: AndDataset) -> dict[tuple[str, int], tuple[Pinhole, np.ndarray]]:
+    """Every stored frame's pinhole and ``world_T_camera``, by (recording_id, frame_index)."""
+    out = {}
+    cols = ["recording_id", "frame_index", "width", "height", "K", "world_T_camera"]
+    for shard in ds.shards:
+        t = ds.read_table(shard.frames, "frames", cols)
+        K = fixed_to_numpy(t["K"], (3, 3))
+        P = fixed_to_numpy(t["world_T_camera"], (4, 4))
+        w, h = t["width"].to_numpy(), t["height"].to_numpy()
+        for i, (rid, fi) in enumerate(
+            zip(t["recording_id"].to_pylist(), t["frame_index"].to_pylist(), strict=True)
+        ):
+            pin = Pinhole(int(w[i]), int(h[i]), K[i, 0, 0], K[i, 1, 1], K[i, 0, 2], K[i, 1, 2])
+            out[(rid, int(fi))] = (pin, P[i])
+    return out

@@ -1,0 +1,213 @@
+"""Frozen-backbone feature cache: every stored frame's feature map, computed once.
+
+Frames are shared by up to 16 clips, so a frozen backbone need only see each once. The
+cache sits beside the dataset (default ``DATASET/features/<feature_id>/``, never in
+``meta/``; the dataset's checksummed files are only read):
+
+    info.json            format, feature_id, image_size, channels, feature_hw, the
+                         sha256 of every frames shard it was computed from
+    NNNNN.feats.npy      (rows, C, h, w) float16, row r = frame row r of shard NNNNN
+    NNNNN.K.npy          (rows, 3, 3) float32 intrinsics of the image_size x image_size frame
+
+The folder appears whole or not at all (built as ``.<name>.partial``, then renamed).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from and_dataset.core.errors import InputError, OutputError
+from and_dataset.loader.config import SampleConfig
+from and_dataset.loader.frame_cache import IMAGENET_MEAN, IMAGENET_STD, FrameCache
+from and_dataset.shards.reader import AndDataset
+
+FORMAT = "and-feature-cache"
+VERSION = 1
+
+
+def default_dir(dataset: Path | str, feature_id: str) -> Path:
+    return Path(dataset) / "features" / feature_id
+
+
+def _frames_checksums(ds: AndDataset) -> dict[str, str]:
+    return {e["file"]: e["sha256"] for e in ds.files if e["table"] == "frames"}
+
+
+def _normalise(images: np.ndarray) -> torch.Tensor:
+    """(N, 3, S, S) uint8 -> float32 ImageNet-normalised, as the loader's ``normalize=True``."""
+    x = torch.from_numpy(np.ascontiguousarray(images)).float() / 255.0
+    mean = torch.from_numpy(IMAGENET_MEAN)[None, :, None, None]
+    std = torch.from_numpy(IMAGENET_STD)[None, :, None, None]
+    return (x - mean) / std
+
+
+def _shard_rows(ds: AndDataset, shard: int) -> int:
+    return ds.open_parquet(ds.shards_by_number[shard].frames, "frames").metadata.num_rows
+
+
+def build_cache(
+    dataset: Path | str,
+    model,
+    out: Path | str | None = None,
+    batch: int = 32,
+    device: str = "cpu",
+    allow_unblurred: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Compute ``model.backbone``'s features of every stored frame; returns the folder.
+
+    ``out`` is the parent folder (default ``DATASET/features``); the cache is
+    ``out/<feature_id>``. An existing complete cache of the same backbone is kept as is.
+    """
+    from tqdm import tqdm
+
+    ds = AndDataset(dataset)
+    backbone = model.backbone
+    feature_id = backbone.feature_id()
+    parent = Path(out) if out is not None else Path(dataset) / "features"
+    final = parent / feature_id
+    image_size = int(model.cfg.image_size)
+    if final.exists():
+        existing = _read_info(final) if (final / "info.json").is_file() else None
+        if existing is None:
+            raise OutputError("exists and is not a feature cache; refusing to touch it", final)
+        if not overwrite:
+            FeatureCache(final, ds, feature_id, image_size)  # raises if stale
+            return final
+    tmp = parent / f".{feature_id}.partial"
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        if tmp.exists():  # a partial folder of an earlier, interrupted build of ours
+            shutil.rmtree(tmp)
+        tmp.mkdir()
+    except OSError as exc:
+        raise OutputError(
+            f"cannot write the feature cache ({exc.strerror}); pass --out", parent
+        ) from exc
+    try:
+        frames = FrameCache(
+            ds, SampleConfig(image_size=image_size), max_groups=2, allow_unblurred=allow_unblurred
+        )
+        backbone = backbone.to(device).eval()
+        shards = {}
+        total = sum(_shard_rows(ds, s.number) for s in ds.shards)
+        bar = tqdm(total=total, unit="frame", desc="features", disable=not progress)
+        for shard in ds.shards:
+            n = _shard_rows(ds, shard.number)
+            _cache_shard(frames, backbone, shard.number, n, tmp, batch, device, bar)
+            shards[f"{shard.number:05d}"] = n
+        bar.close()
+        info = {
+            "format": FORMAT,
+            "version": VERSION,
+            "feature_id": feature_id,
+            "backbone": model.cfg.backbone,
+            "image_size": image_size,
+            "channels": int(backbone.out_channels),
+            "feature_hw": list(backbone.feature_hw),
+            "dtype": "float16",
+            "shards": shards,
+            "frames_sha256": _frames_checksums(ds),
+        }
+        (tmp / "info.json").write_text(json.dumps(info, indent=2) + "\n")
+        if final.exists():  # --overwrite of a cache (info.json checked above): ours
+            shutil.rmtree(final)
+        os.rename(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final
+
+
+@torch.no_grad()
+def _cache_shard(frames, backbone, shard: int, n: int, tmp: Path, batch: int, device, bar):
+    C, (h, w) = int(backbone.out_channels), backbone.feature_hw
+    feats = np.lib.format.open_memmap(
+        tmp / f"{shard:05d}.feats.npy", mode="w+", dtype=np.float16, shape=(n, C, h, w)
+    )
+    Ks = np.empty((n, 3, 3), np.float32)
+    for start in range(0, n, batch):
+        rows = np.arange(start, min(start + batch, n))
+        got = frames.frames(shard, rows)
+        x = _normalise(got["images"]).to(device)
+        feats[rows] = backbone.encode(x).float().cpu().numpy().astype(np.float16)
+        Ks[rows] = got["K"]
+        bar.update(len(rows))
+    feats.flush()
+    del feats
+    np.save(tmp / f"{shard:05d}.K.npy", Ks)
+
+
+def _read_info(folder: Path) -> dict:
+    path = folder / "info.json"
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"unreadable feature cache info ({exc})", path) from exc
+    if info.get("format") != FORMAT or info.get("version") != VERSION:
+        raise InputError(f"not a version {VERSION} feature cache", path)
+    return info
+
+
+class FeatureCache:
+    """Read side: features and intrinsics of frame rows, checked against the dataset."""
+
+    def __init__(self, folder: Path | str, ds: AndDataset, feature_id: str, image_size: int):
+        self.folder = Path(folder)
+        self.info = _read_info(self.folder)
+        rebuild = "rebuild it with `and-train cache-features ... --overwrite`"
+        if self.info["feature_id"] != feature_id:
+            raise InputError(
+                f"holds features of backbone {self.info['feature_id'][:12]}, the model's is "
+                f"{feature_id[:12]} (another backbone, weights or seed)",
+                self.folder,
+            )
+        if self.info["image_size"] != image_size:
+            raise InputError(
+                f"computed at {self.info['image_size']} px, the model uses {image_size} px; "
+                + rebuild,
+                self.folder,
+            )
+        if self.info["frames_sha256"] != _frames_checksums(ds):
+            raise InputError(
+                f"computed from another version of the dataset; {rebuild}", self.folder
+            )
+        self._feats: dict[int, np.ndarray] = {}
+        self._K: dict[int, np.ndarray] = {}
+
+    def _open(self, shard: int) -> None:
+        name = f"{shard:05d}"
+        if name not in self.info["shards"]:
+            raise InputError(f"has no features of shard {name}", self.folder)
+        try:  # memory-mapped: DataLoader workers share the page cache
+            self._feats[shard] = np.load(self.folder / f"{name}.feats.npy", mmap_mode="r")
+            self._K[shard] = np.load(self.folder / f"{name}.K.npy")
+        except (OSError, ValueError) as exc:
+            raise InputError(f"cannot read shard {name}'s features ({exc})", self.folder) from exc
+
+    def frames(self, shard: int, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Features (n, C, h, w) float16 and K (n, 3, 3) float32 of frame rows of a shard."""
+        if shard not in self._feats:
+            self._open(shard)
+        return np.asarray(self._feats[shard][rows]), self._K[shard][rows]
+
+
+def find_cache(dataset: Path | str, setting: str, feature_id: str) -> Path | None:
+    """The cache folder a ``train.features`` setting names (``auto``, ``off``, a path)."""
+    if setting == "off":
+        return None
+    if setting == "auto":
+        folder = default_dir(dataset, feature_id)
+        return folder if (folder / "info.json").is_file() else None
+    path = Path(setting)
+    for folder in (path, path / feature_id):
+        if (folder / "info.json").is_file():
+            return folder
+    raise InputError(f"no feature cache of backbone {feature_id[:12]} here", path)

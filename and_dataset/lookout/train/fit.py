@@ -1,0 +1,373 @@
+"""The LookOut trainer: one process or ``torchrun`` DDP, exact resume, a run folder.
+
+Exact resume: the data order is a function of ``(seed, epoch)`` and samples are
+deterministic, so a checkpoint holds the model, optimiser, scheduler, RNG states and the
+stream position (epoch, batch); a resumed run sees the same batches and computes the
+same losses as one that was never stopped.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from and_dataset.core.errors import AndError, InputError
+from and_dataset.core.interrupts import Interrupted, SigintFlag
+from and_dataset.lookout.train import runs
+from and_dataset.lookout.train.cache import find_cache
+from and_dataset.lookout.train.config import RESUMABLE_KEYS, TrainConfig, diff, to_toml
+from and_dataset.lookout.train.data import Position, TrainStream, open_split, to_device, val_batches
+from and_dataset.lookout.train.fit_start import check_blurred, check_checksums
+from and_dataset.lookout.train.optim import build_optimizer, build_scheduler, clip_gradients
+
+LOSSES = ("loss", "trans", "rot")
+
+
+@dataclass
+class World:
+    rank: int = 0
+    size: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+@dataclass
+class FitResult:
+    out: Path
+    step: int
+    train: list[tuple[int, float]] = field(default_factory=list)  # (step, mean loss) rows
+    val: list[dict] = field(default_factory=list)
+    features: str = ""  # where the backbone's features came from
+    main: bool = True  # rank 0 (the process that writes and reports)
+
+
+def init_world(device: str) -> World:
+    """The ``torchrun`` environment (RANK, WORLD_SIZE, LOCAL_RANK); gloo on CPU, nccl on GPU."""
+    size = int(os.environ.get("WORLD_SIZE", "1"))
+    if size == 1:
+        return World()
+    world = World(int(os.environ["RANK"]), size, int(os.environ.get("LOCAL_RANK", "0")))
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+    return world
+
+
+def pick_device(name: str, world: World) -> torch.device:
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise AndError(f"train.device={name} but no CUDA device is available")
+        if world.size > 1:
+            torch.cuda.set_device(world.local_rank)
+            return torch.device("cuda", world.local_rank)
+    return torch.device(name)
+
+
+def loss_of(model, batch: dict, cfg: TrainConfig, device: torch.device):
+    """Forward and pose loss of one batch (bf16 autocast on CUDA when ``cfg.amp``)."""
+    from and_dataset.lookout.model.losses import pose_loss
+
+    amp = cfg.amp and device.type == "cuda"
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
+        pred = model(batch)  # B, T2, 9
+    return pose_loss(
+        pred.float(), batch["future_9d"], cfg.lambda_t, cfg.lambda_r, rot_form=cfg.rot_loss
+    )
+
+
+def set_train_mode(model) -> None:
+    """Train mode, except a frozen backbone, which stays as the feature cache saw it."""
+    model.train()
+    if model.cfg.freeze_backbone:
+        model.backbone.eval()
+
+
+def _all_sum(values: list[float], device, world: World) -> list[float]:
+    """Element-wise sums over ranks."""
+    t = torch.tensor(values, dtype=torch.float64, device=device)
+    if world.size > 1:
+        dist.all_reduce(t)
+    return [float(v) for v in t]
+
+
+@torch.no_grad()
+def validate(model, dataset, cfg: TrainConfig, device, world: World) -> dict:
+    """Mean loss and terms over the held-out split (all ranks together)."""
+    model.eval()
+    sums = [0.0, 0.0, 0.0, 0.0]  # loss, trans, rot (each times clips), clips
+    loader = val_batches(
+        dataset,
+        cfg.batch_size,
+        world.rank,
+        world.size,
+        cfg.loader_workers(world.size),
+        cfg.val_batches,
+    )
+    for batch in loader:
+        batch = to_device(batch, device)
+        loss, parts = loss_of(model, batch, cfg, device)
+        n = batch["future_9d"].shape[0]
+        for k, v in enumerate((loss, parts["trans"], parts["rot"])):
+            sums[k] += float(v) * n
+        sums[3] += n
+    loss, trans, rot, clips = _all_sum(sums, device, world)
+    set_train_mode(model)
+    return {"loss": loss / clips, "trans": trans / clips, "rot": rot / clips, "clips": int(clips)}
+
+
+def _features_source(data, model, cfg: TrainConfig, say):
+    """The cache folder to read features from (None: run the backbone), said once."""
+    if not model.cfg.freeze_backbone:
+        if cfg.features not in ("auto", "off"):
+            raise InputError("train.features needs a frozen backbone (model.freeze_backbone=true)")
+        return None, "backbone (fine-tuned)"
+    feature_id = model.backbone.feature_id()
+    folder = find_cache(data, cfg.features, feature_id)
+    if folder is None:
+        how = "off" if cfg.features == "off" else "none built; `and-train cache-features` makes one"
+        say(f"features: the frozen backbone runs every step (cache {how})")
+        return None, "backbone"
+    say(f"features: read from the cache {folder}")
+    return folder, str(folder)
+
+
+def resolve_resume(out: Path | str, sets=()):
+    """On ``--resume``: the run's saved config, with ``--set`` only of bookkeeping keys."""
+    from and_dataset.lookout.train.config import apply_sets, read_toml, resolve
+
+    runs.check_folder(out, resume=True, overwrite=False)  # names what is missing
+    saved = read_toml(runs.RunFolder(out).config)
+    old_train, old_model = resolve(saved)
+    train, model = resolve(apply_sets(saved, sets))
+    changed = diff(old_train, train, "train") + diff(old_model, model, "model")
+    bad = [k for k in changed if k.startswith("model.") or k[len("train.") :] not in RESUMABLE_KEYS]
+    if bad:
+        raise InputError(
+            f"a resumed run keeps its configuration; cannot change {', '.join(bad)} "
+            f"(changeable: {', '.join('train.' + k for k in sorted(RESUMABLE_KEYS))})",
+            out,
+        )
+    return train, model
+
+
+@dataclass
+class _Session:
+    """Everything one process of a run holds."""
+
+    world: World
+    device: torch.device
+    run: runs.RunFolder
+    model: torch.nn.Module
+    train_ds: object
+    val_ds: object
+    source: str
+
+
+def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> _Session:
+    from and_dataset.lookout.model.network import build_model
+
+    train.check()
+    if train.threads:
+        torch.set_num_threads(train.threads)
+    world = init_world(train.device)
+    device = pick_device(train.device, world)
+    run = runs.check_folder(out, resume, overwrite)
+    check_blurred(data, train.allow_unblurred, "--set train.allow_unblurred=true")
+    check_checksums(data)
+    if world.size > 1:  # every rank has looked before rank 0 creates anything
+        dist.barrier()
+    torch.manual_seed(train.seed)  # every rank the same initial weights
+    model = build_model(model_cfg).to(device)
+    if getattr(model.backbone, "note", None):  # synthetic-pretrained: say what it is not
+        say(f"backbone: {model.backbone.note}")
+    cache_dir, source = _features_source(data, model, train, say)
+    feature_id = model.backbone.feature_id() if cache_dir is not None else None
+    train_ds = open_split(data, train.train_split, model_cfg, train, cache_dir, feature_id)
+    if train_ds is None:
+        raise InputError(f"no clips in the {train.train_split!r} split", data)
+    if train.subset:
+        n = min(train.subset, len(train_ds))  # spread over the split: distinct clips
+        keep = np.round(np.linspace(0, len(train_ds) - 1, n)).astype(int).tolist()
+        train_ds = torch.utils.data.Subset(train_ds, keep)
+    val_ds = None
+    if train.val_split:
+        val_ds = open_split(data, train.val_split, model_cfg, train, cache_dir, feature_id)
+        if val_ds is None:
+            say(f"validation: the dataset has no {train.val_split!r} clips; none is run")
+    return _Session(world, device, run, model, train_ds, val_ds, source)
+
+
+def fit(
+    data: Path | str,
+    train: TrainConfig,
+    model_cfg,
+    out: Path | str,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    say=print,
+    stop_after: int | None = None,
+) -> FitResult:
+    """Train ``model_cfg`` on ``data`` into the run folder ``out`` (see module docstring).
+
+    ``stop_after``: end this invocation after that many steps in all (checkpointed there),
+    to be continued with ``resume=True``.
+    """
+    from tqdm import tqdm
+
+    main = int(os.environ.get("RANK", "0")) == 0
+    say = say if main else (lambda *_: None)
+    s = _setup(data, train, model_cfg, out, resume, overwrite, say)
+    world, device, model, run = s.world, s.device, s.model, s.run
+    opt = build_optimizer(model, train)
+    sched = build_scheduler(opt, train)
+    step, position, acc = 0, Position(), _Acc()
+    if resume:
+        state = runs.restore(run, model, opt, sched, device, world.size, data)
+        step, position, acc = state["step"], Position(**state["position"]), _Acc(**state["acc"])
+        say(f"resuming from step {step} ({run.last})")
+    workers = train.loader_workers(world.size)
+    if train.workers == "auto":
+        say(
+            f"loader: {workers} DataLoader workers per rank (train.workers = auto, "
+            f"{os.cpu_count()} CPUs)"
+        )
+    stream = TrainStream(s.train_ds, train.batch_size, world.rank, world.size, train.seed, workers)
+    stream.position = position
+    batches = iter(stream)
+    first = next(batches)  # read before anything is written: a bad start leaves no folder
+    if not resume and world.main:
+        info = {
+            "made_by": "and-train fit",
+            "dataset": str(Path(data).resolve()),
+            "world": world.size,
+        }
+        if getattr(model.backbone, "note", None):
+            info["backbone_note"] = model.backbone.note
+        runs.create(run, info, to_toml(train, model_cfg), overwrite)
+    if world.size > 1:
+        dist.barrier()
+    metrics = runs.Metrics(run.metrics)
+    if resume and world.main:
+        metrics.truncate_after(step)
+    tb = runs.tensorboard(run, say) if world.main else None
+    net = model
+    if world.size > 1:
+        ids = [device.index] if device.type == "cuda" else None
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
+    result = FitResult(Path(out), step, features=s.source, main=world.main)
+    end = train.steps if stop_after is None else min(train.steps, stop_after)
+    bar = tqdm(
+        total=train.steps,
+        initial=step,
+        unit="step",
+        desc="fit",
+        disable=not (progress and world.main),
+    )
+    set_train_mode(model)
+    t_log = time.perf_counter()
+    sigint, stop = SigintFlag.install(), False  # Ctrl-C: finish the step, checkpoint, stop
+    while step < end:
+        batch = to_device(first if first is not None else next(batches), device)
+        first = None
+        loss, parts = loss_of(net, batch, train, device)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = clip_gradients(model, train.grad_clip)
+        lr = sched.get_last_lr()[0]  # the rate this step used
+        opt.step()
+        sched.step()
+        step += 1
+        acc.add(loss, parts, grad_norm)
+        bar.update(1)
+        if step % train.log_every == 0 or step == train.steps:
+            now = time.perf_counter()
+            row = {
+                **acc.reduce(device, world),
+                "step": step,
+                "split": "train",
+                "lr": lr,
+                "steps_per_s": acc.steps / (now - t_log),
+                "clips": acc.steps * train.batch_size * world.size,
+            }
+            t_log, acc = now, _Acc()
+            if world.main:
+                metrics.write(row)
+                runs.tb_write(tb, row, step)
+                bar.set_postfix(loss=f"{row['loss']:.4f}", refresh=False)
+            result.train.append((step, row["loss"]))
+        if s.val_ds is not None and (
+            (train.val_every and step % train.val_every == 0) or step == train.steps
+        ):
+            row = {**validate(model, s.val_ds, train, device, world), "step": step, "split": "val"}
+            if world.main:
+                metrics.write(row)
+                runs.tb_write(tb, row, step)
+                say(f"step {step}: val " + ", ".join(f"{k} {row[k]:.4f}" for k in LOSSES))
+            result.val.append(row)
+        stop = _interrupt_asked(sigint, device, world)
+        if step % train.checkpoint_every == 0 or step == end or stop:
+            if world.main:
+                stream_state = {"position": asdict(stream.position), "acc": asdict(acc)}
+                configs = {"train": asdict(train), "model": asdict(model_cfg)}
+                state = runs.checkpoint_state(
+                    model, opt, sched, step, stream_state, device, configs, world.size
+                )
+                runs.save_checkpoint(run, state, step, train.keep_checkpoints)
+            if world.size > 1:
+                dist.barrier()
+        if stop:
+            break
+    sigint.restore()
+    bar.close()
+    if tb is not None:
+        tb.close()
+    if stop:
+        raise Interrupted(f"the checkpoint of step {step} is kept ({run.last})")
+    result.step = step
+    return result
+
+
+def _interrupt_asked(sigint, device, world: World) -> bool:
+    """Whether Ctrl-C came during this step, on any rank (all ranks stop at one step)."""
+    if world.size == 1:
+        return sigint.set
+    return _all_sum([float(sigint.set)], device, world)[0] > 0
+
+
+@dataclass
+class _Acc:
+    """Sums of the losses of the steps since the last metrics row."""
+
+    loss: float = 0.0
+    trans: float = 0.0
+    rot: float = 0.0
+    grad_norm: float = 0.0
+    steps: int = 0
+
+    def add(self, loss, parts, grad_norm: float) -> None:
+        self.loss += float(loss.detach())
+        self.trans += float(parts["trans"].detach())
+        self.rot += float(parts["rot"].detach())
+        self.grad_norm += grad_norm
+        self.steps += 1
+
+    def reduce(self, device, world: World) -> dict:
+        """Means over the interval's steps and all ranks (equal batches: the union's mean)."""
+        loss, trans, rot, n = _all_sum(
+            [self.loss, self.trans, self.rot, float(self.steps)], device, world
+        )
+        return {
+            "loss": loss / n,
+            "trans": trans / n,
+            "rot": rot / n,
+            "grad_norm": self.grad_norm / max(self.steps, 1),
+        }

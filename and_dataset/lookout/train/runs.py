@@ -1,0 +1,288 @@
+"""A training run's folder: resolved config, metrics CSV, atomic checkpoints.
+
+    run.json              marks the folder as made by ``and-train fit`` (dataset, world size)
+    config.toml           the resolved ``[train]`` and ``[model]`` configuration
+    metrics.csv           one row per log interval (train) and per validation (val)
+    curves.png            each loss term against the step, train and val, redrawn per row
+    tensorboard/          the same scalars, where ``tensorboard`` is installed
+    checkpoints/          step_NNNNNNNN.pt (the newest ``keep`` of them) and last.pt
+
+Nothing in the folder that ``and-train`` did not write is ever removed.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import pickle
+import random
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from and_dataset.core.errors import InputError, OutputError
+from and_dataset.lookout.train.curves import draw_curves
+
+MARKER = "run.json"
+OURS = (MARKER, "config.toml", "metrics.csv", "curves.png", "tensorboard", "checkpoints")
+METRICS = ("step", "split", "loss", "trans", "rot", "lr", "grad_norm", "steps_per_s", "clips")
+
+
+class RunFolder:
+    """The files of one run; only rank 0 creates one."""
+
+    def __init__(self, path: Path | str):
+        self.path = Path(path)
+        self.checkpoints = self.path / "checkpoints"
+        self.metrics = self.path / "metrics.csv"
+        self.config = self.path / "config.toml"
+
+    @property
+    def last(self) -> Path:
+        return self.checkpoints / "last.pt"
+
+    def is_run(self) -> bool:
+        return (self.path / MARKER).is_file()
+
+    def info(self) -> dict:
+        try:
+            return json.loads((self.path / MARKER).read_text())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"not a readable run folder ({exc})", self.path) from exc
+
+
+def check_folder(path: Path | str, resume: bool, overwrite: bool) -> RunFolder:
+    """Refuse a folder that may not be used; touches nothing (every rank may call it)."""
+    run = RunFolder(path)
+    if resume and overwrite:
+        raise OutputError("--resume and --overwrite exclude each other", run.path)
+    if run.path.exists() and not run.path.is_dir():
+        raise OutputError("exists and is not a folder; choose another --out", run.path)
+    non_empty = run.path.is_dir() and any(run.path.iterdir())
+    if resume:
+        if not run.path.exists():
+            raise InputError("no such run folder to resume; start it without --resume", run.path)
+        if not run.is_run():
+            raise InputError(
+                "nothing to resume: not a run folder of and-train fit (no run.json)", run.path
+            )
+        if not run.last.is_file():
+            raise InputError(
+                "nothing to resume: the run stopped before its first checkpoint (no "
+                "checkpoints/last.pt); start it again without --resume (its files are replaced)",
+                run.path,
+            )
+    elif non_empty and not run.is_run():
+        raise OutputError(
+            "exists and is not a run folder of and-train fit (no run.json); nothing was "
+            "changed: choose another --out or empty it",
+            run.path,
+        )
+    elif non_empty and run.last.is_file() and not overwrite:
+        raise OutputError(
+            "holds a run with checkpoints; pass --resume to continue it or --overwrite to "
+            "replace it",
+            run.path,
+        )
+    return run
+
+
+def is_unstarted(run: RunFolder) -> bool:
+    """A run folder whose run stopped before its first checkpoint: nothing in it to resume,
+    so a new start replaces its files without --overwrite."""
+    return run.is_run() and not run.last.is_file()
+
+
+def create(run: RunFolder, info: dict, config_toml: str, overwrite: bool) -> None:
+    """Make the folder (replacing only and-train's own files when ``overwrite``)."""
+    try:
+        if overwrite or is_unstarted(run):
+            for name in OURS:
+                p = run.path / name
+                if p.is_dir():
+                    shutil.rmtree(p)
+                elif p.exists():
+                    p.unlink()
+        run.checkpoints.mkdir(parents=True, exist_ok=True)
+        _atomic_write(run.config, config_toml.encode())
+        _atomic_write(run.path / MARKER, (json.dumps(info, indent=2) + "\n").encode())
+        _atomic_write(run.metrics, (",".join(METRICS) + "\n").encode())
+    except OSError as exc:
+        raise OutputError(f"cannot write the run folder ({exc.strerror})", run.path) from exc
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def save_checkpoint(run: RunFolder, state: dict, step: int, keep: int) -> Path:
+    """``step_NNNNNNNN.pt`` and ``last.pt``, each complete or absent; prune to ``keep``."""
+    final = run.checkpoints / f"step_{step:08d}.pt"
+    tmp = run.checkpoints / f".{final.name}.tmp"
+    try:
+        torch.save(state, tmp)
+        last_tmp = run.checkpoints / ".last.pt.tmp"
+        if last_tmp.exists():
+            last_tmp.unlink()
+        try:
+            os.link(tmp, last_tmp)  # same bytes, no second write
+        except OSError:
+            shutil.copyfile(tmp, last_tmp)
+        os.replace(tmp, final)
+        os.replace(last_tmp, run.last)
+    except OSError as exc:
+        raise OutputError(f"cannot write a checkpoint ({exc.strerror})", run.checkpoints) from exc
+    old = sorted(run.checkpoints.glob("step_*.pt"))
+    for p in old[: max(0, len(old) - keep)]:
+        p.unlink()
+    return final
+
+
+def _numpy_rng_globals() -> list:
+    """What the NumPy RNG state of a checkpoint pickles (an ndarray of uint32), allowed
+    through torch's weights-only unpickler beside tensors and plain data."""
+    reconstruct = np.ndarray.__reduce__(np.zeros(1, np.uint32))[0]  # numpy(._core).multiarray
+    return [np.dtype, np.ndarray, reconstruct, type(np.dtype(np.uint32))]
+
+
+def load_checkpoint(path: Path, map_location="cpu") -> dict:
+    """A checkpoint read with ``weights_only=True``: tensors, plain data and the NumPy RNG
+    array only, so a checkpoint from someone else's folder cannot run code when loaded."""
+    try:
+        with torch.serialization.safe_globals(_numpy_rng_globals()):
+            return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        lines = [ln.strip() for ln in str(exc).splitlines() if "global" in ln.lower()]
+        first = lines[0].removeprefix("WeightsUnpickler error: ") if lines else type(exc).__name__
+        raise InputError(
+            f"checkpoint holds more than weights and plain data, refused unloaded ({first})",
+            path,
+        ) from exc
+    except (OSError, RuntimeError, EOFError) as exc:
+        raise InputError(f"unreadable checkpoint ({exc})", path) from exc
+
+
+class Metrics:
+    """Append-only CSV of ``METRICS`` columns (rank 0)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def write(self, row: dict) -> None:
+        buf = io.StringIO()
+        csv.DictWriter(buf, METRICS, lineterminator="\n").writerow(
+            {k: _fmt(row.get(k, "")) for k in METRICS}
+        )
+        with self.path.open("a") as fh:
+            fh.write(buf.getvalue())
+        rows = {split: read_metrics(self.path, split) for split in ("train", "val")}
+        draw_curves(rows, self.path.with_name("curves.png"))
+
+    def truncate_after(self, step: int) -> None:
+        """Drop rows past ``step`` (logged after the checkpoint a run resumes from)."""
+        with self.path.open(newline="") as fh:
+            rows = [r for r in csv.DictReader(fh) if int(r["step"]) <= step]
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, METRICS, lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+        _atomic_write(self.path, buf.getvalue().encode())
+
+
+def _fmt(v) -> str:
+    return f"{v:.9g}" if isinstance(v, float) else str(v)
+
+
+def read_metrics(path: Path | str, split: str = "train") -> list[dict]:
+    """The rows of one split, numbers as floats (step as int)."""
+    with Path(path).open(newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["split"] == split]
+    return [
+        {
+            k: (int(v) if k == "step" else float(v) if v not in ("", split) else v)
+            for k, v in r.items()
+        }
+        for r in rows
+    ]
+
+
+def rng_state(device: torch.device) -> dict:
+    """The torch (and CUDA), NumPy and Python RNG states."""
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+    }
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    return state
+
+
+def set_rng_state(state: dict, device: torch.device) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+    if "cuda" in state and device.type == "cuda":
+        torch.cuda.set_rng_state(state["cuda"], device)
+
+
+def checkpoint_state(
+    model, opt, sched, step: int, stream: dict, device, configs: dict, world: int
+) -> dict:
+    """What a checkpoint holds: weights, optimiser, scheduler, RNG, stream position."""
+    return {
+        "step": step,
+        **stream,  # "position" and "acc": where the data stream and the log interval are
+        "model": model.state_dict(),
+        "optimizer": opt.state_dict(),
+        "scheduler": sched.state_dict(),
+        "rng": rng_state(device),
+        "world": world,
+        "config": configs,
+    }
+
+
+def restore(run: RunFolder, model, opt, sched, device, world: int, data) -> dict:
+    """Load ``last.pt`` into model, optimiser, scheduler and the RNGs; returns the state."""
+    info = run.info()
+    if info.get("world") != world:
+        raise InputError(
+            f"the run used {info.get('world')} process(es); resume it with as many "
+            f"(this is {world}) so that each rank sees the same batches",
+            run.path,
+        )
+    if Path(info["dataset"]) != Path(data).resolve():
+        raise InputError(
+            f"the run trained on {info['dataset']}, not {Path(data).resolve()}", run.path
+        )
+    # On the CPU: RNG states must stay CPU tensors; load_state_dict moves the rest.
+    state = load_checkpoint(run.last, map_location="cpu")
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["optimizer"])
+    sched.load_state_dict(state["scheduler"])
+    set_rng_state(state["rng"], device)
+    return state
+
+
+def tensorboard(run: RunFolder, say):
+    """A SummaryWriter in ``tensorboard/``, or None (said once) without the package."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        say("tensorboard is not installed: metrics go to metrics.csv only")
+        return None
+    return SummaryWriter(str(run.path / "tensorboard"))
+
+
+def tb_write(tb, row: dict, step: int) -> None:
+    if tb is None:
+        return
+    for key in ("loss", "trans", "rot", "lr", "grad_norm", "steps_per_s"):
+        if key in row and row[key] != "":
+            tb.add_scalar(f"{row['split']}/{key}", row[key], step)

@@ -1,0 +1,2 @@
+"""Running the stages over many recordings: executors (local processes, Ray) and the
+``and-build demo`` pipeline."""

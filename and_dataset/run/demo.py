@@ -1,0 +1,118 @@
+"""``and-build demo``: the whole pipeline on a recording it synthesises itself.
+
+Stages: synthesise (render only the frames the default clips use: every 6th frame of a
+20 fps stream), ingest, blur (CenterFace), segment (default clips), then pictures.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from and_dataset.clips.segment import ClipConfig
+from and_dataset.core.atomic import DEMO, in_place
+from and_dataset.ingest.ingested import read_ingested
+
+
+@dataclass
+class DemoResult:
+    out: Path
+    frames: int
+    clips: dict[str, int]
+    faces_blurred: int
+    seconds: dict[str, float] = field(default_factory=dict)
+    pictures: list[Path] = field(default_factory=list)
+    dataset: Path | None = None
+
+
+def run_demo(
+    out: Path,
+    duration_s: float = 60.0,
+    seed: int = 0,
+    workers: int = 2,
+    progress: bool = True,
+    overwrite: bool = False,
+) -> DemoResult:
+    """Every stage into ``out``; an earlier demo output there is replaced only with
+    ``overwrite`` (it waits aside until the new one is done, and comes back on failure)."""
+    with in_place(Path(out), DEMO, overwrite) as folder:
+        result = _run_stages(folder, duration_s, seed, workers, progress)
+        marker = {"format": "and-demo", "seed": seed, "duration_s": duration_s}
+        (folder / "demo.json").write_text(json.dumps(marker) + "\n")  # last: marks it done
+    return result
+
+
+def _run_stages(
+    out: Path, duration_s: float, seed: int, workers: int, progress: bool
+) -> DemoResult:
+    from and_dataset.blur.centerface import CenterFaceSpec
+    from and_dataset.blur.engine import Engine
+    from and_dataset.blur.recording import BlurConfig, blur_work
+    from and_dataset.ingest.recording import IngestConfig, ingest_recording
+    from and_dataset.shards.writer import SegmentConfig, build_dataset
+    from and_dataset.sources.folder import open_synthetic_recording
+    from and_dataset.synthetic import SynthOptions, synthesize
+    from and_dataset.viz.pictures import birdseye, contact_sheet
+
+    out = Path(out)
+    clip = ClipConfig()
+    seconds = {}
+
+    t = time.perf_counter()
+    # Render only the frames of the clip step (synthetic recordings run at 20 fps).
+    opts = SynthOptions(
+        seed=seed, duration_s=duration_s, frame_stride=round(clip.step_s * SynthOptions().fps)
+    )
+    rec_dir = synthesize(
+        out / "recordings", opts, name="demo_walk", workers=workers, progress=progress
+    ).path
+    seconds["synthesise"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    rec = open_synthetic_recording(rec_dir, location="synthetic_plaza")
+    ingested = ingest_recording(
+        rec,
+        out / "work",
+        IngestConfig(every_s=clip.step_s),
+        progress=progress,
+        frame_workers=workers,
+    )
+    seconds["ingest"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    with Engine(CenterFaceSpec(), workers=1) as engine:
+        blurred, _ = blur_work(out / "work", engine, BlurConfig(), progress=progress)
+    seconds["blur"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    summary = build_dataset(
+        [ingested.path], out / "dataset", SegmentConfig(clip=clip), progress=progress
+    )
+    seconds["segment"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    ing = read_ingested(ingested.path)
+    from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+
+    clips = AndDataset(out / "dataset").clips(columns=["world_T_canon", "goal"])
+    w_T_c = fixed_to_numpy(clips["world_T_canon"], (4, 4))
+    goal = fixed_to_numpy(clips["goal"], (3,))
+    goals_world = np.einsum("nij,nj->ni", w_T_c[:, :3, :3], goal) + w_T_c[:, :3, 3]
+    pictures = [
+        contact_sheet(ing, out / "contact_sheet.png"),
+        birdseye(ing, out / "birdseye.png", goals_world=goals_world),
+    ]
+    seconds["pictures"] = time.perf_counter() - t
+    return DemoResult(
+        out=out,
+        frames=len(ing),
+        clips=summary.clips,
+        faces_blurred=sum(b.boxes for b in blurred),
+        seconds=seconds,
+        pictures=pictures,
+        dataset=out / "dataset",
+    )

@@ -1,0 +1,129 @@
+"""Dataset roots on object stores and web servers (s3://, gs://, hf://, http(s)://) via fsspec.
+
+A remote root is opened with fsspec; its shards are read with range requests through
+fsspec's block cache on local disk, so a clip fetches only the blocks holding its rows,
+and a second read of the same blocks fetches nothing. The cache of one dataset is keyed
+by its URL and the contents of its ``meta/shards.json`` (every shard's sha256), so a
+dataset rebuilt at the same URL never mixes with blocks of the old one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from and_dataset.core.errors import InputError
+
+# Protocols read through a block cache; "memory" (tests, notebooks) is in RAM already.
+CACHED_PROTOCOLS = ("s3", "s3a", "gs", "gcs", "hf", "http", "https")
+UNCACHED_PROTOCOLS = ("memory",)
+DEFAULT_BLOCK_BYTES = 4 * 2**20  # one clip's frames (1-2 row groups of 64 frames) ~ 2-4 MB
+
+
+def default_cache_dir() -> Path:
+    """``$AND_CACHE_DIR``, else ``$XDG_CACHE_HOME/and-toolkit/remote`` (``~/.cache/...``)."""
+    if os.environ.get("AND_CACHE_DIR"):
+        return Path(os.environ["AND_CACHE_DIR"])
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    return base / "and-toolkit" / "remote"
+
+
+def is_remote(root: Path | str) -> bool:
+    """True for a URL with a protocol other than ``file`` (fsspec chains ``a::b://`` too)."""
+    if isinstance(root, Path):
+        return False
+    text = str(root)
+    return "://" in text and not text.startswith("file://")
+
+
+def _protocol(url: str) -> str:
+    return url.split("::")[-1].split("://", 1)[0].lower()
+
+
+@dataclass
+class RemoteRoot:
+    """A dataset root behind fsspec: join, read small files, open shards for range reads."""
+
+    url: str
+    cache_dir: Path | None = None
+    block_bytes: int = DEFAULT_BLOCK_BYTES
+
+    def __post_init__(self) -> None:
+        self.url = self.url.rstrip("/")
+        self.chained = "::" in self.url
+        protocol = _protocol(self.url)
+        if not self.chained and protocol not in CACHED_PROTOCOLS + UNCACHED_PROTOCOLS:
+            known = ", ".join(p + "://" for p in CACHED_PROTOCOLS + UNCACHED_PROTOCOLS)
+            raise InputError(
+                f"unsupported dataset URL protocol {protocol}:// (known: {known})", self.url
+            )
+        try:
+            import fsspec
+
+            self.fs, self.path = fsspec.core.url_to_fs(self.url)
+        except ImportError as exc:
+            raise InputError(
+                f"cannot open {protocol}:// URLs: {exc} (pip install it, or the interop extra)",
+                self.url,
+            ) from exc
+        except (ValueError, OSError) as exc:
+            raise InputError(f"cannot open the dataset URL ({exc})", self.url) from exc
+        self.cached = None  # the block-cached filesystem, made once meta/shards.json is read
+
+    def join(self, rel: str) -> str:
+        return f"{self.url}/{rel}"
+
+    def _target(self, rel: str) -> str:
+        return f"{self.path.rstrip('/')}/{rel}"
+
+    def is_file(self, rel: str) -> bool:
+        try:
+            return bool(self.fs.isfile(self._target(rel)))
+        except (OSError, ValueError) as exc:
+            raise InputError(f"cannot reach the dataset ({exc})", self.join(rel)) from exc
+
+    def read_bytes(self, rel: str) -> bytes:
+        """A whole small file (the meta JSON files), uncached."""
+        try:
+            return self.fs.cat_file(self._target(rel))
+        except FileNotFoundError as exc:
+            raise InputError("cannot read (no such file)", self.join(rel)) from exc
+        except (OSError, ValueError) as exc:
+            raise InputError(f"cannot read ({exc})", self.join(rel)) from exc
+
+    def start_cache(self, shards_json: bytes) -> None:
+        """Put shard reads behind a block cache keyed by the URL and ``shards_json``."""
+        if self.chained or _protocol(self.url) in UNCACHED_PROTOCOLS:
+            return  # a chain names its own cache; memory needs none
+        from fsspec.implementations.cached import CachingFileSystem
+
+        key = hashlib.sha256(self.url.encode() + b"\0" + shards_json).hexdigest()[:32]
+        storage = Path(self.cache_dir or default_cache_dir()) / key
+        try:
+            storage.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            msg = f"cannot create the remote-read cache ({exc.strerror})"
+            raise InputError(msg, storage) from exc
+        self.cached = CachingFileSystem(
+            fs=self.fs,
+            cache_storage=str(storage),
+            check_files=False,  # the key holds every shard's sha256
+            expiry_time=False,
+        )
+
+    def open(self, rel_or_url: str):
+        """A random-access binary file for pyarrow (range reads, cached blocks)."""
+        rel = rel_or_url[len(self.url) + 1 :] if rel_or_url.startswith(self.url) else rel_or_url
+        fs = self.cached or self.fs
+        try:
+            return fs.open(self._target(rel), "rb", block_size=self.block_bytes)
+        except FileNotFoundError:
+            raise
+        except (OSError, ValueError) as exc:
+            raise InputError(f"cannot open ({exc})", self.join(rel)) from exc
+
+    def cache_folder(self) -> Path | None:
+        """The folder of this dataset's cached blocks (None when uncached)."""
+        return None if self.cached is None else Path(self.cached.storage[-1])
