@@ -97,6 +97,12 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
     "(default: none).",
 )
 @click.option(
+    "--give-way",
+    default=S.give_way_m,
+    help="People step aside for the walker when it comes towards them, keeping this gap "
+    "(m) between the bodies (default: none: they walk their paths whatever it does).",
+)
+@click.option(
     "--personal-space",
     default=W.personal_space_m,
     help="Gap the walker keeps between its body and a person's before it reacts, m.",
@@ -158,6 +164,7 @@ def synth(
     preset,
     lane_walkers,
     timed_crossers,
+    give_way,
     personal_space,
     pass_gap,
     lookahead,
@@ -184,6 +191,7 @@ def synth(
         "overhangs": ("scene__overhangs_per_100m", overhangs),
         "lane_walkers": ("scene__lane_walkers_per_100m", lane_walkers),
         "timed_crossers": ("scene__timed_crossers", timed_crossers),
+        "give_way": ("scene__give_way_m", give_way),
         "personal_space": ("walker__personal_space_m", personal_space),
         "pass_gap": ("walker__pass_gap_m", pass_gap),
         "lookahead": ("walker__lookahead_s", lookahead),

@@ -63,7 +63,6 @@ def test_sight_ground_truth_in_range_and_const_vel_collides(tmp_path):
     gt, cv = res["gt"], res["const_vel"]
     for k, (lo, hi) in SIGHT_GT_COL_DYN.items():
         assert lo <= gt[f"Col_dyn_{k}"] <= hi, (k, gt)
-    assert gt["Col_dyn_35"] < 99.0  # the ground truth itself passes people closely
-    # Pose-only extrapolation meets people too (it does not yet score 5 points below the
-    # ground truth: docs/experiments.md).
-    assert cv["Col_dyn_35"] < 99.0, cv
+    # Pose-only extrapolation walks into the people the ground truth passes or waits for
+    # (and who step aside for it): at least 5 points below on Col_dyn_avg.
+    assert gt["Col_dyn_avg"] - cv["Col_dyn_avg"] >= 5.0, (gt, cv)

@@ -2,13 +2,13 @@
 
 ``sight``: a street where what the walker sees decides where it goes. People walk its own
 lanes end to end both ways (head-on meetings, people ahead and behind), cross 2.5-4 m in
-front of it at most of its passes, and stroll and stand around it; it sees them late
-(1 s ahead) and passes or stops close (no gap between the bodies), so that pose-only
-extrapolation walks into people the ground truth steps around or waits for. Planters in
+front of it at most of its passes, and stroll and stand around it. The walker sees them
+late (0.7 s ahead) and passes them 0.6 m wide or stops for them; the people step aside for
+it too (0.3 m between the bodies), as pedestrians do. So the ground truth keeps clear of
+people while pose-only extrapolation, which reacts to nothing, walks into them. Planters in
 the lanes and awnings at head height (undersides 1.9-2.1 m) on a 6 m walkway make the
 static encounters; stops at the kerbs and the U-turns at the end walls are cued by what
-is ahead. Measured numbers: docs/experiments.md.
-"""
+is ahead. Measured numbers: docs/experiments.md."""
 
 from __future__ import annotations
 
@@ -20,18 +20,20 @@ PRESETS: dict[str, dict[str, object]] = {
         "scene__planters_per_100m": 12.0,
         "scene__overhangs_per_100m": 6.0,
         "scene__crowd_per_100m2": 4.0,
-        "scene__lane_walkers_per_100m": 40.0,
+        "scene__lane_walkers_per_100m": 100.0,
         "scene__timed_crossers": 1.0,
+        "scene__give_way_m": 0.3,
         "walker__personal_space_m": 0.3,
-        "walker__pass_gap_m": 0.0,
-        "walker__lookahead_s": 1.0,
+        "walker__pass_gap_m": 0.6,
+        "walker__lookahead_s": 0.7,
     },
 }
 
 
 # The range the sight preset's ground truth Col_dyn_k (%, exact people, distance variant)
-# keeps: from the paper's real-data GT (97.7 / 93.0 / 85.1) up to 100. Measured on a 45 s
-# street (seed 42): 100.0 / 100.0 / 96.3, Const_Vel 99.4 / 97.8 / 95.1 (docs/experiments.md).
+# keeps: from the paper's real-data GT (97.7 / 93.0 / 85.1) up to 100. Measured from the
+# world alone on six 90 s streets (seeds 31-36): GT 95.3-99.0 on Col_dyn_avg, Const_Vel
+# 5.6-9.5 points below it (docs/experiments.md).
 SIGHT_GT_COL_DYN = {15: (97.7, 100.0), 25: (93.0, 100.0), 35: (85.1, 100.0)}
 
 

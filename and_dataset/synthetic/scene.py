@@ -39,6 +39,9 @@ class SceneOptions:
     # share of the walker's expected passes (one every 8 m) met by an extra crosser timed
     # to cross 2.5-4 m ahead of it, so that it must stop or hurry; 0 leaves none
     timed_crossers: float = 0.0
+    # people step aside for the walker when it comes towards them, keeping this gap (m)
+    # between the bodies (synthetic.give_way); 0: they walk their paths whatever it does
+    give_way_m: float = 0.0
 
     def __post_init__(self):
         if self.length_m < 20:
@@ -51,6 +54,8 @@ class SceneOptions:
                 "crowd_per_100m2, planters_per_100m, overhangs_per_100m and "
                 "lane_walkers_per_100m must be >= 0"
             )
+        if not 0.0 <= self.give_way_m <= 2.0:
+            raise ValueError(f"give_way_m must be in [0, 2], got {self.give_way_m}")
         if not 0.0 <= self.timed_crossers <= 1.0:
             raise ValueError(f"timed_crossers must be in [0, 1], got {self.timed_crossers}")
         if self.zebra_width_m >= self.walkway_width_m - 1.0:
@@ -102,6 +107,9 @@ class Person:
     trousers: np.ndarray  # (3,)
     skin: np.ndarray  # (3,)
     hair: np.ndarray  # (3,)
+    # (times (K,), offsets (K, 2)): side-steps for the walker (``synthetic.give_way``),
+    # added to the path's position by linear interpolation; None: the path as it is
+    dodge: tuple[np.ndarray, np.ndarray] | None = None
 
     # A head is an ellipsoid: forward, sideways and vertical semi-axes (m).
     HEAD_RADII = (0.095, 0.08, 0.115)
@@ -159,10 +167,19 @@ class Person:
         at_start = (d == 0) & (s <= 0)
         heading = np.where(at_end, np.arctan2(end[1], end[0]), heading)
         heading = np.where(at_start, np.arctan2(start[1], start[0]), heading)
+        if self.dodge is not None:
+            dt, dxy = self.dodge
+            xy = xy + np.stack(
+                [np.interp(t, dt, dxy[:, k], left=0.0, right=0.0) for k in range(2)], axis=-1
+            )
         return xy, heading, np.abs(d) * self.speed
 
     def to_json(self) -> dict:
-        out = {k: v for k, v in asdict(self).items() if not isinstance(v, np.ndarray)}
+        out = {
+            k: v for k, v in asdict(self).items() if not isinstance(v, np.ndarray) and k != "dodge"
+        }
+        if self.dodge is not None:
+            out.update(dodge_t=self.dodge[0].tolist(), dodge_xy=self.dodge[1].tolist())
         out.update(
             path_xy=np.round(self.path_xy, 4).tolist(),
             shirt=self.shirt.tolist(),

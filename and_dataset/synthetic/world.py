@@ -12,6 +12,7 @@ from and_dataset.geometry.se3 import interpolate_poses, make_T
 from and_dataset.synthetic import crowd, street
 from and_dataset.synthetic import walker as walk_mod
 from and_dataset.synthetic.devices import rgb_calibration
+from and_dataset.synthetic.give_way import give_way
 from and_dataset.synthetic.options import (
     FIRST_FRAME_NS,
     TRAJECTORY_DT_NS,
@@ -59,6 +60,7 @@ def build_world(opts: SynthOptions) -> World:
     n_traj = int(round(walk_s * 1e9 / TRAJECTORY_DT_NS)) + 1
     traj_t_ns = t0_ns + np.arange(n_traj, dtype=np.int64) * TRAJECTORY_DT_NS
     walk = walk_mod.walk(scene, route, opts.walker, speed, eye, (traj_t_ns - t0_ns) * 1e-9, rng)
+    scene = give_way(scene, walk.t_s, walk.world_T_cpf[:, :2, 3])  # people step aside too
     calibration = rgb_calibration(opts.image_size, opts.camera)
     device_T_cpf = np.asarray(calibration["device_T_cpf"], dtype=np.float64)
     traj_xyz, traj_quat = _trajectory_text(walk.world_T_device(device_T_cpf))

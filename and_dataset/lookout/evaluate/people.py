@@ -174,9 +174,14 @@ class SyntheticPeople:
 
 def _person(cls, d: dict):
     """A ``Person`` from its scene.json entry."""
-    fields = {k: v for k, v in d.items() if k != "head_radii"}
+    fields = {k: v for k, v in d.items() if k not in ("head_radii", "dodge_t", "dodge_xy")}
     for k in ("path_xy", "shirt", "trousers", "skin", "hair"):
         fields[k] = np.asarray(fields[k], dtype=np.float64)
+    if "dodge_t" in d:  # side-steps for the walker (synthetic.give_way)
+        fields["dodge"] = (
+            np.asarray(d["dodge_t"], dtype=np.float64),
+            np.asarray(d["dodge_xy"], dtype=np.float64).reshape(-1, 2),
+        )
     return cls(**fields)
 
 
