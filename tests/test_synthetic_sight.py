@@ -66,3 +66,7 @@ def test_sight_ground_truth_in_range_and_const_vel_collides(tmp_path):
     # Pose-only extrapolation walks into the people the ground truth passes or waits for
     # (and who step aside for it): at least 5 points below on Col_dyn_avg.
     assert gt["Col_dyn_avg"] - cv["Col_dyn_avg"] >= 5.0, (gt, cv)
+    # Static encounters as rare as in the real data (GT Col_stt_avg 88.4): on this street
+    # 97.6 with 3 awnings per 100 m, 76.2 with the 6 of before, under which the walker
+    # stood while it waited for people (six 90 s streets: 90.3 against 79.7).
+    assert gt["Col_stt_avg"] >= 85.0, gt

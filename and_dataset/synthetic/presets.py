@@ -7,8 +7,10 @@ late (0.7 s ahead) and passes them 0.6 m wide or stops for them; the people step
 it too (0.3 m between the bodies), as pedestrians do. So the ground truth keeps clear of
 people while pose-only extrapolation, which reacts to nothing, walks into them. Planters in
 the lanes and awnings at head height (undersides 1.9-2.1 m) on a 6 m walkway make the
-static encounters; stops at the kerbs and the U-turns at the end walls are cued by what
-is ahead. Measured numbers: docs/experiments.md."""
+static encounters: 3 awnings per 100 m, because the walker stands under them while it waits
+for people, and 6 put the ground truth's Col_stt at 77 against the real data's 88. Stops at
+the kerbs and the U-turns at the end walls are cued by what is ahead. Measured numbers:
+docs/experiments.md."""
 
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ PRESETS: dict[str, dict[str, object]] = {
     "sight": {
         "scene__walkway_width_m": 6.0,
         "scene__planters_per_100m": 12.0,
-        "scene__overhangs_per_100m": 6.0,
+        "scene__overhangs_per_100m": 3.0,
         "scene__crowd_per_100m2": 4.0,
         "scene__lane_walkers_per_100m": 100.0,
         "scene__timed_crossers": 1.0,
@@ -33,7 +35,8 @@ PRESETS: dict[str, dict[str, object]] = {
 # The range the sight preset's ground truth Col_dyn_k (%, exact people, distance variant)
 # keeps: from the paper's real-data GT (97.7 / 93.0 / 85.1) up to 100. Measured from the
 # world alone on six 90 s streets (seeds 31-36): GT 95.3-99.0 on Col_dyn_avg, Const_Vel
-# 5.6-9.5 points below it (docs/experiments.md).
+# 5.6-9.5 points below it (docs/experiments.md); with 3 awnings per 100 m, through
+# `and-train eval` on the same streets: GT 97.3-100 on Col_dyn_avg, Const_Vel 4.3-11.5 below.
 SIGHT_GT_COL_DYN = {15: (97.7, 100.0), 25: (93.0, 100.0), 35: (85.1, 100.0)}
 
 
