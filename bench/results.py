@@ -424,10 +424,10 @@ def targets(rows: dict) -> list[dict]:
         )
     else:
         add(text, None, "a row is missing")
-    text = "LookOut's Col_dyn_avg above Const_Vel's"
+    text = "LookOut's Col_dyn_avg above Const_Vel's by more than the seeds' spread"
     if _has(rows, "lookout", "const_vel"):
-        (a, _), (b, _) = m("lookout", "Col_dyn_avg"), m("const_vel", "Col_dyn_avg")
-        add(text, a > b, f"{a:.1f} vs {b:.1f}")
+        (a, sa), (b, sb) = m("lookout", "Col_dyn_avg"), m("const_vel", "Col_dyn_avg")
+        add(text, a - b > sa + sb, f"{a:.1f} ± {sa:.1f} vs {b:.1f} ± {sb:.1f}")
     else:
         add(text, None, "a row is missing")
     pairs = [  # Table 2: (text, better, worse, metric, lower is better)
@@ -455,6 +455,7 @@ def targets(rows: dict) -> list[dict]:
         ),
     ]
     for text, good, bad, metric, lower in pairs:
+        text += ", by more than the seeds' spread"
         if not _has(rows, good, bad):
             add(text, None, "a row is not available in this build")
             continue
@@ -463,8 +464,12 @@ def targets(rows: dict) -> list[dict]:
                 text, None, "no semantic backbone in this build: LookOut's features are raw RGB too"
             )
             continue
-        (a, _), (b, _) = m(good, metric), m(bad, metric)
-        add(text, (a < b) if lower else (a > b), f"{metric} {a:.3f} vs {b:.3f}")
+        (a, sa), (b, sb) = m(good, metric), m(bad, metric)
+        ahead = (b - a) if lower else (a - b)  # an order inside the spread is not a result
+        detail = f"{metric} {a:.3f} ± {sa:.3f} vs {b:.3f} ± {sb:.3f}"
+        if 0 < ahead <= sa + sb:
+            detail += " (ahead, but inside the seeds' spread)"
+        add(text, ahead > sa + sb, detail)
     return out
 
 
@@ -523,6 +528,12 @@ def render_markdown(res: dict) -> str:
         lines.append(_md_row(rows, name, t2m))
     lines += ["", "## Targets", "", "| target | status | numbers |", "|---|---|---|"]
     lines += [f"| {t['target']} | **{t['status']}** | {t['detail']} |" for t in res["targets"]]
+    lines += [
+        "",
+        "A target is met when the means differ by more than the two rows' standard deviations"
+        " over seeds added (a training-free row has none). What was tried where a target is"
+        " not met, and what was measured, is in `docs/experiments.md`.",
+    ]
     lines += ["", "## Commands", "", "```bash", "python bench/results.py --out out/results"]
     lines += [res["eval_command"]]
     for r in rows.values():

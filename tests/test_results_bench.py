@@ -81,3 +81,20 @@ def test_tiny_bench_seeds_resume_and_docs(tmp_path, monkeypatch):
     assert not (out / "done" / "lookout_s1.json").exists()  # nothing was trained
     text = md.read_text()
     assert "| LookOut (seeds 0 of 0, 1) | " in text and "A report of a bench not finished" in text
+
+
+def test_an_order_inside_the_seeds_spread_is_not_a_met_target():
+    bench = _bench()
+
+    def row(label, l1, std):
+        return {"label": label, "L1_trans": {"mean": l1, "std": std, "values": [l1]}}
+
+    def status(rgb_l1):
+        rows = {"lookout": row("LookOut", 0.75, 0.02), "rgb": row("w/o semantic", rgb_l1, 0.02)}
+        hits = [t for t in bench.targets(rows) if t["target"].startswith("semantic features")]
+        return hits[0]["status"], hits[0]["detail"]
+
+    ok, detail = status(0.78)  # 0.03 ahead, spread 0.04: inside it
+    assert ok == "not met" and "inside the seeds' spread" in detail, detail
+    assert status(0.80)[0] == "met"  # 0.05 ahead, beyond the spread
+    assert status(0.74)[0] == "not met" and "inside" not in status(0.74)[1]  # behind
