@@ -413,15 +413,21 @@ def targets(rows: dict) -> list[dict]:
             ok &= b - a > sa + sb
             parts.append(f"{metric} {a:.3f} ± {sa:.3f} vs {b:.3f} ± {sb:.3f}")
         add(text, ok, "; ".join(parts))
-    text = "LookOut+goal best on L1_trans"
+    text = "LookOut+goal best on L1_trans by more than the seeds' spread"
     if _has(rows, "lookout_goal"):
-        best = min(
-            (r["L1_trans"]["mean"], n) for n, r in rows.items() if "missing" not in r and n != "gt"
-        )
-        a = rows["lookout_goal"]["L1_trans"]["mean"]
-        add(
-            text, best[1] == "lookout_goal", f"{a:.3f}; best {rows[best[1]]['label']} {best[0]:.3f}"
-        )
+        a, sa = m("lookout_goal", "L1_trans")
+        others = [
+            n for n, r in rows.items() if "missing" not in r and n not in ("gt", "lookout_goal")
+        ]
+        if others:
+            nxt = min(others, key=lambda n: rows[n]["L1_trans"]["mean"])
+            b, sb = m(nxt, "L1_trans")
+            detail = f"{a:.3f} ± {sa:.3f}; next {rows[nxt]['label']} {b:.3f} ± {sb:.3f}"
+            if 0 < b - a <= sa + sb:
+                detail += " (ahead, but inside the seeds' spread)"
+            add(text, b - a > sa + sb, detail)
+        else:
+            add(text, None, "no other row")
     else:
         add(text, None, "a row is missing")
     text = "LookOut's Col_dyn_avg above Const_Vel's by more than the seeds' spread"

@@ -98,3 +98,26 @@ def test_an_order_inside_the_seeds_spread_is_not_a_met_target():
     assert ok == "not met" and "inside the seeds' spread" in detail, detail
     assert status(0.80)[0] == "met"  # 0.05 ahead, beyond the spread
     assert status(0.74)[0] == "not met" and "inside" not in status(0.74)[1]  # behind
+
+
+def test_the_goal_row_is_best_only_beyond_the_spread():
+    bench = _bench()
+
+    def row(label, l1, std):
+        return {"label": label, "L1_trans": {"mean": l1, "std": std, "values": [l1]}}
+
+    def goal_target(astar_l1):
+        rows = {
+            "lookout_goal": row("LookOut+goal", 0.32, 0.01),
+            "astar_lin_ext": row("A*+Lin_Ext", astar_l1, 0.0),
+            "lookout": row("LookOut", 0.75, 0.02),
+        }
+        hit = [t for t in bench.targets(rows) if t["target"].startswith("LookOut+goal best")][0]
+        return hit["status"], hit["detail"]
+
+    assert goal_target(0.325) == (
+        "not met",
+        "0.320 ± 0.010; next A*+Lin_Ext 0.325 ± 0.000 (ahead, but inside the seeds' spread)",
+    )
+    assert goal_target(0.35)[0] == "met"
+    assert goal_target(0.30)[0] == "not met"
