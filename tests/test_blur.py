@@ -226,9 +226,10 @@ def _has_bf16() -> bool:
 
 def test_openvino_against_onnxruntime_float32(face_photo, aria_frames, face_patch):
     """OpenVINO float32 gives onnxruntime's boxes; bf16 (the default where the CPU has it)
-    the same faces with boxes within 0.75 px (measured: 0.58 px, scores 0.005, IoU 0.985),
-    on the photo, a 100 px face in a raw frame, 24-80 px faces in undistorted frames and
-    the empty frames."""
+    the same faces with box corners within 1 % of the face's size (measured on two Xeons
+    with bf16 units: 0.58 px on every face of one; 0.80 % at most on the other, 2.45 px on
+    the 380 px photo face, IoU 0.982 and scores within 0.0063), on the photo, a 100 px face
+    in a raw frame, 24-80 px faces in undistorted frames and the empty frames."""
     raw, und = aria_frames
     images = [face_photo, paste(raw[0], face_patch, 100, 700, 500)[0], *raw, *und]
     for k, (w, x, y) in enumerate([(24, 60, 300), (32, 300, 180), (40, 100, 300), (80, 200, 380)]):
@@ -247,7 +248,8 @@ def test_openvino_against_onnxruntime_float32(face_photo, aria_frames, face_patc
     assert CenterFaceSpec().build().describe()["runtime"].endswith("cpu bf16")  # auto
     for a, b in zip(ref, bf16.detect(images), strict=True):
         assert len(a) == len(b)
-        np.testing.assert_allclose(a.boxes, b.boxes, atol=0.75)
+        size = (a.boxes[:, 2:] - a.boxes[:, :2]).max(axis=1, keepdims=True)
+        assert (np.abs(a.boxes - b.boxes) <= 0.01 * size).all(), (a.boxes, b.boxes)
         np.testing.assert_allclose(a.scores, b.scores, atol=0.0075)
         assert all(iou(p, q) >= 0.98 for p, q in zip(a.boxes, b.boxes, strict=True))
 

@@ -91,6 +91,8 @@ def test_plate_found_as_platedet_itself_finds_it(plate_photo, plates):
 
     ref = Platedet().inference(plate_photo[:, :, ::-1].copy(), 0.25, 0.45, ["boxes"])
     assert ref["boxes"]["boxes"].tolist() == [list(PLATE_BOX)]
+    # OpenVINO in float32 on every CPU (it would run bf16 by itself where the CPU has it)
+    assert PlateSpec(runtime="openvino").build().describe()["runtime"].endswith("cpu f32")
     for runtime in ("openvino", "onnxruntime"):
         (det,) = PlateSpec(runtime=runtime, scales=(1.0,)).build().detect([plate_photo])
         assert det.labels == (LICENSE_PLATE,)

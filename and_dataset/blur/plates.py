@@ -204,7 +204,10 @@ def _openvino_forward(path: Path, threads: int):
         model = core.read_model(str(path))
     except RuntimeError as exc:
         raise InputError(f"OpenVINO cannot load the model ({exc})"[:300], path) from exc
+    # float32 on every CPU: left to itself OpenVINO runs bf16 where the CPU has bf16 units,
+    # which moved the plate photo's box 2 px from platedet's own (0.1 px in float32)
     config = {"PERFORMANCE_HINT": "LATENCY", "ENABLE_CPU_PINNING": False}
+    config["INFERENCE_PRECISION_HINT"] = "f32"
     if threads:
         config["INFERENCE_NUM_THREADS"] = threads
     request = core.compile_model(model, "CPU", config).create_infer_request()
@@ -213,7 +216,7 @@ def _openvino_forward(path: Path, threads: int):
         result = request.infer({0: blob.astype(np.float16)})
         return np.asarray(result[0])[0]
 
-    return forward, f"openvino {ov.__version__.split('-')[0]} cpu"
+    return forward, f"openvino {ov.__version__.split('-')[0]} cpu f32"
 
 
 # -- faces and plates together ------------------------------------------------------------
