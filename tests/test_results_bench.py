@@ -59,6 +59,12 @@ def test_tiny_bench_seeds_resume_and_docs(tmp_path, monkeypatch):
     text = md.read_text()
     assert text == bench.render_markdown(json.loads((out / "results.json").read_text()))
     assert res["commit"][:12] in text and "not available in this build" in text
+    # Each fit's marker names the commit it ran at; a report at another commit says so.
+    marker = json.loads((out / "done" / "lookout_s0.json").read_text())
+    assert marker["commit"] == res["commit"] and res["fit_commits"] == [res["commit"]]
+    assert "every number below is from commit" in text
+    later = {**res, "commit": "f" * 40, "dirty": False}
+    assert f"the fits ran at commit `{res['commit'][:12]}`" in bench.render_markdown(later)
     assert f"{look['L1_trans']['mean']:.2f} ± {look['L1_trans']['std']:.2f}" in text
     # Resume: finished fits and evaluations are skipped; a lost one is redone alone.
     marks = {p.name: p.stat().st_mtime_ns for p in (out / "done").iterdir()}
