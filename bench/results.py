@@ -289,7 +289,6 @@ class Bench:
 
     def run(self) -> dict:
         """Everything not done yet, then ``OUT/results.json``."""
-        commit = self.commit  # the code every fit below runs (a later edit is not theirs)
         t = time.perf_counter()
         if not self.report:
             self.ensure_data()
@@ -338,10 +337,9 @@ class Bench:
             rows[name]["seeds_planned"] = list(self.seeds(run))
             rows[name]["fit_seconds"] = [f["seconds"] for f in fits]
             rows[name]["commands"] = [f["command"] for f in fits]
-            rows[name]["fit_commits"] = [f.get("commit") for f in fits]  # None: not recorded
         result = {
             "kind": "and-bench-results",
-            **commit,
+            **self.commit,
             "made": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "data": {
                 "preset": self.size.data.preset,
@@ -351,9 +349,8 @@ class Bench:
                 "clips": base["methods"]["gt"]["clips"],
                 "seconds": data_s,
             },
-            "fit_commits": sorted(
-                {c for r in rows.values() for c in r.get("fit_commits", []) if c is not None}
-            ),
+            # the commits the fits ran at (markers of older benches have none)
+            "fit_commits": sorted({f.get("commit") for f, _ in done.values()} - {None}),
             "steps": self.size.steps,
             "seeds": {str(k): list(v) for k, v in self.size.seeds.items()},
             "lookout_backbone": lookout_backbone(),
@@ -407,6 +404,18 @@ def targets(rows: dict) -> list[dict]:
         v = rows[name][metric]
         return v["mean"], v["std"]
 
+    def pm(name: str, metric: str, digits: int = 3) -> str:
+        a, sa = m(name, metric)
+        return f"{a:.{digits}f} ± {sa:.{digits}f}"
+
+    def beyond(good: str, bad: str, metric: str, lower: bool = True) -> tuple[bool, str]:
+        """Whether ``good`` leads ``bad`` on ``metric`` by more than their spreads added (an
+        order inside the spread is not a result), and a note where it leads inside it."""
+        (a, sa), (b, sb) = m(good, metric), m(bad, metric)
+        lead = (b - a) if lower else (a - b)
+        note = " (ahead, but inside the seeds' spread)" if 0 < lead <= sa + sb else ""
+        return lead > sa + sb, note
+
     for other in ("egocast", "const_vel"):
         label = rows.get(other, {}).get("label", other)
         text = f"LookOut below {label} on both L1 by more than the seeds' spread"
@@ -415,31 +424,33 @@ def targets(rows: dict) -> list[dict]:
             continue
         parts, ok = [], True
         for metric in ("L1_trans", "L1_rot"):
-            (a, sa), (b, sb) = m("lookout", metric), m(other, metric)
-            ok &= b - a > sa + sb
-            parts.append(f"{metric} {a:.3f} ± {sa:.3f} vs {b:.3f} ± {sb:.3f}")
+            met, note = beyond("lookout", other, metric)
+            ok &= met
+            parts.append(f"{metric} {pm('lookout', metric)} vs {pm(other, metric)}{note}")
         add(text, ok, "; ".join(parts))
     text = "LookOut+goal best on L1_trans by more than the seeds' spread"
     if _has(rows, "lookout_goal"):
-        a, sa = m("lookout_goal", "L1_trans")
         others = [
             n for n, r in rows.items() if "missing" not in r and n not in ("gt", "lookout_goal")
         ]
         if others:
             nxt = min(others, key=lambda n: rows[n]["L1_trans"]["mean"])
-            b, sb = m(nxt, "L1_trans")
-            detail = f"{a:.3f} ± {sa:.3f}; next {rows[nxt]['label']} {b:.3f} ± {sb:.3f}"
-            if 0 < b - a <= sa + sb:
-                detail += " (ahead, but inside the seeds' spread)"
-            add(text, b - a > sa + sb, detail)
+            met, note = beyond("lookout_goal", nxt, "L1_trans")
+            label = rows[nxt]["label"]
+            detail = f"{pm('lookout_goal', 'L1_trans')}; next {label} {pm(nxt, 'L1_trans')}"
+            add(text, met, detail + note)
         else:
             add(text, None, "no other row")
     else:
         add(text, None, "a row is missing")
     text = "LookOut's Col_dyn_avg above Const_Vel's by more than the seeds' spread"
     if _has(rows, "lookout", "const_vel"):
-        (a, sa), (b, sb) = m("lookout", "Col_dyn_avg"), m("const_vel", "Col_dyn_avg")
-        add(text, a - b > sa + sb, f"{a:.1f} ± {sa:.1f} vs {b:.1f} ± {sb:.1f}")
+        met, note = beyond("lookout", "const_vel", "Col_dyn_avg", lower=False)
+        add(
+            text,
+            met,
+            f"{pm('lookout', 'Col_dyn_avg', 1)} vs {pm('const_vel', 'Col_dyn_avg', 1)}{note}",
+        )
     else:
         add(text, None, "a row is missing")
     pairs = [  # Table 2: (text, better, worse, metric, lower is better)
@@ -476,12 +487,8 @@ def targets(rows: dict) -> list[dict]:
                 text, None, "no semantic backbone in this build: LookOut's features are raw RGB too"
             )
             continue
-        (a, sa), (b, sb) = m(good, metric), m(bad, metric)
-        ahead = (b - a) if lower else (a - b)  # an order inside the spread is not a result
-        detail = f"{metric} {a:.3f} ± {sa:.3f} vs {b:.3f} ± {sb:.3f}"
-        if 0 < ahead <= sa + sb:
-            detail += " (ahead, but inside the seeds' spread)"
-        add(text, ahead > sa + sb, detail)
+        met, note = beyond(good, bad, metric, lower)
+        add(text, met, f"{metric} {pm(good, metric)} vs {pm(bad, metric)}{note}")
     return out
 
 

@@ -89,11 +89,13 @@ def test_tiny_bench_seeds_resume_and_docs(tmp_path, monkeypatch):
     assert "| LookOut (seeds 0 of 0, 1) | " in text and "A report of a bench not finished" in text
 
 
+def row(label: str, l1: float, std: float) -> dict:
+    """A bench row with only its L1_trans mean and spread."""
+    return {"label": label, "L1_trans": {"mean": l1, "std": std, "values": [l1]}}
+
+
 def test_an_order_inside_the_seeds_spread_is_not_a_met_target():
     bench = _bench()
-
-    def row(label, l1, std):
-        return {"label": label, "L1_trans": {"mean": l1, "std": std, "values": [l1]}}
 
     def status(rgb_l1):
         rows = {"lookout": row("LookOut", 0.75, 0.02), "rgb": row("w/o semantic", rgb_l1, 0.02)}
@@ -108,9 +110,6 @@ def test_an_order_inside_the_seeds_spread_is_not_a_met_target():
 
 def test_the_goal_row_is_best_only_beyond_the_spread():
     bench = _bench()
-
-    def row(label, l1, std):
-        return {"label": label, "L1_trans": {"mean": l1, "std": std, "values": [l1]}}
 
     def goal_target(astar_l1):
         rows = {

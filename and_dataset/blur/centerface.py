@@ -257,6 +257,17 @@ def import_openvino():
     return onnx, openvino
 
 
+def openvino_cpu_config(precision: str, threads: int) -> dict:
+    """OpenVINO's CPU settings for one detector: the precision always named (left out,
+    OpenVINO picks bf16 by itself where the CPU has it), latency first, no pinning (pinned,
+    every process would take the same core), ``threads`` (0: OpenVINO's choice)."""
+    config = {"INFERENCE_PRECISION_HINT": precision, "PERFORMANCE_HINT": "LATENCY"}
+    config["ENABLE_CPU_PINNING"] = False
+    if threads:
+        config["INFERENCE_NUM_THREADS"] = threads
+    return config
+
+
 def _openvino_forward(path: Path, threads: int, precision: str):
     """A forward pass compiled by OpenVINO once per input shape (static shapes are faster
     than OpenVINO's dynamic ones; frames of a recording share one size)."""
@@ -272,10 +283,7 @@ def _openvino_forward(path: Path, threads: int, precision: str):
         )
     except RuntimeError as exc:
         raise InputError(f"OpenVINO cannot load the model ({exc})"[:300], path) from exc
-    config = {"INFERENCE_PRECISION_HINT": precision, "PERFORMANCE_HINT": "LATENCY"}
-    config["ENABLE_CPU_PINNING"] = False  # pinned, every process would take the same core
-    if threads:
-        config["INFERENCE_NUM_THREADS"] = threads
+    config = openvino_cpu_config(precision, threads)
     compiled: dict[tuple[int, ...], object] = {}
 
     def forward(blob: np.ndarray):

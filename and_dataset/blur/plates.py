@@ -196,7 +196,7 @@ def _ort_forward(path: Path, threads: int):
 
 
 def _openvino_forward(path: Path, threads: int):
-    from and_dataset.blur.centerface import import_openvino
+    from and_dataset.blur.centerface import import_openvino, openvino_cpu_config
 
     _, ov = import_openvino()
     core = ov.Core()
@@ -204,12 +204,9 @@ def _openvino_forward(path: Path, threads: int):
         model = core.read_model(str(path))
     except RuntimeError as exc:
         raise InputError(f"OpenVINO cannot load the model ({exc})"[:300], path) from exc
-    # float32 on every CPU: left to itself OpenVINO runs bf16 where the CPU has bf16 units,
-    # which moved the plate photo's box 2 px from platedet's own (0.1 px in float32)
-    config = {"PERFORMANCE_HINT": "LATENCY", "ENABLE_CPU_PINNING": False}
-    config["INFERENCE_PRECISION_HINT"] = "f32"
-    if threads:
-        config["INFERENCE_NUM_THREADS"] = threads
+    # float32 on every CPU: in bf16 the plate photo's box moved 2 px off platedet's own
+    # (0.1 px in float32)
+    config = openvino_cpu_config("f32", threads)
     request = core.compile_model(model, "CPU", config).create_infer_request()
 
     def forward(blob: np.ndarray):
