@@ -186,3 +186,36 @@ def test_segment_refuses_a_wrong_depth_file(built, tmp_path):
     with pytest.raises(InputError, match="depth file cannot be read"):
         build_dataset([copy], tmp_path / "ds", CFG, progress=False)
     assert not (tmp_path / "ds").exists()
+
+
+def test_stored_depth_reads_row_groups_of_any_size(built, tmp_path):
+    """Col_dyn's and A*'s depth reader on a shard another writer left with uneven row
+    groups: every frame's depth is its own PNG, as the whole-table read gives it."""
+    from and_dataset.lookout.evaluate.people import StoredDepth
+
+    _, ds, _, written = built
+    ds2 = tmp_path / "ds"
+    shutil.copytree(ds, ds2)
+    t = frames_table(ds2)
+    path = ds2 / "shards" / "00000.frames.parquet"
+    with pq.ParquetWriter(path, t.schema, compression="zstd") as w:
+        start, k = 0, 0
+        while start < t.num_rows:
+            n = (3, 7, 5)[k % 3]
+            w.write_table(t.slice(start, n))
+            start, k = start + n, k + 1
+    md = pq.ParquetFile(path).metadata
+    assert [md.row_group(g).num_rows for g in range(md.num_row_groups)][:3] == [3, 7, 5]
+    files = json.loads((ds2 / "meta" / "shards.json").read_text())
+    for f in files:
+        if f["file"] == "shards/00000.frames.parquet":
+            f["bytes"], f["sha256"] = path.stat().st_size, sha256_file(path)
+    (ds2 / "meta" / "shards.json").write_text(json.dumps(files))
+    depth = StoredDepth(AndDataset(ds2))
+    rid = t["recording_id"][0].as_py()
+    for fi in t["frame_index"].to_pylist()[::-1]:  # backwards: every group re-read
+        if fi not in written:
+            assert not depth.has(rid, fi)
+            continue
+        got = depth.read(rid, fi)
+        np.testing.assert_array_equal(got, decode_depth_png(written[fi], "reference"))

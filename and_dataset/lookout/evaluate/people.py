@@ -25,7 +25,13 @@ from and_dataset.core.depth_png import DEPTH_SHARD_COLUMN, decode_depth_png
 from and_dataset.core.errors import AndError, InputError
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.shards.depth_frames import resize_depth
-from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+from and_dataset.shards.reader import (
+    AndDataset,
+    fixed_to_numpy,
+    locate_row,
+    read_row_group,
+    row_group_starts,
+)
 
 
 class PeopleProvider(Protocol):
@@ -315,12 +321,12 @@ class StoredDepth:
         number, row = self._index()[(recording_id, int(frame_index))]
         path = self.ds.shards_by_number[number].frames
         pf = self.ds.open_parquet(path, "frames")
-        size = pf.metadata.row_group(0).num_rows
-        key = (number, row // size)
+        g, inside = locate_row(row_group_starts(pf), row, path)  # groups of any sizes
+        key = (number, g)
         if self._group is None or self._group[0] != key:
-            col = pf.read_row_group(key[1], columns=[DEPTH_SHARD_COLUMN])[DEPTH_SHARD_COLUMN]
+            col = read_row_group(pf, g, [DEPTH_SHARD_COLUMN], path)[DEPTH_SHARD_COLUMN]
             self._group = (key, col.to_pylist())
-        blob = self._group[1][row - key[1] * size]
+        blob = self._group[1][inside]
         return decode_depth_png(blob, f"{path}: {recording_id} frame {frame_index}")
 
 
