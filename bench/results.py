@@ -62,6 +62,9 @@ ROOT = Path(__file__).resolve().parents[1]
 BASELINES = {"const_vel": "Const_Vel", "lin_ext": "Lin_Ext", "gt": "GT"}
 GOAL_BASELINES = {"astar_lin_ext": "A*+Lin_Ext"}
 ORACLE, ORACLE_LABEL = "oracle", "Oracle (re-simulated)"
+# the straight line to the goal: what A* gives where nothing is in the way, and what the
+# +goal model's line prior starts from (its own evaluation, beside the paper's baselines)
+LINE_GOAL, LINE_GOAL_LABEL = "line_goal", "Line to goal+Lin_Ext"
 VOXEL_XZ_M = 0.25  # the model's X / Z voxel: A* plans on the same grid
 
 COMMON = [
@@ -349,6 +352,9 @@ class Bench:
             rows[m] = report.row(label, [base["methods"][m]], goal=goal, learned=False)
             rows[m] |= {"eval": "baselines", "method": m}
         self.clips = base["methods"]["gt"]["clips"]
+        [(method, metrics)] = self.evaluate(LINE_GOAL, [LINE_GOAL])["methods"].items()
+        rows[LINE_GOAL] = report.row(LINE_GOAL_LABEL, [metrics], goal=True, learned=False)
+        rows[LINE_GOAL] |= {"eval": LINE_GOAL, "method": method}
         missing = None
         if not oracle_registered():
             missing = "not available in this build (and-train eval has no `oracle` method)"
@@ -416,7 +422,7 @@ class Bench:
             rows[name]["commands"] = [f["command"] for f in fits]
         report.gap_shares(rows)
         fit_keys = [f"{n}_s{s}" for n, s in done]
-        evals = ["baselines"] + ([ORACLE] if "missing" not in rows[ORACLE] else [])
+        evals = ["baselines", LINE_GOAL] + ([ORACLE] if "missing" not in rows[ORACLE] else [])
         records = [done[t][0] for t in done] + [self.eval_record(k) for k in evals + fit_keys]
         # the commits the fits and evaluations ran at (markers of older benches have none)
         marks = {(r["commit"], r["dirty"]) for r in records if r and "commit" in r}
@@ -439,6 +445,7 @@ class Bench:
             "lookout_backbone": lookout_backbone(),
             "eval_commands": [
                 shlex.join(self.eval_argv("baselines", [*BASELINES, *GOAL_BASELINES])),
+                shlex.join(self.eval_argv(LINE_GOAL, [LINE_GOAL])),
                 shlex.join(self.eval_argv("KEY", ["run:RUN"])),
             ]
             + ([shlex.join(self.eval_argv(ORACLE, [ORACLE]))] if ORACLE in evals else []),

@@ -27,7 +27,7 @@ GAP_METRICS = ("L1_trans", "L1_rot")
 KIND = "and-bench-results"
 # Table 1: training-free rows, the learned ones, the ground truth; then the goal block
 TABLE1 = ("const_vel", "lin_ext", "oracle", "egocast", "lookout", "gt")
-TABLE1_GOAL = ("astar_lin_ext", "lookout_goal")
+TABLE1_GOAL = ("line_goal", "astar_lin_ext", "lookout_goal")
 TABLE2 = ("pcd_only", "rgb_pcd", "depth_only", "rgb_depth", "rgb", "egocast_rgb", "2d_only")
 TABLE2 += ("3d_conv", "lookout", "gt")
 # The committed copy of a bench: results.json (written last) and every fit's small files.
@@ -304,7 +304,7 @@ def render_markdown(res: dict) -> str:
     lines += ["|---" * (len(METRICS) + 1) + "|"]
     lines += [_md_row(rows, n, METRICS) for n in TABLE1]
     lines += ["| *with goal* |" + " |" * len(METRICS)]
-    lines += [_md_row(rows, n, METRICS) for n in TABLE1_GOAL]
+    lines += [_md_row(rows, n, METRICS) for n in TABLE1_GOAL if n in rows]  # older: no line
     lines += ["", "## Table 2", "", "| Method | " + " | ".join(T2_METRICS) + " |", "|---" * 5 + "|"]
     more = [n for n, r in rows.items() if r.get("table") == 2 and n not in TABLE2]
     t2 = [*TABLE2[:-2], *more, *TABLE2[-2:]]  # rows of no fixed place before LookOut and GT

@@ -26,7 +26,8 @@ A = AStarConfig()
 @click.option(
     "--methods",
     default="const_vel,lin_ext,astar_lin_ext,gt",
-    help="Comma-separated methods: const_vel, lin_ext, astar_lin_ext, gt, run:RUN_DIR, and "
+    help="Comma-separated methods: const_vel, lin_ext, astar_lin_ext, line_goal, gt, "
+    "run:RUN_DIR, and "
     "on synthetic recordings oracle (their futures re-walked, docs/metrics.md).",
 )
 @click.option(

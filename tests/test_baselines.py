@@ -82,6 +82,26 @@ def test_gt_is_the_future_and_bad_input_is_refused():
         baselines.lin_ext(past, tp[::-1], tf)
 
 
+def test_line_to_goal_walks_at_a_steady_pace_in_time():
+    """Future times 0.3, 0.6, 1.5 and 2.4 s after the last past one: the head is 1/8, 2/8,
+    5/8 and all of the way to the goal; the rotations are Lin_Ext's; a goal row."""
+    from and_dataset.lookout.evaluate.evaluation import make_predictor
+
+    past, tp, _, _ = split(constant_velocity_track())
+    start = past[-1, :3, 3]
+    tf = tp[-1] + np.array([300, 600, 1500, 2400]) * 1_000_000
+    goal = start + np.array([0.8, -0.16, 3.2])
+    pred = baselines.line_to_goal(past, tp, tf, goal)
+    want = start + np.array(
+        [[0.1, -0.02, 0.4], [0.2, -0.04, 0.8], [0.5, -0.1, 2.0], [0.8, -0.16, 3.2]]
+    )
+    np.testing.assert_allclose(pred[:, :3, 3], want, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(pred[:, :3, :3], baselines.lin_ext(past, tp, tf)[:, :3, :3])
+    assert make_predictor("line_goal", None).uses_goal
+    with pytest.raises(AndError, match="after the last past time"):
+        baselines.line_to_goal(past, tp, tp[-1:], goal)
+
+
 def wall(x0=-1.5, x1=1.5, z=2.0, y=(-1.0, 0.2)) -> np.ndarray:
     """Points of a wall across the walk: X in [x0, x1] at depth z, Y (up) in y."""
     xs, ys = np.meshgrid(np.arange(x0, x1 + 1e-9, 0.05), np.arange(y[0], y[1] + 1e-9, 0.1))

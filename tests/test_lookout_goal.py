@@ -67,3 +67,32 @@ def test_goal_variant_beats_no_goal_at_equal_budget():
         errors[goal] = l1_errors(model, test_set)[0]
     print("L1_trans without / with the goal:", errors)
     assert errors[True] < 0.7 * errors[False]
+
+
+def test_the_line_prior_starts_on_the_straight_line_to_the_goal():
+    """``goal_prior=line``: with the head's last layer at zero, LookOut and EgoCast predict
+    the steady walk to the goal (step k of T2 at k / T2 of the way) and the rotations they
+    predict without the prior; the prior needs the goal."""
+    import numpy as np
+    import pytest
+
+    from and_dataset.lookout.model.config import ConfigError
+
+    clips = goal_clips(6, 3)
+    batch = {k: v for k, v in clips.tensors.items() if k != "future_9d"}
+    line = np.asarray(batch["goal"], np.float64)[:, None] * (np.arange(1, T2 + 1) / T2)[:, None]
+    for kind in ("lookout", "egocast"):
+        outs = {}
+        for prior in ("none", "line"):
+            torch.manual_seed(0)
+            model = build_model(ModelConfig(**CFG, kind=kind, goal=True, goal_prior=prior))
+            last = model.pose_head.mlp[-1] if kind == "lookout" else model.head[-1]
+            with torch.no_grad():
+                last.weight.zero_()
+                outs[prior] = model(batch).detach()
+        # float32: goals up to 3.6 m, a few roundings
+        np.testing.assert_allclose(outs["line"][..., :3].numpy(), line, rtol=0, atol=2e-6)
+        assert float(outs["none"][..., :3].abs().max()) == 0.0
+        torch.testing.assert_close(outs["line"][..., 3:], outs["none"][..., 3:])
+    with pytest.raises(ConfigError, match="model.goal_prior line needs model.goal"):
+        ModelConfig(**CFG, goal_prior="line")

@@ -128,7 +128,8 @@ def test_tiny_bench_seeds_resume_publish_and_docs(tmp_path, monkeypatch):
     fits = [f"{n}_s{s}" for n in ("depth_only", "egocast", "lookout") for s in (0, 1)]
     each = ("config.toml", "eval.json", "eval.run.json", "fit.json", "metrics.csv")
     want = ["eval/baselines.json", "eval/baselines.run.json", "eval/oracle.json"]
-    want += ["eval/oracle.run.json", "results.json"]
+    want += ["eval/oracle.run.json", "eval/line_goal.json", "eval/line_goal.run.json"]
+    want += ["results.json"]
     assert files == sorted(want + [f"fits/{k}/{f}" for k in fits for f in each])
     assert max(p.stat().st_size for p in pub.rglob("*") if p.is_file()) < 64_000
     assert json.loads((pub / "results.json").read_text()) == res

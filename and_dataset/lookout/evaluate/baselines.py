@@ -81,6 +81,22 @@ def gt_future(future: np.ndarray) -> np.ndarray:
     return np.array(future, dtype=np.float64, copy=True)
 
 
+def line_to_goal(
+    past: np.ndarray, t_past_ns: np.ndarray, t_future_ns: np.ndarray, goal: np.ndarray
+) -> np.ndarray:
+    """Translations on the straight line from the head to the goal at a steady pace (the
+    goal at the last future time), rotations by ``lin_ext``: (T2, 4, 4). What
+    ``model.goal_prior = line`` starts from."""
+    _check_past(past, t_past_ns, 2)
+    start = past[-1, :3, 3]
+    t = _seconds(t_future_ns, t_past_ns[-1])
+    if t[-1] <= 0:
+        raise AndError("future times must come after the last past time")
+    poses = lin_ext(past, t_past_ns, t_future_ns)
+    poses[:, :3, 3] = start + (t / t[-1])[:, None] * (np.asarray(goal, np.float64) - start)
+    return poses
+
+
 def astar_lin_ext(
     past: np.ndarray,
     t_past_ns: np.ndarray,

@@ -24,6 +24,7 @@ DISPLAY = {
     "const_vel": "Const_Vel",
     "lin_ext": "Lin_Ext",
     "astar_lin_ext": "A*+Lin_Ext",
+    "line_goal": "Line to goal+Lin_Ext",
     "egocast": "EgoCast",
     "lookout": "LookOut",
     "oracle": "Oracle (re-simulated)",

@@ -102,3 +102,13 @@ class PoseHead(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return self.mlp(x).view(x.shape[0], self.T2, 9)
+
+
+def with_goal_line(out: Tensor, goal: Tensor) -> Tensor:
+    """``out`` (B, T2, 9) with its translations taken as offsets from the straight line to
+    ``goal`` (B, 3) at a steady pace: future step k of T2 at k / T2 of the way (the clip's
+    steps are evenly spaced in time; the goal is the last step's position)."""
+    T2 = out.shape[1]
+    frac = torch.arange(1, T2 + 1, device=out.device, dtype=torch.float32) / T2
+    line = goal.float()[:, None, :] * frac[None, :, None]
+    return torch.cat([out[..., :3].float() + line, out[..., 3:]], dim=-1)

@@ -11,6 +11,7 @@ BACKBONES = ("dinov2", "rgb", "cnn", "none", "synthetic-pretrained")
 VARIANTS = ("bev", "2d-only", "3d-conv")
 SAMPLE_MODES = ("bilinear", "nearest")
 GOAL_EMBEDS = ("mlp", "raw")
+GOAL_PRIORS = ("none", "line")
 
 
 class ConfigError(AndError):
@@ -75,6 +76,9 @@ class ModelConfig:
     goal_embed: str = "mlp"
     # goal_embed mlp only: width of the goal's embedding
     goal_dim: int = 64
+    # what the +goal head's translations are offsets from: none (the head predicts them
+    # whole, as the paper) | line (the straight line to the goal at a steady pace)
+    goal_prior: str = "none"
     # compose predicted rotations onto the last past camera's (hands the head its pitch/roll)
     rot_relative: bool = False
     # add an occupancy channel voxelised from the clip's point cloud (PCD modality)
@@ -101,6 +105,9 @@ class ModelConfig:
         _check_choice("variant", self.variant, VARIANTS)
         _check_choice("sample_mode", self.sample_mode, SAMPLE_MODES)
         _check_choice("goal_embed", self.goal_embed, GOAL_EMBEDS)
+        _check_choice("goal_prior", self.goal_prior, GOAL_PRIORS)
+        if self.goal_prior != "none" and not self.goal:
+            raise ConfigError(f"model.goal_prior {self.goal_prior} needs model.goal = true")
         if len(self.grid_zyx) != 3 or min(self.grid_zyx) < 1:
             raise ConfigError(f"model.grid_zyx must be 3 positive sizes, got {self.grid_zyx}")
         if len(self.voxel_m) != 3 or min(self.voxel_m) <= 0:

@@ -19,6 +19,7 @@ from torch import Tensor, nn
 
 from and_dataset.lookout.model.backbone_base import Backbone, OnBackbone
 from and_dataset.lookout.model.backbones import build_backbone
+from and_dataset.lookout.model.bev import with_goal_line
 from and_dataset.lookout.model.config import ModelConfig
 from and_dataset.lookout.model.losses import matrix_to_rotation_6d, rotation_6d_to_matrix
 
@@ -76,6 +77,8 @@ class EgoCast(OnBackbone):
         if self.cfg.goal:
             x = torch.cat([x, batch["goal"].float()], dim=-1)
         out = self.head(x).view(B, self.cfg.T2, 9) + past[:, -1:]
+        if self.cfg.goal_prior == "line":  # the last past pose is the canonical origin
+            out = with_goal_line(out, batch["goal"])
         R = rotation_6d_to_matrix(out[..., 3:])
         return torch.cat([out[..., :3], matrix_to_rotation_6d(R)], dim=-1)
 

@@ -14,7 +14,14 @@ from torch import Tensor, nn
 
 from and_dataset.lookout.model.backbone_base import Backbone, OnBackbone
 from and_dataset.lookout.model.backbones import build_backbone
-from and_dataset.lookout.model.bev import IDENTITY_6D, LEVEL_CAMERA_6D, BEVNet, PoseHead, Squeeze
+from and_dataset.lookout.model.bev import (
+    IDENTITY_6D,
+    LEVEL_CAMERA_6D,
+    BEVNet,
+    PoseHead,
+    Squeeze,
+    with_goal_line,
+)
 from and_dataset.lookout.model.config import ModelConfig
 from and_dataset.lookout.model.losses import matrix_to_rotation_6d, rotation_6d_to_matrix
 from and_dataset.lookout.model.unproject import (
@@ -134,6 +141,8 @@ class LookOut(OnBackbone):
                 raise ValueError("model.goal is set: the batch needs 'goal' (B, 3)")
             pooled = self.goal_embed(pooled, goal.to(pooled.dtype))
         out = self.pose_head(pooled)  # B, T2, 9
+        if cfg.goal_prior == "line":
+            out = with_goal_line(out, goal)
         if not cfg.rot_relative:  # canonical rotations; the bias starts at the level camera
             R = rotation_6d_to_matrix(out[..., 3:].float())
         else:  # composed onto the last past camera's rotation (canon_R_camera at T1)
