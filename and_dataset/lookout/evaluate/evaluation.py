@@ -198,13 +198,9 @@ def _lin_ext(evalset: EvalSet, arg: str | None, options: dict) -> Predictor:
 
 @register_predictor("line_goal")
 def _line_goal(evalset: EvalSet, arg: str | None, options: dict) -> Predictor:
-    """The straight line to the goal at a steady pace (rotations by Lin_Ext): a goal row."""
-    _no_arg("line_goal", arg)
-    return FunctionPredictor(
-        "line_goal",
-        lambda c: baselines.line_to_goal(c.past, c.t_past_ns, c.t_future_ns, c.goal),
-        uses_goal=True,
-    )
+    _no_arg("line_goal", arg)  # the straight line to the goal at a steady pace: a goal row
+    fn = lambda c: baselines.line_to_goal(c.past, c.t_past_ns, c.t_future_ns, c.goal)  # noqa: E731
+    return FunctionPredictor("line_goal", fn, uses_goal=True)
 
 
 @register_predictor("gt")
