@@ -122,6 +122,13 @@ def runs() -> dict[str, Run]:
         "egocast": Run("EgoCast", 1, look, kind="egocast", backbone=b),  # LookOut's features
         "lookout": Run("LookOut", 1, look, backbone=b),
         "lookout_goal": Run("LookOut+goal", 1, (*look, "model.goal=true"), goal=True, backbone=b),
+        "lookout_goal_line": Run(  # the head's translations offset from the line to the goal
+            "LookOut+goal (line prior)",
+            1,
+            (*look, "model.goal=true", "model.goal_prior=line"),
+            goal=True,
+            backbone=b,
+        ),
         "pcd_only": Run("PCD only", 2, ("model.backbone=none", "model.occupancy=true")),
         "rgb_pcd": Run("RGB+PCD", 2, (*look, "model.occupancy=true"), backbone=b),
         "depth_only": Run(
@@ -136,7 +143,8 @@ def runs() -> dict[str, Run]:
 
 
 # the order fits are run in within a table and seed (rows the targets compare first)
-PRIORITY = ("lookout", "egocast", "lookout_goal", "rgb", "egocast_rgb", "2d_only", "rgb_depth")
+PRIORITY = ("lookout", "egocast", "lookout_goal", "lookout_goal_line", "rgb", "egocast_rgb")
+PRIORITY += ("2d_only", "rgb_depth")
 PRIORITY += ("rgb_pcd", "pcd_only", "depth_only", "3d_conv")
 
 

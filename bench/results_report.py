@@ -27,7 +27,7 @@ GAP_METRICS = ("L1_trans", "L1_rot")
 KIND = "and-bench-results"
 # Table 1: training-free rows, the learned ones, the ground truth; then the goal block
 TABLE1 = ("const_vel", "lin_ext", "oracle", "egocast", "lookout", "gt")
-TABLE1_GOAL = ("line_goal", "astar_lin_ext", "lookout_goal")
+TABLE1_GOAL = ("line_goal", "astar_lin_ext", "lookout_goal", "lookout_goal_line")
 TABLE2 = ("pcd_only", "rgb_pcd", "depth_only", "rgb_depth", "rgb", "egocast_rgb", "2d_only")
 TABLE2 += ("3d_conv", "lookout", "gt")
 # The committed copy of a bench: results.json (written last) and every fit's small files.
@@ -108,20 +108,23 @@ def targets(rows: dict, lookout_backbone: str) -> list[dict]:
             ok &= met
             parts.append(f"{metric} {pm('lookout', metric)} vs {pm(other, metric)}{note}")
         add(text, ok, "; ".join(parts))
-    text = "LookOut+goal best on L1_trans by more than the seeds' spread"
-    if _has(rows, "lookout_goal"):
-        skip = ("gt", "oracle", "lookout_goal")  # the ground truth and the floor are no rivals
+    for goal_row in ("lookout_goal", "lookout_goal_line"):
+        if goal_row not in rows:  # a bench from before the line prior
+            continue
+        label = rows[goal_row]["label"]
+        text = f"{label} best on L1_trans by more than the seeds' spread"
+        if not _has(rows, goal_row):
+            add(text, None, "a row is missing")
+            continue
+        skip = ("gt", "oracle", goal_row)  # the ground truth and the floor are no rivals
         others = [n for n, r in rows.items() if "missing" not in r and n not in skip]
-        if others:
-            nxt = min(others, key=lambda n: rows[n]["L1_trans"]["mean"])
-            met, note = beyond("lookout_goal", nxt, "L1_trans")
-            label = rows[nxt]["label"]
-            detail = f"{pm('lookout_goal', 'L1_trans')}; next {label} {pm(nxt, 'L1_trans')}"
-            add(text, met, detail + note)
-        else:
+        if not others:
             add(text, None, "no other row")
-    else:
-        add(text, None, "a row is missing")
+            continue
+        nxt = min(others, key=lambda n: rows[n]["L1_trans"]["mean"])
+        met, note = beyond(goal_row, nxt, "L1_trans")
+        detail = f"{pm(goal_row, 'L1_trans')}; next {rows[nxt]['label']} {pm(nxt, 'L1_trans')}"
+        add(text, met, detail + note)
     text = "LookOut's Col_dyn_avg above Const_Vel's by more than the seeds' spread"
     if _has(rows, "lookout", "const_vel"):
         met, note = beyond("lookout", "const_vel", "Col_dyn_avg", lower=False)
