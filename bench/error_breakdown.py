@@ -111,7 +111,7 @@ def breakdown(eval_dir: Path) -> dict:
             tr, rot = trans_errors(pred, gt).mean(1), rot_errors(pred, gt).mean(1)
             vals = {"all": (tr.mean(), rot.mean())}
             vals |= {c: (tr[cls == c].mean(), rot[cls == c].mean()) for c in CLASSES}
-            per_seed.append(vals)
+            per_seed.append(vals | {"pace": pace(pred[cls == "steady"], gt[cls == "steady"])})
         row = {"label": label, "seeds": len(files)}
         for c in ("all", *CLASSES):
             if res["clips"].get(c, 1) == 0:
@@ -119,8 +119,30 @@ def breakdown(eval_dir: Path) -> dict:
             arr = np.array([s[c] for s in per_seed])  # seeds, 2
             std = arr.std(0, ddof=1) if len(arr) > 1 else np.zeros(2)
             row[c] = {"L1_trans": [arr[:, 0].mean(), std[0]], "L1_rot": [arr[:, 1].mean(), std[1]]}
+        paces = np.array([s["pace"] for s in per_seed])  # seeds, 3
+        std = paces.std(0, ddof=1) if len(paces) > 1 else np.zeros(3)
+        row["pace"] = {k: [paces[:, i].mean(), std[i]] for i, k in enumerate(PACE)}
         res["rows"][key] = row
     return res
+
+
+PACE = ("distance_error_m", "slope", "r")
+
+
+def pace(pred: np.ndarray, gt: np.ndarray) -> tuple[float, float, float]:
+    """How well a method knows the walker's own pace on clips that walk on: the mean
+    absolute error of the distance covered at the last future step (ground plane), and the
+    least-squares slope and correlation of its distance against the ground truth's (1 and 1:
+    it reads the pace exactly; 0: it predicts one pace for every clip)."""
+    d = np.linalg.norm(pred[:, -1, [0, 2], 3], axis=1)
+    g = np.linalg.norm(gt[:, -1, [0, 2], 3], axis=1)
+    if len(g) < 2 or g.std() == 0 or d.std() == 0:
+        return float(np.abs(d - g).mean()) if len(g) else float("nan"), float("nan"), float("nan")
+    return (
+        float(np.abs(d - g).mean()),
+        float(np.polyfit(g, d, 1)[0]),
+        float(np.corrcoef(g, d)[0, 1]),
+    )
 
 
 def table(res: dict, metric: str) -> str:
@@ -137,6 +159,20 @@ def table(res: dict, metric: str) -> str:
     return "\n".join(lines)
 
 
+def pace_table(res: dict) -> str:
+    """A markdown table of every row's pace on the clips that walk on."""
+    lines = ["| Method | distance error at the last step, m | slope | r |", "|---|---|---|---|"]
+    for row in res["rows"].values():
+        if row["label"] == "GT":
+            continue
+        cells = [row["label"]]
+        for k in PACE:
+            m, s = row["pace"][k]
+            cells.append(f"{m:.3f} ± {s:.3f}" if row["seeds"] > 1 else f"{m:.3f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--eval", type=Path, required=True, help="the results bench's eval folder")
@@ -148,6 +184,8 @@ def main(argv: list[str] | None = None) -> dict:
     for metric in ("L1_trans", "L1_rot"):
         print(f"\n{metric} by the clip's future (clips per class in brackets)\n")
         print(table(res, metric))
+    print(f"\nThe walker's pace on the {res['clips']['steady']} clips that walk on\n")
+    print(pace_table(res))
     if args.json:
         args.json.write_text(json.dumps(res, indent=1, default=float) + "\n")
     return res
