@@ -76,6 +76,13 @@ _BENCH = SynthDatasetConfig(locations=())
     f"camera [default: the synthetic benchmark's, {_BENCH.focal_px * 64 / _BENCH.frame_px:g} "
     "px at 64].",
 )
+@click.option(
+    "--layouts",
+    default="straight",
+    show_default=True,
+    help="Street layouts to render, comma-separated, street by street in turn (straight, "
+    "junctions): the variety of places the backbone sees, as DINOv2 saw many.",
+)
 @click.option("--threads", type=COUNT, default=1, show_default=True, help="torch CPU threads.")
 @click.option("--overwrite", is_flag=True, help="Replace an earlier weights file of this command.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
@@ -93,6 +100,7 @@ def pretrain_backbone(
     feature_size,
     dim,
     focal,
+    layouts,
     threads,
     overwrite,
     quiet,
@@ -123,6 +131,7 @@ def pretrain_backbone(
             seed=seed,
             focal_px=focal,
             threads=threads,
+            layouts=tuple(x.strip() for x in layouts.split(",") if x.strip()),
         )
     except ValueError as exc:
         raise InputError(f"pretrain-backbone: {exc}") from exc

@@ -261,3 +261,16 @@ def test_runs_and_tables_say_it_is_a_stand_in(tiny, train_dataset, tmp_path):
     r = CliRunner().invoke(main, ev)
     assert r.exit_code == 0, r.output
     assert f"run: {sb.STAND_IN}." in (tmp_path / "ev" / "results.md").read_text()
+
+
+def test_pretraining_frames_come_from_every_layout_named():
+    """``layouts`` street by street in turn: the first street is the straight one of the
+    default, the second a junctions street in place of the default's straight one."""
+    args = (2, 0, 0, 32, 10.0, 1, 1)  # two streets of one frame each
+    plain = pb.render_set(*args, progress=False)
+    mixed = pb.render_set(*args, progress=False, layouts=("straight", "junctions"))
+    assert np.array_equal(mixed["images"][0], plain["images"][0])
+    assert np.array_equal(mixed["labels"][0], plain["labels"][0])
+    assert not np.array_equal(mixed["images"][1], plain["images"][1])
+    with pytest.raises(ValueError, match="layouts must name some of straight, junctions"):
+        pb.PretrainConfig(layouts=("straight", "crescent"))

@@ -40,11 +40,19 @@ class PretrainConfig:
     focal_px: float | None = None  # at image_size; None: the synthetic benchmark's camera
     supersample: int = 2
     threads: int = 1
+    # street layouts the frames come from, street by street in turn (synthetic.LAYOUTS)
+    layouts: tuple[str, ...] = ("straight",)
 
     def __post_init__(self) -> None:
+        from and_dataset.synthetic.scene import LAYOUTS
+
         for name in ("frames", "val_frames", "frames_per_street", "steps", "batch", "threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        object.__setattr__(self, "layouts", tuple(self.layouts))
+        bad = [x for x in self.layouts if x not in LAYOUTS]
+        if not self.layouts or bad:
+            raise ValueError(f"layouts must name some of {', '.join(LAYOUTS)}, got {self.layouts}")
 
 
 def default_focal(image_size: int) -> float:
@@ -71,9 +79,11 @@ def render_set(
     per_street: int,
     supersample: int,
     progress: bool = True,
+    layouts: tuple[str, ...] = ("straight",),
 ) -> dict[str, np.ndarray]:
     """``n`` labelled frames from synthetic streets (varied width, crowd, planters,
-    awnings, eye height), the walker's upright camera every 0.4 s."""
+    awnings, eye height; ``layouts`` street by street in turn), the walker's upright camera
+    every 0.4 s."""
     from tqdm import tqdm
 
     from and_dataset.synthetic import SceneOptions, SynthOptions, build_world
@@ -90,7 +100,7 @@ def render_set(
         unit="frame",
         disable=not progress,
     )
-    for street_seed in _street_seeds(seed, split, streets):
+    for k, street_seed in enumerate(_street_seeds(seed, split, streets)):
         rng = np.random.default_rng(street_seed)
         scene = SceneOptions(
             length_m=60.0,
@@ -98,6 +108,7 @@ def render_set(
             crowd_per_100m2=float(rng.uniform(1.0, 4.0)),
             planters_per_100m=float(rng.uniform(4.0, 14.0)),
             overhangs_per_100m=float(rng.choice([0.0, rng.uniform(2.0, 8.0)])),
+            layout=layouts[k % len(layouts)],
         )
         take = min(per_street, n - i)
         opts = SynthOptions(
@@ -210,8 +221,8 @@ def _pretrain(arch: Arch, cfg: PretrainConfig, progress: bool) -> tuple[dict, di
     focal = cfg.focal_px if cfg.focal_px is not None else default_focal(arch.image_size)
     t0 = time.perf_counter()
     args = (arch.image_size, focal, cfg.frames_per_street, cfg.supersample, progress)
-    train = render_set(cfg.frames, cfg.seed, 0, *args)
-    val = render_set(cfg.val_frames, cfg.seed, 1, *args)
+    train = render_set(cfg.frames, cfg.seed, 0, *args, layouts=cfg.layouts)
+    val = render_set(cfg.val_frames, cfg.seed, 1, *args, layouts=cfg.layouts)
     t_render = time.perf_counter() - t0
     torch.manual_seed(cfg.seed)
     encoder, heads = Encoder(arch), Heads(arch)
