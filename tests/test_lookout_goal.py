@@ -94,5 +94,13 @@ def test_the_line_prior_starts_on_the_straight_line_to_the_goal():
         np.testing.assert_allclose(outs["line"][..., :3].numpy(), line, rtol=0, atol=2e-6)
         assert float(outs["none"][..., :3].abs().max()) == 0.0
         torch.testing.assert_close(outs["line"][..., 3:], outs["none"][..., 3:])
+    # Untrained, the line prior's LookOut walks the line (its last layer's translation rows
+    # start at 1 %), where the paper's head starts far off it (seed 0: 0.009 m and 0.91 m).
+    torch.manual_seed(0)
+    fresh = build_model(ModelConfig(**CFG, goal=True, goal_prior="line"))(batch).detach()
+    off = np.abs(fresh[..., :3].numpy() - line).max()
+    torch.manual_seed(0)
+    paper = build_model(ModelConfig(**CFG, goal=True))(batch).detach()
+    assert off < 0.02 < 0.1 < np.abs(paper[..., :3].numpy()).max()
     with pytest.raises(ConfigError, match="model.goal_prior line needs model.goal"):
         ModelConfig(**CFG, goal_prior="line")

@@ -58,6 +58,10 @@ class LookOut(OnBackbone):
         rot_6d = IDENTITY_6D if cfg.rot_relative else LEVEL_CAMERA_6D
         self.pose_head = PoseHead(c_head, cfg.head_dim, cfg.T2, rot_6d)
         init_after_backbone(self)
+        if cfg.goal_prior == "line":  # the untrained model walks the line (EgoCast's start)
+            with torch.no_grad():
+                last = self.pose_head.mlp[-1].weight.view(cfg.T2, 9, -1)
+                last[:, :3].mul_(0.01)
 
     def volume(
         self,
