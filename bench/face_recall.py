@@ -24,8 +24,9 @@ Then recall in context against exact ground truth: ``--streets`` synthetic stree
 rendered and ingested as ``and-build demo`` does; every stored frame goes through every
 runtime, and each face the ground truth shows (``and_dataset.run.face_recall``: its box
 in the stored frame, occlusion included, and its yaw) counts as found on a detection
-with IoU >= 0.3. One table per runtime, by face width and yaw, and the share found of
-faces >= 16 px wide turned <= 90 degrees from the camera (the demo's recall line).
+with IoU >= 0.3. One table per runtime, by face width and yaw, the share found of
+faces >= 16 px wide turned <= 90 degrees from the camera (the demo's recall line), and the
+boxes that overlap no face the frame shows (IoU < 0.1 with each: blur where no face is).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ from and_dataset.blur.centerface import CenterFaceSpec  # noqa: E402
 from and_dataset.run import face_recall as gt  # noqa: E402
 
 IOU_FOUND = 0.3
+STRAY_IOU = 0.1  # a street detection overlapping no shown face less than this: a stray box
 
 
 def iou(a, b) -> float:
@@ -164,7 +166,7 @@ def street_tables(streets, dets: dict, detectors: dict) -> None:
     n_faces = sum(len(faces) for _, faces in streets)
     print(f"\nsynthetic streets: {len(streets)} walks, {n_frames} stored frames, {n_faces} faces")
     for n, found_dets in dets.items():
-        faces, hit, k = [], [], 0
+        faces, hit, k, stray, total = [], [], 0, 0, 0
         for frames, street_faces in streets:
             boxes = {}
             for index, _ in frames:
@@ -172,12 +174,17 @@ def street_tables(streets, dets: dict, detectors: dict) -> None:
                 k += 1
             faces += street_faces
             hit.append(gt.found(street_faces, boxes))
+            for index, frame_boxes in boxes.items():  # boxes on no face the frame shows
+                shown = [f.box for f in street_faces if f.frame_index == index]
+                total += len(frame_boxes)
+                stray += sum(all(gt.iou(b, f) < STRAY_IOU for f in shown) for b in frame_boxes)
         hit = np.concatenate(hit) if hit else np.zeros(0, bool)
         big = np.array([f.counted for f in faces], dtype=bool)
         share = 100 * hit[big].mean() if big.any() else float("nan")
         version = label_of(n, detectors[n])
         found_big = f"{hit[big].sum()}/{big.sum()} ({share:.1f} %)"
         print(f"\n{version}: faces >= {gt.MIN_WIDTH_PX} px, yaw <= 90 deg found {found_big}")
+        print(f"boxes on no face the frame shows (any size or yaw): {stray} of {total}")
         print("\n".join(gt.recall_table(faces, hit)))
 
 
