@@ -41,6 +41,7 @@ from results import (  # noqa: E402
     ORACLE,
     ORACLE_LABEL,
     runs,
+    write_docs,
 )
 
 from and_dataset.core.errors import AndError, InputError  # noqa: E402
@@ -145,16 +146,18 @@ def pace(pred: np.ndarray, gt: np.ndarray) -> tuple[float, float, float]:
     )
 
 
+def _cell(mean_std: list, seeds: int) -> str:
+    m, s = mean_std
+    return f"{m:.3f} ± {s:.3f}" if seeds > 1 else f"{m:.3f}"
+
+
 def table(res: dict, metric: str) -> str:
     """A markdown table of ``metric`` by class."""
     cols = ["all", *[c for c in CLASSES if res["clips"][c]]]
     head = ["Method", *(f"{c} ({res['clips'][c]})" if c != "all" else "all" for c in cols)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in res["rows"].values():
-        cells = [row["label"]]
-        for c in cols:
-            m, s = row[c][metric]
-            cells.append(f"{m:.3f} ± {s:.3f}" if row["seeds"] > 1 else f"{m:.3f}")
+        cells = [row["label"], *(_cell(row[c][metric], row["seeds"]) for c in cols)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -165,10 +168,7 @@ def pace_table(res: dict) -> str:
     for row in res["rows"].values():
         if row["label"] == "GT":
             continue
-        cells = [row["label"]]
-        for k in PACE:
-            m, s = row["pace"][k]
-            cells.append(f"{m:.3f} ± {s:.3f}" if row["seeds"] > 1 else f"{m:.3f}")
+        cells = [row["label"], *(_cell(row["pace"][k], row["seeds"]) for k in PACE)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -187,7 +187,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"\nThe walker's pace on the {res['clips']['steady']} clips that walk on\n")
     print(pace_table(res))
     if args.json:
-        args.json.write_text(json.dumps(res, indent=1, default=float) + "\n")
+        write_docs(args.json, json.dumps(res, indent=1, default=float) + "\n", "--json")
     return res
 
 

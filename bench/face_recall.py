@@ -174,10 +174,13 @@ def street_tables(streets, dets: dict, detectors: dict) -> None:
                 k += 1
             faces += street_faces
             hit.append(gt.found(street_faces, boxes))
+            shown: dict[int, list] = {}
+            for f in street_faces:
+                shown.setdefault(f.frame_index, []).append(f.box)
             for index, frame_boxes in boxes.items():  # boxes on no face the frame shows
-                shown = [f.box for f in street_faces if f.frame_index == index]
                 total += len(frame_boxes)
-                stray += sum(all(gt.iou(b, f) < STRAY_IOU for f in shown) for b in frame_boxes)
+                on = shown.get(index, [])
+                stray += sum(all(gt.iou(b, f) < STRAY_IOU for f in on) for b in frame_boxes)
         hit = np.concatenate(hit) if hit else np.zeros(0, bool)
         big = np.array([f.counted for f in faces], dtype=bool)
         share = 100 * hit[big].mean() if big.any() else float("nan")

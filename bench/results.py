@@ -535,11 +535,11 @@ def main(argv: list[str] | None = None) -> dict:
     return res
 
 
-def write_docs(path: Path, text: str) -> None:
+def write_docs(path: Path, text: str, option: str = "--docs") -> None:
     """``path`` replaced whole by ``text`` (written beside it, then renamed), never through a
-    symlink."""
+    symlink (``option``: the command line's name for it, in the error)."""
     if path.is_symlink():
-        raise OutputError("is a symlink; --docs must name a file of its own", path)
+        raise OutputError(f"is a symlink; {option} must name a file of its own", path)
     tmp = path.with_name(f".{path.name}.partial")
     tmp.write_text(text)
     os.replace(tmp, path)

@@ -176,28 +176,19 @@ def main() -> None:
 
     ms = cpu_ms_per(whole_stream, [0], a.repeat) / len(gen2.indices)
     images = [gen2.decode(int(i)) for i in gen2.indices]
-    rows += rows_for(
-        "Gen2 2016x1512 H.265",
-        images,
-        upright(gen2, calib2, "projectaria")[1],
-        [("decode projectaria-tools", ms)],
-        detectors,
-        a.repeat,
-    )
+    gen2_rows = [("Gen2 2016x1512 H.265", images, calib2, "decode projectaria-tools", ms)]
     with tempfile.TemporaryDirectory() as tmp:
         big = gen2_at((2560, 1920), Path(tmp))
         if big is not None:
             ms, images = hevc_decode_ms(big, a.repeat)
             k = 2560 / calib2.get_image_size()[0]
             calib_big = calib2.rescale(np.array([2560, 1920]), k)
-            rows += rows_for(
-                "Gen2 2560x1920 H.265 (libx265)",
-                images,
-                upright(gen2, calib_big, "projectaria")[1],
-                [("decode PyAV", ms)],
-                detectors,
-                a.repeat,
+            gen2_rows.append(
+                ("Gen2 2560x1920 H.265 (libx265)", images, calib_big, "decode PyAV", ms)
             )
+    for label, images, calib, decoder, ms in gen2_rows:
+        undistort = upright(gen2, calib, "projectaria")[1]
+        rows += rows_for(label, images, undistort, [(decoder, ms)], detectors, a.repeat)
 
     cam = IngestConfig()
     print(

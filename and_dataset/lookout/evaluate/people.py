@@ -292,6 +292,7 @@ class StoredDepth:
         self.ds = ds
         self._where: dict[tuple[str, int], tuple[int, int]] | None = None
         self._group: tuple[tuple[int, int], list] | None = None
+        self._starts: dict[int, np.ndarray] = {}  # shard -> first row of each row group
 
     @property
     def frames(self) -> int:
@@ -321,7 +322,9 @@ class StoredDepth:
         number, row = self._index()[(recording_id, int(frame_index))]
         path = self.ds.shards_by_number[number].frames
         pf = self.ds.open_parquet(path, "frames")
-        g, inside = locate_row(row_group_starts(pf), row, path)  # groups of any sizes
+        if number not in self._starts:  # groups of any sizes, from the file's metadata
+            self._starts[number] = row_group_starts(pf)
+        g, inside = locate_row(self._starts[number], row, path)
         key = (number, g)
         if self._group is None or self._group[0] != key:
             col = read_row_group(pf, g, [DEPTH_SHARD_COLUMN], path)[DEPTH_SHARD_COLUMN]
