@@ -1,5 +1,6 @@
-"""The junctions street family: side streets the walker turns into, seen before it turns;
-people on every walkway; the straight family unchanged."""
+"""The junctions street family: side streets the walker turns into where a fence closes the
+main walkway, fence and side street seen before it turns; people on every walkway, none
+through a fence; the straight family unchanged."""
 
 from __future__ import annotations
 
@@ -15,7 +16,9 @@ from and_cli.build import main as and_build
 from and_dataset.lookout.train.pipeline import Location, SynthDatasetConfig, build_synthetic_dataset
 from and_dataset.synthetic import SceneOptions, SynthOptions, build_world, crowd, replace, street
 from and_dataset.synthetic import walker as walker_mod
+from and_dataset.synthetic.junctions import closures
 from and_dataset.synthetic.labels import (
+    FACADE_CLASS,
     GROUND,
     SKY,
     pinhole_rays,
@@ -115,11 +118,14 @@ def test_each_corner_is_in_view_a_second_before_the_turn_begins(world, seed, dur
 
 
 def test_the_rendered_frame_before_a_corner_shows_the_side_street(world):
-    """The frame 1 s before a turn against the same frame with the opening walled up: the
-    pixels that change are many, see farther, and show the side street's ground and walls."""
+    """The frame 1-2.5 s before a turn that shows most of the side street, against the same
+    frame with the opening walled up: the pixels that change are many, see farther, and
+    show the side street's ground and walls."""
     scene = world.scene
     k, t0 = _turns_into_side_streets(world)[0]
-    f = _frame_at(world, t0 - 1.0)
+    leads = np.arange(1.0, 2.51, 0.25)
+    lead = leads[np.argmax([_share_seen(world, k, t0 - v) for v in leads])]
+    f = _frame_at(world, t0 - lead)
     cam = upright_world_T_cameras(world)[f]
     t = float(world.walk_time(world.frame_t_ns[f]))
     hw = scene.half_width
@@ -144,9 +150,88 @@ def test_the_rendered_frame_before_a_corner_shows_the_side_street(world):
     far = changed & (open_.label != SKY)  # the rest: sky over the side street
     gain = open_.depth[far] - shut.depth[far]
     assert gain.min() > -1e-3 and np.median(gain) > 1.0  # the walls only took depth away
-    assert (open_.label[changed] == GROUND).mean() > 0.2  # the side street's paving
+    # the side street's paving and its walls, the rest people (measured at seed 7: 18 % of
+    # the frame changed, 7.6 % of it ground, 81 % facade)
+    shown = open_.label[changed]
+    assert (shown == GROUND).mean() > 0.05
+    assert np.isin(shown, (GROUND, FACADE_CLASS)).mean() > 0.8
     diff = np.abs(open_.image.astype(int) - shut.image.astype(int)).sum(-1)
     assert np.median(diff[changed]) > 60  # colour channels summed, 0-765
+
+
+def _fence_xs(scene) -> list[float]:
+    b = scene.boxes
+    return [
+        float(b.lo[i, 0] + b.hi[i, 0]) / 2 for i, k in enumerate(scene.box_kinds) if k == "fence"
+    ]
+
+
+def _share_on_fence(world, t_s: float) -> float:
+    """Share of the stored camera's rays at the frame before ``t_s`` that, cast against the
+    scene as it is then (people included), end on a fence."""
+    scene = world.scene
+    f = _frame_at(world, t_s)
+    prims = primitives_at(
+        scene, people_state(scene.people, float(world.walk_time(world.frame_t_ns[f])))
+    )
+    cam = upright_world_T_cameras(world)[f]
+    d = cam[:3, :3] @ pinhole_rays(SIZE, FOCAL)
+    depth, _ = cast_culled(prims, cam[:3, 3], d)
+    hit = cam[:3, 3] + (d * depth).T
+    b = scene.boxes
+    fence = np.array([k == "fence" for k in scene.box_kinds])
+    lo, hi = b.lo[fence] - 0.01, b.hi[fence] + 0.01
+    on = ((hit[:, None, :] >= lo[None]) & (hit[:, None, :] <= hi[None])).all(-1).any(-1)
+    return float(on[np.isfinite(depth)].mean())
+
+
+@pytest.mark.parametrize("seed", [7, 3, 35, 36])
+def test_every_turn_into_a_side_street_is_at_a_fence_seen_before_it(world, seed):
+    """The walker turns into a side street only where a fence closes the main walkway just
+    past its mouth, in the direction it walks, and the fence is in view in every frame 1 to
+    2.5 s before the turn begins (measured: 1.1 % to 4.4 % of the rays, seeds 7, 3, 35
+    and 36 of both junction presets)."""
+    if seed != 7:
+        world = build_world(
+            with_preset(SynthOptions(seed=seed, duration_s=90.0), "sight-junctions")
+        )
+    scene = world.scene
+    fenced = closures(scene)
+    turns = _turns_into_side_streets(world)
+    assert turns
+    for k, t0 in turns:
+        heading = float(np.sign(np.cos(world.walk.body_heading[int(round(t0 / 0.05))])))
+        assert fenced.get(heading) == scene.streets[k, 0], (seed, k, t0, fenced)
+        shares = [_share_on_fence(world, t0 - lead) for lead in np.arange(1.0, 2.51, 0.25)]
+        assert min(shares) > 0.01, (seed, k, t0, shares)
+
+
+@pytest.mark.parametrize("seed", [35, 36])
+def test_nobody_passes_a_fence_and_the_walker_leaves_each_side_street_away_from_it(seed):
+    """On the results bench's test streets (the ``human`` walker, which gets out of a side
+    street within 90 s; the ``sight`` one is slower)."""
+    world = build_world(with_preset(SynthOptions(seed=seed, duration_s=90.0), "human-junctions"))
+    scene = world.scene
+    hw = scene.half_width
+    xs = _fence_xs(scene)
+    assert 1 <= len(xs) <= 2
+    t = np.arange(0.0, 90.0, 0.1)
+    tracks = [(p.person_id, p.state(t)[0]) for p in scene.people]
+    tracks.append(("walker", world.walk.body_xy))
+    for who, xy in tracks:
+        main = xy[np.abs(xy[:, 1]) < hw]
+        for x in xs:
+            assert len(np.unique(np.sign(main[:, 0] - x))) <= 1, (seed, who, x)
+    # out of a side street: walking away from the fence of its junction
+    fenced = closures(scene)
+    walk = world.walk
+    x, y = walk.body_xy.T
+    left = np.flatnonzero((np.abs(y[1:]) < hw - 0.5) & (np.abs(y[:-1]) >= hw - 0.5)) + 1
+    assert len(left) >= 1
+    for i in left:
+        j = min(i + 80, len(x) - 1)  # 4 s on
+        ((heading, c),) = [(h, c) for h, c in fenced.items() if abs(x[i] - c) < hw]
+        assert (x[j] - x[i]) * heading < -1.0, (seed, i, heading, x[i], x[j])
 
 
 def test_people_and_walker_stay_on_the_walkways(world):

@@ -250,6 +250,33 @@ def with_people(
     return dataclasses.replace(scene, people=people)
 
 
+def _fenced_in(path: np.ndarray, fences: list[float], radius: float) -> np.ndarray:
+    """The longest run of a main-walkway path (x along it) that keeps ``radius`` + 0.3 m
+    from every fence across the walkway at those x: people turn back at a fence."""
+    keep = np.ones(len(path), dtype=bool)
+    for x in fences:
+        keep &= np.abs(path[:, 0] - x) > radius + 0.3
+    # runs of kept points not split by a fence between them
+    side = np.stack([np.sign(path[:, 0] - x) for x in fences], axis=1) if fences else None
+    best, start = (0, 0), None
+    for i in range(len(path) + 1):
+        same = (
+            i < len(path)
+            and keep[i]
+            and (start is None or side is None or (side[i] == side[start]).all())
+        )
+        if same and start is None:
+            start = i
+        elif not same and start is not None:
+            if i - start > best[1] - best[0]:
+                best = (start, i)
+            start = i if i < len(path) and keep[i] else None
+    run = path[best[0] : best[1]]
+    if len(run) < 2:
+        raise ValueError("a path on the main walkway has no stretch between its fences")
+    return run
+
+
 def _junction_people(
     scene: Scene, rng: np.random.Generator, schedule: list[tuple[float, float, float]]
 ) -> tuple[Person, ...]:
@@ -264,6 +291,11 @@ def _junction_people(
             if a0 <= a <= a1 and abs(e) <= hw:
                 local_schedule[k].append((a, e, t))
                 break
+    fences = [
+        float(scene.boxes.lo[i, 0] + scene.boxes.hi[i, 0]) / 2
+        for i, kind in enumerate(scene.box_kinds)
+        if kind == "fence"
+    ]
     people: list[Person] = []
     for k, street in enumerate(streets):
         ox, oy, ux, uy, _, _, hw = street
@@ -275,6 +307,8 @@ def _junction_people(
         opts = junctions.strip_options(scene.options, streets, k)
         mouths = junctions.strip_mouths(streets, k)
         for p in _people(opts, mouths, local, rng, local_schedule[k]):
+            if k == 0 and len(p.path_xy) > 1:
+                p = dataclasses.replace(p, path_xy=_fenced_in(p.path_xy, fences, p.radius))
             path = np.array([ox, oy]) + p.path_xy[:, :1] * [ux, uy] + p.path_xy[:, 1:] * [-uy, ux]
             people.append(
                 dataclasses.replace(

@@ -1,29 +1,34 @@
-"""The walker's route through a junctions layout: along the main walkway, into some of the
-side streets at the junctions (a rounded corner), to the side street's end and back, out
-again left or right, with U-turns at the main walkway's end walls. Lanes keep right and
-detour around obstacles as on a straight street."""
+"""The walker's route through a junctions layout: along the main walkway between the fences
+that close it (``junctions.closures``; an end wall where a side has none), into the side
+street at each fence (a rounded corner; the one on the walker's right at a crossroads), to
+the side street's end and back, and out again away from the fence, with U-turns at end
+walls. Every turn has its cause in view before it begins: a fence, an end wall. Lanes keep
+right and detour around obstacles as on a straight street."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from and_dataset.synthetic.crowd import detour_profile
+from and_dataset.synthetic.junctions import closures
 from and_dataset.synthetic.route import Route
 from and_dataset.synthetic.scene import Scene
 
 CORNER_RADIUS_M = 1.5  # street corners; U-turns take the lane as radius
-TURN_SHARE = 0.5  # of the junctions the walker passes, those it turns at
 STEP_M = 0.1
 
 
 def _vertices(scene: Scene, lane: float, distance_m: float) -> tuple[list, list]:
     """Corner points of the lane polyline, and for each segment after a vertex the
     (street index, lateral lane offset in its frame) it follows, or None (a U-turn)."""
-    streets, rng = scene.streets, np.random.default_rng(scene.route_seed)
+    streets = scene.streets
     hw = streets[0, 6]
+    fenced = closures(scene)
     x0, x1 = 3.0, scene.options.length_m - 4.0
+    if -1.0 in fenced:  # start past the fenced junction on the -X side, walking +X
+        x0 = fenced[-1.0] + hw + 1.0
     verts, labels = [np.array([x0, -lane])], []
-    a, heading, total = x0, 1.0, 0.0
+    heading, total = 1.0, 0.0
 
     def add(p, label):
         nonlocal total
@@ -33,26 +38,22 @@ def _vertices(scene: Scene, lane: float, distance_m: float) -> tuple[list, list]
 
     while total < distance_m + 20.0:
         main = (0, -heading * lane)
-        ahead = [
-            k
-            for k in range(1, len(streets))
-            if heading * (streets[k, 0] - a) > hw + 3.0 and rng.random() < TURN_SHARE
-        ]
-        if not ahead:  # to the end wall and back
+        if heading not in fenced:  # to the end wall and back
             end = (x1 + lane) if heading > 0 else (x0 - lane)
             add((end, -heading * lane), main)
             add((end, heading * lane), None)
-            a, heading = end, -heading
+            heading = -heading
             continue
-        k = min(ahead, key=lambda j: heading * (streets[j, 0] - a))
-        c, side, length = streets[k, 0], streets[k, 3], streets[k, 5]
-        y_turn = side * (hw + length - 4.0)
+        c = fenced[heading]
+        sides = {float(streets[k, 3]): k for k in range(1, len(streets)) if streets[k, 0] == c}
+        side = -heading if -heading in sides else heading  # keep right where it can
+        k = sides[side]
+        y_turn = side * (hw + streets[k, 5] - 4.0)
         add((c + side * lane, -heading * lane), main)  # the corner into the side street
         add((c + side * lane, y_turn), (k, -lane))
         add((c - side * lane, y_turn), None)
-        heading = float(rng.choice([-1.0, 1.0]))  # out again: left or right
-        a = c - side * lane
-        add((a, -heading * lane), (k, lane))
+        heading = -heading  # out again, away from the fence
+        add((c - side * lane, -heading * lane), (k, lane))
     return verts, labels
 
 

@@ -2,7 +2,10 @@
 streets unlike the training ones: the main walkway along +X meets dead-end side streets
 (T-junctions and crossroads) that the walker turns into, between cooler, narrower building
 fronts under another sun, with trees, bins, kiosks, bollards and round planters where the
-straight family has pillars, benches and square planters.
+straight family has pillars, benches and square planters. Fences close the main walkway
+just past one or two junctions (``closures``): there, and only there, the walker turns
+into the side street, and it comes out away from the fence, so every turn has a cause in
+view before it begins.
 
 Each walkway is a strip ``o + a u + e n`` (``Scene.streets``); its furniture is placed in
 the strip's own frame (a along it, e across it) and turned into the world by multiples of
@@ -21,6 +24,9 @@ from and_dataset.synthetic.street import _Builder, _overhangs, _unit, in_roads
 MAIN_ROW_DEPTH_M = 12.0  # building depth along the main walkway, as the straight family
 SIDE_ROW_DEPTH_M = 5.0  # building depth along the side streets
 END_GAP_M = 6.0  # walkway beyond the walker's lanes before an end wall
+FENCE_GAP_M = 0.6  # a closing fence stands this far past the side street's mouth
+FENCE_HEIGHT_M = 2.0  # a site hoarding: the walkway beyond is out of sight
+FENCE_COLOUR = (0.85, 0.2, 0.12)  # site-fence red, unlike anything else on the street
 
 
 def layout(opts: SceneOptions, rng: np.random.Generator) -> np.ndarray:
@@ -135,6 +141,40 @@ def _furniture(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: np.rando
             b.cylinder("planter", (xp, yp), r, 0.0, h, PLANTER, pot, rng.integers(1 << 30))
 
 
+def _fences(b: _Builder, streets: np.ndarray, rng: np.random.Generator):
+    """Fences across the main walkway just past two junctions, next but one at most (one
+    fence where there is one junction): past the nearer one on its -X side, past the
+    farther one on its +X side, so the walker keeps between them (``closures``)."""
+    hw = streets[0, 6]
+    centres = sorted(set(streets[1:, 0]))
+    if not centres:
+        return
+    if len(centres) == 1:
+        picks = [(centres[0], float(rng.choice([-1.0, 1.0])))]
+    else:
+        i = int(rng.integers(0, len(centres) - 1))
+        j = int(rng.integers(i + 1, min(i + 3, len(centres))))  # at most one between
+        picks = [(centres[i], -1.0), (centres[j], 1.0)]
+    for c, d in picks:
+        x = c + d * (hw + FENCE_GAP_M)
+        lo, hi = (x - 0.08, -hw, 0.0), (x + 0.08, hw, FENCE_HEIGHT_M)
+        b.box("fence", lo, hi, BENCH, np.array(FENCE_COLOUR), 0)
+
+
+def closures(scene: Scene) -> dict[float, float]:
+    """The junctions whose main walkway is fenced off past them: {heading along X (+1 or
+    -1): the junction's X}, for each side that has one."""
+    hw = scene.streets[0, 6]
+    out = {}
+    b = scene.boxes
+    for i, kind in enumerate(scene.box_kinds):
+        if kind == "fence":
+            x = float(b.lo[i, 0] + b.hi[i, 0]) / 2
+            c = min(set(scene.streets[1:, 0]), key=lambda v: abs(abs(x - v) - hw - FENCE_GAP_M))
+            out[float(np.sign(x - c))] = float(c)
+    return out
+
+
 def _into_world(dst: _Builder, src: _Builder, street: np.ndarray):
     """``src``'s primitives (strip frame: x along, y across) placed on ``street``."""
     ox, oy, ux, uy = street[:4]
@@ -177,6 +217,7 @@ def build_junction_scene(opts: SceneOptions, rng: np.random.Generator) -> Scene:
         if opts.overhangs_per_100m > 0:
             _overhangs(local, strip_options(opts, streets, k), roads, rng)
         _into_world(b, local, street)
+    _fences(b, streets, rng)
     boxes, box_kinds = b.boxes()
     cylinders, cylinder_kinds = b.cylinders()
     return Scene(
