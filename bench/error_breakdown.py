@@ -111,7 +111,9 @@ def breakdown(eval_dir: Path) -> dict:
                 raise InputError("its clips are not the ground truth's, in its order", f)
             tr, rot = trans_errors(pred, gt).mean(1), rot_errors(pred, gt).mean(1)
             vals = {"all": (tr.mean(), rot.mean())}
-            vals |= {c: (tr[cls == c].mean(), rot[cls == c].mean()) for c in CLASSES}
+            vals |= {
+                c: (tr[cls == c].mean(), rot[cls == c].mean()) for c in CLASSES if (cls == c).any()
+            }
             per_seed.append(vals | {"pace": pace(pred[cls == "steady"], gt[cls == "steady"])})
         row = {"label": label, "seeds": len(files)}
         for c in ("all", *CLASSES):
