@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import NON_NEGATIVE_INT, overwrite_option, user_errors
+from and_cli.ingest_cmd import face_threshold_option
 
 
 @click.command()
@@ -27,21 +28,30 @@ from and_cli.common import NON_NEGATIVE_INT, overwrite_option, user_errors
     "--seed", type=NON_NEGATIVE_INT, default=0, help="Seed of the synthetic scene and walk."
 )
 @click.option("--workers", default=2, type=click.IntRange(min=1), help="Processes for rendering.")
+@face_threshold_option()
 @overwrite_option("Replace the output of an earlier demo at OUT.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
-def demo(out, duration, seed, workers, overwrite, quiet):
+def demo(out, duration, seed, workers, face_threshold, overwrite, quiet):
     """Synthesise a walk (no device, no download), ingest, blur, segment; print a summary."""
     from and_cli.segment_cmd import print_info
     from and_dataset.run.demo import run_demo
 
-    r = run_demo(out, duration, seed, workers, progress=not quiet, overwrite=overwrite)
+    r = run_demo(
+        out,
+        duration,
+        seed,
+        workers,
+        progress=not quiet,
+        overwrite=overwrite,
+        face_threshold=face_threshold,
+    )
     click.echo("")
     click.echo(
         f"demo: {r.frames} frames ingested, {sum(r.clips.values())} clips, "
         f"{r.faces_blurred} face regions blurred"
     )
-    click.echo(f"blur: {r.face_recall.line}")
+    click.echo(f"blur: {r.face_recall.line}; face score threshold {r.face_threshold:g}")
     click.echo(
         "time per stage: "
         + ", ".join(f"{k} {v:.1f} s" for k, v in r.seconds.items())

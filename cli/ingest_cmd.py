@@ -21,6 +21,7 @@ from and_cli.common import (
     user_errors,
     writes,
 )
+from and_dataset.blur.centerface import CenterFaceSpec, centerface_at
 from and_dataset.clips.segment import ClipConfig
 from and_dataset.core.atomic import INGESTED, check_container
 from and_dataset.core.errors import AndError, InputError
@@ -35,6 +36,20 @@ from and_dataset.sources.manifest import RecordingEntry, read_manifest
 
 D = IngestConfig()
 P = PointFilterConfig()
+
+
+def face_threshold_option(when: str = ""):
+    """``--face-threshold`` of the commands that blur with CenterFace's defaults otherwise
+    (``ingest --blur``, ``run``, ``demo``); None when not given."""
+    return click.option(
+        "--face-threshold",
+        type=click.FloatRange(0, 1, min_open=True),
+        default=None,
+        help=f"{when}CenterFace's face score threshold [default: "
+        f"{CenterFaceSpec.score_threshold}]: lower finds more faces and blurs more that are "
+        "not (docs/performance.md).",
+    )
+
 
 # One --every for ``ingest`` and ``run``: by default keep only the frames of the default
 # clip step (6th at 20 fps, 9th at 30 fps, 3rd at 10 fps).
@@ -173,6 +188,7 @@ every_option = click.option(
     help="Detect and blur faces (CenterFace, the defaults of `and-build blur`) in each frame "
     "before it is encoded, writing the blur log: unblurred pixels never reach disk.",
 )
+@face_threshold_option("With --blur: ")
 @click.option(
     "--plates",
     is_flag=True,
@@ -224,6 +240,7 @@ def ingest(
     workers,
     frame_workers,
     blur,
+    face_threshold,
     plates,
     overwrite,
     quiet,
@@ -235,7 +252,9 @@ def ingest(
     """
     if plates and not blur:
         raise InputError("--plates needs --blur (plates are blurred with the faces)")
-    fused = fused_blur(plates) if blur else None  # a missing model fails before any work
+    if face_threshold is not None and not blur:
+        raise InputError("--face-threshold needs --blur (ingest blurs only with --blur)")
+    fused = fused_blur(plates, face_threshold) if blur else None  # a missing model fails here
     cfg = IngestConfig(
         width=width,
         height=height,
@@ -268,19 +287,20 @@ def ingest(
             RecordingEntry(name or vrs.stem, location, split, vrs=vrs, mps=mps, on_device=on_device)
         ]
     check_container(out, INGESTED, entry_inputs(entries))
-    fused = fused_blur(plates) if blur else None
+    fused = fused_blur(plates, face_threshold) if blur else None
     failures = run_ingest(entries, out, cfg, workers, overwrite, not quiet, frame_workers, fused)
     if failures:
         sys.exit(1)
 
 
-def fused_blur(plates: bool = False):
-    """The ``FusedBlur`` of ``--blur``: CenterFace with ``and-build blur``'s defaults (and
-    the plate detector's, with ``plates``)."""
+def fused_blur(plates: bool = False, face_threshold: float | None = None):
+    """The ``FusedBlur`` of ``--blur``: CenterFace with ``and-build blur``'s defaults, its
+    score threshold ``face_threshold`` where given (and the plate detector's defaults, with
+    ``plates``)."""
     from and_dataset.blur.engine import Engine
     from and_dataset.blur.fused import FusedBlur
 
-    fused = FusedBlur()
+    fused = FusedBlur(spec=centerface_at(face_threshold))
     if plates:
         from and_dataset.blur.plates import FacesAndPlatesSpec
 

@@ -18,7 +18,7 @@ from and_cli.common import (
     user_errors,
     writes,
 )
-from and_cli.ingest_cmd import every_option, run_ingest
+from and_cli.ingest_cmd import every_option, face_threshold_option, run_ingest
 from and_cli.ingest_cmd import fused_blur as make_fused_blur
 from and_cli.segment_cmd import _csv, print_info
 from and_dataset.blur.task import BlurTask
@@ -78,6 +78,7 @@ from and_dataset.sources.manifest import read_manifest
     help="Blur faces inside ingest, before each frame is encoded (unblurred pixels never "
     "reach disk); --separate-blur ingests first and blurs the stored frames after.",
 )
+@face_threshold_option()
 @click.option(
     "--plates",
     is_flag=True,
@@ -138,6 +139,7 @@ def run(
     test_locations,
     overwrite,
     fused_blur,
+    face_threshold,
     plates,
     check,
     require_health,
@@ -173,7 +175,7 @@ def run(
     entries, failures = check_recordings(entries, check_cfg) if check else (entries, [])
     seconds["check"] = time.perf_counter() - t
     t = time.perf_counter()
-    fused = make_fused_blur(plates) if fused_blur else None
+    fused = make_fused_blur(plates, face_threshold) if fused_blur else None
     with runner as ex:
         if ex.remote:  # Ray workers may not share this process's current folder
             work = work.absolute()
@@ -189,7 +191,7 @@ def run(
         if not ready:
             raise InputError("no recording of the manifest passed the checks and ingest", manifest)
         t = time.perf_counter()
-        failures += blur_stage(ready, blur_workers, progress, ex, plates)
+        failures += blur_stage(ready, blur_workers, progress, ex, plates, face_threshold)
     ready = [rec for rec in ready if rec.name not in {name for name, _ in failures}]
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -207,11 +209,17 @@ def run(
 
 
 def blur_stage(
-    ready: list[Path], workers: int, progress: bool, ex, plates: bool = False
+    ready: list[Path],
+    workers: int,
+    progress: bool,
+    ex,
+    plates: bool = False,
+    face_threshold: float | None = None,
 ) -> list[tuple[str, str]]:
     """Blur what ingest left unblurred (``--separate-blur``, or recordings ingested
-    before), each recording one task of ``ex``; the detector starts only when some frame
-    needs it. Returns (name, error) of the recordings whose blur failed."""
+    before), each recording one task of ``ex``, CenterFace at ``face_threshold`` where
+    given; the detector starts only when some frame needs it. Returns (name, error) of the
+    recordings whose blur failed."""
     import json
 
     from and_dataset.blur.records import summary_path, unblurred_frames
@@ -225,7 +233,9 @@ def blur_stage(
                 f"blurred, {summary['boxes']} boxes"
             )
     failures = []
-    task = BlurTask(1, False, plates) if ex.remote else BlurTask(workers, progress, plates)
+    task = BlurTask(1, False, plates, face_threshold)
+    if not ex.remote:
+        task = BlurTask(workers, progress, plates, face_threshold)
     for rec, o in zip(todo, ex.map(task, todo) if todo else [], strict=True):
         if o.error is not None:
             click.echo(f"error: {o.error}", err=True)

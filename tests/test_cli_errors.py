@@ -55,6 +55,17 @@ CASES = [
     ("ingest --folder {recs}/walk --out {new} --focal -1", 1, "bad output camera"),
     ("ingest --folder {recs}/walk --out {new} --max-pose-gap-ms 0", 1, "--max-pose-gap-ms"),
     ("ingest --folder {recs}/walk --out {new} --voxel -1", 1, "--voxel"),
+    (
+        "ingest --folder {recs}/walk --out {new} --face-threshold 0.1",
+        1,
+        "--face-threshold needs --blur",
+    ),
+    ("ingest --folder {recs}/walk --out {new} --blur --face-threshold 1.5", 2, "0<x<=1"),
+    (
+        "run --manifest {tmp}/m_ok.toml --work {new} --out {new2} --face-threshold 0",
+        2,
+        "--face-threshold",
+    ),
     ("ingest --folder {recs}/walk --out {new} --sor-neighbors -2", 1, "--sor-neighbors"),
     ("ingest --folder {recs}/walk --out {new} --workers 0", 2, "--workers"),
     ("ingest --folder {recs}/walk --out {new} --frame-workers 0", 2, "--frame-workers"),

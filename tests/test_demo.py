@@ -9,6 +9,7 @@ import numpy as np
 from click.testing import CliRunner
 
 from and_cli.build import main
+from and_dataset.blur.records import read_blur_records
 from and_dataset.shards.reader import AndDataset
 from and_dataset.shards.validate import validate_dataset
 
@@ -57,3 +58,26 @@ def test_demo_finds_the_faces_it_shows(tmp_path):
     found, visible = int(m.group(1)), int(m.group(2))
     assert visible >= 6
     assert found >= visible - 1
+
+
+def test_demo_face_threshold_finds_the_profile_the_default_misses(tmp_path):
+    """``--face-threshold 0.05``: the profile at yaw 86 degrees that the default 0.2 misses
+    in the first 10 s (test_demo_finds_the_faces_it_shows) is found too, and every blur
+    record says the threshold it ran at (measured on 2026-12-24: 8 of 8 at 0.05,
+    bench/demo_recall.py has the whole walk)."""
+    out = tmp_path / "demo"
+    args = ["demo", "--out", str(out), "--duration", "10", "--quiet", "--face-threshold", "0.05"]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.stderr
+    m = re.search(r"blur: faces found (\d+) of (\d+) visible >= 16 px wide", r.stdout)
+    assert m, r.stdout
+    assert int(m.group(2)) >= 6 and m.group(1) == m.group(2)
+    assert "face score threshold 0.05" in r.stdout
+    records = read_blur_records(out / "work" / "demo_walk")
+    assert records and {rec.thresholds["face"] for rec in records.values()} == {0.05}
+
+
+def test_demo_refuses_a_face_threshold_outside_0_1(tmp_path):
+    r = CliRunner().invoke(main, ["demo", "--out", str(tmp_path / "d"), "--face-threshold", "0"])
+    assert r.exit_code == 2 and "--face-threshold" in r.output and "0<x<=1" in r.output
+    assert not (tmp_path / "d").exists()

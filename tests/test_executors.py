@@ -14,6 +14,7 @@ from test_crash_safety import dataset_bytes
 from test_frame_ranges import recording_bytes
 
 from and_cli.build import main
+from and_dataset.blur.records import read_blur_records
 from and_dataset.core.errors import InputError
 from and_dataset.core.executors import RAY_MISSING, LocalExecutor, RayExecutor, make_executor
 from and_dataset.shards.reader import AndDataset
@@ -148,3 +149,22 @@ def test_a_failing_range_on_ray_fails_its_recording_only(site, ray_instance, tmp
     assert sorted(p.name for p in work.iterdir()) == [".and-work.json", "walk1", "walk2"]
     ours = dataset_bytes(tmp_path / "bad_ds")
     assert ours == dataset_bytes(site / "local_ds")  # the two others, as without walk3
+
+
+@pytest.mark.parametrize("blur", ["--fused-blur", "--separate-blur"])
+def test_run_blurs_at_the_face_threshold_given(site, blur):
+    """``run --face-threshold`` reaches the detector in both blur paths: every blur record of
+    every recording says the threshold it ran at, and the lower threshold boxes at least
+    as many faces as the default (a lower score threshold only adds boxes)."""
+    name = f"thr{blur.strip('-')[:5]}"
+    r = _run(site, name, blur, "--face-threshold", "0.05")
+    assert r.exit_code == 1 and "left out of the dataset (1, see above): missing" in r.stderr
+    default = _run(site, f"{name}_default", blur)
+    assert default.exit_code == 1
+    for walk in ("walk1", "walk2"):
+        low = read_blur_records(site / f"{name}_work" / walk)
+        high = read_blur_records(site / f"{name}_default_work" / walk)
+        assert low and {rec.thresholds["face"] for rec in low.values()} == {0.05}
+        assert {rec.thresholds["face"] for rec in high.values()} == {0.2}
+        assert sorted(low) == sorted(high)
+        assert all(low[i].n_boxes >= high[i].n_boxes for i in low)

@@ -90,6 +90,14 @@ class CenterFaceSpec:
         return CenterFace(self)
 
 
+def centerface_at(score_threshold: float | None = None) -> CenterFaceSpec:
+    """CenterFace with the defaults, at ``score_threshold`` where given (the commands'
+    ``--face-threshold``)."""
+    if score_threshold is None:
+        return CenterFaceSpec()
+    return CenterFaceSpec(score_threshold=score_threshold)
+
+
 class CenterFace:
     """CenterFace in ``cv2.dnn``; ``detect`` runs one forward pass per image size."""
 

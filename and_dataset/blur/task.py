@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from and_dataset.blur.centerface import CenterFaceSpec
+from and_dataset.blur.centerface import centerface_at
 from and_dataset.blur.engine import Engine
 from and_dataset.blur.plates import FacesAndPlatesSpec
 from and_dataset.blur.recording import BlurConfig, blur_recording
@@ -16,14 +16,16 @@ from and_dataset.core.executors import on_close
 _ENGINES: dict[int, Any] = {}  # detector processes per worker count, kept across tasks
 
 
-def _engine(workers: int, plates: bool = False):
-    """One CenterFace engine (with the plate detector for ``plates``) per process, worker
-    count and detector: Ray workers load it once."""
-    if (workers, plates) not in _ENGINES:
-        spec = FacesAndPlatesSpec(CenterFaceSpec()) if plates else CenterFaceSpec()
-        _ENGINES[workers, plates] = Engine(spec, workers).__enter__()
+def _engine(workers: int, plates: bool = False, face_threshold: float | None = None):
+    """One CenterFace engine (with the plate detector for ``plates``; at ``face_threshold``
+    where given) per process, worker count and detector: Ray workers load it once."""
+    key = (workers, plates, face_threshold)
+    if key not in _ENGINES:
+        faces = centerface_at(face_threshold)
+        spec = FacesAndPlatesSpec(faces) if plates else faces
+        _ENGINES[key] = Engine(spec, workers).__enter__()
         on_close(close_engines)
-    return _ENGINES[workers, plates]
+    return _ENGINES[key]
 
 
 def close_engines() -> None:
@@ -35,13 +37,14 @@ def close_engines() -> None:
 
 @dataclass(frozen=True)
 class BlurTask:
-    """Blur one ingested recording (``and-build blur``'s defaults, CenterFace; with
-    ``plates``, licence plates too)."""
+    """Blur one ingested recording (``and-build blur``'s defaults, CenterFace, at
+    ``face_threshold`` where given; with ``plates``, licence plates too)."""
 
     workers: int = 1
     progress: bool = False
     plates: bool = False
+    face_threshold: float | None = None
 
     def __call__(self, recording: Path):
-        engine = _engine(self.workers, self.plates)
+        engine = _engine(self.workers, self.plates, self.face_threshold)
         return blur_recording(recording, engine, BlurConfig(), self.progress)

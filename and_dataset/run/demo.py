@@ -27,6 +27,7 @@ class DemoResult:
     clips: dict[str, int]
     faces_blurred: int
     face_recall: Recall | None = None  # against the synthetic ground truth
+    face_threshold: float = 0.0  # CenterFace's score threshold the blur ran at
     seconds: dict[str, float] = field(default_factory=dict)
     pictures: list[Path] = field(default_factory=list)
     dataset: Path | None = None
@@ -39,20 +40,27 @@ def run_demo(
     workers: int = 2,
     progress: bool = True,
     overwrite: bool = False,
+    face_threshold: float | None = None,
 ) -> DemoResult:
-    """Every stage into ``out``; an earlier demo output there is replaced only with
-    ``overwrite`` (it waits aside until the new one is done, and comes back on failure)."""
+    """Every stage into ``out`` (the blur: CenterFace at ``face_threshold``, its default where
+    None); an earlier demo output there is replaced only with ``overwrite`` (it waits aside
+    until the new one is done, and comes back on failure)."""
     with in_place(Path(out), DEMO, overwrite) as folder:
-        result = _run_stages(folder, duration_s, seed, workers, progress)
+        result = _run_stages(folder, duration_s, seed, workers, progress, face_threshold)
         marker = {"format": "and-demo", "seed": seed, "duration_s": duration_s}
         (folder / "demo.json").write_text(json.dumps(marker) + "\n")  # last: marks it done
     return result
 
 
 def _run_stages(
-    out: Path, duration_s: float, seed: int, workers: int, progress: bool
+    out: Path,
+    duration_s: float,
+    seed: int,
+    workers: int,
+    progress: bool,
+    face_threshold: float | None = None,
 ) -> DemoResult:
-    from and_dataset.blur.centerface import CenterFaceSpec
+    from and_dataset.blur.centerface import centerface_at
     from and_dataset.blur.engine import Engine
     from and_dataset.blur.recording import BlurConfig, blur_work
     from and_dataset.ingest.recording import IngestConfig, ingest_recording
@@ -87,7 +95,8 @@ def _run_stages(
     seconds["ingest"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    with Engine(CenterFaceSpec(), workers=1) as engine:
+    faces = centerface_at(face_threshold)
+    with Engine(faces, workers=1) as engine:
         blurred, _ = blur_work(out / "work", engine, BlurConfig(), progress=progress)
     recall, _, _ = recording_recall(rec_dir, ingested.path)
     seconds["blur"] = time.perf_counter() - t
@@ -117,6 +126,7 @@ def _run_stages(
         clips=summary.clips,
         faces_blurred=sum(b.boxes for b in blurred),
         face_recall=recall,
+        face_threshold=faces.score_threshold,
         seconds=seconds,
         pictures=pictures,
         dataset=out / "dataset",
