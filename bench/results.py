@@ -13,7 +13,7 @@ backbone features; ``EgoCast (rgb)`` (Table 2) is EgoCast on the raw-RGB ones. W
 its row and every learned row its share of the gap from Const_Vel to it.
 
     python bench/results.py [--out out/results] [--size full|tiny] [--runs a,b] [--jobs N]
-        [--results DIR] [--docs PATH] [--report] [--render]
+        [--results DIR] [--docs PATH] [--report] [--render] [--fits-from EARLIER_OUT]
 
 Resumable run by run: a finished fit (``OUT/done/<run>.json``) or evaluation
 (``OUT/eval/<run>/results.json``) is skipped; a fit cut off mid-way continues from its
@@ -21,7 +21,12 @@ last checkpoint (``and-train fit --resume``). ``OUT/results.json`` holds every n
 commands and the commits. The committed copy, ``--results`` (``bench/results/`` for a
 full bench of every row), holds it and each fit's ``config.toml``, ``metrics.csv``, marker
 and evaluation, no data, features or checkpoints; ``--docs docs/results.md`` renders from
-that copy alone (``--render``: nothing run, only that). Variants the model of this build
+that copy alone (``--render``: nothing run, only that). ``--fits-from EARLIER_OUT``
+evaluates the fits an earlier bench finished instead of fitting again, when only the test
+streets changed: its training split must be row for row the one built here
+(``training_digest``: every train and val row of the shards, and their point clouds), else
+it stops with the reason; each reused fit's marker keeps the commit it was fitted at.
+Variants the model of this build
 lacks are listed and reported as "not available in this build", never trained under
 another name.
 """
@@ -242,8 +247,10 @@ class Bench:
         say=print,
         jobs: int = 1,
         report: bool = False,
+        fits_from: Path | None = None,
     ):
         self.out, self.size, self.say, self.jobs = out, size, say, jobs
+        self.fits_from = fits_from  # an earlier bench whose fits are evaluated, not redone
         self.report = report  # no fit or evaluation: the tables from what is finished
         self.names = names
         self.runs = {n: r for n, r in runs().items() if names is None or n in names}
@@ -305,6 +312,8 @@ class Bench:
             for s in COMMON + list(run.sets)
         ]
         sets += [*self.size.sets, f"train.steps={self.size.steps}", f"train.seed={seed}"]
+        if self.fits_from is not None and (self.fits_from / "done" / f"{key}.json").is_file():
+            return self.reuse(key)
         folder = self.out / "runs" / key
         if any((folder / "checkpoints").glob("*.pt")):  # cut off earlier: continue it
             argv = ["and-train", "fit", "--data", str(self.data), "--out", str(folder)]
@@ -313,6 +322,35 @@ class Bench:
             step = run_cli(fit_argv(self.data, folder, sets, run.kind), say=self.say)
         done = {"seconds": step.seconds, "steps": self.size.steps, "command": step.line}
         return self.mark(marker, done)
+
+    def reuse(self, key: str) -> dict:
+        """The earlier bench's fit ``key``: its run folder linked here, its marker copied
+        with where it came from (its commit stays the fit's own)."""
+        src = (self.fits_from / "runs" / key).resolve()
+        if not (src / "config.toml").is_file():
+            raise AndError(f"--fits-from: {key} is marked done there but has no run folder", src)
+        dst = self.out / "runs" / key
+        if dst.exists() or dst.is_symlink():
+            raise OutputError(f"--fits-from: a run folder {key} is already here", dst)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.symlink_to(src, target_is_directory=True)
+        record = json.loads((self.fits_from / "done" / f"{key}.json").read_text())
+        marker = self.out / "done" / f"{key}.json"
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text(json.dumps({**record, "reused_from": str(src)}, indent=1) + "\n")
+        return json.loads(marker.read_text())
+
+    def check_fits_from(self) -> None:
+        """Stop unless the earlier bench's training split is the one built here."""
+        theirs, ours = self.fits_from / "data" / "dataset", self.data
+        if not (theirs / "meta" / "recordings.json").is_file():
+            raise AndError("--fits-from: no dataset of an earlier bench there", theirs)
+        if training_digest(theirs) != training_digest(ours):
+            raise AndError(
+                "--fits-from: its training split is not row for row the one built here "
+                "(other streets, options or code): its fits cannot be reused",
+                theirs,
+            )
 
     def finished(self, name: str, seed: int) -> tuple[dict, dict] | None:
         """The fit record and metrics of a fit and evaluation an earlier call finished."""
@@ -386,6 +424,8 @@ class Bench:
         if not self.report:
             self.ensure_data()
         data_s = time.perf_counter() - t
+        if self.fits_from is not None and not self.report:
+            self.check_fits_from()
         rows = self.training_free()
         todo = {n: r for n, r in self.runs.items() if not unavailable(r)}
         for backbone in sorted({r.backbone for r in todo.values()}):  # before any fit starts
@@ -473,6 +513,28 @@ class Bench:
         return result
 
 
+def training_digest(dataset: Path) -> str:
+    """SHA-256 over every train and val row of a dataset's shards (frames and clips, every
+    column) and those recordings' point clouds: equal digests, equal training data."""
+    import hashlib
+
+    import pyarrow.parquet as pq
+
+    recordings = json.loads((dataset / "meta" / "recordings.json").read_text())
+    keep = {name for name, r in recordings.items() if r["split"] in ("train", "val")}
+    rows = []
+    for path in sorted((dataset / "shards").glob("*.parquet")):
+        table = pq.read_table(path)
+        mine = [r for r in table.to_pylist() if r["recording_id"] in keep]
+        rows += [f"{path.name.split('.')[1]} {r!r}" for r in mine]
+    h = hashlib.sha256()
+    for row in sorted(rows):
+        h.update(row.encode())
+    for name in sorted(keep):
+        h.update(name.encode() + (dataset / "points" / f"{name}.parquet").read_bytes())
+    return h.hexdigest()
+
+
 def targets(rows: dict) -> list[dict]:
     """The benchmark's targets on ``rows`` for this build's LookOut features."""
     return report.targets(rows, lookout_backbone())
@@ -511,6 +573,13 @@ def main(argv: list[str] | None = None) -> dict:
         action="store_true",
         help="nothing run: --docs rendered again from the --results copy alone",
     )
+    ap.add_argument(
+        "--fits-from",
+        type=Path,
+        default=None,
+        help="an earlier bench folder whose finished fits are evaluated here, not fitted "
+        "again (its training split must be row for row the one built here)",
+    )
     args = ap.parse_args(argv)
     names = [n for n in args.runs.split(",") if n] or None
     dest = args.results
@@ -524,7 +593,14 @@ def main(argv: list[str] | None = None) -> dict:
         res = report.load_published(dest)
     else:
         args.out.mkdir(parents=True, exist_ok=True)
-        bench = Bench(args.out, SIZES[args.size], names, jobs=max(1, args.jobs), report=args.report)
+        bench = Bench(
+            args.out,
+            SIZES[args.size],
+            names,
+            jobs=max(1, args.jobs),
+            report=args.report,
+            fits_from=args.fits_from,
+        )
         res = bench.run()
         if dest is not None:
             report.publish(args.out, dest, res)

@@ -175,6 +175,7 @@ def test_tiny_bench_seeds_resume_publish_and_docs(tmp_path, monkeypatch):
     # The cut-off fit continued from its checkpoint: the same model as before.
     assert again["rows"]["lookout"]["L1_trans"]["values"] == vals
     # A report of a bench cut off mid-way: no fit, each row with the seeds it has.
+    shutil.copy(out / "done" / "lookout_s1.json", out / "done" / "lookout_s1.json.bak")
     (out / "done" / "lookout_s1.json").unlink()
     part = bench.main([*argv, "--report"])
     assert part["rows"]["lookout"]["seeds"] == [0] and not part["complete"]
@@ -182,6 +183,36 @@ def test_tiny_bench_seeds_resume_publish_and_docs(tmp_path, monkeypatch):
     assert not (out / "done" / "lookout_s1.json").exists()  # nothing was trained
     text = md.read_text()
     assert "| LookOut (seeds 0 of 0, 1) | " in text and "A bench not finished" in text
+
+    # --fits-from: another bench of the same size evaluates those fits, fits nothing, and
+    # keeps each fit's commit; it names where the fit came from.
+    shutil.copy(out / "done" / "lookout_s1.json.bak", out / "done" / "lookout_s1.json")
+    reused = tmp_path / "reused"
+    res2 = bench.main(
+        ["--out", str(reused), "--size", "tiny", "--runs", "lookout", "--fits-from", str(out)]
+        + ["--results", str(tmp_path / "pub2")]
+    )
+    assert res2["rows"]["lookout"]["L1_trans"]["values"] == vals
+    for s in (0, 1):
+        link = reused / "runs" / f"lookout_s{s}"
+        assert link.is_symlink() and link.resolve() == (out / "runs" / f"lookout_s{s}").resolve()
+        mark = json.loads((reused / "done" / f"lookout_s{s}.json").read_text())
+        assert mark["reused_from"] == str(link.resolve()) and mark["commit"] == marker["commit"]
+    # ... and refuses an earlier bench whose training data is not the one built here.
+    other = tmp_path / "other"
+    shutil.copytree(out / "data" / "dataset", other / "data" / "dataset")
+    shutil.copytree(out / "done", other / "done")
+    recs = json.loads((other / "data" / "dataset" / "meta" / "recordings.json").read_text())
+    train = next(n for n, r in recs.items() if r["split"] == "train")
+    with open(other / "data" / "dataset" / "points" / f"{train}.parquet", "ab") as f:
+        f.write(b"\0")
+    again_out = tmp_path / "again"
+    with pytest.raises(bench.AndError, match="not row for row the one built here"):
+        bench.main(
+            ["--out", str(again_out), "--size", "tiny", "--runs", "lookout"]
+            + ["--fits-from", str(other), "--results", str(tmp_path / "pub3")]
+        )
+    assert not (again_out / "runs").exists()  # nothing fitted or linked
 
 
 def test_docs_results_md_is_the_committed_bench_rendered_again():
