@@ -30,6 +30,28 @@ TABLE1 = ("const_vel", "lin_ext", "oracle", "egocast", "lookout", "gt")
 TABLE1_GOAL = ("line_goal", "astar_lin_ext", "lookout_goal", "lookout_goal_line")
 TABLE2 = ("pcd_only", "rgb_pcd", "depth_only", "rgb_depth", "rgb", "egocast_rgb", "2d_only")
 TABLE2 += ("3d_conv", "lookout", "gt")
+# The paper's Tables 1 and 2 (real AND data, LookOut with DINOv2), beside the bench's rows;
+# a row: label, then the values in METRICS' (Table 1) or T2_METRICS' (Table 2) order.
+PAPER_TABLE1 = (
+    ("Const_Vel", (0.41, 0.77, 85.5, 91.2, 80.0, 81.3, 74.1, 73.1)),
+    ("Lin_Ext", (0.45, 1.21, 86.5, 92.3, 77.6, 82.1, 73.3, 72.9)),
+    ("EgoCast", (0.34, 0.63, 90.5, 94.6, 84.6, 86.2, 77.4, 77.8)),
+    ("LookOut", (0.17, 0.16, 91.3, 97.2, 85.6, 90.3, 79.9, 83.1)),
+    ("GT", (0, 0, 92.7, 97.7, 88.9, 93.0, 83.6, 85.1)),
+    ("A*+Lin_Ext", (0.24, 1.21, 98.8, 82.4, 100.0, 76.5, 100.0, 61.9)),
+    ("LookOut+goal", (0.11, 0.15, 91.7, 97.2, 86.3, 91.4, 82.0, 84.6)),
+)
+PAPER_TABLE2 = (
+    ("PCD only", (0.40, 0.88, 83.2, 84.6)),
+    ("RGB+PCD", (0.17, 0.14, 87.8, 90.1)),
+    ("Depth only", (0.22, 0.23, 87.0, 91.6)),
+    ("RGB+Depth", (0.15, 0.13, 87.4, 91.4)),
+    ("w/o DINO", (0.35, 0.67, 84.5, 85.3)),
+    ("2D Only", (0.26, 0.44, 84.9, 86.2)),
+    ("3D Conv", (0.17, 0.19, 85.6, 89.9)),
+    ("LookOut", (0.17, 0.16, 85.6, 90.2)),
+    ("GT", (0, 0, 88.4, 91.9)),
+)
 # The committed copy of a bench: results.json (written last) and every fit's small files.
 PUBLISHED = OutputKind(
     "a results bench's committed results", json_field("results.json", "kind", KIND)
@@ -313,6 +335,7 @@ def render_markdown(res: dict) -> str:
     t2 = [*TABLE2[:-2], *more, *TABLE2[-2:]]  # rows of no fixed place before LookOut and GT
     lines += [_md_row(rows, n, T2_METRICS) for n in t2]
     lines += _gap_section(rows)
+    lines += _paper_section()
     lines += ["", "## Targets", "", "| target | status | numbers |", "|---|---|---|"]
     lines += [f"| {t['target']} | **{t['status']}** | {t['detail']} |" for t in res["targets"]]
     lines += [
@@ -331,6 +354,29 @@ def render_markdown(res: dict) -> str:
         lines += [f"Longest fit: {worst[0]}, {worst[1]:.0f} s (one thread)."]
     lines.append(f"Data built in {d['seconds']:.0f} s (0 when made by an earlier call).")
     return "\n".join(lines) + "\n"
+
+
+def _paper_section() -> list[str]:
+    """The paper's own rows (real data), to read the bench's against: its Table 1 has no
+    ``Col_*_avg`` columns (averaged here over k = 15, 25, 35, as the paper defines them)."""
+    lines = ["", "## The paper's rows (real AND data), for reference", ""]
+    lines += [
+        "LookOut paper, Tables 1 and 2: people walking with Aria glasses, unseen places,"
+        " DINOv2 features. Not comparable number for number with synthetic streets; the"
+        " orderings are what the targets ask of the bench.",
+        "",
+        "| Method | " + " | ".join(METRICS) + " |",
+        "|---" * (len(METRICS) + 1) + "|",
+    ]
+    for label, vals in PAPER_TABLE1:
+        stt, dyn = np.mean(vals[2::2]), np.mean(vals[3::2])
+        cells = [f"{v:.2f}" for v in vals[:2]] + [f"{v:.1f}" for v in (*vals[2:], stt, dyn)]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines += ["", "| Method | " + " | ".join(T2_METRICS) + " |", "|---" * 5 + "|"]
+    for label, vals in PAPER_TABLE2:
+        cells = [f"{v:.2f}" for v in vals[:2]] + [f"{v:.1f}" for v in vals[2:]]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _gap_section(rows: dict) -> list[str]:

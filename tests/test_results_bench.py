@@ -313,3 +313,19 @@ def test_the_oracle_row_follows_what_and_train_eval_has(monkeypatch):
     monkeypatch.delitem(evaluation.PLUGINS, "oracle")
     monkeypatch.setitem(evaluation.PREDICTORS, "oracle", lambda evalset, arg, options: None)
     assert bench.oracle_registered()
+
+
+def test_the_papers_rows_are_typed_as_its_two_tables_agree():
+    """The paper's Table 1 gives Col_*_k, its Table 2 Col_*_avg: LookOut's and GT's averages
+    over k = 15, 25, 35 of the typed Table 1 are Table 2's (to its one decimal), and the
+    rendered page holds both tables."""
+    report = _bench().report
+    t1, t2 = dict(report.PAPER_TABLE1), dict(report.PAPER_TABLE2)
+    for name in ("LookOut", "GT"):
+        vals = t1[name]
+        assert t1[name][:2] == t2[name][:2]
+        assert round(float(np.mean(vals[2::2])), 1) == t2[name][2]
+        assert round(float(np.mean(vals[3::2])), 1) == t2[name][3]
+    text = (ROOT / "docs" / "results.md").read_text()
+    assert "| A*+Lin_Ext | 0.24 | 1.21 | 98.8 | 82.4 | 100.0 | 76.5 | 100.0 | 61.9 |" in text
+    assert "| Depth only | 0.22 | 0.23 | 87.0 | 91.6 |" in text
