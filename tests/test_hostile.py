@@ -555,6 +555,53 @@ def test_an_endless_body_is_cut_off(monkeypatch, tmp_path):
     assert len(sent) < 4096
 
 
+def test_an_endless_range_answer_is_cut_off(small_dataset, monkeypatch, tmp_path):
+    """A server that answers a shard's range request with 206 and a body without end: the
+    read stops a little past the range asked for and fails with a line that says so (fsspec
+    alone reads a 206 body whole)."""
+    import http.server
+
+    from and_dataset.shards.reader import AndDataset
+
+    sent = []
+    root = small_dataset
+
+    class EndlessRanges(http.server.SimpleHTTPRequestHandler):
+        protocol_version = "HTTP/1.0"
+
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, directory=str(root), **kwargs)
+
+        def log_message(self, *args):
+            pass
+
+        def do_GET(self):
+            if "Range" not in self.headers or "/shards/" not in self.path:
+                return super().do_GET()
+            self.send_response(206)
+            self.send_header("Content-Type", "application/octet-stream")
+            self.end_headers()
+            with contextlib.suppress(OSError):
+                for _ in range(4096):  # 256 MiB at most: the test itself is bounded
+                    self.wfile.write(b"\0" * 65536)
+                    sent.append(1)
+
+    monkeypatch.setenv("AND_REMOTE_TIMEOUT_S", "5")
+    server = _server(EndlessRanges)
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}"
+        ds = AndDataset(url, cache_dir=tmp_path / "cache")
+        with (
+            deadline(60),
+            pytest.raises(InputError, match="more than the [0-9,]+ bytes of the range") as err,
+        ):
+            ds.clips()
+    finally:
+        server.shutdown()
+    assert "shards/" in str(err.value.path)
+    assert len(sent) < 4096
+
+
 # --- 9. smaller ones ----------------------------------------------------------------------
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -65,17 +66,71 @@ def _reason(exc: Exception) -> str:
 
 def _options(protocol: str) -> dict:
     """fsspec storage options: for http(s), aiohttp timeouts on connecting and on every
-    read (a silent server fails the read instead of hanging it)."""
+    read (a silent server fails the read instead of hanging it), and responses that read
+    no more of a range's body than the range holds (``_capped_response``)."""
     if protocol not in ("http", "https"):
         return {}
     import aiohttp
 
     t = timeout_s()
-    return {"client_kwargs": {"timeout": aiohttp.ClientTimeout(total=None, connect=t, sock_read=t)}}
+    timeout = aiohttp.ClientTimeout(total=None, connect=t, sock_read=t)
+    return {"client_kwargs": {"timeout": timeout, "response_class": _capped_response()}}
+
+
+_RANGE_ASKED = re.compile(r"bytes=(\d+)-(\d+)$")
+_CAPPED: list = []  # the response class, made once aiohttp is imported
+
+
+def _capped_response():
+    """An aiohttp response whose ``read()`` of a request for ``Range: bytes=a-b`` reads at
+    most b - a + 1 bytes of body, and fails the read when the server sends more (fsspec reads
+    a 206 answer whole: a server sending without end would fill memory)."""
+    if _CAPPED:
+        return _CAPPED[0]
+    import aiohttp
+
+    class CappedResponse(aiohttp.ClientResponse):
+        async def read(self) -> bytes:
+            asked = _RANGE_ASKED.match(self.request_info.headers.get("Range", ""))
+            if asked is None or self._body is not None:
+                return await super().read()
+            cap = int(asked.group(2)) - int(asked.group(1)) + 1
+            chunks, total = [], 0
+            try:
+                while total <= cap:
+                    chunk = await self.content.read(min(2**20, cap + 1 - total))
+                    if not chunk:
+                        break
+                    chunks.append(chunk)
+                    total += len(chunk)
+            except BaseException:
+                self.close()
+                raise
+            if total > cap:
+                self.close()
+                raise ConnectionError(  # an OSError: readers name the file and this
+                    f"the server sent more than the {cap:,} bytes of the range asked for"
+                )
+            self._body = b"".join(chunks)
+            return await super().read()
+
+    _CAPPED.append(CappedResponse)
+    return CappedResponse
 
 
 def _protocol(url: str) -> str:
     return url.split("::")[-1].split("://", 1)[0].lower()
+
+
+def _raise_failed_ranges(fs) -> None:
+    """Make ``fs.cat_ranges`` raise a failed range's error. fsspec's block cache asks for its
+    blocks with the default ``on_error="return"``, which hands the error back as the
+    block's bytes; storing it then fails with a TypeError that names no cause."""
+    if getattr(fs, "_and_ranges_raise", False):  # fsspec hands out one instance per options
+        return
+    fs._and_ranges_raise = True
+    cat_ranges = fs.cat_ranges  # the instance's own (fsspec's sync wrapper of an async fs)
+    fs.cat_ranges = lambda *args, **kwargs: cat_ranges(*args, **{**kwargs, "on_error": "raise"})
 
 
 @dataclass
@@ -168,6 +223,7 @@ class RemoteRoot:
         except OSError as exc:
             msg = f"cannot create the remote-read cache ({exc.strerror})"
             raise InputError(msg, storage) from exc
+        _raise_failed_ranges(self.fs)
         self.cached = CachingFileSystem(
             fs=self.fs,
             cache_storage=str(storage),
