@@ -593,13 +593,60 @@ def test_an_endless_range_answer_is_cut_off(small_dataset, monkeypatch, tmp_path
         ds = AndDataset(url, cache_dir=tmp_path / "cache")
         with (
             deadline(60),
-            pytest.raises(InputError, match="more than the [0-9,]+ bytes of the range") as err,
+            pytest.raises(
+                InputError,
+                match=r"cannot read the shard from the server \(the server sent more than "
+                r"the [0-9,]+ bytes of the range",
+            ) as err,
         ):
             ds.clips()
     finally:
         server.shutdown()
     assert "shards/" in str(err.value.path)
     assert len(sent) < 4096
+
+
+def test_a_shard_read_that_stalls_times_out_with_the_reason(small_dataset, monkeypatch, tmp_path):
+    """A server that starts a shard's range answer and then says nothing: the read fails
+    after $AND_REMOTE_TIMEOUT_S with that reason, naming the shard (fsspec's block cache
+    alone turned it into "a bytes-like object is required")."""
+    import http.server
+    import threading
+
+    from and_dataset.shards.reader import AndDataset
+
+    root, release = small_dataset, threading.Event()
+
+    class Stalls(http.server.SimpleHTTPRequestHandler):
+        protocol_version = "HTTP/1.0"
+
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, directory=str(root), **kwargs)
+
+        def log_message(self, *args):
+            pass
+
+        def do_GET(self):
+            if "Range" not in self.headers or "/shards/" not in self.path:
+                return super().do_GET()
+            self.send_response(206)
+            self.end_headers()
+            self.wfile.write(b"PAR1")
+            self.wfile.flush()
+            release.wait(30)
+
+    monkeypatch.setenv("AND_REMOTE_TIMEOUT_S", "1")
+    server = _server(Stalls)
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}"
+        ds = AndDataset(url, cache_dir=tmp_path / "cache")
+        want = r"cannot read the shard from the server \(no answer from the server within 1 s"
+        with deadline(30), pytest.raises(InputError, match=want) as err:
+            ds.clips()
+    finally:
+        release.set()
+        server.shutdown()
+    assert "shards/" in str(err.value.path)
 
 
 # --- 9. smaller ones ----------------------------------------------------------------------

@@ -15,7 +15,7 @@ import pyarrow.parquet as pq
 from and_dataset.core.errors import InputError
 from and_dataset.core.untrusted import contained, relative_path_problem
 from and_dataset.shards import schema as shard_schema
-from and_dataset.storage.remote import RemoteRoot, is_remote
+from and_dataset.storage.remote import RemoteRoot, is_connection_error, is_remote, reason_of
 
 
 def _read_json(path: Path, text: bytes | None = None):
@@ -169,8 +169,8 @@ class AndDataset:
             pf = pq.ParquetFile(path if self.remote is None else self.remote.open(str(path)))
         except FileNotFoundError as exc:
             raise InputError("shard file is missing", path) from exc
-        except (pa.ArrowException, OSError, ValueError) as exc:  # ValueError: undecodable text
-            raise InputError(f"shard is truncated or corrupt ({exc})", path) from exc
+        except Exception as exc:
+            raise shard_error(exc, path) from exc
         shard_schema.check_shard_schema(pf.schema_arrow, table, self.T, path)
         return pf
 
@@ -178,8 +178,8 @@ class AndDataset:
         pf = self.open_parquet(path, table)
         try:
             return pf.read(columns=columns)
-        except (pa.ArrowInvalid, OSError) as exc:
-            raise InputError(f"shard is truncated or corrupt ({exc})", path) from exc
+        except Exception as exc:
+            raise shard_error(exc, path) from exc
 
     def clips(self, split: str | None = None, columns=None) -> pa.Table:
         """All clips (optionally of one split), with a ``shard`` column."""
@@ -244,5 +244,16 @@ def read_row_group(pf: pq.ParquetFile, g: int, columns, where) -> pa.Table:
     """Row group ``g`` of ``pf``; a damaged one (bad compression, cut short) is refused."""
     try:
         return pf.read_row_group(g, columns=columns)
-    except (pa.ArrowInvalid, OSError) as exc:
-        raise InputError(f"shard is truncated or corrupt ({exc})", where) from exc
+    except Exception as exc:
+        raise shard_error(exc, where) from exc
+
+
+def shard_error(exc: Exception, where) -> InputError:
+    """The one-line error of a shard read that failed: the server's reason where the
+    connection failed, else the file's damage (``ValueError``: undecodable text). Anything
+    else is a bug and goes up as it is."""
+    if is_connection_error(exc) and is_remote(str(where)):
+        return InputError(f"cannot read the shard from the server ({reason_of(exc)})", where)
+    if not isinstance(exc, (pa.ArrowException, OSError, ValueError)):
+        raise exc
+    return InputError(f"shard is truncated or corrupt ({exc})", where)

@@ -57,7 +57,15 @@ def is_remote(root: Path | str) -> bool:
     return "://" in text and not text.startswith("file://")
 
 
-def _reason(exc: Exception) -> str:
+def is_connection_error(exc: BaseException) -> bool:
+    """Whether ``exc`` is the connection's (a timeout, a dropped or refused connection, an
+    aiohttp error), not the file's."""
+    return isinstance(exc, (TimeoutError, ConnectionError)) or type(exc).__module__.startswith(
+        "aiohttp"
+    )
+
+
+def reason_of(exc: Exception) -> str:
     """An fsspec / aiohttp error in words (a timeout's message is often empty)."""
     if isinstance(exc, TimeoutError):
         return f"no answer from the server within {timeout_s():g} s ($AND_REMOTE_TIMEOUT_S)"
@@ -180,10 +188,12 @@ class RemoteRoot:
             ):
                 return False
             raise InputError(
-                f"cannot reach the dataset ({_reason(cause)})", self.join(rel)
+                f"cannot reach the dataset ({reason_of(cause)})", self.join(rel)
             ) from exc
         except (OSError, ValueError) as exc:
-            raise InputError(f"cannot reach the dataset ({_reason(exc)})", self.join(rel)) from exc
+            raise InputError(
+                f"cannot reach the dataset ({reason_of(exc)})", self.join(rel)
+            ) from exc
 
     def read_bytes(self, rel: str, max_bytes: int | None = None) -> bytes:
         """A whole small file (the meta JSON files), uncached, read as a stream of at
@@ -202,7 +212,7 @@ class RemoteRoot:
         except FileNotFoundError as exc:
             raise InputError("cannot read (no such file)", self.join(rel)) from exc
         except (OSError, ValueError) as exc:
-            raise InputError(f"cannot read ({_reason(exc)})", self.join(rel)) from exc
+            raise InputError(f"cannot read ({reason_of(exc)})", self.join(rel)) from exc
         if total > max_bytes:
             raise InputError(
                 f"is longer than {max_bytes:,} bytes, more than a meta file holds; refused",
