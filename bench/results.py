@@ -303,6 +303,8 @@ class Bench:
         marker = self.out / "done" / f"{key}.json"
         if marker.is_file():
             return json.loads(marker.read_text())
+        if self.reusable(key):
+            return self.reuse(key)
         if "train.features=FEATURES_" + run.backbone in run.sets:
             self.ensure_features(run.backbone)
         sets = [
@@ -312,8 +314,6 @@ class Bench:
             for s in COMMON + list(run.sets)
         ]
         sets += [*self.size.sets, f"train.steps={self.size.steps}", f"train.seed={seed}"]
-        if self.fits_from is not None and (self.fits_from / "done" / f"{key}.json").is_file():
-            return self.reuse(key)
         folder = self.out / "runs" / key
         if any((folder / "checkpoints").glob("*.pt")):  # cut off earlier: continue it
             argv = ["and-train", "fit", "--data", str(self.data), "--out", str(folder)]
@@ -322,6 +322,15 @@ class Bench:
             step = run_cli(fit_argv(self.data, folder, sets, run.kind), say=self.say)
         done = {"seconds": step.seconds, "steps": self.size.steps, "command": step.line}
         return self.mark(marker, done)
+
+    def reusable(self, key: str) -> bool:
+        """Whether ``--fits-from``'s bench finished fit ``key``."""
+        return self.fits_from is not None and (self.fits_from / "done" / f"{key}.json").is_file()
+
+    def to_fit(self, name: str, seed: int) -> bool:
+        """Whether fit ``name`` of ``seed`` still has to be trained (not done, not reused)."""
+        key = f"{name}_s{seed}"
+        return not (self.out / "done" / f"{key}.json").is_file() and not self.reusable(key)
 
     def reuse(self, key: str) -> dict:
         """The earlier bench's fit ``key``: its run folder linked here, its marker copied
@@ -337,8 +346,9 @@ class Bench:
         record = json.loads((self.fits_from / "done" / f"{key}.json").read_text())
         marker = self.out / "done" / f"{key}.json"
         marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.write_text(json.dumps({**record, "reused_from": str(src)}, indent=1) + "\n")
-        return json.loads(marker.read_text())
+        record["reused_from"] = str(src)
+        marker.write_text(json.dumps(record, indent=1) + "\n")
+        return record
 
     def check_fits_from(self) -> None:
         """Stop unless the earlier bench's training split is the one built here."""
@@ -428,10 +438,12 @@ class Bench:
             self.check_fits_from()
         rows = self.training_free()
         todo = {n: r for n, r in self.runs.items() if not unavailable(r)}
-        for backbone in sorted({r.backbone for r in todo.values()}):  # before any fit starts
+        # the feature caches the fits still to train read, before any fit starts
+        training = [r for n, r in todo.items() if any(self.to_fit(n, s) for s in self.seeds(r))]
+        for backbone in sorted({r.backbone for r in training}):
             if self.report:
                 break
-            if any(f"train.features=FEATURES_{backbone}" in r.sets for r in todo.values()):
+            if any(f"train.features=FEATURES_{backbone}" in r.sets for r in training):
                 self.ensure_features(backbone)
         # `jobs` fits side by side, one thread each
         tasks = [(n, s) for n, r in todo.items() for s in self.seeds(r)]

@@ -287,7 +287,6 @@ def ingest(
             RecordingEntry(name or vrs.stem, location, split, vrs=vrs, mps=mps, on_device=on_device)
         ]
     check_container(out, INGESTED, entry_inputs(entries))
-    fused = fused_blur(plates, face_threshold) if blur else None
     failures = run_ingest(entries, out, cfg, workers, overwrite, not quiet, frame_workers, fused)
     if failures:
         sys.exit(1)

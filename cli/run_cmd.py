@@ -233,9 +233,8 @@ def blur_stage(
                 f"blurred, {summary['boxes']} boxes"
             )
     failures = []
-    task = BlurTask(1, False, plates, face_threshold)
-    if not ex.remote:
-        task = BlurTask(workers, progress, plates, face_threshold)
+    local = not ex.remote  # a Ray task: one detector process, no progress bar
+    task = BlurTask(workers if local else 1, progress and local, plates, face_threshold)
     for rec, o in zip(todo, ex.map(task, todo) if todo else [], strict=True):
         if o.error is not None:
             click.echo(f"error: {o.error}", err=True)

@@ -555,19 +555,13 @@ def test_an_endless_body_is_cut_off(monkeypatch, tmp_path):
     assert len(sent) < 4096
 
 
-def test_an_endless_range_answer_is_cut_off(small_dataset, monkeypatch, tmp_path):
-    """A server that answers a shard's range request with 206 and a body without end: the
-    read stops a little past the range asked for and fails with a line that says so (fsspec
-    alone reads a 206 body whole)."""
+def _shard_ranges_server(root: Path, answer):
+    """A server of the dataset ``root`` that serves every file as it is, but answers a
+    shard's range request with ``answer(handler)``: 206 sent, then what it writes."""
     import http.server
 
-    from and_dataset.shards.reader import AndDataset
-
-    sent = []
-    root = small_dataset
-
-    class EndlessRanges(http.server.SimpleHTTPRequestHandler):
-        protocol_version = "HTTP/1.0"
+    class ShardRanges(http.server.SimpleHTTPRequestHandler):
+        protocol_version = "HTTP/1.0"  # no length: the body ends when the server says so
 
         def __init__(self, *args, **kwargs):
             super().__init__(*args, directory=str(root), **kwargs)
@@ -579,17 +573,30 @@ def test_an_endless_range_answer_is_cut_off(small_dataset, monkeypatch, tmp_path
             if "Range" not in self.headers or "/shards/" not in self.path:
                 return super().do_GET()
             self.send_response(206)
-            self.send_header("Content-Type", "application/octet-stream")
             self.end_headers()
-            with contextlib.suppress(OSError):
-                for _ in range(4096):  # 256 MiB at most: the test itself is bounded
-                    self.wfile.write(b"\0" * 65536)
-                    sent.append(1)
+            answer(self)
+
+    server = _server(ShardRanges)
+    return server, f"http://127.0.0.1:{server.server_address[1]}"
+
+
+def test_an_endless_range_answer_is_cut_off(small_dataset, monkeypatch, tmp_path):
+    """A server that answers a shard's range request with 206 and a body without end: the
+    read stops a little past the range asked for and fails with a line that says so (fsspec
+    alone reads a 206 body whole)."""
+    from and_dataset.shards.reader import AndDataset
+
+    sent = []
+
+    def endless(handler):
+        with contextlib.suppress(OSError):
+            for _ in range(4096):  # 256 MiB at most: the test itself is bounded
+                handler.wfile.write(b"\0" * 65536)
+                sent.append(1)
 
     monkeypatch.setenv("AND_REMOTE_TIMEOUT_S", "5")
-    server = _server(EndlessRanges)
+    server, url = _shard_ranges_server(small_dataset, endless)
     try:
-        url = f"http://127.0.0.1:{server.server_address[1]}"
         ds = AndDataset(url, cache_dir=tmp_path / "cache")
         with (
             deadline(60),
@@ -610,35 +617,20 @@ def test_a_shard_read_that_stalls_times_out_with_the_reason(small_dataset, monke
     """A server that starts a shard's range answer and then says nothing: the read fails
     after $AND_REMOTE_TIMEOUT_S with that reason, naming the shard (fsspec's block cache
     alone turned it into "a bytes-like object is required")."""
-    import http.server
     import threading
 
     from and_dataset.shards.reader import AndDataset
 
-    root, release = small_dataset, threading.Event()
+    release = threading.Event()
 
-    class Stalls(http.server.SimpleHTTPRequestHandler):
-        protocol_version = "HTTP/1.0"
-
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, directory=str(root), **kwargs)
-
-        def log_message(self, *args):
-            pass
-
-        def do_GET(self):
-            if "Range" not in self.headers or "/shards/" not in self.path:
-                return super().do_GET()
-            self.send_response(206)
-            self.end_headers()
-            self.wfile.write(b"PAR1")
-            self.wfile.flush()
-            release.wait(30)
+    def stall(handler):
+        handler.wfile.write(b"PAR1")
+        handler.wfile.flush()
+        release.wait(30)
 
     monkeypatch.setenv("AND_REMOTE_TIMEOUT_S", "1")
-    server = _server(Stalls)
+    server, url = _shard_ranges_server(small_dataset, stall)
     try:
-        url = f"http://127.0.0.1:{server.server_address[1]}"
         ds = AndDataset(url, cache_dir=tmp_path / "cache")
         want = r"cannot read the shard from the server \(no answer from the server within 1 s"
         with deadline(30), pytest.raises(InputError, match=want) as err:

@@ -16,7 +16,7 @@ from and_cli.build import main as and_build
 from and_dataset.lookout.train.pipeline import Location, SynthDatasetConfig, build_synthetic_dataset
 from and_dataset.synthetic import SceneOptions, SynthOptions, build_world, crowd, replace, street
 from and_dataset.synthetic import walker as walker_mod
-from and_dataset.synthetic.junctions import closures
+from and_dataset.synthetic.junctions import closures, fence_xs
 from and_dataset.synthetic.labels import (
     FACADE_CLASS,
     GROUND,
@@ -88,9 +88,9 @@ def test_the_walker_turns_into_side_streets_at_right_angles(world):
         assert abs(np.sin(after)) > np.sin(np.radians(70.0)), (k, t0)
 
 
-def _share_seen(world, k: int, t_s: float) -> float:
-    """Share of the stored camera's rays at the frame before ``t_s`` that, cast against the
-    scene as it is at that instant (people included), reach into side street ``k``."""
+def _hits(world, t_s: float) -> np.ndarray:
+    """Where the stored camera's rays at the frame before ``t_s`` end, cast against the
+    scene as it is at that instant (people included); rays into the sky left out."""
     scene = world.scene
     f = _frame_at(world, t_s)
     t = float(world.walk_time(world.frame_t_ns[f]))
@@ -98,8 +98,13 @@ def _share_seen(world, k: int, t_s: float) -> float:
     cam = upright_world_T_cameras(world)[f]
     d = cam[:3, :3] @ pinhole_rays(SIZE, FOCAL)
     depth, _ = cast_culled(prims, cam[:3, 3], d)
-    hit = cam[:3, 3] + (d * depth).T
-    return float(_in_side_street(scene, k, hit[np.isfinite(depth)]).mean())
+    return (cam[:3, 3] + (d * depth).T)[np.isfinite(depth)]
+
+
+def _share_seen(world, k: int, t_s: float) -> float:
+    """Share of the stored camera's rays at the frame before ``t_s`` that, cast against the
+    scene as it is at that instant (people included), reach into side street ``k``."""
+    return float(_in_side_street(world.scene, k, _hits(world, t_s)).mean())
 
 
 @pytest.mark.parametrize("seed,duration_s", [(7, 60.0), (3, 90.0)])
@@ -159,30 +164,14 @@ def test_the_rendered_frame_before_a_corner_shows_the_side_street(world):
     assert np.median(diff[changed]) > 60  # colour channels summed, 0-765
 
 
-def _fence_xs(scene) -> list[float]:
-    b = scene.boxes
-    return [
-        float(b.lo[i, 0] + b.hi[i, 0]) / 2 for i, k in enumerate(scene.box_kinds) if k == "fence"
-    ]
-
-
 def _share_on_fence(world, t_s: float) -> float:
     """Share of the stored camera's rays at the frame before ``t_s`` that, cast against the
     scene as it is then (people included), end on a fence."""
-    scene = world.scene
-    f = _frame_at(world, t_s)
-    prims = primitives_at(
-        scene, people_state(scene.people, float(world.walk_time(world.frame_t_ns[f])))
-    )
-    cam = upright_world_T_cameras(world)[f]
-    d = cam[:3, :3] @ pinhole_rays(SIZE, FOCAL)
-    depth, _ = cast_culled(prims, cam[:3, 3], d)
-    hit = cam[:3, 3] + (d * depth).T
-    b = scene.boxes
+    scene, hit = world.scene, _hits(world, t_s)
     fence = np.array([k == "fence" for k in scene.box_kinds])
-    lo, hi = b.lo[fence] - 0.01, b.hi[fence] + 0.01
+    lo, hi = scene.boxes.lo[fence] - 0.01, scene.boxes.hi[fence] + 0.01
     on = ((hit[:, None, :] >= lo[None]) & (hit[:, None, :] <= hi[None])).all(-1).any(-1)
-    return float(on[np.isfinite(depth)].mean())
+    return float(on.mean())
 
 
 @pytest.mark.parametrize("seed", [7, 3, 35, 36])
@@ -213,7 +202,7 @@ def test_nobody_passes_a_fence_and_the_walker_leaves_each_side_street_away_from_
     world = build_world(with_preset(SynthOptions(seed=seed, duration_s=90.0), "human-junctions"))
     scene = world.scene
     hw = scene.half_width
-    xs = _fence_xs(scene)
+    xs = fence_xs(scene)
     assert 1 <= len(xs) <= 2
     t = np.arange(0.0, 90.0, 0.1)
     tracks = [(p.person_id, p.state(t)[0]) for p in scene.people]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -165,21 +166,15 @@ class AndDataset:
 
     def open_parquet(self, path: Path | str, table: str) -> pq.ParquetFile:
         """Open one shard file, refusing corrupt files and other schema versions."""
-        try:
+        with shard_reads(path):
             pf = pq.ParquetFile(path if self.remote is None else self.remote.open(str(path)))
-        except FileNotFoundError as exc:
-            raise InputError("shard file is missing", path) from exc
-        except Exception as exc:
-            raise shard_error(exc, path) from exc
         shard_schema.check_shard_schema(pf.schema_arrow, table, self.T, path)
         return pf
 
     def read_table(self, path: Path, table: str, columns=None) -> pa.Table:
         pf = self.open_parquet(path, table)
-        try:
+        with shard_reads(path):
             return pf.read(columns=columns)
-        except Exception as exc:
-            raise shard_error(exc, path) from exc
 
     def clips(self, split: str | None = None, columns=None) -> pa.Table:
         """All clips (optionally of one split), with a ``shard`` column."""
@@ -242,18 +237,23 @@ def locate_row(starts: np.ndarray, row: int, where) -> tuple[int, int]:
 
 def read_row_group(pf: pq.ParquetFile, g: int, columns, where) -> pa.Table:
     """Row group ``g`` of ``pf``; a damaged one (bad compression, cut short) is refused."""
-    try:
+    with shard_reads(where):
         return pf.read_row_group(g, columns=columns)
+
+
+@contextmanager
+def shard_reads(where):
+    """Shard reads inside fail with one line naming ``where``: a missing file, the server's
+    reason where a remote read failed on the connection, else the file's damage
+    (``ValueError``: undecodable text). Any other exception is a bug and goes up as it is."""
+    try:
+        yield
+    except FileNotFoundError as exc:
+        raise InputError("shard file is missing", where) from exc
     except Exception as exc:
-        raise shard_error(exc, where) from exc
-
-
-def shard_error(exc: Exception, where) -> InputError:
-    """The one-line error of a shard read that failed: the server's reason where the
-    connection failed, else the file's damage (``ValueError``: undecodable text). Anything
-    else is a bug and goes up as it is."""
-    if is_connection_error(exc) and is_remote(str(where)):
-        return InputError(f"cannot read the shard from the server ({reason_of(exc)})", where)
-    if not isinstance(exc, (pa.ArrowException, OSError, ValueError)):
-        raise exc
-    return InputError(f"shard is truncated or corrupt ({exc})", where)
+        if is_connection_error(exc) and is_remote(str(where)):
+            why = f"cannot read the shard from the server ({reason_of(exc)})"
+            raise InputError(why, where) from exc
+        if isinstance(exc, (pa.ArrowException, OSError, ValueError)):
+            raise InputError(f"shard is truncated or corrupt ({exc})", where) from exc
+        raise

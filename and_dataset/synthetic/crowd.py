@@ -253,28 +253,16 @@ def with_people(
 def _fenced_in(path: np.ndarray, fences: list[float], radius: float) -> np.ndarray:
     """The longest run of a main-walkway path (x along it) that keeps ``radius`` + 0.3 m
     from every fence across the walkway at those x: people turn back at a fence."""
-    keep = np.ones(len(path), dtype=bool)
-    for x in fences:
-        keep &= np.abs(path[:, 0] - x) > radius + 0.3
-    # runs of kept points not split by a fence between them
-    side = np.stack([np.sign(path[:, 0] - x) for x in fences], axis=1) if fences else None
-    best, start = (0, 0), None
-    for i in range(len(path) + 1):
-        same = (
-            i < len(path)
-            and keep[i]
-            and (start is None or side is None or (side[i] == side[start]).all())
-        )
-        if same and start is None:
-            start = i
-        elif not same and start is not None:
-            if i - start > best[1] - best[0]:
-                best = (start, i)
-            start = i if i < len(path) and keep[i] else None
-    run = path[best[0] : best[1]]
-    if len(run) < 2:
+    x = path[:, 0]
+    stretch = np.searchsorted(np.sort(fences), x)  # which stretch between fences
+    near = np.abs(x[:, None] - np.asarray(fences)[None]).min(1, initial=np.inf) <= radius + 0.3
+    stretch[near] = -1
+    bounds = np.concatenate([[0], np.flatnonzero(np.diff(stretch)) + 1, [len(x)]])
+    runs = [(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if stretch[a] >= 0]
+    a, b = max(runs, key=lambda r: r[1] - r[0], default=(0, 0))
+    if b - a < 2:
         raise ValueError("a path on the main walkway has no stretch between its fences")
-    return run
+    return path[a:b]
 
 
 def _junction_people(
@@ -291,11 +279,7 @@ def _junction_people(
             if a0 <= a <= a1 and abs(e) <= hw:
                 local_schedule[k].append((a, e, t))
                 break
-    fences = [
-        float(scene.boxes.lo[i, 0] + scene.boxes.hi[i, 0]) / 2
-        for i, kind in enumerate(scene.box_kinds)
-        if kind == "fence"
-    ]
+    fences = junctions.fence_xs(scene)
     people: list[Person] = []
     for k, street in enumerate(streets):
         ox, oy, ux, uy, _, _, hw = street

@@ -161,17 +161,22 @@ def _fences(b: _Builder, streets: np.ndarray, rng: np.random.Generator):
         b.box("fence", lo, hi, BENCH, np.array(FENCE_COLOUR), 0)
 
 
+def fence_xs(scene: Scene) -> list[float]:
+    """X of every fence across the main walkway (none on a straight street)."""
+    b = scene.boxes
+    return [
+        float(b.lo[i, 0] + b.hi[i, 0]) / 2 for i, k in enumerate(scene.box_kinds) if k == "fence"
+    ]
+
+
 def closures(scene: Scene) -> dict[float, float]:
     """The junctions whose main walkway is fenced off past them: {heading along X (+1 or
     -1): the junction's X}, for each side that has one."""
-    hw = scene.streets[0, 6]
+    hw, centres = scene.streets[0, 6], set(scene.streets[1:, 0])
     out = {}
-    b = scene.boxes
-    for i, kind in enumerate(scene.box_kinds):
-        if kind == "fence":
-            x = float(b.lo[i, 0] + b.hi[i, 0]) / 2
-            c = min(set(scene.streets[1:, 0]), key=lambda v: abs(abs(x - v) - hw - FENCE_GAP_M))
-            out[float(np.sign(x - c))] = float(c)
+    for x in fence_xs(scene):
+        c = min(centres, key=lambda v: abs(abs(x - v) - hw - FENCE_GAP_M))
+        out[float(np.sign(x - c))] = float(c)
     return out
 
 
