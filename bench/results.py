@@ -12,7 +12,7 @@ backbone features; ``EgoCast (rgb)`` (Table 2) is EgoCast on the raw-RGB ones. W
 ``and-train eval`` has an ``oracle`` method (the walker's future re-simulated), Table 1 has
 its row and every learned row its share of the gap from Const_Vel to it.
 
-    python bench/results.py [--out out/results] [--size full|tiny] [--runs a,b] [--jobs N]
+    python bench/results.py [--out out/results] [--size full|wide|tiny] [--runs a,b] [--jobs N]
         [--results DIR] [--docs PATH] [--report] [--render] [--fits-from EARLIER_OUT]
 
 Resumable run by run: a finished fit (``OUT/done/<run>.json``) or evaluation
@@ -43,7 +43,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -195,7 +195,16 @@ TINY = BenchSize(  # the bench's test: seconds
     sets=("train.batch_size=2",),
     pretrain=("--frames", "8", "--val-frames", "4", "--steps", "3", "--batch", "2"),
 )
-SIZES = {"full": FULL, "tiny": TINY}
+# The full bench with 12 training streets instead of 4 (the same test streets): a walker
+# draws one preferred pace per recording, so 4 training streets show a model 4 paces
+WIDE = replace(
+    FULL,
+    data=replace(
+        FULL.data,
+        locations=tuple(Location(s) for s in (31, 32, 33, 34, *range(37, 45), 35, 36)),
+    ),
+)
+SIZES = {"full": FULL, "tiny": TINY, "wide": WIDE}
 
 
 def unavailable(run: Run) -> str | None:
@@ -557,7 +566,12 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument(
         "--out", type=Path, default=Path("out/results"), help="output folder (out/results)"
     )
-    ap.add_argument("--size", choices=sorted(SIZES), default="full", help="full (default) or tiny")
+    ap.add_argument(
+        "--size",
+        choices=sorted(SIZES),
+        default="full",
+        help="full (default), wide (12 training streets) or tiny",
+    )
     ap.add_argument(
         "--runs", default="", help="learned rows to run, comma-separated (default: all)"
     )
