@@ -1,9 +1,10 @@
 """docs/results.md: the paper's Table 1 and Table 2 on held-out synthetic streets of another
 street family, the learned rows as mean ± std over seeds.
 
-Six synthetic streets of the ``human`` preset (``and_dataset.synthetic.presets``: a walker
-calibrated against people's training-free rows on other streets, docs/experiments.md), 90 s
-each; the first four straight, the last two, the test split, of the junction family
+Fourteen synthetic streets of the ``human`` preset (``and_dataset.synthetic.presets``: a
+walker calibrated against people's training-free rows on other streets,
+docs/experiments.md), 90 s each; twelve straight (seeds 31-34 and 37-44) for training, and
+two (35 and 36), the test split, of the junction family
 (side streets, corners, other façades and obstacles), which no tuning has seen. Every
 learned row is trained once per seed (``train.seed``) on this CPU, one thread per fit, and
 evaluated with the training-free baselines on the test streets with the exact synthetic
@@ -12,7 +13,7 @@ backbone features; ``EgoCast (rgb)`` (Table 2) is EgoCast on the raw-RGB ones. W
 ``and-train eval`` has an ``oracle`` method (the walker's future re-simulated), Table 1 has
 its row and every learned row its share of the gap from Const_Vel to it.
 
-    python bench/results.py [--out out/results] [--size full|wide|tiny] [--runs a,b] [--jobs N]
+    python bench/results.py [--out out/results] [--size full|tiny] [--runs a,b] [--jobs N]
         [--results DIR] [--docs PATH] [--report] [--render] [--fits-from EARLIER_OUT]
 
 Resumable run by run: a finished fit (``OUT/done/<run>.json``) or evaluation
@@ -43,7 +44,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -166,7 +167,9 @@ class BenchSize:
 
 FULL = BenchSize(
     data=SynthDatasetConfig(
-        locations=tuple(Location(seed) for seed in range(31, 37)),
+        # 12 training streets: a walker keeps one preferred pace per recording, and with 4
+        # (1.25-1.37 m/s) no fit learnt to read the pace (docs/experiments.md)
+        locations=tuple(Location(s) for s in (31, 32, 33, 34, *range(37, 45), 35, 36)),
         duration_s=90.0,
         # the walker calibrated against people on other streets (seeds 101-106), trained
         # on straight streets and tested on the junction family, which no tuning has seen
@@ -195,16 +198,7 @@ TINY = BenchSize(  # the bench's test: seconds
     sets=("train.batch_size=2",),
     pretrain=("--frames", "8", "--val-frames", "4", "--steps", "3", "--batch", "2"),
 )
-# The full bench with 12 training streets instead of 4 (the same test streets): a walker
-# draws one preferred pace per recording, so 4 training streets show a model 4 paces
-WIDE = replace(
-    FULL,
-    data=replace(
-        FULL.data,
-        locations=tuple(Location(s) for s in (31, 32, 33, 34, *range(37, 45), 35, 36)),
-    ),
-)
-SIZES = {"full": FULL, "tiny": TINY, "wide": WIDE}
+SIZES = {"full": FULL, "tiny": TINY}
 
 
 def unavailable(run: Run) -> str | None:
@@ -570,7 +564,7 @@ def main(argv: list[str] | None = None) -> dict:
         "--size",
         choices=sorted(SIZES),
         default="full",
-        help="full (default), wide (12 training streets) or tiny",
+        help="full (default) or tiny",
     )
     ap.add_argument(
         "--runs", default="", help="learned rows to run, comma-separated (default: all)"
