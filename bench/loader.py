@@ -3,9 +3,10 @@
 Builds a dataset from a synthetic recording (default 60 s, the paper's clip parameters),
 then prints: shard bytes per clip against the bytes of the unique frames the clips
 reference and against one-row-per-clip embedding; clips/s of the iterable loader with
-one and two DataLoader workers at 8 x 224 x 224 beside the JPEG-decode floor (measured
-between the loader's epochs in the same process); the peak RSS of a worker; and the
-transfer ceiling of one worker (ready clips, no decoding).
+one and two DataLoader workers at 8 x 224 x 224, each also through ``ClipLoader`` (the
+workers' batch buffers reused), beside the JPEG-decode floor (measured between the
+loader's epochs in the same process); the peak RSS of a worker; and the transfer ceiling
+of one worker (ready clips, no decoding), both ways.
 
     python bench/loader.py [--duration 60] [--epochs 2] [--keep DIR]
 """
@@ -82,18 +83,18 @@ def decode_floor(ds: Path) -> float:
 BATCH = 8  # samples per DataLoader batch: one transfer per batch from a worker
 
 
-def throughput(ds: str, workers: int, epochs: int) -> None:
-    """Child process: iterate the loader; prints clips/s, the decode floor measured between
-    its epochs (same process, same minutes: the VM's speed drifts by 2-3x over a day) and
-    the peak RSS of a worker."""
-    from and_dataset.loader import IterableClips
+def throughput(ds: str, workers: int, epochs: int, reuse: bool) -> None:
+    """Child process: iterate the loader (``reuse``: ``ClipLoader``, its workers' batch
+    buffers reused; else a plain DataLoader); prints clips/s, the decode floor measured
+    between its epochs (same process, same minutes: the VM's speed drifts by 2-3x over a
+    day) and the peak RSS of a worker."""
+    from and_dataset.loader import ClipLoader, IterableClips
 
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
     it = IterableClips(ds, allow_unblurred=True, seed=0)
-    loader = torch.utils.data.DataLoader(
-        it, batch_size=BATCH, num_workers=workers, persistent_workers=workers > 0
-    )
+    kind = ClipLoader if reuse else torch.utils.data.DataLoader
+    loader = kind(it, batch_size=BATCH, num_workers=workers, persistent_workers=workers > 0)
     clips = len(it)
     rates, ratios = [], []
     for epoch in range(epochs + 1):  # epoch 0 warms up (worker start, page cache)
@@ -138,13 +139,14 @@ class ReadyClips(torch.utils.data.IterableDataset):
             yield {"images": torch.from_numpy(x.copy())}
 
 
-def transfer_ceiling(clips: int, epochs: int) -> None:
+def transfer_ceiling(clips: int, epochs: int, reuse: bool) -> None:
     """Child process: clips/s of one DataLoader worker that only hands over ready clips
     (no reading, no decoding): the most any loader can send through a worker here."""
+    from and_dataset.loader import ClipLoader
+
     torch.set_num_threads(1)
-    loader = torch.utils.data.DataLoader(
-        ReadyClips(clips), batch_size=BATCH, num_workers=1, persistent_workers=True
-    )
+    kind = ClipLoader if reuse else torch.utils.data.DataLoader
+    loader = kind(ReadyClips(clips), batch_size=BATCH, num_workers=1, persistent_workers=True)
     rates = []
     for epoch in range(epochs + 1):
         n, start = 0, time.perf_counter()
@@ -162,11 +164,13 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, help="build in DIR and keep it (reused if present)")
     ap.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.child:
-        if args.child[0] == "transfer":
-            transfer_ceiling(int(args.child[1]), int(args.child[2]))
+    if args.child:  # a workers argument ending in "r": ClipLoader (reused buffers)
+        where, workers, epochs = args.child
+        reuse, workers = workers.endswith("r"), workers.rstrip("r")
+        if where == "transfer":
+            transfer_ceiling(int(workers), int(epochs), reuse)
         else:
-            throughput(args.child[0], int(args.child[1]), int(args.child[2]))
+            throughput(where, int(workers), int(epochs), reuse)
         return
     tmp = tempfile.TemporaryDirectory()
     root = args.keep or Path(tmp.name)
@@ -175,22 +179,15 @@ def main() -> None:
     )
     s = sizes(ds, root / "export")
     floor = s["clips"] / decode_floor(ds)
-    runs = {}
-    for workers in (0, 1, 2):
-        out = subprocess.run(
-            [sys.executable, __file__, "--child", str(ds), str(workers), str(args.epochs)],
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        runs[workers] = json.loads(out.stdout.strip().splitlines()[-1])
-    out = subprocess.run(
-        [sys.executable, __file__, "--child", "transfer", str(s["clips"]), str(args.epochs)],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    ceiling = json.loads(out.stdout.strip().splitlines()[-1])["clips_per_s"]
+
+    def child(where, workers: str) -> dict:
+        argv = [sys.executable, __file__, "--child", str(where), workers, str(args.epochs)]
+        out = subprocess.run(argv, capture_output=True, text=True, check=True)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    # each ClipLoader row right after its DataLoader row: the VM's drift hits both alike
+    runs = {w: child(ds, w) for w in ("0", "1", "1r", "2", "2r")}
+    ceiling = {w: child("transfer", f"{s['clips']}{w}")["clips_per_s"] for w in ("", "r")}
     c = s["clips"]
     print(
         f"\ndataset: {c} clips of 8 + 8 frames (step 0.3 s, stride 0.3 s), "
@@ -213,7 +210,14 @@ def main() -> None:
         f"| JPEG-decode floor (each stored frame decoded once, full size) | {floor:.0f} clips/s "
         "| 1x |"
     )
-    for workers, name in ((0, "in-process (main)"), (1, "1 worker"), (2, "2 workers")):
+    names = {
+        "0": "in-process (main)",
+        "1": "1 worker",
+        "1r": "1 worker, ClipLoader (reused buffers)",
+        "2": "2 workers",
+        "2r": "2 workers, ClipLoader (reused buffers)",
+    }
+    for workers, name in names.items():
         r = runs[workers]
         print(
             f"| IterableClips, {name}, 8x224x224 uint8, batch {BATCH} | "
@@ -221,10 +225,11 @@ def main() -> None:
             f"{r['floor_ratio']:.2f}x floor measured between its epochs; worker peak RSS "
             f"{r['worker_peak_rss_mb']:.0f} MB |"
         )
-    print(
-        f"| 1 worker handing over ready clips (no read, no decode), batch {BATCH} | "
-        f"{ceiling:.0f} clips/s | transfer ceiling of a worker |"
-    )
+    for w, name in (("", "DataLoader"), ("r", "ClipLoader")):
+        print(
+            f"| 1 worker handing over ready clips (no read, no decode), {name}, batch {BATCH} | "
+            f"{ceiling[w]:.0f} clips/s | transfer ceiling of a worker |"
+        )
     tmp.cleanup()
 
 
