@@ -168,3 +168,18 @@ def test_clip_length_mismatch_is_refused(train_dataset, tmp_path):
     train, model = tiny("train.steps=1", "model.T1=8", "model.T2=8")
     with pytest.raises(AndError, match="clips have 4 past \\+ 4 future frames, the model takes 8"):
         fit(train_dataset, train, model, tmp_path / "run", progress=False)
+
+
+def test_a_dataloader_worker_trains_the_same_steps(train_dataset, tmp_path):
+    """train.workers=1 (ClipLoader: the worker's batch buffers reused) gives the loss curve
+    and weights of train.workers=0, every float."""
+    sets = ("train.steps=10", "train.log_every=1", "train.val_every=5", "train.val_batches=2")
+    quiet = {"progress": False, "say": lambda *_: None}
+    for workers in (0, 1):
+        train, model = tiny(*sets, f"train.workers={workers}")
+        fit(train_dataset, train, model, tmp_path / str(workers), **quiet)
+    assert len(_curve(tmp_path / "0")) == 10 + 2
+    assert _curve(tmp_path / "0") == _curve(tmp_path / "1")
+    w0 = torch.load(tmp_path / "0" / "checkpoints" / "last.pt", weights_only=False)["model"]
+    w1 = torch.load(tmp_path / "1" / "checkpoints" / "last.pt", weights_only=False)["model"]
+    assert all(torch.equal(w0[k], w1[k]) for k in w0)

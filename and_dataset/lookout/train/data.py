@@ -6,6 +6,7 @@ The one place that adapts the loader (``and_dataset.loader.datasets``) to the tr
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +17,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from and_dataset.core.errors import InputError
 from and_dataset.core.interrupts import ignore_sigint
-from and_dataset.loader import ClipDataset
+from and_dataset.loader import ClipDataset, ClipLoader
 from and_dataset.loader.config import SampleConfig
 from and_dataset.loader.frame_cache import FrameCache
 from and_dataset.loader.samples import ClipIndex, points_crop  # the loader's own crop
@@ -143,6 +144,14 @@ class Position:
     batch: int = 0
 
 
+def _loader(workers: int):
+    """DataLoader's class and collate for ``workers``: with workers, ``ClipLoader`` (their
+    batch buffers reused: each step is done with its batch before it takes the next)."""
+    if workers > 0:
+        return ClipLoader
+    return functools.partial(DataLoader, collate_fn=_collate)
+
+
 def _collate(samples: list[dict]) -> dict:
     out = {}
     for key in samples[0]:
@@ -158,12 +167,11 @@ class TrainStream:
         self, dataset: Dataset, batch_size: int, rank: int, world: int, seed: int, workers: int
     ):
         self.sampler = EpochSampler(len(dataset), batch_size, rank, world, seed)
-        self.loader = DataLoader(
+        self.loader = _loader(workers)(
             dataset,
             batch_size=batch_size,
             sampler=self.sampler,
             num_workers=workers,
-            collate_fn=_collate,
             drop_last=True,
             # Its own generator: worker seeds never draw from the global RNG, so a
             # resumed run's RNG stream matches an uninterrupted one.
@@ -193,11 +201,10 @@ def val_batches(
     indices = list(range(rank, len(dataset), world))
     if limit:
         indices = indices[: limit * batch_size]
-    return DataLoader(
+    return _loader(workers)(
         torch.utils.data.Subset(dataset, indices),
         batch_size=batch_size,
         num_workers=workers,
-        collate_fn=_collate,
         generator=torch.Generator().manual_seed(0),  # leaves the global RNG alone
         worker_init_fn=_worker_ignores_sigint,
     )
