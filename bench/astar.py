@@ -2,7 +2,7 @@
 planner (10 cm cells, zero clearance, a fixed band) to the body-sized one.
 
     python bench/astar.py --data DATASET [--recordings RECORDINGS] [--split test]
-        [--cell 0.25]
+        [--cell 0.25] [--comfort-weights 0,1,2,4]
 
 ``DATASET`` is an ``and-build segment`` output (``and-train demo --out OUT`` makes one in
 ``OUT/data/dataset``; its recordings, with their ground truth, are ``OUT/data/recordings``).
@@ -12,7 +12,8 @@ Col_stt_15/25/35 and L1_trans / L1_rot, with GT and Const_Vel for reference. Wit
 ``--recordings`` (synthetic recordings: the written points' ground truth), the positions
 nearer than 35 cm to a point are split by what that nearest point is: an outlier of the
 synthetic reconstruction, a point above the head (overhangs), or another surface.
-A markdown table on stdout.
+With ``--comfort-weights``, the rows are the default planner at each ``comfort_weight``
+instead (choose it on a training split: ``--split train``). A markdown table on stdout.
 """
 
 from __future__ import annotations
@@ -86,9 +87,18 @@ def main() -> None:
     ap.add_argument("--recordings", type=Path, default=None)
     ap.add_argument("--split", default="test")
     ap.add_argument("--cell", type=float, default=0.25, help="the model's XZ voxel, m")
+    ap.add_argument("--comfort-weights", default="", help="rows: the default at these weights")
     args = ap.parse_args()
     es = evaluation.EvalSet(args.data, args.split)
     configs = rows(args.cell)
+    if args.comfort_weights:
+        body = astar.AStarConfig(cell_m=args.cell)
+        configs = {
+            f"default, comfort_weight {w:g} (within {body.comfort_m:g} m)": replace(
+                body, comfort_weight=w
+            )
+            for w in (float(v) for v in args.comfort_weights.split(","))
+        }
     preds = [evaluation.make_predictor(m, es) for m in ("gt", "const_vel")]
     for i, cfg in enumerate(configs.values()):
         preds.append(evaluation.AStarLinExt(es, cfg, name=f"a{i}"))

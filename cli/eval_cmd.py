@@ -73,6 +73,14 @@ A = AStarConfig()
     help="A*: the body's radius, m; cells nearer a point than this are blocked.",
 )
 @click.option(
+    "--astar-comfort",
+    type=NON_NEGATIVE,
+    default=A.comfort_weight,
+    show_default=True,
+    help=f"A*: extra cost per metre within {A.comfort_m:g} m of a point (the largest "
+    "Col_stt radius); 0: none.",
+)
+@click.option(
     "--max-speed",
     default=A.max_speed_mps,
     type=POSITIVE,
@@ -103,6 +111,7 @@ def eval_(
     rot_form,
     astar_cell,
     astar_clearance,
+    astar_comfort,
     max_speed,
     oracle_samples,
     quiet,
@@ -122,6 +131,7 @@ def eval_(
         "astar": AStarConfig(
             cell_m=astar_cell if astar_cell is not None else model_cell_m(specs),
             clearance_m=astar_clearance,
+            comfort_weight=astar_comfort,
             max_speed_mps=max_speed if max_speed and max_speed > 0 else None,
         ),
         "oracle_samples": oracle_samples,

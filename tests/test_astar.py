@@ -153,3 +153,60 @@ def test_points_the_past_frames_saw_through_are_noise():
     res = astar.plan(np.concatenate([short, ground()]), [0, 0], [0, 4], cfg, views=[view])
     assert res.reachable and not through_gap(res)
     assert 2 * np.hypot(0.75, 2.0) <= res.length_m < 4.0 + 4.0 * 0.5
+
+
+def side_wall(x: float, z=(1.0, 3.0), y=(-1.5, 0.1), spacing=0.05) -> np.ndarray:
+    """A wall along the walk: X = ``x``, Z in ``z``, heights ``y`` (canonical)."""
+    zs, ys = np.meshgrid(np.arange(z[0], z[1] + 1e-9, spacing), np.arange(y[0], y[1] + 1e-9, 0.1))
+    return np.stack([np.full(zs.size, x), ys.ravel(), zs.ravel()], 1)
+
+
+def nearest_along(path_xz: np.ndarray, pts: np.ndarray, step: float = 0.01) -> float:
+    """The smallest horizontal distance from the path (sampled every ``step`` m) to a point."""
+    seg = np.diff(path_xz, axis=0)
+    n = np.maximum(1, np.ceil(np.linalg.norm(seg, axis=1) / step).astype(int))
+    parts = zip(path_xz[:-1], seg, n, strict=True)
+    xz = np.concatenate([a + np.linspace(0, 1, k + 1)[:, None] * d for a, d, k in parts])
+    return float(np.min(np.linalg.norm(xz[:, None] - pts[None, :, [0, 2]], axis=2)))
+
+
+def test_the_comfort_zone_keeps_the_metrics_largest_radius_where_a_detour_allows():
+    # A wall along the walk 0.30 m to its left: beyond the body's 0.25 m, inside 0.35 m.
+    wall_pts = side_wall(0.30)
+    pts = np.concatenate([wall_pts, ground()])
+    plain = astar.plan(pts, [0, 0], [0, 4], astar.AStarConfig())
+    assert plain.length_m == pytest.approx(4.0)
+    assert nearest_along(plain.xz, wall_pts) == pytest.approx(0.30, abs=1e-6)
+    kept = astar.plan(pts, [0, 0], [0, 4], astar.AStarConfig(comfort_weight=2.0))
+    assert kept.reachable and kept.clearance_m == 0.25
+    assert nearest_along(kept.xz, wall_pts) >= 0.35
+    assert kept.length_m < 4.2  # a sidestep of one cell, not a way round the wall
+    # An awning 0.30 m above the eyes over the walk is no obstacle to the body (the band's
+    # top: 0.25 m), but the head would pass within 0.35 m of it: the comfort zone goes round.
+    xs, zs = np.meshgrid(np.arange(-0.5, 0.51, 0.05), np.arange(1.5, 2.51, 0.05))
+    awning = np.stack([xs.ravel(), np.full(xs.size, 0.30), zs.ravel()], 1)
+    pts = np.concatenate([awning, ground()])
+    assert astar.plan(pts, [0, 0], [0, 4], astar.AStarConfig()).length_m == pytest.approx(4.0)
+    under = astar.plan(pts, [0, 0], [0, 4], astar.AStarConfig(comfort_weight=2.0))
+    assert nearest_along(under.xz, awning) >= 0.35 and under.length_m < 5.0
+
+
+def test_a_corridor_narrower_than_the_comfort_zone_is_walked_straight():
+    # An oblique corridor, its walls 0.32 m either side of the line from the start to the
+    # goal: no way keeps 0.35 m, and the one that does not is that straight line (cut
+    # through the close cells, which the cell path's staircase crosses too), not the
+    # staircase, which passes nearer the walls.
+    along = np.array([1.5, 4.0]) / np.hypot(1.5, 4.0)
+    across = np.array([-along[1], along[0]])
+    s = np.arange(-6.0, 12.0, 0.05)
+    walls = []
+    for side in (-1, 1):
+        line = s[:, None] * along + side * 0.32 * across
+        for y in np.arange(-1.5, 0.11, 0.1):
+            walls.append(np.stack([line[:, 0], np.full(len(s), y), line[:, 1]], 1))
+    walls = np.concatenate(walls)
+    cfg = astar.AStarConfig(comfort_weight=2.0)
+    res = astar.plan(np.concatenate([walls, ground()]), [0, 0], [1.5, 4.0], cfg)
+    assert res.reachable and res.clearance_m == 0.25
+    assert res.length_m == pytest.approx(np.hypot(1.5, 4.0))
+    assert nearest_along(res.xz, walls) == pytest.approx(0.32, abs=1e-3)

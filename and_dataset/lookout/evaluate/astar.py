@@ -8,9 +8,12 @@ under the walker's own past positions (the median height of the points there, ``
 Points the walker's body went through (its past positions; the goal, where it will stand)
 and points its past frames saw through (``free_space``) are noise of the reconstruction:
 they block nothing, but a cell near one costs ``noise_weight`` times more to cross, so the
-path keeps off them where it can. When no path exists (or only one longer than the walker
-can walk in the horizon), the clearance shrinks (``shrink``), sideways and upwards (down to
-the top of the head), before the goal is called unreachable. The search is 8-connected (no
+path keeps off them where it can. A cell nearer than ``comfort_m`` (the metric's largest
+radius, 0.35 m) to any point up to that height above the eyes costs ``comfort_weight``
+times more as well: the path keeps the metric's distance where a short detour allows it.
+When no path exists (or only one longer than the walker can walk in the horizon), the
+clearance shrinks (``shrink``), sideways and upwards (down to the top of the head), before
+the goal is called unreachable. The search is 8-connected (no
 corner cutting) with the octile heuristic.
 """
 
@@ -51,6 +54,8 @@ class AStarConfig:
     carve: bool = True  # the points inside the walker's body at the past and the goal: noise
     see_through: bool = True  # the points the past frames' depth maps see through: noise
     noise_weight: float = 4.0  # extra cost per metre within the clearance of a noise point
+    comfort_m: float = 0.35  # cells nearer a point (up to this above the eyes) cost more
+    comfort_weight: float = 0.0  # their extra cost per metre (0: no comfort zone)
     smooth: bool = True  # straighten the cell path where the straight line stays on free cells
     margin_m: float = 3.0  # grid around the start and goal
     max_speed_mps: float | None = 2.0  # human maximum walking speed; None: no limit
@@ -70,6 +75,8 @@ class AStarConfig:
             raise AndError("A* maximum speed must be > 0 m/s (or None: no limit)")
         if not self.noise_weight >= 0:
             raise AndError("A* noise weight must be >= 0")
+        if not self.comfort_weight >= 0 or not self.comfort_m >= 0:
+            raise AndError("A* comfort distance and weight must be >= 0")
         if not 0 <= self.head_top_m <= self.head_m:
             raise AndError("A* head top must be in [0, head_m] m above the eyes")
 
@@ -96,6 +103,7 @@ class Grid:
     origin_xz: np.ndarray  # (2,) X, Z of cell (0, 0)'s centre
     cell_m: float
     noisy: np.ndarray | None = None  # (nz, nx) bool: near a noise point (costs more)
+    close: np.ndarray | None = None  # (nz, nx) bool: inside a point's comfort zone (costs more)
 
     def cell_of(self, xz: np.ndarray) -> tuple[int, int]:
         """(row, col) of a canonical (X, Z) position."""
@@ -178,13 +186,15 @@ def obstacles(
     views: list[View] | None = None,
 ) -> Obstacles:
     """The points the body would meet, from canonical points (N, 3): those from the step
-    height above the feet to ``head_m`` above the eyes. Noise among them: those inside the
-    body (radius ``clearance_m``) along the walked positions (P, 2) and at the goal (with
-    ``carve``), and those the past ``views`` saw through (with ``see_through``)."""
+    height above the feet to ``head_m`` above the eyes (``comfort_m`` with a comfort zone).
+    Noise among them: those inside the body (radius ``clearance_m``) along the walked
+    positions (P, 2) and at the goal (with ``carve``), and those the past ``views`` saw
+    through (with ``see_through``)."""
     xyz_canon = np.asarray(xyz_canon, dtype=np.float64).reshape(-1, 3)
     feet, measured = feet_of(xyz_canon, walked_xz, cfg)
     y = xyz_canon[:, 1]
-    band = xyz_canon[(y >= feet + cfg.step_m) & (y <= cfg.head_m)]
+    top = max(cfg.head_m, cfg.comfort_m if cfg.comfort_weight > 0 else 0.0)
+    band = xyz_canon[(y >= feet + cfg.step_m) & (y <= top)]
     xz = band[:, [0, 2]]
     inside = np.zeros(len(band), bool)
     if cfg.carve and cfg.clearance_m > 0:
@@ -221,10 +231,12 @@ def occupancy_grid(
     cfg: AStarConfig,
     clearance_m: float | None = None,
     noise_xz: np.ndarray | None = None,
+    comfort_xz: np.ndarray | None = None,
 ) -> Grid:
     """The grid (Z rows, X columns) around start and goal: a cell is occupied when one of the
     points (M, 2) lies in it or closer than the clearance to its centre; ``noisy`` where a
-    noise point (K, 2) is that near (and the cell is not occupied)."""
+    noise point (K, 2) is that near (and the cell is not occupied); ``close`` where one of
+    ``comfort_xz`` is nearer than ``cfg.comfort_m`` (and the cell is free)."""
     clearance = cfg.clearance_m if clearance_m is None else clearance_m
     lo = np.minimum(start_xz, goal_xz) - cfg.margin_m
     hi = np.maximum(start_xz, goal_xz) + cfg.margin_m
@@ -233,19 +245,31 @@ def occupancy_grid(
     noisy = None
     if noise_xz is not None and len(noise_xz):
         noisy = _near_points(noise_xz, lo, shape, cfg, clearance) & ~occupied
-    return Grid(occupied, lo.astype(np.float64), cfg.cell_m, noisy)
+    close = None
+    if comfort_xz is not None and len(comfort_xz):
+        close = _near_points(comfort_xz, lo, shape, cfg, cfg.comfort_m) & ~occupied
+    return Grid(occupied, lo.astype(np.float64), cfg.cell_m, noisy, close)
 
 
 def astar(
-    grid: Grid, start: tuple[int, int], goal: tuple[int, int], noise_weight: float = 0.0
+    grid: Grid,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    noise_weight: float = 0.0,
+    comfort_weight: float = 0.0,
 ) -> list[tuple[int, int]]:
     """Cells from start to goal (8-connected, no corner cutting); [] when unreachable.
 
     The start and goal cells are searched even when occupied (the walker stands there).
-    A step into a ``noisy`` cell costs ``1 + noise_weight`` times its length.
+    A step into a ``noisy`` cell costs ``1 + noise_weight`` times its length, into a
+    ``close`` one ``1 + comfort_weight`` times (both: the sum of the extras).
     """
     occ = grid.occupied
-    noisy = grid.noisy if grid.noisy is not None and noise_weight > 0 else None
+    factor = np.ones(occ.shape)
+    if grid.noisy is not None:
+        factor += noise_weight * grid.noisy
+    if grid.close is not None:
+        factor += comfort_weight * grid.close
     nz, nx = occ.shape
 
     def free(r: int, c: int) -> bool:
@@ -277,9 +301,7 @@ def astar(
                 if dr and dc and not (free(r + dr, c) and free(r, c + dc)):
                     continue  # no squeezing diagonally between two occupied cells
                 nxt = (r + dr, c + dc)
-                step = SQRT2 if dr and dc else 1.0
-                if noisy is not None and noisy[nxt]:
-                    step *= 1.0 + noise_weight
+                step = (SQRT2 if dr and dc else 1.0) * factor[nxt]
                 new = cost + step
                 if new < g.get(nxt, np.inf):
                     g[nxt], parent[nxt] = new, cell
@@ -287,26 +309,30 @@ def astar(
     return []
 
 
-def _line_is_free(grid: Grid, a: tuple[int, int], b: tuple[int, int]) -> bool:
+def _line_is_free(grid: Grid, a: tuple[int, int], b: tuple[int, int], close_ok: bool) -> bool:
     """Whether the straight line between two cells' centres crosses only free cells that are
-    not noisy (sampled every quarter cell, the end cells left out)."""
+    not noisy, nor close unless ``close_ok`` (sampled every quarter cell, the end cells left
+    out)."""
     n = int(np.ceil(4 * max(abs(b[0] - a[0]), abs(b[1] - a[1])))) + 1
     t = np.linspace(0.0, 1.0, n)[:, None]
     rc = np.unique(np.round((1 - t) * np.array(a) + t * np.array(b)).astype(int), axis=0)
     rc = rc[~np.all(rc == a, axis=1) & ~np.all(rc == b, axis=1)]
     bad = grid.occupied[rc[:, 0], rc[:, 1]]
-    if grid.noisy is not None:
-        bad = bad | grid.noisy[rc[:, 0], rc[:, 1]]
+    for extra in (grid.noisy, None if close_ok else grid.close):
+        if extra is not None:
+            bad = bad | extra[rc[:, 0], rc[:, 1]]
     return not bad.any()
 
 
 def shortcut(grid: Grid, cells: list[tuple[int, int]]) -> list[tuple[int, int]]:
     """The cell path with corners cut where the straight line is free (greedy string
-    pulling: from each kept cell, the farthest later cell in a straight free line)."""
+    pulling: from each kept cell, the farthest later cell in a straight free line). The line
+    may cross close cells only where the cells it replaces do."""
+    close = [grid.close is not None and bool(grid.close[c]) for c in cells]
     out, i = [cells[0]], 0
     while i < len(cells) - 1:
         j = len(cells) - 1
-        while j > i + 1 and not _line_is_free(grid, cells[i], cells[j]):
+        while j > i + 1 and not _line_is_free(grid, cells[i], cells[j], any(close[i + 1 : j])):
             j -= 1
         out.append(cells[j])
         i = j
@@ -339,8 +365,12 @@ def plan(
     best = None
     for clearance in cfg.clearances_m:
         hard, noise = obs.below(cfg.band_top_m(clearance))
-        grid = occupancy_grid(hard, start_xz, goal_xz, cfg, clearance, noise)
-        cells = astar(grid, grid.cell_of(start_xz), grid.cell_of(goal_xz), cfg.noise_weight)
+        comfort = None
+        if cfg.comfort_weight > 0:
+            comfort = np.concatenate(obs.below(cfg.comfort_m))
+        grid = occupancy_grid(hard, start_xz, goal_xz, cfg, clearance, noise, comfort)
+        ends = grid.cell_of(start_xz), grid.cell_of(goal_xz)
+        cells = astar(grid, *ends, cfg.noise_weight, cfg.comfort_weight)
         if not cells:
             continue
         cells = shortcut(grid, cells) if cfg.smooth else cells

@@ -223,6 +223,7 @@ class AStarLinExt:
     def predict(self, clips: Sequence[EvalClip]) -> np.ndarray:
         info = {"unreachable": 0, "unreachable_clips": [], "cell_m": self.cfg.cell_m}
         info |= {"clearance_m": self.cfg.clearance_m, "shrunk": 0, "shrunk_clips": []}
+        info |= {"comfort_m": self.cfg.comfort_m, "comfort_weight": self.cfg.comfort_weight}
         info |= {"feet_assumed": 0, "carved_points": 0, "seen_through_points": 0}
         past_views = free_space.PastViews(self.evalset.ds) if self.cfg.see_through else None
         info["depth_views"] = bool(past_views and past_views.has_depth)
