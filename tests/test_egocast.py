@@ -65,6 +65,32 @@ def test_shapes_and_the_untrained_model_stands_still(train_dataset):
         assert torch.allclose(model({**batch, "feats": feats, "images": None}), out, atol=1e-6)
 
 
+def test_the_head_turns_the_last_pose_by_a_rotation_vector(train_dataset):
+    """The head's rotation outputs are a rotation vector applied to the last past rotation
+    (scipy's ``from_rotvec`` as the reference): an output of norm 1 is a 1 rad turn at
+    every step, and outputs of up to 3 rad never flip the camera (a 6-D residual of norm 1
+    against the last pose's columns could give a half turn)."""
+    from scipy.spatial.transform import Rotation
+
+    train, cfg = load(None, SMALL)
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    batch = _batch(train_dataset, cfg, train)
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=(cfg.T2, 3))
+    w *= np.linspace(0.1, 3.0, cfg.T2)[:, None] / np.linalg.norm(w, axis=1, keepdims=True)
+    t = rng.normal(size=(cfg.T2, 3))
+    with torch.no_grad():
+        model.head[-1].weight.zero_()
+        model.head[-1].bias.copy_(torch.from_numpy(np.concatenate([t, w], 1).ravel()))
+        out = model(batch).double().numpy()
+    last = batch["past_poses"][:, -1].double().numpy()
+    expected = last[:, None, :3, :3] @ Rotation.from_rotvec(w).as_matrix()[None]
+    R = rotation_6d_to_matrix(torch.from_numpy(out[..., 3:])).numpy()
+    assert np.abs(R - expected).max() < 1e-5  # float32 rotations
+    assert np.abs(out[..., :3] - (last[:, None, :3, 3] + t[None])).max() < 1e-5
+
+
 def test_it_learns_a_few_clips(train_dataset, tmp_path):
     """Four clips: the mean training loss of the last 10 of 120 steps is under half of the
     first step's (the stand-still prediction's)."""

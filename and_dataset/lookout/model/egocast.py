@@ -5,11 +5,15 @@ full-body poses) and the egocentric video". Shapes (defaults): past poses (B, T1
 9-D rows ``[t | R[:, 0] | R[:, 1]]`` (B, T1, 9) -> Linear 256; every past frame -> backbone
 (B, T1, C, h, w) -> mean over cells, LayerNorm, Linear 256; per step the two embeddings and
 a learned step embedding summed -> 3-layer, 8-head transformer encoder -> mean over steps
-(B, 256) [+ the goal, with ``model.goal``] -> 3-layer MLP -> (B, T2, 9).
+(B, 256) [+ the goal, with ``model.goal``] -> 3-layer MLP -> (B, T2, 6) -> (B, T2, 9).
 
-The MLP's output is added to the last past pose's 9-D row, so an untrained model predicts
-"stand still, keep looking the same way" instead of a fixed pose (the canonical camera is a
-half turn from the identity, a saddle of the Gram-Schmidt rotation loss).
+The MLP's output is a change from the last past pose: per future step a translation added
+to the last position and a rotation vector (axis times angle, radians) that turns the last
+past rotation, ``R = R_last exp([w]x)``. An untrained model predicts "stand still, keep
+looking the same way" instead of a fixed pose (the canonical camera is a half turn from the
+identity, a saddle of the rotation loss), and a small output is a small turn: a 6-D residual
+added to the last pose's columns could flip a column through zero, a half turn where the
+rotation loss has no gradient back (fits stuck at L1_rot 4.4 did that).
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ class EgoCast(OnBackbone):
         self.head = nn.Sequential(
             nn.Linear(c_in, H), nn.LayerNorm(H), nn.GELU(),
             nn.Linear(H, H), nn.LayerNorm(H), nn.GELU(),
-            nn.Linear(H, cfg.T2 * 9),
+            nn.Linear(H, cfg.T2 * 6),
         )  # fmt: skip
         with torch.no_grad():  # starts at the last past pose
             self.head[-1].weight.mul_(0.01)
@@ -76,11 +80,20 @@ class EgoCast(OnBackbone):
         x = self.norm(self.encoder(tokens).mean(dim=1))  # B, D
         if self.cfg.goal:
             x = torch.cat([x, batch["goal"].float()], dim=-1)
-        out = self.head(x).view(B, self.cfg.T2, 9) + past[:, -1:]
+        delta = self.head(x).view(B, self.cfg.T2, 6)
+        R_last = rotation_6d_to_matrix(past[:, -1:, 3:])  # B, 1, 3, 3
+        R = R_last @ torch.linalg.matrix_exp(skew(delta[..., 3:]))
+        out = torch.cat([delta[..., :3] + past[:, -1:, :3], matrix_to_rotation_6d(R)], dim=-1)
         if self.cfg.goal_prior == "line":  # the last past pose is the canonical origin
             out = with_goal_line(out, batch["goal"])
-        R = rotation_6d_to_matrix(out[..., 3:])
-        return torch.cat([out[..., :3], matrix_to_rotation_6d(R)], dim=-1)
+        return out
+
+
+def skew(w: Tensor) -> Tensor:
+    """(..., 3) rotation vectors -> (..., 3, 3) skew-symmetric matrices [w]x."""
+    z = torch.zeros_like(w[..., 0])
+    rows = [z, -w[..., 2], w[..., 1], w[..., 2], z, -w[..., 0], -w[..., 1], w[..., 0], z]
+    return torch.stack(rows, dim=-1).view(*w.shape[:-1], 3, 3)
 
 
 def build_egocast(cfg: ModelConfig) -> EgoCast:
