@@ -6,7 +6,9 @@
 Synthesises and ingests the demo's walk once (``and-build demo``'s settings, unblurred),
 then for each threshold blurs a copy of the ingested frames with CenterFace at that score
 threshold (everything else the default) and counts, against the synthetic ground truth
-(``and_dataset.run.face_recall``):
+(``and_dataset.run.face_recall``). A threshold written ``0.2+zoom`` adds the zoom check
+(``and_dataset.blur.zoom_check``) at its defaults, ``0.2+zoom:FROM:PX:CONTEXT`` at those
+settings, ``0.2+nozoom`` runs without it.
 
 - the demo's recall line (faces >= 16 px wide, turned <= 90 degrees from the camera);
 - the faces of that kind missed, each with its frame, width and yaw;
@@ -29,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from and_dataset.blur.centerface import CenterFaceSpec  # noqa: E402
 from and_dataset.blur.engine import Engine  # noqa: E402
 from and_dataset.blur.recording import BlurConfig, blur_work  # noqa: E402
+from and_dataset.blur.zoom_check import ZoomCheck  # noqa: E402
 from and_dataset.clips.segment import ClipConfig  # noqa: E402
 from and_dataset.ingest.recording import IngestConfig, ingest_recording  # noqa: E402
 from and_dataset.run.face_recall import blur_log_boxes, recording_recall  # noqa: E402
@@ -63,12 +66,31 @@ def unblurred(out: Path, duration_s: float, seed: int) -> tuple[Path, Path]:
     return rec, work
 
 
-def measure(rec: Path, work: Path, out: Path, threshold: float) -> dict:
-    """Blur a copy of ``work`` at ``threshold`` and count against the ground truth."""
-    scratch = Path(tempfile.mkdtemp(prefix=f"blurred_{threshold:g}_", dir=out))
+def spec_of(row: str) -> CenterFaceSpec:
+    """``0.2``, ``0.2+zoom``, ``0.2+zoom:FROM:PX:CONTEXT`` or ``0.2+nozoom`` as a spec."""
+    threshold, _, zoom = row.partition("+")
+    t = float(threshold)
+    if not 0 < t <= 1:
+        raise SystemExit(f"--thresholds must be in (0, 1], got {row}")
+    if not zoom:
+        return CenterFaceSpec(score_threshold=t)
+    if zoom == "nozoom":
+        return CenterFaceSpec(score_threshold=t, zoom_check=None)
+    name, *args = zoom.split(":")
+    if name != "zoom" or len(args) not in (0, 3):
+        raise SystemExit(f"--thresholds: {row!r} is not T, T+zoom or T+zoom:FROM:PX:CONTEXT")
+    check = (
+        ZoomCheck() if not args else ZoomCheck(float(args[0]), float(args[1]), 4.0, float(args[2]))
+    )
+    return CenterFaceSpec(score_threshold=t, zoom_check=check)
+
+
+def measure(rec: Path, work: Path, out: Path, row: str) -> dict:
+    """Blur a copy of ``work`` with the detector of ``row`` and count against the truth."""
+    scratch = Path(tempfile.mkdtemp(prefix="blurred_", dir=out))
     copy = scratch / "work"
     shutil.copytree(work, copy)
-    with Engine(CenterFaceSpec(score_threshold=threshold), workers=1) as engine:
+    with Engine(spec_of(row), workers=1) as engine:
         blur_work(copy, engine, BlurConfig(), progress=False)
     recall, faces, hit = recording_recall(rec, copy / "demo_walk")
     boxes = blur_log_boxes(copy / "demo_walk")
@@ -81,6 +103,7 @@ def measure(rec: Path, work: Path, out: Path, threshold: float) -> dict:
         for b in bs
         if not any(iou(b, fb) > 0 for fb in by_frame.get(frame, []))
     )
+    small = [h for f, h in zip(faces, hit, strict=True) if 10 <= f.width < 16 and f.yaw_deg <= 90]
     missed = [
         f"{f.frame_index} ({f.width:.0f} px, {f.yaw_deg:.0f} deg)"
         for f, h in zip(faces, hit, strict=True)
@@ -88,8 +111,9 @@ def measure(rec: Path, work: Path, out: Path, threshold: float) -> dict:
     ]
     shutil.rmtree(scratch)  # made above
     return {
-        "threshold": threshold,
+        "threshold": row,
         "recall": recall,
+        "small": (sum(small), len(small)),
         "stray": stray,
         "boxes": sum(len(bs) for bs in boxes.values()),
         "frames": len(boxes),
@@ -104,20 +128,22 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
-    thresholds = [float(t) for t in a.thresholds.split(",")]
-    if not all(0 < t <= 1 for t in thresholds):
-        raise SystemExit(f"--thresholds must be in (0, 1], got {a.thresholds}")
+    thresholds = a.thresholds.split(",")
+    for t in thresholds:
+        spec_of(t)  # a bad row stops before the build
     a.out.mkdir(parents=True, exist_ok=True)
     rec, work = unblurred(a.out, a.duration, a.seed)
     rows = [measure(rec, work, a.out, t) for t in thresholds]
-    print("| threshold | faces >= 16 px found | blur boxes | boxes on no face | missed (frame) |")
-    print("|---|---|---|---|---|")
+    head = "| threshold | faces >= 16 px found | 10-16 px found | blur boxes | boxes on no face "
+    print(head + "| missed >= 16 px: frame (width, yaw) |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
         rc = r["recall"]
         share = 100 * rc.found / max(rc.visible, 1)
         missed = ", ".join(r["missed"]) or "none"
         print(
-            f"| {r['threshold']:g} | {rc.found}/{rc.visible} ({share:.1f} %) | {r['boxes']} "
+            f"| {r['threshold']} | {rc.found}/{rc.visible} ({share:.1f} %) | "
+            f"{r['small'][0]}/{r['small'][1]} | {r['boxes']} "
             f"in {r['frames']} frames | {r['stray']} | {missed} |"
         )
 

@@ -7,7 +7,9 @@
 A runtime may name its own model file and score threshold:
 ``openvino-f32:centerface_int8.onnx@0.083`` (a model made by
 ``python -m and_dataset.blur.quantize``, which prints the threshold at which it finds every
-face float32 finds on its calibration frames).
+face float32 finds on its calibration frames). A trailing ``+zoom`` or ``+nozoom`` turns the
+zoom check (``and_dataset.blur.zoom_check``, at its defaults) on or off; without either the
+detector's default holds.
 
 The EgoBlur demo face (the fixture photo, cropped to CenterFace's own box) is pasted at
 each width into the fixture recordings' RGB frames undistorted to 512 x 512 pinhole
@@ -43,6 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from blur import face_patch, fixture_frames  # noqa: E402
 
 from and_dataset.blur.centerface import CenterFaceSpec  # noqa: E402
+from and_dataset.blur.zoom_check import ZoomCheck  # noqa: E402
 from and_dataset.run import face_recall as gt  # noqa: E402
 
 IOU_FOUND = 0.3
@@ -73,7 +76,11 @@ def pasted(frames, patch, widths, placements, seed=0):
 
 def spec_of(name: str) -> CenterFaceSpec:
     """``runtime[-precision][:MODEL][@THRESHOLD]``, e.g.
-    ``openvino-f32:centerface_int8.onnx@0.083`` (the score threshold: 0.2 if not given)."""
+    ``openvino-f32:centerface_int8.onnx@0.083`` (the score threshold: 0.2 if not given),
+    then ``+zoom`` / ``+nozoom`` where given."""
+    name, _, zoom = name.partition("+")
+    if zoom not in ("", "zoom", "nozoom"):
+        raise SystemExit(f"--runtimes: {zoom!r} after '+' is not zoom or nozoom")
     name, _, threshold = name.partition("@")
     name, _, model = name.partition(":")
     runtime, _, precision = name.partition("-")
@@ -83,15 +90,18 @@ def spec_of(name: str) -> CenterFaceSpec:
         precision=precision or "auto",
         threads=1,
         score_threshold=float(threshold) if threshold else CenterFaceSpec.score_threshold,
+        zoom_check={"": CenterFaceSpec.zoom_check, "zoom": ZoomCheck(), "nozoom": None}[zoom],
     )
 
 
 def label_of(name: str, detector) -> str:
-    """The runtime as the blur log names it, the model file and threshold where given."""
+    """The runtime as the blur log names it, the model file and threshold where given, and
+    the zoom check's state."""
+    name, zoom = name.partition("+")[0], detector.describe()["zoom_check"]
     name, _, threshold = name.partition("@")
     model = name.partition(":")[2]
     label = detector.describe()["runtime"] + (f" ({Path(model).name})" if model else "")
-    return label + (f" at {threshold}" if threshold else "")
+    return label + (f" at {threshold}" if threshold else "") + (", zoom check" if zoom else "")
 
 
 def main() -> None:

@@ -186,16 +186,21 @@ def test_blur_work_logs_plates_with_their_licence(plate_photo, aria_frames_for_p
     rec = write_ingested(tmp_path / "work", "car_park", [street, aria_frames_for_plates[0]])
     room_before = (rec / "frames" / "000006.jpg").read_bytes()
     code, text = run_cli(blur, [rec, "--plates", "--no-progress"])
-    assert code == 0 and "1 frames with detections, 1 boxes" in text, text
+    # the plate, and (the zoom check's second look at a 0.07 candidate) one 18 px face box
+    # on a shrub in the background, far from the plate: blur where no face is, not a miss
+    assert code == 0 and "1 frames with detections, 2 boxes" in text, text
     records = read_blur_records(rec)
     assert records[0].backend == "centerface+platedet"
-    assert [b["label"] for b in records[0].boxes] == [LICENSE_PLATE]
+    labels = [b["label"] for b in records[0].boxes]
+    assert sorted(labels) == sorted([FACE, LICENSE_PLATE])
+    (face,) = [b["xyxy"] for b in records[0].boxes if b["label"] == FACE]
+    assert face[2] - face[0] < 30 and face[2] < 200  # the left background
     assert set(records[0].models) == {FACE, LICENSE_PLATE}
     assert records[0].raw["licences"] == {LICENSE_PLATE: LICENCE}
     assert records[6].boxes == [] and records[6].raw["licences"] == {LICENSE_PLATE: LICENCE}
     assert (rec / "frames" / "000006.jpg").read_bytes() == room_before
     summary = json.loads(summary_path(rec).read_text())
-    assert summary["boxes_by_label"] == {LICENSE_PLATE: 1}
+    assert summary["boxes_by_label"] == {FACE: 1, LICENSE_PLATE: 1}
     assert summary["this_run"]["detector"]["licences"] == {LICENSE_PLATE: LICENCE}
     assert "AGPL-3.0" in CliRunner().invoke(blur, ["--help"]).output
 

@@ -36,6 +36,7 @@ from and_dataset.blur.detector import (
     packaged_file,
     working_scale,
 )
+from and_dataset.blur.zoom_check import ZoomCheck, confirm
 from and_dataset.core.errors import InputError
 from and_dataset.core.provenance import sha256_file
 
@@ -85,6 +86,8 @@ class CenterFaceSpec:
     # Images per forward pass; None: the runtime's best on one core at 512 x 512 (measured
     # here, ms/frame at 1/4/8 images: onnxruntime 40/59/80, opencv 85/64/70).
     forward_batch: int | None = None
+    # doubtful faces looked at again, enlarged (zoom_check.py); None: one pass only
+    zoom_check: ZoomCheck | None = ZoomCheck()
 
     def build(self) -> CenterFace:
         return CenterFace(self)
@@ -137,6 +140,7 @@ class CenterFace:
             "thresholds": {FACE: self.spec.score_threshold, "nms_iou": self.spec.nms_iou},
             "working_size": self.spec.working_size,
             "runtime": self.runtime_version,
+            "zoom_check": self.spec.zoom_check.describe() if self.spec.zoom_check else None,
         }
 
     def input_size(self, height: int, width: int) -> tuple[int, int]:
@@ -149,6 +153,8 @@ class CenterFace:
         for i, image in enumerate(images):
             groups.setdefault(image.shape[:2], []).append(i)
         step = self.spec.forward_batch or FORWARD_BATCH[self.spec.runtime]
+        threshold, zoom = self.spec.score_threshold, self.spec.zoom_check
+        low = threshold if zoom is None else min(threshold, zoom.from_score)
         chunks = [
             ((h, w), idx[k : k + step])
             for (h, w), idx in groups.items()
@@ -159,14 +165,23 @@ class CenterFace:
             blob = input_blob([images[i] for i in idx], (in_h, in_w))
             heat, log_hw, offset = self._forward(blob)
             for b, i in enumerate(idx):
-                out[i] = self._decode(
-                    heat[b, 0], log_hw[b], offset[b], (width / in_w, height / in_h), (height, width)
-                )
+                scale = (width / in_w, height / in_h)
+                out[i] = self._decode(heat[b, 0], log_hw[b], offset[b], scale, (height, width), low)
+                if zoom is not None:
+                    out[i] = confirm(as_bgr(images[i]), out[i], threshold, zoom, self._on_crop)
         return out  # type: ignore[return-value]
 
-    def _decode(self, heat, log_hw, offset, sx_sy, hw) -> Detections:
-        """Heatmap peaks to boxes in original pixels (h, w arrays are at stride 4)."""
-        ys, xs = np.nonzero(heat > self.spec.score_threshold)
+    def _on_crop(self, crop: np.ndarray) -> Detections:
+        """The network on one crop as it is (its sides multiples of 32), at the threshold."""
+        heat, log_hw, offset = self._forward(input_blob([crop], crop.shape[:2]))
+        shape = crop.shape[:2]
+        return self._decode(heat[0, 0], log_hw[0], offset[0], (1.0, 1.0), shape, None)
+
+    def _decode(self, heat, log_hw, offset, sx_sy, hw, threshold=None) -> Detections:
+        """Heatmap peaks from ``threshold`` (default: the spec's) to boxes in original
+        pixels (h, w arrays are at stride 4)."""
+        threshold = self.spec.score_threshold if threshold is None else threshold
+        ys, xs = np.nonzero(heat > threshold)
         if len(ys) == 0:
             return Detections.empty()
         box_h = np.exp(log_hw[0, ys, xs]) * STRIDE
@@ -185,7 +200,7 @@ class CenterFace:
         )
         boxes = clip_boxes(boxes, *hw)
         scores = heat[ys, xs].astype(np.float32)
-        keep = nms(boxes, scores, self.spec.score_threshold, self.spec.nms_iou)
+        keep = nms(boxes, scores, threshold, self.spec.nms_iou)
         return Detections(boxes[keep], scores[keep], (FACE,) * len(keep))
 
 

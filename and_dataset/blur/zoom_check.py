@@ -1,0 +1,97 @@
+"""A second look at CenterFace's doubtful faces, enlarged.
+
+CenterFace finds a 16 px face less surely than the same face at 32 px. A detection that
+scores below the threshold but at least ``ZoomCheck.from_score`` is a candidate: its
+neighbourhood (``context`` times its size, so the shoulders under a face are in view) is
+cut from the full-resolution image, enlarged until the candidate is ``face_px`` wide (at
+most ``max_zoom`` times) and run through the same network. The candidate is a face when
+that enlarged pass finds one overlapping it (IoU >= ``MATCH_IOU``) at the detector's own
+threshold; its box and score are then the enlarged pass's, mapped back. The threshold a
+face must pass is unchanged: only where it is looked at changes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import cv2
+import numpy as np
+
+from and_dataset.blur.detector import Detections, clip_boxes
+from and_dataset.core.errors import InputError
+
+MATCH_IOU = 0.3
+ALIGN = 32  # the network takes sizes that are multiples of 32
+
+
+@dataclass(frozen=True)
+class ZoomCheck:
+    """Which candidates get the enlarged second pass, and how large."""
+
+    from_score: float = 0.05  # candidates score at least this (and below the threshold)
+    face_px: float = 40.0  # the candidate is enlarged to this width ...
+    max_zoom: float = 4.0  # ... by at most this factor (never shrunk)
+    context: float = 4.0  # the crop's side, in candidate sizes
+
+    def __post_init__(self):
+        if not 0.0 < self.from_score <= 1.0:
+            raise InputError(f"zoom check score must be in (0, 1], got {self.from_score}")
+        if not (self.face_px > 0 and self.max_zoom >= 1.0 and self.context >= 1.0):
+            raise InputError("zoom check: face_px must be > 0, max_zoom and context >= 1")
+
+    def describe(self) -> dict:
+        return asdict(self)
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) IoU of boxes (N, 4) with one box (4,), x0 y0 x1 y1."""
+    w = np.clip(np.minimum(a[:, 2], b[2]) - np.maximum(a[:, 0], b[0]), 0, None)
+    h = np.clip(np.minimum(a[:, 3], b[3]) - np.maximum(a[:, 1], b[1]), 0, None)
+    inter = w * h
+    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def enlarged(image: np.ndarray, box: np.ndarray, check: ZoomCheck):
+    """``(crop, (x0, y0), zoom)``: the candidate's neighbourhood enlarged, zero-padded to a
+    multiple of 32 on its right and bottom; a crop pixel (u, v) is image pixel
+    ``(x0 + u / zoom, y0 + v / zoom)``."""
+    height, width = image.shape[:2]
+    size = float(max(box[2] - box[0], box[3] - box[1], 1.0))
+    cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+    half = check.context * size / 2
+    x0, y0 = int(max(0, np.floor(cx - half))), int(max(0, np.floor(cy - half)))
+    x1, y1 = int(min(width, np.ceil(cx + half))), int(min(height, np.ceil(cy + half)))
+    zoom = float(np.clip(check.face_px / size, 1.0, check.max_zoom))
+    w, h = max(1, round((x1 - x0) * zoom)), max(1, round((y1 - y0) * zoom))
+    out = np.zeros((-(-h // ALIGN) * ALIGN, -(-w // ALIGN) * ALIGN, 3), np.uint8)
+    out[:h, :w] = cv2.resize(image[y0:y1, x0:x1], (w, h), interpolation=cv2.INTER_LINEAR)
+    return out, (x0, y0), zoom
+
+
+def confirm(
+    image: np.ndarray,
+    found: Detections,
+    threshold: float,
+    check: ZoomCheck,
+    detect_crop: Callable[[np.ndarray], Detections],
+) -> Detections:
+    """``found`` (scored from ``check.from_score``) reduced to the faces: those at the
+    threshold, and the candidates below it that ``detect_crop`` (the network on one
+    enlarged crop, at the threshold) finds again."""
+    sure = found.scores >= threshold
+    labels = np.asarray(found.labels, dtype=object)
+    kept = [Detections(found.boxes[sure], found.scores[sure], tuple(labels[sure]))]
+    for k in np.flatnonzero(~sure):
+        crop, (x0, y0), zoom = enlarged(image, found.boxes[k], check)
+        again = detect_crop(crop)
+        if not len(again):
+            continue
+        boxes = again.boxes / zoom + np.array([x0, y0, x0, y0], np.float32)
+        boxes = clip_boxes(boxes, *image.shape[:2])
+        overlap = box_iou(boxes, found.boxes[k])
+        j = int(np.argmax(np.where(overlap >= MATCH_IOU, again.scores, -1.0)))
+        if overlap[j] >= MATCH_IOU:
+            kept.append(Detections(boxes[j : j + 1], again.scores[j : j + 1], (labels[k],)))
+    return Detections.concat(kept)

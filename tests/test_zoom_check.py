@@ -1,0 +1,90 @@
+"""The zoom check: CenterFace's doubtful faces looked at again, enlarged. A real face photo
+pasted small into real Aria frames (the fixture recording shows no one) is found more
+often, never less, and frames without a face get no box."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from test_blur import aria_frames, detector, face_patch, face_photo, iou, paste  # noqa: F401
+
+from and_dataset.blur.centerface import CenterFaceSpec
+from and_dataset.blur.zoom_check import ZoomCheck, enlarged
+from and_dataset.core.errors import InputError
+
+WIDTHS = (10, 12, 14, 16)  # px: where one pass finds the pasted face rarely (20 px: always)
+PLACES = 12  # placements per width, in the three undistorted frames in turn
+
+
+@pytest.fixture(scope="module")
+def once():
+    """One pass, float32 (the same boxes on every CPU family; auto is bf16 where it can)."""
+    return CenterFaceSpec(precision="f32", zoom_check=None).build()
+
+
+@pytest.fixture(scope="module")
+def zoomed():
+    """The default detector, in float32."""
+    spec = CenterFaceSpec(precision="f32")
+    assert spec.zoom_check == ZoomCheck()
+    return spec.build()
+
+
+def test_enlarged_crop_maps_back_to_the_image():
+    image = np.zeros((300, 400, 3), np.uint8)
+    image[100:110, 200:210] = 255  # a 10 px square: the candidate
+    box = np.array([200.0, 100.0, 210.0, 110.0])
+    check = ZoomCheck(face_px=40.0, context=4.0)
+    crop, (x0, y0), zoom = enlarged(image, box, check)
+    assert zoom == 4.0 and crop.shape[0] % 32 == 0 and crop.shape[1] % 32 == 0
+    ys, xs = np.nonzero(crop[..., 0] > 127)
+    # the square's edges in the crop, mapped back, land on its edges in the image (linear
+    # interpolation blurs an edge by one source pixel, a quarter of a crop pixel here)
+    edges = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]) / zoom
+    assert np.abs(edges + [x0, y0, x0, y0] - box).max() <= 1.0 / zoom + 1e-9
+    # the crop is 4 candidate sizes wide around the candidate, cut at the image's edges
+    corner = enlarged(image, np.array([0.0, 0.0, 10.0, 10.0]), check)
+    # (X from 0 to 25 px: 100 px enlarged, padded to 128)
+    assert corner[1] == (0, 0) and corner[0].shape == (128, 128, 3)
+    # a large candidate is not shrunk
+    assert enlarged(image, np.array([100.0, 50.0, 180.0, 130.0]), check)[2] == 1.0
+
+
+def test_bad_settings_are_input_errors():
+    with pytest.raises(InputError, match="zoom check score must be in"):
+        ZoomCheck(from_score=0.0)
+    with pytest.raises(InputError, match="zoom check: face_px must be"):
+        ZoomCheck(max_zoom=0.5)
+
+
+def test_small_real_faces_are_found_more_often_and_empty_frames_stay_empty(
+    aria_frames,  # noqa: F811
+    face_patch,  # noqa: F811
+    once,
+    zoomed,
+):
+    raw, undistorted = aria_frames
+    assert [len(d) for d in zoomed.detect(raw + undistorted)] == [0] * 6
+    rng = np.random.default_rng(0)
+    found = {}
+    for width in WIDTHS:
+        n_once = n_twice = 0
+        for k in range(PLACES):
+            x, y = (int(v) for v in rng.integers(40, 440, 2))
+            image, region = paste(undistorted[k % 3], face_patch, width, x, y)
+            one = any(iou(b, region) >= 0.3 for b in once.detect([image])[0].boxes)
+            dets = zoomed.detect([image])[0]
+            two = any(iou(b, region) >= 0.3 for b in dets.boxes)
+            assert two or not one, f"{width} px at ({x}, {y}): found once, lost zoomed"
+            assert all(iou(b, region) > 0 for b in dets.boxes), "a box off the face"
+            n_once, n_twice = n_once + one, n_twice + two
+        found[width] = (n_once, n_twice)
+    print("pasted faces found (one pass, zoom check) by width:", found)
+    # measured (AMD EPYC, OpenVINO float32), one pass / zoom check of 12: 0/1, 1/6, 1/7 and
+    # 2/9 at 10, 12, 14 and 16 px (18 more found)
+    gained = sum(t - o for o, t in found.values())
+    assert gained >= 12, found
+    assert found[16][1] >= 8, found
+    # the enlarged pass runs at the detector's own threshold: the photo's face is one box
+    assert len(zoomed.detect([cv2.resize(face_patch, (64, 80))])[0]) == 1
