@@ -45,10 +45,12 @@ def test_enlarged_crop_maps_back_to_the_image():
     assert np.abs(edges + [x0, y0, x0, y0] - box).max() <= 1.0 / zoom + 1e-9
     # the crop is 4 candidate sizes wide around the candidate, cut at the image's edges
     corner = enlarged(image, np.array([0.0, 0.0, 10.0, 10.0]), check)
-    # (X from 0 to 25 px: 100 px enlarged, padded to 128)
-    assert corner[1] == (0, 0) and corner[0].shape == (128, 128, 3)
-    # a large candidate is not shrunk
-    assert enlarged(image, np.array([100.0, 50.0, 180.0, 130.0]), check)[2] == 1.0
+    # (X from 0 to 25 px: 100 px enlarged, padded to the one canvas of 4 x 40 = 160 px that
+    # every crop of a small candidate shares: OpenVINO compiles once per input size)
+    assert corner[1] == (0, 0) and corner[0].shape == (160, 160, 3) and crop.shape[0] == 160
+    # a large candidate is not shrunk; its crop (320 px) gets a canvas of a multiple of 128
+    big = enlarged(image, np.array([100.0, 50.0, 180.0, 130.0]), check)
+    assert big[2] == 1.0 and big[0].shape == (384, 384, 3)
 
 
 def test_bad_settings_are_input_errors():

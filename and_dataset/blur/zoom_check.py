@@ -53,10 +53,18 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
+def canvas_side(check: ZoomCheck, side: int) -> int:
+    """The square a crop of ``side`` enlarged pixels is padded to: one size for every crop
+    that fits ``context * face_px`` (160 px at the defaults), else a multiple of 128. Few
+    sizes, because OpenVINO compiles the network once per input size."""
+    base = -(-int(np.ceil(check.context * check.face_px)) // ALIGN) * ALIGN
+    return base if side <= base else -(-side // 128) * 128
+
+
 def enlarged(image: np.ndarray, box: np.ndarray, check: ZoomCheck):
-    """``(crop, (x0, y0), zoom)``: the candidate's neighbourhood enlarged, zero-padded to a
-    multiple of 32 on its right and bottom; a crop pixel (u, v) is image pixel
-    ``(x0 + u / zoom, y0 + v / zoom)``."""
+    """``(crop, (x0, y0), zoom)``: the candidate's neighbourhood enlarged, zero-padded on
+    its right and bottom to a square of ``canvas_side``; a crop pixel (u, v) is image
+    pixel ``(x0 + u / zoom, y0 + v / zoom)``."""
     height, width = image.shape[:2]
     size = float(max(box[2] - box[0], box[3] - box[1], 1.0))
     cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
@@ -65,7 +73,8 @@ def enlarged(image: np.ndarray, box: np.ndarray, check: ZoomCheck):
     x1, y1 = int(min(width, np.ceil(cx + half))), int(min(height, np.ceil(cy + half)))
     zoom = float(np.clip(check.face_px / size, 1.0, check.max_zoom))
     w, h = max(1, round((x1 - x0) * zoom)), max(1, round((y1 - y0) * zoom))
-    out = np.zeros((-(-h // ALIGN) * ALIGN, -(-w // ALIGN) * ALIGN, 3), np.uint8)
+    side = canvas_side(check, max(w, h))
+    out = np.zeros((side, side, 3), np.uint8)
     out[:h, :w] = cv2.resize(image[y0:y1, x0:x1], (w, h), interpolation=cv2.INTER_LINEAR)
     return out, (x0, y0), zoom
 
