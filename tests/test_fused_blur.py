@@ -60,10 +60,14 @@ def test_same_faces_as_ingest_then_blur(built):
     for index, rec in two_stage.items():
         ref, got = rec.boxes, one_stage[index].boxes
         # the two-stage detector saw the q90 JPEG, the fused one the pixels before it:
-        # measured IoU 0.95-0.96 for faces scored above 0.6, 0.70 for one scored 0.24
-        assert len(got) == len(ref), index
-        for b in ref:
-            assert max(_iou(a["xyxy"], b["xyxy"]) for a in got) > 0.6, index
+        # measured IoU 0.95-0.96 for faces scored above 0.6, 0.70 for one scored 0.24. A
+        # box near the threshold (the zoom check's second looks score 0.24-0.29 here) may
+        # be in one and not the other; every box scored 0.4 or more is in both.
+        for these, those in ((ref, got), (got, ref)):
+            for b in these:
+                if b["score"] >= 0.4:
+                    assert max((_iou(a["xyxy"], b["xyxy"]) for a in those), default=0) > 0.6
+        assert abs(len(got) - len(ref)) <= sum(b["score"] < 0.4 for b in ref + got), index
 
 
 def test_unblurred_pixels_never_on_disk(built):

@@ -50,10 +50,28 @@ def test_train_demo_runs_the_whole_loop(tmp_path):
     assert (out / "train_demo.json").is_file()
 
 
+# The learned rows move with the CPU's float kernels: LookOut's row differed by 0.02 in
+# L1_trans and up to 1.4 points in a Col score between an AVX2 and an AVX-512 AMD EPYC
+# (the same code and seeds); the training-free rows were identical.
+LEARNED = ("LookOut", "EgoCast")
+L1_TOL, COL_TOL = 0.05, 3.0
+
+
+def table_rows(text: str) -> dict[str, list[str]]:
+    """The cells of each method row of a printed Table 1, by method."""
+    rows = {}
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("| ") and len(cells) == 12 and cells[1][:1].isdigit():
+            rows[cells[0]] = cells[1:]
+    return rows
+
+
 @pytest.mark.slow
 def test_the_readme_table_is_what_the_full_demo_prints(tmp_path):
     """`and-train demo` at its default sizes (2-3 CPU-minutes): README.md's table is the
-    one it prints, row for row, and LookOut beats Const_Vel as the README says."""
+    one it prints (the training-free rows exactly, the learned rows within the spread of
+    CPU families), and LookOut beats Const_Vel as the README says."""
     from pathlib import Path
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
@@ -61,6 +79,18 @@ def test_the_readme_table_is_what_the_full_demo_prints(tmp_path):
     table = readme[readme.index(begin) + len(begin) : readme.index(end)]
     r = CliRunner().invoke(main, ["demo", "--out", str(tmp_path / "demo")])
     assert r.exit_code == 0, r.output
-    assert table in r.output, "README.md's train-demo table is not what the demo printed:\n"
+    want, got = table_rows(table), table_rows(r.output)
+    assert list(got) == list(want) and len(want) == 6, r.output
+    for method, cells in want.items():
+        if method not in LEARNED:
+            assert got[method] == cells, (method, got[method])
+            continue
+        names = table.splitlines()[0].split("|")[2:-1]
+        for name, a, b in zip(names, cells, got[method], strict=True):
+            tol = L1_TOL if "L1" in name else 0 if "clips" in name else COL_TOL
+            assert abs(float(a) - float(b)) <= tol, (method, name, a, b)
+    for line in table.splitlines():
+        if line.startswith("A*+Lin_Ext:"):
+            assert line in r.output
     res = json.loads((tmp_path / "demo" / "eval" / "results.json").read_text())["methods"]
     assert res["lookout"]["L1_trans"] < res["const_vel"]["L1_trans"]

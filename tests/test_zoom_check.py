@@ -43,14 +43,19 @@ def test_enlarged_crop_maps_back_to_the_image():
     # interpolation blurs an edge by one source pixel, a quarter of a crop pixel here)
     edges = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]) / zoom
     assert np.abs(edges + [x0, y0, x0, y0] - box).max() <= 1.0 / zoom + 1e-9
-    # the crop is 4 candidate sizes wide around the candidate, cut at the image's edges
+    # every crop of a small candidate is one canvas of 4 x 40 = 160 px (OpenVINO compiles
+    # once per input size): 40 image pixels at 4x, centred on the candidate ...
+    assert crop.shape == (160, 160, 3) and (x0, y0) == (185.0, 85.0)
+    # ... and moved inside the image at its edges
     corner = enlarged(image, np.array([0.0, 0.0, 10.0, 10.0]), check)
-    # (X from 0 to 25 px: 100 px enlarged, padded to the one canvas of 4 x 40 = 160 px that
-    # every crop of a small candidate shares: OpenVINO compiles once per input size)
-    assert corner[1] == (0, 0) and corner[0].shape == (160, 160, 3) and crop.shape[0] == 160
-    # a large candidate is not shrunk; its crop (320 px) gets a canvas of a multiple of 128
+    assert corner[1] == (0.0, 0.0) and corner[0].shape == (160, 160, 3)
+    far = enlarged(image, np.array([395.0, 295.0, 400.0, 300.0]), check)
+    assert far[2] == 4.0 and far[1] == (360.0, 260.0)
+    # a large candidate is not shrunk; its crop (320 px) gets a canvas of a multiple of 128,
+    # black where the image ends (300 px tall)
     big = enlarged(image, np.array([100.0, 50.0, 180.0, 130.0]), check)
-    assert big[2] == 1.0 and big[0].shape == (384, 384, 3)
+    assert big[2] == 1.0 and big[0].shape == (384, 384, 3) and big[1] == (0.0, 0.0)
+    assert not big[0][300:].any()
 
 
 def test_bad_settings_are_input_errors():

@@ -62,21 +62,24 @@ def canvas_side(check: ZoomCheck, side: int) -> int:
 
 
 def enlarged(image: np.ndarray, box: np.ndarray, check: ZoomCheck):
-    """``(crop, (x0, y0), zoom)``: the candidate's neighbourhood enlarged, zero-padded on
-    its right and bottom to a square of ``canvas_side``; a crop pixel (u, v) is image
-    pixel ``(x0 + u / zoom, y0 + v / zoom)``."""
+    """``(crop, (x0, y0), zoom)``: the candidate's neighbourhood enlarged onto a square of
+    ``canvas_side`` pixels, the window moved inside the image where the candidate is near
+    its edge (black only where the image is smaller than the window); a crop point (u, v)
+    (pixel edges) is the image point ``(x0 + u / zoom, y0 + v / zoom)``."""
     height, width = image.shape[:2]
     size = float(max(box[2] - box[0], box[3] - box[1], 1.0))
-    cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
-    half = check.context * size / 2
-    x0, y0 = int(max(0, np.floor(cx - half))), int(max(0, np.floor(cy - half)))
-    x1, y1 = int(min(width, np.ceil(cx + half))), int(min(height, np.ceil(cy + half)))
     zoom = float(np.clip(check.face_px / size, 1.0, check.max_zoom))
-    w, h = max(1, round((x1 - x0) * zoom)), max(1, round((y1 - y0) * zoom))
-    side = canvas_side(check, max(w, h))
-    out = np.zeros((side, side, 3), np.uint8)
-    out[:h, :w] = cv2.resize(image[y0:y1, x0:x1], (w, h), interpolation=cv2.INTER_LINEAR)
-    return out, (x0, y0), zoom
+    side = canvas_side(check, int(np.ceil(check.context * size * zoom)))
+    window = side / zoom  # image pixels across the crop
+    corner = []
+    for centre, extent in (((box[0] + box[2]) / 2, width), ((box[1] + box[3]) / 2, height)):
+        corner.append(float(max(0.0, min(centre - window / 2, extent - window))))
+    x0, y0 = corner
+    # pixel centres: crop u + 0.5 = zoom * (image x + 0.5 - x0)
+    shift = [zoom * (0.5 - x0) - 0.5, zoom * (0.5 - y0) - 0.5]
+    matrix = np.array([[zoom, 0.0, shift[0]], [0.0, zoom, shift[1]]])
+    crop = cv2.warpAffine(image, matrix, (side, side), flags=cv2.INTER_LINEAR, borderValue=0)
+    return crop, (x0, y0), zoom
 
 
 def confirm(
