@@ -89,7 +89,7 @@ def test_small_real_faces_are_found_more_often_and_empty_frames_stay_empty(
         found[width] = (n_once, n_twice)
     print("pasted faces found (one pass, zoom check) by width:", found)
     # measured (AMD EPYC, OpenVINO float32), one pass / zoom check of 12: 0/1, 1/6, 1/7 and
-    # 2/9 at 10, 12, 14 and 16 px (18 more found)
+    # 2/9 at 10, 12, 14 and 16 px (19 more found)
     gained = sum(t - o for o, t in found.values())
     assert gained >= 12, found
     assert found[16][1] >= 8, found
