@@ -105,6 +105,12 @@ def _detector_options(fn):
             "units, else f32), f32 or bf16.",
         ),
         click.option(
+            "--zoom-check/--no-zoom-check",
+            default=True,
+            help="centerface: look again at faces scored from 0.05 up to the threshold, "
+            "enlarged to 40 px (on by default; docs/blur.md).",
+        ),
+        click.option(
             "--plates/--no-plates",
             default=False,
             help=f"Blur licence plates too, with the platedet model (licence {PLATE_LICENCE}; "
@@ -222,7 +228,10 @@ def _face_spec(o: dict, vrs: bool = False):
             threads=o["threads"],
             runtime=o["runtime"],
             precision=o["precision"],
+            zoom_check=CF.zoom_check if o["zoom_check"] else None,
         )
+    if not o["zoom_check"]:
+        raise InputError("--no-zoom-check is for --backend centerface (EgoBlur has no check)")
     if o["precision"] != CF.precision:
         raise InputError("--precision is for --backend centerface (EgoBlur runs in torch)")
     if o["face_model"] is None and o["lp_model"] is None:

@@ -95,3 +95,32 @@ def test_small_real_faces_are_found_more_often_and_empty_frames_stay_empty(
     assert found[16][1] >= 8, found
     # the enlarged pass runs at the detector's own threshold: the photo's face is one box
     assert len(zoomed.detect([cv2.resize(face_patch, (64, 80))])[0]) == 1
+
+
+def test_blur_cli_zoom_check_switch(aria_frames, face_patch, once, zoomed, tmp_path):  # noqa: F811
+    """``and-build blur --image``: a 12 px face only the zoom check finds is blurred by
+    default and left as it is with ``--no-zoom-check``; EgoBlur has no such check."""
+    from click.testing import CliRunner
+
+    from and_cli.blur_cmd import blur
+
+    rng = np.random.default_rng(0)
+    for _ in range(40):  # the first placement that one pass misses and the check finds
+        x, y = (int(v) for v in rng.integers(40, 440, 2))
+        image, region = paste(aria_frames[1][0], face_patch, 12, x, y)
+        one = any(iou(b, region) >= 0.3 for b in once.detect([image])[0].boxes)
+        if not one and any(iou(b, region) >= 0.3 for b in zoomed.detect([image])[0].boxes):
+            break
+    else:
+        pytest.fail("no placement found that only the zoom check finds")
+    cv2.imwrite(str(tmp_path / "in.png"), image)
+    x0, y0, x1, y1 = region
+    for flag, changed in (([], True), (["--no-zoom-check"], False)):
+        out = tmp_path / f"out{len(flag)}.png"
+        args = [str(tmp_path / "in.png"), "--out", str(out), "--precision", "f32", *flag]
+        r = CliRunner().invoke(blur, ["--image", *args])
+        assert r.exit_code == 0, r.output
+        diff = cv2.imread(str(out)).astype(int)[y0:y1, x0:x1] - image[y0:y1, x0:x1]
+        assert bool(np.abs(diff).max() > 20) is changed, (flag, np.abs(diff).max())
+    r = CliRunner().invoke(blur, [str(tmp_path), "--backend", "egoblur", "--no-zoom-check"])
+    assert r.exit_code != 0 and "--no-zoom-check is for --backend centerface" in r.output
