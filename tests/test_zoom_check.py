@@ -91,8 +91,8 @@ def test_small_real_faces_are_found_more_often_and_empty_frames_stay_empty(
     # measured (AMD EPYC, OpenVINO float32), one pass / zoom check of 12: 0/1, 1/6, 1/7 and
     # 2/9 at 10, 12, 14 and 16 px (19 more found)
     # Near the threshold the float32 kernels of CPU families differ: one pass found the
-    # pasted 16 px face 9 times in 24 on an AVX2 EPYC and 6 on an AVX-512 one
-    # (bench/face_recall.py, the same placements), hence the margins.
+    # pasted 16 px face 9 times in 24 on an AVX2 EPYC and 10 on an AVX-512 one
+    # (`bench/face_recall.py --widths 12,16,20,24`, the same placements): hence margins.
     gained = sum(t - o for o, t in found.values())
     assert gained >= 10, found
     assert found[16][1] >= 7, found
