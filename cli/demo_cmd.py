@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import NON_NEGATIVE_INT, overwrite_option, user_errors
-from and_cli.ingest_cmd import face_threshold_option
+from and_cli.ingest_cmd import face_threshold_option, zoom_check_option
 
 
 @click.command()
@@ -29,10 +29,11 @@ from and_cli.ingest_cmd import face_threshold_option
 )
 @click.option("--workers", default=2, type=click.IntRange(min=1), help="Processes for rendering.")
 @face_threshold_option()
+@zoom_check_option()
 @overwrite_option("Replace the output of an earlier demo at OUT.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
-def demo(out, duration, seed, workers, face_threshold, overwrite, quiet):
+def demo(out, duration, seed, workers, face_threshold, zoom_check, overwrite, quiet):
     """Synthesise a walk (no device, no download), ingest, blur, segment; print a summary."""
     from and_cli.segment_cmd import print_info
     from and_dataset.run.demo import run_demo
@@ -45,6 +46,7 @@ def demo(out, duration, seed, workers, face_threshold, overwrite, quiet):
         progress=not quiet,
         overwrite=overwrite,
         face_threshold=face_threshold,
+        zoom_check=zoom_check,
     )
     click.echo("")
     click.echo(

@@ -51,6 +51,17 @@ def face_threshold_option(when: str = ""):
     )
 
 
+def zoom_check_option(when: str = ""):
+    """``--zoom-check/--no-zoom-check`` of the commands that blur with CenterFace's
+    defaults otherwise."""
+    return click.option(
+        "--zoom-check/--no-zoom-check",
+        default=True,
+        help=f"{when}CenterFace looks again at faces scored from 0.05 up to the threshold, "
+        "enlarged (on by default; docs/blur.md).",
+    )
+
+
 # One --every for ``ingest`` and ``run``: by default keep only the frames of the default
 # clip step (6th at 20 fps, 9th at 30 fps, 3rd at 10 fps).
 EVERY_DEFAULT_S = ClipConfig().step_s
@@ -189,6 +200,7 @@ every_option = click.option(
     "before it is encoded, writing the blur log: unblurred pixels never reach disk.",
 )
 @face_threshold_option("With --blur: ")
+@zoom_check_option("With --blur: ")
 @click.option(
     "--plates",
     is_flag=True,
@@ -241,6 +253,7 @@ def ingest(
     frame_workers,
     blur,
     face_threshold,
+    zoom_check,
     plates,
     overwrite,
     quiet,
@@ -254,7 +267,9 @@ def ingest(
         raise InputError("--plates needs --blur (plates are blurred with the faces)")
     if face_threshold is not None and not blur:
         raise InputError("--face-threshold needs --blur (ingest blurs only with --blur)")
-    fused = fused_blur(plates, face_threshold) if blur else None  # a missing model fails here
+    if not zoom_check and not blur:
+        raise InputError("--no-zoom-check needs --blur (ingest blurs only with --blur)")
+    fused = fused_blur(plates, face_threshold, zoom_check) if blur else None  # model checked
     cfg = IngestConfig(
         width=width,
         height=height,
@@ -292,14 +307,14 @@ def ingest(
         sys.exit(1)
 
 
-def fused_blur(plates: bool = False, face_threshold: float | None = None):
+def fused_blur(plates: bool = False, face_threshold: float | None = None, zoom: bool = True):
     """The ``FusedBlur`` of ``--blur``: CenterFace with ``and-build blur``'s defaults, its
-    score threshold ``face_threshold`` where given (and the plate detector's defaults, with
-    ``plates``)."""
+    score threshold ``face_threshold`` where given, without the zoom check for ``zoom``
+    False (and the plate detector's defaults, with ``plates``)."""
     from and_dataset.blur.engine import Engine
     from and_dataset.blur.fused import FusedBlur
 
-    fused = FusedBlur(spec=centerface_at(face_threshold))
+    fused = FusedBlur(spec=centerface_at(face_threshold, zoom))
     if plates:
         from and_dataset.blur.plates import FacesAndPlatesSpec
 

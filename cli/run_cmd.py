@@ -18,7 +18,7 @@ from and_cli.common import (
     user_errors,
     writes,
 )
-from and_cli.ingest_cmd import every_option, face_threshold_option, run_ingest
+from and_cli.ingest_cmd import every_option, face_threshold_option, run_ingest, zoom_check_option
 from and_cli.ingest_cmd import fused_blur as make_fused_blur
 from and_cli.segment_cmd import _csv, print_info
 from and_dataset.blur.task import BlurTask
@@ -79,6 +79,7 @@ from and_dataset.sources.manifest import read_manifest
     "reach disk); --separate-blur ingests first and blurs the stored frames after.",
 )
 @face_threshold_option()
+@zoom_check_option()
 @click.option(
     "--plates",
     is_flag=True,
@@ -140,6 +141,7 @@ def run(
     overwrite,
     fused_blur,
     face_threshold,
+    zoom_check,
     plates,
     check,
     require_health,
@@ -175,7 +177,7 @@ def run(
     entries, failures = check_recordings(entries, check_cfg) if check else (entries, [])
     seconds["check"] = time.perf_counter() - t
     t = time.perf_counter()
-    fused = make_fused_blur(plates, face_threshold) if fused_blur else None
+    fused = make_fused_blur(plates, face_threshold, zoom_check) if fused_blur else None
     with runner as ex:
         if ex.remote:  # Ray workers may not share this process's current folder
             work = work.absolute()
@@ -191,7 +193,8 @@ def run(
         if not ready:
             raise InputError("no recording of the manifest passed the checks and ingest", manifest)
         t = time.perf_counter()
-        failures += blur_stage(ready, blur_workers, progress, ex, plates, face_threshold)
+        face = (face_threshold, zoom_check)
+        failures += blur_stage(ready, blur_workers, progress, ex, plates, *face)
     ready = [rec for rec in ready if rec.name not in {name for name, _ in failures}]
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -215,11 +218,12 @@ def blur_stage(
     ex,
     plates: bool = False,
     face_threshold: float | None = None,
+    zoom_check: bool = True,
 ) -> list[tuple[str, str]]:
     """Blur what ingest left unblurred (``--separate-blur``, or recordings ingested
     before), each recording one task of ``ex``, CenterFace at ``face_threshold`` where
-    given; the detector starts only when some frame needs it. Returns (name, error) of the
-    recordings whose blur failed."""
+    given (its zoom check unless ``zoom_check`` is False); the detector starts only when
+    some frame needs it. Returns (name, error) of the recordings whose blur failed."""
     import json
 
     from and_dataset.blur.records import summary_path, unblurred_frames
@@ -234,7 +238,7 @@ def blur_stage(
             )
     failures = []
     local = not ex.remote  # a Ray task: one detector process, no progress bar
-    task = BlurTask(workers if local else 1, progress and local, plates, face_threshold)
+    task = BlurTask(workers if local else 1, progress and local, plates, face_threshold, zoom_check)
     for rec, o in zip(todo, ex.map(task, todo) if todo else [], strict=True):
         if o.error is not None:
             click.echo(f"error: {o.error}", err=True)

@@ -81,3 +81,31 @@ def test_demo_refuses_a_face_threshold_outside_0_1(tmp_path):
     r = CliRunner().invoke(main, ["demo", "--out", str(tmp_path / "d"), "--face-threshold", "0"])
     assert r.exit_code == 2 and "--face-threshold" in r.output and "0<x<=1" in r.output
     assert not (tmp_path / "d").exists()
+
+
+def test_demo_no_zoom_check_blurs_no_more_than_one_pass_finds(tmp_path):
+    """``demo --no-zoom-check``: the blur summary names no zoom check, and it blurs at
+    most the boxes of the default demo of the same walk, which names the check's settings
+    (the check only adds the doubtful faces it finds again enlarged)."""
+    import json
+
+    from and_dataset.blur.records import summary_path
+    from and_dataset.blur.zoom_check import ZoomCheck
+
+    boxes = {}
+    for flag in ("--zoom-check", "--no-zoom-check"):
+        out = tmp_path / flag
+        args = ["demo", "--out", str(out), "--duration", "10", "--quiet", flag]
+        r = CliRunner().invoke(main, args)
+        assert r.exit_code == 0, r.stderr
+        summary = json.loads(summary_path(out / "work" / "demo_walk").read_text())
+        want = ZoomCheck().describe() if flag == "--zoom-check" else None
+        assert summary["this_run"]["detector"]["zoom_check"] == want
+        boxes[flag] = {
+            i: rec.n_boxes for i, rec in read_blur_records(out / "work" / "demo_walk").items()
+        }
+    assert all(boxes["--no-zoom-check"][i] <= n for i, n in boxes["--zoom-check"].items())
+    r = CliRunner().invoke(
+        main, ["ingest", "--folder", str(tmp_path), "--out", str(tmp_path / "w"), "--no-zoom-check"]
+    )
+    assert r.exit_code != 0 and "--no-zoom-check needs --blur" in r.output

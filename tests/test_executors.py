@@ -168,3 +168,19 @@ def test_run_blurs_at_the_face_threshold_given(site, blur):
         assert {rec.thresholds["face"] for rec in high.values()} == {0.2}
         assert sorted(low) == sorted(high)
         assert all(low[i].n_boxes >= high[i].n_boxes for i in low)
+
+
+@pytest.mark.parametrize("blur", ["--fused-blur", "--separate-blur"])
+def test_run_no_zoom_check_reaches_the_detector(site, blur):
+    """``run --no-zoom-check``: the blur summary of every recording names a detector
+    without the zoom check, in both blur paths."""
+    import json
+
+    from and_dataset.blur.records import summary_path
+
+    name = f"nozoom{blur.strip('-')[:5]}"
+    r = _run(site, name, blur, "--no-zoom-check")
+    assert r.exit_code == 1 and "left out of the dataset (1, see above): missing" in r.stderr
+    for walk in ("walk1", "walk2"):
+        detector = json.loads(summary_path(site / f"{name}_work" / walk).read_text())
+        assert detector["this_run"]["detector"]["zoom_check"] is None

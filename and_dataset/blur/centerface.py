@@ -19,6 +19,7 @@ and the weights dropped from the inputs, in memory, before onnxruntime or OpenVI
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -93,12 +94,16 @@ class CenterFaceSpec:
         return CenterFace(self)
 
 
-def centerface_at(score_threshold: float | None = None) -> CenterFaceSpec:
+def centerface_at(score_threshold: float | None = None, zoom_check: bool = True) -> CenterFaceSpec:
     """CenterFace with the defaults, at ``score_threshold`` where given (the commands'
-    ``--face-threshold``)."""
-    if score_threshold is None:
-        return CenterFaceSpec()
-    return CenterFaceSpec(score_threshold=score_threshold)
+    ``--face-threshold``), without the zoom check for ``zoom_check`` False
+    (``--no-zoom-check``)."""
+    spec = (
+        CenterFaceSpec()
+        if score_threshold is None
+        else CenterFaceSpec(score_threshold=score_threshold)
+    )
+    return spec if zoom_check else dataclasses.replace(spec, zoom_check=None)
 
 
 class CenterFace:

@@ -16,12 +16,15 @@ from and_dataset.core.executors import on_close
 _ENGINES: dict[int, Any] = {}  # detector processes per worker count, kept across tasks
 
 
-def _engine(workers: int, plates: bool = False, face_threshold: float | None = None):
+def _engine(
+    workers: int, plates: bool = False, face_threshold: float | None = None, zoom: bool = True
+):
     """One CenterFace engine (with the plate detector for ``plates``; at ``face_threshold``
-    where given) per process, worker count and detector: Ray workers load it once."""
-    key = (workers, plates, face_threshold)
+    where given; without the zoom check for ``zoom`` False) per process, worker count and
+    detector: Ray workers load it once."""
+    key = (workers, plates, face_threshold, zoom)
     if key not in _ENGINES:
-        faces = centerface_at(face_threshold)
+        faces = centerface_at(face_threshold, zoom)
         spec = FacesAndPlatesSpec(faces) if plates else faces
         _ENGINES[key] = Engine(spec, workers).__enter__()
         on_close(close_engines)
@@ -44,7 +47,8 @@ class BlurTask:
     progress: bool = False
     plates: bool = False
     face_threshold: float | None = None
+    zoom_check: bool = True
 
     def __call__(self, recording: Path):
-        engine = _engine(self.workers, self.plates, self.face_threshold)
+        engine = _engine(self.workers, self.plates, self.face_threshold, self.zoom_check)
         return blur_recording(recording, engine, BlurConfig(), self.progress)

@@ -41,12 +41,15 @@ def run_demo(
     progress: bool = True,
     overwrite: bool = False,
     face_threshold: float | None = None,
+    zoom_check: bool = True,
 ) -> DemoResult:
-    """Every stage into ``out`` (the blur: CenterFace at ``face_threshold``, its default where
-    None); an earlier demo output there is replaced only with ``overwrite`` (it waits aside
-    until the new one is done, and comes back on failure)."""
+    """Every stage into ``out`` (the blur: CenterFace at ``face_threshold``, its default
+    where None, with its zoom check unless ``zoom_check`` is False); an earlier demo output
+    there is replaced only with ``overwrite`` (it waits aside until the new one is done,
+    and comes back on failure)."""
     with in_place(Path(out), DEMO, overwrite) as folder:
-        result = _run_stages(folder, duration_s, seed, workers, progress, face_threshold)
+        face = (face_threshold, zoom_check)
+        result = _run_stages(folder, duration_s, seed, workers, progress, *face)
         marker = {"format": "and-demo", "seed": seed, "duration_s": duration_s}
         (folder / "demo.json").write_text(json.dumps(marker) + "\n")  # last: marks it done
     return result
@@ -59,6 +62,7 @@ def _run_stages(
     workers: int,
     progress: bool,
     face_threshold: float | None = None,
+    zoom_check: bool = True,
 ) -> DemoResult:
     from and_dataset.blur.centerface import centerface_at
     from and_dataset.blur.engine import Engine
@@ -95,7 +99,7 @@ def _run_stages(
     seconds["ingest"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    faces = centerface_at(face_threshold)
+    faces = centerface_at(face_threshold, zoom_check)
     with Engine(faces, workers=1) as engine:
         blurred, _ = blur_work(out / "work", engine, BlurConfig(), progress=progress)
     recall, _, _ = recording_recall(rec_dir, ingested.path)
