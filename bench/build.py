@@ -27,6 +27,7 @@ starts once its local instance is up (``ray.init``, a few seconds, not counted).
 
     python bench/build.py [--recordings 4] [--duration 30] [--size 1408] [--every-frame]
                           [--no-ray] [--configs local1,local2,ray] [--cache DIR]
+                          (also local1-nozoom, local2-nozoom: without the zoom check)
                           [--repeat 2]
 """
 
@@ -53,8 +54,13 @@ CONFIGS = {  # name: (run options, Ray CPUs or None, workers)
     "local, 1 worker": (["--frame-workers", "1"], None, 1),
     "local, 2 workers": (["--frame-workers", "2"], None, 2),
     "ray, 2 CPUs": (["--executor", "ray"], 2, 2),
+    # CenterFace's single pass (the default looks again at doubtful faces, enlarged)
+    "local, 1 worker, no zoom check": (["--frame-workers", "1", "--no-zoom-check"], None, 1),
+    "local, 2 workers, no zoom check": (["--frame-workers", "2", "--no-zoom-check"], None, 2),
 }
-KEYS = dict(zip(("local1", "local2", "ray"), CONFIGS, strict=True))  # for --configs
+KEYS = dict(  # for --configs
+    zip(("local1", "local2", "ray", "local1-nozoom", "local2-nozoom"), CONFIGS, strict=True)
+)
 
 
 def one(site: Path, name: str, every: str) -> dict:
@@ -208,6 +214,7 @@ def main() -> None:
         print(json.dumps(one(Path(a.one[0]), a.one[1], a.one[2])))
         return
     names = [n for n in CONFIGS if not (a.no_ray and CONFIGS[n][1] is not None)]
+    names = [n for n in names if "no zoom" not in n]  # by --configs only
     if a.configs:
         names = [KEYS[k] for k in a.configs.split(",")]
     with tempfile.TemporaryDirectory() as tmp:
