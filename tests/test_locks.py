@@ -138,3 +138,32 @@ def test_two_segments_started_together(train_dataset, tmp_path):
     assert "and-build segment (pid " in refused[0] and "is writing this --out now" in refused[0]
     assert len(refused[0].strip().splitlines()) == 1
     assert validate_dataset(out).ok
+
+
+def test_a_refusal_names_a_holder_caught_before_its_line(tmp_path):
+    """A holder that has the lock but has not yet written who it is (the window between its
+    flock and its write): the second command waits for the line and names the holder."""
+    from and_dataset.core.errors import OutputError
+    from and_dataset.core.locks import hold
+
+    out = tmp_path / "ds"
+    lock = lock_path(out)
+    script = (
+        "import fcntl, json, os, sys, time\n"
+        f"fd = os.open({str(lock)!r}, os.O_RDWR | os.O_CREAT, 0o644)\n"
+        "fcntl.flock(fd, fcntl.LOCK_EX)\n"
+        "print('locked', flush=True)\n"
+        "time.sleep(0.2)\n"
+        "line = {'command': 'and-build slow', 'pid': os.getpid(), 'host': 'h', 'started': 0}\n"
+        "os.write(fd, (json.dumps(line) + '\\n').encode())\n"
+        "time.sleep(3)\n"
+    )
+    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "locked"
+        with pytest.raises(OutputError, match=r"and-build slow \(pid \d+ on h"):
+            with hold(out):
+                pass
+    finally:
+        p.kill()
+        p.wait()

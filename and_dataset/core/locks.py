@@ -30,15 +30,24 @@ def lock_path(folder: Path | str) -> Path:
     return folder.parent / f".{folder.name}.lock"
 
 
+HOLDER_WAIT_S = 0.5  # a holder writes who it is right after it takes the lock
+
+
 def _holder(path: Path) -> str:
-    try:
-        info = json.loads(path.read_text())
-        return (
-            f"{info['command']} (pid {info['pid']} on {info['host']}, since "
-            f"{time.strftime('%H:%M:%S', time.localtime(info['started']))})"
-        )
-    except (OSError, ValueError, KeyError, TypeError):
-        return "another command (its lock file is being written)"
+    """Who holds the lock at ``path``, read again for up to ``HOLDER_WAIT_S`` while the
+    file is still empty or half written (the holder has the lock, not yet its line)."""
+    deadline = time.monotonic() + HOLDER_WAIT_S
+    while True:
+        try:
+            info = json.loads(path.read_text())
+            return (
+                f"{info['command']} (pid {info['pid']} on {info['host']}, since "
+                f"{time.strftime('%H:%M:%S', time.localtime(info['started']))})"
+            )
+        except (OSError, ValueError, KeyError, TypeError):
+            if time.monotonic() > deadline:
+                return "another command (its lock file is being written)"
+            time.sleep(0.01)
 
 
 def _command() -> str:
