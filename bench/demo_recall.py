@@ -80,7 +80,7 @@ def spec_of(row: str) -> CenterFaceSpec:
     if name != "zoom" or len(args) not in (0, 3):
         raise SystemExit(f"--thresholds: {row!r} is not T, T+zoom or T+zoom:FROM:PX:CONTEXT")
     check = (
-        ZoomCheck() if not args else ZoomCheck(float(args[0]), float(args[1]), 4.0, float(args[2]))
+        ZoomCheck(float(args[0]), float(args[1]), context=float(args[2])) if args else ZoomCheck()
     )
     return CenterFaceSpec(score_threshold=t, zoom_check=check)
 

@@ -164,13 +164,13 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, help="build in DIR and keep it (reused if present)")
     ap.add_argument("--child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.child:  # a workers argument ending in "r": ClipLoader (reused buffers)
-        where, workers, epochs = args.child
-        reuse, workers = workers.endswith("r"), workers.rstrip("r")
+    if args.child:  # a count (clips, or workers) ending in "r": ClipLoader (reused buffers)
+        where, count, epochs = args.child
+        reuse, count = count.endswith("r"), int(count.rstrip("r"))
         if where == "transfer":
-            transfer_ceiling(int(workers), int(epochs), reuse)
+            transfer_ceiling(count, int(epochs), reuse)
         else:
-            throughput(where, int(workers), int(epochs), reuse)
+            throughput(where, count, int(epochs), reuse)
         return
     tmp = tempfile.TemporaryDirectory()
     root = args.keep or Path(tmp.name)

@@ -193,8 +193,9 @@ def run(
         if not ready:
             raise InputError("no recording of the manifest passed the checks and ingest", manifest)
         t = time.perf_counter()
-        face = (face_threshold, zoom_check)
-        failures += blur_stage(ready, blur_workers, progress, ex, plates, *face)
+        failures += blur_stage(
+            ready, blur_workers, progress, ex, plates, face_threshold, zoom_check
+        )
     ready = [rec for rec in ready if rec.name not in {name for name, _ in failures}]
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()

@@ -624,7 +624,8 @@ def test_quantized_centerface_runs_int8_and_finds_the_faces(
     where float32 finds them (IoU with float32's box measured 0.92 and 0.94 here)."""
     import onnx
 
-    from and_dataset.blur.quantize import _iou, quantize_centerface
+    from and_dataset.blur.detector import box_iou
+    from and_dataset.blur.quantize import quantize_centerface
 
     _, und = aria_frames
     calibration = [paste(und[0], face_patch, 60, 200, 200)[0], und[1]]
@@ -640,7 +641,7 @@ def test_quantized_centerface_runs_int8_and_finds_the_faces(
     for image in (face_photo, unseen):
         (ref,) = f32.detect([image])[0].boxes
         got = q.detect([image])[0].boxes
-        assert len(got) == 1 and _iou(ref, got)[0] >= 0.9
+        assert len(got) == 1 and box_iou(ref, got)[0] >= 0.9
     before = out.read_bytes()
     with pytest.raises(InputError, match="already exists"):
         quantize_centerface(default_model_path(), out, calibration)

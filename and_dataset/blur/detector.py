@@ -104,6 +104,15 @@ def nms(boxes: np.ndarray, scores: np.ndarray, score_threshold: float, iou: floa
     return np.asarray(keep, np.int64).reshape(-1)
 
 
+def box_iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """IoU of one (x0, y0, x1, y1) box with each of ``boxes`` (N, 4)."""
+    w = np.clip(np.minimum(box[2], boxes[:, 2]) - np.maximum(box[0], boxes[:, 0]), 0, None)
+    h = np.clip(np.minimum(box[3], boxes[:, 3]) - np.maximum(box[1], boxes[:, 1]), 0, None)
+    area = (box[2] - box[0]) * (box[3] - box[1])
+    areas = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+    return w * h / np.maximum(area + areas - w * h, 1e-9)
+
+
 def clip_boxes(boxes: np.ndarray, height: int, width: int) -> np.ndarray:
     out = boxes.astype(np.float32, copy=True)
     out[:, 0::2] = np.clip(out[:, 0::2], 0, width)

@@ -29,6 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from and_dataset.blur.detector import box_iou
 from and_dataset.core.errors import AndError, InputError
 
 CALIBRATION_SEEDS = (901, 902, 903, 904)
@@ -138,15 +139,6 @@ def quantize_centerface(
     return out
 
 
-def _iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """IoU of one (x0, y0, x1, y1) box with each of ``boxes`` (N, 4)."""
-    w = np.clip(np.minimum(box[2], boxes[:, 2]) - np.maximum(box[0], boxes[:, 0]), 0, None)
-    h = np.clip(np.minimum(box[3], boxes[:, 3]) - np.maximum(box[1], boxes[:, 1]), 0, None)
-    area = (box[2] - box[0]) * (box[3] - box[1])
-    areas = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
-    return w * h / np.maximum(area + areas - w * h, 1e-9)
-
-
 def matching_threshold(int8_model: Path, frames: Sequence[np.ndarray], threshold: float) -> float:
     """The highest score threshold at which the int8 model finds every face the float32
     model finds at ``threshold`` on ``frames`` (IoU >= 0.3), at most ``threshold``."""
@@ -161,7 +153,7 @@ def matching_threshold(int8_model: Path, frames: Sequence[np.ndarray], threshold
     for bgr in frames:
         ref, got = f32.detect([bgr])[0], low.detect([bgr])[0]
         for box in ref.boxes:
-            matched = got.scores[_iou(box, got.boxes) >= 0.3]
+            matched = got.scores[box_iou(box, got.boxes) >= 0.3]
             best = min(best, float(matched.max()) if len(matched) else 0.01)
     return best
 

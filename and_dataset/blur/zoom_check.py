@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
-from and_dataset.blur.detector import Detections, clip_boxes
+from and_dataset.blur.detector import Detections, box_iou, clip_boxes
 from and_dataset.core.errors import InputError
 
 MATCH_IOU = 0.3
@@ -42,15 +42,6 @@ class ZoomCheck:
 
     def describe(self) -> dict:
         return asdict(self)
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N,) IoU of boxes (N, 4) with one box (4,), x0 y0 x1 y1."""
-    w = np.clip(np.minimum(a[:, 2], b[2]) - np.maximum(a[:, 0], b[0]), 0, None)
-    h = np.clip(np.minimum(a[:, 3], b[3]) - np.maximum(a[:, 1], b[1]), 0, None)
-    inter = w * h
-    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
 def canvas_side(check: ZoomCheck, side: int) -> int:
@@ -102,7 +93,7 @@ def confirm(
             continue
         boxes = again.boxes / zoom + np.array([x0, y0, x0, y0], np.float32)
         boxes = clip_boxes(boxes, *image.shape[:2])
-        overlap = box_iou(boxes, found.boxes[k])
+        overlap = box_iou(found.boxes[k], boxes)
         j = int(np.argmax(np.where(overlap >= MATCH_IOU, again.scores, -1.0)))
         if overlap[j] >= MATCH_IOU:
             kept.append(Detections(boxes[j : j + 1], again.scores[j : j + 1], (labels[k],)))

@@ -70,10 +70,8 @@ class RingCollate:
             return default_collate(values)
         shape = (len(values), *first.shape)
         buf = self._buffers[slot].get(key)
-        if buf is None or buf.dtype != first.dtype or buf.shape[1:] != first.shape:
-            buf = torch.empty(shape, dtype=first.dtype).share_memory_()
-            self._buffers[slot][key] = buf
-        elif buf.shape[0] < len(values):  # a larger batch than before: a larger buffer
+        fits = buf is not None and buf.dtype == first.dtype and buf.shape[1:] == first.shape
+        if not fits or buf.shape[0] < len(values):  # new, other samples, or a larger batch
             buf = torch.empty(shape, dtype=first.dtype).share_memory_()
             self._buffers[slot][key] = buf
         view = buf[: len(values)]

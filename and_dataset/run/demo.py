@@ -48,8 +48,9 @@ def run_demo(
     there is replaced only with ``overwrite`` (it waits aside until the new one is done,
     and comes back on failure)."""
     with in_place(Path(out), DEMO, overwrite) as folder:
-        face = (face_threshold, zoom_check)
-        result = _run_stages(folder, duration_s, seed, workers, progress, *face)
+        result = _run_stages(
+            folder, duration_s, seed, workers, progress, face_threshold, zoom_check
+        )
         marker = {"format": "and-demo", "seed": seed, "duration_s": duration_s}
         (folder / "demo.json").write_text(json.dumps(marker) + "\n")  # last: marks it done
     return result

@@ -265,11 +265,12 @@ def astar(
     ``close`` one ``1 + comfort_weight`` times (both: the sum of the extras).
     """
     occ = grid.occupied
-    factor = np.ones(occ.shape)
+    cost_of = np.ones(occ.shape)
     if grid.noisy is not None:
-        factor += noise_weight * grid.noisy
+        cost_of += noise_weight * grid.noisy
     if grid.close is not None:
-        factor += comfort_weight * grid.close
+        cost_of += comfort_weight * grid.close
+    factor = cost_of.tolist()  # Python floats: the loop below is the search's hot path
     nz, nx = occ.shape
 
     def free(r: int, c: int) -> bool:
@@ -301,7 +302,7 @@ def astar(
                 if dr and dc and not (free(r + dr, c) and free(r, c + dc)):
                     continue  # no squeezing diagonally between two occupied cells
                 nxt = (r + dr, c + dc)
-                step = (SQRT2 if dr and dc else 1.0) * factor[nxt]
+                step = (SQRT2 if dr and dc else 1.0) * factor[nxt[0]][nxt[1]]
                 new = cost + step
                 if new < g.get(nxt, np.inf):
                     g[nxt], parent[nxt] = new, cell
@@ -362,12 +363,10 @@ def plan(
     obs = obstacles(xyz_canon, walked, goal_xz[None], cfg, views)
     about = {"feet_y": obs.feet_y, "feet_measured": obs.feet_measured, "carved": obs.carved}
     about["seen_through"] = obs.seen_through
+    comfort = np.concatenate(obs.below(cfg.comfort_m)) if cfg.comfort_weight > 0 else None
     best = None
     for clearance in cfg.clearances_m:
         hard, noise = obs.below(cfg.band_top_m(clearance))
-        comfort = None
-        if cfg.comfort_weight > 0:
-            comfort = np.concatenate(obs.below(cfg.comfort_m))
         grid = occupancy_grid(hard, start_xz, goal_xz, cfg, clearance, noise, comfort)
         ends = grid.cell_of(start_xz), grid.cell_of(goal_xz)
         cells = astar(grid, *ends, cfg.noise_weight, cfg.comfort_weight)
