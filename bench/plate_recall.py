@@ -16,6 +16,11 @@ stored frame size (512 x 512, f = ``--focal``, upright, undistorted):
 Found: a licence-plate box with IoU >= 0.3 with the plate's box. Also: plate boxes on
 the plate-free frames (false positives), and ms per frame on one core (one thread) for
 CenterFace alone and CenterFace + platedet, taking turns frame by frame.
+
+``whole graph`` is the plate detector as it ran before the mask branch was cut and the
+input sized to the image (``WholeGraph`` below): the export's whole graph on a 640 x 640
+letterbox at every scale, its own decode's 8400 candidates. It runs in the same turns, on
+the same placements, so the two rows are a before/after measured side by side.
 """
 
 from __future__ import annotations
@@ -34,9 +39,20 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = Path(os.environ.get("AND_FIXTURES", ROOT.parent / "shared" / "fixtures"))
 sys.path.insert(0, str(ROOT))
 
-from and_dataset.blur.centerface import CenterFaceSpec  # noqa: E402
-from and_dataset.blur.detector import LICENSE_PLATE  # noqa: E402
-from and_dataset.blur.plates import FacesAndPlatesSpec, PlateSpec  # noqa: E402
+from and_dataset.blur.centerface import (  # noqa: E402
+    CenterFaceSpec,
+    openvino_core,
+    openvino_cpu_config,
+)
+from and_dataset.blur.detector import LICENSE_PLATE, Detections, clip_boxes, nms  # noqa: E402
+from and_dataset.blur.plates import (  # noqa: E402
+    INPUT_SIZE,
+    PAD_VALUE,
+    FacesAndPlatesSpec,
+    PlateSpec,
+    decode,
+    default_plate_model,
+)
 
 SIZE = 512
 IOU_FOUND = 0.3
@@ -83,6 +99,41 @@ def synth_frames(focal: float, n: int) -> list[np.ndarray]:
         out = ingest_recording(open_synthetic_recording(rec), Path(tmp) / "w", cfg, progress=False)
         files = sorted((out.path / "frames").glob("*.jpg"))
         return [cv2.imread(str(f)) for f in files[:n]]
+
+
+class WholeGraph:
+    """The export's whole graph (mask branch and its own decode included) on a 640 x 640
+    letterbox at every scale, as ``--plates`` ran it before: the bench's baseline."""
+
+    def __init__(self, spec: PlateSpec):
+        self.spec = spec
+        core = openvino_core()
+        model = core.read_model(str(default_plate_model()))
+        config = openvino_cpu_config("f32", 1)
+        self.request = core.compile_model(model, "CPU", config).create_infer_request()
+
+    def detect(self, images):
+        out = []
+        for image in images:
+            boxes, scores = [], []
+            h, w = image.shape[:2]
+            for scale in self.spec.scales:
+                r = min(INPUT_SIZE / h, INPUT_SIZE / w) * scale
+                nw, nh = int(round(w * r)), int(round(h * r))
+                pw, ph = (INPUT_SIZE - nw) / 2, (INPUT_SIZE - nh) / 2
+                top, left = int(round(ph - 0.1)), int(round(pw - 0.1))
+                canvas = np.full((INPUT_SIZE, INPUT_SIZE, 3), PAD_VALUE, np.uint8)
+                canvas[top : top + nh, left : left + nw] = cv2.resize(image, (nw, nh))
+                blob = canvas[:, :, ::-1].transpose(2, 0, 1)[None].astype(np.float32) / 255
+                head = np.asarray(self.request.infer({0: blob.astype(np.float16)})[0])[0]
+                b, sc, _ = decode(head[:5], self.spec.score_threshold, self.spec.nms_iou)
+                boxes.append((b - np.array([pw, ph, pw, ph], np.float32)) / r)
+                scores.append(sc)
+            boxes = clip_boxes(np.concatenate(boxes), h, w)
+            scores = np.concatenate(scores).astype(np.float32)
+            keep = nms(boxes, scores, self.spec.score_threshold, self.spec.nms_iou)
+            out.append(Detections(boxes[keep], scores[keep], (LICENSE_PLATE,) * len(keep)))
+        return out
 
 
 def plate_box(photo: np.ndarray) -> np.ndarray:
@@ -151,49 +202,54 @@ def main() -> None:
     }
     faces = CenterFaceSpec(threads=1).build()
     both = FacesAndPlatesSpec(CenterFaceSpec(), PlateSpec(), threads=1).build()
-    faces.detect([aria[0]]), both.detect([aria[0]])  # warm-up
-    seconds = {"faces": 0.0, "faces + plates": 0.0}
-    found = {name: dict.fromkeys(widths, 0) for name in sources}
+    plates = {"platedet": both.plates, "platedet, whole graph": WholeGraph(PlateSpec())}
+    faces.detect([aria[0]])  # warm-up, every input shape compiled
+    for detector in plates.values():
+        detector.detect([aria[0]])
+    seconds = dict.fromkeys(["faces", *plates], 0.0)
+    found = {(d, name): dict.fromkeys(widths, 0) for d in plates for name in sources}
     empty = {"aria": aria, "synth": synth}
-    false_pos = {}
     frames = 0
     for name, cases in sources.items():
         for w, image, plate in cases:
             t = time.perf_counter()
             faces.detect([image])
             seconds["faces"] += time.perf_counter() - t
-            t = time.perf_counter()
-            det = both.detect([image])[0]
-            seconds["faces + plates"] += time.perf_counter() - t
+            for d, detector in plates.items():
+                t = time.perf_counter()
+                det = detector.detect([image])[0]
+                seconds[d] += time.perf_counter() - t
+                found[d, name][w] += any(iou(b, plate) >= IOU_FOUND for b in det.boxes)
             frames += 1
-            labels = det.labels
-            boxes = [b for b, lab in zip(det.boxes, labels, strict=True) if lab == LICENSE_PLATE]
-            found[name][w] += any(iou(b, plate) >= IOU_FOUND for b in boxes)
-    for name, images in empty.items():
-        dets = both.detect(images)
-        false_pos[name] = sum(lab == LICENSE_PLATE for d in dets for lab in d.labels)
     full = both.plates.detect([photo])[0]
     print(
         f"plate photo at full size (2560 x 1920): {len(full)} plate box(es), "
         f"score {', '.join(f'{s:.3f}' for s in full.scores)}, box {box.round(1).tolist()}"
     )
     print(f"{a.placements} placements per width and source; found = IoU >= {IOU_FOUND}")
-    print("| placement | " + " | ".join(f"{w} px" for w in widths) + " |")
-    print("|---" * (len(widths) + 1) + "|")
-    for name in sources:
-        cells = " | ".join(f"{found[name][w]}/{a.placements}" for w in widths)
-        print(f"| {name} | {cells} |")
-    print(
-        "plate boxes on plate-free frames: "
-        + ", ".join(f"{k} {v} in {len(empty[k])} frames" for k, v in false_pos.items())
-    )
+    print("| detector | placement | " + " | ".join(f"{w} px" for w in widths) + " |")
+    print("|---" * (len(widths) + 2) + "|")
+    for d in plates:
+        for name in sources:
+            cells = " | ".join(f"{found[d, name][w]}/{a.placements}" for w in widths)
+            print(f"| {d} | {name} | {cells} |")
+    for d, detector in plates.items():
+        false_pos = {k: sum(len(x) for x in detector.detect(v)) for k, v in empty.items()}
+        print(
+            f"{d}: plate boxes on plate-free frames: "
+            + ", ".join(f"{k} {v} in {len(empty[k])} frames" for k, v in false_pos.items())
+        )
     ms = {k: 1000 * v / frames for k, v in seconds.items()}
     print(
-        f"ms per {SIZE} x {SIZE} frame, one thread ({frames} frames, taking turns): "
-        + ", ".join(f"{k} {v:.1f}" for k, v in ms.items())
-        + f"; plates add {ms['faces + plates'] / ms['faces']:.2f}x"
-        + f" ({both.describe()['runtime']})"
+        f"ms per {SIZE} x {SIZE} frame, one thread ({frames} frames, taking turns; "
+        f"{both.describe()['runtime']}):"
     )
+    print("| detector | ms per frame | against faces alone |")
+    print("|---|---|---|")
+    print(f"| faces (CenterFace) | {ms['faces']:.1f} | 1 |")
+    for d in plates:
+        total = ms["faces"] + ms[d]
+        print(f"| faces + {d} | {total:.1f} | {total / ms['faces']:.2f}x |")
 
 
 if __name__ == "__main__":

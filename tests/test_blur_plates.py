@@ -17,7 +17,15 @@ from click.testing import CliRunner
 
 from and_cli.blur_cmd import blur
 from and_dataset.blur.detector import FACE, LICENSE_PLATE
-from and_dataset.blur.plates import LICENCE, MISSING, PlateSpec, decode
+from and_dataset.blur.plates import (
+    LICENCE,
+    MISSING,
+    PlateSpec,
+    decode,
+    decode_levels,
+    default_plate_model,
+    letterbox,
+)
 from and_dataset.blur.records import read_blur_records, summary_path
 
 pytest.importorskip(
@@ -58,7 +66,7 @@ def sharpness(bgr: np.ndarray, box) -> float:
 
 def numpy_decode(head: np.ndarray, conf: float, iou: float) -> tuple[np.ndarray, np.ndarray]:
     """An independent YOLOv8 decode: per-class greedy NMS written out in numpy."""
-    nc = head.shape[0] - 36
+    nc = head.shape[0] - 4
     boxes_out, scores_out = [], []
     for c in range(nc):
         score = head[4 + c]
@@ -93,18 +101,84 @@ def test_plate_found_as_platedet_itself_finds_it(plate_photo, plates):
     assert ref["boxes"]["boxes"].tolist() == [list(PLATE_BOX)]
     # OpenVINO in float32 on every CPU (it would run bf16 by itself where the CPU has it)
     assert PlateSpec(runtime="openvino").build().describe()["runtime"].endswith("cpu f32")
+    # a square crop: platedet's 640 x 640 letterbox is then ours too
+    square = np.ascontiguousarray(plate_photo[:, 320:2240])
+    ref_sq = Platedet().inference(square[:, :, ::-1].copy(), 0.25, 0.45, ["boxes"])["boxes"]
+    assert ref_sq["boxes"].tolist() == [[1085, 1105, 1158, 1198]]  # at 1/3, not 1/4
     for runtime in ("openvino", "onnxruntime"):
-        (det,) = PlateSpec(runtime=runtime, scales=(1.0,)).build().detect([plate_photo])
+        detector = PlateSpec(runtime=runtime, scales=(1.0,)).build()
+        (det,) = detector.detect([square])
         assert det.labels == (LICENSE_PLATE,)
         # platedet truncates to integers; the float16 graph in two runtimes: 0.1 px
-        assert np.abs(det.boxes[0] - np.array(PLATE_BOX)).max() < 1.0, runtime
-        assert abs(det.scores[0] - ref["boxes"]["confidences"][0]) < 2e-3, runtime
+        assert np.abs(det.boxes[0] - ref_sq["boxes"][0]).max() < 1.0, runtime
+        assert abs(det.scores[0] - ref_sq["confidences"][0]) < 2e-3, runtime
+        # the whole 4:3 photo goes in as 640 x 480, not letterboxed to 640 x 640: the box
+        # moves 1.6 px at 2560 px (0.4 px of the input), IoU 0.97 with platedet's
+        (det,) = detector.detect([plate_photo])
+        assert det.labels == (LICENSE_PLATE,)
+        assert box_iou(det.boxes[0], PLATE_BOX) > 0.95, runtime
+        assert abs(det.scores[0] - ref["boxes"]["confidences"][0]) < 0.01, runtime
+
+
+def box_iou(a, b) -> float:
+    x1, y1, x2, y2 = max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])
+    inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
+    area = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1])
+    return inter / (area - inter)
+
+
+def test_box_maps_decode_as_the_export_itself_decodes(plate_photo, plates):
+    """The cut graph's three maps, decoded here, against the export's own decode (its
+    whole graph, anchors baked in for 640 x 640) on the same input."""
+    import onnxruntime
+
+    blob, _, _ = letterbox(cv2.resize(plate_photo, (640, 640), interpolation=cv2.INTER_AREA))
+    assert blob.shape == (1, 3, 640, 640)
+    whole = onnxruntime.InferenceSession(
+        str(default_plate_model()), providers=["CPUExecutionProvider"]
+    )
+    export = whole.run(None, {"images": blob})[0][0].astype(np.float32)
+    assert export.shape == (4 + 1 + 32, 8400)
+    for runtime in ("openvino", "onnxruntime"):
+        levels = PlateSpec(runtime=runtime).build()._forward(blob)
+        assert [m.shape for m in levels] == [(1, 65, 80, 80), (1, 65, 40, 40), (1, 65, 20, 20)]
+        head = decode_levels(levels, (640, 640))
+        # the export decodes in float16, whose step is 0.5 px from 512 to 1024 px; measured
+        # 0.29 px and 3e-4 in score
+        assert np.abs(head[:4] - export[:4]).max() < 0.5, runtime
+        assert np.abs(head[4] - export[4]).max() < 1e-3, runtime
+        assert head[4].max() > 0.7  # the plate is in it
+
+
+def test_half_size_pass_runs_on_its_own_size(plate_photo, plates):
+    """A 512 px frame's two passes: 640 x 640, then 320 x 320 (no grey around it). A plate
+    120 px wide (a car a metre away) is found by the half-size pass alone."""
+    frame = np.zeros((512, 512, 3), np.uint8)
+    assert letterbox(frame)[0].shape == (1, 3, 640, 640)
+    assert letterbox(frame, 0.5)[0].shape == (1, 3, 320, 320)
+    scale = 120 / (PLATE_BOX[2] - PLATE_BOX[0])
+    big = cv2.resize(plate_photo, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    x0, y0 = int(PLATE_BOX[0] * scale) - 200, int(PLATE_BOX[1] * scale) - 200
+    window = np.ascontiguousarray(big[y0 : y0 + 512, x0 : x0 + 512])
+    plate = np.array(PLATE_BOX) * scale - [x0, y0, x0, y0]
+    assert PlateSpec(scales=(1.0,)).build().detect([window])[0].labels == ()
+    (det,) = plates.detect([window])
+    assert len(det) == 1 and box_iou(det.boxes[0], plate) > 0.7
+
+
+def test_a_model_without_a_yolov8_head_is_refused(tmp_path):
+    from and_dataset.blur.centerface import default_model_path
+    from and_dataset.core.errors import InputError
+
+    for runtime in ("openvino", "onnxruntime"):
+        with pytest.raises(InputError, match="not a YOLOv8 export"):
+            PlateSpec(model=default_model_path(), runtime=runtime).build()
 
 
 def test_decode_against_a_plain_numpy_decode(plate_photo, plates):
     """Down to score 0.01 the head has many overlapping candidates: NMS decides."""
     head, _, _ = plates.raw_head(plate_photo)
-    assert head.shape == (4 + 1 + 32, 8400)
+    assert head.shape == (4 + 1, 80 * 60 + 40 * 30 + 20 * 15)  # the photo in 640 x 480
     for conf, iou in ((0.01, 0.45), (0.05, 0.7), (0.25, 0.45)):
         boxes, scores, classes = decode(head, conf, iou)
         ref_boxes, ref_scores = numpy_decode(head, conf, iou)
@@ -117,7 +191,7 @@ def test_decode_against_a_plain_numpy_decode(plate_photo, plates):
 
 def test_decode_is_class_aware():
     """Two classes' boxes at the same place both survive; the same class' are suppressed."""
-    head = np.zeros((4 + 2 + 32, 3), np.float32)
+    head = np.zeros((4 + 2, 3), np.float32)
     head[:4] = np.array([[100, 100, 40, 20], [101, 100, 40, 20], [300, 300, 40, 20]]).T
     head[4] = [0.9, 0.0, 0.8]  # class 0
     head[5] = [0.0, 0.7, 0.0]  # class 1, on top of the first box
@@ -129,7 +203,7 @@ def test_decode_is_class_aware():
     assert scores.tolist() == pytest.approx([0.9, 0.8])
 
 
-def test_blur_plates_blurs_the_plate_and_nothing_else(plate_photo, tmp_path):
+def test_blur_plates_blurs_the_plate_and_nothing_else(plate_photo, tmp_path, plates):
     src = tmp_path / "street.png"
     cv2.imwrite(str(src), plate_photo)
     out = tmp_path / "blurred.png"
@@ -139,7 +213,9 @@ def test_blur_plates_blurs_the_plate_and_nothing_else(plate_photo, tmp_path):
     # measured: 213 -> 1.5 (139x: the characters gone); require a 50x drop
     assert sharpness(blurred, PLATE_BOX) < sharpness(plate_photo, PLATE_BOX) / 50
     # outside the grown box (box scale 1.3) the PNG is the photo, pixel for pixel
-    x1, y1, x2, y2 = PLATE_BOX
+    (found,) = plates.detect([plate_photo])[0].boxes
+    assert box_iou(found, PLATE_BOX) > 0.95
+    x1, y1, x2, y2 = found
     cx, cy, hw, hh = (x1 + x2) / 2, (y1 + y2) / 2, (x2 - x1) * 0.65 + 1, (y2 - y1) * 0.65 + 1
     outside = np.ones(plate_photo.shape[:2], bool)
     outside[int(cy - hh) : int(cy + hh) + 1, int(cx - hw) : int(cx + hw) + 1] = False

@@ -3,12 +3,21 @@ run with OpenVINO or onnxruntime, decoded here (no Ultralytics).
 
 The weights are the ONNX file shipped in the ``platedet`` wheel (0.0.2), an Ultralytics
 YOLOv8s-seg export trained mostly on Brazilian plates; its metadata says AGPL-3.0, so a
-dataset blurred with it names that licence in its blur log. The graph is float16 with a
+dataset blurred with it names that licence in its blur log. The export is float16 with a
 fixed (1, 3, 640, 640) input: RGB scaled to [0, 1], the image letterboxed (scaled to fit,
-centred, padded with grey 114) as Ultralytics does. Its first output is (1, 4 + nc + 32,
-8400): per candidate, the box centre and size (cx, cy, w, h, input pixels), ``nc`` class
-scores (already sigmoid; nc = 1, ``plate``) and 32 mask coefficients (unused: a box is
-what gets blurred). The second output, the mask prototypes, is not read.
+centred, padded with grey 114) as Ultralytics does.
+
+Only the part of the graph that finds boxes is run: the network up to the detection
+head's three per-level maps (strides 8, 16, 32; per cell 4 x 16 box-side distributions
+and ``nc`` class logits, nc = 1, ``plate``). The mask branch (its prototypes and the 32
+mask coefficients per candidate, a quarter of the network's work) is cut away, since a
+box is what gets blurred. The export's own decode has its 8400 anchors of a 640 x 640
+input baked in as constants; decoding the maps here (``decode_levels``: the softmax
+expectation of each side, as Ultralytics' DFL does, then the anchors of the input's own
+size) lets the input be any multiple of 32. So an image is letterboxed to the smallest
+such size that holds it (Ultralytics' "rect" inference), and the half-size pass of a 512 px
+frame runs on 320 x 320 instead of 320 px of picture in 640 x 640 of grey: a quarter of
+the work (docs/performance.md, "Licence plates").
 """
 
 from __future__ import annotations
@@ -31,8 +40,9 @@ from and_dataset.blur.detector import (
 from and_dataset.core.errors import InputError
 from and_dataset.core.provenance import sha256_file
 
-INPUT_SIZE = 640  # the export's fixed square input
-N_MASK = 32  # mask coefficients after the class scores
+INPUT_SIZE = 640  # the export's square input: an image's longer side at scale 1
+REG_MAX = 16  # bins of each box side's distribution (Ultralytics' DFL)
+STRIDE = 32  # the coarsest level's stride: every input side is a multiple of it
 PAD_VALUE = 114  # Ultralytics' letterbox grey
 RUNTIMES = ("openvino", "onnxruntime")
 LICENCE = "AGPL-3.0 (platedet 0.0.2: Ultralytics YOLOv8s-seg, per the model's metadata)"
@@ -69,12 +79,14 @@ class PlateSpec:
 
 
 def letterbox(bgr: np.ndarray, scale: float = 1.0) -> tuple[np.ndarray, float, tuple[float, float]]:
-    """The (1, 3, 640, 640) float32 RGB input in [0, 1], the image scaled to fit (times
-    ``scale``) and centred; the scale and the (x, y) padding."""
+    """The (1, 3, H, W) float16 RGB input in [0, 1]: the image scaled to fit 640 x 640
+    (times ``scale``), centred in the smallest H x W of multiples of 32 that holds it;
+    the scale and the (x, y) padding."""
     height, width = bgr.shape[:2]
     r = min(INPUT_SIZE / height, INPUT_SIZE / width) * scale
-    new_w, new_h = int(round(width * r)), int(round(height * r))
-    pad_w, pad_h = (INPUT_SIZE - new_w) / 2, (INPUT_SIZE - new_h) / 2
+    new_w, new_h = max(1, int(round(width * r))), max(1, int(round(height * r)))
+    in_w, in_h = -(-new_w // STRIDE) * STRIDE, -(-new_h // STRIDE) * STRIDE
+    pad_w, pad_h = (in_w - new_w) / 2, (in_h - new_h) / 2
     resized = cv2.resize(bgr, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
     top, bottom = int(round(pad_h - 0.1)), int(round(pad_h + 0.1))
     left, right = int(round(pad_w - 0.1)), int(round(pad_w + 0.1))
@@ -82,18 +94,40 @@ def letterbox(bgr: np.ndarray, scale: float = 1.0) -> tuple[np.ndarray, float, t
         resized, top, bottom, left, right, cv2.BORDER_CONSTANT, value=(PAD_VALUE,) * 3
     )
     blob = padded[:, :, ::-1].transpose(2, 0, 1)[None].astype(np.float32) / 255.0
-    return np.ascontiguousarray(blob), r, (pad_w, pad_h)
+    return np.ascontiguousarray(blob.astype(np.float16)), r, (pad_w, pad_h)
+
+
+def decode_levels(levels: Sequence[np.ndarray], input_hw: tuple[int, int]) -> np.ndarray:
+    """The (4 + nc, N) head (box centre and size in input pixels, class scores) from the
+    per-level maps, each (1, 4 * 16 + nc, h, w): for each side the expectation of its
+    16-bin softmax (left, top, right, bottom, in cells) from the cell's centre, times the
+    level's stride. Cells in row-major order, finest level first, as the export orders
+    its 8400."""
+    heads = []
+    for level in levels:
+        x = np.asarray(level, np.float32)[0]
+        channels, h, w = x.shape
+        stride = input_hw[0] / h
+        logits = x[: 4 * REG_MAX].reshape(4, REG_MAX, h * w)
+        p = np.exp(logits - logits.max(axis=1, keepdims=True))
+        sides = (p * np.arange(REG_MAX, dtype=np.float32)[:, None]).sum(axis=1) / p.sum(axis=1)
+        gy, gx = np.mgrid[0:h, 0:w].reshape(2, -1).astype(np.float32) + 0.5
+        x1, y1, x2, y2 = gx - sides[0], gy - sides[1], gx + sides[2], gy + sides[3]
+        box = np.stack([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1]) * stride
+        scores = 1.0 / (1.0 + np.exp(-x[4 * REG_MAX :].reshape(channels - 4 * REG_MAX, h * w)))
+        heads.append(np.concatenate([box, scores]))
+    return np.concatenate(heads, axis=1)
 
 
 def decode(
     head: np.ndarray, score_threshold: float, nms_iou: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Boxes (x1, y1, x2, y2, input pixels), scores and class ids from one (4 + nc + 32, N)
-    YOLOv8-seg head, after class-aware greedy NMS."""
+    """Boxes (x1, y1, x2, y2, input pixels), scores and class ids from one (4 + nc, N)
+    YOLOv8 head, after class-aware greedy NMS."""
     head = np.asarray(head, np.float32)
-    nc = head.shape[0] - 4 - N_MASK
+    nc = head.shape[0] - 4
     if nc < 1:
-        raise ValueError(f"a YOLOv8-seg head has 4 + nc + {N_MASK} rows, got {head.shape[0]}")
+        raise ValueError(f"a YOLOv8 head has 4 + nc rows, got {head.shape[0]}")
     class_scores = head[4 : 4 + nc]  # (nc, N)
     classes = class_scores.argmax(axis=0)
     scores = class_scores.max(axis=0)
@@ -151,9 +185,9 @@ class PlateDetector:
     def raw_head(
         self, image: np.ndarray, scale: float = 1.0
     ) -> tuple[np.ndarray, float, tuple[float, float]]:
-        """The network's (4 + nc + 32, 8400) head for one image, with its letterbox."""
+        """The (4 + nc, N) head for one image (``decode_levels``), with its letterbox."""
         blob, r, pad = letterbox(as_bgr(image), scale)
-        return self._forward(blob).astype(np.float32), r, pad
+        return decode_levels(self._forward(blob), blob.shape[2:]), r, pad
 
     def detect(self, images: Sequence[np.ndarray]) -> list[Detections]:
         out = []
@@ -173,10 +207,40 @@ class PlateDetector:
         return out
 
 
+def _box_graph(path: Path, onnx):
+    """The export cut at its detection head's per-level maps, input sides symbolic: the
+    maps are the inputs of the Reshapes that the head's Concat gathers before the Split
+    into box distributions and class logits (Ultralytics' Detect and Segment heads)."""
+    try:
+        model = onnx.load(str(path))
+    except Exception as exc:  # onnx raises DecodeError and others for a bad file
+        raise InputError("not an ONNX model", path) from exc
+    graph = model.graph
+    made_by = {out: node for node in graph.node for out in node.output}
+    levels = []
+    for node in graph.node:
+        gather = made_by.get(node.input[0]) if node.op_type == "Split" else None
+        if gather is None or gather.op_type != "Concat":
+            continue
+        reshapes = [made_by.get(name) for name in gather.input]
+        if len(reshapes) == 3 and all(r is not None and r.op_type == "Reshape" for r in reshapes):
+            levels.append([r.input[0] for r in reshapes])
+    if len(levels) != 1:
+        raise InputError("not a YOLOv8 export: its detection head's three levels not found", path)
+    weights = {w.name for w in graph.initializer}
+    (image,) = [i.name for i in graph.input if i.name not in weights]
+    cut = onnx.utils.Extractor(model).extract_model([image], levels[0])
+    for value in [*cut.graph.input, *cut.graph.output]:
+        dims = value.type.tensor_type.shape.dim
+        dims[2].dim_param, dims[3].dim_param = "H", "W"
+    return cut
+
+
 def _ort_forward(path: Path, threads: int):
     from and_dataset.blur.centerface import import_onnxruntime
 
-    _, ort = import_onnxruntime()
+    onnx, ort = import_onnxruntime()
+    graph = _box_graph(path, onnx)
     options = ort.SessionOptions()
     if threads:
         options.intra_op_num_threads = threads
@@ -184,34 +248,44 @@ def _ort_forward(path: Path, threads: int):
     options.log_severity_level = 3
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
-        session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        session = ort.InferenceSession(
+            graph.SerializeToString(), options, providers=["CPUExecutionProvider"]
+        )
     except Exception as exc:  # onnxruntime's own exception types
         raise InputError(f"onnxruntime cannot load the model ({exc})"[:300], path) from exc
     name = session.get_inputs()[0].name
 
     def forward(blob: np.ndarray):
-        return session.run(None, {name: blob.astype(np.float16)})[0][0]
+        return session.run(None, {name: blob})
 
     return forward, f"onnxruntime {ort.__version__} cpu"
 
 
 def _openvino_forward(path: Path, threads: int):
+    """Compiled once per input shape, as CenterFace is (static shapes run faster)."""
     from and_dataset.blur.centerface import import_openvino, openvino_core, openvino_cpu_config
 
-    _, ov = import_openvino()
+    onnx, ov = import_openvino()
     core = openvino_core()  # one per process: see openvino_core
     try:
-        model = core.read_model(str(path))
+        model = core.read_model(
+            model=_box_graph(path, onnx).SerializeToString(),
+            weights=ov.Tensor(np.empty(0, np.uint8)),
+        )
     except RuntimeError as exc:
         raise InputError(f"OpenVINO cannot load the model ({exc})"[:300], path) from exc
     # float32 on every CPU: in bf16 the plate photo's box moved 2 px off platedet's own
     # (0.1 px in float32)
     config = openvino_cpu_config("f32", threads)
-    request = core.compile_model(model, "CPU", config).create_infer_request()
+    compiled: dict[tuple[int, ...], object] = {}
 
     def forward(blob: np.ndarray):
-        result = request.infer({0: blob.astype(np.float16)})
-        return np.asarray(result[0])[0]
+        if blob.shape not in compiled:
+            shaped = model.clone()
+            shaped.reshape({shaped.inputs[0]: list(blob.shape)})
+            compiled[blob.shape] = core.compile_model(shaped, "CPU", config).create_infer_request()
+        result = compiled[blob.shape].infer({0: blob})
+        return [np.asarray(result[port]) for port in compiled[blob.shape].model_outputs]
 
     return forward, f"openvino {ov.__version__.split('-')[0]} cpu f32"
 
