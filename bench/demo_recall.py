@@ -8,7 +8,7 @@ then for each threshold blurs a copy of the ingested frames with CenterFace at t
 threshold (everything else the default) and counts, against the synthetic ground truth
 (``and_dataset.run.face_recall``). A threshold written ``0.2+zoom`` adds the zoom check
 (``and_dataset.blur.zoom_check``) at its defaults, ``0.2+zoom:FROM:PX:CONTEXT`` at those
-settings, ``0.2+nozoom`` runs without it.
+settings, ``0.2+zoom-nomirror`` without its mirrored look, ``0.2+nozoom`` runs without it.
 
 - the demo's recall line (faces >= 16 px wide, turned <= 90 degrees from the camera);
 - the faces of that kind missed, each with its frame, width and yaw;
@@ -76,6 +76,8 @@ def spec_of(row: str) -> CenterFaceSpec:
         return CenterFaceSpec(score_threshold=t)
     if zoom == "nozoom":
         return CenterFaceSpec(score_threshold=t, zoom_check=None)
+    if zoom == "zoom-nomirror":
+        return CenterFaceSpec(score_threshold=t, zoom_check=ZoomCheck(mirror=False))
     name, *args = zoom.split(":")
     if name != "zoom" or len(args) not in (0, 3):
         raise SystemExit(f"--thresholds: {row!r} is not T, T+zoom or T+zoom:FROM:PX:CONTEXT")

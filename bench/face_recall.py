@@ -8,8 +8,8 @@ A runtime may name its own model file and score threshold:
 ``openvino-f32:centerface_int8.onnx@0.083`` (a model made by
 ``python -m and_dataset.blur.quantize``, which prints the threshold at which it finds every
 face float32 finds on its calibration frames). A trailing ``+zoom`` or ``+nozoom`` turns the
-zoom check (``and_dataset.blur.zoom_check``, at its defaults) on or off; without either the
-detector's default holds.
+zoom check (``and_dataset.blur.zoom_check``, at its defaults) on or off, ``+zoom-nomirror``
+runs it without its mirrored look; without any the detector's default holds.
 
 The EgoBlur demo face (the fixture photo, cropped to CenterFace's own box) is pasted at
 each width into the fixture recordings' RGB frames undistorted to 512 x 512 pinhole
@@ -77,10 +77,16 @@ def pasted(frames, patch, widths, placements, seed=0):
 def spec_of(name: str) -> CenterFaceSpec:
     """``runtime[-precision][:MODEL][@THRESHOLD]``, e.g.
     ``openvino-f32:centerface_int8.onnx@0.083`` (the score threshold: 0.2 if not given),
-    then ``+zoom`` / ``+nozoom`` where given."""
+    then ``+zoom`` / ``+zoom-nomirror`` / ``+nozoom`` where given."""
     name, _, zoom = name.partition("+")
-    if zoom not in ("", "zoom", "nozoom"):
-        raise SystemExit(f"--runtimes: {zoom!r} after '+' is not zoom or nozoom")
+    checks = {
+        "": CenterFaceSpec.zoom_check,
+        "zoom": ZoomCheck(),
+        "zoom-nomirror": ZoomCheck(mirror=False),
+        "nozoom": None,
+    }
+    if zoom not in checks:
+        raise SystemExit(f"--runtimes: {zoom!r} after '+' is not zoom, zoom-nomirror or nozoom")
     name, _, threshold = name.partition("@")
     name, _, model = name.partition(":")
     runtime, _, precision = name.partition("-")
@@ -90,7 +96,7 @@ def spec_of(name: str) -> CenterFaceSpec:
         precision=precision or "auto",
         threads=1,
         score_threshold=float(threshold) if threshold else CenterFaceSpec.score_threshold,
-        zoom_check={"": CenterFaceSpec.zoom_check, "zoom": ZoomCheck(), "nozoom": None}[zoom],
+        zoom_check=checks[zoom],
     )
 
 
@@ -101,7 +107,8 @@ def label_of(name: str, detector) -> str:
     name, _, threshold = name.partition("@")
     model = name.partition(":")[2]
     label = detector.describe()["runtime"] + (f" ({Path(model).name})" if model else "")
-    return label + (f" at {threshold}" if threshold else "") + (", zoom check" if zoom else "")
+    zoom_label = ", zoom check" + ("" if zoom["mirror"] else " (no mirror)") if zoom else ""
+    return label + (f" at {threshold}" if threshold else "") + zoom_label
 
 
 def main() -> None:

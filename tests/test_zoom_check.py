@@ -10,7 +10,8 @@ import pytest
 from test_blur import aria_frames, detector, face_patch, face_photo, iou, paste  # noqa: F401
 
 from and_dataset.blur.centerface import CenterFaceSpec
-from and_dataset.blur.zoom_check import ZoomCheck, enlarged
+from and_dataset.blur.detector import Detections
+from and_dataset.blur.zoom_check import ZoomCheck, confirm, enlarged
 from and_dataset.core.errors import InputError
 
 WIDTHS = (10, 12, 14, 16)  # px: where one pass finds the pasted face rarely (20 px: always)
@@ -127,3 +128,67 @@ def test_blur_cli_zoom_check_switch(aria_frames, face_patch, once, zoomed, tmp_p
         assert bool(np.abs(diff).max() > 20) is changed, (flag, np.abs(diff).max())
     r = CliRunner().invoke(blur, [str(tmp_path), "--backend", "egoblur", "--no-zoom-check"])
     assert r.exit_code != 0 and "--no-zoom-check is for --backend centerface" in r.output
+
+
+def test_a_candidate_only_its_mirror_confirms_maps_back_to_the_image():
+    """A stand-in network that finds a "face" (the white square) only where its grey
+    stripe is on its right: the crop has it on the left, so only the mirrored crop finds
+    it, and the box comes back where the square is in the image."""
+    image = np.zeros((300, 400, 3), np.uint8)
+    image[100:112, 200:212] = 255  # the face, 12 px
+    image[100:112, 192:196] = 60  # its stripe, on its left, 4 px apart
+
+    def network(crop):
+        white = np.argwhere(crop[:, :, 0] > 127)  # half-way: the edge, enlarged bilinearly
+        grey = np.argwhere((crop[:, :, 0] > 30) & (crop[:, :, 0] < 90))
+        if not len(white) or not len(grey) or grey[:, 1].mean() < white[:, 1].mean():
+            return Detections.empty()
+        (y1, x1), (y2, x2) = white.min(axis=0), white.max(axis=0) + 1
+        return Detections(
+            np.array([[x1, y1, x2, y2]], np.float32), np.array([0.5], np.float32), ("face",)
+        )
+
+    candidate = Detections(
+        np.array([[191.0, 99.0, 213.0, 113.0]], np.float32), np.array([0.1], np.float32), ("face",)
+    )
+    for mirror in (True, False):
+        kept = confirm(image, candidate, 0.2, ZoomCheck(mirror=mirror), network)
+        if not mirror:
+            assert len(kept) == 0
+            continue
+        assert kept.scores.tolist() == [0.5]
+        # the crop is enlarged 40 / 22 times: its pixels are 0.55 image px
+        np.testing.assert_allclose(kept.boxes[0], [200, 100, 212, 112], atol=0.3)
+
+
+@pytest.fixture(scope="module")
+def demo_walk(tmp_path_factory):
+    """The first 10 s of the demo's walk (seed 0), ingested as the demo ingests it."""
+    from and_dataset.clips.segment import ClipConfig
+    from and_dataset.ingest.recording import IngestConfig, ingest_recording
+    from and_dataset.sources.folder import open_synthetic_recording
+    from and_dataset.synthetic import SynthOptions, synthesize
+
+    out = tmp_path_factory.mktemp("demo_walk")
+    step = ClipConfig().step_s
+    opts = SynthOptions(seed=0, duration_s=10.0, frame_stride=round(step * SynthOptions().fps))
+    rec = synthesize(out / "recordings", opts, name="demo_walk", workers=1, progress=False).path
+    source = open_synthetic_recording(rec, location="synthetic_plaza")
+    ingest_recording(source, out / "work", IngestConfig(every_s=step), progress=False)
+    return rec, out / "work" / "demo_walk"
+
+
+def test_a_profile_only_its_mirror_confirms_is_found(demo_walk):
+    """Frame 198 of the demo's walk: a passer-by's face in profile, 40 px. One pass
+    scores it 0.07 and the enlarged crop finds nothing there; the crop's mirror scores
+    it 0.28 (float32 and bf16 alike, measured 2026-12-24), so it is blurred."""
+    from and_dataset.run.face_recall import synthetic_faces
+
+    rec, ingested = demo_walk
+    (face,) = [f for f in synthetic_faces(rec, ingested, {198}) if f.counted]
+    assert face.yaw_deg > 80 and face.width >= 36
+    image = cv2.imread(str(ingested / "frames" / "000198.jpg"))
+    for mirror in (True, False):
+        spec = CenterFaceSpec(precision="f32", zoom_check=ZoomCheck(mirror=mirror))
+        boxes = spec.build().detect([image])[0].boxes
+        assert any(iou(b, face.box) >= 0.3 for b in boxes) is mirror

@@ -6,8 +6,11 @@ neighbourhood (``context`` times its size, so the shoulders under a face are in 
 cut from the full-resolution image, enlarged until the candidate is ``face_px`` wide (at
 most ``max_zoom`` times) and run through the same network. The candidate is a face when
 that enlarged pass finds one overlapping it (IoU >= ``MATCH_IOU``) at the detector's own
-threshold; its box and score are then the enlarged pass's, mapped back. The threshold a
-face must pass is unchanged: only where it is looked at changes.
+threshold; its box and score are then the enlarged pass's, mapped back. A candidate that
+crop does not confirm is looked at once more in its mirror image (``mirror``): the network
+is not symmetric, and a face turned to profile one way can score under the threshold
+where its mirror, turned the other way, scores over it. The threshold a face must pass is
+unchanged: only where it is looked at changes.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ class ZoomCheck:
     face_px: float = 40.0  # the candidate is enlarged to this width ...
     max_zoom: float = 4.0  # ... by at most this factor (never shrunk)
     context: float = 4.0  # the crop's side, in candidate sizes
+    mirror: bool = True  # an unconfirmed candidate's crop is run once more, mirrored
 
     def __post_init__(self):
         if not 0.0 < self.from_score <= 1.0:
@@ -88,13 +92,39 @@ def confirm(
     kept = [Detections(found.boxes[sure], found.scores[sure], tuple(labels[sure]))]
     for k in np.flatnonzero(~sure):
         crop, (x0, y0), zoom = enlarged(image, found.boxes[k], check)
-        again = detect_crop(crop)
-        if not len(again):
-            continue
-        boxes = again.boxes / zoom + np.array([x0, y0, x0, y0], np.float32)
-        boxes = clip_boxes(boxes, *image.shape[:2])
-        overlap = box_iou(found.boxes[k], boxes)
-        j = int(np.argmax(np.where(overlap >= MATCH_IOU, again.scores, -1.0)))
-        if overlap[j] >= MATCH_IOU:
-            kept.append(Detections(boxes[j : j + 1], again.scores[j : j + 1], (labels[k],)))
+        match = _match(found.boxes[k], detect_crop(crop), (x0, y0), zoom, image.shape[:2])
+        if match is None and check.mirror:
+            again = detect_crop(np.ascontiguousarray(crop[:, ::-1]))
+            side = crop.shape[1]
+            again = Detections(
+                np.stack(
+                    [
+                        side - again.boxes[:, 2],
+                        again.boxes[:, 1],
+                        side - again.boxes[:, 0],
+                        again.boxes[:, 3],
+                    ],
+                    axis=1,
+                ).reshape(-1, 4),
+                again.scores,
+                again.labels,
+            )
+            match = _match(found.boxes[k], again, (x0, y0), zoom, image.shape[:2])
+        if match is not None:
+            box, score = match
+            kept.append(Detections(box[None], np.array([score], np.float32), (labels[k],)))
     return Detections.concat(kept)
+
+
+def _match(candidate, again: Detections, corner, zoom: float, hw) -> tuple | None:
+    """The best-scoring detection of the enlarged crop that overlaps the candidate, as
+    ``(box in image pixels, score)``; None where there is none."""
+    if not len(again):
+        return None
+    x0, y0 = corner
+    boxes = clip_boxes(again.boxes / zoom + np.array([x0, y0, x0, y0], np.float32), *hw)
+    overlap = box_iou(candidate, boxes)
+    j = int(np.argmax(np.where(overlap >= MATCH_IOU, again.scores, -1.0)))
+    if overlap[j] < MATCH_IOU:
+        return None
+    return boxes[j], float(again.scores[j])
