@@ -127,6 +127,10 @@ def runs() -> dict[str, Run]:
     return {
         "egocast": Run("EgoCast", 1, look, kind="egocast", backbone=b),  # LookOut's features
         "lookout": Run("LookOut", 1, look, backbone=b),
+        # not the paper's model: its head also reads the past positions (model.past_positions)
+        "lookout_positions": Run(
+            "LookOut + past positions", 1, (*look, "model.past_positions=true"), backbone=b
+        ),
         "lookout_goal": Run("LookOut+goal", 1, (*look, "model.goal=true"), goal=True, backbone=b),
         "lookout_goal_line": Run(  # the head's translations offset from the line to the goal
             "LookOut+goal (line prior)",

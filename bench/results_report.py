@@ -26,7 +26,7 @@ T2_METRICS = ("L1_trans", "L1_rot", "Col_stt_avg", "Col_dyn_avg")
 GAP_METRICS = ("L1_trans", "L1_rot")
 KIND = "and-bench-results"
 # Table 1: training-free rows, the learned ones, the ground truth; then the goal block
-TABLE1 = ("const_vel", "lin_ext", "oracle", "egocast", "lookout", "gt")
+TABLE1 = ("const_vel", "lin_ext", "oracle", "egocast", "lookout", "lookout_positions", "gt")
 TABLE1_GOAL = ("line_goal", "astar_lin_ext", "lookout_goal", "lookout_goal_line")
 TABLE2 = ("pcd_only", "rgb_pcd", "depth_only", "rgb_depth", "rgb", "egocast_rgb", "2d_only")
 TABLE2 += ("3d_conv", "lookout", "gt")
@@ -118,17 +118,21 @@ def targets(rows: dict, lookout_backbone: str) -> list[dict]:
         note = " (ahead, but inside the seeds' spread)" if 0 < lead <= sa + sb else ""
         return lead > sa + sb, note
 
-    for other in ("egocast", "const_vel"):
+    looks = [("lookout", "egocast"), ("lookout", "const_vel")]
+    if "lookout_positions" in rows:  # a bench from before the past-positions row has none
+        looks.append(("lookout_positions", "egocast"))
+    for row, other in looks:
         label = rows.get(other, {}).get("label", other)
-        text = f"LookOut below {label} on both L1 by more than the seeds' spread"
-        if not _has(rows, "lookout", other):
+        name = rows.get(row, {}).get("label", "LookOut")
+        text = f"{name} below {label} on both L1 by more than the seeds' spread"
+        if not _has(rows, row, other):
             add(text, None, "a row is missing")
             continue
         parts, ok = [], True
         for metric in ("L1_trans", "L1_rot"):
-            met, note = beyond("lookout", other, metric)
+            met, note = beyond(row, other, metric)
             ok &= met
-            parts.append(f"{metric} {pm('lookout', metric)} vs {pm(other, metric)}{note}")
+            parts.append(f"{metric} {pm(row, metric)} vs {pm(other, metric)}{note}")
         add(text, ok, "; ".join(parts))
     for goal_row in ("lookout_goal", "lookout_goal_line"):
         if goal_row not in rows:  # a bench from before the line prior
@@ -327,7 +331,7 @@ def render_markdown(res: dict) -> str:
         ]
     lines += ["## Table 1", "", "| Method | " + " | ".join(METRICS) + " |"]
     lines += ["|---" * (len(METRICS) + 1) + "|"]
-    lines += [_md_row(rows, n, METRICS) for n in TABLE1]
+    lines += [_md_row(rows, n, METRICS) for n in TABLE1 if n in rows]  # older: no positions
     lines += ["| *with goal* |" + " |" * len(METRICS)]
     lines += [_md_row(rows, n, METRICS) for n in TABLE1_GOAL if n in rows]  # older: no line
     lines += ["", "## Table 2", "", "| Method | " + " | ".join(T2_METRICS) + " |", "|---" * 5 + "|"]

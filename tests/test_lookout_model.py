@@ -235,3 +235,22 @@ def test_2d_only_sees_no_geometry():
     torch.manual_seed(0)
     bev = build_model(small_cfg(backbone="rgb"))  # the 3D model does see them
     assert not torch.allclose(bev(b), bev(other))
+
+
+def test_past_positions_hands_the_head_the_past_positions():
+    """``model.past_positions``: on an empty feature volume (zero features unproject to zero
+    whatever the poses) the paper's model predicts the same for any past; with the positions
+    as numbers it predicts differently for a walk at 1 m/s and one standing still."""
+    still = torch.eye(4).expand(B, T1, 4, 4).clone()
+    walking = still.clone()
+    walking[:, :, 2, 3] = torch.linspace(-(T1 - 1) * 0.3, 0.0, T1)  # 0.3 m a step, forward
+    for past_positions in (False, True):
+        torch.manual_seed(0)
+        model = build_model(small_cfg(backbone="rgb", past_positions=past_positions)).eval()
+        feats = torch.zeros(B, T1, model.backbone.out_channels, 4, 4)
+        b = {**batch(), "feats": feats}
+        with torch.no_grad():
+            a, w = model({**b, "past_poses": still}), model({**b, "past_poses": walking})
+        assert torch.equal(a, w) is not past_positions
+    with pytest.raises(ConfigError, match="model.past_positions is LookOut's"):
+        small_cfg(backbone="rgb", kind="egocast", past_positions=True)

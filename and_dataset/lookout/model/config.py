@@ -81,6 +81,10 @@ class ModelConfig:
     goal_prior: str = "none"
     # compose predicted rotations onto the last past camera's (hands the head its pitch/roll)
     rot_relative: bool = False
+    # also hand the output MLP the past positions (canonical, metres, embedded to goal_dim
+    # channels like the goal); not in the paper, whose model sees its past poses only
+    # through the unprojection
+    past_positions: bool = False
     # add an occupancy channel voxelised from the clip's point cloud (PCD modality)
     occupancy: bool = False
     # add an occupancy channel unprojected from the past frames' depth maps (Depth modality)
@@ -158,6 +162,10 @@ class ModelConfig:
         if self.rot_relative and self.variant == "2d-only":
             raise ConfigError(
                 "model.rot_relative uses the last camera's pose, which 2d-only never sees"
+            )
+        if self.past_positions and self.kind == "egocast":
+            raise ConfigError(
+                "model.past_positions is LookOut's: EgoCast reads the past poses anyway"
             )
 
     @property

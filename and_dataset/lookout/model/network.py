@@ -53,6 +53,10 @@ class LookOut(OnBackbone):
             self.squeeze = None
             self.net = BEVNet(c_vol, cfg.bev_dim, cfg.bev_mlp_ratio, dims=3)
         c_pool = self.net.out_channels
+        self.positions_embed: PositionsEmbed | None = None
+        if cfg.past_positions:
+            self.positions_embed = PositionsEmbed(cfg, c_pool)
+            c_pool += cfg.goal_dim
         self.goal_embed: GoalEmbed | None = GoalEmbed(cfg, c_pool) if cfg.goal else None
         c_head = c_pool + (self.goal_embed.out_channels if cfg.goal else 0)
         rot_6d = IDENTITY_6D if cfg.rot_relative else LEVEL_CAMERA_6D
@@ -140,6 +144,8 @@ class LookOut(OnBackbone):
             else:
                 x = self.net(vol)
         pooled = x.flatten(2).mean(dim=-1)  # B, C_out
+        if self.positions_embed is not None:
+            pooled = self.positions_embed(pooled, past_poses)
         if self.goal_embed is not None:
             if goal is None:
                 raise ValueError("model.goal is set: the batch needs 'goal' (B, 3)")
@@ -168,6 +174,26 @@ class LookOut(OnBackbone):
             points_mask=batch.get("points_mask") if self.cfg.occupancy else None,
             depth=batch.get("depth") if self.cfg.depth else None,
         )
+
+
+class PositionsEmbed(nn.Module):
+    """``model.past_positions``: the past camera positions (B, T1, 3, canonical metres, the
+    translations of ``past_poses``), all steps through Linear-GELU-Linear-LayerNorm to
+    ``goal_dim`` channels, joined to the pooled features layer-normed (both halves at unit
+    scale, as GoalEmbed's). Positions only: with the rotations too the head's L1_rot got
+    worse on the results bench (0.611 against 0.516, seed 0; docs/experiments.md)."""
+
+    def __init__(self, cfg: ModelConfig, c_pool: int):
+        super().__init__()
+        D = cfg.goal_dim
+        self.norm = nn.LayerNorm(c_pool)
+        self.mlp = nn.Sequential(
+            nn.Linear(3 * cfg.T1, D), nn.GELU(), nn.Linear(D, D), nn.LayerNorm(D)
+        )
+
+    def forward(self, pooled: Tensor, past_poses: Tensor) -> Tensor:
+        rows = past_poses[..., :3, 3].float().flatten(1)
+        return torch.cat([self.norm(pooled), self.mlp(rows.to(pooled.dtype))], dim=-1)
 
 
 class GoalEmbed(nn.Module):
@@ -204,7 +230,7 @@ def init_after_backbone(model: LookOut) -> None:
     four clips apart. Biases are not zeroed: unseen voxels are exact zeros, and LayerNorm
     over an all-zero vector divides by sqrt(eps) (initial gradient norms of 1e10)."""
     last = model.pose_head.mlp[-1]
-    for part in (model.squeeze, model.net, model.pose_head):
+    for part in (model.squeeze, model.net, model.pose_head, model.positions_embed):
         for m in part.modules() if part is not None else ():
             if isinstance(m, nn.Conv2d | nn.Conv3d | nn.Linear) and m is not last:
                 nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
