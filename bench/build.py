@@ -28,7 +28,13 @@ starts once its local instance is up (``ray.init``, a few seconds, not counted).
     python bench/build.py [--recordings 4] [--duration 30] [--size 1408] [--every-frame]
                           [--no-ray] [--configs local1,local2,ray] [--cache DIR]
                           (also local1-nozoom, local2-nozoom: without the zoom check)
-                          [--repeat 2]
+                          [--repeat 2] [--baseline CHECKOUT]
+
+``--baseline CHECKOUT`` (another checkout of this repository, e.g. ``git worktree add
+/tmp/base COMMIT``) runs every chosen configuration a second time on that checkout's code,
+in the same turns on the same recordings: a before/after measured side by side. Its rows
+are named ``... (baseline)``; the ratio column is this code's end-to-end rate over the
+baseline's.
 """
 
 from __future__ import annotations
@@ -61,6 +67,22 @@ CONFIGS = {  # name: (run options, Ray CPUs or None, workers)
 KEYS = dict(  # for --configs
     zip(("local1", "local2", "ray", "local1-nozoom", "local2-nozoom"), CONFIGS, strict=True)
 )
+
+
+def code_path(site: Path, checkout: Path) -> str:
+    """A folder of links that puts ``checkout``'s packages first on ``PYTHONPATH``."""
+    links = site / "baseline_code"
+    if not links.is_dir():
+        links.mkdir()
+        for name, folder in (
+            ("and_dataset", "and_dataset"),
+            ("and_cli", "cli"),
+            ("and_schemas", "schemas"),
+        ):
+            if not (checkout / folder).is_dir():
+                raise SystemExit(f"--baseline: {checkout} has no {folder}/ (not a checkout)")
+            (links / name).symlink_to((checkout / folder).resolve(), target_is_directory=True)
+    return str(links)
 
 
 def one(site: Path, name: str, every: str) -> dict:
@@ -168,19 +190,29 @@ def report(results: dict, a, decode_ms: float) -> None:
           "| paper's dataset |")  # fmt: skip
     print("|---" * 12 + "|")
     paper = PAPER_FRAMES if a.every_frame else PAPER_USED_FRAMES
-    for name, r in results.items():
+    for key, r in results.items():
+        name = key.removesuffix(" (baseline)")
         n, st = r["frames"], r["stages"]
         rate = n / r["seconds"]
-        eff = rate / (base["frames"] / base["seconds"]) / CONFIGS[name][2] if base else 1.0
+        before = results.get(f"{name} (baseline)") if key == name else None
+        ratio = ""
+        if before:
+            ratio = f" ({rate / (before['frames'] / before['seconds']):.2f}x the baseline)"
+        one_core = results.get("local, 1 worker" + key[len(name) :])
+        eff = (
+            rate / (one_core["frames"] / one_core["seconds"]) / CONFIGS[name][2]
+            if one_core
+            else 1.0
+        )
         worker = "n/a" if r["worker_rss_mib"] is None else f"{r['worker_rss_mib']:.0f}"
         worker = "none" if worker == "0" else worker  # one process: a helper thread
         cpu = r.get("cpu_s")
         cpu_ms = "n/a" if cpu is None else f"{1000 * cpu / n:.1f}"
         busy = "n/a" if cpu is None else f"{cpu / r['seconds']:.2f} of {CONFIGS[name][2]}"
         ingest = st["ingest"] + st["blur"]
-        print(f"| {name} | {n} | {st['check']:.1f} | {n / ingest:.1f} | {st['segment']:.1f} | "
-              f"{rate:.1f} | {eff:.0%} | {cpu_ms} | {busy} | {r['rss_mib']:.0f} | {worker} | "
-              f"{paper / rate / 60:.1f} min |")  # fmt: skip
+        print(f"| {key} | {n} | {st['check']:.1f} | {n / ingest:.1f} | {st['segment']:.1f} | "
+              f"{rate:.1f}{ratio} | {eff:.0%} | {cpu_ms} | {busy} | {r['rss_mib']:.0f} | "
+              f"{worker} | {paper / rate / 60:.1f} min |")  # fmt: skip
     two = results.get("local, 2 workers")
     if base and two:
         per_core = base["frames"] / base["seconds"]
@@ -208,6 +240,7 @@ def main() -> None:
         help="keep synth's per-frame depth maps (real recordings have none; ingest converts "
         "them, about a fifth of a frame's CPU)",
     )
+    ap.add_argument("--baseline", type=Path, help="another checkout to run beside this code")
     ap.add_argument("--one", nargs=3, metavar=("SITE", "CONFIG", "EVERY"), help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one:
@@ -224,14 +257,24 @@ def main() -> None:
         print(f"rendered in {time.perf_counter() - t:.0f} s", file=sys.stderr)
         decode_ms = reference_decode_ms(site)
         results = {}
+        codes = [("", None)]
+        if a.baseline is not None:
+            codes.append((" (baseline)", code_path(site, a.baseline)))
         for _ in range(a.repeat):  # the configurations take turns; each keeps its fastest
             for name in names:
-                every = "0" if a.every_frame else "0.3"
-                cmd = [sys.executable, __file__, "--one", str(site), name, every]
-                out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-                r = json.loads(out.strip().splitlines()[-1])
-                if name not in results or r["seconds"] < results[name]["seconds"]:
-                    results[name] = r
+                for suffix, path in codes:
+                    every = "0" if a.every_frame else "0.3"
+                    cmd = [sys.executable, __file__, "--one", str(site), name, every]
+                    env = dict(os.environ)
+                    if path is not None:
+                        env["PYTHONPATH"] = os.pathsep.join([path, env.get("PYTHONPATH", "")])
+                    run = subprocess.run(cmd, capture_output=True, text=True, env=env)
+                    if run.returncode != 0:
+                        raise SystemExit(f"{name}{suffix}: {run.stderr.strip()[-2000:]}")
+                    r = json.loads(run.stdout.strip().splitlines()[-1])
+                    key = name + suffix
+                    if key not in results or r["seconds"] < results[key]["seconds"]:
+                        results[key] = r
     report(results, a, decode_ms)
 
 

@@ -279,11 +279,14 @@ def _cell(v: dict | None, metric: str, learned: bool) -> str:
 
 
 def _commits(marks: list[dict]) -> str:
-    """``a`` or ``a`` and ``b``, each marked where its tree had uncommitted changes."""
+    """``a``, ``a and b`` or ``a, b and c``, each marked where its tree had uncommitted
+    changes."""
     names = sorted(
         {f"`{c['commit'][:12]}`" + (" (uncommitted changes)" if c["dirty"] else "") for c in marks}
     )
-    return " and ".join(names) if names else "(not recorded)"
+    if not names:
+        return "(not recorded)"
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
 
 def provenance(res: dict) -> str:
@@ -295,7 +298,8 @@ def provenance(res: dict) -> str:
     if runs and not lost and all(c == here for c in runs):
         every = "the fits, the evaluations and `results.json` are all from commit"
         return f"{every} {_commits([here])}"
-    ran = f"the fits and evaluations ran at commit {_commits(runs)} (their markers)"
+    word = "commit" if len({(c["commit"], c["dirty"]) for c in runs}) < 2 else "commits"
+    ran = f"the fits and evaluations ran at {word} {_commits(runs)} (their markers)"
     if lost:
         ran += f", {lost} of them at a commit their markers do not record"
     return f"{ran}; `results.json` was written at commit {_commits([here])}"

@@ -180,8 +180,8 @@ class PositionsEmbed(nn.Module):
     """``model.past_positions``: the past camera positions (B, T1, 3, canonical metres, the
     translations of ``past_poses``), all steps through Linear-GELU-Linear-LayerNorm to
     ``goal_dim`` channels, joined to the pooled features layer-normed (both halves at unit
-    scale, as GoalEmbed's). Positions only: with the rotations too the head's L1_rot got
-    worse on the results bench (0.611 against 0.516, seed 0; docs/experiments.md)."""
+    scale, as GoalEmbed's). Positions only: with the rotations too, one fit's L1_rot got
+    worse on the results bench (docs/experiments.md, "The past positions as numbers")."""
 
     def __init__(self, cfg: ModelConfig, c_pool: int):
         super().__init__()
