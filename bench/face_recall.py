@@ -79,11 +79,11 @@ def spec_of(name: str) -> CenterFaceSpec:
     ``openvino-f32:centerface_int8.onnx@0.083`` (the score threshold: 0.2 if not given),
     then ``+zoom`` / ``+zoom-nomirror`` / ``+nozoom`` where given."""
     name, _, zoom = name.partition("+")
-    checks = {
-        "": CenterFaceSpec.zoom_check,
-        "zoom": ZoomCheck(),
-        "zoom-nomirror": ZoomCheck(mirror=False),
-        "nozoom": None,
+    checks = {  # made when chosen: an older checkout's ZoomCheck has no mirror
+        "": lambda: CenterFaceSpec.zoom_check,
+        "zoom": ZoomCheck,
+        "zoom-nomirror": lambda: ZoomCheck(mirror=False),
+        "nozoom": lambda: None,
     }
     if zoom not in checks:
         raise SystemExit(f"--runtimes: {zoom!r} after '+' is not zoom, zoom-nomirror or nozoom")
@@ -96,7 +96,7 @@ def spec_of(name: str) -> CenterFaceSpec:
         precision=precision or "auto",
         threads=1,
         score_threshold=float(threshold) if threshold else CenterFaceSpec.score_threshold,
-        zoom_check=checks[zoom],
+        zoom_check=checks[zoom](),
     )
 
 
@@ -107,7 +107,7 @@ def label_of(name: str, detector) -> str:
     name, _, threshold = name.partition("@")
     model = name.partition(":")[2]
     label = detector.describe()["runtime"] + (f" ({Path(model).name})" if model else "")
-    zoom_label = ", zoom check" + ("" if zoom["mirror"] else " (no mirror)") if zoom else ""
+    zoom_label = ", zoom check" + ("" if zoom.get("mirror") else " (no mirror)") if zoom else ""
     return label + (f" at {threshold}" if threshold else "") + zoom_label
 
 

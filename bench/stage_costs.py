@@ -50,8 +50,11 @@ from and_dataset.sources.vrs_mps import VrsFrames  # noqa: E402
 
 
 def cpu_ms_per(fn, items, repeat: int) -> float:
-    """CPU ms per call of ``fn`` over ``items``, ``repeat`` passes, after one warm-up call."""
-    fn(items[0])
+    """CPU ms per call of ``fn`` over ``items``, ``repeat`` passes, after a warm-up pass over
+    them all (OpenVINO compiles the network once per input size: a zoom check crop of a
+    size not met before would count its compile)."""
+    for item in items:
+        fn(item)
     start = time.process_time()
     for _ in range(repeat):
         for item in items:

@@ -163,7 +163,7 @@ def test_a_candidate_only_its_mirror_confirms_maps_back_to_the_image():
 
 @pytest.fixture(scope="module")
 def demo_walk(tmp_path_factory):
-    """The first 10 s of the demo's walk (seed 0), ingested as the demo ingests it."""
+    """The demo's walk (seed 0, 60 s), ingested as the demo ingests it."""
     from and_dataset.clips.segment import ClipConfig
     from and_dataset.ingest.recording import IngestConfig, ingest_recording
     from and_dataset.sources.folder import open_synthetic_recording
@@ -171,7 +171,7 @@ def demo_walk(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("demo_walk")
     step = ClipConfig().step_s
-    opts = SynthOptions(seed=0, duration_s=10.0, frame_stride=round(step * SynthOptions().fps))
+    opts = SynthOptions(seed=0, duration_s=60.0, frame_stride=round(step * SynthOptions().fps))
     rec = synthesize(out / "recordings", opts, name="demo_walk", workers=1, progress=False).path
     source = open_synthetic_recording(rec, location="synthetic_plaza")
     ingest_recording(source, out / "work", IngestConfig(every_s=step), progress=False)
@@ -179,9 +179,9 @@ def demo_walk(tmp_path_factory):
 
 
 def test_a_profile_only_its_mirror_confirms_is_found(demo_walk):
-    """Frame 198 of the demo's walk: a passer-by's face in profile, 40 px. One pass
-    scores it 0.07 and the enlarged crop finds nothing there; the crop's mirror scores
-    it 0.28 (float32 and bf16 alike, measured 2026-12-24), so it is blurred."""
+    """Frame 198 of the demo's walk: a passer-by's face in profile (yaw 86 degrees), 40 px,
+    so not enlarged. One pass scores it 0.06, the whole frame mirrored 0.33 (float32 and
+    bf16 alike, measured 2026-12-24), so it is blurred; without the mirror it is not."""
     from and_dataset.run.face_recall import synthetic_faces
 
     rec, ingested = demo_walk
@@ -192,3 +192,36 @@ def test_a_profile_only_its_mirror_confirms_is_found(demo_walk):
         spec = CenterFaceSpec(precision="f32", zoom_check=ZoomCheck(mirror=mirror))
         boxes = spec.build().detect([image])[0].boxes
         assert any(iou(b, face.box) >= 0.3 for b in boxes) is mirror
+
+
+def test_candidates_at_zoom_1_get_one_mirrored_pass_of_the_whole_image():
+    """Candidates already 40 px wide are not enlarged (their crop would be the pixels the
+    first pass scored, at its scale): the whole image is run once more, mirrored, for all
+    of them, and a face found there comes back where it is in the image; no crop is run,
+    and nothing at all without the mirror."""
+    image = np.zeros((300, 400, 3), np.uint8)
+    image[100:150, 200:250] = 255
+    image[200:260, 40:100] = 255
+    crops, wholes = [], []
+
+    def on_crop(crop):
+        crops.append(crop)
+        return Detections.empty()
+
+    def on_image(img):  # "finds" the first square only, in the mirrored image
+        wholes.append(img.copy())
+        box = np.array([[400 - 250, 100, 400 - 200, 150]], np.float32)
+        return Detections(box, np.array([0.4], np.float32), ("face",))
+
+    boxes = np.array([[200.0, 100.0, 250.0, 150.0], [40.0, 200.0, 100.0, 260.0]], np.float32)
+    candidates = Detections(boxes, np.array([0.1, 0.1], np.float32), ("face", "face"))
+    for mirror, calls in ((True, 1), (False, 0)):
+        crops.clear(), wholes.clear()
+        kept = confirm(image, candidates, 0.2, ZoomCheck(mirror=mirror), on_crop, on_image)
+        assert crops == [] and len(wholes) == calls
+        if mirror:
+            assert np.array_equal(wholes[0], image[:, ::-1])
+            assert kept.boxes.tolist() == [[200.0, 100.0, 250.0, 150.0]]
+            assert kept.scores.tolist() == pytest.approx([0.4])
+        else:
+            assert len(kept) == 0

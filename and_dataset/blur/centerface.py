@@ -173,7 +173,8 @@ class CenterFace:
                 scale = (width / in_w, height / in_h)
                 out[i] = self._decode(heat[b, 0], log_hw[b], offset[b], scale, (height, width), low)
                 if zoom is not None:
-                    out[i] = confirm(as_bgr(images[i]), out[i], threshold, zoom, self._on_crop)
+                    bgr = as_bgr(images[i])
+                    out[i] = confirm(bgr, out[i], threshold, zoom, self._on_crop, self._on_image)
         return out  # type: ignore[return-value]
 
     def _on_crop(self, crop: np.ndarray) -> Detections:
@@ -181,6 +182,14 @@ class CenterFace:
         heat, log_hw, offset = self._forward(input_blob([crop], crop.shape[:2]))
         shape = crop.shape[:2]
         return self._decode(heat[0, 0], log_hw[0], offset[0], (1.0, 1.0), shape, None)
+
+    def _on_image(self, image: np.ndarray) -> Detections:
+        """The detector's own pass over one whole image, at the threshold."""
+        height, width = image.shape[:2]
+        in_h, in_w = self.input_size(height, width)
+        heat, log_hw, offset = self._forward(input_blob([image], (in_h, in_w)))
+        scale = (width / in_w, height / in_h)
+        return self._decode(heat[0, 0], log_hw[0], offset[0], scale, (height, width), None)
 
     def _decode(self, heat, log_hw, offset, sx_sy, hw, threshold=None) -> Detections:
         """Heatmap peaks from ``threshold`` (default: the spec's) to boxes in original

@@ -9,8 +9,12 @@ that enlarged pass finds one overlapping it (IoU >= ``MATCH_IOU``) at the detect
 threshold; its box and score are then the enlarged pass's, mapped back. A candidate that
 crop does not confirm is looked at once more in its mirror image (``mirror``): the network
 is not symmetric, and a face turned to profile one way can score under the threshold
-where its mirror, turned the other way, scores over it. The threshold a face must pass is
-unchanged: only where it is looked at changes.
+where its mirror, turned the other way, scores over it. A candidate already ``face_px``
+wide is not enlarged (zoom 1): its crop would show the network the pixels it has scored,
+at the same scale, so it is looked for only in the mirror, and in one mirrored pass over
+the whole image for all such candidates of a frame (a crop four times a large face's size
+costs more than the frame's own pass). The threshold a face must pass
+is unchanged: only where it is looked at changes.
 """
 
 from __future__ import annotations
@@ -83,37 +87,49 @@ def confirm(
     threshold: float,
     check: ZoomCheck,
     detect_crop: Callable[[np.ndarray], Detections],
+    detect_image: Callable[[np.ndarray], Detections] | None = None,
 ) -> Detections:
     """``found`` (scored from ``check.from_score``) reduced to the faces: those at the
     threshold, and the candidates below it that ``detect_crop`` (the network on one
-    enlarged crop, at the threshold) finds again."""
+    enlarged crop, at the threshold) finds again, or its mirror does. Candidates at zoom 1
+    are looked for in one pass of ``detect_image`` (the detector's own pass, at the
+    threshold) over the whole image mirrored, which ``check.mirror`` needs."""
     sure = found.scores >= threshold
     labels = np.asarray(found.labels, dtype=object)
     kept = [Detections(found.boxes[sure], found.scores[sure], tuple(labels[sure]))]
+    matches: dict[int, tuple] = {}
+    whole = []  # not enlarged: their crop is the pixels the first pass scored, at its scale
     for k in np.flatnonzero(~sure):
-        crop, (x0, y0), zoom = enlarged(image, found.boxes[k], check)
-        match = _match(found.boxes[k], detect_crop(crop), (x0, y0), zoom, image.shape[:2])
+        crop, corner, zoom = enlarged(image, found.boxes[k], check)
+        if zoom <= 1.0:
+            whole.append(k)
+            continue
+        match = _match(found.boxes[k], detect_crop(crop), corner, zoom, image.shape[:2])
         if match is None and check.mirror:
-            again = detect_crop(np.ascontiguousarray(crop[:, ::-1]))
-            side = crop.shape[1]
-            again = Detections(
-                np.stack(
-                    [
-                        side - again.boxes[:, 2],
-                        again.boxes[:, 1],
-                        side - again.boxes[:, 0],
-                        again.boxes[:, 3],
-                    ],
-                    axis=1,
-                ).reshape(-1, 4),
-                again.scores,
-                again.labels,
-            )
-            match = _match(found.boxes[k], again, (x0, y0), zoom, image.shape[:2])
+            mirrored = _unmirror(detect_crop(np.ascontiguousarray(crop[:, ::-1])), crop.shape[1])
+            match = _match(found.boxes[k], mirrored, corner, zoom, image.shape[:2])
         if match is not None:
-            box, score = match
-            kept.append(Detections(box[None], np.array([score], np.float32), (labels[k],)))
+            matches[k] = match
+    if whole and check.mirror:
+        if detect_image is None:
+            raise ValueError("the zoom check's mirror needs detect_image")
+        flipped = np.ascontiguousarray(image[:, ::-1])
+        mirrored = _unmirror(detect_image(flipped), image.shape[1])
+        for k in whole:
+            match = _match(found.boxes[k], mirrored, (0.0, 0.0), 1.0, image.shape[:2])
+            if match is not None:
+                matches[k] = match
+    for k in sorted(matches):
+        box, score = matches[k]
+        kept.append(Detections(box[None], np.array([score], np.float32), (labels[k],)))
     return Detections.concat(kept)
+
+
+def _unmirror(found: Detections, width: int) -> Detections:
+    """Boxes found in an image mirrored left to right, in the image's own coordinates."""
+    b = found.boxes
+    boxes = np.stack([width - b[:, 2], b[:, 1], width - b[:, 0], b[:, 3]], axis=1)
+    return Detections(boxes.reshape(-1, 4).astype(np.float32), found.scores, found.labels)
 
 
 def _match(candidate, again: Detections, corner, zoom: float, hw) -> tuple | None:
