@@ -46,8 +46,8 @@ def test_demo_runs_every_stage(tmp_path):
 
 
 def test_demo_finds_the_faces_it_shows(tmp_path):
-    """The first 10 s of the seed-0 walk meet a person face to face (frames 162-198, faces
-    of 18-47 px at yaw 21-83 degrees): the recall line counts them from the ground truth,
+    """The first 10 s of the seed-0 walk meet a person face to face (frames 156-198, faces
+    of 16-48 px at yaw 20-83 degrees): the recall line counts them from the ground truth,
     and the blur log has a box on each but perhaps the last, a 44 px face at yaw 83 that one
     pass scores right at the threshold (measured on 2026-12-24: 0.21 in bf16, found, 8 of
     8; 0.19 in float32, 7 of 8; docs/performance.md has the recall by yaw)."""
