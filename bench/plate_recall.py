@@ -19,8 +19,9 @@ CenterFace alone and CenterFace + platedet, taking turns frame by frame.
 
 ``whole graph`` is the plate detector as it ran before the mask branch was cut and the
 input sized to the image (``WholeGraph`` below): the export's whole graph on a 640 x 640
-letterbox at every scale, its own decode's 8400 candidates. It runs in the same turns, on
-the same placements, so the two rows are a before/after measured side by side.
+letterbox at every scale, its own decode's 8400 candidates, in float32. It runs in the
+same turns, on the same placements, so the rows are a before/after measured side by side.
+Where the plate detector's ``auto`` precision is bf16, it also runs in float32.
 """
 
 from __future__ import annotations
@@ -202,7 +203,11 @@ def main() -> None:
     }
     faces = CenterFaceSpec(threads=1).build()
     both = FacesAndPlatesSpec(CenterFaceSpec(), PlateSpec(), threads=1).build()
-    plates = {"platedet": both.plates, "platedet, whole graph": WholeGraph(PlateSpec())}
+    precision = both.plates.runtime_version.rsplit(" ", 1)[-1]  # auto's choice on this CPU
+    plates = {f"platedet ({precision})": both.plates}
+    if precision != "f32":
+        plates["platedet (f32)"] = PlateSpec(precision="f32", threads=1).build()
+    plates["platedet, whole graph (f32)"] = WholeGraph(PlateSpec())
     faces.detect([aria[0]])  # warm-up, every input shape compiled
     for detector in plates.values():
         detector.detect([aria[0]])

@@ -99,14 +99,19 @@ def test_plate_found_as_platedet_itself_finds_it(plate_photo, plates):
 
     ref = Platedet().inference(plate_photo[:, :, ::-1].copy(), 0.25, 0.45, ["boxes"])
     assert ref["boxes"]["boxes"].tolist() == [list(PLATE_BOX)]
-    # OpenVINO in float32 on every CPU (it would run bf16 by itself where the CPU has it)
-    assert PlateSpec(runtime="openvino").build().describe()["runtime"].endswith("cpu f32")
+    # auto: bf16 where OpenVINO says the CPU has it, else float32 (as CenterFace)
+    from and_dataset.blur.centerface import openvino_core
+
+    has_bf16 = "BF16" in openvino_core().get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+    auto = PlateSpec().build().describe()["runtime"]
+    assert auto.endswith("cpu bf16" if has_bf16 else "cpu f32")
     # a square crop: platedet's 640 x 640 letterbox is then ours too
     square = np.ascontiguousarray(plate_photo[:, 320:2240])
     ref_sq = Platedet().inference(square[:, :, ::-1].copy(), 0.25, 0.45, ["boxes"])["boxes"]
     assert ref_sq["boxes"].tolist() == [[1085, 1105, 1158, 1198]]  # at 1/3, not 1/4
     for runtime in ("openvino", "onnxruntime"):
-        detector = PlateSpec(runtime=runtime, scales=(1.0,)).build()
+        precision = "f32" if runtime == "openvino" else "auto"
+        detector = PlateSpec(runtime=runtime, precision=precision, scales=(1.0,)).build()
         (det,) = detector.detect([square])
         assert det.labels == (LICENSE_PLATE,)
         # platedet truncates to integers; the float16 graph in two runtimes: 0.1 px
@@ -118,6 +123,20 @@ def test_plate_found_as_platedet_itself_finds_it(plate_photo, plates):
         assert det.labels == (LICENSE_PLATE,)
         assert box_iou(det.boxes[0], PLATE_BOX) > 0.95, runtime
         assert abs(det.scores[0] - ref["boxes"]["confidences"][0]) < 0.01, runtime
+    if has_bf16:  # the convolutions in bf16, the decode in float32: measured 0.46 px, 0.002
+        f32 = PlateSpec(precision="f32", scales=(1.0,)).build().detect([plate_photo])[0]
+        bf16 = PlateSpec(precision="bf16", scales=(1.0,)).build().detect([plate_photo])[0]
+        assert len(bf16) == 1 and np.abs(bf16.boxes - f32.boxes).max() < 1.0
+        assert abs(bf16.scores[0] - f32.scores[0]) < 0.01
+
+
+def test_plate_precision_settings_are_checked():
+    from and_dataset.core.errors import InputError
+
+    with pytest.raises(InputError, match="plate precision must be one of"):
+        PlateSpec(precision="f16").build()
+    with pytest.raises(InputError, match="plate precision bf16 needs runtime openvino"):
+        PlateSpec(precision="bf16", runtime="onnxruntime").build()
 
 
 def box_iou(a, b) -> float:
@@ -140,7 +159,8 @@ def test_box_maps_decode_as_the_export_itself_decodes(plate_photo, plates):
     export = whole.run(None, {"images": blob})[0][0].astype(np.float32)
     assert export.shape == (4 + 1 + 32, 8400)
     for runtime in ("openvino", "onnxruntime"):
-        levels = PlateSpec(runtime=runtime).build()._forward(blob)
+        precision = "f32" if runtime == "openvino" else "auto"
+        levels = PlateSpec(runtime=runtime, precision=precision).build()._forward(blob)
         assert [m.shape for m in levels] == [(1, 65, 80, 80), (1, 65, 40, 40), (1, 65, 20, 20)]
         head = decode_levels(levels, (640, 640))
         # the export decodes in float16, whose step is 0.5 px from 512 to 1024 px; measured

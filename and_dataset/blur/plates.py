@@ -45,6 +45,7 @@ REG_MAX = 16  # bins of each box side's distribution (Ultralytics' DFL)
 STRIDE = 32  # the coarsest level's stride: every input side is a multiple of it
 PAD_VALUE = 114  # Ultralytics' letterbox grey
 RUNTIMES = ("openvino", "onnxruntime")
+PRECISIONS = ("auto", "f32", "bf16")
 LICENCE = "AGPL-3.0 (platedet 0.0.2: Ultralytics YOLOv8s-seg, per the model's metadata)"
 MISSING = (
     "--plates needs the licence-plate model of the 'platedet' package (AGPL-3.0): "
@@ -68,6 +69,9 @@ class PlateSpec:
     nms_iou: float = 0.45
     threads: int = 0
     runtime: str = "openvino"  # or "onnxruntime"
+    # OpenVINO: auto (bf16 where the CPU has it), f32 or bf16; onnxruntime runs float16 as
+    # exported (auto or f32)
+    precision: str = "auto"
     # Passes per image, each the letterbox of the image at this fraction of the fitting
     # size: the model misses plates over ~100 px of its input (a car a metre away), which
     # the half-size pass finds (docs/performance.md, "Licence plates"); boxes of all
@@ -161,13 +165,19 @@ class PlateDetector:
             raise InputError(f"plate scales must be in [0.1, 1], got {spec.scales}")
         if spec.runtime not in RUNTIMES:
             raise InputError(f"plate runtime must be one of {RUNTIMES}, got {spec.runtime!r}")
+        if spec.precision not in PRECISIONS:
+            raise InputError(f"plate precision must be one of {PRECISIONS}, got {spec.precision!r}")
+        if spec.precision == "bf16" and spec.runtime != "openvino":
+            raise InputError("plate precision bf16 needs runtime openvino")
         self.spec = spec
         self.model_path = Path(spec.model) if spec.model is not None else default_plate_model()
         if not self.model_path.is_file():
             raise InputError("plate model file not found", self.model_path)
         self.model_sha256 = sha256_file(self.model_path)
         if spec.runtime == "openvino":
-            self._forward, self.runtime_version = _openvino_forward(self.model_path, spec.threads)
+            self._forward, self.runtime_version = _openvino_forward(
+                self.model_path, spec.threads, spec.precision
+            )
         else:
             self._forward, self.runtime_version = _ort_forward(self.model_path, spec.threads)
 
@@ -261,7 +271,7 @@ def _ort_forward(path: Path, threads: int):
     return forward, f"onnxruntime {ort.__version__} cpu"
 
 
-def _openvino_forward(path: Path, threads: int):
+def _openvino_forward(path: Path, threads: int, precision: str):
     """Compiled once per input shape, as CenterFace is (static shapes run faster)."""
     from and_dataset.blur.centerface import import_openvino, openvino_core, openvino_cpu_config
 
@@ -274,9 +284,13 @@ def _openvino_forward(path: Path, threads: int):
         )
     except RuntimeError as exc:
         raise InputError(f"OpenVINO cannot load the model ({exc})"[:300], path) from exc
-    # float32 on every CPU: in bf16 the plate photo's box moved 2 px off platedet's own
-    # (0.1 px in float32)
-    config = openvino_cpu_config("f32", threads)
+    # bf16 where the CPU has it (auto), as CenterFace: the decode runs here in float32, and
+    # the plate photo's box in bf16 is within 0.5 px of float32's (in the export's own
+    # float16 decode, bf16 had moved it 2 px)
+    if precision == "auto":
+        capabilities = core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+        precision = "bf16" if "BF16" in capabilities else "f32"
+    config = openvino_cpu_config(precision, threads)
     compiled: dict[tuple[int, ...], object] = {}
 
     def forward(blob: np.ndarray):
@@ -287,7 +301,7 @@ def _openvino_forward(path: Path, threads: int):
         result = compiled[blob.shape].infer({0: blob})
         return [np.asarray(result[port]) for port in compiled[blob.shape].model_outputs]
 
-    return forward, f"openvino {ov.__version__.split('-')[0]} cpu f32"
+    return forward, f"openvino {ov.__version__.split('-')[0]} cpu {precision}"
 
 
 # -- faces and plates together ------------------------------------------------------------
