@@ -235,11 +235,13 @@ def _box_graph(path: Path, onnx):
         reshapes = [made_by.get(name) for name in gather.input]
         if len(reshapes) == 3 and all(r is not None and r.op_type == "Reshape" for r in reshapes):
             levels.append([r.input[0] for r in reshapes])
-    if len(levels) != 1:
-        raise InputError("not a YOLOv8 export: its detection head's three levels not found", path)
     weights = {w.name for w in graph.initializer}
-    (image,) = [i.name for i in graph.input if i.name not in weights]
-    cut = onnx.utils.Extractor(model).extract_model([image], levels[0])
+    images = [i.name for i in graph.input if i.name not in weights]
+    if len(levels) != 1 or len(images) != 1:
+        raise InputError("not a YOLOv8 export: its detection head's three levels not found", path)
+    from onnx.utils import Extractor
+
+    cut = Extractor(model).extract_model(images, levels[0])
     for value in [*cut.graph.input, *cut.graph.output]:
         dims = value.type.tensor_type.shape.dim
         dims[2].dim_param, dims[3].dim_param = "H", "W"
