@@ -60,6 +60,13 @@ def canvas_side(check: ZoomCheck, side: int) -> int:
     return base if side <= base else -(-side // 128) * 128
 
 
+def zoom_of(box: np.ndarray, check: ZoomCheck) -> float:
+    """How much a candidate's crop is enlarged: to ``face_px`` wide, at most ``max_zoom``
+    times, never shrunk (1: a candidate already that wide)."""
+    size = float(max(box[2] - box[0], box[3] - box[1], 1.0))
+    return float(np.clip(check.face_px / size, 1.0, check.max_zoom))
+
+
 def enlarged(image: np.ndarray, box: np.ndarray, check: ZoomCheck):
     """``(crop, (x0, y0), zoom)``: the candidate's neighbourhood enlarged onto a square of
     ``canvas_side`` pixels, the window moved inside the image where the candidate is near
@@ -67,7 +74,7 @@ def enlarged(image: np.ndarray, box: np.ndarray, check: ZoomCheck):
     (pixel edges) is the image point ``(x0 + u / zoom, y0 + v / zoom)``."""
     height, width = image.shape[:2]
     size = float(max(box[2] - box[0], box[3] - box[1], 1.0))
-    zoom = float(np.clip(check.face_px / size, 1.0, check.max_zoom))
+    zoom = zoom_of(box, check)
     side = canvas_side(check, int(np.ceil(check.context * size * zoom)))
     window = side / zoom  # image pixels across the crop
     corner = []
@@ -100,10 +107,10 @@ def confirm(
     matches: dict[int, tuple] = {}
     whole = []  # not enlarged: their crop is the pixels the first pass scored, at its scale
     for k in np.flatnonzero(~sure):
-        crop, corner, zoom = enlarged(image, found.boxes[k], check)
-        if zoom <= 1.0:
+        if zoom_of(found.boxes[k], check) <= 1.0:
             whole.append(k)
             continue
+        crop, corner, zoom = enlarged(image, found.boxes[k], check)
         match = _match(found.boxes[k], detect_crop(crop), corner, zoom, image.shape[:2])
         if match is None and check.mirror:
             mirrored = _unmirror(detect_crop(np.ascontiguousarray(crop[:, ::-1])), crop.shape[1])
