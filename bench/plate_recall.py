@@ -45,13 +45,12 @@ from and_dataset.blur.centerface import (  # noqa: E402
     openvino_core,
     openvino_cpu_config,
 )
-from and_dataset.blur.detector import LICENSE_PLATE, Detections, clip_boxes, nms  # noqa: E402
 from and_dataset.blur.plates import (  # noqa: E402
     INPUT_SIZE,
     PAD_VALUE,
     FacesAndPlatesSpec,
+    PlateDetector,
     PlateSpec,
-    decode,
     default_plate_model,
 )
 
@@ -102,39 +101,29 @@ def synth_frames(focal: float, n: int) -> list[np.ndarray]:
         return [cv2.imread(str(f)) for f in files[:n]]
 
 
-class WholeGraph:
+class WholeGraph(PlateDetector):
     """The export's whole graph (mask branch and its own decode included) on a 640 x 640
-    letterbox at every scale, as ``--plates`` ran it before: the bench's baseline."""
+    letterbox at every scale, in float32, as ``--plates`` ran it before: the bench's
+    baseline. Only the forward pass differs; the passes' NMS is the detector's own."""
 
-    def __init__(self, spec: PlateSpec):
+    def __init__(self, spec: PlateSpec):  # no cut graph to build: PlateDetector's is unused
         self.spec = spec
         core = openvino_core()
         model = core.read_model(str(default_plate_model()))
         config = openvino_cpu_config("f32", 1)
         self.request = core.compile_model(model, "CPU", config).create_infer_request()
 
-    def detect(self, images):
-        out = []
-        for image in images:
-            boxes, scores = [], []
-            h, w = image.shape[:2]
-            for scale in self.spec.scales:
-                r = min(INPUT_SIZE / h, INPUT_SIZE / w) * scale
-                nw, nh = int(round(w * r)), int(round(h * r))
-                pw, ph = (INPUT_SIZE - nw) / 2, (INPUT_SIZE - nh) / 2
-                top, left = int(round(ph - 0.1)), int(round(pw - 0.1))
-                canvas = np.full((INPUT_SIZE, INPUT_SIZE, 3), PAD_VALUE, np.uint8)
-                canvas[top : top + nh, left : left + nw] = cv2.resize(image, (nw, nh))
-                blob = canvas[:, :, ::-1].transpose(2, 0, 1)[None].astype(np.float32) / 255
-                head = np.asarray(self.request.infer({0: blob.astype(np.float16)})[0])[0]
-                b, sc, _ = decode(head[:5], self.spec.score_threshold, self.spec.nms_iou)
-                boxes.append((b - np.array([pw, ph, pw, ph], np.float32)) / r)
-                scores.append(sc)
-            boxes = clip_boxes(np.concatenate(boxes), h, w)
-            scores = np.concatenate(scores).astype(np.float32)
-            keep = nms(boxes, scores, self.spec.score_threshold, self.spec.nms_iou)
-            out.append(Detections(boxes[keep], scores[keep], (LICENSE_PLATE,) * len(keep)))
-        return out
+    def raw_head(self, image: np.ndarray, scale: float = 1.0):
+        h, w = image.shape[:2]
+        r = min(INPUT_SIZE / h, INPUT_SIZE / w) * scale
+        nw, nh = int(round(w * r)), int(round(h * r))
+        pw, ph = (INPUT_SIZE - nw) / 2, (INPUT_SIZE - nh) / 2
+        top, left = int(round(ph - 0.1)), int(round(pw - 0.1))
+        canvas = np.full((INPUT_SIZE, INPUT_SIZE, 3), PAD_VALUE, np.uint8)
+        canvas[top : top + nh, left : left + nw] = cv2.resize(image, (nw, nh))
+        blob = canvas[:, :, ::-1].transpose(2, 0, 1)[None].astype(np.float32) / 255
+        head = np.asarray(self.request.infer({0: blob.astype(np.float16)})[0])[0]
+        return head[:5].astype(np.float32), r, (pw, ph)  # box and score rows: no mask
 
 
 def plate_box(photo: np.ndarray) -> np.ndarray:

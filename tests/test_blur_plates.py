@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_blur import iou as box_iou
 
 from and_cli.blur_cmd import blur
 from and_dataset.blur.detector import FACE, LICENSE_PLATE
@@ -137,13 +138,6 @@ def test_plate_precision_settings_are_checked():
         PlateSpec(precision="f16").build()
     with pytest.raises(InputError, match="plate precision bf16 needs runtime openvino"):
         PlateSpec(precision="bf16", runtime="onnxruntime").build()
-
-
-def box_iou(a, b) -> float:
-    x1, y1, x2, y2 = max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])
-    inter = max(0.0, x2 - x1) * max(0.0, y2 - y1)
-    area = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1])
-    return inter / (area - inter)
 
 
 def test_box_maps_decode_as_the_export_itself_decodes(plate_photo, plates):

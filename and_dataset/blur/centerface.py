@@ -179,15 +179,16 @@ class CenterFace:
 
     def _on_crop(self, crop: np.ndarray) -> Detections:
         """The network on one crop as it is (its sides multiples of 32), at the threshold."""
-        heat, log_hw, offset = self._forward(input_blob([crop], crop.shape[:2]))
-        shape = crop.shape[:2]
-        return self._decode(heat[0, 0], log_hw[0], offset[0], (1.0, 1.0), shape, None)
+        return self._one_pass(crop, crop.shape[:2])
 
     def _on_image(self, image: np.ndarray) -> Detections:
         """The detector's own pass over one whole image, at the threshold."""
-        height, width = image.shape[:2]
-        in_h, in_w = self.input_size(height, width)
-        heat, log_hw, offset = self._forward(input_blob([image], (in_h, in_w)))
+        return self._one_pass(image, self.input_size(*image.shape[:2]))
+
+    def _one_pass(self, image: np.ndarray, size: tuple[int, int]) -> Detections:
+        """One image through the network at input ``size`` (h, w), at the threshold."""
+        (height, width), (in_h, in_w) = image.shape[:2], size
+        heat, log_hw, offset = self._forward(input_blob([image], size))
         scale = (width / in_w, height / in_h)
         return self._decode(heat[0, 0], log_hw[0], offset[0], scale, (height, width), None)
 

@@ -176,6 +176,12 @@ class LookOut(OnBackbone):
         )
 
 
+def embedding_mlp(n_in: int, dim: int) -> nn.Sequential:
+    """``n_in`` numbers to ``dim`` channels at unit scale: Linear-GELU-Linear-LayerNorm (the
+    goal's and the past positions' way into the final MLP)."""
+    return nn.Sequential(nn.Linear(n_in, dim), nn.GELU(), nn.Linear(dim, dim), nn.LayerNorm(dim))
+
+
 class PositionsEmbed(nn.Module):
     """``model.past_positions``: the past camera positions (B, T1, 3, canonical metres, the
     translations of ``past_poses``), all steps through Linear-GELU-Linear-LayerNorm to
@@ -187,9 +193,7 @@ class PositionsEmbed(nn.Module):
         super().__init__()
         D = cfg.goal_dim
         self.norm = nn.LayerNorm(c_pool)
-        self.mlp = nn.Sequential(
-            nn.Linear(3 * cfg.T1, D), nn.GELU(), nn.Linear(D, D), nn.LayerNorm(D)
-        )
+        self.mlp = embedding_mlp(3 * cfg.T1, D)
 
     def forward(self, pooled: Tensor, past_poses: Tensor) -> Tensor:
         rows = past_poses[..., :3, 3].float().flatten(1)
@@ -213,7 +217,7 @@ class GoalEmbed(nn.Module):
             return
         D = cfg.goal_dim
         self.norm = nn.LayerNorm(c_pool)
-        self.mlp = nn.Sequential(nn.Linear(3, D), nn.GELU(), nn.Linear(D, D), nn.LayerNorm(D))
+        self.mlp = embedding_mlp(3, D)
         self.out_channels = D
 
     def forward(self, pooled: Tensor, goal: Tensor) -> Tensor:
