@@ -69,20 +69,23 @@ KEYS = dict(  # for --configs
 )
 
 
+PACKAGES = (("and_dataset", "and_dataset"), ("and_cli", "cli"), ("and_schemas", "schemas"))
+
+
 def code_path(site: Path, checkout: Path) -> str:
     """A folder of links that puts ``checkout``'s packages first on ``PYTHONPATH``."""
     links = site / "baseline_code"
-    if not links.is_dir():
-        links.mkdir()
-        for name, folder in (
-            ("and_dataset", "and_dataset"),
-            ("and_cli", "cli"),
-            ("and_schemas", "schemas"),
-        ):
-            if not (checkout / folder).is_dir():
-                raise SystemExit(f"--baseline: {checkout} has no {folder}/ (not a checkout)")
-            (links / name).symlink_to((checkout / folder).resolve(), target_is_directory=True)
+    links.mkdir()
+    for name, folder in PACKAGES:
+        (links / name).symlink_to((checkout / folder).resolve(), target_is_directory=True)
     return str(links)
+
+
+def check_checkout(checkout: Path) -> None:
+    """Stop, before anything is rendered, where ``checkout`` lacks a package folder."""
+    for _, folder in PACKAGES:
+        if not (checkout / folder).is_dir():
+            raise SystemExit(f"--baseline: {checkout} has no {folder}/ (not a checkout)")
 
 
 def one(site: Path, name: str, every: str) -> dict:
@@ -250,6 +253,8 @@ def main() -> None:
     names = [n for n in names if "no zoom" not in n]  # by --configs only
     if a.configs:
         names = [KEYS[k] for k in a.configs.split(",")]
+    if a.baseline is not None:
+        check_checkout(a.baseline)
     with tempfile.TemporaryDirectory() as tmp:
         site = Path(tmp)
         t = time.perf_counter()
