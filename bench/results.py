@@ -184,7 +184,9 @@ FULL = BenchSize(
     # LookOut on the synthetic-pretrained features: 2.2 steps/s with two fits side by side
     # on the 2-core machine, so 1200 steps (about 9 min) keep every fit within 10 minutes
     steps=1200,
-    seeds={1: (0, 1, 2), 2: (0, 1, 2)},
+    # five seeds a row: with three, one seed's spread decided several targets (EgoCast's
+    # L1_trans std 0.033 over seeds 0-2)
+    seeds={1: (0, 1, 2, 3, 4), 2: (0, 1, 2, 3, 4)},
 )
 TINY = BenchSize(  # the bench's test: seconds
     data=SynthDatasetConfig(
