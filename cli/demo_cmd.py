@@ -37,6 +37,7 @@ def demo(out, duration, seed, workers, face_threshold, zoom_check, overwrite, qu
     """Synthesise a walk (no device, no download), ingest, blur, segment; print a summary."""
     from and_cli.segment_cmd import print_info
     from and_dataset.run.demo import run_demo
+    from and_dataset.run.face_recall import MIN_WIDTH_PX
 
     r = run_demo(
         out,
@@ -54,6 +55,11 @@ def demo(out, duration, seed, workers, face_threshold, zoom_check, overwrite, qu
         f"{r.faces_blurred} face regions blurred"
     )
     click.echo(f"blur: {r.face_recall.line}; face score threshold {r.face_threshold:g}")
+    missed = r.sheet_faces.visible - r.sheet_faces.found
+    click.echo(
+        f"contact sheet: {r.sheet_faces.visible} faces >= {MIN_WIDTH_PX} px on its frames, "
+        + ("every one blurred" if not missed else f"{missed} of them not blurred")
+    )
     click.echo(
         "time per stage: "
         + ", ".join(f"{k} {v:.1f} s" for k, v in r.seconds.items())

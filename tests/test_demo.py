@@ -59,6 +59,66 @@ def test_demo_finds_the_faces_it_shows(tmp_path):
     found, visible = int(m.group(1)), int(m.group(2))
     assert visible >= 6
     assert found >= visible - 1
+    # The contact sheet as drawn: which frames its tiles show, and whether the pixels of
+    # each face >= 16 px on them are blurred, against the raw render undistorted.
+    m = re.search(
+        r"contact sheet: (\d+) faces >= 16 px on its frames, "
+        r"(every one blurred|(\d+) of them not blurred)",
+        r.stdout,
+    )
+    assert m, r.stdout
+    shown, missed = int(m.group(1)), int(m.group(3) or 0)
+    faces = _sheet_faces(out)
+    assert shown == len(faces) >= 3  # frames 156-198 are the sheet's last tiles
+    assert missed == sum(not blurred for blurred in faces.values()) <= visible - found
+
+
+def _sheet_faces(out) -> dict:
+    """``{(frame_index, person_id): blurred}`` for every face the demo's recall counts on
+    the frames its contact sheet shows. A tile is matched to the stored frame it shows by
+    its pixels (the part under the title band); a face is blurred when the detail of its
+    middle (mean |Laplacian| over the central 60 % of its box) is under half that of the
+    same pixels undistorted from the raw render (measured on the 60 s demo: 0.08-0.24
+    blurred, 1.03 for the one face left as it is)."""
+    from and_dataset import read_ingested
+    from and_dataset.run.face_recall import stored_map, synthetic_faces
+
+    ing = read_ingested(out / "work" / "demo_walk")
+    sheet = cv2.imread(str(out / "contact_sheet.png"))
+    frames = [cv2.cvtColor(ing.image(i), cv2.COLOR_RGB2BGR) for i in range(len(ing))]
+    thumbs = [cv2.resize(f, (200, 200), interpolation=cv2.INTER_AREA)[60:] for f in frames]
+    shown = set()
+    for r in range(4):
+        for c in range(6):
+            y, x = 4 + r * 204, 4 + c * 204
+            tile = sheet[y + 60 : y + 200, x : x + 200].astype(np.float32)
+            if tile.max() <= 24:  # an empty tile (the sheet's background)
+                continue
+            err = [np.abs(tile - t).mean() for t in thumbs]
+            assert min(err) < 1.0, min(err)  # the PNG holds the tile exactly
+            shown.add(int(ing.frame_index[int(np.argmin(err))]))
+    umap = stored_map(ing.path)
+    position = {int(f): i for i, f in enumerate(ing.frame_index)}
+
+    def detail(image, box):
+        (x0, y0), (x1, y1) = np.asarray(box[:2]), np.asarray(box[2:])
+        mid, half = (np.array([x0, y0]) + [x1, y1]) / 2, 0.3 * np.array([x1 - x0, y1 - y0])
+        (u0, v0), (u1, v1) = np.round(mid - half).astype(int), np.round(mid + half).astype(int)
+        grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        return float(np.abs(cv2.Laplacian(grey, cv2.CV_32F)[v0:v1, u0:u1]).mean())
+
+    out_faces = {}
+    for face in synthetic_faces(out / "recordings" / "demo_walk", ing.path, shown):
+        if not face.counted:
+            continue
+        raw = cv2.imread(
+            str(out / "recordings" / "demo_walk" / "rgb" / f"{face.frame_index:06d}.jpg")
+        )
+        plain = umap.apply(raw)
+        stored = frames[position[face.frame_index]]
+        blurred = detail(stored, face.box) < 0.5 * detail(plain, face.box)
+        out_faces[(face.frame_index, face.person_id)] = blurred
+    return out_faces
 
 
 def test_demo_face_threshold_finds_every_face_of_the_first_10_s(tmp_path):

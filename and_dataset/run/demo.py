@@ -27,6 +27,7 @@ class DemoResult:
     clips: dict[str, int]
     faces_blurred: int
     face_recall: Recall | None = None  # against the synthetic ground truth
+    sheet_faces: Recall | None = None  # the same, on the contact sheet's frames only
     face_threshold: float = 0.0  # CenterFace's score threshold the blur ran at
     seconds: dict[str, float] = field(default_factory=dict)
     pictures: list[Path] = field(default_factory=list)
@@ -72,7 +73,7 @@ def _run_stages(
     from and_dataset.shards.writer import SegmentConfig, build_dataset
     from and_dataset.sources.folder import open_synthetic_recording
     from and_dataset.synthetic import SynthOptions, synthesize
-    from and_dataset.viz.pictures import birdseye, contact_sheet
+    from and_dataset.viz.pictures import birdseye, contact_sheet, sheet_positions
 
     out = Path(out)
     clip = ClipConfig()
@@ -103,7 +104,7 @@ def _run_stages(
     faces = centerface_at(face_threshold, zoom_check)
     with Engine(faces, workers=1) as engine:
         blurred, _ = blur_work(out / "work", engine, BlurConfig(), progress=progress)
-    recall, _, _ = recording_recall(rec_dir, ingested.path)
+    recall, face_list, hit = recording_recall(rec_dir, ingested.path)
     seconds["blur"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -125,12 +126,15 @@ def _run_stages(
         birdseye(ing, out / "birdseye.png", goals_world=goals_world),
     ]
     seconds["pictures"] = time.perf_counter() - t
+    shown = {int(i) for i in ing.frame_index[sheet_positions(len(ing))]}
+    on_sheet = [k for k, f in enumerate(face_list) if f.counted and f.frame_index in shown]
     return DemoResult(
         out=out,
         frames=len(ing),
         clips=summary.clips,
         faces_blurred=sum(b.boxes for b in blurred),
         face_recall=recall,
+        sheet_faces=Recall(int(hit[on_sheet].sum()), len(on_sheet)),
         face_threshold=faces.score_threshold,
         seconds=seconds,
         pictures=pictures,

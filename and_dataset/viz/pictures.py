@@ -12,13 +12,18 @@ from and_dataset.core.errors import OutputError
 from and_dataset.ingest.ingested import IngestedRecording
 
 
+def sheet_positions(frames: int, cols: int = 6, rows: int = 4) -> np.ndarray:
+    """The positions (0 .. ``frames`` - 1) of the stored frames a contact sheet of ``cols`` x
+    ``rows`` shows: evenly spaced, first and last included."""
+    return np.linspace(0, frames - 1, min(frames, cols * rows)).round().astype(int)
+
+
 def contact_sheet(
     ing: IngestedRecording, path: Path, cols: int = 6, rows: int = 4, thumb: int = 200
 ) -> Path:
-    """Evenly spaced stored frames in a grid, each titled with its time (white on a dark
-    band)."""
-    n = min(len(ing), cols * rows)
-    picks = np.linspace(0, len(ing) - 1, n).round().astype(int)
+    """Evenly spaced stored frames in a grid (``sheet_positions``), each titled with its
+    time (white on a dark band)."""
+    picks = sheet_positions(len(ing), cols, rows)
     sheet = np.full((rows * (thumb + 4) + 4, cols * (thumb + 4) + 4, 3), 24, np.uint8)
     t0 = ing.t_ns[0]
     for k, i in enumerate(picks):
