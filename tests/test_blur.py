@@ -290,6 +290,22 @@ def test_openvino_against_onnxruntime_float32(face_photo, aria_frames, face_patc
         assert all(iou(p, q) >= 0.98 for p, q in zip(a.boxes, b.boxes, strict=True))
 
 
+def test_openvino_detection_starts_without_importing_onnx():
+    """A process that blurs with OpenVINO (the default) reads the CenterFace file with
+    OpenVINO's own ONNX reader: ``onnx`` and its ``ml_dtypes`` (0.3-0.4 s of CPU to import,
+    paid by every frame worker) are never loaded, and the faces are those onnxruntime finds
+    (test_openvino_against_onnxruntime_float32)."""
+    code = (
+        "import sys, numpy as np\n"
+        "from and_dataset.blur.centerface import CenterFaceSpec\n"
+        "image = np.zeros((64, 96, 3), np.uint8)\n"
+        "found = CenterFaceSpec(precision='f32').build().detect([image])\n"
+        "print(len(found[0]), 'onnx' in sys.modules, 'ml_dtypes' in sys.modules)\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert run.stdout.split() == ["0", "False", "False"], run.stdout + run.stderr
+
+
 def test_bad_models_and_parameters_fail_with_input_errors(tmp_path):
     with pytest.raises(InputError, match="not found"):
         CenterFaceSpec(model=tmp_path / "missing.onnx").build()

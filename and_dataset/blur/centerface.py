@@ -13,8 +13,11 @@ core here, and in float32 elsewhere; the precision used is part of the detector'
 description in the blur log (docs/performance.md, "Blur", has the recall and box
 agreement against float32). The deface file declares a fixed 10 x 3 x 32 x 32 input and
 lists its weights among the graph inputs (an old exporter's habit that blocks constant
-folding), so the graph is loaded with ``onnx``, its batch and spatial sizes made symbolic
-and the weights dropped from the inputs, in memory, before onnxruntime or OpenVINO get it.
+folding in onnxruntime), so for onnxruntime the graph is loaded with ``onnx``, its batch
+and spatial sizes made symbolic and the weights dropped from the inputs, in memory.
+OpenVINO reads the file as it is (its ONNX reader takes such weights as constants, and
+each input size is set by reshaping), so a process that detects with OpenVINO never
+imports ``onnx``, whose ``ml_dtypes`` costs 0.3-0.4 s of CPU to import.
 """
 
 from __future__ import annotations
@@ -290,16 +293,15 @@ def _ort_forward(path: Path, threads: int):
 
 
 def import_openvino():
-    """``(onnx, openvino)``, or an error that says how to get them."""
+    """``openvino``, or an error that says how to get it."""
     try:
-        import onnx
         import openvino
     except ImportError as exc:
         raise InputError(
-            "the openvino runtime needs the openvino and onnx packages "
-            "(pip install openvino onnx), or use --runtime onnxruntime"
+            "the openvino runtime needs the openvino package (pip install openvino), "
+            "or use --runtime onnxruntime"
         ) from exc
-    return onnx, openvino
+    return openvino
 
 
 @functools.cache
@@ -313,8 +315,7 @@ def openvino_core():
     child's SIGCHLD) then kills the process with a silent segmentation fault
     (``tests/test_blur.py::test_detectors_dropped_in_any_order_leave_signals_working``).
     One ``Core`` for every detector makes that order impossible."""
-    _, ov = import_openvino()
-    return ov.Core()
+    return import_openvino().Core()
 
 
 def openvino_cpu_config(precision: str, threads: int) -> dict:
@@ -331,18 +332,19 @@ def openvino_cpu_config(precision: str, threads: int) -> dict:
 def _openvino_forward(path: Path, threads: int, precision: str):
     """A forward pass compiled by OpenVINO once per input shape (static shapes are faster
     than OpenVINO's dynamic ones; frames of a recording share one size)."""
-    onnx, ov = import_openvino()
+    ov = import_openvino()
     core = openvino_core()
     if precision == "auto":
         capabilities = core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
         precision = "bf16" if "BF16" in capabilities else "f32"
-    try:
-        model = core.read_model(
-            model=_symbolic_graph(path, onnx).SerializeToString(),
-            weights=ov.Tensor(np.empty(0, np.uint8)),
-        )
-    except RuntimeError as exc:
-        raise InputError(f"OpenVINO cannot load the model ({exc})"[:300], path) from exc
+    onnx_reader = ov.frontend.FrontEndManager().load_by_framework("onnx")
+    try:  # the ONNX reader by name: core.read_model would try other formats on a bad file
+        model = onnx_reader.convert(onnx_reader.load(str(path)))
+    except Exception as exc:  # OpenVINO's frontend failures share no base class but this
+        reason = " ".join(str(exc).split())
+        raise InputError(f"not an ONNX model OpenVINO can read ({reason})"[:300], path) from exc
+    if len(model.inputs) != 1:
+        raise InputError(f"{len(model.inputs)} inputs: CenterFace has one, the image", path)
     config = openvino_cpu_config(precision, threads)
     compiled: dict[tuple[int, ...], object] = {}
 

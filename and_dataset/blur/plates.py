@@ -277,7 +277,11 @@ def _openvino_forward(path: Path, threads: int, precision: str):
     """Compiled once per input shape, as CenterFace is (static shapes run faster)."""
     from and_dataset.blur.centerface import import_openvino, openvino_core, openvino_cpu_config
 
-    onnx, ov = import_openvino()
+    ov = import_openvino()
+    try:
+        import onnx  # the head is cut from the graph with onnx's extractor
+    except ImportError as exc:
+        raise InputError("--plates needs the onnx package (pip install onnx)") from exc
     core = openvino_core()  # one per process: see openvino_core
     try:
         model = core.read_model(
