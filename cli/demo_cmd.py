@@ -55,11 +55,14 @@ def demo(out, duration, seed, workers, face_threshold, zoom_check, overwrite, qu
         f"{r.faces_blurred} face regions blurred"
     )
     click.echo(f"blur: {r.face_recall.line}; face score threshold {r.face_threshold:g}")
-    missed = r.sheet_faces.visible - r.sheet_faces.found
-    click.echo(
-        f"contact sheet: {r.sheet_faces.visible} faces >= {MIN_WIDTH_PX} px on its frames, "
-        + ("every one blurred" if not missed else f"{missed} of them not blurred")
-    )
+    shown, missed = r.sheet_faces.visible, r.sheet_faces.visible - r.sheet_faces.found
+    if not shown:
+        click.echo(f"contact sheet: no face >= {MIN_WIDTH_PX} px on its frames")
+    else:
+        click.echo(
+            f"contact sheet: {shown} faces >= {MIN_WIDTH_PX} px on its frames, "
+            + ("every one blurred" if not missed else f"{missed} of them not blurred")
+        )
     click.echo(
         "time per stage: "
         + ", ".join(f"{k} {v:.1f} s" for k, v in r.seconds.items())

@@ -25,6 +25,7 @@ def test_demo_runs_every_stage(tmp_path):
     # The demo's face recall against its own ground truth (no face >= 16 px faces the
     # camera in the first 7 s of the seed-0 walk; test_demo_finds_the_faces_it_shows).
     assert "blur: faces found 0 of 0 visible >= 16 px wide" in r.stdout
+    assert "contact sheet: no face >= 16 px on its frames" in r.stdout
     for stage in ("synthesise", "ingest", "blur", "segment", "pictures"):
         assert f"{stage} " in r.stdout
     assert "clips train       9" in r.stdout
