@@ -306,6 +306,33 @@ def test_openvino_detection_starts_without_importing_onnx():
     assert run.stdout.split() == ["0", "False", "False"], run.stdout + run.stderr
 
 
+class NoBf16Core:
+    """OpenVINO's Core as a CPU without bf16 units shows it: BF16 not among its
+    capabilities (everything else the real Core's)."""
+
+    def __init__(self, core):
+        self.core = core
+
+    def get_property(self, device, name):
+        value = self.core.get_property(device, name)
+        return [c for c in value if c != "BF16"] if name == "OPTIMIZATION_CAPABILITIES" else value
+
+    def __getattr__(self, name):
+        return getattr(self.core, name)
+
+
+def test_bf16_is_refused_where_the_cpu_has_none_and_auto_runs_float32(monkeypatch):
+    """On a CPU without bf16 units ``--precision bf16`` cannot run natively, and the blur
+    log would name it as the precision run: it is refused, and ``auto`` says float32."""
+    import and_dataset.blur.centerface as centerface
+
+    core = centerface.openvino_core()
+    monkeypatch.setattr(centerface, "openvino_core", lambda: NoBf16Core(core))
+    with pytest.raises(InputError, match="precision bf16 needs a CPU with bf16 units"):
+        CenterFaceSpec(precision="bf16").build()
+    assert CenterFaceSpec().build().describe()["runtime"].endswith("cpu f32")
+
+
 def test_bad_models_and_parameters_fail_with_input_errors(tmp_path):
     with pytest.raises(InputError, match="not found"):
         CenterFaceSpec(model=tmp_path / "missing.onnx").build()

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_blur import NoBf16Core
 from test_blur import iou as box_iou
 
 from and_cli.blur_cmd import blur
@@ -138,6 +139,17 @@ def test_plate_precision_settings_are_checked():
         PlateSpec(precision="f16").build()
     with pytest.raises(InputError, match="plate precision bf16 needs runtime openvino"):
         PlateSpec(precision="bf16", runtime="onnxruntime").build()
+
+
+def test_plates_refuse_bf16_where_the_cpu_has_none(monkeypatch):
+    import and_dataset.blur.centerface as centerface
+    from and_dataset.core.errors import InputError
+
+    core = centerface.openvino_core()
+    monkeypatch.setattr(centerface, "openvino_core", lambda: NoBf16Core(core))
+    with pytest.raises(InputError, match="precision bf16 needs a CPU with bf16 units"):
+        PlateSpec(precision="bf16").build()
+    assert PlateSpec().build().describe()["runtime"].endswith("cpu f32")
 
 
 def test_box_maps_decode_as_the_export_itself_decodes(plate_photo, plates):

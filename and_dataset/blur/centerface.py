@@ -318,6 +318,20 @@ def openvino_core():
     return import_openvino().Core()
 
 
+def openvino_precision(core, precision: str) -> str:
+    """``auto`` resolved to what this CPU runs best ("bf16" where OpenVINO lists BF16 among
+    its capabilities, else "f32"); "bf16" asked of a CPU without it is refused: that CPU
+    cannot run it natively, and the blur log records the precision asked as the one run."""
+    has_bf16 = "BF16" in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+    if precision == "auto":
+        return "bf16" if has_bf16 else "f32"
+    if precision == "bf16" and not has_bf16:
+        raise InputError(
+            "precision bf16 needs a CPU with bf16 units; this one has none (use auto or f32)"
+        )
+    return precision
+
+
 def openvino_cpu_config(precision: str, threads: int) -> dict:
     """OpenVINO's CPU settings for one detector: the precision always named (left out,
     OpenVINO picks bf16 by itself where the CPU has it), latency first, no pinning (pinned,
@@ -334,9 +348,7 @@ def _openvino_forward(path: Path, threads: int, precision: str):
     than OpenVINO's dynamic ones; frames of a recording share one size)."""
     ov = import_openvino()
     core = openvino_core()
-    if precision == "auto":
-        capabilities = core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
-        precision = "bf16" if "BF16" in capabilities else "f32"
+    precision = openvino_precision(core, precision)
     onnx_reader = ov.frontend.FrontEndManager().load_by_framework("onnx")
     try:  # the ONNX reader by name: core.read_model would try other formats on a bad file
         model = onnx_reader.convert(onnx_reader.load(str(path)))

@@ -275,7 +275,12 @@ def _ort_forward(path: Path, threads: int):
 
 def _openvino_forward(path: Path, threads: int, precision: str):
     """Compiled once per input shape, as CenterFace is (static shapes run faster)."""
-    from and_dataset.blur.centerface import import_openvino, openvino_core, openvino_cpu_config
+    from and_dataset.blur.centerface import (
+        import_openvino,
+        openvino_core,
+        openvino_cpu_config,
+        openvino_precision,
+    )
 
     ov = import_openvino()
     try:
@@ -293,9 +298,7 @@ def _openvino_forward(path: Path, threads: int, precision: str):
     # bf16 where the CPU has it (auto), as CenterFace: the decode runs here in float32, and
     # the plate photo's box in bf16 is within 0.5 px of float32's (in the export's own
     # float16 decode, bf16 had moved it 2 px)
-    if precision == "auto":
-        capabilities = core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
-        precision = "bf16" if "BF16" in capabilities else "f32"
+    precision = openvino_precision(core, precision)
     config = openvino_cpu_config(precision, threads)
     compiled: dict[tuple[int, ...], object] = {}
 
