@@ -30,10 +30,17 @@ from and_cli.ingest_cmd import face_threshold_option, zoom_check_option
 @click.option("--workers", default=2, type=click.IntRange(min=1), help="Processes for rendering.")
 @face_threshold_option()
 @zoom_check_option()
+@click.option(
+    "--precision",
+    type=click.Choice(["auto", "f32", "bf16"]),
+    default="auto",
+    help="CenterFace's precision in OpenVINO: auto (bf16 where the CPU has bf16 units, else "
+    "f32), f32 or bf16; the recall lines are then those of that precision.",
+)
 @overwrite_option("Replace the output of an earlier demo at OUT.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
-def demo(out, duration, seed, workers, face_threshold, zoom_check, overwrite, quiet):
+def demo(out, duration, seed, workers, face_threshold, zoom_check, precision, overwrite, quiet):
     """Synthesise a walk (no device, no download), ingest, blur, segment; print a summary."""
     from and_cli.segment_cmd import print_info
     from and_dataset.run.demo import run_demo
@@ -48,13 +55,16 @@ def demo(out, duration, seed, workers, face_threshold, zoom_check, overwrite, qu
         overwrite=overwrite,
         face_threshold=face_threshold,
         zoom_check=zoom_check,
+        precision=precision,
     )
     click.echo("")
     click.echo(
         f"demo: {r.frames} frames ingested, {sum(r.clips.values())} clips, "
         f"{r.faces_blurred} face regions blurred"
     )
-    click.echo(f"blur: {r.face_recall.line}; face score threshold {r.face_threshold:g}")
+    click.echo(
+        f"blur: {r.face_recall.line}; face score threshold {r.face_threshold:g} ({r.face_runtime})"
+    )
     shown, missed = r.sheet_faces.visible, r.sheet_faces.visible - r.sheet_faces.found
     if not shown:
         click.echo(f"contact sheet: no face >= {MIN_WIDTH_PX} px on its frames")

@@ -139,6 +139,23 @@ def test_demo_face_threshold_finds_every_face_of_the_first_10_s(tmp_path):
     assert records and {rec.thresholds["face"] for rec in records.values()} == {0.05}
 
 
+def test_demo_precision_is_the_one_the_blur_ran_and_printed(tmp_path):
+    """``demo --precision f32`` runs CenterFace in float32 on any CPU: the blur summary
+    records it and the recall line names it (the recall lines differ by precision)."""
+    import json
+
+    from and_dataset.blur.records import summary_path
+
+    out = tmp_path / "demo"
+    args = ["demo", "--out", str(out), "--duration", "5", "--quiet", "--precision", "f32"]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.stderr
+    summary = json.loads(summary_path(out / "work" / "demo_walk").read_text())
+    runtime = summary["this_run"]["detector"]["runtime"]
+    assert runtime.startswith("openvino ") and runtime.endswith(" cpu f32")
+    assert f"face score threshold 0.2 ({runtime})" in r.stdout
+
+
 def test_demo_refuses_a_face_threshold_outside_0_1(tmp_path):
     r = CliRunner().invoke(main, ["demo", "--out", str(tmp_path / "d"), "--face-threshold", "0"])
     assert r.exit_code == 2 and "--face-threshold" in r.output and "0<x<=1" in r.output

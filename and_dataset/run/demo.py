@@ -29,6 +29,7 @@ class DemoResult:
     face_recall: Recall | None = None  # against the synthetic ground truth
     sheet_faces: Recall | None = None  # the same, on the contact sheet's frames only
     face_threshold: float = 0.0  # CenterFace's score threshold the blur ran at
+    face_runtime: str = ""  # and its runtime and precision, as the blur log records them
     seconds: dict[str, float] = field(default_factory=dict)
     pictures: list[Path] = field(default_factory=list)
     dataset: Path | None = None
@@ -43,14 +44,16 @@ def run_demo(
     overwrite: bool = False,
     face_threshold: float | None = None,
     zoom_check: bool = True,
+    precision: str = "auto",
 ) -> DemoResult:
     """Every stage into ``out`` (the blur: CenterFace at ``face_threshold``, its default
-    where None, with its zoom check unless ``zoom_check`` is False); an earlier demo output
+    where None, with its zoom check unless ``zoom_check`` is False, in OpenVINO at
+    ``precision``); an earlier demo output
     there is replaced only with ``overwrite`` (it waits aside until the new one is done,
     and comes back on failure)."""
     with in_place(Path(out), DEMO, overwrite) as folder:
         result = _run_stages(
-            folder, duration_s, seed, workers, progress, face_threshold, zoom_check
+            folder, duration_s, seed, workers, progress, face_threshold, zoom_check, precision
         )
         marker = {"format": "and-demo", "seed": seed, "duration_s": duration_s}
         (folder / "demo.json").write_text(json.dumps(marker) + "\n")  # last: marks it done
@@ -65,10 +68,14 @@ def _run_stages(
     progress: bool,
     face_threshold: float | None = None,
     zoom_check: bool = True,
+    precision: str = "auto",
 ) -> DemoResult:
+    import dataclasses
+
     from and_dataset.blur.centerface import centerface_at
     from and_dataset.blur.engine import Engine
     from and_dataset.blur.recording import BlurConfig, blur_work
+    from and_dataset.blur.records import summary_path
     from and_dataset.ingest.recording import IngestConfig, ingest_recording
     from and_dataset.shards.writer import SegmentConfig, build_dataset
     from and_dataset.sources.folder import open_synthetic_recording
@@ -101,10 +108,12 @@ def _run_stages(
     seconds["ingest"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    faces = centerface_at(face_threshold, zoom_check)
+    faces = dataclasses.replace(centerface_at(face_threshold, zoom_check), precision=precision)
     with Engine(faces, workers=1) as engine:
         blurred, _ = blur_work(out / "work", engine, BlurConfig(), progress=progress)
     recall, face_list, hit = recording_recall(rec_dir, ingested.path)
+    summary_file = summary_path(ingested.path)
+    runtime = json.loads(summary_file.read_text())["this_run"]["detector"]["runtime"]
     seconds["blur"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -136,6 +145,7 @@ def _run_stages(
         face_recall=recall,
         sheet_faces=Recall(int(hit[on_sheet].sum()), len(on_sheet)),
         face_threshold=faces.score_threshold,
+        face_runtime=runtime,
         seconds=seconds,
         pictures=pictures,
         dataset=out / "dataset",
