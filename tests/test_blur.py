@@ -292,8 +292,9 @@ def test_openvino_against_onnxruntime_float32(face_photo, aria_frames, face_patc
 
 def test_openvino_detection_starts_without_importing_onnx():
     """A process that blurs with OpenVINO (the default) reads the CenterFace file with
-    OpenVINO's own ONNX reader: ``onnx`` and its ``ml_dtypes`` (0.3-0.4 s of CPU to import,
-    paid by every frame worker) are never loaded, and the faces are those onnxruntime finds
+    OpenVINO's own ONNX reader: ``onnx`` and its ``ml_dtypes`` (with them, start-up took
+    0.6 s more CPU in ``bench/detector_startup.py``, paid by every frame worker) are never
+    loaded, and the faces are those onnxruntime finds
     (test_openvino_against_onnxruntime_float32)."""
     code = (
         "import sys, numpy as np\n"

@@ -17,7 +17,7 @@ folding in onnxruntime), so for onnxruntime the graph is loaded with ``onnx``, i
 and spatial sizes made symbolic and the weights dropped from the inputs, in memory.
 OpenVINO reads the file as it is (its ONNX reader takes such weights as constants, and
 each input size is set by reshaping), so a process that detects with OpenVINO never
-imports ``onnx``, whose ``ml_dtypes`` costs 0.3-0.4 s of CPU to import.
+imports ``onnx`` (with its ``ml_dtypes``, half a second of CPU: ``bench/detector_startup.py``).
 """
 
 from __future__ import annotations
