@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import NON_NEGATIVE_INT, overwrite_option, user_errors
-from and_cli.ingest_cmd import face_threshold_option, zoom_check_option
+from and_cli.ingest_cmd import face_threshold_option, precision_option, zoom_check_option
 
 
 @click.command()
@@ -30,13 +30,7 @@ from and_cli.ingest_cmd import face_threshold_option, zoom_check_option
 @click.option("--workers", default=2, type=click.IntRange(min=1), help="Processes for rendering.")
 @face_threshold_option()
 @zoom_check_option()
-@click.option(
-    "--precision",
-    type=click.Choice(["auto", "f32", "bf16"]),
-    default="auto",
-    help="CenterFace's precision in OpenVINO: auto (bf16 where the CPU has bf16 units, else "
-    "f32), f32 or bf16; the recall lines are then those of that precision.",
-)
+@precision_option()
 @overwrite_option("Replace the output of an earlier demo at OUT.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors

@@ -21,7 +21,7 @@ from and_cli.common import (
     user_errors,
     writes,
 )
-from and_dataset.blur.centerface import CenterFaceSpec, centerface_at
+from and_dataset.blur.centerface import PRECISIONS, CenterFaceSpec, centerface_at
 from and_dataset.clips.segment import ClipConfig
 from and_dataset.core.atomic import INGESTED, check_container
 from and_dataset.core.errors import AndError, InputError
@@ -48,6 +48,17 @@ def face_threshold_option(when: str = ""):
         help=f"{when}CenterFace's face score threshold [default: "
         f"{CenterFaceSpec.score_threshold}]: lower finds more faces and blurs more that are "
         "not (docs/performance.md).",
+    )
+
+
+def precision_option(when: str = ""):
+    """``--precision`` of the commands that blur with CenterFace's defaults otherwise."""
+    return click.option(
+        "--precision",
+        type=click.Choice(list(PRECISIONS)),
+        default="auto",
+        help=f"{when}CenterFace's precision in OpenVINO: auto (bf16 where the CPU has bf16 "
+        "units, else f32), f32 or bf16; f32 blurs the same on every CPU.",
     )
 
 
@@ -201,6 +212,7 @@ every_option = click.option(
 )
 @face_threshold_option("With --blur: ")
 @zoom_check_option("With --blur: ")
+@precision_option("With --blur: ")
 @click.option(
     "--plates",
     is_flag=True,
@@ -254,6 +266,7 @@ def ingest(
     blur,
     face_threshold,
     zoom_check,
+    precision,
     plates,
     overwrite,
     quiet,
@@ -269,7 +282,9 @@ def ingest(
         raise InputError("--face-threshold needs --blur (ingest blurs only with --blur)")
     if not zoom_check and not blur:
         raise InputError("--no-zoom-check needs --blur (ingest blurs only with --blur)")
-    fused = fused_blur(plates, face_threshold, zoom_check) if blur else None  # model checked
+    if precision != "auto" and not blur:
+        raise InputError("--precision needs --blur (ingest blurs only with --blur)")
+    fused = fused_blur(plates, face_threshold, zoom_check, precision) if blur else None
     cfg = IngestConfig(
         width=width,
         height=height,
@@ -307,14 +322,20 @@ def ingest(
         sys.exit(1)
 
 
-def fused_blur(plates: bool = False, face_threshold: float | None = None, zoom: bool = True):
+def fused_blur(
+    plates: bool = False,
+    face_threshold: float | None = None,
+    zoom: bool = True,
+    precision: str = "auto",
+):
     """The ``FusedBlur`` of ``--blur``: CenterFace with ``and-build blur``'s defaults, its
     score threshold ``face_threshold`` where given, without the zoom check for ``zoom``
-    False (and the plate detector's defaults, with ``plates``)."""
+    False, at ``precision`` (and the plate detector's defaults, with ``plates``); the
+    model and runtime are checked here."""
     from and_dataset.blur.engine import Engine
     from and_dataset.blur.fused import FusedBlur
 
-    fused = FusedBlur(spec=centerface_at(face_threshold, zoom))
+    fused = FusedBlur(spec=centerface_at(face_threshold, zoom, precision))
     if plates:
         from and_dataset.blur.plates import FacesAndPlatesSpec
 

@@ -18,7 +18,13 @@ from and_cli.common import (
     user_errors,
     writes,
 )
-from and_cli.ingest_cmd import every_option, face_threshold_option, run_ingest, zoom_check_option
+from and_cli.ingest_cmd import (
+    every_option,
+    face_threshold_option,
+    precision_option,
+    run_ingest,
+    zoom_check_option,
+)
 from and_cli.ingest_cmd import fused_blur as make_fused_blur
 from and_cli.segment_cmd import _csv, print_info
 from and_dataset.blur.task import BlurTask
@@ -80,6 +86,7 @@ from and_dataset.sources.manifest import read_manifest
 )
 @face_threshold_option()
 @zoom_check_option()
+@precision_option()
 @click.option(
     "--plates",
     is_flag=True,
@@ -142,6 +149,7 @@ def run(
     fused_blur,
     face_threshold,
     zoom_check,
+    precision,
     plates,
     check,
     require_health,
@@ -177,7 +185,8 @@ def run(
     entries, failures = check_recordings(entries, check_cfg) if check else (entries, [])
     seconds["check"] = time.perf_counter() - t
     t = time.perf_counter()
-    fused = make_fused_blur(plates, face_threshold, zoom_check) if fused_blur else None
+    faces = (face_threshold, zoom_check, precision)
+    fused = make_fused_blur(plates, *faces) if fused_blur else None
     with runner as ex:
         if ex.remote:  # Ray workers may not share this process's current folder
             work = work.absolute()
@@ -193,9 +202,7 @@ def run(
         if not ready:
             raise InputError("no recording of the manifest passed the checks and ingest", manifest)
         t = time.perf_counter()
-        failures += blur_stage(
-            ready, blur_workers, progress, ex, plates, face_threshold, zoom_check
-        )
+        failures += blur_stage(ready, blur_workers, progress, ex, plates, *faces)
     ready = [rec for rec in ready if rec.name not in {name for name, _ in failures}]
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -220,10 +227,12 @@ def blur_stage(
     plates: bool = False,
     face_threshold: float | None = None,
     zoom_check: bool = True,
+    precision: str = "auto",
 ) -> list[tuple[str, str]]:
     """Blur what ingest left unblurred (``--separate-blur``, or recordings ingested
     before), each recording one task of ``ex``, CenterFace at ``face_threshold`` where
-    given (its zoom check unless ``zoom_check`` is False); the detector starts only when
+    given (its zoom check unless ``zoom_check`` is False; at ``precision``); the detector
+    starts only when
     some frame needs it. Returns (name, error) of the recordings whose blur failed."""
     import json
 
@@ -239,7 +248,9 @@ def blur_stage(
             )
     failures = []
     local = not ex.remote  # a Ray task: one detector process, no progress bar
-    task = BlurTask(workers if local else 1, progress and local, plates, face_threshold, zoom_check)
+    task = BlurTask(
+        workers if local else 1, progress and local, plates, face_threshold, zoom_check, precision
+    )
     for rec, o in zip(todo, ex.map(task, todo) if todo else [], strict=True):
         if o.error is not None:
             click.echo(f"error: {o.error}", err=True)

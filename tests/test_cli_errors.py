@@ -61,6 +61,8 @@ CASES = [
         "--face-threshold needs --blur",
     ),
     ("ingest --folder {recs}/walk --out {new} --blur --face-threshold 1.5", 2, "0<x<=1"),
+    ("ingest --folder {recs}/walk --out {new} --precision f32", 1, "--precision needs --blur"),
+    ("run --manifest {tmp}/m_ok.toml --work {new} --out {new2} --precision f16", 2, "--precision"),
     (
         "run --manifest {tmp}/m_ok.toml --work {new} --out {new2} --face-threshold 0",
         2,

@@ -184,3 +184,19 @@ def test_run_no_zoom_check_reaches_the_detector(site, blur):
     for walk in ("walk1", "walk2"):
         detector = json.loads(summary_path(site / f"{name}_work" / walk).read_text())
         assert detector["this_run"]["detector"]["zoom_check"] is None
+
+
+@pytest.mark.parametrize("blur", ["--fused-blur", "--separate-blur"])
+def test_run_precision_reaches_the_detector(site, blur):
+    """``run --precision f32``: the blur summary of every recording names a float32
+    detector, in both blur paths (the same boxes on every CPU)."""
+    import json
+
+    from and_dataset.blur.records import summary_path
+
+    name = f"f32{blur.strip('-')[:5]}"
+    r = _run(site, name, blur, "--precision", "f32")
+    assert r.exit_code == 1 and "left out of the dataset (1, see above): missing" in r.stderr
+    for walk in ("walk1", "walk2"):
+        summary = json.loads(summary_path(site / f"{name}_work" / walk).read_text())
+        assert summary["this_run"]["detector"]["runtime"].endswith(" cpu f32")

@@ -97,15 +97,15 @@ class CenterFaceSpec:
         return CenterFace(self)
 
 
-def centerface_at(score_threshold: float | None = None, zoom_check: bool = True) -> CenterFaceSpec:
+def centerface_at(
+    score_threshold: float | None = None, zoom_check: bool = True, precision: str = "auto"
+) -> CenterFaceSpec:
     """CenterFace with the defaults, at ``score_threshold`` where given (the commands'
     ``--face-threshold``), without the zoom check for ``zoom_check`` False
-    (``--no-zoom-check``)."""
-    spec = (
-        CenterFaceSpec()
-        if score_threshold is None
-        else CenterFaceSpec(score_threshold=score_threshold)
-    )
+    (``--no-zoom-check``), in OpenVINO at ``precision`` (``--precision``)."""
+    spec = CenterFaceSpec(precision=precision)
+    if score_threshold is not None:
+        spec = dataclasses.replace(spec, score_threshold=score_threshold)
     return spec if zoom_check else dataclasses.replace(spec, zoom_check=None)
 
 

@@ -17,14 +17,18 @@ _ENGINES: dict[int, Any] = {}  # detector processes per worker count, kept acros
 
 
 def _engine(
-    workers: int, plates: bool = False, face_threshold: float | None = None, zoom: bool = True
+    workers: int,
+    plates: bool = False,
+    face_threshold: float | None = None,
+    zoom: bool = True,
+    precision: str = "auto",
 ):
     """One CenterFace engine (with the plate detector for ``plates``; at ``face_threshold``
-    where given; without the zoom check for ``zoom`` False) per process, worker count and
-    detector: Ray workers load it once."""
-    key = (workers, plates, face_threshold, zoom)
+    where given; without the zoom check for ``zoom`` False; at ``precision``) per process,
+    worker count and detector: Ray workers load it once."""
+    key = (workers, plates, face_threshold, zoom, precision)
     if key not in _ENGINES:
-        faces = centerface_at(face_threshold, zoom)
+        faces = centerface_at(face_threshold, zoom, precision)
         spec = FacesAndPlatesSpec(faces) if plates else faces
         _ENGINES[key] = Engine(spec, workers).__enter__()
         on_close(close_engines)
@@ -48,7 +52,10 @@ class BlurTask:
     plates: bool = False
     face_threshold: float | None = None
     zoom_check: bool = True
+    precision: str = "auto"
 
     def __call__(self, recording: Path):
-        engine = _engine(self.workers, self.plates, self.face_threshold, self.zoom_check)
+        engine = _engine(
+            self.workers, self.plates, self.face_threshold, self.zoom_check, self.precision
+        )
         return blur_recording(recording, engine, BlurConfig(), self.progress)

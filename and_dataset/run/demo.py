@@ -70,8 +70,6 @@ def _run_stages(
     zoom_check: bool = True,
     precision: str = "auto",
 ) -> DemoResult:
-    import dataclasses
-
     from and_dataset.blur.centerface import centerface_at
     from and_dataset.blur.engine import Engine
     from and_dataset.blur.recording import BlurConfig, blur_work
@@ -108,7 +106,7 @@ def _run_stages(
     seconds["ingest"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    faces = dataclasses.replace(centerface_at(face_threshold, zoom_check), precision=precision)
+    faces = centerface_at(face_threshold, zoom_check, precision)
     with Engine(faces, workers=1) as engine:
         blurred, _ = blur_work(out / "work", engine, BlurConfig(), progress=progress)
     recall, face_list, hit = recording_recall(rec_dir, ingested.path)
