@@ -14,8 +14,9 @@ from and_cli.common import (
     user_errors,
     writes,
 )
+from and_cli.ingest_cmd import precision_option
 from and_dataset.blur.anonymize import METHODS, SHAPES, BlurStyle
-from and_dataset.blur.centerface import PRECISIONS, RUNTIMES, CenterFaceSpec
+from and_dataset.blur.centerface import RUNTIMES, CenterFaceSpec
 from and_dataset.blur.egoblur import GENERATION_DEFAULTS, EgoBlurSpec
 from and_dataset.blur.plates import LICENCE as PLATE_LICENCE
 from and_dataset.blur.plates import RUNTIMES as PLATE_RUNTIMES
@@ -97,13 +98,7 @@ def _detector_options(fn):
             "it: ~1.8x onnxruntime per core, same recall), onnxruntime or OpenCV DNN "
             "(float32, same detections; onnxruntime ~2x OpenCV).",
         ),
-        click.option(
-            "--precision",
-            type=click.Choice(list(PRECISIONS)),
-            default=CF.precision,
-            help="centerface with --runtime openvino: auto (bf16 where the CPU has bf16 "
-            "units, else f32), f32 or bf16.",
-        ),
+        precision_option(),
         click.option(
             "--zoom-check/--no-zoom-check",
             default=True,

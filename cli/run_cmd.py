@@ -232,8 +232,8 @@ def blur_stage(
     """Blur what ingest left unblurred (``--separate-blur``, or recordings ingested
     before), each recording one task of ``ex``, CenterFace at ``face_threshold`` where
     given (its zoom check unless ``zoom_check`` is False; at ``precision``); the detector
-    starts only when
-    some frame needs it. Returns (name, error) of the recordings whose blur failed."""
+    starts only when some frame needs it. Returns (name, error) of the recordings whose
+    blur failed."""
     import json
 
     from and_dataset.blur.records import summary_path, unblurred_frames

@@ -690,3 +690,16 @@ def test_quantized_centerface_runs_int8_and_finds_the_faces(
     with pytest.raises(InputError, match="already exists"):
         quantize_centerface(default_model_path(), out, calibration)
     assert out.read_bytes() == before
+
+
+def test_a_precision_the_cpu_cannot_run_fails_the_spec_check(monkeypatch):
+    """``run`` and ``ingest --blur`` check the detector before any work (``check_spec``):
+    bf16 on a CPU without bf16 units fails there, with the detector's own message."""
+    import and_dataset.blur.centerface as centerface
+    from and_dataset.blur.engine import check_spec
+
+    core = centerface.openvino_core()
+    monkeypatch.setattr(centerface, "openvino_core", lambda: NoBf16Core(core))
+    with pytest.raises(InputError, match="precision bf16 needs a CPU with bf16 units"):
+        check_spec(CenterFaceSpec(precision="bf16"))
+    check_spec(CenterFaceSpec(precision="f32"))

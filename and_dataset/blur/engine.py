@@ -209,7 +209,7 @@ class Engine:
 
 def check_spec(spec: DetectorSpec) -> None:
     """Fail here, with one message, on what would fail when ``spec`` is built: a missing
-    model file, package or runtime."""
+    model file, package or runtime, or a precision this CPU cannot run."""
     for path in _spec_paths(spec):
         if not Path(path).is_file():
             raise InputError("model file not found", path)
@@ -219,7 +219,7 @@ def check_spec(spec: DetectorSpec) -> None:
         check_spec(spec.faces)
         if spec.plates.model is None:
             default_plate_model()
-        _check_runtime(spec.plates.runtime)
+        _check_runtime(spec.plates.runtime, spec.plates.precision)
     elif isinstance(spec, EgoBlurSpec):
         from and_dataset.blur.egoblur import _import_torch
 
@@ -229,16 +229,22 @@ def check_spec(spec: DetectorSpec) -> None:
 
         if spec.model is None:
             default_model_path()
-        _check_runtime(spec.runtime)
+        _check_runtime(spec.runtime, spec.precision)
 
 
-def _check_runtime(runtime: str) -> None:
-    from and_dataset.blur.centerface import import_onnxruntime, import_openvino
+def _check_runtime(runtime: str, precision: str = "auto") -> None:
+    from and_dataset.blur.centerface import (
+        import_onnxruntime,
+        import_openvino,
+        openvino_core,
+        openvino_precision,
+    )
 
     if runtime == "onnxruntime":
         import_onnxruntime()
     elif runtime == "openvino":
         import_openvino()
+        openvino_precision(openvino_core(), precision)
 
 
 def _spec_paths(spec: DetectorSpec) -> list[Path]:

@@ -29,6 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from and_dataset.blur.centerface import PRECISIONS
 from and_dataset.blur.detector import (
     LICENSE_PLATE,
     Detections,
@@ -45,7 +46,6 @@ REG_MAX = 16  # bins of each box side's distribution (Ultralytics' DFL)
 STRIDE = 32  # the coarsest level's stride: every input side is a multiple of it
 PAD_VALUE = 114  # Ultralytics' letterbox grey
 RUNTIMES = ("openvino", "onnxruntime")
-PRECISIONS = ("auto", "f32", "bf16")
 LICENCE = "AGPL-3.0 (platedet 0.0.2: Ultralytics YOLOv8s-seg, per the model's metadata)"
 MISSING = (
     "--plates needs the licence-plate model of the 'platedet' package (AGPL-3.0): "
