@@ -1,11 +1,12 @@
 """docs/results.md: the paper's Table 1 and Table 2 on held-out synthetic streets of another
 street family, the learned rows as mean ± std over seeds.
 
-Fourteen synthetic streets of the ``human`` preset (``and_dataset.synthetic.presets``: a
+Twenty synthetic streets of the ``human`` preset (``and_dataset.synthetic.presets``: a
 walker calibrated against people's training-free rows on other streets,
-docs/experiments.md), 90 s each; twelve straight (seeds 31-34 and 37-44) for training, and
-two (35 and 36), the test split, of the junction family
-(side streets, corners, other façades and obstacles), which no tuning has seen. Every
+docs/experiments.md), 90 s each. For training: twelve straight (seeds 31-34 and 37-44) and
+six of the corners family (45-50: side streets the walker turns into at yellow fences, in
+the straight family's look). The test split: two (35 and 36) of the junction family (side
+streets, corners, other façades, red hoardings and obstacles), which no tuning has seen. Every
 learned row is trained once per seed (``train.seed``) on this CPU, one thread per fit, and
 evaluated with the training-free baselines on the test streets with the exact synthetic
 people (``--people synthetic:``). LookOut and EgoCast read the same
@@ -173,7 +174,14 @@ FULL = BenchSize(
     data=SynthDatasetConfig(
         # 12 training streets: a walker keeps one preferred pace per recording, and with 4
         # (1.25-1.37 m/s) no fit learnt to read the pace (docs/experiments.md)
-        locations=tuple(Location(s) for s in (31, 32, 33, 34, *range(37, 45), 35, 36)),
+        # and six with side streets and fences in the training family's look (corners:
+        # turns a model can learn to read, without the test family's streets)
+        locations=(
+            *(Location(s) for s in (31, 32, 33, 34, *range(37, 45))),
+            *(Location(s, layout="corners") for s in range(45, 51)),
+            Location(35),
+            Location(36),
+        ),
         duration_s=90.0,
         # the walker calibrated against people on other streets (seeds 101-106), trained
         # on straight streets and tested on the junction family, which no tuning has seen

@@ -89,7 +89,9 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
     default=None,
     help="Named street (default: none): sight = people on and across the walker's path that "
     "it must react to, planters and awnings (docs/results.md); sight-junctions = the same "
-    "on the junctions layout. Options given explicitly override the preset's values.",
+    "on the junctions layout; human = the walker calibrated against people; "
+    "human-junctions, human-corners = it on those layouts. Options given explicitly "
+    "override the preset's values.",
 )
 @click.option(
     "--layout",
@@ -97,7 +99,8 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
     default=S.layout,
     help="straight: one walkway with road crossings and U-turns at the end walls; "
     "junctions: side streets the walker turns into, other facades and obstacles (a street "
-    "family for testing on streets unlike the training ones).",
+    "family for testing on streets unlike the training ones); corners: the same side "
+    "streets and turns with the straight family's look (a family for training).",
 )
 @click.option("--length", type=POSITIVE, default=S.length_m, help="Walkway length, m.")
 @click.option("--walkway-width", type=POSITIVE, default=S.walkway_width_m, help="Walkway width, m.")

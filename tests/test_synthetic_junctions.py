@@ -1,6 +1,7 @@
 """The junctions street family: side streets the walker turns into where a fence closes the
 main walkway, fence and side street seen before it turns; people on every walkway, none
-through a fence; the straight family unchanged."""
+through a fence; the straight family unchanged; the corners family, the same walkways in the
+training look."""
 
 from __future__ import annotations
 
@@ -174,16 +175,17 @@ def _share_on_fence(world, t_s: float) -> float:
     return float(on.mean())
 
 
-@pytest.mark.parametrize("seed", [7, 3, 35, 36])
-def test_every_turn_into_a_side_street_is_at_a_fence_seen_before_it(world, seed):
+@pytest.mark.parametrize(
+    "preset,seed",
+    [("sight-junctions", s) for s in (7, 3, 35, 36)] + [("human-corners", s) for s in (45, 48)],
+)
+def test_every_turn_into_a_side_street_is_at_a_fence_seen_before_it(world, preset, seed):
     """The walker turns into a side street only where a fence closes the main walkway just
     past its mouth, in the direction it walks, and the fence is in view in every frame 1 to
     2.5 s before the turn begins (measured: 1.1 % to 4.4 % of the rays, seeds 7, 3, 35
-    and 36 of both junction presets)."""
-    if seed != 7:
-        world = build_world(
-            with_preset(SynthOptions(seed=seed, duration_s=90.0), "sight-junctions")
-        )
+    and 36 of both junction presets; the corners family's training streets too)."""
+    if (preset, seed) != ("sight-junctions", 7):
+        world = build_world(with_preset(SynthOptions(seed=seed, duration_s=90.0), preset))
     scene = world.scene
     fenced = closures(scene)
     turns = _turns_into_side_streets(world)
@@ -272,6 +274,61 @@ def test_the_family_differs_from_the_training_streets(world):
     straight = build_world(with_preset(SynthOptions(seed=7, duration_s=5.0), "sight")).scene
     warm = straight.boxes.color[np.array([k == "building" for k in straight.box_kinds])]
     assert (warm[:, 0] > warm[:, 2]).mean() > 0.8
+
+
+def _ground_tint(world, t_s: float) -> np.ndarray:
+    """Mean colour (RGB, 0-255) of the ground pixels of the stored camera's frame at walk
+    time ``t_s``, as rendered."""
+    f = _frame_at(world, t_s)
+    cam = upright_world_T_cameras(world)[f]
+    t = float(world.walk_time(world.frame_t_ns[f]))
+    frame = render_labelled(world.scene, cam, t, SIZE, FOCAL, supersample=1)
+    return frame.image[frame.label == GROUND].reshape(-1, 3).mean(0)
+
+
+def test_the_corners_family_turns_like_the_junctions_in_the_training_look(world):
+    """The training family with side streets: the junction family's walkways, fences and
+    turns, but the straight family's furniture, warm fronts, paving and sun, and yellow
+    fences where the test family has red hoardings."""
+    corners = build_world(with_preset(SynthOptions(seed=7, duration_s=60.0), "human-corners"))
+    scene = corners.scene
+    assert len(scene.streets) >= 2 and 1 <= len(fence_xs(scene)) <= 2
+    assert _turns_into_side_streets(corners)
+    kinds = set(scene.box_kinds) | set(scene.cylinder_kinds)
+    assert {"pillar", "bench", "planter"} <= kinds
+    assert not {"tree", "bollard", "bin", "kiosk"} & kinds
+    building = np.array([k == "building" for k in scene.box_kinds])
+    warm = scene.boxes.color[building]
+    assert (warm[:, 0] > warm[:, 2]).mean() > 0.8  # as the straight family's fronts
+    fence = np.array([k == "fence" for k in scene.box_kinds])
+    straight = build_world(with_preset(SynthOptions(seed=7, duration_s=5.0), "human")).scene
+    assert np.allclose(scene.sun_dir, straight.sun_dir)
+    assert not np.allclose(scene.sun_dir, world.scene.sun_dir)
+    yellow = scene.boxes.color[fence]
+    red = world.scene.boxes.color[np.array([k == "fence" for k in world.scene.box_kinds])]
+    assert (yellow[:, 1] > 0.6).all() and (red[:, 1] < 0.3).all()
+    # rendered: warm checkerboard underfoot on the corners, blue-grey setts on the junctions
+    # (measured at seed 7, 10 s in: RGB 130/125/115 against 97/100/105)
+    r, _, b = _ground_tint(corners, 10.0)
+    assert r > b + 8
+    r, _, b = _ground_tint(world, 10.0)
+    assert b > r + 4
+
+
+def test_dataset_locations_name_their_own_family():
+    cfg = SynthDatasetConfig(
+        locations=(Location(1), Location(2, layout="corners"), Location(3)),
+        n_test=1,
+        test_layout="junctions",
+    )
+    assert [cfg.location_name(x) for x in cfg.locations] == [
+        "street_1",
+        "corners_2",
+        "junctions_3",
+    ]
+    assert cfg.test_locations == ("junctions_3",)
+    with pytest.raises(Exception, match="location 2: layout must be one of .*corners.*'curvy'"):
+        SynthDatasetConfig(locations=(Location(1), Location(2, layout="curvy")))
 
 
 def _straight_digest(opts: SynthOptions) -> str:
@@ -366,7 +423,7 @@ def test_dataset_build_synthesises_the_test_street_on_the_junctions_layout(tmp_p
 
 
 def test_bad_layouts_are_refused_with_the_reason():
-    with pytest.raises(ValueError, match="layout must be one of straight, junctions"):
+    with pytest.raises(ValueError, match="layout must be one of straight, junctions, corners"):
         SceneOptions(layout="curvy")
     with pytest.raises(ValueError, match="junctions layout needs walkway_width_m <= 10"):
         SceneOptions(layout="junctions", walkway_width_m=12.0)

@@ -1,11 +1,15 @@
-"""The junctions street family (``SceneOptions.layout = "junctions"``), for testing on
-streets unlike the training ones: the main walkway along +X meets dead-end side streets
-(T-junctions and crossroads) that the walker turns into, between cooler, narrower building
-fronts under another sun, with trees, bins, kiosks, bollards and round planters where the
-straight family has pillars, benches and square planters. Fences close the main walkway
-just past one or two junctions (``closures``): there, and only there, the walker turns
-into the side street, and it comes out away from the fence, so every turn has a cause in
-view before it begins.
+"""The street families with side streets (``SceneOptions.layout``): the main walkway
+along +X meets dead-end side streets (T-junctions and crossroads) that the walker turns
+into. Fences close the main walkway just past one or two junctions (``closures``): there,
+and only there, the walker turns into the side street, and it comes out away from the
+fence, so every turn has a cause in view before it begins.
+
+``junctions``, for testing on streets unlike the training ones: cooler, narrower building
+fronts under another sun, grey setts, red site hoardings, and trees, bins, kiosks,
+bollards and round planters where the straight family has pillars, benches and square
+planters. ``corners``, for training: the same kind of walkways and turns with the
+straight family's look (its fronts, paving, furniture and sun) and yellow fences, so a
+model can learn that a street closed ahead means a turn without seeing the test family.
 
 Each walkway is a strip ``o + a u + e n`` (``Scene.streets``); its furniture is placed in
 the strip's own frame (a along it, e across it) and turned into the world by multiples of
@@ -19,14 +23,17 @@ import dataclasses
 import numpy as np
 
 from and_dataset.synthetic.scene import BENCH, FACADE, PILLAR, PLANTER, Scene, SceneOptions
-from and_dataset.synthetic.street import _Builder, _overhangs, _unit, in_roads
+from and_dataset.synthetic.street import _Builder, _overhangs, _street_furniture, _unit, in_roads
 
 MAIN_ROW_DEPTH_M = 12.0  # building depth along the main walkway, as the straight family
 SIDE_ROW_DEPTH_M = 5.0  # building depth along the side streets
 END_GAP_M = 6.0  # walkway beyond the walker's lanes before an end wall
 FENCE_GAP_M = 0.6  # a closing fence stands this far past the side street's mouth
 FENCE_HEIGHT_M = 2.0  # a site hoarding: the walkway beyond is out of sight
-FENCE_COLOUR = (0.85, 0.2, 0.12)  # site-fence red, unlike anything else on the street
+FENCE_COLOURS = {  # unlike anything else on either family's streets
+    "junctions": (0.85, 0.2, 0.12),  # site-hoarding red
+    "corners": (0.92, 0.78, 0.1),  # barrier yellow
+}
 
 
 def layout(opts: SceneOptions, rng: np.random.Generator) -> np.ndarray:
@@ -53,21 +60,58 @@ def _facade_colour(rng: np.random.Generator) -> np.ndarray:
     return np.sort(rng.uniform([0.55, 0.6, 0.66], [0.8, 0.86, 0.92]))
 
 
-def _row(b: _Builder, along: int, a0: float, a1: float, c0: float, c1: float, rng):
-    """Buildings 4-9 m wide filling [a0, a1] along world axis ``along``, [c0, c1] across."""
+def _warm_colour(rng: np.random.Generator) -> np.ndarray:
+    """The straight family's brick and sandstone (``street._facades``' draw)."""
+    return rng.uniform([0.45, 0.3, 0.25], [0.85, 0.75, 0.65])
+
+
+@dataclasses.dataclass(frozen=True)
+class _Look:
+    """What a family's buildings, furniture, fences and sun look like."""
+
+    colour: object  # rng -> (3,) a building's colour
+    width_m: tuple[float, float]  # of a building along its row
+    height_m: tuple[float, float]
+    furniture: object  # (builder, strip options, mouths, rng): a strip's furniture
+    fence: tuple[float, float, float]
+    sun: tuple[float, float, float]
+
+
+def _look(layout: str) -> _Look:
+    if layout == "corners":  # the straight family's (street.build_static_scene)
+        return _Look(
+            colour=_warm_colour,
+            width_m=(6.0, 14.0),
+            height_m=(7.0, 18.0),
+            furniture=_street_furniture,
+            fence=FENCE_COLOURS["corners"],
+            sun=(0.4, -0.55, 0.75),
+        )
+    return _Look(
+        colour=_facade_colour,
+        width_m=(4.0, 9.0),
+        height_m=(9.0, 22.0),
+        furniture=_furniture,
+        fence=FENCE_COLOURS["junctions"],
+        sun=(-0.5, 0.35, 0.7),
+    )
+
+
+def _row(b: _Builder, along: int, a0: float, a1: float, c0: float, c1: float, rng, look):
+    """Buildings filling [a0, a1] along world axis ``along``, [c0, c1] across."""
     a = a0
     while a < a1 - 0.5:
-        w = min(float(rng.uniform(4.0, 9.0)), a1 - a)
+        w = min(float(rng.uniform(*look.width_m)), a1 - a)
         if a1 - (a + w) < 2.5:
             w = a1 - a
-        lo, hi = [0.0, 0.0, 0.0], [0.0, 0.0, float(rng.uniform(9.0, 22.0))]
+        lo, hi = [0.0, 0.0, 0.0], [0.0, 0.0, float(rng.uniform(*look.height_m))]
         lo[along], hi[along] = a, a + w
         lo[1 - along], hi[1 - along] = c0, c1
-        b.box("building", tuple(lo), tuple(hi), FACADE, _facade_colour(rng), rng.integers(1 << 30))
+        b.box("building", tuple(lo), tuple(hi), FACADE, look.colour(rng), rng.integers(1 << 30))
         a += w
 
 
-def _facades(b: _Builder, streets: np.ndarray, rng: np.random.Generator):
+def _facades(b: _Builder, streets: np.ndarray, rng: np.random.Generator, look: _Look):
     """Building rows along the main walkway, broken at the side streets; rows along each
     side street beyond the corner buildings; end walls across every walkway."""
     _, _, _, _, m0, m1, hw = streets[0]
@@ -76,20 +120,20 @@ def _facades(b: _Builder, streets: np.ndarray, rng: np.random.Generator):
         edges = np.array([m0, *[v for c in mouths for v in (c - hw, c + hw)], m1]).reshape(-1, 2)
         near, far = sorted((side * hw, side * (hw + MAIN_ROW_DEPTH_M)))
         for a0, a1 in edges:
-            _row(b, 0, a0, a1, near, far, rng)
+            _row(b, 0, a0, a1, near, far, rng, look)
     for x0, x1 in ((m0 - 6.0, m0), (m1, m1 + 6.0)):
         lo, hi = (x0, -hw - MAIN_ROW_DEPTH_M, 0.0), (x1, hw + MAIN_ROW_DEPTH_M, 16.0)
-        b.box("building", lo, hi, FACADE, _facade_colour(rng), rng.integers(1 << 30))
+        b.box("building", lo, hi, FACADE, look.colour(rng), rng.integers(1 << 30))
     for c, oy, _, side, _, a1, shw in streets[1:]:
         y_near, y_end = oy + side * MAIN_ROW_DEPTH_M, oy + side * a1
         for x0, x1 in (
             (c - shw - SIDE_ROW_DEPTH_M, c - shw),
             (c + shw, c + shw + SIDE_ROW_DEPTH_M),
         ):
-            _row(b, 1, min(y_near, y_end), max(y_near, y_end), x0, x1, rng)
+            _row(b, 1, min(y_near, y_end), max(y_near, y_end), x0, x1, rng, look)
         y0, y1 = sorted((y_end, y_end + side * 6.0))
         lo, hi = (c - shw - SIDE_ROW_DEPTH_M, y0, 0.0), (c + shw + SIDE_ROW_DEPTH_M, y1, 14.0)
-        b.box("building", lo, hi, FACADE, _facade_colour(rng), rng.integers(1 << 30))
+        b.box("building", lo, hi, FACADE, look.colour(rng), rng.integers(1 << 30))
 
 
 def _furniture(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: np.random.Generator):
@@ -141,7 +185,7 @@ def _furniture(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: np.rando
             b.cylinder("planter", (xp, yp), r, 0.0, h, PLANTER, pot, rng.integers(1 << 30))
 
 
-def _fences(b: _Builder, streets: np.ndarray, rng: np.random.Generator):
+def _fences(b: _Builder, streets: np.ndarray, rng: np.random.Generator, colour):
     """Fences across the main walkway just past two junctions, next but one at most (one
     fence where there is one junction): past the nearer one on its -X side, past the
     farther one on its +X side, so the walker keeps between them (``closures``)."""
@@ -158,7 +202,7 @@ def _fences(b: _Builder, streets: np.ndarray, rng: np.random.Generator):
     for c, d in picks:
         x = c + d * (hw + FENCE_GAP_M)
         lo, hi = (x - 0.08, -hw, 0.0), (x + 0.08, hw, FENCE_HEIGHT_M)
-        b.box("fence", lo, hi, BENCH, np.array(FENCE_COLOUR), 0)
+        b.box("fence", lo, hi, BENCH, np.array(colour), 0)
 
 
 def fence_xs(scene: Scene) -> list[float]:
@@ -212,17 +256,18 @@ def strip_mouths(streets: np.ndarray, k: int) -> np.ndarray:
 
 
 def build_junction_scene(opts: SceneOptions, rng: np.random.Generator) -> Scene:
-    """The static scene of the junctions layout, without people."""
+    """The static scene of a layout with side streets, without people."""
+    look = _look(opts.layout)
     streets = layout(opts, rng)
     b = _Builder()
-    _facades(b, streets, rng)
+    _facades(b, streets, rng, look)
     for k, street in enumerate(streets):
         local, roads = _Builder(), strip_mouths(streets, k)
-        _furniture(local, strip_options(opts, streets, k), roads, rng)
+        look.furniture(local, strip_options(opts, streets, k), roads, rng)
         if opts.overhangs_per_100m > 0:
             _overhangs(local, strip_options(opts, streets, k), roads, rng)
         _into_world(b, local, street)
-    _fences(b, streets, rng)
+    _fences(b, streets, rng, look.fence)
     boxes, box_kinds = b.boxes()
     cylinders, cylinder_kinds = b.cylinders()
     return Scene(
@@ -233,7 +278,7 @@ def build_junction_scene(opts: SceneOptions, rng: np.random.Generator) -> Scene:
         cylinder_kinds=cylinder_kinds,
         roads=np.zeros((0, 2)),
         people=(),
-        sun_dir=_unit(np.array([-0.5, 0.35, 0.7])),
+        sun_dir=_unit(np.array(look.sun)),
         streets=streets,
         route_seed=int(rng.integers(1 << 30)),
     )

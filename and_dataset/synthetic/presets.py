@@ -66,6 +66,9 @@ PRESETS["human"] = {
 }
 # The human walker on the junctions layout: the test family of the results bench.
 PRESETS["human-junctions"] = {**PRESETS["human"], "scene__layout": "junctions"}
+# The human walker on the corners layout: side streets and fences in the training family's
+# look, so the results bench trains on turns without showing its test family.
+PRESETS["human-corners"] = {**PRESETS["human"], "scene__layout": "corners"}
 
 # The range the sight preset's ground truth Col_dyn_k (%, exact people, distance variant)
 # keeps: from the paper's real-data GT (97.7 / 93.0 / 85.1) up to 100. Measured from the

@@ -16,7 +16,8 @@ import numpy as np
 # Material ids (the renderer shades by these).
 GROUND, FACADE, KERB, PILLAR, BENCH, PLANTER, BODY, HEAD = range(8)
 MATERIAL_NAMES = ("ground", "facade", "kerb", "pillar", "bench", "planter", "body", "head")
-LAYOUTS = ("straight", "junctions")
+LAYOUTS = ("straight", "junctions", "corners")
+JUNCTION_LAYOUTS = ("junctions", "corners")  # side streets (synthetic.junctions)
 
 
 @dataclass(frozen=True)
@@ -45,14 +46,19 @@ class SceneOptions:
     give_way_m: float = 0.0
     # "straight": one walkway along X with road crossings and U-turns at the end walls;
     # "junctions" (synthetic.junctions): the walkway meets dead-end side streets the walker
-    # turns into, with other facades and obstacles (a street family for testing only)
+    # turns into, with other facades and obstacles (a street family for testing only);
+    # "corners": the same walkways and fences, with the straight family's look (paving,
+    # fronts, furniture, sun) and yellow fences (a family for training)
     layout: str = "straight"
 
     def __post_init__(self):
         if self.layout not in LAYOUTS:
             raise ValueError(f"layout must be one of {', '.join(LAYOUTS)}, got {self.layout!r}")
-        if self.layout == "junctions" and not (self.walkway_width_m <= 10.0 <= self.length_m - 30):
-            raise ValueError("the junctions layout needs walkway_width_m <= 10 and length_m >= 40")
+        sides = self.layout in JUNCTION_LAYOUTS
+        if sides and not (self.walkway_width_m <= 10.0 <= self.length_m - 30):
+            raise ValueError(
+                f"the {self.layout} layout needs walkway_width_m <= 10 and length_m >= 40"
+            )
         if self.length_m < 20:
             raise ValueError(f"length_m must be at least 20 m, got {self.length_m}")
         if not 6.0 <= self.walkway_width_m <= 30.0:

@@ -32,10 +32,10 @@ def _frac(x):
 
 
 def ground_color(scene: Scene, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Checkerboard paving on the walkway; asphalt with a zebra crossing on the roads (a
+    """Checkerboard paving on the walkway; asphalt with a zebra crossing on the roads (the
     junctions layout: grey setts)."""
     opts = scene.options
-    if scene.streets is not None:
+    if opts.layout == "junctions":
         return setts_color(x, y)
     rgb = np.empty((len(x), 3), dtype=np.float32)
     on_road = np.zeros(x.shape, dtype=bool)
@@ -178,7 +178,7 @@ def shade(
         rgb = color * (0.92 + 0.12 * _hash(np.floor(a / 0.3), np.floor(z / 0.3), seed))[:, None]
         m = mat == FACADE
         if m.any():
-            style = facade_color if scene.streets is None else terrace_color
+            style = terrace_color if scene.options.layout == "junctions" else facade_color
             rgb[m] = style(a[m], z[m], color[m], seed[m])
         m = mat == KERB
         if m.any():

@@ -21,7 +21,7 @@ from and_dataset.synthetic.options import (
     SynthOptions,
 )
 from and_dataset.synthetic.route import Route
-from and_dataset.synthetic.scene import Scene
+from and_dataset.synthetic.scene import JUNCTION_LAYOUTS, Scene
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,7 @@ class WalkSetup:
 def plan_walk(opts: SynthOptions) -> WalkSetup:
     """The scene, people, route and walker of ``opts``, drawn from its seed in order."""
     rng = np.random.default_rng(opts.seed)
-    if opts.scene.layout == "junctions":
+    if opts.scene.layout in JUNCTION_LAYOUTS:
         scene = junctions.build_junction_scene(opts.scene, rng)
     else:
         scene = street.build_static_scene(opts.scene, rng)

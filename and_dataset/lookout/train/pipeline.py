@@ -23,6 +23,9 @@ class Location:
 
     seed: int
     eye_height_m: float | None = None
+    # its street family (synthetic SceneOptions.layout) where it is not the preset's or
+    # the test split's (SynthDatasetConfig.test_layout); None: theirs
+    layout: str | None = None
 
 
 @dataclass(frozen=True)
@@ -55,9 +58,17 @@ class SynthDatasetConfig:
             raise AndError(
                 f"test_layout must be one of {', '.join(LAYOUTS)}, got {self.test_layout!r}"
             )
+        for loc in self.locations:
+            if loc.layout is not None and loc.layout not in LAYOUTS:
+                raise AndError(
+                    f"location {loc.seed}: layout must be one of {', '.join(LAYOUTS)}, "
+                    f"got {loc.layout!r}"
+                )
 
     def layout_of(self, loc: Location) -> str | None:
         """The street family ``loc`` is built on where it is not the preset's (None)."""
+        if loc.layout is not None:
+            return loc.layout
         if self.test_layout is not None and loc in self.locations[-self.n_test :]:
             return self.test_layout
         return None
