@@ -195,6 +195,12 @@ FULL = BenchSize(
     # five seeds a row: with three, one seed's spread decided several targets (EgoCast's
     # L1_trans std 0.033 over seeds 0-2)
     seeds={1: (0, 1, 2, 3, 4), 2: (0, 1, 2, 3, 4)},
+    # the backbone's pretraining frames show both street families' looks (its own streets,
+    # seeds above 10^6), as DINOv2's pretraining covers the kinds of places the paper
+    # tests on; the trajectory models never see a junction street. Pretrained on straight
+    # streets alone, LookOut's L1_trans on the junctions was 0.565 ± 0.064 against 0.469 ±
+    # 0.010 for EgoCast (docs/experiments.md)
+    pretrain=("--layouts", "straight,junctions"),
 )
 TINY = BenchSize(  # the bench's test: seconds
     data=SynthDatasetConfig(
@@ -286,12 +292,15 @@ class Bench:
     def weights(self) -> Path:
         return self.out / "synthetic_backbone.pt"
 
+    def pretrain_argv(self) -> list[str]:
+        argv = ["and-train", "pretrain-backbone", "--out", str(self.weights), "--seed", "0"]
+        return [*argv, *self.size.pretrain]
+
     def ensure_weights(self) -> None:
         """The synthetic-pretrained backbone's weights, built once (seed 0) and kept."""
         if self.weights.is_file():
             return
-        argv = ["and-train", "pretrain-backbone", "--out", str(self.weights), "--seed", "0"]
-        run_cli([*argv, *self.size.pretrain, "--quiet"], say=self.say)
+        run_cli([*self.pretrain_argv(), "--quiet"], say=self.say)
 
     def ensure_features(self, backbone: str) -> None:
         """The backbone's feature cache, once per call (cache-features keeps a complete cache
@@ -520,6 +529,7 @@ class Bench:
             "steps": self.size.steps,
             "seeds": {str(k): list(v) for k, v in self.size.seeds.items()},
             "lookout_backbone": lookout_backbone(),
+            "pretrain_command": shlex.join(self.pretrain_argv()),
             "eval_commands": [
                 shlex.join(self.eval_argv("baselines", [*BASELINES, *GOAL_BASELINES])),
                 shlex.join(self.eval_argv(LINE_GOAL, [LINE_GOAL])),
