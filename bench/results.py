@@ -192,9 +192,10 @@ FULL = BenchSize(
     # LookOut on the synthetic-pretrained features: 2.2 steps/s with two fits side by side
     # on the 2-core machine, so 1200 steps (about 9 min) keep every fit within 10 minutes
     steps=1200,
-    # five seeds a row: with three, one seed's spread decided several targets (EgoCast's
-    # L1_trans std 0.033 over seeds 0-2)
-    seeds={1: (0, 1, 2, 3, 4), 2: (0, 1, 2, 3, 4)},
+    # five seeds a row of Table 1: with three, one seed's spread decided several targets
+    # (EgoCast's L1_trans std 0.033 over seeds 0-2); three for Table 2's ablations, so that
+    # the 49 fits take about 80 minutes on the 2-core machine
+    seeds={1: (0, 1, 2, 3, 4), 2: (0, 1, 2)},
     # the backbone's pretraining frames show both street families' looks (its own streets,
     # seeds above 10^6), as DINOv2's pretraining covers the kinds of places the paper
     # tests on; the trajectory models never see a junction street. Pretrained on straight
