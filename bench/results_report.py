@@ -327,11 +327,11 @@ def render_markdown(res: dict) -> str:
         "",
     ]
     if res.get("pretrain_command"):  # older benches did not record it
-        lines[-1:] = [
+        lines.insert(
+            -1,
             f"The synthetic-pretrained backbone: `{res['pretrain_command']}` (its frames from"
             " streets of its own, seeds above 10^6, of the layouts it names).",
-            "",
-        ]
+        )
     if not res.get("complete", True):
         lines += [
             "**A bench not finished**: a row with fewer seeds than planned names the seeds it "

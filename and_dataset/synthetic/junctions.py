@@ -22,18 +22,15 @@ import dataclasses
 
 import numpy as np
 
+from and_dataset.synthetic import street as straight
 from and_dataset.synthetic.scene import BENCH, FACADE, PILLAR, PLANTER, Scene, SceneOptions
-from and_dataset.synthetic.street import _Builder, _overhangs, _street_furniture, _unit, in_roads
+from and_dataset.synthetic.street import _Builder, _overhangs, _unit, in_roads
 
 MAIN_ROW_DEPTH_M = 12.0  # building depth along the main walkway, as the straight family
 SIDE_ROW_DEPTH_M = 5.0  # building depth along the side streets
 END_GAP_M = 6.0  # walkway beyond the walker's lanes before an end wall
 FENCE_GAP_M = 0.6  # a closing fence stands this far past the side street's mouth
 FENCE_HEIGHT_M = 2.0  # a site hoarding: the walkway beyond is out of sight
-FENCE_COLOURS = {  # unlike anything else on either family's streets
-    "junctions": (0.85, 0.2, 0.12),  # site-hoarding red
-    "corners": (0.92, 0.78, 0.1),  # barrier yellow
-}
 
 
 def layout(opts: SceneOptions, rng: np.random.Generator) -> np.ndarray:
@@ -60,11 +57,6 @@ def _facade_colour(rng: np.random.Generator) -> np.ndarray:
     return np.sort(rng.uniform([0.55, 0.6, 0.66], [0.8, 0.86, 0.92]))
 
 
-def _warm_colour(rng: np.random.Generator) -> np.ndarray:
-    """The straight family's brick and sandstone (``street._facades``' draw)."""
-    return rng.uniform([0.45, 0.3, 0.25], [0.85, 0.75, 0.65])
-
-
 @dataclasses.dataclass(frozen=True)
 class _Look:
     """What a family's buildings, furniture, fences and sun look like."""
@@ -75,26 +67,6 @@ class _Look:
     furniture: object  # (builder, strip options, mouths, rng): a strip's furniture
     fence: tuple[float, float, float]
     sun: tuple[float, float, float]
-
-
-def _look(layout: str) -> _Look:
-    if layout == "corners":  # the straight family's (street.build_static_scene)
-        return _Look(
-            colour=_warm_colour,
-            width_m=(6.0, 14.0),
-            height_m=(7.0, 18.0),
-            furniture=_street_furniture,
-            fence=FENCE_COLOURS["corners"],
-            sun=(0.4, -0.55, 0.75),
-        )
-    return _Look(
-        colour=_facade_colour,
-        width_m=(4.0, 9.0),
-        height_m=(9.0, 22.0),
-        furniture=_furniture,
-        fence=FENCE_COLOURS["junctions"],
-        sun=(-0.5, 0.35, 0.7),
-    )
 
 
 def _row(b: _Builder, along: int, a0: float, a1: float, c0: float, c1: float, rng, look):
@@ -185,6 +157,26 @@ def _furniture(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: np.rando
             b.cylinder("planter", (xp, yp), r, 0.0, h, PLANTER, pot, rng.integers(1 << 30))
 
 
+LOOKS = {
+    "junctions": _Look(
+        colour=_facade_colour,
+        width_m=(4.0, 9.0),
+        height_m=(9.0, 22.0),
+        furniture=_furniture,
+        fence=(0.85, 0.2, 0.12),  # site-hoarding red, unlike anything else on the street
+        sun=(-0.5, 0.35, 0.7),
+    ),
+    "corners": _Look(  # the straight family's (street.build_static_scene)
+        colour=straight.warm_colour,
+        width_m=straight.BUILDING_WIDTH_M,
+        height_m=straight.BUILDING_HEIGHT_M,
+        furniture=straight._street_furniture,
+        fence=(0.92, 0.78, 0.1),  # barrier yellow, unlike anything on either family
+        sun=straight.SUN,
+    ),
+}
+
+
 def _fences(b: _Builder, streets: np.ndarray, rng: np.random.Generator, colour):
     """Fences across the main walkway just past two junctions, next but one at most (one
     fence where there is one junction): past the nearer one on its -X side, past the
@@ -257,7 +249,7 @@ def strip_mouths(streets: np.ndarray, k: int) -> np.ndarray:
 
 def build_junction_scene(opts: SceneOptions, rng: np.random.Generator) -> Scene:
     """The static scene of a layout with side streets, without people."""
-    look = _look(opts.layout)
+    look = LOOKS[opts.layout]
     streets = layout(opts, rng)
     b = _Builder()
     _facades(b, streets, rng, look)

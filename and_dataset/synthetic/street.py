@@ -75,6 +75,16 @@ class _Builder:
         )
 
 
+BUILDING_WIDTH_M = (6.0, 14.0)  # the straight family's fronts, along the street
+BUILDING_HEIGHT_M = (7.0, 18.0)
+SUN = (0.4, -0.55, 0.75)  # towards the sun, before normalising
+
+
+def warm_colour(rng: np.random.Generator) -> np.ndarray:
+    """A straight-family front's colour: brick and sandstone."""
+    return rng.uniform([0.45, 0.3, 0.25], [0.85, 0.75, 0.65])
+
+
 def _facades(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: np.random.Generator):
     """Building fronts on both sides, between cross streets, plus end walls across the walkway."""
     hw = opts.walkway_width_m / 2
@@ -83,13 +93,13 @@ def _facades(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: np.random.
         for x0, x1 in edges:
             x = x0
             while x < x1 - 0.5:
-                w = min(float(rng.uniform(6.0, 14.0)), x1 - x)
+                w = min(float(rng.uniform(*BUILDING_WIDTH_M)), x1 - x)
                 if x1 - (x + w) < 3.0:
                     w = x1 - x
-                height = float(rng.uniform(7.0, 18.0))
+                height = float(rng.uniform(*BUILDING_HEIGHT_M))
                 depth = 12.0
                 y0, y1 = (hw, hw + depth) if side > 0 else (-hw - depth, -hw)
-                color = rng.uniform([0.45, 0.3, 0.25], [0.85, 0.75, 0.65])
+                color = warm_colour(rng)
                 b.box(
                     "building",
                     (x, y0, 0.0),
@@ -100,7 +110,7 @@ def _facades(b: _Builder, opts: SceneOptions, roads: np.ndarray, rng: np.random.
                 )
                 x += w
     for x0, x1 in ((-12.0, -6.0), (opts.length_m + 6.0, opts.length_m + 12.0)):
-        color = rng.uniform([0.45, 0.3, 0.25], [0.85, 0.75, 0.65])
+        color = warm_colour(rng)
         b.box(
             "building",
             (x0, -hw - 12, 0.0),
@@ -238,7 +248,7 @@ def build_static_scene(opts: SceneOptions, rng: np.random.Generator) -> Scene:
         cylinder_kinds=cylinder_kinds,
         roads=roads,
         people=(),
-        sun_dir=_unit(np.array([0.4, -0.55, 0.75])),
+        sun_dir=_unit(np.array(SUN)),
     )
 
 
