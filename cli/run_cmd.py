@@ -238,7 +238,10 @@ def blur_stage(
 
     from and_dataset.blur.records import summary_path, unblurred_frames
 
-    todo = [rec for rec in ready if unblurred_frames(rec)]
+    # a build killed after the last frame was blurred but before the summary was written
+    # leaves every frame blurred and no summary: blur it again (it detects nothing, and
+    # writes the summary)
+    todo = [rec for rec in ready if unblurred_frames(rec) or not summary_path(rec).is_file()]
     for rec in ready:
         if rec not in todo:
             summary = json.loads(summary_path(rec).read_text())

@@ -1,6 +1,13 @@
-"""SIGKILL `and-build run` at random moments in ingest, blur and segment, rerun each time:
+"""SIGKILL `and-build run` at chosen moments in ingest, blur and segment, rerun each time:
 the readers never accept a partial file, and the final dataset is byte-identical to an
-uninterrupted build's."""
+uninterrupted build's.
+
+Each kill is placed by what the build has written, not by a clock: ingest is killed when its
+.partial folder holds a random share of a recording's files, blur when its logs have grown
+by a random number of whole batches (never all that is left), segment after a random share
+of the reference run's own segment time. A slow or fast machine moves the moments, not the
+stage they land in.
+"""
 
 from __future__ import annotations
 
@@ -46,15 +53,22 @@ class Attempt:
             start_new_session=True,
         )
         self.lines: list[str] = []
+        self.times: list[float] = []  # monotonic arrival time of each line
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
     def _read(self) -> None:
         for line in self.proc.stdout:
+            self.times.append(time.monotonic())
             self.lines.append(line)
 
     def saw(self, prefix: str) -> bool:
         return any(line.startswith(prefix) for line in self.lines)
+
+    def seen_at(self, prefix: str) -> float:
+        return next(
+            t for t, line in zip(self.times, self.lines, strict=True) if line.startswith(prefix)
+        )
 
     def kill(self) -> bool:
         """SIGKILL the whole group; True when it was still running."""
@@ -66,6 +80,7 @@ class Attempt:
 
     def finish(self) -> int:
         code = self.proc.wait()
+        self.ended = time.monotonic()
         self._reader.join()
         self.stderr = self.proc.stderr.read()
         return code
@@ -108,6 +123,25 @@ def stage_now(site: Path, attempt: Attempt) -> str:
     return "startup"
 
 
+def partial_files(work: Path) -> int:
+    """Files in the largest ingest .partial folder under ``work`` (0 when none)."""
+    return max(
+        (sum(1 for f in p.rglob("*") if f.is_file()) for p in work.glob(".*.partial")), default=0
+    )
+
+
+def log_lines(work: Path) -> int:
+    """Records in every blur log under ``work``."""
+    return sum(len(p.read_bytes().splitlines()) for p in work.glob("*/blur/log.jsonl"))
+
+
+def unlogged_frames(work: Path, frames_per_recording: int) -> int:
+    """Frames of complete recordings with no blur record yet: a lower bound on blur's work
+    (a frame logged but not yet replaced when the build was killed is blurred again)."""
+    complete = find_recordings(work)[0] if work.is_dir() else []
+    return sum(frames_per_recording - len(read_blur_records(p)) for p in complete)
+
+
 def ingested(work: Path) -> int:
     return len(find_recordings(work)[0]) if work.is_dir() else 0
 
@@ -134,28 +168,44 @@ def test_sigkill_at_random_moments_then_rerun_gives_the_same_dataset(tmp_path):
     reference = Attempt(tmp_path, "ref_work", "ref_ds")
     assert reference.finish() == 0, reference.stderr
 
+    ref_files = sum(1 for f in (tmp_path / "ref_work" / "walk2").rglob("*") if f.is_file())
+    frames = len(read_ingested(tmp_path / "ref_work" / "walk2"))
+    segment_s = reference.ended - reference.seen_at("blurred   walk2")
+    batch = 8  # BlurConfig's default batch_size: the log grows a batch at a time
+    work = tmp_path / "work"
+
     kills = {"startup": 0, "ingest": 0, "blur": 0, "segment": 0, "segment, dataset half built": 0}
     for target in ("ingest", "blur", "segment"):
         tries = 0
         while kills[target] < KILLS_PER_STAGE and tries < 3 * KILLS_PER_STAGE:
             if time.monotonic() - start > TIME_LIMIT_S or (
-                target == "ingest" and ingested(tmp_path / "work") == 2
+                target == "ingest" and ingested(work) == 2
             ):
                 break  # out of time, or nothing left to ingest
             tries += 1
-            attempt = Attempt(tmp_path, "work", "ds")
             if target == "ingest":
-                seen = wait_for(lambda: list((tmp_path / "work").glob(".*.partial")), 60)
-                delay = rng.uniform(0.0, 0.8)
+                at = int(rng.integers(0, ref_files * 9 // 10))
+                attempt = Attempt(tmp_path, "work", "ds")
+                wait_for(lambda n=at: partial_files(work) > n, 60)
             elif target == "blur":
-                seen = wait_for(lambda a=attempt: a.saw("summary:"), 120)
-                delay = rng.uniform(0.0, 2.0)
+                # whole batches into the blur, leaving at least one still to detect
+                left = unlogged_frames(work, frames)
+                at = batch * int(rng.integers(0, max(1, (left - batch) // batch + 1)))
+                before = log_lines(work)
+                attempt = Attempt(tmp_path, "work", "ds")
+                wait_for(
+                    lambda a=attempt, n=before + at: a.saw("summary:") and log_lines(work) >= n,
+                    120,
+                )
+            elif tries % 2:
+                attempt = Attempt(tmp_path, "work", "ds")
+                wait_for((tmp_path / ".ds.partial").is_dir, 120)  # the dataset half built
             else:
+                attempt = Attempt(tmp_path, "work", "ds")
                 seen = wait_for(lambda a=attempt: a.saw("blurred   walk2"), 120)
-                delay = rng.uniform(0.0, 0.6)
-            time.sleep(delay if seen else 0.0)
+                time.sleep(rng.uniform(0.0, 0.8 * segment_s) if seen else 0.0)
             stage = stage_now(tmp_path, attempt)
-            building = bool(list(tmp_path.glob(".ds.*")))
+            building = (tmp_path / ".ds.partial").is_dir()
             if attempt.kill():
                 kills[stage] += 1
                 kills["segment, dataset half built"] += stage == "segment" and building
@@ -169,6 +219,7 @@ def test_sigkill_at_random_moments_then_rerun_gives_the_same_dataset(tmp_path):
     print(f"kills per stage: {kills}; {time.monotonic() - start:.0f} s")
     assert sum(kills[k] for k in ("startup", "ingest", "blur", "segment")) >= 15, kills
     assert min(kills["ingest"], kills["blur"], kills["segment"]) >= 2, kills
+    assert kills["segment, dataset half built"] >= 1, kills
     ours, ref = dataset_bytes(tmp_path / "ds"), dataset_bytes(tmp_path / "ref_ds")
     assert sorted(ours) == sorted(ref)
     assert [k for k in ours if ours[k] != ref[k]] == []
