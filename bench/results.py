@@ -200,8 +200,11 @@ FULL = BenchSize(
     # seeds above 10^6), as DINOv2's pretraining covers the kinds of places the paper
     # tests on; the trajectory models never see a junction street. Pretrained on straight
     # streets alone, LookOut's L1_trans on the junctions was 0.565 ± 0.064 against 0.469 ±
-    # 0.010 for EgoCast (docs/experiments.md)
-    pretrain=("--layouts", "straight,junctions"),
+    # 0.010 for EgoCast (docs/experiments.md). 2048 frames and 6000 steps: the pretraining
+    # bench/backbone_choice.py chose on two training streets held out (LookOut's validation
+    # L1_trans 0.421 ± 0.006 against 0.432 ± 0.006 at the command's defaults and 0.430 ±
+    # 0.020 at 4096 frames, 12000 steps)
+    pretrain=("--layouts", "straight,junctions", "--frames", "2048", "--steps", "6000"),
 )
 TINY = BenchSize(  # the bench's test: seconds
     data=SynthDatasetConfig(
