@@ -124,15 +124,21 @@ def stage_now(site: Path, attempt: Attempt) -> str:
 
 
 def partial_files(work: Path) -> int:
-    """Files in the largest ingest .partial folder under ``work`` (0 when none)."""
-    return max(
-        (sum(1 for f in p.rglob("*") if f.is_file()) for p in work.glob(".*.partial")), default=0
-    )
+    """Files in the largest ingest .partial folder under ``work`` (0 when none); a folder
+    renamed away while it is counted counts what was seen (os.walk skips what vanished)."""
+    counts = [sum(len(files) for _, _, files in os.walk(p)) for p in work.glob(".*.partial")]
+    return max(counts, default=0)
 
 
 def log_lines(work: Path) -> int:
-    """Records in every blur log under ``work``."""
-    return sum(len(p.read_bytes().splitlines()) for p in work.glob("*/blur/log.jsonl"))
+    """Records in every blur log of the complete recordings under ``work``."""
+    total = 0
+    for log in work.glob("[!.]*/blur/log.jsonl"):
+        try:
+            total += len(log.read_bytes().splitlines())
+        except FileNotFoundError:  # an ingest's .partial renamed in the instant: none yet
+            pass
+    return total
 
 
 def unlogged_frames(work: Path, frames_per_recording: int) -> int:
