@@ -33,6 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import results  # noqa: E402  (the results bench: its data, settings and runner)
 
+from and_dataset.core.errors import AndError, OutputError  # noqa: E402
+from and_dataset.core.locks import hold  # noqa: E402
 from and_dataset.lookout.train.pipeline import (  # noqa: E402
     Location,
     build_synthetic_dataset,
@@ -75,15 +77,31 @@ def lookout_sets(features: Path, weights: Path, steps: int, seed: int) -> list[s
     return [*sets, f"train.steps={steps}", f"train.seed={seed}"]
 
 
+def seed_list(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of seeds: {text!r}") from None
+    if len(seeds) < 2:
+        raise argparse.ArgumentTypeError("give at least two seeds (the table has a std)")
+    return seeds
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=Path("out/backbone_choice"))
-    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--seeds", type=seed_list, default="0,1,2")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
-    seeds = [int(s) for s in args.seeds.split(",")]
-    out = args.out
+    if args.out.exists() and not args.out.is_dir():
+        raise OutputError("is a file; --out must name a folder", args.out)
+    with hold(args.out):
+        return choose(args.out, args.seeds, args.jobs, args.json)
+
+
+def choose(out: Path, seeds: list[int], jobs: int, json_path: Path | None) -> int:
+    """Every candidate pretrained, cached, fitted and evaluated in ``out``; the table."""
     data = build_synthetic_dataset(validation_data(), out / "data", say=lambda s: None)
     steps = results.FULL.steps
 
@@ -120,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
                 run_cli(eval_argv(data, out / "eval" / key, [f"run:{folder}"]))
             return next(iter(json.loads(res.read_text())["methods"].values()))
 
-        with ThreadPoolExecutor(args.jobs) as pool:
+        with ThreadPoolExecutor(jobs) as pool:
             metrics = list(pool.map(fit_eval, seeds))
         held = torch.load(weights, weights_only=True)["pretraining"]["held_out"]
         row = {"candidate": name, "pretrain_options": list(options), "seeds": seeds}
@@ -139,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
 
     best = min(rows, key=lambda r: r["L1_trans"]["mean"])
     names = [f"{loc.layout or 'straight'} {loc.seed}" for loc in VALIDATION]
-    print(f"validation streets: {', '.join(names)}; LookOut, {steps} steps, seeds {args.seeds}")
+    print(f"validation streets: {', '.join(names)}; LookOut, {steps} steps, seeds {seeds}")
     print(
         "| pretraining | held-out depth rel. error | held-out class accuracy | L1_trans | L1_rot |"
     )
@@ -153,11 +171,14 @@ def main(argv: list[str] | None = None) -> int:
             f"{q['mean']:.3f} ± {q['std']:.3f} |"
         )
     record = {"validation": names, "steps": steps, "rows": rows, "chosen": best["candidate"]}
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(record, indent=1) + "\n")
+    if json_path:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        results.write_docs(json_path, json.dumps(record, indent=1) + "\n", "--json")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        raise SystemExit(main())
+    except AndError as exc:
+        sys.exit(f"bench/backbone_choice.py: {exc}")

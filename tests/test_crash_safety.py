@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from and_dataset.blur.records import read_blur_records
+from and_dataset.blur.records import read_blur_records, unblurred_frames
 from and_dataset.core.errors import InputError
 from and_dataset.ingest.ingested import find_recordings, read_ingested
 from and_dataset.shards.reader import AndDataset
@@ -141,13 +141,6 @@ def log_lines(work: Path) -> int:
     return total
 
 
-def unlogged_frames(work: Path, frames_per_recording: int) -> int:
-    """Frames of complete recordings with no blur record yet: a lower bound on blur's work
-    (a frame logged but not yet replaced when the build was killed is blurred again)."""
-    complete = find_recordings(work)[0] if work.is_dir() else []
-    return sum(frames_per_recording - len(read_blur_records(p)) for p in complete)
-
-
 def ingested(work: Path) -> int:
     return len(find_recordings(work)[0]) if work.is_dir() else 0
 
@@ -175,7 +168,6 @@ def test_sigkill_at_random_moments_then_rerun_gives_the_same_dataset(tmp_path):
     assert reference.finish() == 0, reference.stderr
 
     ref_files = sum(1 for f in (tmp_path / "ref_work" / "walk2").rglob("*") if f.is_file())
-    frames = len(read_ingested(tmp_path / "ref_work" / "walk2"))
     segment_s = reference.ended - reference.seen_at("blurred   walk2")
     batch = 8  # BlurConfig's default batch_size: the log grows a batch at a time
     work = tmp_path / "work"
@@ -195,7 +187,9 @@ def test_sigkill_at_random_moments_then_rerun_gives_the_same_dataset(tmp_path):
                 wait_for(lambda n=at: partial_files(work) > n, 60)
             elif target == "blur":
                 # whole batches into the blur, leaving at least one still to detect
-                left = unlogged_frames(work, frames)
+                # frames with no log record: a lower bound on what is left (a frame logged
+                # but not yet replaced when killed is blurred again)
+                left = sum(len(unblurred_frames(p, verify=False)) for p in find_recordings(work)[0])
                 at = batch * int(rng.integers(0, max(1, (left - batch) // batch + 1)))
                 before = log_lines(work)
                 attempt = Attempt(tmp_path, "work", "ds")
