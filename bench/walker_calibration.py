@@ -13,8 +13,12 @@ people walking (docs/experiments.md, "Walking like people").
     python bench/walker_calibration.py [--seeds 101-106] [--duration 90] [--preset sight]
         [--set walker__glance_every_s=8 --set scene__timed_crossers=0.5 ...] [--json OUT]
 
-Calibration seeds are never the results bench's test streets (bench/results.py): the
-default seeds 101-106 are used by nothing else.
+Beside the totals, both rows by what the walker does in each clip's future (the classes of
+bench/error_breakdown.py: steady, turn, slow/stop, start): which share of the clips each
+class is and what it costs each row.
+
+Calibration seeds are never the results bench's streets (bench/results.py): the default
+seeds 101-106 (straight) and 301-306 (for the corners family) are used by nothing else.
 """
 
 from __future__ import annotations
@@ -28,6 +32,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from error_breakdown import CLASSES, classify  # noqa: E402
 
 from and_dataset.clips.segment import ClipConfig  # noqa: E402
 from and_dataset.core.errors import AndError  # noqa: E402
@@ -58,18 +65,35 @@ def world_clips(world: World, cfg: ClipConfig) -> tuple[np.ndarray, np.ndarray]:
     return np.stack(poses), np.stack(times)
 
 
-def baseline_errors(poses: np.ndarray, t_ns: np.ndarray, past: int) -> dict[str, tuple]:
-    """Mean L1_trans and L1_rot of Const_Vel and Lin_Ext over clips."""
+def predictions(poses: np.ndarray, t_ns: np.ndarray, past: int) -> dict[str, np.ndarray]:
+    """Const_Vel's and Lin_Ext's futures (N, T2, 4, 4) of every clip."""
     out = {}
     for name, fn in (("const_vel", baselines.const_vel), ("lin_ext", baselines.lin_ext)):
-        pred = np.stack(
+        out[name] = np.stack(
             [fn(p[:past], t[:past], t[past:]) for p, t in zip(poses, t_ns, strict=True)]
         )
-        gt = poses[:, past:]
-        out[name] = (
-            float(metrics.trans_errors(pred, gt).mean()),
-            float(metrics.rot_errors(pred, gt).mean()),
-        )
+    return out
+
+
+def baseline_errors(poses: np.ndarray, t_ns: np.ndarray, past: int) -> dict[str, tuple]:
+    """Mean L1_trans and L1_rot of Const_Vel and Lin_Ext over clips."""
+    return class_errors(poses, t_ns, past)["all"]["errors"]
+
+
+def class_errors(poses: np.ndarray, t_ns: np.ndarray, past: int) -> dict[str, dict]:
+    """Both rows' mean L1_trans and L1_rot over all clips (``"all"``) and over each class of
+    future (``error_breakdown.classify``), with each class's share of the clips."""
+    pred, gt = predictions(poses, t_ns, past), poses[:, past:]
+    trans = {k: metrics.trans_errors(v, gt).mean(axis=1) for k, v in pred.items()}
+    rot = {k: metrics.rot_errors(v, gt).mean(axis=1) for k, v in pred.items()}
+    cls = classify(gt, pred["const_vel"])
+    out = {}
+    for name in ("all", *CLASSES):
+        m = np.ones(len(cls), bool) if name == "all" else cls == name
+        if not m.any():
+            continue
+        errors = {k: (float(trans[k][m].mean()), float(rot[k][m].mean())) for k in pred}
+        out[name] = {"clips": int(m.sum()), "share": float(m.mean()), "errors": errors}
     return out
 
 
@@ -127,9 +151,36 @@ def measure(opts: SynthOptions, seeds: list[int], cfg: ClipConfig) -> dict:
         poses.append(p)
         times.append(t)
         stats.append(walk_stats(world))
-    err = baseline_errors(np.concatenate(poses), np.concatenate(times), cfg.past)
+    by_class = class_errors(np.concatenate(poses), np.concatenate(times), cfg.past)
     mean_stats = {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
-    return {"clips": int(sum(len(p) for p in poses)), "errors": err, "stats": mean_stats}
+    err = by_class.pop("all")["errors"]
+    return {
+        "clips": int(sum(len(p) for p in poses)),
+        "errors": err,
+        "by_class": by_class,
+        "stats": mean_stats,
+    }
+
+
+def turn_share_in_range(by_class: dict[str, dict]) -> dict[str, tuple]:
+    """Per row, (L1_trans, L1_rot): the share of turning clips at which the row would reach
+    the top of the paper's range (+25 %), every class keeping its cost and the classes other
+    than steady and turn their share; None where no share in [0, 1] does."""
+    if "steady" not in by_class or "turn" not in by_class:
+        return {}
+    rest = [c for k, c in by_class.items() if k not in ("steady", "turn")]
+    other = sum(c["share"] for c in rest)
+    out = {}
+    for name, paper in PAPER.items():
+        shares = []
+        for m in (0, 1):
+            st = by_class["steady"]["errors"][name][m]
+            tu = by_class["turn"]["errors"][name][m]
+            fixed = sum(c["share"] * c["errors"][name][m] for c in rest) + st * (1.0 - other)
+            f = (1.25 * paper[m] - fixed) / (tu - st) if tu != st else float("nan")
+            shares.append(float(f) if 0.0 <= f <= 1.0 else None)
+        out[name] = tuple(shares)
+    return out
 
 
 def main(argv=None) -> int:
@@ -164,6 +215,16 @@ def main(argv=None) -> int:
     for name, (tr, ro) in res["errors"].items():
         ptr, pro = PAPER[name]
         print(f"| {name} | {tr:.3f} | {ro:.3f} | {ptr:.2f} / {pro:.2f} |")
+    print("| class of future | share of clips | Const_Vel | Lin_Ext |")
+    print("|---|---|---|---|")
+    for name, c in res["by_class"].items():
+        cv, le = c["errors"]["const_vel"], c["errors"]["lin_ext"]
+        row = f"| {name} | {100 * c['share']:.0f} % | {cv[0]:.3f} / {cv[1]:.3f} |"
+        print(f"{row} {le[0]:.3f} / {le[1]:.3f} |")
+    res["turn_share_in_range"] = turn_share_in_range(res["by_class"])
+    for name, shares in res["turn_share_in_range"].items():
+        text = ["none" if f is None else f"{100 * f:.0f} %" for f in shares]
+        print(f"{name} at the range's top with turning clips at: {text[0]} / {text[1]}")
     print("| walk | value |")
     print("|---|---|")
     for k, v in res["stats"].items():

@@ -152,6 +152,21 @@ def test_eval_oracle_row_and_calibration_bench_agree_with_eval(small_bench, tmp_
     for name in ("const_vel", "lin_ext"):
         assert errs[name][0] == pytest.approx(methods[name]["L1_trans"], abs=1e-4)
         assert errs[name][1] == pytest.approx(methods[name]["L1_rot"], abs=1e-4)
+    # and its classes of future are bench/error_breakdown.py's, read from eval's predictions
+    import error_breakdown
+
+    (tmp_path / "bench_eval").mkdir()
+    (tmp_path / "bench_eval" / "baselines").symlink_to(out)
+    table = error_breakdown.breakdown(tmp_path / "bench_eval")
+    by_class = walker_calibration.class_errors(poses, t_ns, 8)
+    assert {k: c["clips"] for k, c in by_class.items() if k != "all"} == {
+        k: n for k, n in table["clips"].items() if n
+    }
+    for cls, c in by_class.items():
+        for name in ("const_vel", "lin_ext"):
+            row = table["rows"][name][cls]
+            assert c["errors"][name][0] == pytest.approx(row["L1_trans"][0], abs=1e-4)
+            assert c["errors"][name][1] == pytest.approx(row["L1_rot"][0], abs=1e-4)
 
 
 def test_oracle_without_synthetic_recordings_is_a_clear_error(small_bench, tmp_path):
