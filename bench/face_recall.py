@@ -7,9 +7,11 @@
 A runtime may name its own model file and score threshold:
 ``openvino-f32:centerface_int8.onnx@0.083`` (a model made by
 ``python -m and_dataset.blur.quantize``, which prints the threshold at which it finds every
-face float32 finds on its calibration frames). A trailing ``+zoom`` or ``+nozoom`` turns the
-zoom check (``and_dataset.blur.zoom_check``, at its defaults) on or off, ``+zoom-nomirror``
-runs it without its mirrored look; without any the detector's default holds.
+face float32 finds on its calibration frames), and its working size: ``openvino~384``
+runs the frame's own pass at 384 px (the default 512: the stored frame as it is). A
+trailing ``+zoom`` or ``+nozoom`` turns the zoom check (``and_dataset.blur.zoom_check``, at
+its defaults) on or off, ``+zoom-nomirror`` runs it without its mirrored look; without any
+the detector's default holds.
 
 The EgoBlur demo face (the fixture photo, cropped to CenterFace's own box) is pasted at
 each width into the fixture recordings' RGB frames undistorted to 512 x 512 pinhole
@@ -75,10 +77,11 @@ def pasted(frames, patch, widths, placements, seed=0):
 
 
 def spec_of(name: str) -> CenterFaceSpec:
-    """``runtime[-precision][:MODEL][@THRESHOLD]``, e.g.
-    ``openvino-f32:centerface_int8.onnx@0.083`` (the score threshold: 0.2 if not given),
-    then ``+zoom`` / ``+zoom-nomirror`` / ``+nozoom`` where given."""
+    """``runtime[-precision][:MODEL][@THRESHOLD][~WORKING_SIZE]``, e.g.
+    ``openvino-f32:centerface_int8.onnx@0.083`` (the score threshold: 0.2 if not given;
+    the working size: 512), then ``+zoom`` / ``+zoom-nomirror`` / ``+nozoom`` where given."""
     name, _, zoom = name.partition("+")
+    name, _, working = name.partition("~")
     checks = {  # made when chosen: an older checkout's ZoomCheck has no mirror
         "": lambda: CenterFaceSpec.zoom_check,
         "zoom": ZoomCheck,
@@ -97,6 +100,7 @@ def spec_of(name: str) -> CenterFaceSpec:
         threads=1,
         score_threshold=float(threshold) if threshold else CenterFaceSpec.score_threshold,
         zoom_check=checks[zoom](),
+        working_size=int(working) if working else CenterFaceSpec.working_size,
     )
 
 
@@ -104,11 +108,13 @@ def label_of(name: str, detector) -> str:
     """The runtime as the blur log names it, the model file and threshold where given, and
     the zoom check's state."""
     name, zoom = name.partition("+")[0], detector.describe()["zoom_check"]
+    name, _, working = name.partition("~")
     name, _, threshold = name.partition("@")
     model = name.partition(":")[2]
     label = detector.describe()["runtime"] + (f" ({Path(model).name})" if model else "")
     zoom_label = ", zoom check" + ("" if zoom.get("mirror") else " (no mirror)") if zoom else ""
-    return label + (f" at {threshold}" if threshold else "") + zoom_label
+    label += f" at {threshold}" if threshold else ""
+    return label + (f", working size {working}" if working else "") + zoom_label
 
 
 def main() -> None:
