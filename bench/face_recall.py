@@ -8,7 +8,8 @@ A runtime may name its own model file and score threshold:
 ``openvino-f32:centerface_int8.onnx@0.083`` (a model made by
 ``python -m and_dataset.blur.quantize``, which prints the threshold at which it finds every
 face float32 finds on its calibration frames), and its working size: ``openvino~384``
-runs the frame's own pass at 384 px (the default 512: the stored frame as it is). A
+runs the frame's own pass at 384 px (the default 512: the stored frame as it is; a larger
+size also runs at 512, as frames are never enlarged for it), given after any ``@``. A
 trailing ``+zoom`` or ``+nozoom`` turns the zoom check (``and_dataset.blur.zoom_check``, at
 its defaults) on or off, ``+zoom-nomirror`` runs it without its mirrored look; without any
 the detector's default holds.
@@ -36,6 +37,7 @@ boxes that overlap no face the frame shows (IoU < 0.1 with each: blur where no f
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
 from pathlib import Path
@@ -76,12 +78,19 @@ def pasted(frames, patch, widths, placements, seed=0):
     return out
 
 
+def split_working(name: str) -> tuple[str, str]:
+    """``(name, working size)`` of a runtime name ending in ``~N`` (``""``: none given); a
+    model path may hold a ``~`` (``~/models/x.onnx``), only a last ``~`` and digits count."""
+    m = re.search(r"~(\d+)$", name)
+    return (name[: m.start()], m[1]) if m else (name, "")
+
+
 def spec_of(name: str) -> CenterFaceSpec:
     """``runtime[-precision][:MODEL][@THRESHOLD][~WORKING_SIZE]``, e.g.
     ``openvino-f32:centerface_int8.onnx@0.083`` (the score threshold: 0.2 if not given;
     the working size: 512), then ``+zoom`` / ``+zoom-nomirror`` / ``+nozoom`` where given."""
     name, _, zoom = name.partition("+")
-    name, _, working = name.partition("~")
+    name, working = split_working(name)
     checks = {  # made when chosen: an older checkout's ZoomCheck has no mirror
         "": lambda: CenterFaceSpec.zoom_check,
         "zoom": ZoomCheck,
@@ -108,7 +117,7 @@ def label_of(name: str, detector) -> str:
     """The runtime as the blur log names it, the model file and threshold where given, and
     the zoom check's state."""
     name, zoom = name.partition("+")[0], detector.describe()["zoom_check"]
-    name, _, working = name.partition("~")
+    name, working = split_working(name)
     name, _, threshold = name.partition("@")
     model = name.partition(":")[2]
     label = detector.describe()["runtime"] + (f" ({Path(model).name})" if model else "")

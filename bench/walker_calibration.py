@@ -17,8 +17,8 @@ Beside the totals, both rows by what the walker does in each clip's future (the 
 bench/error_breakdown.py: steady, turn, slow/stop, start): which share of the clips each
 class is and what it costs each row.
 
-Calibration seeds are never the results bench's streets (bench/results.py): the default
-seeds 101-106 (straight) and 301-306 (for the corners family) are used by nothing else.
+Calibration seeds are never the results bench's streets (bench/results.py): seeds 101-106
+(the default, straight streets) and 301-306 (corners streets) are used by nothing else.
 """
 
 from __future__ import annotations
@@ -163,9 +163,12 @@ def measure(opts: SynthOptions, seeds: list[int], cfg: ClipConfig) -> dict:
 
 
 def turn_share_in_range(by_class: dict[str, dict]) -> dict[str, tuple]:
-    """Per row, (L1_trans, L1_rot): the share of turning clips at which the row would reach
-    the top of the paper's range (+25 %), every class keeping its cost and the classes other
-    than steady and turn their share; None where no share in [0, 1] does."""
+    """Per row, (L1_trans, L1_rot): the share of turning clips at which the row reaches the
+    top of the paper's range (+25 %), every class keeping its cost and the classes other
+    than steady and turn their share (a share of steady clips moves to turns or back).
+    ``"always"``: the row is below the top at every share; ``"never"``: above it at every
+    share. Where turns cost more than steady clips (every family measured) the row is at
+    or below the top up to that share."""
     if "steady" not in by_class or "turn" not in by_class:
         return {}
     rest = [c for k, c in by_class.items() if k not in ("steady", "turn")]
@@ -176,9 +179,15 @@ def turn_share_in_range(by_class: dict[str, dict]) -> dict[str, tuple]:
         for m in (0, 1):
             st = by_class["steady"]["errors"][name][m]
             tu = by_class["turn"]["errors"][name][m]
-            fixed = sum(c["share"] * c["errors"][name][m] for c in rest) + st * (1.0 - other)
-            f = (1.25 * paper[m] - fixed) / (tu - st) if tu != st else float("nan")
-            shares.append(float(f) if 0.0 <= f <= 1.0 else None)
+            fixed = sum(c["share"] * c["errors"][name][m] for c in rest)
+            top = 1.25 * paper[m]
+            ends = [fixed + st * (1.0 - other), fixed + tu * (1.0 - other)]  # all steady, all turns
+            if max(ends) <= top:
+                shares.append("always")
+            elif min(ends) > top:
+                shares.append("never")
+            else:
+                shares.append(float((top - ends[0]) / (tu - st)))
         out[name] = tuple(shares)
     return out
 
@@ -223,7 +232,7 @@ def main(argv=None) -> int:
         print(f"{row} {le[0]:.3f} / {le[1]:.3f} |")
     res["turn_share_in_range"] = turn_share_in_range(res["by_class"])
     for name, shares in res["turn_share_in_range"].items():
-        text = ["none" if f is None else f"{100 * f:.0f} %" for f in shares]
+        text = [f if isinstance(f, str) else f"{100 * f:.0f} %" for f in shares]
         print(f"{name} at the range's top with turning clips at: {text[0]} / {text[1]}")
     print("| walk | value |")
     print("|---|---|")

@@ -227,16 +227,17 @@ def test_candidates_at_zoom_1_get_one_mirrored_pass_of_the_whole_image():
             assert len(kept) == 0
 
 
-def test_recall_bench_runtime_names_set_working_size_threshold_and_zoom():
-    import sys
+def test_recall_bench_runtime_names_set_working_size_threshold_and_zoom(monkeypatch):
     from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "bench"))
     from face_recall import spec_of
 
     spec = spec_of("openvino-f32@0.1~384+nozoom")
     assert (spec.runtime, spec.precision, spec.score_threshold) == ("openvino", "f32", 0.1)
     assert spec.working_size == 384 and spec.zoom_check is None
-    plain = spec_of("openvino")
-    assert plain.working_size == CenterFaceSpec.working_size == 512
-    assert plain.zoom_check == CenterFaceSpec.zoom_check
+    # a model path may hold a "~": only a last "~" and digits name the working size
+    spec = spec_of("openvino:~/models/x.onnx~448")
+    assert spec.model == Path("~/models/x.onnx") and spec.working_size == 448
+    spec = spec_of("openvino:~/models/x.onnx")
+    assert spec.model == Path("~/models/x.onnx") and spec.working_size == 512
