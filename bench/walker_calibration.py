@@ -15,7 +15,9 @@ people walking (docs/experiments.md, "Walking like people").
 
 Beside the totals, both rows by what the walker does in each clip's future (the classes of
 bench/error_breakdown.py: steady, turn, slow/stop, start): which share of the clips each
-class is and what it costs each row.
+class is and what it costs each row; the turning clips also by their cause in the
+walker's behaviour over the future (a corner or U-turn of its route, people, a detour
+round an obstacle).
 
 Calibration seeds are never the results bench's streets (bench/results.py): seeds 101-106
 (the default, straight streets) and 301-306 (corners streets) are used by nothing else.
@@ -40,7 +42,7 @@ from and_dataset.clips.segment import ClipConfig  # noqa: E402
 from and_dataset.core.errors import AndError  # noqa: E402
 from and_dataset.geometry.canonical import to_canonical  # noqa: E402
 from and_dataset.lookout.evaluate import baselines, metrics  # noqa: E402
-from and_dataset.synthetic.behaviour import SIM_DT  # noqa: E402
+from and_dataset.synthetic.behaviour import MODES, SIM_DT  # noqa: E402
 from and_dataset.synthetic.options import SynthOptions, replace  # noqa: E402
 from and_dataset.synthetic.presets import with_preset  # noqa: E402
 from and_dataset.synthetic.world import World, build_world  # noqa: E402
@@ -80,16 +82,43 @@ def baseline_errors(poses: np.ndarray, t_ns: np.ndarray, past: int) -> dict[str,
     return class_errors(poses, t_ns, past)["all"]["errors"]
 
 
-def class_errors(poses: np.ndarray, t_ns: np.ndarray, past: int) -> dict[str, dict]:
+# why a turning clip turns: the walker's behaviour modes over its future, first match wins
+CAUSES = {
+    "route turn": ("turn",),  # a corner of the route or a U-turn at an end wall
+    "people": ("avoid", "yield"),  # a side-step round a person, or a stop for one
+    "obstacle detour": ("reroute",),  # the lane's detour round a planter or furniture
+}
+
+
+def future_causes(world: World, t_ns: np.ndarray, past: int) -> np.ndarray:
+    """(N,) the cause (``CAUSES``, else ``"other"``) of each clip's future, from the walker's
+    behaviour modes at its future frames (from the last past one on)."""
+    walk = world.walk
+    at = np.searchsorted(walk.sim_t_s, world.walk_time(t_ns[:, past - 1 :]) - 1e-9)
+    modes = walk.mode[np.clip(at, 0, len(walk.mode) - 1)]
+    out = np.full(len(t_ns), "other", dtype=object)
+    for cause, names in reversed(CAUSES.items()):  # the first cause listed wins
+        hit = np.isin(modes, [MODES.index(n) for n in names]).any(axis=1)
+        out[hit] = cause
+    return out
+
+
+def class_errors(
+    poses: np.ndarray, t_ns: np.ndarray, past: int, causes: np.ndarray | None = None
+) -> dict[str, dict]:
     """Both rows' mean L1_trans and L1_rot over all clips (``"all"``) and over each class of
-    future (``error_breakdown.classify``), with each class's share of the clips."""
+    future (``error_breakdown.classify``), with each class's share of the clips; with
+    ``causes`` (N,), also the turning clips by cause (``"turn: CAUSE"``)."""
     pred, gt = predictions(poses, t_ns, past), poses[:, past:]
     trans = {k: metrics.trans_errors(v, gt).mean(axis=1) for k, v in pred.items()}
     rot = {k: metrics.rot_errors(v, gt).mean(axis=1) for k, v in pred.items()}
     cls = classify(gt, pred["const_vel"])
+    masks = {"all": np.ones(len(cls), bool)} | {c: cls == c for c in CLASSES}
+    if causes is not None:
+        for cause in (*CAUSES, "other"):
+            masks[f"turn: {cause}"] = (cls == "turn") & (causes == cause)
     out = {}
-    for name in ("all", *CLASSES):
-        m = np.ones(len(cls), bool) if name == "all" else cls == name
+    for name, m in masks.items():
         if not m.any():
             continue
         errors = {k: (float(trans[k][m].mean()), float(rot[k][m].mean())) for k in pred}
@@ -144,41 +173,47 @@ def parse_value(text: str):
 
 def measure(opts: SynthOptions, seeds: list[int], cfg: ClipConfig) -> dict:
     """Every seed's world: both baselines over all clips of all seeds, and mean stats."""
-    poses, times, stats = [], [], []
+    poses, times, causes, stats = [], [], [], []
     for seed in seeds:
         world = build_world(replace(opts, seed=seed))
         p, t = world_clips(world, cfg)
         poses.append(p)
         times.append(t)
+        causes.append(future_causes(world, t, cfg.past))
         stats.append(walk_stats(world))
-    by_class = class_errors(np.concatenate(poses), np.concatenate(times), cfg.past)
+    by_class = class_errors(
+        np.concatenate(poses), np.concatenate(times), cfg.past, np.concatenate(causes)
+    )
     mean_stats = {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
     err = by_class.pop("all")["errors"]
+    turn_causes = {k: by_class.pop(k) for k in list(by_class) if k.startswith("turn: ")}
     return {
         "clips": int(sum(len(p) for p in poses)),
         "errors": err,
         "by_class": by_class,
+        "turn_causes": turn_causes,
         "stats": mean_stats,
     }
 
 
-def turn_share_in_range(by_class: dict[str, dict]) -> dict[str, tuple]:
-    """Per row, (L1_trans, L1_rot): the share of turning clips at which the row reaches the
-    top of the paper's range (+25 %), every class keeping its cost and the classes other
-    than steady and turn their share (a share of steady clips moves to turns or back).
-    ``"always"``: the row is below the top at every share; ``"never"``: above it at every
-    share. Where turns cost more than steady clips (every family measured) the row is at
-    or below the top up to that share."""
-    if "steady" not in by_class or "turn" not in by_class:
+def turn_share_in_range(parts: dict[str, dict], turning: str = "turn") -> dict[str, tuple]:
+    """Per row, (L1_trans, L1_rot): the share of the ``turning`` clips at which the row
+    reaches the top of the paper's range (+25 %), where those clips give way to steady
+    ones (or steady ones to them) and every other part keeps its share; each part (disjoint,
+    together all clips: the classes, or the classes with the turning clips by cause) keeps
+    its cost. ``"always"``: the row is below the top at every share; ``"never"``: above it
+    at every share. Where turning clips cost more than steady ones (every family measured)
+    the row is at or below the top up to that share."""
+    if "steady" not in parts or turning not in parts:
         return {}
-    rest = [c for k, c in by_class.items() if k not in ("steady", "turn")]
+    rest = [c for k, c in parts.items() if k not in ("steady", turning)]
     other = sum(c["share"] for c in rest)
     out = {}
     for name, paper in PAPER.items():
         shares = []
         for m in (0, 1):
-            st = by_class["steady"]["errors"][name][m]
-            tu = by_class["turn"]["errors"][name][m]
+            st = parts["steady"]["errors"][name][m]
+            tu = parts[turning]["errors"][name][m]
             fixed = sum(c["share"] * c["errors"][name][m] for c in rest)
             top = 1.25 * paper[m]
             ends = [fixed + st * (1.0 - other), fixed + tu * (1.0 - other)]  # all steady, all turns
@@ -190,6 +225,12 @@ def turn_share_in_range(by_class: dict[str, dict]) -> dict[str, tuple]:
                 shares.append(float((top - ends[0]) / (tu - st)))
         out[name] = tuple(shares)
     return out
+
+
+def by_cause(res: dict) -> dict[str, dict]:
+    """The classes with the turning clips split by cause: disjoint parts of all clips."""
+    parts = {k: c for k, c in res["by_class"].items() if k != "turn"}
+    return parts | res["turn_causes"]
 
 
 def main(argv=None) -> int:
@@ -226,14 +267,19 @@ def main(argv=None) -> int:
         print(f"| {name} | {tr:.3f} | {ro:.3f} | {ptr:.2f} / {pro:.2f} |")
     print("| class of future | share of clips | Const_Vel | Lin_Ext |")
     print("|---|---|---|---|")
-    for name, c in res["by_class"].items():
+    for name, c in {**res["by_class"], **res["turn_causes"]}.items():
         cv, le = c["errors"]["const_vel"], c["errors"]["lin_ext"]
         row = f"| {name} | {100 * c['share']:.0f} % | {cv[0]:.3f} / {cv[1]:.3f} |"
         print(f"{row} {le[0]:.3f} / {le[1]:.3f} |")
     res["turn_share_in_range"] = turn_share_in_range(res["by_class"])
-    for name, shares in res["turn_share_in_range"].items():
-        text = [f if isinstance(f, str) else f"{100 * f:.0f} %" for f in shares]
-        print(f"{name} at the range's top with turning clips at: {text[0]} / {text[1]}")
+    res["route_turn_share_in_range"] = turn_share_in_range(by_cause(res), "turn: route turn")
+    for key, what in (
+        ("turn_share_in_range", "turning"),
+        ("route_turn_share_in_range", "route turn"),
+    ):
+        for name, shares in res[key].items():
+            text = [f if isinstance(f, str) else f"{100 * f:.0f} %" for f in shares]
+            print(f"{name} at the range's top with {what} clips at: {text[0]} / {text[1]}")
     print("| walk | value |")
     print("|---|---|")
     for k, v in res["stats"].items():

@@ -176,3 +176,29 @@ def test_oracle_without_synthetic_recordings_is_a_clear_error(small_bench, tmp_p
     assert res.exit_code != 0
     assert "oracle:RECORDINGS_DIR or --people synthetic:RECORDINGS_DIR" in res.output
     assert not (tmp_path / "e").exists()
+
+
+def test_calibration_bench_names_route_turns_the_cause_of_sharp_turns():
+    from and_dataset.clips.segment import ClipConfig
+    from and_dataset.synthetic.options import replace
+
+    empty = {
+        "scene__lane_walkers_per_100m": 0.0,
+        "scene__crowd_per_100m2": 0.0,
+        "scene__timed_crossers": 0.0,
+        "scene__planters_per_100m": 0.0,
+    }
+    opts = with_preset(SynthOptions(seed=301, duration_s=60.0, image_size=32), "human-corners")
+    world = build_world(replace(opts, **empty))
+    poses, t_ns = walker_calibration.world_clips(world, ClipConfig())
+    causes = walker_calibration.future_causes(world, t_ns, 8)
+    # the heading of travel on the ground plane (canonical X, Z) from the last past step to
+    # the end of the future: with nobody about and nothing in the lanes, only the route's
+    # corners and U-turns turn the walker by more than 60 degrees
+    xz = poses[:, 7:, :, 3][..., [0, 2]]
+    a, b = xz[:, 1] - xz[:, 0], xz[:, -1] - xz[:, -2]
+    cos = (a * b).sum(1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+    sharp = cos < np.cos(np.radians(60))
+    assert sharp.sum() >= 5
+    assert set(causes[sharp]) == {"route turn"}
+    assert not set(causes) & {"people", "obstacle detour"}
