@@ -167,3 +167,41 @@ def test_a_refusal_names_a_holder_caught_before_its_line(tmp_path):
     finally:
         p.kill()
         p.wait()
+
+
+@pytest.mark.parametrize("how", ["hard link", "a file of its own"])
+def test_a_users_file_at_the_lock_name_is_never_written(tmp_path, how):
+    """A regular file at ``.<name>.lock`` that is not a lock this toolkit left (a hard link
+    to a user's file, or a user's own file there) is refused, its bytes unchanged."""
+    from and_dataset.core.errors import OutputError
+    from and_dataset.core.locks import hold
+
+    out = tmp_path / "ds"
+    user = tmp_path / "user.txt"
+    user.write_text("my notes\n")
+    if how == "hard link":
+        os.link(user, lock_path(out))
+    else:
+        lock_path(out).write_text("my notes\n")
+    with pytest.raises(OutputError, match="a file of yours where the lock of this --out belongs"):
+        with hold(out):
+            pass
+    assert user.read_text() == "my notes\n" and lock_path(out).read_text() == "my notes\n"
+    # an empty file (a holder killed before it wrote its line) is a lock left behind
+    lock_path(out).unlink()
+    lock_path(out).write_text("")
+    with hold(out):
+        assert json.loads(lock_path(out).read_text())["pid"] == os.getpid()
+
+
+def test_a_dangling_link_at_the_work_marker_is_not_followed(tmp_path):
+    from and_dataset.core.atomic import INGESTED, WORK_MARKER, mark_container
+    from and_dataset.core.errors import OutputError
+
+    work = tmp_path / "work"
+    work.mkdir()
+    target = tmp_path / "planted.json"
+    (work / WORK_MARKER).symlink_to(target)
+    with pytest.raises(OutputError, match="is a symlink or not a regular file"):
+        mark_container(work, INGESTED)
+    assert not target.exists()

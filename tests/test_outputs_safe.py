@@ -157,6 +157,11 @@ def test_ingest(site):
     code, out = invoke(*args[:-2], "--frame-workers", "1", "--jpeg-quality", "80", "--out", "work")
     assert_refused(code, out, "other parameters (jpeg_quality 90 -> 80)", "--overwrite")
     assert tree_digest(site / "work" / "walk") == before
+    (site / "work" / "walk" / "my_labels.csv").write_text("the user's labels")
+    code, out = invoke(*args, "--jpeg-quality", "80", "--out", "work", "--overwrite")
+    assert_refused(code, out, "holds my_labels.csv, which this toolkit did not write")
+    (site / "work" / "walk" / "my_labels.csv").unlink()
+    assert tree_digest(site / "work" / "walk") == before
     code, out = invoke(*args, "--jpeg-quality", "80", "--out", "work", "--overwrite")
     assert code == 0 and out.startswith("ingested"), out
     assert tree_digest(site / "work" / "walk") != before
@@ -187,9 +192,12 @@ def test_blur_images(site):
     assert code == 0 and (site / "blurred" / "a.jpg").is_file(), out
     code, out = invoke("blur", "--image", photos, "--out", site / "blurred", "--no-progress")
     assert_refused(code, out, "use --overwrite")
-    code, out = invoke(
-        "blur", "--image", photos, "--out", site / "blurred", "--no-progress", "--overwrite"
-    )
+    (site / "blurred" / "my_edit.txt").write_text("the user's edit")
+    again = ["blur", "--image", photos, "--out", site / "blurred", "--no-progress", "--overwrite"]
+    code, out = invoke(*again)
+    assert_refused(code, out, "holds my_edit.txt, which this toolkit did not write")
+    (site / "blurred" / "my_edit.txt").unlink()
+    code, out = invoke(*again)
     assert code == 0, out
     assert (mine / "sentinel.txt").is_file() and image.read_bytes() == original
 
@@ -215,10 +223,20 @@ def test_segment(site):
         assert_refused(code, output, needle)
     assert {p: tree_digest(p) for p in (work, ds)} == kept
     assert (site / "mine" / "sentinel.txt").is_file()
-    (ds / "meta" / "old-note.txt").write_text("made by the old build")
+    # a file of the user's inside the old dataset: --overwrite replaces nothing
+    (ds / "NOTES.md").write_text("the user's notes")
+    (ds / "mywork").mkdir()
+    (ds / "mywork" / "a.py").write_text("print('mine')")
+    for extra in ("NOTES.md", "mywork/a.py"):
+        code, output = invoke(*args, ds, "--overwrite")
+        assert_refused(code, output, f"holds {extra}, which this toolkit did not write")
+        assert (ds / extra).is_file() and (ds / "meta" / "info.json").is_file()
+        (ds / extra).unlink()
+    # a file the old build wrote (a shard this one does not make) goes with the old dataset
+    (ds / "shards" / "00099.clips.parquet").write_text("made by the old build")
     code, output = invoke(*args, ds, "--overwrite")
     assert code == 0, output
-    assert not (ds / "meta" / "old-note.txt").exists() and not list(site.glob(".ds.*"))
+    assert not (ds / "shards" / "00099.clips.parquet").exists() and not list(site.glob(".ds.*"))
 
 
 def test_export(site):

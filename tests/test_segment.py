@@ -392,3 +392,90 @@ def test_a_recording_too_short_for_one_clip_is_explained(work, tmp_path):
         "(0.40 s)\n"
     )
     assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "words"),
+    [
+        ("name", "../../user/notes", "name holds a path separator"),
+        ("name", ".hidden", "name starts with '.'"),
+        ("split", "bogus", "split must be one of train, val, test, got 'bogus'"),
+    ],
+)
+def test_an_edited_recording_name_or_split_is_refused(work, tmp_path, field, value, words):
+    """A recording's name becomes file names in the dataset (points/<name>.parquet): an
+    edited manifest naming it ../../user/notes must not write over the user's notes."""
+    import json
+    import shutil
+
+    copy = tmp_path / "work"
+    shutil.copytree(work, copy)
+    manifest = copy / "aea_recording" / "manifest.json"
+    data = json.loads(manifest.read_text())
+    data[field] = value
+    manifest.write_text(json.dumps(data))
+    out = tmp_path / "a" / "ds"
+    (tmp_path / "a" / "user").mkdir(parents=True)
+    notes = tmp_path / "a" / "user" / "notes.parquet"  # where points/../../user/notes lands
+    notes.write_text("user text\n")
+    args = ["segment", str(copy), "--out", str(out), "--past", "2", "--future", "2"]
+    args += ["--step", "0.05", "--stride", "0.05", "--quiet", "--allow-unblurred"]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 1 and words in r.stderr, r.output
+    assert "manifest.json" in r.stderr and "Traceback" not in r.output
+    assert notes.read_text() == "user text\n" and not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("line", "words"),
+    [
+        ('name = "../../elsewhere"', "entry 1: name holds a path separator"),
+        ('split = "bogus"', "entry 1: split must be one of train, val, test, got 'bogus'"),
+    ],
+)
+def test_a_manifest_entry_with_a_climbing_name_or_unknown_split_is_refused(tmp_path, line, words):
+    from and_dataset.core.errors import InputError
+    from and_dataset.sources.manifest import read_manifest
+
+    (tmp_path / "rec").mkdir()
+    m = tmp_path / "m.toml"
+    m.write_text(f'[[recording]]\nfolder = "rec"\nlocation = "here"\n{line}\n')
+    with pytest.raises(InputError, match=words):
+        read_manifest(m)
+
+
+@pytest.mark.parametrize("column", ["goal", "world_T_canon"])
+def test_a_nan_in_a_clips_geometry_is_caught(dataset, tmp_path, column):
+    """NaN compares false with every tolerance: a clip whose goal or canonical frame is NaN
+    must fail validation, not pass it."""
+    import pyarrow as pa
+
+    from and_dataset.core.provenance import sha256_file
+
+    ds = _copy(dataset, tmp_path)
+    path = ds / "shards" / "00000.clips.parquet"
+    table = pq.read_table(path)
+    width = 3 if column == "goal" else 16
+    values = fixed_to_numpy(table[column], (width,)).copy()
+    values[0, 0] = np.nan
+    col = pa.FixedSizeListArray.from_arrays(pa.array(values.ravel()), width)
+    i = table.schema.get_field_index(column)
+    pq.write_table(table.set_column(i, table.schema.field(column), col), path)
+    files = json.loads((ds / "meta" / "shards.json").read_text())
+    for f in files:
+        if f["file"] == "shards/00000.clips.parquet":
+            f["bytes"], f["sha256"] = path.stat().st_size, sha256_file(path)
+    (ds / "meta" / "shards.json").write_text(json.dumps(files))
+    report = validate_dataset(ds)
+    assert report.failed_class == "geometry", (report.failed_class, report.problems)
+    assert report.problems[0].startswith(table["clip_id"][0].as_py())
+
+
+def test_a_manifest_path_with_a_nul_is_one_line(tmp_path):
+    from and_dataset.core.errors import InputError
+    from and_dataset.sources.manifest import read_manifest
+
+    m = tmp_path / "m.toml"
+    m.write_text('[[recording]]\nfolder = "a\\u0000b"\nlocation = "here"\n')
+    with pytest.raises(InputError, match="entry 1: folder holds a NUL character"):
+        read_manifest(m)

@@ -84,7 +84,12 @@ def decode_file(path: str) -> tuple[bytes, np.ndarray]:
         raise InputError("image file not found", path) from exc
     except OSError as exc:
         raise InputError(f"cannot read the image file ({exc.strerror})", path) from exc
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if not data:
+        raise InputError("image file is empty (0 bytes)", path)
+    try:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        image = None
     if image is None or image.dtype != np.uint8:
         raise InputError("not an 8-bit image OpenCV can decode", path)
     return data, image

@@ -22,11 +22,14 @@ from and_dataset.blur.engine import TMP_SUFFIX, Engine, FrameJob, FrameOutcome
 from and_dataset.blur.records import (
     LOG_VERSION,
     append_records,
+    blur_folder,
+    end_torn_line,
     read_blur_records,
     stored_frames,
     summary_path,
 )
 from and_dataset.core.errors import InputError, OutputError
+from and_dataset.core.locks import hold
 from and_dataset.core.provenance import sha256_file
 from and_dataset.core.safe_files import write_atomic
 from and_dataset.core.version import __version__
@@ -96,8 +99,17 @@ def _remove_stale_temporaries(recording: Path, files: list[str]) -> None:
 def blur_recording(
     recording: Path | str, engine: Engine, cfg: BlurConfig, progress: bool = True
 ) -> RecordingBlurResult:
-    """Blur every stored frame of one ingested recording that is not blurred yet."""
-    recording = Path(recording)
+    """Blur every stored frame of one ingested recording that is not blurred yet, holding
+    the recording's lock (a second writer of it refuses, whichever folder it was given)."""
+    with hold(recording, "recording"):
+        blur_folder(recording, make=False)  # a link planted there: refused, nothing written
+        end_torn_line(recording)  # a crash's cut record: the next one starts a line
+        return _blur_recording(Path(recording), engine, cfg, progress)
+
+
+def _blur_recording(
+    recording: Path, engine: Engine, cfg: BlurConfig, progress: bool
+) -> RecordingBlurResult:
     start = time.perf_counter()
     indices, files = stored_frames(recording)
     file_of = dict(zip(indices, files, strict=True))
@@ -171,8 +183,8 @@ def write_summary(
         "utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "complete": len(latest) == len(indices),
     }
+    blur_folder(recording)
     path = summary_path(recording)
-    path.parent.mkdir(exist_ok=True)
     try:
         write_atomic(path, json.dumps(summary, indent=2).encode())
     except OSError as exc:

@@ -12,8 +12,10 @@ of the file now on disk: a re-ingested (new, unblurred) file does not match.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import stat
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +24,7 @@ import pyarrow.parquet as pq
 
 from and_dataset.core.errors import InputError
 from and_dataset.core.provenance import sha256_file
+from and_dataset.core.safe_files import refuse_link
 from and_dataset.core.untrusted import check_listed_files
 
 BLUR_DIR = "blur"
@@ -102,15 +105,83 @@ def read_blur_records(recording: Path | str) -> dict[int, BlurRecord]:
     return records
 
 
+def blur_folder(recording: Path | str, make: bool = True) -> Path:
+    """``<recording>/blur`` (made if absent, with ``make``); a symlink or anything but a
+    folder there, or at the log or summary inside, is refused by name, never followed."""
+    folder = Path(recording) / BLUR_DIR
+    _refuse_unless(folder, stat.S_ISDIR, "the blur log folder")
+    if make:
+        folder.mkdir(exist_ok=True)
+    _refuse_unless(folder / LOG_NAME, stat.S_ISREG, "the blur log")
+    _refuse_unless(folder / SUMMARY_NAME, stat.S_ISREG, "the blur summary")
+    return folder
+
+
+def _refuse_unless(path: Path, is_kind, what: str) -> None:
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return
+    if stat.S_ISLNK(mode) or not is_kind(mode):
+        raise refuse_link(path, what)
+
+
+def _open_log(path: Path, flags: int) -> int | None:
+    """A descriptor of the regular file ``path``, never through a link and never blocking
+    on a FIFO; None when ``path`` is absent and ``flags`` do not create it."""
+    try:
+        fd = os.open(path, flags | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        if exc.errno in (errno.ELOOP, errno.ENXIO, errno.EISDIR):
+            raise refuse_link(path, "the blur log") from None
+        raise
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise refuse_link(path, "the blur log")
+    return fd
+
+
 def append_records(recording: Path | str, records: Iterable[dict]) -> None:
     """Append JSON records and flush them to disk (before the blurred files replace frames)."""
-    path = log_path(recording)
-    path.parent.mkdir(exist_ok=True)
+    path = blur_folder(recording) / LOG_NAME
     text = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records)
-    with path.open("a", encoding="utf-8") as fh:
-        fh.write(text)
+    fd = _open_log(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
+    with os.fdopen(fd, "ab") as fh:
+        fh.write(text.encode("utf-8"))
         fh.flush()
         os.fsync(fh.fileno())
+
+
+def end_torn_line(recording: Path | str) -> None:
+    """A last line a crash cut short (no newline) is dropped, so that the next record
+    starts a line of its own; one that is a whole record only gets its newline. For a
+    writer holding the recording's lock; earlier lines are left as they are."""
+    fd = _open_log(log_path(recording), os.O_RDWR)
+    if fd is None:
+        return
+    try:
+        size = os.fstat(fd).st_size
+        start = size
+        while start > 0:  # back to the last newline, a block at a time
+            offset = max(0, start - (1 << 16))
+            block = os.pread(fd, start - offset, offset)
+            if (nl := block.rfind(b"\n")) >= 0:
+                start = offset + nl + 1
+                break
+            start = offset
+        tail = os.pread(fd, size - start, start)
+        if not tail:
+            return
+        try:
+            BlurRecord.from_json(json.loads(tail))
+            os.pwrite(fd, b"\n", size)
+        except (ValueError, KeyError, TypeError, RecursionError):
+            os.ftruncate(fd, start)  # its frame was never replaced: blurred again
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def stored_frames(recording: Path | str) -> tuple[list[int], list[str]]:

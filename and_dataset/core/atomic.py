@@ -10,6 +10,7 @@ an old one is moved aside and deleted only once the new one is in place.
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import json
 import os
 import shutil
@@ -19,6 +20,7 @@ from pathlib import Path
 
 from and_dataset.core.errors import OutputError
 from and_dataset.core.locks import hold
+from and_dataset.core.safe_files import refuse_link, write_atomic
 
 
 @dataclass(frozen=True)
@@ -27,6 +29,28 @@ class OutputKind:
 
     name: str  # "an AND dataset", as in "exists and is not an AND dataset"
     owns: Callable[[Path], bool]
+    # the paths (fnmatch patterns, relative, "/"-separated) of every file an output of this
+    # kind holds: --overwrite refuses an earlier output holding anything else (a file its
+    # user put there); () for kinds that do not say
+    files: tuple[str, ...] = ()
+
+
+def foreign_file(folder: Path, kind: OutputKind) -> str | None:
+    """The first file (or link) in ``folder`` that no pattern of ``kind.files`` covers,
+    relative to it; None when every one is the kind's own (or the kind lists none). A
+    toolkit's temporary (``.<name>.tmp``) counts as its own."""
+    if not kind.files:
+        return None
+    for root, dirs, names in os.walk(folder):  # links are listed, never followed
+        dirs.sort()
+        base = Path(root).relative_to(folder)
+        for name in sorted(names) + [d for d in dirs if (Path(root) / d).is_symlink()]:
+            rel = (base / name).as_posix()
+            if name.startswith(".") and name.endswith(".tmp"):
+                continue
+            if not any(fnmatch.fnmatchcase(rel, pattern) for pattern in kind.files):
+                return rel
+    return None
 
 
 def json_field(relpath: str, key: str, value: str) -> Callable[[Path], bool]:
@@ -44,9 +68,23 @@ def json_field(relpath: str, key: str, value: str) -> Callable[[Path], bool]:
 
 # The kinds, each recognised by the manifest its own command writes last.
 INGESTED = OutputKind(
-    "an ingested recording", json_field("manifest.json", "format", "and-ingested")
+    "an ingested recording",
+    json_field("manifest.json", "format", "and-ingested"),
+    files=(
+        "manifest.json",
+        "camera.json",
+        "frames.parquet",
+        "points.parquet",
+        "frames/*",
+        "depth/*",
+        "blur/*",
+    ),
 )
-DATASET = OutputKind("an AND dataset", json_field("meta/info.json", "format", "and-dataset"))
+DATASET = OutputKind(
+    "an AND dataset",
+    json_field("meta/info.json", "format", "and-dataset"),
+    files=("meta/*.json", "schemas/*.json", "shards/*.parquet", "points/*.parquet"),
+)
 EXPORT = OutputKind("an AND export", json_field("export.json", "format", "and-export"))
 # The "generator" tag of a synthetic recording's scene.json: a format tag that recordings on
 # disk carry (the generator's module path when the format was made), not an import path.
@@ -57,7 +95,17 @@ SYNTHETIC = OutputKind(
 )
 DEMO = OutputKind("an and-build demo output", json_field("demo.json", "format", "and-demo"))
 BLURRED_IMAGES = OutputKind(
-    "a folder of blurred images", json_field(".and-blur.json", "format", "and-blurred-images")
+    "a folder of blurred images",
+    json_field(".and-blur.json", "format", "and-blurred-images"),
+    # its marker and the blurred images (blur.images.IMAGE_EXTENSIONS, either case)
+    files=(
+        ".and-blur.json",
+        *(
+            f"*.{e}"
+            for x in ("jpg", "jpeg", "png", "bmp", "tif", "tiff", "webp")
+            for e in (x, x.upper())
+        ),
+    ),
 )
 PEOPLE = OutputKind("a people annotation", json_field("people.json", "format", "and-people"))
 WORK_MARKER = ".and-work.json"
@@ -133,6 +181,13 @@ def check_output(
         )
     if not overwrite:
         raise OutputError(f"{kind.name} is already here; use --overwrite to replace it", out)
+    foreign = foreign_file(out, kind)
+    if foreign is not None:
+        raise OutputError(
+            f"holds {foreign}, which this toolkit did not write; nothing was replaced: move it "
+            f"out of the folder or choose another {option}",
+            out,
+        )
 
 
 def check_container(
@@ -163,8 +218,11 @@ def mark_container(folder: Path, kind: OutputKind) -> None:
     try:
         folder.mkdir(parents=True, exist_ok=True)
         marker = folder / WORK_MARKER
+        if marker.is_symlink() or (marker.exists() and not marker.is_file()):
+            raise refuse_link(marker, "its work-folder marker")
         if not marker.exists():
-            marker.write_text(json.dumps({"format": "and-work", "holds": kind.name}) + "\n")
+            record = json.dumps({"format": "and-work", "holds": kind.name}) + "\n"
+            write_atomic(marker, record.encode())  # never through a link planted meanwhile
     except OSError as exc:
         raise OutputError(f"output folder is not writable ({exc.strerror})", folder) from exc
 

@@ -12,6 +12,32 @@ import numpy as np
 
 from and_dataset.core.errors import AndError, InputError
 
+SPLITS = ("train", "val", "test")  # a recording's own split, when it has one
+MAX_NAME = 200
+
+
+def name_problem(name: str) -> str | None:
+    """Why ``name`` cannot name a recording (None: it can). Names become file and folder
+    names inside outputs (``points/<name>.parquet``, ``<work>/<name>/``), so a name is one
+    path component that cannot climb out of its folder or hide as a build's own file."""
+    if not name:
+        return "is empty"
+    if any(c in name for c in "/\\\0"):
+        return "holds a path separator or NUL; a recording name is one folder name"
+    if name.startswith("."):
+        return "starts with '.' (names beginning so are the toolkit's own files)"
+    if len(name) > MAX_NAME:
+        return f"is longer than {MAX_NAME} characters"
+    return None
+
+
+def split_problem(split) -> str | None:
+    """Why ``split`` cannot be a recording's own split (None: it can; None is no split)."""
+    if split is None or split in SPLITS:
+        return None
+    return f"must be one of {', '.join(SPLITS)}, got {split!r}"
+
+
 COUNTS = ("past", "future")  # T1, T2: frames, at least 1 each
 CLIP_OPTIONS = {"step_s": "--step", "stride_s": "--stride", "tolerance": "--step-tolerance"}
 

@@ -127,6 +127,22 @@ def open_lock_file(path: Path, folder, option: str) -> int:
     raise OutputError(f"cannot create the lock of this {option}", path)
 
 
+def _left_lock(fd: int) -> bool:
+    """Whether the open file is a lock a command of this toolkit left (empty: killed before
+    it wrote its line; or its holder line), with no other name (a hard link to a user's
+    file is not a lock, whatever it holds)."""
+    if os.fstat(fd).st_nlink != 1:
+        return False
+    data = os.pread(fd, 4097, 0)
+    if not data.strip():
+        return True
+    try:
+        info = json.loads(data)
+    except ValueError:
+        return False
+    return isinstance(info, dict) and {"command", "pid", "host", "started"} <= set(info)
+
+
 def _acquire(path: Path, folder, option: str) -> int:
     """The open, locked lock file (checked to still be the file at ``path``)."""
     while True:
@@ -147,6 +163,14 @@ def _acquire(path: Path, folder, option: str) -> int:
         if same:  # not a file its holder unlinked while we opened it
             break
         os.close(fd)
+    if not _left_lock(fd):  # checked under the flock: no holder is writing its line now
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+        raise OutputError(
+            f"is a file of yours where the lock of this {option} belongs (not a lock this "
+            "toolkit left); not changed: move it away",
+            path,
+        )
     info = {
         "command": _command(),
         "pid": os.getpid(),

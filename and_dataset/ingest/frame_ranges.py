@@ -16,10 +16,15 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from and_dataset.core.atomic import PARTIAL_MARK
+from and_dataset.core.errors import AndError
 from and_dataset.ingest.frame_pipeline import write_frame
 from and_dataset.sources.jpeg import Decode
 
 RANGE_FRAMES = 256  # kept frames per range: ~14 s of work with fused blur at ~55 ms/frame
+# In a build folder whose recording failed or whose run was stopped (Ctrl-C): every range
+# writing into it stops before its next frame, so the driver can remove it whole.
+STOP_MARK = ".and-stop"
 
 
 @dataclass(frozen=True)
@@ -111,8 +116,26 @@ def run_range(r: FrameRange) -> RangeDone:
     if fused is not None and threads and not fused.spec.threads:
         fused = replace(fused, spec=replace(fused.spec, threads=threads))
     blurrer = fused.build() if fused is not None else None  # once per process
-    out = [
-        write_frame(Path(path), r.decode.frame(frames, i), undistort, r.quality, blurrer, i)
-        for i, path in zip(r.indices, r.paths, strict=True)
-    ]
+    build = Path(r.paths[0]).parent.parent  # paths are <build>/frames/NNNNNN.jpg
+    out = []
+    for i, path in zip(r.indices, r.paths, strict=True):
+        if stopped(build):  # never a frame into a folder its driver is removing
+            raise AndError(f"{r.label}: its build was stopped before the range finished", build)
+        out.append(
+            write_frame(Path(path), r.decode.frame(frames, i), undistort, r.quality, blurrer, i)
+        )
     return RangeDone(r.recording, r.first, out)
+
+
+def stop_build(build: Path) -> None:
+    """Have every range still writing into build folder ``build`` stop at its next frame."""
+    try:
+        (Path(build) / STOP_MARK).touch()
+    except OSError:
+        pass  # the folder is gone already: nothing can be written into it
+
+
+def stopped(build: Path) -> bool:
+    """True once ``build`` was stopped or is no longer a build folder being written."""
+    build = Path(build)
+    return (build / STOP_MARK).exists() or not (build / PARTIAL_MARK).is_file()

@@ -13,7 +13,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from and_dataset.core.atomic import DATASET
-from and_dataset.core.checks import check_frame_clock
+from and_dataset.core.checks import check_frame_clock, name_problem, split_problem
 from and_dataset.core.depth_png import DEPTH_DIR, DEPTH_FILE_COLUMN
 from and_dataset.core.errors import InputError
 from and_dataset.core.untrusted import check_listed_files
@@ -217,6 +217,12 @@ def _check_manifest(manifest: dict, path: Path) -> None:
         bad.append("counts.frames_in_stream")
     if bad:
         raise InputError(f"damaged: {', '.join(bad)} missing or of the wrong type", path)
+    for field, problem in (
+        ("name", name_problem(manifest["name"])),
+        ("split", split_problem(manifest.get("split"))),
+    ):
+        if problem:
+            raise InputError(f"damaged: {field} {problem}", path)
 
 
 def _check_camera(camera: dict, path: Path) -> None:

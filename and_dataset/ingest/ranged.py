@@ -23,6 +23,7 @@ from and_dataset.ingest.frame_ranges import (
     RangeDone,
     plan_ranges,
     run_range,
+    stop_build,
 )
 from and_dataset.ingest.recording import (
     IngestConfig,
@@ -102,7 +103,10 @@ def ingest_in_ranges(
             done = _range_done(builds, tasks[n], outcome)
             if done is not None:
                 results[tasks[n].recording] = done
-    finally:  # an interrupt or a bug: no build folder is left behind
+    except BaseException:  # an interrupt or a bug: the ranges still writing stop first
+        _stop(builds, executor, sys.exc_info())
+        raise
+    finally:  # no build folder is left behind
         if bar is not None:
             bar.close()
         why = sys.exc_info()[1] or AndError("stopped")
@@ -112,12 +116,23 @@ def ingest_in_ranges(
     return [results[k] for k in range(len(entries))]
 
 
+def _stop(builds: dict[int, _Build], executor, exc_info) -> None:
+    """Stop every range still writing into a build folder before the folders are removed:
+    each folder is marked stopped (its ranges end before their next frame) and the executor
+    closed (a local pool drops the ranges not started and waits for the running ones)."""
+    for b in builds.values():
+        if b.context is not None:
+            stop_build(b.tmp)
+    executor.__exit__(*exc_info)
+
+
 def _range_done(builds: dict[int, _Build], r, outcome) -> Result | None:
     """Note one range's outcome; the recording's result once it was its last range."""
     b = builds[r.recording]
     b.left -= 1
     if outcome.error is not None and b.error is None:
         b.error = f"{r.label}: {outcome.error}"
+        stop_build(b.tmp)  # its other ranges need not finish: the recording has failed
     elif outcome.error is None:
         b.done.append(outcome.value)
     if b.left > 0:

@@ -32,6 +32,7 @@ from and_dataset.core.atomic import (
     mark_container,
     restore_aside,
 )
+from and_dataset.core.checks import name_problem
 from and_dataset.core.errors import AndError, InputError, OutputError
 from and_dataset.core.safe_files import create_exclusive
 from and_dataset.geometry.camera import (
@@ -187,6 +188,9 @@ def _prepare_output(out_root: Path, name: str, inputs) -> Path:
     """``out_root/name``, after checking early that ``out_root`` is a work folder apart
     from the inputs and can be written."""
     out_root = Path(out_root)
+    problem = name_problem(name)
+    if problem:
+        raise InputError(f"recording name {name!r} {problem}", out_root)
     check_container(out_root, INGESTED, inputs)
     mark_container(out_root, INGESTED)
     try:

@@ -179,22 +179,22 @@ def _clip_geometry(P, W, world_T_camera, gravity, goal, anchor) -> list[str]:
     composed = W[None] @ P
     dt = np.linalg.norm(composed[:, :3, 3] - world_T_camera[:, :3, 3], axis=1)
     dR = _deg(geodesic_angle(np.swapaxes(composed[:, :3, :3], 1, 2) @ world_T_camera[:, :3, :3]))
-    if dt.max() > POSE_TOL_M or dR.max() > ANGLE_TOL_DEG:
-        k = int(np.argmax(dt + dR))
+    if not (dt.max() <= POSE_TOL_M and dR.max() <= ANGLE_TOL_DEG):  # NaN fails too
+        k = int(np.argmax(np.nan_to_num(dt + dR, nan=np.inf)))
         why.append(
             f"world_T_canon @ canon_T_camera differs from the frames' world_T_camera "
             f"(frame {k}: {dt[k]:.3g} m, {dR[k]:.3g} deg)"
         )
     up = -gravity[anchor] / np.linalg.norm(gravity[anchor])
     tilt = _deg(np.arccos(np.clip(W[:3, 1] @ up, -1, 1)))
-    if tilt > ANGLE_TOL_DEG:
+    if not tilt <= ANGLE_TOL_DEG:
         why.append(f"canonical Y axis is {tilt:.3g} deg from up (against gravity)")
     view = P[anchor, :3, 2]
     heading = _deg(np.arctan2(view[0], view[2]))
-    if abs(heading) > ANGLE_TOL_DEG:
+    if not abs(heading) <= ANGLE_TOL_DEG:
         why.append(f"anchor heading is {heading:.3g} deg, expected 0")
     miss = np.linalg.norm(goal - P[-1, :3, 3])
-    if miss > POSE_TOL_M:
+    if not miss <= POSE_TOL_M:
         why.append(f"goal is {miss:.3g} m from the last future translation")
     return why
 

@@ -35,52 +35,94 @@ from and_dataset.sources.recording import Recording
 RAY_DEPTH_DIR = "depth"  # rgb/depth/NNNNNN.png: ray distance per fisheye pixel, mm
 
 
-def calibration_from_json(path: Path):
-    """A projectaria-tools ``CameraCalibration`` from ``calibration.json``."""
-    try:
-        spec = json.loads(Path(path).read_text())
-        if spec["model"] != "FISHEYE624":
-            raise InputError(f"camera model {spec['model']} is not FISHEYE624", path)
-        T = np.asarray(spec["device_T_camera"], dtype=np.float64)
-        return pa_calibration.CameraCalibration(
-            spec.get("label", "camera-rgb"),
-            pa_calibration.CameraModelType.FISHEYE624,
-            np.asarray(spec["params"], dtype=np.float64),
-            SE3.from_matrix(T),
-            int(spec["width"]),
-            int(spec["height"]),
-            spec.get("valid_radius"),
-            float(spec["max_solid_angle"]),
-            spec.get("serial", "synthetic"),
-        )
-    except (OSError, ValueError, KeyError, TypeError, RecursionError) as exc:
-        raise InputError(f"cannot read camera calibration ({exc})", path) from exc
+FISHEYE624_PARAMS = 15  # f, cx, cy, k0..k5, p0, p1, s0..s3 (one focal length)
+FINITE = "holds values that are not finite numbers"
 
 
-def device_T_cpf_from_json(path: Path) -> np.ndarray:
-    """The (4, 4) ``device_T_cpf`` of ``calibration.json``: ingest turns frames upright by it."""
+def _read_spec(path: Path) -> dict:
     try:
         spec = json.loads(Path(path).read_text())
     except (OSError, ValueError, RecursionError) as exc:
         raise InputError(f"cannot read camera calibration ({exc})", path) from exc
     if not isinstance(spec, dict):
         raise InputError("camera calibration is not a JSON object", path)
+    return spec
+
+
+def _rigid(spec: dict, key: str, path: Path) -> np.ndarray:
+    """``spec[key]`` as a (4, 4) rotation plus translation, checked before any use."""
+    try:
+        T = np.asarray(spec[key], dtype=np.float64)
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"{key} is not a 4x4 matrix ({exc})", path) from exc
+    if T.shape != (4, 4):
+        raise InputError(f"{key} must be a rigid 4x4 matrix, got shape {T.shape}", path)
+    if not np.isfinite(T).all():
+        raise InputError(f"{key} {FINITE}", path)
+    R = T[:3, :3]
+    rotation = np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0
+    if not rotation or not np.allclose(T[3], [0, 0, 0, 1]):
+        raise InputError(f"{key} is not a rotation plus translation", path)
+    return T
+
+
+def _params(spec: dict, path: Path) -> np.ndarray:
+    """The FISHEYE624 projection parameters: exactly 15 finite numbers, focal positive."""
+    params = np.asarray(spec["params"], dtype=np.float64)  # ValueError: not numbers
+    if params.shape != (FISHEYE624_PARAMS,):
+        raise InputError(
+            f"params holds {params.size} values, FISHEYE624 needs {FISHEYE624_PARAMS} "
+            "(f, cx, cy, k0-k5, p0, p1, s0-s3)",
+            path,
+        )
+    if not np.isfinite(params).all():
+        raise InputError(f"params {FINITE}", path)
+    if params[0] <= 0:
+        raise InputError(f"params: the focal length must be positive, got {params[0]:g}", path)
+    return params
+
+
+def calibration_from_json(path: Path):
+    """A projectaria-tools ``CameraCalibration`` from ``calibration.json`` (every field
+    checked here: projectaria-tools would fail later, or give black frames for NaN)."""
+    spec = _read_spec(path)
+    try:
+        if spec["model"] != "FISHEYE624":
+            raise InputError(f"camera model {spec['model']} is not FISHEYE624", path)
+        params = _params(spec, path)
+        T = _rigid(spec, "device_T_camera", path)
+        width, height = int(spec["width"]), int(spec["height"])
+        radius, solid = spec.get("valid_radius"), float(spec["max_solid_angle"])
+        radius = None if radius is None else float(radius)
+        if width <= 0 or height <= 0:
+            raise InputError(f"width and height must be positive, got {width}x{height}", path)
+        if not all(np.isfinite(x) for x in (solid, 0.0 if radius is None else radius)):
+            raise InputError(f"valid_radius or max_solid_angle {FINITE}", path)
+        return pa_calibration.CameraCalibration(
+            spec.get("label", "camera-rgb"),
+            pa_calibration.CameraModelType.FISHEYE624,
+            params,
+            SE3.from_matrix(T),
+            width,
+            height,
+            radius,
+            solid,
+            spec.get("serial", "synthetic"),
+        )
+    except (ValueError, KeyError, TypeError, OverflowError, RuntimeError) as exc:
+        raise InputError(f"cannot read camera calibration ({exc})", path) from exc
+
+
+def device_T_cpf_from_json(path: Path) -> np.ndarray:
+    """The (4, 4) ``device_T_cpf`` of ``calibration.json``: ingest turns frames upright by it."""
+    spec = _read_spec(path)
     if "device_T_cpf" not in spec:
         raise InputError(
             "no device_T_cpf (the device's central pupil frame, needed to turn frames "
             "upright); add it (projectaria-tools get_transform_device_cpf) or rerun synth",
             path,
         )
-    try:
-        T = np.asarray(spec["device_T_cpf"], dtype=np.float64)
-    except (ValueError, TypeError) as exc:
-        raise InputError(f"device_T_cpf is not a 4x4 matrix ({exc})", path) from exc
-    if T.shape != (4, 4) or not np.allclose(T[3], [0, 0, 0, 1]):
-        raise InputError(f"device_T_cpf must be a rigid 4x4 matrix, got shape {T.shape}", path)
-    R = T[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-        raise InputError("device_T_cpf is not a rotation plus translation", path)
-    return T
+    return _rigid(spec, "device_T_cpf", path)
 
 
 class FolderFrames:
@@ -91,8 +133,11 @@ class FolderFrames:
         table = self.path / "frames.csv"
         if not table.is_file():
             raise InputError("frame list not found", table)
-        with table.open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
+        try:
+            with table.open(newline="", encoding="utf-8") as fh:
+                rows = list(csv.DictReader(fh))
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:  # binary or damaged
+            raise InputError(f"frame list is not a readable CSV file ({exc})", table) from exc
         try:
             self.indices = np.array([int(r["index"]) for r in rows], dtype=np.int64)
             self.t_ns = np.array([int(r["t_ns"]) for r in rows], dtype=np.int64)

@@ -48,7 +48,12 @@ def reduced_size(size: tuple[int, int], scale: int) -> tuple[int, int]:
 def decode_jpeg(data, scale: int = 1) -> np.ndarray | None:
     """(H', W', 3) uint8 RGB of JPEG bytes at 1/``scale`` size; None if not decodable."""
     buf = np.frombuffer(data, np.uint8) if isinstance(data, bytes | bytearray) else data
-    return cv2.imdecode(buf, _FLAGS[scale])
+    if buf.size == 0:  # OpenCV asserts on an empty buffer (a 0-byte frame file)
+        return None
+    try:
+        return cv2.imdecode(buf, _FLAGS[scale])
+    except cv2.error:
+        return None
 
 
 def source_density(source, target) -> np.ndarray:

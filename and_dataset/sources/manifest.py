@@ -22,6 +22,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from and_dataset.core.checks import name_problem, split_problem
 from and_dataset.core.errors import InputError
 
 
@@ -69,6 +70,8 @@ def _check_fields(names, what: str, path: Path) -> None:
 def _entry(raw: dict, base: Path, where: str, path: Path) -> RecordingEntry:
     def resolve(key):
         value = (raw.get(key) or "").strip() if isinstance(raw.get(key), str) else raw.get(key)
+        if value and "\0" in str(value):
+            raise InputError(f"{where}: {key} holds a NUL character", path)
         return None if not value else (base / str(value)).resolve()
 
     vrs, mps, folder = resolve("vrs"), resolve("mps"), resolve("folder")
@@ -86,6 +89,9 @@ def _entry(raw: dict, base: Path, where: str, path: Path) -> RecordingEntry:
         raise InputError(f"{where}: location is missing", path)
     name = str(raw.get("name") or "").strip() or (folder or vrs).stem
     split = str(raw.get("split") or "").strip() or None
+    for field, problem in (("name", name_problem(name)), ("split", split_problem(split))):
+        if problem:
+            raise InputError(f"{where}: {field} {problem}", path)
     return RecordingEntry(name, location, split, vrs, mps, folder, on_device)
 
 

@@ -28,8 +28,11 @@ class VrsFrames:
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError("VRS file not found", self.path)
-        with capture_native_stderr() as log:
-            provider = data_provider.create_vrs_data_provider(str(self.path))
+        try:
+            with capture_native_stderr() as log:
+                provider = data_provider.create_vrs_data_provider(str(self.path))
+        except RuntimeError as exc:  # a file cut short: "Fail to read all configuration records"
+            raise InputError(f"not a readable VRS file ({exc})", self.path) from exc
         if provider is None:
             why = log.lines("ERROR")
             raise InputError(f"not a readable VRS file ({why[0] if why else 'open failed'})", path)
