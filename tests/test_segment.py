@@ -479,3 +479,33 @@ def test_a_manifest_path_with_a_nul_is_one_line(tmp_path):
     m.write_text('[[recording]]\nfolder = "a\\u0000b"\nlocation = "here"\n')
     with pytest.raises(InputError, match="entry 1: folder holds a NUL character"):
         read_manifest(m)
+
+
+@pytest.mark.parametrize("damage", ["empty", "cut", "other columns", "nan"])
+def test_a_damaged_point_cloud_is_one_line(work, tmp_path, damage):
+    import shutil
+
+    import pyarrow as pa
+
+    copy = tmp_path / "work"
+    shutil.copytree(work, copy)
+    points = copy / "aea_recording" / "points.parquet"
+    data = points.read_bytes()
+    if damage == "empty":
+        points.write_bytes(b"")
+    elif damage == "cut":
+        points.write_bytes(data[: len(data) // 2])
+    elif damage == "other columns":
+        pq.write_table(pa.table({"a": [1, 2]}), points)
+    else:
+        xyz = pq.read_table(points).to_pydict()
+        xyz["x"][0] = float("nan")
+        pq.write_table(pa.table(xyz), points)
+    out = tmp_path / "ds"
+    args = ["segment", str(copy), "--out", str(out), "--past", "2", "--future", "2"]
+    args += ["--step", "0.05", "--stride", "0.05", "--quiet", "--allow-unblurred"]
+    r = CliRunner().invoke(main, args)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.exit_code == 1 and len(lines) == 1, r.output
+    assert "points.parquet" in lines[0] and "point cloud" in lines[0]
+    assert not out.exists()

@@ -158,14 +158,14 @@ POOL_THREADS = 0  # in a ProcessExecutor worker: the threads each task may use (
 
 
 def _init_pool_worker(threads: int) -> None:
-    import cv2
-
     from and_dataset.core.interrupts import ignore_sigint
+
+    ignore_sigint()  # first (before the slow imports): the main process handles Ctrl-C
+    import cv2
 
     global POOL_THREADS
     POOL_THREADS = threads
     cv2.setNumThreads(threads)
-    ignore_sigint()  # Ctrl-C: the main process stops the pool and cleans up
 
 
 def import_ray():

@@ -151,8 +151,16 @@ class IngestedRecording:
     @cached_property
     def points(self) -> np.ndarray:
         """Filtered point cloud (M, 3) float32 in the world frame."""
-        t = pq.read_table(self.path / "points.parquet")
-        return np.stack([t[k].to_numpy() for k in ("x", "y", "z")], axis=1)
+        path = self.path / "points.parquet"
+        try:
+            t = pq.read_table(path, columns=["x", "y", "z"])
+            xyz = np.stack([t[k].to_numpy() for k in ("x", "y", "z")], axis=1)
+        except (OSError, ValueError, KeyError, TypeError) as exc:  # ArrowInvalid: a ValueError
+            why = " ".join(str(exc).split())[:160]
+            raise InputError(f"not a readable point cloud ({why})", path) from exc
+        if not np.isfinite(xyz).all():
+            raise InputError("point cloud holds NaN or infinite coordinates", path)
+        return xyz
 
 
 def read_ingested(path: Path | str) -> IngestedRecording:
