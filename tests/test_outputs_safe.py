@@ -109,7 +109,7 @@ def test_building_in_place_brings_the_old_output_back_on_failure(tmp_path):
     out = tmp_path / "demo"
     out.mkdir()
     (out / "demo.json").write_text('{"format": "and-demo"}')
-    (out / "picture.png").write_bytes(b"old picture")
+    (out / "contact_sheet.png").write_bytes(b"old picture")
     before = tree_digest(out)
     with pytest.raises(OutputError, match="use --overwrite"), in_place(out, DEMO):
         pass
@@ -291,6 +291,10 @@ def test_synth(site):
     code, output = invoke(*args, site / "recs", "--name", "walk")
     assert_refused(code, output, "use --overwrite")
     assert tree_digest(site / "recs" / "walk") == before
+    (site / "recs" / "walk" / "rgb" / "notes.txt").write_text("the user's notes")
+    code, output = invoke(*args, site / "recs", "--name", "walk", "--overwrite")
+    assert_refused(code, output, "holds rgb/notes.txt, which this toolkit did not write")
+    assert (site / "recs" / "walk" / "rgb" / "notes.txt").is_file()
 
 
 def test_demo(site):
@@ -299,3 +303,20 @@ def test_demo(site):
     code, output = invoke("demo", "--quiet", "--out", ".")
     assert_refused(code, output, "not /, the home folder or the current folder")
     assert (site / "mine" / "sentinel.txt").is_file()
+    # an earlier demo output with a file of the user's in it: --overwrite replaces nothing
+    old = site / "old_demo"
+    (old / "dataset" / "meta").mkdir(parents=True)
+    (old / "demo.json").write_text('{"format": "and-demo"}\n')
+    (old / "dataset" / "meta" / "info.json").write_text("{}")
+    (old / "work" / "walk" / "frames").mkdir(parents=True)
+    (old / "work" / "walk" / "frames" / "000000.jpg").write_bytes(b"jpeg")
+    (old / "NOTES.md").write_text("the user's notes")
+    before = tree_digest(old)
+    with pytest.raises(OutputError, match="holds NOTES.md, which this toolkit did not write"):
+        with in_place(old, DEMO, overwrite=True):
+            pass
+    assert tree_digest(old) == before
+    (old / "NOTES.md").unlink()
+    with in_place(old, DEMO, overwrite=True) as folder:
+        (folder / "demo.json").write_text('{"format": "and-demo"}\n')
+    assert tree_digest(old) == {"demo.json": tree_digest(old)["demo.json"]}

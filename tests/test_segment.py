@@ -183,6 +183,27 @@ def _copy(dataset, tmp_path):
     return dst
 
 
+def _write_column(ds, shard: str, column: str, values: np.ndarray, width: int, **write):
+    """Shard ``shard`` of ``ds`` with ``column`` (fixed-size lists of ``width``) replaced by
+    ``values``, its size and checksum in meta/shards.json updated to match: only what the
+    column holds is wrong. Returns the table written."""
+    import pyarrow as pa
+
+    from and_dataset.core.provenance import sha256_file
+
+    path = ds / "shards" / shard
+    table = pq.read_table(path)
+    col = pa.FixedSizeListArray.from_arrays(pa.array(values.ravel()), width)
+    table = table.set_column(table.schema.get_field_index(column), table.schema.field(column), col)
+    pq.write_table(table, path, **write)
+    files = json.loads((ds / "meta" / "shards.json").read_text())
+    for f in files:
+        if f["file"] == f"shards/{shard}":
+            f["bytes"], f["sha256"] = path.stat().st_size, sha256_file(path)
+    (ds / "meta" / "shards.json").write_text(json.dumps(files))
+    return table
+
+
 def test_truncated_shard(dataset, tmp_path):
     ds = _copy(dataset, tmp_path)
     shard = ds / "shards" / "00000.frames.parquet"
@@ -222,24 +243,11 @@ def test_schema_version_mismatch(dataset, tmp_path):
 
 def test_bad_pose_is_caught(dataset, tmp_path):
     ds = _copy(dataset, tmp_path)
-    path = ds / "shards" / "00000.frames.parquet"
-    table = pq.read_table(path)
+    table = pq.read_table(ds / "shards" / "00000.frames.parquet")
     T = fixed_to_numpy(table["world_T_camera"], (4, 4))
     T[3, 0, 0] = np.nan
-    import pyarrow as pa
-
-    col = pa.FixedSizeListArray.from_arrays(pa.array(T.ravel()), 16)
-    table = table.set_column(
-        table.schema.get_field_index("world_T_camera"), table.schema.field("world_T_camera"), col
-    )
-    pq.write_table(table, path, compression="zstd", row_group_size=4)
-    files = json.loads((ds / "meta" / "shards.json").read_text())
-    from and_dataset.core.provenance import sha256_file
-
-    for f in files:
-        if f["file"] == "shards/00000.frames.parquet":
-            f["bytes"], f["sha256"] = path.stat().st_size, sha256_file(path)
-    (ds / "meta" / "shards.json").write_text(json.dumps(files))
+    shard = "00000.frames.parquet"
+    _write_column(ds, shard, "world_T_camera", T, 16, compression="zstd", row_group_size=4)
     report = validate_dataset(ds)
     assert report.failed_class == "poses"
     assert "frame row 3" in report.problems[0]
@@ -448,24 +456,12 @@ def test_a_manifest_entry_with_a_climbing_name_or_unknown_split_is_refused(tmp_p
 def test_a_nan_in_a_clips_geometry_is_caught(dataset, tmp_path, column):
     """NaN compares false with every tolerance: a clip whose goal or canonical frame is NaN
     must fail validation, not pass it."""
-    import pyarrow as pa
-
-    from and_dataset.core.provenance import sha256_file
-
     ds = _copy(dataset, tmp_path)
-    path = ds / "shards" / "00000.clips.parquet"
-    table = pq.read_table(path)
     width = 3 if column == "goal" else 16
-    values = fixed_to_numpy(table[column], (width,)).copy()
+    values = fixed_to_numpy(pq.read_table(ds / "shards" / "00000.clips.parquet")[column], (width,))
+    values = values.copy()
     values[0, 0] = np.nan
-    col = pa.FixedSizeListArray.from_arrays(pa.array(values.ravel()), width)
-    i = table.schema.get_field_index(column)
-    pq.write_table(table.set_column(i, table.schema.field(column), col), path)
-    files = json.loads((ds / "meta" / "shards.json").read_text())
-    for f in files:
-        if f["file"] == "shards/00000.clips.parquet":
-            f["bytes"], f["sha256"] = path.stat().st_size, sha256_file(path)
-    (ds / "meta" / "shards.json").write_text(json.dumps(files))
+    table = _write_column(ds, "00000.clips.parquet", column, values, width)
     report = validate_dataset(ds)
     assert report.failed_class == "geometry", (report.failed_class, report.problems)
     assert report.problems[0].startswith(table["clip_id"][0].as_py())

@@ -9,12 +9,11 @@ from pathlib import Path
 
 from and_dataset.blur.engine import Engine, FrameJob
 from and_dataset.blur.recording import BlurConfig
-from and_dataset.core.atomic import BLURRED_IMAGES, building, check_output
+from and_dataset.core.atomic import BLURRED_IMAGES, IMAGE_EXTENSIONS, building, check_output
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.file_outputs import check_file_output, writing_file
 
 MARKER = ".and-blur.json"  # marks a folder of blurred images this command wrote
-IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
 
 @dataclass(frozen=True)

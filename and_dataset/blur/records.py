@@ -12,7 +12,6 @@ of the file now on disk: a re-ingested (new, unblurred) file does not match.
 
 from __future__ import annotations
 
-import errno
 import json
 import os
 import stat
@@ -24,7 +23,7 @@ import pyarrow.parquet as pq
 
 from and_dataset.core.errors import InputError
 from and_dataset.core.provenance import sha256_file
-from and_dataset.core.safe_files import refuse_link
+from and_dataset.core.safe_files import open_append, open_regular, refuse_link
 from and_dataset.core.untrusted import check_listed_files
 
 BLUR_DIR = "blur"
@@ -126,29 +125,11 @@ def _refuse_unless(path: Path, is_kind, what: str) -> None:
         raise refuse_link(path, what)
 
 
-def _open_log(path: Path, flags: int) -> int | None:
-    """A descriptor of the regular file ``path``, never through a link and never blocking
-    on a FIFO; None when ``path`` is absent and ``flags`` do not create it."""
-    try:
-        fd = os.open(path, flags | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)
-    except FileNotFoundError:
-        return None
-    except OSError as exc:
-        if exc.errno in (errno.ELOOP, errno.ENXIO, errno.EISDIR):
-            raise refuse_link(path, "the blur log") from None
-        raise
-    if not stat.S_ISREG(os.fstat(fd).st_mode):
-        os.close(fd)
-        raise refuse_link(path, "the blur log")
-    return fd
-
-
 def append_records(recording: Path | str, records: Iterable[dict]) -> None:
     """Append JSON records and flush them to disk (before the blurred files replace frames)."""
     path = blur_folder(recording) / LOG_NAME
     text = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records)
-    fd = _open_log(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
-    with os.fdopen(fd, "ab") as fh:
+    with open_append(path, create=True, what="the blur log") as fh:
         fh.write(text.encode("utf-8"))
         fh.flush()
         os.fsync(fh.fileno())
@@ -158,7 +139,7 @@ def end_torn_line(recording: Path | str) -> None:
     """A last line a crash cut short (no newline) is dropped, so that the next record
     starts a line of its own; one that is a whole record only gets its newline. For a
     writer holding the recording's lock; earlier lines are left as they are."""
-    fd = _open_log(log_path(recording), os.O_RDWR)
+    fd = open_regular(log_path(recording), os.O_RDWR, "the blur log")
     if fd is None:
         return
     try:

@@ -75,15 +75,17 @@ INGESTED = OutputKind(
         "camera.json",
         "frames.parquet",
         "points.parquet",
-        "frames/*",
-        "depth/*",
-        "blur/*",
+        "frames/[0-9]*.jpg",
+        "frames/.[0-9]*.blurtmp",  # a blurred frame a killed blur left before its rename
+        "depth/[0-9]*.png",
+        "blur/log.jsonl",
+        "blur/summary.json",
     ),
 )
 DATASET = OutputKind(
     "an AND dataset",
     json_field("meta/info.json", "format", "and-dataset"),
-    files=("meta/*.json", "schemas/*.json", "shards/*.parquet", "points/*.parquet"),
+    files=("meta/*.json", "schemas/*.json", "shards/[0-9]*.parquet", "points/*.parquet"),
 )
 EXPORT = OutputKind("an AND export", json_field("export.json", "format", "and-export"))
 # The "generator" tag of a synthetic recording's scene.json: a format tag that recordings on
@@ -92,23 +94,42 @@ SYNTHETIC_GENERATOR = "and_dataset.sources.synthetic"
 SYNTHETIC = OutputKind(
     "a synthetic recording",
     json_field("ground_truth/scene.json", "generator", SYNTHETIC_GENERATOR),
+    files=(
+        "rgb/[0-9]*.jpg",
+        "rgb/[0-9]*.png",
+        "rgb/depth/[0-9]*.png",
+        "rgb/frames.csv",
+        "rgb/calibration.json",
+        "mps/slam/closed_loop_trajectory.csv",
+        "mps/slam/semidense_points.csv.gz",
+        "ground_truth/scene.json",
+        "ground_truth/*.parquet",
+    ),
 )
-DEMO = OutputKind("an and-build demo output", json_field("demo.json", "format", "and-demo"))
+WORK_MARKER = ".and-work.json"
+DEMO = OutputKind(
+    "an and-build demo output",
+    json_field("demo.json", "format", "and-demo"),
+    # its marker and pictures, and the stages' own outputs inside it
+    files=(
+        "demo.json",
+        "contact_sheet.png",
+        "birdseye.png",
+        *(f"recordings/*/{p}" for p in SYNTHETIC.files),
+        f"work/{WORK_MARKER}",
+        *(f"work/*/{p}" for p in INGESTED.files),
+        *(f"dataset/{p}" for p in DATASET.files),
+    ),
+)
+# what ``and-build blur --image`` reads and writes (either case)
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 BLURRED_IMAGES = OutputKind(
     "a folder of blurred images",
     json_field(".and-blur.json", "format", "and-blurred-images"),
-    # its marker and the blurred images (blur.images.IMAGE_EXTENSIONS, either case)
-    files=(
-        ".and-blur.json",
-        *(
-            f"*.{e}"
-            for x in ("jpg", "jpeg", "png", "bmp", "tif", "tiff", "webp")
-            for e in (x, x.upper())
-        ),
-    ),
+    # its marker and the blurred images
+    files=(".and-blur.json", *(f"*{e}" for x in IMAGE_EXTENSIONS for e in (x, x.upper()))),
 )
 PEOPLE = OutputKind("a people annotation", json_field("people.json", "format", "and-people"))
-WORK_MARKER = ".and-work.json"
 
 
 def _resolved(path: Path) -> Path:

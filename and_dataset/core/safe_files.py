@@ -125,15 +125,29 @@ def link_atomic(src: Path, final: Path) -> None:
     os.replace(tmp, final)
 
 
-def open_append(path: Path) -> BinaryIO:
-    """``path`` (an existing regular file) opened to append, never through a link."""
+def open_regular(path: Path, flags: int, what: str = "a file") -> int | None:
+    """A descriptor of the regular file ``path`` opened with ``flags``, never through a
+    link and never blocking on a FIFO; None when it is absent (and ``flags`` do not create
+    it). A link, FIFO, folder or device there is refused by name."""
     try:
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_NOFOLLOW | os.O_CLOEXEC)
-    except OSError as exc:
-        if exc.errno == errno.ELOOP:
-            raise refuse_link(Path(path)) from None
+        fd = os.open(path, flags | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:  # ENXIO: a FIFO nobody reads; EISDIR: a folder
+        if exc.errno in (errno.ELOOP, errno.ENXIO, errno.EISDIR):
+            raise refuse_link(Path(path), what) from None
         raise
     if not stat.S_ISREG(os.fstat(fd).st_mode):
         os.close(fd)
-        raise refuse_link(Path(path))
+        raise refuse_link(Path(path), what)
+    return fd
+
+
+def open_append(path: Path, create: bool = False, what: str = "a file") -> BinaryIO:
+    """``path`` (a regular file; made if absent, with ``create``) opened to append, never
+    through a link (``open_regular``)."""
+    flags = os.O_WRONLY | os.O_APPEND | (os.O_CREAT if create else 0)
+    fd = open_regular(path, flags, what)
+    if fd is None:
+        raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(path))
     return os.fdopen(fd, "ab")

@@ -37,6 +37,7 @@ class FrameRange:
     first: int  # position of the range's first frame among the kept frames
     indices: tuple[int, ...]  # source frame indices
     paths: tuple[str, ...]  # where each frame's JPEG goes (in the build folder)
+    build: str  # the build folder (its stop and partial marks say whether to go on)
     frames: Any  # the frame source (sources.recording.Frames) or a shared reference
     undistort: Any  # geometry.camera.UndistortMap or a shared reference
     quality: int
@@ -92,6 +93,7 @@ def plan_ranges(
             first=a,
             indices=tuple(int(i) for i in plan.keep[a:b]),
             paths=tuple(paths[a:b]),
+            build=str(tmp),
             frames=frames,
             undistort=undistort,
             quality=plan.cfg.jpeg_quality,
@@ -116,7 +118,7 @@ def run_range(r: FrameRange) -> RangeDone:
     if fused is not None and threads and not fused.spec.threads:
         fused = replace(fused, spec=replace(fused.spec, threads=threads))
     blurrer = fused.build() if fused is not None else None  # once per process
-    build = Path(r.paths[0]).parent.parent  # paths are <build>/frames/NNNNNN.jpg
+    build = Path(r.build)
     out = []
     for i, path in zip(r.indices, r.paths, strict=True):
         if stopped(build):  # never a frame into a folder its driver is removing
