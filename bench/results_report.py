@@ -54,7 +54,14 @@ PAPER_TABLE2 = (
 )
 # The committed copy of a bench: results.json (written last) and every fit's small files.
 PUBLISHED = OutputKind(
-    "a results bench's committed results", json_field("results.json", "kind", KIND)
+    "a results bench's committed results",
+    json_field("results.json", "kind", KIND),
+    files=(
+        "results.json",
+        "eval/*.json",
+        *(f"fits/*/{f}" for f in ("fit.json", "config.toml", "metrics.csv", "eval.json")),
+        "fits/*/eval.run.json",
+    ),
 )
 
 

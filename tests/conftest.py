@@ -184,3 +184,33 @@ def build_train_dataset(tmp: Path) -> Path:
 def train_dataset(tmp_path_factory) -> Path:
     """The trainer tests' dataset (read-only: copy it before writing beside it)."""
     return build_train_dataset(tmp_path_factory.mktemp("train_data"))
+
+
+def _digest(root: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
+
+
+def assert_overwrite_keeps_users_files(rerun, out: Path, kind) -> None:
+    """``out``, a real output of ``kind``, is made of the files ``kind`` lists; a file of
+    the user's put in it (at its top, and beside its deepest file of its own) makes
+    ``rerun()`` (its command again with --overwrite, returning a click Result) refuse in
+    one line naming that file, with nothing changed; without it the rerun replaces it."""
+    from and_dataset.core.atomic import foreign_file
+
+    assert foreign_file(out, kind) is None
+    deepest = max((p for p in out.rglob("*") if p.is_file()), key=lambda p: len(p.parts))
+    for planted in (out / "NOTES.md", deepest.parent / "mine.txt"):
+        planted.write_text("the user's notes")
+        before = _digest(out)
+        r = rerun()
+        lines = [ln for ln in r.output.splitlines() if ln.strip()]
+        rel = planted.relative_to(out).as_posix()
+        assert r.exit_code == 1 and len(lines) == 1, r.output
+        assert f"holds {rel}, which this toolkit did not write" in lines[0], lines[0]
+        assert _digest(out) == before
+        planted.unlink()
+    r = rerun()
+    assert r.exit_code == 0, r.output
+    assert foreign_file(out, kind) is None

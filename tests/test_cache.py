@@ -12,6 +12,7 @@ import torch
 from click.testing import CliRunner
 
 from and_cli.train import main
+from and_dataset.core.atomic import DATASET, FEATURE_CACHE, foreign_file
 from and_dataset.core.errors import AndError
 from and_dataset.core.provenance import sha256_file
 from and_dataset.loader import ClipDataset, SampleConfig
@@ -20,7 +21,7 @@ from and_dataset.lookout.train.config import load
 from and_dataset.lookout.train.data import open_split
 from and_dataset.lookout.train.fit import fit
 from and_dataset.shards.validate import validate_dataset
-from conftest import TINY
+from conftest import TINY, assert_overwrite_keeps_users_files
 
 FROZEN = [s for s in TINY if not s.startswith("model.freeze_backbone")]
 
@@ -53,6 +54,12 @@ def test_cache_sits_beside_the_dataset_which_stays_valid(cached):
     after = _files(ds)
     assert {k: v for k, v in after.items() if not k.startswith("features/")} == before
     assert validate_dataset(ds).ok
+    assert foreign_file(ds, DATASET) is None  # segment --overwrite may replace it with the cache
+    args = ["cache-features", str(ds), "--backbone", "cnn", "--quiet", "--overwrite"]
+    args += [x for s in FROZEN for x in ("--set", s)]
+    assert_overwrite_keeps_users_files(
+        lambda: CliRunner().invoke(main, args), folder, FEATURE_CACHE
+    )
     info = json.loads((folder / "info.json").read_text())
     frames = json.loads((ds / "meta" / "shards.json").read_text())
     stored = sum(e["rows"] for e in frames if e["table"] == "frames")

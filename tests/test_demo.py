@@ -10,6 +10,7 @@ from click.testing import CliRunner
 
 from and_cli.build import main
 from and_dataset.blur.records import read_blur_records
+from and_dataset.core.atomic import DEMO, foreign_file
 from and_dataset.shards.reader import AndDataset
 from and_dataset.shards.validate import validate_dataset
 
@@ -44,6 +45,7 @@ def test_demo_runs_every_stage(tmp_path):
         np.count_nonzero(sheet.reshape(-1, 3).max(axis=1) > 40)
         > 0.3 * sheet.shape[0] * sheet.shape[1]
     )
+    assert foreign_file(out, DEMO) is None  # every file its stages' own: --overwrite replaces it
 
 
 def test_demo_finds_the_faces_it_shows(tmp_path):

@@ -19,9 +19,11 @@ from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.lookout.evaluate import astar as astar_mod
 from and_dataset.lookout.evaluate import evaluation as ev
 from and_dataset.lookout.evaluate.people import DepthMaskPeople, SyntheticPeople
+from and_dataset.lookout.evaluate.report import EVAL_OUTPUT
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.folder import open_synthetic_recording
 from and_dataset.synthetic import SynthOptions, synthesize
+from conftest import assert_overwrite_keeps_users_files
 
 METHODS = "const_vel,lin_ext,astar_lin_ext,gt"
 
@@ -199,6 +201,8 @@ def test_output_folder_rules_and_errors(built, evaluated, tmp_path):
     res = json.loads((fresh / "results.json").read_text())
     assert res["options"]["dyn_variant"] == "depth" and res["options"]["people"] == "synthetic"
     assert 0 <= res["methods"]["gt"]["Col_dyn_avg"] <= 100
+    rerun = ["--data", data, "--out", str(fresh), "--methods", "gt", "--quiet", "--overwrite"]
+    assert_overwrite_keeps_users_files(lambda: run(rerun), fresh, EVAL_OUTPUT)
     for args, msg in (
         (["--methods", "nope"], "unknown method 'nope'"),
         (["--methods", "gt:x"], "takes no argument"),

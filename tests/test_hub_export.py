@@ -16,7 +16,9 @@ import yaml
 from click.testing import CliRunner
 
 from and_cli.build import main
+from and_dataset.core.atomic import EXPORT
 from and_dataset.shards.reader import AndDataset
+from conftest import assert_overwrite_keeps_users_files
 
 datasets = pytest.importorskip("datasets")
 mlc = pytest.importorskip("mlcroissant")
@@ -67,6 +69,10 @@ def test_the_files_are_the_datasets_own(hub, train_dataset):
     assert marker == {
         "format": "and-export", "kind": "hub", "files": 4, "clips": 66,
         "splits": {"train": 33, "val": 33}, "license": "cc-by-nc-4.0",
+        "file_patterns": ["meta/info.json", "meta/recordings.json", "meta/stats.json",
+                          "meta/shards.json", "schemas/and_shard.v1.json",
+                          "shards/[0-9]*.parquet", "points/*.parquet", "README.md",
+                          "croissant.json"],
     }  # fmt: skip
 
 
@@ -175,3 +181,5 @@ def test_hub_export_keeps_the_output_rules(hub, train_dataset, tmp_path):
         holder.wait(timeout=30)
     r = CliRunner().invoke(main, [*args, str(hub), "--overwrite", "--license", "mit"])
     assert r.exit_code == 0 and json.loads((hub / "export.json").read_text())["license"] == "mit"
+    rerun = [*args, str(hub), "--overwrite", "--license", "mit"]
+    assert_overwrite_keeps_users_files(lambda: CliRunner().invoke(main, rerun), hub, EXPORT)

@@ -11,7 +11,9 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.build import main
+from and_dataset.interop.lerobot import LEROBOT
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+from conftest import assert_overwrite_keeps_users_files
 
 
 @pytest.fixture(scope="module")
@@ -193,6 +195,9 @@ def test_export_refuses(exported, paper_clips, tmp_path):
     )
     assert res.exit_code == 1 and "is not a LeRobot export" in res.output
     assert (other / "mine.txt").read_text() == "keep"
+    rerun = ["export", str(paper_clips), "--format", "lerobot", "--out", str(exported)]
+    rerun += ["--overwrite", "--quiet"]
+    assert_overwrite_keeps_users_files(lambda: runner.invoke(main, rerun), exported, LEROBOT)
 
 
 def _lerobot_sources() -> dict[str, str]:

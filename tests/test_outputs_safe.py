@@ -4,6 +4,7 @@ are refused before any work; its own earlier output is replaced only with --over
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 from pathlib import Path
 
@@ -13,12 +14,13 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.build import main
-from and_dataset.core.atomic import DATASET, DEMO, OutputKind, building, in_place
+from and_dataset.core.atomic import DATASET, DEMO, EXPORT, OutputKind, building, in_place
 from and_dataset.core.errors import OutputError
 from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.folder import open_synthetic_recording
 from and_dataset.synthetic import SynthOptions, synthesize
+from conftest import assert_overwrite_keeps_users_files
 
 SYNTH = SynthOptions(seed=5, duration_s=7.0, image_size=96, frame_stride=6)
 SMALL = ["--width", "96", "--height", "96", "--focal", "30"]
@@ -124,7 +126,7 @@ def test_building_in_place_brings_the_old_output_back_on_failure(tmp_path):
 
 
 def test_a_kind_is_recognised_only_by_its_own_manifest(site):
-    other = OutputKind("a thing", lambda p: False)
+    other = OutputKind("a thing", lambda p: False, files=())
     with pytest.raises(OutputError, match="is not a thing"), building(site / "ds", other, True):
         pass
     assert (site / "ds" / "meta" / "info.json").is_file()
@@ -255,9 +257,23 @@ def test_export(site):
     assert code == 0, output
     code, output = invoke(*args, site / "exp")
     assert_refused(code, output, "use --overwrite")
-    code, output = invoke(*args, site / "exp", "--overwrite")
-    assert code == 0 and (site / "exp" / "export.json").is_file(), output
+    rerun = [str(a) for a in (*args, site / "exp", "--overwrite")]
+    assert_overwrite_keeps_users_files(
+        lambda: CliRunner().invoke(main, rerun), site / "exp", EXPORT
+    )
     assert (site / "mine" / "sentinel.txt").is_file()
+    # one export format replaces another: the old one's marker lists its files
+    code, output = invoke("export", ds, "--format", "vint", "--quiet", "--out", site / "exp",
+                          "--overwrite")  # fmt: skip
+    assert code == 0 and not list((site / "exp").glob("*.parquet")), output
+    # an export whose marker lists none (an older toolkit's) is left to its user
+    marker = json.loads((site / "exp" / "export.json").read_text())
+    del marker["file_patterns"]
+    (site / "exp" / "export.json").write_text(json.dumps(marker))
+    before = tree_digest(site / "exp")
+    code, output = invoke(*args, site / "exp", "--overwrite")
+    assert_refused(code, output, "is an AND export that does not list its files")
+    assert tree_digest(site / "exp") == before
 
 
 def test_run(site):

@@ -13,10 +13,12 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.train import main
+from and_dataset.core.atomic import PEOPLE
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.lookout.evaluate.people import DepthMaskPeople
 from and_dataset.lookout.evaluate.people_models import TransformersPeople, annotate_people
 from and_dataset.shards.reader import AndDataset
+from conftest import assert_overwrite_keeps_users_files
 
 torch = pytest.importorskip("torch")
 transformers = pytest.importorskip("transformers")
@@ -158,6 +160,8 @@ def test_people_command_writes_the_depth_mask_layout(train_dataset, models, tmp_
     again = _run(*args, "--split", "val", "--allow-unblurred")
     assert again.exit_code == 1 and "--overwrite" in again.output
     assert (out / "people.json").read_text() == json.dumps(meta, indent=2) + "\n"
+    rerun = [*args, "--split", "val", "--allow-unblurred", "--overwrite", "--quiet"]
+    assert_overwrite_keeps_users_files(lambda: _run(*rerun), out, PEOPLE)
 
 
 class StandIn:

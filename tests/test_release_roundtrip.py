@@ -12,9 +12,11 @@ from click.testing import CliRunner
 from PIL import Image
 
 from and_cli.build import main
+from and_dataset.core.atomic import EXPORT
 from and_dataset.core.depth_png import decode_depth_png
 from and_dataset.core.jpeg import decode_rgb
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+from conftest import assert_overwrite_keeps_users_files
 
 
 @pytest.fixture(scope="module")
@@ -68,10 +70,11 @@ def _frames(ds: AndDataset) -> dict:
 def test_release_round_trip_gives_the_same_clips(built):
     tmp, segment = built
     rel = tmp / "release"
-    r = CliRunner().invoke(
-        main, ["export", str(tmp / "ds"), "--format", "lookout-release", "--out", str(rel)]
-    )
+    args = ["export", str(tmp / "ds"), "--format", "lookout-release", "--out", str(rel)]
+    r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output + r.stderr
+    rerun = [*args, "--overwrite", "--quiet"]
+    assert_overwrite_keeps_users_files(lambda: CliRunner().invoke(main, rerun), rel, EXPORT)
     session = rel / "plaza_walk"
     pngs = sorted((session / "rgb_data" / "undistorted_aa").glob("*.png"))
     assert pngs and all(p.name.endswith("_undistorted_64_24.png") for p in pngs)
@@ -122,8 +125,11 @@ def test_release_round_trip_gives_the_same_clips(built):
 def test_vint_export_reads_back_with_pickle_and_pil(built):
     tmp, _ = built
     out = tmp / "vint"
-    r = CliRunner().invoke(main, ["export", str(tmp / "ds"), "--format", "vint", "--out", str(out)])
+    args = ["export", str(tmp / "ds"), "--format", "vint", "--out", str(out)]
+    r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output + r.stderr
+    rerun = [*args, "--overwrite", "--quiet"]
+    assert_overwrite_keeps_users_files(lambda: CliRunner().invoke(main, rerun), out, EXPORT)
     folders = sorted(p for p in out.iterdir() if p.is_dir())
     assert folders
     ds = AndDataset(tmp / "ds")

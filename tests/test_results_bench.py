@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from and_dataset.core.errors import InputError
+from and_dataset.core.atomic import foreign_file
+from and_dataset.core.errors import InputError, OutputError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -131,6 +132,11 @@ def test_tiny_bench_seeds_resume_publish_and_docs(tmp_path, monkeypatch):
     want += ["eval/oracle.run.json", "eval/line_goal.json", "eval/line_goal.run.json"]
     want += ["results.json"]
     assert files == sorted(want + [f"fits/{k}/{f}" for k in fits for f in each])
+    assert foreign_file(pub, bench.report.PUBLISHED) is None
+    (pub / "fits" / "NOTES.md").write_text("the user's notes")  # replaced only without it
+    with pytest.raises(OutputError, match="holds fits/NOTES.md, which this toolkit did not"):
+        bench.report.publish(out, pub, res)
+    (pub / "fits" / "NOTES.md").unlink()
     assert max(p.stat().st_size for p in pub.rglob("*") if p.is_file()) < 64_000
     assert json.loads((pub / "results.json").read_text()) == res
     published = json.loads((pub / "fits" / "lookout_s1" / "eval.json").read_text())

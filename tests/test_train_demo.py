@@ -8,8 +8,12 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.train import main
+from and_dataset.core.atomic import foreign_file
+from and_dataset.lookout.evaluate.report import EVAL_OUTPUT
+from and_dataset.lookout.train.demo import EVALUATION, PICTURES, TRAIN_DEMO
 from and_dataset.lookout.train.runs import read_metrics
 from and_dataset.shards.reader import AndDataset
+from and_dataset.viz.predictions import VIZ
 
 
 @pytest.mark.slow
@@ -48,6 +52,16 @@ def test_train_demo_runs_the_whole_loop(tmp_path):
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 1 and "--overwrite" in r.output
     assert (out / "train_demo.json").is_file()
+    # Every file in it is a stage's own; with a file of the user's, --overwrite refuses.
+    assert foreign_file(out, TRAIN_DEMO) is None
+    (out / "runs" / "lookout" / "notes.txt").write_text("the user's notes")
+    r = CliRunner().invoke(main, [*args, "--overwrite"])
+    assert r.exit_code == 1 and "holds runs/lookout/notes.txt, which this" in r.output
+    assert (out / "train_demo.json").is_file() and foreign_file(out, TRAIN_DEMO) is not None
+
+
+def test_the_demos_lists_are_the_commands_own():
+    assert EVALUATION == EVAL_OUTPUT.files and PICTURES == VIZ.files
 
 
 # The learned rows move with the CPU's float kernels: LookOut's row differed by 0.02 in

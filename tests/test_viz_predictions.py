@@ -14,6 +14,8 @@ from click.testing import CliRunner
 
 from and_cli.train import main
 from and_dataset.viz import trajectories as tr
+from and_dataset.viz.predictions import VIZ
+from conftest import assert_overwrite_keeps_users_files
 
 CANON_CAMERA = np.diag([-1.0, -1.0, 1.0])  # camera X right = -X, Y down = -Y, Z ahead
 
@@ -133,6 +135,8 @@ def test_viz_cli_pictures_grid_and_video(train_dataset, tmp_path):
     r = CliRunner().invoke(main, by_name + ["--method", "lin_ext", "--video", "none"])
     assert r.exit_code == 0, r.output
     assert json.loads((out / "viz.json").read_text())["method"] == "lin_ext"
+    rerun = by_name + ["--method", "lin_ext", "--clips", "1", "--video", "none"]
+    assert_overwrite_keeps_users_files(lambda: CliRunner().invoke(main, rerun), out, VIZ)
 
 
 def test_viz_cli_computes_a_method_without_video(train_dataset, tmp_path):

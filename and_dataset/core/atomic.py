@@ -31,16 +31,20 @@ class OutputKind:
     owns: Callable[[Path], bool]
     # the paths (fnmatch patterns, relative, "/"-separated) of every file an output of this
     # kind holds: --overwrite refuses an earlier output holding anything else (a file its
-    # user put there); () for kinds that do not say
-    files: tuple[str, ...] = ()
+    # user put there). Or a function of the earlier output giving them (None: it does not
+    # say, and is not replaced).
+    files: tuple[str, ...] | Callable[[Path], tuple[str, ...] | None]
 
 
 def foreign_file(folder: Path, kind: OutputKind) -> str | None:
     """The first file (or link) in ``folder`` that no pattern of ``kind.files`` covers,
-    relative to it; None when every one is the kind's own (or the kind lists none). A
-    toolkit's temporary (``.<name>.tmp``) counts as its own."""
-    if not kind.files:
-        return None
+    relative to it; None when every one is the kind's own. A toolkit's temporary
+    (``.<name>.tmp``) counts as its own. ``OutputError`` for an earlier output that does not
+    list its files."""
+    patterns = kind.files(folder) if callable(kind.files) else kind.files
+    if patterns is None:
+        why = "does not list its files (an older toolkit wrote it); nothing was replaced"
+        raise OutputError(f"is {kind.name} that {why}: delete it or choose another output", folder)
     for root, dirs, names in os.walk(folder):  # links are listed, never followed
         dirs.sort()
         base = Path(root).relative_to(folder)
@@ -48,7 +52,7 @@ def foreign_file(folder: Path, kind: OutputKind) -> str | None:
             rel = (base / name).as_posix()
             if name.startswith(".") and name.endswith(".tmp"):
                 continue
-            if not any(fnmatch.fnmatchcase(rel, pattern) for pattern in kind.files):
+            if not any(fnmatch.fnmatchcase(rel, pattern) for pattern in patterns):
                 return rel
     return None
 
@@ -82,12 +86,40 @@ INGESTED = OutputKind(
         "blur/summary.json",
     ),
 )
+FEATURE_CACHE_FORMAT = "and-feature-cache"  # info.json's "format"
+FEATURE_CACHE = OutputKind(
+    "a feature cache",
+    json_field("info.json", "format", FEATURE_CACHE_FORMAT),
+    files=("info.json", "[0-9]*.feats.npy", "[0-9]*.K.npy"),
+)
 DATASET = OutputKind(
     "an AND dataset",
     json_field("meta/info.json", "format", "and-dataset"),
-    files=("meta/*.json", "schemas/*.json", "shards/[0-9]*.parquet", "points/*.parquet"),
+    # and the feature caches and-train keeps in it by default (DATASET/features/<id>)
+    files=(
+        "meta/*.json",
+        "schemas/*.json",
+        "shards/[0-9]*.parquet",
+        "points/*.parquet",
+        *(f"features/*/{p}" for p in FEATURE_CACHE.files),
+    ),
 )
-EXPORT = OutputKind("an AND export", json_field("export.json", "format", "and-export"))
+
+
+def _listed_in_marker(folder: Path) -> tuple[str, ...] | None:
+    """An export's files: ``export.json`` and the patterns of its ``file_patterns`` (each
+    export format lists there what it writes)."""
+    try:
+        listed = json.loads((Path(folder) / "export.json").read_text()).get("file_patterns")
+    except (OSError, ValueError, AttributeError):
+        return None
+    ok = isinstance(listed, list) and all(isinstance(p, str) for p in listed)
+    return ("export.json", *listed) if ok else None
+
+
+EXPORT = OutputKind(
+    "an AND export", json_field("export.json", "format", "and-export"), _listed_in_marker
+)
 # The "generator" tag of a synthetic recording's scene.json: a format tag that recordings on
 # disk carry (the generator's module path when the format was made), not an import path.
 SYNTHETIC_GENERATOR = "and_dataset.sources.synthetic"
@@ -129,7 +161,12 @@ BLURRED_IMAGES = OutputKind(
     # its marker and the blurred images
     files=(".and-blur.json", *(f"*{e}" for x in IMAGE_EXTENSIONS for e in (x, x.upper()))),
 )
-PEOPLE = OutputKind("a people annotation", json_field("people.json", "format", "and-people"))
+PEOPLE = OutputKind(
+    "a people annotation",
+    json_field("people.json", "format", "and-people"),
+    # <recording_id>/<frame_index:06d>.mask.png (and .depth.npy)
+    files=("people.json", "*/[0-9]*.mask.png", "*/[0-9]*.depth.npy"),
+)
 
 
 def _resolved(path: Path) -> Path:

@@ -34,6 +34,9 @@ KIND = "hub"
 LICENSE_ID = re.compile(r"[a-z0-9][a-z0-9.+-]*")  # a Hugging Face licence id
 TABLE_CONFIG = {"clips": "shards/*.clips.parquet", "frames": "shards/*.frames.parquet"}
 META = ("meta/info.json", "meta/recordings.json", "meta/stats.json", "meta/shards.json")
+SCHEMA = "schemas/and_shard.v1.json"
+# what a hub export holds besides export.json, listed there (core.atomic.EXPORT)
+FILES = (*META, SCHEMA, "shards/[0-9]*.parquet", "points/*.parquet", "README.md", "croissant.json")
 
 
 def _yaml_str(text: str) -> str:
@@ -184,7 +187,7 @@ def export_hub(
     name = name or Path(ds.root).resolve().name
     files = [dict(e) for e in ds.files]
     with building(out, EXPORT, overwrite) as tmp:
-        for rel in ("schemas/and_shard.v1.json", *META):
+        for rel in (SCHEMA, *META):
             (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(ds.root / rel, tmp / rel)
         for entry in tqdm(files, desc="hub", unit="file", disable=not progress):
@@ -207,6 +210,7 @@ def export_hub(
             "clips": sum(s["clips"] for s in splits.values()),
             "splits": {k: v["clips"] for k, v in splits.items()},
             "license": license_id,
+            "file_patterns": list(FILES),
         }
         (tmp / "export.json").write_text(json.dumps(marker, indent=2) + "\n")  # last
     return marker

@@ -24,7 +24,17 @@ from and_dataset.core.atomic import OutputKind, building, check_output, json_fie
 from and_dataset.core.errors import InputError
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
-LEROBOT = OutputKind("a LeRobot export", json_field("meta/info.json", "and_export", "lerobot"))
+LEROBOT = OutputKind(
+    "a LeRobot export",
+    json_field("meta/info.json", "and_export", "lerobot"),
+    files=(
+        "meta/info.json",
+        "meta/stats.json",
+        "meta/tasks.parquet",
+        "meta/episodes/chunk-[0-9]*/file-[0-9]*.parquet",
+        "data/chunk-[0-9]*/file-[0-9]*.parquet",
+    ),
+)
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000  # files per chunk folder (LeRobot's default)
 DATA_FILE_MB = 100  # a data file is closed once it passes this (LeRobot's default)

@@ -45,6 +45,17 @@ GRAPH_UID = "and-export"
 _FRAME_COLUMNS = ["frame_index", "t_ns", "jpeg", "K", "world_T_camera", "gravity_world"]
 _GAZE_COLUMNS = ["gaze_yaw", "gaze_pitch", "gaze_depth_m"]
 GAZE_FILE = "eye_gaze/general_eye_gaze.csv"
+SEMIDENSE_FILE = "slam/semidense_points.csv.gz"
+# What each export holds besides export.json, listed there (core.atomic.EXPORT): a release
+# export's session folders, and ViNT's <recording>_<k> trajectory folders.
+RELEASE_FILES = (
+    "sessions.csv",
+    f"*/{FRAMES_DIR}/[0-9]*_undistorted_*.png",
+    f"*/{FRAMES_DIR}/[0-9]*_undistorted_*{DEPTH_SUFFIX}",
+    *(f"*/{f}" for f in (K_FILE, EXTRINSIC_FILE, CPF_FILE, INFO_FILE, TRAJECTORY_FILE)),
+    *(f"*/{f}" for f in (GAZE_FILE, POINTS_FILE, SEMIDENSE_FILE)),
+)
+VINT_FILES = ("*_[0-9]*/[0-9]*.jpg", "*_[0-9]*/traj_data.pkl")
 GAZE_HEADER = (
     "tracking_timestamp_us,yaw_rads_cpf,pitch_rads_cpf,yaw_low_rads_cpf,pitch_low_rads_cpf,"
     "yaw_high_rads_cpf,pitch_high_rads_cpf,depth_m,session_uid"
@@ -200,7 +211,7 @@ def export_session(ds: AndDataset, rid: str, folder: Path) -> int:
         write_gaze_csv(folder / GAZE_FILE, f["t_ns"], *gaze)
     xyz = ds.points(rid).astype(np.float64)
     _npy(folder / POINTS_FILE, xyz)
-    write_points_csv(folder / "slam" / "semidense_points.csv.gz", xyz)
+    write_points_csv(folder / SEMIDENSE_FILE, xyz)
     return len(info)
 
 
@@ -227,6 +238,7 @@ def export_release(
             "sessions": len(recordings),
             "frames": frames,
             "source": str(ds.root),
+            "file_patterns": list(RELEASE_FILES),
         }
         (tmp / "export.json").write_text(json.dumps(marker, indent=2) + "\n")
     return marker
@@ -285,6 +297,7 @@ def export_vint(
             "kind": "vint",
             "trajectories": len(folders),
             "source": str(ds.root),
+            "file_patterns": list(VINT_FILES),
         }
         (tmp / "export.json").write_text(json.dumps(marker, indent=2) + "\n")
     return marker

@@ -12,6 +12,9 @@ from tqdm import tqdm
 from and_dataset.core.atomic import EXPORT, building, check_output
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
+# what an embed-frames export holds besides export.json (listed there: core.atomic.EXPORT)
+FILES = ("[0-9]*.parquet", "info.json")
+
 
 def export_embedded(
     root: Path, out: Path, progress: bool = True, overwrite: bool = False
@@ -42,5 +45,6 @@ def export_embedded(
             json.dumps({"source": str(Path(root).resolve()), **ds.info}, indent=2, sort_keys=True)
         )
         marker = {"format": "and-export", "kind": "embed-frames", "shards": len(written)}
+        marker["file_patterns"] = list(FILES)
         (tmp / "export.json").write_text(json.dumps(marker, indent=2) + "\n")  # last
     return written

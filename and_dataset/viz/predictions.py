@@ -31,7 +31,11 @@ from and_dataset.shards.reader import locate_row, read_row_group, row_group_star
 from and_dataset.viz import trajectories as tr
 from and_dataset.viz.pictures import fit_view, height_map, write_png
 
-VIZ = OutputKind("an and-train viz output", json_field("viz.json", "format", "and-viz"))
+VIZ = OutputKind(
+    "an and-train viz output",
+    json_field("viz.json", "format", "and-viz"),
+    files=("viz.json", "grid.png", "bev/*.png", "frame/*.png", "*.mp4"),  # train.demo.PICTURES
+)
 EVAL_KIND = "and-train eval"
 
 

@@ -180,7 +180,11 @@ def is_eval_output(path: Path) -> bool:
         return False
 
 
-EVAL_OUTPUT = OutputKind("an evaluation output", is_eval_output)
+EVAL_OUTPUT = OutputKind(
+    "an evaluation output",
+    is_eval_output,
+    files=("results.json", "results.md", "results.csv", "predictions/*.parquet"),  # train.demo
+)
 
 
 def check_out(out: Path, overwrite: bool) -> None:

@@ -20,15 +20,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from and_dataset.core.atomic import OutputKind, building, json_field
+from and_dataset.core.atomic import FEATURE_CACHE, FEATURE_CACHE_FORMAT, building
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.loader.config import SampleConfig
 from and_dataset.loader.frame_cache import IMAGENET_MEAN, IMAGENET_STD, FrameCache
 from and_dataset.shards.reader import AndDataset
 
-FORMAT = "and-feature-cache"
+FORMAT = FEATURE_CACHE_FORMAT
 VERSION = 1
-FEATURE_CACHE = OutputKind("a feature cache", json_field("info.json", "format", FORMAT))
 
 
 def default_dir(dataset: Path | str, feature_id: str) -> Path:

@@ -17,7 +17,17 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from and_dataset.core.atomic import OutputKind, in_place, json_field
+from and_dataset.core.atomic import (
+    DATASET,
+    FEATURE_CACHE,
+    INGESTED,
+    SYNTHETIC,
+    WORK_MARKER,
+    OutputKind,
+    in_place,
+    json_field,
+)
+from and_dataset.lookout.train import runs
 from and_dataset.lookout.train.pipeline import (
     Location,
     SynthDatasetConfig,
@@ -27,8 +37,25 @@ from and_dataset.lookout.train.pipeline import (
     run_cli,
 )
 
+# the files of and-train evaluate (evaluate.report.EVAL_OUTPUT) and of and-train viz
+# (viz.predictions.VIZ), which sit beside and above this package
+EVALUATION = ("results.json", "results.md", "results.csv", "predictions/*.parquet")
+PICTURES = ("viz.json", "grid.png", "bev/*.png", "frame/*.png", "*.mp4")
 TRAIN_DEMO = OutputKind(
-    "an and-train demo output", json_field("train_demo.json", "format", "and-train-demo")
+    "an and-train demo output",
+    json_field("train_demo.json", "format", "and-train-demo"),
+    # its marker and the stages' own outputs inside it
+    files=(
+        "train_demo.json",
+        *(f"data/recordings/*/{p}" for p in SYNTHETIC.files),
+        f"data/work/{WORK_MARKER}",
+        *(f"data/work/*/{p}" for p in INGESTED.files),
+        *(f"data/dataset/{p}" for p in DATASET.files),
+        *(f"features/*/{p}" for p in FEATURE_CACHE.files),
+        *(f"runs/*/{p}" for p in runs.FILES),
+        *(f"eval/{p}" for p in EVALUATION),
+        *(f"pictures/{p}" for p in PICTURES),
+    ),
 )
 # The rgb backbone (frozen, parameter-free) with its features cached once: steps take tens
 # of milliseconds on a CPU, so a few hundred fit in a minute.

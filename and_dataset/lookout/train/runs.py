@@ -36,6 +36,16 @@ from and_dataset.lookout.train.curves import draw_curves
 
 MARKER = "run.json"
 OURS = (MARKER, "config.toml", "metrics.csv", "curves.png", "tensorboard", "checkpoints")
+# every file a run folder holds (core.atomic.OutputKind.files patterns)
+FILES = (
+    MARKER,
+    "config.toml",
+    "metrics.csv",
+    "curves.png",
+    "tensorboard/*",
+    "checkpoints/step_[0-9]*.pt",
+    "checkpoints/last.pt",
+)
 METRICS = ("step", "split", "loss", "trans", "rot", "lr", "grad_norm", "steps_per_s", "clips")
 
 
