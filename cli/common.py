@@ -34,13 +34,34 @@ def user_errors(fn):
         except AndError as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(1)
-        except KeyboardInterrupt as exc:
+        except (KeyboardInterrupt, ImportError) as exc:
+            if not isinstance(exc, KeyboardInterrupt) and not interrupted_import(exc):
+                raise
             kept = exc.kept if isinstance(exc, Interrupted) else None
             line = note(kwargs, kept) if note is not None else kept or "stopped (Ctrl-C)"
             click.echo(f"interrupted: {line}", err=True)
+            if isinstance(exc, ImportError):
+                # the half-loaded extension's own exit handlers would exit 1 (open3d's
+                # leak report): everything of ours is cleaned up by now
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(INTERRUPT_EXIT)
             sys.exit(INTERRUPT_EXIT)
 
     return wrapper
+
+
+def interrupted_import(exc: BaseException) -> bool:
+    """Whether Ctrl-C caused ``exc``: a C extension's initialisation (open3d's pybind11
+    module) turns it into ``ImportError: initialization failed`` with the interrupt as
+    its cause."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def writes(*params: str):

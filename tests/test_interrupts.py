@@ -169,3 +169,43 @@ def test_a_worker_pool_stops_without_a_traceback(recordings, tmp_path):
     assert code == 130, lines
     assert len(lines) == 1 and lines[0].startswith("interrupted: 0 complete recording(s)"), lines
     assert Path(work).exists() and [p.name for p in work.iterdir()] == [".and-work.json"]
+
+
+AT_IMPORT = """
+import importlib.abc, sys
+class Announce(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name == "open3d":
+            sys.stderr.write("tick\\n"); sys.stderr.flush()
+        return None  # the usual finders import it
+sys.meta_path.insert(0, Announce())
+sys.argv = sys.argv[1:]
+from and_cli.build import main
+main()
+"""
+
+
+def test_ctrl_c_while_open3d_loads_is_an_interrupt(recordings, tmp_path):
+    """A C extension's initialisation turns Ctrl-C into ``ImportError: initialization
+    failed`` (its cause the KeyboardInterrupt): still exit 130 and the interrupt's line.
+    Several delays after the import starts: one of them lands inside open3d's own
+    initialisation (0.1-0.6 s here), the others before it or after."""
+    for i, delay in enumerate((0.0, 0.1, 0.2, 0.3, 0.4, 0.5)):
+        work = tmp_path / f"work{i}"
+        args = ["ingest", "--folder", str(recordings / "recs" / "walk1"), "--out", str(work)]
+        args += ["--frame-workers", "1", "--quiet"]
+        proc = subprocess.Popen(
+            [sys.executable, "-c", AT_IMPORT, "and-build", *args],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        assert proc.stderr.readline().strip() == "tick"
+        time.sleep(delay)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, rest = proc.communicate(timeout=120)
+        lines = [ln for ln in rest.splitlines() if ln.strip()]
+        assert proc.returncode == 130, (delay, lines)
+        assert len(lines) == 1 and lines[0].startswith("interrupted: 0 complete"), (delay, lines)
+        assert not work.exists() or not [p for p in work.iterdir() if p.name != ".and-work.json"]
