@@ -100,11 +100,22 @@ def test_replacing_keeps_the_old_output_until_the_new_one_is_whole(site):
     with pytest.raises(OutputError, match="use --overwrite"), building(ds, DATASET):
         pass
     assert tree_digest(ds) == before
-    # A user's own folder of that name is never taken for ours.
+    # A user's own folder (or link, or file) of that name is never taken for ours, nor
+    # removed: with an output there or without one, with --overwrite or without.
     foreign(site / ".ds.replaced")
-    with pytest.raises(OutputError, match="use --overwrite"), building(ds, DATASET):
+    for target, overwrite in ((ds, False), (ds, True), (site / "new", False)):
+        if target.name == "new":
+            os.rename(site / ".ds.replaced", site / ".new.replaced")
+        with pytest.raises(OutputError, match="not an earlier output this toolkit set aside"):
+            with building(target, DATASET, overwrite):
+                pass
+    assert (site / ".new.replaced" / "sentinel.txt").is_file() and tree_digest(ds) == before
+    assert not (site / "new").exists()
+    os.rename(site / ".new.replaced", site / "mine_aside")
+    (site / ".new.replaced").symlink_to(site / "mine_aside", target_is_directory=True)
+    with pytest.raises(OutputError, match="not an earlier output"), in_place(site / "new", DEMO):
         pass
-    assert (site / ".ds.replaced" / "sentinel.txt").is_file() and tree_digest(ds) == before
+    assert (site / "mine_aside" / "sentinel.txt").is_file()
 
 
 def test_building_in_place_brings_the_old_output_back_on_failure(tmp_path):

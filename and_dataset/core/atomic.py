@@ -20,6 +20,7 @@ from pathlib import Path
 
 from and_dataset.core.errors import OutputError
 from and_dataset.core.locks import hold
+from and_dataset.core.replaced import aside_path, restore_aside
 from and_dataset.core.safe_files import refuse_link, write_atomic
 
 
@@ -285,36 +286,6 @@ def mark_container(folder: Path, kind: OutputKind) -> None:
         raise OutputError(f"output folder is not writable ({exc.strerror})", folder) from exc
 
 
-def _aside(final: Path) -> Path:
-    return final.parent / f".{final.name}.replaced"
-
-
-def restore_aside(final: Path, kind: OutputKind) -> None:
-    """Finish a replacement a crash interrupted: put the old output back if the new one
-    never arrived, or delete it if the new one is complete (under ``final``'s lock: a
-    replacement another process is making now is left to it)."""
-    old = _aside(final)
-    if not old.is_dir() or old.is_symlink() or not kind.owns(old):
-        return  # nothing of ours was set aside there
-    with hold(final):
-        _finish_aside(final, old, kind)
-
-
-def _finish_aside(final: Path, old: Path, kind: OutputKind) -> None:
-    if not old.is_dir() or old.is_symlink():
-        return  # the process that held the lock finished it
-    if not final.exists():
-        os.rename(old, final)
-    elif kind.owns(final):
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        raise OutputError(
-            f"an interrupted replacement left the earlier output at {old.name} beside an "
-            "incomplete new one; delete the one you do not want",
-            final,
-        )
-
-
 PARTIAL_MARK = ".and-partial"  # inside a build folder while it is being built
 
 
@@ -355,17 +326,20 @@ def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
             raise OutputError(
                 f"output folder is not writable ({exc.strerror})", final.parent
             ) from exc
+        moved = False
         try:
             yield tmp
             check_output(final, kind, overwrite)  # nothing else appeared there meanwhile
             (tmp / PARTIAL_MARK).unlink()
-            old = _aside(final)
+            old = aside_path(final)
             if final.is_dir() and not any(final.iterdir()):
                 final.rmdir()  # empty: nothing to keep
             elif final.exists():
-                os.rename(final, old)
+                os.rename(final, old)  # old is free: check_output refuses anything there
+                moved = True
             os.rename(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
+            if moved:
+                shutil.rmtree(old, ignore_errors=True)
         except OSError as exc:  # named by the output, not by the temporary folder
             shutil.rmtree(tmp, ignore_errors=True)
             raise OutputError(f"cannot write the output ({exc.strerror or exc})", final) from exc
@@ -387,12 +361,12 @@ def in_place(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
 @contextlib.contextmanager
 def _in_place(final: Path, kind: OutputKind, overwrite: bool) -> Iterator[Path]:
     check_output(final, kind, overwrite)
-    old = _aside(final)
-    existed = final.exists()
+    old = aside_path(final)
+    existed, moved = final.exists(), False
     try:
         if existed and not _is_empty_dir(final):
-            os.rename(final, old)
-            existed = False
+            os.rename(final, old)  # old is free: check_output refuses anything there
+            existed, moved = False, True
         final.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(f"output folder is not writable ({exc.strerror})", final) from exc
@@ -400,9 +374,10 @@ def _in_place(final: Path, kind: OutputKind, overwrite: bool) -> Iterator[Path]:
         yield final
     except BaseException:
         shutil.rmtree(final, ignore_errors=True)
-        if old.exists():
+        if moved:
             os.rename(old, final)
         elif existed:
             final.mkdir()
         raise
-    shutil.rmtree(old, ignore_errors=True)
+    if moved:
+        shutil.rmtree(old, ignore_errors=True)

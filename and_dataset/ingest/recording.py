@@ -30,10 +30,10 @@ from and_dataset.core.atomic import (
     check_container,
     check_output,
     mark_container,
-    restore_aside,
 )
 from and_dataset.core.checks import name_problem
 from and_dataset.core.errors import AndError, InputError, OutputError
+from and_dataset.core.replaced import restore_aside
 from and_dataset.core.safe_files import create_exclusive
 from and_dataset.geometry.camera import (
     Fisheye624,

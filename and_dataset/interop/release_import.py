@@ -31,11 +31,11 @@ from and_dataset.core.atomic import (
     check_container,
     check_output,
     mark_container,
-    restore_aside,
 )
 from and_dataset.core.depth_png import encode_depth_png
 from and_dataset.core.errors import AndError, InputError, OutputError
 from and_dataset.core.provenance import sha256_bytes
+from and_dataset.core.replaced import restore_aside
 from and_dataset.core.untrusted import load_npy, png_size, read_regular
 from and_dataset.geometry.camera import TURN_NAMES, Pinhole, turn_image, turn_R
 from and_dataset.ingest.ingested import MANIFEST, is_complete
