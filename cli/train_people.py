@@ -61,6 +61,10 @@ def people(
     )
 
     check_people_output(out, overwrite, [p for p in (dataset, depth_model, seg_model) if p])
+    if quiet:
+        from transformers.utils import logging as hf_logging
+
+        hf_logging.disable_progress_bar()  # its "Loading weights" bar
     models = TransformersPeople(depth_model, seg_model, person_label, device)
     info = model_info(depth_model, seg_model, person_label)
     meta = annotate_people(

@@ -162,6 +162,8 @@ def test_people_command_writes_the_depth_mask_layout(train_dataset, models, tmp_
     assert (out / "people.json").read_text() == json.dumps(meta, indent=2) + "\n"
     rerun = [*args, "--split", "val", "--allow-unblurred", "--overwrite", "--quiet"]
     assert_overwrite_keeps_users_files(lambda: _run(*rerun), out, PEOPLE)
+    quiet = [ln for ln in _run(*rerun).output.splitlines() if ln.strip()]
+    assert quiet == [f"{meta['frames']} frames annotated in {out}"]  # no bar, not even loading
 
 
 class StandIn:
