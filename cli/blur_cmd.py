@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import (
+    FINITE,
     NON_NEGATIVE,
     POSITIVE,
     overwrite_option,
@@ -65,20 +66,20 @@ def _detector_options(fn):
         ),
         click.option(
             "--face-threshold",
-            type=float,
+            type=FINITE,
             default=None,
             help=f"Face score threshold [default: centerface {CF.score_threshold}, "
             f"egoblur by generation].",
         ),
         click.option(
             "--lp-threshold",
-            type=float,
+            type=FINITE,
             default=None,
             help="Licence-plate score threshold [default: by EgoBlur generation].",
         ),
         click.option(
             "--nms-iou",
-            type=float,
+            type=FINITE,
             default=None,
             help=f"NMS IoU threshold [default: centerface {CF.nms_iou}, egoblur by generation].",
         ),
@@ -113,7 +114,7 @@ def _detector_options(fn):
         ),
         click.option(
             "--plate-threshold",
-            type=float,
+            type=FINITE,
             default=PL.score_threshold,
             show_default=True,
             help="With --plates: plate score threshold.",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import math
 import os
 import shlex
 import sys
@@ -191,11 +192,29 @@ def plural(n: int, word: str, words: str | None = None) -> str:
     return f"{n} {word if n == 1 else words or word + 's'}"
 
 
+class FiniteRange(click.FloatRange):
+    """A ``click.FloatRange`` that also refuses NaN and infinities (a FloatRange lets NaN
+    through: it fails no comparison) as the command line is read. Without bounds it is
+    shown as a plain ``FLOAT``."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        if self.min is None and self.max is None:
+            self.name = "float"
+
+    def convert(self, value, param, ctx):
+        rv = super().convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{value!r} is not a finite number.", param, ctx)
+        return rv
+
+
 # Ranges of numeric options, checked as the command line is read (before any work).
-POSITIVE = click.FloatRange(min=0, min_open=True)
-NON_NEGATIVE = click.FloatRange(min=0)
-FRACTION = click.FloatRange(0, 1)
+FINITE = FiniteRange()  # every float option: NaN and infinities are no values
+POSITIVE = FiniteRange(min=0, min_open=True)
+NON_NEGATIVE = FiniteRange(min=0)
+FRACTION = FiniteRange(0, 1)
 COUNT = click.IntRange(min=1)
 NON_NEGATIVE_INT = click.IntRange(min=0)
 JPEG_QUALITY = click.IntRange(1, 100)
-SCORE = click.FloatRange(0, 1, min_open=True)  # a detector score or IoU threshold, (0, 1]
+SCORE = FiniteRange(0, 1, min_open=True)  # a detector score or IoU threshold, (0, 1]

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import NON_NEGATIVE_INT, overwrite_option, user_errors
+from and_cli.common import NON_NEGATIVE_INT, FiniteRange, overwrite_option, user_errors
 from and_cli.ingest_cmd import face_threshold_option, precision_option, zoom_check_option
 
 
@@ -21,7 +21,7 @@ from and_cli.ingest_cmd import face_threshold_option, precision_option, zoom_che
 @click.option(
     "--duration",
     default=60.0,
-    type=click.FloatRange(min=0, min_open=True, max=3600),
+    type=FiniteRange(min=0, min_open=True, max=3600),
     help="Length of the synthetic walk, s.",
 )
 @click.option(

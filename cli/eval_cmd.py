@@ -7,8 +7,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import (
-    NON_NEGATIVE,
-    POSITIVE,
+    FiniteRange,
     command_line,
     dataset_input,
     on_interrupt,
@@ -18,6 +17,12 @@ from and_dataset.core.errors import AndError
 from and_dataset.lookout.evaluate.astar import AStarConfig
 
 A = AStarConfig()
+
+
+# A* cells of at least 1 cm: a clip's grid (its path plus 3 m around) stays near 10^6 cells
+# (a 1e-9 m cell asked numpy for an array too big to exist).
+CELL = FiniteRange(min=0.01)
+FINITE_NON_NEGATIVE = FiniteRange(min=0)
 
 
 @click.command("eval")
@@ -60,21 +65,21 @@ A = AStarConfig()
 )
 @click.option(
     "--astar-cell",
-    type=POSITIVE,
+    type=CELL,
     default=None,
     help="A* grid cell, m: the model's XZ voxel. Default: model.voxel_m of the run:RUN_DIR "
-    f"methods (they must agree), else its default ({A.cell_m:g} m).",
+    f"methods (they must agree), else its default ({A.cell_m:g} m); at least 0.01.",
 )
 @click.option(
     "--astar-clearance",
-    type=NON_NEGATIVE,
+    type=FINITE_NON_NEGATIVE,
     default=A.clearance_m,
     show_default=True,
     help="A*: the body's radius, m; cells nearer a point than this are blocked.",
 )
 @click.option(
     "--astar-comfort",
-    type=NON_NEGATIVE,
+    type=FINITE_NON_NEGATIVE,
     default=A.comfort_weight,
     show_default=True,
     help=f"A*: extra cost per metre within {A.comfort_m:g} m of a point (the largest "
@@ -83,7 +88,7 @@ A = AStarConfig()
 @click.option(
     "--max-speed",
     default=A.max_speed_mps,
-    type=POSITIVE,
+    type=FINITE_NON_NEGATIVE,
     help="A*: human maximum speed, m/s (0: no limit).",
 )
 @click.option(
@@ -118,14 +123,16 @@ def eval_(
 ):
     """Evaluate methods on a split with the paper's metrics (L1_trans, L1_rot, Col_stt_k,
     Col_dyn_k) and print the paper's Table 1 layout."""
+    from and_dataset.core.atomic import refuse_overlap
     from and_dataset.lookout.evaluate.evaluation import EvalSet, evaluate, make_predictor
     from and_dataset.lookout.evaluate.people import people_provider
     from and_dataset.lookout.evaluate.report import check_out, results_md, write_results
 
-    check_out(out, overwrite)
     specs = [m.strip() for m in methods.split(",") if m.strip()]
     if not specs:
         raise AndError("--methods is empty")
+    refuse_overlap(out, eval_inputs(data, specs, people))
+    check_out(out, overwrite)
     evalset = EvalSet(data, split)
     options = {
         "astar": AStarConfig(
@@ -168,3 +175,17 @@ def model_cell_m(specs: list[str]) -> float:
         listed = ", ".join(f"{k} {v:g} m" for k, v in sizes.items())
         raise AndError(f"the runs' XZ voxels differ ({listed}); pass --astar-cell")
     return next(iter(sizes.values()), A.cell_m)
+
+
+def eval_inputs(data: Path, specs: list[str], people: str | None) -> list[Path]:
+    """What an evaluation reads, which its ``--out`` must stay out of: the dataset, the
+    run folders of ``run:`` methods (a checkpoint names its run) and the people folder."""
+    inputs = [Path(data)]
+    for spec in specs:
+        name, _, arg = spec.partition(":")
+        if name == "run" and arg:
+            run = Path(arg)
+            inputs.append(run.parent.parent if run.is_file() else run)
+    if people and people.partition(":")[2]:  # "kind:" alone: people_provider says so
+        inputs.append(Path(people.partition(":")[2]))
+    return inputs

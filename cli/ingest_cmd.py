@@ -11,8 +11,10 @@ import click
 
 from and_cli.common import (
     COUNT,
+    FINITE,
     NON_NEGATIVE,
     POSITIVE,
+    FiniteRange,
     check_vrs_mps_order,
     command_line,
     complete_recordings,
@@ -43,7 +45,7 @@ def face_threshold_option(when: str = ""):
     (``ingest --blur``, ``run``, ``demo``); None when not given."""
     return click.option(
         "--face-threshold",
-        type=click.FloatRange(0, 1, min_open=True),
+        type=FiniteRange(0, 1, min_open=True),
         default=None,
         help=f"{when}CenterFace's face score threshold [default: "
         f"{CenterFaceSpec.score_threshold}]: lower finds more faces and blurs more that are "
@@ -80,7 +82,7 @@ every_option = click.option(
     "--every",
     "every_s",
     default=EVERY_DEFAULT_S,
-    type=float,
+    type=FINITE,
     help="Keep only the frames of a clip step of this many seconds, chosen from each "
     "recording's measured frame rate; 0 keeps every frame. Segment with the same "
     f"--step. Default {EVERY_DEFAULT_S:g} s (the default clip step).",
@@ -126,6 +128,7 @@ every_option = click.option(
 @click.option("--height", type=COUNT, default=D.height, help="Stored (upright) frame height, px.")
 @click.option(
     "--focal",
+    type=FINITE,
     default=D.focal,
     help="Pinhole focal length, px (243: the released dataset's 512 px camera; 150: the "
     "wider view of earlier versions, partly outside the fisheye).",
@@ -162,6 +165,7 @@ every_option = click.option(
 )
 @click.option(
     "--max-pose-gap-ms",
+    type=FINITE,
     default=D.max_pose_gap_ms,
     help="Frames between trajectory samples further apart get pose_valid false.",
 )
@@ -188,7 +192,9 @@ every_option = click.option(
     default=P.sor_std_ratio,
     help="Statistical outlier removal ratio.",
 )
-@click.option("--voxel", default=P.voxel_m, help="Voxel down-sampling size, m (0: off).")
+@click.option(
+    "--voxel", type=FINITE, default=P.voxel_m, help="Voxel down-sampling size, m (0: off)."
+)
 @click.option(
     "--workers",
     default=1,

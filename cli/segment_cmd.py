@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import (
+    FINITE,
     NON_NEGATIVE_INT,
     dataset_input,
     overwrite_option,
@@ -70,6 +71,7 @@ def _csv(value: str) -> tuple[str, ...]:
 @click.option(
     "--step",
     "step_s",
+    type=FINITE,
     default=C.step_s,
     help="Seconds between clip frames; each recording takes the nearest whole number of "
     f"frames at its measured rate. Default {C.step_s:g} s (6 frames at 20 fps).",
@@ -77,11 +79,13 @@ def _csv(value: str) -> tuple[str, ...]:
 @click.option(
     "--stride",
     "stride_s",
+    type=FINITE,
     default=C.stride_s,
     help=f"Seconds between clip starts. Default {C.stride_s:g} s.",
 )
 @click.option(
     "--step-tolerance",
+    type=FINITE,
     default=C.tolerance,
     help="A recording whose rate misses --step or --stride by more than this fraction is "
     f"refused. Default {C.tolerance:g}.",
@@ -91,6 +95,7 @@ def _csv(value: str) -> tuple[str, ...]:
 @click.option("--test-locations", default="", help="Comma-separated held-out test locations.")
 @click.option(
     "--heldout-fraction",
+    type=FINITE,
     default=0.0,
     help="Share of the other locations held out as test, chosen by a seeded hash.",
 )

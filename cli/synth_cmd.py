@@ -8,6 +8,7 @@ import click
 
 from and_cli.common import (
     COUNT,
+    FINITE,
     FRACTION,
     NON_NEGATIVE,
     NON_NEGATIVE_INT,
@@ -46,7 +47,7 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
     default=D.seed,
     help="Random seed: the same options give the same bytes.",
 )
-@click.option("--duration", default=D.duration_s, help="Recording length, s.")
+@click.option("--duration", type=FINITE, default=D.duration_s, help="Recording length, s.")
 @click.option(
     "--fps",
     type=POSITIVE,

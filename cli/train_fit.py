@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import click
@@ -23,6 +24,20 @@ def _interrupted(params: dict, kept: str | None) -> str:
     if kept is None:
         return "no checkpoint was written yet; start the run again with the same command"
     return f"{kept}; continue with: {resume}"
+
+
+def _apart_from_data(fn):
+    """Refuse a run folder equal to, inside or holding the dataset, before its lock (made
+    beside the run folder) is written: goes above ``@writes``."""
+
+    @functools.wraps(fn)
+    def checked(*args, **kwargs):
+        from and_dataset.core.atomic import refuse_overlap
+
+        refuse_overlap(kwargs["out"], [kwargs["data"]])
+        return fn(*args, **kwargs)
+
+    return checked
 
 
 def _epilog() -> str:
@@ -66,6 +81,7 @@ def _epilog() -> str:
 )
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors
+@_apart_from_data
 @writes("out")
 @on_interrupt(_interrupted)
 def fit(data, out, config, sets, rot_loss, kind, resume, overwrite, stop_after, quiet):

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import COUNT, POSITIVE, overwrite_option, user_errors
+from and_cli.common import COUNT, FiniteRange, overwrite_option, user_errors
+
+MAX_STEP_S = 3600  # predict_csv.MAX_STEP_S (not imported here: it loads torch)
 
 
 @click.command("predict")
@@ -19,9 +21,9 @@ from and_cli.common import COUNT, POSITIVE, overwrite_option, user_errors
 @overwrite_option("Replace an existing CSV at --out.")
 @click.option(
     "--step-s",
-    type=POSITIVE,
+    type=FiniteRange(min=0, min_open=True, max=MAX_STEP_S),
     default=None,
-    help="Time between clip frames, s. Default: that of the run's training dataset.",
+    help="Time between clip frames, s (at most 3600). Default: that of the run's training dataset.",
 )
 @click.option(
     "--command-steps", type=COUNT, default=1, help="Future steps the commands average over."

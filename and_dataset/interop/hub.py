@@ -15,9 +15,12 @@ AND dataset that ``AndDataset`` (and ``hf://`` roots) read, plus:
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import re
 import shutil
+import stat
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -27,7 +30,8 @@ from and_dataset.core.atomic import EXPORT, building, check_output
 from and_dataset.core.errors import InputError
 from and_dataset.core.provenance import sha256_file
 from and_dataset.core.version import __version__
-from and_dataset.interop.hub_croissant import croissant
+from and_dataset.interop.hub_croissant import croissant, read_schema
+from and_dataset.shards.meta import info_problems, own_file_problem, stats_problems
 from and_dataset.shards.reader import AndDataset
 
 KIND = "hub"
@@ -165,6 +169,35 @@ def card(ds: AndDataset, splits: dict[str, dict], license_id: str, name: str) ->
     return "\n".join(lines)
 
 
+def _check_meta(ds: AndDataset) -> None:
+    """The meta and schema files the export copies as they are: regular files of the
+    dataset's own (a symlink's target, any file at all, would be published), their fields
+    in range (``shards.meta``'s checks; recordings.json: ``ds.recordings``)."""
+    for rel in (SCHEMA, *META):
+        if (why := own_file_problem(ds.root, rel)) is not None:
+            raise InputError(why, ds.root / rel)
+    if problems := info_problems(ds.info):
+        raise InputError(problems[0], ds.root / "meta/info.json")
+    if problems := stats_problems(ds._json("meta/stats.json")):
+        raise InputError(problems[0], ds.root / "meta/stats.json")
+
+
+def _copy_regular(src: Path, dst: Path, follow: bool) -> None:
+    """Copy ``src``, a regular file (never a FIFO or device; with ``follow`` False never a
+    symlink: opened with ``O_NOFOLLOW``), to ``dst``."""
+    flags = os.O_RDONLY | os.O_NONBLOCK | (0 if follow else os.O_NOFOLLOW)
+    try:
+        fd = os.open(src, flags)
+    except OSError as exc:
+        why = "is a symlink; not followed" if exc.errno == errno.ELOOP else exc.strerror
+        raise InputError(f"cannot copy ({why})", src) from exc
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise InputError("is not a regular file (a FIFO, device or folder); refused", src)
+        with open(dst, "xb") as out:
+            shutil.copyfileobj(fh, out, 2**20)
+
+
 def export_hub(
     root: Path | str,
     out: Path,
@@ -181,6 +214,7 @@ def export_hub(
     ds = AndDataset(root)
     if ds.remote is not None:
         raise InputError("export --format hub needs a local dataset folder", str(root))
+    _check_meta(ds)
     splits = splits_of(ds)
     if not splits:
         raise InputError("the dataset has no recordings to export", ds.root)
@@ -189,11 +223,12 @@ def export_hub(
     with building(out, EXPORT, overwrite) as tmp:
         for rel in (SCHEMA, *META):
             (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(ds.root / rel, tmp / rel)
+            _copy_regular(ds.root / rel, tmp / rel, follow=False)
+        schema = read_schema((tmp / SCHEMA).read_bytes(), ds.root / SCHEMA)
         for entry in tqdm(files, desc="hub", unit="file", disable=not progress):
             dst = tmp / entry["file"]
             dst.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(ds.root / entry["file"], dst)
+            _copy_regular(ds.root / entry["file"], dst, follow=True)
             if sha256_file(dst) != entry["sha256"]:
                 raise InputError(
                     "does not match its sha256 in meta/shards.json; run and-build validate",
@@ -201,7 +236,7 @@ def export_hub(
                 )
         (tmp / "README.md").write_text(card(ds, splits, license_id, name))
         published = datetime.now(UTC).date().isoformat()
-        doc = croissant(ds, files, splits, license_id, name, published)
+        doc = croissant(ds, files, splits, license_id, name, published, schema)
         (tmp / "croissant.json").write_text(json.dumps(doc, indent=2, ensure_ascii=False) + "\n")
         marker = {
             "format": "and-export",

@@ -11,8 +11,11 @@ clips' ``split`` field references. Privacy goes in the RAI fields.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
+from and_dataset.core.errors import InputError
 from and_dataset.core.version import __version__
+from and_dataset.shards.meta import schema_problems
 from and_dataset.shards.reader import AndDataset
 
 CONFORMS_TO = "http://mlcommons.org/croissant/1.1"
@@ -75,6 +78,21 @@ CITE = (
 )
 
 
+def read_schema(data: bytes, where: Path) -> dict:
+    """The dataset's shard schema (``data``: the bytes of ``where``) as the Croissant
+    fields need it; damaged JSON or a table without its columns is refused in one line."""
+    try:
+        schema = json.loads(data)
+    except (ValueError, RecursionError) as exc:  # RecursionError: nested too deep
+        raise InputError(f"not valid JSON ({str(exc)[:160]})", where) from exc
+    if problems := schema_problems(schema):
+        raise InputError(f"{problems[0]}; copy the dataset's schema file again", where)
+    for table in ("clips", "frames", "points"):
+        if table not in schema["tables"]:
+            raise InputError(f"has no {table} table; not an AND shard schema", where)
+    return schema
+
+
 def _data_type(table: str, column: dict) -> str:
     if (table, column["name"]) in IMAGES:
         return "sc:ImageObject"
@@ -104,9 +122,10 @@ def croissant(
     license_id: str,
     name: str,
     published: str,
+    schema: dict,
 ) -> dict:
-    """The Croissant document of a hub export of ``ds`` (``files``: meta/shards.json)."""
-    schema = json.loads((ds.root / ds.info["schema_file"]).read_text())
+    """The Croissant document of a hub export of ``ds`` (``files``: meta/shards.json;
+    ``schema``: the exported copy of its schema file, ``read_schema``)."""
     tables = schema["tables"]
     distribution, sets = [], {}
     for entry in files:

@@ -1,15 +1,19 @@
 """The meta/ folder of an AND dataset (info, recordings, stats, shards) and the build's
-summary; ``meta/info.json`` is written last and marks a complete dataset."""
+summary; ``meta/info.json`` is written last and marks a complete dataset. Also the checks
+of these files as read back (validate, the reader, the hub export)."""
 
 from __future__ import annotations
 
 import json
+import os
+import stat
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from and_dataset.clips.segment import DROP_REASONS
+from and_dataset.core.checks import SPLITS, name_problem
 from and_dataset.core.depth_png import DEPTH_SHARD_COLUMN, DEPTH_UNIT_M
 from and_dataset.core.provenance import content_sha256, tool_versions
 from and_dataset.core.version import __version__
@@ -161,3 +165,155 @@ def write_meta(
         drops,
         len(recs),
     )
+
+
+# Checks of the meta/ files as read back (``validate``'s files class, the reader, the hub
+# export): each problem is (file relative to the root, what is wrong with which field).
+MAX_FPS = 1000.0
+MAX_SECONDS = 1e6
+OWN_FILES = (
+    "meta/info.json",
+    "meta/recordings.json",
+    "meta/stats.json",
+    "meta/shards.json",
+    f"schemas/{shard_schema.SCHEMA_FILE}",
+)
+
+
+def _is_count(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _in_range(v, high: float) -> bool:
+    """A number above 0 and at most ``high`` (NaN and inf fail)."""
+    return isinstance(v, int | float) and not isinstance(v, bool) and 0 < v <= high
+
+
+def own_file_problem(root: Path, rel: str) -> str | None:
+    """Why ``root/rel`` is not a regular file of the dataset's own (None: it is): a
+    symlink (whose target could be any file), a FIFO or device, or a path through a
+    linked folder that leads outside ``root``."""
+    path = Path(root) / rel
+    try:
+        mode = os.lstat(path).st_mode
+    except OSError as exc:
+        return f"cannot read ({exc.strerror})"
+    if stat.S_ISLNK(mode):
+        target = os.readlink(path)
+        return f"is a symlink (to {target}); refused: meta and schema files are the dataset's own"
+    real, real_root = os.path.realpath(path), os.path.realpath(root)
+    if not real.startswith(real_root.rstrip(os.sep) + os.sep):
+        return f"leads outside the dataset (to {real}, through a linked folder); refused"
+    if not stat.S_ISREG(mode):
+        return "is not a regular file (a FIFO, device, socket or folder); refused"
+    return None
+
+
+def info_problems(info: dict) -> list[str]:
+    """meta/info.json fields beyond those ``AndDataset`` checks as it opens a dataset."""
+    out = []
+    clip = info.get("clip") if isinstance(info.get("clip"), dict) else {}
+    for key in ("step_s", "span_s", "stride_s"):
+        if (key != "stride_s" or key in clip) and not _in_range(clip.get(key), MAX_SECONDS):
+            out.append(
+                f"clip.{key} is {clip.get(key)!r:.40}, not a time in seconds (a number above "
+                f"0 and at most {MAX_SECONDS:g})"
+            )
+    depth = info.get("depth")
+    if depth is not None and not isinstance(depth, dict):
+        out.append(f"depth is {depth!r:.40}, not an object")
+    elif depth is not None:
+        if "unit_m" in depth and not _in_range(depth["unit_m"], 1.0):
+            out.append(
+                f"depth.unit_m is {depth['unit_m']!r:.40}, not a length in metres (a number "
+                "above 0 and at most 1)"
+            )
+        if "frames" in depth and not _is_count(depth["frames"]):
+            out.append(f"depth.frames is {depth['frames']!r:.40}, not a count")
+    privacy = info.get("privacy") if isinstance(info.get("privacy"), dict) else {}
+    for key in ("blurred_frames", "boxes_by_label"):
+        v = privacy.get(key)
+        if v is not None and not (isinstance(v, dict) and all(map(_is_count, v.values()))):
+            out.append(f"privacy.{key} is {v!r:.60}, not counts by name")
+    if privacy.get("models") is not None and not isinstance(privacy["models"], dict):
+        out.append(f"privacy.models is {privacy['models']!r:.60}, not an object")
+    return out
+
+
+def _location_problem(loc) -> bool:
+    if not isinstance(loc, str) or not all(c.isprintable() for c in loc) or len(loc) > 200:
+        return True
+    return loc.startswith(("/", "\\")) or ".." in loc.replace("\\", "/").split("/")
+
+
+def recordings_problems(recs) -> list[str]:
+    """meta/recordings.json: one object a recording with its split, location, frame rate
+    and counts (what the hub export's card and the statistics are made of)."""
+    if not isinstance(recs, dict):
+        return [f"is a JSON {type(recs).__name__}, an object of recordings expected"]
+    out = []
+    for name, rec in recs.items():
+        if (why := name_problem(name)) is not None:
+            out.append(f"recording name {name!r:.60} {why}")
+        if not isinstance(rec, dict):
+            out.append(f"{name:.60} is {rec!r:.40}, not an object")
+            continue
+        if rec.get("split") not in SPLITS:
+            out.append(f"{name:.60}.split is {rec.get('split')!r:.40}, not one of train, val, test")
+        if _location_problem(rec.get("location")):
+            out.append(
+                f"{name:.60}.location is {rec.get('location')!r:.60}, not a location name "
+                "(printable text without '..' steps or a leading '/')"
+            )
+        if not _in_range(rec.get("fps"), MAX_FPS):
+            out.append(
+                f"{name:.60}.fps is {rec.get('fps')!r:.40}, not a frame rate (a number above 0 "
+                f"and at most {MAX_FPS:g})"
+            )
+        counts = ("clips", "frames_ingested", "frames_in_stream", "points")
+        for key in (k for k in counts if k == "clips" or k in rec):
+            if not _is_count(rec.get(key)):
+                out.append(f"{name:.60}.{key} is {rec.get(key)!r:.40}, not a count")
+    return out
+
+
+def stats_problems(stats) -> list[str]:
+    """meta/stats.json: per split an object of per-field statistics (objects)."""
+    if not isinstance(stats, dict):
+        return [f"is a JSON {type(stats).__name__}, an object of splits expected"]
+    out = []
+    for split, fields_ in stats.items():
+        if not isinstance(fields_, dict):
+            out.append(f"{split:.40} is {fields_!r:.40}, not an object of field statistics")
+            continue
+        for name, s in fields_.items():
+            if not isinstance(s, dict) or ("count" in s and not _is_count(s["count"])):
+                out.append(f"{split:.40}.{name:.40} is {s!r:.40}, not field statistics")
+    return out
+
+
+def schema_problems(schema) -> list[str]:
+    """schemas/and_shard.v1.json: tables of columns, each with a name and a type (a shape
+    of sizes or "T", a description: text), the clips table with its split column."""
+    tables = schema.get("tables") if isinstance(schema, dict) else None
+    if not isinstance(tables, dict):
+        return ["has no object of tables; not an AND shard schema"]
+    out = []
+    for table, spec in tables.items():
+        cols = spec.get("columns") if isinstance(spec, dict) else None
+        if not isinstance(cols, list) or not isinstance(spec.get("row", ""), str):
+            out.append(f"tables.{table:.40} is not a table (row text, a list of columns)")
+            continue
+        for n, c in enumerate(cols):
+            ok = isinstance(c, dict) and all(isinstance(c.get(k), str) for k in ("name", "type"))
+            ok = ok and isinstance(c.get("description", ""), str)
+            shape = c.get("shape", []) if ok else []
+            ok = ok and isinstance(shape, list)
+            ok = ok and all(d == "T" or (_is_count(d) and 0 < d <= 2**20) for d in shape)
+            if not ok:
+                out.append(f"tables.{table:.40}.columns[{n}] is {c!r:.60}, not a column")
+    clips = tables.get("clips")
+    if isinstance(clips, dict) and isinstance(clips.get("columns"), list):
+        if not any(isinstance(c, dict) and c.get("name") == "split" for c in clips["columns"]):
+            out.append("tables.clips has no split column")
+    return out

@@ -14,14 +14,17 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from and_dataset.core.errors import InputError
-from and_dataset.core.untrusted import contained, relative_path_problem
+from and_dataset.core.untrusted import contained, read_regular, relative_path_problem
 from and_dataset.shards import schema as shard_schema
+from and_dataset.shards.meta import recordings_problems, stats_problems
 from and_dataset.storage.remote import RemoteRoot, is_connection_error, is_remote, reason_of
+
+MAX_META_BYTES = 2**31  # a local meta/*.json file (a FIFO or device is refused unread)
 
 
 def _read_json(path: Path, text: bytes | None = None):
     try:
-        return json.loads(path.read_text() if text is None else text)
+        return json.loads(read_regular(path, MAX_META_BYTES) if text is None else text)
     except OSError as exc:
         raise InputError(f"cannot read ({exc.strerror})", path) from exc
     except (ValueError, RecursionError) as exc:  # RecursionError: nested too deep
@@ -89,14 +92,21 @@ class AndDataset:
     @cached_property
     def recordings(self) -> dict[str, dict]:
         """meta/recordings.json: per recording location, split, fps, counts, statistics."""
-        return self._json("meta/recordings.json")
+        return self._checked_json("meta/recordings.json", recordings_problems)
 
     def stats(self, split: str = "train") -> dict[str, dict]:
         """meta/stats.json of one split (train, val, test) or "all"; normalise with train."""
-        stats = self._json("meta/stats.json")
+        stats = self._checked_json("meta/stats.json", stats_problems)
         if split not in stats:
             raise InputError(f"no statistics for split {split!r} (has {sorted(stats)})", self.root)
         return stats[split]
+
+    def _checked_json(self, rel: str, problems_of):
+        """A meta JSON file whose first damaged field (``shards.meta``'s checks) is refused."""
+        data = self._json(rel)
+        if problems := problems_of(data):
+            raise InputError(problems[0], self._path(rel))
+        return data
 
     def _checked_entries(self, entries) -> list[dict]:
         """meta/shards.json entries whose paths stay inside the root and whose shard files

@@ -1,7 +1,9 @@
 """``and-build validate``: every checksum, schema, frame reference and pose of a dataset.
 
-Checks run class by class (files, schema, references, poses, geometry, depth: the stored
-depth maps' PNG headers, and with ``deep`` frames: every JPEG and depth map decoded); the
+Checks run class by class (files: the meta/ and schema files, regular files of the dataset's
+own with their fields in range, then every shard's size and sha256; schema, references,
+poses, geometry, depth: the stored depth maps' PNG headers, and with ``deep`` frames: every
+JPEG and depth map decoded); the
 first class with problems stops the run and is reported with every problem of that class
 (up to 20 per shard).
 """
@@ -18,6 +20,14 @@ from and_dataset.core.jpeg import decode_rgb
 from and_dataset.core.provenance import sha256_file
 from and_dataset.geometry.rotations import geodesic_angle, poses_to_9d
 from and_dataset.shards.depth_frames import png_header_problem
+from and_dataset.shards.meta import (
+    OWN_FILES,
+    info_problems,
+    own_file_problem,
+    recordings_problems,
+    schema_problems,
+    stats_problems,
+)
 from and_dataset.shards.reader import (
     AndDataset,
     fixed_to_numpy,
@@ -44,8 +54,28 @@ class Report:
         return self.failed_class is None
 
 
+def _check_meta(ds: AndDataset) -> list[str]:
+    """The meta/ and schema files: regular files of the dataset's own, every field the
+    toolkit reads of them in its range (``shards.meta``'s checks), each named with its file."""
+    problems = [f"{rel}: {why}" for rel in OWN_FILES if (why := own_file_problem(ds.root, rel))]
+    if problems:
+        return problems
+    problems += [f"meta/info.json: {p}" for p in info_problems(ds.info)]
+    for rel, problems_of in (
+        ("meta/recordings.json", recordings_problems),
+        ("meta/stats.json", stats_problems),
+        (OWN_FILES[-1], schema_problems),
+    ):
+        try:
+            problems += [f"{rel}: {p}" for p in problems_of(ds._json(rel))]
+        except InputError as exc:
+            problems.append(f"{rel}: {str(exc).removeprefix(f'{exc.path}: ')}")
+    return problems
+
+
 def _check_files(ds: AndDataset) -> list[str]:
-    problems = []
+    """The meta files (``_check_meta``), then every shard against meta/shards.json."""
+    problems = _check_meta(ds)
     for entry in ds.files:
         path = ds.root / entry["file"]
         if not path.is_file():

@@ -14,6 +14,7 @@ from pathlib import Path
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
+from and_dataset.core.atomic import refuse_overlap
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.file_outputs import check_file_output, writing_file
 from and_dataset.ingest.ingested import IngestedRecording
@@ -26,6 +27,8 @@ from and_dataset.lookout.deploy.predictor import (
 )
 from and_dataset.lookout.train.runs import RunFolder
 
+MAX_STEP_S = 3600  # the largest clip step (``--step-s``): T1 frames an hour apart are no clip
+
 
 def run_step_s(run_dir: Path | str) -> float:
     """The clip step of the dataset a run was trained on (named in its ``run.json``)."""
@@ -37,7 +40,11 @@ def run_step_s(run_dir: Path | str) -> float:
             "pass --step-s",
             run.path,
         )
-    return clip_step_s(data)
+    step = clip_step_s(data)
+    if not 0 < step <= MAX_STEP_S:  # NaN included; a damaged info.json
+        why = f"clip step {step} s of the run's training dataset is not in (0, {MAX_STEP_S}] s"
+        raise InputError(f"{why}; pass --step-s", data / "meta" / "info.json")
+    return step
 
 
 def header(T2: int) -> list[str]:
@@ -75,10 +82,12 @@ def predict_recording(
     """Write the CSV (whole or not at all) for a run folder or a checkpoint in one;
     ``step_s`` None: the run's dataset's; the model runs on ``batch_size`` clips at a time
     (the same predictions as one at a time). Returns (predictions, clip step in s)."""
-    from and_dataset.lookout.deploy.run_predictor import load_run
+    from and_dataset.lookout.deploy.run_predictor import _locate, load_run
 
     out = Path(out)
     check_file_output(out, overwrite, inputs=[ing.path, Path(run)])
+    run_dir = _locate(Path(run))[0].path  # a checkpoint's run folder: not a run is refused
+    refuse_overlap(out, [ing.path, run_dir])  # a CSV is a foreign file in either folder
     loaded = load_run(run, device)
     if goal_world is not None and not loaded.model_cfg.goal:
         raise InputError(

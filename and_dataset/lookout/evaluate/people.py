@@ -15,6 +15,9 @@ The layout of the user's files is in docs/metrics.md.
 from __future__ import annotations
 
 import json
+import os
+import stat
+import tokenize
 from pathlib import Path
 from typing import Protocol
 
@@ -23,6 +26,7 @@ import numpy as np
 
 from and_dataset.core.depth_png import DEPTH_SHARD_COLUMN, decode_depth_png
 from and_dataset.core.errors import AndError, InputError
+from and_dataset.core.untrusted import NUMERIC_KINDS, png_size, read_regular
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.shards.depth_frames import resize_depth
 from and_dataset.shards.reader import (
@@ -199,11 +203,12 @@ class DepthMaskPeople:
 
     ``folder/<recording_id>/<frame_index:06d>.depth.npy``: (H, W) z-depth in metres along
     the stored upright pinhole camera's axis (0, NaN or inf: unknown);
-    ``<frame_index:06d>.mask.png`` (or ``.mask.npy``): (H, W), nonzero = person. H x W is
-    the stored frame's size or any resize of it (intrinsics scaled to match). Without a
-    ``.depth.npy``, the frame's stored depth (the dataset's ``frames.depth_png``: the
-    release's Depth Pro maps, or synth's exact depth) is read, resized to the mask's size
-    by nearest sampling (``depth_frames.resize_depth``).
+    ``<frame_index:06d>.mask.png`` (8-bit, no alpha; or ``.mask.npy``): (H, W), nonzero =
+    person. H x W is the stored frame's size or a resize of it (its aspect ratio, 1/16 to 4
+    times its sides; intrinsics scaled to match), checked in each file's header before it
+    is read. Without a ``.depth.npy``, the frame's stored depth (``frames.depth_png``: the
+    release's Depth Pro maps, synth's exact depth) is read, resized to the mask's size by
+    nearest sampling (``depth_frames.resize_depth``).
     """
 
     name = "depth-mask"
@@ -222,44 +227,29 @@ class DepthMaskPeople:
 
     def _read(self, recording_id: str, frame_index: int) -> tuple[np.ndarray, np.ndarray]:
         base = self.folder / recording_id / f"{int(frame_index):06d}"
+        frame = self._camera(recording_id, frame_index)[0]
         depth_path = base.with_name(base.name + ".depth.npy")
-        depth = None
-        try:
-            depth = np.load(depth_path).astype(np.float64)
-        except FileNotFoundError as exc:
-            if not self.stored_depth.has(recording_id, frame_index):
-                why = "depth file is missing"
-                if not self.stored_depth.frames:
-                    why += " (and the dataset stores no depth)"
-                else:
-                    why += " (and the dataset stores none for this frame)"
-                raise InputError(why, depth_path) from exc
-        except (OSError, ValueError) as exc:
-            raise InputError(f"not a readable .npy depth map ({exc})", depth_path) from exc
+        depth = _npy(depth_path, "depth map", frame) if os.path.lexists(depth_path) else None
+        if depth is None and not self.stored_depth.has(recording_id, frame_index):
+            why = "none for this frame" if self.stored_depth.frames else "no depth"
+            raise InputError(f"depth file is missing (and the dataset stores {why})", depth_path)
         png, npy = base.with_name(base.name + ".mask.png"), base.with_name(base.name + ".mask.npy")
-        if png.is_file():
-            mask = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
-            if mask is None:
-                raise InputError("not a readable PNG mask", png)
-            mask_path = png
-        elif npy.is_file():
-            mask_path = npy
-            try:
-                mask = np.load(npy)
-            except (OSError, ValueError) as exc:
-                raise InputError(f"not a readable .npy mask ({exc})", npy) from exc
+        if png.exists() or not npy.exists():
+            mask_path, mask = png, _png_mask(png, frame)
         else:
-            raise InputError("person mask is missing (.mask.png or .mask.npy)", png)
+            mask_path, mask = npy, _npy(npy, "mask", frame)
+            if mask.dtype.kind == "f" and not np.isfinite(mask).all():
+                raise InputError("mask holds NaN or infinite values (nonzero = person)", npy)
         if mask.ndim == 3:
             mask = mask.max(axis=2)
         if depth is None:  # the dataset's stored depth, at the mask's size
             stored = self.stored_depth.read(recording_id, frame_index)
-            depth = resize_depth(stored, mask.shape[1], mask.shape[0]).astype(np.float64)
+            depth = resize_depth(stored, mask.shape[1], mask.shape[0])
         if depth.ndim != 2 or mask.shape != depth.shape:
             raise InputError(
                 f"depth {depth.shape} and mask {mask.shape} must be the same (H, W)", mask_path
             )
-        return depth, mask != 0
+        return depth.astype(np.float64), mask != 0
 
     def points(
         self,
@@ -282,6 +272,60 @@ class DepthMaskPeople:
         u, v, z = u[ok], v[ok], z[ok]
         xyz_cam = np.stack([(u - pin.cx) / pin.fx * z, (v - pin.cy) / pin.fy * z, z], axis=1)
         return xyz_cam @ world_T_camera[:3, :3].T + world_T_camera[:3, 3]
+
+
+def _size_problem(shape: tuple, frame: Pinhole, what: str) -> str | None:
+    """Why (H, W[, 3]) is not the frame's size or a resize (its aspect, 1/16 to 4 times)."""
+    if len(shape) not in (2, 3) or (len(shape) == 3 and shape[2] != 3):
+        return f"{what} has shape {tuple(shape)}, not (H, W)"
+    (H, W), fw, fh = shape[:2], frame.width, frame.height
+    if fw / 16 <= W <= 4 * fw and fh / 16 <= H <= 4 * fh and abs(H * fw - W * fh) <= max(fw, fh):
+        return None
+    return (f"{what} is {W}x{H}, not the stored frame's {fw}x{fh} or a resize of it (the same "
+            "aspect ratio, 1/16 to 4 times its sides)")  # fmt: skip
+
+
+def _npy(path: Path, what: str, frame: Pinhole) -> np.ndarray:
+    """A numeric .npy via one descriptor (no FIFO), its header's shape checked first."""
+    fmt = np.lib.format
+    try:
+        with os.fdopen(os.open(path, os.O_RDONLY | os.O_NONBLOCK), "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+                raise InputError(f"{what} is not a regular file; refused", path)
+            header = {1: fmt.read_array_header_1_0, 2: fmt.read_array_header_2_0}
+            if (major := fmt.read_magic(fh)[0]) not in header:
+                raise ValueError(f"format version {major}.x")
+            shape, _, dtype = header[major](fh)
+            if dtype.kind not in NUMERIC_KINDS:
+                raise ValueError(f"dtype {dtype}; numbers expected")
+            if problem := _size_problem(shape, frame, what):
+                raise InputError(problem, path)
+            if int(np.prod(shape)) * dtype.itemsize > os.fstat(fh.fileno()).st_size - fh.tell():
+                raise ValueError(f"it holds less data than its shape {shape} needs")
+            fh.seek(0)
+            return fmt.read_array(fh, allow_pickle=False)
+    except (OSError, ValueError, SyntaxError, EOFError, tokenize.TokenError) as e:
+        raise InputError(f"not a readable .npy {what} ({e})", path) from e
+
+
+def _png_mask(path: Path, frame: Pinhole) -> np.ndarray:
+    """An 8-bit PNG mask (grey or colour, no alpha), its header's size checked first."""
+    if not path.exists():
+        raise InputError("person mask is missing (.mask.png or .mask.npy)", path)
+    data = read_regular(path, 256 * 2**20)
+    size = png_size(data)
+    if size is not None and (problem := _size_problem(size[::-1], frame, "mask")):
+        raise InputError(problem, path)
+    try:
+        mask = None if size is None else cv2.imdecode(np.frombuffer(data, np.uint8), -1)
+    except cv2.error as exc:
+        raise InputError(f"not a readable PNG mask ({str(exc).strip()[:120]})", path) from exc
+    if mask is None or mask.shape[:2] != size[::-1]:
+        raise InputError("not a readable PNG mask", path)
+    if mask.dtype != np.uint8 or mask.ndim == 3 and mask.shape[2] != 3:
+        got = f"{mask.dtype} x {1 if mask.ndim == 2 else mask.shape[2]} channels"
+        raise InputError(f"mask must be 8-bit grey or colour without alpha, got {got}", path)
+    return mask
 
 
 class StoredDepth:

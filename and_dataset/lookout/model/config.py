@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from and_dataset.core.errors import AndError
@@ -114,10 +115,13 @@ class ModelConfig:
             raise ConfigError(f"model.goal_prior {self.goal_prior} needs model.goal = true")
         if len(self.grid_zyx) != 3 or min(self.grid_zyx) < 1:
             raise ConfigError(f"model.grid_zyx must be 3 positive sizes, got {self.grid_zyx}")
-        if len(self.voxel_m) != 3 or min(self.voxel_m) <= 0:
+        # finite too: NaN passes every "<= 0" test, and inf makes a grid of NaN
+        if len(self.voxel_m) != 3 or not all(v > 0 and math.isfinite(v) for v in self.voxel_m):
             raise ConfigError(f"model.voxel_m must be 3 positive sizes, got {self.voxel_m}")
-        if len(self.grid_min_m) != 3:
-            raise ConfigError(f"model.grid_min_m must be 3 numbers, got {self.grid_min_m}")
+        if len(self.grid_min_m) != 3 or not all(map(math.isfinite, self.grid_min_m)):
+            raise ConfigError(f"model.grid_min_m must be 3 finite numbers, got {self.grid_min_m}")
+        if not (self.min_depth_m > 0 and math.isfinite(self.min_depth_m)):
+            raise ConfigError(f"model.min_depth_m must be > 0 m and finite, got {self.min_depth_m}")
         for name in (
             "image_size",
             "T1",

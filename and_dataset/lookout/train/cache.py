@@ -22,12 +22,15 @@ import torch
 
 from and_dataset.core.atomic import FEATURE_CACHE, FEATURE_CACHE_FORMAT, building
 from and_dataset.core.errors import InputError, OutputError
+from and_dataset.core.untrusted import check_regular, contained, load_npy, read_regular
 from and_dataset.loader.config import SampleConfig
 from and_dataset.loader.frame_cache import IMAGENET_MEAN, IMAGENET_STD, FrameCache
 from and_dataset.shards.reader import AndDataset
 
 FORMAT = FEATURE_CACHE_FORMAT
 VERSION = 1
+MAX_INFO_BYTES = 64 * 2**20
+REBUILD = "rebuild it with `and-train cache-features ... --overwrite`"
 
 
 def default_dir(dataset: Path | str, feature_id: str) -> Path:
@@ -138,21 +141,58 @@ def _cache_shard(frames, backbone, shard: int, n: int, tmp: Path, batch: int, de
 def _read_info(folder: Path) -> dict:
     path = folder / "info.json"
     try:
-        info = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise InputError(f"unreadable feature cache info ({exc})", path) from exc
+        info = json.loads(read_regular(path, MAX_INFO_BYTES))
+    except (ValueError, RecursionError) as exc:  # RecursionError: nested too deep
+        raise InputError(f"unreadable feature cache info ({str(exc)[:160]})", path) from exc
+    if not isinstance(info, dict):
+        raise InputError("unreadable feature cache info (not a JSON object)", path)
     if info.get("format") != FORMAT or info.get("version") != VERSION:
         raise InputError(f"not a version {VERSION} feature cache", path)
     return info
 
 
+def _is_count(v, low: int = 0) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= low
+
+
+# what each info.json field must be (checked before a field is used)
+_FIELDS = {
+    "feature_id": (lambda v: isinstance(v, str), "a string"),
+    "image_size": (_is_count, "a pixel count"),
+    "channels": (lambda v: _is_count(v, 1), "a channel count"),
+    "feature_hw": (
+        lambda v: isinstance(v, list) and len(v) == 2 and all(_is_count(n, 1) for n in v),
+        "[h, w]",
+    ),
+    "dtype": (lambda v: v == "float16", '"float16"'),
+    "shards": (
+        lambda v: isinstance(v, dict) and all(_is_count(n) for n in v.values()),
+        "an object of row counts",
+    ),
+    "frames_sha256": (lambda v: isinstance(v, dict), "an object of checksums"),
+}
+
+
+def _check_fields(info: dict, path: Path) -> None:
+    for key, (ok, want) in _FIELDS.items():
+        if not ok(info.get(key)):
+            raise InputError(
+                f"field {key} is {info.get(key)!r:.60}, expected {want}; {REBUILD}", path
+            )
+
+
 class FeatureCache:
-    """Read side: features and intrinsics of frame rows, checked against the dataset."""
+    """Read side: features and intrinsics of frame rows, checked against the dataset.
+
+    Every shard's files are checked when the cache is opened: regular files inside the
+    folder, float16 features of shape (rows, C, h, w) and finite float32 K of shape
+    (rows, 3, 3) as ``info.json`` and the dataset say (the feature arrays' headers only;
+    their values are checked batch by batch, ``check_batch``)."""
 
     def __init__(self, folder: Path | str, ds: AndDataset, feature_id: str, image_size: int):
         self.folder = Path(folder)
         self.info = _read_info(self.folder)
-        rebuild = "rebuild it with `and-train cache-features ... --overwrite`"
+        _check_fields(self.info, self.folder / "info.json")
         if self.info["feature_id"] != feature_id:
             raise InputError(
                 f"holds features of backbone {self.info['feature_id'][:12]}, the model's is "
@@ -162,31 +202,93 @@ class FeatureCache:
         if self.info["image_size"] != image_size:
             raise InputError(
                 f"computed at {self.info['image_size']} px, the model uses {image_size} px; "
-                + rebuild,
+                + REBUILD,
                 self.folder,
             )
         if self.info["frames_sha256"] != _frames_checksums(ds):
             raise InputError(
-                f"computed from another version of the dataset; {rebuild}", self.folder
+                f"computed from another version of the dataset; {REBUILD}", self.folder
             )
+        rows = {Path(e["file"]).name[:5]: e["rows"] for e in ds.files if e["table"] == "frames"}
+        for name, n in sorted(rows.items()):
+            got = self.info["shards"].get(name)
+            if got != n:
+                raise InputError(
+                    f"says shard {name} has {got} frames, the dataset's has {n}; {REBUILD}",
+                    self.folder / "info.json",
+                )
         self._feats: dict[int, np.ndarray] = {}
         self._K: dict[int, np.ndarray] = {}
+        for name in rows:
+            self._open(int(name))
+
+    def __getstate__(self) -> dict:  # a spawned worker maps the files itself
+        return {**self.__dict__, "_feats": {}, "_K": {}}
+
+    def _file(self, name: str) -> Path:
+        path = contained(self.folder, name, self.folder)  # no symlink out of the folder
+        check_regular(path)  # a FIFO would block for ever
+        return path
 
     def _open(self, shard: int) -> None:
         name = f"{shard:05d}"
         if name not in self.info["shards"]:
             raise InputError(f"has no features of shard {name}", self.folder)
+        n, C, (h, w) = self.info["shards"][name], self.info["channels"], self.info["feature_hw"]
+        path = self._file(f"{name}.feats.npy")
         try:  # memory-mapped: DataLoader workers share the page cache
-            self._feats[shard] = np.load(self.folder / f"{name}.feats.npy", mmap_mode="r")
-            self._K[shard] = np.load(self.folder / f"{name}.K.npy")
+            feats = np.load(path, mmap_mode="r", allow_pickle=False)
         except (OSError, ValueError) as exc:
-            raise InputError(f"cannot read shard {name}'s features ({exc})", self.folder) from exc
+            raise InputError(f"cannot read shard {name}'s features ({exc})", path) from exc
+        if not isinstance(feats, np.ndarray) or (feats.dtype, feats.shape) != (
+            np.float16,
+            (n, C, h, w),
+        ):
+            got = f"{feats.dtype} {feats.shape}" if isinstance(feats, np.ndarray) else "no array"
+            raise InputError(f"holds {got}, info.json says float16 {(n, C, h, w)}; {REBUILD}", path)
+        path = self._file(f"{name}.K.npy")
+        K = load_npy(path, shapes=((n, 3, 3),))
+        if K.dtype != np.float32:
+            raise InputError(f"holds {K.dtype} intrinsics, float32 expected; {REBUILD}", path)
+        if not np.isfinite(K).all():
+            raise InputError(f"holds NaN or infinite intrinsics; {REBUILD}", path)
+        self._feats[shard], self._K[shard] = feats, K
 
     def frames(self, shard: int, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Features (n, C, h, w) float16 and K (n, 3, 3) float32 of frame rows of a shard."""
         if shard not in self._feats:
             self._open(shard)
         return np.asarray(self._feats[shard][rows]), self._K[shard][rows]
+
+
+def check_batch(batch, source: Path | str | None):
+    """``batch`` itself, unless its cached features (``feats``) hold NaN or infinity: a
+    damaged cache is refused before a step trains on it (checked in the training process,
+    where the error reaches the user as one line)."""
+    feats = batch.get("feats") if source is not None else None
+    if feats is not None and not bool(torch.isfinite(feats).all()):
+        raise InputError(f"holds NaN or infinite features; {REBUILD}", source)
+    return batch
+
+
+def features_source(data, model, cfg, say):
+    """The cache folder to read features from (None: run the backbone), said once, and
+    where the features come from."""
+    if not model.cfg.freeze_backbone:
+        if cfg.features not in ("auto", "off"):
+            raise InputError("train.features needs a frozen backbone (model.freeze_backbone=true)")
+        return None, "backbone (fine-tuned)"
+    folder = find_cache(data, cfg.features, model.backbone.feature_id())
+    if folder is None:
+        how = (
+            "the cache is off (train.features=off)"
+            if cfg.features == "off"
+            else "no cache is built; `and-train cache-features` makes one"
+        )
+        say(f"features: the frozen backbone runs every step ({how})")
+        return None, "backbone"
+    say(f"features: read from the cache {folder}")
+    return folder, str(folder)
 
 
 def find_cache(dataset: Path | str, setting: str, feature_id: str) -> Path | None:

@@ -7,6 +7,7 @@ import ast
 import dataclasses
 import inspect
 import io
+import math
 import os
 import textwrap
 import tokenize
@@ -18,6 +19,7 @@ from functools import cache
 from pathlib import Path
 
 from and_dataset.core.errors import InputError
+from and_dataset.core.untrusted import read_regular
 
 
 class ConfigError(InputError):
@@ -65,7 +67,20 @@ class TrainConfig:
         return auto_workers(world_size) if self.workers == "auto" else int(self.workers)
 
     def check(self) -> None:
-        """Refuse values that cannot run, naming the key."""
+        """Refuse values that cannot run, naming the key (NaN and infinities included: they
+        pass every ``<=`` test and would train a run to loss nan)."""
+        floats = ("lr", "weight_decay", "pct_start", "div_factor", "final_div_factor")
+        for key in (*floats, "grad_clip", "lambda_t", "lambda_r"):
+            if not math.isfinite(getattr(self, key)):
+                raise ConfigError(f"train.{key} must be a finite number, got {getattr(self, key)}")
+        if not all(math.isfinite(b) and 0 <= b < 1 for b in self.betas):
+            raise ConfigError(f"train.betas must be 2 numbers in [0, 1), got {list(self.betas)}")
+        if not 0 <= self.seed < 2**32:
+            raise ConfigError(f"train.seed must be in [0, 2**32 - 1], got {self.seed}")
+        if self.lambda_t == self.lambda_r == 0:
+            raise ConfigError(
+                "train.lambda_t and train.lambda_r are both 0: nothing would be learnt"
+            )
         positive = ("steps", "batch_size", "lr", "log_every", "div_factor", "final_div_factor")
         for key in positive:
             if getattr(self, key) <= 0:
@@ -75,6 +90,8 @@ class TrainConfig:
         for key in (
             "weight_decay",
             "grad_clip",
+            "lambda_t",
+            "lambda_r",
             *(() if isinstance(self.workers, str) else ("workers",)),
             "val_every",
             "val_batches",
@@ -238,7 +255,7 @@ def read_toml(path: Path | str) -> dict[str, dict]:
     """A config file's sections (only ``[train]`` and ``[model]``)."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(read_regular(path, 2**24).decode())  # never blocks on a FIFO
     except OSError as exc:
         raise ConfigError(f"cannot read ({exc.strerror})", path) from exc
     except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:

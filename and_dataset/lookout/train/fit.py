@@ -17,11 +17,13 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from and_dataset.core.atomic import refuse_overlap
 from and_dataset.core.errors import AndError, InputError
 from and_dataset.core.interrupts import Interrupted, SigintFlag
 from and_dataset.core.provenance import sha256_bytes
+from and_dataset.core.untrusted import read_regular
 from and_dataset.lookout.train import runs
-from and_dataset.lookout.train.cache import find_cache
+from and_dataset.lookout.train.cache import check_batch, features_source
 from and_dataset.lookout.train.config import RESUMABLE_KEYS, TrainConfig, diff, to_toml
 from and_dataset.lookout.train.data import Position, TrainStream, open_split, to_device, val_batches
 from and_dataset.lookout.train.fit_start import check_blurred, check_checksums
@@ -100,7 +102,7 @@ def _all_sum(values: list[float], device, world: World) -> list[float]:
 
 
 @torch.no_grad()
-def validate(model, dataset, cfg: TrainConfig, device, world: World) -> dict:
+def validate(model, dataset, cfg: TrainConfig, device, world: World, cache_dir=None) -> dict:
     """Mean loss and terms over the held-out split (all ranks together)."""
     model.eval()
     sums = [0.0, 0.0, 0.0, 0.0]  # loss, trans, rot (each times clips), clips
@@ -113,7 +115,7 @@ def validate(model, dataset, cfg: TrainConfig, device, world: World) -> dict:
         cfg.val_batches,
     )
     for batch in loader:
-        batch = to_device(batch, device)
+        batch = to_device(check_batch(batch, cache_dir), device)
         loss, parts = loss_of(model, batch, cfg, device)
         n = batch["future_9d"].shape[0]
         for k, v in enumerate((loss, parts["trans"], parts["rot"])):
@@ -124,26 +126,6 @@ def validate(model, dataset, cfg: TrainConfig, device, world: World) -> dict:
     return {"loss": loss / clips, "trans": trans / clips, "rot": rot / clips, "clips": int(clips)}
 
 
-def _features_source(data, model, cfg: TrainConfig, say):
-    """The cache folder to read features from (None: run the backbone), said once."""
-    if not model.cfg.freeze_backbone:
-        if cfg.features not in ("auto", "off"):
-            raise InputError("train.features needs a frozen backbone (model.freeze_backbone=true)")
-        return None, "backbone (fine-tuned)"
-    feature_id = model.backbone.feature_id()
-    folder = find_cache(data, cfg.features, feature_id)
-    if folder is None:
-        how = (
-            "the cache is off (train.features=off)"
-            if cfg.features == "off"
-            else "no cache is built; `and-train cache-features` makes one"
-        )
-        say(f"features: the frozen backbone runs every step ({how})")
-        return None, "backbone"
-    say(f"features: read from the cache {folder}")
-    return folder, str(folder)
-
-
 def resolve_resume(out: Path | str, sets=()):
     """On ``--resume``: the run's saved config, with ``--set`` only of bookkeeping keys."""
     from and_dataset.lookout.train.config import apply_sets, read_toml, resolve
@@ -151,10 +133,7 @@ def resolve_resume(out: Path | str, sets=()):
     runs.check_folder(out, resume=True, overwrite=False)  # names what is missing
     run = runs.RunFolder(out)
     expected = run.info().get("config_sha256")  # runs started before it was kept: none
-    try:
-        found = sha256_bytes(run.config.read_bytes())
-    except OSError as exc:
-        raise InputError(f"cannot read ({exc.strerror})", run.config) from exc
+    found = sha256_bytes(read_regular(run.config, 2**20))  # never blocks on a FIFO
     if expected is not None and found != expected:
         raise InputError(
             "was changed since the run started; a resumed run keeps its configuration "
@@ -186,6 +165,7 @@ class _Session:
     train_ds: object
     val_ds: object
     source: str
+    cache_dir: Path | None  # where the features come from: checked batch by batch
 
 
 def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> _Session:
@@ -196,6 +176,7 @@ def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> 
         torch.set_num_threads(train.threads)
     world = init_world(train.device)
     device = pick_device(train.device, world)
+    refuse_overlap(out, [data])  # a run folder is never in, or around, its dataset
     run = runs.check_folder(out, resume, overwrite)
     check_blurred(data, train.allow_unblurred, "--set train.allow_unblurred=true")
     check_checksums(data)
@@ -205,7 +186,7 @@ def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> 
     model = build_model(model_cfg).to(device)
     if getattr(model.backbone, "note", None):  # synthetic-pretrained: say what it is not
         say(f"backbone: {model.backbone.note}")
-    cache_dir, source = _features_source(data, model, train, say)
+    cache_dir, source = features_source(data, model, train, say)
     feature_id = model.backbone.feature_id() if cache_dir is not None else None
     train_ds = open_split(data, train.train_split, model_cfg, train, cache_dir, feature_id)
     if train_ds is None:
@@ -219,7 +200,7 @@ def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> 
         val_ds = open_split(data, train.val_split, model_cfg, train, cache_dir, feature_id)
         if val_ds is None:
             say(f"validation: the dataset has no {train.val_split!r} clips; none is run")
-    return _Session(world, device, run, model, train_ds, val_ds, source)
+    return _Session(world, device, run, model, train_ds, val_ds, source, cache_dir)
 
 
 def fit(
@@ -249,7 +230,7 @@ def fit(
     step, position, acc = 0, Position(), _Acc()
     if resume:
         try:
-            state = runs.restore(run, model, opt, sched, device, world.size, data)
+            state = runs.restore(run, model, opt, sched, device, world.size, data, train.steps)
         except (KeyError, RuntimeError, ValueError, TypeError, IndexError) as exc:
             raise InputError(
                 f"does not fit this run's model and optimiser ({type(exc).__name__}: "
@@ -268,7 +249,7 @@ def fit(
     stream = TrainStream(s.train_ds, train.batch_size, world.rank, world.size, train.seed, workers)
     stream.position = position
     batches = iter(stream)
-    first = next(batches)  # read before anything is written: a bad start leaves no folder
+    first = check_batch(next(batches), s.cache_dir)  # read before anything is written
     if not resume and world.main:
         info = {
             "made_by": "and-train fit",
@@ -282,10 +263,10 @@ def fit(
         runs.create(run, info, config_toml, overwrite)
     if world.size > 1:
         dist.barrier()
+    tb = runs.tensorboard(run, say) if world.main else None  # refused before a file changes
     metrics = runs.Metrics(run.metrics)
     if resume and world.main:
         metrics.truncate_after(step)
-    tb = runs.tensorboard(run, say) if world.main else None
     net = model
     if world.size > 1:
         ids = [device.index] if device.type == "cuda" else None
@@ -303,7 +284,8 @@ def fit(
     t_log = time.perf_counter()
     sigint, stop = SigintFlag.install(), False  # Ctrl-C: finish the step, checkpoint, stop
     while step < end:
-        batch = to_device(first if first is not None else next(batches), device)
+        batch = first if first is not None else check_batch(next(batches), s.cache_dir)
+        batch = to_device(batch, device)
         first = None
         loss, parts = loss_of(net, batch, train, device)
         opt.zero_grad(set_to_none=True)
@@ -334,7 +316,11 @@ def fit(
         if s.val_ds is not None and (
             (train.val_every and step % train.val_every == 0) or step == train.steps
         ):
-            row = {**validate(model, s.val_ds, train, device, world), "step": step, "split": "val"}
+            row = {
+                **validate(model, s.val_ds, train, device, world, s.cache_dir),
+                "step": step,
+                "split": "val",
+            }
             if world.main:
                 metrics.write(row)
                 runs.tb_write(tb, row, step)

@@ -32,6 +32,7 @@ from and_dataset.core.safe_files import (
     refuse_link,
     write_atomic,
 )
+from and_dataset.core.untrusted import check_regular, read_regular
 from and_dataset.lookout.train.curves import draw_curves
 
 MARKER = "run.json"
@@ -67,9 +68,12 @@ class RunFolder:
 
     def info(self) -> dict:
         try:
-            return json.loads((self.path / MARKER).read_text())
-        except (OSError, ValueError) as exc:
-            raise InputError(f"not a readable run folder ({exc})", self.path) from exc
+            info = json.loads(read_regular(self.path / MARKER, 2**20))
+        except (ValueError, RecursionError, InputError) as exc:
+            raise InputError(f"not a readable run folder ({str(exc)[:160]})", self.path) from exc
+        if not isinstance(info, dict):
+            raise InputError(f"not a readable run folder ({MARKER} is not an object)", self.path)
+        return info
 
 
 def check_folder(path: Path | str, resume: bool, overwrite: bool) -> RunFolder:
@@ -80,6 +84,10 @@ def check_folder(path: Path | str, resume: bool, overwrite: bool) -> RunFolder:
     if run.path.exists() and not run.path.is_dir():
         raise OutputError("exists and is not a folder; choose another --out", run.path)
     non_empty = run.path.is_dir() and any(run.path.iterdir())
+    if run.last.exists() and not run.last.is_file():  # a FIFO or a folder at last.pt
+        raise InputError(
+            "is not a regular file where the run's last checkpoint belongs; remove it", run.last
+        )
     if resume:
         if not run.path.exists():
             raise InputError("no such run folder to resume; start it without --resume", run.path)
@@ -177,6 +185,7 @@ def _numpy_rng_globals() -> list:
 def load_checkpoint(path: Path, map_location="cpu") -> dict:
     """A checkpoint read with ``weights_only=True``: tensors, plain data and the NumPy RNG
     array only, so a checkpoint from someone else's folder cannot run code when loaded."""
+    check_regular(path)  # a FIFO would block torch.load for ever
     try:
         with torch.serialization.safe_globals(_numpy_rng_globals()):
             return torch.load(path, map_location=map_location, weights_only=True)
@@ -188,7 +197,9 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict:
             path,
         ) from exc
     except (OSError, RuntimeError, EOFError) as exc:
-        raise InputError(f"unreadable checkpoint ({exc})", path) from exc
+        why = str(exc).splitlines()[0][:160] if str(exc) else ""
+        why = why or ("empty or cut short" if isinstance(exc, EOFError) else type(exc).__name__)
+        raise InputError(f"unreadable checkpoint ({why})", path) from exc
 
 
 class Metrics:
@@ -271,8 +282,38 @@ def checkpoint_state(
     }
 
 
-def restore(run: RunFolder, model, opt, sched, device, world: int, data) -> dict:
-    """Load ``last.pt`` into model, optimiser, scheduler and the RNGs; returns the state."""
+def _count(v, low: int = 0, high: float = float("inf")) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and low <= v <= high
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+
+
+def _damage(state, steps: int, world: int) -> str | None:
+    """What in a checkpoint's bookkeeping is not what ``checkpoint_state`` writes."""
+    if not isinstance(state, dict):
+        return f"holds a {type(state).__name__}, not a checkpoint's dict"
+    if not _count(state.get("step"), 0, steps):
+        return f"step {state.get('step')!r:.40} is not a step in 0..{steps} (train.steps)"
+    if state.get("world") != world:
+        return f"world {state.get('world')!r:.40} is not the run's {world} process(es)"
+    pos, acc = state.get("position"), state.get("acc")
+    if not (isinstance(pos, dict) and set(pos) == {"epoch", "batch"}) or not all(
+        _count(v) for v in pos.values()
+    ):
+        return f"position {pos!r:.60} is not {{epoch, batch}} counts"
+    keys = {"loss", "trans", "rot", "grad_norm", "steps"}
+    if not (isinstance(acc, dict) and set(acc) == keys and _count(acc["steps"])) or not all(
+        _number(acc[k]) for k in keys - {"steps"}
+    ):
+        return f"acc {acc!r:.60} is not the sums {sorted(keys)}"
+    return None
+
+
+def restore(run: RunFolder, model, opt, sched, device, world: int, data, steps: int) -> dict:
+    """Load ``last.pt`` into model, optimiser, scheduler and the RNGs; returns the state,
+    its step (at most ``steps``), stream position and log sums checked."""
     info = run.info()
     if info.get("world") != world:
         raise InputError(
@@ -280,12 +321,19 @@ def restore(run: RunFolder, model, opt, sched, device, world: int, data) -> dict
             f"(this is {world}) so that each rank sees the same batches",
             run.path,
         )
+    if not isinstance(info.get("dataset"), str):
+        raise InputError(f"not a readable run folder (no dataset in {MARKER})", run.path)
     if Path(info["dataset"]) != Path(data).resolve():
         raise InputError(
             f"the run trained on {info['dataset']}, not {Path(data).resolve()}", run.path
         )
     # On the CPU: RNG states must stay CPU tensors; load_state_dict moves the rest.
     state = load_checkpoint(run.last, map_location="cpu")
+    if (problem := _damage(state, steps, world)) is not None:
+        raise InputError(
+            f"is damaged: {problem}; resume with the checkpoint the run wrote, or start a new run",
+            run.last,
+        )
     model.load_state_dict(state["model"])
     opt.load_state_dict(state["optimizer"])
     sched.load_state_dict(state["scheduler"])
@@ -300,7 +348,17 @@ def tensorboard(run: RunFolder, say):
     except ImportError:
         say("tensorboard is not installed: metrics go to metrics.csv only")
         return None
-    return SummaryWriter(str(run.path / "tensorboard"))
+    folder = run.path / "tensorboard"
+    if folder.is_symlink() or (folder.exists() and not folder.is_dir()):
+        raise OutputError(
+            "is a symlink or not a folder where this command writes the run's tensorboard "
+            "logs; not followed: remove it",
+            folder,
+        )
+    try:
+        return SummaryWriter(str(folder))
+    except OSError as exc:
+        raise OutputError(f"cannot write the tensorboard logs ({exc.strerror})", folder) from exc
 
 
 def tb_write(tb, row: dict, step: int) -> None:
