@@ -82,11 +82,11 @@ def predict_recording(
     """Write the CSV (whole or not at all) for a run folder or a checkpoint in one;
     ``step_s`` None: the run's dataset's; the model runs on ``batch_size`` clips at a time
     (the same predictions as one at a time). Returns (predictions, clip step in s)."""
-    from and_dataset.lookout.deploy.run_predictor import _locate, load_run
+    from and_dataset.lookout.deploy.run_predictor import load_run, locate_run
 
     out = Path(out)
     check_file_output(out, overwrite, inputs=[ing.path, Path(run)])
-    run_dir = _locate(Path(run))[0].path  # a checkpoint's run folder: not a run is refused
+    run_dir = locate_run(Path(run))[0].path  # a checkpoint's run folder: not a run is refused
     refuse_overlap(out, [ing.path, run_dir])  # a CSV is a foreign file in either folder
     loaded = load_run(run, device)
     if goal_world is not None and not loaded.model_cfg.goal:

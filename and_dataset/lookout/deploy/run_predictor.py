@@ -29,7 +29,7 @@ class LoadedRun:
     checkpoint: Path
 
 
-def _locate(path: Path) -> tuple[runs.RunFolder, Path]:
+def locate_run(path: Path) -> tuple[runs.RunFolder, Path]:
     """(run folder, checkpoint file) of ``RUN_DIR`` or ``RUN_DIR/checkpoints/X.pt``."""
     if path.is_file():
         run = runs.RunFolder(path.parent.parent)
@@ -50,7 +50,7 @@ def run_config(path: Path | str):
     """``(TrainConfig, ModelConfig)`` of a run folder (or a checkpoint inside one)."""
     from and_dataset.lookout.train.config import load
 
-    return load(_locate(Path(path))[0].config)
+    return load(locate_run(Path(path))[0].config)
 
 
 def load_run(path: Path | str, device: str = "cpu") -> LoadedRun:
@@ -58,7 +58,7 @@ def load_run(path: Path | str, device: str = "cpu") -> LoadedRun:
     from and_dataset.lookout.model.network import build_model
     from and_dataset.lookout.train.config import load
 
-    run, ckpt = _locate(Path(path))
+    run, ckpt = locate_run(Path(path))
     train, model_cfg = load(run.config)
     state = runs.load_checkpoint(ckpt, map_location=device)
     if "model" not in state:
