@@ -75,6 +75,9 @@ def test_unknown_section_in_a_file(tmp_path):
     path.write_text("[train\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load(path)
+    path.write_text("train = 3\n")  # a key where a known section belongs: said as such
+    with pytest.raises(ConfigError, match=r"train = \.\.\. is a value where the section \[train\]"):
+        load(path)
 
 
 def test_help_lists_every_key_with_its_comment():

@@ -22,6 +22,7 @@ import torch
 
 from and_dataset.core.atomic import FEATURE_CACHE, FEATURE_CACHE_FORMAT, building
 from and_dataset.core.errors import InputError, OutputError
+from and_dataset.core.locks import hold
 from and_dataset.core.untrusted import check_regular, contained, load_npy, read_regular
 from and_dataset.loader.config import SampleConfig
 from and_dataset.loader.frame_cache import IMAGENET_MEAN, IMAGENET_STD, FrameCache
@@ -76,46 +77,47 @@ def build_cache(
     parent = Path(out) if out is not None else Path(dataset) / "features"
     final = parent / feature_id
     image_size = int(model.cfg.image_size)
-    if final.exists():
-        existing = _read_info(final) if (final / "info.json").is_file() else None
-        if existing is None:
-            raise OutputError("exists and is not a feature cache; refusing to touch it", final)
-        if not overwrite:
-            FeatureCache(final, ds, feature_id, image_size)  # raises if stale
-            return final
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(
             f"cannot write the feature cache ({exc.strerror}); pass --out", parent
         ) from exc
-    # built beside, under its lock; an old cache there (checked above: ours) is replaced
-    with building(final, FEATURE_CACHE, overwrite=True) as tmp:
-        frames = FrameCache(
-            ds, SampleConfig(image_size=image_size), max_groups=2, allow_unblurred=allow_unblurred
-        )
-        backbone = backbone.to(device).eval()
-        shards = {}
-        total = sum(_shard_rows(ds, s.number) for s in ds.shards)
-        bar = tqdm(total=total, unit="frame", desc="features", disable=not progress)
-        for shard in ds.shards:
-            n = _shard_rows(ds, shard.number)
-            _cache_shard(frames, backbone, shard.number, n, tmp, batch, device, bar)
-            shards[f"{shard.number:05d}"] = n
-        bar.close()
-        info = {
-            "format": FORMAT,
-            "version": VERSION,
-            "feature_id": feature_id,
-            "backbone": model.cfg.backbone,
-            "image_size": image_size,
-            "channels": int(backbone.out_channels),
-            "feature_hw": list(backbone.feature_hw),
-            "dtype": "float16",
-            "shards": shards,
-            "frames_sha256": _frames_checksums(ds),
-        }
-        (tmp / "info.json").write_text(json.dumps(info, indent=2) + "\n")
+    # the check and the build under one lock: a cache another run has just made is kept
+    with hold(final):
+        if final.exists():
+            existing = _read_info(final) if (final / "info.json").is_file() else None
+            if existing is None:
+                raise OutputError("exists and is not a feature cache; refusing to touch it", final)
+            if not overwrite:
+                FeatureCache(final, ds, feature_id, image_size)  # raises if stale
+                return final
+        # built beside; an old cache there (checked above: ours) is replaced
+        with building(final, FEATURE_CACHE, overwrite=True) as tmp:
+            sample = SampleConfig(image_size=image_size)
+            frames = FrameCache(ds, sample, max_groups=2, allow_unblurred=allow_unblurred)
+            backbone = backbone.to(device).eval()
+            shards = {}
+            total = sum(_shard_rows(ds, s.number) for s in ds.shards)
+            bar = tqdm(total=total, unit="frame", desc="features", disable=not progress)
+            for shard in ds.shards:
+                n = _shard_rows(ds, shard.number)
+                _cache_shard(frames, backbone, shard.number, n, tmp, batch, device, bar)
+                shards[f"{shard.number:05d}"] = n
+            bar.close()
+            info = {
+                "format": FORMAT,
+                "version": VERSION,
+                "feature_id": feature_id,
+                "backbone": model.cfg.backbone,
+                "image_size": image_size,
+                "channels": int(backbone.out_channels),
+                "feature_hw": list(backbone.feature_hw),
+                "dtype": "float16",
+                "shards": shards,
+                "frames_sha256": _frames_checksums(ds),
+            }
+            (tmp / "info.json").write_text(json.dumps(info, indent=2) + "\n")
     return final
 
 

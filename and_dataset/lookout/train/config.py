@@ -262,8 +262,10 @@ def read_toml(path: Path | str) -> dict[str, dict]:
         raise ConfigError(f"not valid TOML ({str(exc)[:160]})", path) from exc
     known = sections()
     for name, value in data.items():
-        if name not in known or not isinstance(value, dict):
+        if name not in known:
             raise ConfigError(f"unknown section [{name}]; known sections: {', '.join(known)}", path)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{name} = ... is a value where the section [{name}] belongs", path)
     return data
 
 
