@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
 import shutil
@@ -186,9 +187,12 @@ def train_dataset(tmp_path_factory) -> Path:
     return build_train_dataset(tmp_path_factory.mktemp("train_data"))
 
 
-def _digest(root: Path) -> dict[str, bytes]:
+def tree_digest(root: Path) -> dict[str, str]:
+    """Every file under ``root`` (relative name -> sha256): what must survive, byte for byte."""
     return {
-        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
     }
 
 
@@ -203,13 +207,13 @@ def assert_overwrite_keeps_users_files(rerun, out: Path, kind) -> None:
     deepest = max((p for p in out.rglob("*") if p.is_file()), key=lambda p: len(p.parts))
     for planted in (out / "NOTES.md", deepest.parent / "mine.txt"):
         planted.write_text("the user's notes")
-        before = _digest(out)
+        before = tree_digest(out)
         r = rerun()
         lines = [ln for ln in r.output.splitlines() if ln.strip()]
         rel = planted.relative_to(out).as_posix()
         assert r.exit_code == 1 and len(lines) == 1, r.output
         assert f"holds {rel}, which this toolkit did not write" in lines[0], lines[0]
-        assert _digest(out) == before
+        assert tree_digest(out) == before
         planted.unlink()
     r = rerun()
     assert r.exit_code == 0, r.output

@@ -332,3 +332,21 @@ def test_a_model_plugs_in_through_the_loader(built):
         assert np.allclose(poses[i, :, :3, 0], nine[0, :, 3:6].numpy(), atol=1e-5)
         assert np.allclose(poses[i, :, :3, 1], nine[0, :, 6:9].numpy(), atol=1e-5)
     assert res.methods["tiny"]["L1_trans"] > 0
+
+
+def test_a_users_file_in_an_earlier_output_is_refused_before_the_evaluation(
+    built, evaluated, tmp_path, monkeypatch
+):
+    out = tmp_path / "ev"
+    r = run(["--data", str(built / "ds"), "--out", str(out), "--methods", "gt", "--quiet"])
+    assert r.exit_code == 0, r.output
+    (out / "mine.txt").write_text("the user's notes")
+
+    def never(*args, **kwargs):
+        raise AssertionError("evaluated before the output was checked")
+
+    monkeypatch.setattr(ev, "evaluate", never)
+    r = run(["--data", str(built / "ds"), "--out", str(out), "--methods", "gt", "--quiet",
+             "--overwrite"])  # fmt: skip
+    assert r.exit_code == 1 and "holds mine.txt, which this toolkit did not write" in r.output
+    assert (out / "mine.txt").read_text() == "the user's notes"

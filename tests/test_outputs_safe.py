@@ -3,7 +3,6 @@ are refused before any work; its own earlier output is replaced only with --over
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -20,19 +19,10 @@ from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.folder import open_synthetic_recording
 from and_dataset.synthetic import SynthOptions, synthesize
-from conftest import assert_overwrite_keeps_users_files
+from conftest import assert_overwrite_keeps_users_files, tree_digest
 
 SYNTH = SynthOptions(seed=5, duration_s=7.0, image_size=96, frame_stride=6)
 SMALL = ["--width", "96", "--height", "96", "--focal", "30"]
-
-
-def tree_digest(root: Path) -> dict[str, str]:
-    """Every file under ``root`` (relative name -> sha256): what must survive, byte for byte."""
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
 
 
 def foreign(folder: Path) -> Path:

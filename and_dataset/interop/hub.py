@@ -15,12 +15,9 @@ AND dataset that ``AndDataset`` (and ``hf://`` roots) read, plus:
 
 from __future__ import annotations
 
-import errno
 import json
-import os
 import re
 import shutil
-import stat
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -29,10 +26,11 @@ from tqdm import tqdm
 from and_dataset.core.atomic import EXPORT, building, check_output
 from and_dataset.core.errors import InputError
 from and_dataset.core.provenance import sha256_file
+from and_dataset.core.untrusted import check_regular, read_regular
 from and_dataset.core.version import __version__
 from and_dataset.interop.hub_croissant import croissant, read_schema
 from and_dataset.shards.meta import info_problems, own_file_problem, stats_problems
-from and_dataset.shards.reader import AndDataset
+from and_dataset.shards.reader import MAX_META_BYTES, AndDataset
 
 KIND = "hub"
 LICENSE_ID = re.compile(r"[a-z0-9][a-z0-9.+-]*")  # a Hugging Face licence id
@@ -182,22 +180,6 @@ def _check_meta(ds: AndDataset) -> None:
         raise InputError(problems[0], ds.root / "meta/stats.json")
 
 
-def _copy_regular(src: Path, dst: Path, follow: bool) -> None:
-    """Copy ``src``, a regular file (never a FIFO or device; with ``follow`` False never a
-    symlink: opened with ``O_NOFOLLOW``), to ``dst``."""
-    flags = os.O_RDONLY | os.O_NONBLOCK | (0 if follow else os.O_NOFOLLOW)
-    try:
-        fd = os.open(src, flags)
-    except OSError as exc:
-        why = "is a symlink; not followed" if exc.errno == errno.ELOOP else exc.strerror
-        raise InputError(f"cannot copy ({why})", src) from exc
-    with os.fdopen(fd, "rb") as fh:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise InputError("is not a regular file (a FIFO, device or folder); refused", src)
-        with open(dst, "xb") as out:
-            shutil.copyfileobj(fh, out, 2**20)
-
-
 def export_hub(
     root: Path | str,
     out: Path,
@@ -221,14 +203,15 @@ def export_hub(
     name = name or Path(ds.root).resolve().name
     files = [dict(e) for e in ds.files]
     with building(out, EXPORT, overwrite) as tmp:
-        for rel in (SCHEMA, *META):
+        for rel in (SCHEMA, *META):  # checked above: regular files of the dataset's own
             (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
-            _copy_regular(ds.root / rel, tmp / rel, follow=False)
+            (tmp / rel).write_bytes(read_regular(ds.root / rel, MAX_META_BYTES))
         schema = read_schema((tmp / SCHEMA).read_bytes(), ds.root / SCHEMA)
         for entry in tqdm(files, desc="hub", unit="file", disable=not progress):
             dst = tmp / entry["file"]
             dst.parent.mkdir(parents=True, exist_ok=True)
-            _copy_regular(ds.root / entry["file"], dst, follow=True)
+            check_regular(ds.root / entry["file"])  # a FIFO would block the copy for ever
+            shutil.copyfile(ds.root / entry["file"], dst)
             if sha256_file(dst) != entry["sha256"]:
                 raise InputError(
                     "does not match its sha256 in meta/shards.json; run and-build validate",

@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from and_dataset.core.atomic import OutputKind, building
+from and_dataset.core.atomic import OutputKind, building, check_output
 from and_dataset.core.errors import OutputError
 from and_dataset.core.version import __version__
 from and_dataset.geometry.rotations import poses_to_9d
@@ -189,7 +189,8 @@ EVAL_OUTPUT = OutputKind(
 
 def check_out(out: Path, overwrite: bool) -> None:
     """Refuse a non-empty folder that is not an eval output, and an eval output unless
-    ``overwrite``."""
+    ``overwrite`` (and then one holding a file of the user's: ``atomic.check_output``),
+    before the evaluation runs."""
     if out.exists() and not out.is_dir():
         raise OutputError("exists and is not a folder", out)
     if not out.exists() or not any(out.iterdir()):
@@ -198,6 +199,7 @@ def check_out(out: Path, overwrite: bool) -> None:
         raise OutputError("exists, is not empty and is not an evaluation output", out)
     if not overwrite:
         raise OutputError("holds an earlier evaluation; pass --overwrite to replace it", out)
+    check_output(out, EVAL_OUTPUT, overwrite)
 
 
 def write_results(result: EvalResult, out: Path | str, overwrite: bool = False) -> Path:
