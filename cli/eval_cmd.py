@@ -14,14 +14,14 @@ from and_cli.common import (
     user_errors,
 )
 from and_dataset.core.errors import AndError
-from and_dataset.lookout.evaluate.astar import AStarConfig
+from and_dataset.lookout.evaluate.astar import MIN_CELL_M, AStarConfig
 
 A = AStarConfig()
 
 
 # A* cells of at least 1 cm: a clip's grid (its path plus 3 m around) stays near 10^6 cells
 # (a 1e-9 m cell asked numpy for an array too big to exist).
-CELL = FiniteRange(min=0.01)
+CELL = FiniteRange(min=MIN_CELL_M)
 FINITE_NON_NEGATIVE = FiniteRange(min=0)
 
 
@@ -134,9 +134,12 @@ def eval_(
     refuse_overlap(out, eval_inputs(data, specs, people))
     check_out(out, overwrite)
     evalset = EvalSet(data, split)
+    uses_astar = any(s.partition(":")[0] == "astar_lin_ext" for s in specs)
     options = {
         "astar": AStarConfig(
-            cell_m=astar_cell if astar_cell is not None else model_cell_m(specs),
+            cell_m=astar_cell
+            if astar_cell is not None
+            else (model_cell_m(specs) if uses_astar else A.cell_m),
             clearance_m=astar_clearance,
             comfort_weight=astar_comfort,
             max_speed_mps=max_speed if max_speed and max_speed > 0 else None,
@@ -160,7 +163,8 @@ def eval_(
 
 
 def model_cell_m(specs: list[str]) -> float:
-    """The XZ voxel size of the ``run:RUN_DIR`` methods' models (the default without any)."""
+    """The XZ voxel size of the ``run:RUN_DIR`` methods' models (the default without any);
+    one below the A* grid's smallest cell is refused."""
     from and_dataset.lookout.deploy.run_predictor import run_config
 
     sizes = {}
@@ -171,6 +175,11 @@ def model_cell_m(specs: list[str]) -> float:
             if voxel[0] != voxel[2]:
                 raise AndError(f"{arg}: model.voxel_m {voxel} has Z != X; pass --astar-cell")
             sizes[arg] = float(voxel[2])
+            if sizes[arg] < MIN_CELL_M:
+                raise AndError(
+                    f"{arg}: model.voxel_m X/Z {sizes[arg]:g} m is below the A* grid's smallest "
+                    f"cell ({MIN_CELL_M:g} m); pass --astar-cell"
+                )
     if len(set(sizes.values())) > 1:
         listed = ", ".join(f"{k} {v:g} m" for k, v in sizes.items())
         raise AndError(f"the runs' XZ voxels differ ({listed}); pass --astar-cell")

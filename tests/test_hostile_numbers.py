@@ -19,6 +19,7 @@ from click.testing import CliRunner
 
 from and_cli.train import main
 from and_dataset.core.errors import AndError, InputError
+from and_dataset.lookout.evaluate.astar import AStarConfig
 from and_dataset.lookout.evaluate.evaluation import EvalSet
 from and_dataset.lookout.evaluate.people import DepthMaskPeople
 from and_dataset.lookout.train.config import load
@@ -125,6 +126,26 @@ def test_eval_max_speed_zero_means_no_limit(dataset, tmp_path):
              + ["--quiet", "--max-speed", "0"])  # fmt: skip
     assert r.exit_code == 0, r.output
     assert (out / "results.json").is_file()
+
+
+def test_eval_refuses_a_runs_voxel_below_the_astar_cell_floor(dataset, tmp_path):
+    """A* takes its cell from the run's model.voxel_m; a 1 mm voxel asked for a grid of
+    10^7 cells a clip, where --astar-cell 0.001 is a usage error."""
+    run = _fake_run(tmp_path)
+    config = run / "config.toml"
+    config.write_text('[model]\nbackbone = "cnn"\nvoxel_m = [0.001, 0.075, 0.001]\n')
+    out = tmp_path / "e"
+    args = ["eval", dataset, "--split", "train", "--methods", f"astar_lin_ext,run:{run}"]
+    r = _cli([*args, "--out", out, "--quiet"])
+    _one_line_error(r, f"{run}: model.voxel_m X/Z 0.001 m is below the A* grid's smallest cell")
+    assert not out.exists()
+    # A value the run's config cannot hold is named with the run's file.
+    config.write_text("[model]\nvoxel_m = [0.1, 0.075, 0.1]\n")  # dinov2 without weights
+    r = _cli([*args, "--out", out, "--quiet"])
+    _one_line_error(r, f"{config}: model.backbone dinov2 needs model.backbone_path")
+    assert not out.exists()
+    with pytest.raises(AndError, match="A\\* cell must be >= 0.01 m"):
+        AStarConfig(cell_m=0.005)
 
 
 @pytest.mark.parametrize("value", ["inf", "1e308", "nan", "3601", "0"])

@@ -47,19 +47,28 @@ def locate_run(path: Path) -> tuple[runs.RunFolder, Path]:
 
 
 def run_config(path: Path | str):
-    """``(TrainConfig, ModelConfig)`` of a run folder (or a checkpoint inside one)."""
+    """``(TrainConfig, ModelConfig)`` of a run folder (or a checkpoint inside one); a value
+    its ``config.toml`` cannot hold is named with that file."""
+    return _config_of(locate_run(Path(path))[0])
+
+
+def _config_of(run: runs.RunFolder):
     from and_dataset.lookout.train.config import load
 
-    return load(locate_run(Path(path))[0].config)
+    try:
+        return load(run.config)
+    except AndError as exc:
+        if exc.path is not None:
+            raise
+        raise InputError(str(exc), run.config) from exc
 
 
 def load_run(path: Path | str, device: str = "cpu") -> LoadedRun:
     """The model of a run folder (or checkpoint) with its weights, in eval mode."""
     from and_dataset.lookout.model.network import build_model
-    from and_dataset.lookout.train.config import load
 
     run, ckpt = locate_run(Path(path))
-    train, model_cfg = load(run.config)
+    train, model_cfg = _config_of(run)
     state = runs.load_checkpoint(ckpt, map_location=device)
     if "model" not in state:
         raise InputError("not an and-train checkpoint (no model weights)", ckpt)

@@ -35,6 +35,8 @@ MODEL_VOXEL_X_M = float(next(f.default for f in fields(ModelConfig) if f.name ==
 # Where the ground under the walker is looked for: eye heights of 1.0 to 2.2 m.
 GROUND_SEARCH_M = (-2.2, -1.0)
 GROUND_MIN_POINTS = 3
+# The smallest grid cell, m: a finer grid around a 3 m margin would not fit in memory.
+MIN_CELL_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -61,8 +63,8 @@ class AStarConfig:
     max_speed_mps: float | None = 2.0  # human maximum walking speed; None: no limit
 
     def __post_init__(self):
-        if not self.cell_m > 0 or self.clearance_m < 0 or self.margin_m < 0:
-            raise AndError("A* cell must be > 0 m, clearance and margin >= 0 m")
+        if not self.cell_m >= MIN_CELL_M or self.clearance_m < 0 or self.margin_m < 0:
+            raise AndError(f"A* cell must be >= {MIN_CELL_M:g} m, clearance and margin >= 0 m")
         if self.step_m < 0 or not self.default_eye_height_m > self.step_m:
             raise AndError("A* step must be >= 0 m and below the default eye height")
         if self.eye_height_m is not None and not self.eye_height_m > self.step_m:
