@@ -12,12 +12,14 @@ import numpy as np
 import torch
 
 from and_dataset.core.depth_png import DEPTH_SHARD_COLUMN, decode_depth_png
-from and_dataset.core.errors import AndError
+from and_dataset.core.errors import AndError, InputError
 from and_dataset.core.jpeg import decode_rgb
+from and_dataset.core.provenance import sha256_bytes
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.geometry.gaze import gaze_in_camera
 from and_dataset.shards.depth_frames import resize_depth
 from and_dataset.shards.reader import (
+    DAMAGED,
     AndDataset,
     fixed_to_numpy,
     locate_row,
@@ -147,8 +149,11 @@ class FrameCache:
         Ks = np.empty((t.num_rows, 3, 3), np.float32)
         widths, heights = t["width"].to_numpy(), t["height"].to_numpy()
         rids, fis = t["recording_id"].to_pylist(), t["frame_index"].to_pylist()
+        records = t["blur_record"].to_pylist()
         for i, blob in enumerate(t["jpeg"].to_pylist()):
             where = f"{self.ds.shards_by_number[shard].frames}: {rids[i]} frame {fis[i]}"
+            if records[i] is not None and sha256_bytes(blob) != records[i]:
+                raise InputError(f"JPEG is not the one its blur record names: {DAMAGED}", where)
             rgb, pin = decode_resized(blob, widths[i], heights[i], K[i], S, where)
             images[i] = rgb.transpose(2, 0, 1)
             Ks[i] = pin.K

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from and_dataset.core.errors import AndError
+from and_dataset.core.errors import AndError, InputError
 from and_dataset.geometry.se3 import inverse
 from and_dataset.loader.config import SampleConfig
 from and_dataset.loader.frame_cache import FrameCache, to_chw
@@ -43,13 +43,31 @@ class ClipIndex:
         self.frame_rows = fixed_to_numpy(t["frame_rows"], (T,))
         self.frame_indices = fixed_to_numpy(t["frame_indices"], (T,))
         self.t_ns = fixed_to_numpy(t["t_ns"], (T,))
-        self.canon_T_camera = fixed_to_numpy(t["canon_T_camera"], (T, 4, 4)).astype(np.float32)
+        canon_T_camera = fixed_to_numpy(t["canon_T_camera"], (T, 4, 4))
+        check_anchor(self.ds, t, canon_T_camera)
+        self.canon_T_camera = canon_T_camera.astype(np.float32)
         self.poses_9d = fixed_to_numpy(t["poses_9d"], (T, 9))
         self.world_T_canon = fixed_to_numpy(t["world_T_canon"], (4, 4))
         self.goal = fixed_to_numpy(t["goal"], (3,)).astype(np.float32)
 
     def __len__(self) -> int:
         return len(self.clip_id)
+
+
+def check_anchor(ds: AndDataset, t, canon_T_camera: np.ndarray) -> None:
+    """Every clip's last past pose is its canonical frame's origin (as segment writes it):
+    otherwise meta/info.json's clip.past / clip.future split the clips elsewhere than their
+    shards were cut, and past and future would be mixed up without a word."""
+    off = ~(np.abs(canon_T_camera[:, ds.past - 1, :3, 3]).max(axis=1, initial=0.0) < 1e-9)
+    if off.any():
+        c = int(np.flatnonzero(off)[0])
+        shard = ds.shards_by_number[int(t["shard"][c].as_py())].clips
+        raise InputError(
+            f"clip {t['clip_id'][c].as_py()}'s pose {ds.past} is not at its canonical origin: "
+            f"meta/info.json's clip.past {ds.past} / clip.future {ds.future} are not the "
+            "split its clips were cut with",
+            shard,
+        )
 
 
 def make_sample(index: ClipIndex, i: int, cache: FrameCache, cfg: SampleConfig) -> dict:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
@@ -13,13 +14,18 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from and_dataset.core.checks import SPLITS
 from and_dataset.core.errors import InputError
+from and_dataset.core.provenance import sha256_bytes
 from and_dataset.core.untrusted import contained, read_regular, relative_path_problem
 from and_dataset.shards import schema as shard_schema
 from and_dataset.shards.meta import recordings_problems, stats_problems
 from and_dataset.storage.remote import RemoteRoot, is_connection_error, is_remote, reason_of
 
 MAX_META_BYTES = 2**31  # a local meta/*.json file (a FIFO or device is refused unread)
+DAMAGED = (
+    "the file was changed or damaged after the build (and-build validate lists every damaged file)"
+)
 
 
 def _read_json(path: Path, text: bytes | None = None):
@@ -40,7 +46,10 @@ class ShardFiles:
 
 class AndDataset:
     """A built dataset folder or URL (s3://, gs://, hf://, http(s)://: ``interop.remote``).
-    Shards are opened lazily and checked against the schema."""
+    Shards are opened lazily and checked against the schema; a local shard whose size is
+    not the one meta/shards.json lists is refused when it opens, and a clips or points
+    table is read whole once and refused unless its sha256 is the listed one (a frames
+    shard is large: the loader checks each JPEG against its blur record instead)."""
 
     def __init__(self, root: Path | str, cache_dir: Path | None = None, block_bytes=None):
         self.remote = None
@@ -70,6 +79,8 @@ class AndDataset:
                 info_path,
             )
         self.files = self._checked_entries(self._json("meta/shards.json"))
+        self._entries = {e["file"]: e for e in self.files}
+        self._verified: set[str] = set()  # tables read whole whose sha256 matched
         clip = self.info.get("clip")
         counts = [clip.get(k) for k in ("past", "future")] if isinstance(clip, dict) else []
         if not (
@@ -174,20 +185,57 @@ class AndDataset:
             self.remote.start_cache(text)
         return _read_json(self.remote.join(rel), text)
 
+    def _entry(self, path: Path | str) -> dict | None:
+        """``path``'s entry in meta/shards.json (None: a file it does not list)."""
+        prefix, text = f"{self.root}/", str(path)
+        if self.remote is None:
+            prefix, text = os.path.normpath(self.root) + os.sep, os.path.normpath(text)
+        if not text.startswith(prefix):
+            return None
+        return self._entries.get(text[len(prefix) :].replace(os.sep, "/"))
+
+    def _check_size(self, path: Path | str, entry: dict | None) -> None:
+        if entry is not None and self.remote is None:
+            size = os.stat(path).st_size
+            if size != entry["bytes"]:
+                why = f"{size} bytes where meta/shards.json lists {entry['bytes']}: {DAMAGED}"
+                raise InputError(why, path)
+
     def open_parquet(self, path: Path | str, table: str) -> pq.ParquetFile:
-        """Open one shard file, refusing corrupt files and other schema versions."""
+        """Open one shard file, refusing corrupt files, a local file of another size than
+        meta/shards.json lists, and other schema versions."""
         with shard_reads(path):
+            self._check_size(path, self._entry(path))
             pf = pq.ParquetFile(path if self.remote is None else self.remote.open(str(path)))
         shard_schema.check_shard_schema(pf.schema_arrow, table, self.T, path)
         return pf
 
     def read_table(self, path: Path, table: str, columns=None) -> pa.Table:
-        pf = self.open_parquet(path, table)
+        """A shard table; clips and points files are checked whole against their sha256 in
+        meta/shards.json the first time they are read."""
+        entry = self._entry(path)
+        if table == "frames" or entry is None or entry["file"] in self._verified:
+            pf = self.open_parquet(path, table)
+        else:
+            with shard_reads(path):
+                self._check_size(path, entry)
+                if self.remote is None:
+                    data = read_regular(Path(path), entry["bytes"])
+                else:
+                    with self.remote.open(str(path)) as f:
+                        data = f.read()
+                if sha256_bytes(data) != entry["sha256"]:
+                    raise InputError(f"sha256 does not match meta/shards.json: {DAMAGED}", path)
+                pf = pq.ParquetFile(pa.BufferReader(data))
+            shard_schema.check_shard_schema(pf.schema_arrow, table, self.T, path)
+            self._verified.add(entry["file"])
         with shard_reads(path):
             return pf.read(columns=columns)
 
     def clips(self, split: str | None = None, columns=None) -> pa.Table:
-        """All clips (optionally of one split), with a ``shard`` column."""
+        """All clips (optionally of one split: train, val or test), with a ``shard`` column."""
+        if split is not None and split not in SPLITS:
+            raise InputError(f"no split {split!r} (splits are {', '.join(SPLITS)})", self.root)
         parts = []
         for shard in self.shards:
             t = self.read_table(shard.clips, "clips", columns)
