@@ -207,7 +207,11 @@ def run(
     seconds["blur"] = time.perf_counter() - t
     t = time.perf_counter()
     cfg = SegmentConfig(split=split)
-    summary = build_dataset(ready, out, cfg, progress=progress, overwrite=overwrite)
+    left: list[tuple[str, str]] = []
+    summary = build_dataset(ready, out, cfg, progress=progress, overwrite=overwrite, left_out=left)
+    for _, why in left:
+        click.echo(f"error: {why}; left out of the dataset", err=True)
+    failures += left
     for why in summary.unreadable:
         click.echo(f"warning: {why}; its clips are dropped (frame_unreadable)", err=True)
     seconds["segment"] = time.perf_counter() - t

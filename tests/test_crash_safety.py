@@ -11,6 +11,7 @@ stage they land in.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -24,6 +25,7 @@ import pytest
 
 from and_dataset.blur.records import read_blur_records, unblurred_frames
 from and_dataset.core.errors import InputError
+from and_dataset.core.provenance import sha256_file
 from and_dataset.ingest.ingested import find_recordings, read_ingested
 from and_dataset.shards.reader import AndDataset
 from and_dataset.shards.validate import validate_dataset
@@ -246,6 +248,16 @@ def test_readers_refuse_a_truncated_shard(tmp_path):
     )
     shard = ds / "shards" / "00000.clips.parquet"
     shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])
-    with pytest.raises(InputError, match="truncated or corrupt"):
+    with pytest.raises(InputError, match="bytes where meta/shards.json lists"):
         AndDataset(ds).clips()
     assert not validate_dataset(ds).ok
+    # Listed with its new size and sha256 (a cut copy of a dataset and its meta), the
+    # Parquet reader still refuses it.
+    listing = ds / "meta" / "shards.json"
+    entries = json.loads(listing.read_text())
+    for e in entries:
+        if e["file"] == "shards/00000.clips.parquet":
+            e["bytes"], e["sha256"] = shard.stat().st_size, sha256_file(shard)
+    listing.write_text(json.dumps(entries))
+    with pytest.raises(InputError, match="truncated or corrupt"):
+        AndDataset(ds).clips()

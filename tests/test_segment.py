@@ -208,7 +208,7 @@ def test_truncated_shard(dataset, tmp_path):
     ds = _copy(dataset, tmp_path)
     shard = ds / "shards" / "00000.frames.parquet"
     shard.write_bytes(shard.read_bytes()[:5000])
-    with pytest.raises(InputError, match="truncated or corrupt"):
+    with pytest.raises(InputError, match="5000 bytes where meta/shards.json lists"):
         AndDataset(ds).read_table(shard, "frames")
     r = CliRunner().invoke(main, ["validate", str(ds)])
     assert r.exit_code == 1 and "in the files check" in r.stderr and "bytes" in r.stderr

@@ -41,31 +41,42 @@ from and_dataset.shards.stats import add_clip, empty_stats
 __all__ = ["DATASET_FORMAT", "BuildSummary", "SegmentConfig", "SegmentedRecording", "build_dataset"]
 
 
+def _segmented(path: Path, cfg: SegmentConfig) -> SegmentedRecording:
+    """One ingested recording read, checked (its poses and points too) and cut into clips."""
+    ing = read_ingested(path)
+    frames = recording_frames(ing, cfg.clip)
+    blur = blur_state(ing, clip_rows(ing, frames))
+    clips, drops = cut_clips(ing, cfg.clip, frames, blur, cfg.allow_unblurred)
+    _ = ing.points  # read and checked here, before any output exists
+    location = ing.manifest.get("location") or ""
+    split = cfg.split.split_of(location, ing.manifest.get("split"))
+    stats = empty_stats()
+    for clip in clips:
+        add_clip(stats, clip.canon_T_camera, clip.t_ns, cfg.clip.past)
+    names = ing.column_names
+    gaze = (
+        {k: ing.column(k) for k in ("gaze_yaw", "gaze_pitch", "gaze_depth_m")}
+        if "gaze_yaw" in names
+        else None
+    )
+    used = np.unique(np.concatenate([c.rows for c in clips])) if clips else []
+    depth = read_depth_files(ing, used)
+    return SegmentedRecording(ing, frames, location, split, clips, drops, blur, stats, gaze, depth)
+
+
 def _load_recordings(
-    work: list[Path], cfg: SegmentConfig, progress: bool
+    work: list[Path], cfg: SegmentConfig, progress: bool, left_out: list | None = None
 ) -> list[SegmentedRecording]:
     recs = []
     for path in tqdm(work, desc="segment", unit="rec", disable=not progress):
-        ing = read_ingested(path)
-        frames = recording_frames(ing, cfg.clip)
-        blur = blur_state(ing, clip_rows(ing, frames))
-        clips, drops = cut_clips(ing, cfg.clip, frames, blur, cfg.allow_unblurred)
-        location = ing.manifest.get("location") or ""
-        split = cfg.split.split_of(location, ing.manifest.get("split"))
-        stats = empty_stats()
-        for clip in clips:
-            add_clip(stats, clip.canon_T_camera, clip.t_ns, cfg.clip.past)
-        names = ing.column_names
-        gaze = (
-            {k: ing.column(k) for k in ("gaze_yaw", "gaze_pitch", "gaze_depth_m")}
-            if "gaze_yaw" in names
-            else None
-        )
-        used = np.unique(np.concatenate([c.rows for c in clips])) if clips else []
-        depth = read_depth_files(ing, used)
-        recs.append(
-            SegmentedRecording(ing, frames, location, split, clips, drops, blur, stats, gaze, depth)
-        )
+        try:
+            recs.append(_segmented(path, cfg))
+        except InputError as exc:
+            if left_out is None:
+                raise
+            left_out.append((Path(path).name, str(exc)))
+    if not recs and work:
+        raise InputError("no recording could be segmented", _common_parent(work))
     names = [r.ing.name for r in recs]
     if len(set(names)) != len(names):
         dupes = sorted({n for n in names if names.count(n) > 1})
@@ -79,17 +90,26 @@ def build_dataset(
     cfg: SegmentConfig | None = None,
     progress: bool = True,
     overwrite: bool = False,
+    left_out: list | None = None,
 ) -> BuildSummary:
     """Cut clips from ingested recordings ``work`` and write the dataset to ``out``
-    (an existing dataset there is replaced only with ``overwrite``)."""
+    (an existing dataset there is replaced only with ``overwrite``). With ``left_out`` (a
+    list), a recording that cannot be read or cut is appended to it as ``(name, error)``
+    and left out of the dataset, instead of stopping the build."""
     cfg = cfg or SegmentConfig()
     cfg.check()
     check_output(out, DATASET, overwrite, inputs=work)
-    known = [read_ingested(p).manifest.get("location") or "" for p in work]
+    known = []
+    for p in work:
+        try:
+            known.append(read_ingested(p).manifest.get("location") or "")
+        except InputError:
+            if left_out is None:
+                raise  # else named by _load_recordings
     check_locations(cfg.split, known, Path(work[0]).parent if work else None)
     if cfg.row_group_frames < cfg.clip.length:
         raise AndError("row_group_frames must be at least the clip length")
-    recs = _load_recordings(sorted(work, key=lambda p: Path(p).name), cfg, progress)
+    recs = _load_recordings(sorted(work, key=lambda p: Path(p).name), cfg, progress, left_out)
     total_clips = sum(len(r.clips) for r in recs)
     drops = sum((r.drops for r in recs), Counter())
     if total_clips == 0:
