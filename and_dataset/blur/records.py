@@ -8,6 +8,9 @@ and after; a frame with no detection still gets one (``boxes`` empty, file uncha
 
 A frame counts as blurred when its latest record's ``sha256_after`` equals the checksum
 of the file now on disk: a re-ingested (new, unblurred) file does not match.
+
+Every function takes the recording as its folder (a path) or as the ``IngestedRecording``
+that ``and_dataset.read_ingested`` returns.
 """
 
 from __future__ import annotations
@@ -25,11 +28,19 @@ from and_dataset.core.errors import InputError
 from and_dataset.core.provenance import sha256_file
 from and_dataset.core.safe_files import open_append, open_regular, refuse_link
 from and_dataset.core.untrusted import check_listed_files
+from and_dataset.ingest.ingested import IngestedRecording
 
 BLUR_DIR = "blur"
 LOG_NAME = "log.jsonl"
 SUMMARY_NAME = "summary.json"
 LOG_VERSION = 1
+
+Recording = Path | str | IngestedRecording
+
+
+def folder_of(recording: Recording) -> Path:
+    """The folder of ``recording``: a path as it is, an ``IngestedRecording``'s ``path``."""
+    return recording.path if isinstance(recording, IngestedRecording) else Path(recording)
 
 
 @dataclass(frozen=True)
@@ -55,9 +66,9 @@ class BlurRecord:
     def n_boxes(self) -> int:
         return len(self.boxes)
 
-    def matches(self, recording: Path) -> bool:
+    def matches(self, recording: Recording) -> bool:
         """True when the frame file on disk is the one this record wrote (or checked)."""
-        path = Path(recording) / self.file
+        path = folder_of(recording) / self.file
         return path.is_file() and sha256_file(path) == self.sha256_after
 
     @staticmethod
@@ -75,15 +86,15 @@ class BlurRecord:
         )
 
 
-def log_path(recording: Path | str) -> Path:
-    return Path(recording) / BLUR_DIR / LOG_NAME
+def log_path(recording: Recording) -> Path:
+    return folder_of(recording) / BLUR_DIR / LOG_NAME
 
 
-def summary_path(recording: Path | str) -> Path:
-    return Path(recording) / BLUR_DIR / SUMMARY_NAME
+def summary_path(recording: Recording) -> Path:
+    return folder_of(recording) / BLUR_DIR / SUMMARY_NAME
 
 
-def read_blur_records(recording: Path | str) -> dict[int, BlurRecord]:
+def read_blur_records(recording: Recording) -> dict[int, BlurRecord]:
     """Latest record per ``frame_index`` ({} when the recording was never blurred)."""
     path = log_path(recording)
     if not path.is_file():
@@ -104,10 +115,10 @@ def read_blur_records(recording: Path | str) -> dict[int, BlurRecord]:
     return records
 
 
-def blur_folder(recording: Path | str, make: bool = True) -> Path:
+def blur_folder(recording: Recording, make: bool = True) -> Path:
     """``<recording>/blur`` (made if absent, with ``make``); a symlink or anything but a
     folder there, or at the log or summary inside, is refused by name, never followed."""
-    folder = Path(recording) / BLUR_DIR
+    folder = folder_of(recording) / BLUR_DIR
     _refuse_unless(folder, stat.S_ISDIR, "the blur log folder")
     if make:
         folder.mkdir(exist_ok=True)
@@ -125,7 +136,7 @@ def _refuse_unless(path: Path, is_kind, what: str) -> None:
         raise refuse_link(path, what)
 
 
-def append_records(recording: Path | str, records: Iterable[dict]) -> None:
+def append_records(recording: Recording, records: Iterable[dict]) -> None:
     """Append JSON records and flush them to disk (before the blurred files replace frames)."""
     path = blur_folder(recording) / LOG_NAME
     text = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records)
@@ -135,7 +146,7 @@ def append_records(recording: Path | str, records: Iterable[dict]) -> None:
         os.fsync(fh.fileno())
 
 
-def end_torn_line(recording: Path | str) -> None:
+def end_torn_line(recording: Recording) -> None:
     """A last line a crash cut short (no newline) is dropped, so that the next record
     starts a line of its own; one that is a whole record only gets its newline. For a
     writer holding the recording's lock; earlier lines are left as they are."""
@@ -165,29 +176,30 @@ def end_torn_line(recording: Path | str) -> None:
         os.close(fd)
 
 
-def stored_frames(recording: Path | str) -> tuple[list[int], list[str]]:
+def stored_frames(recording: Recording) -> tuple[list[int], list[str]]:
     """``frame_index`` and relative ``file`` of every stored frame (frames.parquet)."""
-    path = Path(recording) / "frames.parquet"
+    folder = folder_of(recording)
+    path = folder / "frames.parquet"
     try:
         table = pq.read_table(path, columns=["frame_index", "file"])
     except (OSError, KeyError, ValueError) as exc:
         raise InputError(f"cannot read frame_index and file columns ({exc})", path) from exc
     files = table["file"].to_pylist()
-    check_listed_files(Path(recording), files, "frames", path)
+    check_listed_files(folder, files, "frames", path)
     return table["frame_index"].to_pylist(), files
 
 
-def frame_has_blur_record(recording: Path | str, frame_index: int, *, verify: bool = True) -> bool:
+def frame_has_blur_record(recording: Recording, frame_index: int, *, verify: bool = True) -> bool:
     """Whether frame ``frame_index`` has a blur record (that matches the file, if ``verify``)."""
     record = read_blur_records(recording).get(int(frame_index))
     if record is None:
         return False
-    return record.matches(Path(recording)) if verify else True
+    return record.matches(recording) if verify else True
 
 
-def unblurred_frames(recording: Path | str, *, verify: bool = True) -> list[int]:
+def unblurred_frames(recording: Recording, *, verify: bool = True) -> list[int]:
     """``frame_index`` of the stored frames without a (matching, if ``verify``) blur record."""
-    recording = Path(recording)
+    recording = folder_of(recording)
     records = read_blur_records(recording)
     missing = []
     for index, file in zip(*stored_frames(recording), strict=True):

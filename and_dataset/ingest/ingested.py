@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -16,6 +15,7 @@ from and_dataset.core.atomic import DATASET
 from and_dataset.core.checks import check_frame_clock, name_problem, split_problem
 from and_dataset.core.depth_png import DEPTH_DIR, DEPTH_FILE_COLUMN
 from and_dataset.core.errors import InputError
+from and_dataset.core.jpeg import decode_rgb
 from and_dataset.core.untrusted import check_listed_files
 from and_dataset.geometry.camera import Pinhole
 
@@ -53,6 +53,7 @@ class IngestedRecording:
         if missing:
             raise InputError(f"has no column {', '.join(sorted(missing))}", source)
         check_frame_clock(table["frame_index"].to_numpy(), table["t_ns"].to_numpy(), source)
+        _check_increasing(table, source)
         _check_poses(table, source)
         for column, folder in (("file", "frames"), (DEPTH_FILE_COLUMN, DEPTH_DIR)):
             if column in table.column_names:
@@ -134,19 +135,28 @@ class IngestedRecording:
         return self._frames.column_names
 
     def column(self, name: str) -> np.ndarray:
-        """Any per-frame column of frames.parquet (``pose_dt_ns``, ``gaze_yaw``, ...)."""
+        """Any per-frame column of frames.parquet (``pose_dt_ns``, ``gaze_yaw``, ...); one
+        it does not have (``gaze_*`` without eye gaze, ``depth_file`` without depth) raises
+        ``InputError`` listing those it has (``column_names``)."""
+        if name not in self._frames.column_names:
+            raise InputError(
+                f"has no column {name} (its columns: {', '.join(self.column_names)})",
+                self.path / "frames.parquet",
+            )
         return self._frames[name].to_numpy(zero_copy_only=False)
 
     def image_path(self, i: int) -> Path:
         return self.path / self._frames["file"][int(i)].as_py()
 
     def image(self, i: int) -> np.ndarray:
-        """Stored frame ``i`` as (H, W, 3) uint8 RGB, upright."""
+        """Stored frame ``i`` as (H, W, 3) uint8 RGB, upright. A truncated or corrupt JPEG
+        raises ``InputError`` naming the file (strict decoding: never a part-grey image)."""
         path = self.image_path(i)
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise InputError("frame image missing or unreadable", path)
-        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise InputError("frame image missing or unreadable", path) from exc
+        return decode_rgb(data, where=path)
 
     @cached_property
     def points(self) -> np.ndarray:
@@ -210,6 +220,20 @@ def _check_poses(table, source: Path) -> None:
             "again",
             source,
         )
+
+
+def _check_increasing(table, source: Path) -> None:
+    """Frame numbers and capture times increase row by row, as ingest writes them."""
+    for column in ("frame_index", "t_ns"):
+        values = table[column].to_numpy()
+        back = np.flatnonzero(np.diff(values) <= 0)
+        if len(back):
+            k = int(back[0]) + 1
+            raise InputError(
+                f"row {k}: {column} {int(values[k])} is not after row {k - 1}'s "
+                f"{int(values[k - 1])}; frame numbers and times must increase",
+                source,
+            )
 
 
 def _count(v) -> bool:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import operator
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,7 @@ import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
 from and_dataset.core.errors import AndError
-from and_dataset.loader.config import SampleConfig, check_sample_config
+from and_dataset.loader.config import SampleConfig, check_sample_config, is_integer
 from and_dataset.loader.epoch_plan import epoch_blocks, share, worker_pieces
 from and_dataset.loader.frame_cache import FrameCache
 from and_dataset.loader.samples import ClipIndex, make_sample
@@ -64,11 +65,12 @@ class ClipDataset(Dataset):
         return len(self.index)
 
     def __getitem__(self, i: int) -> dict:
+        i = clip_position(i, len(self.index))
         if self._cache is None:  # one per worker process, created there
             self._cache = FrameCache(
                 self.index.ds, self.config, allow_unblurred=self.index.allow_unblurred
             )
-        return make_sample(self.index, int(i), self._cache, self.config)
+        return make_sample(self.index, i, self._cache, self.config)
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_cache": None}
@@ -104,8 +106,12 @@ class IterableClips(IterableDataset):
             raise AndError(f"give both rank and world_size or neither (got {rank}, {world_size})")
         if rank is not None and not 0 <= rank < world_size:
             raise AndError(f"rank {rank} is not in 0..{world_size - 1}")
-        if block_clips < 1 or batch_size < 1:
-            raise AndError(f"block_clips and batch_size must be >= 1: {block_clips}, {batch_size}")
+        if not all(is_integer(v) and v >= 1 for v in (block_clips, batch_size)):
+            raise AndError(
+                f"block_clips and batch_size must be integers >= 1: {block_clips!r}, {batch_size!r}"
+            )
+        if not is_integer(seed) or not 0 <= seed < 2**63:
+            raise AndError(f"seed must be an integer in 0..2**63-1, got {seed!r}")
         self.index = ClipIndex(root, split, allow_unblurred)
         self.config = config or SampleConfig()
         check_sample_config(self.index.ds, self.config)
@@ -127,7 +133,7 @@ class IterableClips(IterableDataset):
 
     def set_epoch(self, epoch: int) -> None:
         """Start epoch ``epoch`` from its beginning at the next ``iter()``."""
-        self._shared[0] = int(epoch)
+        self._shared[0] = _epoch(epoch, "epoch")
         self._skip, self._at = 0, None
 
     def _where(self) -> dict:
@@ -170,11 +176,15 @@ class IterableClips(IterableDataset):
                     f"loader state was saved with {key}={state.get(key)!r}, "
                     f"this loader has {key}={value!r}"
                 )
-        n = sum(len(p) for p in self.pieces(state["epoch"], **_slot(here)))
-        if not 0 <= state["samples_done"] <= n:
-            raise AndError(f"loader state has {state['samples_done']} samples done of {n}")
-        self._shared[0] = int(state["epoch"])
-        self._skip, self._at = int(state["samples_done"]), None
+        epoch = _epoch(state["epoch"], "loader state's epoch")
+        done = state["samples_done"]
+        if not is_integer(done):
+            raise AndError(f"loader state's samples_done must be an integer, got {done!r}")
+        n = sum(len(p) for p in self.pieces(epoch, **_slot(here)))
+        if not 0 <= done <= n:
+            raise AndError(f"loader state has {done} samples done of {n}")
+        self._shared[0] = epoch
+        self._skip, self._at = int(done), None
 
     def pieces(
         self, epoch: int, rank: int, world_size: int, worker: int = 0, workers: int = 1
@@ -217,6 +227,38 @@ class IterableClips(IterableDataset):
             sample = make_sample(self.index, i, cache, self.config)
             at["samples_done"] += 1
             yield sample
+
+
+def clip_position(i, n: int) -> int:
+    """Index ``i`` of ``n`` clips as a position: an integer (Python, numpy or a one-element
+    integer tensor), negative from the end; a float, string, bool or slice is refused, not
+    cast (``int(1.5)`` would quietly give clip 1)."""
+    if isinstance(i, slice):
+        raise TypeError(
+            f"clip index must be an integer, not a slice ({i}): take a range of clips with "
+            "torch.utils.data.Subset(dataset, range(...))"
+        )
+    boolean = isinstance(i, (bool, np.bool_)) or (
+        isinstance(i, torch.Tensor) and i.dtype == torch.bool
+    )
+    try:
+        pos = None if boolean else operator.index(i)
+    except TypeError:
+        pos = None
+    if pos is None:
+        shown = repr(i)
+        shown = f" ({shown})" if len(shown) <= 40 and shown.isprintable() else ""
+        raise TypeError(f"clip index must be an integer, not {type(i).__name__}{shown}")
+    if not -n <= pos < n:
+        raise IndexError(f"clip index {pos} is out of range: the dataset has {n} clips")
+    return pos + n if pos < 0 else pos
+
+
+def _epoch(value, name: str) -> int:
+    """An epoch number: an integer the shared epoch counter (int64) holds, >= 0."""
+    if not is_integer(value) or not 0 <= value < 2**63:
+        raise AndError(f"{name} must be an integer in 0..2**63-1, got {value!r}")
+    return int(value)
 
 
 def _distributed_rank() -> tuple[int, int]:

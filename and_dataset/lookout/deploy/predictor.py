@@ -46,6 +46,7 @@ class Frame:
     world_T_camera: np.ndarray  # (4, 4)
     size: tuple[int, int] | None = None  # (W, H); needed for JPEG bytes
     gravity_world: np.ndarray | None = None  # (3,); None: the predictor's
+    source: Path | str | None = None  # where the frame came from, named in its errors
 
 
 @dataclass(frozen=True)
@@ -77,11 +78,13 @@ def resize_frame(frame: Frame, size: int) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(frame.image, bytes | bytearray | memoryview):
         if frame.size is None:
             raise AndError("a JPEG frame needs its size (W, H)")
-        rgb, pin = decode_resized(bytes(frame.image), *frame.size, K, size)
+        rgb, pin = decode_resized(bytes(frame.image), *frame.size, K, size, frame.source)
         return rgb, pin.K
     img = np.asarray(frame.image)
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
-        raise AndError(f"a frame must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}")
+        raise AndError(
+            f"a frame must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}", frame.source
+        )
     H, W = img.shape[:2]
     pin = Pinhole(W, H, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
     if (W, H) != (size, size):
@@ -134,10 +137,14 @@ class LookOutPredictor:
         """Keep ``frame`` (resized now) and forget frames too old for any future clip."""
         t = int(frame.t_ns)
         if self._frames and t <= self._frames[-1].t_ns:
-            raise AndError(f"frame times must increase: {t} after {self._frames[-1].t_ns}")
+            raise AndError(
+                f"frame times must increase: {t} after {self._frames[-1].t_ns}", frame.source
+            )
         P = np.asarray(frame.world_T_camera, dtype=np.float64)
         if P.shape != (4, 4) or not np.all(np.isfinite(P)):
-            raise AndError(f"world_T_camera must be a finite (4, 4) pose, got {P.shape}")
+            raise AndError(
+                f"world_T_camera must be a finite (4, 4) pose, got {P.shape}", frame.source
+            )
         img, K = resize_frame(frame, self.cfg.image_size)
         g = self.gravity_world if frame.gravity_world is None else frame.gravity_world
         self._frames.append(
@@ -272,19 +279,20 @@ class LookOutPredictor:
 
 
 def frames_from_ingested(ing: IngestedRecording, jpeg: bool = True) -> Iterator[Frame]:
-    """The posed frames of an ingested recording in time order (JPEG bytes or RGB arrays)."""
+    """The posed frames of an ingested recording in time order (JPEG bytes or RGB arrays),
+    each naming its frame file in errors (``Frame.source``)."""
     K, size = ing.K, (int(ing.camera["width"]), int(ing.camera["height"]))
     P, g, valid = ing.world_T_camera, ing.gravity_world, ing.pose_valid
     for i in np.flatnonzero(valid).tolist():
+        path = ing.image_path(i)
         if jpeg:
-            path = ing.image_path(i)
             try:
                 image = path.read_bytes()
             except OSError as exc:
                 raise InputError("frame image missing or unreadable", path) from exc
         else:
             image = ing.image(i)
-        yield Frame(int(ing.t_ns[i]), image, K, P[i], size, g[i])
+        yield Frame(int(ing.t_ns[i]), image, K, P[i], size, g[i], path)
 
 
 def clip_step_s(dataset_root: Path | str) -> float:
