@@ -14,8 +14,13 @@ from pathlib import Path
 import click
 
 from and_dataset.core.errors import AndError, InputError
-from and_dataset.core.interrupts import EXIT_CODE as INTERRUPT_EXIT
-from and_dataset.core.interrupts import Interrupted
+from and_dataset.core.interrupts import (
+    Interrupted,
+    exit_code,
+    sigterm_as_ctrl_c,
+    stop_name,
+    terminated,
+)
 
 OVERWRITE_HELP = (
     "Replace an existing output of this command (moved aside, deleted only once the new "
@@ -25,29 +30,37 @@ OVERWRITE_HELP = (
 
 def user_errors(fn):
     """Turn ``AndError`` into ``error: <message>`` and exit code 1 (no traceback), and
-    Ctrl-C into one line (what is kept, how to go on: ``on_interrupt``) and exit 130."""
+    Ctrl-C or SIGTERM into one line (what is kept, how to go on: ``on_interrupt``) and
+    exit 130 or 143."""
     note = getattr(fn, "interrupt_note", None)
+
+    def stopped(kwargs, exc: BaseException):
+        kept = exc.kept if isinstance(exc, Interrupted) else None
+        line = note(kwargs, kept) if note is not None else kept or f"stopped ({stop_name()})"
+        click.echo(f"interrupted: {line}", err=True)
+        if isinstance(exc, ImportError):
+            # the half-loaded extension's own exit handlers would exit 1 (open3d's
+            # leak report): everything of ours is cleaned up by now
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(exit_code())
+        sys.exit(exit_code())
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
-            return fn(*args, **kwargs)
-        except AndError as exc:
+            with sigterm_as_ctrl_c():
+                return fn(*args, **kwargs)
+        except KeyboardInterrupt as exc:
+            stopped(kwargs, exc)
+        except Exception as exc:
+            # after a SIGTERM to the process group: a worker it ended fails the main process
+            if terminated() or (isinstance(exc, ImportError) and interrupted_import(exc)):
+                stopped(kwargs, exc)
+            if not isinstance(exc, AndError):
+                raise
             click.echo(f"error: {exc}", err=True)
             sys.exit(1)
-        except (KeyboardInterrupt, ImportError) as exc:
-            if not isinstance(exc, KeyboardInterrupt) and not interrupted_import(exc):
-                raise
-            kept = exc.kept if isinstance(exc, Interrupted) else None
-            line = note(kwargs, kept) if note is not None else kept or "stopped (Ctrl-C)"
-            click.echo(f"interrupted: {line}", err=True)
-            if isinstance(exc, ImportError):
-                # the half-loaded extension's own exit handlers would exit 1 (open3d's
-                # leak report): everything of ours is cleaned up by now
-                sys.stdout.flush()
-                sys.stderr.flush()
-                os._exit(INTERRUPT_EXIT)
-            sys.exit(INTERRUPT_EXIT)
 
     return wrapper
 

@@ -107,7 +107,15 @@ def import_release(
     cfg.check()
     if manifest is not None and (location is not None or split is not None):
         raise click.UsageError("give --manifest or --location/--split, not both")
-    sessions = find_sessions(root)
+    hidden: list[Path] = []
+    sessions = find_sessions(root, hidden)
+    for path in hidden:
+        click.echo(
+            printable(
+                f"note: {path.name}: not imported: its folder name starts with '.' (a hidden "
+                "folder); rename it to import it"
+            )
+        )
     check_container(out, INGESTED, [root])
     places = read_session_manifest(manifest) if manifest is not None else None
     if places is not None:

@@ -151,9 +151,14 @@ def segment(
 
 
 def dataset_summary(root: Path) -> dict:
+    """What ``and-build info`` shows, from meta/ alone (its fields checked: one line names
+    the first damaged one); the shards are not opened (``validate`` checks them)."""
+    from and_dataset.shards.meta import info_problems
     from and_dataset.shards.reader import AndDataset
 
     ds = AndDataset(root)
+    if problems := info_problems(ds.info, frame_count_clips=True):
+        raise InputError(problems[0], ds.root / "meta" / "info.json")
     files = ds.files
     recordings = ds.recordings
     by_location: dict[str, dict[str, int]] = {}
@@ -194,7 +199,10 @@ def dataset_summary(root: Path) -> dict:
 @quiet_option()
 @user_errors
 def info(dataset, as_json, quiet):
-    """Summarise a dataset: clips per split, frames, bytes, parameters."""
+    """Summarise a dataset: clips per split, frames, bytes, parameters.
+
+    Reads meta/ only: the shards are not opened or checked; `and-build validate` checks
+    them."""
     if as_json:
         click.echo(json.dumps(dataset_summary(dataset), indent=2, sort_keys=True))
         return
@@ -234,9 +242,10 @@ def _clip_text(c: dict) -> str:
             f"past {c['past']}, future {c['future']}, dilation {c.get('dilation')} frames, "
             f"stride {c.get('stride')} frames"
         )
+    stride = f"stride {c['stride_s']:g} s, " if "stride_s" in c else ""
     return (
-        f"past {c['past']}, future {c['future']}, step {c['step_s']:g} s, "
-        f"stride {c['stride_s']:g} s, span {c['span_s']:g} s"
+        f"past {c['past']}, future {c['future']}, step {c['step_s']:g} s, {stride}"
+        f"span {c['span_s']:g} s"
     )
 
 

@@ -105,7 +105,7 @@ def test_unwritable_output(tmp_path, aea_vrs, mps_dir):
     blocker = tmp_path / "a_file"
     blocker.write_text("x")
     code, _, err = run(aea_vrs, mps_dir, "--out", blocker / "work")
-    assert_one_line_error(code, err, "a_file", "not writable")
+    assert_one_line_error(code, err, "a_file", "is a file, not a folder")
 
 
 def test_failure_mid_ingest_leaves_nothing(tmp_path, aea_vrs, mps_dir, monkeypatch):

@@ -13,8 +13,22 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.build import main
-from and_dataset.core.atomic import DATASET, DEMO, EXPORT, OutputKind, building, in_place
+from and_dataset.core.atomic import (
+    DATASET,
+    DEMO,
+    EXPORT,
+    OutputKind,
+    building,
+    in_place,
+)
 from and_dataset.core.errors import OutputError
+from and_dataset.core.replaced import (
+    DELETING_MARK,
+    PARTIAL_MARK,
+    aside_path,
+    clear_stopped_build,
+    remove_marked,
+)
 from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.folder import open_synthetic_recording
@@ -117,7 +131,7 @@ def test_building_in_place_brings_the_old_output_back_on_failure(tmp_path):
     with pytest.raises(OutputError, match="use --overwrite"), in_place(out, DEMO):
         pass
     with pytest.raises(RuntimeError), in_place(out, DEMO, overwrite=True) as folder:
-        assert folder == out and not any(out.iterdir())  # the old one waits aside
+        assert folder == out and [p.name for p in out.iterdir()] == [PARTIAL_MARK]  # old aside
         (out / "half.png").write_bytes(b"new")
         raise RuntimeError("stage failed")
     assert tree_digest(out) == before and [p.name for p in tmp_path.iterdir()] == ["demo"]
@@ -337,3 +351,83 @@ def test_demo(site):
     with in_place(old, DEMO, overwrite=True) as folder:
         (folder / "demo.json").write_text('{"format": "and-demo"}\n')
     assert tree_digest(old) == {"demo.json": tree_digest(old)["demo.json"]}
+
+
+# --- crashes part-way through a replacement: what the next run finds -------------------------
+
+
+def _half_deleted(folder: Path, monkeypatch) -> None:
+    """``remove_marked`` of ``folder`` stopped part-way, as a kill -9 does: the process dies
+    at its second removal (the folder's own marker file may be gone by then)."""
+    import shutil
+
+    calls, real_rmtree, real_unlink = [], shutil.rmtree, Path.unlink
+
+    def dies_second(real):
+        def call(path, *a, **kw):
+            calls.append(path)
+            if len(calls) == 2:
+                raise KeyboardInterrupt  # the process dies here
+            return real(path, *a, **kw)
+
+        return call
+
+    monkeypatch.setattr(shutil, "rmtree", dies_second(real_rmtree))
+    monkeypatch.setattr(Path, "unlink", dies_second(real_unlink))
+    with pytest.raises(KeyboardInterrupt):
+        remove_marked(folder)
+    monkeypatch.undo()
+
+
+def test_an_old_output_a_crash_left_half_deleted_is_deleted_by_the_next_run(tmp_path, monkeypatch):
+    ds = tmp_path / "ds"
+    for sub in ("a", "b", "c"):
+        (ds / "shards" / sub).mkdir(parents=True)
+    (ds / "meta").mkdir()
+    (ds / "meta" / "info.json").write_text('{"format": "and-dataset"}')
+    old = aside_path(ds)
+    os.rename(ds, old)
+    (old / "meta" / "info.json").unlink()  # the marker first: no longer DATASET.owns(old)
+    _half_deleted(old, monkeypatch)
+    assert (old / DELETING_MARK).is_file() and not DATASET.owns(old)
+    with building(ds, DATASET) as tmp:  # before: ".ds.replaced ... not an earlier output"
+        (tmp / "meta").mkdir()
+        (tmp / "meta" / "info.json").write_text('{"format": "and-dataset"}')
+    assert not old.exists() and DATASET.owns(ds)
+
+
+def test_a_half_deleted_aside_is_never_put_back_as_the_output(tmp_path):
+    out = tmp_path / "demo"
+    old = aside_path(out)  # what a kill during its deletion can leave: the marker still in
+    (old / "recordings").mkdir(parents=True)
+    (old / "demo.json").write_text('{"format": "and-demo"}')
+    (old / DELETING_MARK).touch()
+    assert DEMO.owns(old)
+    with in_place(out, DEMO) as folder:  # no output at `out`: an intact aside would come back
+        (folder / "demo.json").write_text('{"format": "and-demo", "seed": 2}')
+    assert not old.exists() and json.loads((out / "demo.json").read_text())["seed"] == 2
+
+
+def test_a_killed_in_place_build_is_cleared_and_a_users_file_keeps_it(tmp_path):
+    out = tmp_path / "demo"
+    with pytest.raises(KeyboardInterrupt), in_place(out, DEMO) as folder:
+        assert (folder / PARTIAL_MARK).is_file()
+        (folder / "contact_sheet.png").write_bytes(b"half")
+        clear_stopped_build(out, lambda _: True)  # its own build is not a stopped one
+        assert (folder / "contact_sheet.png").is_file()
+        raise KeyboardInterrupt
+    assert not out.exists()  # an interrupt removes it; a kill -9 leaves it, as here:
+    out.mkdir()
+    (out / PARTIAL_MARK).touch()
+    (out / "contact_sheet.png").write_bytes(b"half")
+    with in_place(out, DEMO) as folder:  # before: "exists and is not an and-build demo output"
+        (folder / "demo.json").write_text('{"format": "and-demo"}')
+    assert sorted(p.name for p in out.iterdir()) == ["demo.json"]
+    for f in list(out.iterdir()):
+        f.unlink()
+    (out / PARTIAL_MARK).touch()
+    (out / "notes.txt").write_text("the user's")  # not a file of a demo: not ours to clear
+    with pytest.raises(OutputError, match="exists and is not an and-build demo output"):
+        with in_place(out, DEMO):
+            pass
+    assert (out / "notes.txt").read_text() == "the user's"

@@ -19,6 +19,7 @@ from and_cli.build import main
 from and_dataset import read_ingested
 from and_dataset.clips.segment import ClipConfig
 from and_dataset.core.errors import InputError
+from and_dataset.core.provenance import sha256_file
 from and_dataset.geometry.rotations import rotation_6d_to_matrix
 from and_dataset.geometry.se3 import inverse
 from and_dataset.ingest.recording import IngestConfig, ingest_recording
@@ -189,8 +190,6 @@ def _write_column(ds, shard: str, column: str, values: np.ndarray, width: int, *
     column holds is wrong. Returns the table written."""
     import pyarrow as pa
 
-    from and_dataset.core.provenance import sha256_file
-
     path = ds / "shards" / shard
     table = pq.read_table(path)
     col = pa.FixedSizeListArray.from_arrays(pa.array(values.ravel()), width)
@@ -232,6 +231,11 @@ def test_schema_version_mismatch(dataset, tmp_path):
     meta = dict(table.schema.metadata)
     meta[b"and.schema_version"] = b"2.0.0"
     pq.write_table(table.replace_schema_metadata(meta), path)
+    files = json.loads((ds / "meta" / "shards.json").read_text())
+    for f in files:  # listed as written: the schema check, not the checksum, refuses it
+        if f["file"] == "shards/00000.clips.parquet":
+            f["bytes"], f["sha256"] = path.stat().st_size, sha256_file(path)
+    (ds / "meta" / "shards.json").write_text(json.dumps(files))
     with pytest.raises(InputError, match="schema version 2.0.0 is not readable"):
         AndDataset(ds).read_table(path, "clips")
     info = json.loads((ds / "meta" / "info.json").read_text())

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import stat
 import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
@@ -90,10 +92,31 @@ def _record(outcome: FrameOutcome, file: str, detector: dict, cfg: BlurConfig) -
     return record
 
 
+# The engine's temporary name of a blurred frame: ".<frame file>.<pid>.blurtmp".
+_TEMPORARY = re.compile(rf"\.(?P<frame>.+)\.[0-9]+{re.escape(TMP_SUFFIX)}")
+
+
 def _remove_stale_temporaries(recording: Path, files: list[str]) -> None:
-    for folder in {(recording / f).parent for f in files}:
+    """Remove the blurred frames a killed blur left before their rename: regular files
+    with the engine's temporary name of a listed frame. Any other name, a folder or a
+    link is left alone (one in the way of a temporary file is refused when it is made)."""
+    frames: dict[Path, set[str]] = {}
+    for f in files:
+        frames.setdefault((recording / f).parent, set()).add(Path(f).name)
+    for folder, names in frames.items():
         for tmp in folder.glob(f".*{TMP_SUFFIX}"):
-            tmp.unlink()
+            own = _TEMPORARY.fullmatch(tmp.name)
+            if own is None or own["frame"] not in names:
+                continue
+            try:
+                if stat.S_ISREG(os.lstat(tmp).st_mode):
+                    tmp.unlink()  # a name removed, never a link followed
+            except FileNotFoundError:
+                continue
+            except OSError as exc:
+                raise OutputError(
+                    f"cannot remove a killed blur's temporary frame ({exc.strerror})", tmp
+                ) from exc
 
 
 def blur_recording(

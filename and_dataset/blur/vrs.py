@@ -21,7 +21,9 @@ unblurred.
 from __future__ import annotations
 
 import json
+from collections import Counter
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 
 import cv2
@@ -261,6 +263,24 @@ def _blur_to(
         status = filt.close_file()
     if status != 0:
         raise OutputError(f"writing the output VRS failed (code {status})", output)
+    _check_all_copied(vrsbindings, source, partial)
+
+
+def _check_all_copied(vrsbindings, source: Path, partial: Path) -> None:
+    """Refuse a copy short of records of ``source``: pyvrs's filter drops unreadable ones."""
+    with capture_native_stderr():  # the files' indexes only: no record is read
+        src, out = [vrsbindings.Reader(str(p)).get_all_records_info() for p in (source, partial)]
+    key = itemgetter("stream_id", "record_type", "record_timestamp")
+    missing = Counter(map(key, src)) - Counter(map(key, out))
+    if missing:
+        first = next(r for r in src if key(r) in missing)
+        raise InputError(
+            f"{missing.total()} record(s) of stream(s) {', '.join(sorted({k[0] for k in missing}))}"
+            f" cannot be read, the file is damaged (first: record #{first['record_index']}, "
+            f"stream {first['stream_id']} {first['record_type']} at "
+            f"{first['record_timestamp']:.6f} s); nothing was written",
+            source,
+        )
 
 
 def _filter(

@@ -13,14 +13,20 @@ import contextlib
 import fnmatch
 import json
 import os
-import shutil
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 from and_dataset.core.errors import OutputError
 from and_dataset.core.locks import hold
-from and_dataset.core.replaced import aside_path, restore_aside
+from and_dataset.core.replaced import (
+    BUILDING_IN_PLACE,
+    PARTIAL_MARK,
+    aside_path,
+    clear_stopped_build,
+    remove_marked,
+    restore_aside,
+)
 from and_dataset.core.safe_files import refuse_link, write_atomic
 
 
@@ -51,7 +57,7 @@ def foreign_file(folder: Path, kind: OutputKind) -> str | None:
         base = Path(root).relative_to(folder)
         for name in sorted(names) + [d for d in dirs if (Path(root) / d).is_symlink()]:
             rel = (base / name).as_posix()
-            if name.startswith(".") and name.endswith(".tmp"):
+            if name.startswith(".") and name.endswith(".tmp") or rel == PARTIAL_MARK:
                 continue
             if not any(fnmatch.fnmatchcase(rel, pattern) for pattern in patterns):
                 return rel
@@ -103,6 +109,8 @@ DATASET = OutputKind(
         "shards/[0-9]*.parquet",
         "points/*.parquet",
         *(f"features/*/{p}" for p in FEATURE_CACHE.files),
+        "features/.*.lock",  # a cache's lock and build folder, left by a killed cache-features
+        "features/.*.partial/*",
     ),
 )
 
@@ -225,6 +233,7 @@ def check_output(
     out = Path(out)
     refuse_special(out, option)
     refuse_overlap(out, inputs, option)
+    clear_stopped_build(out, lambda folder: _only_own(folder, kind))
     restore_aside(out, kind)
     if not out.exists() and not out.is_symlink():
         return
@@ -247,6 +256,13 @@ def check_output(
             f"out of the folder or choose another {option}",
             out,
         )
+
+
+def _only_own(folder: Path, kind: OutputKind) -> bool:
+    try:
+        return foreign_file(folder, kind) is None
+    except OutputError:
+        return False
 
 
 def check_container(
@@ -286,9 +302,6 @@ def mark_container(folder: Path, kind: OutputKind) -> None:
         raise OutputError(f"output folder is not writable ({exc.strerror})", folder) from exc
 
 
-PARTIAL_MARK = ".and-partial"  # inside a build folder while it is being built
-
-
 def _clear_partial(tmp: Path, final: Path, kind: OutputKind) -> None:
     """Remove ``tmp`` if it is a build of ours a killed run left (marked, or complete);
     anything else at that name is refused and left alone."""
@@ -303,7 +316,7 @@ def _clear_partial(tmp: Path, final: Path, kind: OutputKind) -> None:
             "delete it or choose another output",
             final,
         )
-    shutil.rmtree(tmp)
+    remove_marked(tmp, PARTIAL_MARK)
 
 
 @contextlib.contextmanager
@@ -322,10 +335,10 @@ def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
             _clear_partial(tmp, final, kind)
             tmp.mkdir()
             (tmp / PARTIAL_MARK).write_text(json.dumps({"pid": os.getpid()}) + "\n")
-        except OSError as exc:
-            raise OutputError(
-                f"output folder is not writable ({exc.strerror})", final.parent
-            ) from exc
+        except OSError as exc:  # a full disk, say: the folder just made is not left behind
+            if tmp.is_dir() and not tmp.is_symlink() and set(os.listdir(tmp)) <= {PARTIAL_MARK}:
+                remove_marked(tmp, PARTIAL_MARK)
+            raise OutputError(f"output folder is not writable ({exc.strerror})", final) from exc
         moved = False
         try:
             yield tmp
@@ -339,12 +352,12 @@ def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
                 moved = True
             os.rename(tmp, final)
             if moved:
-                shutil.rmtree(old, ignore_errors=True)
+                remove_marked(old)
         except OSError as exc:  # named by the output, not by the temporary folder
-            shutil.rmtree(tmp, ignore_errors=True)
+            remove_marked(tmp, PARTIAL_MARK)
             raise OutputError(f"cannot write the output ({exc.strerror or exc})", final) from exc
         except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
+            remove_marked(tmp, PARTIAL_MARK)
             raise
 
 
@@ -361,6 +374,14 @@ def in_place(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
 @contextlib.contextmanager
 def _in_place(final: Path, kind: OutputKind, overwrite: bool) -> Iterator[Path]:
     check_output(final, kind, overwrite)
+    BUILDING_IN_PLACE.add(final.absolute())  # its mark is not a stopped build's
+    try:
+        yield from _in_place_build(final)
+    finally:
+        BUILDING_IN_PLACE.discard(final.absolute())
+
+
+def _in_place_build(final: Path) -> Iterator[Path]:
     old = aside_path(final)
     existed, moved = final.exists(), False
     try:
@@ -368,16 +389,18 @@ def _in_place(final: Path, kind: OutputKind, overwrite: bool) -> Iterator[Path]:
             os.rename(final, old)  # old is free: check_output refuses anything there
             existed, moved = False, True
         final.mkdir(parents=True, exist_ok=True)
+        (final / PARTIAL_MARK).touch()  # a crash before the end leaves it known as ours
     except OSError as exc:
         raise OutputError(f"output folder is not writable ({exc.strerror})", final) from exc
     try:
         yield final
+        (final / PARTIAL_MARK).unlink()
     except BaseException:
-        shutil.rmtree(final, ignore_errors=True)
+        remove_marked(final, PARTIAL_MARK)
         if moved:
             os.rename(old, final)
         elif existed:
             final.mkdir()
         raise
     if moved:
-        shutil.rmtree(old, ignore_errors=True)
+        remove_marked(old)

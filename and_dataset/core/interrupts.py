@@ -1,17 +1,28 @@
-"""Ctrl-C as a clean stop: exit 130 and one line saying what is kept and how to go on.
+"""Ctrl-C, or SIGTERM, as a clean stop: one line saying what is kept and how to go on, and
+exit status 128 + the signal (130 for Ctrl-C, 143 for SIGTERM: ``docker stop``, a batch
+scheduler's pre-emption, ``kill PID``).
 
 Code that can keep something on an interrupt (``and-train fit``: a checkpoint) raises
 ``Interrupted`` with that line; it derives from ``KeyboardInterrupt`` so that every cleanup
 path written for a plain interrupt (partial folders removed, old outputs restored) runs
-unchanged. ``SigintFlag`` lets a loop finish its current step before it stops.
+unchanged. ``sigterm_as_ctrl_c`` makes SIGTERM raise that same ``KeyboardInterrupt`` in a
+command's process; ``SigintFlag`` lets a loop finish its current step before it stops.
+Worker processes ignore Ctrl-C (the main process stops them) and end at once on SIGTERM
+(``ignore_sigint``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import signal
 import threading
+from collections.abc import Iterator
 
 EXIT_CODE = 130  # 128 + SIGINT, what a shell reports for a process stopped by Ctrl-C
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_NAMES = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}
+_received: list[int] = []  # the stop signals this command received, in order
 
 
 class Interrupted(KeyboardInterrupt):
@@ -22,34 +33,92 @@ class Interrupted(KeyboardInterrupt):
         self.kept = kept
 
 
+def exit_code() -> int:
+    """The exit status of a command stopped by an interrupt: 128 + its signal."""
+    return 128 + (_received[-1] if _received else signal.SIGINT)
+
+
+def stop_name() -> str:
+    """``Ctrl-C`` or ``SIGTERM``: what stopped the command."""
+    return _NAMES[_received[-1] if _received else signal.SIGINT]
+
+
+def terminated() -> bool:
+    """Whether a SIGTERM came while the command ran: sent to a whole process group (a
+    batch scheduler's stop), it ends the worker processes at once too, and the error that
+    follows in the main process is a consequence of the stop."""
+    return signal.SIGTERM in _received
+
+
+def _as_default(signum: int, frame) -> None:
+    """What ``signum`` does in a process without our handlers (a forked worker inherits
+    them): SIGINT raises ``KeyboardInterrupt``, SIGTERM ends the process at once."""
+    if signum == signal.SIGINT:
+        signal.default_int_handler(signum, frame)
+    signal.signal(signum, signal.SIG_DFL)
+    os.kill(os.getpid(), signum)
+
+
+@contextlib.contextmanager
+def sigterm_as_ctrl_c() -> Iterator[None]:
+    """While the block runs, SIGTERM to this process raises ``KeyboardInterrupt`` as Ctrl-C
+    does (outside the main thread: nothing changes). ``exit_code`` then gives 143."""
+    _received.clear()
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pid = os.getpid()
+
+    def handle(signum, frame):
+        if os.getpid() != pid:
+            _as_default(signum, frame)
+        _received.append(signum)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handle)
+    try:
+        yield
+    finally:
+        if previous is not None:  # None: a handler set outside Python, left as it is
+            signal.signal(signal.SIGTERM, previous)
+
+
 class SigintFlag:
-    """The first SIGINT sets ``set`` for a loop to check between steps; a second one
-    raises ``KeyboardInterrupt`` at once. Outside the main thread it never sets."""
+    """The first SIGINT or SIGTERM sets ``set`` for a loop to check between steps; a second
+    one raises ``KeyboardInterrupt`` at once. Outside the main thread it never sets."""
 
     def __init__(self) -> None:
         self.set = False
-        self._previous = None
+        self._previous: dict[int, object] = {}
+        self._pid = os.getpid()
 
     @classmethod
     def install(cls) -> SigintFlag:
         flag = cls()
         if threading.current_thread() is threading.main_thread():
-            flag._previous = signal.signal(signal.SIGINT, flag._handle)
+            for signum in STOP_SIGNALS:
+                flag._previous[signum] = signal.signal(signum, flag._handle)
         return flag
 
     def _handle(self, signum, frame) -> None:
+        if os.getpid() != self._pid:
+            _as_default(signum, frame)
+        _received.append(signum)
         if self.set:
             raise KeyboardInterrupt
         self.set = True
 
     def restore(self) -> None:
-        """Put back the handler that was there before ``install``."""
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
+        """Put back the handlers that were there before ``install``."""
+        for signum, previous in self._previous.items():
+            if previous is not None:
+                signal.signal(signum, previous)
+        self._previous = {}
 
 
 def ignore_sigint() -> None:
     """For worker processes: Ctrl-C reaches the whole process group, and the main process
-    alone decides what to stop and clean up (no traceback per worker)."""
+    alone decides what to stop and clean up (no traceback per worker). SIGTERM keeps its
+    default: a worker ends at once when its pool (or anyone) terminates it."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)

@@ -65,18 +65,23 @@ def _command() -> str:
 def hold(folder: Path | str, option: str = "--out") -> Iterator[Path]:
     """Hold the lock of ``folder`` while the block runs; ``OutputError`` naming the holder
     when another process holds it. Re-entrant within one process (``run`` locks what its
-    stages lock again)."""
+    stages lock again). Missing folders above ``folder`` are made, and removed again on
+    exit while they are empty (a start that wrote nothing leaves nothing)."""
     path = lock_path(folder)
     if path in _HELD:
         yield path
         return
-    made_parent = not path.parent.exists()
+    made: list[Path] = []
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd = _acquire(path, folder, option)
-    except OSError as exc:
-        # the lock beside the output cannot be made: neither could the output
-        raise OutputError(f"output folder is not writable ({exc.strerror})", folder) from exc
+        try:
+            made = _make_parents(path.parent, folder, option)
+            fd = _acquire(path, folder, option)
+        except OSError as exc:
+            # the lock beside the output cannot be made: neither could the output
+            raise OutputError(f"output folder is not writable ({exc.strerror})", folder) from exc
+    except BaseException:
+        _remove_empty(made)
+        raise
     _HELD.add(path)
     try:
         yield path
@@ -86,9 +91,42 @@ def hold(folder: Path | str, option: str = "--out") -> Iterator[Path]:
             path.unlink()  # before the unlock: a newcomer finds no file or its own
         fcntl.flock(fd, fcntl.LOCK_UN)
         os.close(fd)
-        if made_parent:
-            with contextlib.suppress(OSError):
-                path.parent.rmdir()  # only if still empty: a start that wrote nothing
+        _remove_empty(made)
+
+
+def _make_parents(parent: Path, folder, option: str) -> list[Path]:
+    """Make ``parent`` and the folders above it that are missing; the ones made, outermost
+    first. A file where a folder must be is refused by name."""
+    missing = []
+    while not os.path.lexists(parent) and parent != parent.parent:
+        missing.append(parent)
+        parent = parent.parent
+    if parent.is_file():  # named as the user wrote the path
+        shown = parent if Path(folder).expanduser().is_absolute() else os.path.relpath(parent)
+        raise OutputError(f"is a file, not a folder; {option} {folder} cannot be made in it", shown)
+    made = []
+    try:
+        for path in reversed(missing):
+            try:
+                path.mkdir()
+            except FileExistsError:
+                if not path.is_dir():
+                    raise
+                continue  # made by another process meanwhile: not ours to remove
+            made.append(path)
+    except BaseException:
+        _remove_empty(made)
+        raise
+    return made
+
+
+def _remove_empty(made: list[Path]) -> None:
+    """Remove the folders ``_make_parents`` made, innermost first, while they are empty."""
+    for path in reversed(made):
+        try:
+            path.rmdir()
+        except OSError:
+            return  # not empty (an output in it) or gone: the ones above stay too
 
 
 _HELD: set[Path] = set()
@@ -115,16 +153,29 @@ def open_lock_file(path: Path, folder, option: str) -> int:
                     "remove it",
                     path,
                 ) from None
+            if _special(path):  # a folder (EISDIR), a socket (ENXIO), ...
+                raise _not_regular(path, option) from None
             raise
         if not stat.S_ISREG(os.fstat(fd).st_mode):
             os.close(fd)
-            raise OutputError(
-                f"is not a regular file where the lock of this {option} belongs; not "
-                "opened: remove it",
-                path,
-            )
+            raise _not_regular(path, option)
         return fd
     raise OutputError(f"cannot create the lock of this {option}", path)
+
+
+def _special(path: Path) -> bool:
+    """Whether something other than a regular file is at ``path``."""
+    try:
+        return not stat.S_ISREG(os.lstat(path).st_mode)
+    except OSError:
+        return False
+
+
+def _not_regular(path: Path, option: str) -> OutputError:
+    return OutputError(
+        f"is not a regular file where the lock of this {option} belongs; not opened: remove it",
+        path,
+    )
 
 
 def _left_lock(fd: int) -> bool:
@@ -177,6 +228,15 @@ def _acquire(path: Path, folder, option: str) -> int:
         "host": socket.gethostname(),
         "started": time.time(),
     }
-    os.ftruncate(fd, 0)
-    os.write(fd, (json.dumps(info) + "\n").encode())
+    line = (json.dumps(info) + "\n").encode()
+    try:
+        os.ftruncate(fd, 0)
+        while line:
+            line = line[os.write(fd, line) :]
+    except BaseException:  # a full disk: no empty lock file left behind
+        with contextlib.suppress(OSError):
+            path.unlink()  # under the flock, as on a normal exit
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+        raise
     return fd

@@ -1,19 +1,80 @@
 """An old output set aside by ``--overwrite`` (``.<name>.replaced``) while the new one takes
-its place: put back, or deleted, after a crash in between; never a folder of the user's."""
+its place: put back, or deleted, after a crash in between; never a folder of the user's.
+
+A folder of ours is deleted with a mark in it that goes last (``remove_marked``), so one a
+crash left half deleted is still known as ours by the next run, which finishes the job:
+without it, a half-deleted old output (its own marker file gone first) would look like a
+user's folder and block every later write."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 from and_dataset.core.errors import OutputError
 from and_dataset.core.locks import hold
 
+PARTIAL_MARK = ".and-partial"  # inside a build folder while it is being built
+DELETING_MARK = ".and-deleting"  # inside an old output of ours while it is being deleted
+
+
+def remove_marked(folder: Path, mark: str = DELETING_MARK) -> None:
+    """Delete ``folder`` (ours) with ``mark`` in it first and removed last: a crash part-way
+    leaves the mark among what is left, so it is still recognised (``is_marked``). The mark
+    is an empty file: it needs no space on a full disk."""
+    folder = Path(folder)
+    if folder.is_symlink() or not folder.is_dir():
+        return
+    keep = folder / mark
+    with contextlib.suppress(OSError):
+        keep.touch()
+    for child in folder.iterdir():
+        if child.name == mark:
+            continue
+        if child.is_dir() and not child.is_symlink():
+            shutil.rmtree(child, ignore_errors=True)
+        else:
+            with contextlib.suppress(OSError):
+                child.unlink()
+    with contextlib.suppress(OSError):
+        keep.unlink()
+    with contextlib.suppress(OSError):
+        folder.rmdir()
+
+
+def is_marked(folder: Path, mark: str = DELETING_MARK) -> bool:
+    """A real folder holding ``mark``, or an empty one: what ``remove_marked`` leaves when
+    a crash stops it (an empty folder holds nothing to lose)."""
+    folder = Path(folder)
+    if folder.is_symlink() or not folder.is_dir():
+        return False
+    return (folder / mark).is_file() or not any(folder.iterdir())
+
 
 def aside_path(final: Path) -> Path:
     """Where ``--overwrite`` keeps the old output while the new one takes its place."""
     return final.parent / f".{final.name}.replaced"
+
+
+BUILDING_IN_PLACE: set[Path] = set()  # ``in_place`` builds this process is making now
+
+
+def clear_stopped_build(out: Path, only_own: Callable[[Path], bool]) -> None:
+    """Delete an ``in_place`` build at ``out`` that a crash stopped: its mark still in it,
+    nothing in it that ``only_own`` does not call the kind's own, no process building it
+    (this one included: under its lock, its own build is not a stopped one)."""
+
+    def stopped() -> bool:
+        mark = out / PARTIAL_MARK
+        return is_marked(out, PARTIAL_MARK) and mark.is_file() and not mark.is_symlink()
+
+    if stopped() and Path(out).absolute() not in BUILDING_IN_PLACE and only_own(out):
+        with hold(out):
+            if stopped() and only_own(out):  # not finished by its holder meanwhile
+                remove_marked(out, PARTIAL_MARK)
 
 
 def restore_aside(final: Path, kind) -> None:  # kind: a core.atomic.OutputKind
@@ -23,7 +84,7 @@ def restore_aside(final: Path, kind) -> None:  # kind: a core.atomic.OutputKind
     old = aside_path(final)
     if not old.exists() and not old.is_symlink():
         return
-    if not old.is_dir() or old.is_symlink() or not kind.owns(old):
+    if not old.is_dir() or old.is_symlink() or not (kind.owns(old) or is_marked(old)):
         raise OutputError(
             f"{old.name} beside it is not an earlier output this toolkit set aside; not "
             "removed: move it away or choose another output",
@@ -36,10 +97,12 @@ def restore_aside(final: Path, kind) -> None:  # kind: a core.atomic.OutputKind
 def _finish_aside(final: Path, old: Path, kind) -> None:
     if not old.is_dir() or old.is_symlink():
         return  # the process that held the lock finished it
-    if not final.exists():
+    if is_marked(old):
+        remove_marked(old)  # its deletion was under way: never put back half of it
+    elif not final.exists():
         os.rename(old, final)
     elif kind.owns(final):
-        shutil.rmtree(old, ignore_errors=True)
+        remove_marked(old)
     else:
         raise OutputError(
             f"an interrupted replacement left the earlier output at {old.name} beside an "

@@ -18,6 +18,7 @@ from and_dataset.core.errors import InputError
 from and_dataset.core.jpeg import decode_rgb
 from and_dataset.core.untrusted import check_listed_files
 from and_dataset.geometry.camera import Pinhole
+from and_dataset.sources.mps import MAX_GRAVITY, MAX_WORLD_M  # the bounds MPS is read with
 
 FORMAT = "and-ingested"
 FORMAT_VERSION = "1.0"
@@ -190,9 +191,6 @@ def read_ingested(path: Path | str) -> IngestedRecording:
     return IngestedRecording(path=path, manifest=manifest, camera=camera)
 
 
-MAX_WORLD_M = 1e6  # a walk's poses stay within 1000 km of its world origin
-
-
 def _check_poses(table, source: Path) -> None:
     """Every valid pose a finite rigid transform within MAX_WORLD_M of the origin, every
     gravity finite: an edited frames.parquet with 1e308 or NaN there is refused."""
@@ -210,7 +208,7 @@ def _check_poses(table, source: Path) -> None:
             & rigid
             & (np.abs(T[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) < 1e-9)
             & np.isfinite(g).all(axis=1)
-            & (np.abs(g).max(axis=1) < 1e3)
+            & (np.abs(g).max(axis=1) < MAX_GRAVITY)
         )
     bad = np.flatnonzero(valid & ~ok)
     if len(bad):

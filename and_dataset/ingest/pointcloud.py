@@ -6,8 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from and_dataset.core.errors import AndError
+from and_dataset.core.errors import AndError, InputError
 from and_dataset.core.shared_libs import load_openvino_tbb
+from and_dataset.sources.mps import MAX_WORLD_M
 from and_dataset.sources.recording import PointCloud
 
 
@@ -63,7 +64,17 @@ def confidence_mask(points: PointCloud, cfg: PointFilterConfig) -> np.ndarray:
 
 
 def filter_points(points: PointCloud, cfg: PointFilterConfig) -> FilteredPoints:
-    """Confidence filter, then statistical outlier removal, then optional voxel down-sampling."""
+    """Confidence filter, then statistical outlier removal, then optional voxel down-sampling.
+    Points that are not finite or lie past MAX_WORLD_M are refused, naming the points file:
+    stored as float32, 1e308 would become inf."""
+    with np.errstate(invalid="ignore"):
+        far = ~(np.abs(points.xyz_world) <= MAX_WORLD_M).all(axis=1)
+    if far.any():
+        raise InputError(
+            f"{int(far.sum())} points are not finite or lie more than {MAX_WORLD_M:g} m from "
+            "the world origin",
+            points.path,
+        )
     o3d = import_open3d()
 
     counts = {"input": len(points.xyz_world)}

@@ -27,6 +27,7 @@ from and_dataset.core.errors import InputError
 from and_dataset.core.untrusted import contained, load_npy
 from and_dataset.geometry.camera import TURN_NAMES, turn_R
 from and_dataset.geometry.se3 import interpolate_poses
+from and_dataset.ingest.ingested import MAX_WORLD_M
 from and_dataset.interop.release_frames import (  # noqa: F401 (the layout, named here too)
     DEPTH_SUFFIX,
     FRAME_RE,
@@ -78,8 +79,10 @@ def location_of(session: str) -> str:
     return DATE_SUFFIX.sub("", session) or session
 
 
-def find_sessions(root: Path) -> list[Path]:
-    """``root`` itself when it is one session (has ``rgb_data/``), else its session folders."""
+def find_sessions(root: Path, hidden: list[Path] | None = None) -> list[Path]:
+    """``root`` itself when it is one session (has ``rgb_data/``), else its session folders.
+    A session folder whose name starts with ``.`` is left out, and appended to ``hidden``
+    (the caller says so)."""
     root = Path(root)
     if not root.is_dir():
         raise InputError("release folder not found", root)
@@ -91,15 +94,17 @@ def find_sessions(root: Path) -> list[Path]:
         raise InputError(f"cannot list the release folder ({exc.strerror})", root) from exc
     # Each session is checked to stay inside ``root`` when it is read (check_session_path):
     # one symlinked session is refused on its own, the others are imported.
-    sessions = [
-        child
-        for child in children
-        if child.is_dir() and not child.name.startswith(".") and (child / RGB_DIR).is_dir()
-    ]
+    found = [child for child in children if child.is_dir() and (child / RGB_DIR).is_dir()]
+    sessions = [child for child in found if not child.name.startswith(".")]
+    dotted = [child for child in found if child.name.startswith(".")]
+    if hidden is not None:
+        hidden.extend(dotted)
     if not sessions:
+        names = ", ".join(d.name for d in dotted)
+        also = f"; left out, as its name starts with '.': {names}" if dotted else ""
         raise InputError(
             f"no session here (a session folder holds {RGB_DIR}/ and slam/); give the "
-            "aria_navigation_blurred/ folder or one session folder",
+            f"aria_navigation_blurred/ folder or one session folder{also}",
             root,
         )
     return sessions
@@ -171,7 +176,8 @@ def read_intrinsics(path: Path) -> np.ndarray:
 
 
 def read_extrinsic(path: Path) -> np.ndarray:
-    """``device_T_rgbcam`` (4, 4): a rigid transform (orthonormal rotation, det +1)."""
+    """``device_T_rgbcam`` (4, 4): a rigid transform (orthonormal rotation, det +1) whose
+    translation stays within MAX_WORLD_M, the bound of an ingested recording's poses."""
     T = load_npy(path, ((4, 4),)).astype(np.float64)
     R = T[:3, :3]
     if not (
@@ -181,6 +187,9 @@ def read_extrinsic(path: Path) -> np.ndarray:
         and abs(np.linalg.det(R) - 1) < 1e-5
     ):
         raise InputError("not a rigid 4x4 transform (rotation and translation)", path)
+    if np.abs(T[:3, 3]).max() > MAX_WORLD_M:
+        t = ", ".join(f"{v:g}" for v in T[:3, 3])
+        raise InputError(f"translation ({t}) m lies beyond {MAX_WORLD_M:g} m", path)
     return T
 
 
@@ -318,6 +327,14 @@ def read_session(session: Path, turn: int | None = None) -> ReleaseSession:
     if not np.isfinite(xyz).all():
         raise InputError(
             f"{int((~np.isfinite(xyz).all(1)).sum())} points hold NaN or inf", inputs["points"]
+        )
+    # Within MAX_WORLD_M, as ingested poses: finite as the float32 of points.parquet too.
+    far = np.flatnonzero(np.abs(xyz).max(axis=1) > MAX_WORLD_M)
+    if len(far):
+        raise InputError(
+            f"{len(far)} points lie more than {MAX_WORLD_M:g} m from the world origin "
+            f"(first: row {int(far[0])})",
+            inputs["points"],
         )
     gaze_path = next((p for n in EYE_GAZE if (p := session / "eye_gaze" / n).is_file()), None)
     gaze = None

@@ -38,7 +38,7 @@ from and_dataset.core.provenance import sha256_bytes
 from and_dataset.core.replaced import restore_aside
 from and_dataset.core.untrusted import load_npy, png_size, read_regular
 from and_dataset.geometry.camera import TURN_NAMES, Pinhole, turn_image, turn_R
-from and_dataset.ingest.ingested import MANIFEST, is_complete
+from and_dataset.ingest.ingested import MANIFEST, MAX_WORLD_M, is_complete
 from and_dataset.ingest.output import (
     jsonable,
     parameter_changes,
@@ -137,6 +137,13 @@ def import_session(
     device_T_camera = session.device_T_camera @ _rot4(turn_R(turn))
     t_ns, keep = session.t_ns, session.frame_index
     poses = frame_poses(session.trajectory, t_ns, device_T_camera, cfg)
+    far = poses.pose_valid & (np.abs(poses.world_T_camera[:, :3, 3]).max(axis=1) > MAX_WORLD_M)
+    if far.any():  # each within the bound, the trajectory and device_T_rgbcam add up past it
+        raise InputError(
+            f"{int(far.sum())} frame poses (trajectory @ device_T_rgbcam) lie more than "
+            f"{MAX_WORLD_M:g} m from the world origin",
+            session.input_files["extrinsic"],
+        )
     gaze = frame_gaze(session.eye_gaze, t_ns, cfg.max_gaze_gap_ms) if session.eye_gaze else None
     files = [f"frames/{i:06d}.jpg" for i in keep]
     blurrer = blur.build() if blur is not None else None

@@ -8,8 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from and_dataset.core.errors import AndError
+from and_dataset.core.errors import AndError, InputError
 from and_dataset.geometry.gaze import DEFAULT_DEPTH_M
+from and_dataset.shards.meta import info_problems
 from and_dataset.shards.reader import AndDataset
 
 IMAGE_SIZES = (8, 4096)  # pixels: the model's input side (224 in the paper, 32-128 on a CPU)
@@ -90,6 +91,8 @@ def _metres(name: str, value, positive: bool) -> float:
 
 def check_sample_config(ds: AndDataset, cfg: SampleConfig) -> None:
     """Refuse, in one line, a sample that asks for what the dataset does not store."""
+    if problems := info_problems(ds.info):  # its depth fields among them
+        raise InputError(problems[0], f"{ds.root}/meta/info.json")
     if cfg.depth and not int((ds.info.get("depth") or {}).get("frames", 0)):
         raise AndError(
             f"{ds.root}: the dataset stores no depth (SampleConfig(depth=True)); segment "

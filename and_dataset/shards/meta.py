@@ -209,34 +209,112 @@ def own_file_problem(root: Path, rel: str) -> str | None:
     return None
 
 
-def info_problems(info: dict) -> list[str]:
-    """meta/info.json fields beyond those ``AndDataset`` checks as it opens a dataset."""
+def _seconds(v) -> bool:
+    return _in_range(v, MAX_SECONDS)
+
+
+def _fraction(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v <= 1
+
+
+def _above_0(v) -> bool:
+    return _is_count(v) and v > 0
+
+
+def _counts_by_name(v) -> bool:
+    return isinstance(v, dict) and all(map(_is_count, v.values()))
+
+
+def _names(v) -> bool:
+    return isinstance(v, list) and all(isinstance(n, str) for n in v)
+
+
+def _is(kind):
+    return lambda v: isinstance(v, kind)
+
+
+SECONDS = f"a time in seconds (a number above 0 and at most {MAX_SECONDS:g})"
+# meta/info.json fields the toolkit reads beyond those ``AndDataset`` checks as it opens a
+# dataset (format, schema_version, clip.past / future, image width / height,
+# privacy.unblurred_frames): the field, how it may be left out ("": never, "absent": left
+# out, "null": left out or null), its test and what it must be. The fields inside an object
+# that is left out or damaged are not looked at (the object is named instead).
+INFO_FIELDS = (
+    ("clip.step_s", "", _seconds, SECONDS),
+    ("clip.stride_s", "absent", _seconds, SECONDS),
+    ("clip.span_s", "", _seconds, SECONDS),
+    (
+        "clip.tolerance",
+        "absent",
+        lambda v: _fraction(v) and 0 < v < 1,
+        "a fraction of the step, above 0 and below 1",
+    ),
+    ("image.encoding", "", lambda v: v == "jpeg", "'jpeg' (the frames are JPEGs)"),
+    ("image.orientation", "absent", lambda v: v == "upright", "'upright'"),
+    ("counts", "", _is(dict), "an object"),
+    ("counts.recordings", "", _is_count, "a count"),
+    (
+        "counts.clips",
+        "",
+        lambda v: _counts_by_name(v) and set(v) <= set(SPLITS),
+        "counts by split (train, val, test)",
+    ),
+    ("counts.frames_stored", "", _is_count, "a count"),
+    ("counts.dropped", "", _counts_by_name, "counts by name"),
+    ("depth", "null", _is(dict), "an object"),
+    ("depth.frames", "absent", _is_count, "a count"),
+    (
+        "depth.unit_m",
+        "absent",
+        lambda v: _in_range(v, 1.0),
+        "a length in metres (a number above 0 and at most 1)",
+    ),
+    ("privacy.allow_unblurred", "", _is(bool), "true or false"),
+    ("privacy.blurred_frames", "", _counts_by_name, "counts by name"),
+    ("privacy.boxes_by_label", "null", _counts_by_name, "counts by name"),
+    ("privacy.models", "null", _is(dict), "an object"),
+    ("build", "absent", _is(dict), "an object"),
+    ("build.shard_bytes", "absent", _above_0, "a size in bytes"),
+    ("build.row_group_frames", "absent", _above_0, "a count above 0"),
+    ("build.compression", "absent", _is(str), "text"),
+    ("build.split", "absent", _is(dict), "an object"),
+    ("build.split.heldout_fraction", "absent", _fraction, "a fraction from 0 to 1"),
+    ("build.split.seed", "absent", _is_count, "a count"),
+    ("build.split.val_locations", "absent", _names, "a list of location names"),
+    ("build.split.test_locations", "absent", _names, "a list of location names"),
+)
+# the clip timing of datasets built before it was in seconds (frames between clip frames,
+# between clip starts), in place of step_s / stride_s / span_s
+FRAME_COUNT_CLIP = (
+    ("clip.dilation", "", _above_0, "a count of frames above 0"),
+    ("clip.stride", "absent", _above_0, "a count of frames above 0"),
+)
+TIMING = ("clip.step_s", "clip.stride_s", "clip.span_s")
+
+
+def info_problems(info: dict, frame_count_clips: bool = False) -> list[str]:
+    """meta/info.json fields (``INFO_FIELDS``) beyond those ``AndDataset`` checks as it
+    opens a dataset, each named with its dotted path. ``frame_count_clips``: a clip timed in
+    frames (``FRAME_COUNT_CLIP``, datasets built before timing in seconds) is accepted."""
+    fields_ = INFO_FIELDS
+    clip = info.get("clip")
+    if frame_count_clips and isinstance(clip, dict) and "dilation" in clip and "step_s" not in clip:
+        fields_ = FRAME_COUNT_CLIP + tuple(f for f in INFO_FIELDS if f[0] not in TIMING)
     out = []
-    clip = info.get("clip") if isinstance(info.get("clip"), dict) else {}
-    for key in ("step_s", "span_s", "stride_s"):
-        if (key != "stride_s" or key in clip) and not _in_range(clip.get(key), MAX_SECONDS):
-            out.append(
-                f"clip.{key} is {clip.get(key)!r:.40}, not a time in seconds (a number above "
-                f"0 and at most {MAX_SECONDS:g})"
-            )
-    depth = info.get("depth")
-    if depth is not None and not isinstance(depth, dict):
-        out.append(f"depth is {depth!r:.40}, not an object")
-    elif depth is not None:
-        if "unit_m" in depth and not _in_range(depth["unit_m"], 1.0):
-            out.append(
-                f"depth.unit_m is {depth['unit_m']!r:.40}, not a length in metres (a number "
-                "above 0 and at most 1)"
-            )
-        if "frames" in depth and not _is_count(depth["frames"]):
-            out.append(f"depth.frames is {depth['frames']!r:.40}, not a count")
-    privacy = info.get("privacy") if isinstance(info.get("privacy"), dict) else {}
-    for key in ("blurred_frames", "boxes_by_label"):
-        v = privacy.get(key)
-        if v is not None and not (isinstance(v, dict) and all(map(_is_count, v.values()))):
-            out.append(f"privacy.{key} is {v!r:.60}, not counts by name")
-    if privacy.get("models") is not None and not isinstance(privacy["models"], dict):
-        out.append(f"privacy.models is {privacy['models']!r:.60}, not an object")
+    for name, optional, ok, what in fields_:
+        *parents, key = name.split(".")
+        where = info
+        for p in parents:
+            where = where.get(p) if isinstance(where, dict) else None
+        if not isinstance(where, dict):
+            continue  # inside a left-out object (not read) or a damaged one (named itself)
+        if key not in where:
+            if not optional:
+                out.append(f"{name} is missing; it must be {what}")
+            continue
+        v = where[key]
+        if not ((v is None and optional == "null") or ok(v)):
+            out.append(f"{name} is {v!r:.60}, not {what}")
     return out
 
 
@@ -270,10 +348,14 @@ def recordings_problems(recs) -> list[str]:
                 f"{name:.60}.fps is {rec.get('fps')!r:.40}, not a frame rate (a number above 0 "
                 f"and at most {MAX_FPS:g})"
             )
-        counts = ("clips", "frames_ingested", "frames_in_stream", "points")
+        counts = ("clips", "frames_ingested", "frames_in_stream", "points", "step_frames")
         for key in (k for k in counts if k == "clips" or k in rec):
             if not _is_count(rec.get(key)):
                 out.append(f"{name:.60}.{key} is {rec.get(key)!r:.40}, not a count")
+        if not isinstance(rec.get("poses", ""), str | None):
+            out.append(
+                f"{name:.60}.poses is {rec['poses']!r:.40}, not text (where its poses come from)"
+            )
     return out
 
 

@@ -17,6 +17,7 @@ Layout::
 from __future__ import annotations
 
 import csv
+import io
 import json
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from projectaria_tools.core.sophus import SE3
 from and_dataset.core.checks import check_frame_clock
 from and_dataset.core.depth_png import decode_depth_png
 from and_dataset.core.errors import InputError
+from and_dataset.core.untrusted import read_regular
 from and_dataset.sources import mps as mps_io
 from and_dataset.sources.jpeg import decode_jpeg, reduced_size
 from and_dataset.sources.recording import Recording
@@ -37,12 +39,18 @@ RAY_DEPTH_DIR = "depth"  # rgb/depth/NNNNNN.png: ray distance per fisheye pixel,
 
 FISHEYE624_PARAMS = 15  # f, cx, cy, k0..k5, p0, p1, s0..s3 (one focal length)
 FINITE = "holds values that are not finite numbers"
+# Every file of the folder is read whole, as a regular file (a FIFO there would block the
+# read forever: refused by name), of at most these sizes.
+MAX_SPEC_BYTES = 2**20  # calibration.json (a few kB)
+MAX_LIST_BYTES = 2**28  # frames.csv (about 25 bytes a frame)
+MAX_IMAGE_BYTES = 2**28  # one frame image or depth PNG
 
 
 def _read_spec(path: Path) -> dict:
+    data = read_regular(path, MAX_SPEC_BYTES)
     try:
-        spec = json.loads(Path(path).read_text())
-    except (OSError, ValueError, RecursionError) as exc:
+        spec = json.loads(data)
+    except (ValueError, RecursionError) as exc:
         raise InputError(f"cannot read camera calibration ({exc})", path) from exc
     if not isinstance(spec, dict):
         raise InputError("camera calibration is not a JSON object", path)
@@ -131,12 +139,12 @@ class FolderFrames:
     def __init__(self, rgb_dir: Path):
         self.path = Path(rgb_dir)
         table = self.path / "frames.csv"
-        if not table.is_file():
+        if not table.exists():
             raise InputError("frame list not found", table)
+        data = read_regular(table, MAX_LIST_BYTES)
         try:
-            with table.open(newline="", encoding="utf-8") as fh:
-                rows = list(csv.DictReader(fh))
-        except (OSError, UnicodeDecodeError, csv.Error) as exc:  # binary or damaged
+            rows = list(csv.DictReader(io.StringIO(data.decode("utf-8"), newline="")))
+        except (UnicodeDecodeError, csv.Error) as exc:  # binary or damaged
             raise InputError(f"frame list is not a readable CSV file ({exc})", table) from exc
         try:
             self.indices = np.array([int(r["index"]) for r in rows], dtype=np.int64)
@@ -186,11 +194,7 @@ class FolderFrames:
         """Frame ``index``'s ray distance (H, W) float32 m at full size, 0 = nothing seen;
         only for a folder with ``rgb/depth/`` (``has_ray_depth``)."""
         path = self.path / RAY_DEPTH_DIR / f"{int(index):06d}.png"
-        try:
-            data = path.read_bytes()
-        except OSError as exc:
-            raise InputError(f"cannot read the frame's depth ({exc.strerror})", path) from exc
-        depth = decode_depth_png(data, path)
+        depth = decode_depth_png(read_regular(path, MAX_IMAGE_BYTES), path)
         w, h = self.size
         if depth.shape != (h, w):
             raise InputError(
@@ -206,13 +210,10 @@ class FolderFrames:
         path = self._files.get(int(index))
         if path is None:
             raise InputError(f"frame {index} listed but its image file is missing", self.path)
-        try:
-            jpeg = path.suffix == ".jpg"  # DCT-scaled; other formats: full size, block means
-            rgb = decode_jpeg(path.read_bytes(), scale if jpeg else 1)
-            if not jpeg and scale > 1 and rgb is not None:
-                rgb = cv2.resize(rgb, reduced_size(self.size, scale), interpolation=cv2.INTER_AREA)
-        except OSError as exc:
-            raise InputError(f"cannot read frame image ({exc.strerror})", path) from exc
+        jpeg = path.suffix == ".jpg"  # DCT-scaled; other formats: full size, block means
+        rgb = decode_jpeg(read_regular(path, MAX_IMAGE_BYTES), scale if jpeg else 1)
+        if not jpeg and scale > 1 and rgb is not None:
+            rgb = cv2.resize(rgb, reduced_size(self.size, scale), interpolation=cv2.INTER_AREA)
         w, h = reduced_size(self.size, scale)
         if rgb is None or rgb.shape != (h, w, 3):
             raise InputError("frame image cannot be decoded or has the wrong size", path)

@@ -12,6 +12,7 @@ from projectaria_tools.core import mps
 
 from and_dataset.core.errors import InputError
 from and_dataset.core.native_log import capture_native_stderr
+from and_dataset.core.untrusted import check_regular
 from and_dataset.sources.recording import EyeGaze, PointCloud, Trajectory
 
 TRAJECTORY = "closed_loop_trajectory.csv"
@@ -19,13 +20,21 @@ POINTS = ("semidense_points.csv.gz", "global_points.csv.gz")
 ONLINE_CALIBRATION = "online_calibration.jsonl"
 EYE_GAZE = ("general_eye_gaze.csv", "generalized_eye_gaze.csv")
 _US = timedelta(microseconds=1)
+# A walk's poses and points stay within 1000 km of its world origin, and gravity is ~9.8
+# m/s^2: a row past these is damaged, not a place (the ingested recording's reader holds
+# frames.parquet to the same bounds).
+MAX_WORLD_M = 1e6
+MAX_GRAVITY = 1e3
 
 
 def _find(root: Path, names: tuple[str, ...], subdirs: tuple[str, ...]) -> Path | None:
+    """The first of ``names`` in ``subdirs`` of ``root``; one there that is not a regular
+    file (a FIFO, which would block its reader, a folder) is refused by name."""
     for sub in subdirs:
         for name in names:
             path = root / sub / name if sub else root / name
-            if path.is_file():
+            if path.exists():
+                check_regular(path)
                 return path
     return None
 
@@ -77,8 +86,11 @@ def _reader_error(path: Path, log) -> str:
 
 def _read_rows(reader, path: Path, what: str, header: bool = True) -> list:
     """Every row ``reader`` gives for ``path``; refuses an empty or partial read."""
-    with capture_native_stderr() as log:
-        rows = reader(str(path))
+    try:
+        with capture_native_stderr() as log:
+            rows = reader(str(path))
+    except RuntimeError as exc:  # the JSON readers raise (nlohmann's parse / type errors)
+        raise InputError(f"cannot read {what}: {exc}", path) from exc
     if not rows:
         raise InputError(f"cannot read {what}: {_reader_error(path, log)}", path)
     _check_complete_read(path, len(rows), log, header)
@@ -92,7 +104,8 @@ def read_trajectory(path: Path) -> Trajectory:
     uids = [p.graph_uid for p in poses]
     graphs = Counter(uids)
     graph_uid = graphs.most_common(1)[0][0]
-    kept = [p for p in poses if p.graph_uid == graph_uid]
+    rows = np.flatnonzero([u == graph_uid for u in uids])  # data rows of the kept graph
+    kept = [poses[i] for i in rows]
     try:
         t_ns = np.array([p.tracking_timestamp // _US * 1000 for p in kept], dtype=np.int64)
     except OverflowError as exc:
@@ -103,6 +116,18 @@ def read_trajectory(path: Path) -> Trajectory:
     bad = ~(np.isfinite(world_T_device).all(axis=(1, 2)) & np.isfinite(gravity).all(axis=1))
     if bad.any():
         raise InputError(f"{bad.sum()} trajectory rows hold NaN or inf values", path)
+    _refuse_rows(
+        np.abs(world_T_device[:, :3, 3]).max(axis=1) > MAX_WORLD_M,
+        rows,
+        f"trajectory rows place the device more than {MAX_WORLD_M:g} m from the world origin",
+        path,
+    )
+    _refuse_rows(
+        np.abs(gravity).max(axis=1) >= MAX_GRAVITY,
+        rows,
+        f"trajectory rows hold a gravity of {MAX_GRAVITY:g} m/s^2 or more",
+        path,
+    )
     if np.any(np.diff(t_ns) <= 0):
         raise InputError("trajectory timestamps are not strictly increasing", path)
     return Trajectory(
@@ -119,12 +144,22 @@ def read_trajectory(path: Path) -> Trajectory:
     )
 
 
+def _refuse_rows(bad: np.ndarray, rows: np.ndarray, what: str, path: Path) -> None:
+    """Refuse the file where any ``bad`` row is (``rows``: their data row numbers, 0 the
+    row after the header), naming how many and the first one's line of the file."""
+    if bad.any():
+        line = int(rows[np.flatnonzero(bad)[0]]) + 2
+        raise InputError(f"{int(bad.sum())} {what} (the first on line {line})", path)
+
+
 def read_points(path: Path, graph_uid: str | None = None) -> PointCloud:
     """Semidense / global points; only those of ``graph_uid`` when given."""
     path = Path(path)
     points = _read_rows(mps.read_global_point_cloud, path, "point cloud")
+    rows = np.arange(len(points))
     if graph_uid is not None:
-        points = [p for p in points if p.graph_uid == graph_uid]
+        rows = np.flatnonzero([p.graph_uid == graph_uid for p in points])
+        points = [points[i] for i in rows]
         if not points:
             raise InputError(f"no point belongs to the trajectory's graph {graph_uid}", path)
     xyz = np.array([p.position_world for p in points], dtype=np.float64)
@@ -133,6 +168,12 @@ def read_points(path: Path, graph_uid: str | None = None) -> PointCloud:
     finite = np.isfinite(xyz).all(axis=1) & np.isfinite(inv) & np.isfinite(dist)
     if not finite.all():
         raise InputError(f"{(~finite).sum()} points hold NaN or inf values", path)
+    _refuse_rows(
+        np.abs(xyz).max(axis=1, initial=0.0) > MAX_WORLD_M,
+        rows,
+        f"points lie more than {MAX_WORLD_M:g} m from the world origin",
+        path,
+    )
     return PointCloud(xyz_world=xyz, inv_dist_std=inv, dist_std=dist, path=path)
 
 

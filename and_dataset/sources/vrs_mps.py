@@ -11,6 +11,7 @@ from projectaria_tools.core.stream_id import StreamId
 
 from and_dataset.core.errors import InputError
 from and_dataset.core.native_log import capture_native_stderr
+from and_dataset.core.untrusted import check_regular
 from and_dataset.sources import mps as mps_io
 from and_dataset.sources.jpeg import decode_jpeg, reduced_size
 from and_dataset.sources.recording import Recording
@@ -26,8 +27,9 @@ class VrsFrames:
 
     def __init__(self, path: Path):
         self.path = Path(path)
-        if not self.path.is_file():
+        if not self.path.exists():
             raise InputError("VRS file not found", self.path)
+        check_regular(self.path)  # a FIFO or folder: refused by name, never opened
         try:
             with capture_native_stderr() as log:
                 provider = data_provider.create_vrs_data_provider(str(self.path))
@@ -46,9 +48,9 @@ class VrsFrames:
                 f"no RGB stream {RGB_STREAM} (streams: {', '.join(sorted(streams))})", self.path
             )
         self._provider = provider
-        self.t_ns = np.asarray(
-            provider.get_timestamps_ns(self.stream, TimeDomain.DEVICE_TIME), dtype=np.int64
-        )
+        with capture_native_stderr():  # reads every RGB record; a damaged one is logged
+            t_ns = provider.get_timestamps_ns(self.stream, TimeDomain.DEVICE_TIME)
+        self.t_ns = np.asarray(t_ns, dtype=np.int64)
         if len(self.t_ns) == 0:
             raise InputError(f"RGB stream {RGB_STREAM} holds no frames", self.path)
         self.indices = np.arange(len(self.t_ns), dtype=np.int64)
@@ -136,8 +138,13 @@ class VrsFrames:
         return self._records
 
     def raw_jpeg(self, index: int) -> np.ndarray:
-        """The JPEG payload of frame ``index`` as stored in the VRS, (bytes,) uint8."""
-        record = self._raw_records()[index]
+        """The JPEG payload of frame ``index`` as stored in the VRS, (bytes,) uint8; a
+        record pyvrs cannot read (damaged bytes) is an ``InputError`` naming the frame."""
+        records = self._raw_records()
+        try:  # not inside capture_native_stderr: it would swap fds 1 and 2 under the other
+            record = records[index]  # threads on every frame (VRS logs a damaged record)
+        except RuntimeError as exc:  # pyvrs: "Read error: invalid data (#1011)"
+            raise InputError(f"RGB frame {index} cannot be decoded", self.path) from exc
         spec = record.image_specs[0]
         if spec.image_format != "jpg":
             raise InputError(
