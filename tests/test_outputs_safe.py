@@ -431,3 +431,20 @@ def test_a_killed_in_place_build_is_cleared_and_a_users_file_keeps_it(tmp_path):
         with in_place(out, DEMO):
             pass
     assert (out / "notes.txt").read_text() == "the user's"
+
+
+def test_only_a_temporary_of_an_own_file_counts_as_the_toolkits(tmp_path):
+    """``.<own file>.tmp`` (a write a crash stopped) is ours; a user's ``.notes.tmp``, or a
+    link at a temporary's name, is not: --overwrite would have deleted it with the output."""
+    from and_dataset.core.atomic import foreign_file
+
+    ds = tmp_path / "ds"
+    (ds / "meta").mkdir(parents=True)
+    (ds / "meta" / "info.json").write_text('{"format": "and-dataset"}')
+    (ds / "meta" / ".stats.json.tmp").write_text("half")  # a temporary of meta/stats.json
+    assert foreign_file(ds, DATASET) is None
+    (ds / ".notes.tmp").write_text("the user's")
+    assert foreign_file(ds, DATASET) == ".notes.tmp"
+    (ds / ".notes.tmp").unlink()
+    (ds / "meta" / ".recordings.json.tmp").symlink_to(tmp_path / "elsewhere")
+    assert foreign_file(ds, DATASET) == "meta/.recordings.json.tmp"

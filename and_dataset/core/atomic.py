@@ -45,8 +45,8 @@ class OutputKind:
 
 def foreign_file(folder: Path, kind: OutputKind) -> str | None:
     """The first file (or link) in ``folder`` that no pattern of ``kind.files`` covers,
-    relative to it; None when every one is the kind's own. A toolkit's temporary
-    (``.<name>.tmp``) counts as its own. ``OutputError`` for an earlier output that does not
+    relative to it; None when every one is the kind's own (and a regular file ``.<own
+    file>.tmp``: a temporary of ours). ``OutputError`` for an earlier output that does not
     list its files."""
     patterns = kind.files(folder) if callable(kind.files) else kind.files
     if patterns is None:
@@ -56,11 +56,11 @@ def foreign_file(folder: Path, kind: OutputKind) -> str | None:
         dirs.sort()
         base = Path(root).relative_to(folder)
         for name in sorted(names) + [d for d in dirs if (Path(root) / d).is_symlink()]:
-            rel = (base / name).as_posix()
-            if name.startswith(".") and name.endswith(".tmp") or rel == PARTIAL_MARK:
-                continue
-            if not any(fnmatch.fnmatchcase(rel, pattern) for pattern in patterns):
-                return rel
+            path, rel = Path(root, name), (base / name).as_posix()
+            if name[:1] == "." and name[-4:] == ".tmp" and path.is_file() and not path.is_symlink():
+                rel = (base / name[1:-4]).as_posix()  # a temporary of ours: ".<own file>.tmp"
+            if rel != PARTIAL_MARK and not any(fnmatch.fnmatchcase(rel, p) for p in patterns):
+                return (base / name).as_posix()
     return None
 
 
