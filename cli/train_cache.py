@@ -32,7 +32,8 @@ from and_cli.common import COUNT, command_line, dataset_input, on_interrupt, use
     "--out",
     "-o",
     type=click.Path(path_type=Path),
-    help="Parent folder of the cache [default: DATASET/features].",
+    help="Parent folder of the cache: a folder of yours, not inside another output of this "
+    "toolkit [default: DATASET/features].",
 )
 @click.option(
     "--batch", type=COUNT, default=32, show_default=True, help="Frames per backbone call."

@@ -91,6 +91,7 @@ def fit(data, out, config, sets, rot_loss, kind, resume, overwrite, stop_after, 
     from and_dataset.lookout.train.config import load
     from and_dataset.lookout.train.fit import fit as run_fit
     from and_dataset.lookout.train.fit import resolve_resume
+    from and_dataset.lookout.train.runs import RunFileError
     from and_dataset.shards.reader import AndDataset
 
     AndDataset(data)  # a missing or unfinished dataset is named before any config problem
@@ -102,17 +103,20 @@ def fit(data, out, config, sets, rot_loss, kind, resume, overwrite, stop_after, 
         train, model = resolve_resume(out, sets)
     else:
         train, model = load(config, sets)
-    result = run_fit(
-        data,
-        train,
-        model,
-        out,
-        resume=resume,
-        overwrite=overwrite,
-        progress=not quiet,
-        say=click.echo,
-        stop_after=stop_after,
-    )
+    try:
+        result = run_fit(
+            data,
+            train,
+            model,
+            out,
+            resume=resume,
+            overwrite=overwrite,
+            progress=not quiet,
+            say=click.echo,
+            stop_after=stop_after,
+        )
+    except RunFileError as exc:  # a full disk mid-run: what is kept, and how to go on
+        raise RunFileError(f"{exc}; {_interrupted({'out': out, 'data': data}, None)}") from exc
     if not result.main:
         return
     last = f", train loss {result.train[-1][1]:.4f}" if result.train else ""

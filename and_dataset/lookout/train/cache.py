@@ -14,24 +14,58 @@ The folder appears whole or not at all (built as ``.<name>.partial``, then renam
 
 from __future__ import annotations
 
+import contextlib
+import fnmatch
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from and_dataset.core.atomic import FEATURE_CACHE, FEATURE_CACHE_FORMAT, building
+from and_dataset.core.atomic import (
+    BLURRED_IMAGES,
+    DATASET,
+    DEMO,
+    EXPORT,
+    FEATURE_CACHE,
+    FEATURE_CACHE_FORMAT,
+    INGESTED,
+    PARTIAL_MARK,
+    PEOPLE,
+    SYNTHETIC,
+    WORK_MARKER,
+    OutputKind,
+    building,
+    json_field,
+    refuse_special,
+)
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.locks import hold
 from and_dataset.core.untrusted import check_regular, contained, load_npy, read_regular
+from and_dataset.interop.lerobot import LEROBOT
 from and_dataset.loader.config import SampleConfig
 from and_dataset.loader.frame_cache import IMAGENET_MEAN, IMAGENET_STD, FrameCache
+from and_dataset.lookout.train import runs
+from and_dataset.lookout.train.demo import TRAIN_DEMO
 from and_dataset.shards.reader import AndDataset
 
 FORMAT = FEATURE_CACHE_FORMAT
 VERSION = 1
 MAX_INFO_BYTES = 64 * 2**20
 REBUILD = "rebuild it with `and-train cache-features ... --overwrite`"
+# Every output this toolkit writes, by its marker: a --out inside one is refused unless the
+# kind keeps feature caches there. The last four are named here: fit's run folder (runs.py),
+# evaluate.report's EVAL_OUTPUT and viz.predictions' VIZ (above this package), and the work
+# folder of and-build ingest.
+OUTPUTS = (
+    *(INGESTED, FEATURE_CACHE, DATASET, EXPORT, SYNTHETIC, DEMO, BLURRED_IMAGES, PEOPLE),
+    *(LEROBOT, TRAIN_DEMO),
+    OutputKind("a run folder of and-train fit", lambda p: runs.RunFolder(p).is_run(), runs.FILES),
+    OutputKind("an evaluation output", json_field("results.json", "kind", "and-train eval"), ()),
+    OutputKind("an and-train viz output", json_field("viz.json", "format", "and-viz"), ()),
+    OutputKind("a work folder", json_field(WORK_MARKER, "format", "and-work"), ()),
+)
 
 
 def default_dir(dataset: Path | str, feature_id: str) -> Path:
@@ -68,21 +102,68 @@ def build_cache(
 
     ``out`` is the parent folder (default ``DATASET/features``); the cache is
     ``out/<feature_id>``. An existing complete cache of the same backbone is kept as is.
+    Another ``out`` is a folder of the user's (``check_parent``), locked for the build.
     """
+    ds = AndDataset(dataset)
+    feature_id = model.backbone.feature_id()
+    parent = Path(out) if out is not None else Path(dataset) / "features"
+    plain = out is not None and check_parent(parent, dataset, feature_id)
+    with hold(parent) if plain else contextlib.nullcontext():  # no other writer in it
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(
+                f"cannot write the feature cache ({exc.strerror}); pass --out", parent
+            ) from exc
+        return _build(
+            ds, model, parent / feature_id, batch, device, allow_unblurred, overwrite, progress
+        )
+
+
+def check_parent(parent: Path, dataset: Path | str, feature_id: str) -> bool:
+    """Refuse a ``--out`` (the parent of the cache) that is, or is inside, an output of this
+    toolkit (a dataset, run folder, export, ...) other than a place where that kind keeps
+    feature caches (the dataset's own ``features/``, an and-train demo's ``features/``), or
+    inside the ``.<name>.partial`` folder of a build. True for a folder of the user's (lock
+    it: another command may be about to write an output there)."""
+    refuse_special(parent)
+    path = Path(os.path.realpath(Path(parent).expanduser()))
+    if path == Path(os.path.realpath(dataset)) / "features":
+        return False  # the default place
+    for folder in (path, *path.parents):
+        if (folder / PARTIAL_MARK).is_file():
+            if not (folder.name.startswith(".") and folder.name.endswith(".partial")):
+                return False  # an output built in place (a demo): its command runs this one
+            where = "is a folder" if folder == path else f"is inside {folder}, a folder"
+            raise OutputError(
+                f"{where} that a command of this toolkit is building; choose another --out",
+                parent,
+            )
+        kind = next((k for k in OUTPUTS if k.owns(folder)), None)
+        if kind is None:
+            continue
+        rel = (path / feature_id / "info.json").relative_to(folder).as_posix()
+        listed = (kind.files(folder) if callable(kind.files) else kind.files) or ()
+        if kind is not DATASET and any(fnmatch.fnmatchcase(rel, p) for p in listed):
+            return False  # where that output keeps its caches
+        where = f"is {kind.name}" if folder == path else f"is inside {kind.name} ({folder})"
+        why = "; the cache would be written into it"
+        if kind is DATASET and rel.startswith("features/"):
+            where = f"is the features folder of another dataset ({folder})"
+            why = ", whose fit would find this cache and refuse it"
+        raise OutputError(
+            f"{where}{why}: choose another --out (by default the cache goes in the "
+            "dataset's own features folder)",
+            parent,
+        )
+    return True
+
+
+def _build(ds, model, final, batch, device, allow_unblurred, overwrite, progress) -> Path:
     from tqdm import tqdm
 
-    ds = AndDataset(dataset)
-    backbone = model.backbone
-    feature_id = backbone.feature_id()
-    parent = Path(out) if out is not None else Path(dataset) / "features"
-    final = parent / feature_id
+    backbone, feature_id = model.backbone, model.backbone.feature_id()
     image_size = int(model.cfg.image_size)
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(
-            f"cannot write the feature cache ({exc.strerror}); pass --out", parent
-        ) from exc
     # the check and the build under one lock: a cache another run has just made is kept
     with hold(final):
         if final.exists():
@@ -124,20 +205,30 @@ def build_cache(
 @torch.no_grad()
 def _cache_shard(frames, backbone, shard: int, n: int, tmp: Path, batch: int, device, bar):
     C, (h, w) = int(backbone.out_channels), backbone.feature_hw
-    feats = np.lib.format.open_memmap(
-        tmp / f"{shard:05d}.feats.npy", mode="w+", dtype=np.float16, shape=(n, C, h, w)
-    )
     Ks = np.empty((n, 3, 3), np.float32)
-    for start in range(0, n, batch):
-        rows = np.arange(start, min(start + batch, n))
-        got = frames.frames(shard, rows)
-        x = _normalise(got["images"]).to(device)
-        feats[rows] = backbone.encode(x).float().cpu().numpy().astype(np.float16)
-        Ks[rows] = got["K"]
-        bar.update(len(rows))
-    feats.flush()
-    del feats
+    # Rows in order with plain writes, never through a memory map of a sparse file: a full
+    # disk is then an OSError here (a page of a map that cannot get a block is SIGBUS).
+    with open(tmp / f"{shard:05d}.feats.npy", "wb") as fh:
+        np.lib.format.write_array_header_1_0(fh, _npy_header(np.float16, (n, C, h, w)))
+        for start in range(0, n, batch):
+            rows = np.arange(start, min(start + batch, n))
+            got = frames.frames(shard, rows)
+            x = _normalise(got["images"]).to(device)
+            feats = backbone.encode(x).float().cpu().numpy().astype(np.float16)
+            if feats.shape != (len(rows), C, h, w):
+                raise ValueError(
+                    f"backbone features {feats.shape}, expected {(len(rows), C, h, w)}"
+                )
+            fh.write(np.ascontiguousarray(feats).data)
+            Ks[rows] = got["K"]
+            bar.update(len(rows))
     np.save(tmp / f"{shard:05d}.K.npy", Ks)
+
+
+def _npy_header(dtype, shape: tuple[int, ...]) -> dict:
+    """The ``.npy`` header of a C-ordered array (as ``np.save`` writes it)."""
+    descr = np.lib.format.dtype_to_descr(np.dtype(dtype))
+    return {"descr": descr, "fortran_order": False, "shape": shape}
 
 
 def _read_info(folder: Path) -> dict:

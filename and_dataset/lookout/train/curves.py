@@ -1,14 +1,34 @@
-"""``curves.png`` of a run folder: each loss term against the step, train and val, redrawn
-from ``metrics.csv`` whenever a row is added, so the run's progress is one picture away."""
+"""A run's progress as it goes: ``curves.png`` (each loss term against the step, train and
+val, redrawn from ``metrics.csv`` whenever a row is added, so the run's progress is one
+picture away) and the same scalars in ``tensorboard/``. A file the run writes as it goes
+that cannot be written (a full disk) is a ``RunFileError``."""
 
 from __future__ import annotations
 
+import contextlib
+import threading
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from and_dataset.core.errors import OutputError
 from and_dataset.core.safe_files import write_atomic
+
+
+class RunFileError(OutputError):
+    """A file the run writes as it goes (metrics, curves, tensorboard logs, a checkpoint)
+    cannot be written: the run stops there, its last checkpoint is kept."""
+
+
+@contextlib.contextmanager
+def writing(path: Path, what: str):
+    """Turn an ``OSError`` of the block (a full disk) into a ``RunFileError`` naming ``path``."""
+    try:
+        yield
+    except OSError as exc:
+        raise RunFileError(f"cannot write {what} ({exc.strerror or exc})", path) from exc
+
 
 TERMS = ("loss", "trans", "rot")
 TRAIN = (230, 160, 40)  # BGR: blue line
@@ -84,3 +104,61 @@ def draw_curves(rows: dict[str, list[dict]], png: Path | str) -> Path:
     if ok:
         write_atomic(png, data.tobytes())  # a temporary file of our own, never a link
     return png
+
+
+class _Board:
+    """The run's ``SummaryWriter``: a failed write (a full disk) is a ``RunFileError``."""
+
+    def __init__(self, writer, folder: Path):
+        self.writer, self.folder = writer, folder
+
+    def add_scalar(self, tag: str, value: float, step: int) -> None:
+        with writing(self.folder, "the run's tensorboard logs"):
+            self.writer.add_scalar(tag, value, step)
+
+    def close(self) -> None:
+        with writing(self.folder, "the run's tensorboard logs"):
+            self.writer.flush()  # raises what its thread could not write
+            self.writer.close()
+
+
+def _quiet_writer_thread(args) -> None:
+    """``threading.excepthook`` that leaves out the traceback of tensorboard's writer thread
+    for a file it cannot write: the writer raises that error again on its next call in the
+    training process (``_Board``), where it is one line. Anything else as before."""
+    if isinstance(args.exc_value, OSError) and type(args.thread).__module__.startswith(
+        "tensorboard."
+    ):
+        return
+    _quiet_writer_thread.previous(args)
+
+
+def tensorboard(run, say) -> _Board | None:
+    """A writer in the run folder's ``tensorboard/``, or None (said once) without the package."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        say("tensorboard is not installed: metrics go to metrics.csv only")
+        return None
+    folder = run.path / "tensorboard"
+    if folder.is_symlink() or (folder.exists() and not folder.is_dir()):
+        raise OutputError(
+            "is a symlink or not a folder where this command writes the run's tensorboard "
+            "logs; not followed: remove it",
+            folder,
+        )
+    if threading.excepthook is not _quiet_writer_thread:
+        _quiet_writer_thread.previous = threading.excepthook
+        threading.excepthook = _quiet_writer_thread
+    try:
+        return _Board(SummaryWriter(str(folder)), folder)
+    except OSError as exc:
+        raise OutputError(f"cannot write the tensorboard logs ({exc.strerror})", folder) from exc
+
+
+def tb_write(tb: _Board | None, row: dict, step: int) -> None:
+    if tb is None:
+        return
+    for key in ("loss", "trans", "rot", "lr", "grad_norm", "steps_per_s"):
+        if key in row and row[key] != "":
+            tb.add_scalar(f"{row['split']}/{key}", row[key], step)

@@ -12,9 +12,12 @@ Nothing in the folder that ``and-train`` did not write is ever removed.
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import errno
 import io
 import json
+import os
 import pickle
 import random
 import re
@@ -33,7 +36,9 @@ from and_dataset.core.safe_files import (
     write_atomic,
 )
 from and_dataset.core.untrusted import check_regular, read_regular
-from and_dataset.lookout.train.curves import draw_curves
+from and_dataset.lookout.train.curves import RunFileError, draw_curves, writing
+from and_dataset.lookout.train.curves import tb_write as tb_write  # the run folder's API
+from and_dataset.lookout.train.curves import tensorboard as tensorboard
 
 MARKER = "run.json"
 OURS = (MARKER, "config.toml", "metrics.csv", "curves.png", "tensorboard", "checkpoints")
@@ -163,16 +168,44 @@ def save_checkpoint(run: RunFolder, state: dict, step: int, keep: int) -> Path:
         raise refuse_link(run.checkpoints, "checkpoints")
     try:
         with new_file(final, "a checkpoint's temporary file") as fh:
-            torch.save(state, fh)
+            _save(state, fh, run.checkpoints)
         link_atomic(final, run.last)
-    except (OSError, RuntimeError) as exc:  # torch.save reports a full disk as RuntimeError
+    except (OSError, RuntimeError) as exc:
         why = getattr(exc, "strerror", None) or str(exc).splitlines()[0][:160]
-        raise OutputError(f"cannot write a checkpoint ({why})", run.checkpoints) from exc
+        raise RunFileError(f"cannot write a checkpoint ({why})", run.checkpoints) from exc
     old = sorted(p for p in run.checkpoints.iterdir() if CHECKPOINT.fullmatch(p.name))
     for p in old[: max(0, len(old) - keep)]:
         if p.is_file() and not p.is_symlink():
             p.unlink()
     return final
+
+
+def _save(state: dict, fh, folder: Path) -> None:
+    """``torch.save``, whose failed write (a full disk) is its own RuntimeError ("unexpected
+    pos ..."): raised as the OSError behind it where one is known."""
+    try:
+        torch.save(state, fh)
+    except RuntimeError as exc:
+        cause = _os_error(exc, folder)
+        if cause is None:
+            raise
+        raise OSError(cause.errno, cause.strerror) from exc
+
+
+def _os_error(exc: BaseException, folder: Path) -> OSError | None:
+    """The OSError in ``exc``'s chain, else ENOSPC when ``folder``'s file system has no
+    free block left (asked while the failed file still holds its blocks), else None."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, OSError) and exc.strerror:
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    try:
+        full = os.statvfs(folder).f_bavail == 0
+    except OSError:
+        full = False
+    return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)) if full else None
 
 
 def _numpy_rng_globals() -> list:
@@ -209,24 +242,43 @@ class Metrics:
         self.path = path
 
     def write(self, row: dict) -> None:
+        """Append a row and redraw ``curves.png``; ``RunFileError`` when either cannot be
+        written (a full disk), with no part of the row left in the file."""
         buf = io.StringIO()
         csv.DictWriter(buf, METRICS, lineterminator="\n").writerow(
             {k: _fmt(row.get(k, "")) for k in METRICS}
         )
-        with open_append(self.path) as fh:
-            fh.write(buf.getvalue().encode())
-        rows = {split: read_metrics(self.path, split) for split in ("train", "val")}
-        draw_curves(rows, self.path.with_name("curves.png"))
+        with writing(self.path, "the run's metrics"), open_append(self.path) as fh:
+            _append_whole(fh.fileno(), buf.getvalue().encode())
+        curves = self.path.with_name("curves.png")
+        with writing(curves, "the run's curves"):
+            rows = {split: read_metrics(self.path, split) for split in ("train", "val")}
+            draw_curves(rows, curves)
 
     def truncate_after(self, step: int) -> None:
         """Drop rows past ``step`` (logged after the checkpoint a run resumes from)."""
-        with self.path.open(newline="") as fh:
-            rows = [r for r in csv.DictReader(fh) if int(r["step"]) <= step]
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, METRICS, lineterminator="\n")
-        w.writeheader()
-        w.writerows(rows)
-        _atomic_write(self.path, buf.getvalue().encode())
+        with writing(self.path, "the run's metrics"):
+            with self.path.open(newline="") as fh:
+                rows = [r for r in csv.DictReader(fh) if int(r["step"]) <= step]
+            buf = io.StringIO()
+            w = csv.DictWriter(buf, METRICS, lineterminator="\n")
+            w.writeheader()
+            w.writerows(rows)
+            _atomic_write(self.path, buf.getvalue().encode())
+
+
+def _append_whole(fd: int, data: bytes) -> None:
+    """``data`` at the end of the file, or the file as it was (a write cut short by a full
+    disk is taken back: a resumed run appends after whole rows)."""
+    end = os.lseek(fd, 0, os.SEEK_END)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view) :]
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.ftruncate(fd, end)
+        raise
 
 
 def _fmt(v) -> str:
@@ -339,31 +391,3 @@ def restore(run: RunFolder, model, opt, sched, device, world: int, data, steps: 
     sched.load_state_dict(state["scheduler"])
     set_rng_state(state["rng"], device)
     return state
-
-
-def tensorboard(run: RunFolder, say):
-    """A SummaryWriter in ``tensorboard/``, or None (said once) without the package."""
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        say("tensorboard is not installed: metrics go to metrics.csv only")
-        return None
-    folder = run.path / "tensorboard"
-    if folder.is_symlink() or (folder.exists() and not folder.is_dir()):
-        raise OutputError(
-            "is a symlink or not a folder where this command writes the run's tensorboard "
-            "logs; not followed: remove it",
-            folder,
-        )
-    try:
-        return SummaryWriter(str(folder))
-    except OSError as exc:
-        raise OutputError(f"cannot write the tensorboard logs ({exc.strerror})", folder) from exc
-
-
-def tb_write(tb, row: dict, step: int) -> None:
-    if tb is None:
-        return
-    for key in ("loss", "trans", "rot", "lr", "grad_norm", "steps_per_s"):
-        if key in row and row[key] != "":
-            tb.add_scalar(f"{row['split']}/{key}", row[key], step)
