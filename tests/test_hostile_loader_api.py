@@ -246,3 +246,24 @@ def test_a_resume_state_holds_integers(synthetic_dataset, key, value, message):
     assert str(caught.value) == message
     it.load_state_dict({**state, "samples_done": 5})
     assert it.state_dict()["samples_done"] == 5
+
+
+def test_the_trainers_loaders_stop_their_workers_when_a_worker_fails(damaged, worker_message):
+    """ClipLoader (fit's train stream and validation batches) stops its workers as a
+    worker's error comes up, not when the error's traceback is freed (torch then waits 5 s
+    a worker, after the error line): here the error is still held, and no worker is left."""
+    import multiprocessing
+
+    from and_dataset.loader import ClipLoader
+    from and_dataset.lookout.train.data import TrainStream
+
+    data = ClipDataset(damaged, config=CFG, allow_unblurred=True)
+    for batches in (
+        lambda: TrainStream(data, 4, 0, 1, seed=0, workers=2),
+        lambda: ClipLoader(data, batch_size=4, num_workers=2),  # its workers start at iter()
+    ):
+        with pytest.raises(InputError) as caught:
+            for _ in batches():
+                pass
+        assert str(caught.value) == worker_message
+        assert multiprocessing.active_children() == []

@@ -117,6 +117,11 @@ def _released(batches, flags: torch.Tensor):
                 batch = next(batches)
             except StopIteration:
                 return
+            except Exception:  # a worker's error: stop the workers now, not when the error's
+                stop = getattr(batches, "_shutdown_workers", None)  # traceback is freed
+                if stop is not None:  # (torch's shutdown then waits 5 s for each worker)
+                    stop()
+                raise
             slot = batch.pop(SLOT_KEY, None) if isinstance(batch, dict) else None
             if slot is not None:
                 held = (int(slot[0]), int(slot[1]))
