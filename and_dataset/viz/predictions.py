@@ -22,21 +22,15 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 
-from and_dataset.core.atomic import OutputKind, building, json_field
+from and_dataset.core.atomic import building
 from and_dataset.core.errors import AndError, InputError, OutputError
+from and_dataset.core.kinds import EVAL_KIND, VIZ
 from and_dataset.geometry.se3 import inverse, transform_points
 from and_dataset.loader.samples import ClipIndex
 from and_dataset.lookout.evaluate.evaluation import EvalSet, make_predictor
 from and_dataset.shards.reader import locate_row, read_row_group, row_group_starts
 from and_dataset.viz import trajectories as tr
 from and_dataset.viz.pictures import fit_view, height_map, write_png
-
-VIZ = OutputKind(
-    "an and-train viz output",
-    json_field("viz.json", "format", "and-viz"),
-    files=("viz.json", "grid.png", "bev/*.png", "frame/*.png", "*.mp4"),  # train.demo.PICTURES
-)
-EVAL_KIND = "and-train eval"
 
 
 def read_predictions(path: Path | str) -> dict[str, np.ndarray]:

@@ -13,13 +13,14 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from and_dataset.core.atomic import OutputKind, building, check_output
+from and_dataset.core.atomic import building, check_output
 from and_dataset.core.errors import OutputError
+from and_dataset.core.kinds import EVAL_KIND, EVAL_OUTPUT
 from and_dataset.core.version import __version__
 from and_dataset.geometry.rotations import poses_to_9d
 from and_dataset.lookout.evaluate.evaluation import EvalResult
 
-KIND = "and-train eval"
+KIND = EVAL_KIND
 DISPLAY = {
     "const_vel": "Const_Vel",
     "lin_ext": "Lin_Ext",
@@ -173,18 +174,7 @@ def file_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]", "_", name)
 
 
-def is_eval_output(path: Path) -> bool:
-    try:
-        return json.loads((path / "results.json").read_text()).get("kind") == KIND
-    except (OSError, ValueError, AttributeError):
-        return False
-
-
-EVAL_OUTPUT = OutputKind(
-    "an evaluation output",
-    is_eval_output,
-    files=("results.json", "results.md", "results.csv", "predictions/*.parquet"),  # train.demo
-)
+is_eval_output = EVAL_OUTPUT.owns
 
 
 def check_out(out: Path, overwrite: bool) -> None:

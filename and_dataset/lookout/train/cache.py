@@ -41,6 +41,7 @@ from and_dataset.core.atomic import (
     refuse_special,
 )
 from and_dataset.core.errors import InputError, OutputError
+from and_dataset.core.kinds import EVAL_OUTPUT, VIZ
 from and_dataset.core.locks import hold
 from and_dataset.core.untrusted import check_regular, contained, load_npy, read_regular
 from and_dataset.interop.lerobot import LEROBOT
@@ -55,15 +56,13 @@ VERSION = 1
 MAX_INFO_BYTES = 64 * 2**20
 REBUILD = "rebuild it with `and-train cache-features ... --overwrite`"
 # Every output this toolkit writes, by its marker: a --out inside one is refused unless the
-# kind keeps feature caches there. The last four are named here: fit's run folder (runs.py),
-# evaluate.report's EVAL_OUTPUT and viz.predictions' VIZ (above this package), and the work
-# folder of and-build ingest.
+# kind keeps feature caches there. The last two are named here: fit's run folder (runs.py)
+# and the work folder of and-build ingest.
 OUTPUTS = (
     *(INGESTED, FEATURE_CACHE, DATASET, EXPORT, SYNTHETIC, DEMO, BLURRED_IMAGES, PEOPLE),
     *(LEROBOT, TRAIN_DEMO),
     OutputKind("a run folder of and-train fit", lambda p: runs.RunFolder(p).is_run(), runs.FILES),
-    OutputKind("an evaluation output", json_field("results.json", "kind", "and-train eval"), ()),
-    OutputKind("an and-train viz output", json_field("viz.json", "format", "and-viz"), ()),
+    *(EVAL_OUTPUT, VIZ),
     OutputKind("a work folder", json_field(WORK_MARKER, "format", "and-work"), ()),
 )
 

@@ -27,6 +27,7 @@ from and_dataset.core.atomic import (
     in_place,
     json_field,
 )
+from and_dataset.core.kinds import EVAL_OUTPUT, VIZ
 from and_dataset.lookout.train import runs
 from and_dataset.lookout.train.pipeline import (
     Location,
@@ -37,10 +38,8 @@ from and_dataset.lookout.train.pipeline import (
     run_cli,
 )
 
-# the files of and-train evaluate (evaluate.report.EVAL_OUTPUT) and of and-train viz
-# (viz.predictions.VIZ), which sit beside and above this package
-EVALUATION = ("results.json", "results.md", "results.csv", "predictions/*.parquet")
-PICTURES = ("viz.json", "grid.png", "bev/*.png", "frame/*.png", "*.mp4")
+# the files of and-train evaluate and of and-train viz (core.kinds)
+EVALUATION, PICTURES = EVAL_OUTPUT.files, VIZ.files
 TRAIN_DEMO = OutputKind(
     "an and-train demo output",
     json_field("train_demo.json", "format", "and-train-demo"),
