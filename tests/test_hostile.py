@@ -11,7 +11,6 @@ import json
 import os
 import pickle
 import shutil
-import signal
 import stat
 import struct
 import zlib
@@ -28,29 +27,10 @@ from test_release_import import make_session
 from and_cli.build import main
 from and_dataset.core.errors import InputError
 from and_dataset.ingest.ingested import read_ingested
+from conftest import deadline
 
 CLIP = ["--past", "2", "--future", "2", "--step", "0.1", "--stride", "0.1", "--quiet"]
 FRAMES = "rgb_data/undistorted_aa"
-
-
-class Hang(Exception):
-    pass
-
-
-@contextlib.contextmanager
-def deadline(seconds: int):
-    """Fail instead of hanging: SIGALRM interrupts a blocking open() or read()."""
-
-    def ring(*_):
-        raise Hang(f"still running after {seconds} s")
-
-    old = signal.signal(signal.SIGALRM, ring)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
 
 
 def snapshot(root: Path, outputs=()) -> dict:

@@ -5,13 +5,11 @@ line), exit 1, no hang; in a batch the other recordings go on."""
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import gzip
 import io
 import os
 import shutil
-import signal
 from dataclasses import replace
 from pathlib import Path
 
@@ -25,29 +23,9 @@ from and_dataset.ingest.pointcloud import PointFilterConfig, filter_points
 from and_dataset.sources import mps as mps_io
 from and_dataset.sources.folder import FolderFrames
 from and_dataset.sources.vrs_mps import VrsFrames
-from conftest import write_retimed_mps
+from conftest import deadline, write_retimed_mps
 
 SMALL = ["--every", "0", "--width", "64", "--height", "64", "--quiet"]
-
-
-class Hang(Exception):
-    pass
-
-
-@contextlib.contextmanager
-def deadline(seconds: int):
-    """Fail instead of hanging: SIGALRM interrupts a blocking open() or read()."""
-
-    def ring(*_):
-        raise Hang(f"still running after {seconds} s")
-
-    old = signal.signal(signal.SIGALRM, ring)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
 
 
 def build(*args):
