@@ -120,6 +120,8 @@ def process_batch(
             try:
                 with os.fdopen(create_exclusive(Path(tmp)), "wb") as fh:
                     fh.write(out)
+                    fh.flush()
+                    os.fsync(fh.fileno())  # on disk before its rename over the frame
             except OSError as exc:
                 raise OutputError(f"cannot write ({exc.strerror})", job.out_path) from exc
         outcomes.append(

@@ -33,7 +33,7 @@ from and_dataset.blur.records import (
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.locks import hold
 from and_dataset.core.provenance import sha256_file
-from and_dataset.core.safe_files import write_atomic
+from and_dataset.core.safe_files import sync_dir, write_atomic
 from and_dataset.core.version import __version__
 from and_dataset.ingest.ingested import find_recordings
 
@@ -154,7 +154,7 @@ def _blur_recording(
         unit="frame",
         disable=not progress or not jobs,
     )
-    detector = None
+    detector, renamed_in = None, set()
     try:
         for outcomes, detector in engine.run(batches, cfg.style, cfg.jpeg_quality):
             # log first, then replace: the log never lags behind the frames on disk
@@ -162,9 +162,12 @@ def _blur_recording(
             for o in outcomes:
                 if o.tmp is not None:
                     os.replace(o.tmp, o.out_path)
+                    renamed_in.add(Path(o.out_path).parent)
             bar.update(len(outcomes))
     finally:
         bar.close()
+    for folder in renamed_in:  # the renames on disk before the summary says complete
+        sync_dir(folder)
     summary = write_summary(
         recording, detector, cfg, checked=len(jobs), skipped=len(indices) - len(jobs)
     )

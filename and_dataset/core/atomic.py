@@ -24,10 +24,11 @@ from and_dataset.core.replaced import (
     PARTIAL_MARK,
     aside_path,
     clear_stopped_build,
+    finish_build,
     remove_marked,
     restore_aside,
 )
-from and_dataset.core.safe_files import refuse_link, write_atomic
+from and_dataset.core.safe_files import refuse_link, sync_dir, write_atomic
 
 
 @dataclass(frozen=True)
@@ -343,7 +344,7 @@ def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
         try:
             yield tmp
             check_output(final, kind, overwrite)  # nothing else appeared there meanwhile
-            (tmp / PARTIAL_MARK).unlink()
+            finish_build(tmp)
             old = aside_path(final)
             if final.is_dir() and not any(final.iterdir()):
                 final.rmdir()  # empty: nothing to keep
@@ -351,6 +352,7 @@ def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
                 os.rename(final, old)  # old is free: check_output refuses anything there
                 moved = True
             os.rename(tmp, final)
+            sync_dir(final.parent)
             if moved:
                 remove_marked(old)
         except OSError as exc:  # named by the output, not by the temporary folder
@@ -394,7 +396,7 @@ def _in_place_build(final: Path) -> Iterator[Path]:
         raise OutputError(f"output folder is not writable ({exc.strerror})", final) from exc
     try:
         yield final
-        (final / PARTIAL_MARK).unlink()
+        finish_build(final)
     except BaseException:
         remove_marked(final, PARTIAL_MARK)
         if moved:

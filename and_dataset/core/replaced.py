@@ -16,6 +16,7 @@ from pathlib import Path
 
 from and_dataset.core.errors import OutputError
 from and_dataset.core.locks import hold
+from and_dataset.core.safe_files import sync_dir, sync_tree
 
 PARTIAL_MARK = ".and-partial"  # inside a build folder while it is being built
 DELETING_MARK = ".and-deleting"  # inside an old output of ours while it is being deleted
@@ -43,6 +44,14 @@ def remove_marked(folder: Path, mark: str = DELETING_MARK) -> None:
         keep.unlink()
     with contextlib.suppress(OSError):
         folder.rmdir()
+
+
+def finish_build(folder: Path) -> None:
+    """Mark a build folder complete: every file of it on disk first, then its
+    ``PARTIAL_MARK`` removed, and that removal on disk too."""
+    sync_tree(folder)
+    (folder / PARTIAL_MARK).unlink()
+    sync_dir(folder)
 
 
 def is_marked(folder: Path, mark: str = DELETING_MARK) -> bool:

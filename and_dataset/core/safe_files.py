@@ -1,4 +1,4 @@
-"""Files written whole, and never through a link.
+"""Files written whole, on disk, and never through a link.
 
 Every file a command writes is first written to a temporary name beside it, created with
 ``O_CREAT | O_EXCL | O_NOFOLLOW`` (a new inode of our own, whatever was planted at that
@@ -6,6 +6,13 @@ name), then renamed onto its final name (a rename replaces a link there, never i
 target). A regular file left at the temporary name by a killed run is removed first (its
 output's lock is held, so no live writer owns it); a symlink, FIFO or anything else there
 is refused by name and left alone.
+
+A rename is atomic but not durable by itself: after a power cut, a file renamed into
+place can come back empty if its bytes had not reached the disk yet. So a file's bytes
+are flushed (``fsync``) before its rename, and the folder holding the new name after it;
+a folder built whole is flushed file by file (``sync_tree``) before it is marked complete.
+A write-back error (EIO, or ENOSPC on a file system that allocates late) surfaces there
+as the writer's error instead of as a complete output with missing bytes.
 """
 
 from __future__ import annotations
@@ -74,7 +81,9 @@ def temp_path(final: Path, what: str = "a temporary file") -> Iterator[Path]:
     os.close(fd)
     try:
         yield tmp
+        sync_file(tmp)
         os.replace(tmp, final)
+        sync_dir(final.parent)
     except BaseException:
         _discard(tmp, ino)
         raise
@@ -91,7 +100,10 @@ def new_file(final: Path, what: str = "a temporary file") -> Iterator[BinaryIO]:
     try:
         with os.fdopen(fd, "wb") as fh:
             yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(tmp, final)
+        sync_dir(final.parent)
     except BaseException:
         _discard(tmp, ino)
         raise
@@ -123,6 +135,7 @@ def link_atomic(src: Path, final: Path) -> None:
     else:
         raise OutputError("cannot create the link here: the name keeps reappearing", tmp)
     os.replace(tmp, final)
+    sync_dir(final.parent)
 
 
 def open_regular(path: Path, flags: int, what: str = "a file") -> int | None:
@@ -151,3 +164,35 @@ def open_append(path: Path, create: bool = False, what: str = "a file") -> Binar
     if fd is None:
         raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(path))
     return os.fdopen(fd, "ab")
+
+
+def sync_file(path: Path) -> None:
+    """Flush the bytes of the regular file ``path`` (never through a link) to disk."""
+    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    try:
+        if stat.S_ISREG(os.fstat(fd).st_mode):
+            os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def sync_dir(folder: Path) -> None:
+    """Flush ``folder``'s own entries (the names renamed into it or removed) to disk."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def sync_tree(folder: Path) -> None:
+    """Flush every regular file under ``folder``, and every folder in it, to disk (links
+    are not followed: they hold no bytes of the output)."""
+    for root, _dirs, files in os.walk(folder):
+        for name in files:
+            try:
+                sync_file(Path(root, name))
+            except OSError as exc:
+                if exc.errno != errno.ELOOP:
+                    raise
+        sync_dir(Path(root))

@@ -22,7 +22,7 @@ import pyarrow.parquet as pq
 
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.locks import hold
-from and_dataset.core.safe_files import create_exclusive
+from and_dataset.core.safe_files import create_exclusive, sync_dir, sync_file
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 RRD_MAGIC = b"RRF2"  # first bytes of every .rrd file rerun-sdk 0.2x/0.3x writes
@@ -80,7 +80,9 @@ class _Writer:
         with self._lock:
             self.rec.flush()
             self.rec.disconnect()
+            sync_file(self.partial)  # on disk before its rename makes the view complete
             os.replace(self.partial, self.out)
+            sync_dir(self.out.parent)
 
     def abort(self) -> None:
         with self._lock:
