@@ -94,8 +94,9 @@ FINITE_NON_NEGATIVE = FiniteRange(min=0)
 @click.option(
     "--oracle-samples",
     default=16,
-    type=click.IntRange(min=1),
-    help="oracle: futures re-walked per clip (their per-step median is its prediction).",
+    type=click.IntRange(1, 1024),
+    help="oracle: futures re-walked per clip (their per-step median is its prediction; "
+    "at most 1024).",
 )
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors

@@ -366,11 +366,19 @@ EXPORT_FORMATS = ["embed-frames", "lerobot", "lookout-release", "vint", "hub"]
     help="--format hub: the dataset's licence, a Hugging Face licence id (e.g. cc-by-nc-4.0) "
     "for the card and croissant.json.  [default: unknown]",
 )
+@click.option(
+    "--allow-unblurred",
+    is_flag=True,
+    help="--format lerobot, lookout-release, vint: export a dataset built with "
+    "--allow-unblurred (frames without a blur record; recorded in the export, and "
+    "import-release logs them as unblurred). embed-frames and hub keep the dataset's "
+    "privacy record and need no flag.",
+)
 @overwrite_option()
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
 @writes("out")
-def export(dataset, out, embed_frames, fmt, license_id, overwrite, quiet):
+def export(dataset, out, embed_frames, fmt, license_id, allow_unblurred, overwrite, quiet):
     """Write self-contained one-row-per-clip shards, a LeRobot v3 dataset, the release's
     session layout, ViNT trajectory folders or a Hugging Face dataset repository."""
     if fmt is None and not embed_frames:
@@ -379,6 +387,11 @@ def export(dataset, out, embed_frames, fmt, license_id, overwrite, quiet):
         raise click.UsageError(f"--embed-frames and --format {fmt} are two formats; give one")
     if license_id is not None and fmt != "hub":
         raise click.UsageError("--license is for --format hub (the dataset card)")
+    if allow_unblurred and fmt not in ("lerobot", "lookout-release", "vint"):
+        raise click.UsageError(
+            "--allow-unblurred is for --format lerobot, lookout-release and vint (embed-frames "
+            "and hub keep the dataset's privacy record)"
+        )
     if fmt == "hub":
         from and_dataset.interop.hub import LICENSE_ID, export_hub
 
@@ -401,13 +414,13 @@ def export(dataset, out, embed_frames, fmt, license_id, overwrite, quiet):
 
         check_output(out, EXPORT, overwrite, inputs=[dataset])
         if fmt == "vint":
-            info = export_vint(dataset, out, progress=not quiet, overwrite=overwrite)
+            info = export_vint(dataset, out, not quiet, overwrite, allow_unblurred)
             click.echo(
                 f"exported {plural(info['trajectories'], 'trajectory', 'trajectories')} "
                 f"(vint) -> {out}"
             )
         else:
-            info = export_release(dataset, out, progress=not quiet, overwrite=overwrite)
+            info = export_release(dataset, out, not quiet, overwrite, allow_unblurred)
             click.echo(
                 f"exported {plural(info['sessions'], 'session')}, "
                 f"{plural(info['frames'], 'frame')} (lookout-release) -> {out}"
@@ -417,7 +430,7 @@ def export(dataset, out, embed_frames, fmt, license_id, overwrite, quiet):
         from and_dataset.interop.lerobot import LEROBOT, export_lerobot
 
         check_output(out, LEROBOT, overwrite, inputs=[dataset])
-        info = export_lerobot(dataset, out, progress=not quiet, overwrite=overwrite)
+        info = export_lerobot(dataset, out, not quiet, overwrite, allow_unblurred)
         click.echo(
             f"exported {plural(info['total_episodes'], 'episode')}, "
             f"{plural(info['total_frames'], 'frame')} at "

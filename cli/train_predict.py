@@ -3,13 +3,16 @@ deployed model sees it; future head poses and controller commands to a CSV."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import click
 
 from and_cli.common import COUNT, FiniteRange, overwrite_option, user_errors
 
-MAX_STEP_S = 3600  # predict_csv.MAX_STEP_S (not imported here: it loads torch)
+MAX_STEP_S = 3600  # deploy.inputs.MAX_STEP_S (not imported here: it loads torch)
+MAX_GOAL_M = 1e6  # deploy.inputs' bound of world coordinates (MPS's)
+MAX_THREADS = 1024  # torch CPU threads: more than any machine has cores
 
 
 @click.command("predict")
@@ -42,7 +45,11 @@ MAX_STEP_S = 3600  # predict_csv.MAX_STEP_S (not imported here: it loads torch)
     help="Clips per model call (the recording is replayed; the predictions do not change).",
 )
 @click.option(
-    "--threads", default=0, show_default=True, help="torch CPU threads (0: torch's default)."
+    "--threads",
+    type=click.IntRange(0, MAX_THREADS),
+    default=0,
+    show_default=True,
+    help=f"torch CPU threads (0: torch's default; at most {MAX_THREADS}).",
 )
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors
@@ -55,8 +62,8 @@ def predict(
     from and_dataset.ingest.ingested import read_ingested
     from and_dataset.lookout.deploy.predict_csv import predict_recording
 
-    if batch_size < 1 or threads < 0:
-        raise click.UsageError("--batch must be >= 1 and --threads >= 0")
+    if batch_size < 1:
+        raise click.UsageError("--batch must be >= 1")
     if threads:
         import torch
 
@@ -77,6 +84,9 @@ def _goal(text: str | None):
         xyz = [float(v) for v in text.split(",")]
     except ValueError:
         xyz = []
-    if len(xyz) != 3:
-        raise AndError(f"--goal {text!r}: expected x,y,z in metres")
+    if len(xyz) != 3 or not all(math.isfinite(v) and abs(v) <= MAX_GOAL_M for v in xyz):
+        raise AndError(
+            f"--goal {text!r}: expected x,y,z in metres, finite and within {MAX_GOAL_M:g} m "
+            "of the origin"
+        )
     return xyz

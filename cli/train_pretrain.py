@@ -7,10 +7,14 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import COUNT, NON_NEGATIVE_INT, POSITIVE, user_errors
+from and_cli.common import POSITIVE, FiniteRange, user_errors
 from and_dataset.lookout.train.pipeline import SynthDatasetConfig
 
 _BENCH = SynthDatasetConfig(locations=())
+# The options' ranges (pretrain_backbone.MAXIMA, synthetic_backbone.ARCH_MAXIMA): far
+# beyond the defaults, within a machine's memory.
+FRAMES = click.IntRange(1, 2**20)
+SEED = click.IntRange(0, 2**32 - 1)
 
 
 @click.command("pretrain-backbone")
@@ -22,68 +26,85 @@ _BENCH = SynthDatasetConfig(locations=())
     help="The weights file to write (e.g. backbone.pt).",
 )
 @click.option(
-    "--frames", type=COUNT, default=512, show_default=True, help="Training frames to render."
+    "--frames", type=FRAMES, default=512, show_default=True, help="Training frames to render."
 )
 @click.option(
     "--val-frames",
-    type=COUNT,
+    type=FRAMES,
     default=128,
     show_default=True,
     help="Held-out frames (other streets).",
 )
 @click.option(
     "--frames-per-street",
-    type=COUNT,
+    type=click.IntRange(1, 10**4),
     default=32,
     show_default=True,
     help="Frames from each street, 0.4 s apart.",
 )
-@click.option("--steps", type=COUNT, default=1500, show_default=True, help="Optimiser steps.")
-@click.option("--batch", type=COUNT, default=16, show_default=True, help="Frames per step.")
+@click.option(
+    "--steps",
+    type=click.IntRange(1, 10**8),
+    default=1500,
+    show_default=True,
+    help="Optimiser steps.",
+)
+@click.option(
+    "--batch", type=click.IntRange(1, 4096), default=16, show_default=True, help="Frames per step."
+)
 @click.option(
     "--lr",
-    type=POSITIVE,
+    type=FiniteRange(0, 10, min_open=True),
     default=2e-3,
     show_default=True,
     help="Peak learning rate (5 % warm-up, then cosine).",
 )
 @click.option(
     "--seed",
-    type=NON_NEGATIVE_INT,
+    type=SEED,
     default=0,
     show_default=True,
     help="Streets, initial weights, batches.",
 )
 @click.option(
     "--image-size",
-    type=COUNT,
+    type=click.IntRange(1, 4096),
     default=64,
     show_default=True,
     help="Frame side S (px); must equal the model's model.image_size.",
 )
 @click.option(
     "--feature-size",
-    type=COUNT,
+    type=click.IntRange(1, 1024),
     default=16,
     show_default=True,
     help="Feature grid side g (S / g must be even).",
 )
-@click.option("--dim", type=COUNT, default=32, show_default=True, help="Feature channels.")
+@click.option(
+    "--dim", type=click.IntRange(1, 4096), default=32, show_default=True, help="Feature channels."
+)
 @click.option(
     "--focal",
     type=POSITIVE,
     help="Pinhole focal (px at --image-size) of the rendered frames; match the dataset's "
-    f"camera [default: the synthetic benchmark's, {_BENCH.focal_px * 64 / _BENCH.frame_px:g} "
-    "px at 64].",
+    f"camera, within image size/1000..image size*1000 [default: the synthetic benchmark's, "
+    f"{_BENCH.focal_px * 64 / _BENCH.frame_px:g} px at 64].",
 )
 @click.option(
     "--layouts",
     default="straight",
     show_default=True,
     help="Street layouts to render, comma-separated, street by street in turn (straight, "
-    "junctions): the variety of places the backbone sees, as DINOv2 saw many.",
+    "junctions, corners: synthetic.scene.LAYOUTS): the variety of places the backbone sees, "
+    "as DINOv2 saw many.",
 )
-@click.option("--threads", type=COUNT, default=1, show_default=True, help="torch CPU threads.")
+@click.option(
+    "--threads",
+    type=click.IntRange(1, 1024),
+    default=1,
+    show_default=True,
+    help="torch CPU threads (at most 1024).",
+)
 @click.option("--overwrite", is_flag=True, help="Replace an earlier weights file of this command.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors
@@ -133,6 +154,7 @@ def pretrain_backbone(
             threads=threads,
             layouts=tuple(x.strip() for x in layouts.split(",") if x.strip()),
         )
+        pb.check_sizes(arch, cfg)
     except ValueError as exc:
         raise InputError(f"pretrain-backbone: {exc}") from exc
     weights, summary = pb.pretrain(arch, cfg, progress=not quiet)

@@ -34,14 +34,15 @@ def _kind(source: Path) -> str:
     help="The .rrd file to write (open it with `rerun OUT.rrd`).",
 )
 @click.option("--clips", "limit", default=20, type=click.IntRange(min=1),
-              help="Clips to show from a dataset or evaluation (the first ones).")  # fmt: skip
+              help="Clips to show from a dataset (the first ones) or an evaluation (the "
+                   "first of the split it evaluated).")  # fmt: skip
 @click.option("--clip", "clip_ids", multiple=True, help="Show this clip id (repeatable).")
 @click.option(
     "--dataset",
     type=click.Path(path_type=Path, exists=True, file_okay=False),
     help="The dataset of an evaluation; by default the one its results.json names.",
 )
-@overwrite_option("Replace an existing .rrd file (only a Rerun recording is replaced).")
+@overwrite_option("Replace an .rrd file that an earlier and-build viz wrote (nothing else).")
 @quiet_option()
 @user_errors
 def viz(source, out, limit, clip_ids, dataset, overwrite, quiet):
@@ -52,16 +53,16 @@ def viz(source, out, limit, clip_ids, dataset, overwrite, quiet):
     if kind == "ingested":
         counts = rerun_view.view_ingested(source, out, overwrite=overwrite)
     else:
-        preds = None
+        preds, split = None, None
         if kind == "eval":
-            named, preds = rerun_view.read_predictions(source)
+            named, split, preds = rerun_view.read_predictions(source)
             dataset = dataset or (Path(named) if named else None)
             if dataset is None:
                 raise InputError("results.json names no dataset; give --dataset", source)
         else:
             dataset = source
         counts = rerun_view.view_clips(
-            dataset, out, list(clip_ids) or None, limit, preds, overwrite=overwrite
+            dataset, out, list(clip_ids) or None, limit, preds, overwrite=overwrite, split=split
         )
     shown = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in counts.items())
     click.echo(f"wrote {out} ({shown}); open it with: rerun {out}")

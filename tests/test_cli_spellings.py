@@ -141,8 +141,10 @@ def test_messages_count_in_words(synthetic_dataset, train_dataset, tmp_path):
     """One session is "1 session"; a frozen backbone without a cache says so plainly."""
     out = tmp_path / "release"
     r = CliRunner().invoke(
-        and_build, ["export", str(synthetic_dataset), "--format", "lookout-release", "-o", str(out)]
-    )
+        and_build,
+        ["export", str(synthetic_dataset), "--format", "lookout-release", "-o", str(out),
+         "--allow-unblurred"],
+    )  # fmt: skip
     assert r.exit_code == 0, r.output
     assert "exported 1 session, " in r.output and "sessions" not in r.output
     r = CliRunner().invoke(and_build, ["export", str(synthetic_dataset), "-o", str(tmp_path / "x")])

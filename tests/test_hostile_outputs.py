@@ -493,10 +493,10 @@ def test_ingest_write_probe_and_rerun_temp_go_through_no_link(tmp_path):
     r = build("ingest", "--folder", rec.path, "--name", "walk", "--out", work, "--quiet")
     assert r.exit_code == 0, r.output
     out = tmp_path / "view.rrd"
-    (tmp_path / ".view.rrd.partial").symlink_to(victim)
+    (tmp_path / ".view.rrd.tmp").symlink_to(victim)
     before = tree(tmp_path, skip=work)
     r = build("viz", work / "walk", "--rerun", out, "--quiet")
-    one_error(r, ".view.rrd.partial", "is a symlink or not a regular file", "not followed")
+    one_error(r, ".view.rrd.tmp", "is a symlink or not a regular file", "not followed")
     assert tree(tmp_path, skip=work) == before and not out.exists()
 
 

@@ -39,8 +39,10 @@ def paper_clips(synthetic_dataset, tmp_path_factory) -> Path:
 def exported(paper_clips, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("lerobot") / "lr"
     res = CliRunner().invoke(
-        main, ["export", str(paper_clips), "--format", "lerobot", "--out", str(out), "--quiet"]
-    )
+        main,
+        ["export", str(paper_clips), "--format", "lerobot", "--out", str(out), "--quiet",
+         "--allow-unblurred"],
+    )  # fmt: skip
     assert res.exit_code == 0, res.output
     return out
 
@@ -196,7 +198,7 @@ def test_export_refuses(exported, paper_clips, tmp_path):
     assert res.exit_code == 1 and "is not a LeRobot export" in res.output
     assert (other / "mine.txt").read_text() == "keep"
     rerun = ["export", str(paper_clips), "--format", "lerobot", "--out", str(exported)]
-    rerun += ["--overwrite", "--quiet"]
+    rerun += ["--overwrite", "--quiet", "--allow-unblurred"]
     assert_overwrite_keeps_users_files(lambda: runner.invoke(main, rerun), exported, LEROBOT)
 
 

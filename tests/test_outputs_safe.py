@@ -279,7 +279,7 @@ def test_export(site):
     assert (site / "mine" / "sentinel.txt").is_file()
     # one export format replaces another: the old one's marker lists its files
     code, output = invoke("export", ds, "--format", "vint", "--quiet", "--out", site / "exp",
-                          "--overwrite")  # fmt: skip
+                          "--overwrite", "--allow-unblurred")  # fmt: skip
     assert code == 0 and not list((site / "exp").glob("*.parquet")), output
     # an export whose marker lists none (an older toolkit's) is left to its user
     marker = json.loads((site / "exp" / "export.json").read_text())

@@ -71,6 +71,7 @@ def test_release_round_trip_gives_the_same_clips(built):
     tmp, segment = built
     rel = tmp / "release"
     args = ["export", str(tmp / "ds"), "--format", "lookout-release", "--out", str(rel)]
+    args.append("--allow-unblurred")  # the walk was segmented with --allow-unblurred
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output + r.stderr
     rerun = [*args, "--overwrite", "--quiet"]
@@ -85,16 +86,18 @@ def test_release_round_trip_gives_the_same_clips(built):
     )  # fmt: skip
     assert r.exit_code == 0, r.output + r.stderr
     assert "imported  plaza_walk (plaza)" in r.output
-    # No --allow-unblurred: the frames carry the release's upstream blur record.
-    r = CliRunner().invoke(
-        main, ["segment", str(tmp / "work2"), "--out", str(tmp / "ds2"), *segment, "--quiet"]
-    )
+    # The walk was never blurred: the export listed its frames as unblurred, so the import
+    # does not log them as blurred upstream and segment asks for --allow-unblurred again.
+    seg2 = ["segment", str(tmp / "work2"), "--out", str(tmp / "ds2"), *segment, "--quiet"]
+    r = CliRunner().invoke(main, seg2)
+    assert r.exit_code == 1 and "frames lack blur records" in r.output + r.stderr
+    assert not (tmp / "ds2").exists()
+    r = CliRunner().invoke(main, [*seg2, "--allow-unblurred"])
     assert r.exit_code == 0, r.output + r.stderr
     a, b = AndDataset(tmp / "ds"), AndDataset(tmp / "ds2")
-    assert b.info["privacy"]["unblurred_frames"] == 0
     n = len(_frames(b))
-    assert b.info["privacy"]["blurred_frames"] == {"upstream:lookout-release": n}
-    assert b.info["privacy"]["models"] == {"upstream:lookout-release": n}
+    assert b.info["privacy"]["unblurred_frames"] == n == a.info["privacy"]["unblurred_frames"]
+    assert not b.info["privacy"]["blurred_frames"]
     ca, cb = _clips(a), _clips(b)
     assert sorted(ca) == sorted(cb) and len(ca) > 5
     pose_err = max(np.abs(ca[k][0] - cb[k][0]).max() for k in ca)
@@ -114,10 +117,9 @@ def test_release_round_trip_gives_the_same_clips(built):
     assert all(np.array_equal(fa[k][2], fb[k][2]) for k in fa)
     assert all((fa[k][2] > 0).mean() > 0.5 for k in fa)
     assert a.info["clip"] == b.info["clip"]
-    # The loader reads the imported frames without allow_unblurred.
     from and_dataset.loader import ClipDataset
 
-    loaded = ClipDataset(tmp / "ds2")
+    loaded = ClipDataset(tmp / "ds2", allow_unblurred=True)
     assert len(loaded) == len(cb) and loaded[0]["images"].shape[0] == b.past
     assert b.recordings["plaza_walk"]["location"] == "plaza"
 
@@ -125,7 +127,7 @@ def test_release_round_trip_gives_the_same_clips(built):
 def test_vint_export_reads_back_with_pickle_and_pil(built):
     tmp, _ = built
     out = tmp / "vint"
-    args = ["export", str(tmp / "ds"), "--format", "vint", "--out", str(out)]
+    args = ["export", str(tmp / "ds"), "--format", "vint", "--out", str(out), "--allow-unblurred"]
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output + r.stderr
     rerun = [*args, "--overwrite", "--quiet"]

@@ -60,7 +60,11 @@ def test_http_root_reads_the_same_clips_and_samples(served, synthetic_dataset, t
 @pytest.fixture()
 def long_shard(synthetic_dataset, tmp_path):
     """A copy of the dataset whose first frames shard has its frames 12 times over
-    (the same schema and metadata; the clips' rows still point at the first copy)."""
+    (the same schema and metadata, its size and sha256 listed in meta/shards.json; the
+    clips' rows still point at the first copy)."""
+    import hashlib
+    import json
+
     from and_dataset.storage.http_serve import serve_folder
 
     ds = tmp_path / "long" / "ds"
@@ -68,6 +72,12 @@ def long_shard(synthetic_dataset, tmp_path):
     shard = ds / "shards" / "00000.frames.parquet"
     table = pq.read_table(shard)
     pq.write_table(pa.concat_tables([table] * 12), shard, row_group_size=8, compression="zstd")
+    listed = json.loads((ds / "meta" / "shards.json").read_text())
+    for e in listed:
+        if e["file"] == "shards/00000.frames.parquet":
+            e["bytes"] = shard.stat().st_size
+            e["sha256"] = hashlib.sha256(shard.read_bytes()).hexdigest()
+    (ds / "meta" / "shards.json").write_text(json.dumps(listed))
     with serve_folder(ds.parent, max_requests=3000) as (url, traffic):
         yield f"{url}/ds", traffic, shard
 

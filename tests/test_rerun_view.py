@@ -169,7 +169,7 @@ def test_viz_refuses(synthetic_dataset, tmp_path):
     notes = tmp_path / "notes.rrd"
     notes.write_text("mine")
     res = runner.invoke(main, ["viz", str(synthetic_dataset), "--rerun", str(notes), "--overwrite"])
-    assert res.exit_code == 1 and "is not a Rerun recording; not replaced" in res.output
+    assert res.exit_code == 1 and "exists and was not written by this command" in res.output
     assert notes.read_text() == "mine"
     res = runner.invoke(main, ["viz", str(tmp_path), "--rerun", str(tmp_path / "x.rrd")])
     assert (
@@ -180,4 +180,4 @@ def test_viz_refuses(synthetic_dataset, tmp_path):
         ["viz", str(synthetic_dataset), "--rerun", str(tmp_path / "y.rrd"), "--clip", "nope/1"],
     )
     assert res.exit_code == 1 and "no clip nope/1 in the dataset" in res.output
-    assert not (tmp_path / "y.rrd").exists() and not (tmp_path / ".y.rrd.partial").exists()
+    assert not (tmp_path / "y.rrd").exists() and not (tmp_path / ".y.rrd.tmp").exists()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from and_dataset.blur.recording import BlurConfig
 from and_dataset.core.atomic import BLURRED_IMAGES, IMAGE_EXTENSIONS, building, check_output
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.file_outputs import check_file_output, writing_file
+from and_dataset.core.safe_files import open_temp
 
 MARKER = ".and-blur.json"  # marks a folder of blurred images this command wrote
 
@@ -91,7 +93,11 @@ def _blur_pairs(
     results: dict[int, ImageBlurResult] = {}
     for outcomes, _ in engine.run(batches, cfg.style, cfg.jpeg_quality):
         for o in outcomes:
-            if o.tmp is not None:
-                os.replace(o.tmp, o.out_path if into is None else into)
+            if o.tmp is not None and into is None:
+                os.replace(o.tmp, o.out_path)
+            elif o.tmp is not None:  # into the file writing_file made (it checks it is still that)
+                with open(o.tmp, "rb") as src, open_temp(into) as dst:
+                    shutil.copyfileobj(src, dst)
+                os.unlink(o.tmp)
             results[o.key] = ImageBlurResult(Path(o.path), Path(o.out_path), o.boxes)
     return [results[i] for i in range(len(jobs))]

@@ -21,9 +21,7 @@ unblurred.
 from __future__ import annotations
 
 import json
-from collections import Counter
 from dataclasses import dataclass, field
-from operator import itemgetter
 from pathlib import Path
 
 import cv2
@@ -33,10 +31,12 @@ from tqdm import tqdm
 from and_dataset.blur.anonymize import anonymize
 from and_dataset.blur.egoblur_gen2 import camera_thresholds, keep_above
 from and_dataset.blur.recording import BlurConfig
+from and_dataset.blur.vrs_records import check_all_copied
 from and_dataset.blur.vrs_video import VideoConfig, VideoStream, unsupported
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.file_outputs import check_file_output, writing_file
 from and_dataset.core.native_log import capture_native_stderr
+from and_dataset.core.safe_files import held_name, open_temp
 from and_dataset.geometry.camera import turn_image, upright_turn
 
 RGB_TYPE = 214  # camera-rgb
@@ -180,10 +180,13 @@ def blur_vrs(
         raise OutputError("output folder does not exist", output.parent)
     report = VrsBlurReport(source, output, detector=detector.describe())
     records: list[dict] = []
-    with writing_file(output, overwrite, [source], option="OUTPUT") as partial:
+    with (
+        writing_file(output, overwrite, [source], option="OUTPUT") as partial,
+        open_temp(partial) as held,
+    ):
         _blur_to(
             source,
-            partial,
+            held_name(held, partial),
             output,
             report,
             records,
@@ -209,7 +212,8 @@ def blur_vrs(
         if any(s.image_format == "video" for s in report.streams.values()):
             header["video"] = video.to_dict()
         with writing_file(Path(log), overwrite, [source, output], option="--log") as tmp:
-            tmp.write_text("".join(json.dumps(r) + "\n" for r in [header, *records]))
+            with open_temp(tmp, "w", encoding="utf-8") as fh:
+                fh.write("".join(json.dumps(r) + "\n" for r in [header, *records]))
     return report
 
 
@@ -263,24 +267,7 @@ def _blur_to(
         status = filt.close_file()
     if status != 0:
         raise OutputError(f"writing the output VRS failed (code {status})", output)
-    _check_all_copied(vrsbindings, source, partial)
-
-
-def _check_all_copied(vrsbindings, source: Path, partial: Path) -> None:
-    """Refuse a copy short of records of ``source``: pyvrs's filter drops unreadable ones."""
-    with capture_native_stderr():  # the files' indexes only: no record is read
-        src, out = [vrsbindings.Reader(str(p)).get_all_records_info() for p in (source, partial)]
-    key = itemgetter("stream_id", "record_type", "record_timestamp")
-    missing = Counter(map(key, src)) - Counter(map(key, out))
-    if missing:
-        first = next(r for r in src if key(r) in missing)
-        raise InputError(
-            f"{missing.total()} record(s) of stream(s) {', '.join(sorted({k[0] for k in missing}))}"
-            f" cannot be read, the file is damaged (first: record #{first['record_index']}, "
-            f"stream {first['stream_id']} {first['record_type']} at "
-            f"{first['record_timestamp']:.6f} s); nothing was written",
-            source,
-        )
+    check_all_copied(vrsbindings, source, partial)
 
 
 def _filter(

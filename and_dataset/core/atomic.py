@@ -18,13 +18,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from and_dataset.core.errors import OutputError
-from and_dataset.core.locks import hold
+from and_dataset.core.locks import hold, refuse_held_locks
 from and_dataset.core.replaced import (
     BUILDING_IN_PLACE,
     PARTIAL_MARK,
     aside_path,
+    clear_partial,
     clear_stopped_build,
     finish_build,
+    remove_aside,
     remove_marked,
     restore_aside,
 )
@@ -257,6 +259,9 @@ def check_output(
             f"out of the folder or choose another {option}",
             out,
         )
+    own = kind.files(out) if callable(kind.files) else kind.files  # not None: foreign_file
+    locks = (p for g in own if g.endswith(".lock") for p in out.glob(g))
+    refuse_held_locks(locks, out, option)  # a cache-features building in a dataset
 
 
 def _only_own(folder: Path, kind: OutputKind) -> bool:
@@ -303,23 +308,6 @@ def mark_container(folder: Path, kind: OutputKind) -> None:
         raise OutputError(f"output folder is not writable ({exc.strerror})", folder) from exc
 
 
-def _clear_partial(tmp: Path, final: Path, kind: OutputKind) -> None:
-    """Remove ``tmp`` if it is a build of ours a killed run left (marked, or complete);
-    anything else at that name is refused and left alone."""
-    if not tmp.exists() and not tmp.is_symlink():
-        return
-    ours = tmp.is_dir() and not tmp.is_symlink()
-    if ours and not (tmp / PARTIAL_MARK).is_file() and not kind.owns(tmp):
-        ours = False
-    if not ours:
-        raise OutputError(
-            f"{tmp.name} beside it is not a build folder of this toolkit; not removed: "
-            "delete it or choose another output",
-            final,
-        )
-    remove_marked(tmp, PARTIAL_MARK)
-
-
 @contextlib.contextmanager
 def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator[Path]:
     """Yield an empty ``.<name>.partial`` folder beside ``final``; on success it takes the
@@ -333,8 +321,9 @@ def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
         tmp = final.parent / f".{final.name}.partial"
         try:
             final.parent.mkdir(parents=True, exist_ok=True)
-            _clear_partial(tmp, final, kind)
+            clear_partial(tmp, final, kind)
             tmp.mkdir()
+            ino = os.lstat(tmp).st_ino
             (tmp / PARTIAL_MARK).write_text(json.dumps({"pid": os.getpid()}) + "\n")
         except OSError as exc:  # a full disk, say: the folder just made is not left behind
             if tmp.is_dir() and not tmp.is_symlink() and set(os.listdir(tmp)) <= {PARTIAL_MARK}:
@@ -344,7 +333,7 @@ def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
         try:
             yield tmp
             check_output(final, kind, overwrite)  # nothing else appeared there meanwhile
-            finish_build(tmp)
+            finish_build(tmp, ino)
             old = aside_path(final)
             if final.is_dir() and not any(final.iterdir()):
                 final.rmdir()  # empty: nothing to keep
@@ -354,7 +343,7 @@ def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
             os.rename(tmp, final)
             sync_dir(final.parent)
             if moved:
-                remove_marked(old)
+                remove_aside(old)
         except OSError as exc:  # named by the output, not by the temporary folder
             remove_marked(tmp, PARTIAL_MARK)
             raise OutputError(f"cannot write the output ({exc.strerror or exc})", final) from exc
@@ -391,12 +380,13 @@ def _in_place_build(final: Path) -> Iterator[Path]:
             os.rename(final, old)  # old is free: check_output refuses anything there
             existed, moved = False, True
         final.mkdir(parents=True, exist_ok=True)
+        ino = os.lstat(final).st_ino
         (final / PARTIAL_MARK).touch()  # a crash before the end leaves it known as ours
     except OSError as exc:
         raise OutputError(f"output folder is not writable ({exc.strerror})", final) from exc
     try:
         yield final
-        finish_build(final)
+        finish_build(final, ino)
     except BaseException:
         remove_marked(final, PARTIAL_MARK)
         if moved:
@@ -405,4 +395,4 @@ def _in_place_build(final: Path) -> Iterator[Path]:
             final.mkdir()
         raise
     if moved:
-        remove_marked(old)
+        remove_aside(old)

@@ -10,7 +10,12 @@ raised, as it would be without an executor.
 
 from __future__ import annotations
 
+import logging
+import os
+import re
+import socket
 import sys
+import threading
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -19,6 +24,7 @@ from typing import Any, Protocol
 from and_dataset.core.errors import AndError, InputError
 
 RAY_MISSING = "--executor ray needs Ray: pip install 'and-toolkit[ray]' (ray>=2.9)"
+RAY_CONNECT_TIMEOUT_S = 60.0  # a cluster that does not answer fails after this long
 
 
 @dataclass(frozen=True)
@@ -176,11 +182,74 @@ def import_ray():
     return ray
 
 
+def connect_timeout_s() -> float:
+    """Seconds ``--ray-address`` waits for the cluster (``$AND_RAY_CONNECT_TIMEOUT_S``,
+    default 60)."""
+    text = os.environ.get("AND_RAY_CONNECT_TIMEOUT_S", "")
+    try:
+        value = float(text) if text else RAY_CONNECT_TIMEOUT_S
+    except ValueError:
+        value = -1.0
+    if not 0 < value < float("inf"):
+        raise InputError(
+            f"AND_RAY_CONNECT_TIMEOUT_S must be a positive number of seconds, got {text!r}"
+        )
+    return value
+
+
+def _not_main_thread_warning(record: logging.LogRecord) -> bool:
+    """False for Ray's warning that a connection made off the main thread sets no SIGTERM
+    handler (this toolkit's own handles SIGTERM)."""
+    return "SIGTERM handler is not set" not in record.getMessage()
+
+
+_ADDRESS = re.compile(r"(?:ray://)?(\[[0-9a-fA-F:.]+\]|[^:/\[\]]+):(\d{1,5})")
+
+
+def probe(address: str, seconds: float) -> None:
+    """A ``host:port`` (or ``ray://host:port``) address that takes no TCP connection
+    within ``seconds`` is refused in one line (``auto`` and other forms go to Ray as given)."""
+    found = _ADDRESS.fullmatch(address.strip())
+    if found is None:
+        return
+    host, port = found.group(1).strip("[]"), int(found.group(2))
+    try:
+        socket.create_connection((host, port), timeout=seconds).close()
+    except TimeoutError as exc:
+        why = f"no answer within {seconds:g} s ($AND_RAY_CONNECT_TIMEOUT_S)"
+        raise InputError(f"cannot connect to Ray at {address}: {why}") from exc
+    except OSError as exc:
+        why = exc.strerror or str(exc) or type(exc).__name__
+        raise InputError(f"cannot connect to Ray at {address}: {why}") from exc
+
+
+def within(fn: Callable[[], Any], seconds: float, failed: str) -> Any:
+    """``fn()`` run on a daemon thread; still running after ``seconds``, it is left
+    behind and ``failed`` is raised (with the wait) as a one-line error."""
+    box: dict = {}
+
+    def run() -> None:
+        try:
+            box["value"] = fn()
+        except BaseException as exc:  # handed to the caller
+            box["error"] = exc
+
+    thread = threading.Thread(target=run, name="and-ray-connect", daemon=True)
+    thread.start()
+    thread.join(seconds)
+    if thread.is_alive():
+        raise InputError(f"{failed}: no answer within {seconds:g} s ($AND_RAY_CONNECT_TIMEOUT_S)")
+    if "error" in box:
+        raise box["error"]
+    return box.get("value")
+
+
 class RayExecutor:
     """Each item as a Ray task of one CPU, on a cluster (``address``) or a local instance.
 
     A local instance this executor starts is shut down on exit; one already running in
-    this process (``ray.init`` called before) is used and left running.
+    this process (``ray.init`` called before) is used and left running. A cluster that
+    takes no connection within ``$AND_RAY_CONNECT_TIMEOUT_S`` (60 s) fails in one line.
     """
 
     name = "ray"
@@ -195,14 +264,25 @@ class RayExecutor:
     def __enter__(self) -> RayExecutor:
         ray = self._ray = import_ray()
         if not ray.is_initialized():
+            init = lambda: ray.init(  # noqa: E731
+                address=self.address,
+                num_cpus=self.num_cpus if self.address is None else None,
+                include_dashboard=False,
+                configure_logging=False,
+                log_to_driver=True,
+            )
             try:
-                ray.init(
-                    address=self.address,
-                    num_cpus=self.num_cpus if self.address is None else None,
-                    include_dashboard=False,
-                    configure_logging=False,
-                    log_to_driver=True,
-                )
+                if self.address is None:
+                    init()
+                else:  # Ray retries an unreachable cluster without end
+                    wait = connect_timeout_s()
+                    probe(self.address, wait)
+                    log = logging.getLogger("ray._private.worker")
+                    log.addFilter(_not_main_thread_warning)  # the connection's own thread
+                    try:
+                        within(init, wait, f"cannot connect to Ray at {self.address}")
+                    finally:
+                        log.removeFilter(_not_main_thread_warning)
             except ConnectionError as exc:
                 where = self.address or "a local Ray instance"
                 raise InputError(f"cannot connect to Ray at {where} ({exc})") from exc

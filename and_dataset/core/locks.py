@@ -17,17 +17,20 @@ import os
 import socket
 import stat
 import sys
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from and_dataset.core.errors import OutputError
 
 
 def lock_path(folder: Path | str) -> Path:
-    """Where the lock of ``folder`` lives: ``.<name>.lock`` in its parent."""
-    folder = Path(os.path.abspath(Path(folder).expanduser()))
-    return folder.parent / f".{folder.name}.lock"
+    """Where the lock of ``folder`` lives: ``.<name>.lock`` in its parent, the parent taken
+    as the kernel finds it (links and ``..`` resolved, as the writes beside it resolve
+    them), so every spelling of one output shares one lock."""
+    folder = Path(folder).expanduser()
+    return Path(os.path.realpath(folder.parent)) / f".{folder.name}.lock"
 
 
 HOLDER_WAIT_S = 0.5  # a holder writes who it is right after it takes the lock
@@ -64,13 +67,21 @@ def _command() -> str:
 @contextlib.contextmanager
 def hold(folder: Path | str, option: str = "--out") -> Iterator[Path]:
     """Hold the lock of ``folder`` while the block runs; ``OutputError`` naming the holder
-    when another process holds it. Re-entrant within one process (``run`` locks what its
-    stages lock again). Missing folders above ``folder`` are made, and removed again on
-    exit while they are empty (a start that wrote nothing leaves nothing)."""
+    when another process holds it. Re-entrant within one thread (``run`` locks what its
+    stages lock again); another thread refuses, as another process would. Missing folders
+    above ``folder`` are made, and removed again on exit while they are empty (a start
+    that wrote nothing leaves nothing)."""
     path = lock_path(folder)
-    if path in _HELD:
+    owner = _HELD.get(path)
+    if owner == threading.get_ident():
         yield path
         return
+    if owner is not None:
+        raise OutputError(
+            f"another thread of this process is writing this {option} now; one writer at a "
+            f"time (its lock: {path})",
+            folder,
+        )
     made: list[Path] = []
     try:
         try:
@@ -82,16 +93,36 @@ def hold(folder: Path | str, option: str = "--out") -> Iterator[Path]:
     except BaseException:
         _remove_empty(made)
         raise
-    _HELD.add(path)
+    _HELD[path] = threading.get_ident()
     try:
         yield path
     finally:
-        _HELD.discard(path)
+        del _HELD[path]
         with contextlib.suppress(OSError):
             path.unlink()  # before the unlock: a newcomer finds no file or its own
         fcntl.flock(fd, fcntl.LOCK_UN)
         os.close(fd)
         _remove_empty(made)
+
+
+def refuse_held_locks(locks: Iterable[Path], folder, option: str) -> None:
+    """Refuse to replace ``folder`` while a command holds one of the ``locks`` inside it
+    (a cache-features building in a dataset): its output would go with the old folder."""
+    for path in locks:
+        try:
+            fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+        except OSError:
+            continue  # gone meanwhile, or not a lock file: the kind's own check names it
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise OutputError(
+                f"{_holder(path)} is writing inside it now ({path.relative_to(folder)}); "
+                f"wait for it to finish or stop it before replacing this {option}",
+                folder,
+            ) from None
+        finally:
+            os.close(fd)
 
 
 def _make_parents(parent: Path, folder, option: str) -> list[Path]:
@@ -129,7 +160,7 @@ def _remove_empty(made: list[Path]) -> None:
             return  # not empty (an output in it) or gone: the ones above stay too
 
 
-_HELD: set[Path] = set()
+_HELD: dict[Path, int] = {}  # the locks this process holds, by the thread holding each
 
 
 def open_lock_file(path: Path, folder, option: str) -> int:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import stat
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -22,33 +24,68 @@ PARTIAL_MARK = ".and-partial"  # inside a build folder while it is being built
 DELETING_MARK = ".and-deleting"  # inside an old output of ours while it is being deleted
 
 
-def remove_marked(folder: Path, mark: str = DELETING_MARK) -> None:
+def remove_marked(folder: Path, mark: str = DELETING_MARK) -> OSError | None:
     """Delete ``folder`` (ours) with ``mark`` in it first and removed last: a crash part-way
     leaves the mark among what is left, so it is still recognised (``is_marked``). The mark
-    is an empty file: it needs no space on a full disk."""
+    is an empty file: it needs no space on a full disk. Returns the first error of a
+    deletion that left something behind (the mark stays then), else None."""
     folder = Path(folder)
     if folder.is_symlink() or not folder.is_dir():
-        return
+        return None
     keep = folder / mark
     with contextlib.suppress(OSError):
         keep.touch()
+    errors: list[OSError] = []
     for child in folder.iterdir():
         if child.name == mark:
             continue
-        if child.is_dir() and not child.is_symlink():
-            shutil.rmtree(child, ignore_errors=True)
-        else:
-            with contextlib.suppress(OSError):
+        try:
+            if child.is_dir() and not child.is_symlink():
+                _rmtree(child, errors)
+            else:
                 child.unlink()
+        except OSError as exc:
+            errors.append(exc)
+    if errors:
+        return errors[0]  # not all of it went: the mark stays, so it is never taken for whole
     with contextlib.suppress(OSError):
         keep.unlink()
-    with contextlib.suppress(OSError):
+    try:
         folder.rmdir()
+    except OSError as exc:
+        return exc
+    return None
 
 
-def finish_build(folder: Path) -> None:
-    """Mark a build folder complete: every file of it on disk first, then its
-    ``PARTIAL_MARK`` removed, and that removal on disk too."""
+def _rmtree(folder: Path, errors: list[OSError]) -> None:
+    if sys.version_info >= (3, 12):
+        shutil.rmtree(folder, onexc=lambda _f, _p, exc: errors.append(exc))
+    else:
+        shutil.rmtree(folder, onerror=lambda _f, _p, info: errors.append(info[1]))
+
+
+def remove_aside(old: Path) -> None:
+    """Delete an earlier output set aside once its replacement is in place; one that
+    cannot be deleted whole is left, marked, with a warning line naming it."""
+    failed = remove_marked(old)
+    if failed is not None:
+        why = failed.strerror or str(failed)
+        sys.stderr.write(
+            f"warning: {old}: the earlier output set aside could not be deleted ({why}); "
+            "delete it yourself\n"
+        )
+
+
+def finish_build(folder: Path, ino: int) -> None:
+    """Mark a build folder complete: still the folder (inode ``ino``) this command made,
+    every file of it on disk, then its ``PARTIAL_MARK`` removed, and that removal on disk."""
+    st = os.lstat(folder)
+    if not stat.S_ISDIR(st.st_mode) or st.st_ino != ino:
+        raise OutputError(
+            "was replaced by a link or another folder while this command built it; not "
+            "used: nothing else may write beside the output meanwhile",
+            folder,
+        )
     sync_tree(folder)
     (folder / PARTIAL_MARK).unlink()
     sync_dir(folder)
@@ -106,15 +143,36 @@ def restore_aside(final: Path, kind) -> None:  # kind: a core.atomic.OutputKind
 def _finish_aside(final: Path, old: Path, kind) -> None:
     if not old.is_dir() or old.is_symlink():
         return  # the process that held the lock finished it
-    if is_marked(old):
-        remove_marked(old)  # its deletion was under way: never put back half of it
+    if is_marked(old) or (final.exists() and kind.owns(final)):
+        failed = remove_marked(old)  # a deletion under way: never put back half of it
+        if failed is not None:
+            raise OutputError(
+                f"{old.name} beside it, an earlier output of this command, cannot be deleted "
+                f"({failed.strerror or failed}); delete it yourself",
+                final,
+            )
     elif not final.exists():
         os.rename(old, final)
-    elif kind.owns(final):
-        remove_marked(old)
     else:
         raise OutputError(
             f"an interrupted replacement left the earlier output at {old.name} beside an "
             "incomplete new one; delete the one you do not want",
             final,
         )
+
+
+def clear_partial(tmp: Path, final: Path, kind) -> None:  # kind: a core.atomic.OutputKind
+    """Remove ``tmp`` if it is a build of ours a killed run left (marked, or complete);
+    anything else at that name is refused and left alone."""
+    if not tmp.exists() and not tmp.is_symlink():
+        return
+    ours = tmp.is_dir() and not tmp.is_symlink()
+    if ours and not (tmp / PARTIAL_MARK).is_file() and not kind.owns(tmp):
+        ours = False
+    if not ours:
+        raise OutputError(
+            f"{tmp.name} beside it is not a build folder of this toolkit; not removed: "
+            "delete it or choose another output",
+            final,
+        )
+    remove_marked(tmp, PARTIAL_MARK)

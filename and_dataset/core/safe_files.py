@@ -81,12 +81,47 @@ def temp_path(final: Path, what: str = "a temporary file") -> Iterator[Path]:
     os.close(fd)
     try:
         yield tmp
+        if not _still(tmp, ino):
+            raise OutputError(
+                "was replaced by a link or another file while this command wrote it; not "
+                "used: nothing else may write beside the output meanwhile",
+                tmp,
+            )
         sync_file(tmp)
         os.replace(tmp, final)
         sync_dir(final.parent)
     except BaseException:
         _discard(tmp, ino)
         raise
+
+
+def _still(path: Path, ino: int) -> bool:
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return False
+    return stat.S_ISREG(st.st_mode) and st.st_ino == ino
+
+
+def held_name(held, path: Path) -> Path:
+    """A name for a library that opens files by name, for ``path`` already open as
+    ``held``: on Linux the descriptor itself (``/proc/self/fd/N``), so a link planted at
+    ``path`` meanwhile is never written through; elsewhere ``path`` (``temp_path`` then
+    refuses a file swapped at that name when the block ends)."""
+    proc = Path(f"/proc/self/fd/{held.fileno()}")
+    return proc if proc.exists() else path
+
+
+def open_temp(tmp: Path, mode: str = "wb", **kwargs):
+    """The temporary file of ``temp_path`` opened again to write (truncated), never
+    through a link planted at its name meanwhile (refused by name)."""
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_TRUNC | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise refuse_link(Path(tmp), "a temporary file") from None
+        raise
+    return os.fdopen(fd, mode, **kwargs)
 
 
 @contextlib.contextmanager

@@ -23,6 +23,7 @@ from and_dataset.sources.mps import MAX_GRAVITY, MAX_WORLD_M  # the bounds MPS i
 FORMAT = "and-ingested"
 FORMAT_VERSION = "1.0"
 MANIFEST = "manifest.json"
+FOCAL_RANGE = 1000.0  # camera.json focal lengths within side/1000..side*1000 (shards.validate's)
 
 
 def is_complete(folder: Path) -> bool:
@@ -278,6 +279,36 @@ def _check_camera(camera: dict, path: Path) -> None:
             bad.append(k)
     if bad:
         raise InputError(f"damaged: {', '.join(bad)} missing or not numbers of their shape", path)
+    _check_pinhole(camera, path)
+
+
+def _check_pinhole(camera: dict, path: Path) -> None:
+    """fx/fy/cx/cy and K are the pinhole of a width x height frame: the rule
+    ``and-build validate`` applies to the frames a dataset stores (focal lengths within
+    side / FOCAL_RANGE .. side * FOCAL_RANGE, principal point inside, no skew)."""
+    w, h = camera["width"], camera["height"]
+    side = max(w, h)
+    K = np.asarray(camera["K"], dtype=np.float64)
+    given = (camera["fx"], camera["fy"], camera["cx"], camera["cy"])
+    for name, (fx, fy, cx, cy) in (
+        ("fx, fy, cx, cy", given),
+        ("K", (K[0, 0], K[1, 1], K[0, 2], K[1, 2])),
+    ):
+        ok = (
+            side / FOCAL_RANGE <= min(fx, fy)
+            and max(fx, fy) <= side * FOCAL_RANGE
+            and -0.5 <= cx <= w - 0.5
+            and -0.5 <= cy <= h - 0.5
+        )
+        if name == "K":
+            ok = ok and max(abs(K[0, 1]), abs(K[1, 0])) < 1e-9 and list(K[2]) == [0.0, 0.0, 1.0]
+        if not ok:
+            raise InputError(
+                f"{name} (fx {fx:g}, fy {fy:g}, cx {cx:g}, cy {cy:g}) is not the pinhole of a "
+                f"{w}x{h} frame (focal lengths within side/{FOCAL_RANGE:g}..side*"
+                f"{FOCAL_RANGE:g}, no skew, principal point inside the frame)",
+                path,
+            )
 
 
 def _finite(v: int | float) -> bool:

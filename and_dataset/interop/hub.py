@@ -29,6 +29,7 @@ from and_dataset.core.provenance import sha256_file
 from and_dataset.core.untrusted import check_regular, read_regular
 from and_dataset.core.version import __version__
 from and_dataset.interop.hub_croissant import croissant, read_schema
+from and_dataset.shards.export import check_source
 from and_dataset.shards.meta import info_problems, own_file_problem, stats_problems
 from and_dataset.shards.reader import MAX_META_BYTES, AndDataset
 
@@ -43,6 +44,19 @@ FILES = (*META, SCHEMA, "shards/[0-9]*.parquet", "points/*.parquet", "README.md"
 
 def _yaml_str(text: str) -> str:
     return json.dumps(str(text), ensure_ascii=False)  # a JSON string is a YAML string
+
+
+def glob_escape(name: str) -> str:
+    """``name`` matched as it is by the glob patterns of ``datasets`` data files: each of
+    ``* ? [ ]`` in a bracket of its own (``rec[B]`` -> ``rec[[]B[]]``)."""
+    return re.sub(r"([*?\[\]])", r"[\1]", name)
+
+
+def _cell(text: str) -> str:
+    """``text`` as one cell of a markdown table: ``|``, newlines and HTML escaped."""
+    text = str(text).replace("\\", "\\\\").replace("|", "\\|")
+    text = text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+    return re.sub(r"\r\n|[\r\n]", "<br>", text)
 
 
 def splits_of(ds: AndDataset) -> dict[str, dict]:
@@ -62,28 +76,37 @@ def splits_of(ds: AndDataset) -> dict[str, dict]:
 
 def configs_yaml(ds: AndDataset, splits: dict[str, dict]) -> list[str]:
     """The card's ``configs:`` block (one line a list item)."""
+    q = _yaml_str
     lines = ["configs:"]
     for i, (name, glob) in enumerate(TABLE_CONFIG.items()):
         lines += [f"- config_name: {name}"] + (["  default: true"] if i == 0 else [])
-        lines += ["  data_files:", "  - split: full", f"    path: {glob}"]
+        lines += ["  data_files:", "  - split: full", f"    path: {q(glob)}"]
     lines += ["- config_name: points", "  data_files:"]
     for split, s in splits.items():
-        lines.append(f"  - split: {split}")
+        lines.append(f"  - split: {q(split)}")
         lines.append("    path:")
-        lines += [f"    - points/{r}.parquet" for r in s["recordings"]]
+        lines += [f"    - {q(f'points/{glob_escape(r)}.parquet')}" for r in s["recordings"]]
     for split in splits:
-        lines += [f"- config_name: clips_{split}", "  data_files:", f"  - split: {split}"]
-        lines += [f"    path: {TABLE_CONFIG['clips']}", "  filters:", f"  - [split, ==, {split}]"]
+        lines += [f"- config_name: {q(f'clips_{split}')}", "  data_files:"]
+        lines += [f"  - split: {q(split)}", f"    path: {q(TABLE_CONFIG['clips'])}"]
+        lines += ["  filters:", f"  - {json.dumps(['split', '==', split], ensure_ascii=False)}"]
     return lines
 
 
 def _privacy_text(privacy: dict) -> list[str]:
     blurred = sum(int(v) for v in (privacy.get("blurred_frames") or {}).values())
     unblurred = int(privacy.get("unblurred_frames", 0))
+    said = (
+        f"**{unblurred} of the stored frames were not blurred**: the dataset was built with "
+        "`--allow-unblurred`, and faces and licence plates in those frames are as recorded; "
+        "it is not for publication. Faces in the other frames"
+        if unblurred
+        else "Faces"
+    )
     lines = [
-        "Faces (and licence plates where a plate model ran) are blurred in every stored "
-        "frame before segmenting; each frame's `blur_backend`, `blur_record` and "
-        "`blur_boxes` columns say how.",
+        f"{said} (and licence plates where a plate model ran) were blurred before "
+        "segmenting; each frame's `blur_backend`, `blur_record` and `blur_boxes` columns "
+        "say how (a frame without a blur record was not blurred).",
         "",
         f"- blurred frames: {blurred}"
         + (f" ({', '.join(f'{k} {v}' for k, v in privacy['blurred_frames'].items())})"
@@ -125,7 +148,8 @@ def card(ds: AndDataset, splits: dict[str, dict], license_id: str, name: str) ->
     ]
     for split, s in splits.items():
         lines.append(
-            f"| {split} | {s['clips']} | {len(s['recordings'])} | {', '.join(s['locations'])} |"
+            f"| {_cell(split)} | {s['clips']} | {len(s['recordings'])} | "
+            f"{_cell(', '.join(s['locations']))} |"
         )
     lines += [
         "",
@@ -197,9 +221,10 @@ def export_hub(
     if ds.remote is not None:
         raise InputError("export --format hub needs a local dataset folder", str(root))
     _check_meta(ds)
-    splits = splits_of(ds)
+    splits = splits_of(ds)  # meta/recordings.json's fields checked (ds.recordings)
     if not splits:
         raise InputError("the dataset has no recordings to export", ds.root)
+    check_source(ds)
     name = name or Path(ds.root).resolve().name
     files = [dict(e) for e in ds.files]
     with building(out, EXPORT, overwrite) as tmp:

@@ -14,7 +14,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -22,6 +21,8 @@ from tqdm import tqdm
 
 from and_dataset.core.atomic import OutputKind, building, check_output, json_field
 from and_dataset.core.errors import InputError
+from and_dataset.core.jpeg import decode_rgb
+from and_dataset.shards.export import check_frame, check_source, privacy, source_name
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 LEROBOT = OutputKind(
@@ -68,6 +69,7 @@ class Episode:
     split: str
     frame_index: np.ndarray  # (n,) int64, the recording's frame indices
     columns: dict  # name: (n, ...) array, or list of JPEG bytes for "jpeg"
+    where: list[str]  # each frame's shard file and frame, for messages
 
 
 def _stats(values: np.ndarray) -> dict:
@@ -85,33 +87,40 @@ def _stats(values: np.ndarray) -> dict:
     return out
 
 
-def _image_stats(jpegs: list[bytes]) -> dict:
+def _image_stats(jpegs: list[bytes], where: list[str]) -> dict:
     """Per-channel statistics in [0, 1] of evenly spaced frames, shaped (3, 1, 1)."""
     picks = np.unique(np.round(np.linspace(0, len(jpegs) - 1, IMAGE_STAT_FRAMES)).astype(int))
-    rgb = [
-        cv2.imdecode(np.frombuffer(jpegs[i], np.uint8), cv2.IMREAD_COLOR)[..., ::-1] for i in picks
-    ]
+    rgb = [decode_rgb(jpegs[i], where=where[i]) for i in picks]
     pixels = np.concatenate([im.reshape(-1, 3) for im in rgb]).astype(np.float64) / 255.0
     out = {k: v.reshape(3, 1, 1) for k, v in _stats(pixels).items() if k != "count"}
     out["count"] = np.array([len(picks)])
     return out
 
 
-def _recording_frames(ds: AndDataset, rid: str, shards: list[int]) -> dict:
-    """All stored frames of one recording (each once), sorted by frame index."""
-    cols = ["frame_index", "t_ns", "jpeg", "K", "world_T_camera", "gravity_world"]
+def _recording_frames(ds: AndDataset, rid: str, shards: list[int], allow_unblurred: bool):
+    """All stored frames of one recording (each once), sorted by frame index, each JPEG
+    checked against its blur record; and where each is (shard file and frame)."""
+    cols = ["frame_index", "t_ns", "jpeg", "blur_record", "K", "world_T_camera", "gravity_world"]
     parts = []
     for n in shards:
         t = ds.read_table(ds.shards_by_number[n].frames, "frames", ["recording_id", *cols])
-        parts.append(t.filter(pa.compute.equal(t["recording_id"], rid)))
+        t = t.filter(pa.compute.equal(t["recording_id"], rid))
+        parts.append(t.append_column("shard", pa.array(np.full(t.num_rows, n, np.int64))))
     table = pa.concat_tables(parts)
     fi = table["frame_index"].to_numpy()
     _, first = np.unique(fi, return_index=True)  # frames at shard boundaries are in both
     table = table.take(pa.array(first))
-    return {
+    where = [
+        f"{ds.shards_by_number[n].frames}: {rid} frame {i}"
+        for n, i in zip(table["shard"].to_pylist(), table["frame_index"].to_pylist(), strict=True)
+    ]
+    jpegs = table["jpeg"].to_pylist()
+    for blob, record, at in zip(jpegs, table["blur_record"].to_pylist(), where, strict=True):
+        check_frame(blob, record, allow_unblurred, at)
+    return where, {
         "frame_index": table["frame_index"].to_numpy(),
         "t_ns": table["t_ns"].to_numpy(),
-        "jpeg": table["jpeg"].to_pylist(),
+        "jpeg": jpegs,
         "K": fixed_to_numpy(table["K"], (9,)),
         "world_T_camera": fixed_to_numpy(table["world_T_camera"], (16,)),
         "gravity_world": fixed_to_numpy(table["gravity_world"], (3,)),
@@ -133,7 +142,9 @@ def _timing(ds: AndDataset, clips: pa.Table) -> tuple[int, float, list[int]]:
     return step, fps, [int(x) // step for x in rel[0]]
 
 
-def _episodes(ds: AndDataset, clips: pa.Table, step: int, fps: float) -> Iterator[Episode]:
+def _episodes(
+    ds: AndDataset, clips: pa.Table, step: int, fps: float, allow_unblurred: bool
+) -> Iterator[Episode]:
     """Episodes in split order (train, val, test), recordings in dataset order."""
     order = {"train": 0, "val": 1, "test": 2}
     by_rec: dict[str, tuple[str, str, set]] = {}
@@ -149,12 +160,12 @@ def _episodes(ds: AndDataset, clips: pa.Table, step: int, fps: float) -> Iterato
     gap_ns = 1.5 * step * 1e9 / fps
     for rid in recordings:
         loc, split, shards = by_rec[rid]
-        frames = _recording_frames(ds, rid, sorted(shards))
+        where, frames = _recording_frames(ds, rid, sorted(shards), allow_unblurred)
         cut = (np.diff(frames["frame_index"]) != step) | (np.diff(frames["t_ns"]) > gap_ns)
         bounds = [0, *(np.flatnonzero(cut) + 1).tolist(), len(frames["frame_index"])]
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
             cols = {k: v[a:b] for k, v in frames.items()}
-            yield Episode(rid, loc, split, cols["frame_index"], cols)
+            yield Episode(rid, loc, split, cols["frame_index"], cols, where[a:b])
 
 
 def _episode_table(ep: Episode, episode_index: int, first_index: int) -> tuple[pa.Table, dict]:
@@ -181,7 +192,7 @@ def _episode_table(ep: Episode, episode_index: int, first_index: int) -> tuple[p
     )
     arrays.append(image)
     names.append(IMAGE_KEY)
-    stats = {IMAGE_KEY: _image_stats(c["jpeg"])}
+    stats = {IMAGE_KEY: _image_stats(c["jpeg"], ep.where)}
     for key, (dtype, length, _) in VECTORS.items():
         v = np.ascontiguousarray(values[key], dtype=dtype).reshape(n, length)
         arrays.append(pa.FixedSizeListArray.from_arrays(pa.array(v.ravel()), length))
@@ -303,12 +314,20 @@ class _DataFiles:
 
 
 def export_lerobot(
-    root: Path | str, out: Path, progress: bool = True, overwrite: bool = False
+    root: Path | str,
+    out: Path,
+    progress: bool = True,
+    overwrite: bool = False,
+    allow_unblurred: bool = False,
 ) -> dict:
-    """Write ``out`` as a LeRobot v3 dataset; returns its ``meta/info.json``."""
+    """Write ``out`` as a LeRobot v3 dataset; returns its ``meta/info.json``, whose
+    ``and.privacy`` is the dataset's privacy record. A dataset with unblurred frames is
+    refused unless ``allow_unblurred``."""
     out = Path(out)
     check_output(out, LEROBOT, overwrite, inputs=[] if isinstance(root, str) else [root])
     ds = AndDataset(root)
+    check_source(ds)
+    record = privacy(ds, allow_unblurred)
     clips = ds.clips(columns=["recording_id", "location", "split", "frame_indices", "t_ns"])
     if clips.num_rows == 0:
         raise InputError("the dataset has no clips to export", ds.root)
@@ -319,7 +338,7 @@ def export_lerobot(
         data = _DataFiles(tmp, _hf_metadata(features))
         rows, ep_stats, numeric, index = [], [], [], 0
         splits: dict[str, list[int]] = {}
-        episodes = _episodes(ds, clips, step, fps)
+        episodes = _episodes(ds, clips, step, fps, allow_unblurred)
         for e, ep in enumerate(
             tqdm(episodes, desc="lerobot", unit="episode", disable=not progress)
         ):
@@ -365,7 +384,8 @@ def export_lerobot(
             "features": features,
             "and_export": "lerobot",
             "and": {
-                "source": str(ds.root if isinstance(ds.root, str) else Path(ds.root).resolve()),
+                "source": source_name(ds),
+                "privacy": record,
                 "recording_fps": fps,
                 "stored_frame_step": step,
                 "clip": ds.info["clip"],

@@ -32,9 +32,11 @@ from and_dataset.interop.release_frames import (  # noqa: F401 (the layout, name
     DEPTH_SUFFIX,
     FRAME_RE,
     FRAMES_DIR,
+    UNBLURRED_FILE,
     _png_size,
     list_frames,
     read_rgb_info,
+    read_unblurred,
 )
 from and_dataset.sources.mps import EYE_GAZE, TRAJECTORY, read_eye_gaze, read_trajectory
 from and_dataset.sources.recording import EyeGaze, Trajectory
@@ -142,6 +144,7 @@ class ReleaseSession:
     eye_gaze: EyeGaze | None
     input_files: dict[str, Path]
     notes: list[str] = field(default_factory=list)  # what was found and assumed, said once
+    unblurred: frozenset[int] = frozenset()  # frames an AND export says have no blur record
 
     @property
     def t_ns(self) -> np.ndarray:
@@ -357,6 +360,12 @@ def read_session(session: Path, turn: int | None = None) -> ReleaseSession:
     if absent:
         notes.append("not in the session: " + ", ".join(absent))
     frames = [ReleaseFrame(i, t, pngs[i], depths.get(i)) for i, t in entries]
+    unblurred = read_unblurred(session, listed)
+    if unblurred:
+        notes.append(
+            f"{len(unblurred)} frames had no blur record in the AND dataset this session "
+            f"was exported from ({UNBLURRED_FILE}): they are not logged as blurred"
+        )
     return ReleaseSession(
         name=session.name,
         path=session,
@@ -372,4 +381,5 @@ def read_session(session: Path, turn: int | None = None) -> ReleaseSession:
         eye_gaze=gaze,
         input_files=inputs,
         notes=notes,
+        unblurred=unblurred,
     )

@@ -27,6 +27,7 @@ from and_dataset.core.atomic import EXPORT, building, check_output
 from and_dataset.core.depth_png import decode_depth_png
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.jpeg import decode_rgb
+from and_dataset.core.native_log import capture_native_stderr
 from and_dataset.interop.release import (
     CPF_FILE,
     DEPTH_SUFFIX,
@@ -36,13 +37,17 @@ from and_dataset.interop.release import (
     K_FILE,
     POINTS_FILE,
     TRAJECTORY_FILE,
+    UNBLURRED_FILE,
 )
+from and_dataset.shards.export import check_frame, check_source, privacy, source_name
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 from and_dataset.synthetic.mps import POINT_COLUMNS, TRAJECTORY_COLUMNS
 
 SESSIONS_CSV = "sessions.csv"  # session,location,split: `import-release --manifest` reads it
 GRAPH_UID = "and-export"
-_FRAME_COLUMNS = ["frame_index", "t_ns", "jpeg", "K", "world_T_camera", "gravity_world"]
+_FRAME_COLUMNS = [
+    "frame_index", "t_ns", "jpeg", "blur_record", "K", "world_T_camera", "gravity_world"
+]  # fmt: skip
 _GAZE_COLUMNS = ["gaze_yaw", "gaze_pitch", "gaze_depth_m"]
 GAZE_FILE = "eye_gaze/general_eye_gaze.csv"
 SEMIDENSE_FILE = "slam/semidense_points.csv.gz"
@@ -53,7 +58,7 @@ RELEASE_FILES = (
     f"*/{FRAMES_DIR}/[0-9]*_undistorted_*.png",
     f"*/{FRAMES_DIR}/[0-9]*_undistorted_*{DEPTH_SUFFIX}",
     *(f"*/{f}" for f in (K_FILE, EXTRINSIC_FILE, CPF_FILE, INFO_FILE, TRAJECTORY_FILE)),
-    *(f"*/{f}" for f in (GAZE_FILE, POINTS_FILE, SEMIDENSE_FILE)),
+    *(f"*/{f}" for f in (GAZE_FILE, POINTS_FILE, SEMIDENSE_FILE, UNBLURRED_FILE)),
 )
 VINT_FILES = ("*_[0-9]*/[0-9]*.jpg", "*_[0-9]*/traj_data.pkl")
 GAZE_HEADER = (
@@ -62,9 +67,11 @@ GAZE_HEADER = (
 )
 
 
-def recording_frames(ds: AndDataset, rid: str) -> dict:
+def recording_frames(ds: AndDataset, rid: str, allow_unblurred: bool = False) -> dict:
     """Every stored frame of recording ``rid`` once, sorted by frame index (plus the
-    ``camera_T_cpf`` and, where the shards have it, ``depth_png`` columns)."""
+    ``camera_T_cpf`` and, where the shards have it, ``depth_png`` columns), each JPEG
+    checked against its blur record (``shards.export.check_frame``); ``where`` names each
+    frame's shard file and frame for messages."""
     parts = []
     for shard in ds.shards:
         pf = ds.open_parquet(shard.frames, "frames")
@@ -74,7 +81,8 @@ def recording_frames(ds: AndDataset, rid: str) -> dict:
         t = ds.read_table(shard.frames, "frames", ["recording_id", *cols])
         t = t.filter(pc.equal(t["recording_id"], rid))
         if t.num_rows:
-            parts.append(t.drop_columns(["recording_id"]))
+            number = pa.array(np.full(t.num_rows, shard.number, np.int64))
+            parts.append(t.drop_columns(["recording_id"]).append_column("shard", number))
     if not parts:
         raise InputError(f"recording {rid} has no stored frames", ds.root)
     names = set.intersection(*(set(p.column_names) for p in parts))
@@ -85,6 +93,13 @@ def recording_frames(ds: AndDataset, rid: str) -> dict:
         "frame_index": table["frame_index"].to_numpy(),
         "t_ns": table["t_ns"].to_numpy(),
         "jpeg": table["jpeg"].to_pylist(),
+        "blur_record": table["blur_record"].to_pylist(),
+        "where": [
+            f"{ds.shards_by_number[n].frames}: {rid} frame {i}"
+            for n, i in zip(
+                table["shard"].to_pylist(), table["frame_index"].to_pylist(), strict=True
+            )
+        ],
         "K": fixed_to_numpy(table["K"], (3, 3)),
         "world_T_camera": fixed_to_numpy(table["world_T_camera"], (4, 4)),
         "gravity_world": fixed_to_numpy(table["gravity_world"], (3,)),
@@ -96,6 +111,8 @@ def recording_frames(ds: AndDataset, rid: str) -> dict:
     for c in _GAZE_COLUMNS:
         if c in names:
             out[c] = table[c].to_numpy(zero_copy_only=False).astype(np.float64)  # null: NaN
+    for blob, record, where in zip(out["jpeg"], out["blur_record"], out["where"], strict=True):
+        check_frame(blob, record, allow_unblurred, where)
     return out
 
 
@@ -178,17 +195,25 @@ def _frame_name(index: int, width: int, focal: float) -> str:
     return f"{index}_undistorted_{width}_{focal:g}"
 
 
-def export_session(ds: AndDataset, rid: str, folder: Path) -> int:
-    """One recording as a release session folder; returns the frames written."""
-    f = recording_frames(ds, rid)
+def _depth_m(data: bytes, where: str) -> np.ndarray:
+    """A stored depth PNG in metres; libpng's own report of a damaged PNG is kept off the
+    terminal (the error names the frame)."""
+    with capture_native_stderr():
+        return decode_depth_png(data, where)
+
+
+def export_session(ds: AndDataset, rid: str, folder: Path, allow_unblurred: bool = False) -> int:
+    """One recording as a release session folder; returns the frames written. Frames
+    without a blur record (``allow_unblurred``) are listed in ``UNBLURRED_FILE``."""
+    f = recording_frames(ds, rid, allow_unblurred)
     K = f["K"][0]
     if not np.allclose(f["K"], K):
         raise InputError(f"recording {rid} has frames of several cameras", ds.root)
-    first = decode_rgb(f["jpeg"][0])
+    first = decode_rgb(f["jpeg"][0], where=f["where"][0])
     height, width = first.shape[:2]
     focal = float(K[0, 0])
     for n, index in enumerate(f["frame_index"].tolist()):
-        rgb = decode_rgb(f["jpeg"][n])
+        rgb = decode_rgb(f["jpeg"][n], where=f["where"][n])
         ok, png = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         if not ok:
             raise OutputError("PNG encoding failed", folder)
@@ -196,7 +221,12 @@ def export_session(ds: AndDataset, rid: str, folder: Path) -> int:
         _write(folder / FRAMES_DIR / f"{name}.png", png.tobytes())
         depth = f.get("depth_png", [None] * len(f["jpeg"]))[n]
         if depth is not None:
-            _npy(folder / FRAMES_DIR / f"{name}{DEPTH_SUFFIX}", decode_depth_png(depth))
+            _npy(folder / FRAMES_DIR / f"{name}{DEPTH_SUFFIX}", _depth_m(depth, f["where"][n]))
+    unblurred = [
+        int(i) for i, r in zip(f["frame_index"], f["blur_record"], strict=True) if r is None
+    ]
+    if unblurred:
+        _write(folder / UNBLURRED_FILE, json.dumps({"unblurred_frames": unblurred}).encode())
     _npy(folder / K_FILE, K)
     _npy(folder / EXTRINSIC_FILE, np.eye(4))  # the device is the stored camera (see above)
     if "camera_T_cpf" in f:
@@ -216,19 +246,28 @@ def export_session(ds: AndDataset, rid: str, folder: Path) -> int:
 
 
 def export_release(
-    root: Path | str, out: Path, progress: bool = True, overwrite: bool = False
+    root: Path | str,
+    out: Path,
+    progress: bool = True,
+    overwrite: bool = False,
+    allow_unblurred: bool = False,
 ) -> dict:
     """Write ``out/<recording>/`` per recording in the release layout, ``sessions.csv``
-    (location and split of each) and ``export.json`` last; returns the latter."""
+    (location and split of each) and ``export.json`` last; returns the latter. A dataset
+    with unblurred frames is refused unless ``allow_unblurred``; export.json then keeps
+    its privacy record and each session lists its unblurred frames (``UNBLURRED_FILE``)."""
     out = Path(out)
     check_output(out, EXPORT, overwrite, inputs=[] if isinstance(root, str) else [root])
     ds = AndDataset(root)
+    check_source(ds)
+    record = privacy(ds, allow_unblurred)
     recordings = _recordings(ds)
     with building(out, EXPORT, overwrite) as tmp:
         frames = 0
         rows = [("session", "location", "split")]
         for rid in tqdm(recordings, desc="export", unit="session", disable=not progress):
-            frames += export_session(ds, rid, tmp / _session_name(rid, ds.root))
+            folder = tmp / _session_name(rid, ds.root)
+            frames += export_session(ds, rid, folder, allow_unblurred)
             loc, split = recordings[rid]
             rows.append((rid, loc, split))
         write_sessions_csv(tmp / SESSIONS_CSV, rows)
@@ -237,7 +276,8 @@ def export_release(
             "kind": "lookout-release",
             "sessions": len(recordings),
             "frames": frames,
-            "source": str(ds.root),
+            "source": source_name(ds),
+            "privacy": record,
             "file_patterns": list(RELEASE_FILES),
         }
         (tmp / "export.json").write_text(json.dumps(marker, indent=2) + "\n")
@@ -270,18 +310,26 @@ def _runs(frame_index: np.ndarray, t_ns: np.ndarray) -> list[tuple[int, int]]:
 
 
 def export_vint(
-    root: Path | str, out: Path, progress: bool = True, overwrite: bool = False
+    root: Path | str,
+    out: Path,
+    progress: bool = True,
+    overwrite: bool = False,
+    allow_unblurred: bool = False,
 ) -> dict:
     """GNM / ViNT / NoMaD layout: ``out/<recording>_<k>/`` per run of consecutive stored
-    frames with ``0.jpg`` ... and ``traj_data.pkl`` (``position`` (T, 2), ``yaw`` (T,))."""
+    frames with ``0.jpg`` ... and ``traj_data.pkl`` (``position`` (T, 2), ``yaw`` (T,)).
+    A dataset with unblurred frames is refused unless ``allow_unblurred`` (export.json
+    then keeps its privacy record)."""
     out = Path(out)
     check_output(out, EXPORT, overwrite, inputs=[] if isinstance(root, str) else [root])
     ds = AndDataset(root)
+    check_source(ds)
+    record = privacy(ds, allow_unblurred)
     recordings = _recordings(ds)
     folders = []
     with building(out, EXPORT, overwrite) as tmp:
         for rid in tqdm(recordings, desc="export", unit="recording", disable=not progress):
-            f = recording_frames(ds, rid)
+            f = recording_frames(ds, rid, allow_unblurred)
             for k, (a, b) in enumerate(_runs(f["frame_index"], f["t_ns"])):
                 if b - a < 2:
                     continue  # a single frame is no trajectory
@@ -296,7 +344,8 @@ def export_vint(
             "format": "and-export",
             "kind": "vint",
             "trajectories": len(folders),
-            "source": str(ds.root),
+            "source": source_name(ds),
+            "privacy": record,
             "file_patterns": list(VINT_FILES),
         }
         (tmp / "export.json").write_text(json.dumps(marker, indent=2) + "\n")

@@ -5,6 +5,7 @@ declares)."""
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -25,6 +26,30 @@ FRAME_RE = re.compile(r"^(\d+)_undistorted_(\d+)_(\d+(?:\.\d+)?)\.png$")
 DEPTH_SUFFIX = "_depth_metric.npy"
 MAX_FRAME_SIDE = 16384  # px; the release's frames are 512, Aria Gen2's largest 4032
 MAX_FRAME_BYTES = 512 * 2**20
+# A session that `and-build export --format lookout-release --allow-unblurred` wrote from
+# a dataset with frames that have no blur record lists them here; import-release logs no
+# upstream blur for them, so `segment` needs --allow-unblurred again.
+UNBLURRED_FILE = "and_unblurred.json"
+MAX_UNBLURRED_BYTES = 64 * 2**20
+
+
+def read_unblurred(session: Path, frame_indices: set[int]) -> frozenset[int]:
+    """The frames ``UNBLURRED_FILE`` lists (none without the file), each one of the
+    session's ``frame_indices``."""
+    path = contained(session, UNBLURRED_FILE, session)
+    if not path.exists() and not path.is_symlink():
+        return frozenset()
+    try:
+        listed = json.loads(read_regular(path, MAX_UNBLURRED_BYTES))["unblurred_frames"]
+    except (ValueError, KeyError, TypeError, RecursionError) as exc:
+        raise InputError(f"not a readable list of unblurred frames ({exc})", path) from exc
+    if not isinstance(listed, list) or not all(
+        isinstance(i, int) and not isinstance(i, bool) for i in listed
+    ):
+        raise InputError("unblurred_frames must be a list of frame indices", path)
+    if unknown := sorted(set(listed) - frame_indices):
+        raise InputError(f"lists frame {unknown[0]}, which rgb_info.pkl does not list", path)
+    return frozenset(listed)
 
 
 def read_rgb_info(path: Path) -> tuple[list[tuple[int, int]], int]:

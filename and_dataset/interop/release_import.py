@@ -275,7 +275,8 @@ def _write_depth(session, frame, tmp: Path, turn: int) -> str | None:
 
 def _write_blur_log(tmp: Path, session, files, written: _Written, blur, quality: int) -> None:
     """One record per frame: ``blurred upstream: lookout-release``, or our detector's own
-    record (which says the frames were blurred upstream too)."""
+    record (which says the frames were blurred upstream too); a frame the session lists
+    as unblurred (``session.unblurred``) gets no upstream record, only our detector's."""
     if blur is not None:
         from dataclasses import replace
 
@@ -283,9 +284,10 @@ def _write_blur_log(tmp: Path, session, files, written: _Written, blur, quality:
 
         bcfg = replace(blur.cfg, jpeg_quality=quality)
         records = []
-        for f, file in zip(written.blurred, files, strict=True):
+        for f, file, frame in zip(written.blurred, files, session.frames, strict=True):
             rec = _record(f.outcome, file, f.detector, bcfg)
-            rec["upstream"] = f"blurred upstream: {UPSTREAM}"
+            if frame.frame_index not in session.unblurred:
+                rec["upstream"] = f"blurred upstream: {UPSTREAM}"
             records.append(rec)
         append_records(tmp, records)
         write_summary(tmp, written.blurred[0].detector, bcfg, checked=len(files), skipped=0)
@@ -310,6 +312,7 @@ def _write_blur_log(tmp: Path, session, files, written: _Written, blur, quality:
         for frame, file, src, stored in zip(
             session.frames, files, written.source_sha, written.stored_sha, strict=True
         )
+        if frame.frame_index not in session.unblurred
     ]
     append_records(tmp, records)
     from and_dataset.blur.recording import write_summary

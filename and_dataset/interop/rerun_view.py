@@ -12,22 +12,19 @@ stored), ``camera/image/blur_boxes`` (the blur log's boxes), ``camera/image/gaze
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 
-from and_dataset.core.errors import InputError, OutputError
-from and_dataset.core.locks import hold
-from and_dataset.core.safe_files import create_exclusive, sync_dir, sync_file
+from and_dataset.core.errors import InputError
+from and_dataset.core.file_outputs import check_file_output, writing_file
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
-RRD_MAGIC = b"RRF2"  # first bytes of every .rrd file rerun-sdk 0.2x/0.3x writes
 MAX_POINTS = 200_000
 GAZE_DEPTH_M = 1.0  # arrow length when MPS gives no depth
+MAX_T2 = 4096  # future poses per predicted clip (and.T2)
 PAST_COLOR, FUTURE_COLOR, PRED_COLOR = (60, 130, 255), (40, 200, 90), (255, 120, 30)
 
 
@@ -42,52 +39,41 @@ def _rerun():
 
 
 def check_rrd_output(out: Path, overwrite: bool) -> None:
-    """Refuse a folder, and an existing file unless ``overwrite`` and it is an .rrd."""
-    out = Path(out)
-    if out.is_dir():
-        raise OutputError("is a folder; --rerun must name a file", out)
-    if out.exists():
-        if not overwrite:
-            raise OutputError("exists; use --overwrite to replace it", out)
-        with out.open("rb") as fh:
-            if fh.read(len(RRD_MAGIC)) != RRD_MAGIC:
-                raise OutputError("exists and is not a Rerun recording; not replaced", out)
+    """Refuse a folder, a link, and an existing file unless ``overwrite`` and it is a view
+    this command wrote (its record ``.<name>.and-output.json`` beside it, unchanged)."""
+    check_file_output(Path(out), overwrite, option="--rerun")
 
 
 class _Writer:
-    """A recording stream saving to ``.<name>.partial`` (a file of our own, made with
-    ``O_EXCL``, never through a link), renamed onto ``out`` on close; ``out``'s lock is
-    held from start to close."""
+    """A recording stream saving to a temporary file of our own beside ``out`` (made with
+    ``O_EXCL``, never through a link), which takes ``out``'s place on close with its
+    record beside it (``core.file_outputs``); ``out``'s lock is held from start to close."""
 
-    def __init__(self, out: Path, app: str):
+    def __init__(self, out: Path, app: str, overwrite: bool = False):
         self.rr = _rerun()
         self.out = Path(out)
-        self.partial = self.out.with_name(f".{self.out.name}.partial")
-        self._lock = contextlib.ExitStack()
-        self._lock.enter_context(hold(self.out, "--rerun"))
+        self._output = writing_file(self.out, overwrite, option="--rerun")
+        self.partial = self._output.__enter__()
         try:
-            os.close(create_exclusive(self.partial, "the recording's temporary file"))
-        except OSError as exc:
-            self._lock.close()
-            raise OutputError(f"output folder is not writable ({exc.strerror})", out) from exc
-        except BaseException:
-            self._lock.close()
+            self.rec = self.rr.RecordingStream(app)
+            self.rec.save(str(self.partial))
+        except BaseException as exc:
+            self._output.__exit__(type(exc), exc, exc.__traceback__)
             raise
-        self.rec = self.rr.RecordingStream(app)
-        self.rec.save(str(self.partial))
 
     def close(self) -> None:
-        with self._lock:
+        try:
             self.rec.flush()
             self.rec.disconnect()
-            sync_file(self.partial)  # on disk before its rename makes the view complete
-            os.replace(self.partial, self.out)
-            sync_dir(self.out.parent)
+        except BaseException as exc:
+            self._output.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+        self._output.__exit__(None, None, None)  # synced, renamed onto out, recorded
 
     def abort(self) -> None:
-        with self._lock:
-            self.rec.disconnect()
-            self.partial.unlink(missing_ok=True)
+        self.rec.disconnect()
+        stop = RuntimeError("view not written")
+        self._output.__exit__(RuntimeError, stop, None)  # the temporary file is removed
 
 
 def _camera(w: _Writer, root: str, world_T_camera: np.ndarray, K, size, jpeg: bytes) -> None:
@@ -147,7 +133,7 @@ def view_ingested(path: Path, out: Path, overwrite: bool = False) -> dict:
     check_rrd_output(out, overwrite)
     rec = read_ingested(path)
     records = read_blur_records(rec.path)
-    w = _Writer(out, "and-ingested")
+    w = _Writer(out, "and-ingested", overwrite)
     rr, root = w.rr, f"world/{rec.name}"
     counts = {"frames": 0, "blur_boxes": 0, "gaze": 0}
     try:
@@ -192,18 +178,40 @@ def view_ingested(path: Path, out: Path, overwrite: bool = False) -> dict:
     return counts
 
 
-def _clip_rows(ds: AndDataset, clip_ids: list[str] | None, limit: int) -> list[tuple[int, dict]]:
-    """(shard, clip row) of the wanted clips, in dataset order."""
+def _clip_rows(
+    ds: AndDataset, clip_ids: list[str] | None, limit: int, split: str | None = None
+) -> list[tuple[int, dict]]:
+    """(shard, clip row) of the wanted clips (else the first ``limit`` of ``split``'s, all
+    splits when None), in dataset order."""
     found = []
     for shard in ds.shards:
         for row in ds.read_table(shard.clips, "clips").to_pylist():
+            if clip_ids is None and split is not None and row["split"] != split:
+                continue
             if clip_ids is None or row["clip_id"] in clip_ids:
                 found.append((shard.number, row))
     if clip_ids is not None:
         missing = sorted(set(clip_ids) - {r["clip_id"] for _, r in found})
         if missing:
             raise InputError(f"no clip {missing[0]} in the dataset", ds.root)
+    elif not found:
+        raise InputError(f"has no clip of split {split!r}", ds.root)
     return found[:limit] if clip_ids is None else found
+
+
+def _check_predicted(ds: AndDataset, predictions: dict[str, dict]) -> None:
+    """Refuse a dataset that lacks clips the evaluation predicted: not the one evaluated."""
+    have = {
+        c for shard in ds.shards for c in ds.read_table(shard.clips, "clips")["clip_id"].to_pylist()
+    }
+    for method, by_clip in predictions.items():
+        missing = sorted(set(by_clip) - have)
+        if missing:
+            raise InputError(
+                f"is not the evaluated dataset: {len(missing)} clips that {method} predicted "
+                f"are not in it (first: {missing[0]}); give the evaluation's --dataset",
+                ds.root,
+            )
 
 
 def _line(w: _Writer, path: str, points: np.ndarray, color) -> None:
@@ -217,14 +225,19 @@ def view_clips(
     limit: int = 20,
     predictions: dict[str, dict[str, np.ndarray]] | None = None,
     overwrite: bool = False,
+    split: str | None = None,
 ) -> dict:
     """Write ``out`` (.rrd) showing clips: frames, poses, past / future, goal, predictions.
 
-    ``predictions``: method -> clip_id -> (T2, 4, 4) predicted poses, canonical frame."""
+    ``predictions``: method -> clip_id -> (T2, 4, 4) predicted poses, canonical frame, every
+    clip of them in ``dataset``; without ``clip_ids`` the first ``limit`` clips of ``split``
+    (an evaluation's: those it predicted) are shown."""
     check_rrd_output(out, overwrite)
     ds = AndDataset(dataset)
-    rows = _clip_rows(ds, clip_ids, limit)
-    w = _Writer(out, "and-clips")
+    if predictions:
+        _check_predicted(ds, predictions)
+    rows = _clip_rows(ds, clip_ids, limit, split)
+    w = _Writer(out, "and-clips", overwrite)
     rr = w.rr
     counts = {"clips": 0, "frames": 0, "predicted": 0}
     seen: set[str] = set()
@@ -272,22 +285,45 @@ def view_clips(
     return counts
 
 
-def read_predictions(eval_dir: Path) -> tuple[str, dict[str, dict[str, np.ndarray]]]:
-    """(dataset path, method -> clip_id -> (T2, 4, 4)) of an ``and-train eval`` output."""
+def read_predictions_file(f: Path) -> dict[str, np.ndarray]:
+    """clip_id -> (T2, 4, 4) finite poses of one ``predictions/<method>.parquet``."""
+    try:
+        t = pq.read_table(f, columns=["clip_id", "poses"])
+        T2 = int((t.schema.metadata or {}).get(b"and.T2", b"0"))
+    except (OSError, ValueError, TypeError) as exc:  # pyarrow's errors are OSError/ValueError
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"not a readable predictions file of and-train eval ({first})", f) from exc
+    if not 1 <= T2 <= MAX_T2:
+        raise InputError(f"predictions file's and.T2 is not a future length 1..{MAX_T2}", f)
+    try:
+        poses = fixed_to_numpy(t["poses"], (T2, 4, 4)).astype(np.float64)
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"predictions file's poses are not {T2} 4x4 poses per clip", f) from exc
+    ok = np.isfinite(poses).all(axis=(1, 2, 3))
+    if not ok.all():
+        bad = t["clip_id"][int(np.flatnonzero(~ok)[0])].as_py()
+        raise InputError(f"predicted poses of clip {bad} are not finite ({(~ok).sum()} clips)", f)
+    return dict(zip(t["clip_id"].to_pylist(), poses, strict=True))
+
+
+def read_predictions(eval_dir: Path) -> tuple[str, str | None, dict[str, dict[str, np.ndarray]]]:
+    """(dataset path, evaluated split, method -> clip_id -> (T2, 4, 4)) of an ``and-train
+    eval`` output."""
     eval_dir = Path(eval_dir)
     try:
         results = json.loads((eval_dir / "results.json").read_text())
     except (OSError, ValueError) as exc:
         raise InputError("not an evaluation output (no readable results.json)", eval_dir) from exc
+    named, split = (
+        (results.get("dataset"), results.get("split")) if isinstance(results, dict) else (0, 0)
+    )
+    if not isinstance(named, str | None) or not isinstance(split, str | None):
+        raise InputError(
+            "not an evaluation's results (its dataset / split are not names)",
+            eval_dir / "results.json",
+        )
     files = sorted((eval_dir / "predictions").glob("*.parquet"))
     if not files:
         raise InputError("evaluation output has no predictions/*.parquet", eval_dir)
-    preds = {}
-    for f in files:
-        t = pq.read_table(f, columns=["clip_id", "poses"])
-        T2 = int((t.schema.metadata or {}).get(b"and.T2", b"0"))
-        if T2 < 1:
-            raise InputError("predictions file has no and.T2 in its metadata", f)
-        poses = fixed_to_numpy(t["poses"], (T2, 4, 4))
-        preds[f.stem] = dict(zip(t["clip_id"].to_pylist(), poses, strict=True))
-    return str(results.get("dataset", "")), preds
+    preds = {f.stem: read_predictions_file(f) for f in files}
+    return named or "", split, preds

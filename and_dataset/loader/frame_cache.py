@@ -73,6 +73,21 @@ def to_chw(images: np.ndarray, normalize: bool) -> torch.Tensor:
     return (x - mean) / std
 
 
+def check_frame(ids: tuple, i: int, row: int, clip: tuple, n: int, where) -> None:
+    """Row ``i`` of a row group (``ids``: its recording ids, frame indices, t_ns) is frame
+    ``n`` of ``clip`` (clip id, recording id, frame indices, t_ns), or it is refused: the
+    clip's rows point into another frames table than the one it was built with."""
+    rids, fis, tns = ids
+    clip_id, rid, frame_indices, t_ns = clip
+    if rids[i] == rid and fis[i] == frame_indices[n] and tns[i] == t_ns[n]:
+        return
+    raise InputError(
+        f"frame row {row} is {rids[i]} frame {fis[i]} (t_ns {tns[i]}), but clip {clip_id} "
+        f"names {rid} frame {frame_indices[n]} (t_ns {t_ns[n]}) there: {DAMAGED}",
+        where,
+    )
+
+
 class FrameCache:
     """Decoded, resized frames of recently read row groups of one shard's frames table."""
 
@@ -93,13 +108,17 @@ class FrameCache:
             )
         return self._files[shard]
 
-    def frames(self, shard: int, rows: np.ndarray) -> dict[str, np.ndarray]:
-        """Images (len(rows), S, S, 3) uint8 and K (len(rows), 3, 3) for frame rows."""
+    def frames(self, shard: int, rows: np.ndarray, clip=None) -> dict[str, np.ndarray]:
+        """Images (len(rows), S, S, 3) uint8 and K (len(rows), 3, 3) for frame rows.
+
+        ``clip``: ``(clip_id, recording_id, frame_indices, t_ns)`` of the clip the rows
+        are for; a row holding another frame than the clip names is refused.
+        """
         pf = self._file(shard)
         starts = self._starts(shard, pf)
         out_img, out_K, out_gaze, out_depth = [], [], [], []
         where = self.ds.shards_by_number[shard].frames
-        for row in rows.tolist():
+        for n, row in enumerate(rows.tolist()):
             g, i = locate_row(starts, row, where)
             key = (shard, g)
             if key not in self._groups:
@@ -107,7 +126,9 @@ class FrameCache:
                 while len(self._groups) > self.max_groups:
                     self._groups.popitem(last=False)
             self._groups.move_to_end(key)
-            img, K, gaze, depth = self._groups[key]
+            img, K, gaze, depth, ids = self._groups[key]
+            if clip is not None:
+                check_frame(ids, i, row, clip, n, where)
             out_img.append(img[i])
             out_K.append(K[i])
             out_gaze.append(gaze[i])
@@ -130,6 +151,7 @@ class FrameCache:
             [
                 "recording_id",
                 "frame_index",
+                "t_ns",
                 "jpeg",
                 "width",
                 "height",
@@ -167,7 +189,7 @@ class FrameCache:
         if self.cfg.gaze:  # N, 8: yaw, pitch, depth | direction (camera) | pixel
             gaze = np.concatenate([gaze, *self._gaze_in_image(pf, g, shard, gaze, Ks)], axis=1)
         depth = self._depth(pf, g, shard, rids, fis) if self.cfg.depth else None
-        return images, Ks, gaze.astype(np.float32), depth
+        return images, Ks, gaze.astype(np.float32), depth, (rids, fis, t["t_ns"].to_pylist())
 
     def _depth(self, pf, g: int, shard: int, rids: list, fis: list) -> np.ndarray:
         """Stored depth (N, S, S) float32 metres of row group ``g``, resized like the frames

@@ -74,7 +74,13 @@ def make_sample(index: ClipIndex, i: int, cache: FrameCache, cfg: SampleConfig) 
     T1 = index.past
     rows = index.frame_rows[i]
     wanted = rows if cfg.future_images else rows[:T1]
-    frames = cache.frames(int(index.shard[i]), wanted)
+    clip = (
+        index.clip_id[i],
+        index.recording_id[i],
+        index.frame_indices[i].tolist(),
+        index.t_ns[i].tolist(),
+    )
+    frames = cache.frames(int(index.shard[i]), wanted, clip)
     P = index.canon_T_camera[i]
     sample = {
         "images": to_chw(frames["images"][:T1], cfg.normalize),

@@ -46,8 +46,9 @@ class ShardFiles:
 
 class AndDataset:
     """A built dataset folder or URL (s3://, gs://, hf://, http(s)://: ``interop.remote``).
-    Shards are opened lazily and checked against the schema; a local shard whose size is
-    not the one meta/shards.json lists is refused when it opens, and a clips or points
+    Shards are opened lazily and checked against the schema; a shard whose size (for a
+    remote root: the size its store lists) is not the one meta/shards.json lists is refused
+    when it opens, and a clips or points
     table is read whole once and refused unless its sha256 is the listed one (a frames
     shard is large: the loader checks each JPEG against its blur record instead)."""
 
@@ -195,11 +196,24 @@ class AndDataset:
         return self._entries.get(text[len(prefix) :].replace(os.sep, "/"))
 
     def _check_size(self, path: Path | str, entry: dict | None) -> None:
-        if entry is not None and self.remote is None:
+        """A listed file of another size than meta/shards.json gives is refused before it
+        is opened (a remote one by the size its store lists: nothing of it is read)."""
+        if entry is None:
+            return
+        if self.remote is None:
             size = os.stat(path).st_size
             if size != entry["bytes"]:
                 why = f"{size} bytes where meta/shards.json lists {entry['bytes']}: {DAMAGED}"
                 raise InputError(why, path)
+            return
+        size = self.remote.size(str(path))
+        if size != entry["bytes"]:
+            listed = "no size" if size is None else f"a size of {size:,} bytes"
+            why = (
+                f"the server gives {listed} where meta/shards.json lists {entry['bytes']:,}: "
+                "not the file the dataset was built with; refused unread"
+            )
+            raise InputError(why, path)
 
     def open_parquet(self, path: Path | str, table: str) -> pq.ParquetFile:
         """Open one shard file, refusing corrupt files, a local file of another size than

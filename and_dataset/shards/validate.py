@@ -1,15 +1,14 @@
 """``and-build validate``: every checksum, schema, frame reference and pose of a dataset.
 
 Checks run class by class (files: the meta/ and schema files, regular files of the dataset's
-own with their fields in range, then every shard's size and sha256; schema, references,
-poses, geometry, depth: the stored depth maps' PNG headers, and with ``deep`` frames: every
-JPEG and depth map decoded); the
-first class with problems stops the run and is reported with every problem of that class
-(up to 20 per shard).
-"""
+own with their fields in range, then every shard's size and sha256; schema; references,
+the meta counts among them; poses, geometry, depth: the stored depth maps' PNG headers, and
+with ``deep`` frames: every JPEG and depth map decoded); the first class with problems
+stops the run and is reported with every problem of that class (up to 20 per shard)."""
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -75,11 +74,16 @@ def _check_meta(ds: AndDataset) -> list[str]:
 
 def _check_files(ds: AndDataset) -> list[str]:
     """The meta files (``_check_meta``), then every shard against meta/shards.json."""
-    problems = _check_meta(ds)
+    return _check_meta(ds) + _shard_files(ds)
+
+
+def _shard_files(ds: AndDataset) -> list[str]:
+    problems = []
     for entry in ds.files:
         path = ds.root / entry["file"]
         if not path.is_file():
-            problems.append(f"{entry['file']}: missing")
+            why = "is not a regular file" if path.exists() else "missing"
+            problems.append(f"{entry['file']}: {why}")
         elif path.stat().st_size != entry["bytes"]:
             problems.append(
                 f"{entry['file']}: {path.stat().st_size} bytes, manifest says {entry['bytes']}"
@@ -125,13 +129,45 @@ def _check_references(ds: AndDataset) -> list[str]:
                 problems.append(f"{cid}: refers to frames of another recording")
             if not np.array_equal(f_idx[r], idx[c]) or not np.array_equal(f_t[r], t[c]):
                 problems.append(f"{cid}: frame_indices / t_ns differ from the frames table")
+    return problems + count_problems(ds)
+
+
+def count_problems(ds: AndDataset) -> list[str]:
+    """meta/recordings.json (clips and split per recording) and meta/info.json counts
+    against the clips tables' rows and the frames tables' rows in meta/shards.json."""
+    held = Counter()  # (recording, split) -> clips in the clips tables
+    for shard in ds.shards:
+        t = ds.read_table(shard.clips, "clips", ["recording_id", "split"])
+        held.update(zip(t["recording_id"].to_pylist(), t["split"].to_pylist(), strict=True))
+    recs, problems = ds._json("meta/recordings.json"), []  # read as it is: any field
+    recs = {k: v for k, v in recs.items() if isinstance(v, dict)} if isinstance(recs, dict) else {}
+    for rid, split in sorted(held):
+        if rid not in recs or recs[rid].get("split") != split:
+            where = "is not listed" if rid not in recs else f"is in split {recs[rid].get('split')}"
+            problems.append(f"meta/recordings.json: {rid} {where}; the clips tables hold "
+                            f"{held[rid, split]} of its clips in split {split}")  # fmt: skip
+    for rid, rec in sorted(recs.items()):
+        n = sum(v for (r, _), v in held.items() if r == rid)
+        if rec.get("clips") != n:
+            problems.append(f"meta/recordings.json: {rid}: {rec['clips']} clips, the clips "
+                            f"tables hold {n}")  # fmt: skip
+    counts, splits = ds.info.get("counts") or {}, Counter()
+    for (_, split), v in held.items():
+        splits[split] += v
+    said = {k: v for k, v in (counts.get("clips") or {}).items() if v != 0}
+    if said != dict(splits):
+        problems.append(f"meta/info.json: counts.clips is {dict(sorted(said.items()))}, the "
+                        f"clips tables hold {dict(sorted(splits.items()))}")  # fmt: skip
+    frames = sum(int(e["rows"]) for e in ds.files if e["table"] == "frames")
+    for key, n in (("recordings", len(recs)), ("frames_stored", frames)):
+        if key in counts and counts[key] != n:
+            problems.append(f"meta/info.json: counts.{key} is {counts[key]}, the dataset has {n}")
     return problems
 
 
 def _orthonormal(R: np.ndarray, tol: float = 1e-6) -> np.ndarray:
-    eye = np.eye(3)
     with np.errstate(invalid="ignore"):  # NaN poses are reported, not warned about
-        err = np.abs(np.swapaxes(R, -1, -2) @ R - eye).max(axis=(-2, -1))
+        err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
         return (err < tol) & (np.abs(np.linalg.det(R) - 1) < tol)
 
 

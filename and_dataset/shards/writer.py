@@ -13,6 +13,7 @@ meta/ is written, so a dataset folder with meta/info.json is always complete.
 
 from __future__ import annotations
 
+import os
 from collections import Counter
 from pathlib import Path
 
@@ -43,6 +44,7 @@ __all__ = ["DATASET_FORMAT", "BuildSummary", "SegmentConfig", "SegmentedRecordin
 
 def _segmented(path: Path, cfg: SegmentConfig) -> SegmentedRecording:
     """One ingested recording read, checked (its poses and points too) and cut into clips."""
+    folder_id = _folder_id(path)
     ing = read_ingested(path)
     frames = recording_frames(ing, cfg.clip)
     blur = blur_state(ing, clip_rows(ing, frames))
@@ -61,7 +63,30 @@ def _segmented(path: Path, cfg: SegmentConfig) -> SegmentedRecording:
     )
     used = np.unique(np.concatenate([c.rows for c in clips])) if clips else []
     depth = read_depth_files(ing, used)
-    return SegmentedRecording(ing, frames, location, split, clips, drops, blur, stats, gaze, depth)
+    return SegmentedRecording(
+        ing, frames, location, split, clips, drops, blur, stats, gaze, depth, folder_id
+    )
+
+
+def _folder_id(path: Path) -> tuple[int, int] | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None  # read_ingested names a missing folder
+    return st.st_dev, st.st_ino
+
+
+def _check_unreplaced(recs: list[SegmentedRecording]) -> None:
+    """Refuse a dataset whose recordings were replaced while they were read (an
+    ``ingest --overwrite`` or ``run`` of the same work folder meanwhile): its frames and its
+    poses could come from two ingests."""
+    for rec in recs:
+        if _folder_id(rec.ing.path) != rec.folder_id:
+            raise InputError(
+                "was replaced while segment read it (another command rebuilt it meanwhile); "
+                "nothing was written: run segment again once that command has finished",
+                rec.ing.path,
+            )
 
 
 def _load_recordings(
@@ -138,6 +163,7 @@ def build_dataset(
             files.append(file_entry(tmp, rel, table.num_rows, "points"))
         (tmp / "schemas" / shard_schema.SCHEMA_FILE).write_text(shard_schema.schema_text())
         summary = write_meta(tmp, recs, files, cfg)
+        _check_unreplaced(recs)  # every frame is read by now: the last moment it can change
     summary.path = out
     summary.unreadable = [why for r in recs for why in r.blur.unreadable.values()]
     return summary

@@ -86,6 +86,10 @@ def _options(protocol: str) -> dict:
 
 
 _RANGE_ASKED = re.compile(r"bytes=(\d+)-(\d+)$")
+NO_RANGES = (
+    "the server does not answer range requests (200 with the whole file instead of 206 "
+    "with the range asked for); serve the dataset from a server or store with range support"
+)
 _CAPPED: list = []  # the response class, made once aiohttp is imported
 
 
@@ -103,6 +107,10 @@ def _capped_response():
             if asked is None or self._body is not None:
                 return await super().read()
             cap = int(asked.group(2)) - int(asked.group(1)) + 1
+            whole = self.status == 200 and "Content-Range" not in self.headers
+            if whole and self.content_length not in (None, cap):  # the file, not the range
+                self.close()
+                raise ConnectionError(NO_RANGES)
             chunks, total = [], 0
             try:
                 while total <= cap:
@@ -117,7 +125,9 @@ def _capped_response():
             if total > cap:
                 self.close()
                 raise ConnectionError(  # an OSError: readers name the file and this
-                    f"the server sent more than the {cap:,} bytes of the range asked for"
+                    NO_RANGES
+                    if whole
+                    else f"the server sent more than the {cap:,} bytes of the range asked for"
                 )
             self._body = b"".join(chunks)
             return await super().read()
@@ -241,17 +251,98 @@ class RemoteRoot:
             expiry_time=False,
         )
 
+    def _rel(self, rel_or_url: str) -> str:
+        return rel_or_url[len(self.url) + 1 :] if rel_or_url.startswith(self.url) else rel_or_url
+
+    def size(self, rel_or_url: str) -> int | None:
+        """The file's size as the store lists it, read without its contents (None: the
+        store gives none); a missing file raises ``FileNotFoundError``."""
+        rel = self._rel(rel_or_url)
+        try:
+            size = self.fs.info(self._target(rel)).get("size")
+        except FileNotFoundError as exc:
+            cause = exc.__cause__  # fsspec's http raises FileNotFoundError from any failure
+            if cause is None or not is_connection_error(cause):
+                raise
+            why = f"cannot reach the dataset ({reason_of(cause)})"
+            raise InputError(why, self.join(rel)) from exc
+        except (OSError, ValueError) as exc:
+            why = f"cannot reach the dataset ({reason_of(exc)})"
+            raise InputError(why, self.join(rel)) from exc
+        return size if isinstance(size, int) and not isinstance(size, bool) else None
+
     def open(self, rel_or_url: str):
         """A random-access binary file for pyarrow (range reads, cached blocks)."""
-        rel = rel_or_url[len(self.url) + 1 :] if rel_or_url.startswith(self.url) else rel_or_url
+        rel = self._rel(rel_or_url)
         fs = self.cached or self.fs
         try:
-            return fs.open(self._target(rel), "rb", block_size=self.block_bytes)
+            f = fs.open(self._target(rel), "rb", block_size=self.block_bytes)
         except FileNotFoundError:
             raise
         except (OSError, ValueError) as exc:
             raise InputError(f"cannot open ({exc})", self.join(rel)) from exc
+        if self.cached is not None:
+            _keep_good_blocks(f, self.cached)
+        return f
 
     def cache_folder(self) -> Path | None:
         """The folder of this dataset's cached blocks (None when uncached)."""
         return None if self.cached is None else Path(self.cached.storage[-1])
+
+
+def _keep_good_blocks(f, cached) -> None:
+    """Have the block cache of ``f`` (fsspec's sparse file) keep only whole answers and
+    list its blocks on disk as they arrive, so that another process reuses them.
+
+    fsspec marks blocks as cached before it fetches them and saves that list when a file
+    is closed: a range answered short would fail with an IndexError, a failed fetch would
+    leave its blocks listed (read back as zeros), and blocks of a file kept open would be
+    fetched again by every other process. Here a short answer fails the read as the
+    server's, a failed fetch unlists its blocks, and the list is saved after each fetch.
+    """
+    from fsspec.caching import MMapCache
+
+    blocks = getattr(f, "cache", None)
+    if not isinstance(blocks, MMapCache):  # a file cached whole is a local file
+        return
+    fetch_ranges, fetch_one, fetch = blocks.multi_fetcher, blocks.fetcher, blocks._fetch
+
+    def whole_ranges(ranges):
+        parts = list(fetch_ranges(ranges))
+        if len(parts) != len(ranges):
+            raise ConnectionError(f"{len(parts)} answers to {len(ranges)} range requests")
+        for (start, stop), part in zip(ranges, parts, strict=True):
+            _check_length(part, start, stop)
+        return parts
+
+    def whole_range(start, stop):
+        return _check_length(fetch_one(start, stop), start, stop)
+
+    def fetch_listed(start, end):
+        before = set(blocks.blocks)
+        try:
+            data = fetch(start, end)
+        except BaseException:
+            blocks.blocks.intersection_update(before)  # the same set: fsspec's list holds it
+            raise
+        if len(blocks.blocks) > len(before):
+            try:
+                cached.save_cache()
+            except OSError as exc:
+                where = cached.storage[-1]
+                why = f"cannot save the remote-read cache's block list ({exc.strerror or exc})"
+                raise InputError(why, where) from exc
+        return data
+
+    if fetch_ranges is not None:
+        blocks.multi_fetcher = whole_ranges
+    blocks.fetcher, blocks._fetch = whole_range, fetch_listed
+
+
+def _check_length(part: bytes, start: int, stop: int) -> bytes:
+    if len(part) != stop - start:
+        raise ConnectionError(  # an OSError: readers name the file and this
+            f"the server sent {len(part):,} bytes for a range of {stop - start:,} "
+            f"(bytes {start}-{stop - 1})"
+        )
+    return part

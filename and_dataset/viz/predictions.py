@@ -26,6 +26,7 @@ from and_dataset.core.atomic import building
 from and_dataset.core.errors import AndError, InputError, OutputError
 from and_dataset.core.kinds import EVAL_KIND, VIZ
 from and_dataset.geometry.se3 import inverse, transform_points
+from and_dataset.interop.rerun_view import read_predictions_file
 from and_dataset.loader.samples import ClipIndex
 from and_dataset.lookout.evaluate.evaluation import EvalSet, make_predictor
 from and_dataset.shards.reader import locate_row, read_row_group, row_group_starts
@@ -34,19 +35,17 @@ from and_dataset.viz.pictures import fit_view, height_map, write_png
 
 
 def read_predictions(path: Path | str) -> dict[str, np.ndarray]:
-    """clip_id -> predicted future poses (T2, 4, 4), canonical, from an eval parquet."""
+    """clip_id -> predicted future poses (T2, 4, 4), canonical, from an eval parquet (its
+    and.T2 in range, every pose finite)."""
     path = Path(path)
     try:
-        table = pq.read_table(path)
+        schema = pq.read_schema(path)
     except (OSError, ValueError) as exc:
         raise InputError(f"not a readable predictions parquet ({exc})", path) from exc
-    meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
-    if meta.get("and.kind") != EVAL_KIND or "poses" not in table.column_names:
+    meta = {k.decode(errors="replace"): v for k, v in (schema.metadata or {}).items()}
+    if meta.get("and.kind") != EVAL_KIND.encode() or "poses" not in schema.names:
         raise InputError("not a predictions file of and-train eval", path)
-    T2 = int(meta["and.T2"])
-    flat = table["poses"].combine_chunks().flatten().to_numpy()
-    poses = flat.reshape(table.num_rows, T2, 4, 4)
-    return dict(zip(table["clip_id"].to_pylist(), poses, strict=True))
+    return read_predictions_file(path)
 
 
 def eval_predictions_file(folder: Path | str, method: str | None) -> Path:

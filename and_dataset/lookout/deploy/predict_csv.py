@@ -17,8 +17,10 @@ from tqdm import tqdm
 from and_dataset.core.atomic import refuse_overlap
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.file_outputs import check_file_output, writing_file
+from and_dataset.core.safe_files import open_temp
 from and_dataset.ingest.ingested import IngestedRecording
 from and_dataset.lookout.deploy.commands import FIELDS
+from and_dataset.lookout.deploy.inputs import MAX_STEP_S, check_goal
 from and_dataset.lookout.deploy.predictor import (
     LookOutPredictor,
     Prediction,
@@ -26,8 +28,6 @@ from and_dataset.lookout.deploy.predictor import (
     frames_from_ingested,
 )
 from and_dataset.lookout.train.runs import RunFolder
-
-MAX_STEP_S = 3600  # the largest clip step (``--step-s``): T1 frames an hour apart are no clip
 
 
 def run_step_s(run_dir: Path | str) -> float:
@@ -88,6 +88,8 @@ def predict_recording(
     check_file_output(out, overwrite, inputs=[ing.path, Path(run)])
     run_dir = locate_run(Path(run))[0].path  # a checkpoint's run folder: not a run is refused
     refuse_overlap(out, [ing.path, run_dir])  # a CSV is a foreign file in either folder
+    if goal_world is not None:
+        goal_world = check_goal(goal_world, "--goal")
     loaded = load_run(run, device)
     if goal_world is not None and not loaded.model_cfg.goal:
         raise InputError(
@@ -107,7 +109,7 @@ def predict_recording(
     n = 0
     with writing_file(out, overwrite, inputs=[ing.path, Path(run)]) as tmp:
         try:
-            with tmp.open("w", newline="") as fh:
+            with open_temp(tmp, "w", newline="") as fh:
                 w = csv.writer(fh)
                 w.writerow(header(pred.cfg.T2))
                 frames = tqdm(

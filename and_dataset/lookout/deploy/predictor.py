@@ -30,6 +30,7 @@ from and_dataset.geometry.rotations import rotation_6d_to_matrix
 from and_dataset.geometry.se3 import make_T
 from and_dataset.ingest.ingested import IngestedRecording
 from and_dataset.loader.frame_cache import decode_resized, to_chw
+from and_dataset.lookout.deploy import inputs
 from and_dataset.lookout.deploy.commands import Commands, velocity_commands
 from and_dataset.sources.timing import STEP_S, TOLERANCE
 
@@ -74,18 +75,20 @@ class _Stored:
 
 def resize_frame(frame: Frame, size: int) -> tuple[np.ndarray, np.ndarray]:
     """``(image (S, S, 3) uint8 RGB, K (3, 3))`` as the loader resizes stored frames."""
-    K = np.asarray(frame.K, dtype=np.float64)
     if isinstance(frame.image, bytes | bytearray | memoryview):
         if frame.size is None:
             raise AndError("a JPEG frame needs its size (W, H)")
-        rgb, pin = decode_resized(bytes(frame.image), *frame.size, K, size, frame.source)
+        W, H = frame.size
+        K = inputs.check_K(frame.K, W, H, frame.source)
+        rgb, pin = decode_resized(bytes(frame.image), W, H, K, size, frame.source)
         return rgb, pin.K
     img = np.asarray(frame.image)
-    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8 or 0 in img.shape:
         raise AndError(
             f"a frame must be (H, W, 3) uint8 RGB, got {img.shape} {img.dtype}", frame.source
         )
     H, W = img.shape[:2]
+    K = inputs.check_K(frame.K, W, H, frame.source)
     pin = Pinhole(W, H, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
     if (W, H) != (size, size):
         img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
@@ -110,14 +113,13 @@ class LookOutPredictor:
             raise AndError("LookOutPredictor does not feed point clouds (model.occupancy)")
         if getattr(self.cfg, "depth", False):
             raise AndError("LookOutPredictor does not feed depth maps (model.depth)")
-        if not step_s > 0:
-            raise AndError(f"step_s must be positive, got {step_s}")
+        step_s = inputs.check_step_s(step_s)
         self.step_ns = int(round(step_s * 1e9))
         tol = TOLERANCE * step_s if tolerance_s is None else tolerance_s
-        self.tolerance_ns = int(round(tol * 1e9))
-        self.gravity_world = np.asarray(gravity_world, dtype=np.float64)
-        self.command_steps = int(command_steps)
-        self.device = torch.device(device)
+        self.tolerance_ns = int(round(inputs.check_tolerance_s(tol, step_s) * 1e9))
+        self.gravity_world = inputs.check_gravity(gravity_world)
+        self.command_steps = inputs.check_command_steps(command_steps, self.cfg.T2)
+        self.device = inputs.check_device(device)
         self.model.eval().to(self.device)
         self._frames: deque[_Stored] = deque()
 
@@ -135,21 +137,17 @@ class LookOutPredictor:
 
     def add(self, frame: Frame) -> None:
         """Keep ``frame`` (resized now) and forget frames too old for any future clip."""
-        t = int(frame.t_ns)
+        t = inputs.check_t_ns(frame.t_ns, frame.source)
         if self._frames and t <= self._frames[-1].t_ns:
             raise AndError(
                 f"frame times must increase: {t} after {self._frames[-1].t_ns}", frame.source
             )
-        P = np.asarray(frame.world_T_camera, dtype=np.float64)
-        if P.shape != (4, 4) or not np.all(np.isfinite(P)):
-            raise AndError(
-                f"world_T_camera must be a finite (4, 4) pose, got {P.shape}", frame.source
-            )
+        P = inputs.check_pose(frame.world_T_camera, frame.source)
         img, K = resize_frame(frame, self.cfg.image_size)
-        g = self.gravity_world if frame.gravity_world is None else frame.gravity_world
-        self._frames.append(
-            _Stored(t, img.transpose(2, 0, 1).copy(), K, P, np.asarray(g, dtype=np.float64))
-        )
+        g = self.gravity_world
+        if frame.gravity_world is not None:
+            g = inputs.check_gravity(frame.gravity_world, "Frame.gravity_world")
+        self._frames.append(_Stored(t, img.transpose(2, 0, 1).copy(), K, P, g))
         while self._frames[0].t_ns < t - self.span_ns - self.tolerance_ns:
             self._frames.popleft()
 
@@ -236,7 +234,8 @@ class LookOutPredictor:
         if self.cfg.goal:
             if goal_world is None:
                 raise AndError("this model is goal-conditioned: pass goal_world (3,)")
-            g = np.linalg.inv(world_T_canon) @ np.append(np.asarray(goal_world, float), 1.0)
+            goal = inputs.check_goal(goal_world)
+            g = np.linalg.inv(world_T_canon) @ np.append(goal, 1.0)
             sample["goal"] = torch.tensor(g[:3], dtype=torch.float32, device=self.device)
         return sample, {"t_ns": t_ns, "world_T_canon": world_T_canon}
 
@@ -244,6 +243,16 @@ class LookOutPredictor:
         """One model call for the due clips; their Predictions in the same order."""
         batch = {k: torch.stack([d[0][k] for d in due]) for k in due[0][0]}
         nine = self.model(batch).double().cpu().numpy()  # B, T2, 9
+        if not np.isfinite(nine).all():
+            bad = next(
+                d[1]["t_ns"][-1]
+                for d, n9 in zip(due, nine, strict=True)
+                if not np.isfinite(n9).all()
+            )
+            raise AndError(
+                f"the model's prediction for the clip ending at t={int(bad)} ns is not finite "
+                "(NaN or infinite): its weights or this clip's inputs are damaged"
+            )
         dt_ns = np.arange(1, self.cfg.T2 + 1, dtype=np.int64) * self.step_ns
         out = []
         for (_, meta), n9 in zip(due, nine, strict=True):

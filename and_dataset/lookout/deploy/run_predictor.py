@@ -65,10 +65,12 @@ def _config_of(run: runs.RunFolder):
 
 def load_run(path: Path | str, device: str = "cpu") -> LoadedRun:
     """The model of a run folder (or checkpoint) with its weights, in eval mode."""
+    from and_dataset.lookout.deploy.inputs import check_device
     from and_dataset.lookout.model.network import build_model
 
     run, ckpt = locate_run(Path(path))
     train, model_cfg = _config_of(run)
+    check_device(device)  # before the checkpoint: a bad device is not the file's fault
     state = runs.load_checkpoint(ckpt, map_location=device)
     if "model" not in state:
         raise InputError("not an and-train checkpoint (no model weights)", ckpt)

@@ -21,6 +21,7 @@ from and_dataset.geometry.se3 import inverse
 from and_dataset.lookout.evaluate.metrics import rot_errors
 
 DEFAULT_SAMPLES = 16
+MAX_SAMPLES = 1024  # re-walks per clip (64 x the default: hours on a synthetic benchmark)
 
 
 def median_future(futures: np.ndarray) -> np.ndarray:
@@ -47,8 +48,8 @@ class OraclePredictor:
     info: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.samples < 1:
-            raise AndError(f"the oracle needs at least 1 sample, got {self.samples}")
+        if not 1 <= self.samples <= MAX_SAMPLES:
+            raise AndError(f"the oracle takes 1..{MAX_SAMPLES} samples, got {self.samples}")
         self._walks: dict[str, object] = {}
 
     def _walk(self, recording_id: str):

@@ -21,6 +21,7 @@ import numpy as np
 from and_dataset.core.atomic import PEOPLE, building, check_output
 from and_dataset.core.errors import InputError
 from and_dataset.core.jpeg import decode_rgb
+from and_dataset.lookout.evaluate.people_model_files import load_weights, preprocessor_settings
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 PEOPLE_FORMAT = "and-people"  # people.json's "format" (atomic.PEOPLE recognises it)
@@ -59,9 +60,10 @@ def _model_type(path: Path, allowed: tuple[str, ...], what: str) -> str:
 def _processor(path: Path):
     from transformers import AutoImageProcessor
 
+    preprocessor_settings(path)
     try:
         return AutoImageProcessor.from_pretrained(str(path), local_files_only=True)
-    except (OSError, ValueError, ImportError) as exc:
+    except (OSError, ValueError, ImportError, TypeError, KeyError) as exc:
         msg = f"has no readable image processor (preprocessor_config.json: {exc})"
         raise InputError(msg, path) from exc
 
@@ -69,14 +71,12 @@ def _processor(path: Path):
 def _depth_pro_settings(path: Path) -> dict:
     """Depth Pro's preprocessing (its processor's defaults, overridden by the folder's
     preprocessor_config.json): read here because its processor class needs torchvision."""
-    try:
-        given = json.loads((Path(path) / "preprocessor_config.json").read_text())
-    except (OSError, ValueError) as exc:
-        msg = f"has no readable image processor (preprocessor_config.json: {exc})"
-        raise InputError(msg, path) from exc
+    given = preprocessor_settings(path)
     size = given.get("size") or {"height": 1536, "width": 1536}
+    if not isinstance(size, dict) or {"height", "width"} - set(size):
+        raise InputError("preprocessor_config.json: size has no height and width", path)
     return {
-        "size": (int(size["height"]), int(size["width"])),
+        "size": (size["height"], size["width"]),
         "scale": float(given.get("rescale_factor", 1 / 255)),
         "mean": given.get("image_mean", [0.5, 0.5, 0.5]),
         "std": given.get("image_std", [0.5, 0.5, 0.5]),
@@ -97,13 +97,6 @@ def depth_pro_pixels(rgbs: list[np.ndarray], settings: dict, torch):
     return torch.stack(out)
 
 
-def _load(cls, path: Path):
-    try:
-        return cls.from_pretrained(str(path), local_files_only=True)
-    except (OSError, ValueError) as exc:
-        raise InputError(f"model weights are not loadable ({exc})", path) from exc
-
-
 class TransformersPeople:
     """A depth model and a Mask2Former model from local folders (nothing is downloaded)."""
 
@@ -118,6 +111,7 @@ class TransformersPeople:
         from transformers import AutoModelForDepthEstimation, Mask2FormerForUniversalSegmentation
 
         self.torch, self.device = torch, torch.device(device)
+        self.depth_path = depth_path
         if depth_path is not None:
             self.depth_type = _model_type(depth_path, DEPTH_TYPES, "metric depth model")
             cfg = json.loads((Path(depth_path) / "config.json").read_text())
@@ -128,7 +122,7 @@ class TransformersPeople:
                     depth_path,
                 )
         _model_type(seg_path, SEG_TYPES, "Mask2Former segmentation model")
-        self.seg_model = _load(Mask2FormerForUniversalSegmentation, seg_path)
+        self.seg_model = load_weights(Mask2FormerForUniversalSegmentation, seg_path)
         self.seg_model.eval().to(self.device)
         self.seg_proc = _processor(seg_path)
         labels = {str(v): int(k) for k, v in self.seg_model.config.id2label.items()}
@@ -141,7 +135,7 @@ class TransformersPeople:
         if depth_path is None:  # the dataset's stored depth: masks only
             self.depth = None
             return
-        self.depth_model = _load(AutoModelForDepthEstimation, depth_path)
+        self.depth_model = load_weights(AutoModelForDepthEstimation, depth_path)
         self.depth_model.eval().to(self.device)
         if self.depth_type == "depth_pro":
             self.depth_proc, self.depth_pro = None, _depth_pro_settings(depth_path)
@@ -255,6 +249,13 @@ def _write(tmp: Path, frames: list[StoredFrame], models: PeopleModels, counts: d
             raise InputError(f"model output {shape}/{mask.shape} is not the frame's size")
         folder = tmp / f.recording_id
         folder.mkdir(exist_ok=True)
+        if depth is not None and not np.isfinite(depth).all():
+            bad = int(np.size(depth) - np.isfinite(depth).sum())
+            raise InputError(
+                f"depth model output for {f.recording_id} frame {f.frame_index} is not finite "
+                f"({bad} of {np.size(depth)} pixels NaN or infinite)",
+                getattr(models, "depth_path", None),
+            )
         if depth is not None:
             np.save(folder / f"{f.frame_index:06d}.depth.npy", depth.astype(np.float32))
         cv2.imwrite(str(folder / f"{f.frame_index:06d}.mask.png"), mask.astype(np.uint8) * 255)

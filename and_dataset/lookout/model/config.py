@@ -13,6 +13,28 @@ VARIANTS = ("bev", "2d-only", "3d-conv")
 SAMPLE_MODES = ("bilinear", "nearest")
 GOAL_EMBEDS = ("mlp", "raw")
 GOAL_PRIORS = ("none", "line")
+# The largest value of each size: far beyond the paper's, and the model's tensors still fit
+# a machine's memory (a typo such as 1e9 channels is refused, not allocated).
+MAXIMA = {
+    "image_size": 4096,
+    "T1": 256,
+    "T2": 256,
+    "feature_size": 1024,
+    "cnn_dim": 4096,
+    "vit_dim": 4096,
+    "vit_layers": 64,
+    "vit_heads": 64,
+    "vit_patch": 256,
+    "bev_dim": 2048,
+    "bev_mlp_ratio": 16,
+    "head_dim": 16384,
+    "goal_dim": 4096,
+    "egocast_dim": 4096,
+    "egocast_layers": 64,
+    "egocast_heads": 64,
+}
+MAX_GRID_SIDE = 1024  # voxels along one axis of model.grid_zyx
+MAX_GRID_VOXELS = 2**21  # voxels in all (the paper's 96 x 32 x 96 is 294,912)
 
 
 class ConfigError(AndError):
@@ -115,6 +137,11 @@ class ModelConfig:
             raise ConfigError(f"model.goal_prior {self.goal_prior} needs model.goal = true")
         if len(self.grid_zyx) != 3 or min(self.grid_zyx) < 1:
             raise ConfigError(f"model.grid_zyx must be 3 positive sizes, got {self.grid_zyx}")
+        if max(self.grid_zyx) > MAX_GRID_SIDE or math.prod(self.grid_zyx) > MAX_GRID_VOXELS:
+            raise ConfigError(
+                f"model.grid_zyx {list(self.grid_zyx)} is too large: at most {MAX_GRID_SIDE} "
+                f"voxels a side and {MAX_GRID_VOXELS} in all"
+            )
         # finite too: NaN passes every "<= 0" test, and inf makes a grid of NaN
         if len(self.voxel_m) != 3 or not all(v > 0 and math.isfinite(v) for v in self.voxel_m):
             raise ConfigError(f"model.voxel_m must be 3 positive sizes, got {self.voxel_m}")
@@ -134,6 +161,9 @@ class ModelConfig:
         ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"model.{name} must be positive, got {getattr(self, name)}")
+        for name, top in MAXIMA.items():
+            if getattr(self, name) > top:
+                raise ConfigError(f"model.{name} must be at most {top}, got {getattr(self, name)}")
         if self.backbone in ("rgb", "cnn") and self.image_size % self.feature_size:
             raise ConfigError(
                 f"model.image_size {self.image_size} is not a multiple of "

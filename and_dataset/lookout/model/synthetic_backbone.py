@@ -25,6 +25,7 @@ from torch import Tensor, nn
 
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.file_outputs import check_file_output, writing_file
+from and_dataset.core.safe_files import open_temp
 from and_dataset.lookout.model.backbone_base import Backbone, check_images
 
 FORMAT = "and-synthetic-backbone"
@@ -32,6 +33,8 @@ VERSION = 1
 STAND_IN = "synthetic-pretrained CNN: a CPU stand-in for DINOv2, not the paper's features"
 BUILD_HINT = "build one with `and-train pretrain-backbone --out PATH`"
 MAX_DEPTH_M = 40.0  # depth targets are clipped here (far facades); sky has none
+# The largest encoder sizes (model.image_size's maximum; channels whose weights fit memory)
+ARCH_MAXIMA = {"image_size": 4096, "feature_size": 1024, "dim": 4096, "stem_dim": 4096}
 
 
 @dataclass(frozen=True)
@@ -49,6 +52,9 @@ class Arch:
             object.__setattr__(self, "classes", tuple(self.classes))
         if min(self.image_size, self.feature_size, self.dim, self.stem_dim) < 1:
             raise ValueError("image_size, feature_size, dim and stem_dim must be positive")
+        for name, top in ARCH_MAXIMA.items():
+            if getattr(self, name) > top:
+                raise ValueError(f"{name} must be at most {top}, got {getattr(self, name)}")
         p = self.image_size // self.feature_size
         if self.image_size % self.feature_size or p % 2:
             raise ValueError(
@@ -185,7 +191,7 @@ def save_weights(weights: dict, out: Path | str, overwrite: bool = False) -> Pat
     check_output(out, overwrite)
     with writing_file(out, overwrite) as tmp:
         try:
-            with tmp.open("wb") as fh:
+            with open_temp(tmp, "wb") as fh:
                 torch.save(weights, fh)
         except OSError as exc:
             raise OutputError(f"cannot write the backbone weights ({exc.strerror})", out) from exc

@@ -26,6 +26,18 @@ class ConfigError(InputError):
     """A configuration file or override that cannot be used."""
 
 
+# The largest value of each count: beyond any real run, within a machine's memory and time.
+MAXIMA = {
+    "steps": 10**9,
+    "threads": 1024,
+    "workers": 1024,
+    "points": 2**20,
+    "subset": 2**31,
+    "val_batches": 2**31,
+    "keep_checkpoints": 10**6,
+}
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Optimisation, data and bookkeeping of one training run (paper §3.3 defaults)."""
@@ -100,6 +112,12 @@ class TrainConfig:
         ):
             if getattr(self, key) < 0:
                 raise ConfigError(f"train.{key} must be >= 0, got {getattr(self, key)}")
+        for key, top in MAXIMA.items():
+            value = getattr(self, key)
+            if not isinstance(value, str) and value > top:
+                raise ConfigError(f"train.{key} must be at most {top}, got {value}")
+        if not self.lr <= 10:
+            raise ConfigError(f"train.lr must be at most 10 (a learning rate), got {self.lr}")
         if not 0.0 < self.pct_start < 1.0:
             raise ConfigError(f"train.pct_start must be in (0, 1), got {self.pct_start}")
         if self.rot_loss not in ("transpose", "paper-literal"):

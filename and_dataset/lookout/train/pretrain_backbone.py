@@ -25,6 +25,21 @@ from and_dataset.lookout.model.synthetic_backbone import (
     Heads,
 )
 
+# The largest value of each count (the CLI's option ranges): far beyond the defaults, and
+# the rendered frames and the optimiser still fit a machine's memory and a day.
+MAXIMA = {
+    "frames": 2**20,
+    "val_frames": 2**20,
+    "frames_per_street": 10**4,
+    "steps": 10**8,
+    "batch": 4096,
+    "threads": 1024,
+    "supersample": 8,
+}
+MAX_PIXELS = 2**29  # rendered pixels in all, (frames + val_frames) * image_size**2 (~12 GB)
+MAX_SEED = 2**32 - 1
+FOCAL_RANGE = 1000.0  # focal within image_size/1000..image_size*1000, as and-build validate
+
 
 @dataclass(frozen=True)
 class PretrainConfig:
@@ -49,10 +64,33 @@ class PretrainConfig:
         for name in ("frames", "val_frames", "frames_per_street", "steps", "batch", "threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        for name, top in MAXIMA.items():
+            if getattr(self, name) > top:
+                raise ValueError(f"{name} must be at most {top}, got {getattr(self, name)}")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ValueError(f"seed must be in 0..{MAX_SEED}, got {self.seed}")
+        if not (math.isfinite(self.lr) and 0 < self.lr <= 10):
+            raise ValueError(f"lr must be a finite number in (0, 10], got {self.lr}")
         object.__setattr__(self, "layouts", tuple(self.layouts))
         bad = [x for x in self.layouts if x not in LAYOUTS]
         if not self.layouts or bad:
             raise ValueError(f"layouts must name some of {', '.join(LAYOUTS)}, got {self.layouts}")
+
+
+def check_sizes(arch: Arch, cfg: PretrainConfig) -> None:
+    """Refuse a render that would not fit in memory and a focal length no camera has."""
+    pixels = (cfg.frames + cfg.val_frames) * arch.image_size**2
+    if pixels > MAX_PIXELS:
+        raise ValueError(
+            f"(frames + val_frames) x image_size^2 = {pixels} rendered pixels; at most "
+            f"{MAX_PIXELS} (fewer frames or a smaller image size)"
+        )
+    S = arch.image_size
+    if cfg.focal_px is not None and not S / FOCAL_RANGE <= cfg.focal_px <= S * FOCAL_RANGE:
+        raise ValueError(
+            f"focal {cfg.focal_px:g} px is no camera's at image size {S} (within "
+            f"{S / FOCAL_RANGE:g}..{S * FOCAL_RANGE:g} px)"
+        )
 
 
 def default_focal(image_size: int) -> float:
@@ -207,6 +245,7 @@ def _warm_cosine(steps: int):
 
 def pretrain(arch: Arch, cfg: PretrainConfig, progress: bool = True) -> tuple[dict, dict]:
     """Render, train and evaluate; returns the weights file's dict and a summary."""
+    check_sizes(arch, cfg)
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     try:
