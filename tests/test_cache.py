@@ -150,3 +150,34 @@ def test_cached_samples_carry_the_point_crop(cached, tmp_path):
     r2 = fit(ds, train_off, model_cfg, tmp_path / "plain", progress=False, say=lambda *_: None)
     assert r1.features == str(folder) and r2.features == "backbone"
     assert np.allclose([v for _, v in r1.train], [v for _, v in r2.train], rtol=1e-3, atol=0)
+
+
+def test_cached_clips_refuse_frame_rows_that_are_not_the_clips_frames(cached):
+    """Frames shard rows re-ordered (sizes and sha256 re-listed, so a cache rebuilt on it is
+    current): a fit from cached features never reads a frame, so the clips' references are
+    checked against the frames tables' id columns when the cached clips open."""
+    import hashlib
+
+    import pyarrow.parquet as pq
+
+    from and_dataset.core.errors import InputError
+
+    ds, folder, model, _ = cached
+    shard = ds / "shards" / "00000.frames.parquet"
+    table = pq.ParquetFile(shard).read()
+    pq.write_table(table.take(np.arange(table.num_rows)[::-1]), shard, row_group_size=8)
+    entries = json.loads((ds / "meta" / "shards.json").read_text())
+    for e in entries:
+        if e["file"] == "shards/00000.frames.parquet":
+            e["bytes"] = shard.stat().st_size
+            e["sha256"] = hashlib.sha256(shard.read_bytes()).hexdigest()
+    (ds / "meta" / "shards.json").write_text(json.dumps(entries))
+    args = ["cache-features", str(ds), "--backbone", "cnn", "--quiet", "--overwrite"]
+    r = CliRunner().invoke(main, args + [x for s in FROZEN for x in ("--set", s)])
+    assert r.exit_code == 0, r.output  # per frame row: the cache itself is current
+    train, model_cfg = load(None, FROZEN)
+    with pytest.raises(InputError) as err:
+        open_split(ds, "train", model_cfg, train, folder, model.backbone.feature_id())
+    msg = str(err.value)
+    assert msg.startswith(f"{shard}: frame row ") and "but clip" in msg
+    assert "the file was changed or damaged after the build" in msg

@@ -13,7 +13,7 @@ from and_dataset.core.errors import AndError, InputError
 from and_dataset.geometry.se3 import inverse
 from and_dataset.loader.config import SampleConfig
 from and_dataset.loader.frame_cache import FrameCache, to_chw
-from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+from and_dataset.shards.reader import DAMAGED, AndDataset, fixed_to_numpy
 
 
 class ClipIndex:
@@ -127,3 +127,31 @@ def points_crop(index: ClipIndex, i: int, cache: FrameCache, cfg: SampleConfig):
     out[: len(xyz)] = xyz
     mask[: len(xyz)] = True
     return torch.from_numpy(out), torch.from_numpy(mask)
+
+
+def check_frame_references(index: ClipIndex) -> None:
+    """Every clip's frame rows hold the frames it names (recording, frame index, time),
+    checked once from the frames tables' id columns (no image is read): for loaders that
+    serve clips from per-row data such as a feature cache, which never read the frames."""
+    for shard in np.unique(index.shard).tolist():
+        entry = index.ds.shards_by_number[shard]
+        t = index.ds.read_table(entry.frames, "frames", ["recording_id", "frame_index", "t_ns"])
+        rid = np.asarray(t["recording_id"].to_pylist(), dtype=object)
+        fi, tn = t["frame_index"].to_numpy(), t["t_ns"].to_numpy()
+        clips = np.flatnonzero(index.shard == shard)
+        rows = index.frame_rows[clips]
+        if rows.size and (rows.min() < 0 or rows.max() >= len(fi)):
+            raise InputError(f"clips point past its {len(fi)} frame rows: {DAMAGED}", entry.frames)
+        want_rid = np.asarray([index.recording_id[c] for c in clips], dtype=object)[:, None]
+        bad = (rid[rows] != want_rid) | (fi[rows] != index.frame_indices[clips])
+        bad |= tn[rows] != index.t_ns[clips]
+        if bad.any():
+            c, k = (int(v[0]) for v in np.nonzero(bad))
+            row = int(rows[c, k])
+            raise InputError(
+                f"frame row {row} is {rid[row]} frame {fi[row]} (t_ns {tn[row]}), but clip "
+                f"{index.clip_id[clips[c]]} names {want_rid[c, 0]} frame "
+                f"{index.frame_indices[clips[c], k]} (t_ns {index.t_ns[clips[c], k]}) there: "
+                f"{DAMAGED}",
+                entry.frames,
+            )

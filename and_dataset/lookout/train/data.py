@@ -20,7 +20,11 @@ from and_dataset.core.interrupts import ignore_sigint
 from and_dataset.loader import ClipDataset, ClipLoader
 from and_dataset.loader.config import SampleConfig
 from and_dataset.loader.frame_cache import FrameCache
-from and_dataset.loader.samples import ClipIndex, points_crop  # the loader's own crop
+from and_dataset.loader.samples import (  # points_crop: the loader's own crop
+    ClipIndex,
+    check_frame_references,
+    points_crop,
+)
 from and_dataset.lookout.train.cache import FeatureCache
 
 # The keys a training sample carries to the model and the loss.
@@ -67,6 +71,7 @@ class CachedClips(Dataset):
         self.clips = ClipDataset(root, split, cfg, allow_unblurred)
         self.index = self.clips.index
         self.cache = FeatureCache(cache_dir, self.index.ds, feature_id, cfg.image_size)
+        check_frame_references(self.index)  # the features are per frame row, read unchecked
         self._points = None
 
     def __len__(self) -> int:
