@@ -53,6 +53,7 @@ def people(
     """Run a segmentation model (and a depth model, unless the dataset stores depth) over
     the dataset's frames and write the depth-mask layout (and-train eval --people
     depth-mask:OUT reads it)."""
+    from and_dataset.lookout.deploy.inputs import check_device
     from and_dataset.lookout.evaluate.people_models import (
         TransformersPeople,
         annotate_people,
@@ -61,6 +62,7 @@ def people(
     )
 
     check_people_output(out, overwrite, [p for p in (dataset, depth_model, seg_model) if p])
+    check_device(device)  # named as the device's problem, before any model is read
     if quiet:
         from transformers.utils import logging as hf_logging
 

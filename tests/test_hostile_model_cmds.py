@@ -347,3 +347,13 @@ def test_viz_overwrite_replaces_only_its_own_view(synthetic_dataset, tmp_path):
     link.symlink_to(target.name)
     _one_error(_build(*args, link), f"{link}: is a symlink; not followed")
     assert link.is_symlink() and target.read_bytes() == ours
+
+
+def test_people_names_a_bad_device_before_reading_a_model(synthetic_dataset, tmp_path):
+    """The models need not exist: the device is checked first, and named as the problem."""
+    seg = tmp_path / "seg"
+    seg.mkdir()
+    out = tmp_path / "people"
+    res = _people(synthetic_dataset, seg, out, "--device", "foo")
+    _one_error(res, "error: device 'foo' is not a torch device (cpu, cuda, cuda:N, mps)")
+    assert not out.exists()
