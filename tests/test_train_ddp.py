@@ -87,3 +87,54 @@ def test_two_gloo_ranks_match_one_process(train_dataset, tmp_path):
             assert ra["clips"] == rb["clips"]
             for key in ("loss", "trans", "rot"):
                 assert abs(ra[key] - rb[key]) <= 1e-5 * max(1.0, abs(rb[key])), (split, key)
+
+
+def _rank_failing(rank: int, world: int, port: int, data: str, out: str, at: int) -> None:
+    """Rank 1's batch number ``at`` is refused as damaged; both ranks write what they
+    raised to ``out`` and end."""
+    import and_dataset.lookout.train.fit as fit_module
+    from and_dataset.core.errors import AndError
+
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world)
+    )
+    torch.set_num_threads(1)
+    torch.distributed.init_process_group("gloo", rank=rank, world_size=world)
+    real, seen = fit_module.check_batch, []
+
+    def check(batch, source):
+        seen.append(1)
+        if rank == 1 and len(seen) == at:
+            raise AndError("ds/shards/00000.frames.parquet: frame 7: JPEG cannot be decoded")
+        return real(batch, source)
+
+    fit_module.check_batch = check
+    train, model_cfg = load(None, [*SETS, "train.steps=3", "train.val_every=0"])
+    try:
+        fit(data, train, model_cfg, os.path.join(out, "run"), progress=False, say=lambda *_: None)
+        said = "finished"
+    except AndError as exc:
+        said = str(exc)
+    with open(os.path.join(out, f"rank{rank}.txt"), "w") as fh:
+        fh.write(said)
+    torch.distributed.destroy_process_group()
+
+
+@pytest.mark.slow  # two processes that import torch
+@pytest.mark.parametrize("at", [1, 2])  # the batch read before the run starts, and a later one
+def test_an_error_on_one_rank_stops_every_rank(train_dataset, tmp_path, at):
+    """Before, the other rank waited in the gradient all-reduce (or the start's barrier)
+    until gloo's 30 min timeout; now both end at that step, each with one line."""
+    from conftest import deadline
+
+    with deadline(240):
+        mp.spawn(
+            _rank_failing,
+            args=(2, _free_port(), str(train_dataset), str(tmp_path), at),
+            nprocs=2,
+        )
+    assert (tmp_path / "rank1.txt").read_text().endswith("JPEG cannot be decoded")
+    assert (tmp_path / "rank0.txt").read_text() == (
+        "another rank of this fit stopped on an error (its own line says which); this rank "
+        "stops with it"
+    )

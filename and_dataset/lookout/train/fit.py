@@ -249,7 +249,7 @@ def fit(
     stream = TrainStream(s.train_ds, train.batch_size, world.rank, world.size, train.seed, workers)
     stream.position = position
     batches = iter(stream)
-    first = check_batch(next(batches), s.cache_dir)  # read before anything is written
+    first = _next_batch(batches, s.cache_dir, device, world)  # read before anything is written
     if not resume and world.main:
         info = {
             "made_by": "and-train fit",
@@ -284,7 +284,7 @@ def fit(
     t_log = time.perf_counter()
     sigint, stop = SigintFlag.install(), False  # Ctrl-C: finish the step, checkpoint, stop
     while step < end:
-        batch = first if first is not None else check_batch(next(batches), s.cache_dir)
+        batch = first if first is not None else _next_batch(batches, s.cache_dir, device, world)
         batch = to_device(batch, device)
         first = None
         loss, parts = loss_of(net, batch, train, device)
@@ -347,6 +347,24 @@ def fit(
         raise Interrupted(f"the checkpoint of step {step} is kept ({run.last})")
     result.step = step
     return result
+
+
+def _next_batch(batches, cache_dir, device, world: World) -> dict:
+    """The next batch; a data error on one rank stops every rank at the same step (the
+    others would otherwise wait for it in the next collective for ever)."""
+    failed = None
+    try:
+        batch = check_batch(next(batches), cache_dir)
+    except AndError as exc:
+        failed = exc
+    if world.size > 1 and _all_sum([float(failed is not None)], device, world)[0] > 0:
+        failed = failed or AndError(
+            "another rank of this fit stopped on an error (its own line says which); this "
+            "rank stops with it"
+        )
+    if failed is not None:
+        raise failed
+    return batch
 
 
 def _interrupt_asked(sigint, device, world: World) -> bool:
