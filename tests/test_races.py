@@ -194,3 +194,66 @@ def test_segment_refuses_a_recording_rebuilt_while_it_read_it(tmp_path, monkeypa
     monkeypatch.setattr(writer, "read_depth_files", real)
     build_dataset([work], tmp_path / "ds", cfg, progress=False)  # unchanged: it builds
     assert (tmp_path / "ds" / "meta" / "info.json").is_file()
+
+
+def test_a_folder_put_at_the_build_folders_name_is_not_deleted(tmp_path):
+    out = tmp_path / "ds"
+    with pytest.raises(OutputError, match="was replaced by a link or another folder"):
+        with building(out, DATASET) as tmp:
+            os.rename(tmp, tmp_path / "moved")
+            tmp.mkdir()  # someone else's folder at that name now
+            (tmp / "theirs.txt").write_text("keep")
+    assert (tmp_path / f".{out.name}.partial" / "theirs.txt").read_text() == "keep"
+    assert not out.exists()
+
+
+def test_a_cache_started_while_the_new_dataset_is_flushed_stops_the_replacement(
+    dataset, monkeypatch
+):
+    """The last check of the old output comes after the (long) flush of the new one, right
+    before the rename: a cache-features that began meanwhile is not deleted with it."""
+    from and_dataset.core import atomic
+
+    real = atomic.finish_build
+    held = []
+
+    def flush_then_a_cache_starts(folder, ino):
+        real(folder, ino)
+        (dataset / "features").mkdir(exist_ok=True)
+        lock = hold(dataset / "features" / "abc123")
+        lock.__enter__()
+        held.append(lock)
+
+    monkeypatch.setattr(atomic, "finish_build", flush_then_a_cache_starts)
+    try:
+        with pytest.raises(OutputError, match="is writing inside it now"):
+            with building(dataset, DATASET, overwrite=True) as tmp:
+                (tmp / "meta").mkdir()
+        assert (dataset / "meta" / "info.json").is_file()  # the old dataset, untouched
+        assert not (dataset.parent / f".{dataset.name}.partial").exists()
+    finally:
+        for lock in held:
+            lock.__exit__(None, None, None)
+
+
+def test_a_folder_that_may_be_written_but_not_read_takes_outputs(dataset, monkeypatch, tmp_path):
+    """A drop folder (mode 1733) cannot be opened to flush its entries: the output is
+    still written (as root the mode itself does not stop a read, so the refusal is made)."""
+    real = os.open
+    drop = tmp_path / "drop"
+    drop.mkdir()
+
+    def no_read(path, flags, *a, **k):
+        if Path(path) == drop and flags & os.O_DIRECTORY:
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(path))
+        return real(path, flags, *a, **k)
+
+    monkeypatch.setattr(os, "open", no_read)
+    with building(drop / "ds", DATASET) as tmp:
+        shutil.copytree(dataset, tmp, dirs_exist_ok=True)
+    assert (drop / "ds" / "meta" / "info.json").is_file()
+
+
+def test_a_folder_named_tilde_is_locked_where_it_is_written(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert lock_path("~/D") == tmp_path / "~" / ".D.lock"  # no expansion: the writes make none

@@ -96,8 +96,10 @@ def _blur_pairs(
             if o.tmp is not None and into is None:
                 os.replace(o.tmp, o.out_path)
             elif o.tmp is not None:  # into the file writing_file made (it checks it is still that)
-                with open(o.tmp, "rb") as src, open_temp(into) as dst:
-                    shutil.copyfileobj(src, dst)
-                os.unlink(o.tmp)
+                try:
+                    with open(o.tmp, "rb") as src, open_temp(into) as dst:
+                        shutil.copyfileobj(src, dst)
+                finally:
+                    os.unlink(o.tmp)
             results[o.key] = ImageBlurResult(Path(o.path), Path(o.out_path), o.boxes)
     return [results[i] for i in range(len(jobs))]

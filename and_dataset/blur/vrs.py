@@ -267,7 +267,7 @@ def _blur_to(
         status = filt.close_file()
     if status != 0:
         raise OutputError(f"writing the output VRS failed (code {status})", output)
-    check_all_copied(vrsbindings, source, partial)
+    check_all_copied(vrsbindings, source, partial, output)
 
 
 def _filter(

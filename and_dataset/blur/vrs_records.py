@@ -7,14 +7,22 @@ from collections import Counter
 from operator import itemgetter
 from pathlib import Path
 
-from and_dataset.core.errors import InputError
+from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.native_log import capture_native_stderr
 
 
-def check_all_copied(vrsbindings, source: Path, partial: Path) -> None:
+def check_all_copied(vrsbindings, source: Path, partial: Path, output: Path) -> None:
     """Refuse a copy short of records of ``source``: pyvrs's filter drops unreadable ones."""
     with capture_native_stderr():  # the files' indexes only: no record is read
-        src, out = [vrsbindings.Reader(str(p)).get_all_records_info() for p in (source, partial)]
+        src = vrsbindings.Reader(str(source)).get_all_records_info()
+        try:
+            out = vrsbindings.Reader(str(partial)).get_all_records_info()
+        except (RuntimeError, OSError, ValueError) as exc:  # removed or swapped meanwhile
+            raise OutputError(
+                "the output's temporary file was removed or replaced while it was written; "
+                "nothing else may write beside the output meanwhile",
+                output,
+            ) from exc
     key = itemgetter("stream_id", "record_type", "record_timestamp")
     missing = Counter(map(key, src)) - Counter(map(key, out))
     if missing:

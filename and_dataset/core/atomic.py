@@ -28,6 +28,7 @@ from and_dataset.core.replaced import (
     finish_build,
     remove_aside,
     remove_marked,
+    remove_own,
     restore_aside,
 )
 from and_dataset.core.safe_files import refuse_link, sync_dir, write_atomic
@@ -332,8 +333,8 @@ def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
         moved = False
         try:
             yield tmp
+            finish_build(tmp, ino)  # on disk first: the check comes right before the rename
             check_output(final, kind, overwrite)  # nothing else appeared there meanwhile
-            finish_build(tmp, ino)
             old = aside_path(final)
             if final.is_dir() and not any(final.iterdir()):
                 final.rmdir()  # empty: nothing to keep
@@ -345,10 +346,10 @@ def building(final: Path, kind: OutputKind, overwrite: bool = False) -> Iterator
             if moved:
                 remove_aside(old)
         except OSError as exc:  # named by the output, not by the temporary folder
-            remove_marked(tmp, PARTIAL_MARK)
+            remove_own(tmp, ino)
             raise OutputError(f"cannot write the output ({exc.strerror or exc})", final) from exc
         except BaseException:
-            remove_marked(tmp, PARTIAL_MARK)
+            remove_own(tmp, ino)  # never a folder someone else put at its name meanwhile
             raise
 
 
@@ -388,7 +389,7 @@ def _in_place_build(final: Path) -> Iterator[Path]:
         yield final
         finish_build(final, ino)
     except BaseException:
-        remove_marked(final, PARTIAL_MARK)
+        remove_own(final, ino)
         if moved:
             os.rename(old, final)
         elif existed:

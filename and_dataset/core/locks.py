@@ -29,7 +29,7 @@ def lock_path(folder: Path | str) -> Path:
     """Where the lock of ``folder`` lives: ``.<name>.lock`` in its parent, the parent taken
     as the kernel finds it (links and ``..`` resolved, as the writes beside it resolve
     them), so every spelling of one output shares one lock."""
-    folder = Path(folder).expanduser()
+    folder = Path(folder)  # as the writes take it: a folder named "~" is one
     return Path(os.path.realpath(folder.parent)) / f".{folder.name}.lock"
 
 

@@ -64,6 +64,17 @@ def _rmtree(folder: Path, errors: list[OSError]) -> None:
         shutil.rmtree(folder, onerror=lambda _f, _p, info: errors.append(info[1]))
 
 
+def remove_own(folder: Path, ino: int, mark: str = PARTIAL_MARK) -> None:
+    """``remove_marked`` for a build this command made, only while ``folder`` is still
+    that folder (inode ``ino``): a folder or link put at its name meanwhile is left alone."""
+    try:
+        st = os.lstat(folder)
+    except FileNotFoundError:
+        return
+    if stat.S_ISDIR(st.st_mode) and st.st_ino == ino:
+        remove_marked(folder, mark)
+
+
 def remove_aside(old: Path) -> None:
     """Delete an earlier output set aside once its replacement is in place; one that
     cannot be deleted whole is left, marked, with a warning line naming it."""

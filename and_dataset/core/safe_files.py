@@ -212,8 +212,13 @@ def sync_file(path: Path) -> None:
 
 
 def sync_dir(folder: Path) -> None:
-    """Flush ``folder``'s own entries (the names renamed into it or removed) to disk."""
-    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    """Flush ``folder``'s own entries (the names renamed into it or removed) to disk. A
+    folder this process may write but not read (a drop folder, mode 1733) cannot be
+    opened to flush: its entries are left to the file system's own schedule."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    except PermissionError:
+        return
     try:
         os.fsync(fd)
     finally:

@@ -20,6 +20,7 @@ import pyarrow.parquet as pq
 
 from and_dataset.core.errors import InputError
 from and_dataset.core.file_outputs import check_file_output, writing_file
+from and_dataset.core.safe_files import held_name, open_temp
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 MAX_POINTS = 200_000
@@ -55,9 +56,12 @@ class _Writer:
         self._output = writing_file(self.out, overwrite, option="--rerun")
         self.partial = self._output.__enter__()
         try:
+            self._held = open_temp(self.partial)  # rerun opens by name: it gets the file itself
             self.rec = self.rr.RecordingStream(app)
-            self.rec.save(str(self.partial))
+            self.rec.save(str(held_name(self._held, self.partial)))
         except BaseException as exc:
+            if getattr(self, "_held", None) is not None:
+                self._held.close()
             self._output.__exit__(type(exc), exc, exc.__traceback__)
             raise
 
@@ -65,6 +69,7 @@ class _Writer:
         try:
             self.rec.flush()
             self.rec.disconnect()
+            self._held.close()
         except BaseException as exc:
             self._output.__exit__(type(exc), exc, exc.__traceback__)
             raise
@@ -72,6 +77,7 @@ class _Writer:
 
     def abort(self) -> None:
         self.rec.disconnect()
+        self._held.close()
         stop = RuntimeError("view not written")
         self._output.__exit__(RuntimeError, stop, None)  # the temporary file is removed
 
