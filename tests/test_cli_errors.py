@@ -53,6 +53,16 @@ CASES = [
     ("ingest --folder {recs}/walk --out {new} --jpeg-quality 0", 1, "--jpeg-quality"),
     ("ingest --folder {recs}/walk --out {new} --width 0", 1, "bad output camera"),
     ("ingest --folder {recs}/walk --out {new} --focal -1", 1, "bad output camera"),
+    (
+        "ingest --folder {recs}/walk --out {new} --width 100 --height 100 --focal 0.05",
+        1,
+        "focal length side/1000..side*1000 px",
+    ),
+    (
+        "ingest --folder {recs}/walk --out {new} --width 100000 --height 100000",
+        1,
+        "sides 8..8192 px",
+    ),
     ("ingest --folder {recs}/walk --out {new} --max-pose-gap-ms 0", 1, "--max-pose-gap-ms"),
     ("ingest --folder {recs}/walk --out {new} --voxel -1", 1, "--voxel"),
     (

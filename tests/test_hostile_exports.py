@@ -200,10 +200,23 @@ def test_exports_refuse_a_jpeg_its_blur_record_does_not_name(blurred, tmp_path):
     ds = copy(blurred, tmp_path / "ds")
     frame = damage(ds, "jpeg", 3, lambda b: b[:200] + bytes(200) + b[400:])
     assert AndDataset(ds).info["privacy"]["unblurred_frames"] == 0
-    for fmt in ["embed-frames", *FORMATS]:
+    for fmt in ["embed-frames", *FORMATS, "hub"]:  # hub too: it copies the shards whole
         out = tmp_path / fmt
         r = run("export", ds, "--format", fmt, "--out", out, "--quiet")
         refused(r, f"{frame}: JPEG is not the one its blur record names: {DAMAGED}", out)
+
+
+def test_exports_name_a_damaged_meta_field_in_one_line(walk, tmp_path):
+    ds = copy(walk, tmp_path / "ds")
+    edit_json(ds / "meta" / "recordings.json", lambda r: r["recA"].pop("clips"))
+    for fmt in ["embed-frames", *FORMATS, "hub"]:
+        out = tmp_path / fmt
+        flag = [] if fmt in ("embed-frames", "hub") else ["--allow-unblurred"]
+        r = run("export", ds, "--format", fmt, "--out", out, "--quiet", *flag)
+        lines = [ln for ln in r.output.splitlines() if ln.strip()]
+        assert r.exit_code == 1 and len(lines) == 1, r.output
+        assert lines[0].startswith(f"error: {ds / 'meta' / 'recordings.json'}: "), lines
+        assert not out.exists()
 
 
 def test_undecodable_jpeg_names_its_shard_and_frame(walk, tmp_path):

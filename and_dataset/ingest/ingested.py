@@ -24,6 +24,7 @@ FORMAT = "and-ingested"
 FORMAT_VERSION = "1.0"
 MANIFEST = "manifest.json"
 FOCAL_RANGE = 1000.0  # camera.json focal lengths within side/1000..side*1000 (shards.validate's)
+MAX_SIDE = 8192  # px, a stored frame's side ingest makes: the largest Aria frame is 4032 px
 
 
 def is_complete(folder: Path) -> bool:

@@ -44,7 +44,7 @@ from and_dataset.geometry.camera import (
 )
 from and_dataset.geometry.se3 import interpolate_poses, inverse
 from and_dataset.ingest.frame_pipeline import write_frames
-from and_dataset.ingest.ingested import MANIFEST, is_complete
+from and_dataset.ingest.ingested import FOCAL_RANGE, MANIFEST, MAX_SIDE, is_complete
 from and_dataset.ingest.output import jsonable, parameter_changes, placement_changes, write_outputs
 from and_dataset.ingest.pointcloud import FilteredPoints, PointFilterConfig, filter_points
 from and_dataset.sources.jpeg import Decode, check_decode, plan_decode, resolve_decoder
@@ -73,8 +73,12 @@ class IngestConfig:
     points: PointFilterConfig = field(default_factory=PointFilterConfig)
 
     def check(self) -> None:
-        if self.width < 8 or self.height < 8 or self.focal <= 0:
-            raise AndError(f"bad output camera {self.width}x{self.height} f={self.focal}")
+        side, f, ok = max(self.width, self.height), self.focal, min(self.width, self.height) >= 8
+        if not (ok and side <= MAX_SIDE and side / FOCAL_RANGE <= f <= side * FOCAL_RANGE):
+            raise AndError(  # NaN too: the pinhole every later stage reads
+                f"bad output camera {self.width}x{self.height} f={f} (sides 8..{MAX_SIDE} px, "
+                f"focal length side/{FOCAL_RANGE:g}..side*{FOCAL_RANGE:g} px)"
+            )
         if not self.every_s >= 0:
             raise AndError(f"--every must be 0 or a clip step in seconds, got {self.every_s}")
         if not 1 <= self.jpeg_quality <= 100:

@@ -29,7 +29,7 @@ from and_dataset.core.provenance import sha256_file
 from and_dataset.core.untrusted import check_regular, read_regular
 from and_dataset.core.version import __version__
 from and_dataset.interop.hub_croissant import croissant, read_schema
-from and_dataset.shards.export import check_source
+from and_dataset.shards.export import check_source, check_stored_frames
 from and_dataset.shards.meta import info_problems, own_file_problem, stats_problems
 from and_dataset.shards.reader import MAX_META_BYTES, AndDataset
 
@@ -225,6 +225,7 @@ def export_hub(
     if not splits:
         raise InputError("the dataset has no recordings to export", ds.root)
     check_source(ds)
+    check_stored_frames(ds)  # a JPEG its blur record does not name is never published
     name = name or Path(ds.root).resolve().name
     files = [dict(e) for e in ds.files]
     with building(out, EXPORT, overwrite) as tmp:

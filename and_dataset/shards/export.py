@@ -16,6 +16,7 @@ from and_dataset.core.atomic import EXPORT, building, check_output
 from and_dataset.core.errors import InputError
 from and_dataset.core.jpeg import jpeg_problem
 from and_dataset.core.provenance import sha256_bytes
+from and_dataset.shards.meta import info_problems
 from and_dataset.shards.reader import DAMAGED, AndDataset, fixed_to_numpy
 from and_dataset.shards.validate import _shard_files, count_problems
 
@@ -28,6 +29,9 @@ def check_source(ds: AndDataset) -> None:
     """Refuse a dataset whose shard files disagree with meta/shards.json (size, sha256,
     rows) or whose meta counts disagree with its clips tables (``validate``'s checks),
     naming the first problem and its file."""
+    if info := info_problems(ds.info):  # the meta fields first: the counts below read them
+        raise InputError(info[0], ds._path("meta/info.json"))
+    _ = ds.recordings  # its fields checked as it is read (shards.meta.recordings_problems)
     problems = _shard_files(ds) if ds.remote is None else []  # a remote one is read in parts
     for entry in [] if problems else ds.files:
         rows = ds.open_parquet(ds._path(entry["file"]), entry["table"]).metadata.num_rows
@@ -57,8 +61,8 @@ def privacy(ds: AndDataset, allow_unblurred: bool, option: str = ALLOW_UNBLURRED
 
 def check_frame(blob: bytes, record: str | None, allow_unblurred: bool, where: str) -> None:
     """One stored JPEG before an export copies it: the one its blur record names (as the
-    loader checks), without a record only where unblurred frames are allowed, and a JPEG
-    that decodes (``core.jpeg.jpeg_problem``)."""
+    loader checks), without a record only where unblurred frames are allowed, and then a
+    JPEG that decodes (``core.jpeg.jpeg_problem``)."""
     if record is None:
         if not allow_unblurred:
             raise InputError(
@@ -68,8 +72,23 @@ def check_frame(blob: bytes, record: str | None, allow_unblurred: bool, where: s
             )
     elif sha256_bytes(blob) != record:
         raise InputError(f"JPEG is not the one its blur record names: {DAMAGED}", where)
+    else:
+        return  # the bytes blur wrote and checked: decoding them again would only cost time
     if (problem := jpeg_problem(blob)) is not None:
         raise InputError(problem, where)
+
+
+def check_stored_frames(ds: AndDataset) -> None:
+    """Every stored JPEG checked as ``check_frame`` does (unblurred ones allowed: the
+    export keeps the dataset's privacy record), for exports that copy shards whole."""
+    for shard in ds.shards:
+        t = ds.read_table(
+            shard.frames, "frames", ["recording_id", "frame_index", "jpeg", "blur_record"]
+        )
+        ids = zip(t["recording_id"].to_pylist(), t["frame_index"].to_pylist(), strict=True)
+        for n, (rid, fi) in enumerate(ids):
+            where = f"{shard.frames}: {rid} frame {fi}"
+            check_frame(t["jpeg"][n].as_py(), t["blur_record"][n].as_py(), True, where)
 
 
 def _clip_jpegs(ds: AndDataset, shard, clips: pa.Table, allow_unblurred: bool) -> pa.Array:
