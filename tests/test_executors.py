@@ -88,7 +88,7 @@ def ray_instance():
         pytest.skip(f"Ray cannot be imported ({exc}); pip install 'and-toolkit[ray]'")
     # this test module is not importable in Ray's workers: its functions go by value
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
-    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, configure_logging=False)
     yield ray
     ray.shutdown()
 

@@ -265,7 +265,8 @@ class RayExecutor:
         ray = self._ray = import_ray()
         if not ray.is_initialized():
             init = lambda: ray.init(  # noqa: E731
-                address=self.address,
+                # "local": a new instance, never a cluster a stale /tmp/ray file names
+                address=self.address or "local",
                 num_cpus=self.num_cpus if self.address is None else None,
                 include_dashboard=False,
                 configure_logging=False,

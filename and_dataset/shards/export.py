@@ -31,13 +31,18 @@ def check_source(ds: AndDataset) -> None:
     naming the first problem and its file."""
     if info := info_problems(ds.info):  # the meta fields first: the counts below read them
         raise InputError(info[0], ds._path("meta/info.json"))
-    _ = ds.recordings  # its fields checked as it is read (shards.meta.recordings_problems)
     problems = _shard_files(ds) if ds.remote is None else []  # a remote one is read in parts
     for entry in [] if problems else ds.files:
         rows = ds.open_parquet(ds._path(entry["file"]), entry["table"]).metadata.num_rows
         if rows != entry["rows"]:
             problems.append(f"{entry['file']}: {rows} rows, manifest says {entry['rows']}")
-    problems = problems or count_problems(ds)
+    try:
+        problems = problems or count_problems(ds)
+    except (KeyError, TypeError, AttributeError, ValueError) as exc:  # info.json's are checked
+        raise InputError(
+            f"a field the clip counts are read from is missing or not a count ({exc!r:.80})",
+            ds._path("meta/recordings.json"),
+        ) from exc
     if problems:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
         rel, why = problems[0].split(": ", 1)  # each problem names its file first
