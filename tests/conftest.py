@@ -126,25 +126,45 @@ def retimed_mps(tmp_path, vrs_path):
     return folder
 
 
+def ingest_small(rec: Path, tmp: Path) -> Path:
+    """A synthetic recording ingested at 48 x 48 px (f = 15) into ``tmp/work``."""
+    from and_dataset.ingest.recording import IngestConfig, ingest_recording
+    from and_dataset.sources.folder import open_synthetic_recording
+
+    cfg = IngestConfig(width=48, height=48, focal=15.0)
+    return ingest_recording(open_synthetic_recording(rec), tmp / "work", cfg, progress=False).path
+
+
+def reverse_frames_shard(ds: Path):
+    """Shard 0's frames table rewritten in reverse row order, its size and sha256 listed
+    again in meta/shards.json (so only the clips' frame references are wrong); the
+    original table."""
+    import pyarrow.parquet as pq
+
+    shard = ds / "shards" / "00000.frames.parquet"
+    table = pq.ParquetFile(shard).read()
+    pq.write_table(table.take(np.arange(table.num_rows)[::-1]), shard, row_group_size=8)
+    entries = json.loads((ds / "meta" / "shards.json").read_text())
+    for e in entries:
+        if e["file"] == "shards/00000.frames.parquet":
+            e["bytes"] = shard.stat().st_size
+            e["sha256"] = hashlib.sha256(shard.read_bytes()).hexdigest()
+    (ds / "meta" / "shards.json").write_text(json.dumps(entries))
+    return table
+
+
 @pytest.fixture(scope="session")
 def synthetic_dataset(tmp_path_factory) -> Path:
     """100 two-frame clips (48 x 48 px) of a synthetic walk in 6 shards of unequal size."""
     from and_dataset.clips.segment import ClipConfig
-    from and_dataset.ingest.recording import IngestConfig, ingest_recording
     from and_dataset.shards.writer import SegmentConfig, build_dataset
-    from and_dataset.sources.folder import open_synthetic_recording
     from and_dataset.synthetic import SynthOptions, synthesize
 
     tmp = tmp_path_factory.mktemp("synthetic_dataset")
     rec = synthesize(
         tmp / "rec", SynthOptions(seed=3, duration_s=5.05, image_size=128), progress=False
     ).path
-    work = ingest_recording(
-        open_synthetic_recording(rec),
-        tmp / "work",
-        IngestConfig(width=48, height=48, focal=15.0),
-        progress=False,
-    ).path
+    work = ingest_small(rec, tmp)
     cfg = SegmentConfig(
         clip=ClipConfig(1, 1, 0.05, 0.05),
         allow_unblurred=True,

@@ -21,7 +21,7 @@ from and_dataset.lookout.train.config import load
 from and_dataset.lookout.train.data import open_split
 from and_dataset.lookout.train.fit import fit
 from and_dataset.shards.validate import validate_dataset
-from conftest import TINY, assert_overwrite_keeps_users_files
+from conftest import TINY, assert_overwrite_keeps_users_files, reverse_frames_shard
 
 FROZEN = [s for s in TINY if not s.startswith("model.freeze_backbone")]
 
@@ -156,22 +156,11 @@ def test_cached_clips_refuse_frame_rows_that_are_not_the_clips_frames(cached):
     """Frames shard rows re-ordered (sizes and sha256 re-listed, so a cache rebuilt on it is
     current): a fit from cached features never reads a frame, so the clips' references are
     checked against the frames tables' id columns when the cached clips open."""
-    import hashlib
-
-    import pyarrow.parquet as pq
-
     from and_dataset.core.errors import InputError
 
     ds, folder, model, _ = cached
     shard = ds / "shards" / "00000.frames.parquet"
-    table = pq.ParquetFile(shard).read()
-    pq.write_table(table.take(np.arange(table.num_rows)[::-1]), shard, row_group_size=8)
-    entries = json.loads((ds / "meta" / "shards.json").read_text())
-    for e in entries:
-        if e["file"] == "shards/00000.frames.parquet":
-            e["bytes"] = shard.stat().st_size
-            e["sha256"] = hashlib.sha256(shard.read_bytes()).hexdigest()
-    (ds / "meta" / "shards.json").write_text(json.dumps(entries))
+    reverse_frames_shard(ds)
     args = ["cache-features", str(ds), "--backbone", "cnn", "--quiet", "--overwrite"]
     r = CliRunner().invoke(main, args + [x for s in FROZEN for x in ("--set", s)])
     assert r.exit_code == 0, r.output  # per frame row: the cache itself is current

@@ -19,10 +19,9 @@ from and_cli.blur_cmd import blur
 from and_dataset.clips.segment import ClipConfig
 from and_dataset.core.atomic import DEMO, in_place
 from and_dataset.core.errors import OutputError
-from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.shards.writer import SegmentConfig, build_dataset
-from and_dataset.sources.folder import open_synthetic_recording
 from and_dataset.synthetic import SynthOptions, synthesize
+from conftest import ingest_small
 
 
 class Syscalls:
@@ -101,12 +100,7 @@ def test_an_ingested_recording_is_on_disk_before_it_is_renamed_into_place(
     recording, tmp_path, monkeypatch
 ):
     calls = Syscalls(monkeypatch)
-    out = ingest_recording(
-        open_synthetic_recording(recording),
-        tmp_path / "work",
-        IngestConfig(width=48, height=48, focal=15.0),
-        progress=False,
-    ).path
+    out = ingest_small(recording, tmp_path)
     assert calls.unsynced_at_rename.get(out) == []
     assert len([p for p in out.rglob("*") if p.is_file()]) > 20  # frames, depth, tables
     (renamed,) = [e for e in calls.events if e[0] == "rename" and e[2] == out]
@@ -128,12 +122,7 @@ def test_an_output_built_in_place_is_on_disk_before_its_build_mark_goes(tmp_path
 
 
 def test_a_dataset_is_on_disk_before_it_is_renamed_into_place(recording, tmp_path, monkeypatch):
-    work = ingest_recording(
-        open_synthetic_recording(recording),
-        tmp_path / "work",
-        IngestConfig(width=48, height=48, focal=15.0),
-        progress=False,
-    ).path
+    work = ingest_small(recording, tmp_path)
     calls = Syscalls(monkeypatch)
     cfg = SegmentConfig(clip=ClipConfig(1, 1, 0.05, 0.05), allow_unblurred=True)
     out = tmp_path / "ds"
@@ -188,12 +177,7 @@ def test_a_write_back_error_at_the_flush_fails_the_build_and_leaves_nothing(
 ):
     """EIO from fsync (a failing disk, or a full one that allocates late) is the build's
     one-line error, and no output is left that a later stage would take for complete."""
-    work = ingest_recording(
-        open_synthetic_recording(recording),
-        tmp_path / "work",
-        IngestConfig(width=48, height=48, focal=15.0),
-        progress=False,
-    ).path
+    work = ingest_small(recording, tmp_path)
     real = os.fsync
 
     def failing(fd):

@@ -16,10 +16,10 @@ import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
-import pyarrow.parquet as pq
 import pytest
 
 from and_dataset.core.errors import InputError
+from conftest import reverse_frames_shard
 
 fsspec = pytest.importorskip("fsspec", reason="fsspec is not installed (interop extra)")
 pytest.importorskip("aiohttp", reason="aiohttp is not installed (fsspec[http], interop extra)")
@@ -110,15 +110,7 @@ def test_loader_refuses_a_frame_row_that_is_not_the_clips_frame(synthetic_datase
     ds = tmp_path / "ds"
     shutil.copytree(synthetic_dataset, ds)
     shard = ds / "shards" / "00000.frames.parquet"
-    pf = pq.ParquetFile(shard)
-    table = pf.read()
-    pq.write_table(table.take(np.arange(table.num_rows)[::-1]), shard, row_group_size=8)
-    entries = json.loads((ds / "meta" / "shards.json").read_text())
-    for e in entries:
-        if e["file"] == "shards/00000.frames.parquet":
-            e["bytes"] = shard.stat().st_size
-            e["sha256"] = hashlib.sha256(shard.read_bytes()).hexdigest()
-    (ds / "meta" / "shards.json").write_text(json.dumps(entries))
+    table = reverse_frames_shard(ds)
     clips = _clips(ds)
     i = clips.index.shard.tolist().index(0)
     row = int(clips.index.frame_rows[i, 0])

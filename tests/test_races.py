@@ -22,6 +22,7 @@ from and_dataset.core.file_outputs import writing_file
 from and_dataset.core.locks import hold, lock_path
 from and_dataset.core.replaced import DELETING_MARK, aside_path, restore_aside
 from and_dataset.core.safe_files import held_name, open_temp
+from conftest import ingest_small
 
 HOLD_IN_CHILD = """
 import sys
@@ -163,21 +164,14 @@ def test_an_old_output_that_cannot_be_deleted_whole_keeps_its_mark_and_is_named(
 
 def test_segment_refuses_a_recording_rebuilt_while_it_read_it(tmp_path, monkeypatch):
     from and_dataset.clips.segment import ClipConfig
-    from and_dataset.ingest.recording import IngestConfig, ingest_recording
     from and_dataset.shards import writer
     from and_dataset.shards.writer import SegmentConfig, build_dataset
-    from and_dataset.sources.folder import open_synthetic_recording
     from and_dataset.synthetic import SynthOptions, synthesize
 
     rec = synthesize(
         tmp_path / "rec", SynthOptions(seed=4, duration_s=3.05, image_size=96), progress=False
     ).path
-    work = ingest_recording(
-        open_synthetic_recording(rec),
-        tmp_path / "work",
-        IngestConfig(width=48, height=48, focal=15.0),
-        progress=False,
-    ).path
+    work = ingest_small(rec, tmp_path)
     real = writer.read_depth_files
 
     def rebuilt_meanwhile(ing, used):  # an ingest --overwrite renames a new build into place

@@ -47,12 +47,16 @@ class OutputKind:
     files: tuple[str, ...] | Callable[[Path], tuple[str, ...] | None]
 
 
+def _own_patterns(folder: Path, kind: OutputKind) -> tuple[str, ...] | None:
+    return kind.files(folder) if callable(kind.files) else kind.files
+
+
 def foreign_file(folder: Path, kind: OutputKind) -> str | None:
     """The first file (or link) in ``folder`` that no pattern of ``kind.files`` covers,
     relative to it; None when every one is the kind's own (and a regular file ``.<own
     file>.tmp``: a temporary of ours). ``OutputError`` for an earlier output that does not
     list its files."""
-    patterns = kind.files(folder) if callable(kind.files) else kind.files
+    patterns = _own_patterns(folder, kind)
     if patterns is None:
         why = "does not list its files (an older toolkit wrote it); nothing was replaced"
         raise OutputError(f"is {kind.name} that {why}: delete it or choose another output", folder)
@@ -260,7 +264,7 @@ def check_output(
             f"out of the folder or choose another {option}",
             out,
         )
-    own = kind.files(out) if callable(kind.files) else kind.files  # not None: foreign_file
+    own = _own_patterns(out, kind)  # not None: foreign_file refused that above
     locks = (p for g in own if g.endswith(".lock") for p in out.glob(g))
     refuse_held_locks(locks, out, option)  # a cache-features building in a dataset
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from and_dataset.core.errors import OutputError
 from and_dataset.core.locks import hold
-from and_dataset.core.safe_files import sync_dir, sync_tree
+from and_dataset.core.safe_files import still_ours, sync_dir, sync_tree
 
 PARTIAL_MARK = ".and-partial"  # inside a build folder while it is being built
 DELETING_MARK = ".and-deleting"  # inside an old output of ours while it is being deleted
@@ -67,11 +67,7 @@ def _rmtree(folder: Path, errors: list[OSError]) -> None:
 def remove_own(folder: Path, ino: int, mark: str = PARTIAL_MARK) -> None:
     """``remove_marked`` for a build this command made, only while ``folder`` is still
     that folder (inode ``ino``): a folder or link put at its name meanwhile is left alone."""
-    try:
-        st = os.lstat(folder)
-    except FileNotFoundError:
-        return
-    if stat.S_ISDIR(st.st_mode) and st.st_ino == ino:
+    if still_ours(folder, ino, stat.S_ISDIR):
         remove_marked(folder, mark)
 
 
@@ -90,8 +86,7 @@ def remove_aside(old: Path) -> None:
 def finish_build(folder: Path, ino: int) -> None:
     """Mark a build folder complete: still the folder (inode ``ino``) this command made,
     every file of it on disk, then its ``PARTIAL_MARK`` removed, and that removal on disk."""
-    st = os.lstat(folder)
-    if not stat.S_ISDIR(st.st_mode) or st.st_ino != ino:
+    if not still_ours(folder, ino, stat.S_ISDIR):
         raise OutputError(
             "was replaced by a link or another folder while this command built it; not "
             "used: nothing else may write beside the output meanwhile",

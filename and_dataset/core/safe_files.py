@@ -81,7 +81,7 @@ def temp_path(final: Path, what: str = "a temporary file") -> Iterator[Path]:
     os.close(fd)
     try:
         yield tmp
-        if not _still(tmp, ino):
+        if not still_ours(tmp, ino, stat.S_ISREG):
             raise OutputError(
                 "was replaced by a link or another file while this command wrote it; not "
                 "used: nothing else may write beside the output meanwhile",
@@ -95,12 +95,14 @@ def temp_path(final: Path, what: str = "a temporary file") -> Iterator[Path]:
         raise
 
 
-def _still(path: Path, ino: int) -> bool:
+def still_ours(path: Path, ino: int, is_kind) -> bool:
+    """Whether ``path`` (not followed) is still the file or folder this command made,
+    inode ``ino`` of the kind ``is_kind`` (``stat.S_ISREG``, ``stat.S_ISDIR``) tests."""
     try:
         st = os.lstat(path)
     except FileNotFoundError:
         return False
-    return stat.S_ISREG(st.st_mode) and st.st_ino == ino
+    return is_kind(st.st_mode) and st.st_ino == ino
 
 
 def held_name(held, path: Path) -> Path:

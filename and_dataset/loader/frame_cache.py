@@ -81,9 +81,16 @@ def check_frame(ids: tuple, i: int, row: int, clip: tuple, n: int, where) -> Non
     clip_id, rid, frame_indices, t_ns = clip
     if rids[i] == rid and fis[i] == frame_indices[n] and tns[i] == t_ns[n]:
         return
-    raise InputError(
-        f"frame row {row} is {rids[i]} frame {fis[i]} (t_ns {tns[i]}), but clip {clip_id} "
-        f"names {rid} frame {frame_indices[n]} (t_ns {t_ns[n]}) there: {DAMAGED}",
+    got, want = (rids[i], fis[i], tns[i]), (rid, frame_indices[n], t_ns[n])
+    raise not_the_clips_frame(row, got, clip_id, want, where)
+
+
+def not_the_clips_frame(row: int, got: tuple, clip_id: str, want: tuple, where) -> InputError:
+    """A frame row holding ``got`` (recording, frame index, t_ns) where clip ``clip_id``
+    names ``want``: the frames table is not the one the clips were cut from."""
+    return InputError(
+        f"frame row {row} is {got[0]} frame {got[1]} (t_ns {got[2]}), but clip {clip_id} "
+        f"names {want[0]} frame {want[1]} (t_ns {want[2]}) there: {DAMAGED}",
         where,
     )
 

@@ -12,7 +12,7 @@ import torch
 from and_dataset.core.errors import AndError, InputError
 from and_dataset.geometry.se3 import inverse
 from and_dataset.loader.config import SampleConfig
-from and_dataset.loader.frame_cache import FrameCache, to_chw
+from and_dataset.loader.frame_cache import FrameCache, not_the_clips_frame, to_chw
 from and_dataset.shards.reader import DAMAGED, AndDataset, fixed_to_numpy
 
 
@@ -148,10 +148,6 @@ def check_frame_references(index: ClipIndex) -> None:
         if bad.any():
             c, k = (int(v[0]) for v in np.nonzero(bad))
             row = int(rows[c, k])
-            raise InputError(
-                f"frame row {row} is {rid[row]} frame {fi[row]} (t_ns {tn[row]}), but clip "
-                f"{index.clip_id[clips[c]]} names {want_rid[c, 0]} frame "
-                f"{index.frame_indices[clips[c], k]} (t_ns {index.t_ns[clips[c], k]}) there: "
-                f"{DAMAGED}",
-                entry.frames,
-            )
+            got = (rid[row], fi[row], tn[row])
+            want = (want_rid[c, 0], index.frame_indices[clips[c], k], index.t_ns[clips[c], k])
+            raise not_the_clips_frame(row, got, index.clip_id[clips[c]], want, entry.frames)
