@@ -136,9 +136,14 @@ def segment(
         row_group_frames=max(S.row_group_frames, past + future),
     )
     cfg.check()
-    summary = build_dataset(
-        resolve_recordings(work), out, cfg, progress=not quiet, overwrite=overwrite
-    )
+    left: list[tuple[str, str]] = []  # a bad recording is named, the others carry on
+    try:
+        summary = build_dataset(
+            resolve_recordings(work), out, cfg, not quiet, overwrite, left_out=left
+        )
+    finally:
+        for _, why in left:
+            click.echo(f"error: {why}; left out of the dataset", err=True)
     for why in summary.unreadable:
         click.echo(f"warning: {why}; its clips are dropped (frame_unreadable)", err=True)
     clips = ", ".join(f"{k} {v}" for k, v in sorted(summary.clips.items()))
@@ -148,6 +153,10 @@ def segment(
         f"{summary.frames_stored} frames stored in {summary.shards} shards "
         f"({summary.bytes / 1e6:.1f} MB); dropped: {dropped} -> {summary.path}"
     )
+    if left:  # the dataset holds the others; the exit status says it is not all of WORK
+        names = ", ".join(name for name, _ in left)
+        click.echo(f"left out of the dataset ({len(left)}, see above): {names}", err=True)
+        sys.exit(1)
 
 
 def dataset_summary(root: Path) -> dict:

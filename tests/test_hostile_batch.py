@@ -1,5 +1,6 @@
-"""``run``'s promise for its segment stage: a recording that cannot be segmented is named
-and left out, and the others still make the dataset (``segment`` itself refuses it).
+"""A batch carries on: a recording that cannot be segmented is named and left out, the
+others still make the dataset, and the command exits 1 (``and-build segment`` and ``run``;
+``build_dataset`` without ``left_out`` refuses the batch instead).
 
 Before, one recording whose stored poses were refused at segment stopped the whole build:
 no dataset of the good recordings either.
@@ -13,7 +14,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from click.testing import CliRunner
 
+from and_cli.build import main
 from and_dataset.clips.segment import ClipConfig
 from and_dataset.core.errors import InputError
 from and_dataset.ingest.recording import IngestConfig, ingest_recording
@@ -57,6 +60,7 @@ def test_segment_refuses_the_batch_naming_the_bad_recording(work, tmp_path):
 
 def test_with_left_out_the_good_recordings_make_the_dataset(work, tmp_path):
     good, bad = work
+    bad2 = shutil.copytree(bad, tmp_path / "bad2")
     left = []
     summary = build_dataset([good, bad], tmp_path / "ds", CFG, progress=False, left_out=left)
     assert [name for name, _ in left] == ["bad"]
@@ -65,6 +69,28 @@ def test_with_left_out_the_good_recordings_make_the_dataset(work, tmp_path):
     assert set(ds.recordings) == {good.name}
     alone = build_dataset([good], tmp_path / "alone", CFG, progress=False)
     assert ds.clips().num_rows == AndDataset(alone.path).clips().num_rows > 0
+    none = []
     with pytest.raises(InputError, match="no recording could be segmented"):
-        build_dataset([bad], tmp_path / "none", CFG, progress=False, left_out=[])
-    assert not (tmp_path / "none").exists()
+        build_dataset([bad, bad2], tmp_path / "none", CFG, progress=False, left_out=none)
+    assert [name for name, _ in none] == ["bad", "bad2"] and not (tmp_path / "none").exists()
+
+
+def test_segment_command_names_the_bad_recording_and_builds_the_others(work, tmp_path):
+    good, bad = work
+    opts = ["--past", "1", "--future", "1", "--step", "0.05", "--stride", "0.05"]
+    opts += ["--allow-unblurred", "--quiet"]
+    args = ["segment", str(good), str(bad), "--out", str(tmp_path / "ds"), *opts]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 1, r.output
+    lines = r.stderr.splitlines()
+    assert f"error: {bad / 'frames.parquet'}: row 0: world_T_camera" in r.stderr
+    assert lines[-1] == "left out of the dataset (1, see above): bad"
+    ds = AndDataset(tmp_path / "ds")
+    assert set(ds.recordings) == {good.name}
+    alone = build_dataset([good], tmp_path / "alone", CFG, progress=False)
+    assert ds.clips().num_rows == AndDataset(alone.path).clips().num_rows > 0
+    # the bad one alone: its own error, one line, and nothing written
+    r = CliRunner().invoke(main, ["segment", str(bad), "--out", str(tmp_path / "ds2"), *opts])
+    assert r.exit_code == 1 and not (tmp_path / "ds2").exists()
+    assert r.stderr.startswith(f"error: {bad / 'frames.parquet'}: row 0: world_T_camera")
+    assert len(r.stderr.splitlines()) == 1, r.stderr

@@ -13,12 +13,14 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 import pytest
 
 from and_dataset.core.errors import InputError
+from and_dataset.core.executors import within
 from conftest import reverse_frames_shard
 
 fsspec = pytest.importorskip("fsspec", reason="fsspec is not installed (interop extra)")
@@ -206,6 +208,7 @@ def test_a_remote_shard_of_another_size_is_refused_unread(hostile, synthetic_dat
 RAY_CONNECT = """
 import sys, time
 from and_dataset.core.errors import InputError
+from and_dataset.core.executors import within
 from and_dataset.core.executors import RayExecutor
 t = time.monotonic()
 try:
@@ -236,7 +239,28 @@ def test_an_unreachable_ray_cluster_fails_in_one_line(listening):
         )
     finally:
         sock.close()
+    assert len(out.stdout.splitlines()) == 1, out
     seconds, _, message = out.stdout.strip().partition(" ")
-    why = "no answer within 4 s ($AND_RAY_CONNECT_TIMEOUT_S)" if listening else "Connection refused"
-    assert message == f"cannot connect to Ray at 127.0.0.1:{port}: {why}", out
+    if listening:  # Ray before 2.61 retries (our timeout ends it), 2.61 gives up with a reason
+        assert message.startswith(f"cannot connect to Ray at 127.0.0.1:{port}"), out
+        ours = message == (
+            f"cannot connect to Ray at 127.0.0.1:{port}: no answer within 4 s "
+            "($AND_RAY_CONNECT_TIMEOUT_S)"
+        )
+        assert ours or message.startswith(f"cannot connect to Ray at 127.0.0.1:{port} ("), out
+    else:
+        assert message == f"cannot connect to Ray at 127.0.0.1:{port}: Connection refused", out
     assert float(seconds) < (12 if listening else 2)
+
+
+def test_a_connection_that_never_answers_ends_at_the_timeout():
+    """The timeout that ends a Ray connection attempt retried without end (Ray before
+    2.61 on a host that takes TCP connections and never answers)."""
+    t = time.monotonic()
+    with pytest.raises(InputError) as err:
+        within(lambda: time.sleep(30), 0.5, "cannot connect to Ray at 10.0.0.1:6379")
+    assert str(err.value) == (
+        "cannot connect to Ray at 10.0.0.1:6379: no answer within 0.5 s "
+        "($AND_RAY_CONNECT_TIMEOUT_S)"
+    )
+    assert 0.5 <= time.monotonic() - t < 5

@@ -92,14 +92,18 @@ def _check_unreplaced(recs: list[SegmentedRecording]) -> None:
 def _load_recordings(
     work: list[Path], cfg: SegmentConfig, progress: bool, left_out: list | None = None
 ) -> list[SegmentedRecording]:
-    recs = []
+    recs, failed = [], []
     for path in tqdm(work, desc="segment", unit="rec", disable=not progress):
         try:
             recs.append(_segmented(path, cfg))
         except InputError as exc:
             if left_out is None:
                 raise
-            left_out.append((Path(path).name, str(exc)))
+            failed.append((Path(path).name, exc))
+    if failed and not recs and len(work) == 1:
+        raise failed[0][1]  # one recording: its own error is the whole story
+    if left_out is not None:
+        left_out.extend((name, str(exc)) for name, exc in failed)
     if not recs and work:
         raise InputError("no recording could be segmented", _common_parent(work))
     names = [r.ing.name for r in recs]
