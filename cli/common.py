@@ -215,6 +215,11 @@ class FiniteRange(click.FloatRange):
         if self.min is None and self.max is None:
             self.name = "float"
 
+    def _describe_range(self) -> str:
+        if self.min is None and self.max is None:
+            return ""  # no range to show (click's own text would be "x<=None")
+        return super()._describe_range()
+
     def convert(self, value, param, ctx):
         rv = super().convert(value, param, ctx)
         if not math.isfinite(rv):

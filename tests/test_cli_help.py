@@ -34,3 +34,11 @@ def test_every_option_has_help_and_its_default(group, name):
         assert any(w in text for w in words), (
             f"{where}: help does not say what leaving it out does: {param.help!r}"
         )
+
+
+@pytest.mark.parametrize(("group", "name"), COMMANDS, ids=[n for _, n in COMMANDS])
+def test_no_option_shows_a_range_of_none(group, name):
+    """An option without bounds shows none (click would print ``x<=None``)."""
+    ctx = click.Context(group.commands[name], info_name=name)
+    text = group.commands[name].get_help(ctx)
+    assert "None]" not in text and "x<=None" not in text, text

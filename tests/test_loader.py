@@ -150,6 +150,52 @@ def test_samples_are_the_stored_frames_and_poses(dataset):
     assert stats[0] < 0.8 and stats[1] <= 8 and stats[2] <= 32, stats
 
 
+@pytest.fixture(scope="module")
+def one_group(dataset, tmp_path_factory):
+    """The same clips in one shard of one 8-frame row group."""
+    cfg = SegmentConfig(clip=ClipConfig(1, 1, 0.05, 0.05), allow_unblurred=True)
+    out = tmp_path_factory.mktemp("one_group") / "ds"
+    build_dataset([dataset.parent / "work" / "aea_recording"], out, cfg, progress=False)
+    return out
+
+
+@pytest.mark.parametrize("layout", ["one_group", "dataset"])
+def test_a_shuffled_clip_decodes_its_own_frames_only(layout, request, monkeypatch):
+    """A map-style read decodes the frames its clip names, not the rest of their row
+    group, and no frame of a shard twice while it is cached."""
+    dataset = request.getfixturevalue(layout)
+    from and_dataset.loader import frame_cache
+
+    decoded = []
+    real = frame_cache.decode_resized
+
+    def counted(jpeg, width, height, K, size, where=None):
+        decoded.append(where)
+        return real(jpeg, width, height, K, size, where)
+
+    monkeypatch.setattr(frame_cache, "decode_resized", counted)
+    ds = ClipDataset(
+        dataset, config=SampleConfig(image_size=32, future_images=True), allow_unblurred=True
+    )
+    seen = set()
+    for i in np.random.default_rng(0).permutation(len(ds)).tolist():
+        s = ds[i]
+        shard = int(ds.index.shard[i])  # a frame two shards' clips use is in both
+        frames = {(shard, s["recording_id"], f) for f in s["frame_indices"].tolist()}
+        new = decoded[len(seen) :]
+        assert len(new) == len(frames - seen), (i, new)
+        seen |= frames
+    assert len(decoded) == len(set(decoded)) == len(seen)
+
+
+def test_a_dataset_opened_by_a_relative_path_reads_after_a_chdir(dataset, monkeypatch):
+    monkeypatch.chdir(dataset.parent)
+    ds = ClipDataset(dataset.name, config=SampleConfig(image_size=32), allow_unblurred=True)
+    monkeypatch.chdir("/")
+    want = ClipDataset(dataset, config=SampleConfig(image_size=32), allow_unblurred=True)[0]
+    assert torch.equal(ds[0]["images"], want["images"])
+
+
 def test_unblurred_dataset_is_refused_without_opt_in(dataset):
     from and_dataset.core.errors import AndError
 

@@ -429,3 +429,13 @@ def test_bad_layouts_are_refused_with_the_reason():
         SceneOptions(layout="junctions", walkway_width_m=12.0)
     r = CliRunner().invoke(and_build, ["synth", "--out", "x", "--layout", "curvy"])
     assert r.exit_code != 0 and "curvy" in r.output
+
+
+def test_dataset_config_takes_bare_seeds():
+    """``locations=(31, 35)`` as the docs write it: each seed is ``Location(seed)``."""
+    from and_dataset.core.errors import AndError
+
+    cfg = SynthDatasetConfig(locations=(31, Location(35, layout="junctions")))
+    assert cfg.locations == (Location(31), Location(35, layout="junctions"))
+    with pytest.raises(AndError, match="locations: '31' is neither a Location nor a seed"):
+        SynthDatasetConfig(locations=("31",))

@@ -77,7 +77,8 @@ class ClipDataset(Dataset):
 
 
 class IterableClips(IterableDataset):
-    """Shard-aware iterable dataset: blocks of neighbouring clips, each frame decoded once.
+    """Shard-aware iterable dataset: blocks of neighbouring clips, each frame decoded once
+    per block.
 
     ``rank``/``world_size`` (both or neither; default: torch.distributed's when the
     dataset is made, else 0 of 1) choose this rank's contiguous share of the epoch's

@@ -1,14 +1,16 @@
 """Shard frames as a model takes them: JPEG decoding with the decoder's DCT scaling, resizing
 with the intrinsics that follow, CHW tensors (optionally ImageNet-normalised), and a cache
-of decoded row groups."""
+of decoded frames."""
 
 from __future__ import annotations
 
 from collections import OrderedDict
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+import pyarrow as pa
 import torch
 
 from and_dataset.core.depth_png import DEPTH_SHARD_COLUMN, decode_depth_png
@@ -34,6 +36,25 @@ IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
 
 
+def resized_pinhole(
+    width: int, height: int, K: np.ndarray, size: int
+) -> tuple[int, Pinhole, Pinhole]:
+    """How ``decode_resized`` makes a ``size`` image of a ``width`` x ``height`` frame of
+    intrinsics ``K``: the DCT reduction (1, 2, 4 or 8), the pinhole after it, and the
+    pinhole of the ``size`` image (known before any pixel is decoded)."""
+    pin = Pinhole(int(width), int(height), K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+    reduce = 1
+    for f in (8, 4, 2):
+        if pin.width % f == 0 and pin.height % f == 0 and min(pin.width, pin.height) // f >= size:
+            reduce = f
+            break
+    decoded = pin.scaled(pin.width // reduce, pin.height // reduce) if reduce > 1 else pin
+    final = (
+        decoded if (decoded.width, decoded.height) == (size, size) else decoded.scaled(size, size)
+    )
+    return reduce, decoded, final
+
+
 def decode_resized(
     jpeg: bytes, width: int, height: int, K: np.ndarray, size: int, where: str | None = None
 ) -> tuple[np.ndarray, Pinhole]:
@@ -43,14 +64,8 @@ def decode_resized(
     ``size`` wide and divides evenly; intrinsics follow each resize with the half-pixel term.
     A corrupt or truncated JPEG raises ``InputError`` naming ``where``.
     """
-    pin = Pinhole(int(width), int(height), K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-    reduce = 1
-    for f in (8, 4, 2):
-        if pin.width % f == 0 and pin.height % f == 0 and min(pin.width, pin.height) // f >= size:
-            reduce = f
-            break
+    reduce, pin, final = resized_pinhole(width, height, K, size)
     rgb = decode_rgb(jpeg, reduce, where)
-    pin = pin.scaled(pin.width // reduce, pin.height // reduce) if reduce > 1 else pin
     if rgb.shape[:2] != (pin.height, pin.width):
         raise AndError(
             f"{where}: decoded frame is {rgb.shape[1]}x{rgb.shape[0]}, expected "
@@ -58,8 +73,7 @@ def decode_resized(
         )
     if (pin.width, pin.height) != (size, size):
         rgb = cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)
-        pin = pin.scaled(size, size)
-    return rgb, pin
+    return rgb, final
 
 
 def to_chw(images: np.ndarray, normalize: bool) -> torch.Tensor:
@@ -95,16 +109,58 @@ def not_the_clips_frame(row: int, got: tuple, clip_id: str, want: tuple, where) 
     )
 
 
+GROUP_COLUMNS = (
+    "recording_id",
+    "frame_index",
+    "t_ns",
+    "jpeg",
+    "width",
+    "height",
+    "K",
+    "blur_record",
+    "gaze_yaw",
+    "gaze_pitch",
+    "gaze_depth_m",
+)
+
+
+@dataclass
+class _Group:
+    """One row group's columns as read, with what follows from them without decoding:
+    the intrinsics of the resized frames and the gaze; JPEG and depth stay encoded."""
+
+    jpeg: pa.ChunkedArray
+    records: list
+    sizes: np.ndarray  # N, 2: width, height as stored
+    stored_K: np.ndarray  # N, 3, 3 as stored
+    K: np.ndarray  # N, 3, 3 float32, of the resized frames
+    gaze: np.ndarray  # N, 3 (or 8 with cfg.gaze) float32
+    ids: tuple  # recording ids, frame indices, t_ns
+    depth: pa.ChunkedArray | None
+
+
 class FrameCache:
-    """Decoded, resized frames of recently read row groups of one shard's frames table."""
+    """Decoded, resized frames of one dataset's frames tables, kept per row.
+
+    A row group's columns are read once (the ``max_groups`` most recent stay), and each
+    frame is decoded when a clip first asks for it (the ``max_rows`` most recent stay;
+    default ``64 * max_groups``), so a shuffled map-style loader decodes the frames its
+    clips use rather than whole row groups, whatever the groups' sizes."""
 
     def __init__(
-        self, ds: AndDataset, cfg: SampleConfig, max_groups: int = 8, allow_unblurred: bool = False
+        self,
+        ds: AndDataset,
+        cfg: SampleConfig,
+        max_groups: int = 8,
+        allow_unblurred: bool = False,
+        max_rows: int | None = None,
     ):
         self.ds, self.cfg, self.max_groups = ds, cfg, max_groups
+        self.max_rows = 64 * max_groups if max_rows is None else max_rows
         self.allow_unblurred = allow_unblurred
         self._files: dict[int, object] = {}
-        self._groups: OrderedDict = OrderedDict()
+        self._groups: OrderedDict = OrderedDict()  # (shard, group) -> _Group
+        self._rows: OrderedDict = OrderedDict()  # (shard, row) -> (CHW image, depth | None)
         self._points: dict[str, np.ndarray] = {}
         self._row_starts: dict[int, np.ndarray] = {}
 
@@ -127,20 +183,15 @@ class FrameCache:
         where = self.ds.shards_by_number[shard].frames
         for n, row in enumerate(rows.tolist()):
             g, i = locate_row(starts, row, where)
-            key = (shard, g)
-            if key not in self._groups:
-                self._groups[key] = self._decode_group(pf, g, shard)
-                while len(self._groups) > self.max_groups:
-                    self._groups.popitem(last=False)
-            self._groups.move_to_end(key)
-            img, K, gaze, depth, ids = self._groups[key]
+            group = self._group(pf, shard, g)
             if clip is not None:
-                check_frame(ids, i, row, clip, n, where)
-            out_img.append(img[i])
-            out_K.append(K[i])
-            out_gaze.append(gaze[i])
+                check_frame(group.ids, i, row, clip, n, where)
+            img, depth = self._row(shard, row, group, i)
+            out_img.append(img)
+            out_K.append(group.K[i])
+            out_gaze.append(group.gaze[i])
             if depth is not None:
-                out_depth.append(depth[i])
+                out_depth.append(depth)
         out = {"images": np.stack(out_img), "K": np.stack(out_K), "gaze": np.stack(out_gaze)}
         if out_depth:
             out["depth"] = np.stack(out_depth)
@@ -151,41 +202,36 @@ class FrameCache:
             self._row_starts[shard] = row_group_starts(pf)
         return self._row_starts[shard]
 
-    def _decode_group(self, pf, g: int, shard: int):
-        t = read_row_group(
-            pf,
-            g,
-            [
-                "recording_id",
-                "frame_index",
-                "t_ns",
-                "jpeg",
-                "width",
-                "height",
-                "K",
-                "blur_record",
-                "gaze_yaw",
-                "gaze_pitch",
-                "gaze_depth_m",
-            ],
-            self.ds.shards_by_number[shard].frames,
-        )
+    def _group(self, pf, shard: int, g: int) -> _Group:
+        key = (shard, g)
+        if key not in self._groups:
+            self._groups[key] = self._read_group(pf, g, shard)
+            while len(self._groups) > self.max_groups:
+                self._groups.popitem(last=False)
+        self._groups.move_to_end(key)
+        return self._groups[key]
+
+    def _row(self, shard: int, row: int, group: _Group, i: int):
+        """Frame ``i`` of ``group`` (row ``row`` of the shard) decoded and resized."""
+        key = (shard, row)
+        if key not in self._rows:
+            self._rows[key] = self._decode_row(shard, group, i)
+            while len(self._rows) > self.max_rows:
+                self._rows.popitem(last=False)
+        self._rows.move_to_end(key)
+        return self._rows[key]
+
+    def _read_group(self, pf, g: int, shard: int) -> _Group:
+        path = self.ds.shards_by_number[shard].frames
+        t = read_row_group(pf, g, list(GROUP_COLUMNS), path)
         if t["blur_record"].null_count and not self.allow_unblurred:
             raise AndError(f"shard row group {g} holds frames without a blur record")
         S = self.cfg.image_size
-        K = fixed_to_numpy(t["K"], (3, 3))
-        images = np.empty((t.num_rows, 3, S, S), np.uint8)  # stored CHW, ready to stack
+        stored_K = fixed_to_numpy(t["K"], (3, 3))
+        sizes = np.stack([t["width"].to_numpy(), t["height"].to_numpy()], axis=1)
         Ks = np.empty((t.num_rows, 3, 3), np.float32)
-        widths, heights = t["width"].to_numpy(), t["height"].to_numpy()
-        rids, fis = t["recording_id"].to_pylist(), t["frame_index"].to_pylist()
-        records = t["blur_record"].to_pylist()
-        for i, blob in enumerate(t["jpeg"].to_pylist()):
-            where = f"{self.ds.shards_by_number[shard].frames}: {rids[i]} frame {fis[i]}"
-            if records[i] is not None and sha256_bytes(blob) != records[i]:
-                raise InputError(f"JPEG is not the one its blur record names: {DAMAGED}", where)
-            rgb, pin = decode_resized(blob, widths[i], heights[i], K[i], S, where)
-            images[i] = rgb.transpose(2, 0, 1)
-            Ks[i] = pin.K
+        for i, (w, h) in enumerate(sizes.tolist()):
+            Ks[i] = resized_pinhole(w, h, stored_K[i], S)[2].K
         gaze = np.stack(
             [
                 t[k].to_numpy(zero_copy_only=False)
@@ -195,23 +241,36 @@ class FrameCache:
         )
         if self.cfg.gaze:  # N, 8: yaw, pitch, depth | direction (camera) | pixel
             gaze = np.concatenate([gaze, *self._gaze_in_image(pf, g, shard, gaze, Ks)], axis=1)
-        depth = self._depth(pf, g, shard, rids, fis) if self.cfg.depth else None
-        return images, Ks, gaze.astype(np.float32), depth, (rids, fis, t["t_ns"].to_pylist())
+        depth = self._depth_column(pf, g, path) if self.cfg.depth else None
+        ids = (t["recording_id"].to_pylist(), t["frame_index"].to_pylist(), t["t_ns"].to_pylist())
+        records = t["blur_record"].to_pylist()
+        return _Group(t["jpeg"], records, sizes, stored_K, Ks, gaze.astype(np.float32), ids, depth)
 
-    def _depth(self, pf, g: int, shard: int, rids: list, fis: list) -> np.ndarray:
-        """Stored depth (N, S, S) float32 metres of row group ``g``, resized like the frames
-        (nearest on the same pixel-centre mapping); 0 where a frame has none."""
+    def _decode_row(self, shard: int, group: _Group, i: int):
         path = self.ds.shards_by_number[shard].frames
+        rids, fis, _ = group.ids
+        where = f"{path}: {rids[i]} frame {fis[i]}"
+        blob = group.jpeg[i].as_py()
+        if group.records[i] is not None and sha256_bytes(blob) != group.records[i]:
+            raise InputError(f"JPEG is not the one its blur record names: {DAMAGED}", where)
+        w, h = group.sizes[i].tolist()
+        rgb, _ = decode_resized(blob, w, h, group.stored_K[i], self.cfg.image_size, where)
+        image = np.ascontiguousarray(rgb.transpose(2, 0, 1))  # stored CHW, ready to stack
+        depth = None
+        if group.depth is not None:
+            S = self.cfg.image_size
+            depth = np.zeros((S, S), np.float32)  # 0 where a frame has none
+            blob = group.depth[i].as_py()
+            if blob is not None:
+                depth = resize_depth(decode_depth_png(blob, where), S, S).astype(np.float32)
+        return image, depth
+
+    def _depth_column(self, pf, g: int, path):
+        """Row group ``g``'s stored depth PNGs (decoded per row, resized like the frames:
+        nearest on the same pixel-centre mapping)."""
         if DEPTH_SHARD_COLUMN not in pf.schema_arrow.names:
             raise AndError(f"{path}: no {DEPTH_SHARD_COLUMN} column (schema before 1.2)")
-        S = self.cfg.image_size
-        blobs = read_row_group(pf, g, [DEPTH_SHARD_COLUMN], path)[DEPTH_SHARD_COLUMN]
-        out = np.zeros((len(blobs), S, S), np.float32)
-        for i, blob in enumerate(blobs.to_pylist()):
-            if blob is not None:
-                where = f"{path}: {rids[i]} frame {fis[i]}"
-                out[i] = resize_depth(decode_depth_png(blob, where), S, S)
-        return out
+        return read_row_group(pf, g, [DEPTH_SHARD_COLUMN], path)[DEPTH_SHARD_COLUMN]
 
     def _gaze_in_image(self, pf, g: int, shard: int, gaze: np.ndarray, Ks: np.ndarray):
         """Gaze direction in the upright camera (N, 3) and pixel of the resized frame (N, 2)."""

@@ -59,7 +59,7 @@ class AndDataset:
             self.remote = RemoteRoot(str(root), cache_dir, **opts)
             self.root = self.remote.url
         else:
-            self.root = Path(root)
+            self.root = Path(root).absolute()  # shards open later, maybe after a chdir
             if not self.root.is_dir():
                 raise InputError("dataset folder not found", self.root)
         if not self._is_file("meta/info.json"):

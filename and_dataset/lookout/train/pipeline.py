@@ -30,7 +30,8 @@ class Location:
 
 @dataclass(frozen=True)
 class SynthDatasetConfig:
-    """Recordings, scenes and clips; the last ``n_test`` locations are the test split."""
+    """Recordings, scenes and clips; the last ``n_test`` locations are the test split
+    (``locations``: ``Location``s, or bare seeds for ``Location(seed)``)."""
 
     locations: tuple[Location, ...]
     duration_s: float = 90.0
@@ -58,7 +59,14 @@ class SynthDatasetConfig:
             raise AndError(
                 f"test_layout must be one of {', '.join(LAYOUTS)}, got {self.test_layout!r}"
             )
-        for loc in self.locations:
+        locations = tuple(
+            Location(x) if isinstance(x, int) and not isinstance(x, bool) else x
+            for x in self.locations
+        )  # a bare seed is the location of that seed
+        object.__setattr__(self, "locations", locations)
+        for loc in locations:
+            if not isinstance(loc, Location):
+                raise AndError(f"locations: {loc!r} is neither a Location nor a seed")
             if loc.layout is not None and loc.layout not in LAYOUTS:
                 raise AndError(
                     f"location {loc.seed}: layout must be one of {', '.join(LAYOUTS)}, "
