@@ -35,16 +35,20 @@ from and_dataset.blur.recording import BlurConfig, blur_recording  # noqa: E402
 
 
 def fixture_frames() -> list[np.ndarray]:
-    """Upright undistorted 512x512 BGR frames of both fixture VRS files."""
+    """Upright undistorted BGR frames of both fixture VRS files, at ingest's default output
+    camera (512 x 512, f = 243)."""
     from projectaria_tools.core import calibration, data_provider
     from projectaria_tools.core.stream_id import StreamId
 
+    from and_dataset.ingest.recording import IngestConfig
+
+    out = IngestConfig()
     frames = []
     for vrs in sorted((FIXTURES / "aria" / "gen1").glob("*.vrs")):
         provider = data_provider.create_vrs_data_provider(str(vrs))
         src = provider.get_device_calibration().get_camera_calib("camera-rgb")
         pin = calibration.get_linear_camera_calibration(
-            512, 512, 150.0, "camera-rgb", src.get_transform_device_camera()
+            out.width, out.height, out.focal, "camera-rgb", src.get_transform_device_camera()
         )
         sid = StreamId("214-1")
         for i in range(provider.get_num_data(sid)):

@@ -16,7 +16,7 @@ the detector's default holds.
 
 The EgoBlur demo face (the fixture photo, cropped to CenterFace's own box) is pasted at
 each width into the fixture recordings' RGB frames undistorted to 512 x 512 pinhole
-(f = 150, as ingest stores them), ``--placements`` random positions per width, the same
+(f = 243, ingest's default), ``--placements`` random positions per width, the same
 for every runtime. A face counts as found when a detection overlaps the pasted patch with
 IoU >= 0.3. Also printed: detections on the frames with nobody in them, the largest box
 and score differences against onnxruntime float32 (the reference) on the frames where
