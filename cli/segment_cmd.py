@@ -211,7 +211,7 @@ def info(dataset, as_json, quiet):
     """Summarise a dataset: clips per split, frames, bytes, parameters.
 
     Reads meta/ only: the shards are not opened or checked; `and-build validate` checks
-    them."""
+    them. A listed file that is missing or of another size is a warning."""
     if as_json:
         click.echo(json.dumps(dataset_summary(dataset), indent=2, sort_keys=True))
         return
@@ -316,9 +316,35 @@ def print_info(dataset: Path) -> None:
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         click.echo(f"{k:<{width}}  {v}")
-    warning = mixed_rates(s)
-    if warning:
-        click.echo(warning, err=True)
+    for warning in (mixed_rates(s), changed_files(dataset)):
+        if warning:
+            click.echo(warning, err=True)
+
+
+def changed_files(dataset: Path) -> str | None:
+    """A warning when files meta/shards.json lists are missing or of another size (one
+    stat each; a local dataset only), else None: ``info`` opens no shard, ``validate``
+    checks them."""
+    from and_dataset.shards.reader import AndDataset
+
+    ds = AndDataset(dataset)
+    if ds.remote is not None:
+        return None
+    changed = []
+    for e in ds.files:
+        try:
+            size = (ds.root / e["file"]).stat().st_size
+        except OSError as exc:
+            changed.append(f"{e['file']}: {exc.strerror}")
+            continue
+        if size != e["bytes"]:
+            changed.append(f"{e['file']} is {size} bytes, meta/shards.json lists {e['bytes']}")
+    if not changed:
+        return None
+    return (
+        f"warning: {len(changed)} of the {len(ds.files)} files meta/shards.json lists are "
+        f"missing or changed (first: {changed[0]}); `and-build validate` checks them"
+    )
 
 
 @click.command()

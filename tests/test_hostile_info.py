@@ -177,3 +177,21 @@ def test_info_help_says_validate_checks_the_shards():
     assert r.exit_code == 0
     text = " ".join(r.output.split())
     assert "the shards are not opened or checked; `and-build validate` checks them" in text
+
+
+def test_info_warns_of_a_shard_missing_or_of_another_size(ds):
+    """``info`` opens no shard, but says when a listed file is gone or was rewritten."""
+    files = json.loads((ds / "meta" / "shards.json").read_text())
+    r = CliRunner().invoke(main, ["info", str(ds)])
+    assert r.exit_code == 0 and "meta/shards.json lists" not in r.stderr
+    shard = ds / files[0]["file"]
+    shard.write_bytes(shard.read_bytes() + b"x")
+    (ds / files[-1]["file"]).unlink()
+    r = CliRunner().invoke(main, ["info", str(ds)])
+    assert r.exit_code == 0, r.output
+    size = files[0]["bytes"]
+    assert r.stderr.strip().splitlines()[-1] == (
+        f"warning: 2 of the {len(files)} files meta/shards.json lists are missing or changed "
+        f"(first: {files[0]['file']} is {size + 1} bytes, meta/shards.json lists {size}); "
+        "`and-build validate` checks them"
+    )
