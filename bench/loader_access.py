@@ -8,16 +8,18 @@ copy whose frames shards were written again by pyarrow with 7-row groups (anothe
 writer's layout; ``meta/shards.json`` updated to match). A clip needs 8 decodes (its
 past frames) at most; every stored frame once is the floor of an epoch.
 
-    python bench/loader_access.py [--duration 360] [--clips 300] [--baseline CHECKOUT]
+    python bench/loader_access.py [--duration 360] [--clips 300] [--repeat 3] [--baseline CHECKOUT]
 
 ``--baseline CHECKOUT`` (another checkout, e.g. ``git worktree add /tmp/base <commit>``)
-runs every measurement on that code too, on the same dataset, and prints the ratio.
+runs every measurement on that code too, on the same dataset, and prints the ratio; the
+two codes take turns, ``--repeat`` times each, and each keeps its fastest run.
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
+import itertools
 import json
 import os
 import subprocess
@@ -117,6 +119,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=360.0, help="walk length, s")
     ap.add_argument("--clips", type=int, default=300, help="clips of the shuffled read")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each read (fastest kept)")
     ap.add_argument("--baseline", type=Path, help="another checkout to run beside this code")
     ap.add_argument("--one", nargs=3, metavar=("DS", "READ", "CLIPS"), help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -137,18 +140,19 @@ def main() -> None:
         if a.baseline is not None:
             codes.append(("baseline", code_path(site / "baseline_code", a.baseline)))
         rows = {}
-        for read in READS:
-            for name, path in codes:
-                env = {
-                    **os.environ,
-                    "PYTHONPATH": os.pathsep.join([path, os.environ.get("PYTHONPATH", "")]),
-                }
-                target = small if read == READS[2] else ds
-                cmd = [sys.executable, __file__, "--one", str(target), read, str(a.clips)]
-                run = subprocess.run(cmd, capture_output=True, text=True, env=env)
-                if run.returncode != 0:
-                    raise SystemExit(f"{read} ({name}): {run.stderr.strip()[-2000:]}")
-                rows[read, name] = json.loads(run.stdout.strip().splitlines()[-1])
+        # the codes take turns, each read --repeat times; each keeps its fastest run
+        for read, _, (name, path) in itertools.product(READS, range(a.repeat), codes):
+            pythonpath = os.pathsep.join([path, os.environ.get("PYTHONPATH", "")])
+            target = small if read == READS[2] else ds
+            cmd = [sys.executable, __file__, "--one", str(target), read, str(a.clips)]
+            run = subprocess.run(
+                cmd, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": pythonpath}
+            )
+            if run.returncode != 0:
+                raise SystemExit(f"{read} ({name}): {run.stderr.strip()[-2000:]}")
+            r = json.loads(run.stdout.strip().splitlines()[-1])
+            if (read, name) not in rows or r["seconds"] < rows[read, name]["seconds"]:
+                rows[read, name] = r
     print(f"this code {commit(here)}", end="")
     print(f", baseline {commit(a.baseline)}" if a.baseline else "", end="")
     print(f"; {frames} stored frames, {SIZE} px, {os.cpu_count()} CPUs")

@@ -181,3 +181,32 @@ def test_viz_refuses(synthetic_dataset, tmp_path):
     )
     assert res.exit_code == 1 and "no clip nope/1 in the dataset" in res.output
     assert not (tmp_path / "y.rrd").exists() and not (tmp_path / ".y.rrd.tmp").exists()
+
+
+def test_a_clip_outside_the_evaluated_split_is_refused(synthetic_dataset, tmp_path):
+    """``viz EVAL --clip`` of a clip the evaluation did not cover (another split) would
+    show it without predictions: refused, naming both splits."""
+    from and_dataset.lookout.evaluate.report import KIND
+
+    ds = AndDataset(synthetic_dataset)
+    clip, _ = _first_clip(ds)
+    other = "val" if clip["split"] != "val" else "test"
+    ev = tmp_path / "eval"
+    (ev / "predictions").mkdir(parents=True)
+    results = {"kind": KIND, "dataset": str(synthetic_dataset), "split": other}
+    (ev / "results.json").write_text(json.dumps(results))
+    future = np.reshape(clip["canon_T_camera"], (-1, 4, 4))[ds.past :]
+    table = pa.table(
+        {"clip_id": [clip["clip_id"]],
+         "poses": pa.FixedSizeListArray.from_arrays(pa.array(future.ravel()), ds.future * 16)},
+        metadata={"and.kind": KIND, "and.T2": str(ds.future), "and.frame": "canonical"},
+    )  # fmt: skip
+    pq.write_table(table, ev / "predictions" / "gt.parquet")
+    out = tmp_path / "v.rrd"
+    res = CliRunner().invoke(main, ["viz", str(ev), "--rerun", str(out), "--clip", clip["clip_id"]])
+    assert res.exit_code == 1, res.output
+    assert (
+        f"clip {clip['clip_id']} is in split {clip['split']!r}, but the evaluation is of split "
+        f"{other!r}: it has no predictions to show"
+    ) in res.output
+    assert not out.exists()

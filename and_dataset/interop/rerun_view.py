@@ -200,6 +200,13 @@ def _clip_rows(
         missing = sorted(set(clip_ids) - {r["clip_id"] for _, r in found})
         if missing:
             raise InputError(f"no clip {missing[0]} in the dataset", ds.root)
+        other = [r for _, r in found if split is not None and r["split"] != split]
+        if other:  # an evaluation's view: its clips have predictions, the others none
+            raise InputError(
+                f"clip {other[0]['clip_id']} is in split {other[0]['split']!r}, but the "
+                f"evaluation is of split {split!r}: it has no predictions to show",
+                ds.root,
+            )
     elif not found:
         raise InputError(f"has no clip of split {split!r}", ds.root)
     return found[:limit] if clip_ids is None else found
