@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from and_cli.common import FRACTION, check_vrs_mps_order, quiet_option, user_errors
+from and_dataset.core.errors import printable
 from and_dataset.ingest.check import CheckConfig, check_entry, format_report
 from and_dataset.sources.manifest import RecordingEntry, read_manifest
 
@@ -99,10 +100,11 @@ def check(
 ):
     """Check recordings before a build: the VRS stream table against its device
     generation's profile (Gen1: RGB 20 fps 1408 or 2880 px; Gen2: RGB 10/20/30 fps
-    2016x1512 or 4032x3024, SLAM x4, ET x2; IMU), Meta's VRS health check, and where an MPS
-    folder follows the VRS: summary.json, trajectory coverage of the RGB frames, valid
-    poses, graph_uid changes. Prints a table per recording; exits 1 when any recording
-    fails (warnings do not fail)."""
+    2016x1512 or 4032x3024, SLAM x4, ET x2; IMU), Meta's VRS health check, every VRS record
+    read once (a frame folder: every listed frame file), and where an MPS folder follows
+    the VRS: summary.json, trajectory coverage of the RGB frames, valid poses, graph_uid
+    changes, the point cloud and eye gaze read as ingest reads them. Prints a table per
+    recording; exits 1 when any recording fails (warnings do not fail)."""
     cfg = CheckConfig(
         min_coverage=min_coverage,
         min_valid_poses=min_valid_poses,
@@ -118,7 +120,7 @@ def check(
     if len(reports) > 1:
         click.echo(
             f"summary: {len(reports) - len(failed)} of {len(reports)} recordings pass"
-            + (f"; failed: {', '.join(failed)}" if failed else "")
+            + (f"; failed: {printable(', '.join(failed))}" if failed else "")
         )
     if failed:
         sys.exit(1)

@@ -7,7 +7,8 @@ SLAM cameras, two eye-tracking cameras, IMU), the stream health by Meta's own ch
 (``projectaria-vrs-health-check``), and, where an MPS folder is given, its
 ``summary.json`` (every stage's status and warnings), how much of the RGB stream the
 trajectory covers, the share of frames that get a valid pose, and ``graph_uid`` changes
-(disjoint SLAM worlds).
+(disjoint SLAM worlds). What the next stage reads is read as it reads it (check_reads.py):
+every VRS record, every listed frame file (stat only), the point cloud and eye gaze.
 A failed check makes ``run`` leave the recording out; a warning is printed only.
 """
 
@@ -20,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from and_dataset.core.errors import AndError, InputError
+from and_dataset.core.errors import AndError, InputError, printable
+from and_dataset.core.native_log import capture_native_stderr
+from and_dataset.ingest import check_reads
 
 PROFILE_FPS = 20.0  # LookOut Sec. 3: "The cameras all operate at 20fps"
 FPS_TOLERANCE = 0.05  # relative
@@ -135,7 +138,9 @@ def _stream_rates(provider) -> dict[str, tuple[str, int, float]]:
 
     out = {}
     for sid in provider.get_all_streams():
-        t = np.asarray(provider.get_timestamps_ns(sid, TimeDomain.DEVICE_TIME), dtype=np.int64)
+        with capture_native_stderr():  # reads the stream's records: a damaged one is logged
+            t = provider.get_timestamps_ns(sid, TimeDomain.DEVICE_TIME)
+        t = np.asarray(t, dtype=np.int64)
         out[str(sid)] = (provider.get_label_from_stream_id(sid), len(t), _rate_hz(t))
     return out
 
@@ -208,8 +213,6 @@ def _stream_key(sid: str) -> tuple[int, int]:
 def check_health(report: RecordingReport, vrs: Path, profile: Profile, cfg: CheckConfig) -> None:
     """Meta's VRS health check (``projectaria-vrs-health-check``): its verdict for the
     configuration and the checks that failed or warned, as one finding."""
-    from and_dataset.core.native_log import capture_native_stderr
-
     config = cfg.health_config or profile.health_config
     try:
         from projectaria_vrs_health_check import vrs_health_check
@@ -333,11 +336,22 @@ def check_trajectory(report: RecordingReport, traj, t_ns: np.ndarray, cfg: Check
         report.add("graph_uid", OK, f"one graph ({traj.graph_uid}), no change")
 
 
+def _read(report: RecordingReport, check: str, read, *args) -> None:
+    """A ``check_reads`` read as one finding: its detail, or the next stage's refusal."""
+    try:
+        detail = read(*args)
+    except AndError as exc:
+        report.add(check, FAIL, str(exc))
+        return
+    if detail is not None:
+        report.add(check, OK, detail)
+
+
 def check_entry(entry, cfg: CheckConfig | None = None) -> RecordingReport:
     """Every check for one manifest entry (the MPS checks only where it names an MPS
     folder); a problem that stops reading is one failure."""
     from and_dataset.sources import mps as mps_io
-    from and_dataset.sources.folder import FolderFrames
+    from and_dataset.sources.folder import open_folder_frames
     from and_dataset.sources.vrs_mps import VrsFrames
 
     cfg = cfg or CheckConfig()
@@ -347,17 +361,20 @@ def check_entry(entry, cfg: CheckConfig | None = None) -> RecordingReport:
         if entry.vrs is not None:
             frames, mps_root = VrsFrames(entry.vrs), entry.mps
             profile = check_profile(report, frames, cfg)
+            _read(report, "vrs records", check_reads.vrs_records, entry.vrs)
             if cfg.health:
                 check_health(report, entry.vrs, profile, cfg)
         else:
-            if not entry.folder.is_dir():
-                raise InputError("recording folder not found", entry.folder)
-            frames, mps_root = FolderFrames(entry.folder / "rgb"), entry.folder / "mps"
+            frames, mps_root = open_folder_frames(entry.folder), entry.folder / "mps"
             report.add("rgb stream", OK, f"frame folder, {len(frames)} frames (no VRS profile)")
+            _read(report, "frame files", check_reads.frame_files, frames)
         if mps_root is not None:
             check_summary(report, mps_root)
-            traj = mps_io.read_trajectory(mps_io.find_mps_files(mps_root)["trajectory"])
+            files = mps_io.find_mps_files(mps_root)
+            traj = mps_io.read_trajectory(files["trajectory"])
             check_trajectory(report, traj, frames.t_ns, cfg)
+            _read(report, "point cloud", check_reads.point_cloud, files["points"], traj.graph_uid)
+            _read(report, "eye gaze", check_reads.eye_gaze, files["eye_gaze"])
     except AndError as exc:
         report.add("readable", FAIL, str(exc))
     return report
@@ -365,7 +382,8 @@ def check_entry(entry, cfg: CheckConfig | None = None) -> RecordingReport:
 
 def format_report(report: RecordingReport, streams: bool = False) -> str:
     """The report as a table, one line per check, and a verdict line; with ``streams``
-    the VRS's stream table (id, label, samples, rate) first."""
+    the VRS's stream table (id, label, samples, rate) first. Names, paths and details are
+    printed escaped (``printable``): a newline in a file name cannot start a line."""
     width = max(len(f.check) for f in report.findings)
     gen = f", Aria {report.generation}" if report.generation else ""
     lines = [f"{report.name}  ({' + '.join(str(p) for p in report.inputs)}{gen})"]
@@ -379,4 +397,4 @@ def format_report(report: RecordingReport, streams: bool = False) -> str:
     verdict = "pass" if report.passed else "FAIL (left out by run)"
     warns = sum(f.result == WARN for f in report.findings)
     lines.append(f"  => {verdict}" + (f", {warns} warning(s)" if warns else ""))
-    return "\n".join(lines)
+    return "\n".join(map(printable, lines))

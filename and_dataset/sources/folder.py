@@ -193,7 +193,7 @@ class FolderFrames:
     def ray_depth(self, index: int) -> np.ndarray:
         """Frame ``index``'s ray distance (H, W) float32 m at full size, 0 = nothing seen;
         only for a folder with ``rgb/depth/`` (``has_ray_depth``)."""
-        path = self.path / RAY_DEPTH_DIR / f"{int(index):06d}.png"
+        path = self.ray_depth_file(index)
         depth = decode_depth_png(read_regular(path, MAX_IMAGE_BYTES), path)
         w, h = self.size
         if depth.shape != (h, w):
@@ -202,12 +202,20 @@ class FolderFrames:
             )
         return depth
 
+    def image_file(self, index: int) -> Path | None:
+        """Frame ``index``'s image file (``NNNNNN.jpg`` or ``.png``); None where none is."""
+        return self._files.get(int(index))
+
+    def ray_depth_file(self, index: int) -> Path:
+        """Frame ``index``'s ray-distance PNG (read only where ``has_ray_depth``)."""
+        return self.path / RAY_DEPTH_DIR / f"{int(index):06d}.png"
+
     def decode(self, index: int, scale: int = 1, decoder: str = "projectaria") -> np.ndarray:
         """Frame ``index`` as (H, W, 3) uint8 RGB; with ``decoder="jpeg"`` at 1/``scale``
         size (DCT-scaled JPEG; block means of the full image for PNG). OpenCV decodes both."""
         if decoder != "jpeg" and scale != 1:
             raise ValueError("the reference decoder decodes at full size only")
-        path = self._files.get(int(index))
+        path = self.image_file(index)
         if path is None:
             raise InputError(f"frame {index} listed but its image file is missing", self.path)
         jpeg = path.suffix == ".jpg"  # DCT-scaled; other formats: full size, block means
@@ -220,6 +228,17 @@ class FolderFrames:
         return rgb
 
 
+def open_folder_frames(root: Path) -> FolderFrames:
+    """The frames of the recording folder ``root`` (``rgb/``), refused by name when
+    ``root`` is missing or a file."""
+    root = Path(root)
+    if root.is_file():
+        raise InputError("is a file, not a recording folder (rgb/ + mps/)", root)
+    if not root.is_dir():
+        raise InputError("recording folder not found", root)
+    return FolderFrames(root / "rgb")
+
+
 def open_folder_recording(
     root: Path,
     name: str | None = None,
@@ -228,10 +247,8 @@ def open_folder_recording(
     online_calibration: bool = False,
 ) -> Recording:
     """Open ``root`` (``rgb/`` + ``mps/``) as a Recording."""
+    frames = open_folder_frames(root)
     root = Path(root)
-    if not root.is_dir():
-        raise InputError("recording folder not found", root)
-    frames = FolderFrames(root / "rgb")
     return mps_io.assemble_recording(
         name or root.name,
         frames,

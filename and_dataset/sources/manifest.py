@@ -98,6 +98,8 @@ def _entry(raw: dict, base: Path, where: str, path: Path) -> RecordingEntry:
 def read_manifest(path: Path | str) -> list[RecordingEntry]:
     """Entries of a ``.toml`` or ``.csv`` recordings manifest; names must be unique."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError("is a folder, not a recordings manifest (.toml or .csv)", path)
     if not path.is_file():
         raise InputError("recordings manifest not found", path)
     base = path.parent

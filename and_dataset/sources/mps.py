@@ -42,6 +42,8 @@ def _find(root: Path, names: tuple[str, ...], subdirs: tuple[str, ...]) -> Path 
 def find_mps_files(root: Path) -> dict[str, Path | None]:
     """Locate the MPS files under ``root`` (``slam/``, ``trajectory/``, or ``root`` itself)."""
     root = Path(root)
+    if root.is_file():
+        raise InputError("is a file, not an MPS folder (slam/, eye_gaze/)", root)
     if not root.is_dir():
         raise InputError("MPS folder not found", root)
     slam = ("slam", "trajectory", "")
