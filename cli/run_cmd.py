@@ -181,7 +181,7 @@ def run(
     progress = not quiet
     seconds = {}
     t = time.perf_counter()
-    check_cfg = CheckConfig(require_health=require_health)
+    check_cfg = CheckConfig(require_health=require_health, read_points=False)
     entries, failures = check_recordings(entries, check_cfg) if check else (entries, [])
     seconds["check"] = time.perf_counter() - t
     t = time.perf_counter()

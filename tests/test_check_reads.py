@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from and_cli.build import main
 from and_dataset.core.errors import AndError
-from and_dataset.ingest.check import check_entry
+from and_dataset.ingest.check import CheckConfig, check_entry
 from and_dataset.sources.manifest import RecordingEntry
 from and_dataset.synthetic import SynthOptions, synthesize
 from conftest import ARIA, VRS_FILES, _require, ingest_small, write_retimed_mps
@@ -109,6 +109,17 @@ def test_a_cloud_ingest_refuses_fails_with_ingests_message(walk, tmp_path, damag
     f = _findings(report)["point cloud"]
     assert not report.passed and f.result == "FAIL"
     assert f.detail == _ingest_refusal(entry)
+
+
+def test_run_leaves_the_cloud_to_its_ingest(walk, tmp_path):
+    """``run``'s check (``read_points=False``) does not read the cloud its ingest reads
+    next: a bad one passes here and is that recording's ingest error instead."""
+    rec = _copy(walk, tmp_path)
+    (rec / POINTS).write_bytes(bytes(range(256)) * 12)
+    report = check_entry(
+        RecordingEntry("rec", "x", None, folder=rec), CheckConfig(read_points=False)
+    )
+    assert report.passed and "point cloud" not in _findings(report)
 
 
 def test_a_good_cloud_and_frames_pass(walk):

@@ -79,6 +79,9 @@ class CheckConfig:
     health: bool = True  # run Meta's VRS health check
     health_config: str = ""  # its configuration; "": Aria<Gen>_Default of the recording
     require_health: bool = False  # a failed health check fails the recording (run skips it)
+    # read the point cloud as ingest does (off in run: its ingest reads it next, and a bad
+    # cloud is that recording's error there; an hour's cloud takes minutes to read)
+    read_points: bool = True
 
     def check(self) -> None:
         for name in ("min_coverage", "min_valid_poses"):
@@ -373,7 +376,10 @@ def check_entry(entry, cfg: CheckConfig | None = None) -> RecordingReport:
             files = mps_io.find_mps_files(mps_root)
             traj = mps_io.read_trajectory(files["trajectory"])
             check_trajectory(report, traj, frames.t_ns, cfg)
-            _read(report, "point cloud", check_reads.point_cloud, files["points"], traj.graph_uid)
+            if cfg.read_points:
+                _read(
+                    report, "point cloud", check_reads.point_cloud, files["points"], traj.graph_uid
+                )
             _read(report, "eye gaze", check_reads.eye_gaze, files["eye_gaze"])
     except AndError as exc:
         report.add("readable", FAIL, str(exc))
