@@ -234,5 +234,6 @@ NON_NEGATIVE = FiniteRange(min=0)
 FRACTION = FiniteRange(0, 1)
 COUNT = click.IntRange(min=1)
 NON_NEGATIVE_INT = click.IntRange(min=0)
+WORKERS = click.IntRange(1, 256)  # processes to start: a typo (1000 for 10) forks no bomb
 JPEG_QUALITY = click.IntRange(1, 100)
 SCORE = FiniteRange(0, 1, min_open=True)  # a detector score or IoU threshold, (0, 1]

@@ -6,7 +6,13 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import NON_NEGATIVE_INT, FiniteRange, overwrite_option, user_errors
+from and_cli.common import (
+    NON_NEGATIVE_INT,
+    WORKERS,
+    FiniteRange,
+    overwrite_option,
+    user_errors,
+)
 from and_cli.ingest_cmd import face_threshold_option, precision_option, zoom_check_option
 
 
@@ -27,7 +33,12 @@ from and_cli.ingest_cmd import face_threshold_option, precision_option, zoom_che
 @click.option(
     "--seed", type=NON_NEGATIVE_INT, default=0, help="Seed of the synthetic scene and walk."
 )
-@click.option("--workers", default=2, type=click.IntRange(min=1), help="Processes for rendering.")
+@click.option(
+    "--workers",
+    default=2,
+    type=WORKERS,
+    help="Processes for rendering and ingest (no more than there is work for).",
+)
 @face_threshold_option()
 @zoom_check_option()
 @precision_option()

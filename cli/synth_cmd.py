@@ -13,11 +13,13 @@ from and_cli.common import (
     NON_NEGATIVE,
     NON_NEGATIVE_INT,
     POSITIVE,
+    WORKERS,
     overwrite_option,
     user_errors,
     writes,
 )
 from and_dataset.core.atomic import SYNTHETIC, check_container
+from and_dataset.core.errors import printable
 from and_dataset.synthetic import (
     PointOptions,
     SceneOptions,
@@ -181,13 +183,21 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
     help="Stop and look left and right before crossing a road.",
 )
 @click.option(
-    "--points-per-s", type=NON_NEGATIVE, default=P.per_second, help="Semidense points per second."
+    "--points-per-s",
+    type=NON_NEGATIVE,
+    default=P.per_second,
+    help="Semidense points per second: drawn at pixels of static surface within 15 m, one a "
+    "pixel at most (so at most width x height x fps / frame-stride; a frame showing fewer "
+    "such pixels than its share draws fewer, and the output line says how many did).",
 )
 @click.option(
     "--outlier-share", type=FRACTION, default=P.outlier_share, help="Share of injected outliers."
 )
 @click.option(
-    "--workers", default=1, type=click.IntRange(min=1), help="Processes rendering frames."
+    "--workers",
+    default=1,
+    type=WORKERS,
+    help="Processes rendering frames (no more start than there are chunks of 8 frames).",
 )
 @overwrite_option("Rebuild OUT/<name> when it is a synthetic recording made with other options.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
@@ -275,8 +285,15 @@ def synth(
     result = synthesize(
         Path(out), opts, name=name, workers=workers, progress=not quiet, overwrite=overwrite
     )
+    path = printable(str(result.path))  # a name cannot start a line of its own
     if result.status == "skipped":
-        click.echo(f"skipped {result.path} ({result.frames} frames, made earlier)")
+        click.echo(f"skipped {path} ({result.frames} frames, made earlier)")
     else:
         took = f"run time {result.seconds:.1f} s"
-        click.echo(f"{result.status} {result.path} ({result.frames} frames, {took})")
+        click.echo(f"{result.status} {path} ({result.frames} frames, {took})")
+    if result.short_of_points:
+        click.echo(
+            f"note: {result.short_of_points} of {result.frames} frames show fewer pixels of "
+            "static surface within 15 m than the points asked of them (--points-per-s): "
+            "each holds a point at every such pixel, fewer than asked"
+        )

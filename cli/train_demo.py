@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import COUNT, POSITIVE, overwrite_option, quiet_option, user_errors
+from and_cli.common import COUNT, POSITIVE, WORKERS, overwrite_option, quiet_option, user_errors
 
 
 @click.command("demo")
@@ -22,7 +22,7 @@ from and_cli.common import COUNT, POSITIVE, overwrite_option, quiet_option, user
 )
 @click.option("--steps", type=COUNT, default=400, help="Optimiser steps of each training run.")
 @click.option(
-    "--threads", type=COUNT, default=1, help="CPU threads per process (and render processes)."
+    "--threads", type=WORKERS, default=1, help="CPU threads per process (and render processes)."
 )
 @overwrite_option("Replace an earlier and-train demo output in --out.")
 @quiet_option("Accepted by every command; the demo's own steps already run without bars.")

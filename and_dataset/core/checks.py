@@ -13,6 +13,8 @@ import numpy as np
 from and_dataset.core.errors import AndError, InputError
 
 SPLITS = ("train", "val", "test")  # a recording's own split, when it has one
+# UTF-8 bytes: file systems allow 255 a name, and outputs add up to 55 around it
+# (``.<name>.partial``, ``<name>.parquet``)
 MAX_NAME = 200
 
 
@@ -26,8 +28,12 @@ def name_problem(name: str) -> str | None:
         return "holds a path separator or NUL; a recording name is one folder name"
     if name.startswith("."):
         return "starts with '.' (names beginning so are the toolkit's own files)"
-    if len(name) > MAX_NAME:
-        return f"is longer than {MAX_NAME} characters"
+    try:
+        size = len(name.encode("utf-8"))
+    except UnicodeEncodeError:  # a file name's undecodable bytes (surrogate escapes)
+        return "is not valid UTF-8 (a file name's undecodable bytes); rename it"
+    if size > MAX_NAME:
+        return f"is {size} bytes long in UTF-8, more than {MAX_NAME}; shorten it"
     return None
 
 

@@ -101,9 +101,12 @@ def is_marked(folder: Path, mark: str = DELETING_MARK) -> bool:
     """A real folder holding ``mark``, or an empty one: what ``remove_marked`` leaves when
     a crash stops it (an empty folder holds nothing to lose)."""
     folder = Path(folder)
-    if folder.is_symlink() or not folder.is_dir():
-        return False
-    return (folder / mark).is_file() or not any(folder.iterdir())
+    try:
+        if folder.is_symlink() or not folder.is_dir():
+            return False
+        return (folder / mark).is_file() or not any(folder.iterdir())
+    except OSError as exc:  # a name too long for the file system, a folder it cannot list
+        raise OutputError(f"cannot look into it ({exc.strerror or exc})", folder) from exc
 
 
 def aside_path(final: Path) -> Path:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from and_dataset.core.checks import name_problem
 from and_dataset.core.errors import InputError
 from and_dataset.core.untrusted import contained, load_npy
 from and_dataset.geometry.camera import TURN_NAMES, turn_R
@@ -274,6 +275,8 @@ def check_orientation(scores: dict[int, float], turn: int | None, path: Path) ->
 def read_session(session: Path, turn: int | None = None) -> ReleaseSession:
     """Read one session folder and run every check on it (docs/release.md)."""
     session = Path(session)
+    if (why := name_problem(session.name)) is not None:  # it names the imported recording
+        raise InputError(f"session name {session.name!r} {why}", session)
     fix = "not a complete release session (docs/release.md lists the layout)"
     inputs = {
         "intrinsics": _file(session, K_FILE, fix),

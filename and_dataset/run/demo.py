@@ -16,6 +16,7 @@ import numpy as np
 
 from and_dataset.clips.segment import ClipConfig
 from and_dataset.core.atomic import DEMO, in_place
+from and_dataset.core.errors import AndError
 from and_dataset.ingest.ingested import read_ingested
 from and_dataset.run.face_recall import Recall, recording_recall
 
@@ -51,6 +52,12 @@ def run_demo(
     ``precision``); an earlier demo output
     there is replaced only with ``overwrite`` (it waits aside until the new one is done,
     and comes back on failure)."""
+    clip = ClipConfig()
+    if not duration_s >= (shortest := min_duration_s(clip)):
+        raise AndError(
+            f"--duration {duration_s:g} s is too short for one clip ({clip.length} frames "
+            f"{clip.step_s:g} s apart): give at least {shortest:g} s"
+        )
     with in_place(Path(out), DEMO, overwrite) as folder:
         result = _run_stages(
             folder, duration_s, seed, workers, progress, face_threshold, zoom_check, precision
@@ -58,6 +65,15 @@ def run_demo(
         marker = {"format": "and-demo", "seed": seed, "duration_s": duration_s}
         (folder / "demo.json").write_text(json.dumps(marker) + "\n")  # last: marks it done
     return result
+
+
+def min_duration_s(clip: ClipConfig) -> float:
+    """The shortest synthetic walk (s) that holds one clip: the stream frames from a
+    clip's first to its last (``ClipFrames.span``), at 1 / fps each."""
+    from and_dataset.synthetic.options import SynthOptions
+
+    fps = SynthOptions().fps
+    return clip.frames(fps).span / fps
 
 
 def _run_stages(

@@ -32,11 +32,12 @@ def _render_frames(indices: list[int]) -> list[tuple]:
     for i in indices:
         rng = np.random.default_rng([opts.seed, 3, int(world.frame_index[i])])
         world_T_camera = world.frame_world_T_device[i] @ world.device_T_camera
+        asked = int(rng.poisson(per_frame)) if per_frame > 0 else 0
         r = renderer.render(
             world.scene,
             world_T_camera,
             float(world.walk_time(world.frame_t_ns[i])),
-            n_samples=int(rng.poisson(per_frame)) if per_frame > 0 else 0,
+            n_samples=asked,
             rng=rng,
             max_depth=opts.points.max_distance_m,
             depth=True,
@@ -48,16 +49,19 @@ def _render_frames(indices: list[int]) -> list[tuple]:
         depth_png = encode_depth_png(r.ray_depth)  # ray distance, sensor orientation
         (rgb_dir / RAY_DEPTH_DIR / f"{world.frame_index[i]:06d}.png").write_bytes(depth_png)
         px = (r.person_pixels, r.head_pixels, r.head_boxes, r.face_pixels, r.face_boxes)
-        out.append((i, px, r.samples))
+        short = asked > (0 if r.samples is None else len(r.samples.depth))
+        out.append((i, px, r.samples, short))
     return out
 
 
 def render_frames(
     world: World, opts: SynthOptions, rgb_dir: Path, workers: int = 1, progress: bool = True
-) -> tuple[dict[int, tuple], list[SurfaceSamples]]:
+) -> tuple[dict[int, tuple], list[SurfaceSamples], int]:
     """Render every frame of ``world`` into ``rgb_dir`` (and its ray depth into
-    ``rgb_dir/depth``). Returns per-frame person pixel
-    counts, head and face boxes, and the surface samples for the points, in frame order."""
+    ``rgb_dir/depth``), in at most ``workers`` processes (no more than there are chunks of
+    8 frames). Returns per-frame person pixel counts, head and face boxes, the surface
+    samples for the points in frame order, and how many frames drew fewer points than
+    asked of them (fewer pixels of static surface in reach than points)."""
     if workers < 1:
         raise SynthError(f"workers must be at least 1, got {workers}")
     camera = fisheye_from_dict(world.calibration)
@@ -70,6 +74,8 @@ def render_frames(
     )
     n = len(world.frame_t_ns)
     chunks = [list(range(s, min(n, s + 8))) for s in range(0, n, 8)]
+    workers = min(workers, len(chunks))  # the fork pool starts every process at once
+    short = 0
     pixels: dict[int, tuple] = {}
     samples: dict[int, SurfaceSamples] = {}
     bar = tqdm(total=n, desc="render", unit="frame", disable=not progress)
@@ -82,8 +88,9 @@ def render_frames(
             pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"))
             results = pool.map(_render_frames, chunks)
         for items in results:
-            for i, px, smp in items:
+            for i, px, smp, frame_short in items:
                 pixels[i] = px
+                short += frame_short
                 if smp is not None:
                     samples[i] = smp
             bar.update(len(items))
@@ -92,4 +99,4 @@ def render_frames(
             pool.shutdown(cancel_futures=True)
         bar.close()
         _WORKER.clear()
-    return pixels, [samples[i] for i in sorted(samples)]
+    return pixels, [samples[i] for i in sorted(samples)], short

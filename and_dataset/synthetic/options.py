@@ -73,7 +73,16 @@ class SynthOptions:
             raise ValueError(f"frame_stride must be >= 1, got {self.frame_stride}")
         if self.image_format not in ("jpg", "png"):
             raise ValueError(f"image_format must be jpg or png, got {self.image_format!r}")
-        rgb_calibration(self.image_size, self.camera)  # validates camera and size
+        cal = rgb_calibration(self.image_size, self.camera)  # validates camera and size
+        pixels = cal["width"] * cal["height"]
+        per_frame = self.points.per_second * self.frame_stride / self.fps
+        if per_frame > pixels:  # a point is drawn at a pixel, at most one a pixel
+            top = pixels * self.fps / self.frame_stride
+            raise ValueError(
+                f"points per second {self.points.per_second:g} asks {per_frame:g} points of "
+                f"each {cal['width']}x{cal['height']} frame, more than its {pixels} pixels; "
+                f"at most {top:g} at this size, fps and frame stride"
+            )
         if self.antialias < 1 or self.antialias > 4:
             raise ValueError(f"antialias must be in [1, 4], got {self.antialias}")
         if self.duration_s * self.fps / self.frame_stride < 1:

@@ -18,6 +18,12 @@ GROUND, FACADE, KERB, PILLAR, BENCH, PLANTER, BODY, HEAD = range(8)
 MATERIAL_NAMES = ("ground", "facade", "kerb", "pillar", "bench", "planter", "body", "head")
 LAYOUTS = ("straight", "junctions", "corners")
 JUNCTION_LAYOUTS = ("junctions", "corners")  # side streets (synthetic.junctions)
+# Upper bounds, far above any street the presets or benches use (at most 160 m, 6 people
+# per 100 m^2, 12 obstacles and 100 lane walkers per 100 m): beyond them a scene takes
+# memory or time without end (people are placed and rendered one by one).
+MAX_LENGTH_M = 2000.0  # the walker turns at the end walls: no walk needs a longer street
+MAX_PER_100 = 100.0  # people per 100 m^2; obstacles, awnings, lane walkers per 100 m
+MAX_PEOPLE = 3000  # the crowd and the lane walkers together
 
 
 @dataclass(frozen=True)
@@ -59,15 +65,29 @@ class SceneOptions:
             raise ValueError(
                 f"the {self.layout} layout needs walkway_width_m <= 10 and length_m >= 40"
             )
-        if self.length_m < 20:
-            raise ValueError(f"length_m must be at least 20 m, got {self.length_m}")
+        if not 20 <= self.length_m <= MAX_LENGTH_M:
+            raise ValueError(f"length_m must be in [20, {MAX_LENGTH_M:g}] m, got {self.length_m}")
         if not 6.0 <= self.walkway_width_m <= 30.0:
             raise ValueError(f"walkway_width_m must be in [6, 30], got {self.walkway_width_m}")
-        counts = (self.crowd_per_100m2, self.planters_per_100m, self.overhangs_per_100m)
-        if min(counts) < 0 or self.lane_walkers_per_100m < 0:
+        densities = {
+            "crowd_per_100m2": self.crowd_per_100m2,
+            "planters_per_100m": self.planters_per_100m,
+            "overhangs_per_100m": self.overhangs_per_100m,
+            "lane_walkers_per_100m": self.lane_walkers_per_100m,
+        }
+        bad = {k: v for k, v in densities.items() if not 0 <= v <= MAX_PER_100}
+        if bad:
             raise ValueError(
-                "crowd_per_100m2, planters_per_100m, overhangs_per_100m and "
-                "lane_walkers_per_100m must be >= 0"
+                f"{' and '.join(bad)} must be in [0, {MAX_PER_100:g}], got "
+                f"{', '.join(f'{v:g}' for v in bad.values())}"
+            )
+        people = round(self.crowd_per_100m2 * self.length_m * self.walkway_width_m / 100.0)
+        people += round(self.lane_walkers_per_100m * self.length_m / 100.0)
+        if people > MAX_PEOPLE:
+            raise ValueError(
+                f"the street would hold {people} people (crowd_per_100m2 over the walkway "
+                f"plus lane_walkers_per_100m along it), more than {MAX_PEOPLE}; lower the "
+                "crowd, the lane walkers or length_m"
             )
         if not 0.0 <= self.give_way_m <= 2.0:
             raise ValueError(f"give_way_m must be in [0, 2], got {self.give_way_m}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import stat
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,9 +14,10 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from and_dataset.core.atomic import SYNTHETIC, SYNTHETIC_GENERATOR, building, check_output
+from and_dataset.core.checks import name_problem
 from and_dataset.core.errors import OutputError
 from and_dataset.core.version import __version__
-from and_dataset.sources.folder import open_synthetic_recording
+from and_dataset.sources.folder import RAY_DEPTH_DIR, open_synthetic_recording
 from and_dataset.synthetic.frames import render_frames
 from and_dataset.synthetic.groundtruth import ground_truth_tables, points_table
 from and_dataset.synthetic.mps import make_points, write_points, write_trajectory
@@ -86,6 +88,9 @@ class SynthResult:
     status: str  # "written" or "skipped" (complete with the same options)
     frames: int
     seconds: float
+    # frames that show fewer pixels of static surface within reach than the points asked
+    # of them (one point a pixel at most): they hold fewer points (PointOptions.per_second)
+    short_of_points: int = 0
 
 
 def synthesize(
@@ -104,13 +109,22 @@ def synthesize(
     """
     start = time.perf_counter()
     out_dir = Path(out_dir)
-    name = name or f"synth_seed{opts.seed}"
-    if not name or "/" in name or name.startswith("."):
-        raise SynthError(f"bad recording name {name!r}")
+    name = f"synth_seed{opts.seed}" if name is None else name
+    if (why := name_problem(name)) is not None:
+        raise SynthError(f"bad recording name {name!r}: {why}")
     root = out_dir / name
     if is_complete(root, opts):
-        frames = json.loads((root / "ground_truth" / "scene.json").read_text())["counts"]["frames"]
-        return SynthResult(root, "skipped", int(frames), 0.0)
+        counts = _scene(root).get("counts")
+        damage = _damage(root, opts, counts)
+        if damage is None:
+            short = int(counts.get("frames_short_of_points", 0))
+            return SynthResult(root, "skipped", counts["frames"], 0.0, short)
+        if not overwrite:
+            raise OutputError(
+                f"a synthetic recording made with these options, but {damage}; use "
+                "--overwrite to rebuild it",
+                root,
+            )
     complete_other = _is_ours(root) and _scene(root).get("complete") is True
     replace = overwrite or not complete_other  # an incomplete one of ours is redone
     check_output(root, SYNTHETIC, replace)
@@ -118,13 +132,56 @@ def synthesize(
         with building(root, SYNTHETIC, replace) as tmp:
             for d in ("rgb", "mps/slam", "ground_truth"):
                 (tmp / d).mkdir(parents=True)
-            world = _write_recording(tmp, opts, workers, progress)
+            world, world_counts = _write_recording(tmp, opts, workers, progress)
     except OSError as exc:
         raise OutputError(f"cannot write the recording ({exc.strerror or exc})", root) from exc
-    return SynthResult(root, "written", len(world.frame_t_ns), time.perf_counter() - start)
+    took, short = time.perf_counter() - start, world_counts["frames_short_of_points"]
+    return SynthResult(root, "written", len(world.frame_t_ns), took, short)
 
 
-def _write_recording(tmp: Path, opts: SynthOptions, workers: int, progress: bool) -> World:
+# What a finished recording holds besides its frames (``ground_truth/scene.json`` is read).
+_FILES = (
+    "rgb/calibration.json",
+    "rgb/frames.csv",
+    "mps/slam/closed_loop_trajectory.csv",
+    "mps/slam/semidense_points.csv.gz",
+    "ground_truth/frames.parquet",
+    "ground_truth/people.parquet",
+    "ground_truth/points.parquet",
+)
+
+
+def _damage(root: Path, opts: SynthOptions, counts) -> str | None:
+    """What is missing from a finished recording (a file deleted or emptied since, a frame
+    or its depth among them), or None: one stat a file, no file read but the frame list.
+    A removed ``rgb/depth/`` folder is no damage (troubleshooting: ingest without depth)."""
+    frames = counts.get("frames") if isinstance(counts, dict) else None
+    if not isinstance(frames, int) or isinstance(frames, bool):
+        return "ground_truth/scene.json holds no frame count"
+    try:
+        with (root / "rgb" / "frames.csv").open(newline="") as fh:
+            index = [int(row["index"]) for row in csv.DictReader(fh)]
+    except (OSError, ValueError, KeyError, TypeError, csv.Error) as exc:
+        return f"rgb/frames.csv cannot be read ({exc})"
+    if len(index) != frames:
+        return f"rgb/frames.csv lists {len(index)} frames, ground_truth/scene.json {frames}"
+    fmt = opts.image_format
+    frame_files = (f"rgb/{i:06d}.{fmt}" for i in index)
+    has_depth = (root / "rgb" / RAY_DEPTH_DIR).is_dir()
+    depth_files = (f"rgb/{RAY_DEPTH_DIR}/{i:06d}.png" for i in index if has_depth)
+    for rel in (*_FILES, *frame_files, *depth_files):
+        try:
+            st = (root / rel).lstat()
+        except OSError:
+            return f"{rel} is missing"
+        if not stat.S_ISREG(st.st_mode) or st.st_size == 0:
+            return f"{rel} is empty or not a file"
+    return None
+
+
+def _write_recording(
+    tmp: Path, opts: SynthOptions, workers: int, progress: bool
+) -> tuple[World, dict]:
     rgb_dir, slam_dir, gt_dir = tmp / "rgb", tmp / "mps" / "slam", tmp / "ground_truth"
     world = build_world(opts)
     write_trajectory(slam_dir / "closed_loop_trajectory.csv", world)
@@ -133,7 +190,7 @@ def _write_recording(tmp: Path, opts: SynthOptions, workers: int, progress: bool
         writer = csv.writer(fh, lineterminator="\n")
         writer.writerow(["index", "t_ns"])
         writer.writerows(zip(world.frame_index.tolist(), world.frame_t_ns.tolist(), strict=True))
-    pixels, samples = render_frames(world, opts, rgb_dir, workers, progress)
+    pixels, samples, short = render_frames(world, opts, rgb_dir, workers, progress)
     points = make_points(samples, world, opts.points, np.random.default_rng([opts.seed, 1]))
     write_points(slam_dir / "semidense_points.csv.gz", world, points)
     frames_gt, people_gt = ground_truth_tables(world, pixels)
@@ -146,10 +203,11 @@ def _write_recording(tmp: Path, opts: SynthOptions, workers: int, progress: bool
         "points": int(len(points.uid)),
         "outliers": int(points.outlier.sum()),
         "people": len(world.scene.people),
+        "frames_short_of_points": short,
     }
     # Written last: its presence (with "complete") marks a finished recording.
     (gt_dir / "scene.json").write_text(json.dumps(_manifest(opts, world, counts), indent=1))
-    return world
+    return world, counts
 
 
 def synthetic_recording(
