@@ -811,17 +811,17 @@ def test_a_session_name_that_is_not_utf8_is_one_line(tmp_path):
     shutil.copytree(tmp_path / "release/Good_jan10", os.fsdecode(raw))
     os.unlink(os.fsdecode(raw) + "/xyz_world.npy")
     r = run("import-release", tmp_path / "release", "--out", tmp_path / "work", "--quiet")
-    one_error(r, "Caf\\xe9_jan10", "xyz_world.npy is missing")
+    one_error(r, "Caf\\xe9_jan10", "is not valid UTF-8")  # it would name the recording
     assert "imported  Good_jan10" in r.stdout
 
 
 def test_a_session_name_too_long_for_the_output_is_one_line(tmp_path):
-    name = "S" * 240 + "_jan10"  # fits the release; .<name>.partial beside it does not
+    name = "S" * 240 + "_jan10"  # fits the release; .<name>.partial beside it would not
     make_session(tmp_path / "release", name=name)
     out = tmp_path / "work"
     before = snapshot(tmp_path, [out])
     r = run("import-release", tmp_path / "release", "--out", out, "--quiet")
-    one_error(r, name[:40], "name too long")
+    one_error(r, name[:40], "is 246 bytes long in UTF-8, more than 200")
     assert snapshot(tmp_path, [out]) == before
 
 

@@ -56,7 +56,9 @@ def test_process_counts_have_a_maximum(tmp_path, cli, args):
     from and_cli.train import main as and_train
 
     main = and_build if cli == "and-build" else and_train
-    res = CliRunner().invoke(main, [*args, "257", "--out", str(tmp_path / "x")])
+    # An option checked after it fails too: without the maximum no work starts either.
+    later = ["--steps", "0"] if cli == "and-train" else ["--seed", "-1"]
+    res = CliRunner().invoke(main, [*args, "257", *later, "--out", str(tmp_path / "x")])
     assert res.exit_code == 2 and "1<=x<=256" in res.output, res.output
     assert not (tmp_path / "x").exists()
 
