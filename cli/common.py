@@ -13,6 +13,7 @@ from pathlib import Path
 
 import click
 
+from and_dataset.core.checks import location_problem
 from and_dataset.core.errors import AndError, InputError
 from and_dataset.core.interrupts import (
     Interrupted,
@@ -236,3 +237,18 @@ COUNT = click.IntRange(min=1)
 NON_NEGATIVE_INT = click.IntRange(min=0)
 JPEG_QUALITY = click.IntRange(1, 100)
 SCORE = FiniteRange(0, 1, min_open=True)  # a detector score or IoU threshold, (0, 1]
+
+
+class LocationName(click.ParamType):
+    """A location name as ``validate`` accepts it in meta/recordings.json, checked as the
+    command line is read ("" is no location)."""
+
+    name = "text"
+
+    def convert(self, value, param, ctx):
+        if (problem := location_problem(value)) is not None:
+            self.fail(problem, param, ctx)
+        return value
+
+
+LOCATION = LocationName()

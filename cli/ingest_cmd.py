@@ -12,6 +12,7 @@ import click
 from and_cli.common import (
     COUNT,
     FINITE,
+    LOCATION,
     NON_NEGATIVE,
     POSITIVE,
     FiniteRange,
@@ -116,7 +117,9 @@ every_option = click.option(
     "eye tracking (open loop, no point cloud). Default: off (VRS MPS).",
 )
 @click.option("--name", help="Recording name (default: the VRS file or folder name).")
-@click.option("--location", default="", help="Location name (splits are by location).")
+@click.option(
+    "--location", type=LOCATION, default="", help="Location name (splits are by location)."
+)
 @click.option(
     "--split",
     default=None,

@@ -8,8 +8,16 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import JPEG_QUALITY, POSITIVE, overwrite_option, user_errors, writes
+from and_cli.common import (
+    JPEG_QUALITY,
+    LOCATION,
+    POSITIVE,
+    overwrite_option,
+    user_errors,
+    writes,
+)
 from and_dataset.core.atomic import INGESTED, check_container
+from and_dataset.core.checks import SPLITS
 from and_dataset.core.errors import AndError, InputError, printable
 from and_dataset.interop.release_import import ImportConfig
 
@@ -27,11 +35,17 @@ D = ImportConfig()
 )
 @click.option(
     "--location",
+    type=LOCATION,
     default=None,
     help="Location of every session (default: each session's name without its date "
     "suffix, Mainquad_jan10 -> Mainquad).",
 )
-@click.option("--split", default=None, help="Split of every session (default: none).")
+@click.option(
+    "--split",
+    type=click.Choice(SPLITS),
+    default=None,
+    help="Split of every session (default: none; segment then chooses it from the location).",
+)
 @click.option(
     "--manifest",
     type=click.Path(path_type=Path),

@@ -360,10 +360,10 @@ def test_a_symlink_in_frames_out_of_the_recording_is_refused(tmp_path):
 # --- 7. sessions.csv is real CSV --------------------------------------------------------
 
 
-def test_sessions_csv_round_trips_commas_quotes_newlines(tmp_path):
+def test_sessions_csv_round_trips_commas_and_quotes(tmp_path):
     import csv
 
-    location = 'Plaza, "north"\nside'
+    location = 'Plaza, "north" side'  # a newline is no location name: refused as given
     make_session(tmp_path / "release")
     r = run("import-release", tmp_path / "release", "--out", tmp_path / "work", "--location",
             location, "--split", "train", "--quiet")  # fmt: skip

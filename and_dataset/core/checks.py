@@ -31,6 +31,21 @@ def name_problem(name: str) -> str | None:
     return None
 
 
+def location_problem(location) -> str | None:
+    """Why ``location`` cannot be a recording's location (None: it can; "" is none): what
+    ``validate`` accepts in meta/recordings.json, printable text of at most MAX_NAME
+    characters that no ``..`` step or leading ``/`` turns into a path out of a folder."""
+    text = isinstance(location, str) and all(c.isprintable() for c in location)
+    if text and len(location) <= MAX_NAME:
+        steps = location.replace("\\", "/").split("/")
+        if not location.startswith(("/", "\\")) and ".." not in steps:
+            return None
+    return (
+        f"{location!r:.60} is not a location name (printable text of at most {MAX_NAME} "
+        "characters without '..' steps or a leading '/')"
+    )
+
+
 def split_problem(split) -> str | None:
     """Why ``split`` cannot be a recording's own split (None: it can; None is no split)."""
     if split is None or split in SPLITS:

@@ -246,8 +246,29 @@ def check_regular(path: Path | str) -> None:
         raise InputError(f"is not a regular file ({_kind(mode)}); refused", path)
 
 
+def present(root: Path, rel: str, source: Path | str, folder: bool = False) -> bool:
+    """Whether ``root/rel`` is there (False: missing), refusing one of another kind than a
+    regular file (with ``folder``, a folder) and a file where one of its folders belongs,
+    each named as what it is (a FIFO, a folder, ...)."""
+    parts = PurePosixPath(rel).parts
+    for n in range(1, len(parts) + 1):
+        sub, last = "/".join(parts[:n]), n == len(parts)
+        try:
+            mode = os.stat(Path(root) / sub).st_mode
+        except FileNotFoundError:
+            return False
+        except OSError as exc:
+            raise InputError(f"{sub} cannot be read ({exc.strerror})", source) from exc
+        if not stat.S_ISDIR(mode) and (folder or not last):
+            raise InputError(f"{sub} is not a folder ({_kind(mode)}); refused", source)
+        if last and not folder and not stat.S_ISREG(mode):
+            raise InputError(f"{sub} is not a regular file ({_kind(mode)}); refused", source)
+    return True
+
+
 def _kind(mode: int) -> str:
     for test, name in (
+        (stat.S_ISREG, "a file"),
         (stat.S_ISFIFO, "a FIFO"),
         (stat.S_ISCHR, "a character device"),
         (stat.S_ISBLK, "a block device"),

@@ -12,7 +12,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from and_dataset.core.atomic import DATASET
-from and_dataset.core.checks import check_frame_clock, name_problem, split_problem
+from and_dataset.core.checks import (
+    check_frame_clock,
+    location_problem,
+    name_problem,
+    split_problem,
+)
 from and_dataset.core.depth_png import DEPTH_DIR, DEPTH_FILE_COLUMN
 from and_dataset.core.errors import InputError
 from and_dataset.core.jpeg import decode_rgb
@@ -251,6 +256,7 @@ def _check_manifest(manifest: dict, path: Path) -> None:
         raise InputError(f"damaged: {', '.join(bad)} missing or of the wrong type", path)
     for field, problem in (
         ("name", name_problem(manifest["name"])),
+        ("location", location_problem(manifest.get("location") or "")),  # None: no location
         ("split", split_problem(manifest.get("split"))),
     ):
         if problem:

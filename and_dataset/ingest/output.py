@@ -144,26 +144,3 @@ def _manifest(plan, t_frames: float) -> dict:
         "seconds_frames": round(t_frames, 3),
         "complete": True,
     }
-
-
-def parameter_changes(old: dict, new: dict, prefix: str = "") -> list[str]:
-    """``["every 1 -> 6", ...]``: the parameters (flattened) that differ between runs."""
-    changes = []
-    for key in sorted(set(old) | set(new)):
-        a, b = old.get(key), new.get(key)
-        if isinstance(a, dict) and isinstance(b, dict):
-            changes += parameter_changes(a, b, f"{prefix}{key}.")
-        elif a != b:
-            changes.append(f"{prefix}{key} {a} -> {b}")
-    return changes
-
-
-def placement_changes(manifest: dict, location: str, split: str | None) -> list[str]:
-    """``["location 'a' -> 'b'"]``: where a rerun puts a recording that an earlier run
-    put elsewhere (kept recordings keep their manifest's location and split)."""
-    changes = []
-    for key, new in (("location", location), ("split", split)):
-        old = manifest.get(key)
-        if old != new:
-            changes.append(f"{key} {old!r} -> {new!r}")
-    return changes

@@ -15,7 +15,6 @@ folder named ``<name>`` with a complete manifest is always a finished ingest.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -31,7 +30,7 @@ from and_dataset.core.atomic import (
     check_output,
     mark_container,
 )
-from and_dataset.core.checks import name_problem
+from and_dataset.core.checks import location_problem, name_problem
 from and_dataset.core.errors import AndError, InputError, OutputError
 from and_dataset.core.replaced import restore_aside
 from and_dataset.core.safe_files import create_exclusive
@@ -44,9 +43,10 @@ from and_dataset.geometry.camera import (
 )
 from and_dataset.geometry.se3 import interpolate_poses, inverse
 from and_dataset.ingest.frame_pipeline import write_frames
-from and_dataset.ingest.ingested import FOCAL_RANGE, MANIFEST, MAX_SIDE, is_complete
-from and_dataset.ingest.output import jsonable, parameter_changes, placement_changes, write_outputs
+from and_dataset.ingest.ingested import FOCAL_RANGE, MAX_SIDE, is_complete
+from and_dataset.ingest.output import jsonable, write_outputs
 from and_dataset.ingest.pointcloud import FilteredPoints, PointFilterConfig, filter_points
+from and_dataset.ingest.rerun import kept_manifest
 from and_dataset.sources.jpeg import Decode, check_decode, plan_decode, resolve_decoder
 from and_dataset.sources.recording import EyeGaze, Recording, Trajectory
 from and_dataset.sources.timing import thin_mask
@@ -188,14 +188,17 @@ def upright_camera(calib, device_T_cpf: np.ndarray, cfg: IngestConfig) -> Uprigh
     )
 
 
-def _prepare_output(out_root: Path, name: str, inputs) -> Path:
-    """``out_root/name``, after checking early that ``out_root`` is a work folder apart
-    from the inputs and can be written."""
-    out_root = Path(out_root)
-    problem = name_problem(name)
-    if problem:
-        raise InputError(f"recording name {name!r} {problem}", out_root)
-    check_container(out_root, INGESTED, inputs)
+def _prepare_output(out_root: Path, rec: Recording) -> Path:
+    """``out_root/<rec.name>``, after checking early the name, the location and that
+    ``out_root`` is a work folder apart from the inputs and can be written."""
+    out_root, name = Path(out_root), rec.name
+    for what, problem in (
+        (f"recording name {name!r}", name_problem(name)),
+        ("location", location_problem(rec.location or "")),
+    ):
+        if problem:
+            raise InputError(f"{what} {problem}", out_root)
+    check_container(out_root, INGESTED, rec.input_files.values())
     mark_container(out_root, INGESTED)
     try:
         probe = out_root / f".{name}.write-test"
@@ -266,19 +269,11 @@ def plan_ingest(
     cfg.check()
     start = time.perf_counter()
     cfg, decode_choice = _resolve_decoder(rec, cfg)
-    final = _prepare_output(out_root, rec.name, rec.input_files.values())
+    final = _prepare_output(out_root, rec)
     restore_aside(final, INGESTED)  # an --overwrite stopped midway: the old one back first
     if is_complete(final) and not overwrite:
-        manifest = json.loads((final / MANIFEST).read_text())
-        changes = placement_changes(manifest, rec.location, rec.split)
-        changes += parameter_changes(manifest.get("parameters") or {}, jsonable(asdict(cfg)))
-        if changes:
-            raise AndError(
-                f"already ingested with other parameters ({', '.join(changes)}); "
-                "use --overwrite to rebuild it",
-                final,
-            )
-        c = manifest["counts"]
+        params, inputs = jsonable(asdict(cfg)), rec.input_files
+        c = kept_manifest(final, rec.location, rec.split, params, inputs, "ingested")["counts"]
         return IngestResult(rec.name, final, "skipped", c["frames_stored"], c["pose_valid"], 0.0)
     replace = overwrite or not is_complete(final)  # an incomplete one of ours is redone
     check_output(final, INGESTED, replace)

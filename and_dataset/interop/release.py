@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from and_dataset.core.errors import InputError
-from and_dataset.core.untrusted import contained, load_npy
+from and_dataset.core.untrusted import contained, load_npy, present
 from and_dataset.geometry.camera import TURN_NAMES, turn_R
 from and_dataset.geometry.se3 import interpolate_poses
 from and_dataset.ingest.ingested import MAX_WORLD_M
@@ -157,7 +157,7 @@ class ReleaseSession:
 
 def _file(session: Path, rel: str, fix: str) -> Path:
     path = contained(session, rel, session)
-    if not path.is_file():
+    if not present(session, rel, session):  # a FIFO or a folder there: named as what it is
         raise InputError(f"{rel} is missing; {fix}", session)
     return path
 
@@ -339,18 +339,19 @@ def read_session(session: Path, turn: int | None = None) -> ReleaseSession:
             f"(first: row {int(far[0])})",
             inputs["points"],
         )
-    gaze_path = next((p for n in EYE_GAZE if (p := session / "eye_gaze" / n).is_file()), None)
+    gaze_file = next(
+        (f"eye_gaze/{n}" for n in EYE_GAZE if present(session, f"eye_gaze/{n}", session)), None
+    )
     gaze = None
-    if gaze_path is not None:
-        inputs["eye_gaze"] = contained(session, f"eye_gaze/{gaze_path.name}", session)
+    if gaze_file is not None:
+        inputs["eye_gaze"] = contained(session, gaze_file, session)
         gaze = read_eye_gaze(inputs["eye_gaze"])
-    cpf_path = session / CPF_FILE
-    if cpf_path.is_file():
+    if present(session, CPF_FILE, session):
         inputs["device_T_cpf"] = contained(session, CPF_FILE, session)
         device_T_cpf, cpf_source = read_extrinsic(inputs["device_T_cpf"]), CPF_FILE
     else:
         device_T_cpf, cpf_source = GEN1_DEVICE_T_CPF, "Aria Gen1 nominal (the release has none)"
-    absent = [what for what, rel in OPTIONAL_FILES.items() if not (session / rel).is_file()]
+    absent = [what for what, rel in OPTIONAL_FILES.items() if not present(session, rel, session)]
     if not depths:
         absent.insert(0, f"metric depth (*{DEPTH_SUFFIX})")
     elif len(depths) < len(entries):

@@ -7,17 +7,22 @@ from __future__ import annotations
 
 import json
 import re
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from and_dataset.core.checks import check_frame_clock
 from and_dataset.core.errors import InputError
+from and_dataset.core.provenance import sha256_bytes
 from and_dataset.core.untrusted import (
     check_regular,
     contained,
     load_data_pickle,
     png_size,
+    present,
     read_regular,
 )
 
@@ -95,7 +100,7 @@ def list_frames(session: Path) -> tuple[dict[int, Path], dict[int, Path], tuple[
     """PNG frames and metric depth files by frame index, and the (size, focal) their names
     give; other files in the folder (the depth visualisations) are left alone."""
     folder = contained(session, FRAMES_DIR, session)
-    if not folder.is_dir():
+    if not present(session, FRAMES_DIR, session, folder=True):
         raise InputError(f"{FRAMES_DIR}/ is missing (the frames); not a release session", session)
     pngs, depths, named = {}, {}, set()
     try:
@@ -142,3 +147,36 @@ def _png_size(path: Path) -> tuple[int, int]:
             path,
         )
     return size
+
+
+def frame_changes(final: Path, manifest: dict, session, threads: int = 1) -> list[str]:
+    """The PNG frames of ``session`` that are not those an earlier import (``final``, its
+    ``manifest``) read: the sha256 of the ``<png name> <sha256>`` listing that the
+    manifest's ``inputs.frames`` records, against the frames now (each PNG is read and
+    hashed: a rerun reads a session's frames once), and the number of frames with depth
+    (the manifest records no hash of the depth files)."""
+    recorded = (manifest.get("inputs") or {}).get("frames") or {}
+    folder = str((session.path / FRAMES_DIR).resolve())
+
+    def sha(frame) -> str:
+        return sha256_bytes(read_regular(frame.png, MAX_FRAME_BYTES))
+
+    with ThreadPoolExecutor(max(1, threads)) as pool:
+        shas = list(pool.map(sha, session.frames))
+    listing = "".join(f"{f.png.name} {s}\n" for f, s in zip(session.frames, shas, strict=True))
+    depth = sum(f.depth is not None for f in session.frames)
+    if (
+        recorded.get("path") == folder
+        and recorded.get("sha256") == sha256_bytes(listing.encode())
+        and (manifest.get("counts") or {}).get("depth") == depth
+    ):
+        return []
+    try:  # which frames differ, by the work folder's own record of each
+        columns = ["frame_index", "source_sha256"]
+        table = pq.read_table(Path(final) / "frames.parquet", columns=columns).to_pydict()
+        before = dict(zip(table["frame_index"], table["source_sha256"], strict=True))
+    except (OSError, KeyError, ValueError, pa.ArrowException):
+        before = {}
+    frames = zip(session.frames, shas, strict=True)
+    changed = [str(f.png) for f, s in frames if before.get(f.frame_index) != s]
+    return changed or [folder]

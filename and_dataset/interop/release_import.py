@@ -32,6 +32,7 @@ from and_dataset.core.atomic import (
     check_output,
     mark_container,
 )
+from and_dataset.core.checks import location_problem, split_problem
 from and_dataset.core.depth_png import encode_depth_png
 from and_dataset.core.errors import AndError, InputError, OutputError
 from and_dataset.core.provenance import sha256_bytes
@@ -39,18 +40,15 @@ from and_dataset.core.replaced import restore_aside
 from and_dataset.core.untrusted import load_npy, png_size, read_regular
 from and_dataset.geometry.camera import TURN_NAMES, Pinhole, turn_image, turn_R
 from and_dataset.ingest.ingested import MANIFEST, MAX_WORLD_M, is_complete
-from and_dataset.ingest.output import (
-    jsonable,
-    parameter_changes,
-    placement_changes,
-    write_frames_table,
-)
+from and_dataset.ingest.output import jsonable, write_frames_table
 from and_dataset.ingest.recording import frame_gaze, frame_poses
+from and_dataset.ingest.rerun import changed_inputs, kept_manifest
 from and_dataset.interop.release import ReleaseSession
-from and_dataset.interop.release_frames import MAX_FRAME_BYTES
+from and_dataset.interop.release_frames import MAX_FRAME_BYTES, frame_changes
 from and_dataset.interop.release_manifest import UPSTREAM, camera_json, session_manifest
 
 UPSTREAM_BACKEND = f"upstream:{UPSTREAM}"  # the blur backend named in shards and info.json
+VERB = "imported"  # a rerun's refusals: "already imported with other parameters", ...
 
 
 @dataclass(frozen=True)
@@ -112,17 +110,15 @@ def import_session(
     mark_container(out_root, INGESTED)
     final = out_root / session.name
     restore_aside(final, INGESTED)  # an --overwrite stopped midway: the old one back first
+    if (problem := location_problem(location)) is not None:
+        raise InputError(f"location {problem}; give --location or a manifest", session.path)
     params = {**jsonable(asdict(cfg)), "blur": None if blur is None else type(blur.spec).__name__}
     if is_complete(final) and not overwrite:
-        manifest = json.loads((final / MANIFEST).read_text())
-        changes = placement_changes(manifest, location, split)
-        changes += parameter_changes(manifest.get("parameters") or {}, params)
-        if changes:
-            raise AndError(
-                f"already imported with other parameters ({', '.join(changes)}); "
-                "use --overwrite to rebuild it",
-                final,
-            )
+        inputs = session.input_files
+        manifest = kept_manifest(final, location, split, params, inputs, VERB, ("frames",))
+        changed = frame_changes(final, manifest, session, threads)
+        if changed:
+            raise changed_inputs(final, VERB, changed)
         c = manifest["counts"]
         return ImportResult(
             session.name, final, "skipped", c["frames_stored"], c["pose_valid"], c["depth"], 0.0
@@ -327,10 +323,13 @@ class _NoBlurConfig:
     upstream: str = UPSTREAM
 
 
+SESSION_FIELDS = ("session", "location", "split")  # a TOML table names it "name"
+
+
 def read_session_manifest(path: Path | str) -> dict[str, tuple[str, str | None]]:
     """``{session: (location, split)}`` from a ``.csv`` (columns ``session,location`` and
     optionally ``split``) or ``.toml`` (``[[session]]`` tables with ``name``, ``location``,
-    ``split``) manifest."""
+    ``split``) manifest; an unknown column or key is refused (it would be ignored)."""
     import csv
     import tomllib
 
@@ -340,14 +339,24 @@ def read_session_manifest(path: Path | str) -> dict[str, tuple[str, str | None]]
     try:
         if path.suffix.lower() == ".toml":
             rows = tomllib.loads(path.read_text(encoding="utf-8")).get("session", [])
-            rows = [{**r, "session": r.get("name")} for r in rows if isinstance(r, dict)]
+            if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+                raise InputError("[[session]] tables expected", path)
+            known = ("name", "location", "split")
+            unknown = sorted({str(k) for r in rows for k in r if k not in known})
+            rows = [{**r, "session": r.get("name")} for r in rows]
+            what = "key"
         elif path.suffix.lower() == ".csv":
-            with path.open(newline="", encoding="utf-8") as fh:
-                rows = list(csv.DictReader(fh))
+            with path.open(newline="", encoding="utf-8-sig") as fh:  # a BOM: not a column name
+                reader = csv.DictReader(fh)
+                known = SESSION_FIELDS
+                unknown = [str(k) for k in reader.fieldnames or [] if k not in known]
+                rows, what = list(reader), "column"
         else:
             raise InputError("session manifest must be .csv or .toml", path)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError, csv.Error, RecursionError) as exc:
         raise InputError(f"not a readable session manifest ({exc})", path) from exc
+    if unknown:
+        raise InputError(f"unknown {what} {', '.join(unknown)} (known: {', '.join(known)})", path)
     out: dict[str, tuple[str, str | None]] = {}
     for n, row in enumerate(rows, 1):
         name = str(row.get("session") or "").strip()
@@ -356,7 +365,14 @@ def read_session_manifest(path: Path | str) -> dict[str, tuple[str, str | None]]
             raise InputError(f"entry {n}: needs session and location", path)
         if name in out:
             raise InputError(f"session {name} is listed twice", path)
-        out[name] = (location, str(row.get("split") or "").strip() or None)
+        split = str(row.get("split") or "").strip() or None
+        for field, problem in (
+            ("location", location_problem(location)),
+            ("split", split_problem(split)),
+        ):
+            if problem:
+                raise InputError(f"entry {n}: {field} {problem}", path)
+        out[name] = (location, split)
     if not out:
         raise InputError("no sessions listed (columns session,location[,split])", path)
     return out

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from and_dataset.clips.segment import DROP_REASONS
-from and_dataset.core.checks import SPLITS, name_problem
+from and_dataset.core.checks import SPLITS, location_problem, name_problem
 from and_dataset.core.depth_png import DEPTH_SHARD_COLUMN, DEPTH_UNIT_M
 from and_dataset.core.provenance import content_sha256, tool_versions
 from and_dataset.core.version import __version__
@@ -318,12 +318,6 @@ def info_problems(info: dict, frame_count_clips: bool = False) -> list[str]:
     return out
 
 
-def _location_problem(loc) -> bool:
-    if not isinstance(loc, str) or not all(c.isprintable() for c in loc) or len(loc) > 200:
-        return True
-    return loc.startswith(("/", "\\")) or ".." in loc.replace("\\", "/").split("/")
-
-
 def recordings_problems(recs) -> list[str]:
     """meta/recordings.json: one object a recording with its split, location, frame rate
     and counts (what the hub export's card and the statistics are made of)."""
@@ -338,7 +332,7 @@ def recordings_problems(recs) -> list[str]:
             continue
         if rec.get("split") not in SPLITS:
             out.append(f"{name:.60}.split is {rec.get('split')!r:.40}, not one of train, val, test")
-        if _location_problem(rec.get("location")):
+        if location_problem(rec.get("location")) is not None:
             out.append(
                 f"{name:.60}.location is {rec.get('location')!r:.60}, not a location name "
                 "(printable text without '..' steps or a leading '/')"

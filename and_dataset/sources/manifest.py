@@ -22,7 +22,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from and_dataset.core.checks import name_problem, split_problem
+from and_dataset.core.checks import location_problem, name_problem, split_problem
 from and_dataset.core.errors import InputError
 
 
@@ -82,6 +82,8 @@ def _entry(raw: dict, base: Path, where: str, path: Path) -> RecordingEntry:
     on_device = flag is True or flag in TRUE
     if on_device and (vrs is None or mps is not None or folder is not None):
         raise InputError(f"{where}: on_device needs a vrs and no mps or folder", path)
+    if folder is not None and (vrs is not None or mps is not None):
+        raise InputError(f"{where}: give vrs and mps, or folder, not both", path)
     if not on_device and folder is None and (vrs is None or mps is None):
         raise InputError(f"{where}: needs vrs and mps, or folder", path)
     location = str(raw.get("location") or "").strip()
@@ -89,7 +91,11 @@ def _entry(raw: dict, base: Path, where: str, path: Path) -> RecordingEntry:
         raise InputError(f"{where}: location is missing", path)
     name = str(raw.get("name") or "").strip() or (folder or vrs).stem
     split = str(raw.get("split") or "").strip() or None
-    for field, problem in (("name", name_problem(name)), ("split", split_problem(split))):
+    for field, problem in (
+        ("name", name_problem(name)),
+        ("location", location_problem(location)),
+        ("split", split_problem(split)),
+    ):
         if problem:
             raise InputError(f"{where}: {field} {problem}", path)
     return RecordingEntry(name, location, split, vrs, mps, folder, on_device)

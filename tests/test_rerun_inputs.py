@@ -1,0 +1,262 @@
+"""A rerun keeps a complete recording only when it was built from the same files; the
+choices a later stage refuses (a split, a location, two kinds of input in one manifest
+entry, a file of the wrong kind) are refused where they are given."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+from PIL import Image
+from test_release_import import make_session
+
+from and_cli.build import main
+from and_dataset.core.errors import InputError
+from and_dataset.sources.manifest import read_manifest
+
+FRAME = "rgb_data/undistorted_aa/3_undistorted_32_16.png"
+BAD_LOCATIONS = ["/abs", "../x", "a/../b", "new\nline", "x" * 201]
+
+
+def _cli(*args):
+    r = CliRunner().invoke(main, [*map(str, args), "--quiet"])
+    return r.exit_code, r.stdout, r.stderr
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _source_sha(work: Path, index: int) -> str:
+    t = pq.read_table(work / "frames.parquet", columns=["frame_index", "source_sha256"])
+    return t.column("source_sha256")[t.column("frame_index").to_pylist().index(index)].as_py()
+
+
+def _repaint(png: Path) -> None:
+    """The same frame with other pixels, as a fixed release would ship it."""
+    img = np.asarray(Image.open(png))
+    Image.fromarray(np.ascontiguousarray(img[::-1])).save(png)
+
+
+def test_import_rerun_from_changed_files_is_refused_until_overwrite(tmp_path):
+    make_session(tmp_path / "a", "Plaza_jan10")
+    make_session(tmp_path / "a", "Gates_jan11")
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    work = tmp_path / "work"
+    assert _cli("import-release", tmp_path / "a", "--out", work)[0] == 0
+    kept = _source_sha(work / "Plaza_jan10", 3)
+    assert kept == _sha(tmp_path / "a" / "Plaza_jan10" / FRAME)
+
+    # The same files: skipped. Another root holding the same bytes: refused by path.
+    code, out, _ = _cli("import-release", tmp_path / "a", "--out", work)
+    assert code == 0 and out.count("skipped") == 2
+    code, out, err = _cli("import-release", tmp_path / "b", "--out", work)
+    assert code == 1 and err.count("already imported from other files") == 2, err
+    assert str((tmp_path / "b").resolve()) in err and "use --overwrite to rebuild it" in err
+
+    # A frame downloaded again in place: refused by its hash, the other session skipped.
+    _repaint(tmp_path / "a" / "Plaza_jan10" / FRAME)
+    code, out, err = _cli("import-release", tmp_path / "a", "--out", work)
+    lines = err.strip().splitlines()
+    assert code == 1 and len(lines) == 1, err
+    assert lines[0] == (
+        f"error: {work / 'Plaza_jan10'}: already imported from other files "
+        f"({tmp_path / 'a' / 'Plaza_jan10' / FRAME} changed); use --overwrite to rebuild it"
+    )
+    assert "skipped   Gates_jan11" in out
+    assert _source_sha(work / "Plaza_jan10", 3) == kept  # nothing changed on a refusal
+
+    code, _, err = _cli("import-release", tmp_path / "a", "--out", work, "--overwrite")
+    assert code == 0, err
+    assert _source_sha(work / "Plaza_jan10", 3) == _sha(tmp_path / "a" / "Plaza_jan10" / FRAME)
+    assert _cli("import-release", tmp_path / "a", "--out", work)[0] == 0
+
+
+def test_import_rerun_with_a_small_file_changed_in_place_is_refused(tmp_path):
+    s = make_session(tmp_path / "a")
+    work = tmp_path / "work"
+    assert _cli("import-release", s, "--out", work)[0] == 0
+    xyz = np.load(s / "xyz_world.npy")
+    np.save(s / "xyz_world.npy", xyz + 1.0)  # the same size, other points
+    code, _, err = _cli("import-release", s, "--out", work)
+    assert code == 1 and f"({s / 'xyz_world.npy'} changed)" in err, err
+
+
+@pytest.fixture(scope="module")
+def synth_rec(tmp_path_factory) -> Path:
+    from and_dataset.synthetic import SynthOptions, synthesize
+
+    tmp = tmp_path_factory.mktemp("synth")
+    return synthesize(
+        tmp / "rec", SynthOptions(seed=1, duration_s=2.0, image_size=32), progress=False
+    ).path
+
+
+INGEST = ("--width", "32", "--height", "32", "--focal", "15")
+
+
+def test_ingest_rerun_from_changed_files_is_refused_until_overwrite(tmp_path, synth_rec):
+    rec = shutil.copytree(synth_rec, tmp_path / "a" / synth_rec.name)
+    other = shutil.copytree(synth_rec, tmp_path / "b" / synth_rec.name)
+    work = tmp_path / "work"
+    assert _cli("ingest", "--folder", rec, "--out", work, *INGEST)[0] == 0
+    code, out, _ = _cli("ingest", "--folder", rec, "--out", work, *INGEST)
+    assert code == 0 and "skipped" in out
+    code, _, err = _cli("ingest", "--folder", other, "--out", work, *INGEST)
+    assert code == 1 and "already ingested from other files" in err, err
+    assert str(other.resolve()) in err
+
+    traj = rec / "mps" / "slam" / "closed_loop_trajectory.csv"
+    data = bytearray(traj.read_bytes())
+    at = data.rindex(b"1")
+    data[at : at + 1] = b"2"  # the same size, one digit of one pose other
+    traj.write_bytes(bytes(data))
+    code, _, err = _cli("ingest", "--folder", rec, "--out", work, *INGEST)
+    assert code == 1 and err.strip() == (
+        f"error: {work / rec.name}: already ingested from other files ({traj.resolve()} "
+        "changed); use --overwrite to rebuild it"
+    )
+    manifest = json.loads((work / rec.name / "manifest.json").read_text())
+    assert manifest["inputs"]["trajectory"]["sha256"] != _sha(traj)  # the old one kept
+    assert _cli("ingest", "--folder", rec, "--out", work, *INGEST, "--overwrite")[0] == 0
+    manifest = json.loads((work / rec.name / "manifest.json").read_text())
+    assert manifest["inputs"]["trajectory"]["sha256"] == _sha(traj)
+
+
+def test_a_manifest_entry_with_vrs_and_folder_is_refused(tmp_path, synth_rec):
+    m = tmp_path / "m.toml"
+    m.write_text(f'[[recording]]\nvrs = "x.vrs"\nfolder = "{synth_rec}"\nlocation = "a"\n')
+    with pytest.raises(InputError, match="entry 1: give vrs and mps, or folder, not both"):
+        read_manifest(m)
+    c = tmp_path / "m.csv"
+    c.write_text(f"vrs,mps,folder,location\n,mps,{synth_rec},a\n")
+    with pytest.raises(InputError, match="entry 1: give vrs and mps, or folder, not both"):
+        read_manifest(c)
+    for command in (["check", "--manifest", m, "--no-health"], ["ingest", "--manifest", m]):
+        out = ["--out", tmp_path / "w"] if command[0] == "ingest" else []
+        code, _, err = _cli(*command, *out)
+        assert code == 1 and "not both" in err, err
+    assert not (tmp_path / "w").exists()
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("session,location,splt\nPlaza_jan10,x,test\n", "unknown column splt"),
+        ("session,location,split\nPlaza_jan10,x,bogus\n", "entry 1: split must be one of"),
+        ("session,location\nPlaza_jan10,../x\n", "entry 1: location '../x' is not a location"),
+        ('[[session]]\nname = "Plaza_jan10"\nlocation = "x"\nsplt = "test"\n', "unknown key splt"),
+        ('[[session]]\nname = "Plaza_jan10"\nlocation = "x"\nsplit = "no"\n', "split must be"),
+        ("session = 3\n", "[[session]] tables expected"),
+    ],
+)
+def test_session_manifest_refuses_what_it_would_ignore_or_segment_refuse(tmp_path, text, message):
+    make_session(tmp_path / "r")
+    m = tmp_path / ("m.toml" if "[" in text or "=" in text else "m.csv")
+    m.write_text(text)
+    code, _, err = _cli("import-release", tmp_path / "r", "--out", tmp_path / "w", "--manifest", m)
+    assert code == 1 and message in err, err
+    assert not (tmp_path / "w" / "Plaza_jan10").exists()
+
+
+@pytest.mark.parametrize("location", BAD_LOCATIONS)
+def test_locations_validate_refuses_are_refused_where_given(tmp_path, synth_rec, location):
+    make_session(tmp_path / "r")
+    code, _, err = _cli(
+        "import-release", tmp_path / "r", "--out", tmp_path / "w", "--location", location
+    )
+    assert code == 2 and "not a location name" in err, err
+    code, _, err = _cli(
+        "ingest", "--folder", synth_rec, "--out", tmp_path / "w", "--location", location, *INGEST
+    )
+    assert code == 2 and "not a location name" in err, err
+    m = tmp_path / "m.toml"
+    m.write_text(
+        f"[[recording]]\nfolder = {json.dumps(str(synth_rec))}\nlocation = {json.dumps(location)}\n"
+    )
+    code, _, err = _cli("ingest", "--manifest", m, "--out", tmp_path / "w", *INGEST)
+    assert code == 1 and "entry 1: location" in err and "not a location name" in err, err
+    assert not (tmp_path / "w").exists()
+
+
+def test_split_is_one_of_train_val_test(tmp_path):
+    make_session(tmp_path / "r")
+    code, _, err = _cli(
+        "import-release", tmp_path / "r", "--out", tmp_path / "w", "--split", "bogus"
+    )
+    assert code == 2 and "'bogus' is not one of 'train', 'val', 'test'" in err, err
+    assert not (tmp_path / "w").exists()
+
+
+def test_a_location_from_the_session_name_is_checked_too(tmp_path):
+    make_session(tmp_path / "r", "bad\x01_jan10")
+    make_session(tmp_path / "r", "Plaza_jan10")
+    code, out, err = _cli("import-release", tmp_path / "r", "--out", tmp_path / "w")
+    assert code == 1 and "location 'bad\\x01' is not a location name" in err, err
+    assert "give --location or a manifest" in err and "imported  Plaza_jan10" in out
+    assert not (tmp_path / "w" / "bad\x01_jan10").exists()
+
+
+def test_segment_leaves_out_a_recording_whose_location_validate_would_refuse(tmp_path):
+    make_session(tmp_path / "r", "Plaza_jan10")
+    make_session(tmp_path / "r", "Gates_jan11")
+    work = tmp_path / "w"
+    assert _cli("import-release", tmp_path / "r", "--out", work)[0] == 0
+    path = work / "Plaza_jan10" / "manifest.json"
+    path.write_text(json.dumps({**json.loads(path.read_text()), "location": "../up"}))
+    ds = tmp_path / "ds"
+    code, _, err = _cli(
+        "segment", work, "--out", ds, "--past", "2", "--future", "2", "--allow-unblurred"
+    )
+    assert code == 1 and f"{path}: damaged: location '../up' is not a location name" in err, err
+    recordings = json.loads((ds / "meta" / "recordings.json").read_text())
+    assert set(recordings) == {"Gates_jan11"}
+    assert _cli("validate", ds)[0] == 0
+
+
+def _fifo(path: Path) -> None:
+    path.unlink()
+    os.mkfifo(path)
+
+
+def _folder(path: Path) -> None:
+    path.unlink()
+    path.mkdir()
+
+
+def _file_for_folder(path: Path) -> None:
+    shutil.rmtree(path)
+    path.write_text("")
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
+@pytest.mark.parametrize(
+    ("rel", "make", "message"),
+    [
+        ("rgb_data/rgb_info.pkl", _fifo, "rgb_data/rgb_info.pkl is not a regular file (a FIFO)"),
+        ("xyz_world.npy", _folder, "xyz_world.npy is not a regular file (a folder)"),
+        (
+            "slam/closed_loop_trajectory.csv",
+            _folder,
+            "slam/closed_loop_trajectory.csv is not a regular file (a folder)",
+        ),
+        ("slam", _file_for_folder, "slam is not a folder (a file)"),
+        (
+            "rgb_data/undistorted_aa",
+            _file_for_folder,
+            "rgb_data/undistorted_aa is not a folder (a file)",
+        ),
+    ],
+)
+def test_a_layout_path_of_the_wrong_kind_is_named_as_what_it_is(tmp_path, rel, make, message):
+    s = make_session(tmp_path / "r")
+    make(s / rel)
+    code, _, err = _cli("import-release", s, "--out", tmp_path / "w")
+    assert code == 1 and err.strip() == f"error: {s}: {message}; refused", err
