@@ -4,6 +4,7 @@ entry, a file of the wrong kind) are refused where they are given."""
 
 from __future__ import annotations
 
+import gzip
 import hashlib
 import json
 import os
@@ -54,12 +55,16 @@ def test_import_rerun_from_changed_files_is_refused_until_overwrite(tmp_path):
     kept = _source_sha(work / "Plaza_jan10", 3)
     assert kept == _sha(tmp_path / "a" / "Plaza_jan10" / FRAME)
 
-    # The same files: skipped. Another root holding the same bytes: refused by path.
-    code, out, _ = _cli("import-release", tmp_path / "a", "--out", work)
-    assert code == 0 and out.count("skipped") == 2
+    # The same files, or the same bytes at another root (a copy): skipped.
+    for root in ("a", "b"):
+        code, out, _ = _cli("import-release", tmp_path / root, "--out", work)
+        assert code == 0 and out.count("skipped") == 2, out
+    # Another root whose frame has other pixels: refused, naming that frame.
+    _repaint(tmp_path / "b" / "Plaza_jan10" / FRAME)
     code, out, err = _cli("import-release", tmp_path / "b", "--out", work)
-    assert code == 1 and err.count("already imported from other files") == 2, err
-    assert str((tmp_path / "b").resolve()) in err and "use --overwrite to rebuild it" in err
+    assert code == 1 and "already imported from other files" in err, err
+    assert f"({tmp_path / 'b' / 'Plaza_jan10' / FRAME} changed)" in err
+    assert "skipped   Gates_jan11" in out
 
     # A frame downloaded again in place: refused by its hash, the other session skipped.
     _repaint(tmp_path / "a" / "Plaza_jan10" / FRAME)
@@ -109,9 +114,8 @@ def test_ingest_rerun_from_changed_files_is_refused_until_overwrite(tmp_path, sy
     assert _cli("ingest", "--folder", rec, "--out", work, *INGEST)[0] == 0
     code, out, _ = _cli("ingest", "--folder", rec, "--out", work, *INGEST)
     assert code == 0 and "skipped" in out
-    code, _, err = _cli("ingest", "--folder", other, "--out", work, *INGEST)
-    assert code == 1 and "already ingested from other files" in err, err
-    assert str(other.resolve()) in err
+    code, out, _ = _cli("ingest", "--folder", other, "--out", work, *INGEST)
+    assert code == 0 and "skipped" in out  # the same bytes elsewhere: the same inputs
 
     traj = rec / "mps" / "slam" / "closed_loop_trajectory.csv"
     data = bytearray(traj.read_bytes())
@@ -128,6 +132,27 @@ def test_ingest_rerun_from_changed_files_is_refused_until_overwrite(tmp_path, sy
     assert _cli("ingest", "--folder", rec, "--out", work, *INGEST, "--overwrite")[0] == 0
     manifest = json.loads((work / rec.name / "manifest.json").read_text())
     assert manifest["inputs"]["trajectory"]["sha256"] == _sha(traj)
+
+
+def test_a_large_input_is_compared_by_path_and_size(tmp_path, synth_rec, monkeypatch):
+    import and_dataset.ingest.rerun as rerun
+
+    monkeypatch.setattr(rerun, "HASH_ON_RERUN", 0)  # every input "too large to hash again"
+    rec = shutil.copytree(synth_rec, tmp_path / "a" / synth_rec.name)
+    other = shutil.copytree(synth_rec, tmp_path / "b" / synth_rec.name)
+    work = tmp_path / "work"
+    assert _cli("ingest", "--folder", rec, "--out", work, *INGEST)[0] == 0
+    code, out, _ = _cli("ingest", "--folder", rec, "--out", work, *INGEST)
+    assert code == 0 and "skipped" in out
+    code, _, err = _cli("ingest", "--folder", other, "--out", work, *INGEST)
+    assert code == 1 and "already ingested from other files" in err, err
+    assert str(other.resolve()) in err
+    points = rec / "mps" / "slam" / "semidense_points.csv.gz"
+    packed = points.read_bytes()
+    points.write_bytes(gzip.compress(gzip.decompress(packed), compresslevel=1))
+    assert points.stat().st_size != len(packed)  # the same points, another size
+    code, _, err = _cli("ingest", "--folder", rec, "--out", work, *INGEST)
+    assert code == 1 and f"({points.resolve()} changed)" in err, err
 
 
 def test_a_manifest_entry_with_vrs_and_folder_is_refused(tmp_path, synth_rec):

@@ -11,9 +11,10 @@ from and_dataset.core.errors import AndError
 from and_dataset.core.provenance import sha256_file
 from and_dataset.ingest.ingested import MANIFEST
 
-# Inputs of at most this size are hashed again on a rerun (MPS files, a frame list): a
-# larger one (a VRS of gigabytes) is compared by path and size only, as hashing it again
-# on every rerun would take minutes.
+# Inputs of at most this size are hashed again on a rerun (MPS files, a frame list), and
+# the same bytes are the same input wherever they are now (a project moved to another
+# disk still skips); a larger one (a VRS of gigabytes) is compared by path and size only,
+# as hashing it again on every rerun would take minutes.
 HASH_ON_RERUN = 256 << 20
 
 
@@ -42,9 +43,9 @@ def placement_changes(manifest: dict, location: str, split: str | None) -> list[
 
 def input_changes(recorded, current: dict, skip=()) -> list[str]:
     """The input files of a rerun (``current``: role -> path) that are not those a
-    manifest's ``inputs`` (``recorded``) describes: a role added or gone, another path,
-    another size, or, for a file of at most HASH_ON_RERUN bytes, other contents. Roles in
-    ``skip`` are compared by the caller."""
+    manifest's ``inputs`` (``recorded``) describes: a role added or gone, another size,
+    and other contents (sha256) for a file of at most HASH_ON_RERUN bytes, another path
+    for a larger one. Roles in ``skip`` are compared by the caller."""
     recorded = recorded if isinstance(recorded, dict) else {}
     changed = []
     for role in sorted((set(recorded) | set(current)) - set(skip)):
@@ -58,9 +59,11 @@ def input_changes(recorded, current: dict, skip=()) -> list[str]:
             size = path.stat().st_size
         except OSError:
             size = None
-        same = old.get("path") == str(path) and old.get("bytes") == size
-        if same and size is not None and size <= HASH_ON_RERUN:
+        same = size is not None and old.get("bytes") == size
+        if same and size <= HASH_ON_RERUN:
             same = old.get("sha256") == sha256_file(path)
+        elif same:
+            same = old.get("path") == str(path)
         if not same:
             changed.append(str(path))
     return changed

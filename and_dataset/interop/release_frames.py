@@ -153,8 +153,8 @@ def frame_changes(final: Path, manifest: dict, session, threads: int = 1) -> lis
     """The PNG frames of ``session`` that are not those an earlier import (``final``, its
     ``manifest``) read: the sha256 of the ``<png name> <sha256>`` listing that the
     manifest's ``inputs.frames`` records, against the frames now (each PNG is read and
-    hashed: a rerun reads a session's frames once), and the number of frames with depth
-    (the manifest records no hash of the depth files)."""
+    hashed: a rerun reads a session's frames once; the same bytes elsewhere are the same
+    frames), and the number of frames with depth (no hash of a depth file is recorded)."""
     recorded = (manifest.get("inputs") or {}).get("frames") or {}
     folder = str((session.path / FRAMES_DIR).resolve())
 
@@ -166,8 +166,7 @@ def frame_changes(final: Path, manifest: dict, session, threads: int = 1) -> lis
     listing = "".join(f"{f.png.name} {s}\n" for f, s in zip(session.frames, shas, strict=True))
     depth = sum(f.depth is not None for f in session.frames)
     if (
-        recorded.get("path") == folder
-        and recorded.get("sha256") == sha256_bytes(listing.encode())
+        recorded.get("sha256") == sha256_bytes(listing.encode())
         and (manifest.get("counts") or {}).get("depth") == depth
     ):
         return []
