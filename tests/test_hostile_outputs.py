@@ -479,7 +479,9 @@ def test_a_symlinked_lock_file_is_refused_and_its_target_kept(tmp_path):
 def test_ingest_write_probe_and_rerun_temp_go_through_no_link(tmp_path):
     from and_dataset.synthetic import SynthOptions, synthesize
 
-    rec = synthesize(tmp_path / "s", SynthOptions(seed=1, duration_s=0.5, image_size=64), False)
+    rec = synthesize(
+        tmp_path / "s", SynthOptions(seed=1, duration_s=0.5, image_size=64), progress=False
+    )
     victim = tmp_path / "victim.txt"
     victim.write_text("precious\n")
     work = tmp_path / "work"

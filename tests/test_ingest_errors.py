@@ -191,6 +191,6 @@ def test_manifest_run_with_two_workers(tmp_path, aea_vrs):
     )
     code, out, err = run("--manifest", manifest, "--out", tmp_path / "work", "--workers", "2")
     assert code == 1 and "gone.vrs: VRS file not found" in err
-    assert "summary: 2 of 3 recordings" in out
+    assert "summary: 2 of 3 recordings" in out, err
     assert is_complete(tmp_path / "work" / "aea_recording")
     assert is_complete(tmp_path / "work" / "timecode_calib")

@@ -205,3 +205,31 @@ def test_a_dangling_link_at_the_work_marker_is_not_followed(tmp_path):
     with pytest.raises(OutputError, match="is a symlink or not a regular file"):
         mark_container(work, INGESTED)
     assert not target.exists()
+
+
+def test_two_ingest_workers_starting_one_work_folder_accept_each_other(tmp_path, monkeypatch):
+    """Two processes ingesting into one new work folder (``ingest --manifest --workers 2``):
+    each may find the other's lock, build folder and marker temporary there, or lose the
+    marker's temporary name to it. Before, one of them refused the folder ("is not empty and
+    holds no ingested recording") or failed ("output folder is not writable")."""
+    from and_dataset.core import atomic
+    from and_dataset.core.atomic import INGESTED, WORK_MARKER, check_container, mark_container
+
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / ".walk_b.lock").write_text("{}")  # the other worker's lock and build folder
+    (work / ".walk_b.partial").mkdir()
+    (work / f".{WORK_MARKER}.tmp").write_bytes(b"")  # its marker, being written
+    check_container(work, INGESTED)
+    (work / "notes.txt").write_text("mine")  # a user's file is still no work folder's
+    with pytest.raises(atomic.OutputError, match="is not empty and holds no ingested"):
+        check_container(work, INGESTED)
+    (work / "notes.txt").unlink()
+
+    def theirs_first(marker, data):  # the other worker renames first, ours is gone
+        Path(marker).write_bytes(data)
+        raise FileNotFoundError(2, "No such file or directory")
+
+    monkeypatch.setattr(atomic, "write_atomic", theirs_first)
+    mark_container(work, INGESTED)
+    assert json.loads((work / WORK_MARKER).read_text())["format"] == "and-work"

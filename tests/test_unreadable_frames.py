@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
@@ -81,5 +82,7 @@ def test_loader_raises_on_a_corrupt_jpeg(work, tmp_path):
             f["bytes"], f["sha256"] = path.stat().st_size, sha256_file(path)
     (tmp_path / "ds" / "meta" / "shards.json").write_text(json.dumps(files))
     ds = ClipDataset(tmp_path / "ds", allow_unblurred=True)
+    past = ds.index.frame_indices[:, : ds.index.past]
+    first = int(np.flatnonzero((past == 2).any(axis=1))[0])  # the first clip that shows it
     with pytest.raises(InputError, match=r"00000\.frames\.parquet: aea_recording frame 2: JPEG"):
-        ds[0]
+        ds[first]

@@ -31,7 +31,7 @@ from and_dataset.core.replaced import (
     remove_own,
     restore_aside,
 )
-from and_dataset.core.safe_files import refuse_link, sync_dir, write_atomic
+from and_dataset.core.safe_files import refuse_link, sync_dir, temp_name, write_atomic
 
 
 @dataclass(frozen=True)
@@ -222,10 +222,12 @@ def _is_empty_dir(path: Path) -> bool:
 
 
 def _holds_only_builds(folder: Path) -> bool:
-    """True for a folder holding nothing but ``.<name>.partial`` folders: builds a killed
-    run of this toolkit left (the next build of that name removes its own)."""
+    """True for a folder holding only ``.<name>.partial`` folders, ``.<name>.lock`` files
+    and its marker's temporary: builds, a killed run's or one starting beside this one."""
+    ours = (".lock", temp_name(folder / WORK_MARKER).name)
     return all(
-        p.is_dir() and p.name.startswith(".") and p.name.endswith(".partial")
+        p.name.startswith(".")
+        and (p.name.endswith(".partial") if p.is_dir() else p.is_file() and p.name.endswith(ours))
         for p in folder.iterdir()
     )
 
@@ -308,7 +310,11 @@ def mark_container(folder: Path, kind: OutputKind) -> None:
             raise refuse_link(marker, "its work-folder marker")
         if not marker.exists():
             record = json.dumps({"format": "and-work", "holds": kind.name}) + "\n"
-            write_atomic(marker, record.encode())  # never through a link planted meanwhile
+            try:
+                write_atomic(marker, record.encode())  # never through a link planted meanwhile
+            except OSError:
+                if not (marker.is_file() and not marker.is_symlink()):
+                    raise  # else another process wrote it meanwhile (the same temporary name)
     except OSError as exc:
         raise OutputError(f"output folder is not writable ({exc.strerror})", folder) from exc
 
