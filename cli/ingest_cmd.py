@@ -27,6 +27,7 @@ from and_cli.common import (
 from and_dataset.blur.centerface import PRECISIONS, CenterFaceSpec, centerface_at
 from and_dataset.clips.segment import ClipConfig
 from and_dataset.core.atomic import INGESTED, check_container
+from and_dataset.core.checks import SPLITS
 from and_dataset.core.errors import AndError, InputError
 from and_dataset.ingest.frame_pipeline import (
     MIN_FRAMES_FOR_PROCESSES,
@@ -122,6 +123,7 @@ every_option = click.option(
 )
 @click.option(
     "--split",
+    type=click.Choice(SPLITS),
     default=None,
     help="Split to record for this recording (default: none; segment then chooses it "
     "from the location).",

@@ -119,6 +119,10 @@ def import_release(
         turn=None if turn is None else int(turn),
     )
     cfg.check()
+    if location == "":  # not a location, and not the name's either: say which is meant
+        raise click.UsageError(
+            "--location is empty; leave it out to take each session's location from its name"
+        )
     if manifest is not None and (location is not None or split is not None):
         raise click.UsageError("give --manifest or --location/--split, not both")
     hidden: list[Path] = []

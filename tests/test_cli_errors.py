@@ -86,6 +86,7 @@ CASES = [
     ("ingest --folder {recs}/walk --manifest {tmp}/m_ok.toml --out {new}", 2, "give either"),
     ("ingest --folder {recs}/walk --out {new} --calibration x", 2, "Invalid value"),
     ("ingest --folder {recs}/walk --out {new} --width abc", 2, "is not a valid integer"),
+    ("ingest --folder {recs}/walk --out {new} --split bogus", 2, "'bogus' is not one of 'train'"),
     ("ingest --manifest {tmp}/m_columns.csv --out {new}", 1, "unknown column sity"),
     ("ingest --manifest {tmp}/m_keys.toml --out {new}", 1, "unknown key locaton"),
     ("ingest --manifest {tmp}/m_bad.toml --out {new}", 1, "invalid TOML"),

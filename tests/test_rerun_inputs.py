@@ -220,6 +220,13 @@ def test_split_is_one_of_train_val_test(tmp_path):
     assert not (tmp_path / "w").exists()
 
 
+def test_an_empty_location_is_refused_not_replaced_by_the_name(tmp_path):
+    make_session(tmp_path / "r")
+    code, _, err = _cli("import-release", tmp_path / "r", "--out", tmp_path / "w", "--location", "")
+    assert code == 2 and "--location is empty; leave it out to take each session's" in err, err
+    assert not (tmp_path / "w").exists()
+
+
 def test_a_location_from_the_session_name_is_checked_too(tmp_path):
     make_session(tmp_path / "r", "bad\x01_jan10")
     make_session(tmp_path / "r", "Plaza_jan10")
