@@ -72,9 +72,9 @@ KEYS = dict(  # for --configs
 PACKAGES = (("and_dataset", "and_dataset"), ("and_cli", "cli"), ("and_schemas", "schemas"))
 
 
-def code_path(site: Path, checkout: Path) -> str:
-    """A folder of links that puts ``checkout``'s packages first on ``PYTHONPATH``."""
-    links = site / "baseline_code"
+def code_path(links: Path, checkout: Path) -> str:
+    """A new folder ``links`` of links that puts ``checkout``'s packages first on
+    ``PYTHONPATH``."""
     links.mkdir()
     for name, folder in PACKAGES:
         (links / name).symlink_to((checkout / folder).resolve(), target_is_directory=True)
@@ -264,7 +264,7 @@ def main() -> None:
         results = {}
         codes = [("", None)]
         if a.baseline is not None:
-            codes.append((" (baseline)", code_path(site, a.baseline)))
+            codes.append((" (baseline)", code_path(site / "baseline_code", a.baseline)))
         for _ in range(a.repeat):  # the configurations take turns; each keeps its fastest
             for name in names:
                 for suffix, path in codes:

@@ -58,7 +58,7 @@ def main() -> None:
         codes = {"this checkout": None}
         if a.baseline is not None:
             check_checkout(a.baseline)
-            codes[f"baseline ({a.baseline})"] = code_path(Path(tmp), a.baseline)
+            codes[f"baseline ({a.baseline})"] = code_path(Path(tmp) / "baseline_code", a.baseline)
         runs: dict[str, list[dict]] = {name: [] for name in codes}
         for _ in range(a.turns):
             for name, path in codes.items():

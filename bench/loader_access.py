@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
+from build import check_checkout, code_path  # bench/build.py: another checkout's code
 
-PACKAGES = (("and_dataset", "and_dataset"), ("and_cli", "cli"), ("and_schemas", "schemas"))
 READS = ("ClipDataset, shuffled", "IterableClips, one epoch", "IterableClips, 7-row groups")
 SIZE = 224
 
@@ -98,16 +98,6 @@ def one(ds: str, read: str, clips: int) -> dict:
     return {"clips": n, "decodes": count[0], "seconds": time.perf_counter() - start}
 
 
-def code_path(links: Path, checkout: Path) -> str:
-    """A folder of links that puts ``checkout``'s packages first on ``PYTHONPATH``."""
-    links.mkdir()
-    for name, folder in PACKAGES:
-        if not (checkout / folder).is_dir():
-            raise SystemExit(f"--baseline: {checkout} has no {folder}/ (not a checkout)")
-        (links / name).symlink_to((checkout / folder).resolve(), target_is_directory=True)
-    return str(links)
-
-
 def commit(where: Path) -> str:
     run = subprocess.run(
         ["git", "-C", str(where), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
@@ -126,6 +116,8 @@ def main() -> None:
     if a.one:
         print(json.dumps(one(a.one[0], a.one[1], int(a.one[2]))))
         return
+    if a.baseline is not None:
+        check_checkout(a.baseline)  # before minutes of rendering
     with tempfile.TemporaryDirectory() as tmp:
         site = Path(tmp)
         ds = build(site, a.duration)

@@ -144,13 +144,20 @@ def reverse_frames_shard(ds: Path):
     shard = ds / "shards" / "00000.frames.parquet"
     table = pq.ParquetFile(shard).read()
     pq.write_table(table.take(np.arange(table.num_rows)[::-1]), shard, row_group_size=8)
+    relist(ds, "shards/00000.frames.parquet")
+    return table
+
+
+def relist(ds: Path, rel: str) -> None:
+    """``ds``'s meta/shards.json lists the file ``rel`` with its size and sha256 as it is
+    now (a shard a test wrote again)."""
+    path = ds / rel
     entries = json.loads((ds / "meta" / "shards.json").read_text())
     for e in entries:
-        if e["file"] == "shards/00000.frames.parquet":
-            e["bytes"] = shard.stat().st_size
-            e["sha256"] = hashlib.sha256(shard.read_bytes()).hexdigest()
+        if e["file"] == rel:
+            e["bytes"] = path.stat().st_size
+            e["sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
     (ds / "meta" / "shards.json").write_text(json.dumps(entries))
-    return table
 
 
 @pytest.fixture(scope="session")

@@ -13,6 +13,7 @@ import pytest
 
 from and_dataset.core.errors import InputError
 from and_dataset.shards.reader import AndDataset
+from conftest import relist
 
 fsspec = pytest.importorskip("fsspec", reason="fsspec is not installed (interop extra)")
 
@@ -62,9 +63,6 @@ def long_shard(synthetic_dataset, tmp_path):
     """A copy of the dataset whose first frames shard has its frames 12 times over
     (the same schema and metadata, its size and sha256 listed in meta/shards.json; the
     clips' rows still point at the first copy)."""
-    import hashlib
-    import json
-
     from and_dataset.storage.http_serve import serve_folder
 
     ds = tmp_path / "long" / "ds"
@@ -72,12 +70,7 @@ def long_shard(synthetic_dataset, tmp_path):
     shard = ds / "shards" / "00000.frames.parquet"
     table = pq.read_table(shard)
     pq.write_table(pa.concat_tables([table] * 12), shard, row_group_size=8, compression="zstd")
-    listed = json.loads((ds / "meta" / "shards.json").read_text())
-    for e in listed:
-        if e["file"] == "shards/00000.frames.parquet":
-            e["bytes"] = shard.stat().st_size
-            e["sha256"] = hashlib.sha256(shard.read_bytes()).hexdigest()
-    (ds / "meta" / "shards.json").write_text(json.dumps(listed))
+    relist(ds, "shards/00000.frames.parquet")
     with serve_folder(ds.parent, max_requests=3000) as (url, traffic):
         yield f"{url}/ds", traffic, shard
 

@@ -107,13 +107,20 @@ def synth_rec(tmp_path_factory) -> Path:
 INGEST = ("--width", "32", "--height", "32", "--focal", "15")
 
 
-def test_ingest_rerun_from_changed_files_is_refused_until_overwrite(tmp_path, synth_rec):
+def _ingested_twice(tmp_path, synth_rec):
+    """Two copies of the recording (``a/``, ``b/``), the first ingested into ``work`` and
+    its rerun skipped."""
     rec = shutil.copytree(synth_rec, tmp_path / "a" / synth_rec.name)
     other = shutil.copytree(synth_rec, tmp_path / "b" / synth_rec.name)
     work = tmp_path / "work"
     assert _cli("ingest", "--folder", rec, "--out", work, *INGEST)[0] == 0
     code, out, _ = _cli("ingest", "--folder", rec, "--out", work, *INGEST)
     assert code == 0 and "skipped" in out
+    return rec, other, work
+
+
+def test_ingest_rerun_from_changed_files_is_refused_until_overwrite(tmp_path, synth_rec):
+    rec, other, work = _ingested_twice(tmp_path, synth_rec)
     code, out, _ = _cli("ingest", "--folder", other, "--out", work, *INGEST)
     assert code == 0 and "skipped" in out  # the same bytes elsewhere: the same inputs
 
@@ -138,12 +145,7 @@ def test_a_large_input_is_compared_by_path_and_size(tmp_path, synth_rec, monkeyp
     import and_dataset.ingest.rerun as rerun
 
     monkeypatch.setattr(rerun, "HASH_ON_RERUN", 0)  # every input "too large to hash again"
-    rec = shutil.copytree(synth_rec, tmp_path / "a" / synth_rec.name)
-    other = shutil.copytree(synth_rec, tmp_path / "b" / synth_rec.name)
-    work = tmp_path / "work"
-    assert _cli("ingest", "--folder", rec, "--out", work, *INGEST)[0] == 0
-    code, out, _ = _cli("ingest", "--folder", rec, "--out", work, *INGEST)
-    assert code == 0 and "skipped" in out
+    rec, other, work = _ingested_twice(tmp_path, synth_rec)
     code, _, err = _cli("ingest", "--folder", other, "--out", work, *INGEST)
     assert code == 1 and "already ingested from other files" in err, err
     assert str(other.resolve()) in err

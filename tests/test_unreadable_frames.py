@@ -13,10 +13,9 @@ from click.testing import CliRunner
 
 from and_cli.build import main
 from and_dataset.core.errors import InputError
-from and_dataset.core.provenance import sha256_file
 from and_dataset.ingest.recording import IngestConfig, ingest_recording
 from and_dataset.sources.vrs_mps import open_vrs_recording
-from conftest import write_retimed_mps
+from conftest import relist, write_retimed_mps
 
 SHORT = ["--past", "2", "--future", "2", "--step", "0.05", "--stride", "0.05"]  # 20 fps
 
@@ -76,11 +75,7 @@ def test_loader_raises_on_a_corrupt_jpeg(work, tmp_path):
     i = table.schema.get_field_index("jpeg")
     table = table.set_column(i, table.schema.field("jpeg"), pa.array(jpegs, pa.binary()))
     pq.write_table(table, path, compression="zstd", row_group_size=64)
-    files = json.loads((tmp_path / "ds" / "meta" / "shards.json").read_text())
-    for f in files:
-        if f["file"].endswith("00000.frames.parquet"):
-            f["bytes"], f["sha256"] = path.stat().st_size, sha256_file(path)
-    (tmp_path / "ds" / "meta" / "shards.json").write_text(json.dumps(files))
+    relist(tmp_path / "ds", "shards/00000.frames.parquet")
     ds = ClipDataset(tmp_path / "ds", allow_unblurred=True)
     past = ds.index.frame_indices[:, : ds.index.past]
     first = int(np.flatnonzero((past == 2).any(axis=1))[0])  # the first clip that shows it

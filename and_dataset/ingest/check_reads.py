@@ -9,13 +9,12 @@ would raise.
 
 from __future__ import annotations
 
-import os
 import re
-import stat
 from pathlib import Path
 
 from and_dataset.core.errors import InputError
 from and_dataset.core.native_log import capture_native_stderr
+from and_dataset.sources.folder import MAX_IMAGE_BYTES, file_problem
 
 # What VRS's records checksum returns when it read every record; anything else (its
 # "Failure! Checked <n> records out of <m>" when a record cannot be read) is looked into.
@@ -59,34 +58,16 @@ def vrs_records(path: Path) -> str:
     )
 
 
-def _file_problem(path: Path, max_bytes: int) -> str | None:
-    """Why ``path`` cannot be a frame file (missing, not a regular file, empty, too
-    large), from one ``stat``; None when it can."""
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        return "is missing"
-    except OSError as exc:
-        return f"cannot be read ({exc.strerror})"
-    if not stat.S_ISREG(st.st_mode):
-        return "is not a regular file"
-    if st.st_size == 0:
-        return "is empty"
-    if st.st_size > max_bytes:
-        return f"is {st.st_size:,} bytes, more than the {max_bytes:,} a frame file may have"
-    return None
-
-
 def _frame_problems(frames, index: int, max_bytes: int) -> list[str]:
     """What is wrong with frame ``index``'s image file (and its ray-distance PNG)."""
     image = frames.image_file(index)
     if image is None:
         found = [f"no {index:06d}.jpg or .png"]
     else:
-        found = [f"{image.name} {p}" for p in [_file_problem(image, max_bytes)] if p]
+        found = [f"{image.name} {p}" for p in [file_problem(image, max_bytes)] if p]
     if frames.has_ray_depth:
         depth = frames.ray_depth_file(index)
-        found += [f"depth/{depth.name} {p}" for p in [_file_problem(depth, max_bytes)] if p]
+        found += [f"depth/{depth.name} {p}" for p in [file_problem(depth, max_bytes)] if p]
     return found
 
 
@@ -94,8 +75,6 @@ def frame_files(frames) -> str:
     """Every frame file the folder's ``frames.csv`` lists (and its ray-distance PNG where
     ``rgb/depth/`` is) exists, is a regular file and is not empty: one ``stat`` each,
     nothing decoded."""
-    from and_dataset.sources.folder import MAX_IMAGE_BYTES
-
     bad = [
         (index, problems)
         for index in frames.indices.tolist()

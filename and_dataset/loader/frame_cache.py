@@ -139,6 +139,17 @@ class _Group:
     depth: pa.ChunkedArray | None
 
 
+def _recent(cache: OrderedDict, key, limit: int, make):
+    """``cache[key]``, made by ``make()`` when missing; the ``limit`` most recently used
+    entries stay."""
+    if key not in cache:
+        cache[key] = make()
+        while len(cache) > limit:
+            cache.popitem(last=False)
+    cache.move_to_end(key)
+    return cache[key]
+
+
 class FrameCache:
     """Decoded, resized frames of one dataset's frames tables, kept per row.
 
@@ -203,27 +214,29 @@ class FrameCache:
         return self._row_starts[shard]
 
     def _group(self, pf, shard: int, g: int) -> _Group:
-        key = (shard, g)
-        if key not in self._groups:
-            self._groups[key] = self._read_group(pf, g, shard)
-            while len(self._groups) > self.max_groups:
-                self._groups.popitem(last=False)
-        self._groups.move_to_end(key)
-        return self._groups[key]
+        make = lambda: self._read_group(pf, g, shard)  # noqa: E731
+        return _recent(self._groups, (shard, g), self.max_groups, make)
 
     def _row(self, shard: int, row: int, group: _Group, i: int):
         """Frame ``i`` of ``group`` (row ``row`` of the shard) decoded and resized."""
-        key = (shard, row)
-        if key not in self._rows:
-            self._rows[key] = self._decode_row(shard, group, i)
-            while len(self._rows) > self.max_rows:
-                self._rows.popitem(last=False)
-        self._rows.move_to_end(key)
-        return self._rows[key]
+        make = lambda: self._decode_row(shard, group, i)  # noqa: E731
+        return _recent(self._rows, (shard, row), self.max_rows, make)
 
     def _read_group(self, pf, g: int, shard: int) -> _Group:
+        """Row group ``g``'s columns in one read: the frames', and the stored depth and
+        the gaze's camera_T_cpf where the config asks for them."""
         path = self.ds.shards_by_number[shard].frames
-        t = read_row_group(pf, g, list(GROUP_COLUMNS), path)
+        asked = ((DEPTH_SHARD_COLUMN, self.cfg.depth), ("camera_T_cpf", self.cfg.gaze))
+        extra = [column for column, wanted in asked if wanted]
+        missing = set(extra) - set(pf.schema_arrow.names)
+        if DEPTH_SHARD_COLUMN in missing:
+            raise AndError(f"{path}: no {DEPTH_SHARD_COLUMN} column (schema before 1.2)")
+        if missing:
+            raise AndError(
+                f"{path}: no camera_T_cpf (schema 1.0); segment the recordings again for "
+                "gaze_dir and gaze_uv"
+            )
+        t = read_row_group(pf, g, [*GROUP_COLUMNS, *extra], path)
         if t["blur_record"].null_count and not self.allow_unblurred:
             raise AndError(f"shard row group {g} holds frames without a blur record")
         S = self.cfg.image_size
@@ -240,8 +253,10 @@ class FrameCache:
             axis=1,
         )
         if self.cfg.gaze:  # N, 8: yaw, pitch, depth | direction (camera) | pixel
-            gaze = np.concatenate([gaze, *self._gaze_in_image(pf, g, shard, gaze, Ks)], axis=1)
-        depth = self._depth_column(pf, g, path) if self.cfg.depth else None
+            C = fixed_to_numpy(t["camera_T_cpf"], (4, 4))
+            seen = gaze_in_camera(*gaze.T, C, Ks.astype(np.float64), self.cfg.gaze_depth_m)
+            gaze = np.concatenate([gaze, *seen], axis=1)
+        depth = t[DEPTH_SHARD_COLUMN] if self.cfg.depth else None  # decoded per row
         ids = (t["recording_id"].to_pylist(), t["frame_index"].to_pylist(), t["t_ns"].to_pylist())
         records = t["blur_record"].to_pylist()
         return _Group(t["jpeg"], records, sizes, stored_K, Ks, gaze.astype(np.float32), ids, depth)
@@ -264,26 +279,6 @@ class FrameCache:
             if blob is not None:
                 depth = resize_depth(decode_depth_png(blob, where), S, S).astype(np.float32)
         return image, depth
-
-    def _depth_column(self, pf, g: int, path):
-        """Row group ``g``'s stored depth PNGs (decoded per row, resized like the frames:
-        nearest on the same pixel-centre mapping)."""
-        if DEPTH_SHARD_COLUMN not in pf.schema_arrow.names:
-            raise AndError(f"{path}: no {DEPTH_SHARD_COLUMN} column (schema before 1.2)")
-        return read_row_group(pf, g, [DEPTH_SHARD_COLUMN], path)[DEPTH_SHARD_COLUMN]
-
-    def _gaze_in_image(self, pf, g: int, shard: int, gaze: np.ndarray, Ks: np.ndarray):
-        """Gaze direction in the upright camera (N, 3) and pixel of the resized frame (N, 2)."""
-        if "camera_T_cpf" not in pf.schema_arrow.names:
-            raise AndError(
-                f"{self.ds.shards_by_number[shard].frames}: no camera_T_cpf (schema 1.0); "
-                "segment the recordings again for gaze_dir and gaze_uv"
-            )
-        where = self.ds.shards_by_number[shard].frames
-        C = fixed_to_numpy(read_row_group(pf, g, ["camera_T_cpf"], where)["camera_T_cpf"], (4, 4))
-        return gaze_in_camera(
-            gaze[:, 0], gaze[:, 1], gaze[:, 2], C, Ks.astype(np.float64), self.cfg.gaze_depth_m
-        )
 
     def points(self, recording_id: str) -> np.ndarray:
         if recording_id not in self._points:

@@ -19,6 +19,8 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
+import stat
 from pathlib import Path
 
 import cv2
@@ -226,6 +228,25 @@ class FolderFrames:
         if rgb is None or rgb.shape != (h, w, 3):
             raise InputError("frame image cannot be decoded or has the wrong size", path)
         return rgb
+
+
+def file_problem(path: Path | str, max_bytes: int | None = None) -> str | None:
+    """Why ``path`` cannot be a file a reader takes (missing, not a regular file, empty,
+    over ``max_bytes``), from one ``stat`` that follows links as the readers do; None when
+    it can."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return "is missing"
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror})"
+    if not stat.S_ISREG(st.st_mode):
+        return "is not a regular file"
+    if st.st_size == 0:
+        return "is empty"
+    if max_bytes is not None and st.st_size > max_bytes:
+        return f"is {st.st_size:,} bytes, more than the {max_bytes:,} a frame file may have"
+    return None
 
 
 def open_folder_frames(root: Path) -> FolderFrames:

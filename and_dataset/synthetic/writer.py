@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import json
-import stat
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +16,7 @@ from and_dataset.core.atomic import SYNTHETIC, SYNTHETIC_GENERATOR, building, ch
 from and_dataset.core.checks import name_problem
 from and_dataset.core.errors import OutputError
 from and_dataset.core.version import __version__
-from and_dataset.sources.folder import RAY_DEPTH_DIR, open_synthetic_recording
+from and_dataset.sources.folder import RAY_DEPTH_DIR, file_problem, open_synthetic_recording
 from and_dataset.synthetic.frames import render_frames
 from and_dataset.synthetic.groundtruth import ground_truth_tables, points_table
 from and_dataset.synthetic.mps import make_points, write_points, write_trajectory
@@ -170,12 +169,8 @@ def _damage(root: Path, opts: SynthOptions, counts) -> str | None:
     has_depth = (root / "rgb" / RAY_DEPTH_DIR).is_dir()
     depth_files = (f"rgb/{RAY_DEPTH_DIR}/{i:06d}.png" for i in index if has_depth)
     for rel in (*_FILES, *frame_files, *depth_files):
-        try:
-            st = (root / rel).lstat()
-        except OSError:
-            return f"{rel} is missing"
-        if not stat.S_ISREG(st.st_mode) or st.st_size == 0:
-            return f"{rel} is empty or not a file"
+        if (problem := file_problem(root / rel)) is not None:
+            return f"{rel} {problem}"
     return None
 
 
