@@ -208,13 +208,12 @@ def plural(n: int, word: str, words: str | None = None) -> str:
 
 class FiniteRange(click.FloatRange):
     """A ``click.FloatRange`` that also refuses NaN and infinities (a FloatRange lets NaN
-    through: it fails no comparison) as the command line is read. Without bounds it is
-    shown as a plain ``FLOAT``."""
+    through: it fails no comparison) as the command line is read. It is shown as a plain
+    ``FLOAT`` (its bounds, if any, in the help's brackets)."""
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        if self.min is None and self.max is None:
-            self.name = "float"
+        self.name = "float"  # click's "'abc' is not a valid float range." reads oddly
 
     def _describe_range(self) -> str:
         if self.min is None and self.max is None:

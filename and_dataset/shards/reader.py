@@ -59,9 +59,11 @@ class AndDataset:
             self.remote = RemoteRoot(str(root), cache_dir, **opts)
             self.root = self.remote.url
         else:
+            if not Path(root).is_dir():  # named as the caller gave it
+                exists = Path(root).exists()
+                why = "is a file, not a dataset folder" if exists else "dataset folder not found"
+                raise InputError(why, root)
             self.root = Path(root).absolute()  # shards open later, maybe after a chdir
-            if not self.root.is_dir():
-                raise InputError("dataset folder not found", self.root)
         if not self._is_file("meta/info.json"):
             raise InputError("not a complete AND dataset (no meta/info.json)", self.root)
         info_path = self._path("meta/info.json")
