@@ -233,6 +233,7 @@ POSITIVE = FiniteRange(min=0, min_open=True)
 NON_NEGATIVE = FiniteRange(min=0)
 FRACTION = FiniteRange(0, 1)
 COUNT = click.IntRange(min=1)
+BATCH = click.IntRange(1, 4096)  # samples per model call: a typo (10**9) allocates no batch
 NON_NEGATIVE_INT = click.IntRange(min=0)
 WORKERS = click.IntRange(1, 256)  # processes to start: a typo (1000 for 10) forks no bomb
 JPEG_QUALITY = click.IntRange(1, 100)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import COUNT, command_line, dataset_input, on_interrupt, user_errors
+from and_cli.common import BATCH, command_line, dataset_input, on_interrupt, user_errors
 
 
 @click.command("cache-features")
@@ -36,7 +36,7 @@ from and_cli.common import COUNT, command_line, dataset_input, on_interrupt, use
     "toolkit [default: DATASET/features].",
 )
 @click.option(
-    "--batch", type=COUNT, default=32, show_default=True, help="Frames per backbone call."
+    "--batch", type=BATCH, default=32, show_default=True, help="Frames per backbone call."
 )
 @click.option("--device", default="cpu", show_default=True, help="cpu, cuda, cuda:N.")
 @click.option("--overwrite", is_flag=True, help="Rebuild an existing cache of this backbone.")

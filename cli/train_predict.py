@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import COUNT, FiniteRange, overwrite_option, user_errors
+from and_cli.common import BATCH, COUNT, FiniteRange, overwrite_option, user_errors
 
 MAX_STEP_S = 3600  # deploy.inputs.MAX_STEP_S (not imported here: it loads torch)
 MAX_GOAL_M = 1e6  # deploy.inputs' bound of world coordinates (MPS's)
@@ -40,6 +40,7 @@ MAX_THREADS = 1024  # torch CPU threads: more than any machine has cores
 @click.option(
     "--batch",
     "batch_size",
+    type=BATCH,
     default=8,
     show_default=True,
     help="Clips per model call (the recording is replayed; the predictions do not change).",
@@ -62,8 +63,6 @@ def predict(
     from and_dataset.ingest.ingested import read_ingested
     from and_dataset.lookout.deploy.predict_csv import predict_recording
 
-    if batch_size < 1:
-        raise click.UsageError("--batch must be >= 1")
     if threads:
         import torch
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import POSITIVE, FiniteRange, user_errors
+from and_cli.common import BATCH, POSITIVE, FiniteRange, user_errors
 from and_dataset.lookout.train.pipeline import SynthDatasetConfig
 
 _BENCH = SynthDatasetConfig(locations=())
@@ -49,9 +49,7 @@ SEED = click.IntRange(0, 2**32 - 1)
     show_default=True,
     help="Optimiser steps.",
 )
-@click.option(
-    "--batch", type=click.IntRange(1, 4096), default=16, show_default=True, help="Frames per step."
-)
+@click.option("--batch", type=BATCH, default=16, show_default=True, help="Frames per step.")
 @click.option(
     "--lr",
     type=FiniteRange(0, 10, min_open=True),

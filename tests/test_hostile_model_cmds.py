@@ -184,6 +184,9 @@ def test_threads_device_and_sizes_have_bounds(train_dataset, tiny_run, tmp_path)
     res = _train("eval", train_dataset, "--out", tmp_path / "e", "--methods", "oracle",
                  "--oracle-samples", str(10**18))  # fmt: skip
     assert res.exit_code == 2 and "1<=x<=1024" in res.output, res.output
+    res = _train("cache-features", train_dataset, "--out", tmp_path / "f", "--batch", 10**18)
+    assert res.exit_code == 2 and "1<=x<=4096" in res.output, res.output
+    assert not (tmp_path / "f").exists()
 
 
 def test_pretrain_backbone_options_have_bounds(tmp_path):

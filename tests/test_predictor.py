@@ -279,7 +279,7 @@ def test_predict_cli_writes_one_row_per_ready_frame(train_dataset, tiny_run, tmp
     worst = (np.abs(a - b) / tol).max(axis=0)
     assert (worst <= 1).all(), dict(zip(floats, worst.round(2), strict=True))
     r = CliRunner().invoke(main, [*args[:-1], str(one), "--overwrite", "--batch", "0"])
-    assert r.exit_code == 2 and "--batch must be >= 1" in r.output
+    assert r.exit_code == 2 and "'--batch': 0 is not in the range 1<=x<=4096" in r.output
     r = CliRunner().invoke(
         main, ["predict", str(tmp_path), str(work), "--out", str(tmp_path / "x.csv")]
     )

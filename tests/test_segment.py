@@ -411,6 +411,7 @@ def test_a_recording_too_short_for_one_clip_is_explained(work, tmp_path):
     [
         ("name", "../../user/notes", "name holds a path separator"),
         ("name", ".hidden", "name starts with '.'"),
+        ("name", "a\nok: forged", "name holds a control or invisible character"),
         ("split", "bogus", "split must be one of train, val, test, got 'bogus'"),
     ],
 )
@@ -442,6 +443,7 @@ def test_an_edited_recording_name_or_split_is_refused(work, tmp_path, field, val
     ("line", "words"),
     [
         ('name = "../../elsewhere"', "entry 1: name holds a path separator"),
+        ('name = "a\\nchecked   b: pass"', "entry 1: name holds a control or invisible"),
         ('split = "bogus"', "entry 1: split must be one of train, val, test, got 'bogus'"),
     ],
 )

@@ -123,11 +123,12 @@ def test_is_marked_turns_a_name_too_long_into_a_named_error(tmp_path):
         is_marked(tmp_path / ("x" * 300))
 
 
-def test_the_written_line_escapes_a_newline_in_the_name(tmp_path):
+def test_a_newline_in_the_name_is_refused_on_one_line(tmp_path):
+    """Progress lines of later stages print the name as it is: it could forge lines."""
     res = _synth(tmp_path, "--name", "a\nb")
-    assert res.exit_code == 0
-    assert res.output.splitlines() == [res.output.strip()]
-    assert res.output.startswith("written ") and "a\\nb (20 frames" in res.output
+    assert res.exit_code != 0 and res.output.splitlines() == [res.output.strip()], res.output
+    assert "a\\nb" in res.output and "holds a control or invisible character" in res.output
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_demo_refuses_a_walk_too_short_for_one_clip_before_any_work(tmp_path):

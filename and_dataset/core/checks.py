@@ -21,7 +21,8 @@ MAX_NAME = 200
 def name_problem(name: str) -> str | None:
     """Why ``name`` cannot name a recording (None: it can). Names become file and folder
     names inside outputs (``points/<name>.parquet``, ``<work>/<name>/``), so a name is one
-    path component that cannot climb out of its folder or hide as a build's own file."""
+    path component that cannot climb out of its folder or hide as a build's own file, and
+    printable text, since progress lines print it as it is."""
     if not name:
         return "is empty"
     if any(c in name for c in "/\\\0"):
@@ -34,6 +35,8 @@ def name_problem(name: str) -> str | None:
         return "is not valid UTF-8 (a file name's undecodable bytes); rename it"
     if size > MAX_NAME:
         return f"is {size} bytes long in UTF-8, more than {MAX_NAME}; shorten it"
+    if not all(c.isprintable() or c == " " for c in name):  # it is printed on lines of its own
+        return "holds a control or invisible character (shown escaped); rename it"
     return None
 
 
