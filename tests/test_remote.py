@@ -132,6 +132,22 @@ def test_memory_root(synthetic_dataset, chain, tmp_path):
     np.testing.assert_array_equal(ds.points(rid), local.points(rid))
 
 
+def test_a_chain_whose_cache_cannot_wrap_the_store_is_one_error(synthetic_dataset):
+    """fsspec's blockcache needs the store's files to have blocks; memory files have none
+    (an AttributeError traceback before)."""
+    url = "blockcache::" + _copy_to_memory(synthetic_dataset, "ds_block")
+    with pytest.raises(InputError) as err:
+        AndDataset(url)
+    assert str(err.value).startswith(f"{url}/meta/info.json: the fsspec chain cannot open")
+    assert "use another chain (simplecache::, filecache::) or none" in str(err.value)
+
+
+def test_a_file_url_is_the_local_folder(synthetic_dataset):
+    ds = AndDataset(synthetic_dataset.absolute().as_uri())
+    assert ds.remote is None and ds.root == synthetic_dataset.absolute()
+    assert ds.clips().equals(AndDataset(synthetic_dataset).clips())
+
+
 def test_cache_is_keyed_by_the_shard_list(tmp_path):
     from and_dataset.storage.remote import RemoteRoot
 

@@ -8,6 +8,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from urllib.parse import unquote, urlsplit
 
 import numpy as np
 import pyarrow as pa
@@ -54,6 +55,8 @@ class AndDataset:
 
     def __init__(self, root: Path | str, cache_dir: Path | None = None, block_bytes=None):
         self.remote = None
+        if isinstance(root, str) and root.startswith("file://"):  # a local folder's URL
+            root = Path(unquote(urlsplit(root).path))
         if is_remote(root):
             opts = {} if block_bytes is None else {"block_bytes": int(block_bytes)}
             self.remote = RemoteRoot(str(root), cache_dir, **opts)

@@ -151,6 +151,13 @@ def _raise_failed_ranges(fs) -> None:
     fs.cat_ranges = lambda *args, **kwargs: cat_ranges(*args, **{**kwargs, "on_error": "raise"})
 
 
+def _chain_why(exc: AttributeError) -> str:
+    """An fsspec chain whose cache cannot wrap the store's files (``blockcache::`` over
+    ``memory://`` files, which have no blocks) fails on its first open."""
+    why = f"the fsspec chain cannot open this store's files ({exc}); use another chain"
+    return why + " (simplecache::, filecache::) or none"
+
+
 @dataclass
 class RemoteRoot:
     """A dataset root behind fsspec: join, read small files, open shards for range reads."""
@@ -223,6 +230,10 @@ class RemoteRoot:
             raise InputError("cannot read (no such file)", self.join(rel)) from exc
         except (OSError, ValueError) as exc:
             raise InputError(f"cannot read ({reason_of(exc)})", self.join(rel)) from exc
+        except AttributeError as exc:  # a chain whose cache cannot wrap the store's files
+            if not self.chained:
+                raise
+            raise InputError(_chain_why(exc), self.join(rel)) from exc
         if total > max_bytes:
             raise InputError(
                 f"is longer than {max_bytes:,} bytes, more than a meta file holds; refused",
@@ -281,6 +292,10 @@ class RemoteRoot:
             raise
         except (OSError, ValueError) as exc:
             raise InputError(f"cannot open ({exc})", self.join(rel)) from exc
+        except AttributeError as exc:  # a chain whose cache cannot wrap the store's files
+            if not self.chained:
+                raise
+            raise InputError(_chain_why(exc), self.join(rel)) from exc
         if self.cached is not None:
             _keep_good_blocks(f, self.cached)
         return f
