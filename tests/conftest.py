@@ -249,12 +249,19 @@ def assert_overwrite_keeps_users_files(rerun, out: Path, kind) -> None:
     """``out``, a real output of ``kind``, is made of the files ``kind`` lists; a file of
     the user's put in it (at its top, and beside its deepest file of its own) makes
     ``rerun()`` (its command again with --overwrite, returning a click Result) refuse in
-    one line naming that file, with nothing changed; without it the rerun replaces it."""
+    one line naming that file, with nothing changed; without it the rerun replaces it. So
+    does a copy of its deepest file in a folder of the user's beside it (a pattern of the
+    kind names one folder level each)."""
     from and_dataset.core.atomic import foreign_file
 
     assert foreign_file(out, kind) is None
     deepest = max((p for p in out.rglob("*") if p.is_file()), key=lambda p: len(p.parts))
-    for planted in (out / "NOTES.md", deepest.parent / "mine.txt"):
+    for planted in (
+        out / "NOTES.md",
+        deepest.parent / "mine.txt",
+        deepest.parent / "old" / deepest.name,
+    ):
+        planted.parent.mkdir(exist_ok=True)
         planted.write_text("the user's notes")
         before = tree_digest(out)
         r = rerun()
@@ -264,6 +271,7 @@ def assert_overwrite_keeps_users_files(rerun, out: Path, kind) -> None:
         assert f"holds {rel}, which this toolkit did not write" in lines[0], lines[0]
         assert tree_digest(out) == before
         planted.unlink()
+    deepest.parent.joinpath("old").rmdir()
     r = rerun()
     assert r.exit_code == 0, r.output
     assert foreign_file(out, kind) is None

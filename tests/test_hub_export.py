@@ -71,7 +71,8 @@ def test_the_files_are_the_datasets_own(hub, train_dataset):
         "splits": {"train": 33, "val": 33}, "license": "cc-by-nc-4.0",
         "file_patterns": ["meta/info.json", "meta/recordings.json", "meta/stats.json",
                           "meta/shards.json", "schemas/and_shard.v1.json",
-                          "shards/[0-9]*.parquet", "points/*.parquet", "README.md",
+                          "shards/<n>.frames.parquet", "shards/<n>.clips.parquet",
+                          "points/*.parquet", "README.md",
                           "croissant.json"],
     }  # fmt: skip
 

@@ -30,6 +30,7 @@ from and_dataset.core.replaced import (
     remove_marked,
 )
 from and_dataset.ingest.recording import IngestConfig, ingest_recording
+from and_dataset.interop.release import FRAMES_DIR, K_FILE
 from and_dataset.shards.writer import SegmentConfig, build_dataset
 from and_dataset.sources.folder import open_synthetic_recording
 from and_dataset.synthetic import SynthOptions, synthesize
@@ -448,3 +449,78 @@ def test_only_a_temporary_of_an_own_file_counts_as_the_toolkits(tmp_path):
     (ds / ".notes.tmp").unlink()
     (ds / "meta" / ".recordings.json.tmp").symlink_to(tmp_path / "elsewhere")
     assert foreign_file(ds, DATASET) == "meta/.recordings.json.tmp"
+
+
+# A file of the user's named like one of the output's own, beside it or in a folder of the
+# user's: each is refused by --overwrite (before, a pattern's "*" crossed "/" and
+# "[0-9]*" took any name starting with a digit, so these were deleted with the output).
+LOOK_ALIKES = {
+    "embed-frames": ["00000.my_labels.parquet", "2024_notes/x.parquet"],
+    "hub": ["shards/00000.my_labels.parquet", "points/old/backup.parquet"],
+    "lerobot": ["data/chunk-000/file-000.orig.parquet", "data/chunk-000-backup/file-000.parquet"],
+    "vint": ["my_run_2/1.jpg", "walk_0/old/0.jpg"],
+    "lookout-release": [
+        f"mine/{K_FILE}",  # a folder of the user's beside the session folders
+        f"walk/{FRAMES_DIR}/0_mine_undistorted_96_30.png",
+    ],
+}
+
+
+@pytest.mark.parametrize("fmt", sorted(LOOK_ALIKES))
+def test_overwrite_refuses_look_alikes_of_an_exports_files(site, fmt):
+    out = site / "exp"
+    args = ["export", site / "ds", "--format", fmt, "--out", out, "--quiet", "--allow-unblurred"]
+    if fmt in ("embed-frames", "hub"):
+        args.remove("--allow-unblurred")
+    code, output = invoke(*args)
+    assert code == 0, output
+    for rel in LOOK_ALIKES[fmt]:
+        planted = out / rel
+        planted.parent.mkdir(parents=True, exist_ok=True)
+        planted.write_bytes(b"the user's file")
+        before = tree_digest(out)
+        code, output = invoke(*args, "--overwrite")
+        assert_refused(code, output, f"holds {rel}, which this toolkit did not write")
+        assert tree_digest(out) == before
+        planted.unlink()
+    code, output = invoke(*args, "--overwrite")  # its own files only: replaced
+    assert code == 0, output
+
+
+def test_segment_overwrite_refuses_look_alikes_of_a_datasets_files(site):
+    ds = site / "ds"
+    args = ["segment", site / "work", "--allow-unblurred", "--quiet", "--out", ds, "--overwrite"]
+    for rel in ("shards/00000.my_labels.parquet", "meta/notes/mine.json", "points/old/x.parquet"):
+        planted = ds / rel
+        planted.parent.mkdir(parents=True, exist_ok=True)
+        planted.write_bytes(b"the user's file")
+        before = tree_digest(ds)
+        code, output = invoke(*args)
+        assert_refused(code, output, f"holds {rel}, which this toolkit did not write")
+        assert tree_digest(ds) == before
+        planted.unlink()
+
+
+def test_own_file_patterns_match_one_folder_level_at_a_time():
+    import fnmatch
+
+    from and_dataset.core.own_files import OwnFiles, is_own, literal
+
+    names = ["a.json", "00000.parquet", "x.y", "[a]", "a*b", "", "-", "!x", "é.png"]
+    for pattern in ["*.json", "?????.parquet", "[!a]*", "*", "[a-c]*", "[[]a]", "[]x]"]:
+        for name in names:  # within one component: as fnmatch
+            assert is_own(name, pattern) == fnmatch.fnmatchcase(name, pattern), (name, pattern)
+    assert is_own("shards/00012.clips.parquet", "shards/<n>.clips.parquet")
+    for rel in (
+        "shards/x.clips.parquet",
+        "shards/0012a.clips.parquet",
+        "old/shards/1.clips.parquet",
+    ):
+        assert not is_own(rel, "shards/<n>.clips.parquet")
+    assert not is_own("notes/a.json", "*.json") and is_own("notes/a.json", "*/*.json")
+    for name in ("walk[1]*?", "a<n>b", "plain"):  # a name listed as it is names itself only
+        assert is_own(name, literal(name)) and not is_own(name + "x", literal(name))
+    assert not is_own("a12b", literal("a<n>b"))
+    own = OwnFiles([f"{literal(f'walk_{k}')}/<n>.jpg" for k in range(1000)] + ["export.json"])
+    assert own.covers("walk_999/12.jpg") and own.covers("export.json")
+    assert not own.covers("walk_1000/12.jpg") and not own.covers("walk_9/x.jpg")

@@ -10,7 +10,6 @@ an old one is moved aside and deleted only once the new one is in place.
 from __future__ import annotations
 
 import contextlib
-import fnmatch
 import json
 import os
 from collections.abc import Callable, Iterable, Iterator
@@ -19,6 +18,7 @@ from pathlib import Path
 
 from and_dataset.core.errors import OutputError
 from and_dataset.core.locks import hold, refuse_held_locks
+from and_dataset.core.own_files import OwnFiles
 from and_dataset.core.replaced import (
     BUILDING_IN_PLACE,
     PARTIAL_MARK,
@@ -40,9 +40,9 @@ class OutputKind:
 
     name: str  # "an AND dataset", as in "exists and is not an AND dataset"
     owns: Callable[[Path], bool]
-    # the paths (fnmatch patterns, relative, "/"-separated) of every file an output of this
-    # kind holds: --overwrite refuses an earlier output holding anything else (a file its
-    # user put there). Or a function of the earlier output giving them (None: it does not
+    # the paths (core.own_files patterns, relative, "/"-separated) of every file an output
+    # of this kind holds: --overwrite refuses an earlier output holding anything else (a
+    # file its user put there). Or a function of the earlier output giving them (None: it does not
     # say, and is not replaced).
     files: tuple[str, ...] | Callable[[Path], tuple[str, ...] | None]
 
@@ -60,6 +60,7 @@ def foreign_file(folder: Path, kind: OutputKind) -> str | None:
     if patterns is None:
         why = "does not list its files (an older toolkit wrote it); nothing was replaced"
         raise OutputError(f"is {kind.name} that {why}: delete it or choose another output", folder)
+    own = OwnFiles(patterns)
     for root, dirs, names in os.walk(folder):  # links are listed, never followed
         dirs.sort()
         base = Path(root).relative_to(folder)
@@ -67,7 +68,7 @@ def foreign_file(folder: Path, kind: OutputKind) -> str | None:
             path, rel = Path(root, name), (base / name).as_posix()
             if name[:1] == "." and name[-4:] == ".tmp" and path.is_file() and not path.is_symlink():
                 rel = (base / name[1:-4]).as_posix()  # a temporary of ours: ".<own file>.tmp"
-            if rel != PARTIAL_MARK and not any(fnmatch.fnmatchcase(rel, p) for p in patterns):
+            if rel != PARTIAL_MARK and not own.covers(rel):
                 return (base / name).as_posix()
     return None
 
@@ -94,9 +95,9 @@ INGESTED = OutputKind(
         "camera.json",
         "frames.parquet",
         "points.parquet",
-        "frames/[0-9]*.jpg",
-        "frames/.[0-9]*.blurtmp",  # a blurred frame a killed blur left before its rename
-        "depth/[0-9]*.png",
+        "frames/<n>.jpg",
+        "frames/.<n>.blurtmp",  # a blurred frame a killed blur left before its rename
+        "depth/<n>.png",
         "blur/log.jsonl",
         "blur/summary.json",
     ),
@@ -105,16 +106,16 @@ FEATURE_CACHE_FORMAT = "and-feature-cache"  # info.json's "format"
 FEATURE_CACHE = OutputKind(
     "a feature cache",
     json_field("info.json", "format", FEATURE_CACHE_FORMAT),
-    files=("info.json", "[0-9]*.feats.npy", "[0-9]*.K.npy"),
+    files=("info.json", "<n>.feats.npy", "<n>.K.npy"),
 )
 DATASET = OutputKind(
     "an AND dataset",
     json_field("meta/info.json", "format", "and-dataset"),
     # and the feature caches and-train keeps in it by default (DATASET/features/<id>)
     files=(
-        "meta/*.json",
-        "schemas/*.json",
-        "shards/[0-9]*.parquet",
+        *(f"meta/{name}.json" for name in ("info", "recordings", "stats", "shards")),
+        "schemas/and_shard.v<n>.json",
+        *(f"shards/<n>.{table}.parquet" for table in ("frames", "clips")),
         "points/*.parquet",
         *(f"features/*/{p}" for p in FEATURE_CACHE.files),
         "features/.*.lock",  # a cache's lock and build folder, left by a killed cache-features
@@ -144,9 +145,9 @@ SYNTHETIC = OutputKind(
     "a synthetic recording",
     json_field("ground_truth/scene.json", "generator", SYNTHETIC_GENERATOR),
     files=(
-        "rgb/[0-9]*.jpg",
-        "rgb/[0-9]*.png",
-        "rgb/depth/[0-9]*.png",
+        "rgb/<n>.jpg",
+        "rgb/<n>.png",
+        "rgb/depth/<n>.png",
         "rgb/frames.csv",
         "rgb/calibration.json",
         "mps/slam/closed_loop_trajectory.csv",
@@ -182,7 +183,7 @@ PEOPLE = OutputKind(
     "a people annotation",
     json_field("people.json", "format", "and-people"),
     # <recording_id>/<frame_index:06d>.mask.png (and .depth.npy)
-    files=("people.json", "*/[0-9]*.mask.png", "*/[0-9]*.depth.npy"),
+    files=("people.json", "*/<n>.mask.png", "*/<n>.depth.npy"),
 )
 
 

@@ -39,7 +39,8 @@ TABLE_CONFIG = {"clips": "shards/*.clips.parquet", "frames": "shards/*.frames.pa
 META = ("meta/info.json", "meta/recordings.json", "meta/stats.json", "meta/shards.json")
 SCHEMA = "schemas/and_shard.v1.json"
 # what a hub export holds besides export.json, listed there (core.atomic.EXPORT)
-FILES = (*META, SCHEMA, "shards/[0-9]*.parquet", "points/*.parquet", "README.md", "croissant.json")
+SHARDS = ("shards/<n>.frames.parquet", "shards/<n>.clips.parquet")
+FILES = (*META, SCHEMA, *SHARDS, "points/*.parquet", "README.md", "croissant.json")
 
 
 def _yaml_str(text: str) -> str:

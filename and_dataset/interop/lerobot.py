@@ -32,8 +32,8 @@ LEROBOT = OutputKind(
         "meta/info.json",
         "meta/stats.json",
         "meta/tasks.parquet",
-        "meta/episodes/chunk-[0-9]*/file-[0-9]*.parquet",
-        "data/chunk-[0-9]*/file-[0-9]*.parquet",
+        "meta/episodes/chunk-<n>/file-<n>.parquet",
+        "data/chunk-<n>/file-<n>.parquet",
     ),
 )
 CODEBASE_VERSION = "v3.0"

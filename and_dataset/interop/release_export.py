@@ -28,6 +28,7 @@ from and_dataset.core.depth_png import decode_depth_png
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.jpeg import decode_rgb
 from and_dataset.core.native_log import capture_native_stderr
+from and_dataset.core.own_files import literal
 from and_dataset.interop.release import (
     CPF_FILE,
     DEPTH_SUFFIX,
@@ -51,16 +52,23 @@ _FRAME_COLUMNS = [
 _GAZE_COLUMNS = ["gaze_yaw", "gaze_pitch", "gaze_depth_m"]
 GAZE_FILE = "eye_gaze/general_eye_gaze.csv"
 SEMIDENSE_FILE = "slam/semidense_points.csv.gz"
-# What each export holds besides export.json, listed there (core.atomic.EXPORT): a release
-# export's session folders, and ViNT's <recording>_<k> trajectory folders.
+# What each export holds besides export.json, listed there (core.atomic.EXPORT) under the
+# name of each folder it wrote: a release export's session folders, and ViNT's
+# <recording>_<k> trajectory folders (a folder of the user's beside them is not its own).
 RELEASE_FILES = (
-    "sessions.csv",
-    f"*/{FRAMES_DIR}/[0-9]*_undistorted_*.png",
-    f"*/{FRAMES_DIR}/[0-9]*_undistorted_*{DEPTH_SUFFIX}",
-    *(f"*/{f}" for f in (K_FILE, EXTRINSIC_FILE, CPF_FILE, INFO_FILE, TRAJECTORY_FILE)),
-    *(f"*/{f}" for f in (GAZE_FILE, POINTS_FILE, SEMIDENSE_FILE, UNBLURRED_FILE)),
-)
-VINT_FILES = ("*_[0-9]*/[0-9]*.jpg", "*_[0-9]*/traj_data.pkl")
+    f"{FRAMES_DIR}/<n>_undistorted_<n>_*.png",
+    f"{FRAMES_DIR}/<n>_undistorted_<n>_*{DEPTH_SUFFIX}",
+    K_FILE, EXTRINSIC_FILE, CPF_FILE, INFO_FILE, TRAJECTORY_FILE,
+    GAZE_FILE, POINTS_FILE, SEMIDENSE_FILE, UNBLURRED_FILE,
+)  # fmt: skip
+VINT_FILES = ("<n>.jpg", "traj_data.pkl")
+
+
+def _in_folders(folders: list[str], files: tuple[str, ...]) -> list[str]:
+    """``file_patterns`` of ``files`` inside each of ``folders`` (names as they are)."""
+    return [f"{literal(folder)}/{f}" for folder in folders for f in files]
+
+
 GAZE_HEADER = (
     "tracking_timestamp_us,yaw_rads_cpf,pitch_rads_cpf,yaw_low_rads_cpf,pitch_low_rads_cpf,"
     "yaw_high_rads_cpf,pitch_high_rads_cpf,depth_m,session_uid"
@@ -263,11 +271,11 @@ def export_release(
     record = privacy(ds, allow_unblurred)
     recordings = _recordings(ds)
     with building(out, EXPORT, overwrite) as tmp:
-        frames = 0
+        frames, sessions = 0, []
         rows = [("session", "location", "split")]
         for rid in tqdm(recordings, desc="export", unit="session", disable=not progress):
-            folder = tmp / _session_name(rid, ds.root)
-            frames += export_session(ds, rid, folder, allow_unblurred)
+            sessions.append(_session_name(rid, ds.root))
+            frames += export_session(ds, rid, tmp / sessions[-1], allow_unblurred)
             loc, split = recordings[rid]
             rows.append((rid, loc, split))
         write_sessions_csv(tmp / SESSIONS_CSV, rows)
@@ -278,7 +286,7 @@ def export_release(
             "frames": frames,
             "source": source_name(ds),
             "privacy": record,
-            "file_patterns": list(RELEASE_FILES),
+            "file_patterns": [SESSIONS_CSV, *_in_folders(sessions, RELEASE_FILES)],
         }
         (tmp / "export.json").write_text(json.dumps(marker, indent=2) + "\n")
     return marker
@@ -346,7 +354,7 @@ def export_vint(
             "trajectories": len(folders),
             "source": source_name(ds),
             "privacy": record,
-            "file_patterns": list(VINT_FILES),
+            "file_patterns": _in_folders(folders, VINT_FILES),
         }
         (tmp / "export.json").write_text(json.dumps(marker, indent=2) + "\n")
     return marker

@@ -21,7 +21,7 @@ from and_dataset.shards.reader import DAMAGED, AndDataset, fixed_to_numpy
 from and_dataset.shards.validate import _shard_files, count_problems
 
 # what an embed-frames export holds besides export.json (listed there: core.atomic.EXPORT)
-FILES = ("[0-9]*.parquet", "info.json")
+FILES = ("<n>.parquet", "info.json")
 ALLOW_UNBLURRED = "--allow-unblurred"  # how a user of `and-build export` allows it
 
 

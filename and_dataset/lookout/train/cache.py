@@ -15,7 +15,6 @@ The folder appears whole or not at all (built as ``.<name>.partial``, then renam
 from __future__ import annotations
 
 import contextlib
-import fnmatch
 import json
 import os
 from pathlib import Path
@@ -43,6 +42,7 @@ from and_dataset.core.atomic import (
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.kinds import EVAL_OUTPUT, VIZ
 from and_dataset.core.locks import hold
+from and_dataset.core.own_files import is_own
 from and_dataset.core.untrusted import check_regular, contained, load_npy, read_regular
 from and_dataset.interop.lerobot import LEROBOT
 from and_dataset.loader.config import SampleConfig
@@ -143,7 +143,7 @@ def check_parent(parent: Path, dataset: Path | str, feature_id: str) -> bool:
             continue
         rel = (path / feature_id / "info.json").relative_to(folder).as_posix()
         listed = (kind.files(folder) if callable(kind.files) else kind.files) or ()
-        if kind is not DATASET and any(fnmatch.fnmatchcase(rel, p) for p in listed):
+        if kind is not DATASET and any(is_own(rel, p) for p in listed):
             return False  # where that output keeps its caches
         where = f"is {kind.name}" if folder == path else f"is inside {kind.name} ({folder})"
         why = "; the cache would be written into it"

@@ -49,7 +49,7 @@ FILES = (
     "metrics.csv",
     "curves.png",
     "tensorboard/*",
-    "checkpoints/step_[0-9]*.pt",
+    "checkpoints/step_<n>.pt",
     "checkpoints/last.pt",
 )
 METRICS = ("step", "split", "loss", "trans", "rot", "lr", "grad_norm", "steps_per_s", "clips")
