@@ -336,8 +336,9 @@ def blur(work, image, out, workers, overwrite, **o) -> None:
     "--copy-undecodable",
     is_flag=True,
     default=False,
-    help="Copy selected streams whose images cannot be decoded (e.g. H.265 without PyAV) "
-    "UNBLURRED instead of stopping; the report names them.",
+    help="Copy selected streams whose images cannot be decoded (e.g. H.265 without PyAV), "
+    "and single JPEG/PNG frames that do not decode, UNBLURRED instead of stopping; the "
+    "report names them.",
 )
 @click.option(
     "--log",

@@ -13,15 +13,16 @@ calibration (Aria Gen1 RGB and SLAM images are stored sideways and turned 90 deg
 clockwise; an upright-mounted camera is not turned), and boxes in the log are in those
 upright pixels. H.265 streams (Aria Gen2 RGB and SLAM) are decoded in record order and
 blurred frames re-encoded with libx265, every one an intra frame (blur/vrs_video.py).
-Streams whose images cannot be decoded (raw pixel buffers, JPEG XL, video without PyAV)
-stop the run before anything is written, unless the user asks for them to be copied
-unblurred.
+Streams whose images cannot be decoded (raw pixel buffers, JPEG XL, video without PyAV),
+and a single JPEG/PNG frame that does not decode, stop the run before anything is
+written, unless the user asks for them to be copied unblurred: the whole stream, or
+that one frame (counted and logged; the stream's next frames are blurred as ever). A
+truncated VRS is refused: pyvrs would copy the records it still indexes as a whole file.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -31,7 +32,8 @@ from tqdm import tqdm
 from and_dataset.blur.anonymize import anonymize
 from and_dataset.blur.egoblur_gen2 import camera_thresholds, keep_above
 from and_dataset.blur.recording import BlurConfig
-from and_dataset.blur.vrs_records import check_all_copied
+from and_dataset.blur.vrs_records import check_all_copied, open_filter
+from and_dataset.blur.vrs_report import StreamReport, VrsBlurReport
 from and_dataset.blur.vrs_video import VideoConfig, VideoStream, unsupported
 from and_dataset.core.errors import InputError, OutputError
 from and_dataset.core.file_outputs import check_file_output, writing_file
@@ -45,38 +47,12 @@ DECODABLE = {"jpg": ".jpg", "png": ".png"}
 SHORT_TURNS = {0: "as stored", 90: "cw90", 180: "180", 270: "ccw90"}  # in the log
 
 
-@dataclass
-class StreamReport:
-    stream_id: str
-    image_format: str = ""
-    frames: int = 0
-    frames_with_detections: int = 0
-    boxes: int = 0
-    action: str = "blurred"  # or "copied unblurred: <reason>"
-
-
-@dataclass
-class VrsBlurReport:
-    source: Path
-    output: Path
-    streams: dict[str, StreamReport] = field(default_factory=dict)
-    detector: dict = field(default_factory=dict)
-
-    def lines(self) -> list[str]:
-        out = []
-        for s in self.streams.values():
-            if s.action == "blurred":
-                out.append(
-                    f"{s.stream_id} ({s.image_format}): {s.frames} frames, "
-                    f"{s.frames_with_detections} with detections, {s.boxes} boxes blurred"
-                )
-            else:
-                out.append(f"{s.stream_id} ({s.image_format}): {s.frames} frames {s.action}")
-        return out
-
-
 class _Undecodable(Exception):
-    pass
+    """The stream's format cannot be decoded here: the whole stream is concerned."""
+
+
+class _BadFrame(Exception):
+    """One buffer of a decodable format did not decode: that frame only."""
 
 
 def _selected(type_id: int, slam: bool) -> bool:
@@ -142,8 +118,18 @@ def _decode(buf, fmt: str) -> np.ndarray:
         raise _Undecodable(f"{fmt} images cannot be decoded here")
     image = cv2.imdecode(np.frombuffer(bytes(buf.bytes), np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
-        raise _Undecodable(f"a {fmt} buffer did not decode")
+        raise _BadFrame(f"a {fmt} buffer did not decode")
     return image
+
+
+def _unblurred_record(sid: str, buf, info, why: str) -> dict:
+    """The --log line of a frame copied unblurred: it has no boxes, it was not searched."""
+    return {
+        "stream_id": sid,
+        "record_index": int(buf.record_index),
+        "timestamp_s": float(info.timestamp),
+        "copied_unblurred": why,
+    }
 
 
 def blur_vrs(
@@ -175,7 +161,7 @@ def blur_vrs(
         raise InputError("VRS file not found", source)
     check_file_output(output, overwrite, [source], option="OUTPUT")
     if log is not None:
-        check_file_output(Path(log), overwrite, [source, output], option="--log")
+        check_file_output(Path(log), overwrite, [source], "--log", {"OUTPUT": output})
     if not output.parent.is_dir():
         raise OutputError("output folder does not exist", output.parent)
     report = VrsBlurReport(source, output, detector=detector.describe())
@@ -211,7 +197,7 @@ def blur_vrs(
         }
         if any(s.image_format == "video" for s in report.streams.values()):
             header["video"] = video.to_dict()
-        with writing_file(Path(log), overwrite, [source, output], option="--log") as tmp:
+        with writing_file(Path(log), overwrite, [source], "--log", {"OUTPUT": output}) as tmp:
             with open_temp(tmp, "w", encoding="utf-8") as fh:
                 fh.write("".join(json.dumps(r) + "\n" for r in [header, *records]))
     return report
@@ -233,38 +219,32 @@ def _blur_to(
     vrsbindings,
 ) -> None:
     """Write the blurred copy of ``source`` to ``partial`` (``output``'s temporary file)."""
-    with capture_native_stderr() as opened:
-        try:
-            filt = vrsbindings.AsyncImageFilter(vrsbindings.FilteredFileReader(str(source)))
-            status = filt.create_output_file(str(partial))
-        except Exception as exc:  # the bindings raise plain RuntimeError/ValueError
-            raise InputError(f"not a VRS file pyvrs can read ({exc})", source) from exc
-    if status != 0:
-        errors = [ln.split("]: ", 1)[-1] for ln in opened.lines("ERROR")]
-        hint = f" ({'; '.join(errors)[:200]})" if errors else ""
-        if any("input file" in e for e in errors):
-            raise InputError(f"not a VRS file pyvrs can read{hint}", source)
-        raise OutputError(f"cannot create the output VRS (code {status}){hint}", output)
-    turns = stream_turns(source, slam)
-    limits = stream_thresholds(source, slam) if gen2_thresholds else {}
-    if limits:
-        report.detector["stream_thresholds"] = limits
-    _filter(
-        filt,
-        vrsbindings.ImageBuffer,
-        report,
-        records,
-        detector,
-        cfg,
-        turns,
-        slam,
-        copy_undecodable,
-        progress,
-        video,
-        limits,
-    )
+    filt = open_filter(vrsbindings, source, partial, output)
+    try:
+        turns = stream_turns(source, slam)
+        limits = stream_thresholds(source, slam) if gen2_thresholds else {}
+        if limits:
+            report.detector["stream_thresholds"] = limits
+        _filter(
+            filt,
+            vrsbindings.ImageBuffer,
+            report,
+            records,
+            detector,
+            cfg,
+            turns,
+            slam,
+            copy_undecodable,
+            progress,
+            video,
+            limits,
+        )
+    except BaseException:  # an error or Ctrl-C: close the partial file with VRS's log held
+        with capture_native_stderr():
+            filt.abort()
+        raise
     with capture_native_stderr():
-        status = filt.close_file()
+        status = filt.close()
     if status != 0:
         raise OutputError(f"writing the output VRS failed (code {status})", output)
     check_all_copied(vrsbindings, source, partial, output)
@@ -323,9 +303,9 @@ def _filter(
                 else:  # an inter frame whose reference was re-encoded: re-encode it too
                     data = vs.reencode(frame, image, np.zeros(image.shape[:2], bool))
                 if data is None:
-                    filt.write_processed_image(buf)
+                    filt.write(buf)
                 else:
-                    filt.write_processed_image(image_buffer(buf.spec, buf.record_index, data))
+                    filt.write(image_buffer(buf.spec, buf.record_index, data))
             elif len(dets):
                 stream.frames_with_detections += 1
                 stream.boxes += len(dets)
@@ -336,9 +316,9 @@ def _filter(
                 ok, enc = cv2.imencode(ext, blurred, params)
                 if not ok:
                     raise OutputError(f"cannot re-encode a {ext} frame of stream {sid}")
-                filt.write_processed_image(image_buffer(buf.spec, buf.record_index, enc.tobytes()))
+                filt.write(image_buffer(buf.spec, buf.record_index, enc.tobytes()))
             else:
-                filt.write_processed_image(buf)
+                filt.write(buf)
             records.append(
                 {
                     "stream_id": sid,
@@ -353,16 +333,16 @@ def _filter(
 
     try:
         for buf in filt:
-            info = filt.get_image_record_info(buf.record_index)
+            info = filt.info(buf.record_index)
             sid = info.streamId.get_numeric_name()  # "214-1"
             if not _selected(int(sid.split("-")[0]), slam):
-                filt.write_processed_image(buf)
+                filt.write(buf)
                 continue
             fmt = str(buf.spec.image_format)
             stream = report.streams.setdefault(sid, StreamReport(sid, fmt))
             if stream.action != "blurred":
                 stream.frames += 1
-                filt.write_processed_image(buf)
+                filt.write(buf)
                 continue
             vid = None
             try:
@@ -386,7 +366,22 @@ def _filter(
                     ) from None
                 stream.action = f"copied UNBLURRED ({exc})"
                 stream.frames += 1
-                filt.write_processed_image(buf)
+                filt.write(buf)
+                continue
+            except _BadFrame as exc:  # this frame only: the next ones are decoded and blurred
+                where = f"record #{buf.record_index} at {info.timestamp:.6f} s"
+                if not copy_undecodable:
+                    raise InputError(
+                        f"stream {sid}: {where}: {exc}, so it cannot be blurred; nothing was "
+                        "written (--copy-undecodable copies such frames unblurred)",
+                        report.source,
+                    ) from None
+                flush()  # the frames before it first: the log stays in record order
+                stream.frames += 1
+                stream.unblurred_frames.append(where)
+                filt.write(buf)
+                records.append(_unblurred_record(sid, buf, info, str(exc)))
+                bar.update(1)
                 continue
             upright = np.ascontiguousarray(turn_image(image, turns[sid]))
             held.append((buf, sid, float(info.timestamp), upright, vid))

@@ -14,7 +14,7 @@ import contextlib
 import json
 import os
 import stat
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
 from and_dataset.core.errors import OutputError
@@ -62,15 +62,25 @@ def _same(a: Path, b: Path) -> bool:
 
 
 def check_file_output(
-    out: Path, overwrite: bool = False, inputs: Iterable[Path] = (), option: str = "--out"
+    out: Path,
+    overwrite: bool = False,
+    inputs: Iterable[Path] = (),
+    option: str = "--out",
+    outputs: Mapping[str, Path] | None = None,
 ) -> None:
-    """Raise ``OutputError`` unless ``out`` may receive a new file: not an input, not a
-    folder or link, and an existing file only with ``overwrite`` and only one this
-    toolkit wrote (``owns_file``)."""
+    """Raise ``OutputError`` unless ``out`` may receive a new file: not an input, not
+    another output of the command (``outputs``: {its option: path}), not a folder or
+    link, and an existing file only with ``overwrite`` and only one this toolkit wrote
+    (``owns_file``)."""
     out = Path(out)
     for given in inputs:
         if _same(out, given):
             raise OutputError(f"{option} is the input {given}; choose a new file", out)
+    for other, given in (outputs or {}).items():
+        if _same(out, given):
+            raise OutputError(
+                f"{option} is the same file as {other} {given}; choose a new file", out
+            )
     if out.is_symlink():
         raise OutputError(f"is a symlink; not followed: choose another {option}", out)
     if out.is_dir():
@@ -91,7 +101,11 @@ def check_file_output(
 
 @contextlib.contextmanager
 def writing_file(
-    out: Path, overwrite: bool = False, inputs: Iterable[Path] = (), option: str = "--out"
+    out: Path,
+    overwrite: bool = False,
+    inputs: Iterable[Path] = (),
+    option: str = "--out",
+    outputs: Mapping[str, Path] | None = None,
 ) -> Iterator[Path]:
     """Hold ``out``'s lock (its folder made if missing), check it (``check_file_output``)
     and yield a temporary path beside it to write; when the block ends the file takes
@@ -99,11 +113,11 @@ def writing_file(
     block raises."""
     out = Path(out)
     with hold(out, option):
-        check_file_output(out, overwrite, inputs, option)
+        check_file_output(out, overwrite, inputs, option, outputs)
         try:
             with temp_path(out, f"the temporary file of {option}") as tmp:
                 yield tmp
-                check_file_output(out, overwrite, inputs, option)  # nothing new appeared
+                check_file_output(out, overwrite, inputs, option, outputs)  # nothing new appeared
                 record = _describe(tmp) | {"file": out.name}
             write_atomic(record_path(out), (json.dumps(record) + "\n").encode())
         except OSError as exc:
