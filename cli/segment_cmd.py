@@ -50,11 +50,18 @@ def resolve_recordings(paths: tuple[Path, ...]) -> list[Path]:
 
 
 def _unfinished(p: Path) -> str:
-    """Why an unfinished recording is left out: an interrupted ``--overwrite`` or ingest."""
+    """Why an unfinished recording is left out: an interrupted ``--overwrite``, a killed
+    ingest's ``.<name>.partial`` or an incomplete recording folder."""
     if not p.exists() and (p.parent / f".{p.name}.replaced").is_dir():
         return (
             f"an interrupted --overwrite left its earlier recording at .{p.name}.replaced; "
             "rerun the ingest (or import-release) of it to restore or rebuild it"
+        )
+    partial = p.parent / f".{p.name}.partial"
+    if not p.exists() and partial.is_dir():
+        return (
+            f"its ingest did not finish ({partial} is left by an interrupted or running "
+            "build); rerun the ingest or run to complete it"
         )
     return "ingest is incomplete"
 

@@ -594,3 +594,30 @@ def test_an_interrupted_overwrite_is_named_then_restored(tmp_path):
     assert r.exit_code == 0, r.output
     assert "skipped   Plaza_jan10" in r.output and not (work / ".Plaza_jan10.replaced").exists()
     assert is_complete(work / "Plaza_jan10") and len(read_ingested(work / "Plaza_jan10")) == N
+
+
+def test_segment_names_the_builds_a_killed_ingest_left(tmp_path):
+    """After a killed ingest or run, segment builds from the finished recordings and warns,
+    one line each, of the ``.<name>.partial`` builds it leaves out."""
+    from and_dataset.core.atomic import PARTIAL_MARK
+
+    for name in ("Plaza_jan10", "Gates_jan11", "Hall_jan12"):
+        make_session(tmp_path / "release", name=name)
+    work = tmp_path / "work"
+    assert build("import-release", tmp_path / "release", "--out", work, "--quiet").exit_code == 0
+    # kill -9 before the rename that finishes a build: its folder is still .<name>.partial
+    os.rename(work / "Plaza_jan10", work / ".Plaza_jan10.partial")
+    (work / ".Plaza_jan10.partial" / PARTIAL_MARK).write_text('{"pid": 1}\n')
+    # a killed --overwrite of a complete recording: that recording is used, nothing to say
+    shutil.copytree(work / "Gates_jan11", work / ".Gates_jan11.partial")
+    (work / ".Gates_jan11.partial" / PARTIAL_MARK).write_text('{"pid": 1}\n')
+    (work / ".notes.partial").mkdir()  # not a build of ours (no mark)
+    clips = ["--past", "2", "--future", "2", "--step", "0.1", "--stride", "0.1"]
+    r = build("segment", work, "--out", tmp_path / "ds", *clips, "--quiet")
+    assert r.exit_code == 0, r.output
+    assert [ln for ln in r.stderr.splitlines() if ln.startswith("skipping")] == [
+        f"skipping {work / 'Plaza_jan10'}: its ingest did not finish "
+        f"({work / '.Plaza_jan10.partial'} is left by an interrupted or running build); "
+        "rerun the ingest or run to complete it"
+    ]
+    assert "segmented 2 recordings" in r.output

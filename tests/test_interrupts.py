@@ -209,3 +209,54 @@ def test_ctrl_c_while_open3d_loads_is_an_interrupt(recordings, tmp_path):
         assert proc.returncode == 130, (delay, lines)
         assert len(lines) == 1 and lines[0].startswith("interrupted: 0 complete"), (delay, lines)
         assert not work.exists() or not [p for p in work.iterdir() if p.name != ".and-work.json"]
+
+
+POOL = """
+import os, sys, time
+from pathlib import Path
+if __name__ == "__mp_main__" and os.environ["PHASE"] == "import":
+    Path(os.environ["MARKS"], str(os.getpid())).touch()  # a spawned worker imports the
+    time.sleep(2)  # main script (and-build: the whole CLI) before its initializer runs
+
+def double(x):
+    if os.environ["PHASE"] == "task":
+        Path(os.environ["MARKS"], str(os.getpid())).touch()
+        time.sleep(1)
+    return 2 * x
+
+if __name__ == "__main__":
+    from and_dataset.core.executors import ProcessExecutor
+    try:
+        with ProcessExecutor(2) as pool:
+            print(pool.map(double, [1, 2, 3, 4]))
+    except KeyboardInterrupt:
+        sys.exit("interrupted")
+"""
+
+
+@pytest.mark.parametrize("phase", ["import", "task"])
+def test_ctrl_c_while_a_process_pool_starts_or_works(tmp_path, phase):
+    """Ctrl-C to the process group while the spawned workers import the main script
+    (before their initializer ignores it), or later while they work: the main process
+    alone stops, with its own line; the workers stop with it, without a traceback."""
+    (tmp_path / "pool.py").write_text(POOL)
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    proc = subprocess.Popen(
+        [sys.executable, str(tmp_path / "pool.py")],
+        env={**os.environ, "PHASE": phase, "MARKS": str(marks)},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + 60
+    while len(list(marks.iterdir())) < 2 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert len(list(marks.iterdir())) == 2, (out, err)
+    assert (proc.returncode, out, err) == (1, "", "interrupted\n")
+    for pid in (int(p.name) for p in marks.iterdir()):
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)

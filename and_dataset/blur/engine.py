@@ -22,6 +22,7 @@ from and_dataset.blur.centerface import CenterFaceSpec
 from and_dataset.blur.egoblur import EgoBlurSpec
 from and_dataset.blur.plates import FacesAndPlatesSpec
 from and_dataset.core.errors import InputError, OutputError
+from and_dataset.core.interrupts import ignore_sigint, sigint_held
 from and_dataset.core.provenance import sha256_bytes
 from and_dataset.core.safe_files import create_exclusive
 
@@ -146,6 +147,7 @@ _WORKER: dict = {}
 
 
 def _init_worker(spec: DetectorSpec) -> None:
+    ignore_sigint()  # Ctrl-C: the main process stops the pool
     cv2.setNumThreads(spec.threads)
     try:
         _WORKER["detector"] = spec.build()
@@ -182,9 +184,10 @@ class Engine:
         else:
             self._check_spec()
             # spawn: a forked child inherits OpenCV / torch thread pools in unknown states
-            self._pool = mp.get_context("spawn").Pool(
-                self.workers, initializer=_init_worker, initargs=(self.spec,)
-            )
+            with sigint_held():  # a Ctrl-C while the workers import leaves them alone
+                self._pool = mp.get_context("spawn").Pool(
+                    self.workers, initializer=_init_worker, initargs=(self.spec,)
+                )
         return self
 
     def __exit__(self, *exc) -> None:

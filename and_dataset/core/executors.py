@@ -149,15 +149,26 @@ class ProcessExecutor:
         return obj  # pickled with each range (the undistortion map is a few MB)
 
     def _start(self):
-        import multiprocessing as mp
-        import os
-        from concurrent.futures import ProcessPoolExecutor
-
         threads = max(1, (os.cpu_count() or 1) // self.workers)
-        ctx = mp.get_context("spawn")  # a forked child would share this process's decoders
-        return ProcessPoolExecutor(
-            self.workers, mp_context=ctx, initializer=_init_pool_worker, initargs=(threads,)
+        return start_pool(self.workers, _init_pool_worker, (threads,))
+
+
+def start_pool(workers: int, initializer: Callable[..., None], initargs: tuple = ()):
+    """A ``ProcessPoolExecutor`` of ``workers`` spawned processes (a forked child would
+    share this process's decoders), all started now inside ``sigint_held``: a Ctrl-C while
+    they import leaves no traceback. ``initializer`` must call ``ignore_sigint`` first."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from and_dataset.core.interrupts import sigint_held
+
+    with sigint_held():
+        pool = ProcessPoolExecutor(
+            workers, mp_context=mp.get_context("spawn"), initializer=initializer, initargs=initargs
         )
+        for _ in range(workers):  # a task given to a pool with no idle process starts one
+            pool.submit(int)
+    return pool
 
 
 POOL_THREADS = 0  # in a ProcessExecutor worker: the threads each task may use (0: any)

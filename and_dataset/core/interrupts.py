@@ -8,7 +8,9 @@ path written for a plain interrupt (partial folders removed, old outputs restore
 unchanged. ``sigterm_as_ctrl_c`` makes SIGTERM raise that same ``KeyboardInterrupt`` in a
 command's process; ``SigintFlag`` lets a loop finish its current step before it stops.
 Worker processes ignore Ctrl-C (the main process stops them) and end at once on SIGTERM
-(``ignore_sigint``).
+(``ignore_sigint``); they are started inside ``sigint_held`` so that a Ctrl-C while they
+start (a spawned worker imports the main script, the whole CLI, before its initializer
+runs) cannot interrupt them either.
 """
 
 from __future__ import annotations
@@ -119,5 +121,23 @@ def ignore_sigint() -> None:
     """For worker processes: Ctrl-C reaches the whole process group, and the main process
     alone decides what to stop and clean up (no traceback per worker). SIGTERM keeps its
     default: a worker ends at once when its pool (or anyone) terminates it."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # drops a Ctrl-C held since the start
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by sigint_held
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+@contextlib.contextmanager
+def sigint_held() -> Iterator[None]:
+    """Start worker processes inside this block: SIGINT is blocked in this thread, so each
+    process started here (and each thread: a pool's own) begins with it blocked, and a
+    Ctrl-C while a worker imports, before its initializer calls ``ignore_sigint``, leaves
+    it alone. This process still gets that Ctrl-C: through another of its threads, or when
+    the block ends."""
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()  # starting it unblocks SIGINT: before the block
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)

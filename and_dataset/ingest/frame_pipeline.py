@@ -9,15 +9,15 @@ Kept free of heavy imports so worker processes start fast.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 from collections import deque
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
 from tqdm import tqdm
 
 from and_dataset.core.errors import OutputError
+from and_dataset.core.executors import start_pool
 from and_dataset.core.interrupts import ignore_sigint
 from and_dataset.sources.jpeg import Decode
 
@@ -55,8 +55,8 @@ def write_frame(path: Path, pixels, undistort, quality: int, blurrer=None, key: 
 
 
 def _init_worker(frames, undistort, quality: int, decode: Decode, fused) -> None:
-    cv2.setNumThreads(1)  # one core per process
     ignore_sigint()  # Ctrl-C: the main process stops the pool and cleans up
+    cv2.setNumThreads(1)  # one core per process
     blurrer = fused.build() if fused is not None else None
     _WORKER.update(
         frames=frames, undistort=undistort, quality=quality, decode=decode, blurrer=blurrer
@@ -135,10 +135,7 @@ def _with_thread(frames, indices, paths, undistort, quality, bar, decode, blurre
 
 
 def _with_processes(frames, indices, paths, undistort, quality, workers, bar, decode, fused):
-    ctx = mp.get_context("spawn")  # a forked child would share the parent's open decoder
     init = (frames, undistort, quality, decode, fused)
-    with ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=_init_worker, initargs=init
-    ) as pool:
+    with start_pool(workers, _init_worker, init) as pool:
         jobs = ((n, pool.submit(_frame_task, int(i), str(paths[n]))) for n, i in enumerate(indices))
         return _collect(jobs, len(indices), 4 * workers, bar)

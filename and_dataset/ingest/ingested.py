@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from and_dataset.core.atomic import DATASET
+from and_dataset.core.atomic import DATASET, PARTIAL_MARK
 from and_dataset.core.checks import (
     check_frame_clock,
     location_problem,
@@ -366,6 +366,16 @@ def interrupted_replacement(aside: Path) -> bool:
     return aside.is_dir() and is_complete(aside) and not final.exists()
 
 
+def unfinished_build(partial: Path) -> bool:
+    """True for ``.<name>.partial`` holding the mark of an atomic build (``core.atomic``):
+    an ingest that was killed, or is still running, before ``<name>`` (missing) arrived."""
+    name = partial.name
+    if not (name.startswith(".") and name.endswith(".partial")) or partial.is_symlink():
+        return False
+    final = partial.parent / name[1 : -len(".partial")]
+    return partial.is_dir() and (partial / PARTIAL_MARK).is_file() and not final.exists()
+
+
 def find_recordings(path: Path | str) -> tuple[list[Path], list[Path]]:
     """``(complete, incomplete)`` ingested recordings in a work folder, or ``path`` itself
     when it is one recording folder."""
@@ -382,8 +392,9 @@ def find_recordings(path: Path | str) -> tuple[list[Path], list[Path]]:
         return ([path], []) if is_complete(path) else ([], [path])
     complete, incomplete = [], []
     for child in sorted(path.iterdir()):
-        if interrupted_replacement(child):
-            incomplete.append(child.parent / child.name[1 : -len(".replaced")])
+        if interrupted_replacement(child) or unfinished_build(child):
+            final = child.parent / child.name[1:].rsplit(".", 1)[0]
+            incomplete += [] if final in incomplete else [final]
         if child.is_dir() and not child.name.startswith("."):
             if is_complete(child):
                 complete.append(child)
