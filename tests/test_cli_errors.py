@@ -112,7 +112,8 @@ CASES = [
     ("segment {work} --out {new} --step 0", 1, "--step must be positive, got 0"),
     ("segment {work} --out {new} --stride -0.3", 1, "--stride must be positive"),
     ("segment {work} --out {new} --step-tolerance 1.5", 1, "--step-tolerance must be below 1"),
-    ("segment {work} --out {new} --step 0.15", 1, "frames the clips need were not ingested"),
+    # work/walk holds every frame its folder lists, 0.3 s apart: 0.15 s steps fall between
+    ("segment {work} --out {new} --step 0.15", 1, "dropped: time_gap 16); frames are missing"),
     ("ingest --folder {recs}/walk --out {new} --every -1", 1, "--every must be 0 or a clip"),
     # info, validate, export
     ("info {work}", 1, "not a complete AND dataset"),

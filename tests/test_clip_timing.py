@@ -21,6 +21,7 @@ from and_dataset.sources.timing import measure_fps, step_frames
 from and_dataset.synthetic import SynthOptions, synthesize
 
 SMALL = dict(width=64, height=64, focal=19.0)
+SIZE = ["--width", "64", "--height", "64", "--focal", "19"]
 
 
 @pytest.fixture(scope="module")
@@ -137,3 +138,37 @@ def test_recordings_json_names_the_rate(recordings, tmp_path):
     assert meta["walk30"]["fps"] == pytest.approx(30.0, rel=1e-6)
     info = json.loads((tmp_path / "ds" / "meta" / "info.json").read_text())
     assert info["clip"]["step_s"] == 0.3 and info["clip"]["span_s"] == pytest.approx(4.5)
+
+
+@pytest.mark.parametrize("every", ["0.3", "0"])
+def test_a_frame_missing_from_the_stream_is_a_time_gap(recordings, tmp_path, every):
+    """A folder recording's frames.csv may skip a frame: the clips over it are dropped as
+    a gap in time (re-ingesting cannot bring it back), not as a frame ingest left out."""
+    import shutil
+
+    src = tmp_path / "walk20"
+    shutil.copytree(recordings[20], src)
+    csv = src / "rgb" / "frames.csv"
+    lines = csv.read_text().splitlines(keepends=True)
+    assert lines[31].startswith("30,")  # stream index 30: in every clip (starts 0, 6, 12)
+    csv.write_text("".join(lines[:31] + lines[32:]))
+    (src / "rgb" / "000030.jpg").unlink()
+    work = tmp_path / "work"
+    args = ["ingest", "--folder", str(src), "--location", "x", "--out", str(work)]
+    r = CliRunner().invoke(main, [*args, "--every", every, "--quiet", *SIZE])
+    assert r.exit_code == 0, r.output
+    segment = ["segment", str(work), "--allow-unblurred", "--quiet", "--out"]
+    r = CliRunner().invoke(main, [*segment, str(tmp_path / "ds")])
+    assert (r.exit_code, r.stderr) == (
+        1,
+        f"error: {work}: no clip survives (dropped: time_gap 3); frames are missing from the "
+        "recordings' streams (gaps in time)\n",
+    )
+    # Clips 0.15 s apart need frames --every 0.3 did not keep: that stays frame_not_ingested.
+    r = CliRunner().invoke(main, [*segment, str(tmp_path / "ds2"), "--step", "0.15"])
+    if every == "0":
+        assert r.exit_code == 0 and "dropped: time_gap 6 ->" in r.output, r.output  # 0-30
+    else:
+        assert r.exit_code == 1 and "time_gap" not in r.stderr, r.stderr
+        assert r.stderr.startswith(f"error: {work}: no clip survives (dropped: frame_not_ingested ")
+        assert "frames the clips need were not ingested: ingest with --every" in r.stderr

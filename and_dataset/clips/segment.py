@@ -6,8 +6,8 @@ Clip timing is in seconds: clip frames are ``step_s`` apart and clips start ever
 every ``stride`` frames. Poses go to the head-centred canonical frame of the last past
 frame. A clip is kept only if every frame is ingested, readable, posed (``pose_valid``),
 blurred (a blur record matching the file on disk, unless ``allow_unblurred``) and every
-gap between clip frames is the step within the tolerance; the others are counted by
-reason.
+gap between clip frames is the step within the tolerance (a frame missing from the
+recording's stream is such a gap); the others are counted by reason.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import numpy as np
 
 from and_dataset.blur.records import read_blur_records
 from and_dataset.core.checks import describe_drops
+from and_dataset.core.errors import InputError
 from and_dataset.core.jpeg import jpeg_problem
 from and_dataset.core.provenance import sha256_bytes
 from and_dataset.geometry.canonical import to_canonical
@@ -194,12 +195,15 @@ def cut_clips(
     gap_hi = cfg.step_s * (1 + cfg.tolerance) * 1e9
     valid, t_ns, poses = ing.pose_valid, ing.t_ns, ing.world_T_camera
     gravity, pose_dt = ing.gravity_world, ing.column("pose_dt_ns")
+    kept = ingest_step(ing, frames.fps)
     clips, drops = [], Counter()
     for start in frames.starts(n_stream):
         indices = start + offsets
         rows = [row_of.get(int(i)) for i in indices]
-        if any(r is None for r in rows):
-            drops["frame_not_ingested"] += 1
+        missing = [int(i) for r, i in zip(rows, indices, strict=True) if r is None]
+        if missing:  # none that ingest left out (index % kept != 0): not in the stream
+            thinned = kept is None or any(i % kept for i in missing)
+            drops["frame_not_ingested" if thinned else "time_gap"] += 1
             continue
         if any(r in blur.unreadable for r in rows):
             drops["frame_unreadable"] += 1
@@ -237,6 +241,20 @@ def cut_clips(
             )
         )
     return clips, drops
+
+
+def ingest_step(ing: IngestedRecording, fps: float) -> int | None:
+    """Every how many stream frames ingest kept one (``--every``; 1: all, as import-release
+    keeps): a clip frame ingest would have kept but did not store was missing from the
+    stream (a frames.csv may skip frames). None when the manifest does not say."""
+    params = ing.manifest.get("parameters")
+    every_s = params.get("every_s", 0) if isinstance(params, dict) else None
+    if not isinstance(every_s, int | float) or not every_s >= 0:
+        return None
+    try:
+        return step_frames(fps, every_s).frames if every_s > 0 else 1
+    except InputError:
+        return None
 
 
 _HINTS = {
