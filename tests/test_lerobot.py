@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
@@ -35,16 +36,64 @@ def paper_clips(synthetic_dataset, tmp_path_factory) -> Path:
     return out
 
 
-@pytest.fixture(scope="module")
-def exported(paper_clips, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("lerobot") / "lr"
+def _segment(work: list[Path], out: Path, stride_s: float = 0.3) -> Path:
+    """``work`` segmented with the paper's 8 + 8 frames 0.3 s apart, clips ``stride_s`` apart."""
+    from and_dataset.clips.segment import ClipConfig
+    from and_dataset.shards.writer import SegmentConfig, build_dataset
+
+    cfg = SegmentConfig(ClipConfig(8, 8, 0.3, stride_s), allow_unblurred=True)
+    build_dataset(work, out, cfg, progress=False)
+    return out
+
+
+def _export(ds: Path, out: Path) -> Path:
     res = CliRunner().invoke(
         main,
-        ["export", str(paper_clips), "--format", "lerobot", "--out", str(out), "--quiet",
+        ["export", str(ds), "--format", "lerobot", "--out", str(out), "--quiet",
          "--allow-unblurred"],
     )  # fmt: skip
     assert res.exit_code == 0, res.output
     return out
+
+
+@pytest.fixture(scope="module")
+def exported(paper_clips, tmp_path_factory) -> Path:
+    return _export(paper_clips, tmp_path_factory.mktemp("lerobot") / "lr")
+
+
+def assert_every_clip_comes_back(out: Path, ds_root: Path) -> None:
+    """Every AND clip is, at its anchor, a window of LeRobot's own indexing
+    (``row + round(delta * fps)``) that lies inside the anchor's episode."""
+    info = json.loads((out / "meta" / "info.json").read_text())
+    files = sorted((out / "data").glob("chunk-*/file-*.parquet"))
+    table = pa.concat_tables([pq.read_table(f) for f in files])
+    assert table["index"].to_pylist() == list(range(table.num_rows))
+    eps = pq.read_table(out / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
+    episode = table["episode_index"].to_numpy()
+    rid = np.array([eps[e]["recording_id"] for e in episode])
+    src = table["source_frame_index"].to_numpy()
+    poses = fixed_to_numpy(table["observation.world_T_camera"], (4, 4))
+    images = [cell["bytes"] for cell in table["observation.images.rgb"].to_pylist()]
+    deltas, fps = info["and"]["delta_timestamps"], info["fps"]
+    ds = AndDataset(ds_root)
+    n = 0
+    for shard in ds.shards:
+        frames = pq.read_table(shard.frames, columns=["jpeg"])["jpeg"].to_pylist()
+        for clip in pq.read_table(shard.clips).to_pylist():
+            anchor = clip["frame_indices"][ds.past - 1]
+            (row,) = np.flatnonzero((src == anchor) & (rid == clip["recording_id"]))
+            ep = eps[episode[row]]
+            idx = [row + round(d * fps) for d in deltas["observation.world_T_camera"]]
+            assert ep["dataset_from_index"] <= min(idx) and max(idx) < ep["dataset_to_index"]
+            assert src[idx].tolist() == clip["frame_indices"]
+            want = np.reshape(clip["world_T_canon"], (4, 4)) @ np.reshape(
+                clip["canon_T_camera"], (-1, 4, 4)
+            )
+            np.testing.assert_allclose(poses[idx], want, atol=1e-9)
+            past = [row + round(d * fps) for d in deltas["observation.images.rgb"]]
+            assert [images[i] for i in past] == [frames[r] for r in clip["frame_rows"][: ds.past]]
+            n += 1
+    assert n == sum(ds.info["counts"]["clips"].values()) >= 2
 
 
 def _data(out: Path):
@@ -87,31 +136,10 @@ def test_layout_and_info(exported, paper_clips):
 def test_delta_windows_are_the_and_clips(exported, paper_clips):
     """Each AND clip is the window the documented delta_timestamps give at its anchor."""
     info = json.loads((exported / "meta" / "info.json").read_text())
-    table, _ = _data(exported)
-    src = table["source_frame_index"].to_numpy()
-    poses = fixed_to_numpy(table["observation.world_T_camera"], (4, 4))
-    images = [cell["bytes"] for cell in table["observation.images.rgb"].to_pylist()]
     deltas = info["and"]["delta_timestamps"]
     for d in deltas["observation.state"]:  # LeRobot's check_delta_timestamps, tolerance 1e-4 s
         assert abs(d * info["fps"] - round(d * info["fps"])) / info["fps"] <= 1e-4
-    ds = AndDataset(paper_clips)
-    clips = ds.clips()
-    assert clips.num_rows >= 2
-    for shard in ds.shards:
-        frames = pq.read_table(shard.frames, columns=["jpeg"])["jpeg"].to_pylist()
-        part = pq.read_table(shard.clips)
-        for clip in part.to_pylist():
-            anchor = clip["frame_indices"][ds.past - 1]
-            (row,) = np.flatnonzero(src == anchor)
-            # LeRobot's rule: frame offset = round(delta * fps) (get_delta_indices).
-            idx = [row + round(d * info["fps"]) for d in deltas["observation.world_T_camera"]]
-            want = np.reshape(clip["world_T_canon"], (4, 4)) @ np.reshape(
-                clip["canon_T_camera"], (-1, 4, 4)
-            )
-            np.testing.assert_allclose(poses[idx], want, atol=1e-9)
-            assert src[idx].tolist() == clip["frame_indices"]
-            past = [row + round(d * info["fps"]) for d in deltas["observation.images.rgb"]]
-            assert [images[i] for i in past] == [frames[r] for r in clip["frame_rows"][:8]]
+    assert_every_clip_comes_back(exported, paper_clips)
 
 
 def test_stats(exported, paper_clips):
@@ -263,3 +291,61 @@ def test_layout_matches_lerobot_source(exported):
     quantiles = {f"q{round(q * 100):02d}" for q in c["DEFAULT_QUANTILES"]}
     for key in info["features"]:
         assert set(stats[key]) == {"min", "max", "mean", "std", "count"} | quantiles, key
+
+
+@pytest.mark.parametrize("stride_s", [0.3, 0.1, 0.45])
+def test_every_clip_comes_back_at_any_stride(synthetic_dataset, tmp_path, stride_s):
+    """A stride that is not a multiple of the step (0.1 s: every 2nd frame stored; 0.45 s:
+    two phases of the 6-frame step) still gives back every clip through the window."""
+    from and_dataset.ingest.ingested import find_recordings
+
+    work, _ = find_recordings(synthetic_dataset.parent / "work")
+    ds = _segment(work, tmp_path / "ds", stride_s)
+    out = _export(ds, tmp_path / "lr")
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["fps"] == pytest.approx({0.3: 20 / 6, 0.1: 10.0, 0.45: 20 / 6}[stride_s])
+    assert_every_clip_comes_back(out, ds)
+
+
+def test_mixed_frame_rates_export_one_window(synthetic_dataset, tmp_path):
+    """20 and 30 fps recordings, both storing frames 0.3 s apart (6 and 9 frames): one fps."""
+    from and_dataset.ingest.ingested import find_recordings
+    from and_dataset.ingest.recording import IngestConfig, ingest_recording
+    from and_dataset.sources.folder import open_synthetic_recording
+    from and_dataset.synthetic import SynthOptions, synthesize
+
+    opts = SynthOptions(seed=4, duration_s=5.05, image_size=128, fps=30.0, frame_stride=3)
+    rec = synthesize(tmp_path / "rec30", opts, progress=False).path
+    cfg = IngestConfig(width=48, height=48, focal=15.0, every_s=0.3)
+    rec30 = ingest_recording(open_synthetic_recording(rec, location="loc30"), tmp_path / "w30",
+                             cfg, progress=False).path  # fmt: skip
+    work, _ = find_recordings(synthetic_dataset.parent / "work")
+    ds = _segment([*work, rec30], tmp_path / "ds")
+    out = _export(ds, tmp_path / "lr")
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["fps"] == pytest.approx(10 / 3) and info["and"]["recording_fps"] is None
+    assert sorted(r["stored_frame_step"] for r in info["and"]["recordings"].values()) == [6, 9]
+    assert_every_clip_comes_back(out, ds)
+
+
+def test_different_stored_rates_are_refused(tmp_path):
+    """Recordings storing 3.333 and 3.75 frames a second cannot share one LeRobot fps."""
+    from types import SimpleNamespace
+
+    from and_dataset.core.errors import InputError
+    from and_dataset.interop.lerobot_timing import timing
+
+    def clips(rid, fps, step, n):
+        fi = np.array([[k * step, (k + 1) * step] for k in range(n)], np.int64)
+        t = np.round(fi * 1e9 / fps).astype(np.int64)
+        return {"recording_id": [rid] * n, "frame_indices": fi, "t_ns": t}
+
+    a, b = clips("rec20", 20.0, 6, 3), clips("rec15", 15.0, 4, 3)
+    table = pa.table({
+        "recording_id": a["recording_id"] + b["recording_id"],
+        **{k: pa.FixedSizeListArray.from_arrays(np.concatenate([a[k], b[k]]).ravel(), 2)
+           for k in ("frame_indices", "t_ns")},
+    })  # fmt: skip
+    ds = SimpleNamespace(T=2, past=1, root=tmp_path, recordings={})
+    with pytest.raises(InputError, match=r"rec20 at 3\.333 fps; rec15 at 3\.75 fps"):
+        timing(ds, table)

@@ -1,6 +1,6 @@
 """Export an AND dataset as a LeRobot v3 dataset (``codebase_version`` v3.0, images in Parquet).
 
-Episodes are the recordings (a recording whose stored frames have a gap is cut there);
+Episodes are the recordings (cut where their stored frames have a gap; lerobot_timing);
 a LeRobot frame is a stored AND frame, at the stored frame rate. The JPEGs are copied
 as they are into Hugging Face ``Image`` cells. ``meta/info.json`` holds, under ``and``,
 the ``delta_timestamps`` that give each sample the window of an AND clip anchored at it.
@@ -9,7 +9,6 @@ the ``delta_timestamps`` that give each sample the window of an AND clip anchore
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from tqdm import tqdm
 from and_dataset.core.atomic import OutputKind, building, check_output, json_field
 from and_dataset.core.errors import InputError
 from and_dataset.core.jpeg import decode_rgb
+from and_dataset.interop.lerobot_timing import Timing, one, timing
 from and_dataset.shards.export import check_frame, check_source, privacy, source_name
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
@@ -127,25 +127,11 @@ def _recording_frames(ds: AndDataset, rid: str, shards: list[int], allow_unblurr
     }
 
 
-def _timing(ds: AndDataset, clips: pa.Table) -> tuple[int, float, list[int]]:
-    """(stored frame step in recording frames, recording fps, clip offsets in steps)."""
-    fi = fixed_to_numpy(clips["frame_indices"], (ds.T,))
-    t = fixed_to_numpy(clips["t_ns"], (ds.T,))
-    rel = fi - fi[:, ds.past - 1 : ds.past]
-    if not (rel == rel[0]).all():
-        raise InputError("clips have different frame offsets; cannot export one window", ds.root)
-    step = math.gcd(*(int(x) for x in np.abs(rel[0]) if x)) if ds.T > 1 else 1
-    per_frame = np.median(np.diff(t, axis=1) / np.diff(fi, axis=1)) if ds.T > 1 else 5e7
-    fps = 1e9 / float(per_frame)
-    if abs(fps - round(fps)) < 0.005 * fps:  # Aria's RGB rates are whole numbers
-        fps = float(round(fps))
-    return step, fps, [int(x) // step for x in rel[0]]
-
-
 def _episodes(
-    ds: AndDataset, clips: pa.Table, step: int, fps: float, allow_unblurred: bool
+    ds: AndDataset, clips: pa.Table, tm: Timing, allow_unblurred: bool
 ) -> Iterator[Episode]:
-    """Episodes in split order (train, val, test), recordings in dataset order."""
+    """Episodes in split order (train, val, test), recordings in dataset order; each a run
+    of one phase of the recording's stored-frame step, frames one step apart."""
     order = {"train": 0, "val": 1, "test": 2}
     by_rec: dict[str, tuple[str, str, set]] = {}
     for rid, loc, split, shard in zip(
@@ -157,10 +143,13 @@ def _episodes(
     ):
         by_rec.setdefault(rid, (loc, split, set()))[2].add(shard)
     recordings = sorted(by_rec, key=lambda r: order.get(by_rec[r][1], 3))
-    gap_ns = 1.5 * step * 1e9 / fps
     for rid in recordings:
         loc, split, shards = by_rec[rid]
+        step, gap_ns = tm.steps[rid], 1.5 * tm.steps[rid] * 1e9 / tm.rates[rid]
         where, frames = _recording_frames(ds, rid, sorted(shards), allow_unblurred)
+        order = np.lexsort((frames["frame_index"], frames["frame_index"] % step))
+        frames = {k: [v[i] for i in order] if k == "jpeg" else v[order] for k, v in frames.items()}
+        where = [where[i] for i in order]
         cut = (np.diff(frames["frame_index"]) != step) | (np.diff(frames["t_ns"]) > gap_ns)
         bounds = [0, *(np.flatnonzero(cut) + 1).tolist(), len(frames["frame_index"])]
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
@@ -331,14 +320,13 @@ def export_lerobot(
     clips = ds.clips(columns=["recording_id", "location", "split", "frame_indices", "t_ns"])
     if clips.num_rows == 0:
         raise InputError("the dataset has no clips to export", ds.root)
-    step, fps, offsets = _timing(ds, clips)
-    stored_fps = fps / step
+    tm = timing(ds, clips)
     features = _features(int(ds.info["image"]["height"]), int(ds.info["image"]["width"]))
     with building(out, LEROBOT, overwrite) as tmp:
         data = _DataFiles(tmp, _hf_metadata(features))
         rows, ep_stats, numeric, index = [], [], [], 0
         splits: dict[str, list[int]] = {}
-        episodes = _episodes(ds, clips, step, fps, allow_unblurred)
+        episodes = _episodes(ds, clips, tm, allow_unblurred)
         for e, ep in enumerate(
             tqdm(episodes, desc="lerobot", unit="episode", disable=not progress)
         ):
@@ -367,7 +355,7 @@ def export_lerobot(
         (tmp / "meta" / "stats.json").write_text(
             json.dumps(_tolist(_all_stats(ep_stats, numeric)), indent=2)
         )
-        window = [round(o / stored_fps, 9) for o in offsets]
+        window = [round(o / tm.fps, 9) for o in tm.offsets]
         info = {
             "codebase_version": CODEBASE_VERSION,
             "robot_type": "project_aria",
@@ -377,7 +365,7 @@ def export_lerobot(
             "chunks_size": CHUNKS_SIZE,
             "data_files_size_in_mb": DATA_FILE_MB,
             "video_files_size_in_mb": 200,
-            "fps": stored_fps,
+            "fps": tm.fps,
             "splits": {s: f"{min(e)}:{max(e) + 1}" for s, e in splits.items()},
             "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
             "video_path": None,
@@ -386,10 +374,13 @@ def export_lerobot(
             "and": {
                 "source": source_name(ds),
                 "privacy": record,
-                "recording_fps": fps,
-                "stored_frame_step": step,
+                "recording_fps": one(tm.rates.values()),
+                "stored_frame_step": one(tm.steps.values()),
+                "recordings": {
+                    r: {"fps": tm.rates[r], "stored_frame_step": tm.steps[r]} for r in tm.steps
+                },
                 "clip": ds.info["clip"],
-                "clip_offsets": offsets,
+                "clip_offsets": tm.offsets,
                 "delta_timestamps": {
                     IMAGE_KEY: window[: ds.past],
                     "observation.state": window,
