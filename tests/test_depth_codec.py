@@ -1,6 +1,7 @@
 """The stored depth encoding: 16-bit PNG millimetres, read back by an independent decoder."""
 
 import io
+import os
 
 import numpy as np
 import pytest
@@ -38,3 +39,56 @@ def test_depth_png_refuses_other_images(tmp_path):
         decode_depth_png(buf.getvalue(), where=tmp_path / "x.png")
     with pytest.raises(InputError, match="not a PNG"):
         decode_depth_png(b"\xff\xd8\xff", where=tmp_path / "x.png")
+
+
+def _bad_filter_png() -> bytes:
+    """A 16-bit PNG whose first row has filter type 9 (libpng: "bad adaptive filter value"),
+    CRCs intact, so only the decoder notices."""
+    import struct
+    import zlib
+
+    png = encode_depth_png(np.ones((8, 8)))
+    i = png.index(b"IDAT")
+    (n,) = struct.unpack(">I", png[i - 4 : i])
+    raw = bytearray(zlib.decompress(png[i + 4 : i + 4 + n]))
+    raw[0] = 9
+    chunk = b"IDAT" + zlib.compress(bytes(raw))
+    return (
+        png[: i - 4]
+        + struct.pack(">I", len(chunk) - 4)
+        + chunk
+        + struct.pack(">I", zlib.crc32(chunk))
+        + png[i + 4 + n + 4 :]
+    )
+
+
+def test_damaged_depth_png_names_libpngs_reason_and_prints_nothing(capfd):
+    data = _bad_filter_png()
+    with pytest.raises(OSError):  # an independent decoder refuses it too
+        with Image.open(io.BytesIO(data)) as im:
+            im.load()
+    with pytest.raises(InputError) as e:
+        decode_depth_png(data, where="shards/00000.frames.parquet: rec frame 0")
+    assert str(e.value) == (
+        "shards/00000.frames.parquet: rec frame 0: depth PNG cannot be decoded "
+        "(libpng error: bad adaptive filter value)"
+    )
+    out, err = capfd.readouterr()
+    assert (out, err) == ("", "")
+
+
+def test_depth_pngs_decoded_in_threads_leave_stderr_working(capfd):
+    """Each decode captures fd 2; captures in several threads at once must not leave fd 2
+    pointing at one of their temporary files."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    bad = _bad_filter_png()
+
+    def decode(_):
+        with pytest.raises(InputError, match="bad adaptive filter value"):
+            decode_depth_png(bad)
+
+    with ThreadPoolExecutor(8) as pool:
+        list(pool.map(decode, range(400)))
+    os.write(2, b"still here\n")
+    assert capfd.readouterr().err == "still here\n"

@@ -236,7 +236,8 @@ def test_undecodable_depth_names_its_frame_without_libpng_noise(walk, tmp_path, 
     out = tmp_path / "rel"
     r = run("export", ds, "--format", "lookout-release", "--out", out, "--quiet",
             "--allow-unblurred")  # fmt: skip
-    refused(r, f"{frame}: depth PNG cannot be decoded", out)
+    reason = "libpng error: IDAT: invalid literal/lengths set"  # libpng's words, in the line
+    refused(r, f"{frame}: depth PNG cannot be decoded ({reason})", out)
     native = capfd.readouterr()
     assert "libpng" not in native.err + native.out, native.err
 

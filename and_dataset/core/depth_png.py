@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from and_dataset.core.errors import InputError
+from and_dataset.core.native_log import capture_native_stderr
 
 DEPTH_UNIT_M = 0.001  # one stored step is a millimetre
 DEPTH_MAX_CODE = 65535
@@ -44,12 +45,15 @@ def encode_depth_png(depth_m: np.ndarray) -> bytes:
 
 def decode_depth_png(data: bytes, where: Path | str | None = None) -> np.ndarray:
     """Stored PNG bytes to (H, W) float32 metres, 0 where there is no depth. Raises
-    ``InputError`` naming ``where`` unless the bytes are a one-channel 16-bit PNG."""
+    ``InputError`` naming ``where`` (and libpng's reason, kept off the terminal) unless the
+    bytes are a one-channel 16-bit PNG."""
     if data[:8] != b"\x89PNG\r\n\x1a\n":
         raise InputError("depth is not a PNG", where)
-    codes = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    with capture_native_stderr() as native:  # libpng prints its reason on fd 2
+        codes = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if codes is None:
-        raise InputError("depth PNG cannot be decoded", where)
+        reason = "; ".join(native.lines("libpng") or native.lines())[:200]
+        raise InputError("depth PNG cannot be decoded" + (f" ({reason})" if reason else ""), where)
     if codes.dtype != np.uint16 or codes.ndim != 2:
         raise InputError(
             f"depth PNG is {codes.dtype} with shape {codes.shape}, expected one 16-bit channel",

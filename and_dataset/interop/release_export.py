@@ -40,7 +40,7 @@ from and_dataset.interop.release import (
     UNBLURRED_FILE,
 )
 from and_dataset.shards.export import check_frame, check_source, privacy, source_name
-from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+from and_dataset.shards.reader import AndDataset, fixed_to_numpy, row_group_starts, shard_reads
 from and_dataset.synthetic.mps import POINT_COLUMNS, TRAJECTORY_COLUMNS
 
 SESSIONS_CSV = "sessions.csv"  # session,location,split: `import-release --manifest` reads it
@@ -67,22 +67,34 @@ GAZE_HEADER = (
 )
 
 
-def recording_frames(ds: AndDataset, rid: str, allow_unblurred: bool = False) -> dict:
+def _shard_rows(ds: AndDataset, shard, rid: str) -> pa.Table | None:
+    """The frames of ``rid`` in one frames shard (its heavy columns read only from the row
+    groups holding them), without ``recording_id`` and with a ``shard`` column; or None."""
+    pf = ds.open_parquet(shard.frames, "frames")
+    optional = ("camera_T_cpf", "depth_png", *_GAZE_COLUMNS)
+    cols = _FRAME_COLUMNS + [c for c in optional if c in set(pf.schema_arrow.names)]
+    with shard_reads(shard.frames):
+        mine = pc.equal(pf.read(columns=["recording_id"])["recording_id"], rid)
+        rows = np.flatnonzero(mine.to_numpy(zero_copy_only=False))
+        if not len(rows):
+            return None
+        groups = np.unique(np.searchsorted(row_group_starts(pf), rows, side="right") - 1)
+        t = pf.read_row_groups(groups.tolist(), columns=["recording_id", *cols])
+    t = t.filter(pc.equal(t["recording_id"], rid))
+    number = pa.array(np.full(t.num_rows, shard.number, np.int64))
+    return t.drop_columns(["recording_id"]).append_column("shard", number)
+
+
+def recording_frames(
+    ds: AndDataset, rid: str, allow_unblurred: bool = False, shards: list[int] | None = None
+) -> dict:
     """Every stored frame of recording ``rid`` once, sorted by frame index (plus the
     ``camera_T_cpf`` and, where the shards have it, ``depth_png`` columns), each JPEG
     checked against its blur record (``shards.export.check_frame``); ``where`` names each
-    frame's shard file and frame for messages."""
-    parts = []
-    for shard in ds.shards:
-        pf = ds.open_parquet(shard.frames, "frames")
-        names = set(pf.schema_arrow.names)
-        optional = ("camera_T_cpf", "depth_png", *_GAZE_COLUMNS)
-        cols = _FRAME_COLUMNS + [c for c in optional if c in names]
-        t = ds.read_table(shard.frames, "frames", ["recording_id", *cols])
-        t = t.filter(pc.equal(t["recording_id"], rid))
-        if t.num_rows:
-            number = pa.array(np.full(t.num_rows, shard.number, np.int64))
-            parts.append(t.drop_columns(["recording_id"]).append_column("shard", number))
+    frame's shard file and frame for messages. ``shards``: the numbers of the shards whose
+    clips hold the recording (the only ones holding its frames); None reads all."""
+    chosen = ds.shards if shards is None else [ds.shards_by_number[n] for n in shards]
+    parts = [t for t in (_shard_rows(ds, shard, rid) for shard in chosen) if t is not None]
     if not parts:
         raise InputError(f"recording {rid} has no stored frames", ds.root)
     names = set.intersection(*(set(p.column_names) for p in parts))
@@ -131,18 +143,22 @@ def write_gaze_csv(path: Path, t_ns, yaw, pitch, depth_m) -> int:
     return int(known.sum())
 
 
-def _recordings(ds: AndDataset) -> dict[str, tuple[str, str]]:
+def _recordings(ds: AndDataset) -> dict[str, tuple[str, str, list[int]]]:
+    """Per recording: its location, split and the shards holding its clips (and frames)."""
     clips = ds.clips(columns=["recording_id", "location", "split"])
     if clips.num_rows == 0:
         raise InputError("the dataset has no clips to export", ds.root)
-    out: dict[str, tuple[str, str]] = {}
-    for rid, loc, split in zip(
+    out: dict[str, tuple[str, str, list[int]]] = {}
+    for rid, loc, split, shard in zip(
         clips["recording_id"].to_pylist(),
         clips["location"].to_pylist(),
         clips["split"].to_pylist(),
+        clips["shard"].to_pylist(),
         strict=True,
     ):
-        out.setdefault(rid, (loc, split))
+        shards = out.setdefault(rid, (loc, split, []))[2]
+        if shard not in shards:
+            shards.append(shard)
     return out
 
 
@@ -202,10 +218,16 @@ def _depth_m(data: bytes, where: str) -> np.ndarray:
         return decode_depth_png(data, where)
 
 
-def export_session(ds: AndDataset, rid: str, folder: Path, allow_unblurred: bool = False) -> int:
+def export_session(
+    ds: AndDataset,
+    rid: str,
+    folder: Path,
+    allow_unblurred: bool = False,
+    shards: list[int] | None = None,
+) -> int:
     """One recording as a release session folder; returns the frames written. Frames
     without a blur record (``allow_unblurred``) are listed in ``UNBLURRED_FILE``."""
-    f = recording_frames(ds, rid, allow_unblurred)
+    f = recording_frames(ds, rid, allow_unblurred, shards)
     K = f["K"][0]
     if not np.allclose(f["K"], K):
         raise InputError(f"recording {rid} has frames of several cameras", ds.root)
@@ -267,8 +289,8 @@ def export_release(
         rows = [("session", "location", "split")]
         for rid in tqdm(recordings, desc="export", unit="session", disable=not progress):
             folder = tmp / _session_name(rid, ds.root)
-            frames += export_session(ds, rid, folder, allow_unblurred)
-            loc, split = recordings[rid]
+            loc, split, shards = recordings[rid]
+            frames += export_session(ds, rid, folder, allow_unblurred, shards)
             rows.append((rid, loc, split))
         write_sessions_csv(tmp / SESSIONS_CSV, rows)
         marker = {
@@ -329,7 +351,7 @@ def export_vint(
     folders = []
     with building(out, EXPORT, overwrite) as tmp:
         for rid in tqdm(recordings, desc="export", unit="recording", disable=not progress):
-            f = recording_frames(ds, rid, allow_unblurred)
+            f = recording_frames(ds, rid, allow_unblurred, recordings[rid][2])
             for k, (a, b) in enumerate(_runs(f["frame_index"], f["t_ns"])):
                 if b - a < 2:
                     continue  # a single frame is no trajectory
