@@ -147,9 +147,11 @@ def _episodes(
         loc, split, shards = by_rec[rid]
         step, gap_ns = tm.steps[rid], 1.5 * tm.steps[rid] * 1e9 / tm.rates[rid]
         where, frames = _recording_frames(ds, rid, sorted(shards), allow_unblurred)
-        order = np.lexsort((frames["frame_index"], frames["frame_index"] % step))
-        frames = {k: [v[i] for i in order] if k == "jpeg" else v[order] for k, v in frames.items()}
-        where = [where[i] for i in order]
+        by_phase = np.lexsort((frames["frame_index"], frames["frame_index"] % step))
+        frames = {
+            k: [v[i] for i in by_phase] if k == "jpeg" else v[by_phase] for k, v in frames.items()
+        }
+        where = [where[i] for i in by_phase]
         cut = (np.diff(frames["frame_index"]) != step) | (np.diff(frames["t_ns"]) > gap_ns)
         bounds = [0, *(np.flatnonzero(cut) + 1).tolist(), len(frames["frame_index"])]
         for a, b in zip(bounds[:-1], bounds[1:], strict=True):
