@@ -680,11 +680,10 @@ def _control_name() -> str:
 
 
 def test_control_and_bidi_characters_in_a_session_name_are_escaped(tmp_path):
-    s = make_session(tmp_path / "release", name=_control_name())
-    (s / "xyz_world.npy").unlink()  # the session fails: its name is in the error line
+    make_session(tmp_path / "release", name=_control_name())  # refused: its name is printed
     make_session(tmp_path / "release", name="Good_jan10")
     r = run("import-release", tmp_path / "release", "--out", tmp_path / "work", "--quiet")
-    line = one_error(r, "Evil\\nerror: forged\\u202e_jan10", "xyz_world.npy is missing")
+    line = one_error(r, "Evil\\nerror: forged\\u202e_jan10", "holds a control or invisible")
     assert "\u202e" not in r.stdout + r.stderr and "\nerror: forged" not in r.stdout + r.stderr
     assert line.startswith("error: ")
     assert "failed: Evil\\nerror: forged\\u202e_jan10" in r.stdout
