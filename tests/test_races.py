@@ -190,6 +190,35 @@ def test_segment_refuses_a_recording_rebuilt_while_it_read_it(tmp_path, monkeypa
     assert (tmp_path / "ds" / "meta" / "info.json").is_file()
 
 
+def test_segment_refuses_a_rebuild_whose_folder_has_the_old_inode(tmp_path, monkeypatch):
+    """A file system may give a rebuilt folder the inode of the one it replaced: the new
+    build's manifest (another inode) still tells them apart."""
+    from and_dataset.clips.segment import ClipConfig
+    from and_dataset.shards import writer
+    from and_dataset.shards.writer import SegmentConfig, build_dataset
+    from and_dataset.synthetic import SynthOptions, synthesize
+
+    rec = synthesize(
+        tmp_path / "rec", SynthOptions(seed=4, duration_s=3.05, image_size=96), progress=False
+    ).path
+    work = ingest_small(rec, tmp_path)
+    real = writer.read_depth_files
+    folder_inode = os.stat(work).st_ino
+
+    def rebuilt_at_the_same_inode(ing, used):
+        manifest = work / "manifest.json"
+        shutil.copy2(manifest, tmp_path / "manifest.json")  # a new build's manifest
+        os.replace(tmp_path / "manifest.json", manifest)
+        assert os.stat(work).st_ino == folder_inode
+        return real(ing, used)
+
+    monkeypatch.setattr(writer, "read_depth_files", rebuilt_at_the_same_inode)
+    cfg = SegmentConfig(clip=ClipConfig(1, 1, 0.05, 0.05), allow_unblurred=True)
+    with pytest.raises(InputError, match="was replaced while segment read it"):
+        build_dataset([work], tmp_path / "ds", cfg, progress=False)
+    assert not (tmp_path / "ds").exists()
+
+
 def test_a_folder_put_at_the_build_folders_name_is_not_deleted(tmp_path):
     out = tmp_path / "ds"
     with pytest.raises(OutputError, match="was replaced by a link or another folder"):

@@ -38,4 +38,4 @@ class SegmentedRecording:
     stats: dict
     gaze: dict | None
     depth: dict[int, bytes] | None = None  # row -> stored depth PNG (None: no depth column)
-    folder_id: tuple[int, int] | None = None  # (st_dev, st_ino) of its folder when read began
+    folder_id: tuple[int, ...] | None = None  # its folder's and manifest's ids when read began

@@ -31,7 +31,7 @@ from and_dataset.clips.segment import (
 from and_dataset.core.atomic import DATASET, building, check_output
 from and_dataset.core.checks import check_locations
 from and_dataset.core.errors import AndError, InputError
-from and_dataset.ingest.ingested import read_ingested
+from and_dataset.ingest.ingested import MANIFEST, read_ingested
 from and_dataset.shards import schema as shard_schema
 from and_dataset.shards.config import SegmentConfig, SegmentedRecording
 from and_dataset.shards.depth_frames import read_depth_files
@@ -68,12 +68,14 @@ def _segmented(path: Path, cfg: SegmentConfig) -> SegmentedRecording:
     )
 
 
-def _folder_id(path: Path) -> tuple[int, int] | None:
+def _folder_id(path: Path) -> tuple[int, ...] | None:
+    """The folder's and its manifest's identity: a rebuild writes a new manifest (a new
+    inode, a new mtime) even where a file system reuses the old folder's inode."""
     try:
-        st = os.stat(path)
+        st, manifest = os.stat(path), os.stat(Path(path) / MANIFEST)
     except OSError:
-        return None  # read_ingested names a missing folder
-    return st.st_dev, st.st_ino
+        return None  # read_ingested names a missing folder or manifest
+    return st.st_dev, st.st_ino, manifest.st_ino, manifest.st_mtime_ns
 
 
 def _check_unreplaced(recs: list[SegmentedRecording]) -> None:
