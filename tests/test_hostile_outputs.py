@@ -227,6 +227,16 @@ def test_building_leaves_another_process_partial_alone(tmp_path):
         proc.wait(timeout=60)
 
 
+def test_an_empty_partial_a_build_killed_before_its_mark_left_is_cleared(tmp_path):
+    """A SIGKILL between the build folder's mkdir and its mark leaves it empty; the rerun
+    goes on (it refused before: "not a build folder of this toolkit")."""
+    final = tmp_path / "rec"
+    (tmp_path / ".rec.partial").mkdir()
+    with building(final, INGESTED) as tmp:
+        (tmp / "manifest.json").write_text('{"format": "and-ingested"}')
+    assert (final / "manifest.json").is_file() and not (tmp_path / ".rec.partial").exists()
+
+
 def test_a_partial_not_marked_as_ours_is_not_removed(tmp_path):
     final = tmp_path / "rec"
     users = tmp_path / ".rec.partial"

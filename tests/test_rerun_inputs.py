@@ -229,12 +229,14 @@ def test_an_empty_location_is_refused_not_replaced_by_the_name(tmp_path):
     assert not (tmp_path / "w").exists()
 
 
-def test_a_location_from_the_session_name_is_checked_too(tmp_path):
+def test_a_session_name_that_would_give_a_bad_location_is_refused(tmp_path):
+    """A location comes from the session's name when no manifest gives one; a name that
+    would give one validate refuses is itself refused (names are printable)."""
     make_session(tmp_path / "r", "bad\x01_jan10")
     make_session(tmp_path / "r", "Plaza_jan10")
     code, out, err = _cli("import-release", tmp_path / "r", "--out", tmp_path / "w")
-    assert code == 1 and "location 'bad\\x01' is not a location name" in err, err
-    assert "give --location or a manifest" in err and "imported  Plaza_jan10" in out
+    assert code == 1 and "session name 'bad\\x01_jan10' holds a control" in err, err
+    assert "imported  Plaza_jan10" in out
     assert not (tmp_path / "w" / "bad\x01_jan10").exists()
 
 

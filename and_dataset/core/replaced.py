@@ -171,11 +171,16 @@ def _finish_aside(final: Path, old: Path, kind) -> None:
 
 
 def clear_partial(tmp: Path, final: Path, kind) -> None:  # kind: a core.atomic.OutputKind
-    """Remove ``tmp`` if it is a build of ours a killed run left (marked, or complete);
-    anything else at that name is refused and left alone."""
+    """Remove ``tmp`` if it is a build of ours a killed run left (marked, or complete, or
+    empty: killed between its mkdir and its mark; ``rmdir`` removes no file); anything else
+    at that name is refused and left alone."""
     if not tmp.exists() and not tmp.is_symlink():
         return
     ours = tmp.is_dir() and not tmp.is_symlink()
+    if ours:
+        with contextlib.suppress(OSError):  # not empty (or gone): the checks below decide
+            os.rmdir(tmp)
+            return
     if ours and not (tmp / PARTIAL_MARK).is_file() and not kind.owns(tmp):
         ours = False
     if not ours:
