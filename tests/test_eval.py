@@ -203,6 +203,11 @@ def test_output_folder_rules_and_errors(built, evaluated, tmp_path):
     assert 0 <= res["methods"]["gt"]["Col_dyn_avg"] <= 100
     rerun = ["--data", data, "--out", str(fresh), "--methods", "gt", "--quiet", "--overwrite"]
     assert_overwrite_keeps_users_files(lambda: run(rerun), fresh, EVAL_OUTPUT)
+    (fresh / "predictions" / "mine.parquet").write_text("the user's")  # not a method it ran
+    r = run(rerun)
+    assert r.exit_code == 1 and "holds predictions/mine.parquet, which this" in r.output
+    assert (fresh / "predictions" / "mine.parquet").read_text() == "the user's"
+    (fresh / "predictions" / "mine.parquet").unlink()
     for args, msg in (
         (["--methods", "nope"], "unknown method 'nope'"),
         (["--methods", "gt:x"], "takes no argument"),

@@ -571,8 +571,12 @@ def test_pruning_keeps_checkpoints_the_trainer_did_not_name(tmp_path):
     assert names == ["last.pt", "step_00000001_keep.pt", "step_00000004.pt", "step_00000005.pt"]
     assert mine.read_bytes() == b"the one I want"
     assert torch.load(run.last, weights_only=True)["step"] == 5
-    create(run, {"format": "x"}, "", overwrite=True)  # fit --overwrite: ours go, yours stay
-    assert sorted(p.name for p in run.checkpoints.iterdir()) == ["step_00000001_keep.pt"]
+    with pytest.raises(OutputError, match="holds checkpoints/step_00000001_keep.pt, which"):
+        create(run, {"format": "x"}, "", overwrite=True)  # fit --overwrite: refused, yours stay
+    assert mine.read_bytes() == b"the one I want"
+    mine.unlink()
+    create(run, {"format": "x"}, "", overwrite=True)
+    assert list(run.checkpoints.iterdir()) == []
 
 
 def test_an_interrupted_overwrite_is_named_then_restored(tmp_path):

@@ -13,8 +13,8 @@ import pytest
 from click.testing import CliRunner
 
 from and_cli.train import main
-from and_dataset.core.atomic import PEOPLE
 from and_dataset.core.errors import InputError, OutputError
+from and_dataset.core.kinds import PEOPLE
 from and_dataset.lookout.evaluate.people import DepthMaskPeople
 from and_dataset.lookout.evaluate.people_models import TransformersPeople, annotate_people
 from and_dataset.shards.reader import AndDataset

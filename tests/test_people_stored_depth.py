@@ -160,3 +160,19 @@ def test_people_command_without_a_depth_model(synthetic_dataset, tmp_path):
     assert meta["frames"] == len(stored_frames(synthetic_dataset))
     assert not list(out.rglob("*.depth.npy"))
     assert len(list(out.rglob("*.mask.png"))) == meta["frames"]
+    # your own depth beside the masks it wrote is not its to replace: --overwrite refuses
+    rid = next(iter(meta["recordings"]))
+    mine = out / rid / "000000.depth.npy"
+    np.save(mine, np.ones((48, 48), np.float32))
+    again = CliRunner().invoke(main, [*args, "--allow-unblurred", "--overwrite", "--quiet"])
+    assert again.exit_code == 1, again.output
+    assert f"holds {rid}/000000.depth.npy, which this toolkit did not write" in again.output
+    assert np.load(mine).sum() == 48 * 48
+    (out / rid / "000000.depth.npy").rename(out / "elsewhere.npy")
+    (out / "other").mkdir()  # a recording it did not annotate
+    (out / rid / "000000.mask.png").rename(out / "other" / "000000.mask.png")
+    again = CliRunner().invoke(main, [*args, "--allow-unblurred", "--overwrite", "--quiet"])
+    assert "holds elsewhere.npy, which" in again.output
+    (out / "elsewhere.npy").unlink()
+    again = CliRunner().invoke(main, [*args, "--allow-unblurred", "--overwrite", "--quiet"])
+    assert again.exit_code == 1 and "holds other/000000.mask.png, which" in again.output

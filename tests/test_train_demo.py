@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from and_cli.train import main
 from and_dataset.core.atomic import foreign_file
 from and_dataset.lookout.evaluate.report import EVAL_OUTPUT
-from and_dataset.lookout.train.demo import EVALUATION, PICTURES, TRAIN_DEMO
+from and_dataset.lookout.train.demo import LISTED, TRAIN_DEMO
 from and_dataset.lookout.train.runs import read_metrics
 from and_dataset.shards.reader import AndDataset
 from and_dataset.viz.predictions import VIZ
@@ -61,7 +61,7 @@ def test_train_demo_runs_the_whole_loop(tmp_path):
 
 
 def test_the_demos_lists_are_the_commands_own():
-    assert EVALUATION == EVAL_OUTPUT.files and PICTURES == VIZ.files
+    assert LISTED == {"eval": EVAL_OUTPUT, "pictures": VIZ}
 
 
 # The learned rows move with the CPU's float kernels: LookOut's row differed by 0.02 in

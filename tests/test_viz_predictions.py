@@ -137,6 +137,12 @@ def test_viz_cli_pictures_grid_and_video(train_dataset, tmp_path):
     assert json.loads((out / "viz.json").read_text())["method"] == "lin_ext"
     rerun = by_name + ["--method", "lin_ext", "--clips", "1", "--video", "none"]
     assert_overwrite_keeps_users_files(lambda: CliRunner().invoke(main, rerun), out, VIZ)
+    for mine in ("bev/mine.png", "frame/mine.png", "mine.mp4"):  # the names viz gives, not its own
+        (out / mine).write_text("the user's")
+        r = CliRunner().invoke(main, rerun)
+        assert r.exit_code == 1 and f"holds {mine}, which this toolkit did not" in r.output
+        assert (out / mine).read_text() == "the user's"
+        (out / mine).unlink()
 
 
 def test_viz_cli_computes_a_method_without_video(train_dataset, tmp_path):

@@ -179,12 +179,6 @@ BLURRED_IMAGES = OutputKind(
     # its marker and the blurred images
     files=(".and-blur.json", *(f"*{e}" for x in IMAGE_EXTENSIONS for e in (x, x.upper()))),
 )
-PEOPLE = OutputKind(
-    "a people annotation",
-    json_field("people.json", "format", "and-people"),
-    # <recording_id>/<frame_index:06d>.mask.png (and .depth.npy)
-    files=("people.json", "*/<n>.mask.png", "*/<n>.depth.npy"),
-)
 
 
 def _resolved(path: Path) -> Path:
@@ -248,7 +242,9 @@ def check_output(
     restore_aside(out, kind)
     if not out.exists() and not out.is_symlink():
         return
-    if not out.is_dir() or out.is_symlink():
+    if out.is_symlink():
+        raise OutputError(f"is a symlink; not followed: choose another {option}", out)
+    if not out.is_dir():
         raise OutputError(f"exists and is not a folder; choose another {option}", out)
     if _is_empty_dir(out):
         return

@@ -18,13 +18,13 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from and_dataset.core.atomic import PEOPLE, building, check_output
+from and_dataset.core.atomic import building, check_output
 from and_dataset.core.errors import InputError
 from and_dataset.core.jpeg import decode_rgb
+from and_dataset.core.kinds import PEOPLE, PEOPLE_FORMAT
 from and_dataset.lookout.evaluate.people_model_files import load_weights, preprocessor_settings
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
-PEOPLE_FORMAT = "and-people"  # people.json's "format" (atomic.PEOPLE recognises it)
 DEPTH_TYPES = ("depth_anything", "depth_pro")
 SEG_TYPES = ("mask2former",)
 
@@ -309,6 +309,7 @@ def annotate_people(
             if models.depth is not None
             else "<recording_id>/<frame_index:06d>.mask.png; depth: the dataset's frames.depth_png",
             "models": model_info or {},
+            "depth_files": models.depth is not None,  # the .depth.npy files (core.kinds.PEOPLE)
             "recordings": counts,
             "frames": sum(c["frames"] for c in counts.values()),
         }

@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import re
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +14,7 @@ import pyarrow.parquet as pq
 
 from and_dataset.core.atomic import building, check_output
 from and_dataset.core.errors import OutputError
-from and_dataset.core.kinds import EVAL_KIND, EVAL_OUTPUT
+from and_dataset.core.kinds import EVAL_KIND, EVAL_OUTPUT, method_file
 from and_dataset.core.version import __version__
 from and_dataset.geometry.rotations import poses_to_9d
 from and_dataset.lookout.evaluate.evaluation import EvalResult
@@ -169,9 +168,7 @@ def _clean(value):
     return value
 
 
-def file_name(name: str) -> str:
-    """A method name as a file name (``run:runs/a`` -> ``run_runs_a``)."""
-    return re.sub(r"[^A-Za-z0-9_.-]", "_", name)
+file_name = method_file  # a method name as a file name (``run:runs/a`` -> ``run_runs_a``)
 
 
 is_eval_output = EVAL_OUTPUT.owns

@@ -31,7 +31,6 @@ from and_dataset.core.atomic import (
     FEATURE_CACHE_FORMAT,
     INGESTED,
     PARTIAL_MARK,
-    PEOPLE,
     SYNTHETIC,
     WORK_MARKER,
     OutputKind,
@@ -40,7 +39,7 @@ from and_dataset.core.atomic import (
     refuse_special,
 )
 from and_dataset.core.errors import InputError, OutputError
-from and_dataset.core.kinds import EVAL_OUTPUT, VIZ
+from and_dataset.core.kinds import EVAL_OUTPUT, PEOPLE, VIZ
 from and_dataset.core.locks import hold
 from and_dataset.core.own_files import is_own
 from and_dataset.core.untrusted import check_regular, contained, load_npy, read_regular
@@ -126,6 +125,8 @@ def check_parent(parent: Path, dataset: Path | str, feature_id: str) -> bool:
     inside the ``.<name>.partial`` folder of a build. True for a folder of the user's (lock
     it: another command may be about to write an output there)."""
     refuse_special(parent)
+    if Path(parent).is_symlink():  # written through, its lock would be another's
+        raise OutputError("is a symlink; not followed: choose another --out", parent)
     path = Path(os.path.realpath(Path(parent).expanduser()))
     if path == Path(os.path.realpath(dataset)) / "features":
         return False  # the default place

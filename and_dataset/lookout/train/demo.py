@@ -38,23 +38,34 @@ from and_dataset.lookout.train.pipeline import (
     run_cli,
 )
 
-# the files of and-train evaluate and of and-train viz (core.kinds)
-EVALUATION, PICTURES = EVAL_OUTPUT.files, VIZ.files
+STAGES = (
+    "train_demo.json",
+    *(f"data/recordings/*/{p}" for p in SYNTHETIC.files),
+    f"data/work/{WORK_MARKER}",
+    *(f"data/work/*/{p}" for p in INGESTED.files),
+    *(f"data/dataset/{p}" for p in DATASET.files),
+    *(f"features/*/{p}" for p in FEATURE_CACHE.files),
+    *(f"runs/*/{p}" for p in runs.FILES),
+)
+# the evaluation's and the pictures' own files, as their markers list them (core.kinds)
+LISTED = {"eval": EVAL_OUTPUT, "pictures": VIZ}
+
+
+def _demo_files(folder: Path) -> tuple[str, ...] | None:
+    out = list(STAGES)
+    for sub, kind in LISTED.items():
+        if (Path(folder) / sub).exists():
+            listed = kind.files(Path(folder) / sub)
+            if listed is None:
+                return None
+            out += [f"{sub}/{p}" for p in listed]
+    return tuple(out)
+
+
 TRAIN_DEMO = OutputKind(
     "an and-train demo output",
     json_field("train_demo.json", "format", "and-train-demo"),
-    # its marker and the stages' own outputs inside it
-    files=(
-        "train_demo.json",
-        *(f"data/recordings/*/{p}" for p in SYNTHETIC.files),
-        f"data/work/{WORK_MARKER}",
-        *(f"data/work/*/{p}" for p in INGESTED.files),
-        *(f"data/dataset/{p}" for p in DATASET.files),
-        *(f"features/*/{p}" for p in FEATURE_CACHE.files),
-        *(f"runs/*/{p}" for p in runs.FILES),
-        *(f"eval/{p}" for p in EVALUATION),
-        *(f"pictures/{p}" for p in PICTURES),
-    ),
+    _demo_files,  # its marker and the stages' own outputs inside it
 )
 # The rgb backbone (frozen, parameter-free) with its features cached once: steps take tens
 # of milliseconds on a CPU, so a few hundred fit in a minute.

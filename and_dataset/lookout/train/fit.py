@@ -265,8 +265,8 @@ def fit(
         dist.barrier()
     tb = runs.tensorboard(run, say) if world.main else None  # refused before a file changes
     metrics = runs.Metrics(run.metrics)
-    if resume and world.main:
-        metrics.truncate_after(step)
+    if resume and world.main and not metrics.truncate_after(step):
+        say(f"{run.metrics}: was missing; made anew, without the rows up to step {step}")
     net = model
     if world.size > 1:
         ids = [device.index] if device.type == "cuda" else None

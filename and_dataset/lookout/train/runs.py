@@ -12,33 +12,34 @@ Nothing in the folder that ``and-train`` did not write is ever removed.
 
 from __future__ import annotations
 
-import contextlib
-import csv
 import errno
-import io
 import json
 import os
 import pickle
 import random
 import re
-import shutil
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from and_dataset.core.atomic import OutputKind, foreign_file
 from and_dataset.core.errors import InputError, OutputError
-from and_dataset.core.safe_files import (
-    link_atomic,
-    new_file,
-    open_append,
-    refuse_link,
-    write_atomic,
-)
+from and_dataset.core.own_files import is_own
+from and_dataset.core.safe_files import link_atomic, new_file, refuse_link, write_atomic
 from and_dataset.core.untrusted import check_regular, read_regular
-from and_dataset.lookout.train.curves import RunFileError, draw_curves, writing
+from and_dataset.lookout.train.curves import RunFileError
 from and_dataset.lookout.train.curves import tb_write as tb_write  # the run folder's API
 from and_dataset.lookout.train.curves import tensorboard as tensorboard
+from and_dataset.lookout.train.metrics_csv import (
+    HEADER,
+    METRICS,
+    Metrics,
+    check_metrics,
+    read_metrics,
+)
+
+__all__ = ["METRICS", "Metrics", "read_metrics"]  # the run folder's API, kept in metrics_csv
 
 MARKER = "run.json"
 OURS = (MARKER, "config.toml", "metrics.csv", "curves.png", "tensorboard", "checkpoints")
@@ -48,11 +49,13 @@ FILES = (
     "config.toml",
     "metrics.csv",
     "curves.png",
-    "tensorboard/*",
+    "tensorboard/events.out.tfevents.*",
     "checkpoints/step_<n>.pt",
     "checkpoints/last.pt",
 )
-METRICS = ("step", "split", "loss", "trans", "rot", "lr", "grad_norm", "steps_per_s", "clips")
+# the folders of a run whose every file is fit's own: a replaced run's files there go
+STEP_FILE = "step_" + "[0-9]" * 8 + ".pt"  # the names save_checkpoint gives
+REPLACED = {"tensorboard": ("events.out.tfevents.*",), "checkpoints": (STEP_FILE, "last.pt")}
 
 
 class RunFolder:
@@ -86,6 +89,8 @@ def check_folder(path: Path | str, resume: bool, overwrite: bool) -> RunFolder:
     run = RunFolder(path)
     if resume and overwrite:
         raise OutputError("--resume and --overwrite exclude each other", run.path)
+    if run.path.is_symlink():  # its lock would be another's than the real folder's
+        raise OutputError("is a symlink; not followed: choose another --out", run.path)
     if run.path.exists() and not run.path.is_dir():
         raise OutputError("exists and is not a folder; choose another --out", run.path)
     non_empty = run.path.is_dir() and any(run.path.iterdir())
@@ -106,6 +111,8 @@ def check_folder(path: Path | str, resume: bool, overwrite: bool) -> RunFolder:
                 "checkpoints/last.pt); start it again without --resume (its files are replaced)",
                 run.path,
             )
+        if run.metrics.exists() or run.metrics.is_symlink():
+            check_metrics(run.metrics)  # a missing one is made anew
     elif non_empty and not run.is_run():
         raise OutputError(
             "exists and is not a run folder of and-train fit (no run.json); nothing was "
@@ -118,6 +125,8 @@ def check_folder(path: Path | str, resume: bool, overwrite: bool) -> RunFolder:
             "replace it",
             run.path,
         )
+    elif non_empty:  # replaced: with --overwrite, or a run stopped before its checkpoint
+        refuse_foreign(run)
     return run
 
 
@@ -127,30 +136,48 @@ def is_unstarted(run: RunFolder) -> bool:
     return run.is_run() and not run.last.is_file()
 
 
+def refuse_foreign(run: RunFolder) -> None:
+    """Refuse to replace a run whose ``tensorboard/`` or ``checkpoints/`` holds a file fit
+    never writes there, or with a folder at one of fit's file names (touches nothing)."""
+    for name in OURS:
+        p = run.path / name
+        if p.is_symlink() or not p.is_dir():
+            continue  # a link is unlinked, never followed
+        own = REPLACED.get(name)
+        foreign = "" if own is None else foreign_file(p, OutputKind(name, bool, own))
+        if foreign is not None:
+            where = f"{name}/{foreign}" if foreign else f"a folder {name}"
+            raise OutputError(
+                f"holds {where}, which this toolkit did not write; nothing was replaced: move "
+                "it out of the folder or choose another --out",
+                run.path,
+            )
+
+
 def create(run: RunFolder, info: dict, config_toml: str, overwrite: bool) -> None:
     """Make the folder (replacing only and-train's own files when ``overwrite``)."""
     try:
         if overwrite or is_unstarted(run):
+            refuse_foreign(run)  # again: nothing of yours appeared meanwhile
             for name in OURS:
                 p = run.path / name
-                if name == "checkpoints" and p.is_dir() and not p.is_symlink():
-                    _remove_checkpoints(p)  # a file of yours in there stays
-                elif p.is_dir() and not p.is_symlink():
-                    shutil.rmtree(p)
-                elif p.exists() or p.is_symlink():
+                if name in REPLACED and p.is_dir() and not p.is_symlink():
+                    _remove_own(p, REPLACED[name])  # only fit's files are in there
+                elif p.is_symlink() or p.is_file():
                     p.unlink()
         run.checkpoints.mkdir(parents=True, exist_ok=True)
         _atomic_write(run.config, config_toml.encode())
         _atomic_write(run.path / MARKER, (json.dumps(info, indent=2) + "\n").encode())
-        _atomic_write(run.metrics, (",".join(METRICS) + "\n").encode())
+        _atomic_write(run.metrics, HEADER.encode())
     except OSError as exc:
         raise OutputError(f"cannot write the run folder ({exc.strerror})", run.path) from exc
 
 
-def _remove_checkpoints(folder: Path) -> None:
-    """The checkpoints ``save_checkpoint`` names (and ``last.pt``), nothing else."""
+def _remove_own(folder: Path, patterns: tuple[str, ...]) -> None:
+    """The regular files of ``folder`` named by ``patterns`` (and their temporaries)."""
     for p in folder.iterdir():
-        if (CHECKPOINT.fullmatch(p.name) or p.name == "last.pt") and not p.is_dir():
+        name = p.name[1:-4] if p.name.startswith(".") and p.name.endswith(".tmp") else p.name
+        if any(is_own(name, g) for g in patterns) and p.is_file() and not p.is_symlink():
             p.unlink()
 
 
@@ -233,69 +260,6 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict:
         why = str(exc).splitlines()[0][:160] if str(exc) else ""
         why = why or ("empty or cut short" if isinstance(exc, EOFError) else type(exc).__name__)
         raise InputError(f"unreadable checkpoint ({why})", path) from exc
-
-
-class Metrics:
-    """Append-only CSV of ``METRICS`` columns (rank 0)."""
-
-    def __init__(self, path: Path):
-        self.path = path
-
-    def write(self, row: dict) -> None:
-        """Append a row and redraw ``curves.png``; ``RunFileError`` when either cannot be
-        written (a full disk), with no part of the row left in the file."""
-        buf = io.StringIO()
-        csv.DictWriter(buf, METRICS, lineterminator="\n").writerow(
-            {k: _fmt(row.get(k, "")) for k in METRICS}
-        )
-        with writing(self.path, "the run's metrics"), open_append(self.path) as fh:
-            _append_whole(fh.fileno(), buf.getvalue().encode())
-        curves = self.path.with_name("curves.png")
-        with writing(curves, "the run's curves"):
-            rows = {split: read_metrics(self.path, split) for split in ("train", "val")}
-            draw_curves(rows, curves)
-
-    def truncate_after(self, step: int) -> None:
-        """Drop rows past ``step`` (logged after the checkpoint a run resumes from)."""
-        with writing(self.path, "the run's metrics"):
-            with self.path.open(newline="") as fh:
-                rows = [r for r in csv.DictReader(fh) if int(r["step"]) <= step]
-            buf = io.StringIO()
-            w = csv.DictWriter(buf, METRICS, lineterminator="\n")
-            w.writeheader()
-            w.writerows(rows)
-            _atomic_write(self.path, buf.getvalue().encode())
-
-
-def _append_whole(fd: int, data: bytes) -> None:
-    """``data`` at the end of the file, or the file as it was (a write cut short by a full
-    disk is taken back: a resumed run appends after whole rows)."""
-    end = os.lseek(fd, 0, os.SEEK_END)
-    try:
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view) :]
-    except OSError:
-        with contextlib.suppress(OSError):
-            os.ftruncate(fd, end)
-        raise
-
-
-def _fmt(v) -> str:
-    return f"{v:.9g}" if isinstance(v, float) else str(v)
-
-
-def read_metrics(path: Path | str, split: str = "train") -> list[dict]:
-    """The rows of one split, numbers as floats (step as int)."""
-    with Path(path).open(newline="") as fh:
-        rows = [r for r in csv.DictReader(fh) if r["split"] == split]
-    return [
-        {
-            k: (int(v) if k == "step" else float(v) if v not in ("", split) else v)
-            for k, v in r.items()
-        }
-        for r in rows
-    ]
 
 
 def rng_state(device: torch.device) -> dict:
