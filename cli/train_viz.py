@@ -76,7 +76,8 @@ def viz(
     scene = Scene.open(data, split, allow_unblurred)
     examples = None
     if predictions is not None:
-        preds, name = read_predictions(predictions), method or predictions.stem
+        preds = read_predictions(predictions, scene.evalset.ds)  # of this dataset's recordings
+        name = method or predictions.stem
     else:
         examples = pick_clips(scene.evalset, dict.fromkeys(scene.evalset.clip_id), clips)
         rows = rows_needed(scene.evalset, clips, None if video == "none" else video)

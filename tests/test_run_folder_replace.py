@@ -86,6 +86,13 @@ def test_fit_and_cache_features_refuse_a_symlink_out(train_dataset, tmp_path):
     r = train("cache-features", train_dataset, "--out", tmp_path / "link", "--quiet", *cnn)
     one_error(r, "link: is a symlink; not followed: choose another --out")
     assert list(real.iterdir()) == []
+    for command in (
+        ["eval", train_dataset, "--split", "val", "--methods", "const_vel"],
+        ["viz", train_dataset, "--split", "val", "--method", "const_vel", "--allow-unblurred"],
+    ):
+        r = train(*command, "--out", tmp_path / "link", "--quiet")
+        one_error(r, "link: is a symlink; not followed: choose another --out")
+    assert list(real.iterdir()) == []
 
 
 @pytest.mark.parametrize(

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+import shutil
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -79,3 +81,30 @@ def test_a_folder_that_is_not_a_run_is_refused(train_dataset, tmp_path):
         r = _eval(train_dataset, tmp_path / "ev", f"run:{target}")
         assert r.exit_code == 1 and message in r.output, r.output
         assert "Traceback" not in r.output and not (tmp_path / "ev").exists()
+
+
+def test_a_config_edited_after_training_is_refused_by_eval_and_predict(
+    train_dataset, trained, tmp_path
+):
+    """The weights fit the grid they were trained with: a config.toml changed since (here
+    a shifted grid, which still builds a model the weights load into) is named, as by
+    ``fit --resume``, and nothing is evaluated or written."""
+    edited = tmp_path / "edited"
+    shutil.copytree(trained, edited)
+    toml = (edited / "config.toml").read_text()
+    assert "grid_min_m = [" in toml
+    shifted = re.sub(r"grid_min_m = \[[^,]+,", "grid_min_m = [-1.0,", toml)
+    assert shifted != toml
+    (edited / "config.toml").write_text(shifted)
+    said = f"{edited / 'config.toml'}: was changed since the run started"
+    recording, csv = train_dataset.parent / "work1" / "synth_seed1", tmp_path / "p.csv"
+    for r in (
+        _eval(train_dataset, tmp_path / "ev", f"run:{edited}"),
+        _eval(train_dataset, tmp_path / "ev", f"run:{edited / 'checkpoints' / 'last.pt'}"),
+        CliRunner().invoke(main, ["predict", str(edited), str(recording), "--out", str(csv)]),
+    ):
+        assert r.exit_code == 1 and said in r.output, r.output
+        assert "Traceback" not in r.output
+    assert not (tmp_path / "ev").exists() and not csv.exists()
+    (edited / "config.toml").write_text(toml)  # restored: used again
+    assert _eval(train_dataset, tmp_path / "ev", f"run:{edited}").exit_code == 0

@@ -29,14 +29,16 @@ from and_dataset.geometry.se3 import inverse, transform_points
 from and_dataset.interop.rerun_view import read_predictions_file
 from and_dataset.loader.samples import ClipIndex
 from and_dataset.lookout.evaluate.evaluation import EvalSet, make_predictor
+from and_dataset.lookout.evaluate.same_data import check_made_from
 from and_dataset.shards.reader import locate_row, read_row_group, row_group_starts
 from and_dataset.viz import trajectories as tr
 from and_dataset.viz.pictures import fit_view, height_map, write_png
 
 
-def read_predictions(path: Path | str) -> dict[str, np.ndarray]:
+def read_predictions(path: Path | str, ds=None) -> dict[str, np.ndarray]:
     """clip_id -> predicted future poses (T2, 4, 4), canonical, from an eval parquet (its
-    and.T2 in range, every pose finite)."""
+    and.T2 in range, every pose finite), refused when made from other recordings than
+    ``ds``'s of the same names (an ``AndDataset``; None: unchecked)."""
     path = Path(path)
     try:
         schema = pq.read_schema(path)
@@ -45,6 +47,13 @@ def read_predictions(path: Path | str) -> dict[str, np.ndarray]:
     meta = {k.decode(errors="replace"): v for k, v in (schema.metadata or {}).items()}
     if meta.get("and.kind") != EVAL_KIND.encode() or "poses" not in schema.names:
         raise InputError("not a predictions file of and-train eval", path)
+    if ds is not None and "and.recordings" in meta:
+        try:
+            made_from = json.loads(meta["and.recordings"])
+        except ValueError as exc:
+            raise InputError(f"not a predictions file of and-train eval ({exc})", path) from exc
+        on = meta.get("and.dataset", b"another dataset").decode(errors="replace")
+        check_made_from(made_from, on, ds, path, "its predictions")
     return read_predictions_file(path)
 
 

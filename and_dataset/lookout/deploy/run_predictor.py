@@ -14,6 +14,8 @@ from pathlib import Path
 import torch
 
 from and_dataset.core.errors import AndError, InputError
+from and_dataset.core.provenance import sha256_bytes
+from and_dataset.core.untrusted import read_regular
 from and_dataset.lookout.train import runs
 
 
@@ -55,6 +57,13 @@ def run_config(path: Path | str):
 def _config_of(run: runs.RunFolder):
     from and_dataset.lookout.train.config import load
 
+    expected = run.info().get("config_sha256")  # runs started before it was kept: none
+    if expected is not None and sha256_bytes(read_regular(run.config, 2**20)) != expected:
+        raise InputError(
+            "was changed since the run started; its weights were trained with the "
+            "configuration it had (restore it, or train a new run)",
+            run.config,
+        )
     try:
         return load(run.config)
     except AndError as exc:

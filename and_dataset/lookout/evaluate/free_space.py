@@ -61,7 +61,8 @@ class PastViews:
     (none where the dataset stores no depth: ``has_depth`` False)."""
 
     def __init__(self, ds):
-        from and_dataset.lookout.evaluate.people import StoredDepth, frame_cameras
+        from and_dataset.lookout.evaluate.people import frame_cameras
+        from and_dataset.lookout.evaluate.stored_depth import StoredDepth
 
         self.depth = StoredDepth(ds)
         self.has_depth = self.depth.frames > 0

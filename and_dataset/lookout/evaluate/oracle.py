@@ -19,6 +19,7 @@ import numpy as np
 from and_dataset.core.errors import AndError, InputError
 from and_dataset.geometry.se3 import inverse
 from and_dataset.lookout.evaluate.metrics import rot_errors
+from and_dataset.lookout.evaluate.same_data import SyntheticCheck
 
 DEFAULT_SAMPLES = 16
 MAX_SAMPLES = 1024  # re-walks per clip (64 x the default: hours on a synthetic benchmark)
@@ -46,11 +47,13 @@ class OraclePredictor:
     name: str = "oracle"
     uses_goal: bool = False
     info: dict = field(default_factory=dict)
+    dataset: object = None  # the AndDataset whose recordings these are (None: unchecked)
 
     def __post_init__(self):
         if not 1 <= self.samples <= MAX_SAMPLES:
             raise AndError(f"the oracle takes 1..{MAX_SAMPLES} samples, got {self.samples}")
         self._walks: dict[str, object] = {}
+        self._same = None if self.dataset is None else SyntheticCheck(self.dataset)
 
     def _walk(self, recording_id: str):
         from and_dataset.synthetic.resimulate import Resimulator, read_options
@@ -66,6 +69,8 @@ class OraclePredictor:
                     f"synthetic recordings only: {recording_id}/ground_truth/scene.json)",
                     self.root,
                 )
+            if self._same is not None:  # never another walk of the same name
+                self._same.check(folder, recording_id)
             self._walks[recording_id] = Resimulator.from_options(read_options(folder))
         return self._walks[recording_id]
 
@@ -101,4 +106,5 @@ def make_oracle(evalset, arg: str | None, options: dict) -> OraclePredictor:
             "--people synthetic:RECORDINGS_DIR"
         )
     samples = int(options.get("oracle_samples", DEFAULT_SAMPLES))
-    return OraclePredictor(Path(root), samples=samples, seed=int(options.get("oracle_seed", 0)))
+    seed = int(options.get("oracle_seed", 0))
+    return OraclePredictor(Path(root), samples=samples, seed=seed, dataset=evalset.ds)

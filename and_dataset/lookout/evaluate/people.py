@@ -24,18 +24,13 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from and_dataset.core.depth_png import DEPTH_SHARD_COLUMN, decode_depth_png
 from and_dataset.core.errors import AndError, InputError
 from and_dataset.core.untrusted import NUMERIC_KINDS, png_size, read_regular
 from and_dataset.geometry.camera import Pinhole
+from and_dataset.lookout.evaluate.same_data import SyntheticCheck, check_people_json
+from and_dataset.lookout.evaluate.stored_depth import StoredDepth
 from and_dataset.shards.depth_frames import resize_depth
-from and_dataset.shards.reader import (
-    AndDataset,
-    fixed_to_numpy,
-    locate_row,
-    read_row_group,
-    row_group_starts,
-)
+from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 
 class PeopleProvider(Protocol):
@@ -108,14 +103,17 @@ class SyntheticPeople:
 
     name = "synthetic"
 
-    def __init__(self, root: Path | str, spacing_m: float = 0.02):
+    def __init__(self, root: Path | str, spacing_m: float = 0.02, dataset=None):
         self.root, self.spacing = Path(root), float(spacing_m)
+        self.same = None if dataset is None else SyntheticCheck(dataset)  # refuses another walk
         self._scenes: dict[str, tuple] = {}
         self._templates: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
     def _folder(self, recording_id: str) -> Path:
         for folder in (self.root / recording_id, self.root):
             if folder.name == recording_id and (folder / "ground_truth" / "scene.json").is_file():
+                if self.same is not None:
+                    self.same.check(folder, recording_id)
                 return folder
         raise InputError(
             f"no synthetic recording {recording_id!r} here (wanted "
@@ -217,6 +215,7 @@ class DepthMaskPeople:
         self.folder, self.ds, self.stride = Path(folder), dataset, max(1, int(stride))
         if not self.folder.is_dir():
             raise InputError("people folder does not exist", self.folder)
+        check_people_json(self.folder, dataset)  # made from this dataset's recordings
         self._cameras: dict[tuple[str, int], tuple[Pinhole, np.ndarray]] | None = None
         self.stored_depth = StoredDepth(dataset)
 
@@ -328,55 +327,6 @@ def _png_mask(path: Path, frame: Pinhole) -> np.ndarray:
     return mask
 
 
-class StoredDepth:
-    """The depth maps a dataset stores (``frames.depth_png``), read frame by frame: one
-    row group of one shard is kept decoded-on-demand at a time."""
-
-    def __init__(self, ds: AndDataset):
-        self.ds = ds
-        self._where: dict[tuple[str, int], tuple[int, int]] | None = None
-        self._group: tuple[tuple[int, int], list] | None = None
-        self._starts: dict[int, np.ndarray] = {}  # shard -> first row of each row group
-
-    @property
-    def frames(self) -> int:
-        """Frames with stored depth (meta/info.json ``depth.frames``; 0: none)."""
-        return int((self.ds.info.get("depth") or {}).get("frames", 0))
-
-    def _index(self) -> dict[tuple[str, int], tuple[int, int]]:
-        if self._where is None:
-            self._where = {}
-            for shard in self.ds.shards if self.frames else ():
-                pf = self.ds.open_parquet(shard.frames, "frames")
-                if DEPTH_SHARD_COLUMN not in pf.schema_arrow.names:
-                    continue
-                cols = ["recording_id", "frame_index", DEPTH_SHARD_COLUMN]
-                t = self.ds.read_table(shard.frames, "frames", cols)
-                has = t[DEPTH_SHARD_COLUMN].is_valid().to_numpy(zero_copy_only=False)
-                rids, fis = t["recording_id"].to_pylist(), t["frame_index"].to_pylist()
-                for row in np.flatnonzero(has).tolist():
-                    self._where.setdefault((rids[row], int(fis[row])), (shard.number, row))
-        return self._where
-
-    def has(self, recording_id: str, frame_index: int) -> bool:
-        return (recording_id, int(frame_index)) in self._index()
-
-    def read(self, recording_id: str, frame_index: int) -> np.ndarray:
-        """(H, W) float32 metres of one stored frame (0 = no depth)."""
-        number, row = self._index()[(recording_id, int(frame_index))]
-        path = self.ds.shards_by_number[number].frames
-        pf = self.ds.open_parquet(path, "frames")
-        if number not in self._starts:  # groups of any sizes, from the file's metadata
-            self._starts[number] = row_group_starts(pf)
-        g, inside = locate_row(self._starts[number], row, path)
-        key = (number, g)
-        if self._group is None or self._group[0] != key:
-            col = read_row_group(pf, g, [DEPTH_SHARD_COLUMN], path)[DEPTH_SHARD_COLUMN]
-            self._group = (key, col.to_pylist())
-        blob = self._group[1][inside]
-        return decode_depth_png(blob, f"{path}: {recording_id} frame {frame_index}")
-
-
 def people_provider(spec: str | None, evalset) -> PeopleProvider | None:
     """The provider of a ``--people`` value, ``synthetic:PATH`` or ``depth-mask:PATH`` (None:
     no Col_dyn); ``evalset`` (an ``EvalSet``) gives the dataset a depth-mask reads with."""
@@ -386,7 +336,7 @@ def people_provider(spec: str | None, evalset) -> PeopleProvider | None:
     if not path:
         raise AndError(f"--people {spec!r}: expected synthetic:PATH or depth-mask:PATH")
     if kind == "synthetic":
-        return SyntheticPeople(Path(path))
+        return SyntheticPeople(Path(path), dataset=evalset.ds)
     if kind == "depth-mask":
         return DepthMaskPeople(Path(path), evalset.ds)
     raise AndError(f"--people {spec!r}: unknown provider {kind!r} (synthetic, depth-mask)")

@@ -23,6 +23,7 @@ from and_dataset.core.errors import InputError
 from and_dataset.core.jpeg import decode_rgb
 from and_dataset.core.kinds import PEOPLE, PEOPLE_FORMAT
 from and_dataset.lookout.evaluate.people_model_files import load_weights, preprocessor_settings
+from and_dataset.lookout.evaluate.same_data import recording_hashes
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 DEPTH_TYPES = ("depth_anything", "depth_pro")
@@ -311,6 +312,7 @@ def annotate_people(
             "models": model_info or {},
             "depth_files": models.depth is not None,  # the .depth.npy files (core.kinds.PEOPLE)
             "recordings": counts,
+            "ingest_sha256": recording_hashes(ds, counts),  # which recordings these are
             "frames": sum(c["frames"] for c in counts.values()),
         }
         (tmp / "people.json").write_text(json.dumps(meta, indent=2) + "\n")  # written last

@@ -18,6 +18,7 @@ from and_dataset.core.kinds import EVAL_KIND, EVAL_OUTPUT, method_file
 from and_dataset.core.version import __version__
 from and_dataset.geometry.rotations import poses_to_9d
 from and_dataset.lookout.evaluate.evaluation import EvalResult
+from and_dataset.lookout.evaluate.same_data import recording_hashes
 
 KIND = EVAL_KIND
 DISPLAY = {
@@ -124,6 +125,7 @@ def results_json(result: EvalResult) -> dict:
         "kind": KIND,
         "toolkit_version": __version__,
         "dataset": result.dataset,
+        "recordings": made_from(result),  # each recording's ingest_sha256: which data it was
         "split": result.split,
         "order": result.order,
         "uses_goal": result.uses_goal,
@@ -131,6 +133,11 @@ def results_json(result: EvalResult) -> dict:
         "methods": methods,
         "per_location": result.per_location,
     }
+
+
+def made_from(result: EvalResult) -> dict[str, str]:
+    """The ``ingest_sha256`` of each recording the evaluation's clips come from."""
+    return recording_hashes(result.evalset.ds, sorted(set(result.evalset.recording_id)))
 
 
 def predictions_table(result: EvalResult, name: str) -> pa.Table:
@@ -153,7 +160,13 @@ def predictions_table(result: EvalResult, name: str) -> pa.Table:
             "static_m": fixed(result.static_m[name], T2),
             "dynamic_m": fixed(dyn, T2),
         },
-        metadata={"and.kind": KIND, "and.T2": str(T2), "and.frame": "canonical"},
+        metadata={
+            "and.kind": KIND,
+            "and.T2": str(T2),
+            "and.frame": "canonical",
+            "and.dataset": str(result.dataset),
+            "and.recordings": json.dumps(made_from(result)),  # their ingest_sha256
+        },
     )
 
 
@@ -178,6 +191,8 @@ def check_out(out: Path, overwrite: bool) -> None:
     """Refuse a non-empty folder that is not an eval output, and an eval output unless
     ``overwrite`` (and then one holding a file of the user's: ``atomic.check_output``),
     before the evaluation runs."""
+    if out.is_symlink():
+        raise OutputError("is a symlink; not followed: choose another --out", out)
     if out.exists() and not out.is_dir():
         raise OutputError("exists and is not a folder", out)
     if not out.exists() or not any(out.iterdir()):
