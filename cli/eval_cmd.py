@@ -189,13 +189,16 @@ def model_cell_m(specs: list[str]) -> float:
 
 def eval_inputs(data: Path, specs: list[str], people: str | None) -> list[Path]:
     """What an evaluation reads, which its ``--out`` must stay out of: the dataset, the
-    run folders of ``run:`` methods (a checkpoint names its run) and the people folder."""
+    run folders of ``run:`` methods (a checkpoint names its run; a file that is in no run
+    is named as such first) and the people folder."""
+    from and_dataset.lookout.deploy.run_predictor import locate_run
+
     inputs = [Path(data)]
     for spec in specs:
         name, _, arg = spec.partition(":")
         if name == "run" and arg:
             run = Path(arg)
-            inputs.append(run.parent.parent if run.is_file() else run)
+            inputs.append(locate_run(run)[0].path if run.is_file() else run)
     if people and people.partition(":")[2]:  # "kind:" alone: people_provider says so
         inputs.append(Path(people.partition(":")[2]))
     return inputs

@@ -6,7 +6,20 @@ from pathlib import Path
 
 import click
 
-from and_cli.common import COUNT, POSITIVE, WORKERS, overwrite_option, quiet_option, user_errors
+from and_cli.common import WORKERS, FiniteRange, overwrite_option, quiet_option, user_errors
+from and_dataset.lookout.train.config import MAXIMA
+from and_dataset.synthetic.options import MAX_DURATION_S
+
+
+def _fills_a_batch(ctx, param, value):
+    """The shortest street the demo can train on (library.demo.size_problem's bound),
+    refused as the command line is read, before any street is rendered."""
+    from and_dataset.lookout.train.demo import size_problem
+
+    problem = size_problem(value, 1)
+    if problem:
+        raise click.BadParameter(problem.removeprefix("--duration "), ctx, param)
+    return value
 
 
 @click.command("demo")
@@ -18,9 +31,18 @@ from and_cli.common import COUNT, POSITIVE, WORKERS, overwrite_option, quiet_opt
     help="Output folder: data/, runs/, eval/, pictures/, train_demo.json.",
 )
 @click.option(
-    "--duration", type=POSITIVE, default=40.0, help="Length of each synthetic street walk, s."
+    "--duration",
+    type=FiniteRange(min=0, min_open=True, max=MAX_DURATION_S),
+    default=40.0,
+    callback=_fills_a_batch,
+    help="Length of each synthetic street walk, s (long enough for one batch of clips).",
 )
-@click.option("--steps", type=COUNT, default=400, help="Optimiser steps of each training run.")
+@click.option(
+    "--steps",
+    type=click.IntRange(1, MAXIMA["steps"]),
+    default=400,
+    help="Optimiser steps of each training run.",
+)
 @click.option(
     "--threads", type=WORKERS, default=1, help="CPU threads per process (and render processes)."
 )

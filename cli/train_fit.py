@@ -90,7 +90,7 @@ def fit(data, out, config, sets, rot_loss, kind, resume, overwrite, stop_after, 
     from and_dataset.core.errors import InputError
     from and_dataset.lookout.train.config import load
     from and_dataset.lookout.train.fit import fit as run_fit
-    from and_dataset.lookout.train.fit import resolve_resume
+    from and_dataset.lookout.train.fit_start import resolve_resume
     from and_dataset.lookout.train.runs import RunFileError
     from and_dataset.shards.reader import AndDataset
 

@@ -190,6 +190,19 @@ def test_eval_out_inside_a_run_or_the_people_folder_is_refused(dataset, tmp_path
     assert not (people / "ev").exists()
 
 
+def test_eval_of_a_file_in_no_run_names_that_not_an_overlap(dataset, tmp_path):
+    """A checkpoint copied out of its run (or any other file) is named as in no run,
+    whatever --out is: not "--out is inside the input" of the file's grandparent."""
+    run = _fake_run(tmp_path)
+    (tmp_path / "ck").mkdir()
+    loose = shutil.copy(run / "checkpoints" / "last.pt", tmp_path / "ck" / "model.pt")
+    for given in (loose, run / "run.json"):
+        out = tmp_path / "elsewhere"
+        r = _cli(["eval", dataset, "--split", "train", "--methods", f"run:{given}", "--out", out])
+        _one_line_error(r, str(given), "is not inside a run folder made by and-train fit")
+        assert "--out is inside" not in r.output and not out.exists()
+
+
 @pytest.fixture()
 def recording(synthetic_dataset, tmp_path):
     """A copy of the synthetic dataset's ingested recording."""

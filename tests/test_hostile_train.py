@@ -330,3 +330,33 @@ def test_a_fifo_config_is_refused_not_waited_on(train_dataset, tmp_path):
     r = train_in_child("fit", train_dataset, "--out", tmp_path / "run", "--config", fifo)
     child_error(r, "c.toml", "is not a regular file (a FIFO)")
     assert not (tmp_path / "run").exists()
+
+
+# -- a diverging loss (review D #2) -------------------------------------------------------
+
+
+def test_a_diverging_loss_stops_the_run_and_keeps_the_last_finite_checkpoint(
+    train_dataset, tmp_path
+):
+    """lr=10: the loss turns NaN within a few steps. The run stops there with exit 1 and
+    one line; no checkpoint of NaN weights is written and pruning keeps the finite ones."""
+    run = tmp_path / "run"
+    extra = [
+        "train.lr=10",
+        "train.steps=40",
+        "train.checkpoint_every=2",
+        "train.keep_checkpoints=2",
+    ]
+    r = train("fit", "--data", train_dataset, "--out", run, "--quiet", *sets(extra))
+    line = one_error(r, str(run), "training diverged at step", "train.lr", "train.grad_clip")
+    step = int(line.split("diverged at step ")[1].split(" ")[0])
+    assert step < 40 and "train loss" not in r.output
+    saved = sorted((run / "checkpoints").glob("step_*.pt"))
+    assert saved, "lr=10 should keep a finite checkpoint before diverging: raise train.steps"
+    assert f"kept ({saved[-1]})" in line
+    for path in [*saved, run / "checkpoints" / "last.pt"]:
+        state = torch.load(path, weights_only=False)
+        assert state["step"] < step
+        assert all(torch.isfinite(v).all() for v in state["model"].values()), path
+    rows = (run / "metrics.csv").read_text().splitlines()[1:]
+    assert rows and all("nan" not in row for row in rows)  # no row of the diverged steps

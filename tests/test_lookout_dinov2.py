@@ -169,6 +169,52 @@ def test_hugging_face_folder(tmp_path):
         )
 
 
+def test_hugging_face_folder_of_another_model_is_refused(tmp_path):
+    """A DINOv2 without registers (facebook/dinov2-small) or another model's folder would
+    load with random tensors where its weights lack them: refused, naming the folder."""
+    from transformers import Dinov2Config, Dinov2Model
+
+    cfg = Dinov2Config(
+        hidden_size=24, num_hidden_layers=2, num_attention_heads=2, image_size=56, patch_size=14
+    )
+    Dinov2Model(cfg).save_pretrained(tmp_path / "noreg")
+    with pytest.raises(InputError, match=r"noreg: is a 'dinov2' model.*dinov2_with_registers"):
+        dinov2.load_dinov2(str(tmp_path / "noreg"))
+    other = tmp_path / "m2f"
+    other.mkdir()
+    (other / "config.json").write_text('{"model_type": "mask2former"}')
+    with pytest.raises(InputError, match=r"m2f: is a 'mask2former' model"):
+        dinov2.load_dinov2(str(other))
+
+
+def test_hugging_face_folder_with_missing_or_unexpected_weights_is_refused(tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    dinov2.random_dinov2(56, 24, 2, 2, 14).save_pretrained(tmp_path / "hf")
+    weights = tmp_path / "hf" / "model.safetensors"
+    full = load_file(weights)
+    missing = {k: v for k, v in full.items() if k != "embeddings.register_tokens"}
+    save_file(missing, weights, metadata={"format": "pt"})
+    with pytest.raises(InputError, match=r"hf: .*1 missing tensor\(s\) \(embeddings.register"):
+        dinov2.load_dinov2(str(tmp_path / "hf"))
+    save_file({**full, "decoder.extra.weight": torch.zeros(2)}, weights, metadata={"format": "pt"})
+    with pytest.raises(InputError, match=r"hf: .*1 unexpected tensor\(s\) \(decoder.extra"):
+        dinov2.load_dinov2(str(tmp_path / "hf"))
+
+
+def test_empty_weights_files_are_named_empty(tmp_path):
+    from and_dataset.lookout.model.synthetic_backbone import load_weights
+
+    empty = tmp_path / "empty.pt"
+    empty.touch()
+    with pytest.raises(InputError, match=r"empty.pt: the DINOv2 checkpoint is empty"):
+        dinov2.load_dinov2(str(empty))
+    with pytest.raises(InputError, match=r"empty.pt: the backbone weights file is empty"):
+        load_weights(empty)
+    with pytest.raises(InputError, match=r"is a folder, not a synthetic-pretrained"):
+        load_weights(tmp_path)
+
+
 def test_bad_sources_name_the_file(tmp_path):
     bad = tmp_path / "weights.pth"
     torch.save({"foo": torch.zeros(1)}, bad)

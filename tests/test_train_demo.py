@@ -108,3 +108,47 @@ def test_the_readme_table_is_what_the_full_demo_prints(tmp_path):
             assert line in r.output
     res = json.loads((tmp_path / "demo" / "eval" / "results.json").read_text())["methods"]
     assert res["lookout"]["L1_trans"] < res["const_vel"]["L1_trans"]
+
+
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (["--duration", "4000"], "4000.0 is not in the range 0<x<=3600.0"),
+        (["--duration", "1"], "too short for one training batch"),
+        (["--duration", "6.6"], "give at least 6.65 s"),
+        (["--steps", "100000000000"], "not in the range 1<=x<=1000000000"),
+    ],
+)
+def test_a_size_the_demo_cannot_finish_is_refused_as_the_command_line_is_read(
+    tmp_path, monkeypatch, args, said
+):
+    """Refused with a usage error before anything is rendered (no traceback, no folder)."""
+    import and_dataset.lookout.train.demo as demo
+
+    def no_work(*a, **k):
+        raise AssertionError("the demo started working")
+
+    monkeypatch.setattr(demo, "build_synthetic_dataset", no_work)
+    out = tmp_path / "demo"
+    r = CliRunner().invoke(main, ["demo", "--out", str(out), *args])
+    assert r.exit_code == 2 and said in r.output, r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit)
+    assert not out.exists()
+
+
+def test_the_shortest_duration_fills_one_batch_of_training_clips(tmp_path):
+    """The bound is one clip's span (run.demo's bound) plus a stride per further clip of
+    the batch, at the synthetic frame rate (91 + 7 x 6 frames at 20 fps: 6.65 s; the demo
+    finishes there); the library refuses below it too."""
+    from and_dataset.clips.segment import ClipConfig
+    from and_dataset.core.errors import AndError
+    from and_dataset.lookout.train.demo import BATCH, DemoSize, min_duration_s, run_train_demo
+    from and_dataset.run.demo import min_duration_s as one_clip_s
+    from and_dataset.synthetic.options import SynthOptions
+
+    stride_s = round(ClipConfig().stride_s * SynthOptions().fps) / SynthOptions().fps
+    assert BATCH == 8 and min_duration_s() == pytest.approx(6.65)
+    assert min_duration_s() == pytest.approx(one_clip_s(ClipConfig()) + (BATCH - 1) * stride_s)
+    with pytest.raises(AndError, match="too short for one training batch"):
+        run_train_demo(tmp_path / "demo", DemoSize(duration_s=min_duration_s() - 0.01))
+    assert not (tmp_path / "demo").exists()

@@ -46,6 +46,9 @@ class PointOptions:
             raise ValueError(f"outlier_share must be in [0, 1), got {self.outlier_share}")
 
 
+MAX_DURATION_S = 3600.0  # the longest walk synthesised, s
+
+
 @dataclass(frozen=True)
 class SynthOptions:
     """What to synthesise. The RGB stream runs at ``fps`` (20 in the paper's recording
@@ -65,8 +68,10 @@ class SynthOptions:
     points: PointOptions = field(default_factory=PointOptions)
 
     def __post_init__(self):
-        if not 0 < self.duration_s <= 3600:
-            raise ValueError(f"duration must be in (0, 3600] s, got {self.duration_s}")
+        if not 0 < self.duration_s <= MAX_DURATION_S:
+            raise ValueError(
+                f"duration must be in (0, {MAX_DURATION_S:g}] s, got {self.duration_s}"
+            )
         if not 1.0 <= self.fps <= 120.0:
             raise ValueError(f"fps must be in [1, 120], got {self.fps}")
         if self.frame_stride < 1:

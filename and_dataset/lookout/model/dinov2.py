@@ -21,6 +21,7 @@ from torch import Tensor
 from and_dataset.core.errors import InputError
 
 OFFICIAL_SUFFIXES = (".pth", ".pt")
+HF_MODEL_TYPE = "dinov2_with_registers"  # config.json model_type of the class we load
 _BLOCK = re.compile(r"^blocks\.(?:\d+\.)?(\d+)\.(.+)$")  # block_chunks > 0 adds a chunk index
 
 
@@ -150,10 +151,13 @@ def load_official(path: str | Path, num_heads: int | None = None):
     from transformers import Dinov2WithRegistersModel
 
     path = Path(path)
+    if path.stat().st_size == 0:
+        raise InputError("the DINOv2 checkpoint is empty (0 bytes)", path)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for unreadable files
-        raise InputError(f"cannot read the DINOv2 checkpoint: {exc}", path) from exc
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
+        raise InputError(f"cannot read the DINOv2 checkpoint ({first})", path) from exc
     if not isinstance(state, dict) or "cls_token" not in state:
         raise InputError("not an official DINOv2 state dict (no cls_token)", path)
     try:
@@ -187,10 +191,48 @@ def load_dinov2(source: str, num_heads: int | None = None):
         )
     if not (path / "config.json").is_file():
         raise InputError("not a Hugging Face model folder (no config.json)", path)
+    _check_model_type(path)
     try:
-        return Dinov2WithRegistersModel.from_pretrained(str(path), local_files_only=True)
-    except (OSError, ValueError) as exc:
-        raise InputError(f"cannot load DINOv2 with registers: {exc}", source) from exc
+        model, info = Dinov2WithRegistersModel.from_pretrained(
+            str(path), local_files_only=True, output_loading_info=True
+        )
+    except (OSError, ValueError, RuntimeError) as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
+        raise InputError(f"cannot load DINOv2 with registers ({first})", source) from exc
+    _check_loading_info(path, info)
+    return model
+
+
+def _check_model_type(path: Path) -> None:
+    """Refuse a folder whose ``config.json`` is not a ``dinov2_with_registers`` model:
+    transformers would build one anyway and initialise what the weights lack at random."""
+    import json
+
+    try:
+        model_type = json.loads((path / "config.json").read_text()).get("model_type")
+    except (OSError, ValueError, AttributeError) as exc:
+        raise InputError(f"not a Hugging Face model folder (config.json: {exc})", path) from exc
+    if model_type != HF_MODEL_TYPE:
+        hint = " (DINOv2 without registers)" if model_type == "dinov2" else ""
+        raise InputError(
+            f"is a {model_type!r} model{hint}, not {HF_MODEL_TYPE!r}: backbone_path needs "
+            "DINOv2 with registers (e.g. facebook/dinov2-with-registers-small)",
+            path,
+        )
+
+
+def _check_loading_info(path: Path, info: dict) -> None:
+    """Refuse weights that leave parameters at their random initialisation, or that hold
+    tensors the model does not use: a frozen random backbone would train without a word."""
+    for what in ("missing", "unexpected"):
+        keys = sorted(info.get(f"{what}_keys") or ())
+        if keys:
+            first = ", ".join(keys[:3]) + (f" and {len(keys) - 3} more" if len(keys) > 3 else "")
+            raise InputError(
+                f"weights do not match DINOv2 with registers: {len(keys)} {what} "
+                f"tensor(s) ({first})",
+                path,
+            )
 
 
 def random_dinov2(

@@ -144,8 +144,14 @@ class SyntheticPretrainedBackbone(Backbone):
 def load_weights(path: str | Path) -> dict:
     """The checked contents of a weights file (one-line ``InputError`` otherwise)."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(
+            f"is a folder, not a synthetic-pretrained backbone weights file; {BUILD_HINT}", path
+        )
     if not path.is_file():
         raise InputError(f"synthetic-pretrained backbone weights not found; {BUILD_HINT}", path)
+    if path.stat().st_size == 0:
+        raise InputError(f"the backbone weights file is empty (0 bytes); {BUILD_HINT}", path)
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for unreadable or foreign files

@@ -27,6 +27,7 @@ from and_dataset.core.atomic import (
     in_place,
     json_field,
 )
+from and_dataset.core.errors import AndError
 from and_dataset.core.kinds import EVAL_OUTPUT, VIZ
 from and_dataset.lookout.train import runs
 from and_dataset.lookout.train.pipeline import (
@@ -69,8 +70,9 @@ MODEL = [
     "model.head_dim=128",
     "model.egocast_dim=64",
 ]
+BATCH = 8  # clips per step: the training street must hold this many
 TRAIN = [
-    "train.batch_size=8",
+    f"train.batch_size={BATCH}",
     "train.lr=1e-3",
     "train.grad_clip=1.0",
     "train.val_split=''",
@@ -97,10 +99,40 @@ class TrainDemoResult:
     pictures: Path | None = None
 
 
+def min_duration_s(stride_s: float = SynthDatasetConfig.clip_stride_s) -> float:
+    """The shortest street (s) whose clips fill one training batch: one clip's span
+    (``run.demo.min_duration_s``) and a clip stride for each further clip."""
+    from and_dataset.clips.segment import ClipConfig
+    from and_dataset.synthetic.options import SynthOptions
+
+    fps = SynthOptions().fps
+    frames = ClipConfig(stride_s=stride_s).frames(fps)
+    return (frames.span + (BATCH - 1) * frames.stride) / fps
+
+
+def size_problem(duration_s: float, steps: int) -> str | None:
+    """Why the demo cannot finish at this size (None: it can); checked before any work."""
+    from and_dataset.lookout.train.config import MAXIMA
+    from and_dataset.synthetic.options import MAX_DURATION_S
+
+    if duration_s > MAX_DURATION_S:
+        return f"--duration {duration_s:g} s is longer than a synthetic walk ({MAX_DURATION_S:g} s)"
+    if not duration_s >= (shortest := min_duration_s()):
+        return (
+            f"--duration {duration_s:g} s is too short for one training batch ({BATCH} clips "
+            f"{SynthDatasetConfig.clip_stride_s:g} s apart): give at least {shortest:g} s"
+        )
+    if not 1 <= steps <= MAXIMA["steps"]:
+        return f"--steps must be in 1..{MAXIMA['steps']}, got {steps}"
+    return None
+
+
 def run_train_demo(
     out: Path, size: DemoSize = DemoSize(), overwrite: bool = False, say=print
 ) -> TrainDemoResult:
     """Every stage into ``out`` (an earlier demo there is replaced only with ``overwrite``)."""
+    if problem := size_problem(size.duration_s, size.steps):
+        raise AndError(problem)
     with in_place(Path(out), TRAIN_DEMO, overwrite) as folder:
         result = _stages(folder, size, say)
         marker = {

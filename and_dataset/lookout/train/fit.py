@@ -21,10 +21,9 @@ from and_dataset.core.atomic import refuse_overlap
 from and_dataset.core.errors import AndError, InputError
 from and_dataset.core.interrupts import Interrupted, SigintFlag
 from and_dataset.core.provenance import sha256_bytes
-from and_dataset.core.untrusted import read_regular
 from and_dataset.lookout.train import runs
 from and_dataset.lookout.train.cache import check_batch, features_source
-from and_dataset.lookout.train.config import RESUMABLE_KEYS, TrainConfig, diff, to_toml
+from and_dataset.lookout.train.config import TrainConfig, to_toml
 from and_dataset.lookout.train.data import Position, TrainStream, open_split, to_device, val_batches
 from and_dataset.lookout.train.fit_start import check_blurred, check_checksums
 from and_dataset.lookout.train.optim import build_optimizer, build_scheduler, clip_gradients
@@ -124,34 +123,6 @@ def validate(model, dataset, cfg: TrainConfig, device, world: World, cache_dir=N
     loss, trans, rot, clips = _all_sum(sums, device, world)
     set_train_mode(model)
     return {"loss": loss / clips, "trans": trans / clips, "rot": rot / clips, "clips": int(clips)}
-
-
-def resolve_resume(out: Path | str, sets=()):
-    """On ``--resume``: the run's saved config, with ``--set`` only of bookkeeping keys."""
-    from and_dataset.lookout.train.config import apply_sets, read_toml, resolve
-
-    runs.check_folder(out, resume=True, overwrite=False)  # names what is missing
-    run = runs.RunFolder(out)
-    expected = run.info().get("config_sha256")  # runs started before it was kept: none
-    found = sha256_bytes(read_regular(run.config, 2**20))  # never blocks on a FIFO
-    if expected is not None and found != expected:
-        raise InputError(
-            "was changed since the run started; a resumed run keeps its configuration "
-            "(restore it, or start a new run; bookkeeping keys go through --set)",
-            run.config,
-        )
-    saved = read_toml(run.config)
-    old_train, old_model = resolve(saved)
-    train, model = resolve(apply_sets(saved, sets))
-    changed = diff(old_train, train, "train") + diff(old_model, model, "model")
-    bad = [k for k in changed if k.startswith("model.") or k[len("train.") :] not in RESUMABLE_KEYS]
-    if bad:
-        raise InputError(
-            f"a resumed run keeps its configuration; cannot change {', '.join(bad)} "
-            f"(changeable: {', '.join('train.' + k for k in sorted(RESUMABLE_KEYS))})",
-            out,
-        )
-    return train, model
 
 
 @dataclass
@@ -291,6 +262,10 @@ def fit(
         opt.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = clip_gradients(model, train.grad_clip)
+        if _all_sum([float(not _finite(loss, grad_norm))], device, world)[0] > 0:
+            raise _diverged(
+                step + 1, f"loss {float(loss.detach()):g}, gradient norm {grad_norm:g}", run, train
+            )
         lr = sched.get_last_lr()[0]  # the rate this step used
         opt.step()
         sched.step()
@@ -328,6 +303,8 @@ def fit(
             result.val.append(row)
         stop = _interrupt_asked(sigint, device, world)
         if step % train.checkpoint_every == 0 or step == end or stop:
+            if not all(torch.isfinite(v).all() for v in model.state_dict().values()):
+                raise _diverged(step, "the weights are not finite", run, train)
             if world.main:
                 stream_state = {"position": asdict(stream.position), "acc": asdict(acc)}
                 configs = {"train": asdict(train), "model": asdict(model_cfg)}
@@ -347,6 +324,27 @@ def fit(
         raise Interrupted(f"the checkpoint of step {step} is kept ({run.last})")
     result.step = step
     return result
+
+
+class Diverged(AndError):
+    """The loss, gradients or weights went non-finite: the run stops before saving them."""
+
+
+def _finite(loss, grad_norm: float) -> bool:
+    return bool(torch.isfinite(loss.detach())) and np.isfinite(grad_norm)
+
+
+def _diverged(step: int, what: str, run: runs.RunFolder, train: TrainConfig) -> Diverged:
+    """Why the run stopped, the last (finite) checkpoint it keeps, and what to change."""
+    kept = sorted(p for p in run.checkpoints.glob("step_*.pt") if runs.CHECKPOINT.fullmatch(p.name))
+    clip = f"{train.grad_clip:g}" if train.grad_clip > 0 else "0, off"
+    return Diverged(
+        f"training diverged at step {step} ({what}); stopped without saving it; "
+        + (f"the last finite checkpoint is kept ({kept[-1]}); " if kept else "no checkpoint yet; ")
+        + f"start a new run (another --out, or --overwrite) with a lower train.lr (now {train.lr:g}) or a train.grad_clip "
+        f"(now {clip}), e.g. --set train.grad_clip=1.0",
+        run.path,
+    )
 
 
 def _next_batch(batches, cache_dir, device, world: World) -> dict:
