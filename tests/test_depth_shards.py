@@ -153,6 +153,21 @@ def test_depth_needs_a_dataset_that_stores_it(built):
         ClipDataset(plain, config=SampleConfig(depth=True), allow_unblurred=True)
 
 
+def test_a_depth_model_on_a_dataset_without_depth_names_its_own_key(built):
+    """fit (open_split, as eval's ModelPredictor) says model.depth, not the loader's
+    SampleConfig(depth=True) keyword; with depth stored the same model opens the split."""
+    from and_dataset.lookout.model.config import ModelConfig
+    from and_dataset.lookout.train.config import TrainConfig
+    from and_dataset.lookout.train.data import open_split
+
+    _, ds, plain, _ = built
+    model = ModelConfig(backbone="rgb", image_size=32, feature_size=8, T1=1, T2=1, depth=True)
+    train = TrainConfig(allow_unblurred=True)
+    with pytest.raises(InputError, match=r"plain: .*stores no depth.*--set model.depth=false"):
+        open_split(plain, "train", model, train)
+    assert open_split(ds, "train", model, train) is not None
+
+
 def test_an_older_shard_still_reads(built, tmp_path):
     """A 1.1 shard (before depth_png) reads as before; depth from it is refused in one line;
     a 1.2 shard that lacks the column is broken, not old."""

@@ -64,6 +64,17 @@ CASES = [
         "is an AND dataset, not an ingested recording; give one recording of the work folder",
     ),
     ("predict {run} {work} --out {new}/p.csv", 1, "is a work folder, not one ingested recording"),
+    # ... a folder never ingested: not "rerun ingest"
+    (
+        "predict {run} {mine} --out {new}/p.csv",
+        1,
+        "{mine}: is not an ingested recording (no manifest.json); ingest it first",
+    ),
+    (
+        "predict {run} {synth} --out {new}/p.csv",
+        1,
+        "{synth}: is a synthetic recording, not an ingested one; ingest it first",
+    ),
     (
         "predict {run} {rec} --out {new}/p.csv --goal 1,2,3",
         1,
@@ -98,6 +109,11 @@ CASES = [
         "--set train.batch_size",
     ),
     ("fit --data {bad} --out {new} {tiny} {allow}", 1, "sha256 does not match meta/shards.json"),
+    (
+        "fit --data {ds} --out {new} {tiny} {allow} --set train.subset=100000",
+        1,
+        "train.subset 100000 is more than the 33 clips of the 'train' split (0: all of them)",
+    ),
     ("cache-features {ds} --backbone rgb", 1, "for your own data pass --allow-unblurred"),
     # and-build: VRS and MPS the wrong way round, or one path twice
     ("ingest {vrs} {vrs} --out {new}", 1, "is a file, not an MPS folder"),
@@ -124,6 +140,7 @@ def test_a_wrong_turn_points_the_right_way(site, train_dataset, tmp_path, line, 
         "ds": train_dataset,
         "work": work,
         "rec": next(p for p in work.iterdir() if p.is_dir()),
+        "synth": next(p for p in (train_dataset.parent / "rec1").iterdir() if p.is_dir()),
         "run": site / "run",
         "mine": site / "mine",
         "crashed": site / "crashed",

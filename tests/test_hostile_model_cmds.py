@@ -360,3 +360,18 @@ def test_people_names_a_bad_device_before_reading_a_model(synthetic_dataset, tmp
     res = _people(synthetic_dataset, seg, out, "--device", "foo")
     _one_error(res, "error: device 'foo' is not a torch device (cpu, cuda, cuda:N, mps)")
     assert not out.exists()
+
+
+def test_a_file_where_a_folder_belongs_is_named_a_file(synthetic_dataset, tmp_path):
+    """people --seg-model FILE and cache-features --out FILE: the path is there, it is a
+    file (not "does not exist", not "pass --out" when --out was passed); the file stays."""
+    mine = tmp_path / "mine.txt"
+    mine.write_text("mine")
+    out = tmp_path / "people"
+    res = _people(synthetic_dataset, mine, out, "--quiet")
+    _one_error(res, f"{mine}: is a file, not a Mask2Former segmentation model folder")
+    res = _train(
+        "cache-features", synthetic_dataset, "--backbone", "rgb", "--out", mine, "--allow-unblurred"
+    )
+    _one_error(res, f"{mine}: is a file, not a folder for feature caches")
+    assert "pass --out" not in res.output and mine.read_text() == "mine" and not out.exists()

@@ -66,12 +66,24 @@ def _one_line_error(r, *needles):
         ("model.grid_min_m=[nan, 0, 0]", "model.grid_min_m must be 3 finite numbers"),
         ("model.min_depth_m=nan", "model.min_depth_m must be > 0 m and finite, got nan"),
         ("model.min_depth_m=0", "model.min_depth_m must be > 0 m and finite"),
+        # finite, yet no frame sees a thing: the model would train on the blind guess
+        ("model.grid_min_m=[1e30, 0, 0]", "its nearest point is 1e+30 m from the head, at most"),
+        ("model.grid_min_m=[-2.4, -1.95, 101]", "nearest point is 101 m from the head"),
+        ("model.min_depth_m=1e9", "model.min_depth_m must be at most 100 m"),
     ],
 )
 def test_config_numbers_out_of_range_are_refused_by_key(kv, message):
     with pytest.raises(AndError) as exc:
         load(None, ["model.backbone=rgb", kv])
     assert message in str(exc.value)
+
+
+def test_a_grid_near_the_head_and_a_modest_depth_cut_are_accepted():
+    """The bounds refuse only the absurd: a grid ahead of and beside the head, within
+    100 m, and a depth cut of 100 m, are taken."""
+    _, model = load(None, ["model.backbone=rgb", "model.grid_min_m=[60, 0, 50]"])
+    assert model.grid_min_m == (60.0, 0.0, 50.0)
+    assert load(None, ["model.backbone=rgb", "model.min_depth_m=100"])[1].min_depth_m == 100
 
 
 def test_both_loss_weights_zero_is_refused_and_one_is_fine():

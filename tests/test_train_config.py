@@ -75,6 +75,14 @@ def test_unknown_section_in_a_file(tmp_path):
     path.write_text("[train\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load(path)
+    path.write_text("[train]\nstepz = 3\n")  # the file is named, not taken for a --set
+    with pytest.raises(ConfigError, match=r"bad.toml: unknown key train.stepz; known train"):
+        load(path, ["train.steps=3"])
+    path.write_text("[model]\nwidht = 3\n")
+    with pytest.raises(ConfigError, match=r"bad.toml: unknown key model.widht; known model"):
+        load(path)
+    with pytest.raises(ConfigError, match=r"^--set 'train.stepz=3': unknown key train.stepz"):
+        load(None, ["train.stepz=3"])
     path.write_text("train = 3\n")  # a key where a known section belongs: said as such
     with pytest.raises(ConfigError, match=r"train = \.\.\. is a value where the section \[train\]"):
         load(path)
@@ -99,7 +107,7 @@ def test_cli_config_error_is_one_line(train_dataset, tmp_path):
     args = ["fit", "--data", str(train_dataset), "--out", str(tmp_path / "run")]
     r = CliRunner().invoke(main, [*args, "--set", "train.x=1"])
     assert r.exit_code == 1
-    assert r.stderr.startswith("error: unknown key train.x; known train keys: steps,")
+    assert r.stderr.startswith("error: --set 'train.x=1': unknown key train.x; known train keys:")
     assert r.stderr.count("\n") == 1 and not (tmp_path / "run").exists()
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from and_dataset.core.atomic import DATASET
+from and_dataset.core.atomic import DATASET, SYNTHETIC
 from and_dataset.core.checks import (
     check_frame_clock,
     location_problem,
@@ -188,6 +188,12 @@ def read_ingested(path: Path | str) -> IngestedRecording:
         raise InputError("ingested recording not found", path)
     if not is_complete(path):
         _refuse_other_kind(path)
+        if not (path / MANIFEST).exists():  # ingest renames its folder into place complete
+            raise InputError(
+                "is not an ingested recording (no manifest.json); ingest it first with "
+                "`and-build ingest`",
+                path,
+            )
         raise InputError("ingest is incomplete (no complete manifest.json); rerun ingest", path)
     manifest = _json_object(path / MANIFEST)
     if manifest.get("format") != FORMAT:
@@ -344,6 +350,12 @@ def _refuse_other_kind(path: Path) -> None:
         raise InputError(
             "is an AND dataset, not an ingested recording; give one recording of the work "
             "folder `and-build ingest` wrote (WORK/<name>)",
+            path,
+        )
+    if SYNTHETIC.owns(path):
+        raise InputError(
+            "is a synthetic recording, not an ingested one; ingest it first with "
+            "`and-build ingest --folder PATH ...`",
             path,
         )
     names = [c.name for c in sorted(path.iterdir()) if c.is_dir() and is_complete(c)]

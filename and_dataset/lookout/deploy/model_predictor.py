@@ -14,7 +14,7 @@ from and_dataset.geometry.rotations import rotation_6d_to_matrix
 from and_dataset.geometry.se3 import make_T
 from and_dataset.loader import ClipDataset
 from and_dataset.lookout.evaluate.evaluation import EvalClip, EvalSet
-from and_dataset.lookout.train.data import sample_config
+from and_dataset.lookout.train.data import check_stored_depth, sample_config
 
 
 class ModelPredictor:
@@ -40,6 +40,7 @@ class ModelPredictor:
                 f"model {name!r} takes T1={cfg.T1}, T2={cfg.T2}; the dataset's clips have "
                 f"T1={evalset.T1}, T2={T2}"
             )
+        check_stored_depth(evalset.root, cfg, f"model {name!r}")
         sample = sample_config(cfg, points=points)
         self.dataset = ClipDataset(evalset.root, evalset.split, sample, allow_unblurred)
         if self.dataset.index.clip_id != evalset.clip_id:

@@ -46,7 +46,8 @@ def _model_type(path: Path, allowed: tuple[str, ...], what: str) -> str:
     """The folder's ``config.json`` model_type, refused unless one of ``allowed``."""
     cfg_path = Path(path) / "config.json"
     if not Path(path).is_dir():
-        raise InputError(f"{what} folder does not exist", path)
+        wrong = f"is a file, not a {what} folder" if Path(path).exists() else None
+        raise InputError(wrong or f"{what} folder does not exist", path)
     try:
         model_type = json.loads(cfg_path.read_text()).get("model_type")
     except (OSError, ValueError, AttributeError) as exc:

@@ -35,6 +35,9 @@ MAXIMA = {
 }
 MAX_GRID_SIDE = 1024  # voxels along one axis of model.grid_zyx
 MAX_GRID_VOXELS = 2**21  # voxels in all (the paper's 96 x 32 x 96 is 294,912)
+# metres from the head (the canonical origin) beyond which no frame of a walk sees a thing:
+# the grid must come this near it, and model.min_depth_m stay below it
+MAX_REACH_M = 100.0
 
 
 class ConfigError(AndError):
@@ -149,6 +152,8 @@ class ModelConfig:
             raise ConfigError(f"model.grid_min_m must be 3 finite numbers, got {self.grid_min_m}")
         if not (self.min_depth_m > 0 and math.isfinite(self.min_depth_m)):
             raise ConfigError(f"model.min_depth_m must be > 0 m and finite, got {self.min_depth_m}")
+        if self.kind == "lookout" and self.variant != "2d-only":
+            _check_grid(self)
         for name in (
             "image_size",
             "T1",
@@ -206,6 +211,26 @@ class ModelConfig:
     def extent_m(self) -> tuple[float, float, float]:
         """The grid's metric size (Z, Y, X) in metres."""
         return tuple(n * v for n, v in zip(self.grid_zyx, self.voxel_m, strict=True))
+
+
+def _check_grid(cfg: ModelConfig) -> None:
+    """A grid beyond anything a camera sees from the head, or a depth cut that drops every
+    sample, is refused: the model would train on no feature at all without a word."""
+    spans = [
+        (lo, lo + n * v) for lo, n, v in zip(cfg.grid_min_m, cfg.grid_zyx, cfg.voxel_m, strict=True)
+    ]
+    nearest = math.hypot(*(max(lo, 0.0, -hi) for lo, hi in spans))  # head to the grid
+    if nearest > MAX_REACH_M:
+        shown = ", ".join(f"{a} [{lo:g}, {hi:g}]" for a, (lo, hi) in zip("ZYX", spans, strict=True))
+        raise ConfigError(
+            f"the grid (model.grid_min_m + model.grid_zyx x model.voxel_m) spans {shown} m: "
+            f"its nearest point is {nearest:.4g} m from the head, at most {MAX_REACH_M:g} m"
+        )
+    if cfg.min_depth_m > MAX_REACH_M:
+        raise ConfigError(
+            f"model.min_depth_m must be at most {MAX_REACH_M:g} m (samples nearer than it "
+            f"are dropped), got {cfg.min_depth_m:g}"
+        )
 
 
 def _check_egocast(cfg: ModelConfig) -> None:

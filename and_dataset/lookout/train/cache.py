@@ -111,8 +111,11 @@ def build_cache(
         try:
             parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
+            if parent.is_file():
+                raise OutputError("is a file, not a folder for feature caches", parent) from exc
+            hint = "; pass --out" if out is None else ""
             raise OutputError(
-                f"cannot write the feature cache ({exc.strerror}); pass --out", parent
+                f"cannot write the feature cache ({exc.strerror}){hint}", parent
             ) from exc
         return _build(
             ds, model, parent / feature_id, batch, device, allow_unblurred, overwrite, progress

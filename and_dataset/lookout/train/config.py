@@ -284,7 +284,18 @@ def read_toml(path: Path | str) -> dict[str, dict]:
             raise ConfigError(f"unknown section [{name}]; known sections: {', '.join(known)}", path)
         if not isinstance(value, dict):
             raise ConfigError(f"{name} = ... is a value where the section [{name}] belongs", path)
+        for key in value:
+            if problem := _unknown(name, key):
+                raise ConfigError(problem, path)
     return data
+
+
+def _unknown(section: str, key: str) -> str | None:
+    """Why ``section.key`` is no configuration key (None: it is one)."""
+    known = [f.name for f in dataclasses.fields(sections()[section])]
+    if key in known:
+        return None
+    return f"unknown key {section}.{key}; known {section} keys: {', '.join(known)}"
 
 
 def apply_sets(data: dict[str, dict], sets: list[str] | tuple[str, ...]) -> dict[str, dict]:
@@ -300,6 +311,8 @@ def apply_sets(data: dict[str, dict], sets: list[str] | tuple[str, ...]) -> dict
             raise ConfigError(
                 f"--set {item!r}: unknown section {section!r}; known: {', '.join(known)}"
             )
+        if problem := _unknown(section, key.strip()):
+            raise ConfigError(f"--set {item!r}: {problem}")
         out.setdefault(section, {})[key] = _parse_literal(text.strip())
     return out
 

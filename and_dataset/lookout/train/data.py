@@ -45,6 +45,24 @@ def sample_config(model_cfg, train_cfg=None, points: int | None = None) -> Sampl
     )
 
 
+def check_stored_depth(root: Path | str, model_cfg, who: str = "the model") -> None:
+    """A depth model (``model.depth``) on a dataset that stores no depth, said in the
+    model's own key (the loader's own check names ``SampleConfig(depth=True)``)."""
+    from and_dataset.shards.meta import info_problems
+    from and_dataset.shards.reader import AndDataset
+
+    info = AndDataset(root).info
+    if not getattr(model_cfg, "depth", False) or info_problems(info):  # the loader names it
+        return
+    if not int((info.get("depth") or {}).get("frames", 0)):
+        raise InputError(
+            f"the dataset stores no depth, which {who} takes (model.depth = true); use a "
+            "dataset of recordings with depth (import-release, synth), or train with "
+            "--set model.depth=false",
+            root,
+        )
+
+
 def check_clip_lengths(index: ClipIndex, model_cfg, root: Path | str) -> None:
     """The dataset's clips must have the model's T1 past and T2 future frames."""
     T1, T2 = index.past, index.T - index.past
@@ -104,6 +122,7 @@ class CachedClips(Dataset):
 def open_split(root, split: str, model_cfg, train_cfg, cache_dir=None, feature_id=None):
     """The clips of one split, from the cache when ``cache_dir`` is given; None if empty."""
     cfg = sample_config(model_cfg, train_cfg)
+    check_stored_depth(root, model_cfg)
     if cache_dir is not None:
         ds = CachedClips(root, split, cache_dir, feature_id, cfg, train_cfg.allow_unblurred)
     else:

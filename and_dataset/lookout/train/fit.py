@@ -162,9 +162,11 @@ def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> 
     train_ds = open_split(data, train.train_split, model_cfg, train, cache_dir, feature_id)
     if train_ds is None:
         raise InputError(f"no clips in the {train.train_split!r} split", data)
-    if train.subset:
-        n = min(train.subset, len(train_ds))  # spread over the split: distinct clips
-        keep = np.round(np.linspace(0, len(train_ds) - 1, n)).astype(int).tolist()
+    if train.subset > len(train_ds):  # "trains on N clips": never fewer without a word
+        msg = f"train.subset {train.subset} is more than the {len(train_ds)} clips of"
+        raise InputError(f"{msg} the {train.train_split!r} split (0: all of them)", data)
+    if train.subset:  # spread over the split: distinct clips
+        keep = np.round(np.linspace(0, len(train_ds) - 1, train.subset)).astype(int).tolist()
         train_ds = torch.utils.data.Subset(train_ds, keep)
     val_ds = None
     if train.val_split:
@@ -341,8 +343,8 @@ def _diverged(step: int, what: str, run: runs.RunFolder, train: TrainConfig) -> 
     return Diverged(
         f"training diverged at step {step} ({what}); stopped without saving it; "
         + (f"the last finite checkpoint is kept ({kept[-1]}); " if kept else "no checkpoint yet; ")
-        + f"start a new run (another --out, or --overwrite) with a lower train.lr (now {train.lr:g}) or a train.grad_clip "
-        f"(now {clip}), e.g. --set train.grad_clip=1.0",
+        + f"start a new run (another --out, or --overwrite) with a lower train.lr (now "
+        f"{train.lr:g}) or a train.grad_clip (now {clip}), e.g. --set train.grad_clip=1.0",
         run.path,
     )
 
