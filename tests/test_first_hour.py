@@ -110,7 +110,7 @@ CASES = [
     ),
     ("fit --data {bad} --out {new} {tiny} {allow}", 1, "sha256 does not match meta/shards.json"),
     (
-        "fit --data {ds} --out {new} {tiny} {allow} --set train.subset=100000",
+        "fit --data {ds} --out {new} {tiny} {allow} --set train.subset=100000 --set train.steps=2",
         1,
         "train.subset 100000 is more than the 33 clips of the 'train' split (0: all of them)",
     ),
