@@ -66,12 +66,24 @@ def _one_line_error(r, *needles):
         ("model.grid_min_m=[nan, 0, 0]", "model.grid_min_m must be 3 finite numbers"),
         ("model.min_depth_m=nan", "model.min_depth_m must be > 0 m and finite, got nan"),
         ("model.min_depth_m=0", "model.min_depth_m must be > 0 m and finite"),
+        # finite, yet no frame sees a thing: the model would train on the blind guess
+        ("model.grid_min_m=[1e30, 0, 0]", "its nearest point is 1e+30 m from the head, at most"),
+        ("model.grid_min_m=[-2.4, -1.95, 101]", "nearest point is 101 m from the head"),
+        ("model.min_depth_m=1e9", "model.min_depth_m must be at most 100 m"),
     ],
 )
 def test_config_numbers_out_of_range_are_refused_by_key(kv, message):
     with pytest.raises(AndError) as exc:
         load(None, ["model.backbone=rgb", kv])
     assert message in str(exc.value)
+
+
+def test_a_grid_near_the_head_and_a_modest_depth_cut_are_accepted():
+    """The bounds refuse only the absurd: a grid ahead of and beside the head, within
+    100 m, and a depth cut of 100 m, are taken."""
+    _, model = load(None, ["model.backbone=rgb", "model.grid_min_m=[60, 0, 50]"])
+    assert model.grid_min_m == (60.0, 0.0, 50.0)
+    assert load(None, ["model.backbone=rgb", "model.min_depth_m=100"])[1].min_depth_m == 100
 
 
 def test_both_loss_weights_zero_is_refused_and_one_is_fine():
@@ -188,6 +200,19 @@ def test_eval_out_inside_a_run_or_the_people_folder_is_refused(dataset, tmp_path
              + ["--people", f"depth-mask:{people}", "--out", people / "ev"])  # fmt: skip
     _one_line_error(r, f"--out is inside the input {people}")
     assert not (people / "ev").exists()
+
+
+def test_eval_of_a_file_in_no_run_names_that_not_an_overlap(dataset, tmp_path):
+    """A checkpoint copied out of its run (or any other file) is named as in no run,
+    whatever --out is: not "--out is inside the input" of the file's grandparent."""
+    run = _fake_run(tmp_path)
+    (tmp_path / "ck").mkdir()
+    loose = shutil.copy(run / "checkpoints" / "last.pt", tmp_path / "ck" / "model.pt")
+    for given in (loose, run / "run.json"):
+        out = tmp_path / "elsewhere"
+        r = _cli(["eval", dataset, "--split", "train", "--methods", f"run:{given}", "--out", out])
+        _one_line_error(r, str(given), "is not inside a run folder made by and-train fit")
+        assert "--out is inside" not in r.output and not out.exists()
 
 
 @pytest.fixture()

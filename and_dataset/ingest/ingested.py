@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from and_dataset.core.atomic import DATASET, PARTIAL_MARK
+from and_dataset.core.atomic import DATASET, PARTIAL_MARK, SYNTHETIC
 from and_dataset.core.checks import (
     check_frame_clock,
     location_problem,
@@ -188,6 +188,9 @@ def read_ingested(path: Path | str) -> IngestedRecording:
         raise InputError("ingested recording not found", path)
     if not is_complete(path):
         _refuse_other_kind(path)
+        if not (path / MANIFEST).exists():  # ingest renames its folder into place complete
+            why = "is not an ingested recording (no manifest.json)"
+            raise InputError(f"{why}; ingest it first with `and-build ingest`", path)
         raise InputError("ingest is incomplete (no complete manifest.json); rerun ingest", path)
     manifest = _json_object(path / MANIFEST)
     if manifest.get("format") != FORMAT:
@@ -346,6 +349,9 @@ def _refuse_other_kind(path: Path) -> None:
             "folder `and-build ingest` wrote (WORK/<name>)",
             path,
         )
+    if SYNTHETIC.owns(path):
+        why = "is a synthetic recording, not an ingested one; ingest it first with"
+        raise InputError(f"{why} `and-build ingest --folder PATH ...`", path)
     names = [c.name for c in sorted(path.iterdir()) if c.is_dir() and is_complete(c)]
     if names:
         raise InputError(
@@ -369,10 +375,9 @@ def interrupted_replacement(aside: Path) -> bool:
 def unfinished_build(partial: Path) -> bool:
     """True for ``.<name>.partial`` holding the mark of an atomic build (``core.atomic``):
     an ingest that was killed, or is still running, before ``<name>`` (missing) arrived."""
-    name = partial.name
-    if not (name.startswith(".") and name.endswith(".partial")) or partial.is_symlink():
+    if not (partial.name[:1] == "." and partial.name.endswith(".partial")) or partial.is_symlink():
         return False
-    final = partial.parent / name[1 : -len(".partial")]
+    final = partial.parent / partial.name[1 : -len(".partial")]
     return partial.is_dir() and (partial / PARTIAL_MARK).is_file() and not final.exists()
 
 
