@@ -123,7 +123,7 @@ def test_a_negative_number_is_refused_before_any_work(prog, name, opt, tmp_path)
 def test_the_train_demo_refuses_negative_steps_at_once(tmp_path):
     """Before: refused by the first fit, after the streets had been synthesised."""
     r = CliRunner().invoke(and_train, ["demo", "--out", str(tmp_path / "d"), "--steps", "-1"])
-    assert r.exit_code == 2 and "'--steps'" in r.output and "x>=1" in r.output
+    assert r.exit_code == 2 and "'--steps'" in r.output and "1<=x<=1000000000" in r.output
     assert not (tmp_path / "d").exists()
 
 
