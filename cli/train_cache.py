@@ -71,7 +71,7 @@ def cache_features(
     import torch
 
     from and_dataset.lookout.model.network import build_model
-    from and_dataset.lookout.train.cache import build_cache
+    from and_dataset.lookout.train.cache import build_cache, refuse_link_out
     from and_dataset.lookout.train.config import load
     from and_dataset.lookout.train.fit_start import check_blurred
 
@@ -80,6 +80,8 @@ def cache_features(
         sets.append(f"model.backbone={backbone}")
     if backbone_path:
         sets.append(f"model.backbone_path={json.dumps(backbone_path)}")
+    if out is not None:
+        refuse_link_out(Path(out))  # before the backbone is built (seconds for a ViT)
     train, model_cfg = load(config, sets)
     check_blurred(dataset, allow_unblurred or train.allow_unblurred, "--allow-unblurred")
     torch.manual_seed(train.seed)

@@ -83,7 +83,14 @@ def test_fit_and_cache_features_refuse_a_symlink_out(train_dataset, tmp_path):
     r = train("fit", train_dataset, "--out", tmp_path / "link", "--quiet", *FOUR)
     one_error(r, "link: is a symlink; not followed: choose another --out")
     cnn = ["--backbone", "cnn", *[a for s in TINY for a in ("--set", s)]]
-    r = train("cache-features", train_dataset, "--out", tmp_path / "link", "--quiet", *cnn)
+    from and_dataset.lookout.model import network
+
+    def no_model(cfg):  # the link is refused before the backbone is built
+        raise AssertionError("the backbone was built")
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(network, "build_model", no_model)
+        r = train("cache-features", train_dataset, "--out", tmp_path / "link", "--quiet", *cnn)
     one_error(r, "link: is a symlink; not followed: choose another --out")
     assert list(real.iterdir()) == []
     for command in (

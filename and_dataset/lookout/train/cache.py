@@ -121,15 +121,22 @@ def build_cache(
         )
 
 
+def refuse_link_out(parent: Path) -> None:
+    """Refuse ``/``, home, the current folder and a symlink as ``--out`` (written through,
+    its lock would be another's): checked again by ``check_parent``, and by the CLI before
+    the backbone is built."""
+    refuse_special(parent)
+    if Path(parent).is_symlink():
+        raise OutputError("is a symlink; not followed: choose another --out", parent)
+
+
 def check_parent(parent: Path, dataset: Path | str, feature_id: str) -> bool:
     """Refuse a ``--out`` (the parent of the cache) that is, or is inside, an output of this
     toolkit (a dataset, run folder, export, ...) other than a place where that kind keeps
     feature caches (the dataset's own ``features/``, an and-train demo's ``features/``), or
     inside the ``.<name>.partial`` folder of a build. True for a folder of the user's (lock
     it: another command may be about to write an output there)."""
-    refuse_special(parent)
-    if Path(parent).is_symlink():  # written through, its lock would be another's
-        raise OutputError("is a symlink; not followed: choose another --out", parent)
+    refuse_link_out(parent)
     path = Path(os.path.realpath(Path(parent).expanduser()))
     if path == Path(os.path.realpath(dataset)) / "features":
         return False  # the default place
