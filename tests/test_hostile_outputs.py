@@ -589,6 +589,20 @@ def test_pruning_keeps_checkpoints_the_trainer_did_not_name(tmp_path):
     assert list(run.checkpoints.iterdir()) == []
 
 
+def test_checkpoints_past_step_10_to_the_8_are_pruned_by_step_and_replaced(tmp_path):
+    """``step_{:08d}`` has 9 digits from step 10^8 on: pruning orders by the step (by name,
+    step_100000000 sorts before step_99999999 and the newest would go), and --overwrite
+    knows them as fit's own."""
+    run = RunFolder(tmp_path / "run")
+    run.checkpoints.mkdir(parents=True)
+    for step in (99_999_998, 99_999_999, 100_000_000):
+        save_checkpoint(run, {"step": step}, step, keep=2)
+    names = sorted(p.name for p in run.checkpoints.iterdir())
+    assert names == ["last.pt", "step_100000000.pt", "step_99999999.pt"]
+    create(run, {"format": "x"}, "", overwrite=True)
+    assert list(run.checkpoints.iterdir()) == []
+
+
 def test_an_interrupted_overwrite_is_named_then_restored(tmp_path):
     make_session(tmp_path / "release", name="Plaza_jan10")
     make_session(tmp_path / "release", name="Gates_jan11")

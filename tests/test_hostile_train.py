@@ -340,7 +340,10 @@ def test_a_diverging_loss_stops_the_run_and_keeps_the_last_finite_checkpoint(
 ):
     """lr=10: the loss turns NaN within a few steps. The run stops there with exit 1 and
     one line; no checkpoint of NaN weights is written and pruning keeps the finite ones."""
+    import signal
+
     run = tmp_path / "run"
+    handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     extra = [
         "train.lr=10",
         "train.steps=40",
@@ -349,6 +352,7 @@ def test_a_diverging_loss_stops_the_run_and_keeps_the_last_finite_checkpoint(
     ]
     r = train("fit", "--data", train_dataset, "--out", run, "--quiet", *sets(extra))
     line = one_error(r, str(run), "training diverged at step", "train.lr", "train.grad_clip")
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == handlers
     step = int(line.split("diverged at step ")[1].split(" ")[0])
     assert step < 40 and "train loss" not in r.output
     saved = sorted((run / "checkpoints").glob("step_*.pt"))

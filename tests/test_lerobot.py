@@ -349,3 +349,26 @@ def test_different_stored_rates_are_refused(tmp_path):
     ds = SimpleNamespace(T=2, past=1, root=tmp_path, recordings={})
     with pytest.raises(InputError, match=r"rec20 at 3\.333 fps; rec15 at 3\.75 fps"):
         timing(ds, table)
+
+
+def test_recordings_whose_clips_span_other_frames_are_refused(tmp_path):
+    """One window serves every recording: clips of one that span other stored frames (a
+    merged or edited dataset) would be read through the other's window."""
+    from types import SimpleNamespace
+
+    from and_dataset.core.errors import InputError
+    from and_dataset.interop.lerobot_timing import timing
+
+    def clips(rid, rel, n):  # 30 fps, clip frames 3 apart; anchors 3 apart
+        fi = np.array([[3 * (k + 2) + r for r in rel] for k in range(n)], np.int64)
+        return {"recording_id": [rid] * n, "frame_indices": fi, "t_ns": fi * 10**9 // 30}
+
+    a, b = clips("even", [-3, 0, 3, 6], 8), clips("skewed", [-6, 0, 3, 6], 8)
+    table = pa.table({
+        "recording_id": a["recording_id"] + b["recording_id"],
+        **{k: pa.FixedSizeListArray.from_arrays(np.concatenate([a[k], b[k]]).ravel(), 4)
+           for k in ("frame_indices", "t_ns")},
+    })  # fmt: skip
+    ds = SimpleNamespace(T=4, past=2, root=tmp_path, recordings={})
+    with pytest.raises(InputError, match=r"clips of skewed span other stored frames \(\[-2, 0"):
+        timing(ds, table)

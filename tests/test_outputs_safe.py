@@ -521,6 +521,23 @@ def test_own_file_patterns_match_one_folder_level_at_a_time():
     for name in ("walk[1]*?", "a<n>b", "plain"):  # a name listed as it is names itself only
         assert is_own(name, literal(name)) and not is_own(name + "x", literal(name))
     assert not is_own("a12b", literal("a<n>b"))
+    for bad in ("[z-a]", "[!]", "x[z-a]"):  # a set no name matches, in an edited marker
+        assert not is_own("a", bad) and not is_own("x", bad)
     own = OwnFiles([f"{literal(f'walk_{k}')}/<n>.jpg" for k in range(1000)] + ["export.json"])
     assert own.covers("walk_999/12.jpg") and own.covers("export.json")
     assert not own.covers("walk_1000/12.jpg") and not own.covers("walk_9/x.jpg")
+
+
+def test_a_killed_blurs_temporary_frame_is_the_recordings_own(tmp_path):
+    """The blur engine's temporary is ``.<frame file>.<pid>.blurtmp``: a recording a killed
+    blur left can be replaced by --overwrite; another hidden file there cannot."""
+    from and_dataset.core.atomic import INGESTED, foreign_file
+
+    rec = tmp_path / "rec"
+    (rec / "frames").mkdir(parents=True)
+    (rec / "manifest.json").write_text("{}")
+    (rec / "frames" / "000002.jpg").write_bytes(b"jpeg")
+    (rec / "frames" / ".000002.jpg.99999.blurtmp").write_bytes(b"a killed blur's frame")
+    assert foreign_file(rec, INGESTED) is None
+    (rec / "frames" / ".notes.blurtmp").write_text("mine")
+    assert foreign_file(rec, INGESTED) == "frames/.notes.blurtmp"

@@ -96,7 +96,7 @@ INGESTED = OutputKind(
         "frames.parquet",
         "points.parquet",
         "frames/<n>.jpg",
-        "frames/.<n>.blurtmp",  # a blurred frame a killed blur left before its rename
+        "frames/.<n>.jpg.<n>.blurtmp",  # a blurred frame a killed blur left before its rename
         "depth/<n>.png",
         "blur/log.jsonl",
         "blur/summary.json",

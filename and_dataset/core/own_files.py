@@ -48,7 +48,10 @@ def _component(part: str) -> re.Pattern:
         else:
             out.append(re.escape(c))
         i += 1
-    return re.compile("".join(out), re.DOTALL)
+    try:
+        return re.compile("".join(out), re.DOTALL)
+    except re.error:  # a set no name can match ("[z-a]"), in a marker a user edited
+        return re.compile(r"(?!)")
 
 
 def is_own(rel: str, pattern: str) -> bool:

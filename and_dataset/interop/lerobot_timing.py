@@ -91,6 +91,12 @@ def timing(ds: AndDataset, clips: pa.Table) -> Timing:
             "has one fps: export each rate as its own dataset",
             ds.root,
         )
-    first_rid = next(iter(per))
-    offsets = [int(x) // steps[first_rid] for x in rel[rids == first_rid][0]]
-    return Timing(fps, offsets, steps, rates)
+    windows = {rid: tuple(int(x) // steps[rid] for x in rel[rids == rid][0]) for rid in per}
+    offsets = next(iter(windows.values()))
+    if other := next((rid for rid, w in windows.items() if w != offsets), None):
+        raise InputError(  # a merged or edited dataset: no one window gives every clip
+            f"clips of {other} span other stored frames ({list(windows[other])}) than those "
+            f"of {next(iter(windows))} ({list(offsets)}); cannot export one window",
+            ds.root,
+        )
+    return Timing(fps, list(offsets), steps, rates)

@@ -256,72 +256,73 @@ def fit(
     set_train_mode(model)
     t_log = time.perf_counter()
     sigint, stop = SigintFlag.install(), False  # Ctrl-C: finish the step, checkpoint, stop
-    while step < end:
-        batch = first if first is not None else _next_batch(batches, s.cache_dir, device, world)
-        batch = to_device(batch, device)
-        first = None
-        loss, parts = loss_of(net, batch, train, device)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = clip_gradients(model, train.grad_clip)
-        if _all_sum([float(not _finite(loss, grad_norm))], device, world)[0] > 0:
-            raise _diverged(
-                step + 1, f"loss {float(loss.detach()):g}, gradient norm {grad_norm:g}", run, train
-            )
-        lr = sched.get_last_lr()[0]  # the rate this step used
-        opt.step()
-        sched.step()
-        step += 1
-        acc.add(loss, parts, grad_norm)
-        bar.update(1)
-        if step % train.log_every == 0 or step == train.steps:
-            now = time.perf_counter()
-            row = {
-                **acc.reduce(device, world),
-                "step": step,
-                "split": "train",
-                "lr": lr,
-                "steps_per_s": acc.steps / (now - t_log),
-                "clips": acc.steps * train.batch_size * world.size,
-            }
-            t_log, acc = now, _Acc()
-            if world.main:
-                metrics.write(row)
-                runs.tb_write(tb, row, step)
-                bar.set_postfix(loss=f"{row['loss']:.4f}", refresh=False)
-            result.train.append((step, row["loss"]))
-        if s.val_ds is not None and (
-            (train.val_every and step % train.val_every == 0) or step == train.steps
-        ):
-            row = {
-                **validate(model, s.val_ds, train, device, world, s.cache_dir),
-                "step": step,
-                "split": "val",
-            }
-            if world.main:
-                metrics.write(row)
-                runs.tb_write(tb, row, step)
-                say(f"step {step}: val " + ", ".join(f"{k} {row[k]:.4f}" for k in LOSSES))
-            result.val.append(row)
-        stop = _interrupt_asked(sigint, device, world)
-        if step % train.checkpoint_every == 0 or step == end or stop:
-            if not all(torch.isfinite(v).all() for v in model.state_dict().values()):
-                raise _diverged(step, "the weights are not finite", run, train)
-            if world.main:
-                stream_state = {"position": asdict(stream.position), "acc": asdict(acc)}
-                configs = {"train": asdict(train), "model": asdict(model_cfg)}
-                state = runs.checkpoint_state(
-                    model, opt, sched, step, stream_state, device, configs, world.size
-                )
-                runs.save_checkpoint(run, state, step, train.keep_checkpoints)
-            if world.size > 1:
-                dist.barrier()
-        if stop:
-            break
-    sigint.restore()
-    bar.close()
-    if tb is not None:
-        tb.close()
+    try:  # a divergence or a failed write leaves no handler or writer behind
+        while step < end:
+            batch = first if first is not None else _next_batch(batches, s.cache_dir, device, world)
+            batch = to_device(batch, device)
+            first = None
+            loss, parts = loss_of(net, batch, train, device)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = clip_gradients(model, train.grad_clip)
+            if _all_sum([float(not _finite(loss, grad_norm))], device, world)[0] > 0:
+                what = f"loss {float(loss.detach()):g}, gradient norm {grad_norm:g}"
+                raise _diverged(step + 1, what, run, train)
+            lr = sched.get_last_lr()[0]  # the rate this step used
+            opt.step()
+            sched.step()
+            step += 1
+            acc.add(loss, parts, grad_norm)
+            bar.update(1)
+            if step % train.log_every == 0 or step == train.steps:
+                now = time.perf_counter()
+                row = {
+                    **acc.reduce(device, world),
+                    "step": step,
+                    "split": "train",
+                    "lr": lr,
+                    "steps_per_s": acc.steps / (now - t_log),
+                    "clips": acc.steps * train.batch_size * world.size,
+                }
+                t_log, acc = now, _Acc()
+                if world.main:
+                    metrics.write(row)
+                    runs.tb_write(tb, row, step)
+                    bar.set_postfix(loss=f"{row['loss']:.4f}", refresh=False)
+                result.train.append((step, row["loss"]))
+            if s.val_ds is not None and (
+                (train.val_every and step % train.val_every == 0) or step == train.steps
+            ):
+                row = {
+                    **validate(model, s.val_ds, train, device, world, s.cache_dir),
+                    "step": step,
+                    "split": "val",
+                }
+                if world.main:
+                    metrics.write(row)
+                    runs.tb_write(tb, row, step)
+                    say(f"step {step}: val " + ", ".join(f"{k} {row[k]:.4f}" for k in LOSSES))
+                result.val.append(row)
+            stop = _interrupt_asked(sigint, device, world)
+            if step % train.checkpoint_every == 0 or step == end or stop:
+                if not all(torch.isfinite(v).all() for v in model.state_dict().values()):
+                    raise _diverged(step, "the weights are not finite", run, train)
+                if world.main:
+                    stream_state = {"position": asdict(stream.position), "acc": asdict(acc)}
+                    configs = {"train": asdict(train), "model": asdict(model_cfg)}
+                    state = runs.checkpoint_state(
+                        model, opt, sched, step, stream_state, device, configs, world.size
+                    )
+                    runs.save_checkpoint(run, state, step, train.keep_checkpoints)
+                if world.size > 1:
+                    dist.barrier()
+            if stop:
+                break
+    finally:
+        sigint.restore()
+        bar.close()
+        if tb is not None:
+            tb.close()
     if stop:
         raise Interrupted(f"the checkpoint of step {step} is kept ({run.last})")
     result.step = step
@@ -338,7 +339,8 @@ def _finite(loss, grad_norm: float) -> bool:
 
 def _diverged(step: int, what: str, run: runs.RunFolder, train: TrainConfig) -> Diverged:
     """Why the run stopped, the last (finite) checkpoint it keeps, and what to change."""
-    kept = sorted(p for p in run.checkpoints.glob("step_*.pt") if runs.CHECKPOINT.fullmatch(p.name))
+    ours = (p for p in run.checkpoints.glob("step_*.pt") if runs.CHECKPOINT.fullmatch(p.name))
+    kept = sorted(ours, key=runs.by_step)
     clip = f"{train.grad_clip:g}" if train.grad_clip > 0 else "0, off"
     return Diverged(
         f"training diverged at step {step} ({what}); stopped without saving it; "

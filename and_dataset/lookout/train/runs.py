@@ -54,7 +54,7 @@ FILES = (
     "checkpoints/last.pt",
 )
 # the folders of a run whose every file is fit's own: a replaced run's files there go
-STEP_FILE = "step_" + "[0-9]" * 8 + ".pt"  # the names save_checkpoint gives
+STEP_FILE = "step_<n>.pt"  # the names save_checkpoint gives (8 digits, more past 10^8)
 REPLACED = {"tensorboard": ("events.out.tfevents.*",), "checkpoints": (STEP_FILE, "last.pt")}
 
 
@@ -185,7 +185,12 @@ def _atomic_write(path: Path, data: bytes) -> None:
     write_atomic(path, data)  # a temporary file of our own, never through a link
 
 
-CHECKPOINT = re.compile(r"step_\d{8}\.pt")  # the names save_checkpoint gives; nothing else pruned
+CHECKPOINT = re.compile(r"step_\d{8,}\.pt")  # the names save_checkpoint gives; nothing else pruned
+
+
+def by_step(p: Path) -> int:
+    """A checkpoint's step, to order them (``step_100000000.pt`` comes after 8 digits)."""
+    return int(p.name[5:-3])
 
 
 def save_checkpoint(run: RunFolder, state: dict, step: int, keep: int) -> Path:
@@ -200,7 +205,9 @@ def save_checkpoint(run: RunFolder, state: dict, step: int, keep: int) -> Path:
     except (OSError, RuntimeError) as exc:
         why = getattr(exc, "strerror", None) or str(exc).splitlines()[0][:160]
         raise RunFileError(f"cannot write a checkpoint ({why})", run.checkpoints) from exc
-    old = sorted(p for p in run.checkpoints.iterdir() if CHECKPOINT.fullmatch(p.name))
+    old = sorted(
+        (p for p in run.checkpoints.iterdir() if CHECKPOINT.fullmatch(p.name)), key=by_step
+    )
     for p in old[: max(0, len(old) - keep)]:
         if p.is_file() and not p.is_symlink():
             p.unlink()
