@@ -328,6 +328,16 @@ def test_mixed_frame_rates_export_one_window(synthetic_dataset, tmp_path):
     assert_every_clip_comes_back(out, ds)
 
 
+def _clips_table(*recs: dict) -> pa.Table:
+    """The clips columns ``timing`` reads, of recordings given as (n, T) arrays."""
+    width = recs[0]["frame_indices"].shape[1]
+    return pa.table({
+        "recording_id": [rid for r in recs for rid in r["recording_id"]],
+        **{k: pa.FixedSizeListArray.from_arrays(np.concatenate([r[k] for r in recs]).ravel(), width)
+           for k in ("frame_indices", "t_ns")},
+    })  # fmt: skip
+
+
 def test_different_stored_rates_are_refused(tmp_path):
     """Recordings storing 3.333 and 3.75 frames a second cannot share one LeRobot fps."""
     from types import SimpleNamespace
@@ -340,12 +350,7 @@ def test_different_stored_rates_are_refused(tmp_path):
         t = np.round(fi * 1e9 / fps).astype(np.int64)
         return {"recording_id": [rid] * n, "frame_indices": fi, "t_ns": t}
 
-    a, b = clips("rec20", 20.0, 6, 3), clips("rec15", 15.0, 4, 3)
-    table = pa.table({
-        "recording_id": a["recording_id"] + b["recording_id"],
-        **{k: pa.FixedSizeListArray.from_arrays(np.concatenate([a[k], b[k]]).ravel(), 2)
-           for k in ("frame_indices", "t_ns")},
-    })  # fmt: skip
+    table = _clips_table(clips("rec20", 20.0, 6, 3), clips("rec15", 15.0, 4, 3))
     ds = SimpleNamespace(T=2, past=1, root=tmp_path, recordings={})
     with pytest.raises(InputError, match=r"rec20 at 3\.333 fps; rec15 at 3\.75 fps"):
         timing(ds, table)
@@ -363,12 +368,7 @@ def test_recordings_whose_clips_span_other_frames_are_refused(tmp_path):
         fi = np.array([[3 * (k + 2) + r for r in rel] for k in range(n)], np.int64)
         return {"recording_id": [rid] * n, "frame_indices": fi, "t_ns": fi * 10**9 // 30}
 
-    a, b = clips("even", [-3, 0, 3, 6], 8), clips("skewed", [-6, 0, 3, 6], 8)
-    table = pa.table({
-        "recording_id": a["recording_id"] + b["recording_id"],
-        **{k: pa.FixedSizeListArray.from_arrays(np.concatenate([a[k], b[k]]).ravel(), 4)
-           for k in ("frame_indices", "t_ns")},
-    })  # fmt: skip
+    table = _clips_table(clips("even", [-3, 0, 3, 6], 8), clips("skewed", [-6, 0, 3, 6], 8))
     ds = SimpleNamespace(T=4, past=2, root=tmp_path, recordings={})
     with pytest.raises(InputError, match=r"clips of skewed span other stored frames \(\[-2, 0"):
         timing(ds, table)

@@ -5,9 +5,9 @@ or missing ``metrics.csv`` on ``--resume`` is one line, or made anew."""
 from __future__ import annotations
 
 import os
-import shutil
 
 import pytest
+import test_hostile_train
 from test_hostile_outputs import one_error, tree
 from test_hostile_train import sets, train
 
@@ -15,22 +15,8 @@ from and_dataset.lookout.train.runs import read_metrics
 from conftest import TINY
 
 FOUR = sets(["train.steps=4", "train.checkpoint_every=2"])
-
-
-@pytest.fixture(scope="module")
-def stopped_run(train_dataset, tmp_path_factory):
-    """A run of 4 steps stopped after 2 (checkpointed)."""
-    run = tmp_path_factory.mktemp("replaced_run") / "run"
-    r = train("fit", train_dataset, "--out", run, "--quiet", *FOUR, "--stop-after", "2")
-    assert r.exit_code == 0, r.output
-    return run
-
-
-@pytest.fixture()
-def run_copy(stopped_run, tmp_path):
-    run = tmp_path / "run"
-    shutil.copytree(stopped_run, run, symlinks=True)
-    return run
+# a run of 4 steps stopped after 2, and a private copy of it for each test
+stopped_run, run_copy = test_hostile_train.stopped_run, test_hostile_train.run_copy
 
 
 def _unstarted(run):
