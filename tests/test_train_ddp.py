@@ -3,8 +3,10 @@ process's on the union of the two ranks' batches."""
 
 from __future__ import annotations
 
+import glob
 import os
 import socket
+from pathlib import Path
 
 import pytest
 import torch
@@ -14,6 +16,7 @@ from and_dataset.lookout.train.config import load
 from and_dataset.lookout.train.data import TrainStream, open_split
 from and_dataset.lookout.train.fit import fit, loss_of
 from and_dataset.lookout.train.runs import read_metrics
+from and_dataset.lookout.train.world import init_world, leave_world
 from conftest import TINY
 
 SETS = TINY + [
@@ -53,19 +56,30 @@ def _rank(rank: int, world: int, port: int, data: str, out: str) -> None:
         LOCAL_RANK=str(rank),
     )
     torch.set_num_threads(1)
-    torch.distributed.init_process_group("gloo", rank=rank, world_size=world)
+    group = init_world("cpu")  # begun by the caller: fit leaves it to the caller to end
     train, model_cfg = load(None, SETS)
     ddp = torch.nn.parallel.DistributedDataParallel
     grads = _first_batch_grads(data, train, model_cfg, rank, world, net_of=ddp)
     if rank == 0:
         torch.save(grads, os.path.join(out, "ddp_grads.pt"))
     fit(data, train, model_cfg, os.path.join(out, "run"), progress=False, say=lambda *_: None)
-    torch.distributed.destroy_process_group()
+    assert torch.distributed.is_initialized()
+    leave_world(group)
+    with open(os.path.join(out, f"threads{rank}.txt"), "w") as fh:
+        fh.write(" ".join(_gloo_threads()))
+
+
+def _gloo_threads() -> list[str]:
+    """This process's threads of a gloo process group (Linux names them)."""
+    names = (Path(p).read_text().strip() for p in glob.glob("/proc/self/task/*/comm"))
+    return sorted(n for n in names if n.startswith(("pt_gloo", "gloo")))
 
 
 @pytest.mark.slow  # two processes that import torch: ~30 s on a busy 2-core machine
 def test_two_gloo_ranks_match_one_process(train_dataset, tmp_path):
     mp.spawn(_rank, args=(2, _free_port(), str(train_dataset), str(tmp_path)), nprocs=2)
+    # Ended, the group's threads are gone: none outlives the interpreter to abort it at exit
+    assert [(tmp_path / f"threads{r}.txt").read_text() for r in (0, 1)] == ["", ""]
     ddp_grads = torch.load(tmp_path / "ddp_grads.pt")
     # One process, batch 4: the union of the ranks' batches of 2 (rank r takes every
     # second clip of the shuffled order), gradients of the mean loss over it.
@@ -91,7 +105,8 @@ def test_two_gloo_ranks_match_one_process(train_dataset, tmp_path):
 
 def _rank_failing(rank: int, world: int, port: int, data: str, out: str, at: int) -> None:
     """Rank 1's batch number ``at`` is refused as damaged; both ranks write what they
-    raised to ``out`` and end."""
+    raised, and the gloo threads left after it, to ``out`` and end. ``fit`` begins the
+    process group, as under ``torchrun``."""
     import and_dataset.lookout.train.fit as fit_module
     from and_dataset.core.errors import AndError
 
@@ -99,7 +114,6 @@ def _rank_failing(rank: int, world: int, port: int, data: str, out: str, at: int
         MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world)
     )
     torch.set_num_threads(1)
-    torch.distributed.init_process_group("gloo", rank=rank, world_size=world)
     real, seen = fit_module.check_batch, []
 
     def check(batch, source):
@@ -117,14 +131,17 @@ def _rank_failing(rank: int, world: int, port: int, data: str, out: str, at: int
         said = str(exc)
     with open(os.path.join(out, f"rank{rank}.txt"), "w") as fh:
         fh.write(said)
-    torch.distributed.destroy_process_group()
+    with open(os.path.join(out, f"threads{rank}.txt"), "w") as fh:
+        fh.write(f"{torch.distributed.is_initialized()} " + " ".join(_gloo_threads()))
 
 
 @pytest.mark.slow  # two processes that import torch
 @pytest.mark.parametrize("at", [1, 2])  # the batch read before the run starts, and a later one
 def test_an_error_on_one_rank_stops_every_rank(train_dataset, tmp_path, at):
     """Before, the other rank waited in the gradient all-reduce (or the start's barrier)
-    until gloo's 30 min timeout; now both end at that step, each with one line."""
+    until gloo's 30 min timeout; now both end at that step, each with one line. The group
+    fit began is ended with it: before, its threads outlived the interpreter and at times
+    aborted it (SIGABRT, "terminate called without an active exception")."""
     from conftest import deadline
 
     with deadline(240):
@@ -138,3 +155,4 @@ def test_an_error_on_one_rank_stops_every_rank(train_dataset, tmp_path, at):
         "another rank of this fit stopped on an error (its own line says which); this rank "
         "stops with it"
     )
+    assert [(tmp_path / f"threads{r}.txt").read_text() for r in (0, 1)] == ["False "] * 2

@@ -27,19 +27,9 @@ from and_dataset.lookout.train.config import TrainConfig, to_toml
 from and_dataset.lookout.train.data import Position, TrainStream, open_split, to_device, val_batches
 from and_dataset.lookout.train.fit_start import check_blurred, check_checksums
 from and_dataset.lookout.train.optim import build_optimizer, build_scheduler, clip_gradients
+from and_dataset.lookout.train.world import World, all_sum, init_world, leave_world, pick_device
 
 LOSSES = ("loss", "trans", "rot")
-
-
-@dataclass
-class World:
-    rank: int = 0
-    size: int = 1
-    local_rank: int = 0
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
 
 
 @dataclass
@@ -50,27 +40,6 @@ class FitResult:
     val: list[dict] = field(default_factory=list)
     features: str = ""  # where the backbone's features came from
     main: bool = True  # rank 0 (the process that writes and reports)
-
-
-def init_world(device: str) -> World:
-    """The ``torchrun`` environment (RANK, WORLD_SIZE, LOCAL_RANK); gloo on CPU, nccl on GPU."""
-    size = int(os.environ.get("WORLD_SIZE", "1"))
-    if size == 1:
-        return World()
-    world = World(int(os.environ["RANK"]), size, int(os.environ.get("LOCAL_RANK", "0")))
-    if not dist.is_initialized():
-        dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
-    return world
-
-
-def pick_device(name: str, world: World) -> torch.device:
-    if name.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise AndError(f"train.device={name} but no CUDA device is available")
-        if world.size > 1:
-            torch.cuda.set_device(world.local_rank)
-            return torch.device("cuda", world.local_rank)
-    return torch.device(name)
 
 
 def loss_of(model, batch: dict, cfg: TrainConfig, device: torch.device):
@@ -90,14 +59,6 @@ def set_train_mode(model) -> None:
     model.train()
     if model.cfg.freeze_backbone:
         model.backbone.eval()
-
-
-def _all_sum(values: list[float], device, world: World) -> list[float]:
-    """Element-wise sums over ranks."""
-    t = torch.tensor(values, dtype=torch.float64, device=device)
-    if world.size > 1:
-        dist.all_reduce(t)
-    return [float(v) for v in t]
 
 
 @torch.no_grad()
@@ -120,7 +81,7 @@ def validate(model, dataset, cfg: TrainConfig, device, world: World, cache_dir=N
         for k, v in enumerate((loss, parts["trans"], parts["rot"])):
             sums[k] += float(v) * n
         sums[3] += n
-    loss, trans, rot, clips = _all_sum(sums, device, world)
+    loss, trans, rot, clips = all_sum(sums, device, world)
     set_train_mode(model)
     return {"loss": loss / clips, "trans": trans / clips, "rot": rot / clips, "clips": int(clips)}
 
@@ -139,13 +100,9 @@ class _Session:
     cache_dir: Path | None  # where the features come from: checked batch by batch
 
 
-def _setup(data, train: TrainConfig, model_cfg, out, resume, overwrite, say) -> _Session:
+def _setup(data, train: TrainConfig, model_cfg, out, world, resume, overwrite, say) -> _Session:
     from and_dataset.lookout.model.network import build_model
 
-    train.check()
-    if train.threads:
-        torch.set_num_threads(train.threads)
-    world = init_world(train.device)
     device = pick_device(train.device, world)
     refuse_overlap(out, [data])  # a run folder is never in, or around, its dataset
     run = runs.check_folder(out, resume, overwrite)
@@ -190,13 +147,24 @@ def fit(
     """Train ``model_cfg`` on ``data`` into the run folder ``out`` (see module docstring).
 
     ``stop_after``: end this invocation after that many steps in all (checkpointed there),
-    to be continued with ``resume=True``.
+    to be continued with ``resume=True``. Under ``torchrun`` the process group is begun
+    here (unless the caller began one) and ended when the run ends, however it ends.
     """
+    train.check()
+    if train.threads:
+        torch.set_num_threads(train.threads)
+    world = init_world(train.device)
+    try:
+        say = say if world.main else (lambda *_: None)
+        s = _setup(data, train, model_cfg, out, world, resume, overwrite, say)
+        return _fit(s, data, train, model_cfg, out, resume, overwrite, progress, say, stop_after)
+    finally:
+        leave_world(world)
+
+
+def _fit(s: _Session, data, train, model_cfg, out, resume, overwrite, progress, say, stop_after):
     from tqdm import tqdm
 
-    main = int(os.environ.get("RANK", "0")) == 0
-    say = say if main else (lambda *_: None)
-    s = _setup(data, train, model_cfg, out, resume, overwrite, say)
     world, device, model, run = s.world, s.device, s.model, s.run
     opt = build_optimizer(model, train)
     sched = build_scheduler(opt, train)
@@ -265,7 +233,7 @@ def fit(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             grad_norm = clip_gradients(model, train.grad_clip)
-            if _all_sum([float(not _finite(loss, grad_norm))], device, world)[0] > 0:
+            if all_sum([float(not _finite(loss, grad_norm))], device, world)[0] > 0:
                 what = f"loss {float(loss.detach()):g}, gradient norm {grad_norm:g}"
                 raise _diverged(step + 1, what, run, train)
             lr = sched.get_last_lr()[0]  # the rate this step used
@@ -323,6 +291,9 @@ def fit(
         bar.close()
         if tb is not None:
             tb.close()
+        # DDP holds the process group: an error's traceback (which holds this frame)
+        # must not keep it, and its threads, past the group's end
+        net = None  # noqa: F841
     if stop:
         raise Interrupted(f"the checkpoint of step {step} is kept ({run.last})")
     result.step = step
@@ -359,7 +330,7 @@ def _next_batch(batches, cache_dir, device, world: World) -> dict:
         batch = check_batch(next(batches), cache_dir)
     except AndError as exc:
         failed = exc
-    if world.size > 1 and _all_sum([float(failed is not None)], device, world)[0] > 0:
+    if world.size > 1 and all_sum([float(failed is not None)], device, world)[0] > 0:
         failed = failed or AndError(
             "another rank of this fit stopped on an error (its own line says which); this "
             "rank stops with it"
@@ -373,7 +344,7 @@ def _interrupt_asked(sigint, device, world: World) -> bool:
     """Whether Ctrl-C came during this step, on any rank (all ranks stop at one step)."""
     if world.size == 1:
         return sigint.set
-    return _all_sum([float(sigint.set)], device, world)[0] > 0
+    return all_sum([float(sigint.set)], device, world)[0] > 0
 
 
 @dataclass
@@ -395,7 +366,7 @@ class _Acc:
 
     def reduce(self, device, world: World) -> dict:
         """Means over the interval's steps and all ranks (equal batches: the union's mean)."""
-        loss, trans, rot, n = _all_sum(
+        loss, trans, rot, n = all_sum(
             [self.loss, self.trans, self.rot, float(self.steps)], device, world
         )
         return {
