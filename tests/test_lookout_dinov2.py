@@ -187,7 +187,9 @@ def test_hugging_face_folder_of_another_model_is_refused(tmp_path):
         dinov2.load_dinov2(str(other))
 
 
-def test_hugging_face_folder_with_missing_or_unexpected_weights_is_refused(tmp_path):
+def test_hugging_face_folder_with_missing_or_unexpected_weights_is_refused(tmp_path, capfd):
+    """Refused in the one line, with nothing of transformers' own before it (its load
+    report and progress bar were printed first)."""
     from safetensors.torch import load_file, save_file
 
     dinov2.random_dinov2(56, 24, 2, 2, 14).save_pretrained(tmp_path / "hf")
@@ -195,8 +197,10 @@ def test_hugging_face_folder_with_missing_or_unexpected_weights_is_refused(tmp_p
     full = load_file(weights)
     missing = {k: v for k, v in full.items() if k != "embeddings.register_tokens"}
     save_file(missing, weights, metadata={"format": "pt"})
+    capfd.readouterr()
     with pytest.raises(InputError, match=r"hf: .*1 missing tensor\(s\) \(embeddings.register"):
         dinov2.load_dinov2(str(tmp_path / "hf"))
+    assert capfd.readouterr() == ("", "")
     save_file({**full, "decoder.extra.weight": torch.zeros(2)}, weights, metadata={"format": "pt"})
     with pytest.raises(InputError, match=r"hf: .*1 unexpected tensor\(s\) \(decoder.extra"):
         dinov2.load_dinov2(str(tmp_path / "hf"))

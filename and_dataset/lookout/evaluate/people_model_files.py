@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 
 from and_dataset.core.errors import InputError
+from and_dataset.lookout.model.quiet_hf import quiet_transformers
 
 MAX_IMAGE_PX = 4096  # the largest model input side accepted (people models take ~0.5-1.5k)
 SIZE_KEYS = ("height", "width", "shortest_edge", "longest_edge")
@@ -86,21 +87,17 @@ def load_weights(cls, path: Path):
     comes from the folder's file and every weight of the file has its place in the model
     (a fresh random init passed off as the model's output otherwise)."""
     from safetensors import SafetensorError
-    from transformers.utils import logging as hf_logging
 
-    level = hf_logging.get_verbosity()
-    hf_logging.set_verbosity_error()  # its load report: the error line below says it
     try:
-        model, info = cls.from_pretrained(
-            str(path), local_files_only=True, output_loading_info=True
-        )
+        with quiet_transformers():  # its load report: the error line below says it
+            model, info = cls.from_pretrained(
+                str(path), local_files_only=True, output_loading_info=True
+            )
     except (OSError, ValueError, RuntimeError, TypeError, KeyError, SafetensorError) as exc:
         if "ignore_mismatched_sizes" in str(exc):  # its report of the shapes is not shown
             msg = "model weights do not fit its config.json: weights of another shape"
             raise InputError(msg, path) from exc
         raise InputError(f"model weights are not loadable ({_first_line(exc)})", path) from exc
-    finally:
-        hf_logging.set_verbosity(level)
     for key, what in (
         ("missing_keys", "missing from the weights file"),
         ("mismatched_keys", "of another shape in the weights file"),

@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from and_dataset.core.errors import InputError
+from and_dataset.lookout.model.quiet_hf import quiet_transformers
 
 OFFICIAL_SUFFIXES = (".pth", ".pt")
 HF_MODEL_TYPE = "dinov2_with_registers"  # config.json model_type of the class we load
@@ -193,9 +194,10 @@ def load_dinov2(source: str, num_heads: int | None = None):
         raise InputError("not a Hugging Face model folder (no config.json)", path)
     _check_model_type(path)
     try:
-        model, info = Dinov2WithRegistersModel.from_pretrained(
-            str(path), local_files_only=True, output_loading_info=True
-        )
+        with quiet_transformers():  # its load report: _check_loading_info says it
+            model, info = Dinov2WithRegistersModel.from_pretrained(
+                str(path), local_files_only=True, output_loading_info=True
+            )
     except (OSError, ValueError, RuntimeError) as exc:
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
         raise InputError(f"cannot load DINOv2 with registers ({first})", source) from exc
