@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from and_cli.starting import quiet_start
 from and_dataset import __version__
 
 
@@ -41,4 +42,5 @@ def _register() -> None:
     main.add_command(people)
 
 
-_register()
+with quiet_start():  # Ctrl-C while the commands import: one line
+    _register()

@@ -260,3 +260,35 @@ def test_ctrl_c_while_a_process_pool_starts_or_works(tmp_path, phase):
     for pid in (int(p.name) for p in marks.iterdir()):
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+STARTING = """
+import os, signal, sys
+if sys.argv[2] == "ignored":
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+class CtrlC:  # Ctrl-C as the first command module starts importing
+    def find_spec(self, name, path, target=None):
+        if name in ("and_cli.ingest_cmd", "and_cli.train_fit") and sys.argv[2] != "none":
+            os.kill(os.getpid(), signal.SIGINT)
+sys.meta_path.insert(0, CtrlC())
+import importlib
+importlib.import_module("and_cli." + sys.argv[1])
+print(signal.getsignal(signal.SIGINT) is {"none": signal.default_int_handler,
+      "ignored": signal.SIG_IGN}[sys.argv[2]])
+"""
+
+
+@pytest.mark.parametrize("program", ["build", "train"])
+def test_ctrl_c_while_the_commands_import(program):
+    """Before, a traceback of whichever module was importing, exit 1."""
+    from and_cli.starting import LINE
+
+    def start(how):
+        cmd = [sys.executable, "-c", STARTING, program, how]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+
+    res = start("default")
+    assert (res.returncode, res.stdout, res.stderr) == (130, "", LINE + "\n")
+    for how in ("ignored", "none"):  # a background job's ignored SIGINT stays ignored;
+        res = start(how)  # and once imported, Ctrl-C is the commands' own again
+        assert (res.returncode, res.stdout, res.stderr) == (0, "True\n", ""), how
