@@ -226,7 +226,11 @@ def mutate_release(rng: random.Random, session: Path, sentinel: Path) -> None:
     if kind <= 2:
         mutate_info(rng, session / "rgb_data/rgb_info.pkl")
     elif kind == 3:
-        npys = [*session.glob("rgb_data/*.npy"), session / "xyz_world.npy", *frames.glob("*.npy")]
+        npys = [
+            *sorted(session.glob("rgb_data/*.npy")),
+            session / "xyz_world.npy",
+            *sorted(frames.glob("*.npy")),
+        ]
         mutate_npy(rng, rng.choice(npys))
     elif kind == 4:
         mutate_text(rng, session / "slam/closed_loop_trajectory.csv")
@@ -243,8 +247,8 @@ def mutate_release(rng: random.Random, session: Path, sentinel: Path) -> None:
     elif kind == 7:
         candidates = [
             *pngs,
-            *frames.glob("*.npy"),
-            *session.glob("rgb_data/*.*"),
+            *sorted(frames.glob("*.npy")),
+            *sorted(session.glob("rgb_data/*.*")),
             session / "xyz_world.npy",
         ]
         swap_file(rng, rng.choice(candidates), sentinel / "secret.bin")
@@ -375,7 +379,7 @@ def fix_checksums(ds: Path) -> None:
 
 
 def mutate_work(rng, case: Path, sentinel: Path) -> None:
-    rec = next(p for p in (case / "work").iterdir() if p.is_dir())
+    rec = min(p for p in (case / "work").iterdir() if p.is_dir())
     kind = rng.randrange(5)
     if kind <= 2:
         mutate_table(rng, rec / "frames.parquet", ["file", "depth_file", "frame_index", "t_ns",
@@ -398,10 +402,10 @@ def mutate_dataset(rng, case: Path, sentinel: Path) -> None:
         mutate_json(rng, ds / "meta" / rng.choice(["info.json", "shards.json", "recordings.json"]))
         return
     if kind <= 2:
-        mutate_table(rng, next((ds / "shards").glob("*.clips.parquet")), ["frame_rows", "t_ns",
+        mutate_table(rng, min((ds / "shards").glob("*.clips.parquet")), ["frame_rows", "t_ns",
                      "frame_indices", "canon_T_camera", "recording_id"])  # fmt: skip
     else:
-        mutate_table(rng, next((ds / "shards").glob("*.frames.parquet")), ["jpeg", "K", "width",
+        mutate_table(rng, min((ds / "shards").glob("*.frames.parquet")), ["jpeg", "K", "width",
                      "height", "frame_index", "depth_png", "gaze_yaw", "camera_T_cpf"])  # fmt: skip
     if rng.random() < 0.7:
         fix_checksums(ds)  # so that validate and the loader get past the checksums

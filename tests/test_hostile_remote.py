@@ -207,6 +207,7 @@ def test_a_remote_shard_of_another_size_is_refused_unread(hostile, synthetic_dat
 
 RAY_CONNECT = """
 import sys, time
+import ray  # its import (up to seconds on a loaded machine) is not the connection's time
 from and_dataset.core.errors import InputError
 from and_dataset.core.executors import within
 from and_dataset.core.executors import RayExecutor

@@ -140,11 +140,16 @@ def test_two_segments_started_together(train_dataset, tmp_path):
     assert validate_dataset(out).ok
 
 
-def test_a_refusal_names_a_holder_caught_before_its_line(tmp_path):
+def test_a_refusal_names_a_holder_caught_before_its_line(tmp_path, monkeypatch):
     """A holder that has the lock but has not yet written who it is (the window between its
     flock and its write): the second command waits for the line and names the holder."""
+    from and_dataset.core import locks
     from and_dataset.core.errors import OutputError
     from and_dataset.core.locks import hold
+
+    # the holder's 0.2 s before its line, not the product's 0.5 s wait, is what is tested:
+    # a loaded machine may stall the holder past 0.5 s
+    monkeypatch.setattr(locks, "HOLDER_WAIT_S", 10.0)
 
     out = tmp_path / "ds"
     lock = lock_path(out)
