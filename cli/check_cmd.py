@@ -9,10 +9,21 @@ import click
 
 from and_cli.common import FRACTION, check_vrs_mps_order, quiet_option, user_errors
 from and_dataset.core.errors import printable
-from and_dataset.ingest.check import CheckConfig, check_entry, format_report
+from and_dataset.ingest.check import PROFILES, CheckConfig, check_entry, format_report
 from and_dataset.sources.manifest import RecordingEntry, read_manifest
 
 D = CheckConfig()
+
+
+def profile_words() -> str:
+    """Each generation's stream profile in words, from ``PROFILES`` (the help's)."""
+
+    def one(p) -> str:
+        fps = "/".join(f"{f:g}" for f in p.rgb_fps)
+        sizes = " or ".join(f"{w}x{h}" for w, h in p.rgb_sizes)
+        return f"{p.generation}: RGB {fps} fps at {sizes}, SLAM x{len(p.slam)}, ET x{len(p.et)}"
+
+    return "; ".join(one(p) for p in PROFILES.values()) + "; IMU"
 
 
 def health_options(f):
@@ -26,6 +37,7 @@ def health_options(f):
     f = click.option(
         "--health-config",
         default="",
+        show_default=False,
         help="Configuration of Meta's VRS health check (AriaGen1_Default, AriaGen1_Location, "
         "AriaGen2_Default, AriaGen2_Location, ...). Default: Aria<generation>_Default of "
         "each recording.",
@@ -58,7 +70,14 @@ def entries_from(paths, manifest, folders) -> list[RecordingEntry]:
     return entries
 
 
-@click.command()
+@click.command(
+    help="Check recordings before a build: the VRS stream table against its device "
+    f"generation's profile ({profile_words()}), Meta's VRS health check, every VRS record "
+    "read once (a frame folder: every listed frame file), and where an MPS folder follows "
+    "the VRS: summary.json, trajectory coverage of the RGB frames, valid poses, graph_uid "
+    "changes, the point cloud and eye gaze read as ingest reads them. Prints a table per "
+    "recording; exits 1 when any recording fails (warnings do not fail)."
+)
 @click.argument("paths", nargs=-1, type=click.Path(path_type=Path), metavar="[VRS [MPS]]...")
 @click.option(
     "--manifest",
@@ -98,13 +117,7 @@ def check(
     require_health,
     quiet,
 ):
-    """Check recordings before a build: the VRS stream table against its device
-    generation's profile (Gen1: RGB 20 fps 1408 or 2880 px; Gen2: RGB 10/20/30 fps
-    2016x1512 or 4032x3024, SLAM x4, ET x2; IMU), Meta's VRS health check, every VRS record
-    read once (a frame folder: every listed frame file), and where an MPS folder follows
-    the VRS: summary.json, trajectory coverage of the RGB frames, valid poses, graph_uid
-    changes, the point cloud and eye gaze read as ingest reads them. Prints a table per
-    recording; exits 1 when any recording fails (warnings do not fail)."""
+    """Check recordings before a build (the help above: the profiles from PROFILES)."""
     cfg = CheckConfig(
         min_coverage=min_coverage,
         min_valid_poses=min_valid_poses,

@@ -32,6 +32,7 @@ from and_dataset.core.errors import AndError
 @click.option(
     "--video",
     default="",
+    show_default=False,
     help="Recording to roll out as an MP4 (default: the first example's; 'none': no video).",
 )
 @click.option(

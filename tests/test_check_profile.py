@@ -122,3 +122,34 @@ def test_check_the_gen2_fixture_end_to_end():
     assert rgb.split()[2] == OK, rgb
     assert "214-1 2016x1512, 3 frames at 10.0 fps (Gen2 profile 5/10/30 fps)" in rgb
     assert "=> pass" in r.stdout and "warning" not in r.stdout.splitlines()[-1]
+
+
+def _stated_profile(text: str, generation: str):
+    """The RGB rates and sizes a text states for ``generation`` ("Gen2: RGB 5/10/30 fps at
+    2016x1512 or 2560x1920"), whitespace and line wrapping aside."""
+    import re
+
+    m = re.search(
+        rf"{generation}: RGB ([\d./]+) fps at (\d+x\d+(?: or \d+x\d+)*)", " ".join(text.split())
+    )
+    assert m, f"{generation}'s profile not stated"
+    fps = tuple(float(f) for f in m.group(1).split("/"))
+    sizes = tuple(tuple(int(n) for n in s.split("x")) for s in m.group(2).split(" or "))
+    return fps, sizes
+
+
+@pytest.mark.parametrize("generation", ["Gen1", "Gen2"])
+def test_help_and_readme_state_the_checked_profile(generation):
+    """`check --help` and the README's command table give the rates and sizes the check
+    accepts (PROFILES; the cases above check those against projectaria-tools' profiles)."""
+    from pathlib import Path
+
+    from and_dataset.ingest.check import PROFILES
+
+    profile = PROFILES[generation]
+    expected = (profile.rgb_fps, profile.rgb_sizes)
+    result = CliRunner().invoke(main, ["check", "--help"], terminal_width=80)
+    assert result.exit_code == 0, result.output
+    assert _stated_profile(result.output, generation) == expected
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert _stated_profile(readme, generation) == expected

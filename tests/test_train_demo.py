@@ -39,8 +39,8 @@ def test_train_demo_runs_the_whole_loop(tmp_path):
     assert res["methods"]["gt"]["L1_trans"] == 0.0
     for row in ("| LookOut |", "| EgoCast |", "| Const_Vel |", "| GT |"):
         assert row in r.output
-    if "viz" in main.commands:  # pictures of the LookOut predictions
-        assert len(list((out / "pictures").rglob("*.png"))) >= 2
+    # pictures of the LookOut predictions (and-train viz), always made
+    assert len(list((out / "pictures").rglob("*.png"))) >= 2
     marker = json.loads((out / "train_demo.json").read_text())
     assert [c.split()[1] for c in marker["commands"]][:4] == [
         "cache-features",

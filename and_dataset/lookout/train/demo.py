@@ -1,12 +1,12 @@
 """``and-train demo``: the training loop end to end, small: two synthetic streets (one held
-out) -> short LookOut and EgoCast runs -> ``and-train eval`` table (-> ``and-train viz``
-pictures when that command is installed).
+out) -> short LookOut and EgoCast runs -> ``and-train eval`` table -> ``and-train viz``
+pictures of the LookOut run.
 
     OUT/data/        recordings, ingested folders, dataset (street_1: train, street_2: test)
     OUT/features/    the rgb backbone's cached frame features (and-train cache-features)
     OUT/runs/        lookout/, egocast/ (and-train fit run folders)
     OUT/eval/        results.{md,json,csv}, predictions/
-    OUT/pictures/    and-train viz output, where available
+    OUT/pictures/    and-train viz output
     OUT/train_demo.json   the commands, their times and the table (written last)
 """
 
@@ -192,13 +192,8 @@ def _stages(out: Path, size: DemoSize, say) -> TrainDemoResult:
     return TrainDemoResult(out, table, seconds, commands, pictures)
 
 
-def _pictures(out: Path, data: Path, say, seconds: dict, commands: list) -> Path | None:
-    """``and-train viz`` of the LookOut run, when this toolkit has that command."""
-    from and_cli.train import main
-
-    if "viz" not in main.commands:
-        say("pictures: and-train viz is not in this toolkit yet; the table stands alone")
-        return None
+def _pictures(out: Path, data: Path, say, seconds: dict, commands: list) -> Path:
+    """``and-train viz`` of the LookOut run's test predictions: ``out/pictures``."""
     argv = ["and-train", "viz", "--data", str(data), "--split", "test", "--allow-unblurred"]
     argv += ["--predictions", str(out / "eval" / "predictions" / "lookout.parquet")]
     argv += ["--out", str(out / "pictures"), "--clips", "4", "--video", "none"]
