@@ -124,7 +124,8 @@ from and_dataset.sources.manifest import read_manifest
 @click.option(
     "--ray-address",
     default=None,
-    help="Ray cluster to join (e.g. ray://head:10001 or auto); default: start a local one.",
+    help="Ray cluster to join (e.g. ray://head:10001 or auto), waited for "
+    "$AND_RAY_CONNECT_TIMEOUT_S seconds (default 60); default: start a local one.",
 )
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @user_errors

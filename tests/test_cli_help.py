@@ -42,3 +42,14 @@ def test_no_option_shows_a_range_of_none(group, name):
     ctx = click.Context(group.commands[name], info_name=name)
     text = group.commands[name].get_help(ctx)
     assert "None]" not in text and "x<=None" not in text, text
+
+
+def test_ray_address_help_names_its_timeout_variable():
+    """`run --ray-address`'s help gives the variable that bounds the wait, and its default
+    as the code has it."""
+    from click.testing import CliRunner
+
+    from and_dataset.core.executors import RAY_CONNECT_TIMEOUT_S
+
+    out = " ".join(CliRunner().invoke(and_build, ["run", "--help"]).output.split())
+    assert f"$AND_RAY_CONNECT_TIMEOUT_S seconds (default {RAY_CONNECT_TIMEOUT_S:g})" in out
