@@ -9,11 +9,11 @@ import click
 from and_cli.common import (
     COUNT,
     FINITE,
-    FRACTION,
     NON_NEGATIVE,
     NON_NEGATIVE_INT,
     POSITIVE,
     WORKERS,
+    FiniteRange,
     overwrite_option,
     user_errors,
     writes,
@@ -191,7 +191,10 @@ D, S, W, P = SynthOptions(), SceneOptions(), WalkOptions(), PointOptions()
     "such pixels than its share draws fewer, and the output line says how many did).",
 )
 @click.option(
-    "--outlier-share", type=FRACTION, default=P.outlier_share, help="Share of injected outliers."
+    "--outlier-share",
+    type=FiniteRange(0, 1, max_open=True),
+    default=P.outlier_share,
+    help="Share of injected outliers.",
 )
 @click.option(
     "--workers",

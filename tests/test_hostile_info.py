@@ -195,3 +195,15 @@ def test_info_warns_of_a_shard_missing_or_of_another_size(ds):
         f"(first: {files[0]['file']} is {size + 1} bytes, meta/shards.json lists {size}); "
         "`and-build validate` checks them"
     )
+
+
+def test_a_meta_folder_linked_to_another_dataset_is_refused(ds, synthetic_dataset, tmp_path):
+    """Before, ``info`` (and every reader) summarised the other dataset, exit 0, while
+    ``validate`` refused it."""
+    other = shutil.copytree(synthetic_dataset, tmp_path / "other")
+    shutil.rmtree(ds / "meta")
+    (ds / "meta").symlink_to(other / "meta")
+    for args in (["info", str(ds)], ["info", "--json", str(ds)], ["validate", str(ds)]):
+        r = CliRunner().invoke(main, args)
+        assert r.exit_code == 1 and "leads outside" in r.stderr, (args, r.output)
+        assert r.stdout == "" or args[0] == "validate", (args, r.stdout)

@@ -86,7 +86,7 @@ def test_a_symlink_out_of_the_dataset_is_never_copied_into_the_export(ds, tmp_pa
 def test_a_linked_meta_folder_leading_out_is_refused(ds, tmp_path):
     shutil.move(ds / "meta", tmp_path / "elsewhere")
     (ds / "meta").symlink_to(tmp_path / "elsewhere")
-    _export_refused(ds, "leads outside the dataset")
+    _export_refused(ds, f"leads outside {ds}")  # as the dataset opens: another dataset's meta
 
 
 @pytest.mark.parametrize("rel", ["meta/recordings.json", "meta/stats.json", SCHEMA])

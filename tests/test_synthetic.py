@@ -413,6 +413,11 @@ def test_cli_writes_skips_and_reports_errors(tmp_path):
     ):
         assert option in help_text
     assert help_text.count("[default:") >= 15
+    # the help's range is the one the options check: 1 was shown as allowed, then refused
+    assert "[default: 0.05; 0<=x<1]" in " ".join(help_text.split())
+    res = runner.invoke(and_build, ["synth", "--out", str(tmp_path / "o"), "--outlier-share", "1"])
+    assert res.exit_code == 2 and "1.0 is not in the range 0<=x<1" in res.output
+    assert not (tmp_path / "o").exists()
 
 
 def test_rendering_with_workers_gives_the_same_frames(tmp_path):

@@ -184,8 +184,8 @@ class AndDataset:
 
     def _json(self, rel: str):
         """A meta JSON file; reading shards.json of a remote root starts its block cache."""
-        if self.remote is None:
-            return _read_json(self.root / rel)
+        if self.remote is None:  # never another dataset's meta through a linked meta/
+            return _read_json(contained(self.root, rel, self.root / rel))
         text = self.remote.read_bytes(rel)
         if rel == "meta/shards.json":
             self.remote.start_cache(text)
