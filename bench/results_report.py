@@ -312,8 +312,12 @@ def provenance(res: dict) -> str:
     return f"{ran}; `results.json` was written at commit {_commits([here])}"
 
 
+# a comparison's status in results.json ("targets"), as the page says it
+HOLDS = {"met": "yes", "not met": "no", "n/a": "not measurable"}
+
+
 def render_markdown(res: dict) -> str:
-    """docs/results.md: both tables, the gap shares, the targets and the provenance, from
+    """docs/results.md: both tables, the gap shares, the comparisons and the provenance, from
     ``results.json`` alone (the same bytes for the same file, whatever commit renders it)."""
     rows, d = res["rows"], res["data"]
     lines = [
@@ -359,13 +363,16 @@ def render_markdown(res: dict) -> str:
     lines += [_md_row(rows, n, T2_METRICS) for n in t2]
     lines += _gap_section(rows)
     lines += _paper_section()
-    lines += ["", "## Targets", "", "| target | status | numbers |", "|---|---|---|"]
-    lines += [f"| {t['target']} | **{t['status']}** | {t['detail']} |" for t in res["targets"]]
+    lines += ["", "## The bench's comparisons", "", "| comparison | holds | numbers |"]
+    lines += ["|---|---|---|"]
+    lines += [
+        f"| {t['target']} | **{HOLDS[t['status']]}** | {t['detail']} |" for t in res["targets"]
+    ]
     lines += [
         "",
-        "A target is met when the means differ by more than the two rows' standard deviations"
-        " over seeds added (a training-free row has none). What was tried where a target is"
-        " not met, and what was measured, is in `docs/experiments.md`.",
+        "A comparison holds when the means differ by more than the two rows' standard deviations"
+        " over seeds added (a training-free row has none). What was tried where one does not"
+        " hold, and what was measured, is in `docs/experiments.md`.",
     ]
     lines += ["", "## Commands", "", "```bash", "python bench/results.py --out out/results"]
     lines += res["eval_commands"]
@@ -386,7 +393,7 @@ def _paper_section() -> list[str]:
     lines += [
         "LookOut paper, Tables 1 and 2: people walking with Aria glasses, unseen places,"
         " DINOv2 features. Not comparable number for number with synthetic streets; the"
-        " orderings are what the targets ask of the bench.",
+        ' bench compares the order of its own rows ("The bench\'s comparisons" below).',
         "",
         "| Method | " + " | ".join(METRICS) + " |",
         "|---" * (len(METRICS) + 1) + "|",

@@ -97,7 +97,8 @@ def _detector_options(fn):
             default=CF.runtime,
             help="centerface: run the ONNX model with OpenVINO (bf16 where the CPU has "
             "it: ~1.8x onnxruntime per core, same recall), onnxruntime or OpenCV DNN "
-            "(float32, same detections; onnxruntime ~2x OpenCV).",
+            "(float32, same detections; onnxruntime ~2x OpenCV). Speeds: bench/face_recall.py "
+            "and bench/blur.py (docs/performance.md).",
         ),
         precision_option(),
         click.option(

@@ -53,7 +53,7 @@ def demo(out, duration, steps, threads, overwrite, quiet):
     """The training loop end to end, small: two synthetic streets (one held out), LookOut
     and the EgoCast-style baseline trained briefly, the paper's metrics table for them and
     the baselines with the streets' exact people, and `and-train viz` pictures
-    (deterministic; a few minutes on 2 quiet cores)."""
+    (deterministic; 44 s of wall time on an idle 2-core machine, README)."""
     import time
 
     from and_dataset.lookout.train.demo import DemoSize, run_train_demo

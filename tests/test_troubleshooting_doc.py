@@ -148,56 +148,101 @@ def _printable_by_code(piece: str, literals: str, templates) -> bool:
 
 
 # Doc messages the scan cannot tie to the code's text although they are printed: click's
-# own messages, the `check` table's verdict cells, and messages a helper composes from
-# names defined elsewhere. Each was on the list when the reverse check was added
-# (2026-12-25), not yet reviewed one by one: remove an entry once its row is checked (or
-# fixed) by hand; add none without that.
+# own messages, the `check` table's cells, and messages a helper assembles from parts
+# defined elsewhere. Each was checked by hand against the code (2026-12-25); the value
+# names the code that assembles it ("<file>:<name>", then how), which
+# test_every_allow_listed_row_names_its_code checks exists. Add none without checking it.
+CHECK = "and_dataset/ingest/check.py:format_report"  # "  <check>  <result>  <detail>"
+INFO = "and_dataset/shards/meta.py:info_problems"  # "<field> is <v>, not <INFO_FIELDS' what>"
 NOT_LITERAL = {
-    "entry <n>: split must be one of train, val, test, got '<split>'",
-    "give --embed-frames or --format {embed-frames,lerobot,lookout-release,vint,hub}",
-    "cannot read online calibration: <reason>",
-    "device_T_cpf is not a 4x4 matrix (<reason>)",
-    "Invalid value for '--min-coverage': <x> is not in the range 0<=x<=1",
-    "vrs health warn <config>: fail; failed <check> <value> (needs <op> <limit>)",
-    "mps summary FAIL <stage> <status> (<errors>)",
-    "readable FAIL <path>: <message>",
-    "point cloud FAIL <message>",
-    "eye gaze FAIL <message>",
+    "entry <n>: split must be one of train, val, test, got '<split>'": (
+        "and_dataset/sources/manifest.py:_entry, the problem from core/checks.py split_problem"
+    ),
+    "entry <n>: split must be one of train, val, test, got '<s>'": (
+        "and_dataset/interop/release_import.py:read_session_manifest, with split_problem"
+    ),
+    "give --embed-frames or --format {embed-frames,lerobot,lookout-release,vint,hub}": (
+        "cli/segment_cmd.py:export, the formats joined from EXPORT_FORMATS"
+    ),
+    "cannot read online calibration: <reason>": (
+        "and_dataset/sources/mps.py:_read_rows, 'cannot read {what}: ...'"
+    ),
+    "device_T_cpf is not a 4x4 matrix (<reason>)": (
+        "and_dataset/sources/folder.py:_rigid, '{key} is not a 4x4 matrix'"
+    ),
+    "Invalid value for '--min-coverage': <x> is not in the range 0<=x<=1": (
+        "cli/common.py:FRACTION, click's range message"
+    ),
+    "Invalid value for '--workers': <n> is not in the range 1<=x<=256.": (
+        "cli/common.py:WORKERS, click's range message"
+    ),
+    "Invalid value for '--threads': <n> is not in the range 1<=x<=256.": (
+        "cli/common.py:WORKERS, click's range message"
+    ),
+    "Invalid value for '--clips': 0 is not in the range x>=1": (
+        "cli/common.py:COUNT, click's range message"
+    ),
+    "vrs health warn <config>: fail; failed <check> <value> (needs <op> <limit>)": (
+        f"{CHECK}, the detail from check_health"
+    ),
+    "mps summary FAIL <stage> <status> (<errors>)": f"{CHECK}, the detail from check_summary",
+    "readable FAIL <path>: <message>": f"{CHECK}, the detail from check_entry",
+    "point cloud FAIL <message>": f"{CHECK}, the detail from _read",
+    "eye gaze FAIL <message>": f"{CHECK}, the detail from _read",
     "cannot read the shard from the server (the server does not answer range requests (200 "
-    "with the whole file instead of 206 with the range asked for); ...)",
-    "<rec>.fps is <v>, not a frame rate (a number above 0 and at most 1000)",
-    "image.encoding is 5, not 'jpeg' (the frames are JPEGs)",
-    "<name>.step_frames is <v>, not a count",
-    "clip.<step_s|span_s|stride_s> is <v>, not a time in seconds ...",
-    "depth.unit_m is <v>, not a length in metres ...",
-    "depth.frames is <v>, not a count",
-    "privacy.<field> is <v>, not counts by name",
-    "<dataset>: no split <name> (splits are train, val, test)",
-    "<shard>: no depth_png column (schema before 1.2)",
-    "predictions file has no and.T2 in its metadata",
-    "--plates runs in openvino or onnxruntime, not opencv",
-    "Invalid value for '--workers': <n> is not in the range 1<=x<=256.",
-    "and-train demo --threads",
-    "image_mean ... is not 3 finite numbers",
-    "image_std ... is not 3 positive finite numbers",
-    "model.grid_min_m must be 3 numbers, got <value>",
-    "... unexpected tensor(s) ...",
-    "build one with \\",
-    "... which model '<name>' takes ...",
-    "<run>/metrics.csv: cannot write the run's metrics (<reason>)",
-    "<run>/curves.png: cannot write the run's curves (<reason>)",
-    "<run>/tensorboard: cannot write the run's tensorboard logs (<reason>)",
-    "... (and the dataset stores none for this frame)",
-    "Mask2Former segmentation model folder does not exist",
-    "is a <type> model, not a metric depth model (depth_anything, depth_pro)",
-    "is a <type> model, not a Mask2Former segmentation model (mask2former)",
-    "exists and is not a people annotation; ...",
-    "gravity_world must not be zero (it gives the world's down direction)",
-    "world_T_camera must be a finite (4, 4) pose, got <shape>",
-    "Invalid value for '--clips': 0 is not in the range x>=1",
-    "translation (<x>, <y>, <z>) m lies beyond 1e+06 m",
-    "entry <n>: split must be one of train, val, test, got '<s>'",
-    "expected one 16-bit channel, got <shape> <dtype>",
+    "with the whole file instead of 206 with the range asked for); ...)": (
+        "and_dataset/shards/reader.py:shard_reads, the reason from storage/remote.py"
+    ),
+    "<rec>.fps is <v>, not a frame rate (a number above 0 and at most 1000)": (
+        "and_dataset/shards/meta.py:recordings_problems, the bound from MAX_FPS"
+    ),
+    "image.encoding is 5, not 'jpeg' (the frames are JPEGs)": INFO,
+    "clip.<step_s|span_s|stride_s> is <v>, not a time in seconds ...": INFO,
+    "depth.unit_m is <v>, not a length in metres ...": INFO,
+    "depth.frames is <v>, not a count": INFO,
+    "privacy.<field> is <v>, not counts by name": INFO,
+    "<dataset>: no split <name> (splits are train, val, test)": (
+        "and_dataset/shards/reader.py:clips, the splits joined from SPLITS"
+    ),
+    "<shard>: no depth_png column (schema before 1.2)": (
+        "and_dataset/loader/frame_cache.py:_read_group, the column from DEPTH_SHARD_COLUMN"
+    ),
+    "--plates runs in openvino or onnxruntime, not opencv": (
+        "cli/blur_cmd.py:_spec, the runtimes joined from PLATE_RUNTIMES"
+    ),
+    "image_mean ... is not 3 finite numbers": (
+        "and_dataset/lookout/evaluate/people_model_files.py:_numbers"
+    ),
+    "image_std ... is not 3 positive finite numbers": (
+        "and_dataset/lookout/evaluate/people_model_files.py:_numbers"
+    ),
+    "<run>/metrics.csv: cannot write the run's metrics (<reason>)": (
+        "and_dataset/lookout/train/curves.py:writing, 'what' from metrics_csv.py"
+    ),
+    "<run>/curves.png: cannot write the run's curves (<reason>)": (
+        "and_dataset/lookout/train/curves.py:writing, 'what' from metrics_csv.py"
+    ),
+    "<run>/tensorboard: cannot write the run's tensorboard logs (<reason>)": (
+        "and_dataset/lookout/train/curves.py:writing, 'what' from curves.py"
+    ),
+    "... (and the dataset stores none for this frame)": (
+        "and_dataset/lookout/evaluate/people.py:_read, '... stores {why})'"
+    ),
+    "Mask2Former segmentation model folder does not exist": (
+        "and_dataset/lookout/evaluate/people_models.py:_model_type, '{what} folder ...'"
+    ),
+    "is a <type> model, not a metric depth model (depth_anything, depth_pro)": (
+        "and_dataset/lookout/evaluate/people_models.py:_model_type, the types from DEPTH_TYPES"
+    ),
+    "is a <type> model, not a Mask2Former segmentation model (mask2former)": (
+        "and_dataset/lookout/evaluate/people_models.py:_model_type, the types from SEG_TYPES"
+    ),
+    "gravity_world must not be zero (it gives the world's down direction)": (
+        "and_dataset/lookout/deploy/inputs.py:check_vector, '{name} must not be zero ...'"
+    ),
+    "translation (<x>, <y>, <z>) m lies beyond 1e+06 m": (
+        "and_dataset/interop/release.py:read_extrinsic, the bound from MAX_WORLD_M"
+    ),
 }
 
 
@@ -234,6 +279,18 @@ def test_every_troubleshooting_row_is_a_message_the_code_prints():
     ]
     assert not stale, "no code prints these docs/troubleshooting.md rows:\n" + "\n".join(stale)
     listed = {m for _, m, _ in rows}
-    assert not NOT_LITERAL - listed, (
-        f"allow-listed but no longer in the doc: {NOT_LITERAL - listed}"
+    assert not set(NOT_LITERAL) - listed, (
+        f"allow-listed but no longer in the doc: {set(NOT_LITERAL) - listed}"
     )
+
+
+def test_every_allow_listed_row_names_its_code():
+    """Each ``NOT_LITERAL`` entry names a file of the sources and a function or constant
+    defined in it: the code that assembles the row's message."""
+    wrong = []
+    for message, where in NOT_LITERAL.items():
+        path, _, name = where.split(",")[0].partition(":")
+        source = (ROOT / path).read_text() if (ROOT / path).is_file() else ""
+        if not re.search(rf"^\s*(def {re.escape(name)}\(|{re.escape(name)} = )", source, re.M):
+            wrong.append(f"{message!r}: {where!r}")
+    assert not wrong, "allow-listed rows naming no code:\n" + "\n".join(wrong)
