@@ -207,3 +207,13 @@ def test_a_meta_folder_linked_to_another_dataset_is_refused(ds, synthetic_datase
         r = CliRunner().invoke(main, args)
         assert r.exit_code == 1 and "leads outside" in r.stderr, (args, r.output)
         assert r.stdout == "" or args[0] == "validate", (args, r.stdout)
+
+
+def test_an_info_json_that_is_a_folder_is_named(ds):
+    """Before: "not a complete AND dataset (no meta/info.json)", for a file that is there."""
+    (ds / "meta" / "info.json").unlink()
+    (ds / "meta" / "info.json").mkdir()
+    for command in ("info", "validate"):
+        r = CliRunner().invoke(main, [command, str(ds)])
+        assert r.exit_code == 1, r.output
+        assert f"{ds / 'meta' / 'info.json'}: is not a file: a damaged dataset" in r.output

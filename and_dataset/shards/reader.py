@@ -68,6 +68,8 @@ class AndDataset:
                 raise InputError(why, root)
             self.root = Path(root).absolute()  # shards open later, maybe after a chdir
         if not self._is_file("meta/info.json"):
+            if self.remote is None and (self.root / "meta/info.json").exists():
+                raise InputError("is not a file: a damaged dataset", self.root / "meta/info.json")
             raise InputError("not a complete AND dataset (no meta/info.json)", self.root)
         info_path = self._path("meta/info.json")
         self.info = self._json("meta/info.json")
