@@ -94,6 +94,32 @@ def test_import_rerun_with_a_small_file_changed_in_place_is_refused(tmp_path):
     assert code == 1 and f"({s / 'xyz_world.npy'} changed)" in err, err
 
 
+@pytest.mark.parametrize(
+    "rel, damage, problem",
+    [
+        ("frames/000003.jpg", Path.unlink, "is missing"),
+        ("depth/000005.png", lambda p: p.write_bytes(b""), "is empty"),
+    ],
+)
+def test_import_rerun_of_a_session_with_a_stored_file_gone_is_refused(
+    tmp_path, rel, damage, problem
+):
+    s = make_session(tmp_path / "a")
+    work = tmp_path / "work"
+    assert _cli("import-release", s, "--out", work)[0] == 0
+    damage(work / s.name / rel)
+    code, out, err = _cli("import-release", s, "--out", work)
+    assert code == 1 and "skipped" not in out, out
+    assert err.strip() == (
+        f"error: {work / s.name}: already imported, but {rel} {problem}; "
+        "use --overwrite to rebuild it"
+    )
+    assert _cli("import-release", s, "--out", work, "--overwrite")[0] == 0
+    assert (work / s.name / rel).stat().st_size > 0  # rebuilt
+    code, out, _ = _cli("import-release", s, "--out", work)
+    assert code == 0 and "skipped" in out
+
+
 @pytest.fixture(scope="module")
 def synth_rec(tmp_path_factory) -> Path:
     from and_dataset.synthetic import SynthOptions, synthesize
@@ -139,6 +165,20 @@ def test_ingest_rerun_from_changed_files_is_refused_until_overwrite(tmp_path, sy
     assert _cli("ingest", "--folder", rec, "--out", work, *INGEST, "--overwrite")[0] == 0
     manifest = json.loads((work / rec.name / "manifest.json").read_text())
     assert manifest["inputs"]["trajectory"]["sha256"] == _sha(traj)
+
+
+def test_ingest_rerun_of_a_recording_with_a_frame_gone_is_refused(tmp_path, synth_rec):
+    rec, _, work = _ingested_twice(tmp_path, synth_rec)
+    frame = pq.read_table(work / rec.name / "frames.parquet").column("file")[1].as_py()
+    (work / rec.name / frame).unlink()
+    code, out, err = _cli("ingest", "--folder", rec, "--out", work, *INGEST)
+    assert code == 1 and "skipped" not in out, out
+    assert err.strip() == (
+        f"error: {work / rec.name}: already ingested, but {frame} is missing; "
+        "use --overwrite to rebuild it"
+    )
+    assert _cli("ingest", "--folder", rec, "--out", work, *INGEST, "--overwrite")[0] == 0
+    assert (work / rec.name / frame).stat().st_size > 0
 
 
 def test_a_large_input_is_compared_by_path_and_size(tmp_path, synth_rec, monkeypatch):

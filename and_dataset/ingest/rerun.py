@@ -7,9 +7,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from and_dataset.core.errors import AndError
+from and_dataset.core.errors import AndError, OutputError
 from and_dataset.core.provenance import sha256_file
 from and_dataset.ingest.ingested import MANIFEST
+from and_dataset.ingest.stored import stored_damage
 
 # Inputs of at most this size are hashed again on a rerun (MPS files, a frame list), and
 # the same bytes are the same input wherever they are now (a project moved to another
@@ -79,7 +80,8 @@ def kept_manifest(
 ) -> dict:
     """The manifest of the complete recording ``final`` that a rerun keeps (``verb``:
     "ingested" or "imported"); refused when the rerun would put it elsewhere, build it
-    with other parameters or from other input files."""
+    with other parameters or from other input files, or when a file its frames.parquet
+    lists is missing or empty since."""
     manifest = json.loads((Path(final) / MANIFEST).read_text())
     changes = placement_changes(manifest, location, split)
     changes += parameter_changes(manifest.get("parameters") or {}, params)
@@ -92,6 +94,8 @@ def kept_manifest(
     changed = input_changes(manifest.get("inputs"), inputs, skip)
     if changed:
         raise changed_inputs(final, verb, changed)
+    if (damage := stored_damage(final)) is not None:
+        raise OutputError(f"already {verb}, but {damage}; use --overwrite to rebuild it", final)
     return manifest
 
 
