@@ -171,6 +171,8 @@ def import_release(
             )
             failures.append(name)
             continue
+        for note in res.notes:
+            click.echo(printable(f"note: {session.name}: {note}"))
         if res.status == "skipped":
             click.echo(
                 printable(

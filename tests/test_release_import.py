@@ -174,6 +174,48 @@ def test_a_missing_png_is_refused_and_nothing_is_left(tmp_path):
     assert _nothing_left(tmp_path / "work")
 
 
+def _depth_npy(s: Path, i: int) -> Path:
+    return s / "rgb_data" / "undistorted_aa" / f"{i}_undistorted_{SIZE}_{FOCAL:g}_depth_metric.npy"
+
+
+def test_depth_in_millimetres_as_integers_is_refused_and_nothing_is_left(tmp_path):
+    s = make_session(tmp_path / "release")
+    np.save(_depth_npy(s, 5), np.full((SIZE, SIZE), 3500, np.uint16))  # 3.5 m as mm
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 1
+    assert r.stderr.strip() == (
+        f"error: {_depth_npy(s, 5)}: depth is uint16, metres as float expected"
+    )
+    assert _nothing_left(tmp_path / "work")
+
+
+def test_depth_with_no_value_or_beyond_the_png_is_noted_and_not_counted(tmp_path):
+    s = make_session(tmp_path / "release")
+    np.save(_depth_npy(s, 5), np.full((SIZE, SIZE), np.nan, np.float32))
+    far = np.full((SIZE, SIZE), 5.0, np.float32)
+    far[:8] = 1e6  # a quarter of one frame's pixels, in a session of 11 frames with depth
+    np.save(_depth_npy(s, 6), far)
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 0, r.output + r.stderr
+    assert "12 frames, 12 posed, 11 with depth" in r.output
+    notes = [
+        "note: Plaza_jan10: 1 of 12 metric depth maps hold no finite positive depth: those "
+        "frames are stored without depth",
+        f"note: Plaza_jan10: {100 * 8 / (11 * SIZE):.3g}% of the depth pixels (in 1 frame) "
+        "are 65.535 m or more, stored as 65.535 m (the most a depth PNG holds)",
+    ]
+    assert all(n in r.output.splitlines() for n in notes), r.output
+    rec = read_ingested(tmp_path / "work" / "Plaza_jan10")
+    depth_file = rec.column("depth_file")
+    assert depth_file[5] is None and depth_file[6] == "depth/000006.png"
+    assert rec.manifest["counts"]["depth"] == 11
+    assert [n.removeprefix("note: Plaza_jan10: ") for n in notes] == rec.manifest["notes"][-2:]
+    # The rerun skips it (the same 12 depth files), saying the same.
+    r = _import(tmp_path / "release", "--out", tmp_path / "work")
+    assert r.exit_code == 0 and "skipped   Plaza_jan10" in r.output, r.output + r.stderr
+    assert all(n in r.output.splitlines() for n in notes), r.output
+
+
 def test_timestamps_outside_the_trajectory_are_refused(tmp_path):
     make_session(tmp_path / "release", frame_shift_ns=10_000_000_000)
     r = _import(tmp_path / "release", "--out", tmp_path / "work")

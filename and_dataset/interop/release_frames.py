@@ -154,8 +154,10 @@ def frame_changes(final: Path, manifest: dict, session, threads: int = 1) -> lis
     ``manifest``) read: the sha256 of the ``<png name> <sha256>`` listing that the
     manifest's ``inputs.frames`` records, against the frames now (each PNG is read and
     hashed: a rerun reads a session's frames once; the same bytes elsewhere are the same
-    frames), and the number of frames with depth (no hash of a depth file is recorded)."""
+    frames), and the number of frames with a depth file (no hash of one is recorded)."""
     recorded = (manifest.get("inputs") or {}).get("frames") or {}
+    counts = manifest.get("counts") or {}
+    depth_files = recorded.get("depth_files", counts.get("depth"))  # older: counts.depth
     folder = str((session.path / FRAMES_DIR).resolve())
 
     def sha(frame) -> str:
@@ -165,10 +167,7 @@ def frame_changes(final: Path, manifest: dict, session, threads: int = 1) -> lis
         shas = list(pool.map(sha, session.frames))
     listing = "".join(f"{f.png.name} {s}\n" for f, s in zip(session.frames, shas, strict=True))
     depth = sum(f.depth is not None for f in session.frames)
-    if (
-        recorded.get("sha256") == sha256_bytes(listing.encode())
-        and (manifest.get("counts") or {}).get("depth") == depth
-    ):
+    if recorded.get("sha256") == sha256_bytes(listing.encode()) and depth_files == depth:
         return []
     try:  # which frames differ, by the work folder's own record of each
         columns = ["frame_index", "source_sha256"]

@@ -37,13 +37,14 @@ from and_dataset.core.depth_png import encode_depth_png
 from and_dataset.core.errors import AndError, InputError, OutputError
 from and_dataset.core.provenance import sha256_bytes
 from and_dataset.core.replaced import restore_aside
-from and_dataset.core.untrusted import load_npy, png_size, read_regular
+from and_dataset.core.untrusted import png_size, read_regular
 from and_dataset.geometry.camera import TURN_NAMES, Pinhole, turn_image, turn_R
 from and_dataset.ingest.ingested import MANIFEST, MAX_WORLD_M, is_complete
 from and_dataset.ingest.output import jsonable, write_frames_table
 from and_dataset.ingest.recording import frame_gaze, frame_poses
 from and_dataset.ingest.rerun import changed_inputs, kept_manifest
 from and_dataset.interop.release import ReleaseSession
+from and_dataset.interop.release_depth import depth_notes, read_metric_depth
 from and_dataset.interop.release_frames import MAX_FRAME_BYTES, frame_changes
 from and_dataset.interop.release_manifest import UPSTREAM, camera_json, session_manifest
 
@@ -79,6 +80,7 @@ class ImportResult:
     pose_valid: int
     depth: int  # frames with a depth image
     seconds: float
+    notes: tuple[str, ...] = ()  # found while importing (the depth's), besides session.notes
 
 
 def _rot4(R: np.ndarray) -> np.ndarray:
@@ -120,8 +122,16 @@ def import_session(
         if changed:
             raise changed_inputs(final, VERB, changed)
         c = manifest["counts"]
+        notes = tuple(n for n in manifest.get("notes") or [] if n not in session.notes)
         return ImportResult(
-            session.name, final, "skipped", c["frames_stored"], c["pose_valid"], c["depth"], 0.0
+            session.name,
+            final,
+            "skipped",
+            c["frames_stored"],
+            c["pose_valid"],
+            c["depth"],
+            0.0,
+            notes,
         )
     replace = overwrite or not is_complete(final)
     check_output(final, INGESTED, replace)
@@ -172,6 +182,7 @@ def import_session(
         int(poses.pose_valid.sum()),
         n_depth,
         time.perf_counter() - start,
+        tuple(depth_notes(written.depth_reads)),
     )
 
 
@@ -182,6 +193,7 @@ class _Written:
     source_sha: list[str]
     stored_sha: list[str]
     blurred: list  # BlurredFrame per frame with our detector, else empty
+    depth_reads: list  # release_depth.DepthRead per frame, None without a depth file
 
 
 def _write_frames(
@@ -190,7 +202,7 @@ def _write_frames(
     """Every PNG decoded, turned, (blurred,) JPEG-encoded; metric depth to 16-bit PNG.
     Without a detector, ``threads`` frames at a time (OpenCV's codecs release the GIL);
     the bytes written do not depend on it."""
-    out = _Written([], [], [], [], [])
+    out = _Written([], [], [], [], [], [])
     (tmp / "depth").mkdir()
     jobs = list(zip(session.frames, files, strict=True))
     bar = tqdm(total=len(jobs), desc=f"import {session.name}", unit="frame", disable=not progress)
@@ -212,11 +224,12 @@ def _write_frames(
                 bar.update(1)
     finally:
         bar.close()
-    for size, src, stored, depth, blurred in results:
+    for size, src, stored, (depth, read), blurred in results:
         out.sizes.append(size)
         out.source_sha.append(src)
         out.stored_sha.append(stored)
         out.depth_files.append(depth)
+        out.depth_reads.append(read)
         if blurred is not None:
             out.blurred.append(blurred)
     if not any(out.depth_files):
@@ -225,7 +238,8 @@ def _write_frames(
 
 
 def _write_frame(session, tmp: Path, frame, rel: str, turn: int, quality: int, blurrer):
-    """One frame: (JPEG bytes, source sha256, stored sha256, depth file or None, blur)."""
+    """One frame: (JPEG bytes, source sha256, stored sha256, (depth file or None, its
+    DepthRead or None), blur)."""
     data = read_regular(frame.png, MAX_FRAME_BYTES)
     declared = png_size(data)
     if declared is None:
@@ -260,13 +274,16 @@ def _write_frame(session, tmp: Path, frame, rel: str, turn: int, quality: int, b
     return len(jpeg), sha256_bytes(data), sha256_bytes(jpeg), depth, blurred
 
 
-def _write_depth(session, frame, tmp: Path, turn: int) -> str | None:
+def _write_depth(session, frame, tmp: Path, turn: int):
+    """``(depth file, DepthRead)``; no file for a frame whose map holds no depth."""
     if frame.depth is None:
-        return None
-    depth = load_npy(frame.depth, ((session.height, session.width),)).astype(np.float32)
+        return None, None
+    depth, read = read_metric_depth(frame.depth, session.width, session.height)
+    if read.pixels == 0:  # all NaN, inf or <= 0: the frame has no depth (the notes say so)
+        return None, read
     rel = f"depth/{frame.frame_index:06d}.png"  # NaN, inf, <= 0: code 0, no depth
     (tmp / rel).write_bytes(encode_depth_png(np.ascontiguousarray(turn_image(depth, turn))))
-    return rel
+    return rel, read
 
 
 def _write_blur_log(tmp: Path, session, files, written: _Written, blur, quality: int) -> None:

@@ -13,6 +13,7 @@ from and_dataset.core.version import __version__
 from and_dataset.geometry.camera import TURN_NAMES, Pinhole
 from and_dataset.geometry.se3 import inverse
 from and_dataset.ingest.ingested import FORMAT, FORMAT_VERSION
+from and_dataset.interop.release_depth import depth_notes
 
 UPSTREAM = "lookout-release"
 
@@ -55,6 +56,7 @@ def session_manifest(session, location, split, params, poses, gaze, written, sta
         "files": len(session.frames),
         "sha256": sha256_bytes(listing.encode()),  # of "<png name> <sha256>" lines, in order
         "per_frame": "frames.parquet column source_sha256",
+        "depth_files": sum(r is not None for r in written.depth_reads),  # _depth_metric.npy
     }
     return {
         "format": FORMAT,
@@ -67,7 +69,7 @@ def session_manifest(session, location, split, params, poses, gaze, written, sta
         "source": {"format": UPSTREAM, "blurred": f"blurred upstream: {UPSTREAM}"},
         "parameters": params,
         "inputs": inputs,
-        "notes": session.notes,
+        "notes": [*session.notes, *depth_notes(written.depth_reads)],
         "counts": {
             "frames_in_stream": int(session.frame_index.max()) + 1,
             "frames_stored": len(session.frames),
