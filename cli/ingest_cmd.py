@@ -97,12 +97,15 @@ every_option = click.option(
 @click.option(
     "--manifest",
     type=click.Path(path_type=Path),
-    help="Recordings manifest (.toml or .csv) instead of VRS MPS.",
+    multiple=True,  # so that a second one is refused, not silently taken instead
+    help="Recordings manifest (.toml or .csv) instead of VRS MPS; once.",
 )
 @click.option(
     "--folder",
     type=click.Path(path_type=Path),
-    help="A frame-folder recording (rgb/ + mps/, as `and-build synth` writes) instead of VRS MPS.",
+    multiple=True,  # so that a second one is refused, not silently taken instead
+    help="A frame-folder recording (rgb/ + mps/, as `and-build synth` writes) instead of VRS "
+    "MPS; one (several recordings: list them in --manifest).",
 )
 @click.option(
     "--out",
@@ -284,9 +287,10 @@ def ingest(
 ):
     """Decode, undistort (upright pinhole), pose and filter recordings into OUT.
 
-    Give VRS and MPS (one recording), --folder (a frame-folder recording), or --manifest.
-    A rerun skips complete recordings and redoes incomplete ones.
+    Give VRS and MPS (one recording), --folder (a frame-folder recording), or --manifest
+    (many). A rerun skips complete recordings and redoes incomplete ones.
     """
+    manifest, folder = _one_of(manifest, "--manifest"), _one_of(folder, "--folder")
     if plates and not blur:
         raise InputError("--plates needs --blur (plates are blurred with the faces)")
     if face_threshold is not None and not blur:
@@ -331,6 +335,17 @@ def ingest(
     failures = run_ingest(entries, out, cfg, workers, overwrite, not quiet, frame_workers, fused)
     if failures:
         sys.exit(1)
+
+
+def _one_of(values: tuple, option: str):
+    """The one value of a repeatable ``option`` (None when not given); a second refused:
+    ingest takes one recording, or one manifest of many."""
+    if len(values) > 1:
+        raise click.UsageError(
+            f"{option} given {len(values)} times; ingest takes one recording (VRS MPS or "
+            "--folder DIR) or one --manifest FILE: list several recordings in a manifest"
+        )
+    return values[0] if values else None
 
 
 def fused_blur(

@@ -181,6 +181,26 @@ def test_ingest_rerun_of_a_recording_with_a_frame_gone_is_refused(tmp_path, synt
     assert (work / rec.name / frame).stat().st_size > 0
 
 
+@pytest.mark.parametrize("option", ["--folder", "--manifest"])
+def test_a_second_folder_or_manifest_is_refused_not_taken_instead(tmp_path, synth_rec, option):
+    a = shutil.copytree(synth_rec, tmp_path / "a" / "walkA")
+    b = shutil.copytree(synth_rec, tmp_path / "b" / "walkB")
+    if option == "--manifest":
+        for rec in (a, b):
+            (rec.parent / "m.toml").write_text(
+                f'[[recording]]\nfolder = "{rec.name}"\nlocation = "x"\n'
+            )
+        a, b = a.parent / "m.toml", b.parent / "m.toml"
+    work = tmp_path / "work"
+    r = CliRunner().invoke(main, ["ingest", option, str(a), option, str(b), "--out", str(work)])
+    assert r.exit_code == 2, r.output
+    assert (
+        f"Error: {option} given 2 times; ingest takes one recording (VRS MPS or --folder DIR) "
+        "or one --manifest FILE: list several recordings in a manifest"
+    ) in r.stderr
+    assert not work.exists()  # neither recording ingested, not only the last one
+
+
 def test_a_large_input_is_compared_by_path_and_size(tmp_path, synth_rec, monkeypatch):
     import and_dataset.ingest.rerun as rerun
 
