@@ -608,3 +608,19 @@ def test_intrinsics_against_the_frames(tmp_path):
     np.save(tmp_path / "K.npy", np.eye(5))
     with pytest.raises(InputError, match=r"has shape \(5, 5\), expected 3x3 or 4x4"):
         read_intrinsics(tmp_path / "K.npy")
+
+
+def test_a_file_given_for_root_or_a_folder_for_manifest_is_named(tmp_path):
+    """Before: "release folder not found" / "session manifest not found" for paths that
+    exist."""
+    root = tmp_path / "release"
+    make_session(root, "Plaza_jan10")
+    afile = tmp_path / "mk.py"
+    afile.write_text("x")
+    r = _import(afile, "--out", tmp_path / "W")
+    assert (
+        r.exit_code == 1 and r.output.strip() == f"error: {afile}: is a file, not a release folder"
+    )
+    r = _import(root, "--out", tmp_path / "W", "--manifest", tmp_path)
+    assert r.exit_code == 1, r.output
+    assert r.output.strip() == f"error: {tmp_path}: is a folder, not a session manifest"

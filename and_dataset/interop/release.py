@@ -88,7 +88,8 @@ def find_sessions(root: Path, hidden: list[Path] | None = None) -> list[Path]:
     (the caller says so)."""
     root = Path(root)
     if not root.is_dir():
-        raise InputError("release folder not found", root)
+        why = "is a file, not a release folder" if root.exists() else "release folder not found"
+        raise InputError(why, root)
     if (root / RGB_DIR).is_dir():
         return [root]
     try:

@@ -352,7 +352,10 @@ def read_session_manifest(path: Path | str) -> dict[str, tuple[str, str | None]]
 
     path = Path(path)
     if not path.is_file():
-        raise InputError("session manifest not found", path)
+        why = (
+            "is a folder, not a session manifest" if path.is_dir() else "session manifest not found"
+        )
+        raise InputError(why, path)
     try:
         if path.suffix.lower() == ".toml":
             rows = tomllib.loads(path.read_text(encoding="utf-8")).get("session", [])
