@@ -359,12 +359,14 @@ def changed_files(dataset: Path) -> str | None:
 @click.option(
     "--deep",
     is_flag=True,
-    help="Also decode every stored frame (slower). Default: off.",
+    help="Also decode every stored frame and check it against its blur record (slower). "
+    "Default: off.",
 )
 @quiet_option()
 @user_errors
 def validate(dataset, deep, quiet):
-    """Check every checksum, schema, frame reference and pose; non-zero exit on problems."""
+    """Check every checksum, schema, frame reference, privacy record and pose; non-zero exit
+    on problems."""
     from and_dataset.shards.validate import validate_dataset
 
     report = validate_dataset(dataset, deep=deep)

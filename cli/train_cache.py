@@ -73,7 +73,7 @@ def cache_features(
     from and_dataset.lookout.model.network import build_model
     from and_dataset.lookout.train.cache import build_cache, refuse_link_out
     from and_dataset.lookout.train.config import load
-    from and_dataset.lookout.train.fit_start import check_blurred
+    from and_dataset.shards.privacy import check_blurred
 
     sets = list(sets)
     if backbone:

@@ -53,7 +53,7 @@ def viz(
     (colour by time) from above and on the last past frame, and a roll-out video."""
     from and_dataset.core.atomic import check_output
     from and_dataset.lookout.evaluate.people import people_provider
-    from and_dataset.lookout.train.fit_start import check_blurred
+    from and_dataset.shards.privacy import check_blurred
     from and_dataset.viz.predictions import (
         VIZ,
         Scene,

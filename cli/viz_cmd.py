@@ -42,16 +42,21 @@ def _kind(source: Path) -> str:
     type=click.Path(path_type=Path, exists=True, file_okay=False),
     help="The dataset of an evaluation; by default the one its results.json names.",
 )
+@click.option(
+    "--allow-unblurred",
+    is_flag=True,
+    help="Read a recording not blurred or a dataset built with --allow-unblurred.",
+)
 @overwrite_option("Replace an .rrd file that an earlier and-build viz wrote (nothing else).")
 @quiet_option()
 @user_errors
-def viz(source, out, limit, clip_ids, dataset, overwrite, quiet):
+def viz(source, out, limit, clip_ids, dataset, allow_unblurred, overwrite, quiet):
     """Write a Rerun view of SOURCE: an ingested recording, a dataset, or an evaluation."""
     from and_dataset.interop import rerun_view
 
     kind = _kind(source)
     if kind == "ingested":
-        counts = rerun_view.view_ingested(source, out, overwrite=overwrite)
+        counts = rerun_view.view_ingested(source, out, overwrite, allow_unblurred)
     else:
         preds, split = None, None
         if kind == "eval":
@@ -62,7 +67,8 @@ def viz(source, out, limit, clip_ids, dataset, overwrite, quiet):
         else:
             dataset = source
         counts = rerun_view.view_clips(
-            dataset, out, list(clip_ids) or None, limit, preds, overwrite=overwrite, split=split
-        )
+            dataset, out, list(clip_ids) or None, limit, preds, overwrite, split,
+            allow_unblurred, inputs=(source,),
+        )  # fmt: skip
     shown = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in counts.items())
     click.echo(f"wrote {out} ({shown}); open it with: rerun {out}")

@@ -18,15 +18,19 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from and_dataset.core.atomic import refuse_overlap
 from and_dataset.core.errors import InputError
 from and_dataset.core.file_outputs import check_file_output, writing_file
 from and_dataset.core.safe_files import held_name, open_temp
+from and_dataset.shards.export import check_frame
+from and_dataset.shards.privacy import check_blurred
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 MAX_POINTS = 200_000
 GAZE_DEPTH_M = 1.0  # arrow length when MPS gives no depth
 MAX_T2 = 4096  # future poses per predicted clip (and.T2)
 PAST_COLOR, FUTURE_COLOR, PRED_COLOR = (60, 130, 255), (40, 200, 90), (255, 120, 30)
+ALLOW_UNBLURRED = "--allow-unblurred"  # how a user of `and-build viz` allows unblurred frames
 
 
 def _rerun():
@@ -39,9 +43,12 @@ def _rerun():
     return rr
 
 
-def check_rrd_output(out: Path, overwrite: bool) -> None:
-    """Refuse a folder, a link, and an existing file unless ``overwrite`` and it is a view
-    this command wrote (its record ``.<name>.and-output.json`` beside it, unchanged)."""
+def check_rrd_output(out: Path, overwrite: bool, inputs=()) -> None:
+    """Refuse an ``out`` inside an input (a recording, a dataset, an evaluation: a later
+    rebuild would find a file it did not write), a folder, a link, and an existing file
+    unless ``overwrite`` and it is a view this command wrote (its record
+    ``.<name>.and-output.json`` beside it, unchanged)."""
+    refuse_overlap(Path(out), [p for p in inputs if "://" not in str(p)], "--rerun")
     check_file_output(Path(out), overwrite, option="--rerun")
 
 
@@ -131,13 +138,23 @@ def _gaze(rec, cols: dict | None, i: int) -> np.ndarray | None:
     return (rec.camera_T_cpf @ np.append(p_cpf, 1.0))[:3]
 
 
-def view_ingested(path: Path, out: Path, overwrite: bool = False) -> dict:
-    """Write ``out`` (.rrd) showing every stored frame of an ingested recording."""
-    from and_dataset.blur import read_blur_records
+def view_ingested(
+    path: Path, out: Path, overwrite: bool = False, allow_unblurred: bool = False
+) -> dict:
+    """Write ``out`` (.rrd) showing every stored frame of an ingested recording, each one
+    blurred (a blur record matching the file) unless ``allow_unblurred``."""
+    from and_dataset.blur import read_blur_records, unblurred_frames
     from and_dataset.ingest.ingested import read_ingested
 
-    check_rrd_output(out, overwrite)
+    check_rrd_output(out, overwrite, [path])
     rec = read_ingested(path)
+    if not allow_unblurred and (missing := unblurred_frames(rec)):
+        raise InputError(
+            f"{len(missing)} frames have no blur record matching the file (first: frame "
+            f"{missing[0]}); run `and-build blur` first, or for your own data pass "
+            f"{ALLOW_UNBLURRED}",
+            rec.path,
+        )
     records = read_blur_records(rec.path)
     w = _Writer(out, "and-ingested", overwrite)
     rr, root = w.rr, f"world/{rec.name}"
@@ -227,6 +244,9 @@ def _check_predicted(ds: AndDataset, predictions: dict[str, dict]) -> None:
             )
 
 
+FRAME_COLUMNS = ("jpeg", "blur_record", "frame_index")
+
+
 def _line(w: _Writer, path: str, points: np.ndarray, color) -> None:
     w.rec.log(path, w.rr.LineStrips3D([points], colors=[color], radii=0.02))
 
@@ -239,13 +259,18 @@ def view_clips(
     predictions: dict[str, dict[str, np.ndarray]] | None = None,
     overwrite: bool = False,
     split: str | None = None,
+    allow_unblurred: bool = False,
+    inputs: tuple = (),
 ) -> dict:
     """Write ``out`` (.rrd) showing clips: frames, poses, past / future, goal, predictions.
 
     ``predictions``: method -> clip_id -> (T2, 4, 4) predicted poses, canonical frame, every
     clip of them in ``dataset``; without ``clip_ids`` the first ``limit`` clips of ``split``
-    (an evaluation's: those it predicted) are shown."""
-    check_rrd_output(out, overwrite)
+    (an evaluation's: those it predicted) are shown. Each frame is checked as the loader
+    checks it (its blur record, unless ``allow_unblurred``); ``out`` may not lie inside
+    ``dataset`` or ``inputs``."""
+    check_rrd_output(out, overwrite, [dataset, *inputs])
+    check_blurred(dataset, allow_unblurred, ALLOW_UNBLURRED)
     ds = AndDataset(dataset)
     if predictions:
         _check_predicted(ds, predictions)
@@ -259,9 +284,10 @@ def view_clips(
         for c, (shard, clip) in enumerate(rows):
             rid, root = clip["recording_id"], f"world/{clip['recording_id']}"
             if shard not in frames_cache:
-                t = ds.read_table(ds.shards_by_number[shard].frames, "frames", ["jpeg", "K"])
-                frames_cache = {shard: {"jpeg": t["jpeg"].to_pylist(),
-                                        "K": fixed_to_numpy(t["K"], (3, 3))}}  # fmt: skip
+                path = ds.shards_by_number[shard].frames
+                t = ds.read_table(path, "frames", [*FRAME_COLUMNS, "K"])
+                frames_cache = {shard: {k: t[k].to_pylist() for k in FRAME_COLUMNS}}
+                frames_cache[shard].update(K=fixed_to_numpy(t["K"], (3, 3)), path=path)
             frames = frames_cache[shard]
             if rid not in seen:
                 seen.add(rid)
@@ -288,7 +314,12 @@ def view_clips(
             size = (int(ds.info["image"]["width"]), int(ds.info["image"]["height"]))
             for k, r in enumerate(clip["frame_rows"]):
                 w.rec.set_time("clip_frame", sequence=k)
-                _camera(w, root, poses[k], frames["K"][r], size, frames["jpeg"][r])
+                jpeg, where = (
+                    frames["jpeg"][r],
+                    f"{frames['path']}: {rid} frame {frames['frame_index'][r]}",
+                )
+                check_frame(jpeg, frames["blur_record"][r], allow_unblurred, where)
+                _camera(w, root, poses[k], frames["K"][r], size, jpeg)
                 counts["frames"] += 1
             counts["clips"] += 1
         w.close()

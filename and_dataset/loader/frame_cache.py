@@ -16,13 +16,13 @@ import torch
 from and_dataset.core.depth_png import DEPTH_SHARD_COLUMN, decode_depth_png
 from and_dataset.core.errors import AndError, InputError
 from and_dataset.core.jpeg import decode_rgb
-from and_dataset.core.provenance import sha256_bytes
 from and_dataset.geometry.camera import Pinhole
 from and_dataset.geometry.gaze import gaze_in_camera
 from and_dataset.shards.depth_frames import resize_depth
 from and_dataset.shards.reader import (
     DAMAGED,
     AndDataset,
+    check_blur_record,
     fixed_to_numpy,
     locate_row,
     read_row_group,
@@ -266,8 +266,7 @@ class FrameCache:
         rids, fis, _ = group.ids
         where = f"{path}: {rids[i]} frame {fis[i]}"
         blob = group.jpeg[i].as_py()
-        if group.records[i] is not None and sha256_bytes(blob) != group.records[i]:
-            raise InputError(f"JPEG is not the one its blur record names: {DAMAGED}", where)
+        check_blur_record(blob, group.records[i], where)
         w, h = group.sizes[i].tolist()
         rgb, _ = decode_resized(blob, w, h, group.stored_K[i], self.cfg.image_size, where)
         image = np.ascontiguousarray(rgb.transpose(2, 0, 1))  # stored CHW, ready to stack

@@ -15,9 +15,8 @@ from tqdm import tqdm
 from and_dataset.core.atomic import EXPORT, building, check_output
 from and_dataset.core.errors import InputError
 from and_dataset.core.jpeg import jpeg_problem
-from and_dataset.core.provenance import sha256_bytes
 from and_dataset.shards.meta import info_problems
-from and_dataset.shards.reader import DAMAGED, AndDataset, fixed_to_numpy
+from and_dataset.shards.reader import DAMAGED, AndDataset, check_blur_record, fixed_to_numpy
 from and_dataset.shards.validate import _shard_files, count_problems
 
 # what an embed-frames export holds besides export.json (listed there: core.atomic.EXPORT)
@@ -75,9 +74,8 @@ def check_frame(blob: bytes, record: str | None, allow_unblurred: bool, where: s
                 "run and-build validate",
                 where,
             )
-    elif sha256_bytes(blob) != record:
-        raise InputError(f"JPEG is not the one its blur record names: {DAMAGED}", where)
     else:
+        check_blur_record(blob, record, where)
         return  # the bytes blur wrote and checked: decoding them again would only cost time
     if (problem := jpeg_problem(blob)) is not None:
         raise InputError(problem, where)

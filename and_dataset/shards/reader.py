@@ -27,6 +27,20 @@ MAX_META_BYTES = 2**31  # a local meta/*.json file (a FIFO or device is refused 
 DAMAGED = (
     "the file was changed or damaged after the build (and-build validate lists every damaged file)"
 )
+BLUR_MISMATCH = "JPEG is not the one its blur record names"
+
+
+def matches_blur_record(blob: bytes, record: str | None) -> bool:
+    """True unless a stored JPEG has a ``blur_record`` (the sha256 of the JPEG blur wrote)
+    that its bytes do not hash to; a frame without a record has nothing to compare."""
+    return record is None or sha256_bytes(blob) == record
+
+
+def check_blur_record(blob: bytes, record: str | None, where: str) -> None:
+    """Refuse a stored JPEG that is not the one its blur record names (the readers' check
+    before they show or decode a frame; ``where`` names the shard and frame)."""
+    if not matches_blur_record(blob, record):
+        raise InputError(f"{BLUR_MISMATCH}: {DAMAGED}", where)
 
 
 def _read_json(path: Path, text: bytes | None = None):

@@ -2,9 +2,11 @@
 
 Checks run class by class (files: the meta/ and schema files, regular files of the dataset's
 own with their fields in range, then every shard's size and sha256; schema; references,
-the meta counts among them; poses, geometry, depth: the stored depth maps' PNG headers, and
-with ``deep`` frames: every JPEG and depth map decoded); the first class with problems
-stops the run and is reported with every problem of that class (up to 20 per shard)."""
+the meta counts among them; privacy: blur records against meta/info.json, with ``deep``
+every JPEG against its record (``shards.privacy``); poses, geometry, depth: the stored depth
+maps' PNG headers, and with ``deep`` frames: every JPEG and depth map decoded); the first
+class with problems stops the run and is reported with every problem of that class (up to
+20 per shard)."""
 
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ from and_dataset.shards.meta import (
     schema_problems,
     stats_problems,
 )
+from and_dataset.shards.privacy import privacy_problems
 from and_dataset.shards.reader import (
     AndDataset,
     fixed_to_numpy,
@@ -35,7 +38,7 @@ from and_dataset.shards.reader import (
     row_group_starts,
 )
 
-CLASSES = ("files", "schema", "references", "poses", "geometry", "depth", "frames")
+CLASSES = ("files", "schema", "references", "privacy", "poses", "geometry", "depth", "frames")
 POSE_TOL_M = 1e-6  # composed poses, goal: float64 arithmetic is ~1e-12
 ANGLE_TOL_DEG = 1e-4  # canonical up, anchor heading
 MAX_PER_SHARD = 20
@@ -390,16 +393,9 @@ def validate_dataset(root, deep: bool = False) -> Report:
     """Check ``root`` class by class; ``deep`` also decodes every frame."""
     ds = AndDataset(root)
     report = Report()
-    checks = [
-        _check_files,
-        _check_schema,
-        _check_references,
-        _check_poses,
-        _check_geometry,
-        _check_depth_headers,
-    ]
-    if deep:
-        checks.append(_check_frames)
+    privacy = lambda ds: privacy_problems(ds, deep)  # noqa: E731
+    checks = [_check_files, _check_schema, _check_references, privacy, _check_poses]
+    checks += [_check_geometry, _check_depth_headers] + ([_check_frames] if deep else [])
     for name, check in zip(CLASSES, checks, strict=False):
         problems = check(ds)
         report.checked[name] = len(ds.files) if name in ("files", "schema") else len(ds.shards)

@@ -25,9 +25,10 @@ from and_dataset.lookout.train import runs
 from and_dataset.lookout.train.cache import check_batch, features_source
 from and_dataset.lookout.train.config import TrainConfig, to_toml
 from and_dataset.lookout.train.data import Position, TrainStream, open_split, to_device, val_batches
-from and_dataset.lookout.train.fit_start import check_blurred, check_checksums
+from and_dataset.lookout.train.fit_start import check_checksums
 from and_dataset.lookout.train.optim import build_optimizer, build_scheduler, clip_gradients
 from and_dataset.lookout.train.world import World, all_sum, init_world, leave_world, pick_device
+from and_dataset.shards.privacy import check_blurred
 
 LOSSES = ("loss", "trans", "rot")
 

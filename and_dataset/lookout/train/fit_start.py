@@ -1,5 +1,5 @@
-"""What ``and-train fit`` and ``cache-features`` check before writing anything: the
-privacy guard (in the CLI's spelling), every shard file's checksum, once per start, and on
+"""What ``and-train fit`` and ``cache-features`` check before writing anything (the privacy
+guard is ``shards.privacy.check_blurred``): every shard file's checksum, once per start, and on
 ``--resume`` the run's saved configuration."""
 
 from __future__ import annotations
@@ -12,20 +12,6 @@ from and_dataset.core.untrusted import read_regular
 from and_dataset.lookout.train import runs
 from and_dataset.lookout.train.config import RESUMABLE_KEYS, diff
 from and_dataset.shards.reader import AndDataset
-
-
-def check_blurred(data: Path | str, allowed: bool, option: str) -> None:
-    """Refuse a dataset holding frames without a blur record unless ``allowed``; ``option``
-    is how the command's user allows it (``--set train.allow_unblurred=true``)."""
-    ds = AndDataset(data)
-    unblurred = int(ds.info["privacy"]["unblurred_frames"])
-    if unblurred and not allowed:
-        raise InputError(
-            f"{unblurred} frames have no blur record (the dataset was built with "
-            f"--allow-unblurred); blur the recordings and segment again, or for your own "
-            f"data pass {option}",
-            ds.root,
-        )
 
 
 def check_checksums(data: Path | str) -> int:
