@@ -30,7 +30,12 @@ from and_dataset.interop.rerun_view import read_predictions_file
 from and_dataset.loader.samples import ClipIndex
 from and_dataset.lookout.evaluate.evaluation import EvalSet, make_predictor
 from and_dataset.lookout.evaluate.same_data import check_made_from
-from and_dataset.shards.reader import locate_row, read_row_group, row_group_starts
+from and_dataset.shards.reader import (
+    check_blur_record,
+    locate_row,
+    read_row_group,
+    row_group_starts,
+)
 from and_dataset.viz import trajectories as tr
 from and_dataset.viz.pictures import fit_view, height_map, write_png
 
@@ -98,7 +103,10 @@ class Scene:
         t = read_row_group(pf, g, ["jpeg", "K", "blur_record"], ds.shards_by_number[shard].frames)
         if not t["blur_record"][r].is_valid and not self.index.allow_unblurred:
             raise AndError(f"{ds.root}: frame of clip {self.index.clip_id[i]} has no blur record")
-        bgr = cv2.imdecode(np.frombuffer(t["jpeg"][r].as_py(), np.uint8), cv2.IMREAD_COLOR)
+        blob, fi = t["jpeg"][r].as_py(), int(self.index.frame_indices[i, k])
+        where = f"{ds.shards_by_number[shard].frames}: {self.index.recording_id[i]} frame {fi}"
+        check_blur_record(blob, t["blur_record"][r].as_py(), where)
+        bgr = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_COLOR)
         if bgr is None:
             raise InputError(
                 f"clip {self.index.clip_id[i]}: a stored frame does not decode", ds.root

@@ -24,7 +24,7 @@ from and_dataset.core.jpeg import decode_rgb
 from and_dataset.core.kinds import PEOPLE, PEOPLE_FORMAT
 from and_dataset.lookout.evaluate.people_model_files import load_weights, preprocessor_settings
 from and_dataset.lookout.evaluate.same_data import recording_hashes
-from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+from and_dataset.shards.reader import AndDataset, check_blur_record, fixed_to_numpy
 
 DEPTH_TYPES = ("depth_anything", "depth_pro")
 SEG_TYPES = ("mask2former",)
@@ -214,12 +214,14 @@ def stored_frames(
             )
         K = fixed_to_numpy(t["K"], (3, 3))
         rids, fis = t["recording_id"].to_pylist(), t["frame_index"].to_pylist()
+        records = t["blur_record"].to_pylist()
         for i, blob in enumerate(t["jpeg"].to_pylist()):
             key = (rids[i], int(fis[i]))
             if key in seen or (wanted is not None and key not in wanted):
                 continue
             seen.add(key)
             where = f"{shard.frames}: {rids[i]} frame {fis[i]}"
+            check_blur_record(blob, records[i], where)
             yield StoredFrame(rids[i], int(fis[i]), decode_rgb(blob, where=where), K[i])
 
 
