@@ -507,7 +507,7 @@ def test_ingest_write_probe_and_rerun_temp_go_through_no_link(tmp_path):
     out = tmp_path / "view.rrd"
     (tmp_path / ".view.rrd.tmp").symlink_to(victim)
     before = tree(tmp_path, skip=work)
-    r = build("viz", work / "walk", "--rerun", out, "--quiet")
+    r = build("viz", work / "walk", "--rerun", out, "--quiet", "--allow-unblurred")
     one_error(r, ".view.rrd.tmp", "is a symlink or not a regular file", "not followed")
     assert tree(tmp_path, skip=work) == before and not out.exists()
 

@@ -37,7 +37,7 @@ def column(batches: list[pa.RecordBatch], name: str, timeline: str) -> list[tupl
 
 
 def run_viz(*args: str) -> None:
-    res = CliRunner().invoke(main, ["viz", *args])
+    res = CliRunner().invoke(main, ["viz", *args, "--allow-unblurred"])  # test data: unblurred
     assert res.exit_code == 0, res.output
 
 
@@ -168,7 +168,8 @@ def test_viz_refuses(synthetic_dataset, tmp_path):
     runner = CliRunner()
     notes = tmp_path / "notes.rrd"
     notes.write_text("mine")
-    res = runner.invoke(main, ["viz", str(synthetic_dataset), "--rerun", str(notes), "--overwrite"])
+    res = runner.invoke(main, ["viz", str(synthetic_dataset), "--rerun", str(notes), "--overwrite",
+                         "--allow-unblurred"])  # fmt: skip
     assert res.exit_code == 1 and "exists and was not written by this command" in res.output
     assert notes.read_text() == "mine"
     res = runner.invoke(main, ["viz", str(tmp_path), "--rerun", str(tmp_path / "x.rrd")])
@@ -177,7 +178,15 @@ def test_viz_refuses(synthetic_dataset, tmp_path):
     )
     res = runner.invoke(
         main,
-        ["viz", str(synthetic_dataset), "--rerun", str(tmp_path / "y.rrd"), "--clip", "nope/1"],
+        [
+            "viz",
+            str(synthetic_dataset),
+            "--rerun",
+            str(tmp_path / "y.rrd"),
+            "--clip",
+            "nope/1",
+            "--allow-unblurred",
+        ],  # fmt: skip
     )
     assert res.exit_code == 1 and "no clip nope/1 in the dataset" in res.output
     assert not (tmp_path / "y.rrd").exists() and not (tmp_path / ".y.rrd.tmp").exists()
@@ -203,7 +212,8 @@ def test_a_clip_outside_the_evaluated_split_is_refused(synthetic_dataset, tmp_pa
     )  # fmt: skip
     pq.write_table(table, ev / "predictions" / "gt.parquet")
     out = tmp_path / "v.rrd"
-    res = CliRunner().invoke(main, ["viz", str(ev), "--rerun", str(out), "--clip", clip["clip_id"]])
+    args = ["viz", str(ev), "--rerun", str(out), "--clip", clip["clip_id"], "--allow-unblurred"]
+    res = CliRunner().invoke(main, args)
     assert res.exit_code == 1, res.output
     assert (
         f"clip {clip['clip_id']} is in split {clip['split']!r}, but the evaluation is of split "

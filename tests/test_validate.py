@@ -111,7 +111,7 @@ def test_the_built_dataset_is_valid(dataset):
     report = validate_dataset(dataset, deep=True)
     assert report.ok, report.problems
     assert set(report.checked) == {
-        *("files", "schema", "references", "poses", "geometry", "depth", "frames")
+        *("files", "schema", "references", "privacy", "poses", "geometry", "depth", "frames")
     }
 
 
