@@ -21,7 +21,8 @@ from and_dataset.blur.records import read_blur_records
 from and_dataset.shards.reader import AndDataset
 
 DAMAGED = (
-    "the file was changed or damaged after the build (and-build validate lists every damaged file)"
+    "the file was changed or damaged after the build "
+    "(and-build validate --deep lists every damaged file)"
 )
 UNBLURRED = (
     "{n} frames have no blur record (the dataset was built with --allow-unblurred); blur the "

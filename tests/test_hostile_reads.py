@@ -96,7 +96,7 @@ def test_a_flipped_byte_in_a_clips_shard_is_refused_when_the_dataset_opens(copy)
         with pytest.raises(InputError) as err:
             open_it()
         assert str(err.value) == f"{path}: sha256 does not match meta/shards.json: {DAMAGED}" + (
-            " (and-build validate lists every damaged file)"
+            " (and-build validate --deep lists every damaged file)"
         )
 
 

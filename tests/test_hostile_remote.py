@@ -124,7 +124,7 @@ def test_loader_refuses_a_frame_row_that_is_not_the_clips_frame(synthetic_datase
         f"{shard}: frame row {row} is {got['recording_id']} frame {got['frame_index']} "
         f"(t_ns {got['t_ns']}), but clip {clips.index.clip_id[i]} names {want[0]} frame "
         f"{want[1]} (t_ns {want[2]}) there: the file was changed or damaged after the build "
-        "(and-build validate lists every damaged file)"
+        "(and-build validate --deep lists every damaged file)"
     )
     assert _clips(synthetic_dataset)[i]["clip_id"] == clips.index.clip_id[i]  # intact: served
 

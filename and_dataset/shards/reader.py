@@ -25,7 +25,8 @@ from and_dataset.storage.remote import RemoteRoot, is_connection_error, is_remot
 
 MAX_META_BYTES = 2**31  # a local meta/*.json file (a FIFO or device is refused unread)
 DAMAGED = (
-    "the file was changed or damaged after the build (and-build validate lists every damaged file)"
+    "the file was changed or damaged after the build "
+    "(and-build validate --deep lists every damaged file)"
 )
 BLUR_MISMATCH = "JPEG is not the one its blur record names"
 
