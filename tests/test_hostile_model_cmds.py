@@ -278,10 +278,12 @@ def test_viz_of_an_evaluation_shows_its_predicted_clips(
 ):
     pytest.importorskip("rerun")
     out = tmp_path / "ev.rrd"
-    res = _build("viz", val_eval, "--rerun", out, "--clips", "3", "--quiet")
+    # the tests' datasets are built with --allow-unblurred: a .rrd of them says so
+    res = _build("viz", val_eval, "--rerun", out, "--clips", "3", "--quiet", "--allow-unblurred")
     assert res.exit_code == 0, res.output
     assert "(3 clips, 24 frames, 3 predicted)" in res.output
-    res = _build("viz", val_eval, "--rerun", tmp_path / "o.rrd", "--dataset", synthetic_dataset)
+    other = ["--dataset", synthetic_dataset, "--allow-unblurred"]
+    res = _build("viz", val_eval, "--rerun", tmp_path / "o.rrd", *other)
     _one_error(res, f"{synthetic_dataset}: is not the evaluated dataset: ", "const_vel predicted")
 
 
@@ -338,7 +340,8 @@ def test_viz_overwrite_replaces_only_its_own_view(synthetic_dataset, tmp_path):
     pytest.importorskip("rerun")
     mine = tmp_path / "mine.rrd"
     mine.write_bytes(b"RRF2my own rerun session, precious")
-    args = ["viz", synthetic_dataset, "--clips", "1", "--quiet", "--overwrite", "--rerun"]
+    args = ["viz", synthetic_dataset, "--clips", "1", "--quiet", "--allow-unblurred", "--overwrite"]
+    args.append("--rerun")
     _one_error(_build(*args, mine), f"{mine}: exists and was not written by this command")
     assert mine.read_bytes() == b"RRF2my own rerun session, precious"
     target = tmp_path / "target.rrd"

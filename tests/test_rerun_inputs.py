@@ -12,6 +12,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
@@ -179,6 +180,23 @@ def test_ingest_rerun_of_a_recording_with_a_frame_gone_is_refused(tmp_path, synt
     )
     assert _cli("ingest", "--folder", rec, "--out", work, *INGEST, "--overwrite")[0] == 0
     assert (work / rec.name / frame).stat().st_size > 0
+
+
+def test_ingest_rerun_of_a_frame_list_naming_a_nul_byte_is_one_line(tmp_path, synth_rec):
+    """A hand-edited frames.parquet whose file name holds a NUL byte: before, a traceback
+    (``ValueError: embedded null byte``) from the stat of the listed file."""
+    rec, _, work = _ingested_twice(tmp_path, synth_rec)
+    table = pq.read_table(work / rec.name / "frames.parquet")
+    names = table.column("file").to_pylist()
+    names[1] = "frames/\x00.jpg"
+    i = table.schema.get_field_index("file")
+    pq.write_table(table.set_column(i, "file", pa.array(names)), work / rec.name / "frames.parquet")
+    code, out, err = _cli("ingest", "--folder", rec, "--out", work, *INGEST)
+    assert code == 1 and "Traceback" not in err, err
+    assert err.strip() == (
+        f"error: {work / rec.name}: already ingested, but frames/\\x00.jpg cannot be read (its "
+        "name holds a NUL byte); use --overwrite to rebuild it"
+    )
 
 
 @pytest.mark.parametrize("option", ["--folder", "--manifest"])

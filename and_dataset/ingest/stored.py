@@ -10,6 +10,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from and_dataset.core.depth_png import DEPTH_FILE_COLUMN
+from and_dataset.core.errors import printable
 from and_dataset.sources.folder import file_problem
 
 FRAMES_TABLE = "frames.parquet"
@@ -33,5 +34,5 @@ def stored_damage(final: Path | str) -> str | None:
             if not isinstance(rel, str) or not rel:
                 return f"{FRAMES_TABLE} lists a {column} that is not a file name"
             if (problem := file_problem(final / rel)) is not None:
-                return f"{rel} {problem}"
+                return f"{printable(rel)} {problem}"
     return None

@@ -240,6 +240,8 @@ def file_problem(path: Path | str, max_bytes: int | None = None) -> str | None:
         return "is missing"
     except OSError as exc:
         return f"cannot be read ({exc.strerror})"
+    except ValueError:  # a NUL byte in the name (a hand-edited list)
+        return "cannot be read (its name holds a NUL byte)"
     if not stat.S_ISREG(st.st_mode):
         return "is not a regular file"
     if st.st_size == 0:
