@@ -197,6 +197,9 @@ def test_ingest_rerun_of_a_frame_list_naming_a_nul_byte_is_one_line(tmp_path, sy
         f"error: {work / rec.name}: already ingested, but frames/\\x00.jpg cannot be read (its "
         "name holds a NUL byte); use --overwrite to rebuild it"
     )
+    code, out, err = _cli("segment", work, "--out", tmp_path / "ds")
+    assert "Traceback" not in err and "\x00" not in err, err  # refused, escaped
+    assert "frames/\\x00.jpg' is not relative to the dataset folder" in err, err
 
 
 @pytest.mark.parametrize("option", ["--folder", "--manifest"])

@@ -381,7 +381,7 @@ def check_listed_files(root: Path, rels, folder: str, source: Path) -> None:
         problem = relative_path_problem(rel)
         if problem is None and not (rel.startswith(folder + "/") and rel.count("/") == 1):
             problem = f"path {rel!r} is not a file of {folder}/"
-        real = os.path.realpath(os.path.join(root, rel))
+        real = os.path.realpath(os.path.join(root, rel)) if problem is None else ""
         if problem is None and not real.startswith(inside):
             problem = f"path {rel!r} leads outside {folder}/ (a symlink)"
         if problem is None:
