@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from and_dataset.ingest.pointcloud import PointFilterConfig, filter_points  # noqa: E402
-from and_dataset.sources.mps import read_points  # noqa: E402
+from and_dataset.sources.mps import find_mps_files, read_points  # noqa: E402
 from and_dataset.synthetic import synthesize  # noqa: E402
 from and_dataset.synthetic.options import SynthOptions, replace  # noqa: E402
 from and_dataset.synthetic.presets import with_preset  # noqa: E402
@@ -44,14 +44,13 @@ FIXTURES = Path(
 REAL = "aria/mps_sample/trajectory/global_points.csv.gz"
 
 
-def floater_shares(
-    xyz: np.ndarray, ratios: list[float]
-) -> tuple[np.ndarray, dict[float, np.ndarray]]:
-    """Each point's nearest-neighbour distance, and per ratio whether it is a floater."""
+def floater_shares(xyz: np.ndarray, ratios: list[float]) -> dict[float, np.ndarray]:
+    """Per ratio, whether each point is a floater (its nearest neighbour past the ratio
+    times the cloud's median nearest-neighbour distance)."""
     d, _ = cKDTree(xyz).query(xyz, k=2)
     nn = d[:, 1]
     med = float(np.median(nn))
-    return nn, {r: nn > r * med for r in ratios}
+    return {r: nn > r * med for r in ratios}
 
 
 def street_options(duration: float) -> SynthOptions:
@@ -77,7 +76,7 @@ def main() -> None:
     cfg = PointFilterConfig()
 
     real = filter_points(read_points(args.fixtures / REAL), cfg)
-    _, real_f = floater_shares(real.xyz_world.astype(np.float64), ratios)
+    real_f = floater_shares(real.xyz_world.astype(np.float64), ratios)
     kept_share = real.counts["after_outliers"] / max(real.counts["after_confidence"], 1)
     head = "| cloud | input | kept | SOR kept | " + " | ".join(f"> {r:g}x" for r in ratios)
     print(head + " | outliers kept |")
@@ -91,18 +90,17 @@ def main() -> None:
     implied = {r: [] for r in ratios}
     for seed in (int(s) for s in args.seeds.split(",")):
         rec = synthetic_street(work, seed, args.duration)
-        mps = next(p for p in sorted((rec / "mps").rglob("*points.csv.gz")))
-        pts = read_points(mps)
+        pts = read_points(find_mps_files(rec / "mps")["points"])
         out = pq.read_table(rec / "ground_truth/points.parquet")["outlier"].to_numpy()
         kept = filter_points(pts, cfg)
-        _, idx = cKDTree(pts.xyz_world).query(kept.xyz_world.astype(np.float64))
-        is_out = out[idx]
-        _, fl = floater_shares(kept.xyz_world.astype(np.float64), ratios)
+        xyz = kept.xyz_world.astype(np.float64)
+        is_out = out[cKDTree(pts.xyz_world).query(xyz)[1]]
+        share = is_out.mean()
+        fl = floater_shares(xyz, ratios)
         sor = kept.counts["after_outliers"] / max(kept.counts["after_confidence"], 1)
         cells = []
         for r, m in fl.items():
             o, s = m[is_out].mean(), m[~is_out].mean()
-            share = is_out.mean()
             cells.append(f"{m.mean():.4f} (outliers {o:.3f}, surface {s:.4f})")
             # the kept-outlier share at which this street's floater share is the real one's
             if o > s:
@@ -110,7 +108,7 @@ def main() -> None:
         row = (
             f"| synthetic seed {seed} | {len(pts.xyz_world)} | {len(kept.xyz_world)} | {sor:.3f} | "
         )
-        print(row + " | ".join(cells) + f" | {is_out.mean():.4f} |")
+        print(row + " | ".join(cells) + f" | {share:.4f} |")
     print()
     now = street_options(args.duration).points.outlier_share
     for r, v in implied.items():

@@ -21,16 +21,17 @@ import pyarrow.parquet as pq
 from and_dataset.core.atomic import refuse_overlap
 from and_dataset.core.errors import InputError
 from and_dataset.core.file_outputs import check_file_output, writing_file
+from and_dataset.core.provenance import sha256_bytes
 from and_dataset.core.safe_files import held_name, open_temp
-from and_dataset.shards.export import check_frame
+from and_dataset.shards.export import ALLOW_UNBLURRED, check_frame
 from and_dataset.shards.privacy import check_blurred
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
+from and_dataset.storage.remote import is_remote
 
 MAX_POINTS = 200_000
 GAZE_DEPTH_M = 1.0  # arrow length when MPS gives no depth
 MAX_T2 = 4096  # future poses per predicted clip (and.T2)
 PAST_COLOR, FUTURE_COLOR, PRED_COLOR = (60, 130, 255), (40, 200, 90), (255, 120, 30)
-ALLOW_UNBLURRED = "--allow-unblurred"  # how a user of `and-build viz` allows unblurred frames
 
 
 def _rerun():
@@ -48,7 +49,7 @@ def check_rrd_output(out: Path, overwrite: bool, inputs=()) -> None:
     rebuild would find a file it did not write), a folder, a link, and an existing file
     unless ``overwrite`` and it is a view this command wrote (its record
     ``.<name>.and-output.json`` beside it, unchanged)."""
-    refuse_overlap(Path(out), [p for p in inputs if "://" not in str(p)], "--rerun")
+    refuse_overlap(Path(out), [p for p in inputs if not is_remote(p)], "--rerun")
     check_file_output(Path(out), overwrite, option="--rerun")
 
 
@@ -138,6 +139,12 @@ def _gaze(rec, cols: dict | None, i: int) -> np.ndarray | None:
     return (rec.camera_T_cpf @ np.append(p_cpf, 1.0))[:3]
 
 
+def _unrecorded(rec, records: dict, i: int) -> bool:
+    """Whether stored frame ``i`` of ``rec`` has no blur record of its file."""
+    record = records.get(int(rec.frame_index[i]))
+    return record is None or rec.path / record.file != rec.image_path(i)
+
+
 def view_ingested(
     path: Path, out: Path, overwrite: bool = False, allow_unblurred: bool = False
 ) -> dict:
@@ -146,16 +153,20 @@ def view_ingested(
     from and_dataset.blur import read_blur_records, unblurred_frames
     from and_dataset.ingest.ingested import read_ingested
 
+    def refuse(missing: list[int]) -> None:
+        if missing:
+            raise InputError(
+                f"{len(missing)} frames have no blur record matching the file (first: frame "
+                f"{missing[0]}); run `and-build blur` first, or for your own data pass "
+                f"{ALLOW_UNBLURRED}",
+                rec.path,
+            )
+
     check_rrd_output(out, overwrite, [path])
     rec = read_ingested(path)
-    if not allow_unblurred and (missing := unblurred_frames(rec)):
-        raise InputError(
-            f"{len(missing)} frames have no blur record matching the file (first: frame "
-            f"{missing[0]}); run `and-build blur` first, or for your own data pass "
-            f"{ALLOW_UNBLURRED}",
-            rec.path,
-        )
     records = read_blur_records(rec.path)
+    if not allow_unblurred:  # a record for every frame's file before anything is written;
+        refuse([fi for i, fi in enumerate(rec.frame_index) if _unrecorded(rec, records, i)])
     w = _Writer(out, "and-ingested", overwrite)
     rr, root = w.rr, f"world/{rec.name}"
     counts = {"frames": 0, "blur_boxes": 0, "gaze": 0}
@@ -172,7 +183,11 @@ def view_ingested(
                 w.rec.log(f"{root}/camera", rr.Clear(recursive=True))
                 continue
             T = rec.world_T_camera[i]
-            _camera(w, root, T, rec.K, size, rec.image_path(i).read_bytes())
+            jpeg = rec.image_path(i).read_bytes()
+            # its bytes, the ones its record names, checked as they are read
+            if not allow_unblurred and sha256_bytes(jpeg) != records[int(fi)].sha256_after:
+                refuse(unblurred_frames(rec))  # (the .rrd written so far is removed)
+            _camera(w, root, T, rec.K, size, jpeg)
             counts["frames"] += 1
             boxes = records[int(fi)].boxes if int(fi) in records else []
             w.rec.log(
@@ -270,8 +285,8 @@ def view_clips(
     checks it (its blur record, unless ``allow_unblurred``); ``out`` may not lie inside
     ``dataset`` or ``inputs``."""
     check_rrd_output(out, overwrite, [dataset, *inputs])
-    check_blurred(dataset, allow_unblurred, ALLOW_UNBLURRED)
     ds = AndDataset(dataset)
+    check_blurred(ds, allow_unblurred, ALLOW_UNBLURRED)
     if predictions:
         _check_predicted(ds, predictions)
     rows = _clip_rows(ds, clip_ids, limit, split)

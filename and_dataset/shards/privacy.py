@@ -22,10 +22,11 @@ MAX_PER_SHARD = 20
 COLUMNS = ["recording_id", "frame_index", "blur_record", "blur_backend"]
 
 
-def check_blurred(data: Path | str, allowed: bool, option: str) -> None:
-    """Refuse a dataset holding frames without a blur record unless ``allowed``; ``option``
-    is how the command's user allows it (``--set train.allow_unblurred=true``)."""
-    ds = AndDataset(data)
+def check_blurred(data: AndDataset | Path | str, allowed: bool, option: str) -> None:
+    """Refuse a dataset (an open one, or its folder) holding frames without a blur record
+    unless ``allowed``; ``option`` is how the command's user allows it (``--set
+    train.allow_unblurred=true``)."""
+    ds = data if isinstance(data, AndDataset) else AndDataset(data)
     unblurred = int(ds.info["privacy"]["unblurred_frames"])
     if unblurred and not allowed:
         raise InputError(

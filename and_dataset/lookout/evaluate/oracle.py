@@ -19,7 +19,7 @@ import numpy as np
 from and_dataset.core.errors import AndError, InputError
 from and_dataset.geometry.se3 import inverse
 from and_dataset.lookout.evaluate.metrics import rot_errors
-from and_dataset.lookout.evaluate.same_data import SyntheticCheck
+from and_dataset.lookout.evaluate.same_data import synthetic_check
 
 DEFAULT_SAMPLES = 16
 MAX_SAMPLES = 1024  # re-walks per clip (64 x the default: hours on a synthetic benchmark)
@@ -53,7 +53,7 @@ class OraclePredictor:
         if not 1 <= self.samples <= MAX_SAMPLES:
             raise AndError(f"the oracle takes 1..{MAX_SAMPLES} samples, got {self.samples}")
         self._walks: dict[str, object] = {}
-        self._same = None if self.dataset is None else SyntheticCheck(self.dataset)
+        self._same = None if self.dataset is None else synthetic_check(self.dataset)
 
     def _walk(self, recording_id: str):
         from and_dataset.synthetic.resimulate import Resimulator, read_options

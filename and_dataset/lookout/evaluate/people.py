@@ -27,7 +27,7 @@ import numpy as np
 from and_dataset.core.errors import AndError, InputError
 from and_dataset.core.untrusted import NUMERIC_KINDS, png_size, read_regular
 from and_dataset.geometry.camera import Pinhole
-from and_dataset.lookout.evaluate.same_data import SyntheticCheck, check_people_json
+from and_dataset.lookout.evaluate.same_data import check_people_json, synthetic_check
 from and_dataset.lookout.evaluate.stored_depth import StoredDepth
 from and_dataset.shards.depth_frames import resize_depth
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
@@ -105,7 +105,7 @@ class SyntheticPeople:
 
     def __init__(self, root: Path | str, spacing_m: float = 0.02, dataset=None):
         self.root, self.spacing = Path(root), float(spacing_m)
-        self.same = None if dataset is None else SyntheticCheck(dataset)  # refuses another walk
+        self.same = None if dataset is None else synthetic_check(dataset)  # refuses another walk
         self._scenes: dict[str, tuple] = {}
         self._templates: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 

@@ -11,6 +11,7 @@ dataset was ingested from.
 from __future__ import annotations
 
 import json
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -123,3 +124,14 @@ class SyntheticCheck:
                 folder,
             )
         self._done.add((folder, recording_id))
+
+
+def synthetic_check(ds: AndDataset) -> SyntheticCheck:
+    """The one ``SyntheticCheck`` of ``ds``: the oracle and the synthetic people read its
+    frames' camera positions once between them."""
+    if ds not in _CHECKS:
+        _CHECKS[ds] = SyntheticCheck(ds)
+    return _CHECKS[ds]
+
+
+_CHECKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

@@ -343,8 +343,6 @@ def _next_batch(batches, cache_dir, device, world: World) -> dict:
 
 def _interrupt_asked(sigint, device, world: World) -> bool:
     """Whether Ctrl-C came during this step, on any rank (all ranks stop at one step)."""
-    if world.size == 1:
-        return sigint.set
     return all_sum([float(sigint.set)], device, world)[0] > 0
 
 

@@ -63,8 +63,9 @@ def pick_device(name: str, world: World) -> torch.device:
 
 
 def all_sum(values: list[float], device, world: World) -> list[float]:
-    """Element-wise sums over ranks."""
+    """Element-wise sums over ranks (one process: the values themselves, no tensor)."""
+    if world.size == 1:
+        return [float(v) for v in values]
     t = torch.tensor(values, dtype=torch.float64, device=device)
-    if world.size > 1:
-        dist.all_reduce(t)
+    dist.all_reduce(t)
     return [float(v) for v in t]
