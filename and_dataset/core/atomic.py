@@ -18,7 +18,7 @@ from pathlib import Path
 
 from and_dataset.core.errors import OutputError
 from and_dataset.core.locks import hold, refuse_held_locks
-from and_dataset.core.own_files import OwnFiles
+from and_dataset.core.own_files import OwnFiles, read_marker
 from and_dataset.core.replaced import (
     BUILDING_IN_PLACE,
     PARTIAL_MARK,
@@ -77,11 +77,8 @@ def json_field(relpath: str, key: str, value: str) -> Callable[[Path], bool]:
     """A test for folders whose ``relpath`` JSON file has ``key == value``."""
 
     def owns(folder: Path) -> bool:
-        try:
-            data = json.loads((Path(folder) / relpath).read_text())
-        except (OSError, ValueError):
-            return False
-        return isinstance(data, dict) and data.get(key) == value
+        data = read_marker(folder, relpath)
+        return data is not None and data.get(key) == value
 
     return owns
 
@@ -127,10 +124,7 @@ DATASET = OutputKind(
 def _listed_in_marker(folder: Path) -> tuple[str, ...] | None:
     """An export's files: ``export.json`` and the patterns of its ``file_patterns`` (each
     export format lists there what it writes)."""
-    try:
-        listed = json.loads((Path(folder) / "export.json").read_text()).get("file_patterns")
-    except (OSError, ValueError, AttributeError):
-        return None
+    listed = (read_marker(folder, "export.json") or {}).get("file_patterns")
     ok = isinstance(listed, list) and all(isinstance(p, str) for p in listed)
     return ("export.json", *listed) if ok else None
 

@@ -10,26 +10,17 @@ the user's that merely looks like one of them."""
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Callable
 from pathlib import Path
 
 from and_dataset.core.atomic import OutputKind, json_field
-from and_dataset.core.own_files import literal
+from and_dataset.core.own_files import literal, read_marker
 
 
 def method_file(name: str) -> str:
     """A method name as a file name (``run:runs/a`` -> ``run_runs_a``)."""
     return re.sub(r"[^A-Za-z0-9_.-]", "_", name)
-
-
-def _marker(folder: Path, name: str) -> dict | None:
-    try:
-        data = json.loads((Path(folder) / name).read_text())
-    except (OSError, ValueError, RecursionError):
-        return None
-    return data if isinstance(data, dict) else None
 
 
 def _exact(rel: str) -> str:
@@ -42,7 +33,7 @@ def _listed(marker: str, patterns: Callable[[dict], list | None]) -> Callable:
     marker does not say (unreadable, or not of the shape its command writes)."""
 
     def own(folder: Path) -> tuple[str, ...] | None:
-        data = _marker(folder, marker)
+        data = read_marker(folder, marker)
         try:
             listed = patterns(data) if data is not None else None
         except (KeyError, TypeError, AttributeError):

@@ -11,9 +11,11 @@ or step number), ``*`` any characters, ``?`` one character and ``[...]`` one of 
 
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Iterable
 from functools import lru_cache
+from pathlib import Path
 
 NUMBER = "<n>"
 SPECIAL = "*?[<"
@@ -78,3 +80,13 @@ class OwnFiles:
         first = rel.split("/", 1)[0]
         candidates = self.by_first.get(first, []) + self.by_first.get(None, [])
         return any(is_own(rel, p) for p in candidates)
+
+
+def read_marker(folder: Path | str, name: str) -> dict | None:
+    """The JSON object of the marker file ``folder/name`` a command wrote (None when it is
+    missing, unreadable or not an object): what says whose an output is, and its files."""
+    try:
+        data = json.loads((Path(folder) / name).read_text())
+    except (OSError, ValueError, RecursionError):
+        return None
+    return data if isinstance(data, dict) else None
