@@ -53,9 +53,12 @@ FILES = (
     "checkpoints/step_<n>.pt",
     "checkpoints/last.pt",
 )
-# the folders of a run whose every file is fit's own: a replaced run's files there go
-STEP_FILE = "step_<n>.pt"  # the names save_checkpoint gives (8 digits, more past 10^8)
-REPLACED = {"tensorboard": ("events.out.tfevents.*",), "checkpoints": (STEP_FILE, "last.pt")}
+# the folders of a run whose every file is fit's own (those FILES names in them): a
+# replaced run's files there go
+REPLACED = {
+    folder: tuple(f.split("/", 1)[1] for f in FILES if f.startswith(folder + "/"))
+    for folder in ("tensorboard", "checkpoints")
+}
 
 
 class RunFolder:
