@@ -22,7 +22,8 @@ from and_dataset.core.atomic import OutputKind, building, check_output, json_fie
 from and_dataset.core.errors import InputError
 from and_dataset.core.jpeg import decode_rgb
 from and_dataset.interop.lerobot_timing import Timing, one, timing
-from and_dataset.shards.export import check_frame, check_source, privacy, source_name
+from and_dataset.interop.release_export import recording_frames
+from and_dataset.shards.export import check_source, privacy, source_name
 from and_dataset.shards.reader import AndDataset, fixed_to_numpy
 
 LEROBOT = OutputKind(
@@ -97,36 +98,6 @@ def _image_stats(jpegs: list[bytes], where: list[str]) -> dict:
     return out
 
 
-def _recording_frames(ds: AndDataset, rid: str, shards: list[int], allow_unblurred: bool):
-    """All stored frames of one recording (each once), sorted by frame index, each JPEG
-    checked against its blur record; and where each is (shard file and frame)."""
-    cols = ["frame_index", "t_ns", "jpeg", "blur_record", "K", "world_T_camera", "gravity_world"]
-    parts = []
-    for n in shards:
-        t = ds.read_table(ds.shards_by_number[n].frames, "frames", ["recording_id", *cols])
-        t = t.filter(pa.compute.equal(t["recording_id"], rid))
-        parts.append(t.append_column("shard", pa.array(np.full(t.num_rows, n, np.int64))))
-    table = pa.concat_tables(parts)
-    fi = table["frame_index"].to_numpy()
-    _, first = np.unique(fi, return_index=True)  # frames at shard boundaries are in both
-    table = table.take(pa.array(first))
-    where = [
-        f"{ds.shards_by_number[n].frames}: {rid} frame {i}"
-        for n, i in zip(table["shard"].to_pylist(), table["frame_index"].to_pylist(), strict=True)
-    ]
-    jpegs = table["jpeg"].to_pylist()
-    for blob, record, at in zip(jpegs, table["blur_record"].to_pylist(), where, strict=True):
-        check_frame(blob, record, allow_unblurred, at)
-    return where, {
-        "frame_index": table["frame_index"].to_numpy(),
-        "t_ns": table["t_ns"].to_numpy(),
-        "jpeg": jpegs,
-        "K": fixed_to_numpy(table["K"], (9,)),
-        "world_T_camera": fixed_to_numpy(table["world_T_camera"], (16,)),
-        "gravity_world": fixed_to_numpy(table["gravity_world"], (3,)),
-    }
-
-
 def _episodes(
     ds: AndDataset, clips: pa.Table, tm: Timing, allow_unblurred: bool
 ) -> Iterator[Episode]:
@@ -146,7 +117,11 @@ def _episodes(
     for rid in recordings:
         loc, split, shards = by_rec[rid]
         step, gap_ns = tm.steps[rid], 1.5 * tm.steps[rid] * 1e9 / tm.rates[rid]
-        where, frames = _recording_frames(ds, rid, sorted(shards), allow_unblurred)
+        f = recording_frames(ds, rid, allow_unblurred, sorted(shards), optional=())
+        where = f["where"]
+        frames = {k: f[k] for k in ("frame_index", "t_ns", "jpeg", "gravity_world")}
+        frames["K"] = f["K"].reshape(-1, 9)
+        frames["world_T_camera"] = f["world_T_camera"].reshape(-1, 16)
         by_phase = np.lexsort((frames["frame_index"], frames["frame_index"] % step))
         frames = {
             k: [v[i] for i in by_phase] if k == "jpeg" else v[by_phase] for k, v in frames.items()

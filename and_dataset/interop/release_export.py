@@ -75,11 +75,10 @@ GAZE_HEADER = (
 )
 
 
-def _shard_rows(ds: AndDataset, shard, rid: str) -> pa.Table | None:
+def _shard_rows(ds: AndDataset, shard, rid: str, optional) -> pa.Table | None:
     """The frames of ``rid`` in one frames shard (its heavy columns read only from the row
     groups holding them), without ``recording_id`` and with a ``shard`` column; or None."""
     pf = ds.open_parquet(shard.frames, "frames")
-    optional = ("camera_T_cpf", "depth_png", *_GAZE_COLUMNS)
     cols = _FRAME_COLUMNS + [c for c in optional if c in set(pf.schema_arrow.names)]
     with shard_reads(shard.frames):
         mine = pc.equal(pf.read(columns=["recording_id"])["recording_id"], rid)
@@ -94,15 +93,22 @@ def _shard_rows(ds: AndDataset, shard, rid: str) -> pa.Table | None:
 
 
 def recording_frames(
-    ds: AndDataset, rid: str, allow_unblurred: bool = False, shards: list[int] | None = None
+    ds: AndDataset,
+    rid: str,
+    allow_unblurred: bool = False,
+    shards: list[int] | None = None,
+    optional=("camera_T_cpf", "depth_png", *_GAZE_COLUMNS),
 ) -> dict:
     """Every stored frame of recording ``rid`` once, sorted by frame index (plus the
     ``camera_T_cpf`` and, where the shards have it, ``depth_png`` columns), each JPEG
     checked against its blur record (``shards.export.check_frame``); ``where`` names each
     frame's shard file and frame for messages. ``shards``: the numbers of the shards whose
-    clips hold the recording (the only ones holding its frames); None reads all."""
+    clips hold the recording (the only ones holding its frames); None reads all.
+    ``optional``: the columns read where the shards have them."""
     chosen = ds.shards if shards is None else [ds.shards_by_number[n] for n in shards]
-    parts = [t for t in (_shard_rows(ds, shard, rid) for shard in chosen) if t is not None]
+    parts = [
+        t for t in (_shard_rows(ds, shard, rid, optional) for shard in chosen) if t is not None
+    ]
     if not parts:
         raise InputError(f"recording {rid} has no stored frames", ds.root)
     names = set.intersection(*(set(p.column_names) for p in parts))
