@@ -37,7 +37,12 @@ def depth_codes(depth_m: np.ndarray) -> np.ndarray:
 
 def encode_depth_png(depth_m: np.ndarray) -> bytes:
     """(H, W) metres to the stored 16-bit PNG bytes (deterministic for equal input)."""
-    ok, buf = cv2.imencode(".png", depth_codes(depth_m), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    return encode_codes_png(depth_codes(depth_m))
+
+
+def encode_codes_png(codes: np.ndarray) -> bytes:
+    """(H, W) uint16 millimetre codes (``depth_codes``) to the stored PNG bytes."""
+    ok, buf = cv2.imencode(".png", codes, [cv2.IMWRITE_PNG_COMPRESSION, 3])
     if not ok:
         raise ValueError("depth map could not be encoded as PNG")
     return buf.tobytes()

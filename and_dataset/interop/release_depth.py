@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from and_dataset.core.depth_png import DEPTH_MAX_CODE, DEPTH_UNIT_M
+from and_dataset.core.depth_png import DEPTH_MAX_CODE, DEPTH_UNIT_M, depth_codes
 from and_dataset.core.errors import InputError
 from and_dataset.core.untrusted import load_npy
 
@@ -26,16 +26,16 @@ class DepthRead:
 
 
 def read_metric_depth(path: Path, width: int, height: int) -> tuple[np.ndarray, DepthRead]:
-    """(H, W) float32 metres of a ``_depth_metric.npy``; an integer map (millimetres as
+    """The stored codes (``depth_codes``: (H, W) uint16 millimetres, 0 where there is no
+    depth) of a ``_depth_metric.npy`` of float32 metres; an integer map (millimetres as
     uint16, say) is refused: the release's depth is metres as float."""
     depth = load_npy(path, ((height, width),))
     if depth.dtype.kind != "f":
         raise InputError(f"depth is {depth.dtype}, metres as float expected", path)
-    depth = depth.astype(np.float32)
     with np.errstate(invalid="ignore"):
-        good = np.isfinite(depth) & (depth > 0)
-        clipped = good & (np.rint(depth.astype(np.float64) / DEPTH_UNIT_M) >= DEPTH_MAX_CODE)
-    return depth, DepthRead(int(good.sum()), int(clipped.sum()))
+        codes = depth_codes(depth.astype(np.float32))
+    clipped = int(np.count_nonzero(codes == DEPTH_MAX_CODE))
+    return codes, DepthRead(int(np.count_nonzero(codes)), clipped)
 
 
 def depth_notes(reads: list[DepthRead | None]) -> list[str]:

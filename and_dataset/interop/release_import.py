@@ -33,7 +33,7 @@ from and_dataset.core.atomic import (
     mark_container,
 )
 from and_dataset.core.checks import location_problem, split_problem
-from and_dataset.core.depth_png import encode_depth_png
+from and_dataset.core.depth_png import encode_codes_png
 from and_dataset.core.errors import AndError, InputError, OutputError
 from and_dataset.core.provenance import sha256_bytes
 from and_dataset.core.replaced import restore_aside
@@ -278,11 +278,11 @@ def _write_depth(session, frame, tmp: Path, turn: int):
     """``(depth file, DepthRead)``; no file for a frame whose map holds no depth."""
     if frame.depth is None:
         return None, None
-    depth, read = read_metric_depth(frame.depth, session.width, session.height)
+    codes, read = read_metric_depth(frame.depth, session.width, session.height)
     if read.pixels == 0:  # all NaN, inf or <= 0: the frame has no depth (the notes say so)
         return None, read
     rel = f"depth/{frame.frame_index:06d}.png"  # NaN, inf, <= 0: code 0, no depth
-    (tmp / rel).write_bytes(encode_depth_png(np.ascontiguousarray(turn_image(depth, turn))))
+    (tmp / rel).write_bytes(encode_codes_png(np.ascontiguousarray(turn_image(codes, turn))))
     return rel, read
 
 
